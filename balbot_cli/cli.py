@@ -1,0 +1,167 @@
+"""The ``balbot`` command line: parse options, call one library function, print or write.
+
+No numerics here.  Heavy libraries (scipy, matplotlib, control) are imported only
+inside the commands that need them, so ``balbot --help`` stays fast.
+
+Errors: the package's :class:`~balbot_cli.errors.InputError` (bad file, bad option)
+prints one line ``balbot: error: ...`` on stderr and exits 2; other balbot errors
+exit 1; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import __version__
+from .errors import BalbotError, InputError, OptionError
+
+__all__ = ["app", "main"]
+
+# typer re-exports click's BadParameter (from click itself, or from its vendored copy in
+# newer typer releases); its bases are click's UsageError and ClickException.
+_ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+
+app = typer.Typer(
+    name="balbot",
+    help="Design and analysis toolchain for two-wheeled balancing robots.\n\n"
+    "State order [gamma, theta, gamma_dot, theta_dot] (rad, rad/s), input u_a [V], SI units."
+    " PARAMS is a TOML robot file; without it the embedded lab robot is used.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+ParamsArg = Annotated[
+    Path | None,
+    typer.Argument(help="Robot parameter file (TOML); default: the embedded lab robot.",
+                   show_default=False),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object (SI units).")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"balbot {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Show the version and exit.")] = False,
+    debug: Annotated[bool, typer.Option("--debug",
+                                        help="Show tracebacks for errors.")] = False,
+) -> None:
+    """Design and analysis toolchain for two-wheeled balancing robots."""
+
+
+# --------------------------------------------------------------------------- helpers
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temp file in the same folder, then rename.
+
+    A failure leaves no partial file behind.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise OptionError("-o", f"folder {str(folder)!r} does not exist")
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def dump_json(obj: object) -> str:
+    """Deterministic JSON (sorted keys off: insertion order is the documented order)."""
+    return json.dumps(obj, indent=2, allow_nan=False) + "\n"
+
+
+def _load(params: Path | None):
+    from .params import load_params
+
+    return load_params(params)
+
+
+# --------------------------------------------------------------------------- commands
+@app.command()
+def model(params: ParamsArg = None, as_json: JsonOpt = False) -> None:
+    """Composite body, linearized model (M, Fv, G, A, B) and open-loop poles."""
+    from .pipeline import build_model, model_to_dict, render_model
+
+    result = build_model(_load(params))
+    typer.echo(dump_json(model_to_dict(result)) if as_json else render_model(result), nl=False)
+
+
+@app.command()
+def init(
+    path: Annotated[Path, typer.Argument(help="Where to write the parameter file.")],
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
+) -> None:
+    """Write a copy of the lab robot's parameter file, to edit for your robot."""
+    from .params import default_params_text
+
+    if path.is_dir():
+        raise OptionError("PATH", f"{str(path)!r} is a directory; give a file name")
+    if path.exists() and not force:
+        raise OptionError("PATH", f"{str(path)!r} exists; use --force to overwrite it")
+    write_atomic(path, default_params_text())
+    typer.echo(f"wrote {path}", err=True)
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of the parameter file (for editors that validate TOML)."""
+    from .params import json_schema
+
+    typer.echo(dump_json(json_schema()), nl=False)
+
+
+# --------------------------------------------------------------------------- entry point
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point; returns the exit status (also used by the tests)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    try:
+        result = app(args=args, prog_name="balbot", standalone_mode=False)
+    except typer.Exit as exc:
+        return int(exc.exit_code)
+    except typer.Abort:
+        typer.echo("balbot: aborted", err=True)
+        return 1
+    except _ClickException as exc:  # usage errors: unknown option, bad type, ...
+        if debug:
+            raise
+        typer.echo(f"balbot: error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except InputError as exc:
+        if debug:
+            raise
+        typer.echo(f"balbot: error: {exc}", err=True)
+        return 2
+    except BalbotError as exc:
+        if debug:
+            raise
+        typer.echo(f"balbot: error: {exc}", err=True)
+        return 1
+    except BrokenPipeError:  # `balbot model | head`
+        sys.stderr.close()
+        return 0
+    return int(result) if isinstance(result, int) else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""The package's error hierarchy.
+
+Every error balbot raises on purpose derives from :class:`BalbotError`; each
+subclass also inherits the matching builtin so callers can catch either.  The
+CLI turns :class:`InputError` (and its subclasses) into one line on stderr and
+exit status 2.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BalbotError",
+    "InputError",
+    "ParameterError",
+    "OptionError",
+    "DesignError",
+    "ExportError",
+]
+
+
+class BalbotError(Exception):
+    """Base class of every error balbot raises on purpose."""
+
+
+class InputError(BalbotError, ValueError):
+    """The user's input (file, option, value) is not acceptable.  Exit status 2."""
+
+
+class ParameterError(InputError):
+    """The parameter file is missing, unreadable, not TOML, or fails the schema.
+
+    ``key`` is the dotted key path (or ``None`` for file-level problems).
+    """
+
+    def __init__(self, message: str, *, key: str | None = None, source: str | None = None):
+        self.key = key
+        self.source = source
+        super().__init__(message)
+
+
+class OptionError(InputError):
+    """A command-line option has a value outside what is accepted."""
+
+    def __init__(self, option: str, message: str):
+        self.option = option
+        super().__init__(f"{option}: {message}")
+
+
+class DesignError(BalbotError, ValueError):
+    """A design cannot be computed (not stabilizable, weights not PSD, ...)."""
+
+
+class ExportError(BalbotError, ValueError):
+    """An export cannot be produced (mismatching design file, ...)."""

@@ -1,0 +1,526 @@
+"""The robot parameter file: pydantic v2 schema, TOML loading, unit conversion.
+
+Every table forbids unknown keys; every value is checked (positive masses and
+lengths, finite numbers, consistent motor data).  A value may be a plain SI
+number or a string with a unit (``"68 mm"``), converted with :mod:`balbot_cli.units`.
+
+Errors are raised as :class:`~balbot_cli.errors.ParameterError` with the dotted
+key path, e.g. ``wheel.shape.radius: must be greater than 0 (got -0.034)``.
+
+Frames and conventions (the lab handout): body frame {b} on the wheel axis midway
+between the wheels, y toward the left wheel, z toward the body's centre of mass,
+x by the right-hand rule.  A part with ``mirror = true`` is the *left* part
+(y > 0) and gets a right twin at -y.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    model_validator,
+)
+
+from .errors import ParameterError
+from .units import UnitConversionError, to_si
+
+__all__ = [
+    "Robot",
+    "Part",
+    "Box",
+    "Cylinder",
+    "Moments",
+    "Wheel",
+    "Motor",
+    "MotorDatasheet",
+    "MotorConstantsSpec",
+    "ParamsFile",
+    "load_params",
+    "parse_params",
+    "default_params_text",
+    "DEFAULT_PARAMS_NAME",
+    "json_schema",
+]
+
+DEFAULT_PARAMS_NAME = "lab_robot.toml"
+
+
+# --------------------------------------------------------------------------- quantities
+def _quantity(kind: str):
+    """A BeforeValidator that turns a unit string into an SI float."""
+
+    def convert(value: Any) -> Any:
+        if isinstance(value, bool):
+            raise ValueError("must be a number or a string with a unit, not a boolean")
+        if isinstance(value, str):
+            try:
+                return to_si(value, kind)
+            except UnitConversionError as exc:
+                raise ValueError(str(exc)) from None
+        return value
+
+    return BeforeValidator(convert)
+
+
+def Q(kind: str, **constraints: Any) -> Any:  # noqa: N802 - reads like a type
+    """``Annotated[float, ...]`` for a quantity of ``kind`` with Field constraints."""
+    return Annotated[float, _quantity(kind), Field(**constraints)]
+
+
+def _strict_int(value: Any) -> Any:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"must be an integer (got {value!r})")
+    return value
+
+
+Int = Annotated[int, BeforeValidator(_strict_int)]
+Length = Q("length")
+PosLength = Q("length", gt=0)
+Vec3 = Annotated[list[Length], Field(min_length=3, max_length=3)]
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class KeyedError(ValueError):
+    """A validator's error about one key of its table (``subkey`` is relative to it)."""
+
+    def __init__(self, subkey: str, message: str):
+        self.subkey = subkey
+        self.message = message
+        super().__init__(message)
+
+
+# --------------------------------------------------------------------------- shapes
+class Box(_Table):
+    """Solid box aligned with the body axes: depth along x, width along y, height along z."""
+
+    type: Literal["box"]
+    depth: PosLength = Field(description="extent along x [m]")
+    width: PosLength = Field(description="extent along y [m]")
+    height: PosLength = Field(description="extent along z [m]")
+
+
+class Cylinder(_Table):
+    """Solid cylinder whose axis is one of the body axes."""
+
+    type: Literal["cylinder"]
+    axis: Literal["x", "y", "z"]
+    radius: PosLength
+    height: PosLength = Field(description="length along the axis [m]")
+
+
+class Moments(_Table):
+    """Explicit principal moments of inertia about the part's CoM, along body axes."""
+
+    type: Literal["moments"]
+    moments: Annotated[list[Q("inertia", gt=0)], Field(min_length=3, max_length=3)]
+
+    @model_validator(mode="after")
+    def _triangle(self) -> Moments:
+        ixx, iyy, izz = self.moments
+        for a, b, c, name in ((ixx, iyy, izz, "Izz"), (iyy, izz, ixx, "Ixx"),
+                              (izz, ixx, iyy, "Iyy")):
+            if a + b < c * (1 - 1e-12):
+                raise ValueError(
+                    f"principal moments violate the triangle inequality ({name} is larger than"
+                    f" the sum of the other two): no rigid body has moments {self.moments}"
+                )
+        return self
+
+
+Shape = Annotated[Box | Cylinder | Moments, Field(discriminator="type")]
+_SHAPE_TAGS = {"box", "cylinder", "moments"}
+
+
+# --------------------------------------------------------------------------- parts
+class Part(_Table):
+    """One rigid part: mass, shape (for its inertia) and CoM position in {b}."""
+
+    name: Annotated[str, Field(min_length=1)]
+    mass: Q("mass", gt=0)
+    com: Vec3 = Field(description="centre of mass [x, y, z] in the body frame [m]")
+    shape: Shape
+    mirror: StrictBool = Field(False, description="add the right twin at -y (this is the left)")
+
+    @model_validator(mode="after")
+    def _mirror_off_axis(self) -> Part:
+        if self.mirror and self.com[1] <= 0:
+            raise KeyedError(
+                "com", f"mirror = true needs the left part (y > 0), got y = {self.com[1]:g} m"
+            )
+        return self
+
+
+class Wheel(Part):
+    """The left wheel (mirrored to the right one).  Rolls without slipping."""
+
+    mirror: StrictBool = True
+    radius: Q("length", gt=0) | None = Field(
+        None, description="rolling radius [m]; defaults to the cylinder radius"
+    )
+
+    @model_validator(mode="after")
+    def _wheel(self) -> Wheel:
+        if not self.mirror:
+            raise KeyedError("mirror", "must be true: the planar model has two wheels")
+        if self.radius is None and not isinstance(self.shape, Cylinder):
+            raise KeyedError("radius", "missing: give the rolling radius when the shape is not"
+                             " a cylinder")
+        return self
+
+    @property
+    def rolling_radius(self) -> float:
+        if self.radius is not None:
+            return self.radius
+        assert isinstance(self.shape, Cylinder)
+        return self.shape.radius
+
+
+class Rotor(Part):
+    """The left motor rotor (mirrored), spinning about y."""
+
+    mirror: StrictBool = True
+
+    @model_validator(mode="after")
+    def _rotor(self) -> Rotor:
+        if not self.mirror:
+            raise KeyedError("mirror", "must be true: the robot has two motors")
+        return self
+
+
+# --------------------------------------------------------------------------- motor
+class MotorDatasheet(_Table):
+    """Gearmotor datasheet values; torque and speed at the gearbox output."""
+
+    nominal_voltage: Q("voltage", gt=0)
+    stall_torque: Q("torque", gt=0) = Field(description="at the gearbox output [N*m]")
+    stall_current: Q("current", gt=0)
+    no_load_speed: Q("angular_velocity", gt=0) = Field(description="at the output [rad/s]")
+    no_load_current: Q("current", ge=0)
+
+    @model_validator(mode="after")
+    def _currents(self) -> MotorDatasheet:
+        if self.no_load_current >= self.stall_current:
+            raise KeyedError(
+                "no_load_current", f"must be below stall_current ({self.stall_current:g} A),"
+                f" got {self.no_load_current:g} A"
+            )
+        return self
+
+
+class MotorConstantsSpec(_Table):
+    """DC-motor model constants (motor side)."""
+
+    resistance: Q("resistance", gt=0) = Field(description="armature resistance R_a [ohm]")
+    torque_constant: Q("torque_constant", gt=0) = Field(description="k_t [N*m/A]")
+    back_emf_constant: Q("back_emf_constant", gt=0) = Field(description="k_e [V*s/rad]")
+    friction: Q("rotational_damping", ge=0) = Field(
+        0.0, description="motor-side viscous friction B_m [N*m*s/rad]")
+
+
+class Motor(_Table):
+    """The DC gearmotor: datasheet values or model constants (exactly one), gear ratio."""
+
+    gear_ratio: Q("dimensionless", gt=0) = Field(description="N: rotor turns per wheel turn")
+    datasheet: MotorDatasheet | None = None
+    constants: MotorConstantsSpec | None = None
+
+    @model_validator(mode="after")
+    def _one_of(self) -> Motor:
+        if (self.datasheet is None) == (self.constants is None):
+            raise ValueError("give exactly one of [motor.datasheet] or [motor.constants]")
+        return self
+
+
+class Friction(_Table):
+    gearbox: Q("rotational_damping", ge=0) = Field(
+        description="load-side gearbox viscous friction per motor [N*m*s/rad]")
+    wheel: Q("rotational_damping", ge=0) = Field(
+        description="rolling viscous friction per wheel B_w [N*m*s/rad]")
+
+
+class Battery(_Table):
+    voltage: Q("voltage", gt=0)
+
+
+class Pwm(_Table):
+    bits: Annotated[Int, Field(ge=1, le=16)]
+
+
+class Encoder(_Table):
+    counts_per_rev: Annotated[Int, Field(gt=0)] = Field(
+        description="counts per MOTOR revolution (after quadrature decoding)")
+
+
+class Accelerometer(_Table):
+    bits: Annotated[Int, Field(ge=2, le=32)]
+    full_scale: Q("acceleration", gt=0)
+    bandwidth: Q("frequency", gt=0)
+    noise_density: Q("accel_noise_density", ge=0)
+
+
+class Gyroscope(_Table):
+    bits: Annotated[Int, Field(ge=2, le=32)]
+    full_scale: Q("angular_velocity", gt=0)
+    bandwidth: Q("frequency", gt=0)
+    noise_density: Q("gyro_noise_density", ge=0)
+
+
+class Imu(_Table):
+    position: Vec3 = Field(description="IMU position in the body frame [m]")
+    accelerometer: Accelerometer
+    gyroscope: Gyroscope
+
+
+class Design(_Table):
+    """Defaults for `balbot design`: sample time and Bryson's-rule maxima."""
+
+    ts: Q("time", gt=0) = 0.01
+    gamma_max: Q("angle", gt=0) = math.pi / 18
+    theta_max: Q("angle", gt=0) = math.pi / 360
+    u_max: Q("voltage", gt=0) = 1.0
+    rho: Q("dimensionless", gt=0) = 500.0
+    integrator_weight: Q("dimensionless", ge=0) = 0.1
+
+
+class Estimator(_Table):
+    """Defaults for the tilt estimator and the velocity filter."""
+
+    order: Literal[1, 2, 3] = 2
+    crossover: Q("frequency", gt=0) = 0.35
+    method: Literal["backward-euler", "tustin", "zoh", "forward-euler"] = "backward-euler"
+    velocity_window: Annotated[Int, Field(ge=1, le=100)] = 3
+
+
+class Yaw(_Table):
+    """Yaw PI gains (differential voltage per rad of yaw error)."""
+
+    kp: Q("voltage_per_angle", ge=0) = 3.3
+    ki: Q("voltage_per_angle_time", ge=0) = 0.7
+
+
+class Robot(_Table):
+    """A two-wheeled balancing robot, as described in its parameter file."""
+
+    name: Annotated[str, Field(min_length=1, max_length=200)]
+    gravity: Q("acceleration", gt=0) = 9.81
+    body: Annotated[list[Part], Field(min_length=1)] = Field(
+        description="parts of the robot body (chassis, battery, motor stators, ...)")
+    wheel: Wheel
+    rotor: Rotor
+    motor: Motor
+    friction: Friction
+    battery: Battery
+    pwm: Pwm
+    encoder: Encoder
+    imu: Imu
+    design: Design = Design()
+    estimator: Estimator = Estimator()
+    yaw: Yaw = Yaw()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Robot:
+        names = [p.name for p in self.body]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise KeyedError("body", f"part names must be unique, repeated: {', '.join(dup)}")
+        nyquist = 0.5 / self.design.ts
+        if self.estimator.crossover >= nyquist:
+            raise KeyedError(
+                "estimator.crossover", f"must be below the Nyquist frequency 1/(2 design.ts) ="
+                f" {nyquist:g} Hz (got {self.estimator.crossover:g} Hz)"
+            )
+        return self
+
+
+# --------------------------------------------------------------------------- loading
+@dataclass(frozen=True)
+class ParamsFile:
+    """A validated parameter file: the robot, where it came from, its SHA-256."""
+
+    robot: Robot
+    source: str
+    sha256: str
+    text: str
+
+
+def default_params_text() -> str:
+    """The embedded lab robot's parameter file (TOML text)."""
+    return resources.files("balbot_cli").joinpath("data", DEFAULT_PARAMS_NAME).read_text("utf-8")
+
+
+def load_params(path: str | Path | None = None) -> ParamsFile:
+    """Read and validate a parameter file; ``None`` loads the embedded lab robot.
+
+    Raises
+    ------
+    ParameterError
+        With one line naming the file and the dotted key (or line, for syntax errors).
+    """
+    if path is None:
+        data = default_params_text().encode("utf-8")
+        source = f"<embedded {DEFAULT_PARAMS_NAME}>"
+    else:
+        p = Path(path)
+        source = str(p)
+        if not p.exists():
+            raise ParameterError(f"{source}: no such file")
+        if p.is_dir():
+            raise ParameterError(f"{source}: is a directory, expected a TOML parameter file")
+        try:
+            data = p.read_bytes()
+        except OSError as exc:
+            raise ParameterError(f"{source}: cannot read ({exc.strerror})") from None
+    return parse_params(data, source=source)
+
+
+def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:
+    """Validate parameter-file bytes (UTF-8 TOML)."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{source}: not UTF-8 text (byte {exc.start})") from None
+    if not text.strip():
+        raise ParameterError(f"{source}: file is empty, expected a TOML robot description"
+                             " (start from `balbot init robot.toml`)")
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{source}: TOML syntax error: {exc}") from None
+    try:
+        robot = Robot.model_validate(raw)
+    except ValidationError as exc:
+        key, message = _first_error(exc)
+        raise ParameterError(f"{source}: {key}: {message}", key=key, source=source) from None
+    return ParamsFile(robot=robot, source=source,
+                      sha256=hashlib.sha256(data).hexdigest(), text=text)
+
+
+def json_schema() -> dict:
+    """The JSON Schema of the parameter file (for editors validating TOML)."""
+    schema = Robot.model_json_schema(mode="validation")
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "balbot robot parameter file"
+    return schema
+
+
+# --------------------------------------------------------------------------- messages
+def _dotted(loc: tuple) -> str:
+    out = ""
+    prev = None
+    for item in loc:
+        if isinstance(item, int):
+            out += f"[{item}]"
+        elif prev == "shape" and item in _SHAPE_TAGS:
+            pass  # pydantic adds the union tag to the path; the file has no such key
+        elif item in ("function-after", "function-before") or str(item).startswith(
+            ("function-", "json-or-python", "lax-or-strict")
+        ):
+            pass
+        else:
+            out += ("." if out else "") + str(item)
+        prev = item
+    return out or "(top level)"
+
+
+def _accepted_keys(loc: tuple) -> list[str] | None:
+    """Keys accepted by the table at ``loc`` (best effort, for unknown-key errors)."""
+    model: Any = Robot
+    for item in loc:
+        if isinstance(item, int):
+            continue
+        if item in _SHAPE_TAGS:
+            model = {"box": Box, "cylinder": Cylinder, "moments": Moments}[item]
+            continue
+        fields = getattr(model, "model_fields", None)
+        if fields is None or item not in fields:
+            return None
+        model = _model_of(fields[item].annotation)
+        if model is None:
+            return None
+    fields = getattr(model, "model_fields", None)
+    return sorted(fields) if fields else None
+
+
+def _model_of(annotation: Any) -> Any:
+    import typing
+
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        found = _model_of(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _first_error(exc: ValidationError) -> tuple[str, str]:
+    err = exc.errors(include_url=False)[0]
+    loc = tuple(err["loc"])
+    kind = err["type"]
+    ctx = err.get("ctx") or {}
+    got = err.get("input")
+    key = _dotted(loc)
+    if kind == "extra_forbidden":
+        parent = loc[:-1]
+        accepted = _accepted_keys(parent)
+        hint = f"; accepted here: {', '.join(accepted)}" if accepted else ""
+        return key, f"unknown key{hint}"
+    if kind == "missing":
+        return key, "missing (required key)"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        word = {"greater_than": "greater than", "greater_than_equal": "at least",
+                "less_than": "less than", "less_than_equal": "at most"}[kind]
+        bound = next(iter(ctx.values())) if ctx else "?"
+        return key, f"must be {word} {bound} (got {_show(got)})"
+    if kind in ("finite_number",):
+        return key, f"must be a finite number (got {_show(got)})"
+    if kind in ("float_parsing", "float_type", "int_type", "int_parsing", "int_from_float"):
+        return key, f"must be a number or a string with a unit (got {_show(got)})"
+    if kind == "too_short" and isinstance(got, list):
+        return key, f"must have at least {ctx.get('min_length')} entries (got {len(got)})"
+    if kind == "too_long" and isinstance(got, list):
+        return key, f"must have at most {ctx.get('max_length')} entries (got {len(got)})"
+    if kind in ("too_short", "too_long"):
+        return key, f"{err['msg'].lower()} (got {_show(got)})"
+    if kind == "literal_error":
+        return key, f"must be one of {ctx.get('expected')} (got {_show(got)})"
+    if kind == "union_tag_invalid":
+        return key, (f"unknown shape type {ctx.get('tag')!r}; accepted: "
+                     f"{ctx.get('expected_tags')}")
+    if kind == "union_tag_not_found":
+        return key, "missing 'type' (one of 'box', 'cylinder', 'moments')"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return key, f"must be a table (got {_show(got)})"
+    if kind == "list_type":
+        return key, f"must be an array (got {_show(got)})"
+    if kind in ("string_type", "bool_type", "bool_parsing"):
+        return key, f"{err['msg'].lower()} (got {_show(got)})"
+    if kind == "value_error":
+        cause = ctx.get("error")
+        if isinstance(cause, KeyedError):
+            sub = cause.subkey
+            return (f"{key}.{sub}" if loc else sub), cause.message
+        msg = str(err["msg"])
+        msg = msg.removeprefix("Value error, ")
+        return key, msg
+    return key, f"{err['msg']} (got {_show(got)})"
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."

@@ -1,0 +1,46 @@
+"""Shared fixtures and the one tolerance helper for numeric comparisons."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from balbot_cli.params import ParamsFile, load_params
+
+
+def assert_close(actual, expected, *, rtol: float, atol: float = 0.0, what: str = "") -> None:
+    """numpy's assert_allclose with explicit tolerances (always pass both on purpose)."""
+    np.testing.assert_allclose(np.asarray(actual, dtype=complex if np.iscomplexobj(actual)
+                                          else float),
+                               expected, rtol=rtol, atol=atol, err_msg=what)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--update-golden", action="store_true", default=False,
+                     help="rewrite golden files from the current output")
+
+
+@pytest.fixture
+def update_golden(request) -> bool:
+    return bool(request.config.getoption("--update-golden"))
+
+
+@pytest.fixture(scope="session")
+def lab() -> ParamsFile:
+    return load_params()
+
+
+@pytest.fixture(scope="session")
+def lab_model(lab):
+    from balbot_cli.pipeline import build_model
+
+    return build_model(lab)
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    yield
+    import sys
+
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close("all")

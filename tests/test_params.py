@@ -1,0 +1,248 @@
+"""The parameter file: units, validation messages with dotted keys, mutations."""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+from conftest import assert_close
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from balbot_cli.errors import ParameterError
+from balbot_cli.params import default_params_text, load_params, parse_params
+from balbot_cli.pipeline import build_model
+
+ROOT = Path(__file__).resolve().parents[1]
+LAB = tomllib.loads(default_params_text())
+
+
+def _parse(doc: dict):
+    return parse_params(tomli_w.dumps(doc).encode(), source="t.toml")
+
+
+def _refused(doc: dict | bytes) -> str:
+    with pytest.raises(ParameterError) as info:
+        if isinstance(doc, bytes):
+            parse_params(doc, source="t.toml")
+        else:
+            _parse(doc)
+    msg = str(info.value)
+    assert "\n" not in msg
+    return msg
+
+
+def _edit(path: str, value=None, *, delete: bool = False) -> dict:
+    import copy
+
+    doc = copy.deepcopy(LAB)
+    keys = [int(k) if k.isdigit() else k for k in path.split(".")]
+    node = doc
+    for k in keys[:-1]:
+        node = node[k]
+    if delete:
+        del node[keys[-1]]
+    else:
+        node[keys[-1]] = value
+    return doc
+
+
+def test_repo_params_file_is_the_embedded_default():
+    assert (ROOT / "params" / "lab_robot.toml").read_bytes() == default_params_text().encode()
+
+
+def test_units_are_converted_to_si(lab):
+    r = lab.robot
+    assert_close(r.body[0].mass, 0.456, rtol=1e-15)
+    assert_close(r.wheel.shape.radius, 0.034, rtol=1e-15)
+    assert_close(r.motor.datasheet.no_load_speed, 350 * 2 * math.pi / 60, rtol=1e-15)
+    assert_close(r.motor.datasheet.stall_torque, 110 * 0.028349523125 * 9.80665 * 0.0254,
+                 rtol=1e-12)
+    assert_close(r.design.gamma_max, math.pi / 18, rtol=1e-15)
+    assert_close(r.design.theta_max, math.pi / 360, rtol=1e-15)
+    assert_close(r.imu.gyroscope.full_scale, math.radians(250), rtol=1e-15)
+    assert_close(r.imu.accelerometer.noise_density, 400e-6 * 9.80665, rtol=1e-12)
+
+
+def test_plain_si_numbers_give_the_same_model(lab_model):
+    # the same robot written in plain SI numbers (no unit strings) is the same robot
+    doc = lab_model.params.robot.model_dump(exclude_none=True)
+    model = build_model(_parse(doc))
+    assert_close(model.linear.A, lab_model.linear.A, rtol=1e-14)
+    assert re.search(r'= "[-+.\d]', tomli_w.dumps(doc)) is None  # no unit strings left
+
+
+def test_motor_constants_instead_of_datasheet(lab_model):
+    m = lab_model.plant.motor
+    doc = _edit("motor.datasheet", delete=True)
+    doc["motor"]["constants"] = {"resistance": m.R_a, "torque_constant": m.k_t,
+                                 "back_emf_constant": m.k_e, "friction": m.B_m}
+    model = build_model(_parse(doc))
+    assert_close(model.linear.A, lab_model.linear.A, rtol=1e-13)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"),
+    [
+        ("body.0.mass", -0.456, "body[0].mass: must be greater than 0 (got -0.456)"),
+        ("body.0.mass", 0, "body[0].mass: must be greater than 0 (got 0)"),
+        ("body.0.mass", float("nan"), "body[0].mass: must be a finite number"),
+        ("body.0.mass", float("inf"), "body[0].mass: must be a finite number"),
+        ("body.0.mass", "456 mm", "body[0].mass: '456 mm' has units of mm ([length]),"
+                                  " expected a mass in kg ([mass])"),
+        ("body.0.mass", "heavy", "body[0].mass: cannot read 'heavy' as a quantity"),
+        ("body.0.mass", True, "body[0].mass: must be a number or a string with a unit, not a"),
+        ("body.0.shape.width", "-160 mm", "body[0].shape.width: must be greater than 0"
+                                          " (got '-160 mm')"),
+        ("wheel.shape.radius", -0.034, "wheel.shape.radius: must be greater than 0 (got -0.034)"),
+        ("wheel.shape.axis", "w", "wheel.shape.axis: must be one of 'x', 'y' or 'z'"),
+        ("body.1.shape.type", "sphere", "body[1].shape: unknown shape type 'sphere'"),
+        ("body.0.com", [0, 0], "body[0].com: must have at least 3 entries (got 2)"),
+        ("motor.gear_ratio", "thirty", "motor.gear_ratio: cannot read 'thirty'"),
+        ("pwm.bits", 8.5, "pwm.bits: must be an integer (got 8.5)"),
+        ("pwm.bits", 0, "pwm.bits: must be at least 1 (got 0)"),
+        ("estimator.order", 4, "estimator.order: must be one of 1, 2 or 3 (got 4)"),
+        ("estimator.crossover", "60 Hz", "estimator.crossover: must be below the Nyquist"),
+        ("motor.datasheet.no_load_current", "6 A", "motor.datasheet.no_load_current: must be"
+                                                   " below stall_current (5 A), got 6 A"),
+        ("name", 42, "name: input should be a valid string (got 42)"),
+        ("friction", 3, "friction: must be a table (got 3)"),
+        ("body", {}, "body: must be an array"),
+        ("body.2.mirror", "yes", "body[2].mirror: input should be a valid boolean"),
+        ("wheel.mirror", False, "wheel.mirror: must be true: the planar model has two wheels"),
+    ],
+)
+def test_bad_values_are_refused_with_the_dotted_key(path, value, expected):
+    msg = _refused(_edit(path, value))
+    assert msg.startswith("t.toml: ")
+    assert expected in msg, msg
+
+
+@pytest.mark.parametrize(
+    ("path", "expected"),
+    [
+        ("name", "t.toml: name: missing (required key)"),
+        ("wheel", "t.toml: wheel: missing (required key)"),
+        ("body.0.mass", "t.toml: body[0].mass: missing (required key)"),
+        ("imu.gyroscope.noise_density", "t.toml: imu.gyroscope.noise_density: missing"),
+        ("motor.datasheet", "t.toml: motor: give exactly one of [motor.datasheet] or"),
+    ],
+)
+def test_missing_keys_are_refused(path, expected):
+    assert _refused(_edit(path, delete=True)).startswith(expected)
+
+
+@pytest.mark.parametrize(
+    ("path", "expected"),
+    [
+        ("colour", "t.toml: colour: unknown key; accepted here: battery, body, design,"),
+        ("wheel.colour", "t.toml: wheel.colour: unknown key; accepted here: com, mass, mirror,"
+                         " name, radius, shape"),
+        ("body.0.shape.colour", "t.toml: body[0].shape.colour: unknown key; accepted here: depth,"
+                                " height, type, width"),
+        ("imu.gyroscope.colour", "t.toml: imu.gyroscope.colour: unknown key; accepted here:"
+                                 " bandwidth, bits, full_scale, noise_density"),
+    ],
+)
+def test_unknown_keys_are_refused_with_what_is_accepted(path, expected):
+    assert _refused(_edit(path, "red")).startswith(expected)
+
+
+def test_file_level_problems(tmp_path):
+    with pytest.raises(ParameterError, match=r"^nope\.toml: no such file$"):
+        load_params("nope.toml")
+    with pytest.raises(ParameterError, match="is a directory"):
+        load_params(tmp_path)
+    (tmp_path / "empty.toml").write_text("  \n")
+    with pytest.raises(ParameterError, match="file is empty"):
+        load_params(tmp_path / "empty.toml")
+    msg = _refused(b'name = "x"\nwheel = = 3\n')
+    assert re.search(r"TOML syntax error: .*line 2", msg), msg
+    assert "not UTF-8" in _refused(b"name = '\xff'")
+
+
+def test_off_axis_body_centre_of_mass_is_refused():
+    doc = _edit("body.0.com", [0.01, 0, 0.08])
+    with pytest.raises(ParameterError, match="must lie on the body z axis"):
+        build_model(_parse(doc))
+
+
+def test_mirror_needs_the_left_part():
+    msg = _refused(_edit("body.2.com", [0, "-52.1 mm", "-7 mm"]))
+    assert "body[2].com: mirror = true needs the left part (y > 0)" in msg
+
+
+def test_impossible_principal_moments_are_refused():
+    doc = _edit("body.0.shape", {"type": "moments", "moments": [1e-3, 1e-3, 3e-3]})
+    assert "triangle inequality" in _refused(doc)
+
+
+# ----------------------------------------------------------------------------- hypothesis
+def _leaves(node, prefix=()):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, (*prefix, k))
+    elif isinstance(node, list) and node and isinstance(node[0], dict):
+        for i, v in enumerate(node):
+            yield from _leaves(v, (*prefix, i))
+    else:
+        yield prefix
+
+
+LEAVES = list(_leaves(LAB))
+TABLES = [p[:-1] for p in LEAVES if p[:-1]] + [()]
+
+values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-10**6, max_value=10**6),
+    st.booleans(),
+    st.text(max_size=12),
+    st.sampled_from(["68 mm", "-1 m", "0 kg", "5 V", "350 rpm", "1 s", "3 oz*in", "2 g*m^2",
+                     "nan m", "1e400 m", "12", "0.35 Hz", "200 Hz", "10 deg"]),
+    st.lists(st.floats(min_value=-1, max_value=1), max_size=4),
+    st.just({}),
+)
+
+
+@st.composite
+def mutations(draw):
+    import copy
+
+    doc = copy.deepcopy(LAB)
+    kind = draw(st.sampled_from(["replace", "delete", "add"]))
+    path = draw(st.sampled_from(LEAVES if kind != "add" else TABLES))
+    node = doc
+    for k in path[:-1] if kind != "add" else path:
+        node = node[k]
+    if kind == "replace":
+        node[path[-1]] = draw(values)
+    elif kind == "delete":
+        del node[path[-1]]
+    else:
+        node[draw(st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8))] = 1
+    return doc
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mutations())
+def test_any_mutation_is_accepted_with_a_valid_model_or_refused_cleanly(doc):
+    try:
+        text = tomli_w.dumps(doc).encode()
+    except (TypeError, ValueError):
+        return  # not representable in TOML at all
+    try:
+        model = build_model(parse_params(text, source="m.toml"))
+    except ParameterError as exc:
+        msg = str(exc)
+        assert msg.startswith("m.toml: ") and "\n" not in msg and len(msg) < 400, msg
+        assert re.match(r"m\.toml: [A-Za-z_][\w.\[\]]*: \S", msg) or "TOML" in msg, msg
+        return
+    lm = model.linear
+    assert np.all(np.isfinite(lm.A)) and np.all(np.isfinite(lm.B))
+    assert np.all(np.linalg.eigvalsh(lm.M) > 0)
+    assert model.bodies.body.mass > 0
