@@ -1,0 +1,153 @@
+"""Exact zero-order-hold discretization of a continuous-time linear model.
+
+The continuous model :math:`\\dot x = A x + B u` with the input held constant
+over each sample period :math:`T_s` becomes
+
+.. math::
+
+    x[k+1] = \\Phi x[k] + \\Gamma u[k], \\qquad
+    \\Phi = e^{A T_s}, \\qquad
+    \\Gamma = \\int_0^{T_s} e^{A \\tau} \\, d\\tau \\; B .
+
+Both matrices come from one matrix exponential (see :func:`zoh`), which is
+exact up to the accuracy of ``scipy.linalg.expm`` and needs no inverse of
+:math:`A` (the balancing robot's :math:`A` is singular: the wheel angle is a
+pure integrator).
+
+``scipy`` is imported inside :func:`zoh` so that importing this module (and the
+CLI's ``--help``) stays cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from numbers import Real
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["Discrete", "zoh"]
+
+
+@dataclass(frozen=True, eq=False)
+class Discrete:
+    """A zero-order-hold discretized model ``x[k+1] = Phi x[k] + Gamma u[k]``.
+
+    ``eq=False``: the fields are arrays, so field-wise ``==`` would be
+    ambiguous; compare the arrays with ``numpy.allclose`` instead.  The arrays
+    are read-only.
+
+    Attributes
+    ----------
+    Phi : ndarray, shape (n, n)
+        State transition matrix :math:`e^{A T_s}` (dimensionless per sample).
+    Gamma : ndarray, shape (n, m)
+        Input matrix :math:`\\int_0^{T_s} e^{A\\tau} d\\tau \\, B`, in the units of
+        ``B`` times seconds.
+    Ts : float
+        Sample period [s].
+    """
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Ts: float
+
+
+def _as_real_matrix(name: str, value: object, *, vector_as_column: bool = False) -> np.ndarray:
+    """Coerce ``value`` to a finite 2-D float array, or raise :class:`InputError`."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name}: expected a real numeric matrix ({exc})") from None
+    if vector_as_column and arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise InputError(f"{name}: expected a 2-D matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name}: all entries must be finite (got a NaN or inf)")
+    return arr
+
+
+def _check_ts(Ts: object) -> float:
+    """Return ``Ts`` as a float if it is a finite real number > 0."""
+    if isinstance(Ts, bool) or not isinstance(Ts, (Real, np.floating, np.integer)):
+        raise InputError(f"Ts: expected a finite number > 0 [s], got {Ts!r}")
+    ts = float(Ts)
+    if not (math.isfinite(ts) and ts > 0.0):
+        raise InputError(f"Ts: expected a finite number > 0 [s], got {ts!r}")
+    return ts
+
+
+def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> Discrete:
+    """Discretize ``dx/dt = A x + B u`` exactly with a zero-order hold.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        Continuous-time state matrix [1/s].
+    B : array_like, shape (n, m) or (n,)
+        Continuous-time input matrix.  A 1-D array of length ``n`` is taken as a
+        single input column ``(n, 1)``.
+    Ts : float
+        Sample period [s], finite and > 0.
+
+    Returns
+    -------
+    Discrete
+        ``Phi`` (n, n), ``Gamma`` (n, m) and ``Ts``.
+
+    Raises
+    ------
+    InputError
+        If ``A`` is not square, ``B`` does not have ``n`` rows, an entry is not
+        finite, or ``Ts`` is not a finite number > 0.
+
+    Notes
+    -----
+    Uses the block-matrix exponential identity
+
+    .. math::
+
+        \\exp\\left(\\begin{bmatrix} A & B \\\\ 0 & 0 \\end{bmatrix} T_s\\right)
+        = \\begin{bmatrix} \\Phi & \\Gamma \\\\ 0 & I \\end{bmatrix}.
+
+    Examples
+    --------
+    Double integrator, where :math:`\\Phi = [[1, T], [0, 1]]` and
+    :math:`\\Gamma = [T^2/2, T]^T`:
+
+    >>> d = zoh([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], 0.1)
+    >>> d.Gamma.ravel().round(4).tolist()
+    [0.005, 0.1]
+    """
+    ts = _check_ts(Ts)
+    a = _as_real_matrix("A", A)
+    if a.shape[0] != a.shape[1]:
+        raise InputError(f"A: expected a square matrix (n, n), got shape {a.shape}")
+    n = a.shape[0]
+    if n == 0:
+        raise InputError("A: expected at least one state, got shape (0, 0)")
+    b = _as_real_matrix("B", B, vector_as_column=True)
+    if b.shape[0] != n:
+        raise InputError(
+            f"B: expected shape ({n}, m) to match A with shape {a.shape}, got shape {b.shape}"
+        )
+    m = b.shape[1]
+
+    from scipy.linalg import expm  # lazy: keep the CLI's --help free of scipy
+
+    # Block-matrix exponential identity (Van Loan):
+    #   expm([[A, B], [0, 0]] * Ts) = [[Phi, Gamma], [0, I]]
+    # because the (1,2) block of the exponential is  int_0^Ts e^{A tau} dtau B,
+    # which is exactly the ZOH input matrix; no inverse of A is needed.
+    big = np.zeros((n + m, n + m))
+    big[:n, :n] = a
+    big[:n, n:] = b
+    e = expm(big * ts)
+    phi = np.array(e[:n, :n])
+    gamma = np.array(e[:n, n:])
+    phi.setflags(write=False)
+    gamma.setflags(write=False)
+    return Discrete(Phi=phi, Gamma=gamma, Ts=ts)
