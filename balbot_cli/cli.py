@@ -10,16 +10,16 @@ exit 1; ``--debug`` shows the traceback instead.
 
 from __future__ import annotations
 
-import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from . import __version__
+from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, write_atomic
+from .commands.design import design as _design_cmd
+from .commands.filter import filter_cmd as _filter_cmd
 from .errors import BalbotError, InputError, OptionError
 
 __all__ = ["app", "main"]
@@ -40,14 +40,6 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-ParamsArg = Annotated[
-    Path | None,
-    typer.Argument(help="Robot parameter file (TOML); default: the embedded lab robot.",
-                   show_default=False),
-]
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object (SI units).")]
-
-
 def _version(value: bool) -> None:
     if value:
         typer.echo(f"balbot {__version__}")
@@ -64,45 +56,13 @@ def _root(
     """Design and analysis toolchain for two-wheeled balancing robots."""
 
 
-# --------------------------------------------------------------------------- helpers
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temp file in the same folder, then rename.
-
-    A failure leaves no partial file behind.
-    """
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise OptionError("-o", f"folder {str(folder)!r} does not exist")
-    raw = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def dump_json(obj: object) -> str:
-    """Deterministic JSON (sorted keys off: insertion order is the documented order)."""
-    return json.dumps(obj, indent=2, allow_nan=False) + "\n"
-
-
-def _load(params: Path | None):
-    from .params import load_params
-
-    return load_params(params)
-
-
 # --------------------------------------------------------------------------- commands
 @app.command()
 def model(params: ParamsArg = None, as_json: JsonOpt = False) -> None:
     """Composite body, linearized model (M, Fv, G, A, B) and open-loop poles."""
     from .pipeline import build_model, model_to_dict, render_model
 
-    result = build_model(_load(params))
+    result = build_model(load_params_arg(params))
     typer.echo(dump_json(model_to_dict(result)) if as_json else render_model(result), nl=False)
 
 
@@ -128,6 +88,10 @@ def schema() -> None:
     from .params import json_schema
 
     typer.echo(dump_json(json_schema()), nl=False)
+
+
+app.command("design")(_design_cmd)
+app.command("filter")(_filter_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

@@ -8,17 +8,31 @@ prints or writes files.
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import __version__
 from .bodies import RobotBodies, robot_bodies
+from .errors import OptionError
 from .params import ParamsFile
 from .plant import STATE_UNITS, STATES, LinearModel, PlantParams, linear_model, plant_params
 from .textfmt import heading, matrix, num, table
 
-__all__ = ["ModelResult", "build_model", "model_to_dict", "render_model", "poles_list"]
+if TYPE_CHECKING:  # heavy or unneeded at import time
+    from .controller import ControllerConfig
+    from .design import Design
+    from .estimators import ComplementaryFilter, VelocityFilter
+
+__all__ = [
+    "ModelResult", "build_model", "model_to_dict", "render_model", "poles_list",
+    "DesignOptions", "DesignResult", "build_design", "design_file_dict", "load_design_file",
+    "FilterOptions", "FilterResult", "build_filter", "filter_to_json", "controller_config",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,3 +148,179 @@ def render_model(result: ModelResult) -> str:
         + matrix("A", lm.A) + "\n" + matrix("B", lm.B),
         heading("Open-loop poles") + "\n" + poles + f"\n(A, B) is {ctrb}",
     ]) + "\n"
+
+
+# --------------------------------------------------------------------------- design
+@dataclass(frozen=True)
+class DesignOptions:
+    """The design options shared by `design`, `export-*`, `simulate` and `report`.
+
+    ``None`` takes the parameter file's ``[design]`` default (Bryson's rule for weights).
+    """
+
+    q: str | None = None
+    qi: float | None = None
+    r: float | None = None
+    ts: float | None = None
+    integral: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class DesignResult:
+    model: ModelResult
+    design: Design
+
+
+def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> DesignResult:
+    """Model, exact ZOH at Ts, DLQR (with integral action unless ``opts.integral`` is off)."""
+    from .design import bryson_weights, design_lqr, make_weights, parse_q
+
+    d = params.robot.design
+    ts = d.ts if opts.ts is None else opts.ts
+    if not (isinstance(ts, float | int) and math.isfinite(ts) and ts > 0):
+        raise OptionError("--ts", f"expected a sample time > 0 in seconds, got {ts!r}")
+    defaults = bryson_weights(gamma_max=d.gamma_max, theta_max=d.theta_max, u_max=d.u_max,
+                              rho=d.rho, integrator_weight=d.integrator_weight,
+                              integral=opts.integral)
+    weights = make_weights(q=None if opts.q is None else parse_q(opts.q), qi=opts.qi, r=opts.r,
+                           defaults=defaults, integral=opts.integral)
+    model = build_model(params)
+    design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
+                        integral=opts.integral)
+    return DesignResult(model=model, design=design)
+
+
+DESIGN_FILE_KIND = "balbot-design"
+
+
+def design_file_dict(result: DesignResult) -> dict:
+    """What ``balbot design -o FILE`` saves: the design and the parameter file's SHA-256."""
+    from .design import design_to_dict
+
+    return {
+        "kind": DESIGN_FILE_KIND,
+        "tool": f"balbot {__version__}",
+        "robot": result.model.params.robot.name,
+        "params_sha256": result.model.params.sha256,
+        "design": design_to_dict(result.design),
+    }
+
+
+def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
+    """Read a saved design; refuse it when it was made from other parameters.
+
+    Raises
+    ------
+    OptionError
+        ``--design: ...`` for a missing, unreadable or foreign file, or a hash mismatch.
+    """
+    from .design import Design, Margins, PoleInfo, Weights, augment
+
+    label = str(path)
+    try:
+        data = json.loads(Path(path).read_text("utf-8"))
+    except FileNotFoundError:
+        raise OptionError("--design", f"{label}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise OptionError("--design", f"{label}: not a balbot design file ({exc})") from None
+    if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
+        raise OptionError("--design", f"{label}: not a balbot design file (write one with"
+                          " `balbot design -o FILE`)")
+    if data.get("params_sha256") != params.sha256:
+        raise OptionError(
+            "--design", f"{label} was designed for parameters with SHA-256"
+            f" {str(data.get('params_sha256'))[:12]}..., but {params.source} has"
+            f" {params.sha256[:12]}...; redo `balbot design -o` with these parameters")
+    try:
+        d = data["design"]
+        inf = math.inf
+
+        def num(x, default=inf):
+            return default if x is None else float(x)
+
+        phi = np.array(d["Phi"], dtype=float)
+        gamma = np.array(d["Gamma"], dtype=float).reshape(4, 1)
+        h = np.array(d["H"], dtype=float)
+        integral = bool(d["integral"])
+        phi_e, gamma_e = augment(phi, gamma, h.reshape(1, 4)) if integral else (None, None)
+        m = d["margins"]
+        margins = Margins(
+            gain_min=num(m["gain_min"], 0.0), gain_max=num(m["gain_max"]),
+            phase_deg=num(m["phase_deg"]), phase_crossover_hz=m.get("phase_crossover_hz"),
+            disk_alpha=num(m["disk"]["alpha"]), disk_gain_min=num(m["disk"]["gain_min"], 0.0),
+            disk_gain_max=num(m["disk"]["gain_max"]), disk_phase_deg=num(m["disk"]["phase_deg"]))
+        poles = np.array([complex(re, im) for re, im in d["poles"]])
+        info = tuple(
+            PoleInfo(z=complex(p["z_re"], p["z_im"]), s=complex(np.log(complex(
+                p["z_re"], p["z_im"])) / float(d["Ts"])) if (p["z_re"], p["z_im"]) != (0, 0)
+                else complex(-inf, 0), wn=num(p["wn"]), zeta=num(p["zeta"]), tau=num(p["tau"]))
+            for p in d["pole_info"])
+        w = d["weights"]
+        design = Design(
+            Ts=float(d["Ts"]), Phi=phi, Gamma=gamma, H=h, K=np.array(d["K"], dtype=float),
+            Ki=None if d["Ki"] is None else float(d["Ki"]), Nx=np.array(d["Nx"], dtype=float),
+            Nu=float(d["Nu"]), integral=integral, poles=poles, pole_info=info, margins=margins,
+            weights=Weights(q=tuple(float(v) for v in w["q"]),
+                            qi=None if w["qi"] is None else float(w["qi"]), r=float(w["r"])),
+            dare_residual=float(d["dare_residual"]), Phi_e=phi_e, Gamma_e=gamma_e)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise OptionError("--design", f"{label}: incomplete design file ({exc!r})") from None
+    return DesignResult(model=build_model(params), design=design)
+
+
+# --------------------------------------------------------------------------- estimator
+@dataclass(frozen=True)
+class FilterOptions:
+    """Options of `balbot filter`; ``None`` takes the ``[estimator]`` default."""
+
+    order: int | None = None
+    fc: float | None = None
+    tc: float | None = None
+    method: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class FilterResult:
+    tilt: ComplementaryFilter
+    velocity: VelocityFilter
+
+
+def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
+                 ts: float | None = None) -> FilterResult:
+    """Complementary tilt filter and velocity filter at ``ts`` (default ``[design] ts``)."""
+    from .estimators import design_complementary, velocity_filter
+
+    e = params.robot.estimator
+    ts = params.robot.design.ts if ts is None else ts
+    if opts.fc is not None and opts.tc is not None:
+        raise OptionError("--fc", "give either --fc or --tc, not both")
+    fc = opts.fc if opts.fc is not None or opts.tc is not None else e.crossover
+    tilt = design_complementary(order=e.order if opts.order is None else opts.order, Ts=ts,
+                                fc=fc, Tc=opts.tc, method=opts.method or e.method)
+    return FilterResult(tilt=tilt, velocity=velocity_filter(e.velocity_window, ts))
+
+
+def filter_to_json(result: FilterResult) -> dict:
+    from .estimators import filter_to_dict
+
+    return filter_to_dict(result.tilt, result.velocity)
+
+
+# --------------------------------------------------------------------------- controller
+def controller_config(design_result: DesignResult, filt: FilterResult, *,
+                      anti_windup: bool = True) -> ControllerConfig:
+    """The discrete controller of a design and its estimator, with the robot's limits."""
+    from .controller import ControllerConfig
+    from .estimators import EstimatorConfig, YawPI
+
+    robot = design_result.model.params.robot
+    plant = design_result.model.plant
+    d = design_result.design
+    est = EstimatorConfig(Ts=d.Ts, filter=filt.tilt, velocity_window=filt.velocity.N,
+                          gear_ratio=plant.N, counts_per_rev=robot.encoder.counts_per_rev,
+                          wheel_radius=plant.r, wheel_distance=plant.w)
+    return ControllerConfig(Ts=d.Ts, K=np.asarray(d.K), Ki=d.Ki, Nx=np.asarray(d.Nx), Nu=d.Nu,
+                            v_max=robot.battery.voltage, pwm_bits=robot.pwm.bits,
+                            wheel_radius=plant.r, estimator=est,
+                            yaw=YawPI(kp=robot.yaw.kp, ki=robot.yaw.ki, Ts=d.Ts),
+                            anti_windup=anti_windup)

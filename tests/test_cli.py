@@ -175,3 +175,110 @@ def test_console_script_end_to_end(tmp_path):
                           text=True)
     assert done.returncode == 2
     assert done.stderr == f"balbot: error: {tmp_path / 'x.toml'}: no such file\n"
+
+
+# ----------------------------------------------------------------------------- design
+DESIGN_KEYS = {"Ts", "Phi", "Gamma", "H", "K", "Ki", "Nx", "Nu", "poles", "margins", "weights"}
+
+
+def test_design_json_keys_and_bryson_defaults(capsys, lab):
+    code, out, err = run(capsys, "design", "--json")
+    assert (code, err) == (0, "")
+    data = json.loads(out)
+    assert DESIGN_KEYS <= set(data)
+    assert {"gain_min", "gain_max", "phase_deg", "disk"} <= set(data["margins"])
+    d = lab.robot.design
+    # Bryson's rule from the [design] table: Q = diag(1/gamma_max^2, 1/theta_max^2, 0, 0)
+    assert_close(data["weights"]["q"], [(18 / np.pi) ** 2, (360 / np.pi) ** 2, 0, 0], rtol=1e-12)
+    assert_close(data["weights"]["r"], d.rho / d.u_max**2, rtol=1e-15)
+    assert data["weights"]["qi"] == d.integrator_weight
+    assert len(data["K"]) == 4 and isinstance(data["Ki"], float)
+    assert data["Ts"] == 0.01
+    assert all(abs(complex(re, im)) < 1 for re, im in data["poles"])
+
+
+def test_design_options_override_and_no_integral(capsys):
+    code, out, _ = run(capsys, "design", "--json", "--no-integral", "--q", "1,2,0,0", "--r", "3",
+                       "--ts", "0.005")
+    assert code == 0
+    data = json.loads(out)
+    assert data["Ki"] is None and data["Ts"] == 0.005
+    assert data["weights"] == {"q": [1.0, 2.0, 0.0, 0.0], "qi": None, "r": 3.0}
+    assert len(data["poles"]) == 4
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--q", "1,2,3"], "--q: expected 4 comma-separated numbers >= 0"),
+        (["--q", "1,-2,0,0"], "--q: expected 4 comma-separated numbers >= 0"),
+        (["--q", "1,nan,0,0"], "--q: expected 4 comma-separated numbers >= 0"),
+        (["--r", "0"], "--r: expected a finite number > 0, got 0.0"),
+        (["--r", "nan"], "--r: expected a finite number > 0"),
+        (["--qi", "-1"], "--qi: expected a finite number >= 0"),
+        (["--ts", "0"], "--ts: expected a sample time > 0 in seconds"),
+        (["--ts", "-0.01"], "--ts: expected a sample time > 0 in seconds"),
+        (["--ts", "abc"], "Invalid value for '--ts'"),
+    ],
+)
+def test_bad_design_options_exit_2_with_one_line(capsys, args, expected):
+    code, out, err = run(capsys, "design", *args)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("balbot: error: ") and expected in err, err
+
+
+def test_design_output_file_records_the_parameter_hash(capsys, tmp_path, lab):
+    target = tmp_path / "design.json"
+    code, _, err = run(capsys, "design", "-o", str(target))
+    assert code == 0 and f"wrote {target}" in err
+    saved = json.loads(target.read_text())
+    assert saved["params_sha256"] == lab.sha256
+    assert saved["kind"] == "balbot-design"
+    assert DESIGN_KEYS <= set(saved["design"])
+
+
+def test_design_refused_leaves_no_output_file(capsys, tmp_path):
+    target = tmp_path / "design.json"
+    assert run(capsys, "design", "--r", "-1", "-o", str(target))[0] == 2
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------- filter
+def test_filter_json_keys(capsys, lab):
+    code, out, _ = run(capsys, "filter", "--json")
+    assert code == 0
+    data = json.loads(out)
+    for key in ("order", "fc", "Tc", "Ts", "method", "bias_error", "drift_error"):
+        assert key in data
+    for key in ("lowpass", "highpass", "velocity"):
+        assert set(data[key]) == {"num", "den"}
+    assert data["order"] == lab.robot.estimator.order and data["fc"] == 0.35
+    assert_close(data["Tc"], 1 / (2 * np.pi * 0.35), rtol=1e-15)
+    # exactly complementary: H + (1 - H) = 1 with a common denominator
+    assert_close(np.add(data["lowpass"]["num"], data["highpass"]["num"]), data["lowpass"]["den"],
+                 rtol=0, atol=1e-15)
+
+
+def test_filter_tc_option_and_zoh_warning(capsys):
+    code, out, err = run(capsys, "filter", "--tc", "0.5", "--order", "3", "--method", "zoh",
+                         "--json")
+    assert code == 0 and json.loads(out)["Tc"] == 0.5
+    assert "balbot: warning: zoh" in err
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--order", "4"], "--order: must be 1, 2 or 3 (got 4)"),
+        (["--order", "0"], "--order: must be 1, 2 or 3 (got 0)"),
+        (["--fc", "0"], "--fc:"),
+        (["--fc", "-1"], "--fc:"),
+        (["--fc", "50"], "--fc: must be below the Nyquist frequency"),
+        (["--fc", "1", "--tc", "1"], "give either --fc or --tc, not both"),
+        (["--method", "euler"], "--method: unknown method 'euler'"),
+    ],
+)
+def test_bad_filter_options_exit_2(capsys, args, expected):
+    code, out, err = run(capsys, "filter", *args)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and expected in err, err

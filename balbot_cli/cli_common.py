@@ -1,0 +1,96 @@
+"""Shared pieces of the command line: argument types, design options, output helpers.
+
+Imported at start-up by every command module: keep it light (no numpy, scipy, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .errors import OptionError
+
+__all__ = [
+    "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
+    "DesignFileOpt", "design_options", "write_atomic", "dump_json", "load_params_arg",
+    "emit",
+]
+
+ParamsArg = Annotated[
+    Path | None,
+    typer.Argument(help="Robot parameter file (TOML); default: the embedded lab robot.",
+                   show_default=False),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object (SI units).")]
+
+
+OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Write to FILE"
+                                            " (atomically) instead of standard output.")]
+QOpt = Annotated[Optional[str], typer.Option(
+    "--q", metavar="A,B,C,D",
+    help="Q diagonal on [gamma, theta, gamma_dot, theta_dot] (4 numbers >= 0);"
+         " default: Bryson's rule from the [design] table.", show_default=False)]
+QiOpt = Annotated[Optional[float], typer.Option(
+    "--qi", help="Integrator weight (>= 0); default: design.integrator_weight.",
+    show_default=False)]
+ROpt = Annotated[Optional[float], typer.Option(
+    "--r", help="Input weight R (> 0) [1/V^2]; default: rho/u_max^2.", show_default=False)]
+TsOpt = Annotated[Optional[float], typer.Option(
+    "--ts", help="Sample time [s] (> 0); default: design.ts.", show_default=False)]
+NoIntegralOpt = Annotated[bool, typer.Option(
+    "--no-integral", help="Nominal design without integral action.")]
+DesignFileOpt = Annotated[Optional[Path], typer.Option(
+    "--design", help="Use a design saved by `balbot design -o` (its parameter hash must"
+                     " match) instead of the design options.", show_default=False)]
+
+
+def design_options(q, qi, r, ts, no_integral):
+    """The library's DesignOptions from the CLI flags (validated by the library)."""
+    from .pipeline import DesignOptions
+
+    return DesignOptions(q=q, qi=qi, r=r, ts=ts, integral=not no_integral)
+
+
+def load_params_arg(params: Path | None):
+    from .params import load_params
+
+    return load_params(params)
+
+
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temp file in the same folder, then rename.
+
+    A failure leaves no partial file behind.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise OptionError("-o", f"folder {str(folder)!r} does not exist")
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def dump_json(obj: object) -> str:
+    """Deterministic JSON (sorted keys off: insertion order is the documented order)."""
+    return json.dumps(obj, indent=2, allow_nan=False) + "\n"
+
+
+def emit(text: str, output: Path | None) -> None:
+    """Print ``text``, or write it atomically to ``output``."""
+    if output is None:
+        typer.echo(text, nl=False)
+    else:
+        write_atomic(output, text)
+        typer.echo(f"wrote {output}", err=True)
