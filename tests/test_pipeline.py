@@ -1,0 +1,70 @@
+"""Saved designs: round trip, and refusal of designs made from other parameters."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import assert_close
+
+from balbot_cli.errors import OptionError
+from balbot_cli.params import parse_params
+from balbot_cli.pipeline import (
+    DesignOptions,
+    build_design,
+    design_file_dict,
+    load_design_file,
+)
+
+
+@pytest.fixture(scope="module")
+def saved(lab, tmp_path_factory):
+    result = build_design(lab, DesignOptions(q="10,1000,0,0", r=50.0))
+    path = tmp_path_factory.mktemp("d") / "design.json"
+    path.write_text(json.dumps(design_file_dict(result)))
+    return result, path
+
+
+def test_saved_design_round_trips_exactly(lab, saved):
+    result, path = saved
+    loaded = load_design_file(path, lab).design
+    d = result.design
+    for name in ("Phi", "Gamma", "K", "Nx", "poles", "Phi_e", "Gamma_e"):
+        assert_close(getattr(loaded, name), getattr(d, name), rtol=0, atol=0, what=name)
+    assert (loaded.Ki, loaded.Nu, loaded.Ts, loaded.integral) == (d.Ki, d.Nu, d.Ts, d.integral)
+    assert loaded.weights == d.weights
+    assert loaded.margins.gain_min == d.margins.gain_min
+    assert loaded.margins.phase_deg == d.margins.phase_deg
+    assert [p.wn for p in loaded.pole_info] == [p.wn for p in d.pole_info]
+
+
+def test_design_for_other_parameters_is_refused(lab, saved):
+    _, path = saved
+    other = parse_params(lab.text.replace('name = "lab-robot"', 'name = "other"').encode(),
+                         source="other.toml")
+    with pytest.raises(OptionError, match=r"^--design: .* was designed for parameters with"
+                                          r" SHA-256 .*other\.toml has"):
+        load_design_file(path, other)
+
+
+@pytest.mark.parametrize("content", ["", "{}", "[1, 2]", '{"kind": "balbot-design"}'])
+def test_broken_design_files_are_refused(lab, tmp_path, content):
+    path = tmp_path / "d.json"
+    path.write_text(content)
+    with pytest.raises(OptionError, match="^--design: "):
+        load_design_file(path, lab)
+
+
+def test_missing_design_file(lab, tmp_path):
+    with pytest.raises(OptionError, match="no such file"):
+        load_design_file(tmp_path / "none.json", lab)
+
+
+def test_truncated_design_is_refused(lab, saved, tmp_path):
+    result, _ = saved
+    data = design_file_dict(result)
+    del data["design"]["K"]
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(OptionError, match="incomplete design file"):
+        load_design_file(path, lab)
+    assert np.all(np.isfinite(result.design.K))
