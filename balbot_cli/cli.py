@@ -37,7 +37,9 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
-    context_settings={"help_option_names": ["-h", "--help"]},
+    # fixed help width: the README's CLI reference is generated from --help
+    context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 88,
+                      "terminal_width": 88},
 )
 
 def _version(value: bool) -> None:
@@ -68,7 +70,7 @@ def model(params: ParamsArg = None, as_json: JsonOpt = False) -> None:
 
 @app.command()
 def init(
-    path: Annotated[Path, typer.Argument(help="Where to write the parameter file.")],
+    path: Annotated[Path, typer.Argument(metavar="PATH", help="Where to write the file.")],
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ) -> None:
     """Write a copy of the lab robot's parameter file, to edit for your robot."""

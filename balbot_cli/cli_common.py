@@ -23,7 +23,8 @@ __all__ = [
 
 ParamsArg = Annotated[
     Path | None,
-    typer.Argument(help="Robot parameter file (TOML); default: the embedded lab robot.",
+    typer.Argument(metavar="PARAMS",
+                   help="Robot parameter file (TOML); default: the embedded lab robot.",
                    show_default=False),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object (SI units).")]
