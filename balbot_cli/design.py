@@ -1029,6 +1029,7 @@ def design_to_dict(design: Design) -> dict:
             "gain_min": _json_float(mg.gain_min),
             "gain_max": _json_float(mg.gain_max),
             "phase_deg": _json_float(mg.phase_deg),
+            "phase_crossover_hz": _json_float(mg.phase_crossover_hz),
             "disk": {
                 "alpha": _json_float(mg.disk_alpha),
                 "gain_min": _json_float(mg.disk_gain_min),

@@ -554,7 +554,8 @@ def test_design_to_dict_is_json_ready(design_i, design_n):
         assert_close(back["K"], d.K, rtol=0.0, atol=0.0)
         assert len(back["poles"]) == len(d.poles)
         assert set(back["pole_info"][0]) == {"z_re", "z_im", "wn", "zeta", "tau"}
-        assert set(back["margins"]) == {"gain_min", "gain_max", "phase_deg", "disk"}
+        assert set(back["margins"]) == {"gain_min", "gain_max", "phase_deg", "phase_crossover_hz",
+                                        "disk"}
         assert set(back["margins"]["disk"]) == {"alpha", "gain_min", "gain_max", "phase_deg"}
         assert back["integral"] is d.integral
     assert design_to_dict(design_i)["control_law"] == (
