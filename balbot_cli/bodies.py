@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ParameterError
 from .params import Box, Cylinder, Moments, Part, Robot
 
 __all__ = [
@@ -123,9 +124,15 @@ def composite(bodies: list[RigidBody] | tuple[RigidBody, ...], name: str = "comp
 
 def robot_bodies(robot: Robot) -> RobotBodies:
     """Composite body, wheel and rotor of ``robot``."""
-    parts = tuple(b for p in robot.body for b in part_bodies(p))
-    body = composite(parts, name="body")
-    wheel = part_bodies(robot.wheel)[0]
-    rotor = part_bodies(robot.rotor)[0]
+    with np.errstate(all="ignore"):  # absurd magnitudes are reported below, not warned
+        parts = tuple(b for p in robot.body for b in part_bodies(p))
+        body = composite(parts, name="body")
+        wheel = part_bodies(robot.wheel)[0]
+        rotor = part_bodies(robot.rotor)[0]
+    for rb, key in ((body, "body"), (wheel, "wheel"), (rotor, "rotor")):
+        if not (np.all(np.isfinite(rb.inertia)) and np.all(np.isfinite(rb.com))
+                and np.isfinite(rb.mass)):
+            raise ParameterError(f"{key}: mass, position or inertia overflow (not finite):"
+                                 " check the magnitudes and units")
     return RobotBodies(body=body, wheel=wheel, rotor=rotor, parts=parts,
                        wheel_radius=robot.wheel.rolling_radius)

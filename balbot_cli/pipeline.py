@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__
 from .bodies import RobotBodies, robot_bodies
-from .errors import OptionError
+from .errors import OptionError, ParameterError
 from .params import ParamsFile
 from .plant import STATE_UNITS, STATES, LinearModel, PlantParams, linear_model, plant_params
 from .textfmt import heading, matrix, num, table
@@ -45,9 +45,16 @@ class ModelResult:
 
 def build_model(params: ParamsFile) -> ModelResult:
     """Composite body, plant constants and linear model of a validated parameter file."""
-    bodies = robot_bodies(params.robot)
-    plant = plant_params(params.robot, bodies)
-    return ModelResult(params=params, bodies=bodies, plant=plant, linear=linear_model(plant))
+    try:
+        bodies = robot_bodies(params.robot)
+        plant = plant_params(params.robot, bodies)
+        linear = linear_model(plant)
+    except ParameterError as exc:  # model-level checks: name the file like schema errors
+        if exc.source is not None:
+            raise
+        raise ParameterError(f"{params.source}: {exc}", key=exc.key,
+                             source=params.source) from None
+    return ModelResult(params=params, bodies=bodies, plant=plant, linear=linear)
 
 
 def poles_list(poles: np.ndarray) -> list[list[float]]:

@@ -302,10 +302,19 @@ def linear_model(p: PlantParams) -> LinearModel:
     a[2:, 2:] = -m_inv @ fvm
     b = np.zeros((4, 1))
     b[2:, 0] = m_inv @ input_vector(p)
-    ctrb = np.hstack([np.linalg.matrix_power(a, k) @ b for k in range(4)])
-    # scale columns before the rank test: they differ by orders of magnitude
-    norms = np.linalg.norm(ctrb, axis=0)
-    rank = int(np.linalg.matrix_rank(ctrb / np.where(norms > 0, norms, 1.0)))
+    # Controllability matrix [B, AB, A^2 B, A^3 B] with each column normalized as it is
+    # built (a Krylov sequence): the powers differ by orders of magnitude and, for extreme
+    # parameters, would overflow.
+    with np.errstate(all="ignore"):  # overflow is reported below, not warned
+        cols = [b[:, 0] / max(np.linalg.norm(b), np.finfo(float).tiny)]
+        for _ in range(3):
+            v = a @ cols[-1]
+            cols.append(v / max(np.linalg.norm(v), np.finfo(float).tiny))
+        ctrb = np.column_stack(cols)
+    if not np.all(np.isfinite(a)) or not np.all(np.isfinite(ctrb)):
+        raise ParameterError("model: the parameters give a non-finite linear model (overflow):"
+                             " check the magnitudes of masses, lengths and frictions")
+    rank = int(np.linalg.matrix_rank(ctrb))
     poles = np.linalg.eigvals(a)
     poles = poles[np.lexsort((poles.imag, poles.real))]
     return LinearModel(params=p, M=m, Fv=fv, Fv_motor=fvm, G=g, A=a, B=b, poles=poles,
