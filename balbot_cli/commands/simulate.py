@@ -1,0 +1,87 @@
+"""`balbot simulate`: nonlinear closed-loop run with the robot's sensors and motor limits."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..cli_common import (
+    JsonOpt,
+    NoIntegralOpt,
+    ParamsArg,
+    QiOpt,
+    QOpt,
+    ROpt,
+    TsOpt,
+    design_options,
+    dump_json,
+    load_params_arg,
+    write_atomic,
+)
+from ..errors import OptionError
+
+
+def simulate_cmd(
+    params: ParamsArg = None,
+    q: QOpt = None,
+    qi: QiOpt = None,
+    r: ROpt = None,
+    ts: TsOpt = None,
+    no_integral: NoIntegralOpt = False,
+    theta0: Annotated[float, typer.Option(
+        "--theta0", metavar="DEG", help="Initial tilt [deg], robot at rest; |theta0| < 90.")
+    ] = 5.0,
+    setpoint: Annotated[float, typer.Option(
+        "--setpoint", metavar="M", help="Position set-point step at t = 0 [m].")] = 0.0,
+    disturbance: Annotated[float, typer.Option(
+        "--disturbance", metavar="V",
+        help="Constant input voltage disturbance added to the motor voltage [V].")] = 0.0,
+    disturbance_at: Annotated[float, typer.Option(
+        "--disturbance-at", metavar="S", help="When the disturbance starts [s].")] = 0.0,
+    t_end: Annotated[float, typer.Option(
+        "--t-end", metavar="S", help="Simulated time [s] (0 < t_end <= 3600).")] = 10.0,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Seed of the sensor noise (>= 0); same seed, same run.")] = 0,
+    gyro_bias: Annotated[float, typer.Option(
+        "--gyro-bias", metavar="RAD/S", help="Gyro bias [rad/s].")] = 0.0,
+    gyro_drift: Annotated[float, typer.Option(
+        "--gyro-drift", metavar="RAD/S^2",
+        help="Gyro drift [rad/s^2]: gyro error = bias + drift * t.")] = 0.0,
+    delay: Annotated[bool, typer.Option(
+        "--delay", help="One-sample computation delay: the voltage computed at sample k"
+        " is applied from sample k+1.")] = False,
+    ideal_sensors: Annotated[bool, typer.Option(
+        "--ideal-sensors", help="No sensor noise and no quantization (IMU, encoders).")
+    ] = False,
+    as_json: JsonOpt = False,
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", metavar="FILE", help="Write the time series (t, states,"
+        " estimates, voltages, duty codes; SI units) as CSV to FILE.", show_default=False)
+    ] = None,
+) -> None:
+    """Nonlinear closed-loop simulation: the controller on the robot's real sensors and limits.
+
+    Prints a summary (fell, max |theta|, final position, peak voltage, saturation,
+    settling time); --json prints it as JSON in SI units; -o writes the time series.
+    """
+    import math
+
+    from ..simulate import SimOptions, render_sim, run_simulation, sim_to_csv, sim_to_dict
+
+    if not math.isfinite(theta0) or abs(theta0) >= 90.0:
+        raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
+    sim_opts = SimOptions(theta0=math.radians(theta0), setpoint=setpoint,
+                          disturbance=disturbance, disturbance_at=disturbance_at, t_end=t_end,
+                          seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
+                          ideal_sensors=ideal_sensors)
+    result = run_simulation(load_params_arg(params), design_options(q, qi, r, ts, no_integral),
+                            sim_opts)
+    if output is not None:
+        write_atomic(output, sim_to_csv(result))
+        typer.echo(f"wrote {output}", err=True)
+    if as_json:
+        typer.echo(dump_json(sim_to_dict(result)), nl=False)
+    else:
+        typer.echo(render_sim(result), nl=False)

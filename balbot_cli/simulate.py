@@ -1,0 +1,942 @@
+"""Nonlinear closed-loop simulation of the robot with its real sensors and motor limits.
+
+The plant is the handout's nonlinear planar model (:func:`balbot_cli.plant.state_derivative`,
+DC-motor actuator, inductance neglected); the controller is
+:class:`balbot_cli.controller.Controller`, the same object the C export is tested against,
+fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
+
+1. **sensors** from the true state ``x(t_k)`` and the accelerations
+   ``f(x(t_k), u_{k-1})`` (the voltage held up to the sample instant):
+
+   .. math::
+
+       a_x &= r\\ddot\\gamma\\cos\\vartheta + z\\,\\ddot\\vartheta - x\\,\\dot\\vartheta^2
+             + g\\sin\\vartheta \\\\
+       a_z &= r\\ddot\\gamma\\sin\\vartheta - x\\,\\ddot\\vartheta - z\\,\\dot\\vartheta^2
+             - g\\cos\\vartheta \\\\
+       \\omega_y &= \\dot\\vartheta + b_g + d_g t \\\\
+       \\text{counts} &= \\lfloor N (\\gamma - \\vartheta)\\,\\text{cpr} / (2\\pi) \\rfloor
+
+   (the handout's :math:`y_a = R_o^b(\\ddot p_{mpu} + g^o)` with the IMU at ``(x, z)`` =
+   ``robot.imu.position[0, 2]``; the handout's formula is the case ``x = 0``).  The
+   encoders read 0 at the reference pose ``gamma = theta = 0``; with the planar model
+   (no yaw, ``psi = 0``) both encoders see the same angle.  IMU noise is white,
+   independent per sample, with rms ``noise_density * sqrt(bandwidth)``: the MPU6050's
+   output low-pass (94 Hz accelerometer, 98 Hz gyro) sits near the 50 Hz Nyquist
+   frequency of the 100 Hz controller, so consecutive samples are practically
+   uncorrelated and this is the standard discrete model.  Then both IMU channels are
+   quantized to ``bits`` at ``full_scale`` (``LSB = 2 full_scale / 2^bits``, code
+   ``floor(v/LSB + 1/2)`` clipped to ``[-2^(bits-1), 2^(bits-1) - 1]``).
+   ``ideal_sensors``: no noise and no quantization (IMU and encoders; the encoders then
+   report real-valued counts, which the estimator accepts); a gyro bias/drift, when
+   given, is still applied.
+2. **controller**: :meth:`Controller.step` (estimator, LQR law, anti-windup, yaw PI,
+   PWM duty codes).  At ``k = 0`` the estimator is reset to the first accelerometer
+   tilt ``atan2(a_x, -a_z)``, as the firmware does at start-up.
+3. **actuator**: the motor voltage is held over ``[t_k, t_{k+1})`` (zero-order hold);
+   with PWM quantization (default) each motor sees ``duty * V_bus / (2^bits - 1)``
+   and the planar plant gets the common mode ``u_a = (u_l + u_r) / 2``; it is within
+   ``±V_bus`` because the controller clips.  ``delay``: the voltage computed at
+   sample ``k`` is applied from ``t_{k+1}`` (0 V during the first period).  The
+   input disturbance ``d`` [V] is added to the motor voltage on every period that
+   starts at or after ``disturbance_at`` (it models a load, so it is not clipped by
+   the battery).
+4. **plant**: fixed-step classical RK4 with ``substeps`` steps per ``Ts`` on the
+   nonlinear model.  :class:`PlantDynamics` transcribes
+   :func:`~balbot_cli.plant.state_derivative` operation for operation, on Python floats
+   for single runs (~50x faster than numpy on 4-element arrays) and on one numpy array
+   per state component for batches (:func:`simulate_batch`); tests check both are
+   bitwise equal to RK4 on :func:`~balbot_cli.plant.state_derivative` itself.
+
+A run stops early (series truncated after the sample) when ``|theta| > 45 deg`` or the
+state is not finite: it *fell*.
+
+Only numpy is imported at module level; scipy is not used.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from .controller import Controller, ControllerConfig
+from .errors import OptionError
+from .estimators import Measurements
+from .plant import PlantParams, linear_model, state_derivative
+from .textfmt import table
+
+if TYPE_CHECKING:
+    from .design import Design
+    from .params import ParamsFile, Robot
+    from .pipeline import DesignOptions
+
+__all__ = [
+    "FALL_ANGLE",
+    "SETTLE_THETA",
+    "SETTLE_POSITION",
+    "SimOptions",
+    "SimSummary",
+    "SimResult",
+    "LinearSimResult",
+    "SensorModel",
+    "sensor_model",
+    "accelerometer",
+    "quantize",
+    "encoder_counts",
+    "measure",
+    "PlantDynamics",
+    "rk4",
+    "simulate",
+    "simulate_linear",
+    "simulate_batch",
+    "VECTORIZE_MIN_RUNS",
+    "run_simulation",
+    "summarize",
+    "sim_to_dict",
+    "sim_to_csv",
+    "render_sim",
+    "CSV_COLUMNS",
+]
+
+#: |theta| beyond which the robot has fallen [rad] (45 deg).
+FALL_ANGLE = math.pi / 4
+#: Settled: |theta| stays below this [rad] (0.5 deg) ...
+SETTLE_THETA = math.radians(0.5)
+#: ... and the position error below max(this [m], 2 % of the set-point step).
+SETTLE_POSITION = 5e-3
+_SETTLE_REL = 0.02
+
+CSV_COLUMNS = ("t", "gamma", "theta", "gamma_dot", "theta_dot", "gamma_hat", "theta_hat",
+               "gamma_dot_hat", "theta_dot_hat", "u_cmd", "u_applied", "duty_l", "duty_r")
+
+
+# --------------------------------------------------------------------------- options
+def _finite(name: str, value, what: str = "a finite number") -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(float(value)):
+        raise OptionError(name, f"expected {what}, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """One simulated scenario (SI units).
+
+    Attributes
+    ----------
+    theta0 : float
+        Initial tilt [rad] (the robot starts at rest, ``gamma = 0``); ``|theta0| < 90 deg``.
+    setpoint : float
+        Position set-point step at ``t = 0`` [m]; ``gamma* = setpoint / r``.
+    disturbance : float
+        Constant input voltage disturbance [V] added to the motor voltage ...
+    disturbance_at : float
+        ... from this time on [s] (>= 0).
+    t_end : float
+        Simulated time [s], ``0 < t_end <= 3600``.
+    seed : int
+        Seed of the sensor noise (``numpy.random.Generator(PCG64(seed))``), >= 0.
+    gyro_bias : float
+        Gyro bias [rad/s].
+    gyro_drift : float
+        Gyro drift [rad/s²]: the gyro error is ``gyro_bias + gyro_drift * t``.
+    delay : bool
+        One-sample computation delay: the voltage computed at sample k acts from k+1.
+    ideal_sensors : bool
+        No noise, no quantization (IMU and encoders).
+    quantize_pwm : bool
+        Apply the PWM duty-code quantization to the motor voltage (default on; it is an
+        actuator property, so ``ideal_sensors`` does not turn it off).
+    substeps : int
+        RK4 steps per sample period (>= 1).
+    plant_model : "nonlinear" or "linear"
+        ``"linear"`` replaces the plant by its linearization ``A x + B u`` (sensors
+        unchanged): the reference that isolates the plant's nonlinearity in tests.
+    """
+
+    theta0: float = math.radians(5.0)
+    setpoint: float = 0.0
+    disturbance: float = 0.0
+    disturbance_at: float = 0.0
+    t_end: float = 10.0
+    seed: int = 0
+    gyro_bias: float = 0.0
+    gyro_drift: float = 0.0
+    delay: bool = False
+    ideal_sensors: bool = False
+    quantize_pwm: bool = True
+    substeps: int = 10
+    plant_model: Literal["nonlinear", "linear"] = "nonlinear"
+
+    def __post_init__(self) -> None:
+        th = _finite("--theta0", self.theta0, "a tilt in rad")
+        if abs(th) >= math.pi / 2:
+            raise OptionError("--theta0", f"expected |theta0| < 90 deg, got {math.degrees(th):g}"
+                              " deg (the robot starts lying on the ground)")
+        sp = _finite("--setpoint", self.setpoint, "a position in m")
+        if abs(sp) > 1000.0:
+            raise OptionError("--setpoint", f"expected |setpoint| <= 1000 m, got {sp:g} m")
+        _finite("--disturbance", self.disturbance, "a voltage in V")
+        at = _finite("--disturbance-at", self.disturbance_at, "a time in s")
+        if at < 0:
+            raise OptionError("--disturbance-at", f"expected a time >= 0 s, got {at:g} s")
+        te = _finite("--t-end", self.t_end, "a time in s")
+        if not 0.0 < te <= 3600.0:
+            raise OptionError("--t-end", f"expected 0 < t_end <= 3600 s, got {te:g} s")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
+                or self.seed < 0:
+            raise OptionError("--seed", f"expected an integer >= 0, got {self.seed!r}")
+        _finite("--gyro-bias", self.gyro_bias, "a rate in rad/s")
+        _finite("--gyro-drift", self.gyro_drift, "a rate change in rad/s^2")
+        for name, flag in (("--delay", self.delay), ("--ideal-sensors", self.ideal_sensors),
+                           ("quantize_pwm", self.quantize_pwm)):
+            if not isinstance(flag, bool):
+                raise OptionError(name, f"expected true or false, got {flag!r}")
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) \
+                or not 1 <= self.substeps <= 10000:
+            raise OptionError("substeps", f"expected an integer from 1 to 10000, got"
+                              f" {self.substeps!r}")
+        if self.plant_model not in ("nonlinear", "linear"):
+            raise OptionError("plant_model", f"I don't know the plant model {self.plant_model!r};"
+                              " I know: 'nonlinear', 'linear'")
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class SimSummary:
+    """What a run shows.
+
+    Attributes
+    ----------
+    fell : bool
+        ``|theta|`` exceeded 45 deg or the state stopped being finite.
+    fell_at : float or None
+        Time of the sample where that was detected [s].
+    max_abs_theta, final_theta : float
+        [rad] over the recorded samples / at the last one.
+    final_position : float
+        ``r gamma`` at the last sample [m].
+    peak_voltage : float
+        ``max |u_applied|`` [V], the H-bridge voltage (disturbance excluded).
+    saturated_fraction : float
+        Fraction of samples where the controller's common mode hit the voltage limit.
+    settling_time : float or None
+        The earliest sample time after which, up to the end of the run, both
+        ``|theta| <= 0.5 deg`` and ``|r gamma - x*| <= max(5 mm, 2 % |x*|)`` hold
+        (``x*`` the set-point).  ``None`` when it never settles: the condition fails at
+        the last sample (for example a permanent offset) or the robot fell.
+    t_end : float
+        Time of the last recorded sample [s].
+    samples : int
+        Number of recorded samples.
+    """
+
+    fell: bool
+    fell_at: float | None
+    max_abs_theta: float
+    final_theta: float
+    final_position: float
+    peak_voltage: float
+    saturated_fraction: float
+    settling_time: float | None
+    t_end: float
+    samples: int
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """The time series of a nonlinear run (one row per sample, ``t_k = k Ts``).
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        [s].
+    x, x_hat : ndarray (n, 4)
+        True state and the controller's estimate ``[gamma, theta, gamma_dot, theta_dot]``.
+    u_cmd : ndarray (n,)
+        Common-mode voltage the controller commands at sample k (saturated) [V].
+    u_applied : ndarray (n,)
+        H-bridge common-mode voltage held over ``[t_k, t_{k+1})`` (PWM-quantized;
+        with ``delay`` it is the previous sample's command) [V].
+    disturbance : ndarray (n,)
+        Input disturbance over ``[t_k, t_{k+1})`` [V]; the plant gets ``u_applied + d``.
+    duty_l, duty_r : ndarray of int (n,)
+        Signed PWM codes commanded at sample k.
+    saturated : ndarray of bool (n,)
+    reference : ndarray (n,)
+        Wheel-angle set-point ``x*/r`` [rad].
+    summary : SimSummary
+    options : SimOptions
+    Ts, wheel_radius, v_bus : float
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x_hat: np.ndarray
+    u_cmd: np.ndarray
+    u_applied: np.ndarray
+    disturbance: np.ndarray
+    duty_l: np.ndarray
+    duty_r: np.ndarray
+    saturated: np.ndarray
+    reference: np.ndarray
+    summary: SimSummary
+    options: SimOptions
+    Ts: float
+    wheel_radius: float
+    v_bus: float
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSimResult:
+    """The design's discrete linear closed loop (ideal state feedback, no limits).
+
+    ``t`` (n,), ``x`` (n, 4), ``x_I`` (n,) integrator state used at sample k, ``u`` (n,)
+    control computed at k, ``u_applied`` (n,) held over ``[t_k, t_{k+1})`` (``u`` delayed
+    by one sample with ``delay``), ``disturbance`` (n,), ``reference`` (n,) [rad], and
+    the same ``summary`` as a nonlinear run (``saturated_fraction`` = 0).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x_I: np.ndarray
+    u: np.ndarray
+    u_applied: np.ndarray
+    disturbance: np.ndarray
+    reference: np.ndarray
+    summary: SimSummary
+    options: SimOptions
+    Ts: float
+    wheel_radius: float
+
+
+# --------------------------------------------------------------------------- sensors
+@dataclass(frozen=True)
+class SensorModel:
+    """Sensor constants (SI).
+
+    ``imu_x``, ``imu_z``: IMU position in {b} [m]; ``g`` [m/s²]; ``r`` wheel radius [m];
+    ``acc_sigma``, ``gyro_sigma``: per-sample noise rms [m/s², rad/s];
+    ``acc_lsb``, ``gyro_lsb``: quantization steps; ``acc_bits``, ``gyro_bits``;
+    ``counts_per_rad``: encoder counts per rad of rotor angle relative to the body
+    times the gear ratio, ``N cpr / (2 pi)`` [1/rad of gamma - theta].
+    """
+
+    imu_x: float
+    imu_z: float
+    g: float
+    r: float
+    acc_sigma: float
+    acc_lsb: float
+    acc_bits: int
+    gyro_sigma: float
+    gyro_lsb: float
+    gyro_bits: int
+    counts_per_rad: float
+
+
+def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
+    """The sensors of ``robot``: noise rms ``noise_density * sqrt(bandwidth)`` per sample."""
+    acc, gyr = robot.imu.accelerometer, robot.imu.gyroscope
+    return SensorModel(
+        imu_x=float(robot.imu.position[0]), imu_z=float(robot.imu.position[2]),
+        g=plant.g, r=plant.r,
+        acc_sigma=acc.noise_density * math.sqrt(acc.bandwidth),
+        acc_lsb=2.0 * acc.full_scale / 2 ** acc.bits, acc_bits=acc.bits,
+        gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth),
+        gyro_lsb=2.0 * gyr.full_scale / 2 ** gyr.bits, gyro_bits=gyr.bits,
+        counts_per_rad=plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi),
+    )
+
+
+def accelerometer(sm: SensorModel, theta: float, theta_dot: float, gamma_ddot: float,
+                  theta_ddot: float) -> tuple[float, float]:
+    """Noise-free specific force ``(a_x, a_z)`` in the body frame [m/s²] (module docstring)."""
+    s, c = math.sin(theta), math.cos(theta)
+    lin = sm.r * gamma_ddot
+    w2 = theta_dot * theta_dot
+    ax = lin * c + sm.imu_z * theta_ddot - sm.imu_x * w2 + sm.g * s
+    az = lin * s - sm.imu_x * theta_ddot - sm.imu_z * w2 - sm.g * c
+    return ax, az
+
+
+def quantize(value: float, lsb: float, bits: int) -> float:
+    """Round to the nearest code ``floor(v/LSB + 1/2)``, clipped to the signed ``bits`` range."""
+    half = 1 << (bits - 1)
+    code = math.floor(value / lsb + 0.5)
+    code = min(max(code, -half), half - 1)
+    return code * lsb
+
+
+def encoder_counts(sm: SensorModel, gamma: float, theta: float, *, ideal: bool = False):
+    """``floor(N (gamma - theta) cpr / (2 pi))`` (int), or the exact real value if ``ideal``."""
+    c = sm.counts_per_rad * (gamma - theta)
+    return c if ideal else math.floor(c)
+
+
+def measure(sm: SensorModel, x: Sequence[float], gamma_ddot: float, theta_ddot: float,
+            t: float, noise: Sequence[float] | None, *, gyro_bias: float = 0.0,
+            gyro_drift: float = 0.0) -> Measurements:
+    """Raw measurements at state ``x`` with accelerations ``gamma_ddot, theta_ddot``.
+
+    ``noise``: three standard-normal draws ``(acc_x, acc_z, gyro)``, scaled here by the
+    sensor rms; ``None`` for ideal sensors (no noise, no quantization, real-valued
+    encoder counts).
+    """
+    gamma, theta, _, theta_dot = x
+    ax, az = accelerometer(sm, theta, theta_dot, gamma_ddot, theta_ddot)
+    gy = theta_dot + gyro_bias + gyro_drift * t
+    if noise is None:
+        enc = sm.counts_per_rad * (gamma - theta)
+        return Measurements(enc, enc, ax, az, gy)
+    enc = math.floor(sm.counts_per_rad * (gamma - theta))
+    return Measurements(
+        enc, enc,
+        quantize(ax + sm.acc_sigma * noise[0], sm.acc_lsb, sm.acc_bits),
+        quantize(az + sm.acc_sigma * noise[1], sm.acc_lsb, sm.acc_bits),
+        quantize(gy + sm.gyro_sigma * noise[2], sm.gyro_lsb, sm.gyro_bits),
+    )
+
+
+# --------------------------------------------------------------------------- dynamics
+class PlantDynamics:
+    """The plant's ``f(x, u)`` and its RK4, without numpy's per-call overhead.
+
+    :func:`~balbot_cli.plant.state_derivative` transcribed operation for operation
+    (same results, bit for bit): :meth:`accel` and :meth:`rk4` on Python floats (the
+    single-run hot loop), :meth:`rk4_batch` on arrays of runs.  ``linear=True`` gives
+    the linearization ``A x + B u`` at the upright equilibrium instead.
+    """
+
+    __slots__ = ("m11", "m12_0", "m22", "mlz_r", "mlz_g", "k_u", "bw2", "bb", "lin", "ab")
+
+    def __init__(self, p: PlantParams, *, linear: bool = False):
+        self.mlz_r = p.mlz * p.r
+        self.mlz_g = p.mlz * p.g
+        self.m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
+        self.m12_0 = 2 * p.N * (1 - p.N) * p.I_rot
+        self.m22 = (p.I_b + 2 * (1 - p.N) ** 2 * p.I_rot + p.m_b * p.l ** 2
+                    + 2 * p.m_rot * p.z_rot ** 2)
+        self.k_u = p.k_u
+        self.bw2 = 2 * p.B_w
+        self.bb = 2 * p.B + p.b_emf
+        self.lin = linear
+        if linear:
+            lm = linear_model(p)
+            self.ab = tuple(float(v) for v in (*lm.A[2], lm.B[2, 0], *lm.A[3], lm.B[3, 0]))
+        else:
+            self.ab = ()
+
+    def accel(self, theta: float, gd: float, td: float, u: float,
+              gamma: float = 0.0) -> tuple[float, float]:
+        """``(gamma_ddot, theta_ddot)`` [rad/s²]."""
+        if self.lin:
+            a = self.ab
+            return (a[0] * gamma + a[1] * theta + a[2] * gd + a[3] * td + a[4] * u,
+                    a[5] * gamma + a[6] * theta + a[7] * gd + a[8] * td + a[9] * u)
+        s = math.sin(theta)
+        m12 = self.m12_0 + self.mlz_r * math.cos(theta)
+        slip = self.bb * (gd - td)
+        ku = self.k_u * u
+        f1 = ku + self.mlz_r * s * td * td - self.bw2 * gd - slip
+        f2 = -ku + slip + self.mlz_g * s
+        det = self.m11 * self.m22 - m12 * m12
+        return (self.m22 * f1 - m12 * f2) / det, (self.m11 * f2 - m12 * f1) / det
+
+    def rk4(self, x: tuple[float, float, float, float], u: float, h: float, n: int
+            ) -> tuple[float, float, float, float]:
+        """``n`` classical RK4 steps of size ``h`` with the input held at ``u``."""
+        if self.lin:
+            return self._rk4_generic(x, u, h, n)
+        # the nonlinear case inlined (no call per stage): the simulator's hot loop
+        g, th, gd, td = x
+        m11, m12_0, m22 = self.m11, self.m12_0, self.m22
+        mlz_r, mlz_g, bw2, bb = self.mlz_r, self.mlz_g, self.bw2, self.bb
+        m11m22 = m11 * m22
+        ku = self.k_u * u
+        sin, cos = math.sin, math.cos
+        h2, h6 = 0.5 * h, h / 6.0
+        for _ in range(n):
+            s = sin(th)
+            m12 = m12_0 + mlz_r * cos(th)
+            sl = bb * (gd - td)
+            f1 = ku + mlz_r * s * td * td - bw2 * gd - sl
+            f2 = -ku + sl + mlz_g * s
+            det = m11m22 - m12 * m12
+            a1, b1 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
+            t2, gd2, td2 = th + h2 * td, gd + h2 * a1, td + h2 * b1
+            s = sin(t2)
+            m12 = m12_0 + mlz_r * cos(t2)
+            sl = bb * (gd2 - td2)
+            f1 = ku + mlz_r * s * td2 * td2 - bw2 * gd2 - sl
+            f2 = -ku + sl + mlz_g * s
+            det = m11m22 - m12 * m12
+            a2, b2 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
+            t3, gd3, td3 = th + h2 * td2, gd + h2 * a2, td + h2 * b2
+            s = sin(t3)
+            m12 = m12_0 + mlz_r * cos(t3)
+            sl = bb * (gd3 - td3)
+            f1 = ku + mlz_r * s * td3 * td3 - bw2 * gd3 - sl
+            f2 = -ku + sl + mlz_g * s
+            det = m11m22 - m12 * m12
+            a3, b3 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
+            t4, gd4, td4 = th + h * td3, gd + h * a3, td + h * b3
+            s = sin(t4)
+            m12 = m12_0 + mlz_r * cos(t4)
+            sl = bb * (gd4 - td4)
+            f1 = ku + mlz_r * s * td4 * td4 - bw2 * gd4 - sl
+            f2 = -ku + sl + mlz_g * s
+            det = m11m22 - m12 * m12
+            a4, b4 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
+            g += h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
+            th += h6 * (td + 2.0 * (td2 + td3) + td4)
+            gd += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            td += h6 * (b1 + 2.0 * (b2 + b3) + b4)
+        return g, th, gd, td
+
+    def _rk4_generic(self, x, u, h, n):
+        g, th, gd, td = x
+        acc = self.accel
+        h2, h6 = 0.5 * h, h / 6.0
+        for _ in range(n):
+            a1, b1 = acc(th, gd, td, u, g)
+            g2, t2, gd2, td2 = g + h2 * gd, th + h2 * td, gd + h2 * a1, td + h2 * b1
+            a2, b2 = acc(t2, gd2, td2, u, g2)
+            g3, t3, gd3, td3 = g + h2 * gd2, th + h2 * td2, gd + h2 * a2, td + h2 * b2
+            a3, b3 = acc(t3, gd3, td3, u, g3)
+            g4, t4, gd4, td4 = g + h * gd3, th + h * td3, gd + h * a3, td + h * b3
+            a4, b4 = acc(t4, gd4, td4, u, g4)
+            g += h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
+            th += h6 * (td + 2.0 * (td2 + td3) + td4)
+            gd += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            td += h6 * (b1 + 2.0 * (b2 + b3) + b4)
+        return g, th, gd, td
+
+    def rk4_batch(self, x: np.ndarray, u: np.ndarray, h: float, n: int) -> np.ndarray:
+        """:meth:`rk4` for ``m`` runs at once: ``x`` (m, 4), ``u`` (m,) -> (m, 4).
+
+        The same operations as :func:`~balbot_cli.plant.state_derivative` in the same
+        order (numpy ufuncs on one array per state component, no stacking), so the
+        result is bitwise that of :func:`rk4` on ``state_derivative``.
+        """
+        g, th, gd, td = (np.array(c, dtype=float) for c in np.asarray(x, dtype=float).T)
+        u = np.asarray(u, dtype=float)
+        if self.lin:
+            a = self.ab
+
+            def f(g, th, gd, td):
+                return (a[0] * g + a[1] * th + a[2] * gd + a[3] * td + a[4] * u,
+                        a[5] * g + a[6] * th + a[7] * gd + a[8] * td + a[9] * u)
+        else:
+            m11, m12_0, m22 = self.m11, self.m12_0, self.m22
+            mlz_r, mlz_g, bw2, bb = self.mlz_r, self.mlz_g, self.bw2, self.bb
+            m11m22 = m11 * m22
+            ku = self.k_u * u
+            nku = -ku
+            sin, cos = np.sin, np.cos
+
+            def f(g, th, gd, td):
+                s = sin(th)
+                m12 = m12_0 + mlz_r * cos(th)
+                sl = bb * (gd - td)
+                f1 = ku + mlz_r * s * td * td - bw2 * gd - sl
+                f2 = nku + sl + mlz_g * s
+                det = m11m22 - m12 * m12
+                return (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
+        h2, h6 = 0.5 * h, h / 6.0
+        for _ in range(n):
+            a1, b1 = f(g, th, gd, td)
+            g2, t2, gd2, td2 = g + h2 * gd, th + h2 * td, gd + h2 * a1, td + h2 * b1
+            a2, b2 = f(g2, t2, gd2, td2)
+            g3, t3, gd3, td3 = g + h2 * gd2, th + h2 * td2, gd + h2 * a2, td + h2 * b2
+            a3, b3 = f(g3, t3, gd3, td3)
+            g4, t4, gd4, td4 = g + h * gd3, th + h * td3, gd + h * a3, td + h * b3
+            a4, b4 = f(g4, t4, gd4, td4)
+            g = g + h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
+            th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
+            gd = gd + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            td = td + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+        return np.column_stack([g, th, gd, td])
+
+
+def rk4(p: PlantParams, x: np.ndarray, u, h: float, n: int = 1) -> np.ndarray:
+    """``n`` RK4 steps of ``h`` on :func:`~balbot_cli.plant.state_derivative`, input held.
+
+    ``x`` has shape ``(..., 4)`` (leading axes batch runs), ``u`` broadcasts to
+    ``x.shape[:-1]``.
+    """
+    x = np.array(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    for _ in range(n):
+        k1 = state_derivative(p, x, u)
+        k2 = state_derivative(p, x + (0.5 * h) * k1, u)
+        k3 = state_derivative(p, x + (0.5 * h) * k2, u)
+        k4 = state_derivative(p, x + h * k3, u)
+        x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return x
+
+
+# --------------------------------------------------------------------------- one run
+def _n_samples(t_end: float, ts: float) -> int:
+    """Samples ``t_k = k Ts`` for ``0 <= t_k <= t_end`` (a hair of tolerance)."""
+    return int(math.floor(t_end / ts + 1e-9)) + 1
+
+
+class _Run:
+    """Sensors + controller + actuator of one run; the plant state lives outside."""
+
+    def __init__(self, cfg: ControllerConfig, sm: SensorModel, opts: SimOptions, n: int):
+        self.ctrl = Controller(cfg)
+        self.sm = sm
+        self.opts = opts
+        self.ts = float(cfg.Ts)
+        self.x_ref = float(opts.setpoint)
+        self.volt_per_duty = 1.0 / cfg.duty_per_volt
+        self.noise = (None if opts.ideal_sensors else
+                      np.random.Generator(np.random.PCG64(opts.seed))
+                      .standard_normal((n, 3)).tolist())
+        self.d_from = opts.disturbance_at - 1e-9 * self.ts
+        self.pending = 0.0  # delayed command
+        self.u_hold = 0.0   # plant input held before the current sample (bridge + d)
+        self.n = 0
+        self.fell_at: float | None = None
+        self.t = np.empty(n)
+        self.x = np.empty((n, 4))
+        self.x_hat = np.empty((n, 4))
+        self.u_cmd = np.empty(n)
+        self.u_app = np.empty(n)
+        self.dist = np.empty(n)
+        self.duty = np.empty((n, 2), dtype=np.int64)
+        self.sat = np.zeros(n, dtype=bool)
+
+    def sample(self, k: int, x: tuple, gdd: float, tdd: float) -> float | None:
+        """Record sample ``k`` at state ``x``; return the plant input for the next period
+        (``None``: the run fell, stop)."""
+        t = k * self.ts
+        self.t[k] = t
+        self.x[k] = x
+        self.n = k + 1
+        if not (math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
+                and math.isfinite(x[3]) and math.isfinite(gdd) and math.isfinite(tdd)):
+            self.x_hat[k] = math.nan
+            self.u_cmd[k] = self.u_app[k] = self.dist[k] = math.nan
+            self.duty[k] = 0
+            self.fell_at = t
+            return None
+        o = self.opts
+        meas = measure(self.sm, x, gdd, tdd, t, None if self.noise is None else self.noise[k],
+                       gyro_bias=o.gyro_bias, gyro_drift=o.gyro_drift)
+        if k == 0:
+            self.ctrl.reset(math.atan2(meas.acc_x, -meas.acc_z))
+        out = self.ctrl.step(meas, self.x_ref)
+        if o.quantize_pwm:
+            u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
+        else:
+            u_new = 0.5 * (out.u_l + out.u_r)
+        if o.delay:
+            u_app, self.pending = self.pending, u_new
+        else:
+            u_app = u_new
+        d = o.disturbance if t >= self.d_from else 0.0
+        e = out.estimate
+        self.x_hat[k] = (e.gamma, e.theta, e.gamma_dot, e.theta_dot)
+        self.u_cmd[k] = out.u_sum
+        self.u_app[k] = u_app
+        self.dist[k] = d
+        self.duty[k] = (out.duty_l, out.duty_r)
+        self.sat[k] = out.saturated
+        if abs(x[1]) > FALL_ANGLE:
+            self.fell_at = t
+            return None
+        self.u_hold = u_app + d
+        return self.u_hold
+
+    def result(self, cfg: ControllerConfig, plant: PlantParams) -> SimResult:
+        n = self.n
+        r = plant.r
+        x = self.x[:n].copy()
+        u_app = self.u_app[:n].copy()
+        summary = summarize(self.t[:n], x, u_app, self.sat[:n], setpoint=self.x_ref,
+                            wheel_radius=r, fell_at=self.fell_at)
+        return SimResult(
+            t=self.t[:n].copy(), x=x, x_hat=self.x_hat[:n].copy(), u_cmd=self.u_cmd[:n].copy(),
+            u_applied=u_app, disturbance=self.dist[:n].copy(),
+            duty_l=self.duty[:n, 0].copy(), duty_r=self.duty[:n, 1].copy(),
+            saturated=self.sat[:n].copy(), reference=np.full(n, self.x_ref / r),
+            summary=summary, options=self.opts, Ts=self.ts, wheel_radius=r,
+            v_bus=float(cfg.v_max))
+
+
+def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
+             opts: SimOptions = SimOptions()) -> SimResult:
+    """Run the controller ``cfg`` on the nonlinear ``plant`` with ``robot``'s sensors.
+
+    The robot starts at rest at ``theta0`` with ``gamma = 0``; samples ``t_k = k Ts``
+    for ``t_k <= t_end``.  See the module docstring for the sensor, actuator and
+    integration model.  Deterministic for a given ``opts.seed``.
+    """
+    ts = float(cfg.Ts)
+    n = _n_samples(opts.t_end, ts)
+    run = _Run(cfg, sensor_model(robot, plant), opts, n)
+    dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
+    h = ts / opts.substeps
+    x = (0.0, float(opts.theta0), 0.0, 0.0)
+    u = 0.0
+    for k in range(n):
+        gdd, tdd = dyn.accel(x[1], x[2], x[3], u, x[0])
+        u = run.sample(k, x, gdd, tdd)
+        if u is None or k == n - 1:
+            break
+        x = dyn.rk4(x, u, h, opts.substeps)
+    return run.result(cfg, plant)
+
+
+#: From this many runs on, :func:`simulate_batch` integrates the runs as one numpy batch.
+VECTORIZE_MIN_RUNS = 48
+
+
+def simulate_batch(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
+                   opts: SimOptions, seeds: Sequence[int], *,
+                   vectorize: bool | None = None) -> list[SimSummary]:
+    """Run ``opts`` once per seed and return the summaries (in the order of ``seeds``).
+
+    The controller and the sensors stay per-run Python (the controller is the
+    specification).  The plant integration is vectorized over the runs
+    (:meth:`PlantDynamics.rk4_batch`: one numpy RK4 on all active runs per sample;
+    fallen runs leave the batch) when ``vectorize`` is true, or by default when there
+    are at least :data:`VECTORIZE_MIN_RUNS` runs; otherwise the runs are simulated one
+    after the other with the scalar RK4.  Both paths perform the same floating-point
+    operations, so the summaries are identical to :func:`simulate`'s for the same seed
+    whichever path runs (a test checks this).
+
+    Why the threshold (lab robot, 10 substeps, per 10 ms sample): the scalar RK4
+    costs ~14 us per run, the numpy batch ~0.5 ms for 1 to 100 runs (numpy's per-call
+    overhead; ~1.3 ms for 1000 runs), and the controller + sensors ~11 us per run
+    either way.  The batch therefore only pays from ~40 runs on, and it at best
+    halves the total time for large batches, because the per-run Python controller
+    then dominates.  ``bench/bench_simulate.py`` measures both paths.
+    """
+    seeds = list(seeds)
+    runs_opts = [_with_seed(opts, s) for s in seeds]
+    if not seeds:
+        return []
+    if vectorize is None:
+        vectorize = len(seeds) >= VECTORIZE_MIN_RUNS
+    if not vectorize:
+        return [simulate(cfg, plant, robot, o).summary for o in runs_opts]
+    ts = float(cfg.Ts)
+    n = _n_samples(opts.t_end, ts)
+    sm = sensor_model(robot, plant)
+    runs = [_Run(cfg, sm, o, n) for o in runs_opts]
+    dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
+    h = ts / opts.substeps
+    m = len(runs)
+    x = np.zeros((m, 4))
+    x[:, 1] = float(opts.theta0)
+    u = np.zeros(m)
+    active = list(range(m))
+    for k in range(n):
+        still = []
+        for i, row in zip(active, x[active].tolist(), strict=True):
+            gdd, tdd = dyn.accel(row[1], row[2], row[3], float(u[i]), row[0])
+            ui = runs[i].sample(k, tuple(row), gdd, tdd)
+            if ui is not None:
+                u[i] = ui
+                still.append(i)
+        active = still
+        if not active or k == n - 1:
+            break
+        x[active] = dyn.rk4_batch(x[active], u[active], h, opts.substeps)
+    return [run.result(cfg, plant).summary for run in runs]
+
+
+def _with_seed(opts: SimOptions, seed: int) -> SimOptions:
+    return replace(opts, seed=seed)
+
+
+# --------------------------------------------------------------------------- linear
+def simulate_linear(design: Design, opts: SimOptions = SimOptions(), *,
+                    wheel_radius: float) -> LinearSimResult:
+    """The design's discrete closed loop: ideal state feedback, no limits, no quantization.
+
+    .. math::
+
+        u[k] = N_u r - K (x[k] - N_x r) - K_I x_I[k], \\quad
+        x_I[k+1] = x_I[k] + (\\gamma[k] - r), \\quad
+        x[k+1] = \\Phi x[k] + \\Gamma (u_a[k] + d[k])
+
+    with ``u_a[k] = u[k]`` (``u[k-1]``, ``u[-1] = 0``, with ``delay``), ``r = x*/r_w`` and
+    the same initial state, set-point and disturbance as :func:`simulate`.
+    """
+    ts = float(design.Ts)
+    n = _n_samples(opts.t_end, ts)
+    phi = np.asarray(design.Phi, dtype=float)
+    gam = np.asarray(design.Gamma, dtype=float).reshape(4)
+    k_fb = np.asarray(design.K, dtype=float).reshape(4)
+    nx = np.asarray(design.Nx, dtype=float).reshape(4)
+    ki = None if design.Ki is None else float(design.Ki)
+    ref = float(opts.setpoint) / float(wheel_radius)
+    t = np.arange(n) * ts
+    d = np.where(t >= opts.disturbance_at - 1e-9 * ts, float(opts.disturbance), 0.0)
+    xs = np.empty((n, 4))
+    xi_s = np.zeros(n)
+    us = np.empty(n)
+    ua_s = np.empty(n)
+    x = np.array([0.0, float(opts.theta0), 0.0, 0.0])
+    xi = 0.0
+    pending = 0.0
+    for k in range(n):
+        xs[k] = x
+        xi_s[k] = xi
+        u = float(design.Nu) * ref - float(k_fb @ (x - nx * ref))
+        if ki is not None:
+            u -= ki * xi
+            xi += x[0] - ref
+        if opts.delay:
+            ua, pending = pending, u
+        else:
+            ua = u
+        us[k] = u
+        ua_s[k] = ua
+        x = phi @ x + gam * (ua + d[k])
+    fell = np.flatnonzero(~np.isfinite(xs).all(axis=1) | (np.abs(xs[:, 1]) > FALL_ANGLE))
+    summary = summarize(t, xs, ua_s, np.zeros(n, dtype=bool), setpoint=float(opts.setpoint),
+                        wheel_radius=float(wheel_radius),
+                        fell_at=float(t[fell[0]]) if fell.size else None)
+    return LinearSimResult(t=t, x=xs, x_I=xi_s, u=us, u_applied=ua_s, disturbance=d,
+                           reference=np.full(n, ref), summary=summary, options=opts, Ts=ts,
+                           wheel_radius=float(wheel_radius))
+
+
+# --------------------------------------------------------------------------- glue
+def run_simulation(params: ParamsFile, design_opts: DesignOptions | None = None,
+                   sim_opts: SimOptions = SimOptions()) -> SimResult:
+    """Parameter file -> design -> filter -> controller -> :func:`simulate`."""
+    from .pipeline import DesignOptions, build_design, build_filter, controller_config
+
+    dr = build_design(params, design_opts or DesignOptions())
+    filt = build_filter(params, ts=dr.design.Ts)
+    cfg = controller_config(dr, filt)
+    return simulate(cfg, dr.model.plant, params.robot, sim_opts)
+
+
+# --------------------------------------------------------------------------- summary
+def summarize(t: np.ndarray, x: np.ndarray, u_applied: np.ndarray, saturated: np.ndarray, *,
+              setpoint: float, wheel_radius: float, fell_at: float | None) -> SimSummary:
+    """The :class:`SimSummary` of a recorded series (see its attributes for definitions)."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    theta = x[:, 1]
+    pos = wheel_radius * x[:, 0]
+    fell = fell_at is not None
+    with np.errstate(invalid="ignore"):
+        max_th = float(np.max(np.abs(theta))) if np.isfinite(theta).all() else math.inf
+        ua = np.abs(np.asarray(u_applied, dtype=float))
+        peak = float(np.max(ua[np.isfinite(ua)])) if np.isfinite(ua).any() else math.nan
+        tol = max(SETTLE_POSITION, _SETTLE_REL * abs(setpoint))
+        inside = (np.abs(theta) <= SETTLE_THETA) & (np.abs(pos - setpoint) <= tol)
+    settling: float | None = None
+    if not fell and inside.size and inside[-1]:
+        outside = np.flatnonzero(~inside)
+        settling = float(t[0]) if outside.size == 0 else float(t[outside[-1] + 1])
+    return SimSummary(
+        fell=fell, fell_at=fell_at, max_abs_theta=max_th, final_theta=float(theta[-1]),
+        final_position=float(pos[-1]), peak_voltage=peak,
+        saturated_fraction=float(np.mean(saturated)) if len(saturated) else 0.0,
+        settling_time=settling, t_end=float(t[-1]), samples=int(t.size))
+
+
+def _json_num(v: float | None) -> float | None:
+    if v is None or not math.isfinite(v):
+        return None
+    return float(v) + 0.0
+
+
+def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
+    """JSON-ready summary (SI units; non-finite numbers become ``null``).
+
+    Keys: ``fell``, ``max_abs_theta`` [rad], ``final_theta`` [rad], ``final_position`` [m],
+    ``peak_voltage`` [V], ``saturated_fraction``, ``settling_time`` [s or null], then
+    ``fell_at``, ``t_end``, ``samples``, ``Ts``, ``seed`` and ``options``.
+    """
+    s = result.summary
+    o = result.options
+    return {
+        "fell": s.fell,
+        "max_abs_theta": _json_num(s.max_abs_theta),
+        "final_theta": _json_num(s.final_theta),
+        "final_position": _json_num(s.final_position),
+        "peak_voltage": _json_num(s.peak_voltage),
+        "saturated_fraction": _json_num(s.saturated_fraction),
+        "settling_time": _json_num(s.settling_time),
+        "fell_at": _json_num(s.fell_at),
+        "t_end": _json_num(s.t_end),
+        "samples": s.samples,
+        "Ts": result.Ts,
+        "seed": o.seed,
+        "options": {k: (v if isinstance(v, (bool, str, int)) else _json_num(v))
+                    for k, v in asdict(o).items()},
+    }
+
+
+def _csv_num(v) -> str:
+    return repr(float(v) + 0.0)
+
+
+def sim_to_csv(result: SimResult) -> str:
+    """The time series as CSV: header :data:`CSV_COLUMNS`, one row per sample, SI units.
+
+    Floats in ``repr`` precision (round-trip exact), duty codes as integers, ``\\n``
+    line endings.
+    """
+    lines = [",".join(CSV_COLUMNS)]
+    cols = np.column_stack([result.t, result.x, result.x_hat, result.u_cmd,
+                            result.u_applied]).tolist()
+    for row, dl, dr in zip(cols, result.duty_l.tolist(), result.duty_r.tolist(), strict=True):
+        lines.append(",".join([*(_csv_num(v) for v in row), str(int(dl)), str(int(dr))]))
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v: float | None, scale: float = 1.0, fmt: str = ".4g") -> str:
+    if v is None:
+        return "-"
+    if not math.isfinite(v):
+        return str(v)
+    v = v * scale
+    return format(v + 0.0 if abs(v) >= 1e-12 else 0.0, fmt)
+
+
+def render_sim(result: SimResult) -> str:
+    """Readable summary: the scenario, then one table of results."""
+    o, s = result.options, result.summary
+    sensors = "ideal (no noise, no quantization)" if o.ideal_sensors else f"noisy, seed {o.seed}"
+    scen = [
+        f"initial tilt {_fmt(o.theta0, 180 / math.pi)} deg, set-point {_fmt(o.setpoint)} m,"
+        f" disturbance {_fmt(o.disturbance)} V from {_fmt(o.disturbance_at)} s,"
+        f" t_end {_fmt(o.t_end)} s, Ts {_fmt(result.Ts)} s",
+        f"sensors {sensors}; gyro bias {_fmt(o.gyro_bias)} rad/s, drift"
+        f" {_fmt(o.gyro_drift)} rad/s^2; PWM {'quantized' if o.quantize_pwm else 'ideal'};"
+        f" computation delay {'1 sample' if o.delay else 'none'};"
+        f" {o.plant_model} plant, RK4 {o.substeps} steps/Ts",
+    ]
+    settle = "never" if s.settling_time is None else _fmt(s.settling_time)
+    rows = [
+        ["fell (|theta| > 45 deg or diverged)",
+         "no" if not s.fell else f"YES, at t = {_fmt(s.fell_at)} s", ""],
+        ["max |theta|", _fmt(s.max_abs_theta, 180 / math.pi), "deg"],
+        ["final theta", _fmt(s.final_theta, 180 / math.pi), "deg"],
+        ["final position r*gamma", _fmt(s.final_position, 1e3), "mm"],
+        ["position error", _fmt(s.final_position - o.setpoint, 1e3), "mm"],
+        ["peak voltage", f"{_fmt(s.peak_voltage)} of {_fmt(result.v_bus)}", "V"],
+        ["saturated", _fmt(s.saturated_fraction, 100.0, ".3g"), "% of samples"],
+        ["settling time", settle, "s" if s.settling_time is not None else ""],
+        ["simulated", f"{_fmt(s.t_end)} ({s.samples} samples)", "s"],
+    ]
+    note = ("settling time: from when on |theta| <= 0.5 deg and |position - set-point| <="
+            " max(5 mm, 2 % of the step) hold to the end of the run")
+    return "\n".join([*scen, "", table(["result", "value", "unit"], rows, align="lrl"), "",
+                      note]) + "\n"
