@@ -1,0 +1,116 @@
+"""`balbot export-gains` (C header or JSON) and `balbot export-controller` (C99 sources)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..cli_common import (
+    DesignFileOpt,
+    NoIntegralOpt,
+    OutOpt,
+    ParamsArg,
+    QiOpt,
+    QOpt,
+    ROpt,
+    TsOpt,
+    design_options,
+    emit,
+    load_params_arg,
+    write_atomic,
+)
+from ..errors import OptionError
+
+FORMATS = ("c", "json")
+
+FormatOpt = Annotated[str, typer.Option(
+    "--format", metavar="c|json", help="c: C99 header balbot_gains.h; json: the same content"
+    " as JSON.", show_default=False)]
+DirOpt = Annotated[Path, typer.Option(
+    "-o", "--output", metavar="DIR", help="Folder for balbot_gains.h, balbot_controller.h and"
+    " balbot_controller.c (created if missing; files written atomically).",
+    show_default=False)]
+
+
+def _check_design_combination(design: Path | None, q, qi, r, ts, no_integral) -> None:
+    """``--design`` fixes weights, Ts and integral action: refuse design options with it."""
+    if design is None:
+        return
+    given = [name for name, value in (("--q", q), ("--qi", qi), ("--r", r), ("--ts", ts))
+             if value is not None]
+    if no_integral:
+        given.append("--no-integral")
+    if given:
+        raise OptionError("--design", f"cannot be combined with {', '.join(given)} (the saved"
+                          " design fixes the weights, Ts and integral action)")
+
+
+def _bundle(params, q, qi, r, ts, no_integral, design):
+    from ..export_data import build_export
+
+    _check_design_combination(design, q, qi, r, ts, no_integral)
+    opts = design_options(q, qi, r, ts, no_integral)
+    return build_export(load_params_arg(params), opts, design)
+
+
+def export_gains_cmd(
+    params: ParamsArg = None,
+    q: QOpt = None,
+    qi: QiOpt = None,
+    r: ROpt = None,
+    ts: TsOpt = None,
+    no_integral: NoIntegralOpt = False,
+    design: DesignFileOpt = None,
+    fmt: FormatOpt = ...,
+    output: OutOpt = None,
+) -> None:
+    """Export the gains for firmware: C99 header (static const float, BALBOT_*) or JSON.
+
+    Control law: u = Nu r - K (x_hat - Nx r) - Ki x_I, x_I[k+1] = x_I[k] + (gamma - r).
+    """
+    if fmt not in FORMATS:
+        raise OptionError("--format", f"expected c or json, got {fmt!r}")
+    bundle = _bundle(params, q, qi, r, ts, no_integral, design)
+    if fmt == "c":
+        from ..export_c import generate_header
+
+        text = generate_header(bundle)
+    else:
+        from ..export_json import generate_json
+
+        text = generate_json(bundle)
+    emit(text, output)
+
+
+def export_controller_cmd(
+    params: ParamsArg = None,
+    q: QOpt = None,
+    qi: QiOpt = None,
+    r: ROpt = None,
+    ts: TsOpt = None,
+    no_integral: NoIntegralOpt = False,
+    design: DesignFileOpt = None,
+    output: DirOpt = ...,
+) -> None:
+    """Write a dependency-free C99 reference controller (estimator, LQR, anti-windup, yaw PI).
+
+    Files: balbot_gains.h, balbot_controller.h, balbot_controller.c; API
+    balbot_init(&state, theta0) and balbot_step(&state, &input) -> voltages and PWM duties.
+    """
+    from ..export_c import GAINS_HEADER, generate_controller, generate_header
+
+    folder = Path(output)
+    if folder.exists() and not folder.is_dir():
+        raise OptionError("-o", f"{str(folder)!r} exists and is not a folder")
+    bundle = _bundle(params, q, qi, r, ts, no_integral, design)
+    files = {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
+    # everything is generated before the first byte is written
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OptionError("-o", f"cannot create folder {str(folder)!r} ({exc.strerror})") from None
+    for name, text in files.items():
+        write_atomic(folder / name, text)
+        typer.echo(f"wrote {folder / name}", err=True)

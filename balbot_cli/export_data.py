@@ -1,0 +1,229 @@
+"""What the firmware exports contain: one frozen bundle of plain numbers and metadata.
+
+:func:`export_bundle` takes the numbers from :func:`balbot_cli.pipeline.controller_config`,
+i.e. from the very :class:`~balbot_cli.controller.ControllerConfig` the Python
+controller (the specification) runs, so the C header, the JSON file and the
+simulation cannot drift apart.  The generators (:mod:`balbot_cli.export_c`,
+:mod:`balbot_cli.export_json`) only format this bundle; nothing here prints or
+writes files.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from . import __version__
+from .errors import ExportError
+
+if TYPE_CHECKING:
+    from .params import ParamsFile
+    from .pipeline import DesignOptions, DesignResult, FilterResult
+
+__all__ = ["ExportBundle", "export_bundle", "build_export"]
+
+
+@dataclass(frozen=True)
+class ExportBundle:
+    """Everything the C and JSON exporters print (SI units, plain Python numbers).
+
+    Attributes
+    ----------
+    tool_version : str
+        ``balbot_cli.__version__``.
+    robot_name : str
+        ``name`` of the parameter file (untrusted text: escape before printing it).
+    part_names : tuple of str
+        Names of the body parts, the wheel and the rotor (untrusted text).
+    params_sha256 : str
+        SHA-256 of the parameter file bytes (hex).
+    Ts : float
+        Sample period [s]; the plant was discretized by exact ZOH at ``Ts``.
+    integral : bool
+        The design has integral action (``Ki`` is not ``None``).
+    K : tuple of 4 float
+        State feedback [V/rad, V/rad, V/(rad/s), V/(rad/s)].
+    Ki : float or None
+        Integrator gain [V/(rad*sample)]; ``None`` for the nominal design.
+    Nx : tuple of 4 float
+        State feedforward per rad of wheel-angle set-point.
+    Nu : float
+        Input feedforward [V/rad].
+    anti_windup : bool
+        Conditional integration at the voltage limit.
+    filter_method : str
+        Discretization of the complementary filter pair.
+    filter_order : int
+        ``n`` in 1..3.
+    filter_fc, filter_Tc : float
+        Crossover [Hz] and time constant ``1/(2 pi fc)`` [s].
+    cf_den, cf_acc_num, cf_gyro_num, cf_incr_num : tuple of float, length n + 1
+        Descending powers of ``z``: the shared denominator, the low-pass numerator
+        applied to the accelerometer angle (``H(z)``), the high-pass numerator applied
+        to the gyro integral (``1 - H(z)``), and the increment filter
+        ``D(z) = (1 - H(z)) / (1 - z^-1)`` the estimator realizes.
+    velocity_window : int
+        ``N_w`` of the real derivative ``(1 - z^-N_w) / (N_w Ts)``.
+    counts_per_rev : int
+        Encoder counts per MOTOR revolution (after quadrature decoding).
+    gear_ratio : float
+        Gearbox ratio ``N``.
+    rad_per_count_wheel : float
+        ``2 pi / (counts_per_rev N)`` [rad per count at the wheel].
+    wheel_radius, wheel_distance : float
+        ``r`` and ``w`` [m].
+    v_max : float
+        Voltage limit (battery) [V].
+    pwm_bits : int
+        PWM resolution.
+    pwm_max : int
+        Largest duty code ``2^bits - 1``.
+    duty_per_volt : float
+        ``pwm_max / v_max`` [1/V].
+    yaw_kp : float
+        [V/rad].
+    yaw_ki : float
+        [V/(rad s)].
+    """
+
+    tool_version: str
+    robot_name: str
+    part_names: tuple[str, ...]
+    params_sha256: str
+    Ts: float
+    integral: bool
+    K: tuple[float, ...]
+    Ki: float | None
+    Nx: tuple[float, ...]
+    Nu: float
+    anti_windup: bool
+    filter_method: str
+    filter_order: int
+    filter_fc: float
+    filter_Tc: float
+    cf_den: tuple[float, ...]
+    cf_acc_num: tuple[float, ...]
+    cf_gyro_num: tuple[float, ...]
+    cf_incr_num: tuple[float, ...]
+    velocity_window: int
+    counts_per_rev: int
+    gear_ratio: float
+    rad_per_count_wheel: float
+    wheel_radius: float
+    wheel_distance: float
+    v_max: float
+    pwm_bits: int
+    pwm_max: int
+    duty_per_volt: float
+    yaw_kp: float
+    yaw_ki: float
+
+    @property
+    def vel_gain(self) -> float:
+        """``1 / (N_w Ts)`` [1/s], the gain of the real derivative."""
+        return 1.0 / (self.velocity_window * self.Ts)
+
+
+def _floats(values, n: int, what: str) -> tuple[float, ...]:
+    out = tuple(float(v) + 0.0 for v in values)  # + 0.0: -0.0 -> 0.0
+    if len(out) != n:
+        raise ExportError(f"{what}: expected {n} numbers, got {len(out)}")
+    return out
+
+
+def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
+                  anti_windup: bool = True) -> ExportBundle:
+    """The export of a design and its estimator, with the robot's limits.
+
+    The numbers come from :func:`balbot_cli.pipeline.controller_config`, the
+    configuration the Python :class:`~balbot_cli.controller.Controller` runs.
+
+    Raises
+    ------
+    ExportError
+        A number is not finite (the generated C would not compile or would lie).
+    """
+    from .pipeline import controller_config
+
+    cfg = controller_config(design_result, filter_result, anti_windup=anti_windup)
+    est = cfg.estimator
+    f = est.filter
+    params = design_result.model.params
+    robot = params.robot
+    n = f.order
+    cpr = int(robot.encoder.counts_per_rev)
+    gear = float(est.gear_ratio)
+    bundle = ExportBundle(
+        tool_version=__version__,
+        robot_name=robot.name,
+        part_names=tuple(p.name for p in (*robot.body, robot.wheel, robot.rotor)),
+        params_sha256=params.sha256,
+        Ts=float(cfg.Ts),
+        integral=cfg.Ki is not None,
+        K=_floats(cfg.K.ravel(), 4, "K"),
+        Ki=None if cfg.Ki is None else float(cfg.Ki) + 0.0,
+        Nx=_floats(cfg.Nx.ravel(), 4, "Nx"),
+        Nu=float(cfg.Nu) + 0.0,
+        anti_windup=bool(cfg.anti_windup),
+        filter_method=str(f.method),
+        filter_order=int(n),
+        filter_fc=float(f.fc),
+        filter_Tc=float(f.Tc),
+        cf_den=_floats(f.lp_den, n + 1, "filter den"),
+        cf_acc_num=_floats(f.lp_num, n + 1, "filter acc_num"),
+        cf_gyro_num=_floats(f.hp_num, n + 1, "filter gyro_num"),
+        cf_incr_num=_floats(f.hp_incr_num, n + 1, "filter incr_num"),
+        velocity_window=int(est.velocity_window),
+        counts_per_rev=cpr,
+        gear_ratio=gear,
+        rad_per_count_wheel=2.0 * math.pi / (cpr * gear),
+        wheel_radius=float(est.wheel_radius),
+        wheel_distance=float(est.wheel_distance),
+        v_max=float(cfg.v_max),
+        pwm_bits=int(cfg.pwm_bits),
+        pwm_max=2 ** int(cfg.pwm_bits) - 1,
+        duty_per_volt=float(cfg.duty_per_volt),
+        yaw_kp=float(cfg.yaw.kp),
+        yaw_ki=float(cfg.yaw.ki),
+    )
+    _check_finite(bundle)
+    return bundle
+
+
+def _check_finite(b: ExportBundle) -> None:
+    for name, value in vars(b).items():
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ExportError(f"{name}: not a finite number ({v!r}); nothing exported")
+
+
+def build_export(params_file: ParamsFile, design_opts: DesignOptions,
+                 design_file: Path | None = None) -> ExportBundle:
+    """Design (or load a saved design) and its estimator, as an export bundle.
+
+    Parameters
+    ----------
+    params_file : ParamsFile
+        The validated parameter file.
+    design_opts : DesignOptions
+        Used when ``design_file`` is ``None``.
+    design_file : Path, optional
+        A design saved by ``balbot design -o``; refused when its parameter hash
+        differs from ``params_file``'s.
+
+    Raises
+    ------
+    OptionError
+        ``--design: ...`` for a missing, foreign or mismatching design file.
+    """
+    from .pipeline import build_design, build_filter, load_design_file
+
+    if design_file is not None:
+        design = load_design_file(Path(design_file), params_file)
+    else:
+        design = build_design(params_file, design_opts)
+    filt = build_filter(params_file, ts=design.design.Ts)
+    return export_bundle(design, filt)

@@ -1,0 +1,690 @@
+"""Firmware export: the gains header, the JSON file and the C99 reference controller.
+
+The C is compiled with ``-std=c99 -Wall -Wextra -Werror -pedantic`` (the header also as
+C++) and run: the C controller and the Python :class:`~balbot_cli.controller.Controller`
+are fed the same recorded measurements and must agree at every sample.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from conftest import assert_close
+
+from balbot_cli import __version__
+from balbot_cli.controller import Controller
+from balbot_cli.errors import ExportError
+from balbot_cli.estimators import Measurements
+from balbot_cli.export_c import (
+    c_comment_text,
+    c_float,
+    c_string_literal,
+    generate_controller,
+    generate_header,
+)
+from balbot_cli.export_data import ExportBundle, build_export, export_bundle
+from balbot_cli.export_json import generate_json
+from balbot_cli.params import default_params_text
+from balbot_cli.pipeline import (
+    DesignOptions,
+    FilterOptions,
+    build_design,
+    build_filter,
+    controller_config,
+)
+
+GOLDEN = Path(__file__).parent / "golden"
+GCC = shutil.which("gcc")
+GXX = shutil.which("g++")
+needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not installed: C tests skipped")
+needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ is not installed: C++ test skipped")
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+STRICT_CXX = ["-std=c++11", "-Wall", "-Wextra", "-Werror", "-pedantic", "-x", "c++"]
+# the controller itself must also be float-only and conversion-clean, at -O2 (array bounds)
+CONTROLLER_FLAGS = [*STRICT, "-O2", "-Wdouble-promotion", "-Wconversion", "-Wshadow"]
+G = 9.81
+
+
+def f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", float(x)))[0]
+
+
+def compile_c(args: list[str], cwd: Path, compiler: str | None = GCC) -> None:
+    done = subprocess.run([compiler, *args], cwd=cwd, capture_output=True, text=True)
+    assert done.returncode == 0, f"{' '.join(args)} failed:\n{done.stderr}"
+
+
+@pytest.fixture(scope="module")
+def lab_design(lab):
+    return build_design(lab)
+
+
+@pytest.fixture(scope="module")
+def lab_bundle(lab):
+    return build_export(lab, DesignOptions(), None)
+
+
+# ----------------------------------------------------------------------------- literals
+@pytest.mark.parametrize(("x", "text"), [
+    (1.0, "1.0f"), (-2.0, "-2.0f"), (0.0, "0.0f"), (-0.0, "0.0f"), (0.01, "0.01f"),
+    (-2.5e-05, "-2.5e-05f"), (1e10, "1e+10f"), (123456789.0, "123456789.0f"),
+    (11.1, "11.1f"), (1e-50, "0.0f"),
+])
+def test_c_float_literals_are_valid_c(x, text):
+    assert c_float(x) == text
+
+
+@pytest.mark.parametrize("x", [math.inf, -math.inf, math.nan, 1e39])
+def test_c_float_refuses_what_a_float_cannot_hold(x):
+    with pytest.raises(ExportError):
+        c_float(x)
+
+
+def _midpoint_traps(count: int) -> list[float]:
+    """Doubles whose own %.9g decimal rounds to a DIFFERENT float32 than they do.
+
+    Just above a float32 midpoint, ``float32(x)`` rounds up while the 9-digit decimal of
+    ``x`` may fall below the midpoint; ``c_float`` must notice and print float32(x).
+    """
+    rng = np.random.default_rng(7)
+    out = []
+    while len(out) < count:
+        f = np.float32(rng.uniform(0.1, 1000.0))
+        mid = (float(f) + float(np.nextafter(f, np.float32(np.inf)))) / 2  # exact in double
+        x = math.nextafter(mid, math.inf)
+        if f32(float(format(x, ".9g"))) != f32(x):
+            out.append(x)
+    return out
+
+
+@needs_gcc
+def test_c_float_round_trips_through_the_compiler(tmp_path):
+    """gcc (not our own parser) reads every literal back: exactly float32(x)."""
+    traps = _midpoint_traps(5)
+    values = [0.01, 1.0 / 3.0, -65.71598087, 2 * math.pi / 1920, 1e-30, 3.4e38, -1.5e-45,
+              16777217.0, *traps]
+    body = ", ".join(c_float(v) for v in values)
+    (tmp_path / "v.c").write_text(
+        "#include <stdio.h>\n"
+        f"static const float v[] = {{{body}}};\n"
+        "int main(void) {\n  unsigned i;\n"
+        "  for (i = 0; i < sizeof v / sizeof v[0]; ++i) printf(\"%a\\n\", (double)v[i]);\n"
+        "  return 0;\n}\n")
+    compile_c([*STRICT, "v.c", "-o", "v"], tmp_path)
+    got = subprocess.run([tmp_path / "v"], capture_output=True, text=True, check=True).stdout
+    assert [float.fromhex(s) for s in got.split()] == [f32(v) for v in values]
+
+
+# ----------------------------------------------------------------------------- escaping
+NASTY = [
+    "*/ int x = 1; /*",
+    "evil\n#define BALBOT_TS 0.5f\n",
+    'quote " and \\ backslash at the end \\',
+    "line splice \\\nint spliced = 1;",
+    "trigraphs ??/ ??= ??' ??( ??! ??-",
+    "// line comment */ /* again",
+    "unicode caf\u00e9 \u2603 \U0001f916 and control \x1b\x7f\t\r",
+    "<U+002A>/ looks like an escape",
+]
+
+
+@pytest.mark.parametrize("name", NASTY)
+def test_comment_text_is_inert(name):
+    text = c_comment_text(name)
+    assert "*/" not in text and "/*" not in text and "//" not in text
+    assert "\\" not in text and "??" not in text
+    assert "\n" not in text and "\r" not in text and text.isascii() and text.isprintable()
+
+
+def test_comment_text_is_one_to_one_and_keeps_plain_names():
+    assert c_comment_text("lab-robot motor stator_2 (v1.0)") == "lab-robot motor stator_2 (v1.0)"
+    escaped = [c_comment_text(n) for n in NASTY]
+    assert len(set(escaped)) == len(NASTY)
+
+
+def test_string_literal_escapes():
+    assert c_string_literal('a"b\\c?') == '"a\\"b\\\\c\\?"'
+    assert c_string_literal("\u00e9" + "1") == '"\\303\\2511"'  # octal: never eats the 1
+    assert c_string_literal("??/") == '"\\?\\?\\057"'
+    assert c_string_literal("*/ //") == '"\\052\\057 \\057\\057"'
+
+
+def _nasty_bundle(base: ExportBundle, name: str) -> ExportBundle:
+    return dataclasses.replace(base, robot_name=name, part_names=(name, "chassis " + name))
+
+
+@needs_gcc
+@pytest.mark.parametrize("name", NASTY)
+def test_nasty_names_compile_and_do_not_inject(tmp_path, lab_bundle, name):
+    bundle = _nasty_bundle(lab_bundle, name)
+    (tmp_path / "balbot_gains.h").write_text(generate_header(bundle))
+    for fname, text in generate_controller(bundle).items():
+        (tmp_path / fname).write_text(text)
+    (tmp_path / "only.c").write_text('#include "balbot_controller.h"\n')
+    # even a naive reader sees exactly one comment on the name's line
+    line = next(ln for ln in generate_header(bundle).splitlines() if "BALBOT_ROBOT_NAME" in ln)
+    assert line.count("/*") == line.count("*/") == 1 and "//" not in line
+    # the preprocessed header holds no code from the name (the macro is not expanded here)
+    pre = subprocess.run([GCC, *STRICT, "-E", "-P", "only.c"], cwd=tmp_path,
+                         capture_output=True, text=True)
+    assert pre.returncode == 0, pre.stderr
+    for marker in ("x = 1", "spliced", "0.5f", "again", "looks like"):
+        assert marker not in pre.stdout
+    # the string macro holds exactly the name's UTF-8 bytes
+    (tmp_path / "name.c").write_text(
+        '#include <stdio.h>\n#include "balbot_controller.h"\n'
+        "int main(void) {\n  fputs(BALBOT_ROBOT_NAME, stdout);\n"
+        "  return BALBOT_TS == 0.01f ? 0 : 3;\n}\n")
+    compile_c([*STRICT, "name.c", "balbot_controller.c", "-lm", "-o", "name"], tmp_path)
+    done = subprocess.run([tmp_path / "name"], capture_output=True)
+    assert done.returncode == 0  # BALBOT_TS not redefined by the name
+    assert done.stdout == name.encode("utf-8")
+    if GXX is not None:
+        compile_c([*STRICT_CXX, "-fsyntax-only", "name.c"], tmp_path, GXX)
+
+
+# ----------------------------------------------------------------------------- header
+def _float_literals(header: str) -> dict[str, list[str]]:
+    """``static const float NAME = lit;`` and ``NAME[...] = {lit, ...};`` of a header."""
+    out = {}
+    for m in re.finditer(r"static const float (\w+)(\[[^\]]*\])? = ([^;]+);", header):
+        lits = m.group(3).strip("{}").split(", ")
+        out[m.group(1)] = lits
+    return out
+
+
+def _expected_floats(b: ExportBundle) -> dict[str, list[float]]:
+    return {
+        "BALBOT_TS": [b.Ts], "BALBOT_K": list(b.K), "BALBOT_KI": [b.Ki or 0.0],
+        "BALBOT_NX": list(b.Nx), "BALBOT_NU": [b.Nu], "BALBOT_CF_DEN": list(b.cf_den),
+        "BALBOT_CF_ACC_NUM": list(b.cf_acc_num), "BALBOT_CF_GYRO_NUM": list(b.cf_gyro_num),
+        "BALBOT_CF_INCR_NUM": list(b.cf_incr_num), "BALBOT_VEL_GAIN": [b.vel_gain],
+        "BALBOT_GEAR_RATIO": [b.gear_ratio], "BALBOT_RAD_PER_COUNT_WHEEL":
+        [b.rad_per_count_wheel], "BALBOT_WHEEL_RADIUS": [b.wheel_radius],
+        "BALBOT_WHEEL_DISTANCE": [b.wheel_distance], "BALBOT_V_MAX": [b.v_max],
+        "BALBOT_DUTY_PER_VOLT": [b.duty_per_volt], "BALBOT_YAW_KP": [b.yaw_kp],
+        "BALBOT_YAW_KI": [b.yaw_ki],
+    }
+
+
+def test_header_numbers_are_the_python_controllers(lab, lab_bundle, lab_design):
+    """Every float literal is %.9g-style with f, and parses to float32 of the config's value."""
+    header = generate_header(lab_bundle)
+    lits = _float_literals(header)
+    expected = _expected_floats(lab_bundle)
+    assert set(lits) == set(expected)
+    for name, values in expected.items():
+        assert len(lits[name]) == len(values), name
+        for lit, v in zip(lits[name], values, strict=True):
+            assert re.fullmatch(r"-?\d+\.\d*(e[+-]\d+)?f|-?\d+(\.\d*)?e[+-]\d+f", lit), lit
+            assert len(re.sub(r"e.*|[-.f]", "", lit).lstrip("0")) <= 9, lit
+            assert np.float32(lit[:-1]) == np.float32(v), (name, lit, v)
+    # the bundle holds what the Python controller runs
+    cfg = controller_config(lab_design, build_filter(lab))
+    assert_close(lab_bundle.K, cfg.K, rtol=0, atol=0)
+    assert lab_bundle.Ki == cfg.Ki and lab_bundle.Nu == cfg.Nu
+    assert lab_bundle.duty_per_volt == cfg.duty_per_volt
+    assert lab_bundle.rad_per_count_wheel == pytest.approx(2 * math.pi / (64 * 30), rel=1e-15)
+    assert "#define BALBOT_HAS_INTEGRAL 1" in header
+    assert "#define BALBOT_ENCODER_CPR 64" in header and "#define BALBOT_PWM_MAX 255" in header
+    assert "#define BALBOT_CF_ORDER 2" in header and "#define BALBOT_VEL_WINDOW 3" in header
+
+
+@needs_gcc
+def test_header_literals_round_trip_through_gcc(tmp_path, lab_bundle):
+    """Print every BALBOT_ float constant from C with %a: exactly float32(value)."""
+    (tmp_path / "balbot_gains.h").write_text(generate_header(lab_bundle))
+    expected = _expected_floats(lab_bundle)
+    scalars = {name for name, values in expected.items() if len(values) == 1} - {
+        "BALBOT_K", "BALBOT_NX"}
+    lines = []
+    for name, values in expected.items():
+        refs = [name] if name in scalars else [f"{name}[{i}]" for i in range(len(values))]
+        lines += [f'  printf("%a\\n", (double){ref});' for ref in refs]
+    (tmp_path / "rt.c").write_text('#include <stdio.h>\n#include "balbot_gains.h"\n'
+                                   "int main(void) {\n" + "\n".join(lines) + "\n  return 0;\n}\n")
+    compile_c([*STRICT, "rt.c", "-o", "rt"], tmp_path)
+    got = subprocess.run([tmp_path / "rt"], capture_output=True, text=True, check=True).stdout
+    want = [f32(v) for values in expected.values() for v in values]
+    assert [float.fromhex(s) for s in got.split()] == want
+
+
+def test_header_comment_block_states_the_contract(lab, lab_bundle):
+    header = generate_header(lab_bundle)
+    banner = header.split("*/", 1)[0]
+    for text in ("gamma", "theta_dot", "[rad/s]", "u = Nu r - K (x_hat - Nx r) - Ki x_I",
+                 "x_I[k+1] = x_I[k] + (y - r),  y = gamma", "conditional integration",
+                 "exact zero-order hold", "backward-euler", "fc = 0.35 Hz",
+                 f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 2"):
+        assert text in banner, text
+    assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", header)  # no timestamps
+    includes = re.findall(r"#include (\S+)", header)
+    assert includes == ["<stdint.h>"]
+    assert '#ifdef __cplusplus\nextern "C" {' in header
+    assert header.startswith("/*") and header.endswith("#endif /* BALBOT_GAINS_H */\n")
+
+
+def test_nominal_header_has_no_integral(lab):
+    bundle = build_export(lab, DesignOptions(integral=False), None)
+    header = generate_header(bundle)
+    assert "#define BALBOT_HAS_INTEGRAL 0" in header
+    assert "static const float BALBOT_KI = 0.0f;" in header
+    assert json.loads(generate_json(bundle))["Ki"] is None
+
+
+@needs_gcc
+def test_header_compiles_as_c99(tmp_path, lab_bundle):
+    (tmp_path / "balbot_gains.h").write_text(generate_header(lab_bundle))
+    (tmp_path / "use.c").write_text(
+        '#include "balbot_gains.h"\n#include "balbot_gains.h"\n'  # include guard
+        "float use(void);\n"
+        "float use(void) { return BALBOT_K[0] * BALBOT_TS + BALBOT_CF_DEN[BALBOT_CF_ORDER]"
+        " + (float)BALBOT_PWM_MAX; }\n")
+    compile_c([*STRICT, "-c", "use.c", "-o", "use.o"], tmp_path)
+
+
+@needs_gxx
+def test_header_compiles_as_cpp(tmp_path, lab_bundle):
+    (tmp_path / "balbot_gains.h").write_text(generate_header(lab_bundle))
+    for fname, text in generate_controller(lab_bundle).items():
+        (tmp_path / fname).write_text(text)
+    (tmp_path / "use.cpp").write_text(
+        '#include "balbot_gains.h"\n#include "balbot_controller.h"\n'
+        "float use();\nfloat use() { balbot_state_t s; balbot_init(&s, 0.0f);"
+        " return BALBOT_K[1] + s.x_I; }\n")
+    compile_c([*STRICT_CXX, "-c", "use.cpp", "-o", "use.o"], tmp_path, GXX)
+
+
+def test_output_is_byte_identical_on_rerun(lab):
+    a = build_export(lab, DesignOptions(), None)
+    b = build_export(lab, DesignOptions(), None)
+    assert generate_header(a) == generate_header(b)
+    assert generate_json(a) == generate_json(b)
+    assert generate_controller(a) == generate_controller(b)
+
+
+@pytest.mark.parametrize(("generate", "golden"), [(generate_header, "lab_robot_gains.h"),
+                                                  (generate_json, "lab_robot_gains.json")])
+def test_golden_lab_robot(lab_bundle, update_golden, generate, golden):
+    path = GOLDEN / golden
+    text = generate(lab_bundle)
+    if update_golden:
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(text, encoding="utf-8", newline="\n")
+    assert path.exists(), f"{path} missing: run `pytest --update-golden`"
+    assert path.read_bytes() == text.encode("utf-8"), (
+        f"{golden} differs from the generated output; if the change is intended, run"
+        " `pytest tests/test_export.py --update-golden` and review the diff")
+
+
+# ----------------------------------------------------------------------------- JSON
+JSON_KEYS = ["tool", "robot", "parts", "params_sha256", "state_order", "state_units", "input",
+             "control_law", "integrator", "anti_windup", "discretization", "Ts", "K", "Ki",
+             "has_integral", "Nx", "Nu", "filter", "velocity_window", "encoder", "gear_ratio",
+             "wheel_radius", "wheel_distance", "v_max", "pwm_bits", "pwm_max", "duty_per_volt",
+             "yaw"]
+
+
+def test_json_has_the_headers_content_in_full_precision(lab, lab_bundle, lab_design):
+    text = generate_json(lab_bundle)
+    assert text.endswith("}\n") and text == json.dumps(json.loads(text), indent=2) + "\n"
+    data = json.loads(text)
+    assert list(data) == JSON_KEYS
+    d = lab_design.design
+    assert data["K"] == [float(k) for k in d.K] and data["Ki"] == d.Ki  # doubles, exact
+    assert data["Nx"] == [float(v) + 0.0 for v in d.Nx] and data["Nu"] == d.Nu
+    assert data["params_sha256"] == lab.sha256 and data["robot"] == "lab-robot"
+    assert data["tool"] == f"balbot {__version__}"
+    assert data["state_order"] == ["gamma", "theta", "gamma_dot", "theta_dot"]
+    assert set(data["filter"]) == {"order", "method", "fc", "Tc", "den", "acc_num", "gyro_num",
+                                   "incr_num"}
+    f = build_filter(lab).tilt
+    assert data["filter"]["den"] == list(f.lp_den) and data["filter"]["acc_num"] == list(f.lp_num)
+    assert data["encoder"] == {"counts_per_rev": 64,
+                               "rad_per_count_wheel": 2 * math.pi / (64 * 30.0)}
+    assert data["yaw"] == {"kp": 3.3, "ki": 0.7} and data["pwm_max"] == 255
+
+
+def test_json_refuses_non_finite(lab_bundle):
+    with pytest.raises(ExportError):
+        generate_json(dataclasses.replace(lab_bundle, Ts=math.nan))
+    with pytest.raises(ExportError):
+        generate_header(dataclasses.replace(lab_bundle, K=(1.0, math.inf, 0.0, 0.0)))
+
+
+# ----------------------------------------------------------------------------- C == Python
+DRIVER = r"""
+#include <stdio.h>
+#include "balbot_controller.h"
+
+/* stdin: theta0, then one line per sample: enc_left enc_right acc_x acc_z gyro_y x_ref */
+int main(void)
+{
+    float theta0, ax, az, gy, xr;
+    long el, er;
+    balbot_state_t s;
+    balbot_input_t in;
+    balbot_output_t o;
+    if (scanf("%f", &theta0) != 1) {
+        return 2;
+    }
+    balbot_init(&s, theta0);
+    while (scanf("%ld %ld %f %f %f %f", &el, &er, &ax, &az, &gy, &xr) == 6) {
+        in.enc_left = (int32_t)el;
+        in.enc_right = (int32_t)er;
+        in.acc_x = ax;
+        in.acc_z = az;
+        in.gyro_y = gy;
+        in.x_ref = xr;
+        o = balbot_step(&s, &in);
+        printf("%.9g %.9g %ld %ld %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %d\n",
+               (double)o.u_l, (double)o.u_r, (long)o.duty_l, (long)o.duty_r, (double)o.gamma,
+               (double)o.theta, (double)o.gamma_dot, (double)o.theta_dot, (double)o.psi,
+               (double)o.u_sum, (double)o.u_unsat, (double)o.x_I, (int)o.saturated);
+    }
+    return 0;
+}
+"""
+
+
+def build_c_controller(folder: Path, bundle: ExportBundle) -> Path:
+    """Write the three exported files and the driver, compile, return the executable."""
+    (folder / "balbot_gains.h").write_text(generate_header(bundle))
+    for fname, text in generate_controller(bundle).items():
+        (folder / fname).write_text(text)
+    (folder / "driver.c").write_text(DRIVER)
+    compile_c([*CONTROLLER_FLAGS, "-c", "balbot_controller.c", "-o", "balbot_controller.o"],
+              folder)
+    compile_c([*STRICT, "-O2", "driver.c", "balbot_controller.o", "-lm", "-o", "driver"], folder)
+    return folder / "driver"
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    integral: bool = True
+    theta0: float = 0.03
+    x_ref: float = 0.2          # position step [m] at t_step
+    t_step: float = 1.0
+    psi0: float = 0.1           # initial yaw [rad]
+    n: int = 800
+    anti_windup: bool = True
+    filter_opts: FilterOptions = FilterOptions()
+
+
+SCENARIOS = [
+    Scenario("nominal start, integral, set-point step"),
+    Scenario("saturating: large tilt and set-point", theta0=0.25, x_ref=0.2, t_step=0.5),
+    Scenario("saturating, anti-windup off", theta0=0.25, x_ref=0.2, t_step=0.5,
+             anti_windup=False),
+    Scenario("nominal design (no integral)", integral=False, x_ref=0.0),
+    Scenario("order-3 tustin filter", filter_opts=FilterOptions(order=3, method="tustin")),
+    Scenario("order-1 zoh filter, negative step", x_ref=-0.15,
+             filter_opts=FilterOptions(order=1, method="zoh")),
+]
+
+
+def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
+    """Run the Python controller against the linear ZOH model of the robot.
+
+    Sensors: accelerometer x = g sin(theta) + noise, z = -g cos(theta) + noise, gyro =
+    theta_dot + bias + noise, encoder counts = floor(N (wheel - theta) cpr / (2 pi)) per
+    wheel, yaw a pure integrator of the differential voltage.  Every measurement is rounded
+    to float32 BEFORE the Python controller sees it, so the recorded sequence is exactly
+    what both controllers get.  Returns ``(rows, outputs)``.
+    """
+    rng = np.random.default_rng(seed)
+    d = design_result.design
+    phi, gam = np.asarray(d.Phi), np.asarray(d.Gamma).ravel()
+    est = cfg.estimator
+    k_enc = est.gear_ratio * est.counts_per_rev / (2 * math.pi)
+    half_track = est.wheel_distance / (2 * est.wheel_radius)  # wheel angle per rad of yaw
+    x = np.array([0.0, sc.theta0, 0.0, 0.0])
+    psi = sc.psi0
+    ctl = Controller(cfg)
+    ctl.reset(theta0=sc.theta0)
+    bias = 0.02  # rad/s gyro bias
+    rows, outs = [], []
+    for k in range(sc.n):
+        gamma, theta, _, theta_dot = x
+        enc_l = math.floor(k_enc * (gamma - half_track * psi - theta))
+        enc_r = math.floor(k_enc * (gamma + half_track * psi - theta))
+        acc_x = f32(G * math.sin(theta) + 0.05 * rng.standard_normal())
+        acc_z = f32(-G * math.cos(theta) + 0.05 * rng.standard_normal())
+        gyro = f32(theta_dot + bias + 0.005 * rng.standard_normal())
+        x_ref = f32(sc.x_ref if k * d.Ts >= sc.t_step else 0.0)
+        out = ctl.step(Measurements(enc_left=enc_l, enc_right=enc_r, acc_x=acc_x,
+                                    acc_z=acc_z, gyro_y=gyro), x_ref=x_ref)
+        rows.append((enc_l, enc_r, acc_x, acc_z, gyro, x_ref))
+        outs.append(out)
+        x = phi @ x + gam * (0.5 * (out.u_l + out.u_r))
+        psi += d.Ts * 2.0 * (out.u_r - out.u_l) * 0.5
+    return rows, outs
+
+
+def run_c(exe: Path, theta0: float, rows) -> np.ndarray:
+    lines = [format(f32(theta0), ".9g")]
+    lines += [f"{el} {er} {ax:.9g} {az:.9g} {gy:.9g} {xr:.9g}" for el, er, ax, az, gy, xr in rows]
+    done = subprocess.run([exe], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                          check=True)
+    return np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines()])
+
+
+def assert_duties_match(duty_c, duty_py, u_c, u_py, dpv: float, vmax: float) -> int:
+    """Duties equal, or off by one where the two voltages straddle a rounding boundary.
+
+    ``floor(|u| dpv + 0.5)`` jumps at ``|u| dpv = k + 1/2``; the float32 and float64
+    voltages differ by ~1e-6 V, so when one lies just below a jump and the other just
+    above, the codes differ by one.  Returns how many samples did.
+    """
+    off = 0
+    for dc, dp, uc, up in zip(duty_c, duty_py, u_c, u_py, strict=True):
+        if dc == dp:
+            continue
+        assert abs(dc - dp) == 1, (dc, dp, uc, up)
+        boundary = (min(abs(dc), abs(dp)) + 0.5) / dpv
+        lo, hi = sorted((abs(uc), abs(up)))
+        assert lo - 1e-6 * vmax <= boundary <= hi + 1e-6 * vmax, (dc, dp, uc, up)
+        off += 1
+    return off
+
+
+@needs_gcc
+@pytest.mark.parametrize("sc", SCENARIOS, ids=lambda s: s.name)
+def test_c_controller_equals_python_controller(tmp_path, lab, sc):
+    design = build_design(lab, DesignOptions(integral=sc.integral))
+    filt = build_filter(lab, sc.filter_opts, ts=design.design.Ts)
+    cfg = controller_config(design, filt, anti_windup=sc.anti_windup)
+    bundle = export_bundle(design, filt, anti_windup=sc.anti_windup)
+    rows, outs = closed_loop(design, cfg, sc)
+    c = run_c(build_c_controller(tmp_path, bundle), sc.theta0, rows)
+    assert c.shape == (sc.n, 13)
+
+    vmax = cfg.v_max
+    py = np.array([[o.u_l, o.u_r, o.duty_l, o.duty_r, o.estimate.gamma, o.estimate.theta,
+                    o.estimate.gamma_dot, o.estimate.theta_dot, o.estimate.psi, o.u_sum,
+                    o.u_unsat, o.x_I, o.saturated] for o in outs])
+    # the estimates first (a mismatch there explains one in the voltages)
+    assert_close(c[:, 5], py[:, 5], rtol=0, atol=1e-5, what="theta")
+    assert_close(c[:, 4], py[:, 4], rtol=0, atol=1e-5, what="gamma")
+    assert_close(c[:, 6:8], py[:, 6:8], rtol=0, atol=1e-3, what="rates")
+    assert_close(c[:, 8], py[:, 8], rtol=0, atol=1e-5, what="psi")
+    # x_I sums ~N float32 roundings of gamma: compare what it contributes, Ki x_I [V]
+    ki = cfg.Ki or 0.0
+    assert_close(ki * c[:, 11], ki * py[:, 11], rtol=0, atol=1e-5 * vmax, what="Ki x_I")
+    # the voltages, to float32 tolerance relative to the voltage limit, at every sample
+    assert_close(c[:, 0], py[:, 0], rtol=0, atol=1e-4 * vmax, what="u_l")
+    assert_close(c[:, 1], py[:, 1], rtol=0, atol=1e-4 * vmax, what="u_r")
+    assert_close(c[:, 9], py[:, 9], rtol=0, atol=1e-4 * vmax, what="u_sum")
+    # saturation flags agree except within float32 noise of the limit
+    near_limit = np.abs(np.abs(py[:, 10]) - vmax) < 1e-4 * vmax
+    assert ((c[:, 12] == py[:, 12]) | near_limit).all(), "saturation flags differ"
+    for side in (0, 1):
+        assert_duties_match(c[:, 2 + side], py[:, 2 + side], c[:, side], py[:, side],
+                            cfg.duty_per_volt, vmax)
+
+    saturated = py[:, 12].astype(bool)
+    if sc.name.startswith("saturating"):
+        assert saturated.sum() >= 5, "scenario should saturate"
+        held = [k for k in range(sc.n - 1) if saturated[k] and py[k + 1, 11] == py[k, 11]]
+        assert bool(held) == sc.anti_windup  # the anti-windup branch ran (or not)
+    if not sc.integral:
+        assert (c[:, 11] == 0).all()
+    # the loop is closed and well-behaved: the robot ends upright near its set-point
+    assert abs(py[-1, 5]) < 0.05
+
+
+# ----------------------------------------------------------------------------- CLI
+@pytest.fixture
+def run(monkeypatch, capsys):
+    """``balbot_cli.cli.main`` with the export commands (registered locally until cli.py is)."""
+    from balbot_cli import cli
+    from balbot_cli.commands.design import design as design_cmd
+    from balbot_cli.commands.export import export_controller_cmd, export_gains_cmd
+
+    names = {c.name for c in cli.app.registered_commands}
+    if "export-gains" not in names:
+        local = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
+                            rich_markup_mode=None)
+        local.command("export-gains")(export_gains_cmd)
+        local.command("export-controller")(export_controller_cmd)
+        local.command("design")(design_cmd)
+        monkeypatch.setattr(cli, "app", local)
+
+    def _run(*args: str) -> tuple[int, str, str]:
+        code = cli.main(list(args))
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return _run
+
+
+def test_export_gains_stdout_and_file(run, tmp_path, lab_bundle):
+    code, out, err = run("export-gains", "--format", "c")
+    assert (code, out, err) == (0, generate_header(lab_bundle), "")
+    target = tmp_path / "gains.h"
+    code, out, err = run("export-gains", "--format", "c", "-o", str(target))
+    assert (code, out, err) == (0, "", f"wrote {target}\n")
+    assert target.read_text() == generate_header(lab_bundle)
+    code, out, _ = run("export-gains", "--format", "json")
+    assert code == 0 and out == generate_json(lab_bundle)
+    assert [p.name for p in tmp_path.iterdir()] == ["gains.h"]  # no temp files left
+
+
+def test_export_gains_rerun_is_byte_identical(run, tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    assert run("export-gains", "--format", "json", "--ts", "0.005", "-o", str(a))[0] == 0
+    assert run("export-gains", "--format", "json", "--ts", "0.005", "-o", str(b))[0] == 0
+    assert a.read_bytes() == b.read_bytes()
+    assert json.loads(a.read_text())["Ts"] == 0.005
+
+
+def test_export_gains_bad_format_is_one_line_and_writes_nothing(run, tmp_path):
+    target = tmp_path / "gains.h"
+    code, out, err = run("export-gains", "--format", "x", "-o", str(target))
+    assert (code, out, err) == (2, "", "balbot: error: --format: expected c or json, got 'x'\n")
+    assert list(tmp_path.iterdir()) == []
+    code, _, err = run("export-gains")
+    assert code == 2 and "--format" in err and err.count("\n") == 1
+
+
+def _other_params(tmp_path: Path) -> Path:
+    other = tmp_path / "other.toml"
+    other.write_text(default_params_text().replace('name = "lab-robot"', 'name = "other"'))
+    return other
+
+
+def test_design_file_round_trip_and_refusals(run, tmp_path, lab_bundle):
+    saved = tmp_path / "design.json"
+    assert run("design", "-o", str(saved))[0] == 0
+    code, out, _ = run("export-gains", "--design", str(saved), "--format", "c")
+    assert code == 0 and out == generate_header(lab_bundle)  # same numbers, same bytes
+
+    foreign = tmp_path / "foreign.json"
+    assert run("design", str(_other_params(tmp_path)), "-o", str(foreign))[0] == 0
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    target = out_dir / "gains.h"
+    code, out, err = run("export-gains", "--design", str(foreign), "--format", "c", "-o",
+                         str(target))
+    assert code == 2 and out == "" and err.startswith("balbot: error: --design: ")
+    assert "SHA-256" in err and err.count("\n") == 1
+    code, _, err = run("export-controller", "--design", str(foreign), "-o", str(out_dir / "c"))
+    assert code == 2 and "SHA-256" in err
+    assert list(out_dir.iterdir()) == []
+
+    code, _, err = run("export-gains", "--design", str(saved), "--q", "1,1,1,1", "--no-integral",
+                       "--format", "c")
+    assert code == 2
+    assert err == ("balbot: error: --design: cannot be combined with --q, --no-integral (the"
+                   " saved design fixes the weights, Ts and integral action)\n")
+
+
+@needs_gcc
+def test_export_controller_writes_three_files_that_compile(run, tmp_path):
+    folder = tmp_path / "fw" / "gen"  # created with its parents
+    code, out, err = run("export-controller", "-o", str(folder))
+    assert code == 0 and out == ""
+    names = ["balbot_gains.h", "balbot_controller.h", "balbot_controller.c"]
+    assert err == "".join(f"wrote {folder / n}\n" for n in names)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(names)
+    compile_c([*CONTROLLER_FLAGS, "-c", "balbot_controller.c", "-o", "c.o"], folder)
+    first = {n: (folder / n).read_bytes() for n in names}
+    assert run("export-controller", "-o", str(folder))[0] == 0  # overwrite, byte-identical
+    assert {n: (folder / n).read_bytes() for n in names} == first
+
+
+def test_export_controller_refuses_a_file_as_dir(run, tmp_path):
+    blocker = tmp_path / "fw"
+    blocker.write_text("keep me")
+    code, out, err = run("export-controller", "-o", str(blocker))
+    assert code == 2 and out == ""
+    assert err == f"balbot: error: -o: {str(blocker)!r} exists and is not a folder\n"
+    assert blocker.read_text() == "keep me" and list(tmp_path.iterdir()) == [blocker]
+    code, _, err = run("export-controller")
+    assert code == 2 and "-o" in err
+
+
+def test_failed_generation_writes_nothing(run, tmp_path, monkeypatch):
+    import balbot_cli.export_c as export_c
+
+    def boom(bundle):
+        raise ExportError("synthetic failure")
+
+    monkeypatch.setattr(export_c, "generate_controller", boom)
+    folder = tmp_path / "fw"
+    code, _, err = run("export-controller", "-o", str(folder))
+    assert (code, err) == (1, "balbot: error: synthetic failure\n")
+    assert not folder.exists()
+
+
+@needs_gcc
+def test_nasty_names_from_a_parameter_file_end_to_end(run, tmp_path):
+    """The whole path: TOML name and part name -> export-controller -> gcc -> same bytes."""
+    name = 'x */ int x = 1; /* " \\ ??/\n#define BALBOT_TS 0.5f'
+    toml_name = name.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    text = default_params_text().replace('name = "lab-robot"', f'name = "{toml_name}"')
+    text = text.replace('name = "chassis"', 'name = "chassis */ int y = 2; /*"')
+    params = tmp_path / "nasty.toml"
+    params.write_text(text)
+    folder = tmp_path / "fw"
+    assert run("export-controller", str(params), "-o", str(folder))[0] == 0
+    (folder / "name.c").write_text(
+        '#include <stdio.h>\n#include "balbot_controller.h"\n'
+        "int main(void) {\n  fputs(BALBOT_ROBOT_NAME, stdout);\n"
+        "  return BALBOT_TS == 0.01f ? 0 : 3;\n}\n")
+    compile_c([*STRICT, "name.c", "balbot_controller.c", "-lm", "-o", "name"], folder)
+    done = subprocess.run([folder / "name"], capture_output=True)
+    assert (done.returncode, done.stdout) == (0, name.encode("utf-8"))
+    header = (folder / "balbot_gains.h").read_text()
+    assert "chassis <U+002A><U+002F> int y = 2; <U+002F><U+002A>" in header
