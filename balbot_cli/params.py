@@ -52,6 +52,7 @@ __all__ = [
     "default_params_text",
     "DEFAULT_PARAMS_NAME",
     "json_schema",
+    "unit_of",
 ]
 
 DEFAULT_PARAMS_NAME = "lab_robot.toml"
@@ -71,12 +72,37 @@ def _quantity(kind: str):
                 raise ValueError(str(exc)) from None
         return value
 
+    convert.unit_kind = kind  # type: ignore[attr-defined]  # read by unit_of()
     return BeforeValidator(convert)
 
 
 def Q(kind: str, **constraints: Any) -> Any:  # noqa: N802 - reads like a type
-    """``Annotated[float, ...]`` for a quantity of ``kind`` with Field constraints."""
-    return Annotated[float, _quantity(kind), Field(**constraints)]
+    """``Annotated[float, ...]`` for a quantity of ``kind`` with Field constraints.
+
+    The SI unit also goes into the JSON Schema (``"unit"``) for editors and readers.
+    """
+    from .units import UNITS
+
+    return Annotated[float, _quantity(kind),
+                     Field(json_schema_extra={"unit": UNITS[kind].si}, **constraints)]
+
+
+def unit_of(field: Any) -> str | None:
+    """The unit kind (a key of :data:`balbot_cli.units.UNITS`) of a schema field or type."""
+    import typing
+
+    if isinstance(field, BeforeValidator):
+        return getattr(field.func, "unit_kind", None)
+    for item in (*getattr(field, "metadata", ()), *getattr(field, "__metadata__", ())):
+        kind = unit_of(item)
+        if kind:
+            return kind
+    annotation = getattr(field, "annotation", None)
+    for arg in (*typing.get_args(field), *((annotation,) if annotation is not None else ())):
+        kind = unit_of(arg)
+        if kind:
+            return kind
+    return None
 
 
 def _strict_int(value: Any) -> Any:

@@ -1,0 +1,1054 @@
+"""The design report: figures, an HTML page and a Markdown summary from pipeline results.
+
+:func:`build_report` computes everything through the pipeline (model, design, tilt
+filter) and :mod:`balbot_cli.simulate` (the lab's three scenarios, nonlinear and
+linear); :func:`render_report` turns the result into ``{file name: bytes}``:
+``report.html`` (inline CSS, figures referenced as files next to it), ``summary.md``
+and five SVG figures.  Nothing here writes to disk.
+
+The only numerics of this module are plotting aids: the frequency responses of the
+tilt filters on a grid,
+
+.. math::
+
+    H(e^{j\\omega T_s}) = \\frac{lp(z)}{den(z)}, \\quad
+    1 - H(e^{j\\omega T_s}) = \\frac{hp(z)}{den(z)}, \\quad
+    \\text{sum} = \\frac{lp(z) + hp(z)}{den(z)}, \\qquad z = e^{j\\omega T_s},
+
+(the two filters share ``den``, so their sum is one fraction), the run of the
+:class:`~balbot_cli.estimators.Estimator` on synthetic data (robot at rest, exact
+accelerometer, gyro reading a bias or a drift), and the damping/natural-frequency
+grid of the z-plane, s-plane lines mapped through :math:`z = e^{s T_s}`.
+
+Reproducible output: matplotlib runs with its default style, ``svg.hashsalt`` fixed,
+text as paths, no ``Date`` and a fixed ``Creator`` in the SVG metadata, fixed figure
+sizes; the page shows the parameter file's SHA-256 and the tool version, never a date.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from . import __version__
+from .params import ParamsFile, load_params
+from .plant import STATE_UNITS, STATES
+
+if TYPE_CHECKING:
+    from .design import Design
+    from .estimators import ComplementaryFilter
+    from .pipeline import DesignOptions, DesignResult, FilterResult
+    from .simulate import LinearSimResult, SimResult
+
+__all__ = [
+    "ORDERS",
+    "FIGURES",
+    "Scenario",
+    "LAB_SCENARIOS",
+    "ScenarioRun",
+    "BodeData",
+    "bode_data",
+    "EstimatorErrors",
+    "estimator_errors",
+    "Report",
+    "build_report",
+    "render_report",
+    "render_figures",
+    "render_html",
+    "render_summary",
+    "report_dirname",
+]
+
+#: Complementary filter orders compared in the report.
+ORDERS = (1, 2, 3)
+#: Figure files of the report, in page order.
+FIGURES = ("fig_bode.svg", "fig_bode_orders.svg", "fig_poles.svg", "fig_scenarios.svg",
+           "fig_estimator.svg")
+#: Gyro bias [rad/s] and drift [rad/s^2] of the estimator-error figure (0.5 deg/s, 0.05 deg/s^2).
+GYRO_BIAS = math.radians(0.5)
+GYRO_DRIFT = math.radians(0.05)
+_DEG = 180.0 / math.pi
+
+
+# --------------------------------------------------------------------------- scenarios
+@dataclass(frozen=True)
+class Scenario:
+    """One of the lab's test scenarios (SI units).
+
+    ``theta0`` initial tilt [rad]; ``setpoint`` position step at t = 0 [m];
+    ``disturbance`` input voltage disturbance [V] from ``disturbance_at`` [s].
+    """
+
+    key: str
+    title: str
+    theta0: float = 0.0
+    setpoint: float = 0.0
+    disturbance: float = 0.0
+    disturbance_at: float = 0.0
+
+
+#: The three scenarios of the lab handout.
+LAB_SCENARIOS: tuple[Scenario, ...] = (
+    Scenario("recovery", "5 deg tilt recovery", theta0=math.radians(5.0)),
+    Scenario("step", "0.1 m position step", setpoint=0.1),
+    Scenario("disturbance", "0.1 m step, 5 V disturbance at 3 s", setpoint=0.1,
+             disturbance=5.0, disturbance_at=3.0),
+)
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioRun:
+    """A scenario simulated on the nonlinear robot and on the design's linear loop."""
+
+    scenario: Scenario
+    nonlinear: SimResult
+    linear: LinearSimResult
+
+
+# --------------------------------------------------------------------------- Bode data
+@dataclass(frozen=True, eq=False)
+class BodeData:
+    """Frequency response of a discrete complementary pair on a grid.
+
+    Attributes
+    ----------
+    order : int
+    fc : float
+        Crossover [Hz]; it is one of the grid points (``f[i_fc]``).
+    f : ndarray (m,)
+        Frequencies [Hz], ``fc/100`` up to the Nyquist frequency ``1/(2 Ts)``.
+    H, HP, total : ndarray of complex (m,)
+        :math:`H`, :math:`1 - H` and their sum ``(lp + hp)/den`` at :math:`z = e^{j 2\\pi f T_s}`.
+    i_fc : int
+        Index of ``fc`` in ``f``.
+    """
+
+    order: int
+    fc: float
+    f: np.ndarray
+    H: np.ndarray
+    HP: np.ndarray
+    total: np.ndarray
+    i_fc: int
+
+
+def bode_data(filt: ComplementaryFilter, *, points: int = 600) -> BodeData:
+    """:math:`H`, :math:`1 - H` and their sum on a log grid that contains ``fc``."""
+    nyq = 0.5 / filt.Ts
+    f = np.unique(np.append(np.geomspace(filt.fc / 100.0, nyq, points), filt.fc))
+    z = np.exp(2j * np.pi * f * filt.Ts)
+    den = np.polyval(np.asarray(filt.lp_den), z)
+    lp = np.asarray(filt.lp_num)
+    hp = np.asarray(filt.hp_num)
+    return BodeData(order=filt.order, fc=filt.fc, f=f, H=np.polyval(lp, z) / den,
+                    HP=np.polyval(hp, z) / den, total=np.polyval(lp + hp, z) / den,
+                    i_fc=int(np.flatnonzero(f == filt.fc)[0]))
+
+
+# --------------------------------------------------------------------------- estimator
+@dataclass(frozen=True, eq=False)
+class EstimatorErrors:
+    """Tilt-estimate error of the :class:`~balbot_cli.estimators.Estimator` at rest.
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        Sample times [s].
+    bias, drift : float
+        Gyro bias [rad/s] and drift [rad/s^2] of the two experiments.
+    filters : tuple of ComplementaryFilter
+        Orders 1..3 (same fc, Ts, method).
+    bias_error, drift_error : tuple of ndarray (n,)
+        :math:`\\hat\\vartheta - \\vartheta` [rad] per order, gyro = ``bias`` / ``drift * t``.
+    """
+
+    t: np.ndarray
+    bias: float
+    drift: float
+    filters: tuple[ComplementaryFilter, ...]
+    bias_error: tuple[np.ndarray, ...]
+    drift_error: tuple[np.ndarray, ...]
+
+
+def estimator_errors(filters: Sequence[ComplementaryFilter], *, g: float = 9.81,
+                     bias: float = GYRO_BIAS, drift: float = GYRO_DRIFT,
+                     t_end: float | None = None) -> EstimatorErrors:
+    """Run the estimator at rest (``theta = 0``, accelerometer exact) with a gyro error.
+
+    ``t_end`` defaults to ``max(10 s, 30 Tc)`` so that every bounded error has settled
+    well below 1e-3 of its final value (the slowest tail is ``(t/Tc)^2 e^{-t/Tc}``).
+    """
+    from .estimators import Estimator, EstimatorConfig, Measurements
+
+    f0 = filters[0]
+    ts = f0.Ts
+    if t_end is None:
+        t_end = float(math.ceil(max(10.0, 30.0 * f0.Tc)))
+    n = int(round(t_end / ts)) + 1
+    t = np.arange(n) * ts
+    bias_runs, drift_runs = [], []
+    for filt in filters:
+        for gyro, out in ((np.full(n, bias), bias_runs), (drift * t, drift_runs)):
+            est = Estimator(EstimatorConfig(Ts=ts, filter=filt, velocity_window=1,
+                                            gear_ratio=1.0, counts_per_rev=1.0,
+                                            wheel_radius=1.0, wheel_distance=1.0))
+            est.reset(0.0)
+            e = np.empty(n)
+            for k, gy in enumerate(gyro.tolist()):
+                e[k] = est.step(Measurements(0, 0, 0.0, -g, gy)).theta
+            out.append(e)
+    return EstimatorErrors(t=t, bias=bias, drift=drift, filters=tuple(filters),
+                           bias_error=tuple(bias_runs), drift_error=tuple(drift_runs))
+
+
+# --------------------------------------------------------------------------- report
+@dataclass(frozen=True, eq=False)
+class Report:
+    """Everything the report shows (see :func:`build_report`)."""
+
+    params: ParamsFile
+    design_result: DesignResult
+    design_source: str
+    filter: FilterResult
+    bode: BodeData
+    bode_orders: tuple[BodeData, ...]
+    estimator: EstimatorErrors
+    scenarios: tuple[ScenarioRun, ...]
+    tool: str
+
+    @property
+    def design(self) -> Design:
+        return self.design_result.design
+
+
+def build_report(params_file: ParamsFile | str | Path | None = None,
+                 design_opts: DesignOptions | None = None, *,
+                 design_file: str | Path | None = None, t_end: float = 10.0,
+                 scenarios: Sequence[Scenario] = LAB_SCENARIOS) -> Report:
+    """Compute the report of a parameter file.
+
+    Parameters
+    ----------
+    params_file : ParamsFile, path or None
+        A validated parameter file, or a path to load (``None``: the embedded lab robot).
+    design_opts : DesignOptions, optional
+        Design options (ignored when ``design_file`` is given).
+    design_file : path, optional
+        A design saved by ``balbot design -o`` for these parameters.
+    t_end : float
+        Simulated time of each scenario [s].
+    scenarios : sequence of Scenario
+        Default: :data:`LAB_SCENARIOS`.
+
+    Raises
+    ------
+    ParameterError, OptionError, DesignError
+        From the pipeline, before anything is rendered.
+    """
+    from .estimators import design_complementary
+    from .pipeline import (
+        DesignOptions,
+        build_design,
+        build_filter,
+        controller_config,
+        load_design_file,
+    )
+    from .simulate import SimOptions, simulate, simulate_linear
+
+    params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)
+    if design_file is not None:
+        dr = load_design_file(Path(design_file), params)
+        source = f"design file {Path(design_file).name}"
+    else:
+        dr = build_design(params, design_opts or DesignOptions())
+        default = design_opts in (None, DesignOptions())
+        source = "parameter-file design defaults" if default else "design options"
+    d = dr.design
+    filt = build_filter(params, ts=d.Ts)
+    tilt = filt.tilt
+    orders = tuple(tilt if n == tilt.order else
+                   design_complementary(order=n, Ts=tilt.Ts, fc=tilt.fc, method=tilt.method)
+                   for n in ORDERS)
+    cfg = controller_config(dr, filt)
+    runs = []
+    for sc in scenarios:
+        opts = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint, disturbance=sc.disturbance,
+                          disturbance_at=sc.disturbance_at, t_end=t_end)
+        runs.append(ScenarioRun(
+            scenario=sc, nonlinear=simulate(cfg, dr.model.plant, params.robot, opts),
+            linear=simulate_linear(d, opts, wheel_radius=dr.model.plant.r)))
+    return Report(
+        params=params, design_result=dr, design_source=source, filter=filt,
+        bode=bode_data(tilt), bode_orders=tuple(bode_data(f) for f in orders),
+        estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
+        tool=f"balbot {__version__}")
+
+
+def report_dirname(name: str) -> str:
+    """A safe folder name for a robot name: ``[A-Za-z0-9._-]`` only, never empty or dots."""
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-.")
+    return safe[:80] or "robot"
+
+
+# --------------------------------------------------------------------------- matplotlib
+_RC = {
+    "svg.hashsalt": "balbot",
+    "svg.fonttype": "path",
+    "font.size": 10.0,
+    "axes.titlesize": 11.0,
+    "axes.labelsize": 10.0,
+    "legend.fontsize": 8.5,
+    "xtick.labelsize": 9.0,
+    "ytick.labelsize": 9.0,
+    "axes.grid": True,
+    "grid.alpha": 0.35,
+    "lines.linewidth": 1.5,
+    "legend.framealpha": 0.9,
+}
+
+
+def _svg(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": f"balbot {__version__}"})
+    return buf.getvalue()
+
+
+def _new_figure(figsize: tuple[float, float]):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained")
+
+
+def _fig_bode(b: BodeData, method: str):
+    fig = _new_figure((10.0, 6.0))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    curves = ((b.H, "H (low-pass, accelerometer)", "C0", "-"),
+              (b.HP, "1 - H (high-pass, gyro)", "C1", "-"),
+              (b.total, "H + (1 - H)", "k", "--"))
+    for resp, label, color, ls in curves:
+        ax_m.semilogx(b.f, 20.0 * np.log10(np.abs(resp)), color=color, ls=ls, label=label)
+        ax_p.semilogx(b.f, np.degrees(np.unwrap(np.angle(resp))), color=color, ls=ls,
+                      label=label)
+    for ax in (ax_m, ax_p):
+        ax.axvline(b.fc, color="0.4", lw=1.0, ls=":")
+    ax_m.annotate(f"crossover fc = {b.fc:g} Hz", xy=(b.fc, 0.0), xytext=(6, -28),
+                  textcoords="offset points", fontsize=9, color="0.25")
+    ax_m.set_ylim(-80.0, 10.0)
+    ax_m.set_ylabel("magnitude [dB]")
+    ax_m.set_title(f"Complementary tilt filter, order {b.order}, {method}")
+    ax_m.legend(loc="lower right")
+    ax_p.set_ylabel("phase [deg]")
+    ax_p.set_xlabel("frequency [Hz]")
+    ax_p.set_xlim(b.f[0], b.f[-1])
+    return fig
+
+
+def _fig_bode_orders(bodes: Sequence[BodeData], chosen: int):
+    fig = _new_figure((10.0, 6.0))
+    ax = fig.subplots()
+    for i, b in enumerate(bodes):
+        mark = " (chosen)" if b.order == chosen else ""
+        lw = 2.2 if b.order == chosen else 1.3
+        ax.semilogx(b.f, 20.0 * np.log10(np.abs(b.H)), color=f"C{i}", lw=lw,
+                    label=f"H, order {b.order}{mark}")
+        ax.semilogx(b.f, 20.0 * np.log10(np.abs(b.HP)), color=f"C{i}", lw=lw, ls="--",
+                    label=f"1 - H, order {b.order}{mark}")
+    fc = bodes[0].fc
+    ax.axvline(fc, color="0.4", lw=1.0, ls=":")
+    ax.annotate(f"fc = {fc:g} Hz", xy=(fc, -75.0), xytext=(5, 0), textcoords="offset points",
+                fontsize=9, color="0.25")
+    ax.set_ylim(-80.0, 10.0)
+    ax.set_xlim(bodes[0].f[0], bodes[0].f[-1])
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("magnitude [dB]")
+    ax.set_title("Complementary filters of order 1, 2, 3: low-pass H (solid),"
+                 " high-pass 1 - H (dashed)")
+    ax.legend(loc="lower left", ncols=3)
+    return fig
+
+
+def _nice_steps(lo: float, hi: float) -> list[float]:
+    """1-2-5 values in [lo, hi]."""
+    out = []
+    for e in range(math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1):
+        for m in (1.0, 2.0, 5.0):
+            v = m * 10.0 ** e
+            if lo <= v <= hi:
+                out.append(v)
+    return out
+
+
+def _zgrid(ax, ts: float, zetas: Sequence[float], wns: Sequence[float], *,
+           label_wn: bool, wn_unit: str, clip: tuple[float, float, float, float] | None = None
+           ) -> None:
+    """Constant-zeta spirals and constant-wn curves mapped through z = exp(s Ts)."""
+    style = {"color": "0.6", "lw": 0.7, "ls": "-", "zorder": 0}
+    w = np.linspace(0.0, math.pi / ts, 400)
+    for zeta in zetas:
+        s = w * (-zeta / math.sqrt(1.0 - zeta * zeta) + 1j)
+        z = np.exp(s * ts)
+        ax.plot(z.real, z.imag, **style)
+        ax.plot(z.real, -z.imag, **style)
+    zeta_grid = np.linspace(0.0, 1.0, 200)
+    for wn in wns:
+        s = wn * (-zeta_grid + 1j * np.sqrt(1.0 - zeta_grid ** 2))
+        z = np.exp(s * ts)
+        ax.plot(z.real, z.imag, **style)
+        ax.plot(z.real, -z.imag, **style)
+        if label_wn:
+            top = z[0]  # zeta = 0: on the unit circle
+            if clip is None or (clip[0] <= top.real <= clip[1] and clip[2] <= top.imag <= clip[3]):
+                if wn_unit == "rad/s":  # zoom: label right of the circle, outside the data
+                    ax.annotate(f"ωn={wn:g}", xy=(top.real, top.imag), xytext=(3, 0),
+                                textcoords="offset points", fontsize=7.5, color="0.35",
+                                ha="left", va="center")
+                else:
+                    ax.annotate(wn_unit.format(wn * ts / math.pi), xy=(top.real, top.imag),
+                                fontsize=7.5, color="0.35", ha="center", va="bottom")
+
+
+def _fig_poles(r: Report):
+    d = r.design
+    ts = d.Ts
+    ol = np.linalg.eigvals(np.asarray(d.Phi))
+    cl = np.asarray(d.poles)
+    fig = _new_figure((10.0, 5.6))
+    ax_full, ax_zoom = fig.subplots(1, 2)
+    circle = np.exp(1j * np.linspace(0.0, 2.0 * math.pi, 721))
+    for ax in (ax_full, ax_zoom):
+        ax.plot(circle.real, circle.imag, color="k", lw=1.2, label="unit circle")
+        ax.axhline(0.0, color="0.3", lw=0.6)
+        ax.axvline(0.0, color="0.3", lw=0.6)
+        ax.plot(ol.real, ol.imag, "x", color="C3", ms=10, mew=2.0,
+                label="open-loop poles of Phi")
+        ax.plot(cl.real, cl.imag, "o", color="C0", ms=8, mfc="none", mew=1.8,
+                label="closed-loop poles")
+        ax.set_aspect("equal", adjustable="box")
+        ax.grid(False)
+        ax.set_xlabel("Re z")
+        ax.set_ylabel("Im z")
+    # full plane: the standard grid, wn in fractions of the Nyquist frequency pi/Ts
+    _zgrid(ax_full, ts, [0.1 * k for k in range(1, 10)],
+           [k * math.pi / (10.0 * ts) for k in range(1, 11)], label_wn=True,
+           wn_unit="{:.1f}π/Ts")
+    ax_full.set_xlim(-1.15, 1.15)
+    ax_full.set_ylim(-1.15, 1.15)
+    ax_full.set_title("z-plane (grid: ζ = 0.1 ... 0.9, ωn = 0.1 ... 1 π/Ts)")
+    # zoom near z = 1 where the poles of a fast-sampled plant cluster
+    pts = np.concatenate([ol, cl])
+    near = pts[np.abs(pts - 1.0) < 0.6]
+    span = max(float(np.max(np.abs(near - 1.0))) if near.size else 0.05, 0.01) * 1.4
+    lo_x, hi_x = 1.0 - span, 1.0 + span
+    lo_y, hi_y = -span, span
+    wn_max = span / ts
+    zetas = (0.2, 0.4, 0.6, 0.8, 0.9, 0.95)
+    _zgrid(ax_zoom, ts, zetas, _nice_steps(wn_max / 12.0, wn_max * 0.95), label_wn=True,
+           wn_unit="rad/s", clip=(lo_x, hi_x, lo_y, hi_y))
+    for zeta in zetas:  # label each spiral where it leaves the zoom window (upper half)
+        wz = span / ts * 0.8
+        s = wz * (-zeta + 1j * math.sqrt(1.0 - zeta * zeta))
+        z = complex(np.exp(s * ts))
+        if lo_x <= z.real <= hi_x and 0.0 <= z.imag <= hi_y:
+            ax_zoom.annotate(f"ζ={zeta:g}", xy=(z.real, z.imag), fontsize=7.5, color="0.35",
+                             ha="right", va="bottom")
+    ax_zoom.set_xlim(lo_x, hi_x)
+    ax_zoom.set_ylim(lo_y, hi_y)
+    ax_zoom.set_title("zoom near z = 1 (grid: ζ and ωn [rad/s])")
+    ax_full.add_patch(_rect(lo_x, lo_y, hi_x - lo_x, hi_y - lo_y))
+    ax_zoom.legend(loc="lower left")
+    fig.suptitle(f"Poles, Ts = {ts:g} s: open loop (x) and closed loop (o)")
+    return fig
+
+
+def _rect(x, y, w, h):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((x, y), w, h, fill=False, ec="C2", lw=1.2, ls="--")
+
+
+def _fig_scenarios(r: Report):
+    runs = r.scenarios
+    fig = _new_figure((11.0, 7.5))
+    axes = np.atleast_2d(fig.subplots(3, len(runs), sharex=True, squeeze=False))
+    v_bus = r.params.robot.battery.voltage
+    for j, run in enumerate(runs):
+        nl, li = run.nonlinear, run.linear
+        rw = nl.wheel_radius
+        a_th, a_pos, a_u = axes[0, j], axes[1, j], axes[2, j]
+        a_th.plot(nl.t, nl.x[:, 1] * _DEG, "C0-", label="nonlinear simulation")
+        a_th.plot(li.t, li.x[:, 1] * _DEG, "C1--", label="linear model")
+        a_pos.plot(nl.t, rw * nl.x[:, 0], "C0-", label="nonlinear simulation")
+        a_pos.plot(li.t, rw * li.x[:, 0], "C1--", label="linear model")
+        a_pos.axhline(run.scenario.setpoint, color="0.5", lw=0.9, ls=":", label="set-point")
+        a_u.plot(nl.t, nl.u_applied, "C0-", label="nonlinear simulation")
+        a_u.plot(li.t, li.u_applied, "C1--", label="linear model")
+        for v in (v_bus, -v_bus):
+            a_u.axhline(v, color="C3", lw=1.0, ls=":")
+        a_u.annotate(f"±{v_bus:g} V battery", xy=(1.0, v_bus), xycoords=("axes fraction", "data"),
+                     xytext=(-3, -3), textcoords="offset points", ha="right", va="top",
+                     fontsize=8, color="C3")
+        if run.scenario.disturbance:
+            for ax in (a_th, a_pos, a_u):
+                ax.axvline(run.scenario.disturbance_at, color="C2", lw=0.9, ls="-.")
+            a_u.annotate(f"{run.scenario.disturbance:g} V disturbance",
+                         xy=(run.scenario.disturbance_at, 0.55 * v_bus), xytext=(4, 0),
+                         textcoords="offset points", fontsize=8, color="C2", va="center")
+        a_u.set_ylim(-1.25 * v_bus, 1.25 * v_bus)
+        a_th.set_title(run.scenario.title)
+        a_u.set_xlabel("time [s]")
+        a_u.set_xlim(0.0, float(nl.t[-1]) if nl.t.size > 1 else 1.0)
+    axes[0, 0].set_ylabel("tilt θ [deg]")
+    axes[1, 0].set_ylabel("position r·γ [m]")
+    axes[2, 0].set_ylabel("voltage u [V]")
+    axes[0, 0].legend(loc="upper right")
+    fig.suptitle("Scenarios: nonlinear simulation with sensors and limits (solid),"
+                 " linear discrete closed loop (dashed)")
+    return fig
+
+
+def _fig_estimator(e: EstimatorErrors):
+    fig = _new_figure((10.0, 6.0))
+    ax_b, ax_d = fig.subplots(1, 2)
+    t = e.t
+    for i, filt in enumerate(e.filters):
+        c = f"C{i}"
+        ax_b.plot(t, e.bias_error[i] * _DEG, color=c, label=f"order {filt.order}")
+        ax_d.plot(t, e.drift_error[i] * _DEG, color=c, label=f"order {filt.order}")
+        bias_ss = filt.bias_error
+        ax_b.axhline(bias_ss.value * e.bias * _DEG, color=c, ls=":", lw=1.2)
+        de = filt.drift_error
+        if de.bounded:
+            ax_d.axhline(de.value * e.drift * _DEG, color=c, ls=":", lw=1.2)
+        elif math.isfinite(de.slope):
+            ax_d.plot(t, (de.slope * t + de.offset) * e.drift * _DEG, color=c, ls=":", lw=1.2)
+    ax_b.plot([], [], color="0.3", ls=":", label="closed-form steady state")
+    ax_d.plot([], [], color="0.3", ls=":", label="closed-form steady state / asymptote")
+    f = e.filters[0]
+    ax_b.set_title(f"gyro bias {e.bias * _DEG:g} deg/s")
+    ax_d.set_title(f"gyro drift {e.drift * _DEG:g} deg/s² (gyro error = drift · t)")
+    for ax in (ax_b, ax_d):
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("tilt-estimate error [deg]")
+        ax.set_xlim(t[0], t[-1])
+    ax_b.legend(loc="center right")
+    ax_d.legend(loc="center right")
+    d_max = max(float(np.max(np.abs(x))) for x in e.drift_error[1:]) * _DEG
+    top = 3.0 * d_max
+    ax_d.set_ylim(-0.1 * d_max, top)  # order 1 grows without bound: keep 2, 3 visible
+    for i, filt in enumerate(e.filters):
+        err = e.drift_error[i] * _DEG
+        if float(np.max(np.abs(err))) > top:
+            k = int(np.argmax(np.abs(err) > top))
+            ax_d.annotate(f"order {filt.order}: grows without bound\n"
+                          f"({_n(float(err[-1]), '.3g')} deg at {_n(float(t[-1]), 'g')} s)",
+                          xy=(float(t[k]), top), xytext=(8, -30), textcoords="offset points",
+                          fontsize=8.5, color=f"C{i}", arrowprops={"arrowstyle": "->",
+                                                                  "color": f"C{i}"})
+    fig.suptitle(f"Tilt estimator at rest, accelerometer exact: fc = {f.fc:g} Hz,"
+                 f" Ts = {f.Ts:g} s, {f.method}")
+    return fig
+
+
+def render_figures(r: Report) -> dict[str, bytes]:
+    """The report's SVG figures, ``{file name: bytes}`` (deterministic)."""
+    import matplotlib
+    import matplotlib.style
+
+    with matplotlib.style.context("default"), matplotlib.rc_context(_RC):
+        makers = {
+            "fig_bode.svg": lambda: _fig_bode(r.bode, r.filter.tilt.method),
+            "fig_bode_orders.svg": lambda: _fig_bode_orders(r.bode_orders, r.filter.tilt.order),
+            "fig_poles.svg": lambda: _fig_poles(r),
+            "fig_scenarios.svg": lambda: _fig_scenarios(r),
+            "fig_estimator.svg": lambda: _fig_estimator(r.estimator),
+        }
+        return {name: _svg(make()) for name, make in makers.items()}
+
+
+# --------------------------------------------------------------------------- numbers
+def _n(x: float | None, fmt: str = ".5g") -> str:
+    """A number for a table: ``-0`` as ``0``, ``inf`` as ``∞``, ``None`` as ``–``."""
+    if x is None:
+        return "–"
+    x = float(x)
+    if math.isnan(x):
+        return "nan"
+    if math.isinf(x):
+        return "∞" if x > 0 else "-∞"
+    if abs(x) < 1e-13:
+        x = 0.0
+    text = format(x, fmt)
+    if text.startswith("-") and float(text) == 0.0:  # "-0.0000" after rounding
+        text = text[1:]
+    return text
+
+
+def _z(z: complex) -> str:
+    im = z.imag
+    if abs(im) < 1e-13:
+        return _n(z.real, ".6g")
+    return f"{_n(z.real, '.6g')} {'-' if im < 0 else '+'} {_n(abs(im), '.6g')}j"
+
+
+def _db(g: float) -> str:
+    if g <= 0.0:
+        return "-∞"
+    return _n(20.0 * math.log10(g), "+.2f") if math.isfinite(g) else "∞"
+
+
+# --------------------------------------------------------------------------- parameters
+def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
+    from pydantic import BaseModel
+
+    from .params import unit_of
+    from .units import UNITS
+
+    rows: list[tuple[str, str, str]] = []
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        key = f"{prefix}.{name}" if prefix else name
+        if isinstance(value, BaseModel):
+            rows += _param_rows(value, key)
+            continue
+        if isinstance(value, list) and value and isinstance(value[0], BaseModel):
+            for i, item in enumerate(value):
+                rows += _param_rows(item, f"{key}[{i}]")
+            continue
+        if value is None:
+            continue
+        kind = unit_of(info)
+        unit = UNITS[kind].si if kind in UNITS else ""
+        unit = "" if unit == "dimensionless" else unit
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, (int, float)):
+            text = _n(value, ".6g")
+        elif isinstance(value, list):
+            text = "[" + ", ".join(_n(v, ".6g") for v in value) + "]"
+        else:
+            text = str(value)
+        rows.append((key, text, unit))
+    return rows
+
+
+# --------------------------------------------------------------------------- HTML
+_CSS = """
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; color: #1b1f24;
+       max-width: 1100px; margin: 0 auto; padding: 16px 28px 48px; line-height: 1.45;
+       font-size: 15px; background: #fff; }
+h1 { font-size: 26px; margin: 12px 0 4px; }
+h2 { font-size: 20px; margin: 32px 0 8px; padding-bottom: 4px; border-bottom: 2px solid #d0d7de; }
+h3 { font-size: 16px; margin: 18px 0 6px; }
+table { border-collapse: collapse; margin: 6px 0 14px; font-size: 13.5px; }
+th, td { border: 1px solid #d0d7de; padding: 3px 9px; vertical-align: top; }
+th { background: #f3f5f7; text-align: left; font-weight: 600; }
+td.num { text-align: right; font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace;
+         white-space: nowrap; }
+table.matrix td { text-align: right; font-family: "DejaVu Sans Mono", Menlo, Consolas,
+                  monospace; white-space: nowrap; }
+.meta td:first-child, .meta th { white-space: nowrap; }
+code, .mono { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px; }
+.mats { display: flex; flex-wrap: wrap; gap: 8px 36px; align-items: flex-start; }
+.mats > div { min-width: 0; }
+figure { margin: 18px 0 26px; }
+figure img { width: 100%; height: auto; border: 1px solid #e4e7eb; }
+figcaption { font-size: 13.5px; color: #424a53; margin-top: 6px; }
+.note { color: #57606a; font-size: 13.5px; }
+.bad { color: #b42318; font-weight: 600; }
+.ok { color: #1a7f37; }
+"""
+
+
+_NUMERIC = re.compile(r"^[-+(\[±∞–]?\s*[\d.∞(]")
+
+
+def _e(text: object) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[object]], *, num_cols: Sequence[int]
+           = (), cls: str = "", caption: str = "") -> str:
+    """An HTML table; every cell is escaped (cells are plain text)."""
+    head = "".join(f"<th>{_e(h)}</th>" for h in headers)
+    body = []
+    for row in rows:
+        cells = []
+        for i, c in enumerate(row):
+            attr = ' class="num"' if i in num_cols and _NUMERIC.match(str(c)) else ""
+            cells.append(f"<td{attr}>{_e(c)}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    cap = f"<caption>{_e(caption)}</caption>" if caption else ""
+    c = f' class="{cls}"' if cls else ""
+    return f"<table{c}>{cap}<thead><tr>{head}</tr></thead><tbody>" + "".join(body) \
+        + "</tbody></table>"
+
+
+def _matrix_html(name: str, m: np.ndarray, unit: str = "", *, row_labels: Sequence[str] = (),
+                 col_labels: Sequence[str] = (), fmt: str = ".6g") -> str:
+    m = np.atleast_2d(np.asarray(m, dtype=float))
+    rows = []
+    if col_labels:
+        rows.append("<tr>" + ("<th></th>" if row_labels else "")
+                    + "".join(f"<th>{_e(c)}</th>" for c in col_labels) + "</tr>")
+    for i, row in enumerate(m):
+        lab = f"<th>{_e(row_labels[i])}</th>" if row_labels else ""
+        rows.append("<tr>" + lab + "".join(f"<td>{_e(_n(v, fmt))}</td>" for v in row) + "</tr>")
+    title = f"{name}" + (f" [{unit}]" if unit else "")
+    return f"<div><h3>{_e(title)}</h3><table class=\"matrix\">" + "".join(rows) + "</table></div>"
+
+
+_SIGNS = (
+    "State x = [γ, θ, γ̇, θ̇] = [gamma, theta, gamma_dot, theta_dot] (rad, rad, rad/s, rad/s);"
+    " input u = u_a, the armature voltage of both motors [V]; output y = γ.",
+    "γ is the common wheel angle (wheel pitch relative to the vertical), θ the body tilt from"
+    " the vertical; positive θ tilts the body toward +x, the direction in which positive γ"
+    " rolls the robot (position x_v = r γ). A positive voltage drives the wheels forward"
+    " (+γ) and pitches the body back (-θ).",
+    "Body frame {b}: origin on the wheel axis midway between the wheels, y toward the left"
+    " wheel, z toward the body's centre of mass, x by the right-hand rule.",
+)
+
+
+def _html_header(r: Report) -> str:
+    p = r.params
+    d = r.design
+    rows = [
+        ("robot", p.robot.name),
+        ("parameter file", p.source),
+        ("parameter SHA-256", p.sha256),
+        ("tool", r.tool),
+        ("design", f"{r.design_source}; Ts = {_n(d.Ts, 'g')} s; integral action "
+                   f"{'on' if d.integral else 'off'}"),
+        ("tilt filter", f"order {r.filter.tilt.order}, {r.filter.tilt.method},"
+                        f" fc = {_n(r.filter.tilt.fc, 'g')} Hz"),
+    ]
+    meta = _table(["item", "value"], rows, cls="meta")
+    signs = "".join(f"<li>{_e(s)}</li>" for s in _SIGNS)
+    return (f"<h1>Design report: {_e(p.robot.name)}</h1>\n{meta}\n"
+            f"<h3>State order and sign conventions</h3><ul>{signs}</ul>")
+
+
+def _html_parameters(r: Report) -> str:
+    groups: dict[str, list[tuple[str, str, str]]] = {}
+    for key, value, unit in _param_rows(r.params.robot):
+        head, _, rest = key.partition(".")
+        group, sub = (head, rest) if rest else ("robot", head)
+        groups.setdefault(group, []).append((sub, value, unit))
+    tables = []
+    for group, rows in groups.items():
+        name = next((v for k, v, _ in rows if k == "name"), None)
+        title = f"[{group}]" + (f" {name}" if name and group != "robot" else "")
+        tables.append(f"<div><h3>{_e(title)}</h3>"
+                      + _table(["key", "value", "unit"], rows, num_cols=(1,)) + "</div>")
+    return ("<h2 id=\"parameters\">Parameters</h2><p class=\"note\">All values of the validated"
+            " parameter file in SI units (defaults included), by TOML table.</p>"
+            "<div class=\"mats\">" + "".join(tables) + "</div>")
+
+
+def _html_body(r: Report) -> str:
+    bodies = r.design_result.model.bodies
+    b = bodies.body
+    summary = _table(
+        ["quantity", "value", "unit"],
+        [("mass", _n(b.mass, ".6g"), "kg"),
+         ("centre of mass (x, y, z)", ", ".join(_n(v * 1e3, ".5g") for v in b.com), "mm"),
+         ("pitch inertia I_yy about the CoM", _n(b.inertia[1, 1] * 1e3, ".5g"), "g·m²")],
+        num_cols=(1,))
+    inertia = _matrix_html("inertia about the CoM", b.inertia * 1e3, "g·m²",
+                           row_labels=("x", "y", "z"), col_labels=("x", "y", "z"), fmt=".5g")
+    part_rows = []
+    for part in (*bodies.parts, bodies.wheel, bodies.rotor):
+        part_rows.append((part.name, _n(part.mass * 1e3, ".5g"),
+                          *(_n(v * 1e3, ".4g") for v in part.com),
+                          *(_n(v * 1e3, ".4g") for v in np.diag(part.inertia))))
+    parts = _table(["part", "mass [g]", "x [mm]", "y [mm]", "z [mm]", "Ixx [g·m²]",
+                    "Iyy [g·m²]", "Izz [g·m²]"], part_rows, num_cols=range(1, 8))
+    return ("<h2 id=\"body\">Composite body</h2><p class=\"note\">Chassis, battery and motor"
+            " stators (mirrored twins included); wheels and rotors are separate bodies of the"
+            " model (one of each pair listed).</p>" + summary + inertia
+            + "<h3>Parts (body frame {b}; inertia about each part's CoM)</h3>" + parts)
+
+
+def _html_model(r: Report) -> str:
+    lm = r.design_result.model.linear
+    d = r.design
+    q = ("γ", "θ")
+    xs = ("γ", "θ", "γ̇", "θ̇")
+    mats = "".join([
+        _matrix_html("M", lm.M, "kg·m²", row_labels=q, col_labels=q),
+        _matrix_html("Fv (without back-EMF)", lm.Fv, "N·m·s/rad", row_labels=q, col_labels=q),
+        _matrix_html("Fv' (with back-EMF)", lm.Fv_motor, "N·m·s/rad", row_labels=q,
+                     col_labels=q),
+        _matrix_html("G", lm.G, "N·m/rad", row_labels=q, col_labels=q),
+    ])
+    ss = "".join([
+        _matrix_html("A", lm.A, row_labels=xs, col_labels=xs),
+        _matrix_html("B", lm.B, row_labels=xs, col_labels=("u [V]",)),
+    ])
+    disc = "".join([
+        _matrix_html("Φ (Phi)", d.Phi, row_labels=xs, col_labels=xs),
+        _matrix_html("Γ (Gamma)", d.Gamma, row_labels=xs, col_labels=("u [V]",)),
+    ])
+    ol = [(_n(s.real, ".6g"), _n(s.imag, ".6g"), _z(complex(np.exp(s * d.Ts))),
+           "unstable" if s.real > 1e-9 else "integrator" if abs(s.real) <= 1e-9 else "stable")
+          for s in sorted(np.asarray(lm.poles, complex), key=lambda s: (s.real, s.imag))]
+    poles = _table(["Re s [1/s]", "Im s [1/s]", "z = exp(s Ts)", "stability"], ol,
+                   num_cols=(0, 1, 2))
+    return ("<h2 id=\"model\">Linearized model</h2>"
+            "<p>M q̈ + Fv' q̇ + G q = τ', q = [γ, θ]; state space ẋ = A x + B u with"
+            " x = [γ, θ, γ̇, θ̇] (rad, rad/s), u [V].</p>"
+            f"<div class=\"mats\">{mats}</div><div class=\"mats\">{ss}</div>"
+            f"<h3>Open-loop poles</h3>{poles}"
+            f"<h2 id=\"discrete\">Discrete model (exact zero-order hold, Ts = {_e(_n(d.Ts, 'g'))}"
+            f" s)</h2><div class=\"mats\">{disc}</div>")
+
+
+def _gain_rows(d: Design) -> list[tuple[str, str, str]]:
+    units = ("V/rad", "V/rad", "V/(rad/s)", "V/(rad/s)")
+    rows = [(f"K[{s}]", _n(k, ".6e"), u) for s, k, u in zip(STATES, d.K, units, strict=True)]
+    rows.append(("Ki", _n(d.Ki, ".6e") if d.Ki is not None else "– (no integral action)",
+                 "V/(rad·sample)"))
+    rows += [(f"Nx[{s}]", _n(v, ".6g"), f"{u} per rad of set-point")
+             for s, v, u in zip(STATES, d.Nx, STATE_UNITS, strict=True)]
+    rows.append(("Nu", _n(d.Nu, ".6g"), "V/rad"))
+    return rows
+
+
+def _pole_rows(d: Design) -> list[tuple[str, ...]]:
+    return [(_z(p.z), _n(abs(p.z), ".6f"), _n(p.zeta, ".4f"), _n(p.wn, ".5g"),
+             _n(p.wn / (2 * math.pi), ".4g"), _n(p.tau, ".4g")) for p in d.pole_info]
+
+
+def _margin_rows(d: Design) -> list[tuple[str, str]]:
+    m = d.margins
+    pm_at = "" if m.phase_crossover_hz is None else f" at {_n(m.phase_crossover_hz, '.4g')} Hz"
+    return [
+        ("gain interval", f"({_n(m.gain_min, '.4g')}, {_n(m.gain_max, '.4g')}) ="
+                          f" ({_db(m.gain_min)}, {_db(m.gain_max)}) dB"),
+        ("phase margin", f"{_n(m.phase_deg, '.2f')} deg{pm_at}"),
+        ("disk margin α", _n(m.disk_alpha, ".4f")),
+        ("disk gain range", f"({_n(m.disk_gain_min, '.4f')}, {_n(m.disk_gain_max, '.4f')}) ="
+                            f" ({_db(m.disk_gain_min)}, {_db(m.disk_gain_max)}) dB"),
+        ("disk phase range", f"±{_n(m.disk_phase_deg, '.2f')} deg"),
+    ]
+
+
+def _html_design(r: Report) -> str:
+    d = r.design
+    w = d.weights
+    law = ("u = Nu r - K (x - Nx r) - Ki x_I,  x_I[k+1] = x_I[k] + (γ[k] - r[k])" if d.integral
+           else "u = Nu r - K (x - Nx r)")
+    weights = _table(["weight", "value"], [
+        ("Q diagonal (γ, θ, γ̇, θ̇)", ", ".join(_n(v, ".6g") for v in w.q)),
+        ("q_I (integrator)", _n(w.qi, ".6g") if w.qi is not None else "–"),
+        ("R [1/V²]", _n(w.r, ".6g"))], num_cols=(1,))
+    return (f"<h2 id=\"gains\">Controller gains</h2><p>Control law: <code>{_e(law)}</code>;"
+            f" r is the wheel-angle set-point [rad] = position set-point / wheel radius.</p>"
+            + weights + _table(["gain", "value", "unit"], _gain_rows(d), num_cols=(1,))
+            + "<h2 id=\"poles\">Closed-loop poles</h2>"
+            + _table(["z", "|z|", "damping ζ", "ωn [rad/s]", "ωn [Hz]", "τ [s]"],
+                     _pole_rows(d), num_cols=range(6))
+            + "<h2 id=\"margins\">Stability margins</h2><p class=\"note\">Loop broken at the"
+              " plant input, L(z) = K_e (zI - Φ_e)⁻¹ Γ_e.</p>"
+            + _table(["margin", "value"], _margin_rows(d), num_cols=(1,)))
+
+
+def _err(filt: ComplementaryFilter, which: str, scale: float) -> str:
+    e = getattr(filt, which)
+    if e.bounded:
+        return _n(e.value * scale * _DEG, ".4g")
+    if not math.isfinite(e.slope):
+        return "unbounded (unstable)"
+    return f"grows {_n(e.slope * scale * _DEG, '.4g')} deg/s"
+
+
+def _html_filter(r: Report) -> str:
+    f = r.filter.tilt
+    coeff = _table(["polynomial (descending powers of z)", "coefficients"], [
+        ("H(z) numerator", ", ".join(_n(v, ".10g") for v in f.lp_num)),
+        ("1 - H(z) numerator", ", ".join(_n(v, ".10g") for v in f.hp_num)),
+        ("common denominator", ", ".join(_n(v, ".10g") for v in f.lp_den))], num_cols=(1,))
+    e = r.estimator
+    rows = [(str(g.order), str(g.zeros_at_one), _err(g, "bias_error", e.bias),
+             _err(g, "drift_error", e.drift)) for g in e.filters]
+    errs = _table(["order", "zeros of 1 - H at z = 1",
+                   f"error under {_n(e.bias * _DEG, 'g')} deg/s bias [deg]",
+                   f"error under {_n(e.drift * _DEG, 'g')} deg/s² drift [deg]"], rows,
+                  num_cols=(0, 1, 2, 3))
+    return (f"<h2 id=\"filter\">Tilt estimator</h2><p>Complementary filter order {f.order},"
+            f" {_e(f.method)}, fc = {_e(_n(f.fc, 'g'))} Hz (Tc = {_e(_n(f.Tc, '.4g'))} s),"
+            f" Ts = {_e(_n(f.Ts, 'g'))} s; velocity filter (1 - z^-{r.filter.velocity.N})"
+            f" / ({r.filter.velocity.N} Ts).</p>" + coeff
+            + "<h3>Steady-state tilt error (closed form)</h3>" + errs)
+
+
+_CAPTIONS = {
+    "fig_bode.svg": "Bode diagram of the discrete complementary pair: low-pass H on the"
+                    " accelerometer, high-pass 1 − H on the integrated gyro, and their sum,"
+                    " which is 1 (0 dB, 0 deg) at every frequency. The dotted line marks the"
+                    " crossover frequency.",
+    "fig_bode_orders.svg": "Magnitudes of H and 1 − H for filter orders 1, 2 and 3 at the same"
+                           " crossover: higher orders roll off faster but overshoot near fc.",
+    "fig_poles.svg": "z-plane: unit circle, open-loop poles of Φ (×) and closed-loop poles"
+                     " (o) with lines of constant damping ζ and natural frequency ωn"
+                     " (s-plane lines mapped through z = exp(s Ts)); right: zoom near z = 1,"
+                     " where the poles of a fast-sampled plant cluster (dashed box on the"
+                     " left).",
+    "fig_scenarios.svg": "The lab's three scenarios: tilt, position and motor voltage;"
+                         " nonlinear simulation with noisy, quantized sensors, the estimator,"
+                         " PWM and the battery limit (solid) against the design's linear"
+                         " discrete closed loop with ideal state feedback and no limits"
+                         " (dashed). Dotted red lines: ± battery voltage.",
+    "fig_estimator.svg": "Tilt-estimate error of the runtime estimator with the robot at rest"
+                         " and an exact accelerometer, under a constant gyro bias (left) and a"
+                         " gyro drift (right), for orders 1, 2 and 3. Dotted: the closed-form"
+                         " steady-state errors (for order 1 under drift, the asymptote).",
+}
+_ALTS = {
+    "fig_bode.svg": "Bode magnitude and phase of H, 1 - H and their sum",
+    "fig_bode_orders.svg": "Magnitude of H and 1 - H for orders 1 to 3",
+    "fig_poles.svg": "z-plane map of the open-loop and closed-loop poles",
+    "fig_scenarios.svg": "Tilt, position and voltage in the three scenarios",
+    "fig_estimator.svg": "Tilt-estimate error under gyro bias and drift",
+}
+
+
+def _html_figures() -> str:
+    out = ["<h2 id=\"figures\">Figures</h2>"]
+    for i, name in enumerate(FIGURES, start=1):
+        out.append(f"<figure><img src=\"{_e(name)}\" alt=\"{_e(_ALTS[name])}\">"
+                   f"<figcaption>Figure {i}. {_e(_CAPTIONS[name])}</figcaption></figure>")
+    return "\n".join(out)
+
+
+def _scenario_rows(r: Report) -> list[tuple[str, ...]]:
+    rows = []
+    for run in r.scenarios:
+        for label, res in (("nonlinear", run.nonlinear), ("linear", run.linear)):
+            s = res.summary
+            fell = f"yes, at {_n(s.fell_at, '.3g')} s" if s.fell else "no"
+            rows.append((run.scenario.title, label, fell, _n(s.max_abs_theta * _DEG, ".3g"),
+                         _n(s.final_position, ".4f"), _n(s.peak_voltage, ".3g"),
+                         _n(s.settling_time, ".3g") if s.settling_time is not None
+                         else "not settled"))
+    return rows
+
+
+_SCENARIO_HEAD = ("scenario", "model", "fell", "max |θ| [deg]", "final position [m]",
+                  "peak |u| [V]", "settling time [s]")
+
+
+def _html_scenarios(r: Report) -> str:
+    v_bus = r.params.robot.battery.voltage
+    t_end = r.scenarios[0].nonlinear.options.t_end if r.scenarios else 0.0
+    return ("<h2 id=\"scenarios\">Scenario summary</h2>"
+            f"<p class=\"note\">{_e(_n(t_end, 'g'))} s each. Settled: |θ| ≤ 0.5 deg and"
+            " position error ≤ max(5 mm, 2 % of the step) from then on. Peak |u| is the"
+            f" H-bridge voltage (battery {_e(_n(v_bus, 'g'))} V; the linear loop has no"
+            " limit).</p>" + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6)))
+
+
+def render_html(r: Report) -> str:
+    """``report.html``: self-contained page, figures referenced by relative file names."""
+    title = f"balbot report: {r.params.robot.name}"
+    parts = [
+        "<!DOCTYPE html>",
+        "<html lang=\"en\">",
+        "<head>",
+        "<meta charset=\"utf-8\">",
+        "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">",
+        f"<meta name=\"generator\" content=\"{_e(r.tool)}\">",
+        f"<title>{_e(title)}</title>",
+        f"<style>{_CSS}</style>",
+        "</head>",
+        "<body>",
+        _html_header(r),
+        _html_parameters(r),
+        _html_body(r),
+        _html_model(r),
+        _html_design(r),
+        _html_filter(r),
+        _html_figures(),
+        _html_scenarios(r),
+        f"<p class=\"note\">Generated by {_e(r.tool)} from parameters with SHA-256"
+        f" <span class=\"mono\">{_e(r.params.sha256)}</span>.</p>",
+        "</body>",
+        "</html>",
+    ]
+    return "\n".join(parts) + "\n"
+
+
+# --------------------------------------------------------------------------- Markdown
+def _md_cell(text: object) -> str:
+    return html.escape(str(text), quote=False).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    lines = ["| " + " | ".join(_md_cell(h) for h in headers) + " |",
+             "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def render_summary(r: Report) -> str:
+    """``summary.md``: the key numbers in Markdown tables."""
+    p, d = r.params, r.design
+    b = r.design_result.model.bodies.body
+    lm = r.design_result.model.linear
+    ol = sorted(np.asarray(lm.poles, complex), key=lambda s: (s.real, s.imag))
+    out = [
+        f"# balbot report: {_md_cell(p.robot.name)}",
+        "",
+        f"Parameters SHA-256 `{p.sha256}`, {r.tool}, {r.design_source}, Ts = {_n(d.Ts, 'g')} s."
+        " State x = [gamma, theta, gamma_dot, theta_dot] (rad, rad/s), input u [V].",
+        "",
+        "## Composite body",
+        "",
+        _md_table(["quantity", "value", "unit"], [
+            ("mass", _n(b.mass, ".6g"), "kg"),
+            ("CoM (x, y, z)", ", ".join(_n(v * 1e3, ".5g") for v in b.com), "mm"),
+            ("inertia diag (Ixx, Iyy, Izz)",
+             ", ".join(_n(v * 1e3, ".5g") for v in np.diag(b.inertia)), "g·m²")]),
+        "",
+        "## Open-loop poles (continuous)",
+        "",
+        _md_table(["s [1/s]", "z = exp(s Ts)"], [(_z(s), _z(complex(np.exp(s * d.Ts))))
+                                                   for s in ol]),
+        "",
+        "## Gains",
+        "",
+        _md_table(["gain", "value", "unit"], _gain_rows(d)),
+        "",
+        "## Closed-loop poles",
+        "",
+        _md_table(["z", "|z|", "zeta", "wn [rad/s]", "wn [Hz]", "tau [s]"], _pole_rows(d)),
+        "",
+        "## Margins",
+        "",
+        _md_table(["margin", "value"], _margin_rows(d)),
+        "",
+        "## Scenarios",
+        "",
+        _md_table(_SCENARIO_HEAD, _scenario_rows(r)),
+        "",
+    ]
+    return "\n".join(out)
+
+
+def render_report(report: Report) -> dict[str, bytes]:
+    """All files of the report, ``{file name: content}``, deterministic; writes nothing.
+
+    ``report.html`` and ``summary.md`` (UTF-8) and the figures :data:`FIGURES` (SVG).
+    """
+    files = {"report.html": render_html(report).encode("utf-8"),
+             "summary.md": render_summary(report).encode("utf-8")}
+    files.update(render_figures(report))
+    return files

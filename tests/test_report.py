@@ -1,0 +1,301 @@
+"""`balbot report`: the page opens, its figures exist, it is reproducible, its numbers are right."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from conftest import assert_close
+from typer.testing import CliRunner
+
+from balbot_cli import __version__
+from balbot_cli.commands.report import report_cmd
+from balbot_cli.errors import ParameterError
+from balbot_cli.estimators import continuous_pair
+from balbot_cli.params import default_params_text, parse_params
+from balbot_cli.report import FIGURES, build_report, render_html, render_report, report_dirname
+
+ROOT = Path(__file__).resolve().parents[1]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SVG_ROOT = "{http://www.w3.org/2000/svg}svg"
+
+
+class _Page(HTMLParser):
+    """Collects what a reader sees: image sources, headings, tables."""
+
+    def __init__(self):
+        super().__init__(convert_charrefs=True)
+        self.imgs: list[dict[str, str | None]] = []
+        self.headings: list[str] = []
+        self.tables = 0
+        self.scripts = 0
+        self._in_heading = False
+        self._text = ""
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "img":
+            self.imgs.append(dict(attrs))
+        elif tag == "table":
+            self.tables += 1
+        elif tag == "script":
+            self.scripts += 1
+        elif tag in ("h1", "h2", "h3"):
+            self._in_heading, self._text = True, ""
+
+    def handle_endtag(self, tag):
+        if tag in ("h1", "h2", "h3") and self._in_heading:
+            self.headings.append(self._text.strip())
+            self._in_heading = False
+
+    def handle_data(self, data):
+        if self._in_heading:
+            self._text += data
+
+
+def _parse(html_text: str) -> _Page:
+    page = _Page()
+    page.feed(html_text)
+    page.close()
+    return page
+
+
+def _local_app() -> typer.Typer:
+    app = typer.Typer(add_completion=False)
+    app.command()(report_cmd)
+    return app
+
+
+@pytest.fixture(scope="module")
+def lab_report():
+    return build_report(None)
+
+
+@pytest.fixture(scope="module")
+def lab_files(lab_report, tmp_path_factory):
+    """The library's rendering, written to a folder as the command would."""
+    files = render_report(lab_report)
+    folder = tmp_path_factory.mktemp("lib") / "lab-robot"
+    folder.mkdir()
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    return folder, files
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    """`balbot report` without -o, from a fresh working directory."""
+    cwd = tmp_path_factory.mktemp("cli")
+    old = Path.cwd()
+    os.chdir(cwd)
+    try:
+        result = CliRunner().invoke(_local_app(), [], catch_exceptions=False)
+    finally:
+        os.chdir(old)
+    return cwd, result
+
+
+# --------------------------------------------------------------------------- the page
+def test_files_are_the_page_summary_and_figures(lab_files):
+    _, files = lab_files
+    assert sorted(files) == sorted(["report.html", "summary.md", *FIGURES])
+
+
+def test_html_parses_and_every_image_exists_and_is_valid(lab_files):
+    folder, files = lab_files
+    page = _parse(files["report.html"].decode("utf-8"))
+    srcs = [img.get("src") for img in page.imgs]
+    assert sorted(srcs) == sorted(FIGURES)
+    for img in page.imgs:
+        src = img["src"]
+        assert img.get("alt"), f"{src}: no alt text"
+        assert "/" not in src and ":" not in src, f"{src}: not a relative file next to the page"
+        data = (folder / src).read_bytes()
+        assert data, f"{src}: empty"
+        if src.endswith(".png"):
+            assert data.startswith(PNG_MAGIC)
+        else:
+            root = ET.fromstring(data)
+            assert root.tag == SVG_ROOT, f"{src}: root element {root.tag}"
+    assert page.scripts == 0
+
+
+def test_page_has_every_table_of_the_issue(lab_report, lab_files):
+    text = lab_files[1]["report.html"].decode("utf-8")
+    page = _parse(text)
+    heads = page.headings
+    for needed in ("Design report: lab-robot", "Parameters", "Composite body",
+                   "inertia about the CoM [g·m²]", "Linearized model", "M [kg·m²]",
+                   "Fv (without back-EMF) [N·m·s/rad]", "G [N·m/rad]", "A", "B",
+                   "Discrete model (exact zero-order hold, Ts = 0.01 s)", "Φ (Phi)", "Γ (Gamma)",
+                   "Controller gains", "Closed-loop poles", "Stability margins", "Tilt estimator",
+                   "Figures", "Scenario summary", "State order and sign conventions"):
+        assert needed in heads, f"missing heading {needed!r}; have {heads}"
+    assert page.tables >= 25
+    for needle in (lab_report.params.sha256, f"balbot {__version__}", "K[theta]", "Ki", "Nu",
+                   "damping ζ", "ωn [rad/s]", "phase margin", "disk margin α", "gain interval",
+                   "settling time [s]", "peak |u| [V]", "final position [m]", "g·m²", "N*m*s/rad"):
+        assert needle in text, needle
+    # the scenario table has one row per scenario and model
+    assert text.count("<td>nonlinear</td>") == len(lab_report.scenarios) == 3
+
+
+def test_summary_md_has_the_key_numbers(lab_report, lab_files):
+    md = lab_files[1]["summary.md"].decode("utf-8")
+    for needle in ("## Composite body", "## Open-loop poles", "## Gains", "## Closed-loop poles",
+                   "## Margins", "## Scenarios", lab_report.params.sha256, "| K[theta] |"):
+        assert needle in md, needle
+    k_theta = lab_report.design.K[1]
+    assert f"{k_theta:.6e}" in md
+
+
+# --------------------------------------------------------------------------- reproducible
+def _digests(files: dict[str, bytes]) -> dict[str, str]:
+    return {name: hashlib.sha256(data).hexdigest() for name, data in files.items()}
+
+
+def test_rerender_is_byte_identical(lab_report, lab_files):
+    again = render_report(build_report(None))
+    assert _digests(again) == _digests(lab_files[1])
+    for name in FIGURES:
+        assert b"<dc:date>" not in again[name]
+
+
+def test_fresh_process_renders_the_same_bytes(lab_files):
+    code = ("import hashlib, json; from balbot_cli.report import build_report, render_report;"
+            "f = render_report(build_report(None));"
+            "print(json.dumps({k: hashlib.sha256(v).hexdigest() for k, v in f.items()}))")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONHASHSEED": "12345"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, cwd=ROOT, check=True, timeout=120)
+    assert json.loads(out.stdout) == _digests(lab_files[1])
+
+
+# --------------------------------------------------------------------------- the command
+def test_command_writes_every_file_to_the_default_folder(cli_run, lab_files):
+    cwd, result = cli_run
+    assert result.exit_code == 0, result.output
+    folder = cwd / "reports" / "lab-robot"
+    written = {p.name: p.read_bytes() for p in folder.iterdir()}
+    assert _digests(written) == _digests(lab_files[1])  # same bytes as the library
+    lines = result.stderr.splitlines()
+    assert lines == [f"wrote {Path('reports') / 'lab-robot' / name}" for name in lab_files[1]]
+    assert result.stdout == ""
+
+
+def test_refused_parameter_file_leaves_no_report(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(default_params_text().replace('mass = "456 g"', 'mass = "-456 g"'), "utf-8")
+    out = tmp_path / "out" / "rep"
+    result = CliRunner().invoke(_local_app(), [str(bad), "-o", str(out)])
+    assert isinstance(result.exception, ParameterError)
+    assert "body[0].mass" in str(result.exception)
+    assert not (tmp_path / "out").exists()
+
+
+def test_registered_command_refuses_cleanly(tmp_path, capsys):
+    from balbot_cli.cli import app, main
+
+    if "report" not in {c.name for c in app.registered_commands}:
+        pytest.skip("`report` is not registered in balbot_cli/cli.py yet")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 1\n", "utf-8")
+    out = tmp_path / "rep"
+    assert main(["report", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("balbot: error: ") and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_design_file_and_design_options_are_exclusive(tmp_path):
+    result = CliRunner().invoke(_local_app(), ["--design", str(tmp_path / "d.json"),
+                                               "--r", "10", "-o", str(tmp_path / "rep")])
+    assert "--design: give either" in str(result.exception)
+    assert not (tmp_path / "rep").exists()
+
+
+# --------------------------------------------------------------------------- escaping
+def test_text_from_the_parameter_file_is_escaped():
+    text = default_params_text().replace('name = "lab-robot"',
+                                         'name = "<script>alert(1)</script> & co"')
+    text = text.replace('name = "chassis"', 'name = "<b>chassis</b>"')
+    params = parse_params(text.encode("utf-8"), source="<img src=x onerror=alert(1)>.toml")
+    report = build_report(params, t_end=0.5)
+    page = render_html(report)
+    assert "<script" not in page and "<b>chassis" not in page and "<img src=x" not in page
+    assert "&lt;script&gt;alert(1)&lt;/script&gt; &amp; co" in page
+    assert "&lt;b&gt;chassis&lt;/b&gt;" in page
+    assert _parse(page).scripts == 0
+    assert "<script" not in render_report(report)["summary.md"].decode("utf-8")
+    assert report_dirname(params.robot.name) == "script-alert-1-script-co"
+    for name in ("..", "/", "", "a/../b", "ü"):
+        safe = report_dirname(name)
+        assert safe and "/" not in safe and safe not in (".", "..")
+
+
+# --------------------------------------------------------------------------- numbers
+def test_bode_sum_is_one_at_every_plotted_frequency(lab_report):
+    for b in (lab_report.bode, *lab_report.bode_orders):
+        assert_close(np.abs(b.total), np.ones_like(b.f), rtol=0.0, atol=1e-12,
+                     what=f"|H + (1 - H)|, order {b.order}")
+        # the sum curve is the sum of the two plotted curves (to rounding, relative to |den|)
+        assert_close(b.H + b.HP, b.total, rtol=0.0, atol=1e-9, what="H + HP")
+        assert b.f[0] > 0 and b.f[-1] == pytest.approx(0.5 / lab_report.design.Ts, rel=1e-12)
+
+
+def test_bode_magnitude_at_crossover_matches_the_continuous_pair(lab_report):
+    """Backward Euler maps s to (1 - e^{-s Ts})/Ts = s (1 - s Ts/2 + ...): at the crossover the
+    discrete frequency variable is off by |ω Ts/2| = π fc Ts relatively, and |d ln H/d ln s| at
+    s Tc = j is below 1 for orders 1..3 (0.71, 0.63, ...); so the magnitudes agree within
+    2 π fc Ts (= 2.2 % for the lab's 0.35 Hz at 100 Hz)."""
+    ts = lab_report.design.Ts
+    for b in lab_report.bode_orders:
+        pair = continuous_pair(b.order, 1.0 / (2.0 * math.pi * b.fc))
+        s = 2j * math.pi * b.fc
+        h_cont = abs(np.polyval(pair.lp_num, s) / np.polyval(pair.den, s))
+        assert b.f[b.i_fc] == b.fc
+        assert_close(abs(b.H[b.i_fc]), h_cont, rtol=2.0 * math.pi * b.fc * ts,
+                     what=f"|H(fc)|, order {b.order}")
+    # the closed forms themselves: 1/sqrt(2), sqrt(5)/2, sqrt(13)/sqrt(8)
+    expected = {1: 1 / math.sqrt(2), 2: math.sqrt(5) / 2, 3: math.sqrt(13 / 8)}
+    for b in lab_report.bode_orders:
+        pair = continuous_pair(b.order, 1.0)
+        assert_close(abs(np.polyval(pair.lp_num, 1j) / np.polyval(pair.den, 1j)),
+                     expected[b.order], rtol=1e-14)
+
+
+def test_estimator_error_curves_converge_to_the_closed_forms(lab_report):
+    e = lab_report.estimator
+    t_end = float(e.t[-1])
+    for f, bias_run, drift_run in zip(e.filters, e.bias_error, e.drift_error, strict=True):
+        scale_b = f.Tc * e.bias  # the order-1 bias error, the size of these errors
+        want_b = f.bias_error.value * e.bias
+        assert_close(bias_run[-1], want_b, rtol=1e-3, atol=1e-3 * scale_b * (want_b == 0),
+                     what=f"bias error, order {f.order}")
+        d = f.drift_error
+        want_d = (d.value if d.bounded else d.slope * t_end + d.offset) * e.drift
+        scale_d = f.Tc ** 2 * e.drift
+        assert_close(drift_run[-1], want_d, rtol=1e-3, atol=1e-3 * scale_d * (want_d == 0),
+                     what=f"drift error, order {f.order}")
+    # the lab's backward-Euler filters: order 1 keeps Tc*b, orders >= 2 reject the bias
+    assert e.filters[0].bias_error.value == pytest.approx(e.filters[0].Tc, rel=1e-12)
+    assert not e.filters[0].drift_error.bounded
+
+
+def test_scenarios_are_the_labs_three(lab_report):
+    runs = {r.scenario.key: r for r in lab_report.scenarios}
+    assert sorted(runs) == ["disturbance", "recovery", "step"]
+    assert runs["recovery"].nonlinear.options.theta0 == pytest.approx(math.radians(5))
+    assert runs["disturbance"].nonlinear.options.disturbance == 5.0
+    for run in runs.values():
+        assert not run.nonlinear.summary.fell
+        assert run.nonlinear.t[-1] == pytest.approx(10.0)
