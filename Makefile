@@ -18,7 +18,11 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 report: $(STAMP)
-	$(BIN)/balbot model
+	$(BIN)/balbot report
+
+# render the report in headless Chromium (Debian: apt-get install chromium) and screenshot it
+report-check: report
+	$(BIN)/python tools/report_check.py reports/lab-robot
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py

@@ -19,7 +19,11 @@ import typer
 from . import __version__
 from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, write_atomic
 from .commands.design import design as _design_cmd
+from .commands.export import export_controller_cmd as _export_controller_cmd
+from .commands.export import export_gains_cmd as _export_gains_cmd
 from .commands.filter import filter_cmd as _filter_cmd
+from .commands.report import report_cmd as _report_cmd
+from .commands.simulate import simulate_cmd as _simulate_cmd
 from .errors import BalbotError, InputError, OptionError
 
 __all__ = ["app", "main"]
@@ -94,6 +98,10 @@ def schema() -> None:
 
 app.command("design")(_design_cmd)
 app.command("filter")(_filter_cmd)
+app.command("export-gains")(_export_gains_cmd)
+app.command("export-controller")(_export_controller_cmd)
+app.command("simulate")(_simulate_cmd)
+app.command("report")(_report_cmd)
 
 
 # --------------------------------------------------------------------------- entry point
