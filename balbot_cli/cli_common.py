@@ -18,7 +18,7 @@ from .errors import OptionError
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
     "DesignFileOpt", "design_options", "write_atomic", "dump_json", "load_params_arg",
-    "emit",
+    "emit", "check_folder", "write_files",
 ]
 
 ParamsArg = Annotated[
@@ -86,6 +86,24 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 def dump_json(obj: object) -> str:
     """Deterministic JSON (sorted keys off: insertion order is the documented order)."""
     return json.dumps(obj, indent=2, allow_nan=False) + "\n"
+
+
+def check_folder(folder: Path) -> None:
+    """Refuse an output folder that exists as something else (before any work is done)."""
+    if folder.exists() and not folder.is_dir():
+        raise OptionError("-o", f"{str(folder)!r} exists and is not a folder")
+
+
+def write_files(folder: Path, files: dict[str, str | bytes]) -> None:
+    """Create ``folder`` (with parents) and write every file atomically, one line each."""
+    check_folder(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OptionError("-o", f"cannot create folder {str(folder)!r} ({exc.strerror})") from None
+    for name, data in files.items():
+        write_atomic(folder / name, data)
+        typer.echo(f"wrote {folder / name}", err=True)
 
 
 def emit(text: str, output: Path | None) -> None:

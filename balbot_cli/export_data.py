@@ -219,11 +219,8 @@ def build_export(params_file: ParamsFile, design_opts: DesignOptions,
     OptionError
         ``--design: ...`` for a missing, foreign or mismatching design file.
     """
-    from .pipeline import build_design, build_filter, load_design_file
+    from .pipeline import build_filter, resolve_design
 
-    if design_file is not None:
-        design = load_design_file(Path(design_file), params_file)
-    else:
-        design = build_design(params_file, design_opts)
+    design = resolve_design(params_file, design_opts, design_file)
     filt = build_filter(params_file, ts=design.design.Ts)
     return export_bundle(design, filt)

@@ -30,7 +30,8 @@ if TYPE_CHECKING:  # heavy or unneeded at import time
 
 __all__ = [
     "ModelResult", "build_model", "model_to_dict", "render_model", "poles_list",
-    "DesignOptions", "DesignResult", "build_design", "design_file_dict", "load_design_file",
+    "DesignOptions", "DesignResult", "build_design", "resolve_design", "design_file_dict",
+    "load_design_file",
     "FilterOptions", "FilterResult", "build_filter", "filter_to_json", "controller_config",
 ]
 
@@ -195,6 +196,28 @@ def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> D
     design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
                         integral=opts.integral)
     return DesignResult(model=model, design=design)
+
+
+def resolve_design(params: ParamsFile, opts: DesignOptions = DesignOptions(),
+                   design_file: Path | None = None) -> DesignResult:
+    """A saved design (``--design FILE``, hash-checked) or a new one from ``opts``.
+
+    Raises
+    ------
+    OptionError
+        When a design file is combined with design options: the saved design fixes the
+        weights, Ts and integral action, so the options would be silently ignored.
+    """
+    if design_file is None:
+        return build_design(params, opts)
+    given = [flag for flag, value in (("--q", opts.q), ("--qi", opts.qi), ("--r", opts.r),
+                                      ("--ts", opts.ts)) if value is not None]
+    if not opts.integral:
+        given.append("--no-integral")
+    if given:
+        raise OptionError("--design", f"cannot be combined with {', '.join(given)} (the saved"
+                          " design fixes the weights, Ts and integral action)")
+    return load_design_file(Path(design_file), params)
 
 
 DESIGN_FILE_KIND = "balbot-design"

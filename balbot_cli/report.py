@@ -254,23 +254,17 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         From the pipeline, before anything is rendered.
     """
     from .estimators import design_complementary
-    from .pipeline import (
-        DesignOptions,
-        build_design,
-        build_filter,
-        controller_config,
-        load_design_file,
-    )
+    from .pipeline import DesignOptions, build_filter, controller_config, resolve_design
     from .simulate import SimOptions, simulate, simulate_linear
 
     params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)
+    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
     if design_file is not None:
-        dr = load_design_file(Path(design_file), params)
         source = f"design file {Path(design_file).name}"
+    elif design_opts in (None, DesignOptions()):
+        source = "parameter-file design defaults"
     else:
-        dr = build_design(params, design_opts or DesignOptions())
-        default = design_opts in (None, DesignOptions())
-        source = "parameter-file design defaults" if default else "design options"
+        source = "design options"
     d = dr.design
     filt = build_filter(params, ts=d.Ts)
     tilt = filt.tilt

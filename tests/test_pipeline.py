@@ -68,3 +68,13 @@ def test_truncated_design_is_refused(lab, saved, tmp_path):
     with pytest.raises(OptionError, match="incomplete design file"):
         load_design_file(path, lab)
     assert np.all(np.isfinite(result.design.K))
+
+
+def test_design_file_with_design_options_is_refused(lab, saved):
+    from balbot_cli.pipeline import resolve_design
+
+    _, path = saved
+    with pytest.raises(OptionError, match=r"^--design: cannot be combined with --q, --ts,"
+                                          r" --no-integral \("):
+        resolve_design(lab, DesignOptions(q="1,1,0,0", ts=0.02, integral=False), path)
+    assert resolve_design(lab, DesignOptions(), path).design.weights.r == 50.0

@@ -219,7 +219,7 @@ def test_registered_command_refuses_cleanly(tmp_path, capsys):
 def test_design_file_and_design_options_are_exclusive(tmp_path):
     result = CliRunner().invoke(_local_app(), ["--design", str(tmp_path / "d.json"),
                                                "--r", "10", "-o", str(tmp_path / "rep")])
-    assert "--design: give either" in str(result.exception)
+    assert "--design: cannot be combined with --r" in str(result.exception)
     assert not (tmp_path / "rep").exists()
 
 

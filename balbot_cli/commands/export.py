@@ -16,10 +16,11 @@ from ..cli_common import (
     QOpt,
     ROpt,
     TsOpt,
+    check_folder,
     design_options,
     emit,
     load_params_arg,
-    write_atomic,
+    write_files,
 )
 from ..errors import OptionError
 
@@ -34,23 +35,9 @@ DirOpt = Annotated[Path, typer.Option(
     show_default=False)]
 
 
-def _check_design_combination(design: Path | None, q, qi, r, ts, no_integral) -> None:
-    """``--design`` fixes weights, Ts and integral action: refuse design options with it."""
-    if design is None:
-        return
-    given = [name for name, value in (("--q", q), ("--qi", qi), ("--r", r), ("--ts", ts))
-             if value is not None]
-    if no_integral:
-        given.append("--no-integral")
-    if given:
-        raise OptionError("--design", f"cannot be combined with {', '.join(given)} (the saved"
-                          " design fixes the weights, Ts and integral action)")
-
-
 def _bundle(params, q, qi, r, ts, no_integral, design):
     from ..export_data import build_export
 
-    _check_design_combination(design, q, qi, r, ts, no_integral)
     opts = design_options(q, qi, r, ts, no_integral)
     return build_export(load_params_arg(params), opts, design)
 
@@ -102,15 +89,7 @@ def export_controller_cmd(
     from ..export_c import GAINS_HEADER, generate_controller, generate_header
 
     folder = Path(output)
-    if folder.exists() and not folder.is_dir():
-        raise OptionError("-o", f"{str(folder)!r} exists and is not a folder")
+    check_folder(folder)
     bundle = _bundle(params, q, qi, r, ts, no_integral, design)
     files = {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
-    # everything is generated before the first byte is written
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OptionError("-o", f"cannot create folder {str(folder)!r} ({exc.strerror})") from None
-    for name, text in files.items():
-        write_atomic(folder / name, text)
-        typer.echo(f"wrote {folder / name}", err=True)
+    write_files(folder, files)  # everything is generated before the first byte is written

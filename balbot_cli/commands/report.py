@@ -15,11 +15,11 @@ from ..cli_common import (
     QOpt,
     ROpt,
     TsOpt,
+    check_folder,
     design_options,
     load_params_arg,
-    write_atomic,
+    write_files,
 )
-from ..errors import OptionError
 
 
 def report_cmd(
@@ -43,21 +43,10 @@ def report_cmd(
     from ..report import build_report, render_report, report_dirname
 
     params_file = load_params_arg(params)
-    if design is not None and (q, qi, r, ts, no_integral) != (None, None, None, None, False):
-        raise OptionError("--design", "give either --design FILE or design options (--q, --qi,"
-                          " --r, --ts, --no-integral), not both")
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
                           design_file=design)
     files = render_report(report)
     folder = output if output is not None else Path("reports") / report_dirname(
         params_file.robot.name)
-    if folder.exists() and not folder.is_dir():
-        raise OptionError("-o", f"{str(folder)!r} exists and is not a folder")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OptionError("-o", f"cannot create folder {str(folder)!r} ({exc.strerror})") from None
-    for name, data in files.items():
-        path = folder / name
-        write_atomic(path, data)
-        typer.echo(f"wrote {path}", err=True)
+    check_folder(folder)
+    write_files(folder, files)
