@@ -95,6 +95,12 @@ __all__ = [
     "simulate_batch",
     "VECTORIZE_MIN_RUNS",
     "run_simulation",
+    "MonteCarloSummary",
+    "monte_carlo",
+    "run_monte_carlo",
+    "monte_carlo_to_dict",
+    "monte_carlo_to_csv",
+    "render_monte_carlo",
     "summarize",
     "sim_to_dict",
     "sim_to_csv",
@@ -940,3 +946,129 @@ def render_sim(result: SimResult) -> str:
             " max(5 mm, 2 % of the step) hold to the end of the run")
     return "\n".join([*scen, "", table(["result", "value", "unit"], rows, align="lrl"), "",
                       note]) + "\n"
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+@dataclass(frozen=True)
+class MonteCarloSummary:
+    """Statistics of many runs of the same scenario with different noise seeds.
+
+    ``fell``: how many runs fell; ``max_abs_theta``: the worst |theta| of any run [rad];
+    ``final_position_mean``/``_std`` [m] over the runs that stayed up;
+    ``peak_voltage``: the largest |u| of any run [V]; ``saturated_fraction``: mean over
+    runs; ``settling_time_median``/``_max`` [s] over the runs that settled, and
+    ``unsettled`` the number of runs that did not (fallen runs included).
+    """
+
+    runs: int
+    seeds: tuple[int, ...]
+    fell: int
+    max_abs_theta: float
+    final_position_mean: float | None
+    final_position_std: float | None
+    peak_voltage: float
+    saturated_fraction: float
+    settling_time_median: float | None
+    settling_time_max: float | None
+    unsettled: int
+    per_run: tuple[SimSummary, ...]
+
+
+def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: SimOptions,
+                seeds: Sequence[int], *, progress=None) -> MonteCarloSummary:
+    """Run the scenario once per seed (:func:`simulate_batch`) and aggregate the summaries.
+
+    ``progress``, if given, is called with the number of runs finished after each chunk
+    (chunks of :data:`VECTORIZE_MIN_RUNS` runs, vectorized; one run at a time for
+    smaller batches), so the caller can show a progress bar.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise OptionError("--runs", "expected at least 1 run")
+    chunk = VECTORIZE_MIN_RUNS if len(seeds) >= VECTORIZE_MIN_RUNS else 1
+    summaries: list[SimSummary] = []
+    for start in range(0, len(seeds), chunk):
+        summaries += simulate_batch(cfg, plant, robot, opts, seeds[start:start + chunk])
+        if progress is not None:
+            progress(len(summaries))
+    up = [s for s in summaries if not s.fell]
+    settled = [s.settling_time for s in summaries if s.settling_time is not None]
+    final = np.array([s.final_position for s in up])
+    return MonteCarloSummary(
+        runs=len(summaries), seeds=tuple(seeds), fell=len(summaries) - len(up),
+        max_abs_theta=max(s.max_abs_theta for s in summaries),
+        final_position_mean=float(final.mean()) if up else None,
+        final_position_std=float(final.std()) if up else None,
+        peak_voltage=max(s.peak_voltage for s in summaries),
+        saturated_fraction=float(np.mean([s.saturated_fraction for s in summaries])),
+        settling_time_median=float(np.median(settled)) if settled else None,
+        settling_time_max=max(settled) if settled else None,
+        unsettled=len(summaries) - len(settled), per_run=tuple(summaries))
+
+
+def run_monte_carlo(params: ParamsFile, design_opts: DesignOptions | None, sim_opts: SimOptions,
+                    runs: int, *, progress=None) -> MonteCarloSummary:
+    """Parameter file -> controller -> :func:`monte_carlo` over seeds ``seed .. seed+runs-1``."""
+    from .pipeline import DesignOptions, build_design, build_filter, controller_config
+
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
+        raise OptionError("--runs", f"expected a whole number of runs from 1 to 100000, got"
+                          f" {runs!r}")
+    dr = build_design(params, design_opts or DesignOptions())
+    cfg = controller_config(dr, build_filter(params, ts=dr.design.Ts))
+    seeds = range(sim_opts.seed, sim_opts.seed + runs)
+    return monte_carlo(cfg, dr.model.plant, params.robot, sim_opts, seeds, progress=progress)
+
+
+_MC_COLUMNS = ("seed", "fell", "max_abs_theta", "final_theta", "final_position",
+               "peak_voltage", "saturated_fraction", "settling_time")
+
+
+def monte_carlo_to_dict(mc: MonteCarloSummary) -> dict:
+    """JSON-ready Monte Carlo statistics plus every run's summary (SI units)."""
+    return {
+        "runs": mc.runs, "seed_first": mc.seeds[0], "seed_last": mc.seeds[-1], "fell": mc.fell,
+        "max_abs_theta": _json_num(mc.max_abs_theta),
+        "final_position_mean": _json_num(mc.final_position_mean),
+        "final_position_std": _json_num(mc.final_position_std),
+        "peak_voltage": _json_num(mc.peak_voltage),
+        "saturated_fraction": _json_num(mc.saturated_fraction),
+        "settling_time_median": _json_num(mc.settling_time_median),
+        "settling_time_max": _json_num(mc.settling_time_max),
+        "unsettled": mc.unsettled,
+        "per_run": [dict(zip(_MC_COLUMNS, (seed, s.fell, *(_json_num(getattr(s, c))
+                                                           for c in _MC_COLUMNS[2:])),
+                             strict=True))
+                    for seed, s in zip(mc.seeds, mc.per_run, strict=True)],
+    }
+
+
+def monte_carlo_to_csv(mc: MonteCarloSummary) -> str:
+    """One line per run: seed, fell and the summary numbers (SI units)."""
+    lines = [",".join(_MC_COLUMNS)]
+    for seed, s in zip(mc.seeds, mc.per_run, strict=True):
+        cells = [str(seed), "1" if s.fell else "0"]
+        cells += ["" if getattr(s, c) is None else _csv_num(getattr(s, c))
+                  for c in _MC_COLUMNS[2:]]
+        lines.append(",".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def render_monte_carlo(mc: MonteCarloSummary) -> str:
+    """Readable statistics of a Monte Carlo batch."""
+    def n(v, fmt=".4g", scale=1.0):
+        return "n/a" if v is None else format(v * scale, fmt)
+
+    rows = [
+        ("runs (seeds)", f"{mc.runs} ({mc.seeds[0]}..{mc.seeds[-1]})", ""),
+        ("fell", f"{mc.fell} of {mc.runs}", ""),
+        ("worst max |theta|", n(mc.max_abs_theta, scale=180 / math.pi), "deg"),
+        ("final position mean (runs up)", n(mc.final_position_mean, scale=1e3), "mm"),
+        ("final position std (runs up)", n(mc.final_position_std, scale=1e3), "mm"),
+        ("worst peak voltage", n(mc.peak_voltage), "V"),
+        ("saturated (mean)", n(mc.saturated_fraction, scale=100), "% of samples"),
+        ("settling time median", n(mc.settling_time_median), "s"),
+        ("settling time max", n(mc.settling_time_max), "s"),
+        ("not settled", str(mc.unsettled), "runs"),
+    ]
+    return table(("Monte Carlo", "value", "unit"), rows, align="lrl") + "\n"

@@ -282,3 +282,42 @@ def test_bad_filter_options_exit_2(capsys, args, expected):
     code, out, err = run(capsys, "filter", *args)
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and expected in err, err
+
+
+# ----------------------------------------------------------------------------- simulate
+def test_simulate_json_keys(capsys):
+    code, out, _ = run(capsys, "simulate", "--json", "--t-end", "3")
+    assert code == 0
+    data = json.loads(out)
+    for key in ("fell", "max_abs_theta", "final_theta", "final_position", "peak_voltage",
+                "saturated_fraction", "settling_time"):
+        assert key in data
+    assert data["fell"] is False
+    assert_close(data["max_abs_theta"], np.radians(5), rtol=0.05)
+
+
+def test_simulate_monte_carlo(capsys, tmp_path):
+    target = tmp_path / "runs.csv"
+    code, out, err = run(capsys, "simulate", "--runs", "3", "--t-end", "2", "--json", "-o",
+                         str(target))
+    assert code == 0 and f"wrote {target}" in err
+    data = json.loads(out)
+    assert data["runs"] == 3 and [r["seed"] for r in data["per_run"]] == [0, 1, 2]
+    assert target.read_text().splitlines()[0].startswith("seed,fell,")
+    assert len(target.read_text().splitlines()) == 4
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--runs", "0"], "--runs: expected a whole number of runs from 1 to 100000"),
+        (["--theta0", "95"], "--theta0: expected a tilt with |theta0| < 90 deg"),
+        (["--t-end", "0"], "--t-end:"),
+        (["--seed", "-1"], "--seed:"),
+    ],
+)
+def test_bad_simulate_options_exit_2(capsys, tmp_path, args, expected):
+    target = tmp_path / "run.csv"
+    code, out, err = run(capsys, "simulate", *args, "-o", str(target))
+    assert code == 2 and out == "" and expected in err, err
+    assert not target.exists()

@@ -452,3 +452,22 @@ def test_command_through_a_local_app(tmp_path):
     assert out.read_text().count("\n") == 102
     res = CliRunner().invoke(app, ["simulate", "--theta0", "90"])
     assert isinstance(res.exception, OptionError) and res.exception.option == "--theta0"
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+def test_monte_carlo_statistics_are_those_of_the_single_runs(setups, lab):
+    from balbot_cli.simulate import monte_carlo
+
+    cfg, dr = setups[True]
+    opts = SimOptions(t_end=2.0, setpoint=0.05)
+    calls = []
+    mc = monte_carlo(cfg, dr.model.plant, lab.robot, opts, [3, 4, 5], progress=calls.append)
+    singles = [run(setups, lab, t_end=2.0, setpoint=0.05, seed=s).summary for s in (3, 4, 5)]
+    assert calls == [1, 2, 3]
+    assert mc.runs == 3 and mc.fell == sum(s.fell for s in singles) == 0
+    final = np.array([s.final_position for s in singles])
+    assert_close(mc.final_position_mean, final.mean(), rtol=1e-15)
+    assert_close(mc.final_position_std, final.std(), rtol=1e-12)
+    assert mc.peak_voltage == max(s.peak_voltage for s in singles)
+    assert mc.max_abs_theta == max(s.max_abs_theta for s in singles)
+    assert len({s.final_position for s in singles}) == 3  # the seeds really differ

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -55,6 +56,9 @@ def simulate_cmd(
     ideal_sensors: Annotated[bool, typer.Option(
         "--ideal-sensors", help="No sensor noise and no quantization (IMU, encoders).")
     ] = False,
+    runs: Annotated[int, typer.Option(
+        "--runs", metavar="N", help="Monte Carlo: N runs with seeds seed..seed+N-1 (with a"
+        " progress bar); prints statistics, and -o writes one CSV line per run.")] = 1,
     as_json: JsonOpt = False,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", metavar="FILE", help="Write the time series (t, states,"
@@ -68,7 +72,17 @@ def simulate_cmd(
     """
     import math
 
-    from ..simulate import SimOptions, render_sim, run_simulation, sim_to_csv, sim_to_dict
+    from ..simulate import (
+        SimOptions,
+        monte_carlo_to_csv,
+        monte_carlo_to_dict,
+        render_monte_carlo,
+        render_sim,
+        run_monte_carlo,
+        run_simulation,
+        sim_to_csv,
+        sim_to_dict,
+    )
 
     if not math.isfinite(theta0) or abs(theta0) >= 90.0:
         raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
@@ -76,8 +90,27 @@ def simulate_cmd(
                           disturbance=disturbance, disturbance_at=disturbance_at, t_end=t_end,
                           seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
                           ideal_sensors=ideal_sensors)
-    result = run_simulation(load_params_arg(params), design_options(q, qi, r, ts, no_integral),
-                            sim_opts)
+    params_file = load_params_arg(params)
+    design_opts = design_options(q, qi, r, ts, no_integral)
+    if runs != 1:
+        if runs < 1 or not sys.stderr.isatty():  # no bar in pipes and logs
+            mc = run_monte_carlo(params_file, design_opts, sim_opts, runs)
+        else:
+            with typer.progressbar(length=runs, label="simulating", file=sys.stderr) as bar:
+                done = [0]
+
+                def advance(n: int) -> None:
+                    bar.update(n - done[0])
+                    done[0] = n
+
+                mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, progress=advance)
+        if output is not None:
+            write_atomic(output, monte_carlo_to_csv(mc))
+            typer.echo(f"wrote {output}", err=True)
+        typer.echo(dump_json(monte_carlo_to_dict(mc)) if as_json else render_monte_carlo(mc),
+                   nl=False)
+        return
+    result = run_simulation(params_file, design_opts, sim_opts)
     if output is not None:
         write_atomic(output, sim_to_csv(result))
         typer.echo(f"wrote {output}", err=True)
