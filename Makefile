@@ -22,6 +22,9 @@ report: $(STAMP)
 
 # render the report in headless Chromium (Debian: apt-get install chromium) and screenshot it
 report-check: report
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && apt-get update -qq \
+	  && apt-get install -y -qq chromium >/dev/null; } \
+	  || { echo "report-check needs Debian's chromium package (apt-get install chromium)"; exit 1; }
 	$(BIN)/python tools/report_check.py reports/lab-robot
 
 bench: $(STAMP)
