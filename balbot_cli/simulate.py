@@ -418,9 +418,11 @@ class PlantDynamics:
     the linearization ``A x + B u`` at the upright equilibrium instead.
     """
 
-    __slots__ = ("m11", "m12_0", "m22", "mlz_r", "mlz_g", "k_u", "bw2", "bb", "lin", "ab")
+    __slots__ = ("m11", "m12_0", "m22", "mlz_r", "mlz_g", "k_u", "bw2", "bb", "lin", "ab",
+                 "plant")
 
     def __init__(self, p: PlantParams, *, linear: bool = False):
+        self.plant = p
         self.mlz_r = p.mlz * p.r
         self.mlz_g = p.mlz * p.g
         self.m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
@@ -456,55 +458,6 @@ class PlantDynamics:
     def rk4(self, x: tuple[float, float, float, float], u: float, h: float, n: int
             ) -> tuple[float, float, float, float]:
         """``n`` classical RK4 steps of size ``h`` with the input held at ``u``."""
-        if self.lin:
-            return self._rk4_generic(x, u, h, n)
-        # the nonlinear case inlined (no call per stage): the simulator's hot loop
-        g, th, gd, td = x
-        m11, m12_0, m22 = self.m11, self.m12_0, self.m22
-        mlz_r, mlz_g, bw2, bb = self.mlz_r, self.mlz_g, self.bw2, self.bb
-        m11m22 = m11 * m22
-        ku = self.k_u * u
-        sin, cos = math.sin, math.cos
-        h2, h6 = 0.5 * h, h / 6.0
-        for _ in range(n):
-            s = sin(th)
-            m12 = m12_0 + mlz_r * cos(th)
-            sl = bb * (gd - td)
-            f1 = ku + mlz_r * s * td * td - bw2 * gd - sl
-            f2 = -ku + sl + mlz_g * s
-            det = m11m22 - m12 * m12
-            a1, b1 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
-            t2, gd2, td2 = th + h2 * td, gd + h2 * a1, td + h2 * b1
-            s = sin(t2)
-            m12 = m12_0 + mlz_r * cos(t2)
-            sl = bb * (gd2 - td2)
-            f1 = ku + mlz_r * s * td2 * td2 - bw2 * gd2 - sl
-            f2 = -ku + sl + mlz_g * s
-            det = m11m22 - m12 * m12
-            a2, b2 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
-            t3, gd3, td3 = th + h2 * td2, gd + h2 * a2, td + h2 * b2
-            s = sin(t3)
-            m12 = m12_0 + mlz_r * cos(t3)
-            sl = bb * (gd3 - td3)
-            f1 = ku + mlz_r * s * td3 * td3 - bw2 * gd3 - sl
-            f2 = -ku + sl + mlz_g * s
-            det = m11m22 - m12 * m12
-            a3, b3 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
-            t4, gd4, td4 = th + h * td3, gd + h * a3, td + h * b3
-            s = sin(t4)
-            m12 = m12_0 + mlz_r * cos(t4)
-            sl = bb * (gd4 - td4)
-            f1 = ku + mlz_r * s * td4 * td4 - bw2 * gd4 - sl
-            f2 = -ku + sl + mlz_g * s
-            det = m11m22 - m12 * m12
-            a4, b4 = (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
-            g += h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
-            th += h6 * (td + 2.0 * (td2 + td3) + td4)
-            gd += h6 * (a1 + 2.0 * (a2 + a3) + a4)
-            td += h6 * (b1 + 2.0 * (b2 + b3) + b4)
-        return g, th, gd, td
-
-    def _rk4_generic(self, x, u, h, n):
         g, th, gd, td = x
         acc = self.accel
         h2, h6 = 0.5 * h, h / 6.0
@@ -529,30 +482,15 @@ class PlantDynamics:
         order (numpy ufuncs on one array per state component, no stacking), so the
         result is bitwise that of :func:`rk4` on ``state_derivative``.
         """
+        if not self.lin:
+            return rk4(self.plant, x, u, h, n)
         g, th, gd, td = (np.array(c, dtype=float) for c in np.asarray(x, dtype=float).T)
         u = np.asarray(u, dtype=float)
-        if self.lin:
-            a = self.ab
+        a = self.ab
 
-            def f(g, th, gd, td):
-                return (a[0] * g + a[1] * th + a[2] * gd + a[3] * td + a[4] * u,
-                        a[5] * g + a[6] * th + a[7] * gd + a[8] * td + a[9] * u)
-        else:
-            m11, m12_0, m22 = self.m11, self.m12_0, self.m22
-            mlz_r, mlz_g, bw2, bb = self.mlz_r, self.mlz_g, self.bw2, self.bb
-            m11m22 = m11 * m22
-            ku = self.k_u * u
-            nku = -ku
-            sin, cos = np.sin, np.cos
-
-            def f(g, th, gd, td):
-                s = sin(th)
-                m12 = m12_0 + mlz_r * cos(th)
-                sl = bb * (gd - td)
-                f1 = ku + mlz_r * s * td * td - bw2 * gd - sl
-                f2 = nku + sl + mlz_g * s
-                det = m11m22 - m12 * m12
-                return (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
+        def f(g, th, gd, td):
+            return (a[0] * g + a[1] * th + a[2] * gd + a[3] * td + a[4] * u,
+                    a[5] * g + a[6] * th + a[7] * gd + a[8] * td + a[9] * u)
         h2, h6 = 0.5 * h, h / 6.0
         for _ in range(n):
             a1, b1 = f(g, th, gd, td)
@@ -719,12 +657,11 @@ def simulate_batch(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     operations, so the summaries are identical to :func:`simulate`'s for the same seed
     whichever path runs (a test checks this).
 
-    Why the threshold (lab robot, 10 substeps, per 10 ms sample): the scalar RK4
-    costs ~14 us per run, the numpy batch ~0.5 ms for 1 to 100 runs (numpy's per-call
-    overhead; ~1.3 ms for 1000 runs), and the controller + sensors ~11 us per run
-    either way.  The batch therefore only pays from ~40 runs on, and it at best
-    halves the total time for large batches, because the per-run Python controller
-    then dominates.  ``bench/bench_simulate.py`` measures both paths.
+    Why the threshold: the scalar RK4 costs tens of microseconds per run and sample,
+    the numpy batch a roughly constant ~1 ms per sample for 1 to 100 runs (numpy's
+    per-call overhead), and the per-run Python controller and sensors cost the same
+    either way; so the batch only pays for large batches (100 runs of 10 s: 2.4 s
+    instead of 3.4 s here).  ``bench/bench_simulate.py`` measures both paths.
     """
     seeds = list(seeds)
     runs_opts = [_with_seed(opts, s) for s in seeds]
