@@ -11,6 +11,7 @@ exit 1; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 from typing import Annotated
 
@@ -25,6 +26,7 @@ from .commands.filter import filter_cmd as _filter_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .errors import BalbotError, InputError, OptionError
+from .warnings import BalbotWarning
 
 __all__ = ["app", "main"]
 
@@ -84,7 +86,7 @@ def init(
         raise OptionError("PATH", f"{str(path)!r} is a directory; give a file name")
     if path.exists() and not force:
         raise OptionError("PATH", f"{str(path)!r} exists; use --force to overwrite it")
-    write_atomic(path, default_params_text())
+    write_atomic(path, default_params_text(), option="PATH")
     typer.echo(f"wrote {path}", err=True)
 
 
@@ -109,6 +111,21 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit status (also used by the tests)."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", BalbotWarning)
+        shown = warnings.showwarning
+
+        def show(message, category, *rest, **kw):  # balbot's warnings: one line each
+            if issubclass(category, BalbotWarning):
+                typer.echo(f"balbot: warning: {message}", err=True)
+            else:
+                shown(message, category, *rest, **kw)
+
+        warnings.showwarning = show
+        return _run(args, debug)
+
+
+def _run(args: list[str], debug: bool) -> int:
     try:
         result = app(args=args, prog_name="balbot", standalone_mode=False)
     except typer.Exit as exc:

@@ -63,24 +63,57 @@ def load_params_arg(params: Path | None):
     return load_params(params)
 
 
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temp file in the same folder, then rename.
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
-    A failure leaves no partial file behind.
-    """
-    path = Path(path)
+
+def _stage(path: Path, data: str | bytes, option: str) -> Path:
+    """Write ``data`` to a temp file next to ``path`` (mode as a new file would get)."""
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
-        raise OptionError("-o", f"folder {str(folder)!r} does not exist")
+        raise OptionError(option, f"folder {str(folder)!r} does not exist")
+    if path.is_dir():
+        raise OptionError(option, f"{str(path)!r} is a folder; give a file name")
     raw = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OptionError(option, f"cannot write in {str(folder)!r} ({exc.strerror})") from None
     try:
         with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), 0o666 & ~_umask())  # mkstemp's 0600 is for secrets
             fh.write(raw)
-        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise OptionError(option, f"cannot write {str(path)!r} ({exc.strerror})") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return Path(tmp)
+
+
+def _commit(staged: list[tuple[Path, Path]], option: str) -> None:
+    """Rename staged temp files onto their targets; on failure remove what is left."""
+    try:
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    except OSError as exc:
+        raise OptionError(option, f"cannot write {str(path)!r} ({exc.strerror})") from None
+    finally:
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+
+
+def write_atomic(path: Path, data: str | bytes, *, option: str = "-o") -> None:
+    """Write ``data`` to ``path`` through a temp file in the same folder, then rename.
+
+    A failure leaves no partial file behind and is reported as an
+    :class:`~balbot_cli.errors.OptionError` naming ``option``.
+    """
+    path = Path(path)
+    _commit([(_stage(path, data, option), path)], option)
 
 
 def dump_json(obj: object) -> str:
@@ -101,8 +134,16 @@ def write_files(folder: Path, files: dict[str, str | bytes]) -> None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OptionError("-o", f"cannot create folder {str(folder)!r} ({exc.strerror})") from None
-    for name, data in files.items():
-        write_atomic(folder / name, data)
+    staged: list[tuple[Path, Path]] = []
+    try:  # every file is staged before the first rename: all or (almost) nothing
+        for name, data in files.items():
+            staged.append((_stage(folder / name, data, "-o"), folder / name))
+    except BaseException:
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+        raise
+    _commit(staged, "-o")
+    for name in files:
         typer.echo(f"wrote {folder / name}", err=True)
 
 

@@ -109,7 +109,9 @@ class ControlOutput:
 
 
 def duty_code(u: float, duty_per_volt: float, max_code: int) -> int:
-    """Signed PWM code for voltage ``u``: round half away from zero, clipped."""
+    """Signed PWM code for voltage ``u``: round half away from zero, clipped; NaN gives 0."""
+    if u != u:  # NaN: the motor gets nothing (the C controller does the same)
+        return 0
     code = math.floor(abs(u) * duty_per_volt + 0.5)
     code = min(code, max_code)
     return int(code) if u >= 0 else -int(code)

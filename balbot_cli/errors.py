@@ -46,8 +46,11 @@ class OptionError(InputError):
         super().__init__(f"{option}: {message}")
 
 
-class DesignError(BalbotError, ValueError):
-    """A design cannot be computed (not stabilizable, weights not PSD, ...)."""
+class DesignError(InputError):
+    """A design cannot be computed (not stabilizable, weights not PSD, ...).
+
+    It follows from the inputs (weights, sample time, plant), so it exits 2 like them.
+    """
 
 
 class ExportError(BalbotError, ValueError):

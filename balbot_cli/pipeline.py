@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -18,10 +19,11 @@ import numpy as np
 
 from . import __version__
 from .bodies import RobotBodies, robot_bodies
-from .errors import OptionError, ParameterError
+from .errors import DesignError, OptionError, ParameterError
 from .params import ParamsFile
 from .plant import STATE_UNITS, STATES, LinearModel, PlantParams, linear_model, plant_params
 from .textfmt import heading, matrix, num, table
+from .warnings import BalbotWarning
 
 if TYPE_CHECKING:  # heavy or unneeded at import time
     from .controller import ControllerConfig
@@ -185,16 +187,27 @@ def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> D
 
     d = params.robot.design
     ts = d.ts if opts.ts is None else opts.ts
-    if not (isinstance(ts, float | int) and math.isfinite(ts) and ts > 0):
-        raise OptionError("--ts", f"expected a sample time > 0 in seconds, got {ts!r}")
+    if not (isinstance(ts, float | int) and math.isfinite(ts) and 0 < ts <= MAX_TS):
+        raise OptionError("--ts", f"expected a sample time 0 < Ts <= {MAX_TS:g} s, got {ts!r}")
     defaults = bryson_weights(gamma_max=d.gamma_max, theta_max=d.theta_max, u_max=d.u_max,
                               rho=d.rho, integrator_weight=d.integrator_weight,
                               integral=opts.integral)
     weights = make_weights(q=None if opts.q is None else parse_q(opts.q), qi=opts.qi, r=opts.r,
                            defaults=defaults, integral=opts.integral)
     model = build_model(params)
-    design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
-                        integral=opts.integral)
+    try:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the DesignError says what failed
+            design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
+                                integral=opts.integral)
+    except DesignError as exc:
+        given = [f for f, v in (("--q", opts.q), ("--qi", opts.qi), ("--r", opts.r),
+                                ("--ts", opts.ts)) if v is not None]
+        if given:
+            raise OptionError("/".join(given), f"no stabilizing LQR design: {exc}") from None
+        raise ParameterError(f"{params.source}: design: no stabilizing LQR design with the"
+                             f" [design] defaults: {exc}", key="design",
+                             source=params.source) from None
     return DesignResult(model=model, design=design)
 
 
@@ -221,6 +234,8 @@ def resolve_design(params: ParamsFile, opts: DesignOptions = DesignOptions(),
 
 
 DESIGN_FILE_KIND = "balbot-design"
+#: Longest accepted controller sample time [s] (the lab uses 0.01 s).
+MAX_TS = 1.0
 
 
 def design_file_dict(result: DesignResult) -> dict:
@@ -295,7 +310,43 @@ def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
             dare_residual=float(d["dare_residual"]), Phi_e=phi_e, Gamma_e=gamma_e)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise OptionError("--design", f"{label}: incomplete design file ({exc!r})") from None
-    return DesignResult(model=build_model(params), design=design)
+    model = build_model(params)
+    _verify_saved_design(design, model, label)
+    return DesignResult(model=model, design=design)
+
+
+def _verify_saved_design(design: Design, model: ModelResult, label: str) -> None:
+    """The hash ties a design file to its parameters, not to its own content: check that
+    the saved Phi/Gamma are the ZOH of this model at the saved Ts, that Nx/Nu solve the
+    feedforward equations, and that the saved gains stabilize the loop."""
+    from .design import feedforward
+    from .discretize import zoh
+
+    def refuse(why: str) -> OptionError:
+        return OptionError("--design", f"{label}: {why}; the file was edited or is corrupt"
+                           " (redo `balbot design -o`)")
+
+    if not (math.isfinite(design.Ts) and 0 < design.Ts <= MAX_TS):
+        raise refuse(f"Ts = {design.Ts!r} is not a sample time 0 < Ts <= {MAX_TS:g} s")
+    arrays = (design.Phi, design.Gamma, design.K, design.Nx)
+    if design.K.shape != (4,) or design.Nx.shape != (4,) or (design.Ki is None) == \
+            design.integral or not all(np.all(np.isfinite(a)) for a in arrays):
+        raise refuse("the gains are not 4 finite numbers with Ki matching 'integral'")
+    d = zoh(model.linear.A, model.linear.B, design.Ts)
+    if not (np.allclose(design.Phi, d.Phi, rtol=1e-9, atol=1e-12)
+            and np.allclose(design.Gamma, d.Gamma, rtol=1e-9, atol=1e-12)):
+        raise refuse(f"Phi, Gamma are not the exact ZOH of this model at Ts = {design.Ts:g} s")
+    nx, nu = feedforward(d.Phi, d.Gamma, np.array([[1.0, 0.0, 0.0, 0.0]]))
+    if not (np.allclose(design.Nx, nx, atol=1e-9) and abs(design.Nu - nu) <= 1e-9):
+        raise refuse("Nx, Nu do not solve [[Phi - I, Gamma], [H, 0]] [Nx; Nu] = [0; 1]")
+    if design.integral:
+        k = np.concatenate([[design.Ki], design.K])[None, :]
+        loop = design.Phi_e - design.Gamma_e @ k
+    else:
+        loop = design.Phi - design.Gamma @ design.K[None, :]
+    radius = float(np.max(np.abs(np.linalg.eigvals(loop))))
+    if not radius < 1.0:
+        raise refuse(f"the saved gains do not stabilize the loop (largest |z| = {radius:.6g})")
 
 
 # --------------------------------------------------------------------------- estimator
@@ -316,17 +367,42 @@ class FilterResult:
 
 
 def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
-                 ts: float | None = None) -> FilterResult:
-    """Complementary tilt filter and velocity filter at ``ts`` (default ``[design] ts``)."""
+                 ts: float | None = None, for_controller: bool = True) -> FilterResult:
+    """Complementary tilt filter and velocity filter at ``ts`` (default ``[design] ts``).
+
+    Properties the chosen method loses (see :func:`~balbot_cli.estimators.design_complementary`)
+    are issued as :class:`~balbot_cli.warnings.BalbotWarning`.  With ``for_controller``
+    (every use except the analysis of `balbot filter`) an unstable filter is refused.
+    """
     from .estimators import design_complementary, velocity_filter
 
     e = params.robot.estimator
+    ts_from_option = ts is not None and ts != params.robot.design.ts
     ts = params.robot.design.ts if ts is None else ts
     if opts.fc is not None and opts.tc is not None:
         raise OptionError("--fc", "give either --fc or --tc, not both")
-    fc = opts.fc if opts.fc is not None or opts.tc is not None else e.crossover
-    tilt = design_complementary(order=e.order if opts.order is None else opts.order, Ts=ts,
-                                fc=fc, Tc=opts.tc, method=opts.method or e.method)
+    fc_from_file = opts.fc is None and opts.tc is None
+    fc = e.crossover if fc_from_file else opts.fc
+    try:
+        tilt = design_complementary(order=e.order if opts.order is None else opts.order, Ts=ts,
+                                    fc=fc, Tc=opts.tc, method=opts.method or e.method)
+    except OptionError as exc:
+        if not (fc_from_file and exc.option == "--fc"):
+            raise
+        why = f" at --ts {ts:g} s" if ts_from_option else ""
+        raise ParameterError(f"{params.source}: estimator.crossover{why}:"
+                             f" {str(exc).removeprefix('--fc: ')}",
+                             key="estimator.crossover", source=params.source) from None
+    if for_controller and not tilt.stable:
+        where = "--method" if opts.method else f"{params.source}: estimator.method"
+        msg = (f"the {tilt.method} tilt filter is unstable at Ts = {ts:g} s (pole"
+               f" {tilt.pole:.6g}; forward Euler needs Ts < 2 Tc = {2 * tilt.Tc:.6g} s):"
+               " use backward-euler, tustin or zoh, or a lower crossover")
+        if opts.method:
+            raise OptionError("--method", msg)
+        raise ParameterError(f"{where}: {msg}", key="estimator.method", source=params.source)
+    for message in tilt.warnings:
+        warnings.warn(message, BalbotWarning, stacklevel=2)
     return FilterResult(tilt=tilt, velocity=velocity_filter(e.velocity_window, ts))
 
 

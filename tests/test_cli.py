@@ -216,8 +216,11 @@ def test_design_options_override_and_no_integral(capsys):
         (["--r", "0"], "--r: expected a finite number > 0, got 0.0"),
         (["--r", "nan"], "--r: expected a finite number > 0"),
         (["--qi", "-1"], "--qi: expected a finite number >= 0"),
-        (["--ts", "0"], "--ts: expected a sample time > 0 in seconds"),
-        (["--ts", "-0.01"], "--ts: expected a sample time > 0 in seconds"),
+        (["--ts", "0"], "--ts: expected a sample time 0 < Ts <= 1 s, got 0.0"),
+        (["--ts", "5"], "--ts: expected a sample time 0 < Ts <= 1 s, got 5.0"),
+        (["--q", "0,0,0,0", "--qi", "0"], "--q/--qi: no stabilizing LQR design:"),
+        (["--r", "1e300"], "--r: no stabilizing LQR design:"),
+        (["--ts", "-0.01"], "--ts: expected a sample time 0 < Ts <= 1 s"),
         (["--ts", "abc"], "Invalid value for '--ts'"),
     ],
 )
@@ -321,3 +324,59 @@ def test_bad_simulate_options_exit_2(capsys, tmp_path, args, expected):
     code, out, err = run(capsys, "simulate", *args, "-o", str(target))
     assert code == 2 and out == "" and expected in err, err
     assert not target.exists()
+
+
+# ----------------------------------------------------------------------------- output files
+def test_output_path_that_is_a_folder_is_refused(capsys, tmp_path):
+    code, out, err = run(capsys, "design", "-o", str(tmp_path))
+    assert (code, out) == (2, "")
+    assert err == f"balbot: error: -o: '{tmp_path}' is a folder; give a file name\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_multi_file_export_leaves_nothing_behind(capsys, tmp_path):
+    (tmp_path / "balbot_controller.c").mkdir()  # the last file cannot be written
+    code, _, err = run(capsys, "export-controller", "-o", str(tmp_path))
+    assert code == 2 and "balbot_controller.c' is a folder" in err
+    assert [p.name for p in tmp_path.iterdir()] == ["balbot_controller.c"]
+
+
+def test_written_files_follow_the_umask(capsys, tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        assert run(capsys, "design", "-o", str(tmp_path / "d.json"))[0] == 0
+    finally:
+        os.umask(old)
+    assert (tmp_path / "d.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_unstable_tilt_filter_is_not_exported(capsys, tmp_path, lab):
+    text = lab.text.replace('method = "backward-euler"', 'method = "forward-euler"').replace(
+        'crossover = "0.35 Hz"', 'crossover = "40 Hz"')
+    params = tmp_path / "fe.toml"
+    params.write_text(text)
+    code, out, err = run(capsys, "export-gains", str(params), "--format", "c", "-o",
+                         str(tmp_path / "g.h"))
+    assert (code, out) == (2, "")
+    assert "estimator.method: the forward-euler tilt filter is unstable" in err
+    assert not (tmp_path / "g.h").exists()
+    code, out, err = run(capsys, "filter", str(params))  # the analysis still shows it
+    assert code == 0 and "UNSTABLE" in out and "balbot: warning: forward-euler" in err
+
+
+def test_lost_filter_properties_are_warned_by_every_command(capsys, tmp_path, lab):
+    params = tmp_path / "zoh.toml"
+    params.write_text(lab.text.replace('method = "backward-euler"', 'method = "zoh"'))
+    code, _, err = run(capsys, "export-gains", str(params), "--format", "json")
+    assert code == 0
+    assert err.startswith("balbot: warning: zoh: high-pass has only 1 zero at z = 1")
+
+
+def test_crossover_above_nyquist_after_ts_names_the_file_key(capsys, tmp_path, lab):
+    params = tmp_path / "fc.toml"
+    params.write_text(lab.text.replace('crossover = "0.35 Hz"', 'crossover = "0.6 Hz"'))
+    code, _, err = run(capsys, "simulate", str(params), "--ts", "1")
+    assert code == 2
+    assert "estimator.crossover at --ts 1 s: must be below the Nyquist frequency 0.5 Hz" in err

@@ -78,3 +78,23 @@ def test_design_file_with_design_options_is_refused(lab, saved):
                                           r" --no-integral \("):
         resolve_design(lab, DesignOptions(q="1,1,0,0", ts=0.02, integral=False), path)
     assert resolve_design(lab, DesignOptions(), path).design.weights.r == 50.0
+
+
+@pytest.mark.parametrize(
+    ("edit", "expected"),
+    [
+        (lambda d: d["K"].__setitem__(1, -d["K"][1]), "do not stabilize the loop"),
+        (lambda d: d.__setitem__("Ts", 0.02), "not the exact ZOH of this model at Ts = 0.02 s"),
+        (lambda d: d.__setitem__("Ts", -1.0), "is not a sample time"),
+        (lambda d: d.__setitem__("Nu", 0.5), "Nx, Nu do not solve"),
+        (lambda d: d.__setitem__("Ki", None), "Ki matching 'integral'"),
+    ],
+)
+def test_edited_design_files_are_refused(lab, saved, tmp_path, edit, expected):
+    result, _ = saved
+    data = design_file_dict(result)
+    edit(data["design"])
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(OptionError, match="^--design: .*" + expected):
+        load_design_file(path, lab)

@@ -29,11 +29,12 @@ def filter_cmd(
     from ..estimators import render_filter
     from ..pipeline import FilterOptions, build_filter, filter_to_json
 
+    # the analysis shows unstable filters too (marked UNSTABLE); the method's lost
+    # properties come out as warnings on stderr
     result = build_filter(load_params_arg(params),
-                          FilterOptions(order=order, fc=fc, tc=tc, method=method))
+                          FilterOptions(order=order, fc=fc, tc=tc, method=method),
+                          for_controller=False)
     if as_json:
         typer.echo(dump_json(filter_to_json(result)), nl=False)
     else:
         typer.echo(render_filter(result.tilt, result.velocity))
-    for w in result.tilt.warnings:
-        typer.echo(f"balbot: warning: {w}", err=True)
