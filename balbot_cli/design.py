@@ -55,6 +55,8 @@ from .errors import DesignError, InputError, OptionError
 from .textfmt import heading, table
 
 __all__ = [
+    "margins_to_dict",
+    "render_margins",
     "STATE_ORDER",
     "Weights",
     "bryson_weights",
@@ -988,6 +990,22 @@ def _rows(a: np.ndarray) -> list:
     return (np.asarray(a, dtype=float) + 0.0).tolist()
 
 
+def margins_to_dict(mg: Margins) -> dict:
+    """JSON-ready margins (``null`` for infinite values)."""
+    return {
+        "gain_min": _json_float(mg.gain_min),
+        "gain_max": _json_float(mg.gain_max),
+        "phase_deg": _json_float(mg.phase_deg),
+        "phase_crossover_hz": _json_float(mg.phase_crossover_hz),
+        "disk": {
+            "alpha": _json_float(mg.disk_alpha),
+            "gain_min": _json_float(mg.disk_gain_min),
+            "gain_max": _json_float(mg.disk_gain_max),
+            "phase_deg": _json_float(mg.disk_phase_deg),
+        },
+    }
+
+
 def design_to_dict(design: Design) -> dict:
     """A JSON-ready dictionary of a design (plain lists, floats and ``None``).
 
@@ -1025,18 +1043,7 @@ def design_to_dict(design: Design) -> dict:
             }
             for p in design.pole_info
         ],
-        "margins": {
-            "gain_min": _json_float(mg.gain_min),
-            "gain_max": _json_float(mg.gain_max),
-            "phase_deg": _json_float(mg.phase_deg),
-            "phase_crossover_hz": _json_float(mg.phase_crossover_hz),
-            "disk": {
-                "alpha": _json_float(mg.disk_alpha),
-                "gain_min": _json_float(mg.disk_gain_min),
-                "gain_max": _json_float(mg.disk_gain_max),
-                "phase_deg": _json_float(mg.disk_phase_deg),
-            },
-        },
+        "margins": margins_to_dict(mg),
         "weights": {
             "q": [_f(v) for v in design.weights.q],
             "qi": None if design.weights.qi is None else _f(design.weights.qi),
@@ -1119,11 +1126,19 @@ def render_design(design: Design) -> str:
             align="rrrrr",
         ),
     ]
-    mg = design.margins
-    at = "" if mg.phase_crossover_hz is None else f" at {_num(mg.phase_crossover_hz, '.4g')} Hz"
     lines += [
         "",
-        heading("Margins (loop broken at the plant input)"),
+        render_margins(design.margins, "Margins (state feedback, loop broken at the plant input)"),
+        f"DARE residual     = {_residual(design.dare_residual)}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def render_margins(mg: Margins, title: str) -> str:
+    """The margins as readable lines under ``title`` (no trailing newline)."""
+    at = "" if mg.phase_crossover_hz is None else f" at {_num(mg.phase_crossover_hz, '.4g')} Hz"
+    return "\n".join([
+        heading(title),
         f"gain interval     = ({_num(mg.gain_min, '.4f')}, {_num(mg.gain_max, '.4f')})"
         f" = ({_db(mg.gain_min)}, {_db(mg.gain_max)}) dB",
         f"phase margin      = {_num(mg.phase_deg, '.2f')} deg{at}",
@@ -1131,9 +1146,7 @@ def render_design(design: Design) -> str:
         f"disk gain range   = ({_num(mg.disk_gain_min, '.4f')}, {_num(mg.disk_gain_max, '.4f')})"
         f" = ({_db(mg.disk_gain_min)}, {_db(mg.disk_gain_max)}) dB",
         f"disk phase        = +/-{_num(mg.disk_phase_deg, '.2f')} deg",
-        f"DARE residual     = {_residual(design.dare_residual)}",
-    ]
-    return "\n".join(lines) + "\n"
+    ])
 
 
 def _residual(x: float) -> str:

@@ -29,12 +29,14 @@ if TYPE_CHECKING:  # heavy or unneeded at import time
     from .controller import ControllerConfig
     from .design import Design
     from .estimators import ComplementaryFilter, VelocityFilter
+    from .loop import ImplementedLoop
 
 __all__ = [
     "ModelResult", "build_model", "model_to_dict", "render_model", "poles_list",
     "DesignOptions", "DesignResult", "build_design", "resolve_design", "design_file_dict",
     "load_design_file",
     "FilterOptions", "FilterResult", "build_filter", "filter_to_json", "controller_config",
+    "build_loop",
 ]
 
 
@@ -410,6 +412,17 @@ def filter_to_json(result: FilterResult) -> dict:
     from .estimators import filter_to_dict
 
     return filter_to_dict(result.tilt, result.velocity)
+
+
+def build_loop(design_result: DesignResult, filt: FilterResult) -> ImplementedLoop:
+    """The loop the controller closes with its estimator (see :mod:`balbot_cli.loop`)."""
+    from .loop import implemented_loop
+
+    robot, plant = design_result.model.params.robot, design_result.model.plant
+    lm = design_result.model.linear
+    return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
+                            imu_height=robot.imu.position[2], gravity=plant.g,
+                            wheel_radius=plant.r)
 
 
 # --------------------------------------------------------------------------- controller

@@ -43,7 +43,7 @@ from .params import ParamsFile, load_params
 from .plant import STATE_UNITS, STATES
 
 if TYPE_CHECKING:
-    from .design import Design
+    from .design import Design, Margins
     from .estimators import ComplementaryFilter
     from .pipeline import DesignOptions, DesignResult, FilterResult
     from .simulate import LinearSimResult, SimResult
@@ -223,6 +223,7 @@ class Report:
     estimator: EstimatorErrors
     scenarios: tuple[ScenarioRun, ...]
     tool: str
+    margins_implemented: Margins
 
     @property
     def design(self) -> Design:
@@ -254,7 +255,14 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         From the pipeline, before anything is rendered.
     """
     from .estimators import design_complementary
-    from .pipeline import DesignOptions, build_filter, controller_config, resolve_design
+    from .loop import implemented_margins
+    from .pipeline import (
+        DesignOptions,
+        build_filter,
+        build_loop,
+        controller_config,
+        resolve_design,
+    )
     from .simulate import SimOptions, simulate, simulate_linear
 
     params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)
@@ -283,7 +291,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         params=params, design_result=dr, design_source=source, filter=filt,
         bode=bode_data(tilt), bode_orders=tuple(bode_data(f) for f in orders),
         estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
-        tool=f"balbot {__version__}")
+        tool=f"balbot {__version__}",
+        margins_implemented=implemented_margins(build_loop(dr, filt)))
 
 
 def report_dirname(name: str) -> str:
@@ -478,12 +487,12 @@ def _fig_scenarios(r: Report):
         rw = nl.wheel_radius
         a_th, a_pos, a_u = axes[0, j], axes[1, j], axes[2, j]
         a_th.plot(nl.t, nl.x[:, 1] * _DEG, "C0-", label="nonlinear simulation")
-        a_th.plot(li.t, li.x[:, 1] * _DEG, "C1--", label="linear model")
+        a_th.plot(li.t, li.x[:, 1] * _DEG, "C1--", label="linear, ideal state feedback")
         a_pos.plot(nl.t, rw * nl.x[:, 0], "C0-", label="nonlinear simulation")
-        a_pos.plot(li.t, rw * li.x[:, 0], "C1--", label="linear model")
+        a_pos.plot(li.t, rw * li.x[:, 0], "C1--", label="linear, ideal state feedback")
         a_pos.axhline(run.scenario.setpoint, color="0.5", lw=0.9, ls=":", label="set-point")
         a_u.plot(nl.t, nl.u_applied, "C0-", label="nonlinear simulation")
-        a_u.plot(li.t, li.u_applied, "C1--", label="linear model")
+        a_u.plot(li.t, li.u_applied, "C1--", label="linear, ideal state feedback")
         for v in (v_bus, -v_bus):
             a_u.axhline(v, color="C3", lw=1.0, ls=":")
         a_u.annotate(f"±{v_bus:g} V battery", xy=(1.0, v_bus), xycoords=("axes fraction", "data"),
@@ -504,7 +513,7 @@ def _fig_scenarios(r: Report):
     axes[2, 0].set_ylabel("voltage u [V]")
     axes[0, 0].legend(loc="upper right")
     fig.suptitle("Scenarios: nonlinear simulation with sensors and limits (solid),"
-                 " linear discrete closed loop (dashed)")
+                 " linear closed loop with ideal state feedback (dashed)")
     return fig
 
 
@@ -821,18 +830,27 @@ def _pole_rows(d: Design) -> list[tuple[str, ...]]:
              _n(p.wn / (2 * math.pi), ".4g"), _n(p.tau, ".4g")) for p in d.pole_info]
 
 
-def _margin_rows(d: Design) -> list[tuple[str, str]]:
-    m = d.margins
+def _margin_cells(m: Margins) -> list[str]:
     pm_at = "" if m.phase_crossover_hz is None else f" at {_n(m.phase_crossover_hz, '.4g')} Hz"
     return [
-        ("gain interval", f"({_n(m.gain_min, '.4g')}, {_n(m.gain_max, '.4g')}) ="
-                          f" ({_db(m.gain_min)}, {_db(m.gain_max)}) dB"),
-        ("phase margin", f"{_n(m.phase_deg, '.2f')} deg{pm_at}"),
-        ("disk margin α", _n(m.disk_alpha, ".4f")),
-        ("disk gain range", f"({_n(m.disk_gain_min, '.4f')}, {_n(m.disk_gain_max, '.4f')}) ="
-                            f" ({_db(m.disk_gain_min)}, {_db(m.disk_gain_max)}) dB"),
-        ("disk phase range", f"±{_n(m.disk_phase_deg, '.2f')} deg"),
+        f"({_n(m.gain_min, '.4g')}, {_n(m.gain_max, '.4g')}) = ({_db(m.gain_min)},"
+        f" {_db(m.gain_max)}) dB",
+        f"{_n(m.phase_deg, '.2f')} deg{pm_at}",
+        _n(m.disk_alpha, ".4f"),
+        f"({_n(m.disk_gain_min, '.4f')}, {_n(m.disk_gain_max, '.4f')}) ="
+        f" ({_db(m.disk_gain_min)}, {_db(m.disk_gain_max)}) dB",
+        f"±{_n(m.disk_phase_deg, '.2f')} deg",
     ]
+
+
+_MARGIN_NAMES = ("gain interval", "phase margin", "disk margin α", "disk gain range",
+                 "disk phase range")
+_MARGIN_HEAD = ["margin", "state feedback (LQR)", "as implemented (with estimator)"]
+
+
+def _margin_rows(r: Report) -> list[tuple[str, str, str]]:
+    return list(zip(_MARGIN_NAMES, _margin_cells(r.design.margins),
+                    _margin_cells(r.margins_implemented), strict=True))
 
 
 def _html_design(r: Report) -> str:
@@ -851,8 +869,11 @@ def _html_design(r: Report) -> str:
             + _table(["z", "|z|", "damping ζ", "ωn [rad/s]", "ωn [Hz]", "τ [s]"],
                      _pole_rows(d), num_cols=range(6))
             + "<h2 id=\"margins\">Stability margins</h2><p class=\"note\">Loop broken at the"
-              " plant input, L(z) = K_e (zI - Φ_e)⁻¹ Γ_e.</p>"
-            + _table(["margin", "value"], _margin_rows(d), num_cols=(1,)))
+              " plant input. State feedback: L(z) = K_e (zI - Φ_e)⁻¹ Γ_e, the LQR's own loop."
+              " As implemented: the same gains acting on the estimates (complementary tilt"
+              " filter, real derivative, encoders; the accelerometer sees the plant's"
+              " acceleration), the loop the firmware closes.</p>"
+            + _table(_MARGIN_HEAD, _margin_rows(r), num_cols=(1, 2)))
 
 
 def _err(filt: ComplementaryFilter, which: str, scale: float) -> str:
@@ -1027,7 +1048,7 @@ def render_summary(r: Report) -> str:
         "",
         "## Margins",
         "",
-        _md_table(["margin", "value"], _margin_rows(d)),
+        _md_table(_MARGIN_HEAD, _margin_rows(r)),
         "",
         "## Scenarios",
         "",

@@ -70,6 +70,8 @@ from .plant import PlantParams, linear_model, state_derivative
 from .textfmt import table
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from .design import Design
     from .params import ParamsFile, Robot
     from .pipeline import DesignOptions
@@ -756,15 +758,20 @@ def simulate_linear(design: Design, opts: SimOptions = SimOptions(), *,
 
 
 # --------------------------------------------------------------------------- glue
-def run_simulation(params: ParamsFile, design_opts: DesignOptions | None = None,
-                   sim_opts: SimOptions = SimOptions()) -> SimResult:
-    """Parameter file -> design -> filter -> controller -> :func:`simulate`."""
-    from .pipeline import DesignOptions, build_design, build_filter, controller_config
+def _controller(params: ParamsFile, design_opts: DesignOptions | None,
+                design_file: Path | None) -> tuple[ControllerConfig, PlantParams]:
+    from .pipeline import DesignOptions, build_filter, controller_config, resolve_design
 
-    dr = build_design(params, design_opts or DesignOptions())
-    filt = build_filter(params, ts=dr.design.Ts)
-    cfg = controller_config(dr, filt)
-    return simulate(cfg, dr.model.plant, params.robot, sim_opts)
+    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
+    return controller_config(dr, build_filter(params, ts=dr.design.Ts)), dr.model.plant
+
+
+def run_simulation(params: ParamsFile, design_opts: DesignOptions | None = None,
+                   sim_opts: SimOptions = SimOptions(), *,
+                   design_file: Path | None = None) -> SimResult:
+    """Parameter file -> design (or a saved one) -> filter -> controller -> :func:`simulate`."""
+    cfg, plant = _controller(params, design_opts, design_file)
+    return simulate(cfg, plant, params.robot, sim_opts)
 
 
 # --------------------------------------------------------------------------- summary
@@ -944,17 +951,15 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
 
 
 def run_monte_carlo(params: ParamsFile, design_opts: DesignOptions | None, sim_opts: SimOptions,
-                    runs: int, *, progress=None) -> MonteCarloSummary:
+                    runs: int, *, progress=None,
+                    design_file: Path | None = None) -> MonteCarloSummary:
     """Parameter file -> controller -> :func:`monte_carlo` over seeds ``seed .. seed+runs-1``."""
-    from .pipeline import DesignOptions, build_design, build_filter, controller_config
-
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise OptionError("--runs", f"expected a whole number of runs from 1 to 100000, got"
                           f" {runs!r}")
-    dr = build_design(params, design_opts or DesignOptions())
-    cfg = controller_config(dr, build_filter(params, ts=dr.design.Ts))
+    cfg, plant = _controller(params, design_opts, design_file)
     seeds = range(sim_opts.seed, sim_opts.seed + runs)
-    return monte_carlo(cfg, dr.model.plant, params.robot, sim_opts, seeds, progress=progress)
+    return monte_carlo(cfg, plant, params.robot, sim_opts, seeds, progress=progress)
 
 
 _MC_COLUMNS = ("seed", "fell", "max_abs_theta", "final_theta", "final_position",

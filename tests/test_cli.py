@@ -380,3 +380,23 @@ def test_crossover_above_nyquist_after_ts_names_the_file_key(capsys, tmp_path, l
     code, _, err = run(capsys, "simulate", str(params), "--ts", "1")
     assert code == 2
     assert "estimator.crossover at --ts 1 s: must be below the Nyquist frequency 0.5 Hz" in err
+
+
+def test_simulate_a_saved_design_is_the_same_run(capsys, tmp_path):
+    saved = tmp_path / "d.json"
+    assert run(capsys, "design", "-o", str(saved))[0] == 0
+    fresh = run(capsys, "simulate", "--json", "--t-end", "2")
+    loaded = run(capsys, "simulate", "--design", str(saved), "--json", "--t-end", "2")
+    assert fresh[0] == loaded[0] == 0 and fresh[1] == loaded[1]
+    code, _, err = run(capsys, "simulate", "--design", str(saved), "--no-integral")
+    assert code == 2 and "--design: cannot be combined with --no-integral" in err
+
+
+def test_design_reports_the_margins_as_implemented(capsys):
+    code, out, _ = run(capsys, "design", "--json")
+    data = json.loads(out)
+    assert code == 0 and set(data["margins_implemented"]) == set(data["margins"])
+    # the estimator in the loop can only cost margin (tests/test_loop.py checks the values)
+    assert data["margins_implemented"]["gain_max"] < data["margins"]["gain_max"]
+    code, out, _ = run(capsys, "design")
+    assert "Margins as implemented (with the estimator in the loop)" in out

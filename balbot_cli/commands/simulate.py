@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..cli_common import (
+    DesignFileOpt,
     JsonOpt,
     NoIntegralOpt,
     ParamsArg,
@@ -31,6 +32,7 @@ def simulate_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    design: DesignFileOpt = None,
     theta0: Annotated[float, typer.Option(
         "--theta0", metavar="DEG", help="Initial tilt [deg], robot at rest; |theta0| < 90.")
     ] = 5.0,
@@ -94,7 +96,7 @@ def simulate_cmd(
     design_opts = design_options(q, qi, r, ts, no_integral)
     if runs != 1:
         if runs < 1 or not sys.stderr.isatty():  # no bar in pipes and logs
-            mc = run_monte_carlo(params_file, design_opts, sim_opts, runs)
+            mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, design_file=design)
         else:
             with typer.progressbar(length=runs, label="simulating", file=sys.stderr) as bar:
                 done = [0]
@@ -103,14 +105,15 @@ def simulate_cmd(
                     bar.update(n - done[0])
                     done[0] = n
 
-                mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, progress=advance)
+                mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, progress=advance,
+                                     design_file=design)
         if output is not None:
             write_atomic(output, monte_carlo_to_csv(mc))
             typer.echo(f"wrote {output}", err=True)
         typer.echo(dump_json(monte_carlo_to_dict(mc)) if as_json else render_monte_carlo(mc),
                    nl=False)
         return
-    result = run_simulation(params_file, design_opts, sim_opts)
+    result = run_simulation(params_file, design_opts, sim_opts, design_file=design)
     if output is not None:
         write_atomic(output, sim_to_csv(result))
         typer.echo(f"wrote {output}", err=True)
