@@ -108,7 +108,7 @@ def c_comment_text(text: str) -> str:
 
     Letters, digits, space and ``-_.,:;+=()[]{}#!@$%&~|^`` pass through; every
     other character (``*``, ``/``, ``\\``, ``?``, quotes, control characters such as
-    newlines, ``<``, ``>``, non-ASCII) becomes ``<U+XXXX>``.  So the result has no
+    newlines, ``<``, ``>``, non-ASCII) becomes ``<U+hhhh>`` (hex code point).  So the result has no
     ``*/``, no ``/*`` or ``//``, no backslash (no line splice), no ``??`` (no
     trigraph) and no line break, and the mapping is one-to-one.
     """

@@ -15,6 +15,18 @@ def assert_close(actual, expected, *, rtol: float, atol: float = 0.0, what: str 
                                expected, rtol=rtol, atol=atol, err_msg=what)
 
 
+def example_plant() -> tuple[np.ndarray, np.ndarray]:
+    """A representative balancing-robot plant, state [gamma, theta, gamma_dot, theta_dot], u [V].
+
+    Column 0 of A is zero: gamma is a pure integrator of gamma_dot, no gamma stiffness.
+    Independent of the parameter file, so design tests do not depend on the lab robot.
+    """
+    A = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+                  [0.0, -30.0, -40.0, 40.0], [0.0, 90.0, 35.0, -35.0]])
+    B = np.array([[0.0], [0.0], [12.0], [-10.0]])
+    return A, B
+
+
 def pytest_addoption(parser):
     parser.addoption("--update-golden", action="store_true", default=False,
                      help="rewrite golden files from the current output")

@@ -15,6 +15,7 @@ import math
 import control
 import numpy as np
 import pytest
+from conftest import assert_close, example_plant
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -42,35 +43,13 @@ R = 500.0
 QI = 0.1
 
 
-def assert_close(actual, expected, *, rtol: float, atol: float) -> None:
-    """One place for numeric tolerances (may move to conftest.py)."""
-    np.testing.assert_allclose(np.asarray(actual), np.asarray(expected), rtol=rtol, atol=atol)
-
-
-def _robot_plant() -> tuple[np.ndarray, np.ndarray]:
-    """Representative balancing-robot model, state [gamma, theta, gamma_dot, theta_dot], u [V].
-
-    Column 0 of A is zero: gamma is a pure integrator of gamma_dot, no gamma stiffness.
-    """
-    A = np.array(
-        [
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-            [0.0, -30.0, -40.0, 40.0],
-            [0.0, 90.0, 35.0, -35.0],
-        ]
-    )
-    B = np.array([[0.0], [0.0], [12.0], [-10.0]])
-    return A, B
-
-
 def _weights(integral: bool = True) -> Weights:
     return Weights(q=Q_DIAG, qi=QI if integral else None, r=R)
 
 
 def _control_model():
     """ZOH model and augmented model built independently with python-control."""
-    A, B = _robot_plant()
+    A, B = example_plant()
     sysd = control.c2d(control.ss(A, B, np.eye(4), np.zeros((4, 1))), TS, method="zoh")
     phi, gamma = np.asarray(sysd.A), np.asarray(sysd.B)
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
@@ -81,13 +60,13 @@ def _control_model():
 
 @pytest.fixture(scope="module")
 def design_i() -> Design:
-    A, B = _robot_plant()
+    A, B = example_plant()
     return design_lqr(A, B, Ts=TS, weights=_weights(True), integral=True)
 
 
 @pytest.fixture(scope="module")
 def design_n() -> Design:
-    A, B = _robot_plant()
+    A, B = example_plant()
     return design_lqr(A, B, Ts=TS, weights=_weights(False), integral=False)
 
 
@@ -254,7 +233,7 @@ def test_dlqr_shape_error_names_matrix():
 
 
 def test_design_lqr_rejects_inconsistent_weights():
-    A, B = _robot_plant()
+    A, B = example_plant()
     with pytest.raises(DesignError, match="qi"):
         design_lqr(A, B, Ts=TS, weights=_weights(False), integral=True)
     with pytest.raises(DesignError, match="qi"):
@@ -269,7 +248,7 @@ def test_design_lqr_rejects_inconsistent_weights():
 def test_feedforward_pure_integrator_structure(design_i, design_n):
     # gamma is a pure integrator of gamma_dot with no gamma stiffness (A[:, 0] = 0), so
     # Phi e1 = e1: the equilibrium x = r e1, u = 0 has y = r.  Hence Nx = e1, Nu = 0.
-    A, B = _robot_plant()
+    A, B = example_plant()
     assert np.all(A[:, 0] == 0.0)
     for d in (design_i, design_n):
         assert_close(d.Nx, [1.0, 0.0, 0.0, 0.0], rtol=0.0, atol=1e-12)

@@ -10,29 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_close, example_plant
 
 import balbot_cli
 from balbot_cli.discretize import Discrete, zoh
 from balbot_cli.errors import InputError
-
-
-def assert_close(actual, expected, *, rtol: float, atol: float) -> None:
-    """One place for numeric tolerances (may move to conftest.py)."""
-    np.testing.assert_allclose(np.asarray(actual), np.asarray(expected), rtol=rtol, atol=atol)
-
-
-def _robot_plant() -> tuple[np.ndarray, np.ndarray]:
-    """Representative balancing-robot model, state [gamma, theta, gamma_dot, theta_dot], u [V]."""
-    A = np.array(
-        [
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-            [0.0, -30.0, -40.0, 40.0],
-            [0.0, 90.0, 35.0, -35.0],
-        ]
-    )
-    B = np.array([[0.0], [0.0], [12.0], [-10.0]])
-    return A, B
 
 
 @pytest.mark.parametrize("T", [1e-3, 0.01, 0.5, 3.0])
@@ -60,7 +42,7 @@ def test_robot_plant_against_eigendecomposition_and_quadrature():
     # and Gamma = int_0^T e^{A tau} d tau B by adaptive quadrature.
     from scipy.integrate import quad_vec
 
-    A, B = _robot_plant()
+    A, B = example_plant()
     T = 0.01
     d = zoh(A, B, T)
     lam, V = np.linalg.eig(A)
@@ -77,7 +59,7 @@ def test_robot_plant_against_eigendecomposition_and_quadrature():
 def test_robot_plant_against_python_control_c2d():
     import control
 
-    A, B = _robot_plant()
+    A, B = example_plant()
     sysd = control.c2d(control.ss(A, B, np.eye(4), np.zeros((4, 1))), 0.01, method="zoh")
     d = zoh(A, B, 0.01)
     assert_close(d.Phi, sysd.A, rtol=1e-10, atol=1e-13)
@@ -85,7 +67,7 @@ def test_robot_plant_against_python_control_c2d():
 
 
 def test_multi_input_and_vector_b():
-    A, B = _robot_plant()
+    A, B = example_plant()
     B2 = np.hstack([B, 2.0 * B])
     d2 = zoh(A, B2, 0.01)
     assert d2.Gamma.shape == (4, 2)
@@ -111,7 +93,7 @@ def test_a_not_square_names_matrix_and_shape():
 
 
 def test_b_rows_mismatch_names_both_shapes():
-    A, _ = _robot_plant()
+    A, _ = example_plant()
     msg = r"^B: expected shape \(4, m\) to match A with shape \(4, 4\), got shape \(3, 1\)$"
     with pytest.raises(InputError, match=msg):
         zoh(A, np.zeros((3, 1)), 0.01)
