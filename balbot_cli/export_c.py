@@ -106,15 +106,18 @@ def c_float(x: float) -> str:
 def c_comment_text(text: str) -> str:
     """``text`` made safe inside a ``/* ... */`` comment line.
 
-    Letters, digits, space and ``-_.,:;+=()[]{}#!@$%&~|^`` pass through; every
-    other character (``*``, ``/``, ``\\``, ``?``, quotes, control characters such as
-    newlines, ``<``, ``>``, non-ASCII) becomes ``<U+hhhh>`` (hex code point).  So the result has no
-    ``*/``, no ``/*`` or ``//``, no backslash (no line splice), no ``??`` (no
-    trigraph) and no line break, and the mapping is one-to-one.
+    Letters, digits, space and ``-_.,:;+=()[]{}#!@$%&~|^`` pass through, and so does a
+    ``/`` that does not follow another ``/``; every other character (``*``, a second
+    ``/``, ``\\``, ``?``, quotes, control characters such as newlines, ``<``, ``>``,
+    non-ASCII) becomes ``<U+hhhh>`` (hex code point).  ``*`` never passes, so the
+    result has no ``*/`` and no ``/*``; it has no ``//``, no backslash (no line splice),
+    no ``??`` (no trigraph) and no line break, and the mapping is one-to-one.
     """
-    out = []
+    out: list[str] = []
     for ch in str(text):
         if ch.isascii() and (ch.isalnum() or ch in " -_.,:;+=()[]{}#!@$%&~|^"):
+            out.append(ch)
+        elif ch == "/" and not (out and out[-1] == "/"):  # a lone slash: never "//", "/*"
             out.append(ch)
         else:
             out.append(f"<U+{ord(ch):04X}>")
@@ -192,7 +195,7 @@ $states
  *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
  *   v = BALBOT_TS gyro_y - (theta_acc[k] - theta_acc[k-1]),
  *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
- * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w = BALBOT_VEL_WINDOW.
+$fw * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w = BALBOT_VEL_WINDOW.
  * Wheel angles: counts BALBOT_RAD_PER_COUNT_WHEEL + theta_hat; gamma = mean of both wheels,
  *   psi = (BALBOT_WHEEL_RADIUS / BALBOT_WHEEL_DISTANCE) (theta_r - theta_l).
  * Float constants are exact float32 values (at most 9 significant digits).
@@ -220,7 +223,19 @@ def _emit_banner(b: ExportBundle, file: str) -> str:
         parts=", ".join(c_comment_text(p) for p in b.part_names) or "none",
         states=states, integral=integral, anti_windup=anti, ts=format(b.Ts, ".9g"),
         order=b.filter_order, method=c_comment_text(b.filter_method),
-        fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"))
+        fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"),
+        fw=_filter_warnings(b.filter_warnings))
+
+
+def _filter_warnings(messages: Sequence[str]) -> str:
+    """Banner lines for the properties the filter's discretization loses (none: empty)."""
+    import textwrap
+
+    lines = []
+    for m in messages:
+        wrapped = textwrap.wrap(c_comment_text(m), 84)
+        lines += [f" *   WARNING: {wrapped[0]}", *(f" *     {w}" for w in wrapped[1:])]
+    return "".join(f"{line}\n" for line in lines)
 
 
 def _guard(file: str) -> str:

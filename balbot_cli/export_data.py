@@ -119,6 +119,7 @@ class ExportBundle:
     duty_per_volt: float
     yaw_kp: float
     yaw_ki: float
+    filter_warnings: tuple[str, ...] = ()
 
     @property
     def vel_gain(self) -> float:
@@ -187,6 +188,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         duty_per_volt=float(cfg.duty_per_volt),
         yaw_kp=float(cfg.yaw.kp),
         yaw_ki=float(cfg.yaw.ki),
+        filter_warnings=tuple(f.warnings),
     )
     _check_finite(bundle)
     return bundle

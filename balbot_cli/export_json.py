@@ -60,6 +60,7 @@ def export_dict(bundle: ExportBundle) -> dict:
             "acc_num": list(b.cf_acc_num),
             "gyro_num": list(b.cf_gyro_num),
             "incr_num": list(b.cf_incr_num),
+            "warnings": list(b.filter_warnings),
         },
         "velocity_window": b.velocity_window,
         "encoder": {"counts_per_rev": b.counts_per_rev,

@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 import typer
 from conftest import assert_close
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from balbot_cli import __version__
 from balbot_cli.controller import Controller
@@ -347,7 +349,7 @@ def test_json_has_the_headers_content_in_full_precision(lab, lab_bundle, lab_des
     assert data["tool"] == f"balbot {__version__}"
     assert data["state_order"] == ["gamma", "theta", "gamma_dot", "theta_dot"]
     assert set(data["filter"]) == {"order", "method", "fc", "Tc", "den", "acc_num", "gyro_num",
-                                   "incr_num"}
+                                   "incr_num", "warnings"}
     f = build_filter(lab).tilt
     assert data["filter"]["den"] == list(f.lp_den) and data["filter"]["acc_num"] == list(f.lp_num)
     assert data["encoder"] == {"counts_per_rev": 64,
@@ -687,4 +689,38 @@ def test_nasty_names_from_a_parameter_file_end_to_end(run, tmp_path):
     done = subprocess.run([folder / "name"], capture_output=True)
     assert (done.returncode, done.stdout) == (0, name.encode("utf-8"))
     header = (folder / "balbot_gains.h").read_text()
-    assert "chassis <U+002A><U+002F> int y = 2; <U+002F><U+002A>" in header
+    assert "chassis <U+002A>/ int y = 2; /<U+002A>" in header
+
+
+def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
+    import warnings as _w
+
+    from balbot_cli.export_c import generate_header
+    from balbot_cli.export_data import export_bundle
+    from balbot_cli.pipeline import build_design
+    from balbot_cli.warnings import BalbotWarning
+
+    design = build_design(lab)
+    with _w.catch_warnings():
+        _w.simplefilter("ignore", BalbotWarning)
+        filt = build_filter(lab, FilterOptions(method="zoh"), ts=design.design.Ts)
+    header = generate_header(export_bundle(design, filt))
+    assert filt.tilt.warnings and " *   WARNING: zoh: high-pass has only 1 zero at z = 1" in header
+    (tmp_path / "balbot_gains.h").write_text(header)
+    main = tmp_path / "main.c"
+    main.write_text('#include "balbot_gains.h"\nint main(void) { return (int)BALBOT_TS; }\n')
+    done = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
+                           str(main), "-o", str(tmp_path / "a.out")], capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.text(alphabet=st.characters(codec="utf-8"), max_size=40))
+def test_comment_text_can_never_close_or_open_a_comment(text):
+    from balbot_cli.export_c import c_comment_text
+
+    out = c_comment_text(text)
+    assert out.isascii() and out.isprintable()
+    for bad in ("*/", "/*", "//", "\\", "??", "\n", "\r"):
+        assert bad not in out
