@@ -295,6 +295,13 @@ def linear_model(p: PlantParams) -> LinearModel:
     fv = friction_matrix(p, with_back_emf=False)
     fvm = friction_matrix(p, with_back_emf=True)
     g = np.array([[0.0, 0.0], [0.0, -p.mlz * p.g]])
+    with np.errstate(all="ignore"):
+        eig = np.linalg.eigvalsh(m) if np.all(np.isfinite(m)) else np.array([np.nan])
+    if not (np.all(np.isfinite(eig)) and eig.min() > 1e-10 * eig.max()):
+        raise ParameterError(
+            "model: the mass matrix M is singular to working precision (eigenvalues"
+            f" {', '.join(f'{e:.3g}' for e in eig)} kg*m^2): check the magnitudes, e.g. of"
+            f" motor.gear_ratio = {p.N:g}")
     m_inv = np.linalg.inv(m)
     a = np.zeros((4, 4))
     a[:2, 2:] = np.eye(2)

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from balbot_cli.params import ParamsFile, load_params
+
+# Property tests draw the same examples on every run (CI must not go red by chance);
+# explore new ones with `pytest --hypothesis-seed=N` and fix what they find.
+settings.register_profile("balbot", derandomize=True, database=None, deadline=None)
+settings.load_profile("balbot")
 
 
 def assert_close(actual, expected, *, rtol: float, atol: float = 0.0, what: str = "") -> None:
