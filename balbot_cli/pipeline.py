@@ -176,6 +176,12 @@ class DesignOptions:
     ts: float | None = None
     integral: bool = True
 
+    def given(self) -> list[str]:
+        """The command-line flags these options stand for (empty: all defaults)."""
+        flags = [flag for flag, value in (("--q", self.q), ("--qi", self.qi), ("--r", self.r),
+                                          ("--ts", self.ts)) if value is not None]
+        return flags if self.integral else [*flags, "--no-integral"]
+
 
 @dataclass(frozen=True, eq=False)
 class DesignResult:
@@ -203,8 +209,7 @@ def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> D
             design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
                                 integral=opts.integral)
     except DesignError as exc:
-        given = [f for f, v in (("--q", opts.q), ("--qi", opts.qi), ("--r", opts.r),
-                                ("--ts", opts.ts)) if v is not None]
+        given = [flag for flag in opts.given() if flag != "--no-integral"]
         if given:
             raise OptionError("/".join(given), f"no stabilizing LQR design: {exc}") from None
         raise ParameterError(f"{params.source}: design: no stabilizing LQR design with the"
@@ -225,10 +230,7 @@ def resolve_design(params: ParamsFile, opts: DesignOptions = DesignOptions(),
     """
     if design_file is None:
         return build_design(params, opts)
-    given = [flag for flag, value in (("--q", opts.q), ("--qi", opts.qi), ("--r", opts.r),
-                                      ("--ts", opts.ts)) if value is not None]
-    if not opts.integral:
-        given.append("--no-integral")
+    given = opts.given()
     if given:
         raise OptionError("--design", f"cannot be combined with {', '.join(given)} (the saved"
                           " design fixes the weights, Ts and integral action)")

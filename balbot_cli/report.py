@@ -269,7 +269,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     dr = resolve_design(params, design_opts or DesignOptions(), design_file)
     if design_file is not None:
         source = f"design file {Path(design_file).name}"
-    elif design_opts in (None, DesignOptions()):
+    elif design_opts is None or not design_opts.given():
         source = "parameter-file design defaults"
     else:
         source = "design options"
