@@ -306,10 +306,50 @@ class Gyroscope(_Table):
     noise_density: Q("gyro_noise_density", ge=0)
 
 
+AXIS_NAMES = ("x", "-x", "y", "-y", "z", "-z")
+
+
 class Imu(_Table):
+    """The IMU as it sits on the robot.
+
+    ``axes[i]`` names the body axis that sensor axis ``i`` (x, y, z of the chip) points
+    along: ``["x", "y", "z"]`` is a sensor aligned with {b}; ``["-x", "y", "-z"]`` a
+    board turned upside down about y.  The map must be a rotation (right-handed).
+    """
+
     position: Vec3 = Field(description="IMU position in the body frame [m]")
+    axes: Annotated[list[Literal["x", "-x", "y", "-y", "z", "-z"]],
+                    Field(min_length=3, max_length=3)] = Field(
+        default_factory=lambda: ["x", "y", "z"],
+        description="body axis along which each sensor axis (x, y, z) points")
     accelerometer: Accelerometer
     gyroscope: Gyroscope
+
+    @model_validator(mode="after")
+    def _rotation(self) -> Imu:
+        letters = [a[-1] for a in self.axes]
+        if sorted(letters) != ["x", "y", "z"]:
+            raise KeyedError("axes", "must name each body axis x, y, z once, with an optional"
+                             f" '-' (got {self.axes!r})")
+        if round(float(_det(self.mounting))) != 1:
+            raise KeyedError("axes", f"{self.axes!r} is a mirror image, not a rotation: flip the"
+                             " sign of one axis (a real sensor frame is right-handed)")
+        return self
+
+    @property
+    def mounting(self) -> tuple[tuple[float, float, float], ...]:
+        """``R_sb``: rows are the sensor axes in body coordinates (``v_s = R_sb v_b``)."""
+        rows = []
+        for a in self.axes:
+            row = [0.0, 0.0, 0.0]
+            row["xyz".index(a[-1])] = -1.0 if a.startswith("-") else 1.0
+            rows.append(tuple(row))
+        return tuple(rows)
+
+
+def _det(m) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = m
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 class Design(_Table):
@@ -323,13 +363,43 @@ class Design(_Table):
     integrator_weight: Q("dimensionless", ge=0) = 0.1
 
 
+MAX_WINDOW = 100  # samples
+
+
+def _window(value: Any) -> Any:
+    if isinstance(value, bool):
+        raise ValueError("must be a time (\"30 ms\") or a whole number of samples, not a boolean")
+    if isinstance(value, int):
+        if not 1 <= value <= MAX_WINDOW:
+            raise ValueError(f"must be from 1 to {MAX_WINDOW} samples (got {value})")
+        return value
+    if isinstance(value, str):
+        try:
+            seconds = to_si(value, "time")
+        except UnitConversionError as exc:
+            raise ValueError(str(exc)) from None
+        if not (math.isfinite(seconds) and 0 < seconds <= 1.0):
+            raise ValueError(f"must be a time from 0 to 1 s (got {value!r})")
+        return float(seconds)
+    raise ValueError("must be a time with a unit (\"30 ms\") or a whole number of samples"
+                     f" (got {value!r})")
+
+
 class Estimator(_Table):
     """Defaults for the tilt estimator and the velocity filter."""
 
     order: Literal[1, 2, 3] = 2
     crossover: Q("frequency", gt=0) = 0.35
     method: Literal["backward-euler", "tustin", "zoh", "forward-euler"] = "backward-euler"
-    velocity_window: Annotated[Int, Field(ge=1, le=100)] = 3
+    velocity_window: Annotated[int | float, BeforeValidator(_window)] = Field(
+        default=0.03, description="span of the real derivative (1 - z^-N)/(N Ts): a time"
+        " (\"30 ms\", N = round(window / ts)) or a whole number of samples N")
+
+    def window_samples(self, ts: float) -> int:
+        """The real derivative's ``N_w`` at sample time ``ts`` [s]."""
+        if isinstance(self.velocity_window, int):
+            return self.velocity_window
+        return max(1, min(MAX_WINDOW, int(math.floor(self.velocity_window / ts + 0.5))))
 
 
 class Yaw(_Table):

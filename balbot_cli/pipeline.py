@@ -407,7 +407,7 @@ def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
         raise ParameterError(f"{where}: {msg}", key="estimator.method", source=params.source)
     for message in tilt.warnings:
         warnings.warn(message, BalbotWarning, stacklevel=2)
-    return FilterResult(tilt=tilt, velocity=velocity_filter(e.velocity_window, ts))
+    return FilterResult(tilt=tilt, velocity=velocity_filter(e.window_samples(ts), ts))
 
 
 def filter_to_json(result: FilterResult) -> dict:
