@@ -17,7 +17,7 @@ from .errors import OptionError
 
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
-    "DesignFileOpt", "design_options", "write_atomic", "dump_json", "load_params_arg",
+    "DesignFileOpt", "OrderOpt", "FcOpt", "MethodOpt", "design_options", "filter_options", "write_atomic", "dump_json", "load_params_arg",
     "emit", "check_folder", "write_files",
 ]
 
@@ -45,6 +45,15 @@ TsOpt = Annotated[Optional[float], typer.Option(
     "--ts", help="Sample time [s] (> 0); default: design.ts.", show_default=False)]
 NoIntegralOpt = Annotated[bool, typer.Option(
     "--no-integral", help="Nominal design without integral action.")]
+OrderOpt = Annotated[Optional[int], typer.Option(
+    "--order", help="Complementary filter order 1, 2 or 3; default: estimator.order.",
+    show_default=False)]
+FcOpt = Annotated[Optional[float], typer.Option(
+    "--fc", help="Tilt filter crossover frequency [Hz]; default: estimator.crossover.",
+    show_default=False)]
+MethodOpt = Annotated[Optional[str], typer.Option(
+    "--method", help="Tilt filter discretization: backward-euler, tustin, zoh or"
+    " forward-euler; default: estimator.method.", show_default=False)]
 DesignFileOpt = Annotated[Optional[Path], typer.Option(
     "--design", help="Use a design saved by `balbot design -o` (its parameter hash must"
                      " match) instead of the design options.", show_default=False)]
@@ -55,6 +64,13 @@ def design_options(q, qi, r, ts, no_integral):
     from .pipeline import DesignOptions
 
     return DesignOptions(q=q, qi=qi, r=r, ts=ts, integral=not no_integral)
+
+
+def filter_options(order, fc, method, tc=None):
+    """The library's FilterOptions from the CLI flags (validated by the library)."""
+    from .pipeline import FilterOptions
+
+    return FilterOptions(order=order, fc=fc, tc=tc, method=method)
 
 
 def load_params_arg(params: Path | None):

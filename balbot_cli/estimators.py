@@ -594,6 +594,9 @@ class EstimatorConfig:
         ``r`` [m], > 0.
     wheel_distance : float
         ``w`` [m], distance between the wheels, > 0.
+    mounting : 3x3 tuple
+        ``R_sb``, rows the sensor axes in body coordinates (a signed permutation that is a
+        rotation); default: the sensor is aligned with {b}.
     """
 
     Ts: float
@@ -603,6 +606,8 @@ class EstimatorConfig:
     counts_per_rev: float
     wheel_radius: float
     wheel_distance: float
+    mounting: tuple[tuple[float, float, float], ...] = (
+        (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
     def __post_init__(self) -> None:
         ts = _finite_positive(self.Ts, "Ts")
@@ -617,6 +622,20 @@ class EstimatorConfig:
         _finite_positive(self.counts_per_rev, "counts_per_rev")
         _finite_positive(self.wheel_radius, "wheel_radius")
         _finite_positive(self.wheel_distance, "wheel_distance")
+        m = np.asarray(self.mounting, dtype=float)
+        if m.shape != (3, 3) or not np.array_equal(np.abs(m).sum(axis=0), np.ones(3)) \
+                or not np.array_equal(np.abs(m).sum(axis=1), np.ones(3)) \
+                or round(float(np.linalg.det(m))) != 1:
+            raise InputError(f"mounting: expected a signed axis permutation that is a rotation,"
+                             f" got {self.mounting!r}")
+
+    def body_axes(self) -> tuple[tuple[int, float], tuple[int, float], tuple[int, float]]:
+        """For body x, y, z: ``(sensor axis index, sign)`` with ``v_b[j] = sign v_s[index]``."""
+        out = []
+        for j in range(3):
+            i = next(i for i in range(3) if self.mounting[i][j] != 0.0)
+            out.append((i, float(self.mounting[i][j])))
+        return tuple(out)  # type: ignore[return-value]
 
     @property
     def velocity(self) -> VelocityFilter:
@@ -626,7 +645,7 @@ class EstimatorConfig:
 
 @dataclass(frozen=True, slots=True)
 class Measurements:
-    """One sample of the sensors.
+    """One sample of the raw sensors, as the chips report them.
 
     Attributes
     ----------
@@ -634,17 +653,28 @@ class Measurements:
         Cumulative encoder counts of each rotor RELATIVE TO THE BODY
         (:math:`\\Delta\\vartheta_{rot}`), zero at the reference pose, positive for
         forward wheel rotation.
-    acc_x, acc_z : float
-        Accelerometer, body x and z axes [m/s²] (upright at rest: ``acc_z = -g``).
-    gyro_y : float
-        Gyroscope pitch rate [rad/s].
+    acc : tuple of 3 floats
+        Accelerometer specific force in the SENSOR's own axes x, y, z [m/s²]
+        (a sensor aligned with {b}, upright at rest: ``(0, 0, +g)``).
+    gyro : tuple of 3 floats
+        Gyroscope angular rate in the sensor's own axes [rad/s] (aligned with {b},
+        pitching forward: ``gyro[1] > 0``).
+
+    The estimator maps both to body axes with the mounting ``R_sb`` of
+    :class:`EstimatorConfig` (``v_b = R_sb^T v_s``).
     """
 
     enc_left: int
     enc_right: int
-    acc_x: float
-    acc_z: float
-    gyro_y: float
+    acc: tuple[float, float, float]
+    gyro: tuple[float, float, float]
+
+    @classmethod
+    def aligned(cls, enc_left: int, enc_right: int, f_x: float, f_z: float,
+                w_y: float) -> Measurements:
+        """The readings of a sensor aligned with {b}: body specific force ``f_x, f_z``
+        [m/s²] and pitch rate ``w_y`` [rad/s] (upright at rest: ``f_z = +g``)."""
+        return cls(enc_left, enc_right, (f_x, 0.0, f_z), (0.0, w_y, 0.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -660,7 +690,7 @@ class StateEstimate:
     theta_l, theta_r : float
         Wheel angles :math:`\\Delta\\vartheta_{rot}/N + \\hat\\vartheta`.
     theta_acc : float
-        Raw accelerometer tilt :math:`\\text{atan2}(a_x, -a_z)`.
+        Raw accelerometer tilt :math:`\\text{atan2}(-f_x, f_z)` (body axes).
     theta_gyro : float
         Diagnostic: the high-passed gyro estimate :math:`[1 - H(z)]\\hat\\vartheta_g`
         (bounded under a gyro bias).  The raw gyro integral is deliberately not
@@ -705,8 +735,9 @@ class Estimator:
 
     .. math::
 
-        \\hat\\vartheta_a &= \\text{atan2}(a_x, -a_z) \\\\
-        v &= T_s \\omega_y - (\\hat\\vartheta_a - \\hat\\vartheta_a^{prev}), \\quad
+        f^b &= R_{sb}^T f^s, \\quad \\omega^b = R_{sb}^T \\omega^s \\\\
+        \\hat\\vartheta_a &= \\text{atan2}(-f^b_x, f^b_z) \\\\
+        v &= T_s \\omega^b_y - (\\hat\\vartheta_a - \\hat\\vartheta_a^{prev}), \\quad
         \\hat\\vartheta_a^{prev} \\leftarrow \\hat\\vartheta_a \\\\
         c &= d_0 v + s_1, \\quad
         s_i \\leftarrow d_i v - a_i c + s_{i+1} \\; (i = 1..n, \\; s_{n+1} = 0) \\\\
@@ -759,6 +790,8 @@ class Estimator:
         self._rad_per_count = 2.0 * math.pi / float(config.counts_per_rev)
         self._gear = float(config.gear_ratio)
         self._r_over_w = float(config.wheel_radius) / float(config.wheel_distance)
+        (self._ix, self._sx), _, (self._iz, self._sz) = config.body_axes()
+        self._igy, self._sgy = config.body_axes()[1]
         self.theta_acc_prev = 0.0
         self.s_tilt: list[float] = [0.0] * self._n
         self.s_diag: list[float] = [0.0] * self._n
@@ -780,10 +813,16 @@ class Estimator:
         self.hist_index = 0
         self.started = False
 
+    def accel_tilt(self, meas: Measurements) -> float:
+        """The accelerometer tilt ``atan2(-f_x, f_z)`` of body-axis specific force [rad]."""
+        fx = self._sx * float(meas.acc[self._ix])
+        fz = self._sz * float(meas.acc[self._iz])
+        return math.atan2(-fx, fz)
+
     def step(self, meas: Measurements) -> StateEstimate:
         """Process one sample and return the state estimate."""
-        theta_a = math.atan2(meas.acc_x, -meas.acc_z)
-        gyro_incr = self._Ts * float(meas.gyro_y)  # rad per sample
+        theta_a = self.accel_tilt(meas)
+        gyro_incr = self._Ts * (self._sgy * float(meas.gyro[self._igy]))  # rad per sample
         v = gyro_incr - (theta_a - self.theta_acc_prev)
         self.theta_acc_prev = theta_a
         theta = theta_a + _df2t_step(self._d, self._a, self.s_tilt, v)

@@ -168,6 +168,7 @@ _BANNER = Template("""\
  * Parameter file SHA-256: $sha
  * Parts: $parts
  *
+$verdict *
  * State x = [gamma, theta, gamma_dot, theta_dot]:
 $states
  * Input u: common-mode motor armature voltage [V]; SI units throughout.
@@ -189,17 +190,22 @@ $states
  *   at Ts = $ts s; discrete LQR on that model.
  * Complementary tilt filter: order $order, $method,
  *   fc = $fc Hz, Tc = 1/(2 pi fc) = $tc s.
- *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc = atan2(acc_x, -acc_z),
+ *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc = atan2(-f_x, f_z)
+ *   with (f_x, f_z) the accelerometer's specific force in BODY axes and w_y the body
+ *   pitch rate (raw sensor axes mapped by BALBOT_IMU_BODY_{X,Y,Z}_{AXIS,SIGN}),
  *   H(z) = BALBOT_CF_ACC_NUM / BALBOT_CF_DEN, 1 - H(z) = BALBOT_CF_GYRO_NUM / BALBOT_CF_DEN,
- *   theta_gyro[k] = theta_gyro[k-1] + BALBOT_TS gyro_y (descending powers of z).
+ *   theta_gyro[k] = theta_gyro[k-1] + BALBOT_TS w_y (descending powers of z).
  *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
- *   v = BALBOT_TS gyro_y - (theta_acc[k] - theta_acc[k-1]),
+ *   v = BALBOT_TS w_y - (theta_acc[k] - theta_acc[k-1]),
  *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
 $fw * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w = BALBOT_VEL_WINDOW.
  * Wheel angles: counts BALBOT_RAD_PER_COUNT_WHEEL + theta_hat; gamma = mean of both wheels,
  *   psi = (BALBOT_WHEEL_RADIUS / BALBOT_WHEEL_DISTANCE) (theta_r - theta_l).
  * Float constants are exact float32 values (at most 9 significant digits).
- */""")
+ *
+ * Sensor checklist: what a correctly wired robot reads (check before the first power-on,
+ * motors disconnected; raw values in the SENSOR's own axes; [imu] axes = $axes):
+$checklist */""")
 
 
 def _emit_banner(b: ExportBundle, file: str) -> str:
@@ -224,7 +230,41 @@ def _emit_banner(b: ExportBundle, file: str) -> str:
         states=states, integral=integral, anti_windup=anti, ts=format(b.Ts, ".9g"),
         order=b.filter_order, method=c_comment_text(b.filter_method),
         fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"),
-        fw=_filter_warnings(b.filter_warnings))
+        fw=_filter_warnings(b.filter_warnings), verdict=_verdict_lines(b),
+        axes=c_comment_text(" ".join(b.imu_axes)), checklist=_checklist(b))
+
+
+def _verdict_lines(b: ExportBundle) -> str:
+    """Banner lines with the stability verdict of the loop as implemented."""
+    if b.implemented_stable:
+        return (" * Verdict: stable as implemented (estimator in the loop), largest |z| ="
+                f" {b.spectral_radius:.6g}.\n")
+    return (" * Verdict: UNSTABLE AS IMPLEMENTED (largest |z| ="
+            f" {b.spectral_radius:.6g}); exported with --force.\n"
+            " *   Do not flash this on a robot: change the crossover, order or weights.\n")
+
+
+def _raw(b: ExportBundle, body_axis: int, name: str, body_sign: int) -> str:
+    """The raw reading that carries body axis ``body_axis``, with the sign it shows when the
+    body-axis value has sign ``body_sign``: ``("acc[2]", "+")``."""
+    index, sign = b.imu_body_axes[body_axis]
+    return f"{name}[{index}]", "+" if sign * body_sign > 0 else "-"
+
+
+def _checklist(b: ExportBundle) -> str:
+    g = format(b.gravity, ".4g")
+    az, az_s = _raw(b, 2, "acc", +1)
+    ax, ax_s = _raw(b, 0, "acc", -1)
+    gy, gy_s = _raw(b, 1, "gyro", +1)
+    rows = [
+        f"upright at rest:         {az} = {az_s}{g} m/s^2 (specific force: +g up), others ~ 0",
+        f"tilted forward (+theta): {ax} {'<' if ax_s == '-' else '>'} 0"
+        " (body x reads -g sin(theta))",
+        f"pitching forward:        {gy} {'>' if gy_s == '+' else '<'} 0 [rad/s]",
+        "wheels rolling forward (body held upright): enc_left and enc_right increase",
+        "turning left (right wheel forward, left back): enc_right - enc_left increases",
+    ]
+    return "".join(f" *   {r}\n" for r in rows)
 
 
 def _filter_warnings(messages: Sequence[str]) -> str:
@@ -314,6 +354,17 @@ def _emit_actuator(b: ExportBundle) -> str:
     ])
 
 
+def _emit_imu(b: ExportBundle) -> str:
+    lines = []
+    for j, axis in enumerate("XYZ"):
+        index, sign = b.imu_body_axes[j]
+        lines.append(_define(f"BALBOT_IMU_BODY_{axis}_AXIS", str(index),
+                             f"raw sensor axis read as body {axis.lower()}"))
+        lines.append(_define(f"BALBOT_IMU_BODY_{axis}_SIGN", "1.0f" if sign > 0 else "-1.0f",
+                             f"its sign: v_b{axis.lower()} = sign v_s[axis]"))
+    return "\n".join(lines)
+
+
 def _emit_yaw(b: ExportBundle) -> str:
     return "\n".join([
         _const("BALBOT_YAW_KP", b.yaw_kp, "yaw PI proportional gain [V/rad]"),
@@ -341,6 +392,7 @@ def generate_header(bundle: ExportBundle) -> str:
         _emit_lqr(bundle),
         _emit_filter(bundle),
         _emit_kinematics(bundle),
+        _emit_imu(bundle),
         _emit_actuator(bundle),
         _emit_yaw(bundle),
         _emit_guard_close(f),
@@ -368,9 +420,9 @@ _CONTROLLER_H = """\
 typedef struct {
     int32_t enc_left;  /* cumulative rotor counts RELATIVE TO THE BODY, + = forward */
     int32_t enc_right;
-    float acc_x;       /* accelerometer, body x [m/s^2] */
-    float acc_z;       /* accelerometer, body z [m/s^2] (upright at rest: -g) */
-    float gyro_y;      /* gyroscope pitch rate [rad/s] */
+    float acc[3];      /* accelerometer specific force, SENSOR axes x, y, z [m/s^2]
+                          (aligned with the body, upright at rest: acc[2] = +g) */
+    float gyro[3];     /* gyroscope rate, SENSOR axes x, y, z [rad/s] */
     float x_ref;       /* position set-point [m] */
 } balbot_input_t;
 
@@ -465,8 +517,11 @@ balbot_output_t balbot_step(balbot_state_t *s, const balbot_input_t *in)
     int saturated;
 
     /* 1. tilt: theta = theta_acc + D(z) v, D(z) = CF_INCR_NUM / CF_DEN in DF2T */
-    const float theta_acc = atan2f(in->acc_x, -in->acc_z);
-    const float gyro_incr = BALBOT_TS * in->gyro_y; /* rad per sample */
+    const float f_x = BALBOT_IMU_BODY_X_SIGN * in->acc[BALBOT_IMU_BODY_X_AXIS];
+    const float f_z = BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS];
+    const float w_y = BALBOT_IMU_BODY_Y_SIGN * in->gyro[BALBOT_IMU_BODY_Y_AXIS];
+    const float theta_acc = atan2f(-f_x, f_z); /* specific force: upright reads +g on z */
+    const float gyro_incr = BALBOT_TS * w_y;    /* rad per sample */
     const float v = gyro_incr - (theta_acc - s->theta_acc_prev);
     s->theta_acc_prev = theta_acc;
     c = BALBOT_CF_INCR_NUM[0] * v + s->s_tilt[0];

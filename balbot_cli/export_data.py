@@ -16,11 +16,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import __version__
-from .errors import ExportError
+from .errors import ExportError, OptionError
 
 if TYPE_CHECKING:
     from .params import ParamsFile
-    from .pipeline import DesignOptions, DesignResult, FilterResult
+    from .loop import Verdict
+    from .pipeline import DesignOptions, DesignResult, FilterOptions, FilterResult
 
 __all__ = ["ExportBundle", "export_bundle", "build_export"]
 
@@ -86,6 +87,18 @@ class ExportBundle:
         [V/rad].
     yaw_ki : float
         [V/(rad s)].
+    imu_axes : tuple of 3 str
+        ``[imu] axes``: the body axis each sensor axis points along.
+    imu_body_axes : tuple of 3 (int, float)
+        For body x, y, z: the sensor axis index and the sign, ``v_b = sign * v_s[index]``.
+    gravity : float
+        [m/s²] (for the wiring checklist).
+    implemented_stable : bool
+        The verdict: the loop as implemented (with the estimator) is stable.
+    spectral_radius : float
+        Largest ``|z|`` of the implemented closed loop.
+    forced : bool
+        Exported with ``--force`` although unstable as implemented.
     """
 
     tool_version: str
@@ -119,6 +132,12 @@ class ExportBundle:
     duty_per_volt: float
     yaw_kp: float
     yaw_ki: float
+    imu_axes: tuple[str, str, str] = ("x", "y", "z")
+    imu_body_axes: tuple[tuple[int, float], ...] = ((0, 1.0), (1, 1.0), (2, 1.0))
+    gravity: float = 9.81
+    implemented_stable: bool = True
+    spectral_radius: float = 0.0
+    forced: bool = False
     filter_warnings: tuple[str, ...] = ()
 
     @property
@@ -135,7 +154,8 @@ def _floats(values, n: int, what: str) -> tuple[float, ...]:
 
 
 def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
-                  anti_windup: bool = True) -> ExportBundle:
+                  anti_windup: bool = True, verdict: Verdict | None = None,
+                  force: bool = False) -> ExportBundle:
     """The export of a design and its estimator, with the robot's limits.
 
     The numbers come from :func:`balbot_cli.pipeline.controller_config`, the
@@ -145,8 +165,17 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     ------
     ExportError
         A number is not finite (the generated C would not compile or would lie).
+    OptionError
+        ``--force``: the loop as implemented is unstable and ``force`` is off.
     """
-    from .pipeline import controller_config
+    from .pipeline import build_verdict, controller_config
+
+    if verdict is None:
+        verdict = build_verdict(design_result, filter_result)
+    if not verdict.stable and not force:
+        raise OptionError("--force", "refusing to export a controller that is unstable as"
+                          f" implemented: {verdict.advice()}; --force exports it anyway (the"
+                          " verdict is then stated in the files)")
 
     cfg = controller_config(design_result, filter_result, anti_windup=anti_windup)
     est = cfg.estimator
@@ -188,6 +217,12 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         duty_per_volt=float(cfg.duty_per_volt),
         yaw_kp=float(cfg.yaw.kp),
         yaw_ki=float(cfg.yaw.ki),
+        imu_axes=tuple(robot.imu.axes),
+        imu_body_axes=est.body_axes(),
+        gravity=float(design_result.model.plant.g),
+        implemented_stable=verdict.stable,
+        spectral_radius=float(verdict.spectral_radius),
+        forced=bool(force and not verdict.stable),
         filter_warnings=tuple(f.warnings),
     )
     _check_finite(bundle)
@@ -203,7 +238,8 @@ def _check_finite(b: ExportBundle) -> None:
 
 
 def build_export(params_file: ParamsFile, design_opts: DesignOptions,
-                 design_file: Path | None = None) -> ExportBundle:
+                 design_file: Path | None = None, filter_opts: FilterOptions | None = None,
+                 *, force: bool = False) -> ExportBundle:
     """Design (or load a saved design) and its estimator, as an export bundle.
 
     Parameters
@@ -221,8 +257,8 @@ def build_export(params_file: ParamsFile, design_opts: DesignOptions,
     OptionError
         ``--design: ...`` for a missing, foreign or mismatching design file.
     """
-    from .pipeline import build_filter, resolve_design
+    from .pipeline import FilterOptions, build_filter, resolve_design
 
     design = resolve_design(params_file, design_opts, design_file)
-    filt = build_filter(params_file, ts=design.design.Ts)
-    return export_bundle(design, filt)
+    filt = build_filter(params_file, filter_opts or FilterOptions(), ts=design.design.Ts)
+    return export_bundle(design, filt, force=force)

@@ -37,6 +37,9 @@ def export_dict(bundle: ExportBundle) -> dict:
         "robot": b.robot_name,
         "parts": list(b.part_names),
         "params_sha256": b.params_sha256,
+        "implemented": {"stable": b.implemented_stable,
+                        "spectral_radius": b.spectral_radius,
+                        "forced": b.forced},
         "state_order": list(_STATES),
         "state_units": list(_STATE_UNITS),
         "input": {"name": "u_a", "unit": "V",
@@ -73,6 +76,12 @@ def export_dict(bundle: ExportBundle) -> dict:
         "pwm_max": b.pwm_max,
         "duty_per_volt": b.duty_per_volt,
         "yaw": {"kp": b.yaw_kp, "ki": b.yaw_ki},
+        "imu": {
+            "axes": list(b.imu_axes),
+            "accelerometer": "specific force in the sensor's axes (upright at rest: +g up)",
+            "tilt": "theta_acc = atan2(-f_x, f_z), f in body axes",
+            "body_from_sensor": [{"axis": i, "sign": s} for i, s in b.imu_body_axes],
+        },
     }
 
 

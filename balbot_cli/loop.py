@@ -16,7 +16,8 @@ accelerometer tilt, the tilt filter's DF2T states, the velocity filter's histori
 :math:`\\hat\\gamma, \\hat\\vartheta` over ``N_w`` samples, the integrator).  Small-angle
 sensor models, exactly as the simulator's at small angles: encoders
 :math:`\\Delta\\vartheta_{rot}/N = \\gamma - \\vartheta`, gyro :math:`\\dot\\vartheta`,
-accelerometer tilt :math:`\\vartheta + (r\\ddot\\gamma + z_{imu}\\ddot\\vartheta)/g` with
+accelerometer tilt :math:`\\vartheta - (r\\ddot\\gamma + z_{imu}\\ddot\\vartheta)/g` (the
+physical specific-force sensor, :func:`balbot_cli.sensors.accel_tilt_linear`) with
 :math:`[\\ddot\\gamma, \\ddot\\vartheta]` from :math:`A x + B u_{held}`.  No saturation,
 quantization or noise; the yaw loop is decoupled in the planar model.
 
@@ -32,8 +33,10 @@ import numpy as np
 
 from .design import Design, Margins, loop_margins
 from .estimators import ComplementaryFilter
+from .sensors import accel_tilt_linear
 
-__all__ = ["ImplementedLoop", "implemented_loop", "implemented_margins"]
+__all__ = ["ImplementedLoop", "implemented_loop", "implemented_margins", "EstimatorSettings",
+           "Verdict", "verdict", "verdict_to_dict"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,7 +87,8 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
     def estimate(xi: np.ndarray):
         x = xi[:4]
         acc = acc_rows @ x + acc_u * xi[i_u]
-        theta_acc = x[1] + (wheel_radius * acc[0] + imu_height * acc[1]) / gravity
+        theta_acc = accel_tilt_linear(x[1], acc[0], acc[1], r=wheel_radius, imu_z=imu_height,
+                                      g=gravity)
         v = ts * x[3] - (theta_acc - xi[i_ta])
         s = xi[i_s:i_s + n]
         c = d[0] * v + s[0]
@@ -126,3 +130,62 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
 def implemented_margins(loop: ImplementedLoop) -> Margins:
     """Gain, phase and disk margins of the implemented loop, broken at the plant input."""
     return loop_margins(loop.Phi, loop.Gamma, loop.K, loop.Ts)
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The estimator a verdict was reached with (what `design --json` reports)."""
+
+    order: int
+    fc: float           # crossover [Hz]
+    method: str
+    velocity_window: int  # N_w [samples]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The one stability verdict every command uses: the loop as the firmware closes it.
+
+    Attributes
+    ----------
+    stable : bool
+        All eigenvalues of the implemented closed loop ``Phi - Gamma K`` are inside the
+        unit circle (spectral radius < 1).
+    spectral_radius : float
+        Largest ``|z|`` of the implemented closed loop.
+    margins : Margins or None
+        Margins of the implemented loop broken at the plant input; ``None`` when unstable.
+    estimator : EstimatorSettings
+    """
+
+    stable: bool
+    spectral_radius: float
+    margins: Margins | None
+    estimator: EstimatorSettings
+
+    def advice(self) -> str:
+        """One line: what to change when the loop as implemented is unstable."""
+        e = self.estimator
+        return (f"the loop as implemented (order-{e.order} {e.method} tilt filter at"
+                f" {e.fc:.4g} Hz, velocity window {e.velocity_window} samples) is UNSTABLE"
+                f" (largest |z| = {self.spectral_radius:.6g}): lower the crossover (--fc),"
+                " use a first-order filter (--order 1), or change the weights (--q/--r)")
+
+
+def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: int) -> Verdict:
+    """Stability and margins of the implemented loop (see :class:`Verdict`)."""
+    closed = loop.Phi - loop.Gamma @ loop.K
+    radius = float(np.max(np.abs(np.linalg.eigvals(closed))))
+    stable = bool(radius < 1.0)
+    settings = EstimatorSettings(order=int(tilt.order), fc=float(tilt.fc), method=str(tilt.method),
+                                 velocity_window=int(velocity_window))
+    return Verdict(stable=stable, spectral_radius=radius,
+                   margins=implemented_margins(loop) if stable else None, estimator=settings)
+
+
+def verdict_to_dict(v: Verdict) -> dict:
+    """JSON-ready verdict: ``stable``, ``spectral_radius``, ``estimator``."""
+    e = v.estimator
+    return {"stable": v.stable, "spectral_radius": v.spectral_radius,
+            "estimator": {"order": e.order, "fc": e.fc, "method": e.method,
+                          "velocity_window": e.velocity_window}}

@@ -373,9 +373,9 @@ def _window(value: Any) -> Any:
         if not 1 <= value <= MAX_WINDOW:
             raise ValueError(f"must be from 1 to {MAX_WINDOW} samples (got {value})")
         return value
-    if isinstance(value, str):
+    if isinstance(value, (str, float)):
         try:
-            seconds = to_si(value, "time")
+            seconds = to_si(value, "time") if isinstance(value, str) else value
         except UnitConversionError as exc:
             raise ValueError(str(exc)) from None
         if not (math.isfinite(seconds) and 0 < seconds <= 1.0):
@@ -388,12 +388,13 @@ def _window(value: Any) -> Any:
 class Estimator(_Table):
     """Defaults for the tilt estimator and the velocity filter."""
 
-    order: Literal[1, 2, 3] = 2
-    crossover: Q("frequency", gt=0) = 0.35
+    order: Literal[1, 2, 3] = 1
+    crossover: Q("frequency", gt=0) = 0.2
     method: Literal["backward-euler", "tustin", "zoh", "forward-euler"] = "backward-euler"
     velocity_window: Annotated[int | float, BeforeValidator(_window)] = Field(
         default=0.03, description="span of the real derivative (1 - z^-N)/(N Ts): a time"
-        " (\"30 ms\", N = round(window / ts)) or a whole number of samples N")
+        " (\"30 ms\" or 0.03 [s], N = round(window / ts), at most 1 s) or an integer number"
+        " of samples N")
 
     def window_samples(self, ts: float) -> int:
         """The real derivative's ``N_w`` at sample time ``ts`` [s]."""

@@ -29,14 +29,14 @@ if TYPE_CHECKING:  # heavy or unneeded at import time
     from .controller import ControllerConfig
     from .design import Design
     from .estimators import ComplementaryFilter, VelocityFilter
-    from .loop import ImplementedLoop
+    from .loop import ImplementedLoop, Verdict
 
 __all__ = [
     "ModelResult", "build_model", "model_to_dict", "render_model", "poles_list",
     "DesignOptions", "DesignResult", "build_design", "resolve_design", "design_file_dict",
     "load_design_file",
     "FilterOptions", "FilterResult", "build_filter", "filter_to_json", "controller_config",
-    "build_loop",
+    "build_loop", "build_verdict",
 ]
 
 
@@ -427,6 +427,13 @@ def build_loop(design_result: DesignResult, filt: FilterResult) -> ImplementedLo
                             wheel_radius=plant.r)
 
 
+def build_verdict(design_result: DesignResult, filt: FilterResult) -> Verdict:
+    """The stability verdict of the loop as implemented (:func:`balbot_cli.loop.verdict`)."""
+    from .loop import verdict
+
+    return verdict(build_loop(design_result, filt), filt.tilt, filt.velocity.N)
+
+
 # --------------------------------------------------------------------------- controller
 def controller_config(design_result: DesignResult, filt: FilterResult, *,
                       anti_windup: bool = True) -> ControllerConfig:
@@ -439,7 +446,8 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
     d = design_result.design
     est = EstimatorConfig(Ts=d.Ts, filter=filt.tilt, velocity_window=filt.velocity.N,
                           gear_ratio=plant.N, counts_per_rev=robot.encoder.counts_per_rev,
-                          wheel_radius=plant.r, wheel_distance=plant.w)
+                          wheel_radius=plant.r, wheel_distance=plant.w,
+                          mounting=robot.imu.mounting)
     return ControllerConfig(Ts=d.Ts, K=np.asarray(d.K), Ki=d.Ki, Nx=np.asarray(d.Nx), Nu=d.Nu,
                             v_max=robot.battery.voltage, pwm_bits=robot.pwm.bits,
                             wheel_radius=plant.r, estimator=est,

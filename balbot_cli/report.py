@@ -45,7 +45,8 @@ from .plant import STATE_UNITS, STATES
 if TYPE_CHECKING:
     from .design import Design, Margins
     from .estimators import ComplementaryFilter
-    from .pipeline import DesignOptions, DesignResult, FilterResult
+    from .loop import Verdict
+    from .pipeline import DesignOptions, DesignResult, FilterOptions, FilterResult
     from .simulate import LinearSimResult, SimResult
 
 __all__ = [
@@ -203,7 +204,7 @@ def estimator_errors(filters: Sequence[ComplementaryFilter], *, g: float = 9.81,
             est.reset(0.0)
             e = np.empty(n)
             for k, gy in enumerate(gyro.tolist()):
-                e[k] = est.step(Measurements(0, 0, 0.0, -g, gy)).theta
+                e[k] = est.step(Measurements.aligned(0, 0, 0.0, g, gy)).theta
             out.append(e)
     return EstimatorErrors(t=t, bias=bias, drift=drift, filters=tuple(filters),
                            bias_error=tuple(bias_runs), drift_error=tuple(drift_runs))
@@ -223,7 +224,12 @@ class Report:
     estimator: EstimatorErrors
     scenarios: tuple[ScenarioRun, ...]
     tool: str
-    margins_implemented: Margins
+    verdict: Verdict
+
+    @property
+    def margins_implemented(self) -> Margins | None:
+        """Margins of the loop as implemented; ``None`` when it is unstable."""
+        return self.verdict.margins
 
     @property
     def design(self) -> Design:
@@ -232,8 +238,9 @@ class Report:
 
 def build_report(params_file: ParamsFile | str | Path | None = None,
                  design_opts: DesignOptions | None = None, *,
-                 design_file: str | Path | None = None, t_end: float = 10.0,
-                 scenarios: Sequence[Scenario] = LAB_SCENARIOS) -> Report:
+                 design_file: str | Path | None = None, t_end: float = 15.0,
+                 scenarios: Sequence[Scenario] = LAB_SCENARIOS,
+                 filter_opts: FilterOptions | None = None) -> Report:
     """Compute the report of a parameter file.
 
     Parameters
@@ -245,9 +252,14 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     design_file : path, optional
         A design saved by ``balbot design -o`` for these parameters.
     t_end : float
-        Simulated time of each scenario [s].
+        Simulated time of each scenario [s] (the tables say "not settled within t_end").
     scenarios : sequence of Scenario
         Default: :data:`LAB_SCENARIOS`.
+    filter_opts : FilterOptions, optional
+        Tilt filter settings (default: the ``[estimator]`` table).
+
+    A design that is unstable as implemented is reported, not refused: the verdict
+    opens the page in a banner.
 
     Raises
     ------
@@ -255,11 +267,11 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         From the pipeline, before anything is rendered.
     """
     from .estimators import design_complementary
-    from .loop import implemented_margins
     from .pipeline import (
         DesignOptions,
+        FilterOptions,
         build_filter,
-        build_loop,
+        build_verdict,
         controller_config,
         resolve_design,
     )
@@ -274,7 +286,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     else:
         source = "design options"
     d = dr.design
-    filt = build_filter(params, ts=d.Ts)
+    filt = build_filter(params, filter_opts or FilterOptions(), ts=d.Ts)
     tilt = filt.tilt
     orders = tuple(tilt if n == tilt.order else
                    design_complementary(order=n, Ts=tilt.Ts, fc=tilt.fc, method=tilt.method)
@@ -291,8 +303,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         params=params, design_result=dr, design_source=source, filter=filt,
         bode=bode_data(tilt), bode_orders=tuple(bode_data(f) for f in orders),
         estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
-        tool=f"balbot {__version__}",
-        margins_implemented=implemented_margins(build_loop(dr, filt)))
+        tool=f"balbot {__version__}", verdict=build_verdict(dr, filt))
 
 
 def report_dirname(name: str) -> str:
@@ -635,7 +646,8 @@ def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
         elif isinstance(value, (int, float)):
             text = _n(value, ".6g")
         elif isinstance(value, list):
-            text = "[" + ", ".join(_n(v, ".6g") for v in value) + "]"
+            text = "[" + ", ".join(v if isinstance(v, str) else _n(v, ".6g")
+                                   for v in value) + "]"
         else:
             text = str(value)
         rows.append((key, text, unit))
@@ -644,6 +656,9 @@ def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
 
 # --------------------------------------------------------------------------- HTML
 _CSS = """
+.banner { background: #ffebe9; border: 2px solid #cf222e; color: #82071e; padding: 10px 14px;
+          margin: 12px 0; border-radius: 6px; }
+.verdict.ok { color: #116329; } .verdict.bad { color: #82071e; font-weight: bold; }
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; color: #1b1f24;
        max-width: 1100px; margin: 0 auto; padding: 16px 28px 48px; line-height: 1.45;
        font-size: 15px; background: #fff; }
@@ -849,8 +864,23 @@ _MARGIN_HEAD = ["margin", "state feedback (LQR)", "as implemented (with estimato
 
 
 def _margin_rows(r: Report) -> list[tuple[str, str, str]]:
-    return list(zip(_MARGIN_NAMES, _margin_cells(r.design.margins),
-                    _margin_cells(r.margins_implemented), strict=True))
+    implemented = (_margin_cells(r.margins_implemented) if r.margins_implemented is not None
+                   else ["none: unstable as implemented"] * len(_MARGIN_NAMES))
+    return list(zip(_MARGIN_NAMES, _margin_cells(r.design.margins), implemented, strict=True))
+
+
+def verdict_text(r: Report) -> str:
+    """One sentence: the stability verdict of the loop as implemented."""
+    v = r.verdict
+    if v.stable:
+        return (f"Stable as implemented (estimator in the loop): largest |z| ="
+                f" {v.spectral_radius:.6g}.")
+    return "UNSTABLE AS IMPLEMENTED: " + v.advice() + "."
+
+
+def _html_verdict(r: Report) -> str:
+    cls = "verdict ok" if r.verdict.stable else "verdict bad"
+    return f"<p class=\"{cls}\" id=\"verdict\">{_e(verdict_text(r))}</p>"
 
 
 def _html_design(r: Report) -> str:
@@ -868,7 +898,8 @@ def _html_design(r: Report) -> str:
             + "<h2 id=\"poles\">Closed-loop poles</h2>"
             + _table(["z", "|z|", "damping ζ", "ωn [rad/s]", "ωn [Hz]", "τ [s]"],
                      _pole_rows(d), num_cols=range(6))
-            + "<h2 id=\"margins\">Stability margins</h2><p class=\"note\">Loop broken at the"
+            + "<h2 id=\"margins\">Stability margins</h2>" + _html_verdict(r)
+            + "<p class=\"note\">Loop broken at the"
               " plant input. State feedback: L(z) = K_e (zI - Φ_e)⁻¹ Γ_e, the LQR's own loop."
               " As implemented: the same gains acting on the estimates (complementary tilt"
               " filter, real derivative, encoders; the accelerometer sees the plant's"
@@ -949,16 +980,24 @@ def _scenario_rows(r: Report) -> list[tuple[str, ...]]:
     for run in r.scenarios:
         for label, res in (("nonlinear", run.nonlinear), ("linear", run.linear)):
             s = res.summary
-            fell = f"yes, at {_n(s.fell_at, '.3g')} s" if s.fell else "no"
-            rows.append((run.scenario.title, label, fell, _n(s.max_abs_theta * _DEG, ".3g"),
-                         _n(s.final_position, ".4f"), _n(s.peak_voltage, ".3g"),
-                         _n(s.settling_time, ".3g") if s.settling_time is not None
-                         else "not settled"))
+            verdict = f"fell at {_n(s.fell_at, '.3g')} s" if s.fell else s.verdict
+            st = s.step
+            unsettled = f"not settled within {_n(s.t_end, 'g')} s"
+            rows.append((
+                run.scenario.title, label, verdict, _n(s.max_abs_theta * _DEG, ".3g"),
+                _n(s.final_position, ".4f"), _n(s.peak_voltage, ".3g"),
+                _n(s.settling_time, ".3g") if s.settling_time is not None else unsettled,
+                "–" if st is None or st.rise_time is None else _n(st.rise_time, ".3g"),
+                "–" if st is None else _n(st.overshoot, ".3g"),
+                "–" if st is None else (_n(st.settling_time, ".3g")
+                                        if st.settling_time is not None else unsettled),
+                "–" if st is None else _n(st.steady_state_error * 1e3, ".3g")))
     return rows
 
 
-_SCENARIO_HEAD = ("scenario", "model", "fell", "max |θ| [deg]", "final position [m]",
-                  "peak |u| [V]", "settling time [s]")
+_SCENARIO_HEAD = ("scenario", "model", "verdict", "max |θ| [deg]", "final position [m]",
+                  "peak |u| [V]", "settling time [s]", "rise time [s]", "overshoot [%]",
+                  "2 % settling [s]", "steady-state error [mm]")
 
 
 def _html_scenarios(r: Report) -> str:
@@ -966,9 +1005,19 @@ def _html_scenarios(r: Report) -> str:
     t_end = r.scenarios[0].nonlinear.options.t_end if r.scenarios else 0.0
     return ("<h2 id=\"scenarios\">Scenario summary</h2>"
             f"<p class=\"note\">{_e(_n(t_end, 'g'))} s each. Settled: |θ| ≤ 0.5 deg and"
-            " position error ≤ max(5 mm, 2 % of the step) from then on. Peak |u| is the"
+            " position error ≤ max(5 mm, 2 % of the step) from then on. Verdicts as in README"
+            " (\"Simulation verdicts\"); step metrics (rise 10–90 %, overshoot, 2 % band,"
+            " error at the end) on the position r·γ. Peak |u| is the"
             f" H-bridge voltage (battery {_e(_n(v_bus, 'g'))} V; the linear loop has no"
-            " limit).</p>" + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6)))
+            " limit).</p>" + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
+
+
+def _html_banner(r: Report) -> str:
+    if r.verdict.stable:
+        return ""
+    return (f"<div class=\"banner\" role=\"alert\"><strong>{_e(verdict_text(r))}</strong>"
+            " The gains below would not hold the robot up; `balbot export-*` refuses them"
+            " without --force.</div>")
 
 
 def render_html(r: Report) -> str:
@@ -986,6 +1035,7 @@ def render_html(r: Report) -> str:
         "</head>",
         "<body>",
         _html_header(r),
+        _html_banner(r),
         _html_parameters(r),
         _html_body(r),
         _html_model(r),
@@ -1022,6 +1072,7 @@ def render_summary(r: Report) -> str:
     out = [
         f"# balbot report: {_md_cell(p.robot.name)}",
         "",
+        *(() if r.verdict.stable else (f"> **{_md_cell(verdict_text(r))}**", "")),
         f"Parameters SHA-256 `{p.sha256}`, {r.tool}, {r.design_source}, Ts = {_n(d.Ts, 'g')} s."
         " State x = [gamma, theta, gamma_dot, theta_dot] (rad, rad/s), input u [V].",
         "",
@@ -1047,6 +1098,8 @@ def render_summary(r: Report) -> str:
         _md_table(["z", "|z|", "zeta", "wn [rad/s]", "wn [Hz]", "tau [s]"], _pole_rows(d)),
         "",
         "## Margins",
+        "",
+        _md_cell(verdict_text(r)),
         "",
         _md_table(_MARGIN_HEAD, _margin_rows(r)),
         "",

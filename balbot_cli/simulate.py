@@ -6,22 +6,25 @@ DC-motor actuator, inductance neglected); the controller is
 fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
 
 1. **sensors** from the true state ``x(t_k)`` and the accelerations
-   ``f(x(t_k), u_{k-1})`` (the voltage held up to the sample instant):
+   ``f(x(t_k), u_{k-1})`` (the voltage held up to the sample instant): the physical
+   accelerometer (specific force, :mod:`balbot_cli.sensors`), the gyro and the encoders
 
    .. math::
 
-       a_x &= r\\ddot\\gamma\\cos\\vartheta + z\\,\\ddot\\vartheta - x\\,\\dot\\vartheta^2
-             + g\\sin\\vartheta \\\\
-       a_z &= r\\ddot\\gamma\\sin\\vartheta - x\\,\\ddot\\vartheta - z\\,\\dot\\vartheta^2
-             - g\\cos\\vartheta \\\\
+       f_x &= r\\ddot\\gamma\\cos\\vartheta + z\\,\\ddot\\vartheta - x\\,\\dot\\vartheta^2
+             - g\\sin\\vartheta \\\\
+       f_z &= r\\ddot\\gamma\\sin\\vartheta - x\\,\\ddot\\vartheta - z\\,\\dot\\vartheta^2
+             + g\\cos\\vartheta \\\\
        \\omega_y &= \\dot\\vartheta + b_g + d_g t \\\\
        \\text{counts} &= \\lfloor N (\\gamma - \\vartheta)\\,\\text{cpr} / (2\\pi) \\rfloor
 
-   (the handout's :math:`y_a = R_o^b(\\ddot p_{mpu} + g^o)` with the IMU at ``(x, z)`` =
-   ``robot.imu.position[0, 2]``; the handout's formula is the case ``x = 0``).  The
+   with the IMU at ``(x, z)`` = ``robot.imu.position[0, 2]``, rotated into the sensor's own
+   axes by the mounting ``R_sb`` (``[imu] axes``): the controller gets raw readings in
+   sensor axes, as on the robot.  (The handout's ``R_o^b(p'' + g^o)`` has the gravity
+   term with the wrong sign relative to the kinematic one; see README.)  The
    encoders read 0 at the reference pose ``gamma = theta = 0``; with the planar model
    (no yaw, ``psi = 0``) both encoders see the same angle.  IMU noise is white,
-   independent per sample, with rms ``noise_density * sqrt(bandwidth)``: the MPU6050's
+   independent per sample and per sensor axis, with rms ``noise_density * sqrt(bandwidth)``: the MPU6050's
    output low-pass (94 Hz accelerometer, 98 Hz gyro) sits near the 50 Hz Nyquist
    frequency of the 100 Hz controller, so consecutive samples are practically
    uncorrelated and this is the standard discrete model.  Then both IMU channels are
@@ -32,7 +35,7 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    given, is still applied.
 2. **controller**: :meth:`Controller.step` (estimator, LQR law, anti-windup, yaw PI,
    PWM duty codes).  At ``k = 0`` the estimator is reset to the first accelerometer
-   tilt ``atan2(a_x, -a_z)``, as the firmware does at start-up.
+   tilt ``atan2(-f_x, f_z)``, as the firmware does at start-up.
 3. **actuator**: the motor voltage is held over ``[t_k, t_{k+1})`` (zero-order hold);
    with PWM quantization (default) each motor sees ``duty * V_bus / (2^bits - 1)``
    and the planar plant gets the common mode ``u_a = (u_l + u_r) / 2``; it is within
@@ -67,6 +70,7 @@ from .controller import Controller, ControllerConfig
 from .errors import OptionError
 from .estimators import Measurements
 from .plant import PlantParams, linear_model, state_derivative
+from .sensors import specific_force, to_sensor
 from .textfmt import table
 
 if TYPE_CHECKING:
@@ -74,7 +78,7 @@ if TYPE_CHECKING:
 
     from .design import Design
     from .params import ParamsFile, Robot
-    from .pipeline import DesignOptions
+    from .pipeline import DesignOptions, FilterOptions
 
 __all__ = [
     "FALL_ANGLE",
@@ -241,6 +245,13 @@ class SimSummary:
         Time of the last recorded sample [s].
     samples : int
         Number of recorded samples.
+    verdict : str
+        ``"fell"``, ``"limit cycle"``, ``"saturated"``, ``"settled"`` or ``"not settled"``
+        (:func:`run_verdict`).
+    stable : bool
+        Not fallen and ending neither in a limit cycle nor in sustained saturation.
+    step : StepMetrics or None
+        Position-step metrics when the set-point is not zero.
     """
 
     fell: bool
@@ -253,6 +264,37 @@ class SimSummary:
     settling_time: float | None
     t_end: float
     samples: int
+    verdict: str = "not settled"
+    stable: bool = True
+    step: StepMetrics | None = None
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """What ``stepinfo`` gives for the position ``y = r gamma`` after a set-point step ``x*``.
+
+    Attributes
+    ----------
+    rise_time : float or None
+        From the first sample with ``y >= 10 %`` to the first with ``y >= 90 %`` of ``x*``
+        (signs taken along ``x*``) [s]; ``None`` if 90 % is never reached.
+    overshoot : float
+        ``max(0, max(y/x*) - 1) * 100`` [%].
+    undershoot : float
+        ``max(0, -min(y/x*)) * 100`` [%]: the initial wrong-way motion a right-half-plane
+        zero forces on a balancing robot.
+    settling_time : float or None
+        The earliest time after which ``|y - x*| <= 2 % |x*|`` to the end of the run [s];
+        ``None`` when the band is left at the last sample.
+    steady_state_error : float
+        ``y - x*`` at the last sample [m].
+    """
+
+    rise_time: float | None
+    overshoot: float
+    undershoot: float
+    settling_time: float | None
+    steady_state_error: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -345,6 +387,8 @@ class SensorModel:
     gyro_lsb: float
     gyro_bits: int
     counts_per_rad: float
+    mounting: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0),
+                                                        (0.0, 0.0, 1.0))
 
 
 def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
@@ -358,18 +402,15 @@ def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
         gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth),
         gyro_lsb=2.0 * gyr.full_scale / 2 ** gyr.bits, gyro_bits=gyr.bits,
         counts_per_rad=plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi),
+        mounting=robot.imu.mounting,
     )
 
 
 def accelerometer(sm: SensorModel, theta: float, theta_dot: float, gamma_ddot: float,
                   theta_ddot: float) -> tuple[float, float]:
-    """Noise-free specific force ``(a_x, a_z)`` in the body frame [m/s²] (module docstring)."""
-    s, c = math.sin(theta), math.cos(theta)
-    lin = sm.r * gamma_ddot
-    w2 = theta_dot * theta_dot
-    ax = lin * c + sm.imu_z * theta_ddot - sm.imu_x * w2 + sm.g * s
-    az = lin * s - sm.imu_x * theta_ddot - sm.imu_z * w2 - sm.g * c
-    return ax, az
+    """Noise-free specific force ``(f_x, f_z)`` in the BODY frame [m/s²] (module docstring)."""
+    return specific_force(math.sin(theta), math.cos(theta), theta_dot, gamma_ddot, theta_ddot,
+                          r=sm.r, imu_x=sm.imu_x, imu_z=sm.imu_z, g=sm.g)
 
 
 def quantize(value: float, lsb: float, bits: int) -> float:
@@ -389,24 +430,30 @@ def encoder_counts(sm: SensorModel, gamma: float, theta: float, *, ideal: bool =
 def measure(sm: SensorModel, x: Sequence[float], gamma_ddot: float, theta_ddot: float,
             t: float, noise: Sequence[float] | None, *, gyro_bias: float = 0.0,
             gyro_drift: float = 0.0) -> Measurements:
-    """Raw measurements at state ``x`` with accelerations ``gamma_ddot, theta_ddot``.
+    """Raw measurements (sensor axes) at state ``x`` with accelerations ``gamma_ddot, theta_ddot``.
 
-    ``noise``: three standard-normal draws ``(acc_x, acc_z, gyro)``, scaled here by the
-    sensor rms; ``None`` for ideal sensors (no noise, no quantization, real-valued
-    encoder counts).
+    ``noise``: six standard-normal draws (accelerometer x, y, z, then gyro x, y, z, in
+    the sensor's axes), scaled here by the sensor rms; ``None`` for ideal sensors (no
+    noise, no quantization, real-valued encoder counts).  The gyro bias and drift act on
+    the pitch axis.
     """
     gamma, theta, _, theta_dot = x
-    ax, az = accelerometer(sm, theta, theta_dot, gamma_ddot, theta_ddot)
+    fx, fz = accelerometer(sm, theta, theta_dot, gamma_ddot, theta_ddot)
     gy = theta_dot + gyro_bias + gyro_drift * t
+    acc = to_sensor(sm.mounting, (fx, 0.0, fz))
+    gyro = to_sensor(sm.mounting, (0.0, gy, 0.0))
     if noise is None:
         enc = sm.counts_per_rad * (gamma - theta)
-        return Measurements(enc, enc, ax, az, gy)
+        return Measurements(enc, enc, acc, gyro)
     enc = math.floor(sm.counts_per_rad * (gamma - theta))
+    a_s, a_l, a_b = sm.acc_sigma, sm.acc_lsb, sm.acc_bits
+    g_s, g_l, g_b = sm.gyro_sigma, sm.gyro_lsb, sm.gyro_bits
     return Measurements(
         enc, enc,
-        quantize(ax + sm.acc_sigma * noise[0], sm.acc_lsb, sm.acc_bits),
-        quantize(az + sm.acc_sigma * noise[1], sm.acc_lsb, sm.acc_bits),
-        quantize(gy + sm.gyro_sigma * noise[2], sm.gyro_lsb, sm.gyro_bits),
+        (quantize(acc[0] + a_s * noise[0], a_l, a_b), quantize(acc[1] + a_s * noise[1], a_l, a_b),
+         quantize(acc[2] + a_s * noise[2], a_l, a_b)),
+        (quantize(gyro[0] + g_s * noise[3], g_l, g_b), quantize(gyro[1] + g_s * noise[4], g_l, g_b),
+         quantize(gyro[2] + g_s * noise[5], g_l, g_b)),
     )
 
 
@@ -544,7 +591,7 @@ class _Run:
         self.volt_per_duty = 1.0 / cfg.duty_per_volt
         self.noise = (None if opts.ideal_sensors else
                       np.random.Generator(np.random.PCG64(opts.seed))
-                      .standard_normal((n, 3)).tolist())
+                      .standard_normal((n, 6)).tolist())
         self.d_from = opts.disturbance_at - 1e-9 * self.ts
         self.pending = 0.0  # delayed command
         self.u_hold = 0.0   # plant input held before the current sample (bridge + d)
@@ -577,7 +624,7 @@ class _Run:
         meas = measure(self.sm, x, gdd, tdd, t, None if self.noise is None else self.noise[k],
                        gyro_bias=o.gyro_bias, gyro_drift=o.gyro_drift)
         if k == 0:
-            self.ctrl.reset(math.atan2(meas.acc_x, -meas.acc_z))
+            self.ctrl.reset(self.ctrl.estimator.accel_tilt(meas))
         out = self.ctrl.step(meas, self.x_ref)
         if o.quantize_pwm:
             u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
@@ -759,18 +806,27 @@ def simulate_linear(design: Design, opts: SimOptions = SimOptions(), *,
 
 # --------------------------------------------------------------------------- glue
 def _controller(params: ParamsFile, design_opts: DesignOptions | None,
-                design_file: Path | None) -> tuple[ControllerConfig, PlantParams]:
-    from .pipeline import DesignOptions, build_filter, controller_config, resolve_design
+                design_file: Path | None, filter_opts: FilterOptions | None = None
+                ) -> tuple[ControllerConfig, PlantParams]:
+    from .pipeline import (
+        DesignOptions,
+        FilterOptions,
+        build_filter,
+        controller_config,
+        resolve_design,
+    )
 
     dr = resolve_design(params, design_opts or DesignOptions(), design_file)
-    return controller_config(dr, build_filter(params, ts=dr.design.Ts)), dr.model.plant
+    filt = build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
+    return controller_config(dr, filt), dr.model.plant
 
 
 def run_simulation(params: ParamsFile, design_opts: DesignOptions | None = None,
                    sim_opts: SimOptions = SimOptions(), *,
-                   design_file: Path | None = None) -> SimResult:
+                   design_file: Path | None = None,
+                   filter_opts: FilterOptions | None = None) -> SimResult:
     """Parameter file -> design (or a saved one) -> filter -> controller -> :func:`simulate`."""
-    cfg, plant = _controller(params, design_opts, design_file)
+    cfg, plant = _controller(params, design_opts, design_file, filter_opts)
     return simulate(cfg, plant, params.robot, sim_opts)
 
 
@@ -793,11 +849,80 @@ def summarize(t: np.ndarray, x: np.ndarray, u_applied: np.ndarray, saturated: np
     if not fell and inside.size and inside[-1]:
         outside = np.flatnonzero(~inside)
         settling = float(t[0]) if outside.size == 0 else float(t[outside[-1] + 1])
+    sat = np.asarray(saturated, dtype=bool)
+    verdict = run_verdict(t, theta, sat, fell=fell, settled=settling is not None)
+    step = None if setpoint == 0.0 or fell else step_metrics(t, pos, setpoint)
     return SimSummary(
         fell=fell, fell_at=fell_at, max_abs_theta=max_th, final_theta=float(theta[-1]),
         final_position=float(pos[-1]), peak_voltage=peak,
-        saturated_fraction=float(np.mean(saturated)) if len(saturated) else 0.0,
-        settling_time=settling, t_end=float(t[-1]), samples=int(t.size))
+        saturated_fraction=float(np.mean(sat)) if len(sat) else 0.0,
+        settling_time=settling, t_end=float(t[-1]), samples=int(t.size), verdict=verdict,
+        stable=verdict not in ("fell", "limit cycle", "saturated"), step=step)
+
+
+#: The verdict looks at the last third of a run, but at least this many seconds of it.
+VERDICT_WINDOW = 2.0
+#: ... where sustained saturation means the common mode at the limit this fraction of it,
+VERDICT_SATURATED = 0.25
+#: ... and a limit cycle: |theta - mean| swinging above SETTLE_THETA with at least this many
+#: sign changes, its second half at least this fraction of its first half.
+VERDICT_CROSSINGS = 3
+VERDICT_DECAY = 0.5
+
+
+def run_verdict(t: np.ndarray, theta: np.ndarray, saturated: np.ndarray, *, fell: bool,
+                settled: bool) -> str:
+    """One word for how a run ends (README, "Simulation verdicts").
+
+    In order: ``"fell"``; ``"limit cycle"`` when, over the final window (the last third
+    of the run, at least :data:`VERDICT_WINDOW` s of it), the tilt swings
+    about its mean with an amplitude above :data:`SETTLE_THETA`, crosses its mean at
+    least :data:`VERDICT_CROSSINGS` times, and the swing of the window's second half is
+    at least :data:`VERDICT_DECAY` times that of its first half (not decaying);
+    ``"saturated"`` when the voltage is at the limit in at least
+    :data:`VERDICT_SATURATED` of the final window; then ``"settled"`` (the settling
+    condition of :class:`SimSummary` holds to the end) or ``"not settled"``.
+    """
+    if fell:
+        return "fell"
+    t = np.asarray(t, dtype=float)
+    n = t.size
+    if n >= 8:
+        span = max(VERDICT_WINDOW, (t[-1] - t[0]) / 3.0)
+        w = t >= t[-1] - span - 1e-12
+        th = np.asarray(theta, dtype=float)[w]
+        if th.size >= 8:
+            dev = th - th.mean()
+            half = th.size // 2
+            a1 = float(np.max(np.abs(dev[:half])))
+            a2 = float(np.max(np.abs(dev[half:])))
+            crossings = int(np.count_nonzero(np.diff(np.signbit(dev)) != 0))
+            if max(a1, a2) > SETTLE_THETA and crossings >= VERDICT_CROSSINGS \
+                    and a2 >= VERDICT_DECAY * a1:
+                return "limit cycle"
+            if float(np.mean(np.asarray(saturated, dtype=bool)[w])) >= VERDICT_SATURATED:
+                return "saturated"
+    return "settled" if settled else "not settled"
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, target: float) -> StepMetrics:
+    """:class:`StepMetrics` of the response ``y`` (from 0) to the step ``target`` (non-zero)."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    rel = y / target
+    i10 = np.flatnonzero(rel >= 0.1)
+    i90 = np.flatnonzero(rel >= 0.9)
+    rise = float(t[i90[0]] - t[i10[0]]) if i90.size and i10.size else None
+    out = np.flatnonzero(np.abs(y - target) > 0.02 * abs(target))
+    if out.size == 0:
+        settle: float | None = float(t[0])
+    elif out[-1] == y.size - 1:
+        settle = None
+    else:
+        settle = float(t[out[-1] + 1])
+    return StepMetrics(rise_time=rise, overshoot=max(0.0, float(rel.max()) - 1.0) * 100.0,
+                       undershoot=max(0.0, -float(rel.min())) * 100.0, settling_time=settle,
+                       steady_state_error=float(y[-1] - target))
 
 
 def _json_num(v: float | None) -> float | None:
@@ -809,13 +934,17 @@ def _json_num(v: float | None) -> float | None:
 def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
     """JSON-ready summary (SI units; non-finite numbers become ``null``).
 
-    Keys: ``fell``, ``max_abs_theta`` [rad], ``final_theta`` [rad], ``final_position`` [m],
-    ``peak_voltage`` [V], ``saturated_fraction``, ``settling_time`` [s or null], then
+    Keys: ``stable``, ``verdict`` (:func:`run_verdict`), ``fell``, ``max_abs_theta`` [rad], ``final_theta`` [rad], ``final_position`` [m],
+    ``peak_voltage`` [V], ``saturated_fraction``, ``settling_time`` [s or null], ``step``
+    (position-step metrics, :class:`StepMetrics`, or null without a set-point step), then
     ``fell_at``, ``t_end``, ``samples``, ``Ts``, ``seed`` and ``options``.
     """
     s = result.summary
     o = result.options
+    st = s.step
     return {
+        "stable": s.stable,
+        "verdict": s.verdict,
         "fell": s.fell,
         "max_abs_theta": _json_num(s.max_abs_theta),
         "final_theta": _json_num(s.final_theta),
@@ -823,6 +952,11 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
         "peak_voltage": _json_num(s.peak_voltage),
         "saturated_fraction": _json_num(s.saturated_fraction),
         "settling_time": _json_num(s.settling_time),
+        "step": None if st is None else {
+            "rise_time": _json_num(st.rise_time), "overshoot": _json_num(st.overshoot),
+            "undershoot": _json_num(st.undershoot),
+            "settling_time": _json_num(st.settling_time),
+            "steady_state_error": _json_num(st.steady_state_error)},
         "fell_at": _json_num(s.fell_at),
         "t_end": _json_num(s.t_end),
         "samples": s.samples,
@@ -873,8 +1007,10 @@ def render_sim(result: SimResult) -> str:
         f" computation delay {'1 sample' if o.delay else 'none'};"
         f" {o.plant_model} plant, RK4 {o.substeps} steps/Ts",
     ]
-    settle = "never" if s.settling_time is None else _fmt(s.settling_time)
+    settle = ("not settled within " + _fmt(s.t_end) + " s" if s.settling_time is None
+              else _fmt(s.settling_time))
     rows = [
+        ["verdict", s.verdict + ("" if s.stable else "  (NOT STABLE)"), ""],
         ["fell (|theta| > 45 deg or diverged)",
          "no" if not s.fell else f"YES, at t = {_fmt(s.fell_at)} s", ""],
         ["max |theta|", _fmt(s.max_abs_theta, 180 / math.pi), "deg"],
@@ -886,8 +1022,21 @@ def render_sim(result: SimResult) -> str:
         ["settling time", settle, "s" if s.settling_time is not None else ""],
         ["simulated", f"{_fmt(s.t_end)} ({s.samples} samples)", "s"],
     ]
+    st = s.step
+    if st is not None:
+        rows += [
+            ["step: rise time 10-90 %", "-" if st.rise_time is None else _fmt(st.rise_time),
+             "s"],
+            ["step: overshoot", _fmt(st.overshoot, 1.0, ".3g"), "%"],
+            ["step: undershoot (wrong-way start)", _fmt(st.undershoot, 1.0, ".3g"), "%"],
+            ["step: settling time (2 %)", "not within " + _fmt(s.t_end) + " s"
+             if st.settling_time is None else _fmt(st.settling_time), "s"
+             if st.settling_time is not None else ""],
+            ["step: steady-state error", _fmt(st.steady_state_error, 1e3), "mm"],
+        ]
     note = ("settling time: from when on |theta| <= 0.5 deg and |position - set-point| <="
-            " max(5 mm, 2 % of the step) hold to the end of the run")
+            " max(5 mm, 2 % of the step) hold to the end of the run; verdict rules: README,"
+            " \"Simulation verdicts\"")
     return "\n".join([*scen, "", table(["result", "value", "unit"], rows, align="lrl"), "",
                       note]) + "\n"
 
@@ -951,13 +1100,13 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
 
 
 def run_monte_carlo(params: ParamsFile, design_opts: DesignOptions | None, sim_opts: SimOptions,
-                    runs: int, *, progress=None,
-                    design_file: Path | None = None) -> MonteCarloSummary:
+                    runs: int, *, progress=None, design_file: Path | None = None,
+                    filter_opts: FilterOptions | None = None) -> MonteCarloSummary:
     """Parameter file -> controller -> :func:`monte_carlo` over seeds ``seed .. seed+runs-1``."""
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise OptionError("--runs", f"expected a whole number of runs from 1 to 100000, got"
                           f" {runs!r}")
-    cfg, plant = _controller(params, design_opts, design_file)
+    cfg, plant = _controller(params, design_opts, design_file, filter_opts)
     seeds = range(sim_opts.seed, sim_opts.seed + runs)
     return monte_carlo(cfg, plant, params.robot, sim_opts, seeds, progress=progress)
 

@@ -255,8 +255,8 @@ def test_filter_json_keys(capsys, lab):
         assert key in data
     for key in ("lowpass", "highpass", "velocity"):
         assert set(data[key]) == {"num", "den"}
-    assert data["order"] == lab.robot.estimator.order and data["fc"] == 0.35
-    assert_close(data["Tc"], 1 / (2 * np.pi * 0.35), rtol=1e-15)
+    assert data["order"] == 1 and data["fc"] == 0.2  # the lab file's [estimator]
+    assert_close(data["Tc"], 1 / (2 * np.pi * 0.2), rtol=1e-15)
     # exactly complementary: H + (1 - H) = 1 with a common denominator
     assert_close(np.add(data["lowpass"]["num"], data["highpass"]["num"]), data["lowpass"]["den"],
                  rtol=0, atol=1e-15)
@@ -354,7 +354,7 @@ def test_written_files_follow_the_umask(capsys, tmp_path):
 
 def test_unstable_tilt_filter_is_not_exported(capsys, tmp_path, lab):
     text = lab.text.replace('method = "backward-euler"', 'method = "forward-euler"').replace(
-        'crossover = "0.35 Hz"', 'crossover = "40 Hz"')
+        'crossover = "0.2 Hz"', 'crossover = "40 Hz"')
     params = tmp_path / "fe.toml"
     params.write_text(text)
     code, out, err = run(capsys, "export-gains", str(params), "--format", "c", "-o",
@@ -368,7 +368,8 @@ def test_unstable_tilt_filter_is_not_exported(capsys, tmp_path, lab):
 
 def test_lost_filter_properties_are_warned_by_every_command(capsys, tmp_path, lab):
     params = tmp_path / "zoh.toml"
-    params.write_text(lab.text.replace('method = "backward-euler"', 'method = "zoh"'))
+    params.write_text(lab.text.replace('method = "backward-euler"', 'method = "zoh"')
+                      .replace("order = 1 ", "order = 2 "))
     code, _, err = run(capsys, "export-gains", str(params), "--format", "json")
     assert code == 0
     assert err.startswith("balbot: warning: zoh: high-pass has only 1 zero at z = 1")
@@ -376,7 +377,7 @@ def test_lost_filter_properties_are_warned_by_every_command(capsys, tmp_path, la
 
 def test_crossover_above_nyquist_after_ts_names_the_file_key(capsys, tmp_path, lab):
     params = tmp_path / "fc.toml"
-    params.write_text(lab.text.replace('crossover = "0.35 Hz"', 'crossover = "0.6 Hz"'))
+    params.write_text(lab.text.replace('crossover = "0.2 Hz"', 'crossover = "0.6 Hz"'))
     code, _, err = run(capsys, "simulate", str(params), "--ts", "1")
     assert code == 2
     assert "estimator.crossover at --ts 1 s: must be below the Nyquist frequency 0.5 Hz" in err

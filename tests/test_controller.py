@@ -24,8 +24,8 @@ def _at_rest(cfg, gamma, theta):
     """Raw measurements of the robot standing still at (gamma, theta)."""
     counts = cfg.estimator.gear_ratio * (gamma - theta) * cfg.estimator.counts_per_rev / (
         2 * math.pi)
-    return Measurements(enc_left=counts, enc_right=counts, acc_x=G * math.sin(theta),
-                        acc_z=-G * math.cos(theta), gyro_y=0.0)
+    # a sensor aligned with {b} reads the specific force: -g sin(theta), +g cos(theta)
+    return Measurements.aligned(counts, counts, -G * math.sin(theta), G * math.cos(theta), 0.0)
 
 
 def test_static_law_is_the_handouts(setup):

@@ -97,10 +97,10 @@ def run_tilt(f: ComplementaryFilter, *, theta: float, bias: float = 0.0, drift: 
     """
     est = Estimator(config_for(f))
     est.reset(theta)
-    ax, az = G * math.sin(theta), -G * math.cos(theta)
+    ax, az = -G * math.sin(theta), G * math.cos(theta)  # specific force
     err = np.empty(steps)
     for k in range(steps):
-        out = est.step(Measurements(0, 0, ax, az, bias + drift * k * f.Ts))
+        out = est.step(Measurements.aligned(0, 0, ax, az, bias + drift * k * f.Ts))
         err[k] = out.theta - theta
     return err, est
 
@@ -363,7 +363,7 @@ def test_estimator_rates_of_a_ramp_and_startup():
     est.reset(0.0)
     counts_per_sample = 12  # -> wheel rate 12 * 2 pi / (1200 * 30) / Ts rad/s
     rate = counts_per_sample * 2 * math.pi / (cpr * gear) / TS
-    out = [est.step(Measurements(counts_per_sample * k, counts_per_sample * k, 0.0, -G, 0.0))
+    out = [est.step(Measurements.aligned(counts_per_sample * k, counts_per_sample * k, 0.0, G, 0.0))
            for k in range(20)]
     assert out[0].gamma_dot == 0.0 and out[0].theta_dot == 0.0  # history = first sample
     for k in range(1, N):  # start-up: difference to the first sample over N Ts
@@ -377,18 +377,18 @@ def test_wheel_angles_straight_motion_and_spin_in_place():
     f = design_complementary(order=2, Ts=TS, fc=FC)
     cpr, gear, r, w, theta0 = 1200.0, 30.0, 0.034, 0.16, 0.1
     est = Estimator(config_for(f, cpr=cpr, gear=gear, r=r, w=w))
-    ax, az = G * math.sin(theta0), -G * math.cos(theta0)
+    ax, az = -G * math.sin(theta0), G * math.cos(theta0)  # specific force
     per_count = 2 * math.pi / (cpr * gear)  # wheel rad (relative to the body) per count
 
     est.reset(theta0)
-    o = est.step(Measurements(3600, 3600, ax, az, 0.0))  # straight: 3 motor revs each
+    o = est.step(Measurements.aligned(3600, 3600, ax, az, 0.0))  # straight: 3 motor revs each
     assert_close(o.theta, theta0, rtol=0, atol=1e-15)
     assert_close([o.theta_l, o.theta_r, o.gamma], 3600 * per_count + theta0, rtol=1e-14, atol=0)
     assert_close(o.psi, 0.0, rtol=0, atol=1e-15)
 
     est.reset(theta0)
     m = 1800  # spin in place: left back, right forward
-    o = est.step(Measurements(-m, m, ax, az, 0.0))
+    o = est.step(Measurements.aligned(-m, m, ax, az, 0.0))
     assert_close(o.gamma, theta0, rtol=1e-14, atol=0)
     assert_close(o.theta_l, -m * per_count + theta0, rtol=1e-14, atol=0)
     assert_close(o.theta_r, m * per_count + theta0, rtol=1e-14, atol=0)
@@ -410,7 +410,7 @@ def test_realization_equals_the_handout_form(n, method):
     gyro = 0.5 * rng.standard_normal(steps) + 0.1
     est = Estimator(config_for(f))
     est.reset(0.0)
-    out = [est.step(Measurements(0, 0, G * math.sin(t), -G * math.cos(t), float(w)))
+    out = [est.step(Measurements.aligned(0, 0, -G * math.sin(t), G * math.cos(t), float(w)))
            for t, w in zip(theta_true, gyro, strict=True)]
     theta_a = np.array([o.theta_acc for o in out])
     theta_g = np.cumsum(TS * gyro)

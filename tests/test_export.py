@@ -36,7 +36,7 @@ from balbot_cli.export_c import (
 )
 from balbot_cli.export_data import ExportBundle, build_export, export_bundle
 from balbot_cli.export_json import generate_json
-from balbot_cli.params import default_params_text
+from balbot_cli.params import default_params_text, parse_params
 from balbot_cli.pipeline import (
     DesignOptions,
     FilterOptions,
@@ -239,7 +239,8 @@ def test_header_numbers_are_the_python_controllers(lab, lab_bundle, lab_design):
     assert lab_bundle.rad_per_count_wheel == pytest.approx(2 * math.pi / (64 * 30), rel=1e-15)
     assert "#define BALBOT_HAS_INTEGRAL 1" in header
     assert "#define BALBOT_ENCODER_CPR 64" in header and "#define BALBOT_PWM_MAX 255" in header
-    assert "#define BALBOT_CF_ORDER 2" in header and "#define BALBOT_VEL_WINDOW 3" in header
+    # the lab file: order 1, velocity window 30 ms = 3 samples at 10 ms
+    assert "#define BALBOT_CF_ORDER 1" in header and "#define BALBOT_VEL_WINDOW 3" in header
 
 
 @needs_gcc
@@ -266,8 +267,10 @@ def test_header_comment_block_states_the_contract(lab, lab_bundle):
     banner = header.split("*/", 1)[0]
     for text in ("gamma", "theta_dot", "[rad/s]", "u = Nu r - K (x_hat - Nx r) - Ki x_I",
                  "x_I[k+1] = x_I[k] + (y - r),  y = gamma", "conditional integration",
-                 "exact zero-order hold", "backward-euler", "fc = 0.35 Hz",
-                 f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 2"):
+                 "exact zero-order hold", "backward-euler", "fc = 0.2 Hz",
+                 f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 1",
+                 "theta_acc = atan2(-f_x, f_z)", "Verdict: stable as implemented",
+                 "acc[2] = +9.81 m/s^2", "acc[0] < 0", "gyro[1] > 0"):
         assert text in banner, text
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", header)  # no timestamps
     includes = re.findall(r"#include (\S+)", header)
@@ -330,11 +333,11 @@ def test_golden_lab_robot(lab_bundle, update_golden, generate, golden):
 
 
 # ----------------------------------------------------------------------------- JSON
-JSON_KEYS = ["tool", "robot", "parts", "params_sha256", "state_order", "state_units", "input",
+JSON_KEYS = ["tool", "robot", "parts", "params_sha256", "implemented", "state_order", "state_units", "input",
              "control_law", "integrator", "anti_windup", "discretization", "Ts", "K", "Ki",
              "has_integral", "Nx", "Nu", "filter", "velocity_window", "encoder", "gear_ratio",
              "wheel_radius", "wheel_distance", "v_max", "pwm_bits", "pwm_max", "duty_per_volt",
-             "yaw"]
+             "yaw", "imu"]
 
 
 def test_json_has_the_headers_content_in_full_precision(lab, lab_bundle, lab_design):
@@ -369,10 +372,11 @@ DRIVER = r"""
 #include <stdio.h>
 #include "balbot_controller.h"
 
-/* stdin: theta0, then one line per sample: enc_left enc_right acc_x acc_z gyro_y x_ref */
+/* stdin: theta0, then one line per sample:
+   enc_left enc_right acc[0] acc[1] acc[2] gyro[0] gyro[1] gyro[2] x_ref (sensor axes) */
 int main(void)
 {
-    float theta0, ax, az, gy, xr;
+    float theta0, a0, a1, a2, g0, g1, g2, xr;
     long el, er;
     balbot_state_t s;
     balbot_input_t in;
@@ -381,12 +385,16 @@ int main(void)
         return 2;
     }
     balbot_init(&s, theta0);
-    while (scanf("%ld %ld %f %f %f %f", &el, &er, &ax, &az, &gy, &xr) == 6) {
+    while (scanf("%ld %ld %f %f %f %f %f %f %f", &el, &er, &a0, &a1, &a2, &g0, &g1, &g2,
+                 &xr) == 9) {
         in.enc_left = (int32_t)el;
         in.enc_right = (int32_t)er;
-        in.acc_x = ax;
-        in.acc_z = az;
-        in.gyro_y = gy;
+        in.acc[0] = a0;
+        in.acc[1] = a1;
+        in.acc[2] = a2;
+        in.gyro[0] = g0;
+        in.gyro[1] = g1;
+        in.gyro[2] = g2;
         in.x_ref = xr;
         o = balbot_step(&s, &in);
         printf("%.9g %.9g %ld %ld %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %d\n",
@@ -422,6 +430,7 @@ class Scenario:
     n: int = 800
     anti_windup: bool = True
     filter_opts: FilterOptions = FilterOptions()
+    axes: tuple[str, str, str] = ("x", "y", "z")  # [imu] axes of the robot
 
 
 SCENARIOS = [
@@ -430,17 +439,29 @@ SCENARIOS = [
     Scenario("saturating, anti-windup off", theta0=0.25, x_ref=0.2, t_step=0.5,
              anti_windup=False),
     Scenario("nominal design (no integral)", integral=False, x_ref=0.0),
-    Scenario("order-3 tustin filter", filter_opts=FilterOptions(order=3, method="tustin")),
+    Scenario("order-2 tustin filter, 0.1 Hz",
+             filter_opts=FilterOptions(order=2, fc=0.1, method="tustin")),
+    # (order 3 is stable as implemented only at low crossovers, e.g. 0.1 Hz, where its
+    # float32 triple pole near z = 0.994 drifts 1.3e-5 rad from the float64 estimate)
+    Scenario("IMU upside down (axes -x, y, -z)", axes=("-x", "y", "-z")),
+    Scenario("IMU turned (axes y, -x, z)", axes=("y", "-x", "z"), x_ref=-0.1),
     Scenario("order-1 zoh filter, negative step", x_ref=-0.15,
              filter_opts=FilterOptions(order=1, method="zoh")),
 ]
 
 
+def sensor_axis(name: str, body: tuple[float, float, float]) -> float:
+    """What a sensor axis pointing along body axis ``name`` ("-z", "x", ...) reads."""
+    value = body["xyz".index(name[-1])]
+    return -value if name.startswith("-") else value
+
+
 def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
     """Run the Python controller against the linear ZOH model of the robot.
 
-    Sensors: accelerometer x = g sin(theta) + noise, z = -g cos(theta) + noise, gyro =
-    theta_dot + bias + noise, encoder counts = floor(N (wheel - theta) cpr / (2 pi)) per
+    Sensors: the specific force of a body at rest, in body axes x = -g sin(theta) + noise,
+    z = g cos(theta) + noise, gyro = theta_dot + bias + noise, rotated into the sensor's axes
+    by the scenario's mounting (written out here from ``axes``), encoder counts = floor(N (wheel - theta) cpr / (2 pi)) per
     wheel, yaw a pure integrator of the differential voltage.  Every measurement is rounded
     to float32 BEFORE the Python controller sees it, so the recorded sequence is exactly
     what both controllers get.  Returns ``(rows, outputs)``.
@@ -461,13 +482,18 @@ def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
         gamma, theta, _, theta_dot = x
         enc_l = math.floor(k_enc * (gamma - half_track * psi - theta))
         enc_r = math.floor(k_enc * (gamma + half_track * psi - theta))
-        acc_x = f32(G * math.sin(theta) + 0.05 * rng.standard_normal())
-        acc_z = f32(-G * math.cos(theta) + 0.05 * rng.standard_normal())
-        gyro = f32(theta_dot + bias + 0.005 * rng.standard_normal())
+        f_body = (-G * math.sin(theta) + 0.05 * rng.standard_normal(),
+                  0.02 * rng.standard_normal(),
+                  G * math.cos(theta) + 0.05 * rng.standard_normal())
+        w_body = (0.005 * rng.standard_normal(), theta_dot + bias + 0.005 * rng.standard_normal(),
+                  0.005 * rng.standard_normal())
+        # sensor axis i reads sign * (body axis named by axes[i])
+        acc = tuple(f32(sensor_axis(a, f_body)) for a in sc.axes)
+        gyro = tuple(f32(sensor_axis(a, w_body)) for a in sc.axes)
         x_ref = f32(sc.x_ref if k * d.Ts >= sc.t_step else 0.0)
-        out = ctl.step(Measurements(enc_left=enc_l, enc_right=enc_r, acc_x=acc_x,
-                                    acc_z=acc_z, gyro_y=gyro), x_ref=x_ref)
-        rows.append((enc_l, enc_r, acc_x, acc_z, gyro, x_ref))
+        out = ctl.step(Measurements(enc_left=enc_l, enc_right=enc_r, acc=acc, gyro=gyro),
+                       x_ref=x_ref)
+        rows.append((enc_l, enc_r, *acc, *gyro, x_ref))
         outs.append(out)
         x = phi @ x + gam * (0.5 * (out.u_l + out.u_r))
         psi += d.Ts * 2.0 * (out.u_r - out.u_l) * 0.5
@@ -476,7 +502,8 @@ def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
 
 def run_c(exe: Path, theta0: float, rows) -> np.ndarray:
     lines = [format(f32(theta0), ".9g")]
-    lines += [f"{el} {er} {ax:.9g} {az:.9g} {gy:.9g} {xr:.9g}" for el, er, ax, az, gy, xr in rows]
+    lines += [" ".join([str(el), str(er), *(format(v, ".9g") for v in rest)])
+              for el, er, *rest in rows]
     done = subprocess.run([exe], input="\n".join(lines) + "\n", capture_output=True, text=True,
                           check=True)
     return np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines()])
@@ -504,6 +531,11 @@ def assert_duties_match(duty_c, duty_py, u_c, u_py, dpv: float, vmax: float) -> 
 @needs_gcc
 @pytest.mark.parametrize("sc", SCENARIOS, ids=lambda s: s.name)
 def test_c_controller_equals_python_controller(tmp_path, lab, sc):
+    if sc.axes != ("x", "y", "z"):
+        lab = parse_params(lab.text.replace('axes = ["x", "y", "z"]',
+                                            "axes = [" + ", ".join(f'"{a}"' for a in sc.axes)
+                                            + "]").encode(), source="mounted.toml")
+        assert tuple(lab.robot.imu.axes) == sc.axes
     design = build_design(lab, DesignOptions(integral=sc.integral))
     filt = build_filter(lab, sc.filter_opts, ts=design.design.Ts)
     cfg = controller_config(design, filt, anti_windup=sc.anti_windup)
@@ -703,7 +735,7 @@ def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
     design = build_design(lab)
     with _w.catch_warnings():
         _w.simplefilter("ignore", BalbotWarning)
-        filt = build_filter(lab, FilterOptions(method="zoh"), ts=design.design.Ts)
+        filt = build_filter(lab, FilterOptions(order=2, method="zoh"), ts=design.design.Ts)
     header = generate_header(export_bundle(design, filt))
     assert filt.tilt.warnings and " *   WARNING: zoh: high-pass has only 1 zero at z = 1" in header
     (tmp_path / "balbot_gains.h").write_text(header)

@@ -36,7 +36,8 @@ def test_loop_matrices_reproduce_the_controller_in_the_simulator(lab, case):
     lm, p = dr.model.linear, dr.model.plant
     x0 = np.array([0.0, theta0, 0.0, 0.0])
     acc = lm.A[2:] @ x0
-    theta_acc0 = theta0 + (p.r * acc[0] + lab.robot.imu.position[2] * acc[1]) / p.g
+    # the physical accelerometer's tilt atan2(-f_x, f_z), linearized (written out here)
+    theta_acc0 = theta0 - (p.r * acc[0] + lab.robot.imu.position[2] * acc[1]) / p.g
     xi = np.zeros(len(loop.labels))
     xi[:4] = x0
     xi[loop.labels.index("theta_acc_prev")] = theta_acc0
@@ -84,8 +85,9 @@ def test_implemented_phase_margin_by_eigenvalues(case):
 
 
 def test_the_estimator_costs_margin(case):
-    # the estimator adds lag and feeds the input back through the accelerometer: the loop
-    # as implemented cannot have more gain margin than ideal state feedback
+    # the estimator adds lag and feeds the input back through the accelerometer: for the lab
+    # robot the loop as implemented has less upper gain margin and a smaller disk margin
+    # than ideal state feedback (its phase margin may be larger: the lag moves crossover)
     dr, _, _, loop = case
     ideal, real = dr.design.margins, implemented_margins(loop)
-    assert real.gain_max < ideal.gain_max and real.phase_deg < ideal.phase_deg
+    assert real.gain_max < ideal.gain_max and real.disk_alpha < ideal.disk_alpha

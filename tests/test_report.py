@@ -298,4 +298,5 @@ def test_scenarios_are_the_labs_three(lab_report):
     assert runs["disturbance"].nonlinear.options.disturbance == 5.0
     for run in runs.values():
         assert not run.nonlinear.summary.fell
-        assert run.nonlinear.t[-1] == pytest.approx(10.0)
+        assert run.nonlinear.t[-1] == pytest.approx(15.0)  # long enough to settle
+        assert run.nonlinear.summary.verdict == "settled"

@@ -126,8 +126,8 @@ def test_halving_the_step_changes_little(setups, lab):
 def linear_loop_with_estimator(cfg, dr, robot, *, theta0, setpoint, t_end, delay):
     """The linear discrete closed loop with the estimator, in matrix form.
 
-    Plant: the design's exact ZOH (Phi, Gamma).  Accelerometer tilt linearized:
-    atan2(a_x, -a_z) = theta + (r gamma_dd + z theta_dd) / g (IMU on the z axis), with
+    Plant: the design's exact ZOH (Phi, Gamma).  Accelerometer tilt of the specific force,
+    linearized: atan2(-f_x, f_z) = theta - (r gamma_dd + z theta_dd) / g (IMU on the z axis), with
     the accelerations A x + B u_held at the sample.  Tilt filter c = D(z) v as a
     state-space realization from scipy; real derivative over N_w samples.
     """
@@ -150,7 +150,7 @@ def linear_loop_with_estimator(cfg, dr, robot, *, theta0, setpoint, t_end, delay
     xs, xhats, us = [], [], []
     for k in range(n):
         acc = lm.A[2:] @ x + lm.B[2:, 0] * u_held
-        tha = x[1] + (r_w * acc[0] + z_imu * acc[1]) / g
+        tha = x[1] - (r_w * acc[0] + z_imu * acc[1]) / g
         tha_prev = tha if tha_prev is None else tha_prev
         v = ts * x[3] - (tha - tha_prev)
         tha_prev = tha
@@ -255,17 +255,20 @@ def test_integral_action_rejects_an_input_disturbance(setups, lab):
 
 
 def test_nominal_design_keeps_the_predicted_offset(setups, lab):
-    """Static offset under d: (Phi - I - Gamma K) x = -Gamma d (nominal law, r = 0)."""
+    """Static offset under d: (Phi - I - Gamma K) x = -Gamma d (nominal law, r = 0).
+
+    2 V: with 5 V the nominal robot runs ~0.7 m and saturates on the way (it falls with
+    the physical accelerometer), which is not what this test is about."""
     cfg, dr = setups[False]
     d = dr.design
-    x_ss = np.linalg.solve(d.Phi - np.eye(4) - d.Gamma @ d.K.reshape(1, 4), -d.Gamma[:, 0] * 5.0)
+    x_ss = np.linalg.solve(d.Phi - np.eye(4) - d.Gamma @ d.K.reshape(1, 4), -d.Gamma[:, 0] * 2.0)
     expected = dr.model.plant.r * x_ss[0]
     assert abs(x_ss[1]) < 1e-12  # upright at equilibrium: the motor torque is zero
-    s = run(setups, lab, integral=False, disturbance=5.0, disturbance_at=1.0, t_end=20.0).summary
-    assert not s.fell
+    s = run(setups, lab, integral=False, disturbance=2.0, disturbance_at=1.0, t_end=30.0).summary
+    assert not s.fell and s.saturated_fraction == 0.0
     assert abs(s.final_position) > 5e-3
     assert np.sign(s.final_position) == np.sign(expected)
-    # slowest pole 0.9965 (tau ~ 2.9 s): after 19 s the transient is ~0.1 %
+    # slowest implemented pole |z| = 0.9969 (tau ~ 3.3 s): after 29 s the transient is ~1e-4
     assert_close(s.final_position, expected, rtol=0.02, atol=0.0)
 
 
@@ -312,11 +315,11 @@ def linear_model_params(lab):
 def test_noise_rms_at_rest(lab):
     sm = sensor_model(lab.robot, linear_model_params(lab))
     rng = np.random.Generator(np.random.PCG64(3))
-    z = rng.standard_normal((4000, 3))
-    m = np.array([[v.acc_x, v.acc_z, v.gyro_y] for v in
+    z = rng.standard_normal((4000, 6))
+    m = np.array([[v.acc[0], v.acc[2], v.gyro[1]] for v in
                   (measure(sm, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, zi) for zi in z.tolist())])
     g = lab.robot.gravity
-    rms = np.sqrt(np.mean((m - [0.0, -g, 0.0]) ** 2, axis=0))
+    rms = np.sqrt(np.mean((m - [0.0, g, 0.0]) ** 2, axis=0))
     expected = [400e-6 * G0 * math.sqrt(94.0)] * 2 + [0.005 * DEG * math.sqrt(98.0)]
     assert_close(rms, expected, rtol=0.10, atol=0.0)
     # every reading is a whole number of LSBs
@@ -325,23 +328,48 @@ def test_noise_rms_at_rest(lab):
         assert_close(codes, np.round(codes), rtol=0.0, atol=1e-6)
 
 
-def test_imu_readings_follow_the_handout_formula(lab):
-    """Ideal sensors: y_a = [r gdd cos + z tdd + g sin, r gdd sin - z td^2 - g cos]."""
+def test_imu_readings_are_the_specific_force(lab):
+    """Ideal sensors: f = R_o^b (p'' - g^o), i.e. the handout's kinematic terms with gravity
+    of the opposite sign: [r gdd cos + z tdd - g sin, r gdd sin - z td^2 + g cos]."""
     sm = sensor_model(lab.robot, linear_model_params(lab))
     r, z, g = sm.r, lab.robot.imu.position[2], lab.robot.gravity
     th, td, gdd, tdd, t = 0.3, -1.2, 4.0, -7.0, 2.0
     m = measure(sm, (0.1, th, 0.5, td), gdd, tdd, t, None, gyro_bias=0.02, gyro_drift=0.003)
-    assert_close([m.acc_x, m.acc_z],
-                 [r * gdd * math.cos(th) + z * tdd + g * math.sin(th),
-                  r * gdd * math.sin(th) - z * td ** 2 - g * math.cos(th)], rtol=1e-14, atol=0)
-    assert_close(m.gyro_y, td + 0.02 + 0.003 * t, rtol=1e-15, atol=0.0)
+    assert_close([m.acc[0], m.acc[1], m.acc[2]],
+                 [r * gdd * math.cos(th) + z * tdd - g * math.sin(th), 0.0,
+                  r * gdd * math.sin(th) - z * td ** 2 + g * math.cos(th)], rtol=1e-14, atol=0)
+    assert_close(list(m.gyro), [0.0, td + 0.02 + 0.003 * t, 0.0], rtol=1e-15, atol=0.0)
+
+
+def test_imu_mounting_rotates_the_readings_and_the_estimator_undoes_it(lab):
+    """A board turned upside down about y (axes -x, y, -z) reads the negated x and z
+    channels; the estimator's accelerometer tilt is the same as for an aligned board."""
+    from dataclasses import replace as dc_replace
+
+    from balbot_cli.estimators import Estimator
+
+    sm = sensor_model(lab.robot, linear_model_params(lab))
+    flipped = dc_replace(sm, mounting=((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0)))
+    x, gdd, tdd = (0.1, 0.2, 0.5, -0.7), 3.0, -2.0
+    a = measure(sm, x, gdd, tdd, 0.0, None)
+    b = measure(flipped, x, gdd, tdd, 0.0, None)
+    assert (b.acc[0], b.acc[1], b.acc[2]) == (-a.acc[0], a.acc[1], -a.acc[2])
+    assert b.gyro == a.gyro
+    from balbot_cli.pipeline import build_design, build_filter, controller_config
+
+    est_cfg = controller_config(build_design(lab), build_filter(lab)).estimator
+    est_a = Estimator(est_cfg)
+    est_b = Estimator(dc_replace(est_cfg, mounting=flipped.mounting))
+    assert est_a.accel_tilt(a) == est_b.accel_tilt(b)
+    # and the tilt is atan2(-f_x, f_z) of the body specific force
+    assert_close(est_a.accel_tilt(a), math.atan2(-a.acc[0], a.acc[2]), rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("gamma, theta", [(0.0, 0.0), (0.5, 0.1), (-0.3, 0.2), (12.0, -0.05),
                                           (-7.25, -0.4)])
 def test_encoder_counts(lab, gamma, theta):
     sm = sensor_model(lab.robot, linear_model_params(lab))
-    m = measure(sm, (gamma, theta, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+    m = measure(sm, (gamma, theta, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0,) * 6)
     expected = math.floor(30 * (gamma - theta) * 64 / (2 * math.pi))
     assert type(m.enc_left) is int and m.enc_left == m.enc_right == expected
     ideal = measure(sm, (gamma, theta, 0.0, 0.0), 0.0, 0.0, 0.0, None)
@@ -415,8 +443,9 @@ def test_csv_and_json(setups, lab):
     for key in ("fell", "max_abs_theta", "final_theta", "final_position", "peak_voltage",
                 "saturated_fraction", "settling_time"):
         assert key in d
-    assert list(d)[:7] == ["fell", "max_abs_theta", "final_theta", "final_position",
-                           "peak_voltage", "saturated_fraction", "settling_time"]
+    assert list(d)[:9] == ["stable", "verdict", "fell", "max_abs_theta", "final_theta",
+                           "final_position", "peak_voltage", "saturated_fraction",
+                           "settling_time"]
     assert d["final_position"] == res.summary.final_position
     json.dumps(d, allow_nan=False)
 

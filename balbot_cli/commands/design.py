@@ -8,8 +8,11 @@ from typing import Annotated, Optional
 import typer
 
 from ..cli_common import (
+    FcOpt,
     JsonOpt,
+    MethodOpt,
     NoIntegralOpt,
+    OrderOpt,
     ParamsArg,
     QiOpt,
     QOpt,
@@ -17,6 +20,7 @@ from ..cli_common import (
     TsOpt,
     design_options,
     dump_json,
+    filter_options,
     load_params_arg,
     write_atomic,
 )
@@ -29,6 +33,9 @@ def design(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    order: OrderOpt = None,
+    fc: FcOpt = None,
+    method: MethodOpt = None,
     as_json: JsonOpt = False,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", help="Save the design (with the parameter file's SHA-256) for"
@@ -38,25 +45,45 @@ def design(
 
     Control law: u = Nu r - K (x - Nx r) - Ki x_I, x_I[k+1] = x_I[k] + (gamma - r).
     Margins are given for ideal state feedback and for the loop as implemented, with
-    the complementary filter, the velocity filter and the encoders in it.
+    the complementary filter, the velocity filter and the encoders in it; the verdict
+    (stable or not as implemented) is the one every command uses.
     """
     from ..design import design_to_dict, margins_to_dict, render_design, render_margins
-    from ..loop import implemented_margins
-    from ..pipeline import build_design, build_filter, build_loop, design_file_dict
+    from ..loop import verdict_to_dict
+    from ..pipeline import build_design, build_filter, build_verdict, design_file_dict
 
     params_file = load_params_arg(params)
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral))
-    # the margins of the loop as the firmware closes it, with the estimator in it
-    implemented = implemented_margins(build_loop(result, build_filter(params_file,
-                                                                      ts=result.design.Ts)))
+    # the loop as the firmware closes it, with the estimator in it
+    filt = build_filter(params_file, filter_options(order, fc, method), ts=result.design.Ts)
+    verdict = build_verdict(result, filt)
+    if not verdict.stable:
+        typer.echo(f"balbot: warning: {verdict.advice()}", err=True)
     if output is not None:
         write_atomic(output, dump_json(design_file_dict(result)))
         typer.echo(f"wrote {output}", err=True)
     if as_json:
         data = design_to_dict(result.design)
-        data["margins_implemented"] = margins_to_dict(implemented)
+        data["implemented"] = verdict_to_dict(verdict)
+        data["margins_implemented"] = (None if verdict.margins is None
+                                       else margins_to_dict(verdict.margins))
         typer.echo(dump_json(data), nl=False)
     else:
+        if not verdict.stable:
+            typer.echo(unstable_banner(verdict))
         typer.echo(render_design(result.design))
-        typer.echo(render_margins(implemented, "Margins as implemented (with the estimator"
-                                  " in the loop)"))
+        title = "Margins as implemented (with the estimator in the loop)"
+        if verdict.margins is None:
+            typer.echo(f"{title}\n{'-' * len(title)}\nnone: the loop as implemented is"
+                       f" unstable (largest |z| = {verdict.spectral_radius:.6g})")
+        else:
+            typer.echo(render_margins(verdict.margins, title))
+
+
+def unstable_banner(verdict) -> str:
+    """The banner that opens a command's text output when the loop as implemented is unstable."""
+    import textwrap
+
+    line = "!" * 78
+    body = textwrap.wrap(verdict.advice(), 74)
+    return "\n".join([line, "!! UNSTABLE AS IMPLEMENTED", *("!! " + b for b in body), line, ""])

@@ -9,7 +9,10 @@ import typer
 
 from ..cli_common import (
     DesignFileOpt,
+    FcOpt,
+    MethodOpt,
     NoIntegralOpt,
+    OrderOpt,
     OutOpt,
     ParamsArg,
     QiOpt,
@@ -19,6 +22,7 @@ from ..cli_common import (
     check_folder,
     design_options,
     emit,
+    filter_options,
     load_params_arg,
     write_files,
 )
@@ -35,11 +39,17 @@ DirOpt = Annotated[Path, typer.Option(
     show_default=False)]
 
 
-def _bundle(params, q, qi, r, ts, no_integral, design):
+ForceOpt = Annotated[bool, typer.Option(
+    "--force", help="Export even when the loop as implemented is unstable (the verdict is"
+    " then stated in the files).")]
+
+
+def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force):
     from ..export_data import build_export
 
     opts = design_options(q, qi, r, ts, no_integral)
-    return build_export(load_params_arg(params), opts, design)
+    return build_export(load_params_arg(params), opts, design,
+                        filter_options(order, fc, method), force=force)
 
 
 def export_gains_cmd(
@@ -50,6 +60,10 @@ def export_gains_cmd(
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
     design: DesignFileOpt = None,
+    order: OrderOpt = None,
+    fc: FcOpt = None,
+    method: MethodOpt = None,
+    force: ForceOpt = False,
     fmt: FormatOpt = ...,
     output: OutOpt = None,
 ) -> None:
@@ -59,7 +73,7 @@ def export_gains_cmd(
     """
     if fmt not in FORMATS:
         raise OptionError("--format", f"expected c or json, got {fmt!r}")
-    bundle = _bundle(params, q, qi, r, ts, no_integral, design)
+    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
     if fmt == "c":
         from ..export_c import generate_header
 
@@ -79,6 +93,10 @@ def export_controller_cmd(
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
     design: DesignFileOpt = None,
+    order: OrderOpt = None,
+    fc: FcOpt = None,
+    method: MethodOpt = None,
+    force: ForceOpt = False,
     output: DirOpt = ...,
 ) -> None:
     """Write a dependency-free C99 reference controller (estimator, LQR, anti-windup, yaw PI).
@@ -90,6 +108,6 @@ def export_controller_cmd(
 
     folder = Path(output)
     check_folder(folder)
-    bundle = _bundle(params, q, qi, r, ts, no_integral, design)
+    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
     files = {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
     write_files(folder, files)  # everything is generated before the first byte is written

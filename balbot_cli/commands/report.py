@@ -9,7 +9,10 @@ import typer
 
 from ..cli_common import (
     DesignFileOpt,
+    FcOpt,
+    MethodOpt,
     NoIntegralOpt,
+    OrderOpt,
     ParamsArg,
     QiOpt,
     QOpt,
@@ -17,6 +20,7 @@ from ..cli_common import (
     TsOpt,
     check_folder,
     design_options,
+    filter_options,
     load_params_arg,
     write_files,
 )
@@ -30,6 +34,9 @@ def report_cmd(
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
     design: DesignFileOpt = None,
+    order: OrderOpt = None,
+    fc: FcOpt = None,
+    method: MethodOpt = None,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", metavar="DIR", help="Folder for report.html, summary.md and the"
         " figures (created with its parents); default: reports/<robot name>/.",
@@ -44,7 +51,7 @@ def report_cmd(
 
     params_file = load_params_arg(params)
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
-                          design_file=design)
+                          design_file=design, filter_opts=filter_options(order, fc, method))
     files = render_report(report)
     folder = output if output is not None else Path("reports") / report_dirname(
         params_file.robot.name)

@@ -10,8 +10,11 @@ import typer
 
 from ..cli_common import (
     DesignFileOpt,
+    FcOpt,
+    MethodOpt,
     JsonOpt,
     NoIntegralOpt,
+    OrderOpt,
     ParamsArg,
     QiOpt,
     QOpt,
@@ -19,6 +22,7 @@ from ..cli_common import (
     TsOpt,
     design_options,
     dump_json,
+    filter_options,
     load_params_arg,
     write_atomic,
 )
@@ -33,6 +37,9 @@ def simulate_cmd(
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
     design: DesignFileOpt = None,
+    order: OrderOpt = None,
+    fc: FcOpt = None,
+    method: MethodOpt = None,
     theta0: Annotated[float, typer.Option(
         "--theta0", metavar="DEG", help="Initial tilt [deg], robot at rest; |theta0| < 90.")
     ] = 5.0,
@@ -94,9 +101,11 @@ def simulate_cmd(
                           ideal_sensors=ideal_sensors)
     params_file = load_params_arg(params)
     design_opts = design_options(q, qi, r, ts, no_integral)
+    fopts = filter_options(order, fc, method)
     if runs != 1:
         if runs < 1 or not sys.stderr.isatty():  # no bar in pipes and logs
-            mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, design_file=design)
+            mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, design_file=design,
+                                 filter_opts=fopts)
         else:
             with typer.progressbar(length=runs, label="simulating", file=sys.stderr) as bar:
                 done = [0]
@@ -106,14 +115,15 @@ def simulate_cmd(
                     done[0] = n
 
                 mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, progress=advance,
-                                     design_file=design)
+                                     design_file=design, filter_opts=fopts)
         if output is not None:
             write_atomic(output, monte_carlo_to_csv(mc))
             typer.echo(f"wrote {output}", err=True)
         typer.echo(dump_json(monte_carlo_to_dict(mc)) if as_json else render_monte_carlo(mc),
                    nl=False)
         return
-    result = run_simulation(params_file, design_opts, sim_opts, design_file=design)
+    result = run_simulation(params_file, design_opts, sim_opts, design_file=design,
+                            filter_opts=fopts)
     if output is not None:
         write_atomic(output, sim_to_csv(result))
         typer.echo(f"wrote {output}", err=True)
