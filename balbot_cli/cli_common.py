@@ -17,7 +17,8 @@ from .errors import OptionError
 
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
-    "DesignFileOpt", "OrderOpt", "FcOpt", "MethodOpt", "design_options", "filter_options", "write_atomic", "dump_json", "load_params_arg",
+    "DesignFileOpt", "OrderOpt", "FcOpt", "MethodOpt", "design_options",
+    "filter_options", "write_atomic", "dump_json", "load_params_arg",
     "emit", "check_folder", "write_files",
 ]
 

@@ -19,8 +19,8 @@ from . import __version__
 from .errors import ExportError, OptionError
 
 if TYPE_CHECKING:
-    from .params import ParamsFile
     from .loop import Verdict
+    from .params import ParamsFile
     from .pipeline import DesignOptions, DesignResult, FilterOptions, FilterResult
 
 __all__ = ["ExportBundle", "export_bundle", "build_export"]

@@ -1009,7 +1009,8 @@ def _html_scenarios(r: Report) -> str:
             " (\"Simulation verdicts\"); step metrics (rise 10–90 %, overshoot, 2 % band,"
             " error at the end) on the position r·γ. Peak |u| is the"
             f" H-bridge voltage (battery {_e(_n(v_bus, 'g'))} V; the linear loop has no"
-            " limit).</p>" + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
+            " limit).</p>" + _table(_SCENARIO_HEAD, _scenario_rows(r),
+                                    num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
 
 
 def _html_banner(r: Report) -> str:

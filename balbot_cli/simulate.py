@@ -24,7 +24,8 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    term with the wrong sign relative to the kinematic one; see README.)  The
    encoders read 0 at the reference pose ``gamma = theta = 0``; with the planar model
    (no yaw, ``psi = 0``) both encoders see the same angle.  IMU noise is white,
-   independent per sample and per sensor axis, with rms ``noise_density * sqrt(bandwidth)``: the MPU6050's
+   independent per sample and per sensor axis, with rms
+   ``noise_density * sqrt(bandwidth)``: the MPU6050's
    output low-pass (94 Hz accelerometer, 98 Hz gyro) sits near the 50 Hz Nyquist
    frequency of the 100 Hz controller, so consecutive samples are practically
    uncorrelated and this is the standard discrete model.  Then both IMU channels are
@@ -934,7 +935,8 @@ def _json_num(v: float | None) -> float | None:
 def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
     """JSON-ready summary (SI units; non-finite numbers become ``null``).
 
-    Keys: ``stable``, ``verdict`` (:func:`run_verdict`), ``fell``, ``max_abs_theta`` [rad], ``final_theta`` [rad], ``final_position`` [m],
+    Keys: ``stable``, ``verdict`` (:func:`run_verdict`), ``fell``, ``max_abs_theta`` [rad],
+    ``final_theta`` [rad], ``final_position`` [m],
     ``peak_voltage`` [V], ``saturated_fraction``, ``settling_time`` [s or null], ``step``
     (position-step metrics, :class:`StepMetrics`, or null without a set-point step), then
     ``fell_at``, ``t_end``, ``samples``, ``Ts``, ``seed`` and ``options``.

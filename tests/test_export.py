@@ -333,7 +333,8 @@ def test_golden_lab_robot(lab_bundle, update_golden, generate, golden):
 
 
 # ----------------------------------------------------------------------------- JSON
-JSON_KEYS = ["tool", "robot", "parts", "params_sha256", "implemented", "state_order", "state_units", "input",
+JSON_KEYS = ["tool", "robot", "parts", "params_sha256", "implemented", "state_order",
+             "state_units", "input",
              "control_law", "integrator", "anti_windup", "discretization", "Ts", "K", "Ki",
              "has_integral", "Nx", "Nu", "filter", "velocity_window", "encoder", "gear_ratio",
              "wheel_radius", "wheel_distance", "v_max", "pwm_bits", "pwm_max", "duty_per_volt",
@@ -461,7 +462,8 @@ def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
 
     Sensors: the specific force of a body at rest, in body axes x = -g sin(theta) + noise,
     z = g cos(theta) + noise, gyro = theta_dot + bias + noise, rotated into the sensor's axes
-    by the scenario's mounting (written out here from ``axes``), encoder counts = floor(N (wheel - theta) cpr / (2 pi)) per
+    by the scenario's mounting (written out here from ``axes``), encoder counts =
+    floor(N (wheel - theta) cpr / (2 pi)) per
     wheel, yaw a pure integrator of the differential voltage.  Every measurement is rounded
     to float32 BEFORE the Python controller sees it, so the recorded sequence is exactly
     what both controllers get.  Returns ``(rows, outputs)``.

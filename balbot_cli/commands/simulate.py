@@ -11,8 +11,8 @@ import typer
 from ..cli_common import (
     DesignFileOpt,
     FcOpt,
-    MethodOpt,
     JsonOpt,
+    MethodOpt,
     NoIntegralOpt,
     OrderOpt,
     ParamsArg,
