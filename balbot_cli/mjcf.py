@@ -1,0 +1,307 @@
+"""MuJoCo (MJCF) model of the robot, generated from the parameter file: an independent oracle.
+
+:func:`robot_mjcf` writes the robot as a MuJoCo multibody model: the composite body
+(mass, CoM, full inertia tensor of :func:`balbot_cli.bodies.robot_bodies`), two wheels,
+two motor rotors geared to the wheels, the DC motors as actuators, the gearbox and rolling
+friction as joint damping, and the IMU as a site with an ``accelerometer`` and a ``gyro``.
+MuJoCo then computes, from these bodies alone, the mass matrix, the Coriolis/gravity
+forces and the sensor readings; the tests compare them with balbot's planar equations.
+This module returns strings and numbers; it writes nothing and imports ``mujoco`` only
+inside the functions that need a compiled model.
+
+**Planar model** (``planar=True``, the default), the same mechanics as balbot's:
+
+* ``chassis`` (frame on the wheel axis, axes of {b}: x forward, y toward the left wheel,
+  z up through the CoM) has two joints at the axle: a slide ``x`` along world x and a hinge
+  ``pitch`` about y (``theta``; positive tilts the body toward +x).  The axle stays at
+  height ``r``: balbot assumes pure rolling on flat ground, so the wheels' vertical motion
+  and their weight do not enter the planar dynamics.
+* ``wheel_left``/``wheel_right``: children of the chassis with a hinge about y at the
+  axle; the joint angle is the wheel angle *relative to the body*, ``gamma - theta`` (what
+  an encoder on the motor measures).
+* ``rotor_left``/``rotor_right``: children of the chassis, hinge about y through the
+  rotor's CoM (``[rotor] com``), angle relative to the body.
+* **Rolling without slipping** is a kinematic coupling, not contact (contact is soft in
+  MuJoCo and would limit an oracle to ~1e-3): a fixed tendon per wheel,
+  ``x - r pitch - r wheel`` (= ``r gamma - x``), held at zero by an equality constraint.
+* **Gearbox**: a joint equality ``rotor = N wheel`` (relative to the body the rotor turns
+  N times the wheel), i.e. the rotor's absolute angle ``theta + N (gamma - theta)``, as in
+  balbot's Lagrangian (tests/test_plant.py).
+* **Motors**: one ``general`` actuator per motor on the rotor joint, ``ctrl`` = armature
+  voltage ``u_a`` [V]: torque ``k_t/R_a u_a - k_t k_e/R_a * rotor_velocity`` (resistance
+  and back-EMF, inductance neglected as in balbot).  Through the gear this is balbot's
+  ``N k_t/R_a u_a - N^2 k_t k_e/R_a (gamma' - theta')`` per wheel.  ``ctrl`` is not limited:
+  the voltage limit belongs to the controller.
+* **Friction**: joint damping ``B_m`` on each rotor (motor side), ``[friction] gearbox`` on
+  each wheel hinge (load side; together balbot's ``B = gearbox + N^2 B_m`` on
+  ``gamma' - theta'``), and ``2 B_w / r^2`` on the slide ``x`` (balbot's rolling friction
+  ``B_w gamma'`` per wheel: the same dissipated power ``2 B_w gamma'^2``).
+* No contact (``<flag contact="disable"/>``); geoms are visual only (mass from
+  ``<inertial>``, ``inertiafromgeom="false"``).
+
+MuJoCo's equality constraints are soft (regularized by ``solimp``): ``mj_forward``'s own
+``qacc`` satisfies the couplings only to about ``1 - solimp[0]`` relative.  For the
+1e-6 comparisons :func:`constrained_qacc` solves the same constraints exactly with
+MuJoCo's own quantities (mass matrix ``M``, smooth force ``qfrc_smooth`` = actuators +
+passive damping - Coriolis - gravity, constraint Jacobian ``efc_J``):
+``qacc = M^-1 (qfrc_smooth + J^T lam)`` with ``J qacc = 0`` (the couplings are linear, so
+``J`` is constant and ``J' qvel = 0``); :func:`imu_readings` then runs MuJoCo's sensor
+stage on that ``qacc``.  ``solimp``/``solref`` are MuJoCo's defaults, except ``solimp``
+raised to ``0.9999`` (MuJoCo's maximum) for a stiffer coupling when stepping.
+
+**Integration** (``mj_step``, used by ``mjd_transitionFD``): ``timestep`` (default 1 ms)
+and ``integrator`` (default ``"RK4"``) are arguments, written to ``<option>``.
+
+``planar=False`` is not built yet (the 3D model with wheel contact is issue 17's
+``balbot verify``); it raises :class:`NotImplementedError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .bodies import RobotBodies, robot_bodies
+from .plant import PlantParams, motor_model, plant_params
+
+if TYPE_CHECKING:
+    from .params import Robot
+
+__all__ = [
+    "SIDES",
+    "PlanarMap",
+    "robot_mjcf",
+    "compile_model",
+    "planar_map",
+    "set_planar_state",
+    "constrained_qacc",
+    "imu_readings",
+]
+
+SIDES = ("left", "right")
+_INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
+
+
+def _f(x: float) -> str:
+    """A float written so that it reads back bit for bit."""
+    return repr(float(x) + 0.0)
+
+
+def _v(xs) -> str:
+    return " ".join(_f(x) for x in xs)
+
+
+def _full_inertia(i: np.ndarray) -> str:
+    """MJCF ``fullinertia``: Ixx Iyy Izz Ixy Ixz Iyz."""
+    return _v([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])
+
+
+def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantParams | None = None,
+               *, planar: bool = True, timestep: float = 1e-3, integrator: str = "RK4") -> str:
+    """MJCF text of ``robot`` (module docstring for the modelling choices).
+
+    Parameters
+    ----------
+    robot : balbot_cli.params.Robot
+    bodies, plant : optional
+        :func:`~balbot_cli.bodies.robot_bodies` and :func:`~balbot_cli.plant.plant_params`
+        of ``robot`` (computed when not given).
+    planar : bool
+        The planar model of balbot (only this one is built so far).
+    timestep, integrator : float, str
+        ``<option timestep integrator>`` for stepping.
+    """
+    if not planar:
+        raise NotImplementedError("robot_mjcf: only the planar model (planar=True) is built;"
+                                  " the 3D model with wheel contact is issue 17")
+    if not (timestep > 0 and np.isfinite(timestep)):
+        raise ValueError(f"timestep must be a positive number of seconds, got {timestep!r}")
+    if integrator not in _INTEGRATORS:
+        raise ValueError(f"integrator must be one of {', '.join(_INTEGRATORS)}, got"
+                         f" {integrator!r}")
+    bodies = bodies or robot_bodies(robot)
+    plant = plant or plant_params(robot, bodies)
+    motor = motor_model(robot.motor)
+    r, n = bodies.wheel_radius, robot.motor.gear_ratio
+    body, wheel, rotor = bodies.body, bodies.wheel, bodies.rotor
+    axle = np.array([0.0, wheel.com[1], 0.0])  # left wheel hinge, on the wheel axis
+    r_sb = np.array(robot.imu.mounting, dtype=float)  # rows: sensor axes in {b}
+    gain = motor.k_t / motor.R_a
+    emf = motor.k_t * motor.k_e / motor.R_a
+
+    def mirror(v, side):
+        v = np.asarray(v, dtype=float)
+        return v if side == "left" else v * np.array([1.0, -1.0, 1.0])
+
+    def mirror_i(i, side):
+        s = np.diag([1.0, 1.0, 1.0] if side == "left" else [1.0, -1.0, 1.0])
+        return s @ i @ s
+
+    lines = [
+        f"<mujoco model={quoteattr(robot.name + ' (planar, balbot)')}>",
+        '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+        f'  <option timestep="{_f(timestep)}" integrator="{integrator}"'
+        f' gravity="0 0 {_f(-robot.gravity)}" jacobian="dense">',
+        '    <flag contact="disable"/>',
+        "  </option>",
+        '  <default><geom contype="0" conaffinity="0" group="1"/></default>',
+        "  <worldbody>",
+        '    <geom name="floor" type="plane" size="2 0.5 0.01" rgba="0.8 0.8 0.8 1"/>',
+        f'    <body name="chassis" pos="0 0 {_f(r)}">',
+        '      <joint name="x" type="slide" axis="1 0 0"'
+        f' damping="{_f(2.0 * robot.friction.wheel / r ** 2)}"/>',
+        '      <joint name="pitch" type="hinge" axis="0 1 0"/>',
+        f'      <inertial pos="{_v(body.com)}" mass="{_f(body.mass)}"'
+        f' fullinertia="{_full_inertia(body.inertia)}"/>',
+        f'      <geom name="chassis" type="sphere" size="{_f(0.2 * r)}" pos="{_v(body.com)}"/>',
+        f'      <site name="imu" pos="{_v(robot.imu.position)}"'
+        f' xyaxes="{_v(r_sb[0])} {_v(r_sb[1])}"/>',
+    ]
+    for side in SIDES:
+        a = mirror(axle, side)
+        lines += [
+            f'      <body name="wheel_{side}" pos="{_v(a)}">',
+            f'        <joint name="wheel_{side}" type="hinge" axis="0 1 0"'
+            f' damping="{_f(robot.friction.gearbox)}"/>',
+            f'        <inertial pos="{_v(mirror(wheel.com, side) - a)}" mass="{_f(wheel.mass)}"'
+            f' fullinertia="{_full_inertia(mirror_i(wheel.inertia, side))}"/>',
+            f'        <geom type="cylinder" size="{_f(r)} {_f(0.1 * r)}" zaxis="0 1 0"/>',
+            "      </body>",
+        ]
+    for side in SIDES:
+        c = mirror(rotor.com, side)
+        lines += [
+            f'      <body name="rotor_{side}" pos="{_v(c)}">',
+            f'        <joint name="rotor_{side}" type="hinge" axis="0 1 0"'
+            f' damping="{_f(motor.B_m)}"/>',
+            f'        <inertial pos="0 0 0" mass="{_f(rotor.mass)}"'
+            f' fullinertia="{_full_inertia(mirror_i(rotor.inertia, side))}"/>',
+            f'        <geom type="cylinder" size="{_f(0.3 * r)} {_f(0.1 * r)}" zaxis="0 1 0"/>',
+            "      </body>",
+        ]
+    lines += ["    </body>", "  </worldbody>", "  <tendon>"]
+    for side in SIDES:  # r gamma - x = r (pitch + wheel) - x, held at 0
+        lines += [
+            f'    <fixed name="rolling_{side}">',
+            '      <joint joint="x" coef="1"/>',
+            f'      <joint joint="pitch" coef="{_f(-r)}"/>',
+            f'      <joint joint="wheel_{side}" coef="{_f(-r)}"/>',
+            "    </fixed>",
+        ]
+    lines += ["  </tendon>", "  <equality>"]
+    for side in SIDES:
+        lines += [
+            f'    <tendon name="rolling_{side}" tendon1="rolling_{side}" solimp="0.9999 0.9999'
+            ' 0.001 0.5 2"/>',
+            f'    <joint name="gear_{side}" joint1="rotor_{side}" joint2="wheel_{side}"'
+            f' polycoef="0 {_f(n)} 0 0 0" solimp="0.9999 0.9999 0.001 0.5 2"/>',
+        ]
+    lines += ["  </equality>", "  <actuator>"]
+    for side in SIDES:
+        lines.append(
+            f'    <general name="motor_{side}" joint="rotor_{side}" gainprm="{_f(gain)}"'
+            f' biastype="affine" biasprm="0 0 {_f(-emf)}"/>')
+    lines += [
+        "  </actuator>",
+        "  <sensor>",
+        '    <accelerometer name="accelerometer" site="imu"/>',
+        '    <gyro name="gyro" site="imu"/>',
+        *(f'    <jointpos name="encoder_{s}" joint="wheel_{s}"/>' for s in SIDES),
+        "  </sensor>",
+        "</mujoco>",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def compile_model(xml: str):
+    """``mujoco.MjModel`` and a fresh ``MjData`` from MJCF text (needs ``mujoco``)."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(xml)
+    return model, mujoco.MjData(model)
+
+
+@dataclass(frozen=True, eq=False)
+class PlanarMap:
+    """How balbot's coordinates sit in the planar MuJoCo model.
+
+    ``qpos = T @ [gamma, theta]`` and ``qvel = T @ [gamma', theta']`` (all joints are
+    scalar, so qpos and qvel share addresses); ``T`` (nv x 2) spans the constraint-
+    consistent motions.  ``gamma`` is read back as ``x / r``, ``theta`` from ``pitch``.
+    """
+
+    T: np.ndarray
+    x: int
+    pitch: int
+    r: float
+
+
+def planar_map(model, plant: PlantParams) -> PlanarMap:
+    """The :class:`PlanarMap` of a model built by :func:`robot_mjcf` for ``plant``."""
+    import mujoco
+
+    t = np.zeros((model.nv, 2))
+
+    def adr(name):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j < 0:
+            raise ValueError(f"model has no joint {name!r}: not built by robot_mjcf")
+        return int(model.jnt_dofadr[j])
+
+    ix, ip = adr("x"), adr("pitch")
+    t[ix] = [plant.r, 0.0]
+    t[ip] = [0.0, 1.0]
+    for side in SIDES:
+        t[adr(f"wheel_{side}")] = [1.0, -1.0]
+        t[adr(f"rotor_{side}")] = [plant.N, -plant.N]
+    if model.nq != model.nv:
+        raise ValueError("model has non-scalar joints: not the planar robot_mjcf model")
+    return PlanarMap(T=t, x=ix, pitch=ip, r=plant.r)
+
+
+def set_planar_state(model, data, pmap: PlanarMap, x, u_a) -> None:
+    """Put balbot's state ``x = [gamma, theta, gamma', theta']`` and voltage ``u_a`` in ``data``."""
+    x = np.asarray(x, dtype=float)
+    data.qpos[:] = pmap.T @ x[:2]
+    data.qvel[:] = pmap.T @ x[2:]
+    data.ctrl[:] = u_a
+    data.qacc_warmstart[:] = 0.0
+
+
+def constrained_qacc(model, data) -> np.ndarray:
+    """The exact (hard-constraint) ``qacc`` of the state in ``data`` (after ``mj_forward``).
+
+    ``M qacc = qfrc_smooth + J^T lam`` and ``J qacc = 0``, with MuJoCo's ``M``,
+    ``qfrc_smooth`` and equality-constraint Jacobian ``J`` (module docstring).
+    """
+    import mujoco
+
+    m_full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, m_full)
+    rows = np.flatnonzero(np.asarray(data.efc_type) == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+    j = np.asarray(data.efc_J).reshape(-1, model.nv)[rows]
+    kkt = np.block([[m_full, -j.T], [j, np.zeros((len(rows), len(rows)))]])
+    rhs = np.concatenate([np.asarray(data.qfrc_smooth), np.zeros(len(rows))])
+    return np.linalg.solve(kkt, rhs)[:model.nv]
+
+
+def imu_readings(model, data, qacc: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(accelerometer, gyro)`` in the IMU site's axes, MuJoCo's sensor stage on ``qacc``.
+
+    ``qacc`` defaults to :func:`constrained_qacc`; ``data`` must hold the state after
+    ``mj_forward``.  The accelerometer reads specific force (``+g`` up at rest).
+    """
+    import mujoco
+
+    if qacc is None:
+        qacc = constrained_qacc(model, data)
+    data.qacc[:] = qacc
+    mujoco.mj_rnePostConstraint(model, data)
+    mujoco.mj_sensorAcc(model, data)
+    acc = np.array(data.sensor("accelerometer").data)
+    gyro = np.array(data.sensor("gyro").data)
+    return acc, gyro
