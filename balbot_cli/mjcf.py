@@ -50,7 +50,11 @@ stage on that ``qacc``.  ``solimp``/``solref`` are MuJoCo's defaults, except ``s
 raised to ``0.9999`` (MuJoCo's maximum) for a stiffer coupling when stepping.
 
 **Integration** (``mj_step``, used by ``mjd_transitionFD``): ``timestep`` (default 1 ms)
-and ``integrator`` (default ``"RK4"``) are arguments, written to ``<option>``.
+and ``integrator`` (default ``"implicitfast"``, MuJoCo's recommendation; ``mjd_transitionFD``
+refuses ``"RK4"``) are arguments, written to ``<option>``.  The sensor and linearization
+oracles use ``mj_forward`` only, so they do not depend on either.  For ``mjd_transitionFD``
+set ``model.opt.tolerance = 0``: otherwise the warm-started constraint solver stops before
+reacting to a small ``ctrl`` perturbation and ``B`` comes out unconstrained.
 
 ``planar=False`` is not built yet (the 3D model with wheel contact is issue 17's
 ``balbot verify``); it raises :class:`NotImplementedError`.
@@ -100,7 +104,8 @@ def _full_inertia(i: np.ndarray) -> str:
 
 
 def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantParams | None = None,
-               *, planar: bool = True, timestep: float = 1e-3, integrator: str = "RK4") -> str:
+               *, planar: bool = True, timestep: float = 1e-3,
+               integrator: str = "implicitfast") -> str:
     """MJCF text of ``robot`` (module docstring for the modelling choices).
 
     Parameters
