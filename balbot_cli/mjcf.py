@@ -49,11 +49,15 @@ passive damping - Coriolis - gravity, constraint Jacobian ``efc_J``):
 stage on that ``qacc``.  ``solimp``/``solref`` are MuJoCo's defaults, except ``solimp``
 raised to ``0.9999`` (MuJoCo's maximum) for a stiffer coupling when stepping.
 
-**Integration** (``mj_step``, used by ``mjd_transitionFD``): ``timestep`` (default 1 ms)
-and ``integrator`` (default ``"implicitfast"``, MuJoCo's recommendation; ``mjd_transitionFD``
-refuses ``"RK4"``) are arguments, written to ``<option>``.  The sensor and linearization
-oracles use ``mj_forward`` only, so they do not depend on either.  For ``mjd_transitionFD``
-set ``model.opt.tolerance = 0``: otherwise the warm-started constraint solver stops before
+**Integration** (``mj_step``): ``timestep`` (default 1 ms) and ``integrator`` (default
+``"RK4"``) are arguments, written to ``<option>``.  RK4 because the couplings are stiff (a
+light rotor geared 30:1, with strong back-EMF damping): over 0.4 s of an open-loop fall
+RK4 at 1 ms stays within 2e-5 rad of balbot's equations (the soft couplings' share), while
+the first-order integrators drift by 0.008 rad in the wheel coupling at 1 ms ("Euler",
+"implicitfast") and 7e-4 rad at 0.1 ms.  The sensor and linearization oracles use
+``mj_forward`` only, so they depend on neither.  ``mjd_transitionFD`` refuses RK4: build a
+model with ``integrator="Euler"`` and a short step for it, and set
+``model.opt.tolerance = 0``, otherwise the warm-started constraint solver stops before
 reacting to a small ``ctrl`` perturbation and ``B`` comes out unconstrained.
 
 ``planar=False`` is not built yet (the 3D model with wheel contact is issue 17's
@@ -105,7 +109,7 @@ def _full_inertia(i: np.ndarray) -> str:
 
 def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantParams | None = None,
                *, planar: bool = True, timestep: float = 1e-3,
-               integrator: str = "implicitfast") -> str:
+               integrator: str = "RK4") -> str:
     """MJCF text of ``robot`` (module docstring for the modelling choices).
 
     Parameters

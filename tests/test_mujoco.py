@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 import pytest
 from conftest import assert_close
+from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from balbot_cli import mjcf
@@ -289,14 +290,14 @@ def test_linear_model_matches_mujoco_linearization(rig):
     lm = res.linear
     a, b = mujoco_linearization(model, data, pmap)
     # entries that are structurally zero (no gamma stiffness) must come out ~0
-    assert_close(a, lm.A, rtol=1e-6, atol=1e-6 * np.abs(lm.A).max(), what="A")
-    assert_close(b, lm.B, rtol=1e-6, atol=0.0, what="B")
+    assert_close(a, lm.A, rtol=1e-8, atol=1e-8 * np.abs(lm.A).max(), what="A")
+    assert_close(b, lm.B, rtol=1e-8, atol=0.0, what="B")
     rel_a = np.abs(a - lm.A).max() / np.abs(lm.A).max()
-    assert rel_a < 1e-6, rel_a
+    assert rel_a < 1e-8, rel_a
 
 
 def test_mjd_transition_fd_is_close_to_the_exact_discretization(rig):
-    """MuJoCo's discrete transition (implicitfast, 0.1 ms) along balbot's coordinates.
+    """MuJoCo's discrete transition (semi-implicit Euler, 0.1 ms) along balbot's coordinates.
 
     Against balbot's exact ZOH discretization expm([[A, B], [0, 0]] dt).  Tolerance 1e-2 of
     the largest entry of (A_d - I)/dt, B_d/dt: a first-order integrator (error ~ |A| dt / 2)
@@ -306,7 +307,7 @@ def test_mjd_transition_fd_is_close_to_the_exact_discretization(rig):
     lm = res.linear
     dt = 1e-4
     model, data = mjcf.compile_model(mjcf.robot_mjcf(res.params.robot, res.bodies, res.plant,
-                                                     timestep=dt))
+                                                     timestep=dt, integrator="Euler"))
     pmap = mjcf.planar_map(model, res.plant)
     # the constraint solver must iterate on every perturbed step: with its default tolerance
     # and the warm start of the nominal step it stops at once and the couplings ignore a
@@ -332,3 +333,38 @@ def test_mjd_transition_fd_is_close_to_the_exact_discretization(rig):
     assert_close(da, dref, rtol=0, atol=1e-2 * np.abs(dref).max(), what="(A_d - I)/dt")
     assert_close(b_d / dt, ref_b / dt, rtol=0, atol=1e-2 * np.abs(ref_b / dt).max(),
                  what="B_d/dt")
+
+
+# --------------------------------------------------------------------------- stepping
+def test_open_loop_fall_matches_balbots_equations(rig):
+    """mj_step (RK4, 1 ms, soft couplings) vs balbot's f(x, u) integrated by scipy.
+
+    From 3 deg, with a zero-order-held voltage 3 sin(2 pi 2 t) changed every 10 ms, for
+    0.4 s.  Tolerance 2e-4 rad on gamma and theta (about ten times the soft couplings'
+    share, see mjcf.py); the couplings themselves hold to 1e-4 rad.
+    """
+    res, _, _, _ = rig
+    p = res.plant
+    model, data = mjcf.compile_model(mjcf.robot_mjcf(res.params.robot, res.bodies, p))
+    pmap = mjcf.planar_map(model, p)
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert model.opt.timestep == 1e-3
+    x = np.array([0.0, 3 * DEG, 0.0, 0.0])
+    mjcf.set_planar_state(model, data, pmap, x, 0.0)
+    worst, drift = np.zeros(2), 0.0
+    wheel = [model.joint(f"wheel_{s}").qposadr[0] for s in mjcf.SIDES]
+    for k in range(40):
+        u = 3.0 * math.sin(2 * math.pi * 2.0 * 0.01 * k)
+        sol = solve_ivp(lambda _t, s, u=u: state_derivative(p, s, u), (0.0, 0.01), x,
+                        method="DOP853", rtol=1e-12, atol=1e-12)
+        x = sol.y[:, -1]
+        data.ctrl[:] = u
+        for _ in range(10):
+            mujoco.mj_step(model, data)
+        got = np.array([data.qpos[pmap.x] / pmap.r, data.qpos[pmap.pitch]])
+        worst = np.maximum(worst, np.abs(got - x[:2]))
+        for j in wheel:  # rolling: x / r = pitch + wheel
+            drift = max(drift, abs(got[0] - got[1] - data.qpos[j]))
+    assert abs(x[1]) > 5 * DEG or abs(x[0]) > 0.1  # the run goes somewhere
+    assert np.all(worst < 2e-4), worst
+    assert drift < 1e-4, drift
