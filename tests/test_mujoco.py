@@ -54,8 +54,8 @@ SECOND_ROBOT_EDITS = [
     ("gear_ratio = 30", "gear_ratio = 47"),
     ('gearbox = "0.025 N*m*s/rad"', 'gearbox = "0.011 N*m*s/rad"'),
     ('wheel = "0.0015 N*m*s/rad"', 'wheel = "0.004 N*m*s/rad"'),
-    ('position = [0, 0, "13.5 mm"]',
-     'position = ["21 mm", "-9 mm", "57 mm"]\naxes = ["y", "-x", "z"]'),
+    ('position = [0, 0, "13.5 mm"]', 'position = ["21 mm", "-9 mm", "57 mm"]'),
+    ('axes = ["x", "y", "z"]', 'axes = ["y", "-x", "z"]'),
 ]
 # motor constants instead of the datasheet; two parts off the z axis whose moments about the
 # axis cancel (the composite CoM stays on z, the inertia tensor gets Ixz != 0)
