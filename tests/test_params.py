@@ -95,7 +95,7 @@ def test_motor_constants_instead_of_datasheet(lab_model):
         ("body.0.mass", float("inf"), "body[0].mass: must be a finite number"),
         ("body.0.mass", "456 mm", "body[0].mass: '456 mm' has units of mm ([length]),"
                                   " expected a mass in kg ([mass])"),
-        ("body.0.mass", "heavy", "body[0].mass: cannot read 'heavy' as a quantity"),
+        ("body.0.mass", "heavy", "body[0].mass: cannot read 'heavy': it must start with a number"),
         ("body.0.mass", True, "body[0].mass: must be a number or a string with a unit, not a"),
         ("body.0.shape.width", "-160 mm", "body[0].shape.width: must be greater than 0"
                                           " (got '-160 mm')"),
