@@ -88,14 +88,17 @@ def shape_moments(shape: Box | Cylinder | Moments, mass: float) -> np.ndarray:
         moments["xyz".index(shape.axis)] = 0.5 * mass * r * r
         return moments
     if isinstance(shape, Moments):
-        return np.array(shape.moments, dtype=float)
+        return np.array(shape.principal, dtype=float)  # NaN: a moment the file leaves out
     raise TypeError(f"unknown shape {type(shape).__name__}")  # pragma: no cover
 
 
 def part_bodies(part: Part) -> list[RigidBody]:
     """The part as a rigid body, followed by its right twin when ``mirror`` is set."""
-    inertia = np.diag(shape_moments(part.shape, part.mass))
-    com = np.array(part.com, dtype=float)
+    if part.shape is None:  # a lumped rotor: spin inertia only (about y)
+        inertia = np.diag([np.nan, float(part.inertia), np.nan])
+    else:
+        inertia = np.diag(shape_moments(part.shape, part.mass))
+    com = np.array(getattr(part, "position", part.com), dtype=float)
     if not part.mirror:
         return [RigidBody(part.name, part.mass, com, inertia)]
     left = RigidBody(f"{part.name} (left)", part.mass, com, inertia)
@@ -130,8 +133,9 @@ def robot_bodies(robot: Robot) -> RobotBodies:
         wheel = part_bodies(robot.wheel)[0]
         rotor = part_bodies(robot.rotor)[0]
     for rb, key in ((body, "body"), (wheel, "wheel"), (rotor, "rotor")):
-        if not (np.all(np.isfinite(rb.inertia)) and np.all(np.isfinite(rb.com))
-                and np.isfinite(rb.mass)):
+        # NaN Ixx/Izz are moments a lumped part leaves out; the planar model reads Iyy
+        if not (np.isfinite(rb.inertia[1, 1]) and not np.any(np.isinf(rb.inertia))
+                and np.all(np.isfinite(rb.com)) and np.isfinite(rb.mass)):
             raise ParameterError(f"{key}: mass, position or inertia overflow (not finite):"
                                  " check the magnitudes and units")
     return RobotBodies(body=body, wheel=wheel, rotor=rotor, parts=parts,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -34,6 +35,7 @@ from pydantic import (
 )
 
 from .errors import ParameterError
+from .warnings import BalbotWarning
 from .units import UnitConversionError, to_si
 
 __all__ = [
@@ -118,7 +120,8 @@ Vec3 = Annotated[list[Length], Field(min_length=3, max_length=3)]
 
 
 class _Table(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True,
+                              populate_by_name=True)
 
 
 class KeyedError(ValueError):
@@ -150,22 +153,49 @@ class Cylinder(_Table):
 
 
 class Moments(_Table):
-    """Explicit principal moments of inertia about the part's CoM, along body axes."""
+    """Explicit principal moments of inertia about the part's CoM, along body axes.
+
+    Either ``moments = [Ixx, Iyy, Izz]``, or the moments one by one: ``Iyy`` (the pitch
+    and wheel-spin moment, all the planar model needs) and optionally ``Ixx``, ``Izz``
+    (a lumped robot whose published data has the pitch inertia only).  A moment not
+    given is unknown (NaN): a command that needs it names the missing key.
+    """
 
     type: Literal["moments"]
-    moments: Annotated[list[Q("inertia", gt=0)], Field(min_length=3, max_length=3)]
+    moments: Annotated[list[Q("inertia", gt=0)], Field(min_length=3, max_length=3)] | None = None
+    Ixx: Q("inertia", gt=0) | None = None
+    Iyy: Q("inertia", gt=0) | None = None
+    Izz: Q("inertia", gt=0) | None = None
 
     @model_validator(mode="after")
     def _triangle(self) -> Moments:
-        ixx, iyy, izz = self.moments
+        single = (self.Ixx, self.Iyy, self.Izz)
+        if self.moments is None:
+            if self.Iyy is None:
+                raise KeyedError("Iyy", "missing: give moments = [Ixx, Iyy, Izz] or at least"
+                                 " Iyy (the moment about the wheel axis)")
+            if None in single:
+                return self
+            ixx, iyy, izz = single
+        elif any(v is not None for v in single):
+            raise KeyedError("moments", "give moments = [Ixx, Iyy, Izz] or Ixx/Iyy/Izz, not both")
+        else:
+            ixx, iyy, izz = self.moments
         for a, b, c, name in ((ixx, iyy, izz, "Izz"), (iyy, izz, ixx, "Ixx"),
                               (izz, ixx, iyy, "Iyy")):
             if a + b < c * (1 - 1e-12):
                 raise ValueError(
                     f"principal moments violate the triangle inequality ({name} is larger than"
-                    f" the sum of the other two): no rigid body has moments {self.moments}"
+                    f" the sum of the other two): no rigid body has moments {[ixx, iyy, izz]}"
                 )
         return self
+
+    @property
+    def principal(self) -> tuple[float, float, float]:
+        """(Ixx, Iyy, Izz); NaN for a moment the file does not give."""
+        if self.moments is not None:
+            return tuple(self.moments)  # type: ignore[return-value]
+        return tuple(math.nan if v is None else v for v in (self.Ixx, self.Iyy, self.Izz))
 
 
 Shape = Annotated[Box | Cylinder | Moments, Field(discriminator="type")]
@@ -217,26 +247,91 @@ class Wheel(Part):
 
 
 class Rotor(Part):
-    """The left motor rotor (mirrored), spinning about y."""
+    """The left motor rotor (mirrored), spinning about y.
 
+    A lumped robot whose rotor mass is inside the body gives ``mass = 0`` (or leaves it
+    out) and the spin inertia alone: ``inertia = "1.6e-8 kg*m^2"`` instead of a shape.
+    """
+
+    name: Annotated[str, Field(min_length=1)] = "motor rotor"
+    mass: Q("mass", ge=0) = 0.0
+    com: Vec3 | None = Field(None, description="rotor centre of mass [m]; needed when mass > 0")
+    shape: Shape | None = None
+    inertia: Q("inertia", gt=0) | None = Field(
+        None, description="spin inertia about the rotor's own axis (y) [kg*m^2], instead of"
+        " a shape")
     mirror: StrictBool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _inertia_only(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "inertia" in data and "shape" in data:
+            raise KeyedError("inertia", "give the rotor's shape or its inertia, not both")
+        return data
 
     @model_validator(mode="after")
     def _rotor(self) -> Rotor:
         if not self.mirror:
             raise KeyedError("mirror", "must be true: the robot has two motors")
+        if self.shape is None and self.inertia is None:
+            raise KeyedError("shape", "missing: give the rotor's shape, or its spin inertia"
+                             " (inertia = \"1.6e-8 kg*m^2\")")
+        if self.com is None and self.mass > 0:
+            raise KeyedError("com", "missing (required when the rotor has a mass)")
         return self
+
+    def _mirror_off_axis(self) -> Rotor:  # type: ignore[override]
+        return self  # checked in _rotor_com: the com may be absent for a lumped rotor
+
+    @model_validator(mode="after")
+    def _rotor_com(self) -> Rotor:
+        if self.com is not None and self.com[1] <= 0:
+            raise KeyedError(
+                "com", f"mirror = true needs the left part (y > 0), got y = {self.com[1]:g} m")
+        return self
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        """The rotor's CoM; the axle centre when the file gives none (mass 0)."""
+        return tuple(self.com) if self.com is not None else (0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------- motor
 class MotorDatasheet(_Table):
-    """Gearmotor datasheet values; torque and speed at the gearbox output."""
+    """Gearmotor datasheet values.
+
+    ``at`` says where the stall torque and no-load speed are given: ``"gearbox output"``
+    (the default, as gearmotor datasheets do) or ``"motor shaft"``.  **The ratio trap:** at
+    the gearbox output the values belong to the gearbox *the datasheet describes*; when the
+    robot adds gears (the Balboa's 50:1 motor behind 45:21 gears, overall 110), give that
+    gearbox's ratio as ``ratio`` (default: ``motor.gear_ratio``), else k_t and k_e come out
+    off by the extra ratio.
+    """
 
     nominal_voltage: Q("voltage", gt=0)
-    stall_torque: Q("torque", gt=0) = Field(description="at the gearbox output [N*m]")
+    stall_torque: Q("torque", gt=0) = Field(description="where `at` says [N*m]")
     stall_current: Q("current", gt=0)
-    no_load_speed: Q("angular_velocity", gt=0) = Field(description="at the output [rad/s]")
+    no_load_speed: Q("angular_velocity", gt=0) = Field(description="where `at` says [rad/s]")
     no_load_current: Q("current", ge=0)
+    at: Literal["gearbox output", "motor shaft"] = Field(
+        "gearbox output", description="where stall_torque and no_load_speed are given")
+    ratio: Q("dimensionless", gt=0) | None = Field(
+        None, description="ratio of the datasheet's own gearbox (at = \"gearbox output\");"
+        " default motor.gear_ratio")
+
+    @model_validator(mode="after")
+    def _ratio_at_shaft(self) -> MotorDatasheet:
+        if self.at == "motor shaft" and self.ratio is not None:
+            raise KeyedError("ratio", "only for at = \"gearbox output\" (values at the motor"
+                             " shaft need no ratio)")
+        return self
+
+    def at_motor_shaft(self, gear_ratio: float) -> tuple[float, float]:
+        """(stall torque [N*m], no-load speed [rad/s]) at the motor shaft."""
+        if self.at == "motor shaft":
+            return self.stall_torque, self.no_load_speed
+        n = self.ratio if self.ratio is not None else gear_ratio
+        return self.stall_torque / n, self.no_load_speed * n
 
     @model_validator(mode="after")
     def _currents(self) -> MotorDatasheet:
@@ -269,7 +364,51 @@ class Motor(_Table):
     def _one_of(self) -> Motor:
         if (self.datasheet is None) == (self.constants is None):
             raise ValueError("give exactly one of [motor.datasheet] or [motor.constants]")
+        n = self.gear_ratio
+        _derived("N^2", lambda: n * n, {"gear_ratio": n})
+        if self.datasheet is not None:
+            d = self.datasheet
+            keys = {f"datasheet.{k}": getattr(d, k) for k in (
+                "nominal_voltage", "stall_torque", "stall_current", "no_load_speed",
+                "no_load_current")}
+            if d.ratio is not None:
+                keys["datasheet.ratio"] = d.ratio
+            else:
+                keys["gear_ratio"] = n
+            tau, omega = d.at_motor_shaft(n)
+            r_a = _derived("R_a = U_N / I_s", lambda: d.nominal_voltage / d.stall_current, keys)
+            k_t = _derived("k_t", lambda: tau / d.stall_current, keys)
+            _derived("k_e", lambda: (d.nominal_voltage - r_a * d.no_load_current) / omega, keys)
+            _derived("B_m", lambda: k_t * d.no_load_current / omega, keys, zero_ok=True)
+            _derived("k_u = 2 N k_t / R_a", lambda: 2 * n * k_t / r_a, {**keys, "gear_ratio": n})
+        else:
+            c = self.constants
+            keys = {"constants.resistance": c.resistance, "constants.torque_constant":
+                    c.torque_constant, "constants.back_emf_constant": c.back_emf_constant,
+                    "gear_ratio": n}
+            _derived("k_u = 2 N k_t / R_a", lambda: 2 * n * c.torque_constant / c.resistance,
+                     keys)
+            _derived("2 N^2 k_t k_e / R_a", lambda: 2 * n * n * c.torque_constant
+                     * c.back_emf_constant / c.resistance, keys)
         return self
+
+
+def _derived(name: str, formula, inputs: dict[str, float], *, zero_ok: bool = False) -> float:
+    """Evaluate a derived quantity; refuse an overflow/underflow naming the input to blame.
+
+    The input blamed is the one farthest from 1 in order of magnitude (the values that
+    overflow or underflow a double are the extreme ones).
+    """
+    try:
+        value = float(formula())
+    except (OverflowError, ZeroDivisionError):
+        value = math.nan
+    if math.isfinite(value) and (value != 0.0 or zero_ok) and abs(value) < 1e150 \
+            and (value == 0.0 or abs(value) > 1e-150):
+        return value
+    key = max(inputs, key=lambda k: abs(math.log10(abs(inputs[k]))) if inputs[k] else 0.0)
+    raise KeyedError(key, f"{inputs[key]:g} gives a derived {name} out of range ({value:g}):"
+                     " check its magnitude and unit")
 
 
 class Friction(_Table):
@@ -280,11 +419,46 @@ class Friction(_Table):
 
 
 class Battery(_Table):
+    """The supply of the H-bridge; ``voltage_limit`` caps the command below it."""
+
     voltage: Q("voltage", gt=0)
+    voltage_limit: Q("voltage", gt=0) | None = Field(
+        None, description="largest commanded voltage (firmware cap) [V]; default: voltage")
+
+    @model_validator(mode="after")
+    def _limit(self) -> Battery:
+        if self.voltage_limit is not None and self.voltage_limit > self.voltage:
+            raise KeyedError("voltage_limit", f"must be at most battery.voltage"
+                             f" ({self.voltage:g} V), got {self.voltage_limit:g} V")
+        return self
+
+    @property
+    def limit(self) -> float:
+        """The largest voltage the controller commands [V]."""
+        return self.voltage if self.voltage_limit is None else self.voltage_limit
 
 
 class Pwm(_Table):
-    bits: Annotated[Int, Field(ge=1, le=16)]
+    """Duty-cycle resolution: ``bits`` (codes 0..2^bits - 1) or ``max_code`` (e.g. 400)."""
+
+    bits: Annotated[Int, Field(ge=1, le=16)] | None = None
+    max_code: Annotated[Int, Field(ge=1, le=65535)] | None = Field(
+        None, description="largest duty code (full voltage), when it is not 2^bits - 1")
+
+    @model_validator(mode="after")
+    def _one(self) -> Pwm:
+        if self.bits is None and self.max_code is None:
+            raise KeyedError("bits", "missing: give bits (codes 0..2^bits - 1) or max_code")
+        if self.bits is not None and self.max_code is not None \
+                and self.max_code > 2 ** self.bits - 1:
+            raise KeyedError("max_code", f"must fit in {self.bits} bits (at most"
+                             f" {2 ** self.bits - 1}), got {self.max_code}")
+        return self
+
+    @property
+    def top(self) -> int:
+        """The largest duty code, the one that applies the full voltage."""
+        return self.max_code if self.max_code is not None else 2 ** self.bits - 1
 
 
 class Encoder(_Table):
@@ -362,6 +536,16 @@ class Design(_Table):
     rho: Q("dimensionless", gt=0) = 500.0
     integrator_weight: Q("dimensionless", ge=0) = 0.1
 
+    @model_validator(mode="after")
+    def _bryson(self) -> Design:
+        # Bryson's rule: Q = diag(1/gamma_max^2, 1/theta_max^2, 0, 0), R = rho/u_max^2
+        for key in ("gamma_max", "theta_max"):
+            v = getattr(self, key)
+            _derived(f"Bryson weight 1/{key}^2", lambda v=v: 1.0 / (v * v), {key: v})
+        _derived("Bryson weight R = rho/u_max^2", lambda: self.rho / (self.u_max * self.u_max),
+                 {"rho": self.rho, "u_max": self.u_max})
+        return self
+
 
 MAX_WINDOW = 100  # samples
 
@@ -388,7 +572,7 @@ def _window(value: Any) -> Any:
 class Estimator(_Table):
     """Defaults for the tilt estimator and the velocity filter."""
 
-    order: Literal[1, 2, 3] = 1
+    order: Annotated[Int, Field(ge=1, le=3)] = 1
     crossover: Q("frequency", gt=0) = 0.2
     method: Literal["backward-euler", "tustin", "zoh", "forward-euler"] = "backward-euler"
     velocity_window: Annotated[int | float, BeforeValidator(_window)] = Field(
@@ -421,13 +605,38 @@ class Robot(_Table):
     rotor: Rotor
     motor: Motor
     friction: Friction
-    battery: Battery
-    pwm: Pwm
-    encoder: Encoder
-    imu: Imu
+    # sections a command may not read (`model`, `design` read none of them): optional here,
+    # the properties below name the missing section when a command needs it
+    battery_: Battery | None = Field(None, alias="battery")
+    pwm_: Pwm | None = Field(None, alias="pwm")
+    encoder_: Encoder | None = Field(None, alias="encoder")
+    imu_: Imu | None = Field(None, alias="imu")
     design: Design = Design()
     estimator: Estimator = Estimator()
     yaw: Yaw = Yaw()
+
+    def _section(self, name: str):
+        value = getattr(self, name + "_")
+        if value is None:
+            raise ParameterError(f"{name}: missing: this command needs the [{name}] table"
+                                 f" (see `balbot init --preset lab` for an example)", key=name)
+        return value
+
+    @property
+    def battery(self) -> Battery:
+        return self._section("battery")
+
+    @property
+    def pwm(self) -> Pwm:
+        return self._section("pwm")
+
+    @property
+    def encoder(self) -> Encoder:
+        return self._section("encoder")
+
+    @property
+    def imu(self) -> Imu:
+        return self._section("imu")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Robot:
@@ -435,6 +644,12 @@ class Robot(_Table):
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise KeyedError("body", f"part names must be unique, repeated: {', '.join(dup)}")
+        mass = sum(p.mass * (2 if p.mirror else 1) for p in self.body)
+        z = sum(p.mass * (2 if p.mirror else 1) * p.com[2] for p in self.body) / mass
+        if not z > 0:
+            raise KeyedError("body", f"the body's centre of mass is at z = {z:.6g} m, not above"
+                             " the wheel axle (z > 0): not an inverted pendulum; z points from"
+                             " the axle toward the body's centre of mass")
         nyquist = 0.5 / self.design.ts
         if self.estimator.crossover >= nyquist:
             raise KeyedError(
@@ -442,6 +657,47 @@ class Robot(_Table):
                 f" {nyquist:g} Hz (got {self.estimator.crossover:g} Hz)"
             )
         return self
+
+
+# --------------------------------------------------------------------------- plausibility
+#: Documented ranges of balancing robots (README, "Plausibility"): outside, a warning.
+PLAUSIBLE: dict[str, tuple[float, float, str]] = {
+    "robot mass": (0.05, 100.0, "kg"),
+    "wheel radius": (0.005, 0.5, "m"),
+    "body CoM height": (0.005, 2.0, "m"),
+    "battery voltage": (3.0, 60.0, "V"),
+    "gear ratio": (1.0, 1000.0, ""),
+}
+
+
+def plausibility(robot: Robot) -> list[str]:
+    """Warnings for values outside :data:`PLAUSIBLE` or axes other than y (never errors)."""
+    def count(p):
+        return 2 if p.mirror else 1
+
+    body_mass = sum(p.mass * count(p) for p in robot.body)
+    values = {
+        "robot mass": ("body, wheels and rotors",
+                       body_mass + 2 * robot.wheel.mass + 2 * robot.rotor.mass),
+        "wheel radius": ("wheel", robot.wheel.rolling_radius),
+        "body CoM height": ("body", sum(p.mass * count(p) * p.com[2] for p in robot.body)
+                            / body_mass),
+        "gear ratio": ("motor.gear_ratio", robot.motor.gear_ratio),
+    }
+    if robot.battery_ is not None:
+        values["battery voltage"] = ("battery.voltage", robot.battery_.voltage)
+    out = []
+    for what, (key, value) in values.items():
+        lo, hi, unit = PLAUSIBLE[what]
+        if not lo <= value <= hi:
+            u = f" {unit}" if unit else ""
+            out.append(f"{key}: {what} {value:.4g}{u} is outside {lo:g} to {hi:g}{u}, the range"
+                       " of balancing robots: check the value and its unit")
+    for key, part in (("wheel", robot.wheel), ("rotor", robot.rotor)):
+        if isinstance(part.shape, Cylinder) and part.shape.axis != "y":
+            out.append(f"{key}.shape.axis: is {part.shape.axis!r}; a {key} spins about the"
+                       " wheel axis y")
+    return out
 
 
 # --------------------------------------------------------------------------- loading
@@ -503,6 +759,8 @@ def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:
     except ValidationError as exc:
         key, message = _first_error(exc)
         raise ParameterError(f"{source}: {key}: {message}", key=key, source=source) from None
+    for message in plausibility(robot):
+        warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
     return ParamsFile(robot=robot, source=source,
                       sha256=hashlib.sha256(data).hexdigest(), text=text)
 
@@ -543,14 +801,22 @@ def _accepted_keys(loc: tuple) -> list[str] | None:
         if item in _SHAPE_TAGS:
             model = {"box": Box, "cylinder": Cylinder, "moments": Moments}[item]
             continue
-        fields = getattr(model, "model_fields", None)
+        fields = _by_key(model)
         if fields is None or item not in fields:
             return None
         model = _model_of(fields[item].annotation)
         if model is None:
             return None
-    fields = getattr(model, "model_fields", None)
+    fields = _by_key(model)
     return sorted(fields) if fields else None
+
+
+def _by_key(model: Any) -> dict | None:
+    """The model's fields by their key in the file (the alias, where there is one)."""
+    fields = getattr(model, "model_fields", None)
+    if fields is None:
+        return None
+    return {(f.alias or name): f for name, f in fields.items()}
 
 
 def _model_of(annotation: Any) -> Any:
@@ -565,8 +831,36 @@ def _model_of(annotation: Any) -> Any:
     return None
 
 
+def _closest(word: str, candidates: list[str], cutoff: float) -> str | None:
+    import difflib
+
+    found = difflib.get_close_matches(word, candidates, n=1, cutoff=cutoff)
+    if not found:  # a case slip ("iyy") is closer than difflib thinks
+        found = [c for c in candidates if c.lower() == word.lower()]
+    return found[0] if found else None
+
+
+def _typo(errors: list[dict]) -> tuple[str, str] | None:
+    """An unknown key in a table that also misses a key: report the unknown key as a typo."""
+    missing: dict[tuple, list[str]] = {}
+    for err in errors:
+        if err["type"] == "missing":
+            missing.setdefault(tuple(err["loc"][:-1]), []).append(str(err["loc"][-1]))
+    for err in errors:
+        loc = tuple(err["loc"])
+        if err["type"] == "extra_forbidden" and loc[:-1] in missing:
+            names = missing[loc[:-1]]
+            guess = _closest(str(loc[-1]), names, 0.0) or names[0]
+            return _dotted(loc), f"unknown key; did you mean {guess!r}?"
+    return None
+
+
 def _first_error(exc: ValidationError) -> tuple[str, str]:
-    err = exc.errors(include_url=False)[0]
+    errors = exc.errors(include_url=False)
+    typo = _typo(errors)
+    if typo is not None:
+        return typo
+    err = errors[0]
     loc = tuple(err["loc"])
     kind = err["type"]
     ctx = err.get("ctx") or {}
@@ -576,6 +870,9 @@ def _first_error(exc: ValidationError) -> tuple[str, str]:
         parent = loc[:-1]
         accepted = _accepted_keys(parent)
         hint = f"; accepted here: {', '.join(accepted)}" if accepted else ""
+        guess = _closest(str(loc[-1]), accepted, 0.75) if accepted else None
+        if guess is not None:
+            return key, f"unknown key; did you mean {guess!r}?"
         return key, f"unknown key{hint}"
     if kind == "missing":
         return key, "missing (required key)"

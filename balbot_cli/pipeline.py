@@ -68,7 +68,11 @@ def poles_list(poles: np.ndarray) -> list[list[float]]:
 
 
 def _lists(a: np.ndarray) -> list:
-    return (np.asarray(a, dtype=float) + 0.0).tolist()
+    """Nested lists; NaN (a moment a lumped part leaves out) as JSON null."""
+    arr = np.asarray(a, dtype=float) + 0.0
+    if not np.isnan(arr).any():
+        return arr.tolist()
+    return np.where(np.isnan(arr), None, arr.astype(object)).tolist()
 
 
 def model_to_dict(result: ModelResult) -> dict:
@@ -435,6 +439,14 @@ def build_verdict(design_result: DesignResult, filt: FilterResult) -> Verdict:
 
 
 # --------------------------------------------------------------------------- controller
+def _pwm_bits(robot) -> int:
+    # the controller's duty scale is 2^bits - 1 for now; Robot.pwm.top is the general one
+    if robot.pwm.bits is None or robot.pwm.top != 2 ** robot.pwm.bits - 1:
+        raise ParameterError(f"pwm.max_code: a duty range of {robot.pwm.top} codes is not yet"
+                             " supported by the controller (it takes 2^bits - 1)", key="pwm")
+    return robot.pwm.bits
+
+
 def controller_config(design_result: DesignResult, filt: FilterResult, *,
                       anti_windup: bool = True) -> ControllerConfig:
     """The discrete controller of a design and its estimator, with the robot's limits."""
@@ -449,7 +461,7 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
                           wheel_radius=plant.r, wheel_distance=plant.w,
                           mounting=robot.imu.mounting)
     return ControllerConfig(Ts=d.Ts, K=np.asarray(d.K), Ki=d.Ki, Nx=np.asarray(d.Nx), Nu=d.Nu,
-                            v_max=robot.battery.voltage, pwm_bits=robot.pwm.bits,
+                            v_max=robot.battery.voltage, pwm_bits=_pwm_bits(robot),
                             wheel_radius=plant.r, estimator=est,
                             yaw=YawPI(kp=robot.yaw.kp, ki=robot.yaw.ki, Ts=d.Ts),
                             anti_windup=anti_windup)

@@ -87,8 +87,8 @@ def motor_model(motor: Motor) -> MotorModel:
     assert d is not None
     n = motor.gear_ratio
     r_a = d.nominal_voltage / d.stall_current
-    k_t = d.stall_torque / n / d.stall_current
-    omega_0 = d.no_load_speed * n
+    tau_s, omega_0 = d.at_motor_shaft(n)  # datasheet.at / datasheet.ratio
+    k_t = tau_s / d.stall_current
     k_e = (d.nominal_voltage - r_a * d.no_load_current) / omega_0
     b_m = k_t * d.no_load_current / omega_0
     return MotorModel(r_a, k_t, k_e, b_m)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from hypothesis import strategies as st
 from balbot_cli.errors import ParameterError
 from balbot_cli.params import default_params_text, load_params, parse_params
 from balbot_cli.pipeline import build_model
+from balbot_cli.warnings import BalbotWarning
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = tomllib.loads(default_params_text())
@@ -106,7 +108,7 @@ def test_motor_constants_instead_of_datasheet(lab_model):
         ("motor.gear_ratio", "thirty", "motor.gear_ratio: cannot read 'thirty'"),
         ("pwm.bits", 8.5, "pwm.bits: must be an integer (got 8.5)"),
         ("pwm.bits", 0, "pwm.bits: must be at least 1 (got 0)"),
-        ("estimator.order", 4, "estimator.order: must be one of 1, 2 or 3 (got 4)"),
+        ("estimator.order", 4, "estimator.order: must be at most 3 (got 4)"),
         ("estimator.crossover", "60 Hz", "estimator.crossover: must be below the Nyquist"),
         ("motor.datasheet.no_load_current", "6 A", "motor.datasheet.no_load_current: must be"
                                                    " below stall_current (5 A), got 6 A"),
@@ -236,7 +238,9 @@ def test_any_mutation_is_accepted_with_a_valid_model_or_refused_cleanly(doc):
     except (TypeError, ValueError):
         return  # not representable in TOML at all
     try:
-        model = build_model(parse_params(text, source="m.toml"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", BalbotWarning)  # plausibility: tested elsewhere
+            model = build_model(parse_params(text, source="m.toml"))
     except ParameterError as exc:
         msg = str(exc)
         assert msg.startswith("m.toml: ") and "\n" not in msg and len(msg) < 400, msg
