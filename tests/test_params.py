@@ -250,3 +250,177 @@ def test_any_mutation_is_accepted_with_a_valid_model_or_refused_cleanly(doc):
     assert np.all(np.isfinite(lm.A)) and np.all(np.isfinite(lm.B))
     assert np.all(np.linalg.eigvalsh(lm.M) > 0)
     assert model.bodies.body.mass > 0
+
+
+# ----------------------------------------------------------------------------- issue 11 cases
+def _model(doc):
+    return build_model(_parse(doc))
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"),
+    [
+        ("estimator.crossover", "2.2 rad/s", 2.2 / (2 * math.pi)),  # 0.350 Hz, not 2.2 Hz
+        ("estimator.crossover", "21 rpm", 21 / 60),
+        ("motor.datasheet.no_load_speed", "5.833 rev/s", 5.833 * 2 * math.pi),
+    ],
+)
+def test_angular_units_are_converted_by_2pi(path, value, expected):
+    doc = _edit(path, value)
+    robot = _parse(doc).robot
+    node = robot
+    for k in path.split("."):
+        node = getattr(node, k)
+    assert_close(node, expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"),
+    [
+        ("motor.datasheet.no_load_speed", "5.8333 Hz",
+         "motor.datasheet.no_load_speed: '5.8333 Hz': Hz is a frequency"),
+        ("battery.voltage", "11.1 V 2", "battery.voltage: cannot read '11.1 V 2': a second"),
+        ("body.0.mass", "4 5 6 g", "body[0].mass: cannot read '4 5 6 g': a second number"),
+        ("wheel.shape.radius", "34 mm, 2", "wheel.shape.radius: cannot read '34 mm, 2'"),
+        ("wheel.shape.radius", "34 mm; 1", "wheel.shape.radius: cannot read '34 mm; 1'"),
+        ("wheel.shape.radius", "9**9**9 m", "wheel.shape.radius: cannot read '9**9**9 m'"),
+        ("wheel.shape.radius", "2**10000 m", "wheel.shape.radius: cannot read"),
+        ("motor.gear_ratio", 1e300, "motor.gear_ratio: 1e+300 gives a derived N^2 out of range"),
+        ("motor.datasheet.nominal_voltage", 5e-324,
+         "motor.datasheet.nominal_voltage: 4.94066e-324 gives a derived R_a"),
+        ("design.theta_max", 1e-300, "design.theta_max: 1e-300 gives a derived Bryson weight"),
+        ("estimator.order", True, "estimator.order: must be an integer (got True)"),
+        ("estimator.order", 2.0, "estimator.order: must be an integer (got 2.0)"),
+        ("pwm.bits", True, "pwm.bits: must be an integer (got True)"),
+        ("body.0.com", [0, 0, "-200 mm"], "body: the body's centre of mass is at z = -0.0"),
+        ("battery.voltage_limit", "12 V", "battery.voltage_limit: must be at most"),
+        ("pwm.max_code", 400, "pwm.max_code: must fit in 8 bits (at most 255), got 400"),
+        ("motor.datasheet.at", "shaft", "motor.datasheet.at: must be one of 'gearbox output'"),
+    ],
+)
+def test_issue_11_values_are_refused_naming_the_key(path, value, expected):
+    msg = _refused(_edit(path, value))
+    assert expected in msg, msg
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "expected"),
+    [
+        (("body", 1, "mass"), "mas", "t.toml: body[1].mas: unknown key; did you mean 'mass'?"),
+        (("friction",), "frictoin", "t.toml: frictoin: unknown key; did you mean 'friction'?"),
+        (("wheel", "radius"), "raduis", "t.toml: wheel.raduis: unknown key; did you mean"
+                                        " 'radius'?"),
+        (("imu", "gyroscope", "bits"), "bit", "t.toml: imu.gyroscope.bit: unknown key; did you"
+                                              " mean 'bits'?"),
+    ],
+)
+def test_a_typo_is_reported_as_the_typo(old, new, expected):
+    import copy
+
+    doc = copy.deepcopy(LAB)
+    doc["wheel"]["radius"] = "34 mm"
+    node = doc
+    for k in old[:-1]:
+        node = node[k]
+    node[new] = node.pop(old[-1])
+    assert _refused(doc) == expected
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"),
+    [
+        ("body.1.mass", 320, "body, wheels and rotors: robot mass 321 kg is outside 0.05 to"
+                             " 100 kg"),
+        ("battery.voltage", "11.1 mV", "battery.voltage: battery voltage 0.0111 V is outside"),
+        ("wheel.shape.axis", "z", "wheel.shape.axis: is 'z'; a wheel spins about the wheel"
+                                  " axis y"),
+        ("rotor.shape.axis", "x", "rotor.shape.axis: is 'x'"),
+        ("motor.gear_ratio", 5000, "motor.gear_ratio: gear ratio 5000 is outside 1 to 1000"),
+        ("wheel.shape.radius", "3 m", "wheel: wheel radius 3 m is outside"),
+        ("body.0.com", [0, 0, "8 m"], "body: body CoM height"),
+    ],
+)
+def test_implausible_values_warn_and_do_not_block(path, value, expected):
+    with pytest.warns(BalbotWarning) as record:
+        params = _parse(_edit(path, value))
+    messages = [str(w.message) for w in record]
+    assert any(m.startswith("t.toml: ") and expected in m for m in messages), messages
+    assert params.robot.name == "lab-robot"
+
+
+def test_the_lab_robot_is_plausible():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BalbotWarning)
+        load_params()
+
+
+def test_sections_a_command_does_not_read_are_optional():
+    import copy
+
+    doc = copy.deepcopy(LAB)
+    for section in ("battery", "pwm", "encoder", "imu"):
+        del doc[section]
+    params = _parse(doc)
+    lab_model = build_model(load_params())
+    assert_close(build_model(params).linear.A, lab_model.linear.A, rtol=1e-14)
+    for section in ("battery", "pwm", "encoder", "imu"):
+        with pytest.raises(ParameterError, match=rf"^{section}: missing: this command needs the"
+                                                 rf" \[{section}\] table"):
+            getattr(params.robot, section)
+
+
+def test_a_lumped_robot_iyy_only_and_a_rotor_by_inertia():
+    """Moments given one by one equal the three-moment form; a massless rotor by inertia."""
+    import copy
+
+    doc = copy.deepcopy(LAB)
+    doc["body"][0]["shape"] = {"type": "moments", "Iyy": "1.5 g*m^2"}
+    doc["rotor"] = {"inertia": "2e-5 kg*m^2"}
+    m = _model(doc)
+    assert math.isnan(m.bodies.parts[0].inertia[0, 0])
+    ref = copy.deepcopy(LAB)
+    ref["body"][0]["shape"] = {"type": "moments", "moments": ["1 g*m^2", "1.5 g*m^2",
+                                                              "1 g*m^2"]}
+    ref["rotor"]["mass"] = 0
+    ref["rotor"]["shape"] = {"type": "moments", "moments": ["1e-5 kg*m^2", "2e-5 kg*m^2",
+                                                            "1e-5 kg*m^2"]}
+    r = _model(ref)
+    assert_close(m.linear.A, r.linear.A, rtol=1e-13)
+    assert_close(m.linear.B, r.linear.B, rtol=1e-13)
+    assert m.plant.m_rot == 0.0
+    assert_close(m.plant.I_rot, 2e-5, rtol=1e-15)
+    from balbot_cli.pipeline import model_to_dict
+
+    assert model_to_dict(m)["body"]["parts"][0]["inertia"][0][0] is None
+
+
+def test_datasheet_at_the_motor_shaft_and_at_an_intermediate_gearbox():
+    """The same motor three ways: closed form k_t = tau_motor / I_s, k_e = (U - R I0)/w_motor."""
+    import copy
+
+    from balbot_cli.plant import motor_model
+
+    n, tau_out, w_out = 30.0, 0.7767706995648649, 350 * 2 * math.pi / 60  # lab: 110 oz*in
+    k_t = tau_out / n / 5.0
+    k_e = (12.0 - 12.0 / 5.0 * 0.3) / (w_out * n)
+    shaft = copy.deepcopy(LAB)
+    shaft["motor"]["datasheet"].update(at="motor shaft", stall_torque=tau_out / n,
+                                       no_load_speed=w_out * n)
+    extra = copy.deepcopy(LAB)  # the 30:1 datasheet behind 2:1 more gears: N = 60
+    extra["motor"]["gear_ratio"] = 60
+    extra["motor"]["datasheet"]["ratio"] = 30
+    for doc in (LAB, shaft, extra):
+        mm = motor_model(_parse(doc).robot.motor)
+        assert_close([mm.k_t, mm.k_e], [k_t, k_e], rtol=1e-12)
+
+
+def test_pwm_max_code_and_voltage_limit():
+    import copy
+
+    doc = copy.deepcopy(LAB)
+    doc["pwm"] = {"max_code": 400}
+    doc["battery"]["voltage_limit"] = "5.85 V"
+    robot = _parse(doc).robot
+    assert robot.pwm.top == 400 and robot.battery.limit == 5.85
+    assert _parse(LAB).robot.pwm.top == 255 and _parse(LAB).robot.battery.limit == 11.1
+    assert "pwm.bits: missing: give bits" in _refused(_edit("pwm", {}))
