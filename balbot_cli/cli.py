@@ -77,17 +77,25 @@ def model(params: ParamsArg = None, as_json: JsonOpt = False) -> None:
 @app.command()
 def init(
     path: Annotated[Path, typer.Argument(metavar="PATH", help="Where to write the file.")],
+    preset: Annotated[str, typer.Option(
+        "--preset", metavar="NAME", help="Robot to start from: lab (the Padova lab robot) or"
+        " balboa-32u4 (Pololu Balboa 32U4, lumped public data).")] = "lab",
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ) -> None:
-    """Write a copy of the lab robot's parameter file, to edit for your robot."""
-    from .params import default_params_text
+    """Write a robot parameter file to edit for your robot; its name is the file's stem."""
+    from .params import PRESETS, preset_text
 
+    if preset not in PRESETS:
+        raise OptionError("--preset", f"expected one of {', '.join(PRESETS)}, got {preset!r}")
     if path.is_dir():
         raise OptionError("PATH", f"{str(path)!r} is a directory; give a file name")
     if path.exists() and not force:
         raise OptionError("PATH", f"{str(path)!r} exists; use --force to overwrite it")
-    write_atomic(path, default_params_text(), option="PATH")
-    typer.echo(f"wrote {path}", err=True)
+    if path.exists() and not path.is_file():
+        raise OptionError("PATH", f"{str(path)!r} is not a regular file")
+    name = path.stem or "robot"
+    write_atomic(path, preset_text(preset, name=name), option="PATH")
+    typer.echo(f"wrote {path} (preset {preset}, name {name!r})", err=True)
 
 
 @app.command()

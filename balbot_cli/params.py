@@ -52,6 +52,9 @@ __all__ = [
     "load_params",
     "parse_params",
     "default_params_text",
+    "preset_text",
+    "PRESETS",
+    "plausibility",
     "DEFAULT_PARAMS_NAME",
     "json_schema",
     "unit_of",
@@ -711,9 +714,31 @@ class ParamsFile:
     text: str
 
 
+#: ``balbot init --preset NAME``: the embedded parameter files.
+PRESETS: dict[str, str] = {"lab": DEFAULT_PARAMS_NAME, "balboa-32u4": "balboa_32u4.toml"}
+
+
 def default_params_text() -> str:
     """The embedded lab robot's parameter file (TOML text)."""
-    return resources.files("balbot_cli").joinpath("data", DEFAULT_PARAMS_NAME).read_text("utf-8")
+    return preset_text("lab")
+
+
+def preset_text(preset: str, *, name: str | None = None) -> str:
+    """An embedded parameter file; ``name`` replaces its ``name = ...`` line.
+
+    Raises
+    ------
+    KeyError
+        For an unknown preset (the CLI lists :data:`PRESETS`).
+    """
+    import json
+    import re
+
+    text = resources.files("balbot_cli").joinpath("data", PRESETS[preset]).read_text("utf-8")
+    if name is not None:  # a TOML basic string: JSON's escapes are valid TOML escapes
+        text = re.sub(r'^name = ".*"$', lambda _: f"name = {json.dumps(name)}", text, count=1,
+                      flags=re.MULTILINE)
+    return text
 
 
 def load_params(path: str | Path | None = None) -> ParamsFile:

@@ -128,13 +128,13 @@ def test_unknown_option_is_a_usage_error(capsys):
 def test_init_writes_a_copy_and_refuses_to_overwrite(capsys, tmp_path, lab):
     target = tmp_path / "robot.toml"
     code, _, err = run(capsys, "init", str(target))
-    assert code == 0 and target.read_text() == lab.text
+    assert code == 0 and target.read_text() == lab.text.replace('name = "lab-robot"', 'name = "robot"')
     target.write_text("# mine\n")
     code, _, err = run(capsys, "init", str(target))
     assert code == 2 and "exists; use --force" in err
     assert target.read_text() == "# mine\n"
     assert run(capsys, "init", str(target), "--force")[0] == 0
-    assert target.read_text() == lab.text
+    assert target.read_text() == lab.text.replace('name = "lab-robot"', 'name = "robot"')
     assert run(capsys, "init", str(tmp_path / "missing" / "r.toml"))[0] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.toml"]  # no temp files left
 

@@ -39,7 +39,7 @@ def report_cmd(
     method: MethodOpt = None,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", metavar="DIR", help="Folder for report.html, summary.md and the"
-        " figures (created with its parents); default: reports/<robot name>/.",
+        " figures (created with its parents); default: reports/<parameter file name>/.",
         show_default=False)] = None,
 ) -> None:
     """Design report: report.html (open it in any browser), summary.md and SVG figures.
@@ -53,7 +53,33 @@ def report_cmd(
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
                           design_file=design, filter_opts=filter_options(order, fc, method))
     files = render_report(report)
-    folder = output if output is not None else Path("reports") / report_dirname(
-        params_file.robot.name)
+    folder = output if output is not None else _default_folder(params, params_file.robot.name)
     check_folder(folder)
     write_files(folder, files)
+
+
+def _default_folder(params: Path | None, robot_name: str) -> Path:
+    """``reports/<file stem>/``: one folder per parameter file, never another robot's."""
+    from ..errors import OptionError
+    from ..report import report_dirname
+
+    stem = "lab_robot" if params is None else Path(params).stem
+    folder = Path("reports") / report_dirname(stem)
+    summary = folder / "summary.md"
+    if summary.is_file():
+        try:
+            first = summary.read_text("utf-8", errors="replace").split("\n", 1)[0]
+        except OSError:
+            first = ""
+        other = first.removeprefix("# balbot report: ")
+        if first.startswith("# balbot report: ") and other != _md_name(robot_name):
+            raise OptionError("-o", f"the default folder {str(folder)!r} holds the report of"
+                              f" robot {other!r}, not {robot_name!r}: give -o DIR or rename"
+                              " the parameter file")
+    return folder
+
+
+def _md_name(name: str) -> str:
+    from ..report import _md_cell
+
+    return _md_cell(name)

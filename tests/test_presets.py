@@ -1,0 +1,107 @@
+"""Presets: `balbot init --preset`, names from the file stem, the Balboa 32U4 file.
+
+The Balboa's A, B are checked against the handout's closed-form model written out here with
+the numbers of ../shared/reference/balboa_32u4.md (not read from the preset).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import assert_close
+
+from balbot_cli.cli import main
+from balbot_cli.params import PRESETS, load_params, preset_text
+from balbot_cli.pipeline import build_model
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_repo_preset_files_are_the_embedded_ones():
+    assert (ROOT / "params" / "balboa_32u4.toml").read_text("utf-8") == preset_text("balboa-32u4")
+    assert (ROOT / "params" / "lab_robot.toml").read_text("utf-8") == preset_text("lab")
+
+
+def test_balboa_linear_model_matches_the_handout_closed_form():
+    # reference table (SI)
+    m_b, l, I_b = 0.2913, 0.014264, 2.29712e-4
+    m_w, r, I_w = 0.0197, 0.040, 2.3e-5
+    N, I_rot = 110.103, 1.6e-8  # m_rot = 0: inside the body
+    k_t, k_e, R_a, g = 3.382287e-3, 3.067344e-3, 2.6986216767774964, 9.81
+    # handout: M, F_v' (B = B_w = 0: back-EMF only), G, tau'
+    M = np.array([[2 * I_w + 2 * N**2 * I_rot + (m_b + 2 * m_w) * r**2,
+                   2 * N * (1 - N) * I_rot + m_b * l * r],
+                  [2 * N * (1 - N) * I_rot + m_b * l * r,
+                   I_b + 2 * (1 - N) ** 2 * I_rot + m_b * l**2]])
+    Fv = 2 * N**2 * k_t * k_e / R_a * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    G = np.array([[0.0, 0.0], [0.0, -m_b * l * g]])
+    tau = 2 * N * k_t / R_a * np.array([1.0, -1.0])
+    Mi = np.linalg.inv(M)
+    A = np.block([[np.zeros((2, 2)), np.eye(2)], [-Mi @ G, -Mi @ Fv]])
+    B = np.concatenate([np.zeros(2), Mi @ tau]).reshape(4, 1)
+
+    model = build_model(load_params(ROOT / "params" / "balboa_32u4.toml"))
+    assert_close(model.linear.A, A, rtol=1e-12, atol=1e-12)
+    assert_close(model.linear.B, B, rtol=1e-12, atol=1e-12)
+    # one unstable real pole: an inverted pendulum
+    assert sum(p.real > 1e-9 for p in model.linear.poles) == 1
+
+
+@pytest.mark.parametrize("command", ["model", "design"])
+def test_balboa_runs_through_model_and_design(command, capsys):
+    assert main([command, str(ROOT / "params" / "balboa_32u4.toml")]) == 0
+    assert "(A, B) is controllable" in capsys.readouterr().out or command == "design"
+
+
+def test_balboa_commands_needing_a_power_of_two_pwm_say_so(capsys, tmp_path):
+    # the controller takes 2^bits - 1 codes for now (Robot.pwm.top is the general value)
+    out = tmp_path / "c"
+    assert main(["export-controller", str(ROOT / "params" / "balboa_32u4.toml"),
+                 "-o", str(out)]) == 2
+    assert "pwm.max_code: a duty range of 400 codes" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_init_writes_the_preset_named_after_the_file(preset, tmp_path, capsys):
+    path = tmp_path / "my robot.toml"
+    assert main(["init", str(path), "--preset", preset]) == 0
+    doc = tomllib.loads(path.read_text("utf-8"))
+    assert doc["name"] == "my robot"
+    preset_doc = tomllib.loads(preset_text(preset))
+    del doc["name"], preset_doc["name"]
+    assert doc == preset_doc
+    assert main(["model", str(path)]) == 0
+
+
+def test_init_refuses_an_unknown_preset_and_an_existing_file(tmp_path, capsys):
+    assert main(["init", str(tmp_path / "a.toml"), "--preset", "segway"]) == 2
+    assert "--preset: expected one of lab, balboa-32u4, got 'segway'" in capsys.readouterr().err
+    assert not (tmp_path / "a.toml").exists()
+    (tmp_path / "b.toml").write_text("keep")
+    assert main(["init", str(tmp_path / "b.toml")]) == 2
+    assert (tmp_path / "b.toml").read_text() == "keep"
+
+
+def test_init_escapes_a_strange_stem(tmp_path):
+    path = tmp_path / 'a "quoted" \\ name.toml'
+    assert main(["init", str(path)]) == 0
+    assert tomllib.loads(path.read_text("utf-8"))["name"] == 'a "quoted" \\ name'
+
+
+def test_default_report_folder_is_per_file_and_never_another_robots(tmp_path, monkeypatch):
+    from balbot_cli.commands.report import _default_folder
+    from balbot_cli.errors import OptionError
+
+    monkeypatch.chdir(tmp_path)
+    assert _default_folder(Path("x/lab robot.toml"), "lab robot") == Path("reports/lab-robot")
+    assert _default_folder(Path("my_robot.toml"), "my_robot") == Path("reports/my_robot")
+    assert _default_folder(None, "lab-robot") == Path("reports/lab_robot")
+    (tmp_path / "reports" / "lab-robot").mkdir(parents=True)
+    (tmp_path / "reports" / "lab-robot" / "summary.md").write_text("# balbot report: lab/robot\n")
+    with pytest.raises(OptionError, match="holds the report of robot 'lab/robot'"):
+        _default_folder(Path("lab-robot.toml"), "lab-robot")
+    assert _default_folder(Path("lab robot.toml"), "lab/robot") == Path("reports/lab-robot")
