@@ -42,15 +42,17 @@ QiOpt = Annotated[Optional[float], typer.Option(
     show_default=False)]
 ROpt = Annotated[Optional[float], typer.Option(
     "--r", help="Input weight R (> 0) [1/V^2]; default: rho/u_max^2.", show_default=False)]
-TsOpt = Annotated[Optional[float], typer.Option(
-    "--ts", help="Sample time [s] (> 0); default: design.ts.", show_default=False)]
+TsOpt = Annotated[Optional[str], typer.Option(
+    "--ts", metavar="TIME", help="Sample time (> 0): seconds or a time with a unit (\"10 ms\");"
+    " default: design.ts.", show_default=False)]
 NoIntegralOpt = Annotated[bool, typer.Option(
     "--no-integral", help="Nominal design without integral action.")]
 OrderOpt = Annotated[Optional[int], typer.Option(
     "--order", help="Complementary filter order 1, 2 or 3; default: estimator.order.",
     show_default=False)]
-FcOpt = Annotated[Optional[float], typer.Option(
-    "--fc", help="Tilt filter crossover frequency [Hz]; default: estimator.crossover.",
+FcOpt = Annotated[Optional[str], typer.Option(
+    "--fc", metavar="FREQ", help="Tilt filter crossover frequency: Hz, or with a unit"
+    " (\"0.35 Hz\"; \"2.2 rad/s\" is 0.350 Hz); default: estimator.crossover.",
     show_default=False)]
 MethodOpt = Annotated[Optional[str], typer.Option(
     "--method", help="Tilt filter discretization: backward-euler, tustin, zoh or"
@@ -64,14 +66,32 @@ def design_options(q, qi, r, ts, no_integral):
     """The library's DesignOptions from the CLI flags (validated by the library)."""
     from .pipeline import DesignOptions
 
-    return DesignOptions(q=q, qi=qi, r=r, ts=ts, integral=not no_integral)
+    return DesignOptions(q=q, qi=qi, r=r, ts=quantity_option("--ts", ts, "time"),
+                         integral=not no_integral)
+
+
+def quantity_option(option: str, text: str | None, kind: str) -> float | None:
+    """A flag's value: a plain number in SI, or a quantity string (``"10 ms"``, ``"2 rad/s"``)."""
+    if text is None:
+        return None
+    try:
+        return float(text) if text.strip() and text.strip()[-1].isdigit() else _si(text, kind)
+    except ValueError as exc:
+        raise OptionError(option, str(exc)) from None
+
+
+def _si(text: str, kind: str) -> float:
+    from .units import to_si
+
+    return to_si(text, kind)
 
 
 def filter_options(order, fc, method, tc=None):
     """The library's FilterOptions from the CLI flags (validated by the library)."""
     from .pipeline import FilterOptions
 
-    return FilterOptions(order=order, fc=fc, tc=tc, method=method)
+    return FilterOptions(order=order, fc=quantity_option("--fc", fc, "frequency"), tc=tc,
+                         method=method)
 
 
 def load_params_arg(params: Path | None):

@@ -35,8 +35,8 @@ from pydantic import (
 )
 
 from .errors import ParameterError
-from .warnings import BalbotWarning
 from .units import UnitConversionError, to_si
+from .warnings import BalbotWarning
 
 __all__ = [
     "Robot",

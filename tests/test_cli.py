@@ -128,13 +128,14 @@ def test_unknown_option_is_a_usage_error(capsys):
 def test_init_writes_a_copy_and_refuses_to_overwrite(capsys, tmp_path, lab):
     target = tmp_path / "robot.toml"
     code, _, err = run(capsys, "init", str(target))
-    assert code == 0 and target.read_text() == lab.text.replace('name = "lab-robot"', 'name = "robot"')
+    renamed = lab.text.replace('name = "lab-robot"', 'name = "robot"')
+    assert code == 0 and target.read_text() == renamed
     target.write_text("# mine\n")
     code, _, err = run(capsys, "init", str(target))
     assert code == 2 and "exists; use --force" in err
     assert target.read_text() == "# mine\n"
     assert run(capsys, "init", str(target), "--force")[0] == 0
-    assert target.read_text() == lab.text.replace('name = "lab-robot"', 'name = "robot"')
+    assert target.read_text() == renamed
     assert run(capsys, "init", str(tmp_path / "missing" / "r.toml"))[0] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.toml"]  # no temp files left
 
@@ -221,7 +222,7 @@ def test_design_options_override_and_no_integral(capsys):
         (["--q", "0,0,0,0", "--qi", "0"], "--q/--qi: no stabilizing LQR design:"),
         (["--r", "1e300"], "--r: no stabilizing LQR design:"),
         (["--ts", "-0.01"], "--ts: expected a sample time 0 < Ts <= 1 s"),
-        (["--ts", "abc"], "Invalid value for '--ts'"),
+        (["--ts", "abc"], "--ts: cannot read 'abc'"),
     ],
 )
 def test_bad_design_options_exit_2_with_one_line(capsys, args, expected):

@@ -27,7 +27,7 @@ def test_repo_preset_files_are_the_embedded_ones():
 
 def test_balboa_linear_model_matches_the_handout_closed_form():
     # reference table (SI)
-    m_b, l, I_b = 0.2913, 0.014264, 2.29712e-4
+    m_b, l, I_b = 0.2913, 0.014264, 2.29712e-4  # noqa: E741 - the handout's names
     m_w, r, I_w = 0.0197, 0.040, 2.3e-5
     N, I_rot = 110.103, 1.6e-8  # m_rot = 0: inside the body
     k_t, k_e, R_a, g = 3.382287e-3, 3.067344e-3, 2.6986216767774964, 9.81

@@ -47,7 +47,7 @@ def report_cmd(
     Everything is computed before the first file is written; re-running gives
     byte-identical files (no dates; the parameter file's SHA-256 is shown instead).
     """
-    from ..report import build_report, render_report, report_dirname
+    from ..report import build_report, render_report
 
     params_file = load_params_arg(params)
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
