@@ -99,7 +99,7 @@ def test_default_report_folder_is_per_file_and_never_another_robots(tmp_path, mo
     monkeypatch.chdir(tmp_path)
     assert _default_folder(Path("x/lab robot.toml"), "lab robot") == Path("reports/lab-robot")
     assert _default_folder(Path("my_robot.toml"), "my_robot") == Path("reports/my_robot")
-    assert _default_folder(None, "lab-robot") == Path("reports/lab_robot")
+    assert _default_folder(None, "lab-robot") == Path("reports/lab-robot")
     (tmp_path / "reports" / "lab-robot").mkdir(parents=True)
     (tmp_path / "reports" / "lab-robot" / "summary.md").write_text("# balbot report: lab/robot\n")
     with pytest.raises(OptionError, match="holds the report of robot 'lab/robot'"):

@@ -63,7 +63,7 @@ def _default_folder(params: Path | None, robot_name: str) -> Path:
     from ..errors import OptionError
     from ..report import report_dirname
 
-    stem = "lab_robot" if params is None else Path(params).stem
+    stem = robot_name if params is None else Path(params).stem  # embedded: reports/lab-robot
     folder = Path("reports") / report_dirname(stem)
     summary = folder / "summary.md"
     if summary.is_file():
