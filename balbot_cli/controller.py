@@ -66,6 +66,11 @@ class ControllerConfig:
     yaw : YawPI
     anti_windup : bool
         Conditional integration at the voltage limit (default on).
+    pwm_max : int or None
+        Largest duty code (full bus voltage), e.g. 400 on a Balboa; ``None``: ``2^bits - 1``.
+    v_bus : float or None
+        Bus (battery) voltage that a full duty applies [V]; ``None``: ``v_max``.  ``v_max``
+        is then the command limit (``[battery] voltage_limit``), at most ``v_bus``.
     """
 
     Ts: float
@@ -79,11 +84,18 @@ class ControllerConfig:
     estimator: EstimatorConfig
     yaw: YawPI
     anti_windup: bool = True
+    pwm_max: int | None = None
+    v_bus: float | None = None
+
+    @property
+    def max_code(self) -> int:
+        """Largest duty code: ``pwm_max`` or ``2^bits - 1``."""
+        return int(self.pwm_max) if self.pwm_max is not None else 2 ** self.pwm_bits - 1
 
     @property
     def duty_per_volt(self) -> float:
-        """PWM duty codes per volt: ``(2^bits - 1) / V_bus``."""
-        return (2 ** self.pwm_bits - 1) / self.v_max
+        """PWM duty codes per volt: ``max_code / V_bus``."""
+        return self.max_code / (self.v_max if self.v_bus is None else self.v_bus)
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,7 +142,7 @@ class Controller:
         self._Nu = float(config.Nu)
         self._vmax = float(config.v_max)
         self._duty_per_volt = config.duty_per_volt
-        self._max_code = 2 ** config.pwm_bits - 1
+        self._max_code = config.max_code
         self._inv_rw = 1.0 / float(config.wheel_radius)
         self.estimator = Estimator(config.estimator)
         self.yaw = YawController(config.yaw)

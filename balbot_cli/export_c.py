@@ -347,10 +347,10 @@ def _emit_kinematics(b: ExportBundle) -> str:
 
 def _emit_actuator(b: ExportBundle) -> str:
     return "\n".join([
-        _const("BALBOT_V_MAX", b.v_max, "voltage limit (battery) [V]"),
+        _const("BALBOT_V_MAX", b.v_max, "command voltage limit (battery or voltage_limit) [V]"),
         _define("BALBOT_PWM_BITS", str(b.pwm_bits), "PWM resolution [bits]"),
-        _define("BALBOT_PWM_MAX", str(b.pwm_max), "largest duty code 2^bits - 1"),
-        _const("BALBOT_DUTY_PER_VOLT", b.duty_per_volt, "BALBOT_PWM_MAX / BALBOT_V_MAX [1/V]"),
+        _define("BALBOT_PWM_MAX", str(b.pwm_max), "largest duty code (full bus voltage)"),
+        _const("BALBOT_DUTY_PER_VOLT", b.duty_per_volt, "BALBOT_PWM_MAX / bus voltage [1/V]"),
     ])
 
 

@@ -80,7 +80,7 @@ class ExportBundle:
     pwm_bits : int
         PWM resolution.
     pwm_max : int
-        Largest duty code ``2^bits - 1``.
+        Largest duty code (``2^bits - 1`` or ``[pwm] max_code``).
     duty_per_volt : float
         ``pwm_max / v_max`` [1/V].
     yaw_kp : float
@@ -213,7 +213,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         wheel_distance=float(est.wheel_distance),
         v_max=float(cfg.v_max),
         pwm_bits=int(cfg.pwm_bits),
-        pwm_max=2 ** int(cfg.pwm_bits) - 1,
+        pwm_max=int(cfg.max_code),
         duty_per_volt=float(cfg.duty_per_volt),
         yaw_kp=float(cfg.yaw.kp),
         yaw_ki=float(cfg.yaw.ki),

@@ -440,11 +440,10 @@ def build_verdict(design_result: DesignResult, filt: FilterResult) -> Verdict:
 
 # --------------------------------------------------------------------------- controller
 def _pwm_bits(robot) -> int:
-    # the controller's duty scale is 2^bits - 1 for now; Robot.pwm.top is the general one
-    if robot.pwm.bits is None or robot.pwm.top != 2 ** robot.pwm.bits - 1:
-        raise ParameterError(f"pwm.max_code: a duty range of {robot.pwm.top} codes is not yet"
-                             " supported by the controller (it takes 2^bits - 1)", key="pwm")
-    return robot.pwm.bits
+    """PWM resolution in bits (the ceiling for a ``max_code`` range such as 400)."""
+    if robot.pwm.bits is not None:
+        return robot.pwm.bits
+    return max(1, int(robot.pwm.top).bit_length())
 
 
 def controller_config(design_result: DesignResult, filt: FilterResult, *,
@@ -461,7 +460,8 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
                           wheel_radius=plant.r, wheel_distance=plant.w,
                           mounting=robot.imu.mounting)
     return ControllerConfig(Ts=d.Ts, K=np.asarray(d.K), Ki=d.Ki, Nx=np.asarray(d.Nx), Nu=d.Nu,
-                            v_max=robot.battery.voltage, pwm_bits=_pwm_bits(robot),
+                            v_max=robot.battery.limit, pwm_bits=_pwm_bits(robot),
                             wheel_radius=plant.r, estimator=est,
                             yaw=YawPI(kp=robot.yaw.kp, ki=robot.yaw.ki, Ts=d.Ts),
-                            anti_windup=anti_windup)
+                            anti_windup=anti_windup, pwm_max=robot.pwm.top,
+                            v_bus=robot.battery.voltage)

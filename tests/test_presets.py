@@ -6,6 +6,7 @@ the numbers of ../shared/reference/balboa_32u4.md (not read from the preset).
 
 from __future__ import annotations
 
+import json
 import tomllib
 from pathlib import Path
 
@@ -56,13 +57,22 @@ def test_balboa_runs_through_model_and_design(command, capsys):
     assert "(A, B) is controllable" in capsys.readouterr().out or command == "design"
 
 
-def test_balboa_commands_needing_a_power_of_two_pwm_say_so(capsys, tmp_path):
-    # the controller takes 2^bits - 1 codes for now (Robot.pwm.top is the general value)
-    out = tmp_path / "c"
-    assert main(["export-controller", str(ROOT / "params" / "balboa_32u4.toml"),
-                 "-o", str(out)]) == 2
-    assert "pwm.max_code: a duty range of 400 codes" in capsys.readouterr().err
-    assert not out.exists()
+def test_balboa_runs_through_simulate_export_and_report(capsys, tmp_path):
+    """The 400-code PWM and 5.85 V command limit of the Balboa reach the controller."""
+    params = str(ROOT / "params" / "balboa_32u4.toml")
+    assert main(["simulate", params, "--t-end", "3", "--json"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert sim["verdict"] == "settled" and sim["peak_voltage"] <= 5.85 + 1e-12
+    out = tmp_path / "fw"
+    assert main(["export-controller", params, "-o", str(out)]) == 0
+    header = (out / "balbot_gains.h").read_text()
+    assert "#define BALBOT_PWM_MAX 400 " in header
+    # duty per volt = 400 codes over the 7.2 V pack; the command is clipped at 5.85 V
+    assert "BALBOT_DUTY_PER_VOLT = 55.5555556f;" in header  # %.9g of 400/7.2
+    assert "BALBOT_V_MAX = 5.85f;" in header
+    assert main(["report", params, "-o", str(tmp_path / "rep")]) == 0
+    assert (tmp_path / "rep" / "report.html").is_file()
+    capsys.readouterr()
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

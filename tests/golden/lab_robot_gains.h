@@ -104,10 +104,10 @@ static const float BALBOT_WHEEL_DISTANCE = 0.2f; /* w, between the wheels [m] */
 #define BALBOT_IMU_BODY_Z_AXIS 2 /* raw sensor axis read as body z */
 #define BALBOT_IMU_BODY_Z_SIGN 1.0f /* its sign: v_bz = sign v_s[axis] */
 
-static const float BALBOT_V_MAX = 11.1f; /* voltage limit (battery) [V] */
+static const float BALBOT_V_MAX = 11.1f; /* command voltage limit (battery or voltage_limit) [V] */
 #define BALBOT_PWM_BITS 8 /* PWM resolution [bits] */
-#define BALBOT_PWM_MAX 255 /* largest duty code 2^bits - 1 */
-static const float BALBOT_DUTY_PER_VOLT = 22.972973f; /* BALBOT_PWM_MAX / BALBOT_V_MAX [1/V] */
+#define BALBOT_PWM_MAX 255 /* largest duty code (full bus voltage) */
+static const float BALBOT_DUTY_PER_VOLT = 22.972973f; /* BALBOT_PWM_MAX / bus voltage [1/V] */
 
 static const float BALBOT_YAW_KP = 3.3f; /* yaw PI proportional gain [V/rad] */
 static const float BALBOT_YAW_KI = 0.7f; /* yaw PI integral gain [V/(rad s)] */
