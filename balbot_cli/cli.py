@@ -110,7 +110,7 @@ app.command("report")(_report_cmd)
 def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit status (also used by the tests)."""
     args = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in args
+    debug = _global_debug(args)
     with warnings.catch_warnings():
         warnings.simplefilter("always", BalbotWarning)
         shown = warnings.showwarning
@@ -123,6 +123,17 @@ def main(argv: list[str] | None = None) -> int:
 
         warnings.showwarning = show
         return _run(args, debug)
+
+
+def _global_debug(args: list[str]) -> bool:
+    """``--debug`` among the global options (before the command name); elsewhere it is an
+    unknown option of the command, reported as a usage error like any other."""
+    for arg in args:
+        if arg == "--debug":
+            return True
+        if arg == "--" or not arg.startswith("-"):
+            return False
+    return False
 
 
 def _run(args: list[str], debug: bool) -> int:

@@ -6,20 +6,19 @@ Imported at start-up by every command module: keep it light (no numpy, scipy, ..
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from .errors import OptionError
+from . import fileio
+from .fileio import Inputs
 
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
     "DesignFileOpt", "OrderOpt", "FcOpt", "MethodOpt", "design_options",
     "filter_options", "write_atomic", "dump_json", "load_params_arg",
-    "emit", "check_folder", "write_files",
+    "emit", "check_folder", "check_output", "write_files", "say_written", "Inputs",
 ]
 
 ParamsArg = Annotated[
@@ -43,14 +42,15 @@ QiOpt = Annotated[Optional[float], typer.Option(
 ROpt = Annotated[Optional[float], typer.Option(
     "--r", help="Input weight R (> 0) [1/V^2]; default: rho/u_max^2.", show_default=False)]
 TsOpt = Annotated[Optional[float], typer.Option(
-    "--ts", help="Sample time [s] (> 0); default: design.ts.", show_default=False)]
+    "--ts", help="Sample time [s] (0 < Ts <= 1); default: design.ts.", show_default=False)]
 NoIntegralOpt = Annotated[bool, typer.Option(
     "--no-integral", help="Nominal design without integral action.")]
 OrderOpt = Annotated[Optional[int], typer.Option(
     "--order", help="Complementary filter order 1, 2 or 3; default: estimator.order.",
     show_default=False)]
 FcOpt = Annotated[Optional[float], typer.Option(
-    "--fc", help="Tilt filter crossover frequency [Hz]; default: estimator.crossover.",
+    "--fc", help="Tilt filter crossover frequency [Hz] (0 < fc < 1/(2 Ts)); default:"
+    " estimator.crossover.",
     show_default=False)]
 MethodOpt = Annotated[Optional[str], typer.Option(
     "--method", help="Tilt filter discretization: backward-euler, tustin, zoh or"
@@ -75,62 +75,19 @@ def filter_options(order, fc, method, tc=None):
 
 
 def load_params_arg(params: Path | None):
+    """The parameter file PARAMS (or the embedded lab robot), read under the input policy."""
     from .params import load_params
 
     return load_params(params)
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+def write_atomic(path: Path, data: str | bytes, *, option: str = "-o",
+                 inputs: Inputs | None = None) -> bool:
+    """Write ``data`` to ``path`` under the output policy (:func:`fileio.write_file`).
 
-
-def _stage(path: Path, data: str | bytes, option: str) -> Path:
-    """Write ``data`` to a temp file next to ``path`` (mode as a new file would get)."""
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise OptionError(option, f"folder {str(folder)!r} does not exist")
-    if path.is_dir():
-        raise OptionError(option, f"{str(path)!r} is a folder; give a file name")
-    raw = data.encode("utf-8") if isinstance(data, str) else data
-    try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise OptionError(option, f"cannot write in {str(folder)!r} ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            os.fchmod(fh.fileno(), 0o666 & ~_umask())  # mkstemp's 0600 is for secrets
-            fh.write(raw)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise OptionError(option, f"cannot write {str(path)!r} ({exc.strerror})") from None
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return Path(tmp)
-
-
-def _commit(staged: list[tuple[Path, Path]], option: str) -> None:
-    """Rename staged temp files onto their targets; on failure remove what is left."""
-    try:
-        for tmp, path in staged:
-            os.replace(tmp, path)
-    except OSError as exc:
-        raise OptionError(option, f"cannot write {str(path)!r} ({exc.strerror})") from None
-    finally:
-        for tmp, _ in staged:
-            tmp.unlink(missing_ok=True)
-
-
-def write_atomic(path: Path, data: str | bytes, *, option: str = "-o") -> None:
-    """Write ``data`` to ``path`` through a temp file in the same folder, then rename.
-
-    A failure leaves no partial file behind and is reported as an
-    :class:`~balbot_cli.errors.OptionError` naming ``option``.
+    Returns whether an existing file was overwritten.
     """
-    path = Path(path)
-    _commit([(_stage(path, data, option), path)], option)
+    return fileio.write_file(path, data, option=option, inputs=inputs)
 
 
 def dump_json(obj: object) -> str:
@@ -138,36 +95,32 @@ def dump_json(obj: object) -> str:
     return json.dumps(obj, indent=2, allow_nan=False) + "\n"
 
 
-def check_folder(folder: Path) -> None:
-    """Refuse an output folder that exists as something else (before any work is done)."""
-    if folder.exists() and not folder.is_dir():
-        raise OptionError("-o", f"{str(folder)!r} exists and is not a folder")
+def check_folder(folder: Path, inputs: Inputs | None = None) -> None:
+    """Refuse an output folder the policy forbids (before any work is done)."""
+    fileio.check_output_dir(folder, inputs=inputs)
 
 
-def write_files(folder: Path, files: dict[str, str | bytes]) -> None:
-    """Create ``folder`` (with parents) and write every file atomically, one line each."""
-    check_folder(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OptionError("-o", f"cannot create folder {str(folder)!r} ({exc.strerror})") from None
-    staged: list[tuple[Path, Path]] = []
-    try:  # every file is staged before the first rename: all or (almost) nothing
-        for name, data in files.items():
-            staged.append((_stage(folder / name, data, "-o"), folder / name))
-    except BaseException:
-        for tmp, _ in staged:
-            tmp.unlink(missing_ok=True)
-        raise
-    _commit(staged, "-o")
+def check_output(output: Path | None, inputs: Inputs | None = None) -> None:
+    """Refuse an output file the policy forbids (before any work is done)."""
+    if output is not None:
+        fileio.check_output_file(output, inputs=inputs)
+
+
+def say_written(path: Path, overwrote: bool) -> None:
+    typer.echo(f"{'overwrote' if overwrote else 'wrote'} {path}", err=True)
+
+
+def write_files(folder: Path, files: dict[str, str | bytes], inputs: Inputs | None = None) -> None:
+    """Replace ``folder`` by one holding ``files``, all or nothing; one line per file."""
+    existing = {name for name in files if (Path(folder) / name).is_file()}
+    fileio.write_dir(folder, files, inputs=inputs)
     for name in files:
-        typer.echo(f"wrote {folder / name}", err=True)
+        say_written(Path(folder) / name, name in existing)
 
 
-def emit(text: str, output: Path | None) -> None:
+def emit(text: str, output: Path | None, inputs: Inputs | None = None) -> None:
     """Print ``text``, or write it atomically to ``output``."""
     if output is None:
         typer.echo(text, nl=False)
     else:
-        write_atomic(output, text)
-        typer.echo(f"wrote {output}", err=True)
+        say_written(output, write_atomic(output, text, inputs=inputs))

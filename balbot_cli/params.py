@@ -472,16 +472,15 @@ def load_params(path: str | Path | None = None) -> ParamsFile:
         data = default_params_text().encode("utf-8")
         source = f"<embedded {DEFAULT_PARAMS_NAME}>"
     else:
-        p = Path(path)
-        source = str(p)
-        if not p.exists():
-            raise ParameterError(f"{source}: no such file")
-        if p.is_dir():
-            raise ParameterError(f"{source}: is a directory, expected a TOML parameter file")
-        try:
-            data = p.read_bytes()
-        except OSError as exc:
-            raise ParameterError(f"{source}: cannot read ({exc.strerror})") from None
+        from .fileio import check_nesting, read_input
+
+        source = str(Path(path))
+
+        def fail(why: str) -> ParameterError:
+            return ParameterError(f"{source}: {why}")
+
+        data = read_input(path, fail=fail, expected="a TOML parameter file").data
+        check_nesting(data.decode("utf-8", "replace"), syntax="toml", fail=fail)
     return parse_params(data, source=source)
 
 

@@ -255,102 +255,149 @@ def design_file_dict(result: DesignResult) -> dict:
     }
 
 
+#: Relative and absolute tolerance between a saved number and its recomputed value.
+DESIGN_FILE_RTOL, DESIGN_FILE_ATOL = 1e-6, 1e-9
+
+
 def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
-    """Read a saved design; refuse it when it was made from other parameters.
+    """Read a saved design; refuse it when it was made from other parameters or edited.
+
+    Only the design's inputs are taken from the file (``Ts``, ``weights``,
+    ``integral``): the design is recomputed from them and this model, and every other
+    saved field (``Phi`` ... ``poles``, ``pole_info``, ``margins``, ``dare_residual``) must
+    equal its recomputed value within :data:`DESIGN_FILE_RTOL`/:data:`DESIGN_FILE_ATOL`.
+    The returned design is the recomputed one: nothing shown or exported is read unchecked.
 
     Raises
     ------
     OptionError
-        ``--design: ...`` for a missing, unreadable or foreign file, or a hash mismatch.
+        ``--design: ...`` for a missing, unreadable, oversized, too deeply nested or
+        foreign file, a hash mismatch, or a field (named) that does not match.
     """
-    from .design import Design, Margins, PoleInfo, Weights, augment
+    from .design import design_lqr, design_to_dict, make_weights
+    from .fileio import check_nesting, read_input
 
     label = str(path)
+
+    def fail(why: str) -> OptionError:
+        return OptionError("--design", f"{label}: {why}")
+
+    def refuse(why: str) -> OptionError:
+        return fail(f"{why}; the file was edited or is corrupt (redo `balbot design -o`)")
+
+    raw = read_input(path, fail=fail, expected="a balbot design file (JSON)").data
     try:
-        data = json.loads(Path(path).read_text("utf-8"))
-    except FileNotFoundError:
-        raise OptionError("--design", f"{label}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise OptionError("--design", f"{label}: not a balbot design file ({exc})") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not a balbot design file (not UTF-8 text, byte {exc.start})") from None
+    check_nesting(text, syntax="json", fail=fail)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit
+        raise fail(f"not a balbot design file ({exc})") from None
     if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
-        raise OptionError("--design", f"{label}: not a balbot design file (write one with"
-                          " `balbot design -o FILE`)")
+        raise fail("not a balbot design file (write one with `balbot design -o FILE`)")
     if data.get("params_sha256") != params.sha256:
         raise OptionError(
             "--design", f"{label} was designed for parameters with SHA-256"
             f" {str(data.get('params_sha256'))[:12]}..., but {params.source} has"
             f" {params.sha256[:12]}...; redo `balbot design -o` with these parameters")
+    extra = sorted(set(data) - {"kind", "tool", "robot", "params_sha256", "design"})
+    if extra:
+        raise refuse(f"unknown field {extra[0]!r}")
+    if not isinstance(data.get("tool"), str):
+        raise fail("incomplete design file (no 'tool')")
+    if data.get("robot") != params.robot.name:
+        raise refuse(f"robot = {_short(data.get('robot'))} is not this parameter file's"
+                     f" robot name {params.robot.name!r}")
+    d = data.get("design")
+    if not isinstance(d, dict):
+        raise fail("incomplete design file (no 'design' object)")
+    for key in ("Ts", "weights", "integral"):
+        if key not in d:
+            raise fail(f"incomplete design file (no design.{key})")
+    ts, integral, w = d["Ts"], d["integral"], d["weights"]
+    if isinstance(ts, bool) or not isinstance(ts, int | float) or not (
+            math.isfinite(ts) and 0 < ts <= MAX_TS):
+        raise refuse(f"design.Ts = {_short(ts)} is not a sample time 0 < Ts <= {MAX_TS:g} s")
+    if not isinstance(integral, bool):
+        raise refuse(f"design.integral = {_short(integral)} is not true or false")
+    if not isinstance(w, dict) or set(w) != {"q", "qi", "r"}:
+        raise refuse("design.weights is not an object with q, qi and r")
+    for key in ("q", "r"):
+        if w[key] is None:
+            raise refuse(f"design.weights.{key} is null")
+    if (w["qi"] is None) == integral:
+        raise refuse("design.weights.qi does not match design.integral (a number exactly"
+                     " with integral action)")
     try:
-        d = data["design"]
-        inf = math.inf
-
-        def num(x, default=inf):
-            return default if x is None else float(x)
-
-        phi = np.array(d["Phi"], dtype=float)
-        gamma = np.array(d["Gamma"], dtype=float).reshape(4, 1)
-        h = np.array(d["H"], dtype=float)
-        integral = bool(d["integral"])
-        phi_e, gamma_e = augment(phi, gamma, h.reshape(1, 4)) if integral else (None, None)
-        m = d["margins"]
-        margins = Margins(
-            gain_min=num(m["gain_min"], 0.0), gain_max=num(m["gain_max"]),
-            phase_deg=num(m["phase_deg"]), phase_crossover_hz=m.get("phase_crossover_hz"),
-            disk_alpha=num(m["disk"]["alpha"]), disk_gain_min=num(m["disk"]["gain_min"], 0.0),
-            disk_gain_max=num(m["disk"]["gain_max"]), disk_phase_deg=num(m["disk"]["phase_deg"]))
-        poles = np.array([complex(re, im) for re, im in d["poles"]])
-        info = tuple(
-            PoleInfo(z=complex(p["z_re"], p["z_im"]), s=complex(np.log(complex(
-                p["z_re"], p["z_im"])) / float(d["Ts"])) if (p["z_re"], p["z_im"]) != (0, 0)
-                else complex(-inf, 0), wn=num(p["wn"]), zeta=num(p["zeta"]), tau=num(p["tau"]))
-            for p in d["pole_info"])
-        w = d["weights"]
-        design = Design(
-            Ts=float(d["Ts"]), Phi=phi, Gamma=gamma, H=h, K=np.array(d["K"], dtype=float),
-            Ki=None if d["Ki"] is None else float(d["Ki"]), Nx=np.array(d["Nx"], dtype=float),
-            Nu=float(d["Nu"]), integral=integral, poles=poles, pole_info=info, margins=margins,
-            weights=Weights(q=tuple(float(v) for v in w["q"]),
-                            qi=None if w["qi"] is None else float(w["qi"]), r=float(w["r"])),
-            dare_residual=float(d["dare_residual"]), Phi_e=phi_e, Gamma_e=gamma_e)
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise OptionError("--design", f"{label}: incomplete design file ({exc!r})") from None
+        weights = make_weights(q=w["q"], qi=w["qi"], r=w["r"],
+                               defaults=_NO_DEFAULTS, integral=integral)
+    except OptionError as exc:
+        raise refuse(f"design.weights.{exc.option.lstrip('-')}: {str(exc).split(': ', 1)[1]}"
+                     ) from None
     model = build_model(params)
-    _verify_saved_design(design, model, label)
+    try:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts),
+                                weights=weights, integral=integral)
+    except DesignError as exc:
+        raise refuse(f"its weights give no stabilizing design ({exc})") from None
+    mismatch = _first_mismatch(d, design_to_dict(design), "design")
+    if mismatch is not None:
+        raise (fail if mismatch.startswith("incomplete") else refuse)(mismatch)
     return DesignResult(model=model, design=design)
 
 
-def _verify_saved_design(design: Design, model: ModelResult, label: str) -> None:
-    """The hash ties a design file to its parameters, not to its own content: check that
-    the saved Phi/Gamma are the ZOH of this model at the saved Ts, that Nx/Nu solve the
-    feedforward equations, and that the saved gains stabilize the loop."""
-    from .design import feedforward
-    from .discretize import zoh
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
-    def refuse(why: str) -> OptionError:
-        return OptionError("--design", f"{label}: {why}; the file was edited or is corrupt"
-                           " (redo `balbot design -o`)")
 
-    if not (math.isfinite(design.Ts) and 0 < design.Ts <= MAX_TS):
-        raise refuse(f"Ts = {design.Ts!r} is not a sample time 0 < Ts <= {MAX_TS:g} s")
-    arrays = (design.Phi, design.Gamma, design.K, design.Nx)
-    if design.K.shape != (4,) or design.Nx.shape != (4,) or (design.Ki is None) == \
-            design.integral or not all(np.all(np.isfinite(a)) for a in arrays):
-        raise refuse("the gains are not 4 finite numbers with Ki matching 'integral'")
-    d = zoh(model.linear.A, model.linear.B, design.Ts)
-    if not (np.allclose(design.Phi, d.Phi, rtol=1e-9, atol=1e-12)
-            and np.allclose(design.Gamma, d.Gamma, rtol=1e-9, atol=1e-12)):
-        raise refuse(f"Phi, Gamma are not the exact ZOH of this model at Ts = {design.Ts:g} s")
-    nx, nu = feedforward(d.Phi, d.Gamma, np.array([[1.0, 0.0, 0.0, 0.0]]))
-    if not (np.allclose(design.Nx, nx, atol=1e-9) and abs(design.Nu - nu) <= 1e-9):
-        raise refuse("Nx, Nu do not solve [[Phi - I, Gamma], [H, 0]] [Nx; Nu] = [0; 1]")
-    if design.integral:
-        k = np.concatenate([[design.Ki], design.K])[None, :]
-        loop = design.Phi_e - design.Gamma_e @ k
-    else:
-        loop = design.Phi - design.Gamma @ design.K[None, :]
-    radius = float(np.max(np.abs(np.linalg.eigvals(loop))))
-    if not radius < 1.0:
-        raise refuse(f"the saved gains do not stabilize the loop (largest |z| = {radius:.6g})")
+def _first_mismatch(saved: object, expected: object, where: str) -> str | None:
+    """The first field of ``saved`` that differs from ``expected`` (dotted path), or None."""
+    if isinstance(expected, dict):
+        if not isinstance(saved, dict):
+            return f"{where} is not an object"
+        for key in saved:
+            if key not in expected:
+                return f"unknown field {where}.{key}"
+        for key, value in expected.items():
+            if key not in saved:
+                return f"incomplete design file (no {where}.{key})"
+            found = _first_mismatch(saved[key], value, f"{where}.{key}")
+            if found is not None:
+                return found
+        return None
+    if isinstance(expected, list):
+        if not isinstance(saved, list) or len(saved) != len(expected):
+            return (f"{where} is not a list of {len(expected)}"
+                    f" (got {_short(saved)})")
+        for i, (s, e) in enumerate(zip(saved, expected, strict=True)):
+            found = _first_mismatch(s, e, f"{where}[{i}]")
+            if found is not None:
+                return found
+        return None
+    if isinstance(expected, bool) or expected is None or isinstance(expected, str):
+        if type(saved) is not type(expected) or saved != expected:
+            return f"{where} = {_short(saved)} does not match the recomputed {_short(expected)}"
+        return None
+    # a number
+    if isinstance(saved, bool) or not isinstance(saved, int | float) or not (
+            abs(saved - expected) <= DESIGN_FILE_ATOL + DESIGN_FILE_RTOL * abs(expected)):
+        return (f"{where} = {_short(saved)} does not match the value recomputed from the model,"
+                f" Ts and weights ({expected:.9g})")
+    return None
+
+
+class _NoDefaults:
+    q = (0.0, 0.0, 0.0, 0.0)
+    qi = 0.0
+    r = 1.0
+
+
+_NO_DEFAULTS = _NoDefaults()  # every weight comes from the file (make_weights needs defaults)
 
 
 # --------------------------------------------------------------------------- estimator
@@ -389,7 +436,8 @@ def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
     fc = e.crossover if fc_from_file else opts.fc
     try:
         tilt = design_complementary(order=e.order if opts.order is None else opts.order, Ts=ts,
-                                    fc=fc, Tc=opts.tc, method=opts.method or e.method)
+                                    fc=fc, Tc=opts.tc,
+                                    method=e.method if opts.method is None else opts.method)
     except OptionError as exc:
         if not (fc_from_file and exc.option == "--fc"):
             raise

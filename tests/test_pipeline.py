@@ -83,11 +83,17 @@ def test_design_file_with_design_options_is_refused(lab, saved):
 @pytest.mark.parametrize(
     ("edit", "expected"),
     [
-        (lambda d: d["K"].__setitem__(1, -d["K"][1]), "do not stabilize the loop"),
-        (lambda d: d.__setitem__("Ts", 0.02), "not the exact ZOH of this model at Ts = 0.02 s"),
-        (lambda d: d.__setitem__("Ts", -1.0), "is not a sample time"),
-        (lambda d: d.__setitem__("Nu", 0.5), "Nx, Nu do not solve"),
-        (lambda d: d.__setitem__("Ki", None), "Ki matching 'integral'"),
+        (lambda d: d["K"].__setitem__(1, -d["K"][1]), r"design\.K\[1\] = .* does not match"),
+        (lambda d: d.__setitem__("Ts", 0.02), r"design\.Phi\[0\]\[1\] = .* does not match"),
+        (lambda d: d.__setitem__("Ts", -1.0), "design.Ts = -1.0 is not a sample time"),
+        (lambda d: d.__setitem__("Nu", 0.5), "design.Nu = 0.5 does not match"),
+        (lambda d: d.__setitem__("Ki", None), r"design\.Ki = None does not match"),
+        # margins are recomputed, not believed: the tampered values
+        (lambda d: d["margins"].__setitem__("phase_deg", 89.0), "design.margins.phase_deg = 89"),
+        (lambda d: d["margins"].__setitem__("gain_max", 1000), "design.margins.gain_max = 1000"),
+        (lambda d: d["margins"]["disk"].__setitem__("alpha", "x"), "design.margins.disk.alpha"),
+        (lambda d: d["weights"].__setitem__("r", 0.0), "design.weights.r: expected a finite"),
+        (lambda d: d.__setitem__("extra", 1), "unknown field design.extra"),
     ],
 )
 def test_edited_design_files_are_refused(lab, saved, tmp_path, edit, expected):

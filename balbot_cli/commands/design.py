@@ -18,10 +18,12 @@ from ..cli_common import (
     QOpt,
     ROpt,
     TsOpt,
+    check_output,
     design_options,
     dump_json,
     filter_options,
     load_params_arg,
+    say_written,
     write_atomic,
 )
 
@@ -52,6 +54,8 @@ def design(
     from ..loop import verdict_to_dict
     from ..pipeline import build_design, build_filter, build_verdict, design_file_dict
 
+    inputs = {"PARAMS": params}
+    check_output(output, inputs)
     params_file = load_params_arg(params)
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral))
     # the loop as the firmware closes it, with the estimator in it
@@ -60,8 +64,8 @@ def design(
     if not verdict.stable:
         typer.echo(f"balbot: warning: {verdict.advice()}", err=True)
     if output is not None:
-        write_atomic(output, dump_json(design_file_dict(result)))
-        typer.echo(f"wrote {output}", err=True)
+        say_written(output, write_atomic(output, dump_json(design_file_dict(result)),
+                                         inputs=inputs))
     if as_json:
         data = design_to_dict(result.design)
         data["implemented"] = verdict_to_dict(verdict)

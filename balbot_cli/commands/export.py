@@ -20,6 +20,7 @@ from ..cli_common import (
     ROpt,
     TsOpt,
     check_folder,
+    check_output,
     design_options,
     emit,
     filter_options,
@@ -73,6 +74,8 @@ def export_gains_cmd(
     """
     if fmt not in FORMATS:
         raise OptionError("--format", f"expected c or json, got {fmt!r}")
+    inputs = {"PARAMS": params, "--design": design}
+    check_output(output, inputs)
     bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
     if fmt == "c":
         from ..export_c import generate_header
@@ -82,7 +85,7 @@ def export_gains_cmd(
         from ..export_json import generate_json
 
         text = generate_json(bundle)
-    emit(text, output)
+    emit(text, output, inputs)
 
 
 def export_controller_cmd(
@@ -107,7 +110,8 @@ def export_controller_cmd(
     from ..export_c import GAINS_HEADER, generate_controller, generate_header
 
     folder = Path(output)
-    check_folder(folder)
+    inputs = {"PARAMS": params, "--design": design}
+    check_folder(folder, inputs)
     bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
     files = {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
-    write_files(folder, files)  # everything is generated before the first byte is written
+    write_files(folder, files, inputs)  # everything is generated before the first byte is written

@@ -55,5 +55,6 @@ def report_cmd(
     files = render_report(report)
     folder = output if output is not None else Path("reports") / report_dirname(
         params_file.robot.name)
-    check_folder(folder)
-    write_files(folder, files)
+    inputs = {"PARAMS": params, "--design": design}
+    check_folder(folder, inputs)
+    write_files(folder, files, inputs)

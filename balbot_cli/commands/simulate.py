@@ -20,13 +20,18 @@ from ..cli_common import (
     QOpt,
     ROpt,
     TsOpt,
+    check_output,
     design_options,
     dump_json,
     filter_options,
     load_params_arg,
+    say_written,
     write_atomic,
 )
 from ..errors import OptionError
+
+#: Largest accepted |--disturbance| [V] (the lab robot's battery gives about 7 V).
+MAX_DISTURBANCE = 100.0
 
 
 def simulate_cmd(
@@ -44,10 +49,12 @@ def simulate_cmd(
         "--theta0", metavar="DEG", help="Initial tilt [deg], robot at rest; |theta0| < 90.")
     ] = 5.0,
     setpoint: Annotated[float, typer.Option(
-        "--setpoint", metavar="M", help="Position set-point step at t = 0 [m].")] = 0.0,
+        "--setpoint", metavar="M",
+        help="Position set-point step at t = 0 [m]; |setpoint| <= 1000.")] = 0.0,
     disturbance: Annotated[float, typer.Option(
         "--disturbance", metavar="V",
-        help="Constant input voltage disturbance added to the motor voltage [V].")] = 0.0,
+        help="Constant input voltage disturbance added to the motor voltage [V];"
+        f" |V| <= {MAX_DISTURBANCE:g}.")] = 0.0,
     disturbance_at: Annotated[float, typer.Option(
         "--disturbance-at", metavar="S", help="When the disturbance starts [s].")] = 0.0,
     t_end: Annotated[float, typer.Option(
@@ -67,7 +74,8 @@ def simulate_cmd(
     ] = False,
     runs: Annotated[int, typer.Option(
         "--runs", metavar="N", help="Monte Carlo: N runs with seeds seed..seed+N-1 (with a"
-        " progress bar); prints statistics, and -o writes one CSV line per run.")] = 1,
+        " progress bar), 1 <= N <= 100000; prints statistics, and -o writes one CSV line per"
+        " run.")] = 1,
     as_json: JsonOpt = False,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", metavar="FILE", help="Write the time series (t, states,"
@@ -95,10 +103,15 @@ def simulate_cmd(
 
     if not math.isfinite(theta0) or abs(theta0) >= 90.0:
         raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
+    if not abs(disturbance) <= MAX_DISTURBANCE:  # NaN too
+        raise OptionError("--disturbance", f"expected a voltage with |V| <= {MAX_DISTURBANCE:g},"
+                          f" got {disturbance:g}")
     sim_opts = SimOptions(theta0=math.radians(theta0), setpoint=setpoint,
                           disturbance=disturbance, disturbance_at=disturbance_at, t_end=t_end,
                           seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
                           ideal_sensors=ideal_sensors)
+    inputs = {"PARAMS": params, "--design": design}
+    check_output(output, inputs)
     params_file = load_params_arg(params)
     design_opts = design_options(q, qi, r, ts, no_integral)
     fopts = filter_options(order, fc, method)
@@ -117,16 +130,14 @@ def simulate_cmd(
                 mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, progress=advance,
                                      design_file=design, filter_opts=fopts)
         if output is not None:
-            write_atomic(output, monte_carlo_to_csv(mc))
-            typer.echo(f"wrote {output}", err=True)
+            say_written(output, write_atomic(output, monte_carlo_to_csv(mc), inputs=inputs))
         typer.echo(dump_json(monte_carlo_to_dict(mc)) if as_json else render_monte_carlo(mc),
                    nl=False)
         return
     result = run_simulation(params_file, design_opts, sim_opts, design_file=design,
                             filter_opts=fopts)
     if output is not None:
-        write_atomic(output, sim_to_csv(result))
-        typer.echo(f"wrote {output}", err=True)
+        say_written(output, write_atomic(output, sim_to_csv(result), inputs=inputs))
     if as_json:
         typer.echo(dump_json(sim_to_dict(result)), nl=False)
     else:

@@ -1,0 +1,447 @@
+"""Input and output policy: what balbot reads and what it may replace, in one place.
+
+Inputs (the parameter file, a saved design) must be regular files of at most
+:data:`MAX_INPUT_BYTES`; they are opened without blocking (a FIFO cannot hang the
+command), read with a bound (``/dev/zero`` cannot exhaust memory), and TOML/JSON text
+nested deeper than :data:`MAX_NESTING` is refused before a recursive parser sees it.
+
+Outputs must be a regular file or not exist (a folder, for folder outputs); never a
+device, FIFO, socket or a symbolic link to one, never the same file as one of the
+command's inputs, and their parent folder must exist.  A file is written to a temporary
+file next to it and renamed over the target; a folder is built in full in a hidden
+sibling folder and swapped in with one atomic exchange (two renames where the system has
+no exchange), so a kill at any instant leaves the complete old or the complete new
+output.  Hidden staging folders left by a killed run (``.NAME.balbot-*``) are removed by
+the next write of the same folder.
+
+Pure library: every refusal is an :class:`~balbot_cli.errors.InputError` subclass
+carrying one line; nothing here prints.  Stdlib only (imported by ``balbot --help``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import os
+import re
+import shutil
+import stat
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InputError, OptionError
+
+__all__ = [
+    "MAX_INPUT_BYTES", "MAX_NESTING", "MAX_NAME_BYTES", "InputFile", "read_input",
+    "check_nesting", "check_output_file", "check_output_dir", "write_file", "write_dir",
+    "Inputs",
+]
+
+#: Largest accepted input file [bytes] (the lab robot's parameter file is ~5 kB).
+MAX_INPUT_BYTES = 1 << 20
+#: Deepest accepted nesting of TOML/JSON arrays and tables/objects.
+MAX_NESTING = 32
+#: Longest accepted path component [bytes] (Linux NAME_MAX).
+MAX_NAME_BYTES = 255
+
+#: The inputs of one command, ``{label: path}`` (``None`` entries are ignored), e.g.
+#: ``{"PARAMS": params, "--design": design}``.
+Inputs = Mapping[str, "str | os.PathLike[str] | None"]
+
+_KIND = {stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
+         stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFSOCK: "a socket",
+         stat.S_IFDIR: "a directory", stat.S_IFLNK: "a symbolic link"}
+
+
+def _kind(mode: int) -> str:
+    return _KIND.get(stat.S_IFMT(mode), "not a regular file")
+
+
+def _size(n: int) -> str:
+    return f"{n / (1 << 20):g} MiB" if n >= 1 << 20 else f"{n} bytes"
+
+
+def _check_names(path: Path, fail: Callable[[str], InputError]) -> None:
+    for part in path.parts:
+        if len(os.fsencode(part)) > MAX_NAME_BYTES:
+            raise fail(f"a path component is longer than {MAX_NAME_BYTES} bytes"
+                       f" ({len(os.fsencode(part))} bytes)")
+
+
+def _os_reason(exc: OSError) -> str:
+    if exc.errno in (errno.ENOENT, errno.ENOTDIR):
+        return "no such file"
+    if exc.errno == errno.ENAMETOOLONG:
+        return "path too long"
+    if exc.errno in (errno.ELOOP,):
+        return "too many levels of symbolic links"
+    return f"cannot read ({exc.strerror or exc})"
+
+
+# --------------------------------------------------------------------------- input
+@dataclass(frozen=True)
+class InputFile:
+    """The bytes of an input file and its identity (for the same-file output check)."""
+
+    path: Path
+    data: bytes
+    dev: int
+    ino: int
+
+
+def read_input(path: str | os.PathLike[str], *, fail: Callable[[str], InputError],
+               expected: str = "a regular file", limit: int = MAX_INPUT_BYTES) -> InputFile:
+    """Read a regular input file of at most ``limit`` bytes.
+
+    Parameters
+    ----------
+    path : path-like
+    fail : callable
+        Builds the error from the reason, e.g. ``lambda why: OptionError("--design",
+        f"{path}: {why}")``.
+    expected : str
+        What the file should be, for "is a folder, expected ..." messages.
+    limit : int
+        Largest accepted size [bytes].
+
+    Raises
+    ------
+    InputError
+        Whatever ``fail`` builds: missing, unreadable, not a regular file (device, FIFO,
+        socket, folder), larger than ``limit``, or an overlong path component.
+    """
+    p = Path(path)
+    _check_names(p, fail)
+    try:
+        st = os.stat(p)
+    except (OSError, ValueError) as exc:  # ValueError: NUL byte in the path
+        raise fail(_os_reason(exc) if isinstance(exc, OSError) else "invalid path") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise fail(f"is {_kind(st.st_mode)}, expected {expected}")
+    if st.st_size > limit:
+        raise fail(f"is larger than {_size(limit)} ({st.st_size} bytes); expected {expected}")
+    try:  # O_NONBLOCK: a FIFO swapped in after the stat cannot block the open
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise fail(_os_reason(exc)) from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise fail(f"is {_kind(st.st_mode)}, expected {expected}")
+        chunks, total = [], 0
+        while total <= limit:
+            chunk = os.read(fd, min(1 << 16, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+    except OSError as exc:
+        raise fail(_os_reason(exc)) from None
+    finally:
+        os.close(fd)
+    if total > limit:
+        raise fail(f"is larger than {_size(limit)}; expected {expected}")
+    return InputFile(path=p, data=b"".join(chunks), dev=st.st_dev, ino=st.st_ino)
+
+
+# strings and comments (where brackets do not count), or one bracket
+_TOML_TOKENS = re.compile(r'"""(?:[^\\]|\\.)*?"""|\'\'\'.*?\'\'\'|"(?:[^"\\\n]|\\.)*"'
+                          r"|'[^'\n]*'|#[^\n]*|[\[\]{}]", re.S)
+_JSON_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', re.S)
+
+
+def check_nesting(text: str, *, syntax: str, fail: Callable[[str], InputError],
+                  limit: int = MAX_NESTING) -> None:
+    """Refuse TOML (``syntax="toml"``) or JSON text nested deeper than ``limit``.
+
+    Counts ``[``/``{`` outside strings and comments, so a recursive parser never sees
+    input that could overflow its recursion (``{"a": [[[[...]]]]}`` 100,000 deep).
+    """
+    tokens = _TOML_TOKENS if syntax == "toml" else _JSON_TOKENS
+    depth = 0
+    for m in tokens.finditer(text):
+        c = m.group()
+        if c in "[{":
+            depth += 1
+            if depth > limit:
+                raise fail(f"nested deeper than {limit} levels (line"
+                           f" {text.count(chr(10), 0, m.start()) + 1})")
+        elif c in "]}":
+            depth = max(depth - 1, 0)
+
+
+# --------------------------------------------------------------------------- output
+def _identities(inputs: Inputs) -> list[tuple[str, str, os.stat_result | None]]:
+    out = []
+    for label, path in (inputs or {}).items():
+        if path is None:
+            continue
+        try:
+            st: os.stat_result | None = os.stat(path)
+        except (OSError, ValueError):
+            st = None
+        out.append((label, os.path.realpath(path), st))
+    return out
+
+
+def _same_as_input(target: str, st: os.stat_result | None,
+                   inputs: Inputs | None) -> str | None:
+    real = os.path.realpath(target)
+    for label, in_real, in_st in _identities(inputs):
+        if in_real == real or (st is not None and in_st is not None
+                               and os.path.samestat(st, in_st)):
+            return label
+    return None
+
+
+def check_output_file(path: str | os.PathLike[str], *, option: str = "-o",
+                      inputs: Inputs | None = None) -> bool:
+    """Check that ``path`` may be written; return whether it exists (to be overwritten).
+
+    Raises
+    ------
+    OptionError
+        Naming ``option``: an overlong name, a missing parent folder, a folder, device,
+        FIFO, socket or dangling link as target, or one of ``inputs`` as target.
+    """
+    p = Path(path)
+
+    def fail(why: str) -> OptionError:
+        return OptionError(option, f"{str(p)!r} {why}")
+
+    _check_names(p, fail)
+    parent = p.parent if str(p.parent) else Path(".")
+    try:
+        if not stat.S_ISDIR(os.stat(parent).st_mode):
+            raise OptionError(option, f"{str(parent)!r} is not a folder")
+    except (OSError, ValueError):
+        raise OptionError(option, f"folder {str(parent)!r} does not exist") from None
+    try:
+        lst = os.lstat(p)
+    except FileNotFoundError:
+        return False
+    except (OSError, ValueError) as exc:
+        raise fail(f"cannot be written ({getattr(exc, 'strerror', None) or exc})") from None
+    st = lst
+    if stat.S_ISLNK(lst.st_mode):
+        try:
+            st = os.stat(p)
+        except OSError:
+            raise fail("is a dangling or looping symbolic link; give a file name") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise fail("is a folder; give a file name")
+    if not stat.S_ISREG(st.st_mode):
+        link = " (through a symbolic link)" if stat.S_ISLNK(lst.st_mode) else ""
+        raise fail(f"is {_kind(st.st_mode)}{link}, not a regular file; refusing to replace it")
+    label = _same_as_input(str(p), st, inputs)
+    if label is not None:
+        raise fail(f"is the command's input {label}; write the output to another file")
+    return True
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_new(path: Path, raw: bytes, fail: Callable[[str], InputError]) -> None:
+    """Create ``path`` (which must not exist) with ``raw``, mode as for a new file."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0),
+                     0o666 & ~_umask())
+    except OSError as exc:
+        raise fail(f"cannot write {str(path)!r} ({exc.strerror})") from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+    except OSError as exc:
+        raise fail(f"cannot write {str(path)!r} ({exc.strerror})") from None
+
+
+def write_file(path: str | os.PathLike[str], data: str | bytes, *, option: str = "-o",
+               inputs: Inputs | None = None) -> bool:
+    """Write ``data`` atomically to ``path`` under the output policy.
+
+    Stages a temporary file in the target's folder and renames it over the target (a
+    symbolic link to a regular file is written through: its target is replaced).
+    Returns whether an existing file was overwritten.  A failure leaves no file behind.
+    """
+    p = Path(path)
+    existed = check_output_file(p, option=option, inputs=inputs)
+    target = Path(os.path.realpath(p)) if existed and p.is_symlink() else p
+    folder = target.parent if str(target.parent) else Path(".")
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name[:200]}.", suffix=".tmp")
+    except OSError as exc:
+        raise OptionError(option, f"cannot write in {str(folder)!r} ({exc.strerror})") from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), 0o666 & ~_umask())  # mkstemp's 0600 is for secrets
+            fh.write(raw)
+        os.replace(tmp, target)
+    except OSError as exc:
+        raise OptionError(option, f"cannot write {str(p)!r} ({exc.strerror})") from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return existed
+
+
+# --------------------------------------------------------------------------- folders
+def _inside(child: str, folder: str) -> bool:
+    return child == folder or child.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+def check_output_dir(folder: str | os.PathLike[str], *, option: str = "-o",
+                     inputs: Inputs | None = None) -> bool:
+    """Check that the folder ``folder`` may be (re)built; return whether it exists.
+
+    Its parents are created on write.  Refused: an overlong name, an existing non-folder
+    (a file, device, ...), a folder that holds one of ``inputs`` or the current working
+    folder, or one with sub-folders or special files (balbot would have to carry them over).
+    """
+    p = Path(folder)
+
+    def fail(why: str) -> OptionError:
+        return OptionError(option, f"{str(p)!r} {why}")
+
+    _check_names(p, fail)
+    if p.name in ("", ".", ".."):
+        p = Path(os.path.realpath(p))
+    real = os.path.realpath(p)
+    for label, in_real, _ in _identities(inputs):
+        if _inside(in_real, real):
+            raise fail(f"holds the command's input {label}; write the output to another"
+                       " folder")
+    if _inside(os.path.realpath(os.getcwd()), real):
+        raise fail("is (or holds) the current folder; give a folder below it")
+    ancestor = Path(real)
+    while not os.path.lexists(ancestor):
+        ancestor = ancestor.parent
+    try:
+        st = os.stat(ancestor)
+    except OSError as exc:
+        raise fail(f"cannot be created ({exc.strerror})") from None
+    if not stat.S_ISDIR(st.st_mode):
+        what = "exists and is not a folder" if str(ancestor) == real else \
+            f"cannot be created: {str(ancestor)!r} is not a folder"
+        raise fail(what)
+    if str(ancestor) != real:
+        return False
+    try:
+        entries = list(os.scandir(real))
+    except OSError as exc:
+        raise fail(f"cannot be read ({exc.strerror})") from None
+    for entry in entries:
+        if not entry.is_file(follow_symlinks=False):
+            kind = "a folder" if entry.is_dir(follow_symlinks=False) else "not a regular file"
+            raise OptionError(option, f"{entry.path!r} is {kind}; balbot replaces a folder"
+                              " of regular files only: give an empty or new folder")
+    return True
+
+
+def _exchange(a: str, b: str) -> bool:
+    """Atomically swap two paths (Linux ``renameat2(RENAME_EXCHANGE)``); False if unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    if rc == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), b)
+
+
+def _staging_prefix(name: str) -> str:
+    return f".{name[:200]}.balbot-"
+
+
+def _remove_stale(parent: str, name: str) -> None:
+    """Remove staging folders a killed run left next to ``parent/name``."""
+    prefix = _staging_prefix(name)
+    try:
+        entries = list(os.scandir(parent))
+    except OSError:
+        return
+    for entry in entries:
+        if entry.name.startswith(prefix) and entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(entry.path, ignore_errors=True)
+
+
+def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], *,
+              option: str = "-o", inputs: Inputs | None = None) -> bool:
+    """Replace the folder ``folder`` by one holding ``files``, all or nothing.
+
+    Steps: build every file in a hidden sibling staging folder (regular files of an
+    existing folder that ``files`` does not replace are carried over as hard links), then
+    swap it with the old folder in one atomic exchange (or: rename old aside, rename new
+    in, rename old back on failure), then remove the old folder.  Returns whether the
+    folder existed.
+    """
+    p = Path(folder)
+    existed = check_output_dir(p, option=option, inputs=inputs)
+    real = os.path.realpath(p)
+    parent, name = os.path.dirname(real), os.path.basename(real)
+
+    def fail(why: str) -> OptionError:
+        return OptionError(option, why)
+
+    for fname in files:
+        if os.sep in fname or fname in ("", ".", ".."):
+            raise ValueError(f"not a file name: {fname!r}")
+    try:
+        os.makedirs(parent, exist_ok=True)
+    except OSError as exc:
+        raise fail(f"cannot create folder {parent!r} ({exc.strerror})") from None
+    _remove_stale(parent, name)
+    try:
+        stage = tempfile.mkdtemp(dir=parent, prefix=_staging_prefix(name) + "new-")
+    except OSError as exc:
+        raise fail(f"cannot write in {parent!r} ({exc.strerror})") from None
+    old = None
+    try:
+        os.chmod(stage, 0o777 & ~_umask())
+        for fname, data in files.items():
+            raw = data.encode("utf-8") if isinstance(data, str) else data
+            _write_new(Path(stage) / fname, raw, fail)
+        if not existed:
+            try:
+                os.rename(stage, real)
+            except OSError as exc:
+                raise fail(f"cannot create folder {str(p)!r} ({exc.strerror})") from None
+            stage = None
+            return False
+        for entry in os.scandir(real):
+            if entry.name not in files and entry.is_file(follow_symlinks=False):
+                try:
+                    os.link(entry.path, os.path.join(stage, entry.name))
+                except OSError:
+                    shutil.copy2(entry.path, os.path.join(stage, entry.name))
+        try:
+            if _exchange(stage, real):
+                old, stage = stage, None
+            else:
+                old = tempfile.mkdtemp(dir=parent, prefix=_staging_prefix(name) + "old-")
+                os.rename(real, old)  # replaces the empty folder `old`
+                try:
+                    os.rename(stage, real)
+                except BaseException:
+                    os.rename(old, real)
+                    old = None
+                    raise
+                stage = None
+        except OSError as exc:
+            raise fail(f"cannot replace folder {str(p)!r} ({exc.strerror})") from None
+        return True
+    finally:
+        for leftover in (stage, old):
+            if leftover is not None:
+                shutil.rmtree(leftover, ignore_errors=True)
