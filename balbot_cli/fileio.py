@@ -365,14 +365,22 @@ def _staging_prefix(name: str) -> str:
 
 
 def _remove_stale(parent: str, name: str) -> None:
-    """Remove staging folders a killed run left next to ``parent/name``."""
+    """Clean up after a run killed next to ``parent/name``: put back an old folder that
+    was renamed aside (only without an atomic exchange, when the target is missing) and
+    remove every other staging folder."""
     prefix = _staging_prefix(name)
+    real = os.path.join(parent, name)
     try:
-        entries = list(os.scandir(parent))
+        entries = sorted((e for e in os.scandir(parent)
+                          if e.name.startswith(prefix) and e.is_dir(follow_symlinks=False)),
+                         key=lambda e: e.name)
     except OSError:
         return
     for entry in entries:
-        if entry.name.startswith(prefix) and entry.is_dir(follow_symlinks=False):
+        if entry.name.startswith(prefix + "old-") and not os.path.lexists(real) \
+                and any(os.scandir(entry.path)):
+            os.rename(entry.path, real)
+        else:
             shutil.rmtree(entry.path, ignore_errors=True)
 
 
@@ -387,9 +395,11 @@ def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], 
     folder existed.
     """
     p = Path(folder)
-    existed = check_output_dir(p, option=option, inputs=inputs)
     real = os.path.realpath(p)
     parent, name = os.path.dirname(real), os.path.basename(real)
+    if len(os.fsencode(name)) <= MAX_NAME_BYTES:
+        _remove_stale(parent, name)
+    existed = check_output_dir(p, option=option, inputs=inputs)
 
     def fail(why: str) -> OptionError:
         return OptionError(option, why)
@@ -401,7 +411,6 @@ def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], 
         os.makedirs(parent, exist_ok=True)
     except OSError as exc:
         raise fail(f"cannot create folder {parent!r} ({exc.strerror})") from None
-    _remove_stale(parent, name)
     try:
         stage = tempfile.mkdtemp(dir=parent, prefix=_staging_prefix(name) + "new-")
     except OSError as exc:

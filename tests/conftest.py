@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from hypothesis import settings
 
 from balbot_cli.params import ParamsFile, load_params
 
-# Property tests draw the same examples on every run (CI must not go red by chance);
-# explore new ones with `pytest --hypothesis-seed=N` and fix what they find.
-settings.register_profile("balbot", derandomize=True, database=None, deadline=None)
+# In CI (the CI variable set) property tests draw the same examples on every run, so CI
+# cannot go red by chance; locally they are random, and `pytest --hypothesis-seed=N`
+# replays or explores a seed (derandomize would silently ignore it).  Fix what they find.
+settings.register_profile("balbot", derandomize=bool(os.environ.get("CI")), database=None,
+                          deadline=None)
 settings.load_profile("balbot")
 
 

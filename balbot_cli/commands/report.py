@@ -50,11 +50,11 @@ def report_cmd(
     from ..report import build_report, render_report, report_dirname
 
     params_file = load_params_arg(params)
-    report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
-                          design_file=design, filter_opts=filter_options(order, fc, method))
-    files = render_report(report)
     folder = output if output is not None else Path("reports") / report_dirname(
         params_file.robot.name)
     inputs = {"PARAMS": params, "--design": design}
-    check_folder(folder, inputs)
+    check_folder(folder, inputs)  # before the work: a refused folder costs nothing
+    report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
+                          design_file=design, filter_opts=filter_options(order, fc, method))
+    files = render_report(report)
     write_files(folder, files, inputs)
