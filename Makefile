@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test report report-check bench lint clean
+.PHONY: install test fuzz report report-check bench lint clean
 
 install: $(STAMP)
 
@@ -16,6 +16,15 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# a longer randomized campaign of the bad-input corpus (tests/test_fuzz_cli.py), not in
+# `make test`: FUZZ_N mutated files from a random seed (printed; replay with FUZZ_SEED=S)
+FUZZ_N    ?= 3000
+FUZZ_SEED ?= $(shell od -An -N4 -tu4 /dev/urandom | tr -d ' ')
+fuzz: $(STAMP)
+	@echo "fuzz: seed $(FUZZ_SEED), $(FUZZ_N) random cases"
+	BALBOT_FUZZ_SEED=$(FUZZ_SEED) BALBOT_FUZZ_RANDOM=$(FUZZ_N) $(BIN)/python -m pytest -q \
+	  -p no:cacheprovider tests/test_fuzz_cli.py tests/test_fileio.py
 
 report: $(STAMP)
 	$(BIN)/balbot report

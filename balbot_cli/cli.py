@@ -18,7 +18,7 @@ from typing import Annotated
 import typer
 
 from . import __version__
-from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, write_atomic
+from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, say_written, write_atomic
 from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
@@ -26,6 +26,7 @@ from .commands.filter import filter_cmd as _filter_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .errors import BalbotError, InputError, OptionError
+from .fileio import check_output_file
 from .warnings import BalbotWarning
 
 __all__ = ["app", "main"]
@@ -82,12 +83,9 @@ def init(
     """Write a copy of the lab robot's parameter file, to edit for your robot."""
     from .params import default_params_text
 
-    if path.is_dir():
-        raise OptionError("PATH", f"{str(path)!r} is a directory; give a file name")
-    if path.exists() and not force:
+    if check_output_file(path, option="PATH") and not force:
         raise OptionError("PATH", f"{str(path)!r} exists; use --force to overwrite it")
-    write_atomic(path, default_params_text(), option="PATH")
-    typer.echo(f"wrote {path}", err=True)
+    say_written(path, write_atomic(path, default_params_text(), option="PATH"))
 
 
 @app.command()

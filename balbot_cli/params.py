@@ -497,6 +497,9 @@ def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{source}: TOML syntax error: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # an integer of > 4300 digits, deep nesting
+        raise ParameterError(f"{source}: cannot read the TOML ({str(exc).split(';')[0]})"
+                             ) from None
     try:
         robot = Robot.model_validate(raw)
     except ValidationError as exc:

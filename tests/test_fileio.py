@@ -462,8 +462,7 @@ os.rename = killer(os.rename)
 os.link = killer(os.link)
 shutil.rmtree = killer(shutil.rmtree)
 fileio._exchange = killer(fileio._exchange) if exchange else (lambda a, b: False)
-fileio.write_dir(sys.argv[1], %r)
-""" % (NEW,)
+""" + f"fileio.write_dir(sys.argv[1], {NEW!r})\n"
 
 
 @pytest.mark.parametrize("exchange", [True, False])
