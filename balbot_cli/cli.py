@@ -18,7 +18,7 @@ from typing import Annotated
 import typer
 
 from . import __version__
-from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, write_atomic
+from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, say_written, write_atomic
 from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
@@ -26,6 +26,7 @@ from .commands.filter import filter_cmd as _filter_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .errors import BalbotError, InputError, OptionError
+from .fileio import check_output_file
 from .warnings import BalbotWarning
 
 __all__ = ["app", "main"]
@@ -87,15 +88,10 @@ def init(
 
     if preset not in PRESETS:
         raise OptionError("--preset", f"expected one of {', '.join(PRESETS)}, got {preset!r}")
-    if path.is_dir():
-        raise OptionError("PATH", f"{str(path)!r} is a directory; give a file name")
-    if path.exists() and not force:
+    if check_output_file(path, option="PATH") and not force:
         raise OptionError("PATH", f"{str(path)!r} exists; use --force to overwrite it")
-    if path.exists() and not path.is_file():
-        raise OptionError("PATH", f"{str(path)!r} is not a regular file")
     name = path.stem or "robot"
-    write_atomic(path, preset_text(preset, name=name), option="PATH")
-    typer.echo(f"wrote {path} (preset {preset}, name {name!r})", err=True)
+    say_written(path, write_atomic(path, preset_text(preset, name=name), option="PATH"))
 
 
 @app.command()
@@ -118,7 +114,7 @@ app.command("report")(_report_cmd)
 def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit status (also used by the tests)."""
     args = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in args
+    debug = _global_debug(args)
     with warnings.catch_warnings():
         warnings.simplefilter("always", BalbotWarning)
         shown = warnings.showwarning
@@ -131,6 +127,17 @@ def main(argv: list[str] | None = None) -> int:
 
         warnings.showwarning = show
         return _run(args, debug)
+
+
+def _global_debug(args: list[str]) -> bool:
+    """``--debug`` among the global options (before the command name); elsewhere it is an
+    unknown option of the command, reported as a usage error like any other."""
+    for arg in args:
+        if arg == "--debug":
+            return True
+        if arg == "--" or not arg.startswith("-"):
+            return False
+    return False
 
 
 def _run(args: list[str], debug: bool) -> int:

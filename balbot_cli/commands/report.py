@@ -50,12 +50,13 @@ def report_cmd(
     from ..report import build_report, render_report
 
     params_file = load_params_arg(params)
+    folder = output if output is not None else _default_folder(params, params_file.robot.name)
+    inputs = {"PARAMS": params, "--design": design}
+    check_folder(folder, inputs)  # before the work: a refused folder costs nothing
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
                           design_file=design, filter_opts=filter_options(order, fc, method))
     files = render_report(report)
-    folder = output if output is not None else _default_folder(params, params_file.robot.name)
-    check_folder(folder)
-    write_files(folder, files)
+    write_files(folder, files, inputs)
 
 
 def _default_folder(params: Path | None, robot_name: str) -> Path:
