@@ -16,7 +16,7 @@ from .errors import OptionError
 from .fileio import Inputs
 
 __all__ = [
-    "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
+    "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QFileOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
     "DesignFileOpt", "OrderOpt", "FcOpt", "MethodOpt", "design_options",
     "filter_options", "write_atomic", "dump_json", "load_params_arg",
     "emit", "check_folder", "check_output", "write_files", "say_written", "Inputs",
@@ -35,8 +35,12 @@ OutOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Write to
                                             " (atomically) instead of standard output.")]
 QOpt = Annotated[Optional[str], typer.Option(
     "--q", metavar="A,B,C,D",
-    help="Q diagonal on [gamma, theta, gamma_dot, theta_dot] (4 numbers >= 0);"
-         " default: Bryson's rule from the [design] table.", show_default=False)]
+    help="Q on [gamma, theta, gamma_dot, theta_dot]: the diagonal (4 numbers >= 0) or the"
+         " full symmetric PSD 4x4 matrix row by row (16 numbers); default: [design] q or"
+         " Bryson's rule from the [design] table.", show_default=False)]
+QFileOpt = Annotated[Optional[Path], typer.Option(
+    "--q-file", metavar="FILE", help="Read --q from a text file: 4 or 16 numbers separated by"
+    " commas, spaces or newlines ('#' starts a comment).", show_default=False)]
 QiOpt = Annotated[Optional[float], typer.Option(
     "--qi", help="Integrator weight (>= 0); default: design.integrator_weight.",
     show_default=False)]
@@ -62,12 +66,31 @@ DesignFileOpt = Annotated[Optional[Path], typer.Option(
                      " match) instead of the design options.", show_default=False)]
 
 
-def design_options(q, qi, r, ts, no_integral):
+def design_options(q, qi, r, ts, no_integral, q_file=None):
     """The library's DesignOptions from the CLI flags (validated by the library)."""
     from .pipeline import DesignOptions
 
+    if q_file is not None:
+        if q is not None:
+            raise OptionError("--q-file", "give either --q or --q-file, not both")
+        q = read_q_file(q_file)
     return DesignOptions(q=q, qi=qi, r=r, ts=quantity_option("--ts", ts, "time"),
                          integral=not no_integral)
+
+
+def read_q_file(path: Path) -> str:
+    """The numbers of a ``--q-file`` as the comma list ``--q`` takes."""
+    raw = fileio.read_input(path, fail=lambda why: OptionError("--q-file", f"{path}: {why}"),
+                            expected="a text file of 4 or 16 numbers", limit=4096).data
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise OptionError("--q-file", f"{str(path)!r}: not UTF-8 text") from None
+    lines = [line.split("#", 1)[0] for line in text.splitlines()]
+    items = [t for line in lines for t in line.replace(",", " ").replace(";", " ").split()]
+    if not items:
+        raise OptionError("--q-file", f"{str(path)!r}: no numbers (expected 4 or 16)")
+    return ",".join(items)
 
 
 def quantity_option(option: str, text: str | None, kind: str) -> float | None:

@@ -80,7 +80,8 @@ __all__ = [
 STATE_ORDER: tuple[str, str, str, str] = ("gamma", "theta", "gamma_dot", "theta_dot")
 
 _N_STATES = 4
-_Q_ACCEPTED = "4 comma-separated numbers >= 0 (gamma, theta, gamma_dot, theta_dot)"
+_Q_ACCEPTED = ("4 comma-separated numbers >= 0 (the diagonal on gamma, theta, gamma_dot,"
+               " theta_dot) or 16 (a symmetric positive semidefinite 4x4 matrix, row by row)")
 _LAW_INTEGRAL = "u = Nu*r - K*(x - Nx*r) - Ki*x_I; x_I[k+1] = x_I[k] + (y[k] - r[k]); y = gamma"
 _LAW_NOMINAL = "u = Nu*r - K*(x - Nx*r); y = gamma"
 
@@ -94,9 +95,10 @@ class Weights:
 
     Attributes
     ----------
-    q : tuple of 4 floats
+    q : tuple of 4 or 16 floats
         Diagonal of :math:`Q` for ``(gamma, theta, gamma_dot, theta_dot)``
-        [1/rad^2, 1/rad^2, s^2/rad^2, s^2/rad^2].
+        [1/rad^2, 1/rad^2, s^2/rad^2, s^2/rad^2], or the full symmetric positive
+        semidefinite 4x4 matrix, row by row (16 numbers).
     qi : float or None
         Weight :math:`q_I` on the integral of the position error
         [1/(rad sample)^2]; ``None`` for a design without integral action.
@@ -104,9 +106,20 @@ class Weights:
         Input weight :math:`R` [1/V^2], > 0.
     """
 
-    q: tuple[float, float, float, float]
+    q: tuple[float, ...]
     qi: float | None
     r: float
+
+    @property
+    def Q(self) -> np.ndarray:  # noqa: N802 - the matrix's name
+        """The 4x4 state weight (from the diagonal or the full matrix)."""
+        q = np.asarray(self.q, dtype=float)
+        return np.diag(q) if q.size == _N_STATES else q.reshape(_N_STATES, _N_STATES)
+
+    @property
+    def diagonal(self) -> bool:
+        """``q`` is a diagonal (4 numbers), not a full matrix."""
+        return len(self.q) == _N_STATES
 
 
 def _finite_number(value: object) -> float | None:
@@ -117,19 +130,37 @@ def _finite_number(value: object) -> float | None:
     return out if math.isfinite(out) else None
 
 
-def _check_q(q: object) -> tuple[float, float, float, float]:
+def _check_q(q: object) -> tuple[float, ...]:
     if isinstance(q, (str, bytes)) or not isinstance(q, (Sequence, np.ndarray)):
         raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {q!r}")
     items = list(np.ravel(q)) if isinstance(q, np.ndarray) else list(q)
-    if len(items) != _N_STATES:
+    if items and all(isinstance(row, (Sequence, np.ndarray)) and not isinstance(row, str)
+                     for row in items):  # a nested 4x4 matrix
+        if len(items) != _N_STATES or any(len(row) != _N_STATES for row in items):
+            raise OptionError("--q", f"expected {_Q_ACCEPTED}, got a matrix of shape"
+                              f" {np.shape(np.asarray(items, dtype=object))}")
+        items = [v for row in items for v in row]
+    if len(items) not in (_N_STATES, _N_STATES ** 2):
         raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {len(items)}")
     values = []
     for item in items:
         v = _finite_number(item)
-        if v is None or v < 0.0:
+        if v is None or (len(items) == _N_STATES and v < 0.0):
             raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {item!r}")
         values.append(v)
-    return (values[0], values[1], values[2], values[3])
+    if len(values) == _N_STATES ** 2:
+        m = np.array(values).reshape(_N_STATES, _N_STATES)
+        scale = max(float(np.max(np.abs(m))), 1e-300)
+        asym = float(np.max(np.abs(m - m.T)))
+        if asym > 1e-12 * scale:
+            i, j = np.unravel_index(int(np.argmax(np.abs(m - m.T))), m.shape)
+            raise OptionError("--q", f"the 4x4 Q must be symmetric: Q[{i}][{j}] = {m[i, j]:g}"
+                              f" but Q[{j}][{i}] = {m[j, i]:g}")
+        low = float(np.min(np.linalg.eigvalsh(0.5 * (m + m.T))))
+        if low < -1e-12 * scale:
+            raise OptionError("--q", "the 4x4 Q must be positive semidefinite: its smallest"
+                              f" eigenvalue is {low:.6g}")
+    return tuple(values)
 
 
 def _check_qi(qi: object) -> float:
@@ -146,8 +177,9 @@ def _check_r(r: object) -> float:
     return v
 
 
-def parse_q(text: str) -> tuple[float, float, float, float]:
-    """Parse the ``--q`` option ``"a,b,c,d"`` into four finite numbers >= 0.
+def parse_q(text: str) -> tuple[float, ...]:
+    """Parse the ``--q`` option: ``"a,b,c,d"`` (the diagonal, finite numbers >= 0) or 16
+    comma-separated numbers (a symmetric positive semidefinite 4x4 matrix, row by row).
 
     Raises
     ------
@@ -155,8 +187,9 @@ def parse_q(text: str) -> tuple[float, float, float, float]:
         ``--q: expected 4 comma-separated numbers >= 0 (gamma, theta, gamma_dot,
         theta_dot), got ...`` naming the count or the offending item.
     """
-    parts = [p.strip() for p in str(text).split(",")]
-    if len(parts) != _N_STATES:
+    parts = [p.strip() for p in str(text).replace("\n", ",").replace(";", ",").split(",")]
+    parts = [p for p in parts if p] if len(parts) > _N_STATES else parts
+    if len(parts) not in (_N_STATES, _N_STATES ** 2):
         raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {len(parts)}")
     values = []
     for part in parts:
@@ -920,8 +953,8 @@ def design_lqr(
         raise InputError(
             f"B: expected shape (4, 1) to match A with shape (4, 4), got shape {np.shape(b)}"
         )
-    if len(weights.q) != _N_STATES:
-        raise DesignError(f"weights.q: expected 4 entries, got {len(weights.q)}")
+    if len(weights.q) not in (_N_STATES, _N_STATES ** 2):
+        raise DesignError(f"weights.q: expected 4 or 16 entries, got {len(weights.q)}")
     if integral and weights.qi is None:
         raise DesignError("weights.qi: the integral design needs a weight on x_I, got None")
     if not integral and weights.qi is not None:
@@ -931,12 +964,14 @@ def design_lqr(
     phi, gamma = np.array(d.Phi), np.array(d.Gamma)
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
     nx, nu = feedforward(phi, gamma, h)
-    q = np.diag(np.asarray(weights.q, dtype=float))
+    q = weights.Q
     r = np.array([[float(weights.r)]])
 
     if integral:
         phi_e, gamma_e = augment(phi, gamma, h)
-        q_e = np.diag([float(weights.qi), *weights.q])
+        q_e = np.zeros((_N_STATES + 1, _N_STATES + 1))
+        q_e[0, 0] = float(weights.qi)
+        q_e[1:, 1:] = q
         sol = dlqr(phi_e, gamma_e, q_e, r)
         k_row = sol.K[0]
         ki: float | None = float(k_row[0])
@@ -1094,7 +1129,8 @@ def render_design(design: Design) -> str:
         f"control law       = {_LAW_INTEGRAL if design.integral else _LAW_NOMINAL}",
         "",
         heading("Weights"),
-        f"Q diag            = [{', '.join(_num(v) for v in wt.q)}]",
+        (f"Q diag            = [{', '.join(_num(v) for v in wt.q)}]" if wt.diagonal else
+         "Q (full)          = " + "; ".join(", ".join(_num(v) for v in row) for row in wt.Q)),
         f"qi                = {_num(wt.qi) if design.integral else 'n/a'}",
         f"R                 = {_num(wt.r)}",
         "",

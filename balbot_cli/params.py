@@ -538,6 +538,10 @@ class Design(_Table):
     u_max: Q("voltage", gt=0) = 1.0
     rho: Q("dimensionless", gt=0) = 500.0
     integrator_weight: Q("dimensionless", ge=0) = 0.1
+    q: list[float] | list[list[float]] | None = Field(
+        default=None, description="Q instead of Bryson's rule: the diagonal (4 numbers) or"
+        " the symmetric positive semidefinite 4x4 matrix (4 rows of 4) on [gamma, theta,"
+        " gamma_dot, theta_dot]")
 
     @model_validator(mode="after")
     def _bryson(self) -> Design:
@@ -547,6 +551,14 @@ class Design(_Table):
             _derived(f"Bryson weight 1/{key}^2", lambda v=v: 1.0 / (v * v), {key: v})
         _derived("Bryson weight R = rho/u_max^2", lambda: self.rho / (self.u_max * self.u_max),
                  {"rho": self.rho, "u_max": self.u_max})
+        if self.q is not None:
+            from .design import _check_q  # numpy is loaded by then only when q is given
+            from .errors import OptionError
+
+            try:
+                _check_q(self.q)
+            except OptionError as exc:
+                raise KeyedError("q", str(exc).removeprefix("--q: ")) from None
         return self
 
 

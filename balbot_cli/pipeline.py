@@ -195,7 +195,7 @@ class DesignResult:
 
 def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> DesignResult:
     """Model, exact ZOH at Ts, DLQR (with integral action unless ``opts.integral`` is off)."""
-    from .design import bryson_weights, design_lqr, make_weights, parse_q
+    from .design import Weights, _check_q, bryson_weights, design_lqr, make_weights, parse_q
 
     d = params.robot.design
     ts = d.ts if opts.ts is None else opts.ts
@@ -204,6 +204,8 @@ def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> D
     defaults = bryson_weights(gamma_max=d.gamma_max, theta_max=d.theta_max, u_max=d.u_max,
                               rho=d.rho, integrator_weight=d.integrator_weight,
                               integral=opts.integral)
+    if d.q is not None:  # [design] q replaces Bryson's Q (R and q_I still from the table)
+        defaults = Weights(q=_check_q(d.q), qi=defaults.qi, r=defaults.r)
     weights = make_weights(q=None if opts.q is None else parse_q(opts.q), qi=opts.qi, r=opts.r,
                            defaults=defaults, integral=opts.integral)
     model = build_model(params)

@@ -465,12 +465,16 @@ def test_make_weights_defaults_and_overrides():
     [
         (
             {"q": [1, 2, 3]},
-            "--q: expected 4 comma-separated numbers >= 0 (gamma, theta, gamma_dot, theta_dot),"
+            "--q: expected 4 comma-separated numbers >= 0 (the diagonal on gamma, theta,"
+            " gamma_dot, theta_dot) or 16 (a symmetric positive semidefinite 4x4 matrix, row"
+            " by row),"
             " got 3",
         ),
         (
             {"q": [1, 2, -3, 4]},
-            "--q: expected 4 comma-separated numbers >= 0 (gamma, theta, gamma_dot, theta_dot),"
+            "--q: expected 4 comma-separated numbers >= 0 (the diagonal on gamma, theta,"
+            " gamma_dot, theta_dot) or 16 (a symmetric positive semidefinite 4x4 matrix, row"
+            " by row),"
             " got -3",
         ),
         ({"qi": -1.0}, "--qi: expected a finite number >= 0, got -1.0"),
@@ -494,7 +498,9 @@ def test_make_weights_qi_without_integral_is_an_error():
 
 def test_parse_q():
     assert parse_q(" 1, 2.5,0 ,1e3") == (1.0, 2.5, 0.0, 1000.0)
-    accepted = "expected 4 comma-separated numbers >= 0 (gamma, theta, gamma_dot, theta_dot)"
+    accepted = ("expected 4 comma-separated numbers >= 0 (the diagonal on gamma, theta,"
+                " gamma_dot, theta_dot) or 16 (a symmetric positive semidefinite 4x4 matrix,"
+                " row by row)")
     for text, got in (("1,2,3", "3"), ("1,2,x,4", "'x'"), ("1,2,nan,4", "nan"), ("", "1")):
         with pytest.raises(OptionError) as info:
             parse_q(text)

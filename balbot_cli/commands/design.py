@@ -14,6 +14,7 @@ from ..cli_common import (
     NoIntegralOpt,
     OrderOpt,
     ParamsArg,
+    QFileOpt,
     QiOpt,
     QOpt,
     ROpt,
@@ -31,6 +32,7 @@ from ..cli_common import (
 def design(
     params: ParamsArg = None,
     q: QOpt = None,
+    q_file: QFileOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
     ts: TsOpt = None,
@@ -54,10 +56,10 @@ def design(
     from ..loop import verdict_to_dict
     from ..pipeline import build_design, build_filter, build_verdict, design_file_dict
 
-    inputs = {"PARAMS": params}
+    inputs = {"PARAMS": params, "--q-file": q_file}
     check_output(output, inputs)
     params_file = load_params_arg(params)
-    result = build_design(params_file, design_options(q, qi, r, ts, no_integral))
+    result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
     # the loop as the firmware closes it, with the estimator in it
     filt = build_filter(params_file, filter_options(order, fc, method), ts=result.design.Ts)
     verdict = build_verdict(result, filt)

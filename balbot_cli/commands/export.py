@@ -15,6 +15,7 @@ from ..cli_common import (
     OrderOpt,
     OutOpt,
     ParamsArg,
+    QFileOpt,
     QiOpt,
     QOpt,
     ROpt,
@@ -45,10 +46,10 @@ ForceOpt = Annotated[bool, typer.Option(
     " then stated in the files).")]
 
 
-def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force):
+def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force, q_file=None):
     from ..export_data import build_export
 
-    opts = design_options(q, qi, r, ts, no_integral)
+    opts = design_options(q, qi, r, ts, no_integral, q_file)
     return build_export(load_params_arg(params), opts, design,
                         filter_options(order, fc, method), force=force)
 
@@ -56,6 +57,7 @@ def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
 def export_gains_cmd(
     params: ParamsArg = None,
     q: QOpt = None,
+    q_file: QFileOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
     ts: TsOpt = None,
@@ -74,9 +76,10 @@ def export_gains_cmd(
     """
     if fmt not in FORMATS:
         raise OptionError("--format", f"expected c or json, got {fmt!r}")
-    inputs = {"PARAMS": params, "--design": design}
+    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
-    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
+    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
+                     q_file)
     if fmt == "c":
         from ..export_c import generate_header
 
@@ -91,6 +94,7 @@ def export_gains_cmd(
 def export_controller_cmd(
     params: ParamsArg = None,
     q: QOpt = None,
+    q_file: QFileOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
     ts: TsOpt = None,
@@ -110,8 +114,9 @@ def export_controller_cmd(
     from ..export_c import GAINS_HEADER, generate_controller, generate_header
 
     folder = Path(output)
-    inputs = {"PARAMS": params, "--design": design}
+    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)
-    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force)
+    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
+                     q_file)
     files = {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
     write_files(folder, files, inputs)  # everything is generated before the first byte is written

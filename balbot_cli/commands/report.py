@@ -14,6 +14,7 @@ from ..cli_common import (
     NoIntegralOpt,
     OrderOpt,
     ParamsArg,
+    QFileOpt,
     QiOpt,
     QOpt,
     ROpt,
@@ -29,6 +30,7 @@ from ..cli_common import (
 def report_cmd(
     params: ParamsArg = None,
     q: QOpt = None,
+    q_file: QFileOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
     ts: TsOpt = None,
@@ -51,9 +53,9 @@ def report_cmd(
 
     params_file = load_params_arg(params)
     folder = output if output is not None else _default_folder(params, params_file.robot.name)
-    inputs = {"PARAMS": params, "--design": design}
+    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)  # before the work: a refused folder costs nothing
-    report = build_report(params_file, design_options(q, qi, r, ts, no_integral),
+    report = build_report(params_file, design_options(q, qi, r, ts, no_integral, q_file),
                           design_file=design, filter_opts=filter_options(order, fc, method))
     files = render_report(report)
     write_files(folder, files, inputs)

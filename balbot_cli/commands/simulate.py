@@ -16,6 +16,7 @@ from ..cli_common import (
     NoIntegralOpt,
     OrderOpt,
     ParamsArg,
+    QFileOpt,
     QiOpt,
     QOpt,
     ROpt,
@@ -37,6 +38,7 @@ MAX_DISTURBANCE = 100.0
 def simulate_cmd(
     params: ParamsArg = None,
     q: QOpt = None,
+    q_file: QFileOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
     ts: TsOpt = None,
@@ -110,10 +112,10 @@ def simulate_cmd(
                           disturbance=disturbance, disturbance_at=disturbance_at, t_end=t_end,
                           seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
                           ideal_sensors=ideal_sensors)
-    inputs = {"PARAMS": params, "--design": design}
+    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
     params_file = load_params_arg(params)
-    design_opts = design_options(q, qi, r, ts, no_integral)
+    design_opts = design_options(q, qi, r, ts, no_integral, q_file)
     fopts = filter_options(order, fc, method)
     if runs != 1:
         if runs < 1 or not sys.stderr.isatty():  # no bar in pipes and logs
