@@ -1,0 +1,625 @@
+"""balbot from Python: the library API behind the command line.
+
+.. code-block:: python
+
+    import balbot_cli.api as bb
+
+    robot = bb.load_robot()                 # the embedded lab robot (or a TOML path)
+    plant = bb.model(robot)                 # composite body, A, B, open-loop poles
+    d = bb.design(robot, r=2.0)             # DLQR with integral action, its estimator,
+    d.design.K, d.verdict.margins           #   the loop as implemented and its verdict
+    run = bb.simulate(d, bb.SimOptions(theta0=0.05))   # nonlinear closed loop
+    files = bb.export_c(d)                  # {"balbot_gains.h": ..., ...}
+    L = d.loop.to_control()                 # python-control, for nyquist_plot & co.
+
+Each function calls the same pipeline functions as the CLI command of the same name
+(:func:`balbot_cli.pipeline.build_model`, :func:`~balbot_cli.pipeline.build_design`,
+:func:`~balbot_cli.pipeline.build_filter`, :func:`~balbot_cli.pipeline.build_verdict`,
+:func:`balbot_cli.export_data.export_bundle`, :func:`balbot_cli.simulate.simulate`), so
+the numbers are the CLI's numbers.  The results are the CLI's frozen result objects
+(:class:`Plant` *is a* :class:`~balbot_cli.pipeline.ModelResult`, :class:`Design` a
+:class:`~balbot_cli.pipeline.DesignResult`, :class:`Filter` a
+:class:`~balbot_cli.pipeline.FilterResult`, :class:`Loop` an
+:class:`~balbot_cli.loop.ImplementedLoop`) with a ``to_control()`` method for
+python-control (:mod:`balbot_cli.interop`; python-control is imported only then).
+
+Conventions: SI units (angles in rad, times in s, voltages in V, even where the CLI
+takes degrees); state order ``[gamma, theta, gamma_dot, theta_dot]``, input ``u_a`` [V].
+
+Errors: bad input raises the package's exceptions (:mod:`balbot_cli.errors`), with the
+CLI's one-line keyed messages.  Where a keyword stands for a CLI option the key is the
+option's name (``q=`` -> ``--q: ...``, ``force=`` -> ``--force: ...``,
+``estimator={"fc": ...}`` -> ``--fc: ...``); parameter-file problems name the dotted key
+(``ParameterError.key``).  Nothing here prints, exits or writes a file; properties a
+filter discretization loses come as :class:`~balbot_cli.warnings.BalbotWarning` through
+:mod:`warnings`.
+
+Parameter sweeps and robustness (Monte Carlo over the ``[tolerance]`` table) will join
+this API as ``sweep(robot, grid)`` and ``robust(robot, runs)`` when their modules land.
+
+Note on names: ``balbot_cli.design``, ``balbot_cli.simulate``, ``balbot_cli.export_c`` and
+``balbot_cli.export_json`` are the pipeline's stage modules (Python binds a package's
+attribute to its submodule once that is imported), so these four functions are reached as
+``balbot_cli.api.design`` etc.: ``import balbot_cli.api as bb`` is the one spelling that
+works for every name.  The other names are also available lazily at the top level
+(``balbot_cli.load_robot``, ``balbot_cli.Design``, ...).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import OptionError
+from .loop import ImplementedLoop, Verdict
+from .params import ParamsFile, load_params
+from .pipeline import (
+    DesignOptions,
+    DesignResult,
+    FilterOptions,
+    FilterResult,
+    ModelResult,
+    build_design,
+    build_filter,
+    build_loop,
+    build_model,
+    build_verdict,
+)
+from .simulate import SimOptions, SimResult
+from .simulate import simulate as _run_simulation
+
+if TYPE_CHECKING:
+    import control
+
+    from .interop import FilterSystems
+
+__all__ = [
+    "load_robot", "model", "design", "filter_design", "verdict", "simulate",
+    "export_c", "export_json",
+    "Plant", "Design", "Filter", "Loop", "SimOptions",
+]
+
+
+def _upgrade(cls, obj, **extra):
+    """``obj`` (a frozen dataclass) as an instance of its API subclass ``cls``."""
+    return cls(**{f.name: getattr(obj, f.name) for f in fields(obj)}, **extra)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True, eq=False)
+class Plant(ModelResult):
+    """The robot's model: a :class:`~balbot_cli.pipeline.ModelResult` (what ``balbot model``
+    prints) with python-control interop.
+
+    Attributes
+    ----------
+    params : ParamsFile
+        The validated parameter file.
+    bodies : RobotBodies
+        Parts, composite body (mass [kg], CoM [m], inertia [kg m²]), wheel, rotor.
+    plant : PlantParams
+        Model constants (``m_b``, ``l``, ``I_b``, ``r``, ``N``, ``B``, motor, ...).
+    linear : LinearModel
+        The linearization at the upright equilibrium: ``M``, ``Fv``, ``Fv_motor``, ``G``
+        (2x2), ``A`` (4x4) [1/s, 1/s²], ``B`` (4x1) [rad/(V s²)], ``poles`` [1/s].
+    """
+
+    @property
+    def A(self) -> np.ndarray:  # noqa: N802 - the textbook's name
+        """State matrix, shape (4, 4), of :math:`\\dot x = A x + B u_a`."""
+        return self.linear.A
+
+    @property
+    def B(self) -> np.ndarray:  # noqa: N802
+        """Input matrix, shape (4, 1) [rad/(V s²) in rows 3, 4]."""
+        return self.linear.B
+
+    @property
+    def poles(self) -> np.ndarray:
+        """Open-loop poles, eigenvalues of ``A`` [1/s], shape (4,): one unstable (the
+        inverted pendulum), one at 0 (the wheel angle integrates its rate)."""
+        return self.linear.poles
+
+    def to_control(self) -> control.StateSpace:
+        """Continuous ``control.StateSpace`` (:func:`balbot_cli.interop.plant_to_control`):
+        states and outputs ``gamma, theta, gamma_dot, theta_dot``, input ``u_a`` [V]."""
+        from .interop import plant_to_control
+
+        return plant_to_control(self)
+
+
+@dataclass(frozen=True, eq=False)
+class Filter(FilterResult):
+    """The estimator's filters: a :class:`~balbot_cli.pipeline.FilterResult` (what
+    ``balbot filter`` prints) with python-control interop.
+
+    Attributes
+    ----------
+    tilt : ComplementaryFilter
+        The complementary pair :math:`\\hat\\vartheta = H(z)\\hat\\vartheta_a +
+        [1 - H(z)]\\hat\\vartheta_g`: order, crossover ``fc`` [Hz], ``Tc`` [s], ``Ts`` [s],
+        method, coefficients (descending powers of ``z``), bias/drift errors.
+    velocity : VelocityFilter
+        The real derivative :math:`(1 - z^{-N_w})/(N_w T_s)`, window ``N`` [samples].
+    """
+
+    def to_control(self) -> FilterSystems:
+        """``(H, one_minus_H, velocity)`` as discrete transfer functions, ``dt = Ts``
+        (:func:`balbot_cli.interop.filter_to_control`)."""
+        from .interop import filter_to_control
+
+        return filter_to_control(self)
+
+
+@dataclass(frozen=True, eq=False)
+class Loop(ImplementedLoop):
+    """The loop as the firmware closes it, broken at the plant input: an
+    :class:`~balbot_cli.loop.ImplementedLoop` with python-control interop.
+
+    .. math::
+
+        \\xi[k+1] = \\Phi \\xi[k] + \\Gamma u_a[k], \\qquad u_a[k] = -K \\xi[k]
+
+    Attributes
+    ----------
+    Phi : ndarray, shape (m, m)
+    Gamma : ndarray, shape (m, 1)
+    K : ndarray, shape (1, m)
+        ``m = 6 + order + 2 N_w + (1 with integral action)``; 14 for the lab robot.
+    labels : tuple of str
+        State names (plant state, held voltage, estimator and integrator states).
+    Ts : float
+        Sample period [s].
+    """
+
+    def to_control(self) -> control.StateSpace:
+        """``L(z) = K (zI - Phi)^{-1} Gamma`` as a discrete ``control.StateSpace``
+        (:func:`balbot_cli.interop.loop_to_control`; closed by ``control.feedback(L, 1)``).
+
+        For margins use :meth:`frd` (python-control's polynomial margins are unreliable
+        on this loop, see :mod:`balbot_cli.interop`)."""
+        from .interop import loop_to_control
+
+        return loop_to_control(self)
+
+    def frd(self, omega=None) -> control.FrequencyResponseData:
+        """The loop's frequency response as ``control.frd`` for ``stability_margins``
+        (:func:`balbot_cli.interop.loop_frd`; ``omega`` [rad/s], default a dense grid)."""
+        from .interop import loop_frd
+
+        return loop_frd(self, omega)
+
+
+@dataclass(frozen=True, eq=False)
+class Design(DesignResult):
+    """A controller design: a :class:`~balbot_cli.pipeline.DesignResult` (what
+    ``balbot design`` prints) with its estimator, its implemented loop and its verdict.
+
+    Attributes
+    ----------
+    model : Plant
+        The model it was designed for.
+    design : balbot_cli.design.Design
+        ``Ts`` [s], ``Phi``, ``Gamma``, ``K`` [V/rad, V/rad, V/(rad/s), V/(rad/s)], ``Ki``
+        [V/(rad sample)] or ``None``, ``Nx``, ``Nu`` [V/rad], ``poles`` (z-plane),
+        ``pole_info``, ``margins`` (ideal state feedback), ``weights``.
+    filter : Filter
+        The estimator the loop is closed with (at the design's ``Ts``).
+    loop : Loop
+        The loop as implemented (plant + estimator + integrator), broken at the input.
+    verdict : Verdict
+        The one stability verdict every command uses: ``stable``, ``spectral_radius``,
+        ``margins`` of the loop as implemented (``None`` when unstable), ``estimator``.
+    """
+
+    filter: Filter
+    loop: Loop
+    verdict: Verdict
+
+    def to_control(self) -> control.StateSpace:
+        """The discrete closed loop with ideal state feedback, ``dt = Ts``, inputs ``r``
+        [rad] and ``d`` [V] (:func:`balbot_cli.interop.design_to_control`)."""
+        from .interop import design_to_control
+
+        return design_to_control(self)
+
+
+# --------------------------------------------------------------------------- coercion
+def _params(robot: object) -> ParamsFile:
+    if isinstance(robot, ParamsFile):
+        return robot
+    if isinstance(robot, ModelResult):
+        return robot.params
+    if isinstance(robot, str | os.PathLike):
+        return load_params(robot)
+    raise OptionError("robot", "expected a robot from load_robot(), a model, or the path of a"
+                      f" TOML parameter file, got {type(robot).__name__}")
+
+
+def _design(design: object) -> Design:
+    if not isinstance(design, Design):
+        raise OptionError("design", f"expected a Design from balbot_cli.api.design(), got"
+                          f" {type(design).__name__}")
+    return design
+
+
+_FILTER_KEYS = ("order", "fc", "tc", "method")
+
+
+def _filter_options(estimator: object) -> FilterOptions:
+    """``estimator=``: None, a FilterOptions, a mapping of its keys, or a Filter."""
+    if estimator is None:
+        return FilterOptions()
+    if isinstance(estimator, FilterOptions):
+        return estimator
+    if isinstance(estimator, FilterResult):  # its settings, rebuilt at the design's Ts
+        t = estimator.tilt
+        return FilterOptions(order=t.order, fc=t.fc, method=t.method)
+    if isinstance(estimator, Mapping):
+        unknown = sorted(str(k) for k in estimator if k not in _FILTER_KEYS)
+        if unknown:
+            raise OptionError("estimator", f"unknown key {unknown[0]!r}; accepted:"
+                              f" {', '.join(_FILTER_KEYS)}")
+        return FilterOptions(**estimator)
+    raise OptionError("estimator", "expected None, a Filter, a FilterOptions or a dict with"
+                      f" keys {', '.join(_FILTER_KEYS)}, got {type(estimator).__name__}")
+
+
+def _q_text(q: object) -> str | None:
+    """``q=`` as the CLI's ``--q`` text (``repr`` round-trips every float exactly)."""
+    if q is None or isinstance(q, str):
+        return q
+    try:
+        items = [float(v) for v in np.ravel(np.asarray(q, dtype=object))]
+    except (TypeError, ValueError):
+        raise OptionError("--q", "expected 4 numbers >= 0 (gamma, theta, gamma_dot,"
+                          f" theta_dot), got {q!r}") from None
+    return ",".join(repr(v) for v in items)
+
+
+# --------------------------------------------------------------------------- functions
+def load_robot(path: str | os.PathLike | None = None) -> ParamsFile:
+    """Read and validate a robot parameter file (TOML, units converted to SI).
+
+    Parameters
+    ----------
+    path : str or path-like, optional
+        The file; ``None`` loads the embedded lab robot (``params/lab_robot.toml``).
+
+    Returns
+    -------
+    ParamsFile
+        ``robot`` (the validated pydantic model, SI values: ``robot.wheel.radius`` [m],
+        ``robot.design.ts`` [s], ...), ``source``, ``sha256`` of the bytes, ``text``.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the file and the dotted key, e.g.
+        ``robot.toml: wheel.shape.radius: must be greater than 0 (got -0.034)``; the key
+        is also ``exc.key``.
+    """
+    if path is not None and not isinstance(path, str | os.PathLike):
+        raise OptionError("path", f"expected a file path or None, got {type(path).__name__}")
+    return load_params(path)
+
+
+def model(robot: ParamsFile | str | os.PathLike) -> Plant:
+    """The composite body, the plant constants and the linear model (``balbot model``).
+
+    .. math::
+
+        M \\ddot q + F_v' \\dot q + G q = \\tau' u_a
+        \\;\\Rightarrow\\;
+        \\dot x = A x + B u_a, \\quad
+        A = \\begin{bmatrix} 0 & I \\\\ -M^{-1} G & -M^{-1} F_v' \\end{bmatrix}, \\quad
+        B = \\begin{bmatrix} 0 \\\\ M^{-1} \\tau' \\end{bmatrix}
+
+    with :math:`q = [\\gamma, \\vartheta]`, :math:`x = [q, \\dot q]`, linearized at the
+    upright equilibrium (:func:`balbot_cli.plant.linear_model`).
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+        From :func:`load_robot`, or a parameter file path.
+
+    Returns
+    -------
+    Plant
+        ``A`` (4x4), ``B`` (4x1), ``poles`` [1/s], ``to_control()``; the full
+        :class:`~balbot_cli.pipeline.ModelResult` fields.
+
+    Raises
+    ------
+    ParameterError
+        The parameter file is invalid or gives a degenerate model.
+    OptionError
+        ``robot:`` is not a robot or a path.
+    """
+    return _upgrade(Plant, build_model(_params(robot)))
+
+
+def filter_design(robot: ParamsFile | str | os.PathLike, *, order: int | None = None,
+                  fc: float | None = None, tc: float | None = None,
+                  method: str | None = None, ts: float | None = None) -> Filter:
+    """The complementary tilt filter and the velocity filter (``balbot filter``).
+
+    .. math::
+
+        \\hat\\vartheta = H(z)\\,\\hat\\vartheta_a + [1 - H(z)]\\,\\hat\\vartheta_g, \\qquad
+        H_1(s) = \\frac{1}{T_c s + 1}, \\;
+        H_2(s) = \\frac{2 T_c s + 1}{(T_c s + 1)^2}, \\;
+        H_3(s) = \\frac{3 T_c^2 s^2 + 3 T_c s + 1}{(T_c s + 1)^3}
+
+    discretized by ``method`` at ``ts`` (:func:`balbot_cli.estimators.design_complementary`).
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+    order : {1, 2, 3}, optional
+        Default ``[estimator] order``.
+    fc : float, optional
+        Crossover [Hz], ``0 < fc < 1/(2 ts)``; default ``[estimator] crossover``.
+    tc : float, optional
+        Time constant ``Tc = 1/(2 pi fc)`` [s], instead of ``fc``.
+    method : {"backward-euler", "tustin", "zoh", "forward-euler"}, optional
+        Default ``[estimator] method``.
+    ts : float, optional
+        Sample period [s]; default ``[design] ts``.
+
+    Returns
+    -------
+    Filter
+        ``tilt`` (coefficients, poles, steady-state bias/drift errors), ``velocity``,
+        ``to_control()``.  An unstable filter (forward Euler with ``Ts >= 2 Tc``) is
+        returned for analysis (``tilt.stable`` is false); :func:`design` refuses it.
+
+    Raises
+    ------
+    OptionError
+        ``--order``, ``--fc``, ``--tc`` or ``--method`` outside what is accepted.
+    ParameterError
+        The file's ``[estimator]`` defaults are not acceptable at ``ts``.
+
+    Warns
+    -----
+    BalbotWarning
+        For each property of the continuous filter the discretization loses.
+    """
+    params = _params(robot)
+    return _upgrade(Filter, build_filter(params, FilterOptions(order=order, fc=fc, tc=tc,
+                                                               method=method),
+                                         ts=ts, for_controller=False))
+
+
+def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | None = None,
+           qi: float | None = None, ts: float | None = None, integral: bool = True,
+           estimator: Any = None) -> Design:
+    """Discrete LQR with integral action, its estimator and its verdict (``balbot design``).
+
+    Exact ZOH of the plant at ``Ts``, then DLQR on the augmented model
+    :math:`\\Phi_e = [[1, H], [0, \\Phi]]`, :math:`\\Gamma_e = [0; \\Gamma]`,
+    :math:`x_e = [x_I, x]`:
+
+    .. math::
+
+        K_e = [K_I, K] = \\arg\\min \\sum_k x_e^T Q_e x_e + R u^2, \\quad
+        Q_e = \\mathrm{diag}(q_I, Q), \\qquad
+        u = N_u r - K (x - N_x r) - K_I x_I
+
+    (without ``integral``: DLQR on :math:`\\Phi, \\Gamma` and no :math:`x_I`).  Then the
+    estimator at the same ``Ts``, the loop as implemented and its verdict, as the CLI's
+    ``design`` command computes them.
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+    q : sequence of 4 floats or str, optional
+        ``diag(Q)`` on ``[gamma, theta, gamma_dot, theta_dot]`` (>= 0) [1/rad², 1/rad²,
+        s²/rad², s²/rad²], or the CLI's ``"a,b,c,d"``; default Bryson's rule
+        ``(1/gamma_max², 1/theta_max², 0, 0)`` from ``[design]``.
+    r : float, optional
+        Input weight ``R`` (> 0) [1/V²]; default ``rho / u_max²``.
+    qi : float, optional
+        Integrator weight ``q_I`` (>= 0); default ``[design] integrator_weight``.
+        Refused with ``integral=False``.
+    ts : float, optional
+        Sample period [s], ``0 < ts <= 1``; default ``[design] ts``.
+    integral : bool
+        Integral action on the wheel-angle error (default true).
+    estimator : Filter, FilterOptions or dict, optional
+        The tilt filter the loop is closed with: a dict with keys ``order``, ``fc``
+        [Hz], ``tc`` [s], ``method``; or a :class:`Filter` from :func:`filter_design`
+        (its order, crossover and method, rebuilt at this design's ``ts``).  Default
+        ``[estimator]``.
+
+    Returns
+    -------
+    Design
+        ``design`` (gains, poles, ideal margins), ``filter``, ``loop``, ``verdict``,
+        ``model``, ``to_control()``.  An unstable-as-implemented design is returned
+        with ``verdict.stable`` false (``verdict.advice()`` says what to change);
+        :func:`export_c` and :func:`export_json` refuse it unless ``force=True``.
+
+    Raises
+    ------
+    OptionError
+        ``--q``, ``--qi``, ``--r``, ``--ts``, ``--order``, ``--fc``, ``--method``,
+        ``integral`` or ``estimator`` outside what is accepted, or no stabilizing LQR
+        design for the given weights.
+    ParameterError
+        The parameter file is invalid, or its ``[design]`` defaults give no design.
+    """
+    params = _params(robot)
+    if not isinstance(integral, bool):
+        raise OptionError("integral", f"expected True or False, got {integral!r}")
+    fopts = _filter_options(estimator)
+    result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r, ts=ts,
+                                                integral=integral))
+    return _assemble(result, build_filter(params, fopts, ts=result.design.Ts))
+
+
+def _assemble(result: DesignResult, filt: FilterResult) -> Design:
+    filt = filt if isinstance(filt, Filter) else _upgrade(Filter, filt)
+    plant = result.model if isinstance(result.model, Plant) else _upgrade(Plant, result.model)
+    base = DesignResult(model=plant, design=result.design)
+    return Design(model=plant, design=result.design, filter=filt,
+                  loop=_upgrade(Loop, build_loop(base, filt)),
+                  verdict=build_verdict(base, filt))
+
+
+def verdict(design: Design, *, estimator: Any = None) -> Verdict:
+    """The stability verdict of the loop as implemented (:func:`balbot_cli.loop.verdict`).
+
+    Stable when every eigenvalue of :math:`\\Phi_L - \\Gamma_L K_L` lies inside the unit
+    circle; then with the loop's margins (exact gain interval, phase margin, symmetric
+    disk margin, :func:`balbot_cli.design.loop_margins`).
+
+    Parameters
+    ----------
+    design : Design
+    estimator : Filter, FilterOptions or dict, optional
+        Judge the same gains with another estimator (e.g. ``{"fc": 0.5}``); default the
+        design's own (then this is ``design.verdict``).
+
+    Returns
+    -------
+    Verdict
+        ``stable``, ``spectral_radius``, ``margins`` (``None`` when unstable),
+        ``estimator`` (the settings judged), ``advice()``.
+
+    Raises
+    ------
+    OptionError
+        ``design:`` not a design, or estimator settings outside what is accepted.
+    """
+    d = _design(design)
+    if estimator is None:
+        return d.verdict
+    filt = build_filter(d.model.params, _filter_options(estimator), ts=d.design.Ts)
+    return build_verdict(d, filt)
+
+
+def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = None
+             ) -> SimResult:
+    """Nonlinear closed-loop run of the design's controller (``balbot simulate``).
+
+    The nonlinear planar model integrated by RK4, the Python controller the C export is
+    tested against, the robot's sensors (specific-force accelerometer, gyro, encoders,
+    noise, quantization), PWM and battery limits (:func:`balbot_cli.simulate.simulate`).
+
+    Parameters
+    ----------
+    design : Design
+    scenario : SimOptions or dict, optional
+        :class:`~balbot_cli.simulate.SimOptions` or a dict of its fields, SI units:
+        ``theta0`` [rad] (default 5 deg), ``setpoint`` [m], ``disturbance`` [V],
+        ``disturbance_at`` [s], ``t_end`` [s], ``seed``, ``gyro_bias`` [rad/s],
+        ``gyro_drift`` [rad/s²], ``delay``, ``ideal_sensors``, ``quantize_pwm``,
+        ``substeps``, ``plant_model``.
+
+    Returns
+    -------
+    SimResult
+        ``t`` (n,), ``x`` and ``x_hat`` (n, 4), ``u_cmd``, ``u_applied`` [V], duty codes,
+        ``summary`` (fell, settling time, verdict, step metrics, ...).
+
+    Raises
+    ------
+    OptionError
+        ``design:``/``scenario:`` of the wrong type, an unknown scenario key, or a value
+        outside what is accepted (keyed as the CLI: ``--theta0: ...``).
+    """
+    from .pipeline import controller_config
+
+    d = _design(design)
+    if scenario is None:
+        opts = SimOptions()
+    elif isinstance(scenario, SimOptions):
+        opts = scenario
+    elif isinstance(scenario, Mapping):
+        known = [f.name for f in fields(SimOptions)]
+        unknown = sorted(str(k) for k in scenario if k not in known)
+        if unknown:
+            raise OptionError("scenario", f"unknown key {unknown[0]!r}; accepted:"
+                              f" {', '.join(known)}")
+        opts = SimOptions(**scenario)
+    else:
+        raise OptionError("scenario", "expected a SimOptions or a dict of its fields, got"
+                          f" {type(scenario).__name__}")
+    cfg = controller_config(d, d.filter)
+    return _run_simulation(cfg, d.model.plant, d.model.params.robot, opts)
+
+
+def _bundle(design: Design, force: bool):
+    from .export_data import export_bundle
+
+    d = _design(design)
+    if not isinstance(force, bool):
+        raise OptionError("--force", f"expected True or False, got {force!r}")
+    return export_bundle(d, d.filter, verdict=d.verdict, force=force)
+
+
+def export_c(design: Design, *, force: bool = False) -> dict[str, str]:
+    """The C99 firmware files of ``balbot export-controller``, as strings.
+
+    ``balbot_gains.h`` (every number, ``static const float BALBOT_*``) and the reference
+    controller ``balbot_controller.h`` / ``.c`` (estimator, control law
+    :math:`u = N_u r - K(\\hat x - N_x r) - K_I x_I`, anti-windup, yaw PI), byte-identical
+    to the CLI's.  Nothing is written.
+
+    Parameters
+    ----------
+    design : Design
+    force : bool
+        Export even when the loop as implemented is unstable (the files then say so).
+
+    Returns
+    -------
+    dict of str to str
+        File name -> content, in the order ``balbot_gains.h``, ``balbot_controller.h``,
+        ``balbot_controller.c``.
+
+    Raises
+    ------
+    OptionError
+        ``--force: refusing to export ...`` when unstable as implemented and not ``force``.
+    ExportError
+        A number is not finite.
+    """
+    from .export_c import GAINS_HEADER, generate_controller, generate_header
+
+    bundle = _bundle(design, force)
+    return {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
+
+
+def export_json(design: Design, *, force: bool = False) -> str:
+    """The gains as JSON (``balbot export-gains --format json``), full double precision.
+
+    Parameters
+    ----------
+    design : Design
+    force : bool
+        Export even when the loop as implemented is unstable.
+
+    Returns
+    -------
+    str
+        Deterministic JSON text (keys in the documented order, trailing newline): robot,
+        hash, verdict, state order and units, ``K``, ``Ki``, ``Nx``, ``Nu``, filter
+        coefficients, limits.
+
+    Raises
+    ------
+    OptionError
+        ``--force: ...`` when unstable as implemented and not ``force``.
+    ExportError
+        A number is not finite.
+    """
+    from .export_json import generate_json
+
+    return generate_json(_bundle(design, force))
