@@ -48,6 +48,7 @@ works for every name.  The other names are also available lazily at the top leve
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
@@ -71,6 +72,7 @@ from .pipeline import (
 )
 from .simulate import SimOptions, SimResult
 from .simulate import simulate as _run_simulation
+from .warnings import BalbotWarning
 
 if TYPE_CHECKING:
     import control
@@ -269,6 +271,20 @@ def _filter_options(estimator: object) -> FilterOptions:
                       f" keys {', '.join(_FILTER_KEYS)}, got {type(estimator).__name__}")
 
 
+def _filter(params: ParamsFile, opts: FilterOptions, *, ts: float | None,
+            for_controller: bool = True) -> Filter:
+    """:func:`~balbot_cli.pipeline.build_filter`, its warnings pointed at the API's caller."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", BalbotWarning)
+        result = build_filter(params, opts, ts=ts, for_controller=for_controller)
+    for w in caught:  # re-issued under the caller's filters, attributed to the caller's line
+        if issubclass(w.category, BalbotWarning):
+            warnings.warn(w.message, w.category, stacklevel=3)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return _upgrade(Filter, result)
+
+
 def _q_text(q: object) -> str | None:
     """``q=`` as the CLI's ``--q`` text (``repr`` round-trips every float exactly)."""
     if q is None or isinstance(q, str):
@@ -391,9 +407,8 @@ def filter_design(robot: ParamsFile | str | os.PathLike, *, order: int | None = 
         For each property of the continuous filter the discretization loses.
     """
     params = _params(robot)
-    return _upgrade(Filter, build_filter(params, FilterOptions(order=order, fc=fc, tc=tc,
-                                                               method=method),
-                                         ts=ts, for_controller=False))
+    return _filter(params, FilterOptions(order=order, fc=fc, tc=tc, method=method), ts=ts,
+                   for_controller=False)
 
 
 def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | None = None,
@@ -460,11 +475,10 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     fopts = _filter_options(estimator)
     result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r, ts=ts,
                                                 integral=integral))
-    return _assemble(result, build_filter(params, fopts, ts=result.design.Ts))
+    return _assemble(result, _filter(params, fopts, ts=result.design.Ts))
 
 
-def _assemble(result: DesignResult, filt: FilterResult) -> Design:
-    filt = filt if isinstance(filt, Filter) else _upgrade(Filter, filt)
+def _assemble(result: DesignResult, filt: Filter) -> Design:
     plant = result.model if isinstance(result.model, Plant) else _upgrade(Plant, result.model)
     base = DesignResult(model=plant, design=result.design)
     return Design(model=plant, design=result.design, filter=filt,
@@ -500,7 +514,7 @@ def verdict(design: Design, *, estimator: Any = None) -> Verdict:
     d = _design(design)
     if estimator is None:
         return d.verdict
-    filt = build_filter(d.model.params, _filter_options(estimator), ts=d.design.Ts)
+    filt = _filter(d.model.params, _filter_options(estimator), ts=d.design.Ts)
     return build_verdict(d, filt)
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import inspect
 import json
 import math
+import os
 import subprocess
 import sys
 import warnings
@@ -572,6 +573,7 @@ def test_filter_warnings_are_warnings_not_prints(capsys, robot):
         bb.filter_design(robot, order=2, method="zoh")
     assert [w.category for w in caught] == [BalbotWarning, BalbotWarning]
     assert "bias is not rejected" in str(caught[0].message)
+    assert caught[0].filename == __file__  # attributed to the caller's line, not balbot's
     assert capsys.readouterr() == ("", "")
     with pytest.warns(BalbotWarning, match="unstable"):  # returned, for analysis
         f = bb.filter_design(robot, order=1, fc=40.0, method="forward-euler")
@@ -585,3 +587,40 @@ def test_filter_design_at_another_ts(robot):
     assert f.tilt.Ts == f.velocity.Ts == 0.005 == f.to_control().H.dt
     ref = build_filter(robot, FilterOptions(), ts=0.005, for_controller=False)
     assert f.tilt == ref.tilt
+
+
+# --------------------------------------------------------------------------- docs
+def _readme_session() -> str:
+    readme = (ROOT / "README.md").read_text("utf-8")
+    section = readme.split("## Using balbot from Python", 1)[1].split("\n## ", 1)[0]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_readme_session_runs_as_a_doctest():
+    import doctest
+
+    text = _readme_session()
+    assert text.count(">>>") >= 15
+    test = doctest.DocTestParser().get_doctest(text, {}, "README.md", "README.md", 0)
+    out: list[str] = []
+    runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE)
+    result = runner.run(test, out=out.append)
+    assert result.failed == 0, "".join(out)
+    assert result.attempted == len(test.examples) >= 15
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "examples").glob("*.py")))
+def test_examples_run(script, tmp_path):
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / script), str(tmp_path)],
+                          capture_output=True, text=True, cwd=tmp_path,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip(), "an example prints what it found"
+    assert done.stderr == ""  # no warnings, no tracebacks
+    svg = tmp_path / script.replace(".py", ".svg")
+    assert svg.read_text("utf-8").lstrip().startswith("<?xml")
+
+
+def test_there_is_an_example_per_use_case():
+    assert {p.name for p in (ROOT / "examples").glob("*.py")} >= {"design_study.py",
+                                                                  "filter_study.py"}
