@@ -15,7 +15,7 @@ names are the pipeline's stage modules (:mod:`balbot_cli.design`, ...).
 
 from __future__ import annotations
 
-import importlib
+from importlib import import_module as _import_module
 
 __version__ = "0.1.0"
 
@@ -29,11 +29,12 @@ __all__ = ["__version__", "api", *_API]
 def __getattr__(name: str):
     """Resolve the API names on first use (PEP 562), so ``import balbot_cli`` is light."""
     if name == "api":
-        return importlib.import_module(".api", __name__)
+        return _import_module(".api", __name__)
     if name in _API:
-        return getattr(importlib.import_module(".api", __name__), name)
+        return getattr(_import_module(".api", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
+    """The module's names plus the lazily served API names (for tab completion)."""
     return sorted({*globals(), *__all__})
