@@ -5,10 +5,10 @@ body tilt [rad], and their rates [rad/s]); input ``u_a`` is the motor armature
 voltage [V], the same on both motors.  SI units inside.
 
 The library API is :mod:`balbot_cli.api` (``import balbot_cli.api as bb``):
-``load_robot``, ``model``, ``design``, ``filter_design``, ``verdict``, ``simulate``,
-``export_c``, ``export_json`` and the result types.  Importing this package stays as
-light as ``balbot --help`` (no numpy): the API is imported on first use, and the names
-below are resolved lazily from it (``balbot_cli.load_robot``).  ``design``,
+``load_robot``, ``model``, ``design``, ``load_design``, ``filter_design``, ``verdict``,
+``simulate``, ``export_c``, ``export_json`` and the result types.  Importing this package
+stays as light as ``balbot --help`` (no numpy): the API is imported on first use, and the
+names below are resolved lazily from it (``balbot_cli.load_robot``).  ``design``,
 ``simulate``, ``export_c`` and ``export_json`` are not among them: at the top level those
 names are the pipeline's stage modules (:mod:`balbot_cli.design`, ...).
 """
@@ -20,7 +20,7 @@ from importlib import import_module as _import_module
 __version__ = "0.1.0"
 
 #: Names of :mod:`balbot_cli.api` also served at the top level (lazily).
-_API = ("load_robot", "model", "filter_design", "verdict",
+_API = ("load_robot", "model", "load_design", "filter_design", "verdict",
         "Plant", "Design", "Filter", "Loop", "SimOptions")
 
 __all__ = ["__version__", "api", *_API]

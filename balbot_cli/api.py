@@ -80,7 +80,7 @@ if TYPE_CHECKING:
     from .interop import FilterSystems
 
 __all__ = [
-    "load_robot", "model", "design", "filter_design", "verdict", "simulate",
+    "load_robot", "model", "design", "load_design", "filter_design", "verdict", "simulate",
     "export_c", "export_json",
     "Plant", "Design", "Filter", "Loop", "SimOptions",
 ]
@@ -475,6 +475,47 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     fopts = _filter_options(estimator)
     result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r, ts=ts,
                                                 integral=integral))
+    return _assemble(result, _filter(params, fopts, ts=result.design.Ts))
+
+
+def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, *,
+                estimator: Any = None) -> Design:
+    """A design saved by ``balbot design -o FILE`` (the CLI's ``--design FILE``).
+
+    The file holds the gains, ``Ts`` and the parameter file's SHA-256; it is refused when
+    the hash differs from ``robot``'s, and checked (``Phi``, ``Gamma`` the exact ZOH of
+    this model at ``Ts``; ``N_x``, ``N_u`` solve
+    :math:`[[\\Phi - I, \\Gamma], [H, 0]] [N_x; N_u] = [0; 1]`; the gains stabilize
+    :math:`\\Phi_e - \\Gamma_e K_e`) by :func:`balbot_cli.pipeline.load_design_file`.
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+        The parameters the design was made for.
+    path : str or path-like
+        The saved design (JSON).
+    estimator : Filter, FilterOptions or dict, optional
+        As in :func:`design`; default ``[estimator]``.
+
+    Returns
+    -------
+    Design
+        As :func:`design` returns it, with the saved gains.
+
+    Raises
+    ------
+    OptionError
+        ``--design: ...`` for a missing, foreign, edited or mismatching file.
+    """
+    from pathlib import Path
+
+    from .pipeline import load_design_file
+
+    params = _params(robot)
+    if not isinstance(path, str | os.PathLike):
+        raise OptionError("--design", f"expected a file path, got {type(path).__name__}")
+    fopts = _filter_options(estimator)
+    result = load_design_file(Path(path), params)
     return _assemble(result, _filter(params, fopts, ts=result.design.Ts))
 
 

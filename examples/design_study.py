@@ -46,6 +46,7 @@ def main(out: Path) -> None:
         resp = frd.frdata[0, 0]
         ax_mag.semilogx(frd.omega, ct.mag2db(np.abs(resp)), label=f"R = {r:.3g} 1/V^2")
         ax_ph.semilogx(frd.omega, np.degrees(np.unwrap(np.angle(resp))))
+    ax_mag.set_xlim(1e-2, np.pi / d.design.Ts)  # up to the Nyquist frequency
     ax_mag.axhline(0.0, color="k", lw=0.5)
     ax_mag.set_ylabel("|L| [dB]")
     ax_ph.set_ylabel("angle L [deg]")

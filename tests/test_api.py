@@ -173,6 +173,25 @@ def test_design_matches_the_cli_design_json(capsys, robot):
     assert d.verdict.estimator.order == 2 and d.verdict.estimator.fc == 0.15
 
 
+def test_load_design_reads_what_design_o_saved(capsys, tmp_path, robot):
+    saved = tmp_path / "design.json"
+    main(["design", "--r", "2", "--no-integral", "-o", str(saved)])
+    capsys.readouterr()
+    d = bb.load_design(robot, saved)
+    ref = bb.design(robot, r=2.0, integral=False)
+    assert isinstance(d, bb.Design) and d.design.Ki is None
+    assert_close(d.design.K, ref.design.K, rtol=0, atol=0)
+    assert d.verdict.spectral_radius == ref.verdict.spectral_radius
+    assert bb.export_json(d) == bb.export_json(ref)
+    other = ROOT / "params" / "balboa_32u4.toml"  # other parameters: refused by the hash
+    with pytest.raises(OptionError, match=r"^--design: .* was designed for parameters"):
+        bb.load_design(other, saved)
+    with pytest.raises(OptionError, match=r"^--design: .*: no such file"):
+        bb.load_design(robot, tmp_path / "missing.json")
+    with pytest.raises(OptionError, match=r"^--design: expected a file path"):
+        bb.load_design(robot, 3)
+
+
 def test_q_as_numbers_text_or_array_is_the_same_design(robot):
     q = (30.0, 1.0e4, 0.1, 0.0)
     a = bb.design(robot, q=q, integral=False)
