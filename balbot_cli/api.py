@@ -292,8 +292,8 @@ def _q_text(q: object) -> str | None:
     try:
         items = [float(v) for v in np.ravel(np.asarray(q, dtype=object))]
     except (TypeError, ValueError):
-        raise OptionError("--q", "expected 4 numbers >= 0 (gamma, theta, gamma_dot,"
-                          f" theta_dot), got {q!r}") from None
+        raise OptionError("--q", "expected 4 numbers >= 0 (the diagonal) or a symmetric"
+                          f" positive semidefinite 4x4 matrix, got {q!r}") from None
     return ",".join(repr(v) for v in items)
 
 
@@ -423,7 +423,7 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     .. math::
 
         K_e = [K_I, K] = \\arg\\min \\sum_k x_e^T Q_e x_e + R u^2, \\quad
-        Q_e = \\mathrm{diag}(q_I, Q), \\qquad
+        Q_e = \\begin{bmatrix} q_I & 0 \\\\ 0 & Q \\end{bmatrix}, \\qquad
         u = N_u r - K (x - N_x r) - K_I x_I
 
     (without ``integral``: DLQR on :math:`\\Phi, \\Gamma` and no :math:`x_I`).  Then the
@@ -433,10 +433,11 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     Parameters
     ----------
     robot : ParamsFile or path
-    q : sequence of 4 floats or str, optional
-        ``diag(Q)`` on ``[gamma, theta, gamma_dot, theta_dot]`` (>= 0) [1/rad², 1/rad²,
-        s²/rad², s²/rad²], or the CLI's ``"a,b,c,d"``; default Bryson's rule
-        ``(1/gamma_max², 1/theta_max², 0, 0)`` from ``[design]``.
+    q : sequence of 4 floats, 4x4 array_like or str, optional
+        ``Q`` on ``[gamma, theta, gamma_dot, theta_dot]``: its diagonal (4 numbers >= 0)
+        [1/rad², 1/rad², s²/rad², s²/rad²], or the full symmetric positive semidefinite
+        4x4 matrix (nested or 16 numbers row by row), or the CLI's ``--q`` text; default
+        ``[design] q`` or Bryson's rule ``diag(1/gamma_max², 1/theta_max², 0, 0)``.
     r : float, optional
         Input weight ``R`` (> 0) [1/V²]; default ``rho / u_max²``.
     qi : float, optional

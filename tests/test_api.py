@@ -202,6 +202,23 @@ def test_q_as_numbers_text_or_array_is_the_same_design(robot):
     assert_close(a.design.K, c.design.K, rtol=0, atol=0)
 
 
+def test_a_full_q_matrix_nested_flat_or_text_is_the_same_design(robot):
+    q = np.array([[30.0, 1.0, 0.0, 0.0], [1.0, 1.0e4, 0.0, 0.0], [0.0, 0.0, 0.1, 0.0],
+                  [0.0, 0.0, 0.0, 0.0]])
+    a = bb.design(robot, q=q.tolist())
+    b = bb.design(robot, q=q.ravel())
+    c = bb.design(robot, q=",".join(repr(float(v)) for v in q.ravel()))
+    assert_close(a.design.weights.Q, q, rtol=0, atol=0)
+    assert_close(a.design.K, b.design.K, rtol=0, atol=0)
+    assert_close(a.design.K, c.design.K, rtol=0, atol=0)
+    k, _, _ = ct.dlqr(a.design.Phi_e, a.design.Gamma_e,
+                      np.block([[np.array([[a.design.weights.qi]]), np.zeros((1, 4))],
+                                [np.zeros((4, 1)), q]]), np.array([[a.design.weights.r]]))
+    assert_close(np.r_[a.design.Ki, a.design.K], k[0], rtol=1e-8, atol=1e-10)
+    with pytest.raises(OptionError, match=r"^--q: the 4x4 Q must be symmetric"):
+        bb.design(robot, q=np.triu(q))
+
+
 def test_estimator_as_filter_or_options_is_the_same_loop(robot):
     f = bb.filter_design(robot, order=2, fc=0.4, method="tustin")
     a = bb.design(robot, estimator=f)
@@ -306,11 +323,12 @@ def test_design_to_control_is_python_controls_dlqr_closed_loop(which, lab_design
     cl = d.to_control()
     assert cl.dt == g.Ts
     if g.integral:
-        phi, gam, q = g.Phi_e, g.Gamma_e, np.diag([w.qi, *w.q])
+        phi, gam = g.Phi_e, g.Gamma_e
+        q = np.block([[np.array([[w.qi]]), np.zeros((1, 4))], [np.zeros((4, 1)), w.Q]])
         k_balbot = np.r_[g.Ki, g.K]
         assert cl.state_labels == ["x_I", "gamma", "theta", "gamma_dot", "theta_dot"]
     else:
-        phi, gam, q = g.Phi, g.Gamma, np.diag(w.q)
+        phi, gam, q = g.Phi, g.Gamma, w.Q
         k_balbot = np.asarray(g.K)
     k, _, e = ct.dlqr(phi, gam, q, np.array([[w.r]]))
     assert_close(k_balbot, k[0], rtol=1e-8, atol=1e-10)
