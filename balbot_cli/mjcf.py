@@ -74,6 +74,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 from xml.sax.saxutils import quoteattr
 
+import math
+
 import numpy as np
 
 from .bodies import RobotBodies, robot_bodies
@@ -84,6 +86,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SIDES",
+    "ContactModel",
     "PlanarMap",
     "robot_mjcf",
     "compile_model",
@@ -91,10 +94,34 @@ __all__ = [
     "set_planar_state",
     "constrained_qacc",
     "imu_readings",
+    "SpatialMap",
+    "spatial_map",
+    "set_spatial_state",
+    "heading_tilt",
+    "rolling_friction",
+    "rolling_qacc",
 ]
 
 SIDES = ("left", "right")
 _INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
+
+
+@dataclass(frozen=True)
+class ContactModel:
+    """The wheel-floor contact of the 3D model (MuJoCo's soft contact).
+
+    ``friction``: sliding friction coefficient (no torsional or rolling friction:
+    ``condim="3"``, so a turn in place meets no scrub torque, as balbot's yaw model
+    assumes); ``timeconst``: contact ``solref`` time constant [s] (MuJoCo wants at
+    least two time steps); ``solimp``: contact impedance; ``impratio``: MuJoCo's
+    friction-to-normal impedance ratio with elliptic cones (higher: less creep
+    slip).
+    """
+
+    friction: float = 1.0
+    timeconst: float = 0.004
+    solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    impratio: float = 10.0
 
 
 def _f(x: float) -> str:
@@ -113,7 +140,7 @@ def _full_inertia(i: np.ndarray) -> str:
 
 def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantParams | None = None,
                *, planar: bool = True, timestep: float = 1e-3,
-               integrator: str = "RK4") -> str:
+               integrator: str = "RK4", contact: ContactModel | None = None) -> str:
     """MJCF text of ``robot`` (module docstring for the modelling choices).
 
     Parameters
@@ -123,18 +150,20 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
         :func:`~balbot_cli.bodies.robot_bodies` and :func:`~balbot_cli.plant.plant_params`
         of ``robot`` (computed when not given).
     planar : bool
-        The planar model of balbot (only this one is built so far).
+        ``True``: balbot's planar model (kinematic rolling, no contact); ``False``: the 3D
+        robot on a plane (free chassis, wheels in frictional contact).
     timestep, integrator : float, str
         ``<option timestep integrator>`` for stepping.
+    contact : ContactModel, optional
+        Friction and softness of the wheel-floor contact (3D model only; defaults of
+        :class:`ContactModel`).
     """
-    if not planar:
-        raise NotImplementedError("robot_mjcf: only the planar model (planar=True) is built;"
-                                  " the 3D model with wheel contact is issue 17")
     if not (timestep > 0 and np.isfinite(timestep)):
         raise ValueError(f"timestep must be a positive number of seconds, got {timestep!r}")
     if integrator not in _INTEGRATORS:
         raise ValueError(f"integrator must be one of {', '.join(_INTEGRATORS)}, got"
                          f" {integrator!r}")
+    contact = contact or ContactModel()
     bodies = bodies or robot_bodies(robot)
     plant = plant or plant_params(robot, bodies)
     motor = motor_model(robot.motor)
@@ -153,20 +182,38 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
         s = np.diag([1.0, 1.0, 1.0] if side == "left" else [1.0, -1.0, 1.0])
         return s @ i @ s
 
-    lines = [
-        f"<mujoco model={quoteattr(robot.name + ' (planar, balbot)')}>",
-        '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
-        f'  <option timestep="{_f(timestep)}" integrator="{integrator}"'
-        f' gravity="0 0 {_f(-robot.gravity)}" jacobian="dense">',
-        '    <flag contact="disable"/>',
-        "  </option>",
-        '  <default><geom contype="0" conaffinity="0" group="1"/></default>',
-        "  <worldbody>",
-        '    <geom name="floor" type="plane" size="2 0.5 0.01" rgba="0.8 0.8 0.8 1"/>',
-        f'    <body name="chassis" pos="0 0 {_f(r)}">',
-        '      <joint name="x" type="slide" axis="1 0 0"'
-        f' damping="{_f(2.0 * robot.friction.wheel / r ** 2)}"/>',
-        '      <joint name="pitch" type="hinge" axis="0 1 0"/>',
+    if planar:
+        head = [
+            f"<mujoco model={quoteattr(robot.name + ' (planar, balbot)')}>",
+            '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+            f'  <option timestep="{_f(timestep)}" integrator="{integrator}"'
+            f' gravity="0 0 {_f(-robot.gravity)}" jacobian="dense">',
+            '    <flag contact="disable"/>',
+            "  </option>",
+            '  <default><geom contype="0" conaffinity="0" group="1"/></default>',
+            "  <worldbody>",
+            '    <geom name="floor" type="plane" size="2 0.5 0.01" rgba="0.8 0.8 0.8 1"/>',
+            f'    <body name="chassis" pos="0 0 {_f(r)}">',
+            '      <joint name="x" type="slide" axis="1 0 0"'
+            f' damping="{_f(2.0 * robot.friction.wheel / r ** 2)}"/>',
+            '      <joint name="pitch" type="hinge" axis="0 1 0"/>',
+        ]
+    else:
+        c = contact
+        head = [
+            f"<mujoco model={quoteattr(robot.name + ' (3D, balbot)')}>",
+            '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+            f'  <option timestep="{_f(timestep)}" integrator="{integrator}"'
+            f' gravity="0 0 {_f(-robot.gravity)}" jacobian="dense" cone="elliptic"'
+            f' impratio="{_f(c.impratio)}"/>',
+            '  <default><geom contype="0" conaffinity="0" group="1"/></default>',
+            "  <worldbody>",
+            '    <geom name="floor" type="plane" size="20 20 0.01" rgba="0.8 0.8 0.8 1"'
+            ' contype="1" conaffinity="1" condim="3"/>',
+            f'    <body name="chassis" pos="0 0 {_f(r)}">',
+            '      <freejoint name="chassis"/>',
+        ]
+    lines = head + [
         f'      <inertial pos="{_v(body.com)}" mass="{_f(body.mass)}"'
         f' fullinertia="{_full_inertia(body.inertia)}"/>',
         f'      <geom name="chassis" type="sphere" size="{_f(0.2 * r)}" pos="{_v(body.com)}"/>',
@@ -182,8 +229,14 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
             f'        <inertial pos="{_v(mirror(wheel.com, side) - a)}" mass="{_f(wheel.mass)}"'
             f' fullinertia="{_full_inertia(mirror_i(wheel.inertia, side))}"/>',
             f'        <geom type="cylinder" size="{_f(r)} {_f(0.1 * r)}" zaxis="0 1 0"/>',
-            "      </body>",
         ]
+        if not planar:  # the contact: a sphere of the rolling radius touches at one point
+            c = contact
+            lines.append(
+                f'        <geom name="tyre_{side}" type="sphere" size="{_f(r)}" contype="1"'
+                f' conaffinity="0" condim="3" friction="{_f(c.friction)} 0 0"'
+                f' solref="{_f(c.timeconst)} 1" solimp="{_v(c.solimp)}" group="3"/>')
+        lines.append("      </body>")
     for side in SIDES:
         c = mirror(rotor.com, side)
         lines += [
@@ -195,23 +248,27 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
             f'        <geom type="cylinder" size="{_f(0.3 * r)} {_f(0.1 * r)}" zaxis="0 1 0"/>',
             "      </body>",
         ]
-    lines += ["    </body>", "  </worldbody>", "  <tendon>"]
-    for side in SIDES:  # r gamma - x = r (pitch + wheel) - x, held at 0
-        lines += [
-            f'    <fixed name="rolling_{side}">',
-            '      <joint joint="x" coef="1"/>',
-            f'      <joint joint="pitch" coef="{_f(-r)}"/>',
-            f'      <joint joint="wheel_{side}" coef="{_f(-r)}"/>',
-            "    </fixed>",
-        ]
-    lines += ["  </tendon>", "  <equality>"]
+    lines += ["    </body>", "  </worldbody>"]
+    if planar:
+        lines.append("  <tendon>")
+        for side in SIDES:  # r gamma - x = r (pitch + wheel) - x, held at 0
+            lines += [
+                f'    <fixed name="rolling_{side}">',
+                '      <joint joint="x" coef="1"/>',
+                f'      <joint joint="pitch" coef="{_f(-r)}"/>',
+                f'      <joint joint="wheel_{side}" coef="{_f(-r)}"/>',
+                "    </fixed>",
+            ]
+        lines.append("  </tendon>")
+    lines.append("  <equality>")
     for side in SIDES:
-        lines += [
-            f'    <tendon name="rolling_{side}" tendon1="rolling_{side}" solimp="0.9999 0.9999'
-            ' 0.001 0.5 2"/>',
+        if planar:
+            lines.append(
+                f'    <tendon name="rolling_{side}" tendon1="rolling_{side}" solimp="0.9999'
+                ' 0.9999 0.001 0.5 2"/>')
+        lines.append(
             f'    <joint name="gear_{side}" joint1="rotor_{side}" joint2="wheel_{side}"'
-            f' polycoef="0 {_f(n)} 0 0 0" solimp="0.9999 0.9999 0.001 0.5 2"/>',
-        ]
+            f' polycoef="0 {_f(n)} 0 0 0" solimp="0.9999 0.9999 0.001 0.5 2"/>')
     lines += ["  </equality>", "  <actuator>"]
     for side in SIDES:
         lines.append(
@@ -318,3 +375,159 @@ def imu_readings(model, data, qacc: np.ndarray | None = None) -> tuple[np.ndarra
     acc = np.array(data.sensor("accelerometer").data)
     gyro = np.array(data.sensor("gyro").data)
     return acc, gyro
+
+
+# --------------------------------------------------------------------------- 3D model
+@dataclass(frozen=True, eq=False)
+class SpatialMap:
+    """Addresses and constants of the 3D model (``planar=False``) of :func:`robot_mjcf`.
+
+    ``wheel``, ``rotor``: (left, right) joint addresses (qpos and dof); ``wheel_body``:
+    body ids; ``r``, ``w``, ``N``: rolling radius, track, gear ratio; ``B_w``: rolling
+    friction per wheel [N m s/rad], applied by :func:`rolling_friction`.
+    """
+
+    wheel_q: tuple[int, int]
+    wheel_v: tuple[int, int]
+    rotor_q: tuple[int, int]
+    rotor_v: tuple[int, int]
+    wheel_body: tuple[int, int]
+    r: float
+    w: float
+    N: float
+    B_w: float
+
+
+def spatial_map(model, plant: PlantParams) -> SpatialMap:
+    """The :class:`SpatialMap` of a 3D model built by :func:`robot_mjcf` for ``plant``."""
+    import mujoco
+
+    def joint(name):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j < 0:
+            raise ValueError(f"model has no joint {name!r}: not the 3D robot_mjcf model")
+        return int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])
+
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "chassis") != 0:
+        raise ValueError("model has no free joint 'chassis': not the 3D robot_mjcf model")
+    wq, wv, rq, rv = [], [], [], []
+    for side in SIDES:
+        q, v = joint(f"wheel_{side}")
+        wq.append(q)
+        wv.append(v)
+        q, v = joint(f"rotor_{side}")
+        rq.append(q)
+        rv.append(v)
+    bodies = tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"wheel_{s}")
+                   for s in SIDES)
+    return SpatialMap(wheel_q=tuple(wq), wheel_v=tuple(wv), rotor_q=tuple(rq),
+                      rotor_v=tuple(rv), wheel_body=bodies, r=plant.r, w=plant.w, N=plant.N,
+                      B_w=plant.B_w)
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def set_spatial_state(model, data, smap: SpatialMap, *, gamma=0.0, theta=0.0, psi=0.0,
+                      gamma_dot=0.0, theta_dot=0.0, psi_dot=0.0, u=(0.0, 0.0),
+                      height: float | None = None, encoder_psi: float | None = None) -> None:
+    """Put the robot in balbot's coordinates into ``data``.
+
+    Heading ``psi`` (about world z), then tilt ``theta`` (about the body y axis); the axle
+    midpoint at ``r gamma`` along the heading and at ``height`` (default ``r``); wheel
+    joints (angle relative to the body) ``gamma - theta -+ (w / 2r) psi_e`` for the left /
+    right wheel, with ``psi_e = encoder_psi`` (default ``psi``: the encoders agree with the
+    heading); rotors ``N`` times their wheel.  Rates likewise, rolling without slipping.
+    ``u``: (left, right) motor voltages.
+    """
+    r, half = smap.r, smap.w / (2.0 * smap.r)
+    pe = psi if encoder_psi is None else encoder_psi
+    qz = np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
+    qy = np.array([math.cos(theta / 2), 0.0, math.sin(theta / 2), 0.0])
+    quat = _quat_mul(qz, qy)
+    heading = np.array([math.cos(psi), math.sin(psi), 0.0])
+    data.qpos[:] = 0.0
+    data.qvel[:] = 0.0
+    data.qpos[:3] = r * gamma * heading + np.array([0.0, 0.0, r if height is None else height])
+    data.qpos[3:7] = quat
+    data.qvel[:3] = r * gamma_dot * heading
+    # angular velocity psi' z + theta' (Rz y), in the chassis' own axes
+    rz = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0],
+                   [0, 0, 1]])
+    ry = np.array([[math.cos(theta), 0, math.sin(theta)], [0, 1, 0],
+                   [-math.sin(theta), 0, math.cos(theta)]])
+    w_world = psi_dot * np.array([0.0, 0.0, 1.0]) + theta_dot * (rz @ np.array([0.0, 1, 0]))
+    data.qvel[3:6] = (rz @ ry).T @ w_world
+    for i, sign in enumerate((-1.0, 1.0)):  # left, right
+        ang = gamma - theta + sign * half * pe
+        rate = gamma_dot - theta_dot + sign * half * psi_dot
+        data.qpos[smap.wheel_q[i]] = ang
+        data.qvel[smap.wheel_v[i]] = rate
+        data.qpos[smap.rotor_q[i]] = smap.N * ang
+        data.qvel[smap.rotor_v[i]] = smap.N * rate
+    data.ctrl[:] = u
+    data.qacc_warmstart[:] = 0.0
+
+
+def heading_tilt(data) -> tuple[float, float]:
+    """``(psi, theta)`` of the chassis: yaw of its x axis about world z, and its tilt
+    toward that heading (``theta > 0``: the top leans forward)."""
+    q = np.asarray(data.qpos[3:7])
+    w, x, y, z = q
+    # chassis x axis and z axis in the world
+    ex = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
+    ez = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    psi = math.atan2(ex[1], ex[0])
+    fwd = np.array([math.cos(psi), math.sin(psi), 0.0])
+    return psi, math.atan2(float(ez @ fwd), float(ez[2]))
+
+
+def rolling_friction(model, data, smap: SpatialMap) -> None:
+    """balbot's rolling friction ``-B_w gamma'`` per wheel, as ``xfrc_applied``.
+
+    A torque ``-B_w omega_a a`` on each wheel about its axle ``a`` (world), with
+    ``omega_a`` the wheel's absolute spin rate (chassis pitch rate plus the hinge rate):
+    the ground's reaction, so nothing acts back on the chassis.  Its virtual work is
+    ``-B_w gamma' delta gamma``, balbot's term.  MuJoCo has no such passive force, so
+    the caller sets it before each step (it is then held over the step).
+    """
+    w, x, y, z = np.asarray(data.qpos[3:7])
+    axle = np.array([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)])
+    for i in range(2):
+        spin = float(data.qvel[4] + data.qvel[smap.wheel_v[i]])
+        data.xfrc_applied[smap.wheel_body[i], 3:6] = -smap.B_w * spin * axle
+
+
+def rolling_qacc(model, data, smap: SpatialMap) -> np.ndarray:
+    """Hard-constraint ``qacc`` of the 3D model (after ``mj_forward`` and
+    :func:`rolling_friction`): the gear equalities from MuJoCo's ``efc_J``, and each
+    wheel's contact point (below its centre, on the floor) held still in all three
+    directions (rolling without slipping), from ``mj_jac`` at that point.
+
+    The contact Jacobian's drift term ``J' qvel`` is neglected: exact at rest, so the
+    linearization at the upright equilibrium (central differences) is exact.  The
+    two lateral no-slip rows are redundant with the normal ones; the solution uses the
+    null space of the stacked Jacobian, ``qacc = T (T' M T)^-1 T' f``.
+    """
+    import mujoco
+
+    nv = model.nv
+    m_full = np.zeros((nv, nv))
+    mujoco.mj_fullM(model, data, m_full)
+    rows = np.flatnonzero(np.asarray(data.efc_type) == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+    jac = [np.asarray(data.efc_J).reshape(-1, nv)[rows]]
+    for b in smap.wheel_body:
+        point = np.array(data.xpos[b]) - np.array([0.0, 0.0, smap.r])
+        jp = np.zeros((3, nv))
+        mujoco.mj_jac(model, data, jp, None, point, b)
+        jac.append(jp)
+    j = np.vstack(jac)
+    _, s, vt = np.linalg.svd(j)
+    rank = int(np.sum(s > 1e-10 * s[0]))
+    t = vt[rank:].T
+    f = np.asarray(data.qfrc_smooth)  # includes qfrc_applied and xfrc_applied
+    return t @ np.linalg.solve(t.T @ m_full @ t, t.T @ f)
