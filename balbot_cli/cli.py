@@ -25,6 +25,7 @@ from .commands.export import export_gains_cmd as _export_gains_cmd
 from .commands.filter import filter_cmd as _filter_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
+from .commands.verify import verify_cmd as _verify_cmd
 from .errors import BalbotError, InputError, OptionError
 from .fileio import check_output_file
 from .warnings import BalbotWarning
@@ -108,6 +109,7 @@ app.command("export-gains")(_export_gains_cmd)
 app.command("export-controller")(_export_controller_cmd)
 app.command("simulate")(_simulate_cmd)
 app.command("report")(_report_cmd)
+app.command("verify")(_verify_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

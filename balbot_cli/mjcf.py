@@ -70,11 +70,10 @@ reacting to a small ``ctrl`` perturbation and ``B`` comes out unconstrained.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 from xml.sax.saxutils import quoteattr
-
-import math
 
 import numpy as np
 
@@ -100,6 +99,8 @@ __all__ = [
     "heading_tilt",
     "rolling_friction",
     "rolling_qacc",
+    "rest_height",
+    "calibrated_contact",
 ]
 
 SIDES = ("left", "right")
@@ -115,13 +116,16 @@ class ContactModel:
     assumes); ``timeconst``: contact ``solref`` time constant [s] (MuJoCo wants at
     least two time steps); ``solimp``: contact impedance; ``impratio``: MuJoCo's
     friction-to-normal impedance ratio with elliptic cones (higher: less creep
-    slip).
+    slip); ``tyre_offset``: added to the contact sphere's radius [m], to cancel the
+    penetration at rest so that the rolling radius (wheel centre to contact point) is
+    balbot's ``r`` (:func:`calibrated_contact`).
     """
 
     friction: float = 1.0
     timeconst: float = 0.004
     solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     impratio: float = 10.0
+    tyre_offset: float = 0.0
 
 
 def _f(x: float) -> str:
@@ -233,7 +237,8 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
         if not planar:  # the contact: a sphere of the rolling radius touches at one point
             c = contact
             lines.append(
-                f'        <geom name="tyre_{side}" type="sphere" size="{_f(r)}" contype="1"'
+                f'        <geom name="tyre_{side}" type="sphere" size="{_f(r + c.tyre_offset)}"'
+                ' contype="1"'
                 f' conaffinity="0" condim="3" friction="{_f(c.friction)} 0 0"'
                 f' solref="{_f(c.timeconst)} 1" solimp="{_v(c.solimp)}" group="3"/>')
         lines.append("      </body>")
@@ -531,3 +536,46 @@ def rolling_qacc(model, data, smap: SpatialMap) -> np.ndarray:
     t = vt[rank:].T
     f = np.asarray(data.qfrc_smooth)  # includes qfrc_applied and xfrc_applied
     return t @ np.linalg.solve(t.T @ m_full @ t, t.T @ f)
+
+
+def rest_height(model, data, smap: SpatialMap) -> float:
+    """Axle height at which the soft wheel contacts carry the robot at rest (upright).
+
+    MuJoCo's contact is soft: it carries the weight at a small penetration (about
+    0.1 mm with :class:`ContactModel`'s defaults), and a wheel placed exactly on the
+    floor has no contact force at the first instant (the accelerometer would read free
+    fall).  Bisection on the height for zero vertical acceleration of the chassis.
+    """
+    import mujoco
+
+    def vertical_acc(z):
+        set_spatial_state(model, data, smap, height=z)
+        mujoco.mj_forward(model, data)
+        return float(data.qacc[2])
+
+    lo, hi = 0.9 * smap.r, 1.1 * smap.r  # pushed up at lo, falling at hi
+    if not (vertical_acc(lo) > 0 > vertical_acc(hi)):
+        raise ValueError("rest_height: no equilibrium within 10 % of the wheel radius")
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if vertical_acc(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def calibrated_contact(robot: Robot, bodies: RobotBodies | None = None,
+                       plant: PlantParams | None = None,
+                       contact: ContactModel | None = None) -> ContactModel:
+    """``contact`` with ``tyre_offset`` set to the penetration at rest of the 3D model, so
+    that the robot rests with its axle at ``r`` (the rolling radius balbot uses)."""
+    from dataclasses import replace
+
+    bodies = bodies or robot_bodies(robot)
+    plant = plant or plant_params(robot, bodies)
+    contact = replace(contact or ContactModel(), tyre_offset=0.0)
+    model, data = compile_model(robot_mjcf(robot, bodies, plant, planar=False,
+                                           contact=contact))
+    smap = spatial_map(model, plant)
+    return replace(contact, tyre_offset=smap.r - rest_height(model, data, smap))

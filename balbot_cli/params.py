@@ -603,10 +603,30 @@ class Estimator(_Table):
 
 
 class Yaw(_Table):
-    """Yaw PI gains (differential voltage per rad of yaw error)."""
+    """Yaw PI: given gains (differential voltage per rad of yaw error), or specs to design
+    them from (``bandwidth``: the loop's crossover frequency; ``damping``: its phase margin
+    through the standard second-order loop; see balbot_cli/yaw.py)."""
 
     kp: Q("voltage_per_angle", ge=0) = 3.3
     ki: Q("voltage_per_angle_time", ge=0) = 0.7
+    bandwidth: Q("frequency", gt=0) | None = Field(
+        default=None, description="design the PI for this crossover frequency (instead of"
+        " kp, ki)")
+    damping: Q("dimensionless", gt=0, lt=2) | None = Field(
+        default=None, description="damping ratio of the designed yaw loop (with bandwidth;"
+        " default 0.7)")
+
+    @model_validator(mode="after")
+    def _gains_or_specs(self) -> Yaw:
+        if self.bandwidth is None:
+            if self.damping is not None:
+                raise KeyedError("damping", "needs yaw.bandwidth (the specs design the PI)")
+        else:
+            given = sorted({"kp", "ki"} & self.model_fields_set)
+            if given:
+                raise KeyedError(given[0], "give either kp and ki, or bandwidth (and"
+                                 " damping) to design them, not both")
+        return self
 
 
 class Robot(_Table):

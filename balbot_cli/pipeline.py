@@ -112,7 +112,32 @@ def model_to_dict(result: ModelResult) -> dict:
             "poles": poles_list(lm.poles),
             "controllable": lm.controllable,
         },
+        "yaw": _yaw_dict(result),
     }
+
+
+def _yaw_dict(result: ModelResult) -> dict:
+    """The ``yaw`` object of ``model --json``: the yaw model and its PI (or why no PI)."""
+    from .yaw import yaw_design, yaw_design_to_dict, yaw_model, yaw_model_to_dict
+
+    ym = yaw_model(result.params.robot, result.bodies, result.plant)
+    out = yaw_model_to_dict(ym)
+    try:
+        out["pi"] = yaw_design_to_dict(yaw_design(result.params.robot, ym))
+    except DesignError as exc:
+        out["pi"] = {"error": str(exc)}
+    return out
+
+
+def _yaw_text(result: ModelResult) -> str:
+    from .yaw import render_yaw_design, render_yaw_model, yaw_design, yaw_model
+
+    ym = yaw_model(result.params.robot, result.bodies, result.plant)
+    try:
+        pi = render_yaw_design(yaw_design(result.params.robot, ym))
+    except DesignError as exc:
+        pi = heading("Yaw PI") + f"\nno design: {exc}"
+    return render_yaw_model(ym) + "\n\n" + pi
 
 
 def render_model(result: ModelResult) -> str:
@@ -163,6 +188,7 @@ def render_model(result: ModelResult) -> str:
         heading("State space  x = [gamma, theta, gamma_dot, theta_dot], u = u_a [V]") + "\n"
         + matrix("A", lm.A) + "\n" + matrix("B", lm.B),
         heading("Open-loop poles") + "\n" + poles + f"\n(A, B) is {ctrb}",
+        _yaw_text(result),
     ]) + "\n"
 
 
@@ -501,10 +527,12 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
     """The discrete controller of a design and its estimator, with the robot's limits."""
     from .controller import ControllerConfig
     from .estimators import EstimatorConfig, YawPI
+    from .yaw import yaw_gains
 
     robot = design_result.model.params.robot
     plant = design_result.model.plant
     d = design_result.design
+    yaw = yaw_gains(robot, design_result.model.bodies, plant, d.Ts)
     est = EstimatorConfig(Ts=d.Ts, filter=filt.tilt, velocity_window=filt.velocity.N,
                           gear_ratio=plant.N, counts_per_rev=robot.encoder.counts_per_rev,
                           wheel_radius=plant.r, wheel_distance=plant.w,
@@ -512,6 +540,6 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
     return ControllerConfig(Ts=d.Ts, K=np.asarray(d.K), Ki=d.Ki, Nx=np.asarray(d.Nx), Nu=d.Nu,
                             v_max=robot.battery.limit, pwm_bits=_pwm_bits(robot),
                             wheel_radius=plant.r, estimator=est,
-                            yaw=YawPI(kp=robot.yaw.kp, ki=robot.yaw.ki, Ts=d.Ts),
+                            yaw=YawPI(kp=yaw.kp, ki=yaw.ki, Ts=d.Ts),
                             anti_windup=anti_windup, pwm_max=robot.pwm.top,
                             v_bus=robot.battery.voltage)

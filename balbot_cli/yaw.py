@@ -69,6 +69,7 @@ __all__ = [
     "phase_margin_of_damping",
     "design_pi",
     "yaw_design",
+    "yaw_gains",
     "loop_margins",
     "yaw_step",
     "interaction",
@@ -319,19 +320,31 @@ def yaw_design(robot, model: YawModel | None = None, ts: float | None = None) ->
     else the given ``kp``/``ki``; with its closed-loop poles and margins."""
     model = model or yaw_model(robot)
     ts = float(robot.design.ts if ts is None else ts)
-    y = robot.yaw
-    bw = getattr(y, "bandwidth", None)
-    zeta = getattr(y, "damping", None)
-    if bw is not None:
-        gains = design_pi(model, ts, bw, 0.7 if zeta is None else zeta)
-    else:
-        gains = YawGains(kp=float(y.kp), ki=float(y.ki), source="given")
+    bw = getattr(robot.yaw, "bandwidth", None)
+    zeta = getattr(robot.yaw, "damping", None)
+    gains = _gains(robot, model, ts)
     poles = np.linalg.eigvals(closed_loop(model, gains, ts))
     poles = poles[np.lexsort((poles.imag, -np.abs(poles)))]
     return YawDesign(model=model, gains=gains, Ts=ts, poles=poles,
                      stable=bool(np.max(np.abs(poles)) < 1.0),
                      margins=loop_margins(model, gains, ts), bandwidth=bw,
                      damping=zeta if bw is not None else None)
+
+
+def yaw_gains(robot, bodies: RobotBodies | None = None, plant: PlantParams | None = None,
+              ts: float | None = None) -> YawGains:
+    """The gains the controller runs: ``[yaw] kp, ki``, or designed from the specs."""
+    if getattr(robot.yaw, "bandwidth", None) is None:
+        return _gains(robot, None, 0.0)
+    return _gains(robot, yaw_model(robot, bodies, plant),
+                  float(robot.design.ts if ts is None else ts))
+
+
+def _gains(robot, model: YawModel | None, ts: float) -> YawGains:
+    y = robot.yaw
+    if getattr(y, "bandwidth", None) is None:
+        return YawGains(kp=float(y.kp), ki=float(y.ki), source="given")
+    return design_pi(model, ts, y.bandwidth, 0.7 if y.damping is None else y.damping)
 
 
 # --------------------------------------------------------------------------- response
@@ -397,3 +410,77 @@ def interaction(design: YawDesign, *, heading_step: float, balance_peak: float,
     return Interaction(heading_step=float(heading_step),
                        yaw_peak=float(np.max(np.abs(step.u))),
                        balance_peak=float(balance_peak), v_bus=float(v_bus))
+
+
+# --------------------------------------------------------------------------- rendering
+def _poles(p) -> list[list[float]]:
+    return [[float(z.real) + 0.0, float(z.imag) + 0.0] for z in np.asarray(p, complex)]
+
+
+def _opt(v):
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def yaw_model_to_dict(model: YawModel) -> dict:
+    """JSON-ready yaw model (SI units)."""
+    i = model.inertia
+    return {
+        "states": ["psi", "psi_dot"], "state_units": ["rad", "rad/s"],
+        "input": "u_delta", "input_unit": "V",
+        "inertia": {"body": i.body, "wheels": i.wheels, "rotors": i.rotors, "spin": i.spin,
+                    "total": i.total},
+        "track": model.track, "J": model.J, "b": model.b, "k": model.k,
+        "A": (model.A + 0.0).tolist(), "B": (model.B + 0.0).tolist(),
+        "poles": _poles(model.poles), "time_constant": _opt(model.time_constant),
+    }
+
+
+def yaw_design_to_dict(design: YawDesign) -> dict:
+    """JSON-ready yaw PI design: gains, discrete closed-loop poles, margins."""
+    m = design.margins
+    return {
+        "kp": design.gains.kp, "ki": design.gains.ki, "source": design.gains.source,
+        "bandwidth": design.bandwidth, "damping": design.damping, "Ts": design.Ts,
+        "poles": _poles(design.poles), "stable": design.stable,
+        "margins": {"gain_margin": _opt(m.gain_margin), "phase_margin": m.phase_margin,
+                    "crossover": m.crossover, "phase_crossover": m.phase_crossover},
+    }
+
+
+def render_yaw_model(model: YawModel) -> str:
+    from .textfmt import heading, matrix, num, table
+
+    i = model.inertia
+    rows = [["body parts: Izz + m (x^2 + y^2)", num(i.body * 1e3, ".5g")],
+            ["wheels carried round (both)", num(i.wheels * 1e3, ".5g")],
+            ["rotors carried round (both)", num(i.rotors * 1e3, ".5g")],
+            ["wheel and rotor spin 2 (w/2r)^2 (I_w + N^2 I_rot)", num(i.spin * 1e3, ".5g")],
+            ["J_psi total", num(i.total * 1e3, ".5g")]]
+    return "\n".join([
+        heading("Yaw model  J psi'' = -b psi' + k u_delta  (u_r = u + u_delta,"
+                " u_l = u - u_delta)"),
+        table(["yaw inertia about the vertical axis", "g*m^2"], rows, align="lr"),
+        f"track width w {num(model.track * 1e3, '.5g')} mm; b {num(model.b, '.5g')} N*m*s/rad;"
+        f" k {num(model.k, '.5g')} N*m/V; time constant J/b {num(model.time_constant, '.4g')} s",
+        matrix("A (x = [psi, psi_dot])", model.A) + "\n" + matrix("B (u = u_delta [V])",
+                                                                  model.B),
+        "poles " + ", ".join(num(p.real, ".5g") for p in model.poles) + " 1/s",
+    ])
+
+
+def render_yaw_design(design: YawDesign) -> str:
+    from .textfmt import heading, num
+
+    g, m = design.gains, design.margins
+    src = ("given in [yaw]" if g.source == "given" else
+           f"designed for crossover {design.bandwidth:g} Hz, damping {design.damping:g}")
+    gm = "inf" if not math.isfinite(m.gain_margin) else f"{20 * math.log10(m.gain_margin):.3g} dB"
+    pm = "none" if m.phase_margin is None else f"{m.phase_margin:.3g} deg"
+    wc = "none" if m.crossover is None else f"{m.crossover:.3g} Hz"
+    return "\n".join([
+        heading("Yaw PI  u_delta = kp e + ki Ts sum(e)"),
+        f"kp {num(g.kp, '.4g')} V/rad, ki {num(g.ki, '.4g')} V/(rad*s)  ({src})",
+        f"margins: gain {gm}, phase {pm} at crossover {wc}",
+        "closed-loop poles |z| " + ", ".join(num(abs(p), ".5g") for p in design.poles)
+        + ("  (stable)" if design.stable else "  ** UNSTABLE **"),
+    ])
