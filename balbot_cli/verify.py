@@ -63,6 +63,9 @@ __all__ = [
 ]
 
 SCENARIOS = ("tilt", "step", "turn")
+#: Odometry gaps above these flag slipping wheels in the output (contact creep stays below).
+SLIP_POSITION = 1e-3
+SLIP_HEADING = math.radians(0.5)
 FALL_ANGLE = math.radians(45.0)
 
 
@@ -105,7 +108,10 @@ class VerifyOptions:
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """One closed-loop run: ``t``, ``theta`` [rad], ``position`` [m], ``psi`` [rad], the
-    held voltages ``u_l``, ``u_r`` [V] (all (n,)); ``fell``: |theta| > 45 deg."""
+    held voltages ``u_l``, ``u_r`` [V] (all (n,)); ``fell``: |theta| > 45 deg;
+    ``slip_position`` [m], ``slip_heading`` [rad]: the largest gap between the wheels'
+    odometry (``r (theta + mean wheel angle)``, ``(r/w) (right - left)``) and the true
+    motion (MuJoCo: wheels slipping on the floor; 0 for balbot, which assumes rolling)."""
 
     t: np.ndarray
     theta: np.ndarray
@@ -114,6 +120,8 @@ class Trajectory:
     u_l: np.ndarray
     u_r: np.ndarray
     fell: bool = False
+    slip_position: float = 0.0
+    slip_heading: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -228,6 +236,7 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
     x0 = np.array(data.qpos[:2])
     psi_prev = 0.0
     fell = False
+    slip_pos = slip_psi = 0.0
     for k in range(n):
         mjcf.rolling_friction(model, data, smap)
         mujoco.mj_forward(model, data)
@@ -248,6 +257,12 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
         psi = _unwrap_add(psi_prev, psi)
         psi_prev = psi
         pos = float(data.qpos[0] - x0[0])  # along the initial heading (world x)
+        wl, wr = (float(data.qpos[j]) for j in smap.wheel_q)
+        odo = plant.r * (theta + 0.5 * (wl + wr))
+        odo_psi = plant.r / plant.w * (wr - wl) - heading_error
+        if heading_error == 0.0:  # straight runs: the odometry is the path length
+            slip_pos = max(slip_pos, abs(odo - pos))
+        slip_psi = max(slip_psi, abs(odo_psi - psi))
         out[k] = (theta, pos, psi, u_l, u_r)
         if not np.isfinite(theta) or abs(theta) > FALL_ANGLE:
             fell = True
@@ -259,7 +274,8 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
             mujoco.mj_step(model, data)
     m = out.shape[0]
     return Trajectory(t=np.arange(m) * ts, theta=out[:, 0], position=out[:, 1], psi=out[:, 2],
-                      u_l=out[:, 3], u_r=out[:, 4], fell=fell)
+                      u_l=out[:, 3], u_r=out[:, 4], fell=fell, slip_position=slip_pos,
+                      slip_heading=slip_psi)
 
 
 def balbot_closed_loop(cfg, robot, plant, yaw_design, *, theta0: float = 0.0,
@@ -380,8 +396,10 @@ def run_verify(params, design_opts=None, filter_opts=None, opts: VerifyOptions =
     tilt = balbot_closed_loop(cfg, robot, plant, yd, theta0=opts.theta0, t_end=opts.t_end,
                               ideal_sensors=opts.ideal_sensors)
     balance_peak = float(np.max(np.abs(0.5 * (tilt.u_l + tilt.u_r))))
+    mass = model.bodies.body.mass + 2.0 * (model.bodies.wheel.mass + model.bodies.rotor.mass)
     inter = interaction(yd, heading_step=opts.turn, balance_peak=balance_peak,
-                        v_bus=float(cfg.v_max), t_end=opts.t_end)
+                        v_bus=float(cfg.v_max), t_end=opts.t_end, mass=mass,
+                        gravity=plant.g, friction=contact.friction)
     return VerifyResult(robot=robot.name, params_sha256=params.sha256, options=opts,
                         scenarios=tuple(results), linearization=lin, yaw=yd, interaction=inter,
                         contact=contact)
@@ -413,6 +431,8 @@ def verify_to_dict(result: VerifyResult) -> dict:
         "scenarios": [
             {"name": s.name, "description": s.description,
              "mujoco_fell": s.mujoco.fell, "balbot_fell": s.balbot.fell,
+             "mujoco_slip": {"position": s.mujoco.slip_position,
+                             "heading": s.mujoco.slip_heading},
              "agreement": {"samples": s.agreement.samples,
                            "theta": {"rms": s.agreement.theta_rms, "max": s.agreement.theta_max},
                            "position": {"rms": s.agreement.position_rms,
@@ -440,7 +460,10 @@ def verify_to_dict(result: VerifyResult) -> dict:
                         "balance_peak": result.interaction.balance_peak,
                         "v_bus": result.interaction.v_bus,
                         "headroom": result.interaction.headroom,
-                        "ok": result.interaction.ok},
+                        "ok": result.interaction.ok,
+                        "traction_peak": result.interaction.traction_peak,
+                        "traction_limit": result.interaction.traction_limit,
+                        "slips": result.interaction.slips},
     }
 
 
@@ -455,6 +478,9 @@ def render_verify(result: VerifyResult) -> str:
         a = s.agreement
         fell = ("MuJoCo fell" if s.mujoco.fell else "") + (" balbot fell" if s.balbot.fell
                                                           else "")
+        if s.mujoco.slip_position > SLIP_POSITION or s.mujoco.slip_heading > SLIP_HEADING:
+            fell += (f" wheels slip: odometry off by {s.mujoco.slip_position * 1e3:.3g} mm,"
+                     f" {math.degrees(s.mujoco.slip_heading):.3g} deg")
         rows.append([s.name, num(math.degrees(a.theta_rms), ".3g"),
                      num(math.degrees(a.theta_max), ".3g"), num(a.position_rms * 1e3, ".3g"),
                      num(a.position_max * 1e3, ".3g"), num(math.degrees(a.psi_rms), ".3g"),
@@ -494,7 +520,10 @@ def render_verify(result: VerifyResult) -> str:
         + f"heading step {math.degrees(it.heading_step):g} deg: peak |u_Delta| "
         f"{it.yaw_peak:.3g} V; balance peak |u_Sigma| {it.balance_peak:.3g} V (tilt scenario);"
         f" V_bus {it.v_bus:.3g} V; headroom {it.headroom:.3g} V"
-        + ("" if it.ok else "  ** a wheel clips: the turn takes voltage from balancing **"),
+        + ("" if it.ok else "  ** a wheel clips: the turn takes voltage from balancing **")
+        + f"\nground force per wheel: peak {it.traction_peak:.3g} N, friction limit"
+        f" {it.traction_limit:.3g} N (mu {c.friction:g})"
+        + ("  ** the wheels slip in this turn **" if it.slips else ""),
     ]) + "\n"
 
 

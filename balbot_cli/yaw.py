@@ -385,12 +385,26 @@ def yaw_step(model: YawModel, gains: YawGains, ts: float, *, psi0: float, t_end:
 
 @dataclass(frozen=True)
 class Interaction:
-    """Worst-case voltages of a heading step (module docstring) [V]."""
+    """Worst-case demands of a heading step (module docstring).
+
+    ``yaw_peak``, ``balance_peak``, ``v_bus`` [V]; ``traction_peak`` [N]: the largest
+    horizontal ground force a wheel must carry to turn the robot (the yaw torque
+    ``F w = J_c psi''`` with ``J_c`` the carried-round inertia: the spin inertia is driven by
+    the motors directly); ``traction_limit`` [N]: ``mu m g / 2``, friction on one wheel's
+    share of the weight.
+    """
 
     heading_step: float
     yaw_peak: float
     balance_peak: float
     v_bus: float
+    traction_peak: float = 0.0
+    traction_limit: float = math.inf
+
+    @property
+    def slips(self) -> bool:
+        """The turn asks more of the ground than friction gives: the wheels slip."""
+        return self.traction_peak > self.traction_limit
 
     @property
     def headroom(self) -> float:
@@ -403,13 +417,21 @@ class Interaction:
 
 
 def interaction(design: YawDesign, *, heading_step: float, balance_peak: float,
-                v_bus: float, t_end: float = 5.0) -> Interaction:
+                v_bus: float, t_end: float = 5.0, mass: float | None = None,
+                gravity: float = 9.81, friction: float = 1.0) -> Interaction:
     """Peak ``|u_Delta|`` of a heading step of ``heading_step`` [rad] (unclipped linear
-    loop) against the balance loop's peak common-mode voltage ``balance_peak`` [V]."""
-    step = yaw_step(design.model, design.gains, design.Ts, psi0=heading_step, t_end=t_end)
+    loop) against the balance loop's peak common-mode voltage ``balance_peak`` [V]; and,
+    given the robot's ``mass`` [kg], the peak ground force per wheel against friction."""
+    m = design.model
+    step = yaw_step(m, design.gains, design.Ts, psi0=heading_step, t_end=t_end)
+    psi_dd = (-m.b * step.psi_dot + m.k * step.u) / m.J  # at each sample, start of the hold
+    carried = m.J - m.inertia.spin
+    limit = math.inf if mass is None else friction * mass * gravity / 2.0
     return Interaction(heading_step=float(heading_step),
                        yaw_peak=float(np.max(np.abs(step.u))),
-                       balance_peak=float(balance_peak), v_bus=float(v_bus))
+                       balance_peak=float(balance_peak), v_bus=float(v_bus),
+                       traction_peak=float(carried * np.max(np.abs(psi_dd)) / m.track),
+                       traction_limit=float(limit))
 
 
 # --------------------------------------------------------------------------- rendering

@@ -53,6 +53,9 @@ def verify_cmd(
     timestep: Annotated[float, typer.Option(
         "--timestep", metavar="S", help="MuJoCo time step [s] (a divisor of the sample"
         " time; RK4).")] = 1e-3,
+    friction: Annotated[float, typer.Option(
+        "--friction", metavar="MU", help="Wheel-floor friction coefficient of the MuJoCo"
+        " model (0 < mu <= 10).")] = 1.0,
     quantized: Annotated[bool, typer.Option(
         "--quantized-sensors", help="Quantize the IMU and the encoders (both engines);"
         " default: ideal sensors, so only the physics differs.")] = False,
@@ -94,19 +97,24 @@ def verify_cmd(
             raise OptionError("--scenario", f"I don't know the scenario {name!r}; I know:"
                               f" {', '.join(SCENARIO_NAMES)}")
     for opt, v in (("--theta0", theta0), ("--setpoint", setpoint), ("--turn", turn),
-                   ("--t-end", t_end), ("--timestep", timestep)):
+                   ("--t-end", t_end), ("--timestep", timestep),
+                   ("--friction", friction)):
         if not math.isfinite(v):
             raise OptionError(opt, f"expected a finite number, got {v!r}")
+    if not 0 < friction <= 10:
+        raise OptionError("--friction", f"expected 0 < mu <= 10, got {friction:g}")
     if not 0 < timestep <= 0.01:
         raise OptionError("--timestep", f"expected 0 < timestep <= 0.01 s, got {timestep:g}")
 
+    from ..mjcf import ContactModel
     from ..verify import VerifyOptions, render_verify, run_verify, verify_figure, verify_to_dict
 
     opts = VerifyOptions(scenarios=tuple(dict.fromkeys(names)), theta0=math.radians(theta0),
                          setpoint=setpoint, turn=math.radians(turn), t_end=t_end,
                          timestep=timestep, ideal_sensors=not quantized)
     result = run_verify(load_params_arg(params), design_options(q, qi, r, ts, no_integral),
-                        filter_options(order, fc, method), opts, design_file=design)
+                        filter_options(order, fc, method), opts, design_file=design,
+                        contact=ContactModel(friction=friction))
     if plot is not None:
         write_atomic(plot, verify_figure(result), option="--plot")
         typer.echo(f"wrote {plot}", err=True)
