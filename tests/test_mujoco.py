@@ -156,8 +156,8 @@ def test_mjcf_is_deterministic_and_holds_the_parts_masses(rig):
 
 
 def test_planar_mjcf_refuses_bad_options(lab):
-    with pytest.raises(NotImplementedError, match="planar"):
-        mjcf.robot_mjcf(lab.robot, planar=False)
+    assert "<freejoint" in mjcf.robot_mjcf(lab.robot, planar=False)  # the 3D model: test_verify
+    assert "<freejoint" not in mjcf.robot_mjcf(lab.robot)
     with pytest.raises(ValueError, match="timestep"):
         mjcf.robot_mjcf(lab.robot, timestep=0.0)
     with pytest.raises(ValueError, match="integrator"):
