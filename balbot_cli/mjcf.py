@@ -64,8 +64,28 @@ model with ``integrator="Euler"`` and a short step for it, and set
 ``model.opt.tolerance = 0``, otherwise the warm-started constraint solver stops before
 reacting to a small ``ctrl`` perturbation and ``B`` comes out unconstrained.
 
-``planar=False`` is not built yet (the 3D model with wheel contact is issue 17's
-``balbot verify``); it raises :class:`NotImplementedError`.
+**3D model** (``planar=False``, for ``balbot verify``): the same bodies, gears, motors,
+gearbox friction and IMU, but nothing kinematic imposed:
+
+* ``chassis`` has a free joint (``qpos``: axle midpoint, orientation quaternion; ``qvel``:
+  world linear velocity, angular velocity in the chassis' own axes);
+* each wheel carries a **sphere tyre** of radius ``r`` (+ ``ContactModel.tyre_offset``)
+  that touches the floor plane at one point below the wheel centre: rolling without
+  slipping, side slip and the normal force are MuJoCo's frictional contact (``condim="3"``:
+  no torsional friction, so no scrub torque in a turn; elliptic cones), with the friction
+  and softness of :class:`ContactModel`;
+* balbot's rolling friction ``B_w gamma'`` per wheel is a torque from the ground on the
+  wheel (:func:`rolling_friction`, set as ``xfrc_applied`` before each step): MuJoCo has
+  no passive force on an absolute wheel rate;
+* MuJoCo's contact is soft: at rest the tyres sink ~0.1 mm, which would shorten the rolling
+  radius by 0.4 %; :func:`calibrated_contact` enlarges the tyre by that sinkage, and
+  :func:`rest_height` starts a run in contact equilibrium (a wheel placed exactly on the
+  floor carries nothing at the first instant: the accelerometer would read free fall).
+
+:func:`rolling_qacc` is the 3D model's exact oracle: the gear equalities and a no-slip
+condition at each contact point (``mj_jac``) held exactly, so linearizations at upright do
+not depend on the contact's softness (they agree with balbot's to ~1e-8).
+:func:`set_spatial_state` writes balbot's ``(gamma, theta, psi)`` and rates.
 """
 
 from __future__ import annotations

@@ -90,9 +90,11 @@ class VerifyOptions:
 
     def __post_init__(self) -> None:
         bad = [s for s in self.scenarios if s not in SCENARIOS]
-        if bad or not self.scenarios:
-            raise OptionError("--scenario", f"I don't know the scenario {bad[0] if bad else ''!r};"
-                              f" I know: {', '.join(SCENARIOS)}")
+        if bad:
+            raise OptionError("--scenario", f"I don't know the scenario {bad[0]!r}; I know:"
+                              f" {', '.join(SCENARIOS)}")
+        if not self.scenarios:
+            raise OptionError("--scenario", f"expected at least one of {', '.join(SCENARIOS)}")
         if not (math.isfinite(self.theta0) and abs(self.theta0) < math.radians(30)):
             raise OptionError("--theta0", f"expected |theta0| < 30 deg, got"
                               f" {math.degrees(self.theta0):g} deg")
@@ -427,7 +429,8 @@ def verify_to_dict(result: VerifyResult) -> dict:
                     "t_end": o.t_end, "timestep": o.timestep, "integrator": o.integrator,
                     "ideal_sensors": o.ideal_sensors},
         "contact": {"friction": c.friction, "timeconst": c.timeconst, "solimp": list(c.solimp),
-                    "impratio": c.impratio, "condim": 3, "cone": "elliptic"},
+                    "impratio": c.impratio, "tyre_offset": c.tyre_offset, "condim": 3,
+                    "cone": "elliptic"},
         "scenarios": [
             {"name": s.name, "description": s.description,
              "mujoco_fell": s.mujoco.fell, "balbot_fell": s.balbot.fell,
