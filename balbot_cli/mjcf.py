@@ -190,6 +190,7 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
     contact = contact or ContactModel()
     bodies = bodies or robot_bodies(robot)
     plant = plant or plant_params(robot, bodies)
+    _check_complete(bodies)
     motor = motor_model(robot.motor)
     r, n = bodies.wheel_radius, robot.motor.gear_ratio
     body, wheel, rotor = bodies.body, bodies.wheel, bodies.rotor
@@ -310,6 +311,22 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
         "",
     ]
     return "\n".join(lines)
+
+
+def _check_complete(bodies: RobotBodies) -> None:
+    """MuJoCo needs every body's full inertia and a mass on every moving body."""
+    from .errors import ParameterError
+
+    for rb, key in ((bodies.body, "body"), (bodies.wheel, "wheel"), (bodies.rotor, "rotor")):
+        if not np.all(np.isfinite(rb.inertia)):
+            raise ParameterError(
+                f"{key}: the MuJoCo model needs every moment of inertia (Ixx, Iyy, Izz), and"
+                f" {rb.name!r} leaves some out (lumped data): give shape.moments ="
+                " [Ixx, Iyy, Izz] (or shape.Ixx and shape.Izz)", key=key)
+        if key != "body" and not rb.mass > 0:
+            raise ParameterError(
+                f"{key}: the MuJoCo model needs a mass on the {key} (a rotor lumped into the"
+                " body, mass = 0, has none): give its mass and shape", key=key)
 
 
 def compile_model(xml: str):

@@ -120,7 +120,10 @@ def _yaw_dict(result: ModelResult) -> dict:
     """The ``yaw`` object of ``model --json``: the yaw model and its PI (or why no PI)."""
     from .yaw import yaw_design, yaw_design_to_dict, yaw_model, yaw_model_to_dict
 
-    ym = yaw_model(result.params.robot, result.bodies, result.plant)
+    try:
+        ym = yaw_model(result.params.robot, result.bodies, result.plant)
+    except ParameterError as exc:  # a lumped part without Izz: the planar model stands
+        return {"error": str(exc)}
     out = yaw_model_to_dict(ym)
     try:
         out["pi"] = yaw_design_to_dict(yaw_design(result.params.robot, ym))
@@ -132,7 +135,10 @@ def _yaw_dict(result: ModelResult) -> dict:
 def _yaw_text(result: ModelResult) -> str:
     from .yaw import render_yaw_design, render_yaw_model, yaw_design, yaw_model
 
-    ym = yaw_model(result.params.robot, result.bodies, result.plant)
+    try:
+        ym = yaw_model(result.params.robot, result.bodies, result.plant)
+    except ParameterError as exc:
+        return heading("Yaw model") + f"\nno yaw model: {exc}"
     try:
         pi = render_yaw_design(yaw_design(result.params.robot, ym))
     except DesignError as exc:

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bodies import RobotBodies, robot_bodies
-from .errors import DesignError
+from .errors import DesignError, ParameterError
 from .plant import PlantParams, plant_params
 
 __all__ = [
@@ -122,14 +122,33 @@ def _about_vertical(mass: float, com: np.ndarray, inertia: np.ndarray) -> float:
 
 
 def yaw_inertia(bodies: RobotBodies, plant: PlantParams) -> YawInertia:
-    """:class:`YawInertia` of the robot (module docstring for the formula)."""
-    body = sum(_about_vertical(p.mass, p.com, p.inertia) for p in bodies.parts)
+    """:class:`YawInertia` of the robot (module docstring for the formula).
+
+    A rotor of mass 0 is lumped into the body (its carried-round inertia is in the body's
+    ``Izz``): only its spin counts.
+
+    Raises
+    ------
+    ParameterError
+        When a part leaves its ``Izz`` out (``moments`` with ``Iyy`` only): the planar model
+        does not need it, the yaw model does.
+    """
+    def vertical(rb, key):
+        v = _about_vertical(rb.mass, rb.com, rb.inertia)
+        if not math.isfinite(v):
+            raise ParameterError(
+                f"{key}: the yaw model needs the moment Izz of {rb.name!r}, which the file"
+                " leaves out (give shape.Izz, or shape.moments = [Ixx, Iyy, Izz])", key=key)
+        return v
+
+    body = sum(vertical(p, "body") for p in bodies.parts)
     w, rt = bodies.wheel, bodies.rotor
     spin_ratio = plant.w / (2.0 * plant.r)
+    rotors = 0.0 if rt.mass == 0 else 2.0 * vertical(rt, "rotor")
     return YawInertia(
         body=float(body),
-        wheels=2.0 * _about_vertical(w.mass, w.com, w.inertia),
-        rotors=2.0 * _about_vertical(rt.mass, rt.com, rt.inertia),
+        wheels=2.0 * vertical(w, "wheel"),
+        rotors=rotors,
         spin=2.0 * spin_ratio ** 2 * (float(w.inertia[1, 1])
                                       + plant.N ** 2 * float(rt.inertia[1, 1])),
     )

@@ -135,3 +135,4 @@ def load(text: str, tmp_path_factory, name: str):
     path = tmp_path_factory.mktemp(name) / f"{name}.toml"
     path.write_text(text, encoding="utf-8")
     return load_params(path)
+

@@ -224,3 +224,21 @@ def test_verify_bad_options_exit_2_and_write_nothing(capsys, tmp_path, args, mes
 def test_verify_plot_must_be_svg(capsys, tmp_path):
     assert main(["verify", "--plot", str(tmp_path / "v.png")]) == 2
     assert "--plot: expected a file name ending in .svg" in capsys.readouterr().err
+
+
+def test_the_lumped_balboa_preset_names_what_the_3d_model_lacks(capsys, tmp_path):
+    """The preset publishes Iyy only (and a rotor lumped into the body): `model` still
+    works, with the yaw model's reason; `verify` refuses in one line, exit 2."""
+    from balbot_cli.params import load_params, preset_text
+
+    path = tmp_path / "balboa_32u4.toml"
+    path.write_text(preset_text("balboa-32u4"), encoding="utf-8")
+    assert main(["model", str(path), "--json"]) == 0
+    y = json.loads(capsys.readouterr().out)["yaw"]
+    assert y == {"error": "body: the yaw model needs the moment Izz of 'body (lumped)', which"
+                 " the file leaves out (give shape.Izz, or shape.moments = [Ixx, Iyy, Izz])"}
+    assert load_params(path).robot.name == "balboa-32u4"
+    assert main(["verify", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert "body: the MuJoCo model needs every moment of inertia" in err
