@@ -183,6 +183,20 @@ def test_yaw_step_matches_python_controls_closed_loop(lab_model):
     assert_close(step.psi, 0.5 * (1 - np.squeeze(y)), rtol=0, atol=1e-9, what="psi")
 
 
+def test_the_lab_gains_are_the_design_for_their_own_crossover_and_margin(lab_model):
+    """Round trip through python-control's margins: design_pi at the crossover and phase
+    margin python-control finds for kp = 3.3, ki = 0.7 gives those gains back."""
+    ym, ts = _ym(lab_model), 0.01
+    gm, pm, wg, wp = control.margin(_loop(ym, yaw.YawGains(3.3, 0.7, "given"), ts))
+    lo, hi = 0.3, 1.5  # damping with that phase margin, by bisection
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if yaw.phase_margin_of_damping(mid) < pm else (lo, mid)
+    g = yaw.design_pi(ym, ts, wp / (2 * math.pi), 0.5 * (lo + hi))
+    assert_close([g.kp, g.ki], [3.3, 0.7], rtol=1e-5, what="kp, ki")
+    assert_close(0.5 * (lo + hi), 0.739, rtol=1e-3, what="damping")
+
+
 def test_infeasible_specs_are_refused(lab_model):
     ym = _ym(lab_model)
     with pytest.raises(DesignError, match="yaw: no PI with kp, ki >= 0 gives crossover 1 Hz"):
