@@ -193,7 +193,7 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
     _check_complete(bodies)
     motor = motor_model(robot.motor)
     r, n = bodies.wheel_radius, robot.motor.gear_ratio
-    body, wheel, rotor = bodies.body, bodies.wheel, bodies.rotor
+    body, wheel, rotor = bodies.body, bodies.wheel, _lumped_rotor(bodies.rotor)
     axle = np.array([0.0, wheel.com[1], 0.0])  # left wheel hinge, on the wheel axis
     r_sb = np.array(robot.imu.mounting, dtype=float)  # rows: sensor axes in {b}
     gain = motor.k_t / motor.R_a
@@ -313,20 +313,42 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
     return "\n".join(lines)
 
 
+#: Mass given to a rotor whose mass the file lumps into the body (``mass = 0``) [kg]:
+#: MuJoCo needs one on every moving body; 1e-9 kg changes its kinetic energy by ~1e-9.
+LUMPED_ROTOR_MASS = 1e-9
+
+
+def _lumped_rotor(rotor):
+    """A rotor given by its spin inertia only (``mass = 0``, ``Ixx``/``Izz`` unknown) as
+    MuJoCo can take it: :data:`LUMPED_ROTOR_MASS` and a thin disc ``Ixx = Izz = Iyy/2``,
+    the smallest moments a body of that spin inertia can have (it adds ``Iyy`` per rotor
+    to the yaw inertia, ~1e-5 of the Balboa's)."""
+    from dataclasses import replace
+
+    inertia = np.array(rotor.inertia, dtype=float)
+    if rotor.mass > 0 and np.all(np.isfinite(inertia)):
+        return rotor
+    iyy = float(inertia[1, 1])
+    if not np.isfinite(inertia[0, 0]):
+        inertia[0, 0] = 0.5 * iyy
+    if not np.isfinite(inertia[2, 2]):
+        inertia[2, 2] = 0.5 * iyy
+    return replace(rotor, mass=max(float(rotor.mass), LUMPED_ROTOR_MASS),
+                   inertia=np.nan_to_num(inertia))
+
+
 def _check_complete(bodies: RobotBodies) -> None:
     """MuJoCo needs every body's full inertia and a mass on every moving body."""
     from .errors import ParameterError
 
-    for rb, key in ((bodies.body, "body"), (bodies.wheel, "wheel"), (bodies.rotor, "rotor")):
+    for rb, key in ((bodies.body, "body"), (bodies.wheel, "wheel")):
         if not np.all(np.isfinite(rb.inertia)):
             raise ParameterError(
                 f"{key}: the MuJoCo model needs every moment of inertia (Ixx, Iyy, Izz), and"
                 f" {rb.name!r} leaves some out (lumped data): give shape.moments ="
                 " [Ixx, Iyy, Izz] (or shape.Ixx and shape.Izz)", key=key)
         if key != "body" and not rb.mass > 0:
-            raise ParameterError(
-                f"{key}: the MuJoCo model needs a mass on the {key} (a rotor lumped into the"
-                " body, mass = 0, has none): give its mass and shape", key=key)
+            raise ParameterError(f"{key}: the MuJoCo model needs a mass on the {key}", key=key)
 
 
 def compile_model(xml: str):

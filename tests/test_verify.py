@@ -226,19 +226,24 @@ def test_verify_plot_must_be_svg(capsys, tmp_path):
     assert "--plot: expected a file name ending in .svg" in capsys.readouterr().err
 
 
-def test_the_lumped_balboa_preset_names_what_the_3d_model_lacks(capsys, tmp_path):
-    """The preset publishes Iyy only (and a rotor lumped into the body): `model` still
-    works, with the yaw model's reason; `verify` refuses in one line, exit 2."""
-    from balbot_cli.params import load_params, preset_text
+def test_the_balboa_preset_runs_in_mujoco(capsys, tmp_path):
+    """The preset's assumed Ixx/Izz (commented in the file) and its lumped rotor (a thin disc
+    of 1e-9 kg in MJCF) let the 3D model run: the tilt recovery agrees with balbot, and the
+    linearization's pitch block to 1e-6 (the rotor disc's Izz, 2 x 1.6e-8 kg m^2, is the
+    only difference in yaw: ~1.5e-5 of the yaw inertia)."""
+    from balbot_cli.params import preset_text
 
     path = tmp_path / "balboa_32u4.toml"
     path.write_text(preset_text("balboa-32u4"), encoding="utf-8")
     assert main(["model", str(path), "--json"]) == 0
     y = json.loads(capsys.readouterr().out)["yaw"]
-    assert y == {"error": "body: the yaw model needs the moment Izz of 'body (lumped)', which"
-                 " the file leaves out (give shape.Izz, or shape.moments = [Ixx, Iyy, Izz])"}
-    assert load_params(path).robot.name == "balboa-32u4"
-    assert main(["verify", str(path)]) == 2
-    out, err = capsys.readouterr()
-    assert out == "" and err.count("\n") == 1
-    assert "body: the MuJoCo model needs every moment of inertia" in err
+    assert "error" not in y
+    assert main(["verify", str(path), "--scenario", "tilt", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    tilt = data["scenarios"][0]
+    assert tilt["name"] == "tilt" and not tilt["mujoco_fell"]
+    assert tilt["agreement"]["theta"]["max"] < math.radians(0.2)
+    assert tilt["agreement"]["position"]["max"] < 1e-3
+    lin = data["linearization"]
+    assert lin["pitch"]["rel_A"] < 1e-6 and lin["pitch"]["rel_B"] < 1e-6
+    assert lin["yaw"]["rel_A"] < 3e-5
