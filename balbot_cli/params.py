@@ -35,6 +35,7 @@ from pydantic import (
 )
 
 from .errors import ParameterError
+from .tolerance import Tolerance
 from .units import UnitConversionError, to_si
 from .warnings import BalbotWarning
 
@@ -649,6 +650,7 @@ class Robot(_Table):
     design: Design = Design()
     estimator: Estimator = Estimator()
     yaw: Yaw = Yaw()
+    tolerance: Tolerance | None = None
 
     def _section(self, name: str):
         value = getattr(self, name + "_")

@@ -583,16 +583,23 @@ def _n_samples(t_end: float, ts: float) -> int:
 class _Run:
     """Sensors + controller + actuator of one run; the plant state lives outside."""
 
-    def __init__(self, cfg: ControllerConfig, sm: SensorModel, opts: SimOptions, n: int):
+    def __init__(self, cfg: ControllerConfig, sm: SensorModel, opts: SimOptions, n: int,
+                 noise: np.ndarray | None = None, v_bus: float | None = None):
         self.ctrl = Controller(cfg)
         self.sm = sm
         self.opts = opts
         self.ts = float(cfg.Ts)
         self.x_ref = float(opts.setpoint)
-        self.volt_per_duty = 1.0 / cfg.duty_per_volt
-        self.noise = (None if opts.ideal_sensors else
-                      np.random.Generator(np.random.PCG64(opts.seed))
-                      .standard_normal((n, 6)).tolist())
+        # the H-bridge on a battery at v_bus while the firmware assumes V_max
+        self.bus_scale = 1.0 if v_bus is None else float(v_bus) / float(cfg.v_max)
+        self.volt_per_duty = (1.0 / cfg.duty_per_volt) * self.bus_scale
+        if opts.ideal_sensors:
+            self.noise = None
+        elif noise is not None:
+            self.noise = np.asarray(noise, dtype=float).reshape(n, 6).tolist()
+        else:
+            self.noise = (np.random.Generator(np.random.PCG64(opts.seed))
+                          .standard_normal((n, 6)).tolist())
         self.d_from = opts.disturbance_at - 1e-9 * self.ts
         self.pending = 0.0  # delayed command
         self.u_hold = 0.0   # plant input held before the current sample (bridge + d)
@@ -630,7 +637,7 @@ class _Run:
         if o.quantize_pwm:
             u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
         else:
-            u_new = 0.5 * (out.u_l + out.u_r)
+            u_new = 0.5 * (out.u_l + out.u_r) * self.bus_scale
         if o.delay:
             u_app, self.pending = self.pending, u_new
         else:
@@ -666,16 +673,24 @@ class _Run:
 
 
 def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
-             opts: SimOptions = SimOptions()) -> SimResult:
+             opts: SimOptions = SimOptions(), *, noise: np.ndarray | None = None,
+             v_bus: float | None = None, sensors: SensorModel | None = None) -> SimResult:
     """Run the controller ``cfg`` on the nonlinear ``plant`` with ``robot``'s sensors.
 
     The robot starts at rest at ``theta0`` with ``gamma = 0``; samples ``t_k = k Ts``
     for ``t_k <= t_end``.  See the module docstring for the sensor, actuator and
     integration model.  Deterministic for a given ``opts.seed``.
+
+    The single-run reference of the vectorized engine (:mod:`balbot_cli.simbatch`):
+    ``noise`` (n, 6) replaces the standard normals drawn from ``opts.seed``; ``v_bus`` is
+    the true battery voltage [V] while the controller assumes ``cfg.v_max`` (the bridge
+    gives ``duty * v_bus / (2^bits - 1)``); ``sensors`` replaces ``sensor_model(robot,
+    plant)`` (e.g. a mounting with a pitch offset).
     """
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
-    run = _Run(cfg, sensor_model(robot, plant), opts, n)
+    run = _Run(cfg, sensor_model(robot, plant) if sensors is None else sensors, opts, n,
+               noise=noise, v_bus=v_bus)
     dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
     h = ts / opts.substeps
     x = (0.0, float(opts.theta0), 0.0, 0.0)
