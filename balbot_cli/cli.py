@@ -110,6 +110,7 @@ app.command("export-controller")(_export_controller_cmd)
 app.command("simulate")(_simulate_cmd)
 app.command("report")(_report_cmd)
 app.command("verify")(_verify_cmd)
+app.command("robust")(__import__("balbot_cli.commands.robust", fromlist=["robust_cmd"]).robust_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

@@ -704,6 +704,9 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     return run.result(cfg, plant)
 
 
+#: Runs per chunk of :func:`monte_carlo` in the vectorized engine.
+MC_CHUNK = 500
+
 #: From this many runs on, :func:`simulate_batch` integrates the runs as one numpy batch.
 VECTORIZE_MIN_RUNS = 48
 
@@ -1086,21 +1089,41 @@ class MonteCarloSummary:
 
 def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: SimOptions,
                 seeds: Sequence[int], *, progress=None) -> MonteCarloSummary:
-    """Run the scenario once per seed (:func:`simulate_batch`) and aggregate the summaries.
+    """Run the scenario once per seed and aggregate the summaries.
 
-    ``progress``, if given, is called with the number of runs finished after each chunk
-    (chunks of :data:`VECTORIZE_MIN_RUNS` runs, vectorized; one run at a time for
-    smaller batches), so the caller can show a progress bar.
+    The nonlinear plant runs in the vectorized engine (:func:`balbot_cli.simbatch.run_batch`,
+    chunks of :data:`MC_CHUNK` runs, each run's noise drawn from its own seed exactly as
+    :func:`simulate` draws it, so every summary equals that of ``simulate`` with the same
+    seed) when there are at least :data:`VECTORIZE_MIN_RUNS` runs (below that one numpy
+    batch costs more than the scalar runs); fewer runs, or the linear plant model, run
+    one at a time through :func:`simulate_batch`.  ``progress``, if
+    given, is called with the number of runs finished after each chunk, so the caller can
+    show a progress bar.
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise OptionError("--runs", "expected at least 1 run")
-    chunk = VECTORIZE_MIN_RUNS if len(seeds) >= VECTORIZE_MIN_RUNS else 1
     summaries: list[SimSummary] = []
-    for start in range(0, len(seeds), chunk):
-        summaries += simulate_batch(cfg, plant, robot, opts, seeds[start:start + chunk])
-        if progress is not None:
-            progress(len(summaries))
+    if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS:
+        from .simbatch import BatchPlant, BatchSensors, noise_array, run_batch
+
+        n = _n_samples(opts.t_end, float(cfg.Ts))
+        sm = sensor_model(robot, plant)
+        for start in range(0, len(seeds), MC_CHUNK):
+            part = seeds[start:start + MC_CHUNK]
+            noise = None if opts.ideal_sensors else noise_array(
+                [np.random.Generator(np.random.PCG64(s)) for s in part], n)
+            res = run_batch(cfg, BatchPlant.from_params(plant, len(part)),
+                            BatchSensors.uniform(sm, len(part)), opts, noise=noise)
+            summaries += res.summaries()
+            if progress is not None:
+                progress(len(summaries))
+    else:
+        chunk = VECTORIZE_MIN_RUNS if len(seeds) >= VECTORIZE_MIN_RUNS else 1
+        for start in range(0, len(seeds), chunk):
+            summaries += simulate_batch(cfg, plant, robot, opts, seeds[start:start + chunk])
+            if progress is not None:
+                progress(len(summaries))
     up = [s for s in summaries if not s.fell]
     settled = [s.settling_time for s in summaries if s.settling_time is not None]
     final = np.array([s.final_position for s in up])

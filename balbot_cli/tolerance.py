@@ -70,7 +70,12 @@ from .errors import ParameterError
 from .units import UNITS, UnitConversionError, to_si
 
 __all__ = ["Spread", "Tolerance", "PartTolerance", "Parameter", "Samples", "parse_spread",
-           "zero_tolerance", "parameters", "sample", "run_streams", "BATTERY_DEFAULT"]
+           "zero_tolerance", "DISPLAY", "parameters", "sample", "run_streams", "BATTERY_DEFAULT"]
+
+
+#: How SI values are shown to people: unit -> (factor, shown unit).
+DISPLAY = {"m": (1e3, "mm"), "kg": (1e3, "g"), "rad": (180.0 / math.pi, "deg"),
+           "rad/s": (180.0 / math.pi, "deg/s")}
 
 
 class Spread(BaseModel):
@@ -118,15 +123,17 @@ class Spread(BaseModel):
         return nominal * (1.0 + off) if self.relative else nominal + off
 
     def describe(self, unit: str) -> str:
-        """Readable form, e.g. ``±5 %`` or ``normal σ = 2 mm``."""
+        """Readable form, e.g. ``±5 %`` or ``normal σ = 2 mm`` (``unit``: the SI unit)."""
+        scale, shown = DISPLAY.get(unit, (1.0, unit))
+
         def q(v: float) -> str:
-            return f"{v * 100:.4g} %" if self.relative else f"{v:.4g} {unit}"
+            return f"{v * 100:.4g} %" if self.relative else f"{v * scale:.4g} {shown}"
         if self.zero:
             return "none"
         if self.dist == "normal":
             return f"normal σ = {q(self.sigma)}"
         if self.absolute:
-            return f"uniform {self.lo:.4g}..{self.hi:.4g} {unit}"
+            return f"uniform {self.lo * scale:.4g}..{self.hi * scale:.4g} {shown}"
         if self.lo == -self.hi:
             return f"±{q(self.hi)}"
         return f"uniform {q(self.lo)}..{q(self.hi)}"

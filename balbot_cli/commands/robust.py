@@ -1,0 +1,133 @@
+"""`balbot robust`: the nominal controller against N robots sampled from [tolerance]."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..cli_common import (
+    DesignFileOpt,
+    FcOpt,
+    JsonOpt,
+    MethodOpt,
+    NoIntegralOpt,
+    OrderOpt,
+    ParamsArg,
+    QiOpt,
+    QOpt,
+    ROpt,
+    TsOpt,
+    design_options,
+    dump_json,
+    filter_options,
+    load_params_arg,
+    write_atomic,
+)
+from ..errors import OptionError
+
+_SCENARIOS = ("tilt", "step", "disturbance", "all")
+
+
+def _check_output(path: Path | None, option: str, params: Path | None, suffix: str | None
+                  ) -> None:
+    if path is None:
+        return
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise OptionError(option, f"expected a file name ending in {suffix}, got {str(path)!r}")
+    if path.exists() and not path.is_file():
+        raise OptionError(option, f"{str(path)!r} exists and is not a regular file")
+    if params is not None and path.exists() and params.exists() \
+            and path.resolve() == params.resolve():
+        raise OptionError(option, f"{str(path)!r} is the parameter file; give another name")
+
+
+def robust_cmd(
+    params: ParamsArg = None,
+    runs: Annotated[int, typer.Option(
+        "--runs", metavar="N", help="Number of sampled robots (1 to 10000000).")] = 1000,
+    scenario: Annotated[str, typer.Option(
+        "--scenario", metavar="NAME", help="tilt (start tilted, --theta0), step (position"
+        " step, --setpoint), disturbance (input disturbance from 1 s, --disturbance) or"
+        " all.")] = "tilt",
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Seed of the sampling and the noise (>= 0); run i is the same robot"
+        " whatever --runs is.")] = 0,
+    first: Annotated[int, typer.Option(
+        "--first", metavar="I", help="Index of the first run (re-run run I alone with"
+        " --first I --runs 1).")] = 0,
+    t_end: Annotated[float, typer.Option(
+        "--t-end", metavar="S", help="Simulated time per run [s].")] = 10.0,
+    theta0: Annotated[float, typer.Option(
+        "--theta0", metavar="DEG", help="Initial tilt of the tilt scenario [deg].")] = 5.0,
+    setpoint: Annotated[float, typer.Option(
+        "--setpoint", metavar="M", help="Position step of the step scenario [m].")] = 0.1,
+    disturbance: Annotated[float, typer.Option(
+        "--disturbance", metavar="V",
+        help="Input voltage disturbance of the disturbance scenario [V].")] = 1.0,
+    q: QOpt = None,
+    qi: QiOpt = None,
+    r: ROpt = None,
+    ts: TsOpt = None,
+    no_integral: NoIntegralOpt = False,
+    design: DesignFileOpt = None,
+    order: OrderOpt = None,
+    fc: FcOpt = None,
+    method: MethodOpt = None,
+    as_json: JsonOpt = False,
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", metavar="FILE", help="Write one CSV row per run (sampled"
+        " parameters, results per scenario, linear check; SI units) to FILE.",
+        show_default=False)] = None,
+    plot: Annotated[Optional[Path], typer.Option(
+        "--plot", metavar="FILE.svg", help="Write histograms and the pass/fail scatter over"
+        " the two most influential parameters to FILE.svg.", show_default=False)] = None,
+) -> None:
+    """Will the controller hold on the robot as built?  Monte Carlo over tolerances.
+
+    Samples N robots from the parameter file's [tolerance] table (lab-grade defaults when
+    it is absent), rebuilds each true plant, runs the nominal controller on it in the
+    nonlinear closed loop (sensors, quantization, saturation; all runs vectorized) and
+    checks its implemented loop linearly.  Prints the fractions that fell / were unstable /
+    settled, percentiles (5/50/95), the linear check and the worst run's parameters.
+    """
+    import math
+
+    if scenario not in _SCENARIOS:
+        raise OptionError("--scenario", f"I don't know the scenario {scenario!r}; I know:"
+                          f" {', '.join(_SCENARIOS)}")
+    if not 1 <= runs <= 10_000_000:
+        raise OptionError("--runs", f"expected a whole number of runs from 1 to 10000000,"
+                          f" got {runs}")
+    if not math.isfinite(theta0) or abs(theta0) >= 90.0:
+        raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
+    _check_output(output, "-o", params, None)
+    _check_output(plot, "--plot", params, ".svg")
+    from ..robust import render_robust, robust_svg, robust_to_csv, robust_to_dict, run_robust
+
+    params_file = load_params_arg(params)
+    kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,
+                  theta0=math.radians(theta0), setpoint=setpoint, disturbance=disturbance,
+                  design_file=design, filter_opts=filter_options(order, fc, method))
+    dopts = design_options(q, qi, r, ts, no_integral)
+    if sys.stderr.isatty():
+        with typer.progressbar(length=runs, label="robust", file=sys.stderr) as bar:
+            done = [0]
+
+            def advance(n: int) -> None:
+                bar.update(n - done[0])
+                done[0] = n
+
+            result = run_robust(params_file, dopts, progress=advance, **kwargs)
+    else:  # no bar in pipes and logs
+        result = run_robust(params_file, dopts, **kwargs)
+    if output is not None:
+        write_atomic(output, robust_to_csv(result))
+        typer.echo(f"wrote {output}", err=True)
+    if plot is not None:
+        write_atomic(plot, robust_svg(result), option="--plot")
+        typer.echo(f"wrote {plot}", err=True)
+    typer.echo(dump_json(robust_to_dict(result)) if as_json else render_robust(result),
+               nl=False)

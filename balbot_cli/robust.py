@@ -1,0 +1,738 @@
+"""Will the controller hold on the robot as built?  Monte Carlo over ``[tolerance]``.
+
+The nominal design (controller and estimator fixed, as flashed) runs against ``N`` robots
+sampled from the parameter file's ``[tolerance]`` table (:mod:`balbot_cli.tolerance`;
+lab-grade defaults when it is absent).  For each sampled robot:
+
+1. the **true plant** is rebuilt from the perturbed parameters, bodies -> plant: part
+   masses scale their shape inertias, the composite body's mass, CoM height ``l`` and
+   pitch inertia ``I_b`` follow from the parallel-axis theorem exactly as
+   :func:`balbot_cli.bodies.composite` computes them, then :class:`PlantParams`
+   (:func:`plants_from_samples`; a test checks it against
+   :func:`balbot_cli.plant.plant_params` of the perturbed parameter file);
+2. the **nonlinear closed loop** runs in the vectorized engine
+   (:func:`balbot_cli.simbatch.run_batch`): sensors with noise and quantization, the
+   IMU tilted by the sampled pitch offset, the sampled gyro bias, the H-bridge on the
+   sampled battery voltage (the firmware still assumes the nominal one), saturation;
+3. a **linear check** (:func:`linear_check`): the implemented loop of
+   :mod:`balbot_cli.loop` (plant + estimator + integrator, nominal controller) on the
+   perturbed plant, with the battery's gain ``V_bus / V_nominal`` in the input; its
+   spectral radius and its gain interval (:func:`gain_intervals`).
+
+Scenarios: ``tilt`` (start at rest tilted 5 deg), ``step`` (0.1 m position step from
+upright), ``disturbance`` (1 V input disturbance from 1 s, from upright); ``all`` runs the
+three.  A run *fell* (|theta| > 45 deg), is *unstable* (:func:`balbot_cli.simulate.run_verdict`:
+fell, limit cycle or sustained saturation) or *settled* (the settling condition of
+:class:`~balbot_cli.simulate.SimSummary` holds to the end).
+
+Chunks: :func:`prepare` builds a picklable :class:`Setup`; :func:`run_chunk` runs the
+runs ``start..stop-1`` of it (run ``i`` depends only on the seed and ``i``, never on the
+chunk); :func:`combine` merges chunks into a :class:`RobustResult`.  ``run_robust`` does
+the three in one process; README shows the same with ``dask.distributed``.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from .bodies import shape_moments
+from .errors import OptionError
+from .plant import MotorModel, PlantParams, motor_model
+from .simbatch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
+from .simulate import SimOptions, sensor_model
+from .textfmt import table
+from .tolerance import DISPLAY, Parameter, Samples, Tolerance, parameters, run_streams, sample
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from .controller import ControllerConfig
+    from .design import Design
+    from .estimators import ComplementaryFilter
+    from .params import ParamsFile, Robot
+    from .pipeline import DesignOptions, FilterOptions
+
+__all__ = ["SCENARIOS", "Scenario", "Setup", "Chunk", "ScenarioStats", "LinearStats",
+           "RobustResult", "scenario_options", "prepare", "run_chunk", "combine", "run_robust",
+           "plants_from_samples", "linear_check", "implemented_loops", "gain_intervals",
+           "robust_to_dict", "robust_to_csv", "render_robust", "robust_svg", "MAX_RUNS"]
+
+Scenario = Literal["tilt", "step", "disturbance"]
+SCENARIOS: tuple[str, ...] = ("tilt", "step", "disturbance")
+#: Default scenario sizes: initial tilt [rad], position step [m], input disturbance [V]
+#: from DISTURBANCE_AT [s].
+TILT = math.radians(5.0)
+STEP = 0.1
+DISTURBANCE = 1.0
+DISTURBANCE_AT = 1.0
+MAX_RUNS = 10_000_000
+#: Runs per chunk in one process (memory: about 35 kB per run and simulated second).
+CHUNK = 500
+PERCENTILES = (5, 50, 95)
+METRICS = (("settling_time", "s"), ("overshoot", "%"), ("peak_voltage", "V"),
+           ("max_tilt", "rad"))
+
+
+def scenario_options(name: str, *, t_end: float = 10.0, theta0: float = TILT,
+                     setpoint: float = STEP, disturbance: float = DISTURBANCE) -> SimOptions:
+    """The :class:`SimOptions` of scenario ``name``."""
+    if name == "tilt":
+        return SimOptions(theta0=theta0, t_end=t_end)
+    if name == "step":
+        return SimOptions(theta0=0.0, setpoint=setpoint, t_end=t_end)
+    if name == "disturbance":
+        return SimOptions(theta0=0.0, disturbance=disturbance, disturbance_at=DISTURBANCE_AT,
+                          t_end=t_end)
+    raise OptionError("--scenario", f"I don't know the scenario {name!r}; I know: tilt, step,"
+                      " disturbance, all")
+
+
+# --------------------------------------------------------------------------- plants
+def plants_from_samples(robot: Robot, samples: Samples) -> list[PlantParams]:
+    """The true plant of each sampled robot (bodies -> plant, see the module docstring).
+
+    A part's sampled mass scales its shape inertia (box, cylinder; explicit moments stay);
+    its sampled CoM height moves it along z; mirrored twins share both.  The composite's
+    CoM x is not re-checked (the lab robot's parts all sit at x = 0; a mass change of an
+    off-axis part would move the CoM off z, which the planar model cannot represent).
+    """
+    col = samples.column
+    parts = []  # (mass (m,), x, z (m,), Iyy (m,), twins)
+    for p in robot.body:
+        mass = col(f"mass[{p.name}]")
+        iyy = _iyy(p.shape, mass)
+        parts.append((mass, float(p.com[0]), col(f"com_height[{p.name}]"), iyy,
+                      2 if p.mirror else 1))
+    total = sum(k * m for m, _, _, _, k in parts)
+    cx = sum(k * m * x for m, x, _, _, k in parts) / total
+    cz = sum(k * m * z for m, _, z, _, k in parts) / total
+    i_b = sum(k * (i + m * ((x - cx) ** 2 + (z - cz) ** 2)) for m, x, z, i, k in parts)
+    m_w = col(f"mass[{robot.wheel.name}]")
+    i_w = _iyy(robot.wheel.shape, m_w)
+    m_rot = col(f"mass[{robot.rotor.name}]")
+    i_rot = _iyy(robot.rotor.shape, m_rot)
+    z_rot = col(f"com_height[{robot.rotor.name}]")
+    r = col("wheel_radius")
+    nominal = motor_model(robot.motor)
+    n = robot.motor.gear_ratio
+    ra, kt, ke = col("resistance"), col("torque_constant"), col("back_emf_constant")
+    bg, bw = col("gearbox_friction"), col("wheel_friction")
+    w = 2.0 * abs(float(robot.wheel.com[1]))
+    out = []
+    for j in range(samples.runs.size):
+        motor = MotorModel(float(ra[j]), float(kt[j]), float(ke[j]), nominal.B_m)
+        out.append(PlantParams(
+            m_b=float(total[j]), l=float(cz[j]), I_b=float(i_b[j]), m_w=float(m_w[j]),
+            I_w=float(i_w[j]), r=float(r[j]), w=w, m_rot=float(m_rot[j]),
+            I_rot=float(i_rot[j]), z_rot=float(z_rot[j]), N=n,
+            B=float(bg[j]) + n ** 2 * nominal.B_m, B_w=float(bw[j]), g=robot.gravity,
+            motor=motor))
+    return out
+
+
+def _iyy(shape, mass: np.ndarray) -> np.ndarray:
+    """Pitch moment of ``shape`` about its CoM for each mass (linear in the mass, except
+    explicit moments)."""
+    from .params import Moments
+
+    if isinstance(shape, Moments):
+        return np.full(mass.shape, float(shape.moments[1]))
+    return shape_moments(shape, 1.0)[1] * mass
+
+
+# --------------------------------------------------------------------------- linear check
+def _linear_ab(plants: list[PlantParams], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched A (m, 4, 4), B (m, 4, 1) of :func:`balbot_cli.plant.linear_model`, with the
+    input scaled by ``scale`` (the battery's V_bus / V_nominal)."""
+    m = len(plants)
+    f = {k: np.array([getattr(p, k) for p in plants]) for k in
+         ("m_b", "l", "I_b", "m_w", "I_w", "r", "m_rot", "I_rot", "z_rot", "N", "B", "B_w", "g")}
+    mlz = np.array([p.mlz for p in plants])
+    k_u = np.array([p.k_u for p in plants]) * scale
+    b_emf = np.array([p.b_emf for p in plants])
+    N, r = f["N"], f["r"]
+    m11 = 2 * f["I_w"] + 2 * N ** 2 * f["I_rot"] + (f["m_b"] + 2 * f["m_w"] + 2 * f["m_rot"]) * r ** 2
+    m12 = 2 * N * (1 - N) * f["I_rot"] + mlz * r
+    m22 = f["I_b"] + 2 * (1 - N) ** 2 * f["I_rot"] + f["m_b"] * f["l"] ** 2 \
+        + 2 * f["m_rot"] * f["z_rot"] ** 2
+    det = m11 * m22 - m12 * m12
+    mi = np.empty((m, 2, 2))
+    mi[:, 0, 0], mi[:, 0, 1], mi[:, 1, 0], mi[:, 1, 1] = m22 / det, -m12 / det, -m12 / det, \
+        m11 / det
+    fv = np.empty((m, 2, 2))
+    bb = 2 * f["B"] + b_emf
+    fv[:, 0, 0], fv[:, 0, 1] = 2 * (f["B"] + f["B_w"]) + b_emf, -bb
+    fv[:, 1, 0], fv[:, 1, 1] = -bb, bb
+    gm = np.zeros((m, 2, 2))
+    gm[:, 1, 1] = -mlz * f["g"]
+    a = np.zeros((m, 4, 4))
+    a[:, 0, 2] = a[:, 1, 3] = 1.0
+    a[:, 2:, :2] = -mi @ gm
+    a[:, 2:, 2:] = -mi @ fv
+    b = np.zeros((m, 4, 1))
+    b[:, 2:, 0] = np.einsum("mij,mj->mi", mi, np.stack([k_u, -k_u], axis=1))
+    return a, b
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.linalg import expm
+
+    m = a.shape[0]
+    big = np.zeros((m, 5, 5))
+    big[:, :4, :4] = a
+    big[:, :4, 4:] = b
+    e = expm(big * ts)
+    return e[:, :4, :4], e[:, :4, 4:]
+
+
+def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window: int, *,
+                      A: np.ndarray, B: np.ndarray, Phi: np.ndarray, Gamma: np.ndarray,
+                      imu_height: float, gravity: float, wheel_radius: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`balbot_cli.loop.implemented_loop` for ``m`` plants at once (same equations,
+    same state order): ``(Phi_L (m, s, s), Gamma_L (m, s, 1), K_L (m, 1, s))``.
+
+    ``design`` gives the controller (``K``, ``Ki``, ``Ts``); ``A``, ``B`` (m, 4, 4/1) the
+    true plants' continuous models, ``Phi``, ``Gamma`` their exact ZOH.
+    """
+    ts = float(design.Ts)
+    d = np.asarray(tilt.hp_incr_num, dtype=float)
+    a = np.asarray(tilt.lp_den, dtype=float)
+    n, nw = len(a) - 1, int(velocity_window)
+    integral = design.Ki is not None
+    size = 6 + n + 2 * nw + (1 if integral else 0)
+    i_u, i_ta, i_s = 4, 5, 6
+    i_hg, i_ht, i_xi = 6 + n, 6 + n + nw, 6 + n + 2 * nw
+    m = A.shape[0]
+    acc_rows, acc_u = A[:, 2:, :], B[:, 2:, 0]          # (m, 2, 4), (m, 2)
+    k_x, ki = np.asarray(design.K, float), (float(design.Ki) if integral else 0.0)
+    r = np.asarray(wheel_radius, dtype=float)[:, None]  # (m, 1)
+    # evaluate on the unit vectors (J = size) plus the zero state (the input column)
+    xi = np.broadcast_to(np.vstack([np.eye(size), np.zeros((1, size))]),
+                         (m, size + 1, size))
+    u = np.zeros((m, size + 1))
+    u[:, -1] = 1.0
+    x = xi[..., :4]
+    acc = np.einsum("mij,mJj->mJi", acc_rows, x) + acc_u[:, None, :] * xi[..., i_u:i_u + 1]
+    theta_acc = x[..., 1] - (r * acc[..., 0] + imu_height * acc[..., 1]) / gravity
+    v = ts * x[..., 3] - (theta_acc - xi[..., i_ta])
+    s = xi[..., i_s:i_s + n]
+    c = d[0] * v + s[..., 0]
+    theta_hat = theta_acc + c
+    gamma_hat = (x[..., 0] - x[..., 1]) + theta_hat
+    rate_g = (gamma_hat - xi[..., i_hg + nw - 1]) / (nw * ts)
+    rate_t = (theta_hat - xi[..., i_ht + nw - 1]) / (nw * ts)
+    ctrl = -(k_x[0] * gamma_hat + k_x[1] * theta_hat + k_x[2] * rate_g + k_x[3] * rate_t)
+    if integral:
+        ctrl = ctrl - ki * xi[..., i_xi]
+    out = np.zeros((m, size + 1, size))
+    out[..., :4] = np.einsum("mij,mJj->mJi", Phi, x) + Gamma[:, None, :, 0] * u[..., None]
+    out[..., i_u] = u
+    out[..., i_ta] = theta_acc
+    for i in range(n):
+        out[..., i_s + i] = d[i + 1] * v - a[i + 1] * c + (s[..., i + 1] if i + 1 < n else 0.0)
+    out[..., i_hg] = gamma_hat
+    out[..., i_hg + 1:i_hg + nw] = xi[..., i_hg:i_hg + nw - 1]
+    out[..., i_ht] = theta_hat
+    out[..., i_ht + 1:i_ht + nw] = xi[..., i_ht:i_ht + nw - 1]
+    if integral:
+        out[..., i_xi] = xi[..., i_xi] + gamma_hat
+    phi_l = np.swapaxes(out[:, :size, :], 1, 2)
+    gamma_l = out[:, size, :, None]
+    k_l = -ctrl[:, None, :size]
+    return phi_l, gamma_l, k_l
+
+
+def _charpoly(mats: np.ndarray) -> np.ndarray:
+    """Monic characteristic polynomials (m, s+1), descending powers, from the eigenvalues."""
+    roots = np.linalg.eigvals(mats)
+    m, s = roots.shape
+    c = np.zeros((m, s + 1), dtype=complex)
+    c[:, 0] = 1.0
+    for i in range(s):
+        c[:, 1:i + 2] = c[:, 1:i + 2] - roots[:, i:i + 1] * c[:, 0:i + 1]
+    return c.real
+
+
+def _horner(c: np.ndarray, z: np.ndarray) -> np.ndarray:
+    out = np.broadcast_to(c[:, :1].astype(complex), (c.shape[0], z.size)).copy()
+    for i in range(1, c.shape[1]):
+        out = out * z[None, :] + c[:, i:i + 1]
+    return out
+
+
+#: Frequency grid of :func:`gain_intervals` [rad/sample]: geometric near 0, linear to pi.
+_GRID = np.unique(np.concatenate([[0.0], np.geomspace(1e-4, np.pi, 400),
+                                  np.linspace(0.0, np.pi, 401)]))
+
+
+def gain_intervals(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Gain interval ``(g_min, g_max)`` containing 1 of each loop ``u = -k K x`` (batched).
+
+    As in :func:`balbot_cli.design.loop_margins`: the loop is rank one, so the closed
+    loop's characteristic polynomial is ``a(z) + k b(z)`` with ``a = det(zI - Phi)`` and
+    ``a + b = det(zI - Phi + Gamma K)``; a root crosses the unit circle where
+    ``k = -a/b`` is real and positive.  Those points are located on a fixed grid of
+    :data:`_GRID` and linearly interpolated (about 1e-4 relative; a test compares with
+    ``loop_margins``).  Meaningful only for loops stable at ``k = 1``.
+    """
+    a = _charpoly(phi)
+    b = _charpoly(phi - gamma @ k) - a
+    z = np.exp(1j * _GRID)
+    with np.errstate(all="ignore"):
+        kk = -_horner(a, z) / _horner(b, z)
+        im, re = kk.imag, kk.real
+        cross = (np.sign(im[:, :-1]) * np.sign(im[:, 1:]) < 0) & np.isfinite(im[:, :-1]) \
+            & np.isfinite(im[:, 1:])
+        frac = im[:, :-1] / (im[:, :-1] - im[:, 1:])
+        cand = re[:, :-1] + frac * (re[:, 1:] - re[:, :-1])
+        cand = np.where(cross & (cand > 0), cand, np.nan)
+        ends = np.where(np.isfinite(re[:, [0, -1]]) & (re[:, [0, -1]] > 0), re[:, [0, -1]],
+                        np.nan)
+        allc = np.concatenate([cand, ends], axis=1)
+        below = np.where(allc < 1.0, allc, -np.inf).max(axis=1)
+        above = np.where(allc > 1.0, allc, np.inf).min(axis=1)
+    return np.maximum(below, 0.0), above
+
+
+@dataclass(frozen=True, eq=False)
+class LinearStats:
+    """Linear check per run: ``spectral_radius`` of the implemented closed loop,
+    ``stable`` (< 1), gain interval ``gain_min``/``gain_max`` (NaN when unstable)."""
+
+    spectral_radius: np.ndarray
+    stable: np.ndarray
+    gain_min: np.ndarray
+    gain_max: np.ndarray
+
+
+def linear_check(design: Design, tilt: ComplementaryFilter, velocity_window: int,
+                 plants: list[PlantParams], *, bus_scale: np.ndarray, imu_height: float,
+                 margins: bool = True) -> LinearStats:
+    """The implemented loop of the nominal controller on each perturbed plant (batched)."""
+    a, b = _linear_ab(plants, np.asarray(bus_scale, dtype=float))
+    phi, gam = _zoh(a, b, float(design.Ts))
+    r = np.array([p.r for p in plants])
+    pl, gl, kl = implemented_loops(design, tilt, velocity_window, A=a, B=b, Phi=phi,
+                                   Gamma=gam, imu_height=imu_height, gravity=plants[0].g,
+                                   wheel_radius=r)
+    with np.errstate(all="ignore"):
+        rho = np.max(np.abs(np.linalg.eigvals(pl - gl @ kl)), axis=1)
+    stable = rho < 1.0
+    gmin = np.full(len(plants), np.nan)
+    gmax = np.full(len(plants), np.nan)
+    if margins and stable.any():
+        lo, hi = gain_intervals(pl[stable], gl[stable], kl[stable])
+        gmin[stable], gmax[stable] = lo, hi
+    return LinearStats(spectral_radius=rho, stable=stable, gain_min=gmin, gain_max=gmax)
+
+
+# --------------------------------------------------------------------------- chunks
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """Everything a chunk needs (picklable): the nominal controller and design, the robot,
+    the sampled parameters' definitions, the scenarios and the seed."""
+
+    cfg: ControllerConfig
+    design: Design
+    tilt: ComplementaryFilter
+    velocity_window: int
+    robot: Robot
+    parameters: tuple[Parameter, ...]
+    scenarios: tuple[tuple[str, SimOptions], ...]
+    seed: int
+    source: str
+    tolerance_given: bool
+
+
+@dataclass(frozen=True, eq=False)
+class Chunk:
+    """Per-run results of runs ``runs``: sampled ``values`` (m, P), per scenario the
+    arrays of :data:`_RUN_FIELDS`, and the linear check."""
+
+    runs: np.ndarray
+    values: np.ndarray
+    scenarios: dict[str, dict[str, np.ndarray]]
+    linear: LinearStats
+
+
+_RUN_FIELDS = ("fell", "stable", "settled", "settling_time", "overshoot", "peak_voltage",
+               "max_tilt")
+
+
+def prepare(params: ParamsFile, design_opts: DesignOptions | None = None, *,
+            filter_opts: FilterOptions | None = None, design_file: Path | None = None,
+            scenario: str = "tilt", seed: int = 0, t_end: float = 10.0,
+            theta0: float = TILT, setpoint: float = STEP,
+            disturbance: float = DISTURBANCE, tolerance: Tolerance | None = None) -> Setup:
+    """The nominal design and controller of ``params`` and the scenario(s) to run."""
+    from .pipeline import (
+        DesignOptions,
+        FilterOptions,
+        build_filter,
+        controller_config,
+        resolve_design,
+    )
+
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise OptionError("--seed", f"expected an integer >= 0, got {seed!r}")
+    names = SCENARIOS if scenario == "all" else (scenario,)
+    scen = tuple((nm, scenario_options(nm, t_end=t_end, theta0=theta0, setpoint=setpoint,
+                                       disturbance=disturbance)) for nm in names)
+    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
+    filt = build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
+    cfg = controller_config(dr, filt)
+    robot = params.robot
+    tol = tolerance if tolerance is not None else (robot.tolerance or Tolerance())
+    pars = parameters(robot, tol, nominal_motor=motor_model(robot.motor))
+    return Setup(cfg=cfg, design=dr.design, tilt=filt.tilt, velocity_window=filt.velocity.N,
+                 robot=robot, parameters=pars, scenarios=scen, seed=seed, source=params.source,
+                 tolerance_given=tolerance is not None or robot.tolerance is not None)
+
+
+def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
+    """Runs ``start .. stop-1`` of the batch (each from its own random streams)."""
+    runs = np.arange(int(start), int(stop))
+    smp = sample(setup.parameters, setup.seed, runs)
+    robot = setup.robot
+    plants = plants_from_samples(robot, smp)
+    bp = BatchPlant.from_params(plants)
+    nominal_sm = sensor_model(robot, plants[0])
+    sens = BatchSensors(model=nominal_sm,
+                        mounting=pitch_mounting(robot.imu.mounting, smp.column("imu_pitch")),
+                        r=bp.r, gyro_bias=smp.column("gyro_bias"))
+    v_bus = smp.column("battery")
+    scen: dict[str, dict[str, np.ndarray]] = {}
+    for name, opts in setup.scenarios:
+        ts = float(setup.cfg.Ts)
+        n = int(math.floor(opts.t_end / ts + 1e-9)) + 1
+        noise = noise_array([run_streams(setup.seed, int(i))[1] for i in runs], n)
+        res = run_batch(setup.cfg, bp, sens, opts, v_bus=v_bus, noise=noise)
+        sums = res.summaries()
+        fields = {k: np.empty(runs.size, dtype=bool if k in ("fell", "stable", "settled")
+                              else float) for k in _RUN_FIELDS}
+        for j, s in enumerate(sums):
+            fields["fell"][j] = s.fell
+            fields["stable"][j] = s.stable
+            fields["settled"][j] = s.settling_time is not None
+            fields["settling_time"][j] = math.nan if s.settling_time is None else s.settling_time
+            fields["peak_voltage"][j] = s.peak_voltage
+            fields["max_tilt"][j] = s.max_abs_theta
+            fields["overshoot"][j] = _overshoot(name, opts, s, res, j)
+        scen[name] = fields
+    lin = linear_check(setup.design, setup.tilt, setup.velocity_window, plants,
+                       bus_scale=v_bus / float(setup.cfg.v_max),
+                       imu_height=float(robot.imu.position[2]))
+    return Chunk(runs=runs, values=smp.values, scenarios=scen, linear=lin)
+
+
+def _overshoot(name: str, opts: SimOptions, s, res, j: int) -> float:
+    """Step: position overshoot [%]; tilt: swing through upright relative to the initial
+    tilt [%]; disturbance: not defined (NaN).  NaN for a run that fell."""
+    if s.fell:
+        return math.nan
+    if name == "step":
+        return math.nan if s.step is None else float(s.step.overshoot)
+    if name == "tilt" and opts.theta0 != 0.0:
+        _, x = res.run(j)
+        return max(0.0, float(np.max(-math.copysign(1.0, opts.theta0) * x[:, 1]))
+                   / abs(opts.theta0)) * 100.0
+    return math.nan
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True, eq=False)
+class ScenarioStats:
+    """Fractions and percentiles of one scenario over all runs."""
+
+    name: str
+    options: SimOptions
+    fell: float
+    unstable: float
+    settled: float
+    percentiles: dict[str, tuple[float, float, float] | None]
+    per_run: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class RobustResult:
+    """The Monte Carlo answer (SI units); see :func:`render_robust`."""
+
+    runs: int
+    first: int
+    seed: int
+    source: str
+    tolerance_given: bool
+    parameters: tuple[Parameter, ...]
+    run_index: np.ndarray
+    values: np.ndarray
+    scenarios: tuple[ScenarioStats, ...]
+    linear: LinearStats
+    linear_unstable: float
+    margin_percentiles: dict[str, tuple[float, float, float] | None]
+    failed: np.ndarray
+    worst: int
+    influence: tuple[tuple[str, float], ...]
+
+
+def _pct(v: np.ndarray) -> tuple[float, float, float] | None:
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    return tuple(float(x) for x in np.percentile(v, PERCENTILES))  # type: ignore[return-value]
+
+
+def combine(setup: Setup, chunks: list[Chunk]) -> RobustResult:
+    """Merge chunks (in any order) into one result, sorted by run index."""
+    if not chunks:
+        raise OptionError("--runs", "expected at least 1 run")
+    runs = np.concatenate([c.runs for c in chunks])
+    order = np.argsort(runs, kind="stable")
+    runs = runs[order]
+    values = np.concatenate([c.values for c in chunks])[order]
+    stats = []
+    failed = np.zeros(runs.size, dtype=bool)
+    badness = np.zeros(runs.size)
+    for name, opts in setup.scenarios:
+        per = {k: np.concatenate([c.scenarios[name][k] for c in chunks])[order]
+               for k in _RUN_FIELDS}
+        up = ~per["fell"]
+        pct = {"settling_time": _pct(per["settling_time"][per["settled"]]),
+               "overshoot": _pct(per["overshoot"][up]),
+               "peak_voltage": _pct(per["peak_voltage"][up]),
+               "max_tilt": _pct(per["max_tilt"][up])}
+        stats.append(ScenarioStats(name=name, options=opts, fell=float(per["fell"].mean()),
+                                   unstable=float((~per["stable"]).mean()),
+                                   settled=float(per["settled"].mean()), percentiles=pct,
+                                   per_run=per))
+        failed |= ~per["stable"]
+        badness = np.maximum(badness, 2.0 * per["fell"] + (~per["stable"])
+                             + np.minimum(np.nan_to_num(per["max_tilt"], nan=math.pi), math.pi)
+                             / math.pi * 0.5)
+    lin = LinearStats(*(np.concatenate([getattr(c.linear, f) for c in chunks])[order]
+                        for f in ("spectral_radius", "stable", "gain_min", "gain_max")))
+    badness = badness + 0.25 * np.minimum(lin.spectral_radius, 2.0)
+    worst = int(np.argmax(badness))
+    margins = {"gain_min": _pct(lin.gain_min), "gain_max": _pct(lin.gain_max),
+               "spectral_radius": _pct(lin.spectral_radius)}
+    return RobustResult(
+        runs=int(runs.size), first=int(runs[0]), seed=setup.seed, source=setup.source,
+        tolerance_given=setup.tolerance_given, parameters=setup.parameters, run_index=runs,
+        values=values, scenarios=tuple(stats), linear=lin,
+        linear_unstable=float((~lin.stable).mean()), margin_percentiles=margins,
+        failed=failed, worst=worst, influence=_influence(setup.parameters, values, failed,
+                                                         lin.spectral_radius))
+
+
+def _influence(pars: tuple[Parameter, ...], values: np.ndarray, failed: np.ndarray,
+               radius: np.ndarray) -> tuple[tuple[str, float], ...]:
+    """|correlation| of each parameter with failure (with the linear spectral radius when
+    every run passed or every run failed), largest first; spread-free parameters last."""
+    target = failed.astype(float) if 0 < failed.sum() < failed.size else radius
+    out = []
+    for k, p in enumerate(pars):
+        v = values[:, k]
+        if v.size < 2 or np.std(v) == 0 or np.std(target) == 0 or not np.all(np.isfinite(target)):
+            out.append((p.name, 0.0))
+            continue
+        out.append((p.name, abs(float(np.corrcoef(v, target)[0, 1]))))
+    return tuple(sorted(out, key=lambda t: -t[1]))
+
+
+def run_robust(params: ParamsFile, design_opts: DesignOptions | None = None, *, runs: int,
+               first: int = 0, chunk: int = CHUNK, progress=None, **kwargs) -> RobustResult:
+    """:func:`prepare`, then :func:`run_chunk` over ``first .. first+runs-1`` in chunks of
+    ``chunk`` runs (``progress(done)`` after each), then :func:`combine`."""
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
+        raise OptionError("--runs", f"expected a whole number of runs from 1 to {MAX_RUNS},"
+                          f" got {runs!r}")
+    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+        raise OptionError("--first", f"expected a run index >= 0, got {first!r}")
+    setup = prepare(params, design_opts, **kwargs)
+    chunks = []
+    for start in range(first, first + runs, chunk):
+        chunks.append(run_chunk(setup, start, min(start + chunk, first + runs)))
+        if progress is not None:
+            progress(min(start + chunk, first + runs) - first)
+    return combine(setup, chunks)
+
+
+# --------------------------------------------------------------------------- rendering
+def _num(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v) + 0.0
+
+
+def _pct_dict(p) -> dict | None:
+    return None if p is None else {f"p{q}": _num(v) for q, v in zip(PERCENTILES, p, strict=True)}
+
+
+def robust_to_dict(res: RobustResult) -> dict:
+    """JSON-ready result (SI units)."""
+    w = res.worst
+    return {
+        "runs": res.runs, "first": res.first, "seed": res.seed, "source": res.source,
+        "tolerance": "file" if res.tolerance_given else "defaults",
+        "parameters": [{"name": p.name, "unit": p.unit, "nominal": _num(p.nominal),
+                        "spread": p.spread.describe(p.unit)} for p in res.parameters],
+        "scenarios": [{
+            "name": s.name, "fell": s.fell, "unstable": s.unstable, "settled": s.settled,
+            "percentiles": {k: _pct_dict(v) for k, v in s.percentiles.items()},
+        } for s in res.scenarios],
+        "failed": float(res.failed.mean()),
+        "linear": {"unstable": res.linear_unstable,
+                   "percentiles": {k: _pct_dict(v) for k, v in res.margin_percentiles.items()}},
+        "worst": {"run": int(res.run_index[w]),
+                  "parameters": {p.name: _num(float(res.values[w, k]))
+                                 for k, p in enumerate(res.parameters)},
+                  "rerun": f"balbot robust --seed {res.seed} --first {int(res.run_index[w])}"
+                           " --runs 1"},
+        "influence": [{"name": n, "correlation": _num(c)} for n, c in res.influence],
+    }
+
+
+def robust_to_csv(res: RobustResult) -> str:
+    """One row per run: run index, sampled parameters (SI), per scenario its results,
+    then the linear check."""
+    cols = ["run", *(f"{p.name} [{p.unit}]" for p in res.parameters)]
+    for s in res.scenarios:
+        cols += [f"{s.name}.{k}" for k in _RUN_FIELDS]
+    cols += ["linear.spectral_radius", "linear.stable", "linear.gain_min", "linear.gain_max"]
+
+    def cell(v) -> str:
+        if isinstance(v, (bool, np.bool_)):
+            return "1" if v else "0"
+        f = float(v)
+        return "" if not math.isfinite(f) else repr(f + 0.0)
+    lines = [",".join(f'"{c}"' if "," in c else c for c in cols)]
+    lin = res.linear
+    for j in range(res.runs):
+        row = [str(int(res.run_index[j])), *(cell(v) for v in res.values[j])]
+        for s in res.scenarios:
+            row += [cell(s.per_run[k][j]) for k in _RUN_FIELDS]
+        row += [cell(lin.spectral_radius[j]), cell(lin.stable[j]), cell(lin.gain_min[j]),
+                cell(lin.gain_max[j])]
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+_SHOW = {"settling_time": (1.0, "s"), "overshoot": (1.0, "%"), "peak_voltage": (1.0, "V"),
+         "max_tilt": (180.0 / math.pi, "deg")}
+
+
+def _fmt_si(v: float, unit: str) -> str:
+    scale = DISPLAY.get(unit, (1.0, unit))
+    return f"{v * scale[0]:.5g} {scale[1]}"
+
+
+def render_robust(res: RobustResult) -> str:
+    """Readable answer: fractions, percentiles per scenario, linear check, worst run."""
+    src = "[tolerance] of the file" if res.tolerance_given else "lab-grade default spreads"
+    head = (f"{res.runs} sampled robots (runs {res.first}..{res.first + res.runs - 1},"
+            f" seed {res.seed}) from {res.source}, {src}; nominal controller as flashed")
+    rows = []
+    for s in res.scenarios:
+        rows.append([s.name, f"{s.fell * 100:.3g} %", f"{s.unstable * 100:.3g} %",
+                     f"{s.settled * 100:.3g} %"])
+    t1 = table(["scenario", "fell", "unstable", "settled"], rows, align="lrrr")
+    prow = []
+    for s in res.scenarios:
+        for k, (scale, unit) in _SHOW.items():
+            p = s.percentiles[k]
+            cells = ["-"] * 3 if p is None else [f"{v * scale:.4g}" for v in p]
+            prow.append([s.name, k.replace("_", " "), *cells, unit])
+    t2 = table(["scenario", "metric", "p5", "p50", "p95", "unit"], prow, align="llrrrl")
+    mp = res.margin_percentiles
+    lrows = [["implemented loop unstable", f"{res.linear_unstable * 100:.3g} %", "", "", ""]]
+    for k, label in (("spectral_radius", "largest |z|"), ("gain_min", "gain margin low"),
+                     ("gain_max", "gain margin high")):
+        p = mp[k]
+        lrows.append([label, "", *(["-"] * 3 if p is None else [f"{v:.4g}" for v in p])])
+    t3 = table(["linear check (nominal controller)", "fraction", "p5", "p50", "p95"], lrows,
+               align="lrrrr")
+    w = res.worst
+    wrows = [[p.name, _fmt_si(float(res.values[w, k]), p.unit), _fmt_si(p.nominal, p.unit),
+              p.spread.describe(p.unit)] for k, p in enumerate(res.parameters)]
+    t4 = table(["parameter", "worst run", "nominal", "spread"], wrows, align="lrrl")
+    infl = ", ".join(f"{n} ({c:.2f})" for n, c in res.influence[:3])
+    wi = int(res.run_index[w])
+    return "\n".join([
+        head, "", t1, "", t2, "", t3, "",
+        f"worst run: {wi} (re-run: balbot robust --seed {res.seed} --first {wi} --runs 1)",
+        t4, "", f"most influential (|correlation| with failure): {infl}",
+        "unstable: fell, limit cycle or sustained saturation (README, \"Simulation verdicts\");"
+        " percentiles over the runs that stayed up (settling time: over the settled runs)",
+    ]) + "\n"
+
+
+def robust_svg(res: RobustResult) -> bytes:
+    """Histograms of the metrics and the pass/fail scatter over the two most influential
+    parameters (SVG, reproducible)."""
+    import matplotlib
+
+    from . import __version__
+
+    rc = {"svg.hashsalt": "balbot", "svg.fonttype": "path", "font.size": 9.0,
+          "axes.grid": True, "grid.alpha": 0.35}
+    with matplotlib.rc_context(rc):
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(11.0, 7.5), layout="constrained")
+        axs = fig.subplots(2, 3)
+        s0 = res.scenarios[0]
+        up = ~s0.per_run["fell"]
+        hist = [("settling_time", 1.0, "settling time [s]", s0.per_run["settled"]),
+                ("max_tilt", 180 / math.pi, "max |tilt| [deg]", up),
+                ("peak_voltage", 1.0, "peak voltage [V]", up)]
+        for ax, (k, scale, label, mask) in zip(axs[0], hist, strict=True):
+            v = s0.per_run[k][mask] * scale
+            v = v[np.isfinite(v)]
+            if v.size:
+                ax.hist(v, bins=40, color="C0")
+            ax.set_xlabel(label)
+            ax.set_ylabel("runs")
+            ax.set_title(f"{s0.name}: {label.split(' [')[0]}")
+        ax = axs[1, 0]
+        rho = res.linear.spectral_radius[np.isfinite(res.linear.spectral_radius)]
+        ax.hist(rho, bins=40, color="C2")
+        ax.axvline(1.0, color="C3", linestyle="--", label="stability limit")
+        ax.set_xlabel("implemented loop: largest |z| [-]")
+        ax.set_ylabel("runs")
+        ax.set_title("linear check")
+        ax.legend()
+        ax = axs[1, 1]
+        gm = res.linear.gain_min[np.isfinite(res.linear.gain_min)]
+        if gm.size:
+            ax.hist(gm, bins=40, color="C4")
+        ax.axvline(1.0, color="C3", linestyle="--")
+        ax.set_xlabel("lower gain margin [-] (stable above it)")
+        ax.set_ylabel("runs")
+        ax.set_title("linear check: gain margin")
+        ax = axs[1, 2]
+        names = [p.name for p in res.parameters]
+        (n1, _), (n2, _) = res.influence[0], res.influence[1]
+        p1, p2 = res.parameters[names.index(n1)], res.parameters[names.index(n2)]
+        x = res.values[:, names.index(n1)]
+        y = res.values[:, names.index(n2)]
+        (fx, u1), (fy, u2) = DISPLAY.get(p1.unit, (1.0, p1.unit)), DISPLAY.get(p2.unit,
+                                                                              (1.0, p2.unit))
+        ok = ~res.failed
+        ax.scatter(x[ok] * fx, y[ok] * fy, s=6, color="C0", label=f"pass ({ok.sum()})")
+        ax.scatter(x[~ok] * fx, y[~ok] * fy, s=10, color="C3", marker="x",
+                   label=f"fail ({(~ok).sum()})")
+        ax.set_xlabel(f"{n1} [{u1}]")
+        ax.set_ylabel(f"{n2} [{u2}]")
+        ax.set_title("pass/fail over the two most influential parameters")
+        ax.legend()
+        fig.suptitle(f"balbot robust: {res.runs} sampled robots, seed {res.seed}; fail ="
+                     f" unstable in any of {', '.join(s.name for s in res.scenarios)}"
+                     f" ({res.failed.mean() * 100:.3g} %)")
+        buf = io.BytesIO()
+        fig.savefig(buf, format="svg", metadata={"Date": None,
+                                                 "Creator": f"balbot {__version__}"})
+    return buf.getvalue()
