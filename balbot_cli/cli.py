@@ -24,6 +24,7 @@ from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
 from .commands.filter import filter_cmd as _filter_cmd
 from .commands.report import report_cmd as _report_cmd
+from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .commands.verify import verify_cmd as _verify_cmd
 from .errors import BalbotError, InputError, OptionError
@@ -110,7 +111,7 @@ app.command("export-controller")(_export_controller_cmd)
 app.command("simulate")(_simulate_cmd)
 app.command("report")(_report_cmd)
 app.command("verify")(_verify_cmd)
-app.command("robust")(__import__("balbot_cli.commands.robust", fromlist=["robust_cmd"]).robust_cmd)
+app.command("robust")(_robust_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

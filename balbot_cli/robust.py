@@ -40,9 +40,9 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from .bodies import shape_moments
-from .errors import OptionError
-from .plant import MotorModel, PlantParams, motor_model
+from .bodies import robot_bodies
+from .errors import OptionError, ParameterError
+from .plant import PlantParams, motor_model, plant_params
 from .simbatch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
 from .simulate import SimOptions, sensor_model
 from .textfmt import table
@@ -94,55 +94,54 @@ def scenario_options(name: str, *, t_end: float = 10.0, theta0: float = TILT,
 
 # --------------------------------------------------------------------------- plants
 def plants_from_samples(robot: Robot, samples: Samples) -> list[PlantParams]:
-    """The true plant of each sampled robot (bodies -> plant, see the module docstring).
+    """The true plant of each sampled robot, bodies -> plant.
 
-    A part's sampled mass scales its shape inertia (box, cylinder; explicit moments stay);
-    its sampled CoM height moves it along z; mirrored twins share both.  The composite's
-    CoM x is not re-checked (the lab robot's parts all sit at x = 0; a mass change of an
-    off-axis part would move the CoM off z, which the planar model cannot represent).
+    Each run's parameter file is the nominal one with the sampled values put in (part
+    masses and CoM heights, the wheel's rolling radius, the motor's model constants, the
+    frictions), then :func:`balbot_cli.bodies.robot_bodies` and
+    :func:`balbot_cli.plant.plant_params` build its plant, exactly as for the nominal file
+    (so zero spreads give the nominal plant bit for bit).  A part's mass scales its shape
+    inertia (box, cylinder; explicit moments stay); mirrored twins share the draw.
+
+    Raises
+    ------
+    ParameterError
+        When sampled masses of parts off the body z axis move the CoM off it (the planar
+        model needs it on z).
     """
-    col = samples.column
-    parts = []  # (mass (m,), x, z (m,), Iyy (m,), twins)
-    for p in robot.body:
-        mass = col(f"mass[{p.name}]")
-        iyy = _iyy(p.shape, mass)
-        parts.append((mass, float(p.com[0]), col(f"com_height[{p.name}]"), iyy,
-                      2 if p.mirror else 1))
-    total = sum(k * m for m, _, _, _, k in parts)
-    cx = sum(k * m * x for m, x, _, _, k in parts) / total
-    cz = sum(k * m * z for m, _, z, _, k in parts) / total
-    i_b = sum(k * (i + m * ((x - cx) ** 2 + (z - cz) ** 2)) for m, x, z, i, k in parts)
-    m_w = col(f"mass[{robot.wheel.name}]")
-    i_w = _iyy(robot.wheel.shape, m_w)
-    m_rot = col(f"mass[{robot.rotor.name}]")
-    i_rot = _iyy(robot.rotor.shape, m_rot)
-    z_rot = col(f"com_height[{robot.rotor.name}]")
-    r = col("wheel_radius")
+    from .params import MotorConstantsSpec
+
+    col = {p.name: samples.values[:, k] for k, p in enumerate(samples.parameters)}
     nominal = motor_model(robot.motor)
-    n = robot.motor.gear_ratio
-    ra, kt, ke = col("resistance"), col("torque_constant"), col("back_emf_constant")
-    bg, bw = col("gearbox_friction"), col("wheel_friction")
-    w = 2.0 * abs(float(robot.wheel.com[1]))
     out = []
     for j in range(samples.runs.size):
-        motor = MotorModel(float(ra[j]), float(kt[j]), float(ke[j]), nominal.B_m)
-        out.append(PlantParams(
-            m_b=float(total[j]), l=float(cz[j]), I_b=float(i_b[j]), m_w=float(m_w[j]),
-            I_w=float(i_w[j]), r=float(r[j]), w=w, m_rot=float(m_rot[j]),
-            I_rot=float(i_rot[j]), z_rot=float(z_rot[j]), N=n,
-            B=float(bg[j]) + n ** 2 * nominal.B_m, B_w=float(bw[j]), g=robot.gravity,
-            motor=motor))
+        def v(name: str) -> float:
+            return float(col[name][j])
+
+        body = [p.model_copy(update={"mass": v(f"mass[{p.name}]"),
+                                     "com": [p.com[0], p.com[1], v(f"com_height[{p.name}]")]})
+                for p in robot.body]
+        wheel = robot.wheel.model_copy(update={"mass": v(f"mass[{robot.wheel.name}]"),
+                                               "radius": v("wheel_radius")})
+        rc = robot.rotor.com
+        rotor = robot.rotor.model_copy(update={
+            "mass": v(f"mass[{robot.rotor.name}]"),
+            "com": [rc[0], rc[1], v(f"com_height[{robot.rotor.name}]")]})
+        motor = robot.motor.model_copy(update={"datasheet": None, "constants": MotorConstantsSpec(
+            resistance=v("resistance"), torque_constant=v("torque_constant"),
+            back_emf_constant=v("back_emf_constant"), friction=nominal.B_m)})
+        friction = robot.friction.model_copy(update={"gearbox": v("gearbox_friction"),
+                                                     "wheel": v("wheel_friction")})
+        true = robot.model_copy(update={"body": body, "wheel": wheel, "rotor": rotor,
+                                        "motor": motor, "friction": friction})
+        try:
+            out.append(plant_params(true, robot_bodies(true)))
+        except ParameterError as exc:
+            raise ParameterError(
+                f"tolerance: run {int(samples.runs[j])}: {exc}; sampled masses of parts off"
+                " the body z axis moved the CoM off it: give those parts"
+                " [tolerance.part.<name>] mass = 0", key="tolerance") from None
     return out
-
-
-def _iyy(shape, mass: np.ndarray) -> np.ndarray:
-    """Pitch moment of ``shape`` about its CoM for each mass (linear in the mass, except
-    explicit moments)."""
-    from .params import Moments
-
-    if isinstance(shape, Moments):
-        return np.full(mass.shape, float(shape.moments[1]))
-    return shape_moments(shape, 1.0)[1] * mass
 
 
 # --------------------------------------------------------------------------- linear check
@@ -180,13 +179,24 @@ def _linear_ab(plants: list[PlantParams], scale: np.ndarray) -> tuple[np.ndarray
 
 
 def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    from scipy.linalg import expm
-
+    """Exact ZOH of each ``(A, B)`` through the block-matrix exponential (as
+    :func:`balbot_cli.discretize.zoh`), batched: scaling and squaring with a degree-18
+    Taylor polynomial of ``M / 2^s``, ``||M / 2^s||_1 <= 1/2`` (truncation below 1e-19
+    relative; a test compares with ``discretize.zoh``)."""
     m = a.shape[0]
     big = np.zeros((m, 5, 5))
-    big[:, :4, :4] = a
-    big[:, :4, 4:] = b
-    e = expm(big * ts)
+    big[:, :4, :4] = a * ts
+    big[:, :4, 4:] = b * ts
+    norm = float(np.max(np.abs(big).sum(axis=1))) if m else 0.0
+    sq = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
+    x = big / 2.0 ** sq
+    e = np.broadcast_to(np.eye(5), (m, 5, 5)).copy()
+    term = e.copy()
+    for k in range(1, 19):
+        term = term @ x / k
+        e = e + term
+    for _ in range(sq):
+        e = e @ e
     return e[:, :4, :4], e[:, :4, 4:]
 
 
@@ -248,9 +258,10 @@ def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window
     return phi_l, gamma_l, k_l
 
 
-def _charpoly(mats: np.ndarray) -> np.ndarray:
+def _charpoly(mats: np.ndarray, roots: np.ndarray | None = None) -> np.ndarray:
     """Monic characteristic polynomials (m, s+1), descending powers, from the eigenvalues."""
-    roots = np.linalg.eigvals(mats)
+    if roots is None:
+        roots = np.linalg.eigvals(mats)
     m, s = roots.shape
     c = np.zeros((m, s + 1), dtype=complex)
     c[:, 0] = 1.0
@@ -259,46 +270,62 @@ def _charpoly(mats: np.ndarray) -> np.ndarray:
     return c.real
 
 
-def _horner(c: np.ndarray, z: np.ndarray) -> np.ndarray:
-    out = np.broadcast_to(c[:, :1].astype(complex), (c.shape[0], z.size)).copy()
-    for i in range(1, c.shape[1]):
-        out = out * z[None, :] + c[:, i:i + 1]
-    return out
+def _polyval_unit(c: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Real polynomials ``c`` (m, s+1), descending powers, at ``z = e^{jw}``: real and
+    imaginary parts (m, W), as two real matrix products with the powers ``z^k`` (well
+    conditioned on |z| = 1)."""
+    deg = c.shape[1] - 1
+    ang = np.outer(np.arange(deg, -1, -1), w)
+    return c @ np.cos(ang), c @ np.sin(ang)
 
 
 #: Frequency grid of :func:`gain_intervals` [rad/sample]: geometric near 0, linear to pi.
-_GRID = np.unique(np.concatenate([[0.0], np.geomspace(1e-4, np.pi, 400),
-                                  np.linspace(0.0, np.pi, 401)]))
+_GRID = np.unique(np.concatenate([[0.0], np.geomspace(1e-4, np.pi, 300),
+                                  np.linspace(0.0, np.pi, 201)]))
 
 
-def gain_intervals(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def gain_intervals(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray, *,
+                   closed_roots: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Gain interval ``(g_min, g_max)`` containing 1 of each loop ``u = -k K x`` (batched).
 
     As in :func:`balbot_cli.design.loop_margins`: the loop is rank one, so the closed
     loop's characteristic polynomial is ``a(z) + k b(z)`` with ``a = det(zI - Phi)`` and
     ``a + b = det(zI - Phi + Gamma K)``; a root crosses the unit circle where
-    ``k = -a/b`` is real and positive.  Those points are located on a fixed grid of
-    :data:`_GRID` and linearly interpolated (about 1e-4 relative; a test compares with
-    ``loop_margins``).  Meaningful only for loops stable at ``k = 1``.
+    ``k = -a/b`` is real and positive.  Those points are located on the fixed grid
+    :data:`_GRID` (sign changes of ``Im k``, plus ``z = 1`` and ``z = -1``) and linearly
+    interpolated (about 1e-4 relative; a test compares with ``loop_margins``).
+    Meaningful only for loops stable at ``k = 1``.  ``closed_roots``: the eigenvalues of
+    ``Phi - Gamma K`` when already known.
     """
     a = _charpoly(phi)
-    b = _charpoly(phi - gamma @ k) - a
-    z = np.exp(1j * _GRID)
+    b = _charpoly(phi - gamma @ k, closed_roots) - a
+    ar, ai = _polyval_unit(a, _GRID)
+    br, bi = _polyval_unit(b, _GRID)
+    m = phi.shape[0]
     with np.errstate(all="ignore"):
-        kk = -_horner(a, z) / _horner(b, z)
-        im, re = kk.imag, kk.real
-        cross = (np.sign(im[:, :-1]) * np.sign(im[:, 1:]) < 0) & np.isfinite(im[:, :-1]) \
-            & np.isfinite(im[:, 1:])
-        frac = im[:, :-1] / (im[:, :-1] - im[:, 1:])
-        cand = re[:, :-1] + frac * (re[:, 1:] - re[:, :-1])
-        cand = np.where(cross & (cand > 0), cand, np.nan)
-        ends = np.where(np.isfinite(re[:, [0, -1]]) & (re[:, [0, -1]] > 0), re[:, [0, -1]],
-                        np.nan)
-        allc = np.concatenate([cand, ends], axis=1)
-        below = np.where(allc < 1.0, allc, -np.inf).max(axis=1)
-        above = np.where(allc > 1.0, allc, np.inf).min(axis=1)
-    return np.maximum(below, 0.0), above
+        # k = -a/b = -a conj(b) / |b|^2; Im k has the sign of -(ai br - ar bi)
+        im_num = -(ai * br - ar * bi)
+        pos = im_num > 0
+        rows, cols = np.nonzero(pos[:, :-1] != pos[:, 1:])
+        den0 = br[rows, cols] ** 2 + bi[rows, cols] ** 2
+        den1 = br[rows, cols + 1] ** 2 + bi[rows, cols + 1] ** 2
+        re0 = -(ar[rows, cols] * br[rows, cols] + ai[rows, cols] * bi[rows, cols]) / den0
+        re1 = -(ar[rows, cols + 1] * br[rows, cols + 1]
+                + ai[rows, cols + 1] * bi[rows, cols + 1]) / den1
+        im0, im1 = im_num[rows, cols] / den0, im_num[rows, cols + 1] / den1
+        cand = re0 + im0 / (im0 - im1) * (re1 - re0)
+        ends = -(ar[:, [0, -1]] * br[:, [0, -1]] + ai[:, [0, -1]] * bi[:, [0, -1]]) \
+            / (br[:, [0, -1]] ** 2 + bi[:, [0, -1]] ** 2)
+    rows = np.concatenate([rows, np.repeat(np.arange(m), 2)])
+    cand = np.concatenate([cand, ends.ravel()])
+    ok = np.isfinite(cand) & (cand > 0)
+    rows, cand = rows[ok], cand[ok]
+    below = np.full(m, 0.0)
+    above = np.full(m, np.inf)
+    lo = cand < 1.0
+    np.maximum.at(below, rows[lo], cand[lo])
+    np.minimum.at(above, rows[~lo], cand[~lo])
+    return below, above
 
 
 @dataclass(frozen=True, eq=False)
@@ -323,12 +350,14 @@ def linear_check(design: Design, tilt: ComplementaryFilter, velocity_window: int
                                    Gamma=gam, imu_height=imu_height, gravity=plants[0].g,
                                    wheel_radius=r)
     with np.errstate(all="ignore"):
-        rho = np.max(np.abs(np.linalg.eigvals(pl - gl @ kl)), axis=1)
+        roots = np.linalg.eigvals(pl - gl @ kl)
+        rho = np.max(np.abs(roots), axis=1)
     stable = rho < 1.0
     gmin = np.full(len(plants), np.nan)
     gmax = np.full(len(plants), np.nan)
     if margins and stable.any():
-        lo, hi = gain_intervals(pl[stable], gl[stable], kl[stable])
+        lo, hi = gain_intervals(pl[stable], gl[stable], kl[stable],
+                                closed_roots=roots[stable])
         gmin[stable], gmax[stable] = lo, hi
     return LinearStats(spectral_radius=rho, stable=stable, gain_min=gmin, gain_max=gmax)
 

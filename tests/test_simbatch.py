@@ -1,0 +1,130 @@
+"""The vectorized engine against the scalar reference `simulate` (the oracle), run by run."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import assert_close
+
+from balbot_cli.robust import plants_from_samples, prepare
+from balbot_cli.simbatch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
+from balbot_cli.simulate import SimOptions, sensor_model, simulate
+from balbot_cli.tolerance import run_streams, sample, zero_tolerance
+
+
+@pytest.fixture(scope="module")
+def nominal(lab):
+    setup = prepare(lab, tolerance=zero_tolerance())
+    from balbot_cli.pipeline import build_model
+
+    return setup, build_model(lab).plant
+
+
+SCENARIOS = [
+    SimOptions(ideal_sensors=True, t_end=3.0),
+    SimOptions(ideal_sensors=True, theta0=0.0, setpoint=0.1, t_end=3.0),
+    SimOptions(ideal_sensors=True, theta0=0.0, disturbance=1.5, disturbance_at=0.5, t_end=3.0,
+               delay=True),
+    SimOptions(ideal_sensors=True, theta0=math.radians(-8.0), quantize_pwm=False, t_end=3.0,
+               gyro_bias=0.01, gyro_drift=1e-3),
+]
+
+
+@pytest.mark.parametrize("opts", SCENARIOS)
+def test_zero_spread_ideal_sensors_equal_simulate(lab, nominal, opts):
+    """All spreads zero: every sampled robot is the nominal one, every run is `simulate`."""
+    setup, plant = nominal
+    smp = sample(setup.parameters, 0, range(5))
+    plants = plants_from_samples(lab.robot, smp)
+    sm = sensor_model(lab.robot, plant)
+    sens = BatchSensors(model=sm, mounting=pitch_mounting(lab.robot.imu.mounting,
+                                                          smp.column("imu_pitch")),
+                        r=np.array([p.r for p in plants]), gyro_bias=smp.column("gyro_bias"))
+    res = run_batch(setup.cfg, BatchPlant.from_params(plants), sens, opts,
+                    v_bus=smp.column("battery"))
+    ref = simulate(setup.cfg, plant, lab.robot, opts)
+    for j in range(5):
+        t, x = res.run(j)
+        assert x.shape == ref.x.shape
+        assert_close(x, ref.x, rtol=1e-12, atol=1e-12, what=f"run {j}")
+        assert_close(t, ref.t, rtol=0.0, atol=1e-15)
+    assert res.summaries()[0] == ref.summary
+
+
+def _scalar(setup, lab, plants, smp, j, opts, noise):
+    p = plants[j]
+    sm = replace(sensor_model(lab.robot, p),
+                 mounting=tuple(tuple(float(v) for v in row) for row in
+                                pitch_mounting(lab.robot.imu.mounting,
+                                               smp.column("imu_pitch")[j:j + 1])[0]))
+    o = replace(opts, gyro_bias=opts.gyro_bias + float(smp.column("gyro_bias")[j]))
+    return simulate(setup.cfg, p, lab.robot, o, noise=None if noise is None else noise[:, j],
+                    v_bus=float(smp.column("battery")[j]), sensors=sm)
+
+
+@pytest.mark.parametrize("seed", [3, 1234])
+def test_vectorized_equals_scalar_run_by_run_with_noise(lab, seed):
+    """Perturbed robots (default spreads), noisy quantized sensors: the same noise draws
+    fed to the scalar reference give the same series, run by run."""
+    setup = prepare(lab, seed=seed)
+    runs = range(seed % 7, seed % 7 + 6)
+    smp = sample(setup.parameters, seed, runs)
+    plants = plants_from_samples(lab.robot, smp)
+    opts = SimOptions(t_end=2.0, setpoint=0.05)
+    n = 201
+    noise = noise_array([run_streams(seed, i)[1] for i in runs], n)
+    sens = BatchSensors(model=sensor_model(lab.robot, plants[0]),
+                        mounting=pitch_mounting(lab.robot.imu.mounting, smp.column("imu_pitch")),
+                        r=np.array([p.r for p in plants]), gyro_bias=smp.column("gyro_bias"))
+    res = run_batch(setup.cfg, BatchPlant.from_params(plants), sens, opts,
+                    v_bus=smp.column("battery"), noise=noise)
+    sums = res.summaries()
+    for j in range(len(runs)):
+        ref = _scalar(setup, lab, plants, smp, j, opts, noise)
+        _, x = res.run(j)
+        assert_close(x, ref.x, rtol=1e-12, atol=1e-12, what=f"run {j}")
+        assert_close(res.u_applied[:ref.t.size, j], ref.u_applied, rtol=1e-12, atol=1e-12)
+        assert sums[j] == ref.summary
+
+
+def test_falls_are_recorded_like_the_scalar_path(lab):
+    """A battery far too low for a large tilt: the runs fall at the scalar path's sample."""
+    setup = prepare(lab, tolerance=zero_tolerance())
+    smp = sample(setup.parameters, 0, range(3))
+    plants = plants_from_samples(lab.robot, smp)
+    opts = SimOptions(theta0=math.radians(25.0), t_end=3.0)
+    v_bus = np.array([1.0, 2.0, 11.1])
+    noise = noise_array([np.random.Generator(np.random.PCG64(s)) for s in range(3)], 301)
+    res = run_batch(setup.cfg, BatchPlant.from_params(plants),
+                    BatchSensors.uniform(sensor_model(lab.robot, plants[0]), 3), opts,
+                    v_bus=v_bus, noise=noise)
+    sums = res.summaries()
+    fell = 0
+    for j in range(3):
+        ref = simulate(setup.cfg, plants[j], lab.robot, opts, noise=noise[:, j],
+                       v_bus=float(v_bus[j]))
+        assert sums[j] == ref.summary
+        assert res.samples[j] == ref.t.size
+        fell += ref.summary.fell
+    assert fell >= 2  # 1 V and 2 V cannot catch a 25 deg tilt: the test exercises falls
+
+
+def test_pitch_mounting_reads_the_offset_at_rest():
+    """A board glued delta off: upright at rest the accelerometer tilt is delta (closed form)."""
+    delta = np.array([-0.05, 0.0, 0.03])
+    R = pitch_mounting(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), delta)
+    f_s = R @ np.array([0.0, 0.0, 9.81])
+    assert_close(np.arctan2(-f_s[:, 0], f_s[:, 2]), delta, rtol=0.0, atol=1e-15)
+    for Rj in R:
+        assert_close(Rj @ Rj.T, np.eye(3), rtol=0.0, atol=1e-15)
+        assert_close(np.linalg.det(Rj), 1.0, rtol=0.0, atol=1e-15)
+
+
+def test_batch_needs_noise_unless_ideal(lab, nominal):
+    setup, plant = nominal
+    with pytest.raises(ValueError, match="noise must have shape"):
+        run_batch(setup.cfg, BatchPlant.from_params(plant, 2),
+                  BatchSensors.uniform(sensor_model(lab.robot, plant), 2), SimOptions(t_end=0.1))
