@@ -183,21 +183,27 @@ def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarra
     :func:`balbot_cli.discretize.zoh`), batched: scaling and squaring with a degree-18
     Taylor polynomial of ``M / 2^s``, ``||M / 2^s||_1 <= 1/2`` (truncation below 1e-19
     relative; a test compares with ``discretize.zoh``)."""
-    m = a.shape[0]
-    big = np.zeros((m, 5, 5))
+    big = np.zeros((a.shape[0], 5, 5))
     big[:, :4, :4] = a * ts
     big[:, :4, 4:] = b * ts
-    norm = float(np.max(np.abs(big).sum(axis=1))) if m else 0.0
-    sq = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
-    x = big / 2.0 ** sq
-    e = np.broadcast_to(np.eye(5), (m, 5, 5)).copy()
-    term = e.copy()
-    for k in range(1, 19):
-        term = term @ x / k
-        e = e + term
-    for _ in range(sq):
-        e = e @ e
-    return e[:, :4, :4], e[:, :4, 4:]
+    # each run its own number of squarings (so a run's result does not depend on the
+    # other runs of its chunk); runs with the same number go through together
+    norm = np.abs(big).sum(axis=1).max(axis=1)
+    with np.errstate(divide="ignore"):
+        sq = np.where(norm > 0.5, np.ceil(np.log2(norm / 0.5)), 0.0).astype(int)
+    out = np.empty_like(big)
+    for q in np.unique(sq).tolist():
+        sel = sq == q
+        x = big[sel] / 2.0 ** q
+        e = np.broadcast_to(np.eye(5), x.shape).copy()
+        term = e.copy()
+        for k in range(1, 19):
+            term = term @ x / k
+            e = e + term
+        for _ in range(q):
+            e = e @ e
+        out[sel] = e
+    return out[:, :4, :4], out[:, :4, 4:]
 
 
 def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window: int, *,
@@ -272,11 +278,19 @@ def _charpoly(mats: np.ndarray, roots: np.ndarray | None = None) -> np.ndarray:
 
 def _polyval_unit(c: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Real polynomials ``c`` (m, s+1), descending powers, at ``z = e^{jw}``: real and
-    imaginary parts (m, W), as two real matrix products with the powers ``z^k`` (well
-    conditioned on |z| = 1)."""
+    imaginary parts (m, W), summed term by term with the powers ``z^k`` (well conditioned
+    on |z| = 1; elementwise, so a run's values do not depend on the other runs, as a
+    matrix product's blocking would make them)."""
     deg = c.shape[1] - 1
     ang = np.outer(np.arange(deg, -1, -1), w)
-    return c @ np.cos(ang), c @ np.sin(ang)
+    cos, sin = np.cos(ang), np.sin(ang)
+    re = np.zeros((c.shape[0], w.size))
+    im = np.zeros((c.shape[0], w.size))
+    for i in range(deg + 1):
+        ci = c[:, i:i + 1]
+        re += ci * cos[i]
+        im += ci * sin[i]
+    return re, im
 
 
 #: Frequency grid of :func:`gain_intervals` [rad/sample]: geometric near 0, linear to pi.
