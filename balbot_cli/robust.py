@@ -71,8 +71,8 @@ STEP = 0.1
 DISTURBANCE = 1.0
 DISTURBANCE_AT = 1.0
 MAX_RUNS = 10_000_000
-#: Runs per chunk in one process (memory: about 35 kB per run and simulated second).
-CHUNK = 500
+#: Runs per chunk in one process (memory: about 10 kB per run and simulated second).
+CHUNK = 1000
 PERCENTILES = (5, 50, 95)
 METRICS = (("settling_time", "s"), ("overshoot", "%"), ("peak_voltage", "V"),
            ("max_tilt", "rad"))
@@ -115,7 +115,7 @@ def plants_from_samples(robot: Robot, samples: Samples) -> list[PlantParams]:
     nominal = motor_model(robot.motor)
     out = []
     for j in range(samples.runs.size):
-        def v(name: str) -> float:
+        def v(name: str, j: int = j) -> float:
             return float(col[name][j])
 
         body = [p.model_copy(update={"mass": v(f"mass[{p.name}]"),
@@ -127,9 +127,10 @@ def plants_from_samples(robot: Robot, samples: Samples) -> list[PlantParams]:
         rotor = robot.rotor.model_copy(update={
             "mass": v(f"mass[{robot.rotor.name}]"),
             "com": [rc[0], rc[1], v(f"com_height[{robot.rotor.name}]")]})
-        motor = robot.motor.model_copy(update={"datasheet": None, "constants": MotorConstantsSpec(
+        constants = MotorConstantsSpec(
             resistance=v("resistance"), torque_constant=v("torque_constant"),
-            back_emf_constant=v("back_emf_constant"), friction=nominal.B_m)})
+            back_emf_constant=v("back_emf_constant"), friction=nominal.B_m)
+        motor = robot.motor.model_copy(update={"datasheet": None, "constants": constants})
         friction = robot.friction.model_copy(update={"gearbox": v("gearbox_friction"),
                                                      "wheel": v("wheel_friction")})
         true = robot.model_copy(update={"body": body, "wheel": wheel, "rotor": rotor,
@@ -155,7 +156,8 @@ def _linear_ab(plants: list[PlantParams], scale: np.ndarray) -> tuple[np.ndarray
     k_u = np.array([p.k_u for p in plants]) * scale
     b_emf = np.array([p.b_emf for p in plants])
     N, r = f["N"], f["r"]
-    m11 = 2 * f["I_w"] + 2 * N ** 2 * f["I_rot"] + (f["m_b"] + 2 * f["m_w"] + 2 * f["m_rot"]) * r ** 2
+    m11 = 2 * f["I_w"] + 2 * N ** 2 * f["I_rot"] \
+        + (f["m_b"] + 2 * f["m_w"] + 2 * f["m_rot"]) * r ** 2
     m12 = 2 * N * (1 - N) * f["I_rot"] + mlz * r
     m22 = f["I_b"] + 2 * (1 - N) ** 2 * f["I_rot"] + f["m_b"] * f["l"] ** 2 \
         + 2 * f["m_rot"] * f["z_rot"] ** 2
@@ -708,7 +710,7 @@ def render_robust(res: RobustResult) -> str:
         head, "", t1, "", t2, "", t3, "",
         f"worst run: {wi} (re-run: balbot robust --seed {res.seed} --first {wi} --runs 1)",
         t4, "", f"most influential (|correlation| with failure): {infl}",
-        "unstable: fell, limit cycle or sustained saturation (README, \"Simulation verdicts\");"
+        "unstable: fell, limit cycle or sustained saturation (the verdict of balbot simulate);"
         " percentiles over the runs that stayed up (settling time: over the settled runs)",
     ]) + "\n"
 

@@ -226,16 +226,17 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     m11, m12_0, m22 = plant.m11, plant.m12_0, plant.m22
     mlz_r, mlz_g, k_u, bw2, bb = plant.mlz_r, plant.mlz_g, plant.k_u, plant.bw2, plant.bb
 
-    def accel(th, gd, td, u):
+    def accel(th, gd, td, ku, neg_ku):
+        """PlantDynamics.accel with ``ku = k_u u`` and ``-ku`` formed once per period."""
         s = np.sin(th)
         m12 = m12_0 + mlz_r * np.cos(th)
         slip = bb * (gd - td)
-        ku = k_u * u
         f1 = ku + mlz_r * s * td * td - bw2 * gd - slip
-        f2 = -ku + slip + mlz_g * s
-        det = m11 * m22 - m12 * m12
+        f2 = neg_ku + slip + mlz_g * s
+        det = m11m22 - m12 * m12
         return (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
 
+    m11m22 = m11 * m22  # the same product the scalar path forms at every call
     h = ts / opts.substeps
     h2, h6 = 0.5 * h, h / 6.0
 
@@ -270,7 +271,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     with np.errstate(all="ignore"):
         for k in range(n):
             t = k * ts
-            gdd, tdd = accel(th, gd, td, u)
+            ku = k_u * u
+            gdd, tdd = accel(th, gd, td, ku, -ku)
             xs[k, :, 0] = g
             xs[k, :, 1] = th
             xs[k, :, 2] = gd
@@ -357,14 +359,17 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
                     samples = np.minimum(samples, k + 1)
                 break
             # --- plant: substeps of RK4, input held
+            ku = k_u * u
+            nku = -ku
             for _ in range(opts.substeps):
-                a1, b1 = accel(th, gd, td, u)
-                g2, t2, gd2, td2 = g + h2 * gd, th + h2 * td, gd + h2 * a1, td + h2 * b1
-                a2, b2 = accel(t2, gd2, td2, u)
-                g3, t3, gd3, td3 = g + h2 * gd2, th + h2 * td2, gd + h2 * a2, td + h2 * b2
-                a3, b3 = accel(t3, gd3, td3, u)
-                g4, t4, gd4, td4 = g + h * gd3, th + h * td3, gd + h * a3, td + h * b3
-                a4, b4 = accel(t4, gd4, td4, u)
+                # (the intermediate gammas are not needed: f does not depend on gamma)
+                a1, b1 = accel(th, gd, td, ku, nku)
+                t2, gd2, td2 = th + h2 * td, gd + h2 * a1, td + h2 * b1
+                a2, b2 = accel(t2, gd2, td2, ku, nku)
+                t3, gd3, td3 = th + h2 * td2, gd + h2 * a2, td + h2 * b2
+                a3, b3 = accel(t3, gd3, td3, ku, nku)
+                t4, gd4, td4 = th + h * td3, gd + h * a3, td + h * b3
+                a4, b4 = accel(t4, gd4, td4, ku, nku)
                 g = g + h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
                 th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
                 gd = gd + h6 * (a1 + 2.0 * (a2 + a3) + a4)

@@ -705,7 +705,7 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
 
 
 #: Runs per chunk of :func:`monte_carlo` in the vectorized engine.
-MC_CHUNK = 500
+MC_CHUNK = 1000
 
 #: From this many runs on, :func:`simulate_batch` integrates the runs as one numpy batch.
 VECTORIZE_MIN_RUNS = 48
