@@ -731,8 +731,10 @@ def robust_svg(res: RobustResult) -> bytes:
         axs = fig.subplots(2, 3)
         s0 = res.scenarios[0]
         up = ~s0.per_run["fell"]
-        hist = [("settling_time", 1.0, "settling time [s]", s0.per_run["settled"]),
-                ("max_tilt", 180 / math.pi, "max |tilt| [deg]", up),
+        second = (("overshoot", 1.0, "overshoot [%]", up)
+                  if np.isfinite(s0.per_run["overshoot"][up]).any()
+                  else ("max_tilt", 180 / math.pi, "max |tilt| [deg]", up))
+        hist = [("settling_time", 1.0, "settling time [s]", s0.per_run["settled"]), second,
                 ("peak_voltage", 1.0, "peak voltage [V]", up)]
         for ax, (k, scale, label, mask) in zip(axs[0], hist, strict=True):
             v = s0.per_run[k][mask] * scale
@@ -772,11 +774,21 @@ def robust_svg(res: RobustResult) -> bytes:
                    label=f"fail ({(~ok).sum()})")
         ax.set_xlabel(f"{n1} [{u1}]")
         ax.set_ylabel(f"{n2} [{u2}]")
-        ax.set_title("pass/fail over the two most influential parameters")
+        ax.set_title("pass/fail vs the top-2 parameters")
         ax.legend()
         fig.suptitle(f"balbot robust: {res.runs} sampled robots, seed {res.seed}; fail ="
                      f" unstable in any of {', '.join(s.name for s in res.scenarios)}"
                      f" ({res.failed.mean() * 100:.3g} %)")
+        ranked = ("|correlation| with failure" if 0 < res.failed.sum() < res.runs
+                  else "|correlation| with the linear check's largest |z| (no run failed)"
+                  if not res.failed.any() else "|correlation| with the largest |z|")
+        import textwrap
+
+        fig.supxlabel(textwrap.fill(
+            "Top row: the first scenario over the runs that stayed up (settling time: over"
+            " the settled runs). Bottom: the implemented loop (estimator + integrator,"
+            " nominal controller) on each sampled plant, unstable when its largest |z| >= 1;"
+            f" parameters ranked by {ranked}.", 150), fontsize=8.5)
         buf = io.BytesIO()
         fig.savefig(buf, format="svg", metadata={"Date": None,
                                                  "Creator": f"balbot {__version__}"})
