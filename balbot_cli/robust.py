@@ -124,9 +124,10 @@ def plants_from_samples(robot: Robot, samples: Samples) -> list[PlantParams]:
         wheel = robot.wheel.model_copy(update={"mass": v(f"mass[{robot.wheel.name}]"),
                                                "radius": v("wheel_radius")})
         rc = robot.rotor.com
-        rotor = robot.rotor.model_copy(update={
-            "mass": v(f"mass[{robot.rotor.name}]"),
-            "com": [rc[0], rc[1], v(f"com_height[{robot.rotor.name}]")]})
+        rotor = robot.rotor if f"mass[{robot.rotor.name}]" not in col else \
+            robot.rotor.model_copy(update={
+                "mass": v(f"mass[{robot.rotor.name}]"),
+                "com": [rc[0], rc[1], v(f"com_height[{robot.rotor.name}]")]})
         constants = MotorConstantsSpec(
             resistance=v("resistance"), torque_constant=v("torque_constant"),
             back_emf_constant=v("back_emf_constant"), friction=nominal.B_m)
@@ -472,9 +473,13 @@ def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
             fields["overshoot"][j] = _overshoot(name, opts, s, res, j)
         scen[name] = fields
     lin = linear_check(setup.design, setup.tilt, setup.velocity_window, plants,
-                       bus_scale=v_bus / float(setup.cfg.v_max),
+                       bus_scale=v_bus / _nominal_bus(setup.cfg),
                        imu_height=float(robot.imu.position[2]))
     return Chunk(runs=runs, values=smp.values, scenarios=scen, linear=lin)
+
+
+def _nominal_bus(cfg: ControllerConfig) -> float:
+    return float(cfg.v_max if cfg.v_bus is None else cfg.v_bus)
 
 
 def _overshoot(name: str, opts: SimOptions, s, res, j: int) -> float:

@@ -13,8 +13,9 @@ controller, actuator, RK4 plant), with every per-run quantity an array over the 
 * **controller**: the nominal controller as flashed (one :class:`ControllerConfig` for all
   runs): estimator (complementary filter in increment form, real derivative), LQR law,
   saturation at the nominal ``V_max``, conditional-integration anti-windup, PWM duty codes.
-  The firmware believes the battery is at ``V_max``; the H-bridge gives
-  ``duty * V_bus / (2^bits - 1)`` with each run's TRUE ``V_bus``.  The yaw PI sees
+  The firmware converts volts to duty codes for the nominal bus voltage
+  (``cfg.v_bus``, or ``cfg.v_max``); the H-bridge gives ``duty * V_bus / max_code`` with
+  each run's TRUE ``V_bus``.  The yaw PI sees
   ``psi = 0`` exactly in the planar model (both encoders read the same), so its output is
   0 and is not computed.
 
@@ -178,7 +179,7 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     opts : SimOptions
         The scenario (``seed`` is not used: the noise comes in ``noise``).
     v_bus : array (m,) or float, optional
-        Each run's true battery voltage [V]; default ``cfg.v_max``.
+        Each run's true battery (bus) voltage [V]; default the nominal bus voltage.
     noise : array (n, m, 6), optional
         Standard-normal draws (accelerometer x, y, z, gyro x, y, z per sample); required
         unless ``opts.ideal_sensors``.
@@ -196,11 +197,12 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     r_s = np.asarray(sensors.r, dtype=float)
     bias = opts.gyro_bias + np.asarray(sensors.gyro_bias, dtype=float)
     drift = float(opts.gyro_drift)
-    vb = np.full(m, float(cfg.v_max)) if v_bus is None else np.broadcast_to(
+    vb_nom = float(cfg.v_max if cfg.v_bus is None else cfg.v_bus)
+    vb = np.full(m, vb_nom) if v_bus is None else np.broadcast_to(
         np.asarray(v_bus, dtype=float), (m,))
-    # volts per duty code on the true bus (the scalar path: 1 / duty_per_volt at V_max)
-    vpd = (1.0 / cfg.duty_per_volt) * (vb / float(cfg.v_max))
-    bus_scale = vb / float(cfg.v_max)
+    # volts per duty code on the true bus (the scalar path: 1 / duty_per_volt, nominal bus)
+    bus_scale = vb / vb_nom
+    vpd = (1.0 / cfg.duty_per_volt) * bus_scale
 
     # controller constants (the nominal controller)
     K = [float(k) for k in np.asarray(cfg.K, dtype=float).ravel()]
@@ -209,7 +211,7 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     Nu = float(cfg.Nu)
     vmax = float(cfg.v_max)
     dpv = cfg.duty_per_volt
-    max_code = float(2 ** cfg.pwm_bits - 1)
+    max_code = float(cfg.max_code)
     est = cfg.estimator
     a_den, d_num = est.filter.lp_den, est.filter.hp_incr_num
     nf = est.filter.order

@@ -590,8 +590,9 @@ class _Run:
         self.opts = opts
         self.ts = float(cfg.Ts)
         self.x_ref = float(opts.setpoint)
-        # the H-bridge on a battery at v_bus while the firmware assumes V_max
-        self.bus_scale = 1.0 if v_bus is None else float(v_bus) / float(cfg.v_max)
+        # the H-bridge on a battery at v_bus while the firmware assumes the nominal bus
+        nominal_bus = float(cfg.v_max if cfg.v_bus is None else cfg.v_bus)
+        self.bus_scale = 1.0 if v_bus is None else float(v_bus) / nominal_bus
         self.volt_per_duty = (1.0 / cfg.duty_per_volt) * self.bus_scale
         if opts.ideal_sensors:
             self.noise = None
@@ -683,8 +684,8 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
 
     The single-run reference of the vectorized engine (:mod:`balbot_cli.simbatch`):
     ``noise`` (n, 6) replaces the standard normals drawn from ``opts.seed``; ``v_bus`` is
-    the true battery voltage [V] while the controller assumes ``cfg.v_max`` (the bridge
-    gives ``duty * v_bus / (2^bits - 1)``); ``sensors`` replaces ``sensor_model(robot,
+    the true battery voltage [V] while the controller assumes the nominal one (the bridge
+    gives ``duty * v_bus / max_code``); ``sensors`` replaces ``sensor_model(robot,
     plant)`` (e.g. a mounting with a pitch offset).
     """
     ts = float(cfg.Ts)

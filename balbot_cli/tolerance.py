@@ -348,9 +348,11 @@ def parameters(robot: Any, tol: Tolerance, *, nominal_motor: Any) -> tuple[Param
                              spread(p.name, "com_height"), "com_height", False))
     w, r = robot.wheel, robot.rotor
     out.append(Parameter(f"mass[{w.name}]", "kg", w.mass, spread(w.name, "mass"), "mass", True))
-    out.append(Parameter(f"mass[{r.name}]", "kg", r.mass, spread(r.name, "mass"), "mass", True))
-    out.append(Parameter(f"com_height[{r.name}]", "m", r.com[2], spread(r.name, "com_height"),
-                         "com_height", False))
+    if r.mass > 0:  # a lumped rotor (mass 0, spin inertia only) has neither
+        out.append(Parameter(f"mass[{r.name}]", "kg", r.mass, spread(r.name, "mass"), "mass",
+                             True))
+        out.append(Parameter(f"com_height[{r.name}]", "m", r.com[2],
+                             spread(r.name, "com_height"), "com_height", False))
     m = nominal_motor
     out += [
         Parameter("wheel_radius", "m", w.rolling_radius, tol.wheel_radius, "wheel_radius", True),

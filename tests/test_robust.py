@@ -331,7 +331,11 @@ def test_cli_robust_bad_options(tmp_path, capsys, monkeypatch, args, message):
 def test_cli_robust_refuses_to_overwrite_the_parameter_file(tmp_path, capsys):
     params = tmp_path / "robot.toml"
     params.write_text(default_params_text())
-    code = main(["robust", str(params), "--runs", "2", "-o", str(params)])
-    assert code == 2
-    assert "is the parameter file" in capsys.readouterr().err
-    assert params.read_text() == default_params_text()
+    for opt, target in (("-o", params), ("--plot", tmp_path / "robot.svg")):
+        if opt == "--plot":
+            params = params.rename(tmp_path / "robot.svg")
+        code = main(["robust", str(params), "--runs", "2", opt, str(target)])
+        err = capsys.readouterr().err
+        assert code == 2
+        assert err.startswith(f"balbot: error: {opt}: ") and "input PARAMS" in err
+        assert params.read_text() == default_params_text()

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import assert_close
 
+from balbot_cli.params import load_params
 from balbot_cli.robust import plants_from_samples, prepare
 from balbot_cli.simbatch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
 from balbot_cli.simulate import SimOptions, sensor_model, simulate
@@ -65,10 +67,16 @@ def _scalar(setup, lab, plants, smp, j, opts, noise):
                     v_bus=float(smp.column("battery")[j]), sensors=sm)
 
 
-@pytest.mark.parametrize("seed", [3, 1234])
-def test_vectorized_equals_scalar_run_by_run_with_noise(lab, seed):
+BALBOA = Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml"
+
+
+@pytest.mark.parametrize("seed, robot", [(3, "lab"), (1234, "lab"), (8, "balboa")])
+def test_vectorized_equals_scalar_run_by_run_with_noise(lab, seed, robot):
     """Perturbed robots (default spreads), noisy quantized sensors: the same noise draws
-    fed to the scalar reference give the same series, run by run."""
+    fed to the scalar reference give the same series, run by run (the Balboa preset: a
+    lumped rotor, 400 duty codes, a command limit below the bus voltage)."""
+    if robot == "balboa":
+        lab = load_params(BALBOA)
     setup = prepare(lab, seed=seed)
     runs = range(seed % 7, seed % 7 + 6)
     smp = sample(setup.parameters, seed, runs)

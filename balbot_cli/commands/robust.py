@@ -16,6 +16,7 @@ from ..cli_common import (
     NoIntegralOpt,
     OrderOpt,
     ParamsArg,
+    QFileOpt,
     QiOpt,
     QOpt,
     ROpt,
@@ -24,24 +25,18 @@ from ..cli_common import (
     dump_json,
     filter_options,
     load_params_arg,
+    say_written,
     write_atomic,
 )
 from ..errors import OptionError
+from ..fileio import check_output_file
 
 _SCENARIOS = ("tilt", "step", "disturbance", "all")
 
 
-def _check_output(path: Path | None, option: str, params: Path | None, suffix: str | None
-                  ) -> None:
-    if path is None:
-        return
-    if suffix is not None and path.suffix.lower() != suffix:
-        raise OptionError(option, f"expected a file name ending in {suffix}, got {str(path)!r}")
-    if path.exists() and not path.is_file():
-        raise OptionError(option, f"{str(path)!r} exists and is not a regular file")
-    if params is not None and path.exists() and params.exists() \
-            and path.resolve() == params.resolve():
-        raise OptionError(option, f"{str(path)!r} is the parameter file; give another name")
+def _check_plot_name(path: Path | None) -> None:
+    if path is not None and path.suffix.lower() != ".svg":
+        raise OptionError("--plot", f"expected a file name ending in .svg, got {str(path)!r}")
 
 
 def robust_cmd(
@@ -68,6 +63,7 @@ def robust_cmd(
         "--disturbance", metavar="V",
         help="Input voltage disturbance of the disturbance scenario [V].")] = 1.0,
     q: QOpt = None,
+    q_file: QFileOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
     ts: TsOpt = None,
@@ -103,15 +99,19 @@ def robust_cmd(
                           f" got {runs}")
     if not math.isfinite(theta0) or abs(theta0) >= 90.0:
         raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
-    _check_output(output, "-o", params, None)
-    _check_output(plot, "--plot", params, ".svg")
+    _check_plot_name(plot)
+    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
+    check_output_file(output, option="-o", inputs=inputs) if output is not None else None
+    check_output_file(plot, option="--plot", inputs=inputs) if plot is not None else None
+    if output is not None and plot is not None and output.resolve() == plot.resolve():
+        raise OptionError("--plot", f"{str(plot)!r} is also the -o file; give another name")
     from ..robust import render_robust, robust_svg, robust_to_csv, robust_to_dict, run_robust
 
     params_file = load_params_arg(params)
     kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,
                   theta0=math.radians(theta0), setpoint=setpoint, disturbance=disturbance,
                   design_file=design, filter_opts=filter_options(order, fc, method))
-    dopts = design_options(q, qi, r, ts, no_integral)
+    dopts = design_options(q, qi, r, ts, no_integral, q_file)
     if sys.stderr.isatty():
         with typer.progressbar(length=runs, label="robust", file=sys.stderr) as bar:
             done = [0]
@@ -124,10 +124,9 @@ def robust_cmd(
     else:  # no bar in pipes and logs
         result = run_robust(params_file, dopts, **kwargs)
     if output is not None:
-        write_atomic(output, robust_to_csv(result))
-        typer.echo(f"wrote {output}", err=True)
+        say_written(output, write_atomic(output, robust_to_csv(result), inputs=inputs))
     if plot is not None:
-        write_atomic(plot, robust_svg(result), option="--plot")
-        typer.echo(f"wrote {plot}", err=True)
+        say_written(plot, write_atomic(plot, robust_svg(result), option="--plot",
+                                       inputs=inputs))
     typer.echo(dump_json(robust_to_dict(result)) if as_json else render_robust(result),
                nl=False)
