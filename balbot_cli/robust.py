@@ -43,7 +43,7 @@ import numpy as np
 from .bodies import robot_bodies
 from .errors import OptionError, ParameterError
 from .plant import PlantParams, motor_model, plant_params
-from .simbatch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
+from .simbatch import BatchPlant, BatchSensors, chunk_runs, noise_array, pitch_mounting, run_batch
 from .simulate import SimOptions, sensor_model
 from .textfmt import table
 from .tolerance import DISPLAY, Parameter, Samples, Tolerance, parameters, run_streams, sample
@@ -71,8 +71,6 @@ STEP = 0.1
 DISTURBANCE = 1.0
 DISTURBANCE_AT = 1.0
 MAX_RUNS = 10_000_000
-#: Runs per chunk in one process (memory: about 10 kB per run and simulated second).
-CHUNK = 1000
 PERCENTILES = (5, 50, 95)
 METRICS = (("settling_time", "s"), ("overshoot", "%"), ("peak_voltage", "V"),
            ("max_tilt", "rad"))
@@ -596,15 +594,20 @@ def _influence(pars: tuple[Parameter, ...], values: np.ndarray, failed: np.ndarr
 
 
 def run_robust(params: ParamsFile, design_opts: DesignOptions | None = None, *, runs: int,
-               first: int = 0, chunk: int = CHUNK, progress=None, **kwargs) -> RobustResult:
+               first: int = 0, chunk: int | None = None, progress=None, **kwargs
+               ) -> RobustResult:
     """:func:`prepare`, then :func:`run_chunk` over ``first .. first+runs-1`` in chunks of
-    ``chunk`` runs (``progress(done)`` after each), then :func:`combine`."""
+    ``chunk`` runs (default :func:`balbot_cli.simbatch.chunk_runs`; ``progress(done)``
+    after each), then :func:`combine`."""
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
         raise OptionError("--runs", f"expected a whole number of runs from 1 to {MAX_RUNS},"
                           f" got {runs!r}")
     if isinstance(first, bool) or not isinstance(first, int) or first < 0:
         raise OptionError("--first", f"expected a run index >= 0, got {first!r}")
     setup = prepare(params, design_opts, **kwargs)
+    if chunk is None:
+        longest = max(o.t_end for _, o in setup.scenarios)
+        chunk = chunk_runs(int(math.floor(longest / float(setup.cfg.Ts) + 1e-9)) + 1)
     chunks = []
     for start in range(first, first + runs, chunk):
         chunks.append(run_chunk(setup, start, min(start + chunk, first + runs)))

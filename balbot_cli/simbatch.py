@@ -42,7 +42,19 @@ from .plant import PlantParams
 from .simulate import FALL_ANGLE, PlantDynamics, SensorModel, SimOptions, SimSummary, summarize
 
 __all__ = ["BatchPlant", "BatchSensors", "BatchResult", "run_batch", "pitch_mounting",
-           "noise_array"]
+           "noise_array", "chunk_runs", "MEMORY_BUDGET", "MAX_CHUNK"]
+
+#: Memory a chunk may take [bytes] (recorded series and pre-drawn noise) ...
+MEMORY_BUDGET = 256 * 2 ** 20
+#: ... and at most this many runs (beyond it numpy's per-call cost is amortized anyway).
+MAX_CHUNK = 2000
+_BYTES_PER_RUN_SAMPLE = 8 * (4 + 2 + 6) + 1  # x, u_applied, u_cmd, noise; saturated
+
+
+def chunk_runs(samples: int) -> int:
+    """Runs per chunk for runs of ``samples`` samples: within :data:`MEMORY_BUDGET`, at
+    most :data:`MAX_CHUNK`, at least 1."""
+    return max(1, min(MAX_CHUNK, MEMORY_BUDGET // (_BYTES_PER_RUN_SAMPLE * int(samples))))
 
 
 @dataclass(frozen=True, eq=False)

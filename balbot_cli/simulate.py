@@ -705,9 +705,6 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     return run.result(cfg, plant)
 
 
-#: Runs per chunk of :func:`monte_carlo` in the vectorized engine.
-MC_CHUNK = 1000
-
 #: From this many runs on, :func:`simulate_batch` integrates the runs as one numpy batch.
 VECTORIZE_MIN_RUNS = 48
 
@@ -1093,12 +1090,12 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
     """Run the scenario once per seed and aggregate the summaries.
 
     The nonlinear plant runs in the vectorized engine (:func:`balbot_cli.simbatch.run_batch`,
-    chunks of :data:`MC_CHUNK` runs, each run's noise drawn from its own seed exactly as
-    :func:`simulate` draws it, so every summary equals that of ``simulate`` with the same
-    seed) when there are at least :data:`VECTORIZE_MIN_RUNS` runs (below that one numpy
-    batch costs more than the scalar runs); fewer runs, or the linear plant model, run
-    one at a time through :func:`simulate_batch`.  ``progress``, if
-    given, is called with the number of runs finished after each chunk, so the caller can
+    chunks of :func:`~balbot_cli.simbatch.chunk_runs` runs, each run's noise drawn from
+    its own seed exactly as :func:`simulate` draws it, so every summary equals that of
+    ``simulate`` with the same seed) when there are at least :data:`VECTORIZE_MIN_RUNS`
+    runs (below that one numpy batch costs more than the scalar runs); fewer runs, or the
+    linear plant model, run one at a time through :func:`simulate_batch`.  ``progress``,
+    if given, is called with the number of runs finished after each chunk, so the caller can
     show a progress bar.
     """
     seeds = [int(s) for s in seeds]
@@ -1106,12 +1103,13 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
         raise OptionError("--runs", "expected at least 1 run")
     summaries: list[SimSummary] = []
     if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS:
-        from .simbatch import BatchPlant, BatchSensors, noise_array, run_batch
+        from .simbatch import BatchPlant, BatchSensors, chunk_runs, noise_array, run_batch
 
         n = _n_samples(opts.t_end, float(cfg.Ts))
         sm = sensor_model(robot, plant)
-        for start in range(0, len(seeds), MC_CHUNK):
-            part = seeds[start:start + MC_CHUNK]
+        chunk = chunk_runs(n)
+        for start in range(0, len(seeds), chunk):
+            part = seeds[start:start + chunk]
             noise = None if opts.ideal_sensors else noise_array(
                 [np.random.Generator(np.random.PCG64(s)) for s in part], n)
             res = run_batch(cfg, BatchPlant.from_params(plant, len(part)),

@@ -136,3 +136,13 @@ def test_batch_needs_noise_unless_ideal(lab, nominal):
     with pytest.raises(ValueError, match="noise must have shape"):
         run_batch(setup.cfg, BatchPlant.from_params(plant, 2),
                   BatchSensors.uniform(sensor_model(lab.robot, plant), 2), SimOptions(t_end=0.1))
+
+
+def test_chunk_size_keeps_the_memory_budget():
+    from balbot_cli.simbatch import MAX_CHUNK, MEMORY_BUDGET, chunk_runs
+
+    assert chunk_runs(1001) == MAX_CHUNK  # 10 s at 100 Hz: 2000 runs are ~200 MB
+    n = 360_001  # an hour at 100 Hz
+    k = chunk_runs(n)
+    assert 1 <= k < MAX_CHUNK and k * n * 97 <= MEMORY_BUDGET < (k + 1) * n * 97
+    assert chunk_runs(10 ** 9) == 1
