@@ -146,3 +146,17 @@ def test_chunk_size_keeps_the_memory_budget():
     k = chunk_runs(n)
     assert 1 <= k < MAX_CHUNK and k * n * 97 <= MEMORY_BUDGET < (k + 1) * n * 97
     assert chunk_runs(10 ** 9) == 1
+
+
+def test_simulate_runs_goes_through_the_engine_and_equals_simulate(lab, nominal):
+    """`simulate --runs` (monte_carlo) with enough runs to take the vectorized path: each
+    summary equals the scalar `simulate` of the same seed (noise drawn from that seed)."""
+    from balbot_cli.simulate import VECTORIZE_MIN_RUNS, monte_carlo
+
+    setup, plant = nominal
+    opts = SimOptions(t_end=1.5, setpoint=0.05)
+    seeds = list(range(100, 100 + VECTORIZE_MIN_RUNS))
+    mc = monte_carlo(setup.cfg, plant, lab.robot, opts, seeds)
+    for j in (0, 17, len(seeds) - 1):
+        ref = simulate(setup.cfg, plant, lab.robot, replace(opts, seed=seeds[j]))
+        assert mc.per_run[j] == ref.summary
