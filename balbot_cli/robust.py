@@ -718,7 +718,7 @@ def render_robust(res: RobustResult) -> str:
         head, "", t1, "", t2, "", t3, "",
         f"worst run: {wi} (re-run: balbot robust --seed {res.seed} --first {wi} --runs 1)",
         t4, "", f"most influential (|correlation| with failure): {infl}",
-        "unstable: fell, limit cycle or sustained saturation (the verdict of balbot simulate);"
+        "unstable: fell, limit cycle or sustained saturation (README, \"Simulation verdicts\");"
         " percentiles over the runs that stayed up (settling time: over the settled runs)",
     ]) + "\n"
 
