@@ -305,6 +305,12 @@ def test_cli_robust_json_csv_plot(tmp_path, capsys):
                                                                 rel=1e-15)
     svg = plot.read_text()
     assert svg.startswith("<?xml") and "<svg" in svg and "Date" not in svg
+    # deterministic: the same command writes the same bytes
+    out2, plot2 = tmp_path / "runs2.csv", tmp_path / "robust2.svg"
+    assert main(["robust", "--runs", "30", "--t-end", "2", "--seed", "3", "--json", "-o",
+                 str(out2), "--plot", str(plot2)]) == 0
+    assert capsys.readouterr().out == cap.out
+    assert out2.read_bytes() == out.read_bytes() and plot2.read_bytes() == plot.read_bytes()
     # --first re-runs one run: the same robot and the same result
     code = main(["robust", "--runs", "1", "--first", str(w), "--t-end", "2", "--seed", "3",
                  "-o", str(tmp_path / "one.csv")])
