@@ -583,16 +583,24 @@ def _n_samples(t_end: float, ts: float) -> int:
 class _Run:
     """Sensors + controller + actuator of one run; the plant state lives outside."""
 
-    def __init__(self, cfg: ControllerConfig, sm: SensorModel, opts: SimOptions, n: int):
+    def __init__(self, cfg: ControllerConfig, sm: SensorModel, opts: SimOptions, n: int,
+                 noise: np.ndarray | None = None, v_bus: float | None = None):
         self.ctrl = Controller(cfg)
         self.sm = sm
         self.opts = opts
         self.ts = float(cfg.Ts)
         self.x_ref = float(opts.setpoint)
-        self.volt_per_duty = 1.0 / cfg.duty_per_volt
-        self.noise = (None if opts.ideal_sensors else
-                      np.random.Generator(np.random.PCG64(opts.seed))
-                      .standard_normal((n, 6)).tolist())
+        # the H-bridge on a battery at v_bus while the firmware assumes the nominal bus
+        nominal_bus = float(cfg.v_max if cfg.v_bus is None else cfg.v_bus)
+        self.bus_scale = 1.0 if v_bus is None else float(v_bus) / nominal_bus
+        self.volt_per_duty = (1.0 / cfg.duty_per_volt) * self.bus_scale
+        if opts.ideal_sensors:
+            self.noise = None
+        elif noise is not None:
+            self.noise = np.asarray(noise, dtype=float).reshape(n, 6).tolist()
+        else:
+            self.noise = (np.random.Generator(np.random.PCG64(opts.seed))
+                          .standard_normal((n, 6)).tolist())
         self.d_from = opts.disturbance_at - 1e-9 * self.ts
         self.pending = 0.0  # delayed command
         self.u_hold = 0.0   # plant input held before the current sample (bridge + d)
@@ -630,7 +638,7 @@ class _Run:
         if o.quantize_pwm:
             u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
         else:
-            u_new = 0.5 * (out.u_l + out.u_r)
+            u_new = 0.5 * (out.u_l + out.u_r) * self.bus_scale
         if o.delay:
             u_app, self.pending = self.pending, u_new
         else:
@@ -666,16 +674,24 @@ class _Run:
 
 
 def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
-             opts: SimOptions = SimOptions()) -> SimResult:
+             opts: SimOptions = SimOptions(), *, noise: np.ndarray | None = None,
+             v_bus: float | None = None, sensors: SensorModel | None = None) -> SimResult:
     """Run the controller ``cfg`` on the nonlinear ``plant`` with ``robot``'s sensors.
 
     The robot starts at rest at ``theta0`` with ``gamma = 0``; samples ``t_k = k Ts``
     for ``t_k <= t_end``.  See the module docstring for the sensor, actuator and
     integration model.  Deterministic for a given ``opts.seed``.
+
+    The single-run reference of the vectorized engine (:mod:`balbot_cli.simbatch`):
+    ``noise`` (n, 6) replaces the standard normals drawn from ``opts.seed``; ``v_bus`` is
+    the true battery voltage [V] while the controller assumes the nominal one (the bridge
+    gives ``duty * v_bus / max_code``); ``sensors`` replaces ``sensor_model(robot,
+    plant)`` (e.g. a mounting with a pitch offset).
     """
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
-    run = _Run(cfg, sensor_model(robot, plant), opts, n)
+    run = _Run(cfg, sensor_model(robot, plant) if sensors is None else sensors, opts, n,
+               noise=noise, v_bus=v_bus)
     dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
     h = ts / opts.substeps
     x = (0.0, float(opts.theta0), 0.0, 0.0)
@@ -1071,21 +1087,42 @@ class MonteCarloSummary:
 
 def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: SimOptions,
                 seeds: Sequence[int], *, progress=None) -> MonteCarloSummary:
-    """Run the scenario once per seed (:func:`simulate_batch`) and aggregate the summaries.
+    """Run the scenario once per seed and aggregate the summaries.
 
-    ``progress``, if given, is called with the number of runs finished after each chunk
-    (chunks of :data:`VECTORIZE_MIN_RUNS` runs, vectorized; one run at a time for
-    smaller batches), so the caller can show a progress bar.
+    The nonlinear plant runs in the vectorized engine (:func:`balbot_cli.simbatch.run_batch`,
+    chunks of :func:`~balbot_cli.simbatch.chunk_runs` runs, each run's noise drawn from
+    its own seed exactly as :func:`simulate` draws it, so every summary equals that of
+    ``simulate`` with the same seed) when there are at least :data:`VECTORIZE_MIN_RUNS`
+    runs (below that one numpy batch costs more than the scalar runs); fewer runs, or the
+    linear plant model, run one at a time through :func:`simulate_batch`.  ``progress``,
+    if given, is called with the number of runs finished after each chunk, so the caller can
+    show a progress bar.
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise OptionError("--runs", "expected at least 1 run")
-    chunk = VECTORIZE_MIN_RUNS if len(seeds) >= VECTORIZE_MIN_RUNS else 1
     summaries: list[SimSummary] = []
-    for start in range(0, len(seeds), chunk):
-        summaries += simulate_batch(cfg, plant, robot, opts, seeds[start:start + chunk])
-        if progress is not None:
-            progress(len(summaries))
+    if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS:
+        from .simbatch import BatchPlant, BatchSensors, chunk_runs, noise_array, run_batch
+
+        n = _n_samples(opts.t_end, float(cfg.Ts))
+        sm = sensor_model(robot, plant)
+        chunk = chunk_runs(n)
+        for start in range(0, len(seeds), chunk):
+            part = seeds[start:start + chunk]
+            noise = None if opts.ideal_sensors else noise_array(
+                [np.random.Generator(np.random.PCG64(s)) for s in part], n)
+            res = run_batch(cfg, BatchPlant.from_params(plant, len(part)),
+                            BatchSensors.uniform(sm, len(part)), opts, noise=noise)
+            summaries += res.summaries()
+            if progress is not None:
+                progress(len(summaries))
+    else:
+        chunk = VECTORIZE_MIN_RUNS if len(seeds) >= VECTORIZE_MIN_RUNS else 1
+        for start in range(0, len(seeds), chunk):
+            summaries += simulate_batch(cfg, plant, robot, opts, seeds[start:start + chunk])
+            if progress is not None:
+                progress(len(summaries))
     up = [s for s in summaries if not s.fell]
     settled = [s.settling_time for s in summaries if s.settling_time is not None]
     final = np.array([s.final_position for s in up])
