@@ -893,7 +893,7 @@ def run_verdict(t: np.ndarray, theta: np.ndarray, saturated: np.ndarray, *, fell
 
     In order: ``"fell"``; ``"limit cycle"`` when, over the final window (the last third
     of the run, at least :data:`VERDICT_WINDOW` s of it), the tilt swings
-    about its mean with an amplitude above :data:`SETTLE_THETA`, crosses its mean at
+    about its mean by more than :data:`SETTLE_THETA` in the window's second half, crosses its mean at
     least :data:`VERDICT_CROSSINGS` times, and the swing of the window's second half is
     at least :data:`VERDICT_DECAY` times that of its first half (not decaying);
     ``"saturated"`` when the voltage is at the limit in at least
@@ -914,7 +914,7 @@ def run_verdict(t: np.ndarray, theta: np.ndarray, saturated: np.ndarray, *, fell
             a1 = float(np.max(np.abs(dev[:half])))
             a2 = float(np.max(np.abs(dev[half:])))
             crossings = int(np.count_nonzero(np.diff(np.signbit(dev)) != 0))
-            if max(a1, a2) > SETTLE_THETA and crossings >= VERDICT_CROSSINGS \
+            if a2 > SETTLE_THETA and crossings >= VERDICT_CROSSINGS \
                     and a2 >= VERDICT_DECAY * a1:
                 return "limit cycle"
             if float(np.mean(np.asarray(saturated, dtype=bool)[w])) >= VERDICT_SATURATED:

@@ -194,6 +194,12 @@ def test_verdict_rules_on_constructed_series():
     # an oscillation below the settling band is not a limit cycle
     tiny = 0.5 * SETTLE_THETA * np.sin(2 * math.pi * T)
     assert run_verdict(T, tiny, NOSAT, fell=False, settled=True) == "settled"
+    # settling just inside the final window, then sensor-noise-sized wiggles that cross the
+    # mean many times: not a limit cycle (the swing of the window's second half is small)
+    rng = np.random.default_rng(5)
+    late = np.where(T < 6.0, 3 * DEG, 3 * DEG * np.exp(-(T - 6.0) / 0.3)) \
+        * np.cos(2 * math.pi * 0.8 * T) + 0.1 * DEG * rng.standard_normal(T.size)
+    assert run_verdict(T, late, NOSAT, fell=False, settled=True) == "settled"
     # pinned at the voltage limit 30 % of the final window, no oscillation
     sat = T > T[-1] - 0.3 * (T[-1] / 3)
     drift = 0.1 * DEG * T / T[-1]
