@@ -23,6 +23,7 @@ from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
 from .commands.filter import filter_cmd as _filter_cmd
+from .commands.model import model_cmd as _model_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
@@ -69,15 +70,6 @@ def _root(
 
 # --------------------------------------------------------------------------- commands
 @app.command()
-def model(params: ParamsArg = None, as_json: JsonOpt = False) -> None:
-    """Composite body, linearized model (M, Fv, G, A, B) and open-loop poles."""
-    from .pipeline import build_model, model_to_dict, render_model
-
-    result = build_model(load_params_arg(params))
-    typer.echo(dump_json(model_to_dict(result)) if as_json else render_model(result), nl=False)
-
-
-@app.command()
 def init(
     path: Annotated[Path, typer.Argument(metavar="PATH", help="Where to write the file.")],
     preset: Annotated[str, typer.Option(
@@ -104,6 +96,7 @@ def schema() -> None:
     typer.echo(dump_json(json_schema()), nl=False)
 
 
+app.command("model")(_model_cmd)
 app.command("design")(_design_cmd)
 app.command("filter")(_filter_cmd)
 app.command("export-gains")(_export_gains_cmd)

@@ -81,7 +81,7 @@ def eom_terms(p: PlantParams) -> EomTerms:
 # --------------------------------------------------------------------------- input models
 @dataclass(frozen=True, eq=False)
 class InputModel:
-    """``x' = A x + B u`` with the input ``u`` of ``kind`` (``input_name`` [``input_unit``])."""
+    """``x' = A x + B u`` with the input of ``kind``: ``u_a`` [V] or ``u = 2 tau`` [N*m]."""
 
     kind: str
     input_name: str
@@ -111,22 +111,26 @@ def input_model(lm: LinearModel, kind: str = "voltage") -> InputModel:
     a[2:, 2:] = -m_inv @ lm.Fv
     b = np.zeros((4, 1))
     b[2:, 0] = m_inv @ np.array([1.0, -1.0])
-    return InputModel("torque", "u = 2 tau", "N*m", a, b)
+    return InputModel("torque", "u", "N*m", a, b)
 
 
 def transmission_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Finite zeros of the SISO system (A, B, C, 0): generalized eigenvalues of the
-    Rosenbrock pencil :math:`[[A, B], [C, 0]] - s [[I, 0], [0, 0]]`."""
-    from scipy.linalg import eigvals
+    """Finite zeros of the SISO system (A, B, C, 0): roots of its numerator
+    :math:`\det(sI - A + BC) - \det(sI - A)` (the identity
+    :math:`1 + C(sI - A)^{-1}B = \det(sI - A + BC)/\det(sI - A)`); numpy only, so that
+    ``balbot model`` stays light.  Coefficients below 1e-12 of the largest are the
+    rounding residue of the cancelling leading terms and are dropped."""
+    return _clean_roots(np.roots(_numerator(A, B, C)),
+                        scale=max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))))
 
-    n = A.shape[0]
-    pencil = np.block([[A, B], [C, np.zeros((1, 1))]])
-    e = np.zeros((n + 1, n + 1))
-    e[:n, :n] = np.eye(n)
-    with np.errstate(all="ignore"):
-        z = eigvals(pencil, e)
-    z = z[np.isfinite(z) & (np.abs(z) < 1e12)]
-    return _clean_roots(z, scale=max(1.0, float(np.max(np.abs(np.linalg.eigvals(A))))))
+
+def _numerator(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    num = np.real(np.poly(A - B @ C)) - np.real(np.poly(A))
+    big = float(np.max(np.abs(num))) if num.size else 0.0
+    if big == 0.0:
+        return np.array([0.0])
+    num = np.where(np.abs(num) < 1e-12 * big, 0.0, num)
+    return np.trim_zeros(num, "f")
 
 
 def _clean_roots(z: np.ndarray, *, scale: float) -> np.ndarray:
@@ -206,8 +210,9 @@ class PlantTransferFunctions:
 def plant_transfer_functions(lm: LinearModel, kind: str = "voltage") -> PlantTransferFunctions:
     """Transfer functions u -> gamma and u -> theta of :func:`input_model` ``kind``.
 
-    Zeros from :func:`transmission_zeros`, poles the eigenvalues of A, the gain from the
-    first non-zero Markov parameter :math:`C A^{r-1} B` (r the relative degree).
+    Zeros from :func:`transmission_zeros`, poles the eigenvalues of A; ``num`` is the
+    numerator's leading coefficient (the first non-zero Markov parameter
+    :math:`C A^{r-1} B`, r the relative degree) times the product of ``(s - z_i)``.
     """
     model = input_model(lm, kind)
     a, b = model.A, model.B
@@ -218,9 +223,9 @@ def plant_transfer_functions(lm: LinearModel, kind: str = "voltage") -> PlantTra
         c = np.zeros((1, 4))
         c[0, i] = 1.0
         zeros = transmission_zeros(a, b, c)
-        r = 4 - zeros.size
-        gain = float((c @ np.linalg.matrix_power(a, r - 1) @ b)[0, 0])
-        num = gain * np.real(np.poly(zeros)) if zeros.size else np.array([gain])
+        num = _numerator(a, b, c)
+        # zeros snapped to 0 or to the real axis: rebuild num from them and its gain
+        num = float(num[0]) * np.real(np.poly(zeros)) if zeros.size else num
         den = np.real(np.poly(poles))
         tfs.append(TransferFunction(output=name, output_unit=unit, input_name=model.input_name,
                                     input_unit=model.input_unit, num=num, den=den,
