@@ -36,7 +36,8 @@ __all__ = [
     "LoopResponse", "loop_response", "design_loop", "RootLocus", "root_locus",
     "FilterResponse", "filter_response", "AccelOnlyError", "accel_only_errors",
     "GyroOnlyError", "gyro_only_errors", "TradeOff", "crossover_tradeoff",
-    "filter_noise_rms", "h2_norm_sq",
+    "filter_noise_rms", "h2_norm_sq", "sensor_sigmas", "EstimatorViews", "estimator_views",
+    "default_frequencies", "GYRO_BIAS", "GYRO_DRIFT", "peaks_to_dict",
 ]
 
 INPUTS = ("voltage", "torque")
@@ -473,7 +474,8 @@ class TradeOff:
     ``noise_acc``, ``noise_gyro``, ``noise`` (root-sum-square): stationary rms [rad] from
     the sensor noise; ``bias_err``: steady-state error under the gyro bias ``bias``
     [rad/s] (0 for order >= 2); ``drift_err``: under the drift ``drift`` [rad/s^2]
-    (``inf``: grows without bound); ``total = sqrt(noise^2 + bias_err^2)``;
+    (``inf``: grows without bound); ``total``: root-sum-square of the noise and the
+    systematic error the order leaves (bias for order 1, drift for order 2, none for 3);
     ``i_chosen``: index of the chosen fc; ``i_best``: fc with the least total.
     """
 
@@ -521,7 +523,8 @@ def crossover_tradeoff(filt, *, sigma_theta_acc: float, sigma_gyro: float, bias:
         de.append(abs(fl.drift_error.value) * drift if fl.drift_error.bounded else math.inf)
     na, ng, be, de = (np.array(v) for v in (na, ng, be, de))
     noise = np.hypot(na, ng)
-    total = np.hypot(noise, be)
+    # the systematic error an order leaves: a bias (order 1), a drift (order 2), none (3)
+    total = np.hypot(noise, be if filt.order == 1 else de if filt.order == 2 else 0.0 * be)
     i_chosen = int(np.flatnonzero(fc == filt.fc)[0])
     finite = np.where(np.isfinite(total), total, np.inf)
     return TradeOff(order=filt.order, method=filt.method, Ts=filt.Ts, fc=fc, noise_acc=na,
@@ -540,3 +543,70 @@ def sensor_sigmas(robot) -> tuple[float, float]:
     acc, gyr = robot.imu.accelerometer, robot.imu.gyroscope
     return (acc.noise_density * math.sqrt(acc.bandwidth) / robot.gravity,
             gyr.noise_density * math.sqrt(gyr.bandwidth))
+
+
+# --------------------------------------------------------------------------- bundles
+#: Gyro bias [rad/s] and drift [rad/s^2] of the estimator views (0.5 deg/s, 0.05 deg/s^2):
+#: the parameter file has no bias key; these are typical of an MPU-6050 after warm-up.
+GYRO_BIAS = math.radians(0.5)
+GYRO_DRIFT = math.radians(0.05)
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatorViews:
+    """What ``balbot filter`` and the report's estimator section show."""
+
+    table: FilterResponse
+    response: FilterResponse
+    accel_only: tuple[AccelOnlyError, ...]
+    gyro_only: GyroOnlyError
+    tradeoff: TradeOff
+    fc: float
+
+
+def default_frequencies(filt) -> list[float]:
+    """fc/10, fc/3, fc, 3 fc, 10 fc and 1, 10 Hz, below the Nyquist frequency."""
+    nyq = 0.5 / filt.Ts
+    fs = {round(filt.fc * k, 12) for k in (0.1, 1 / 3, 1.0, 3.0, 10.0)} | {1.0, 10.0}
+    return sorted(f for f in fs if 0 < f < nyq)
+
+
+def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
+                    runs: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]] | None = None,
+                    design_result=None, bias: float = GYRO_BIAS, drift: float = GYRO_DRIFT,
+                    t_end: float = 15.0) -> EstimatorViews:
+    """Frequency table and curve, the naive estimators and the fc trade-off.
+
+    ``runs`` (title, t, x, u_plant) for the accelerometer-only view; by default the
+    report's three lab scenarios are simulated with ``design_result`` (the
+    parameter file's design when ``None``) and the filter ``filt``.
+    """
+    robot = params.robot
+    tilt = filt.tilt
+    if runs is None:
+        from .pipeline import build_design, controller_config
+        from .report import LAB_SCENARIOS
+        from .simulate import SimOptions, simulate
+
+        dr = design_result or build_design(params)
+        cfg = controller_config(dr, filt)
+        runs = []
+        for sc in LAB_SCENARIOS:
+            o = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint, disturbance=sc.disturbance,
+                           disturbance_at=sc.disturbance_at, t_end=t_end)
+            res = simulate(cfg, dr.model.plant, robot, o)
+            runs.append((sc.title, res.t, res.x, res.u_applied + res.disturbance))
+    from .pipeline import build_model
+
+    plant = build_model(params).plant
+    s_acc, s_gyro = sensor_sigmas(robot)
+    nyq = 0.5 / tilt.Ts
+    grid = np.unique(np.append(np.geomspace(tilt.fc / 100.0, nyq, 600), tilt.fc))
+    return EstimatorViews(
+        table=filter_response(tilt, default_frequencies(tilt) if freqs is None else freqs),
+        response=filter_response(tilt, grid),
+        accel_only=accel_only_errors(plant, robot.imu.position, runs),
+        gyro_only=gyro_only_errors(bias=bias, sigma=s_gyro, Ts=tilt.Ts),
+        tradeoff=crossover_tradeoff(tilt, sigma_theta_acc=s_acc, sigma_gyro=s_gyro, bias=bias,
+                                    drift=drift),
+        fc=tilt.fc)
