@@ -19,6 +19,7 @@ import typer
 
 from . import __version__
 from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, say_written, write_atomic
+from .commands.compare import compare_cmd as _compare_cmd
 from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
@@ -105,6 +106,7 @@ app.command("simulate")(_simulate_cmd)
 app.command("report")(_report_cmd)
 app.command("verify")(_verify_cmd)
 app.command("robust")(_robust_cmd)
+app.command("compare")(_compare_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

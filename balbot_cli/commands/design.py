@@ -27,6 +27,7 @@ from ..cli_common import (
     say_written,
     write_atomic,
 )
+from ._plots import check_plot_dir, write_plot_dir
 
 
 def design(
@@ -44,35 +45,56 @@ def design(
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", help="Save the design (with the parameter file's SHA-256) for"
         " export-gains/report --design.", show_default=False)] = None,
+    plot_dir: Annotated[Optional[Path], typer.Option(
+        "--plot-dir", metavar="DIR",
+        help="Write loop views of the ideal and the implemented loop (Bode with margins,"
+             " Nyquist with the disk margin, |S| and |T| with their peaks) and the root locus"
+             " over R/10 ... 10 R as SVG files in DIR.", show_default=False)] = None,
 ) -> None:
     """Discrete LQR design: gains K, Ki, Nx, Nu, closed-loop poles and stability margins.
 
     Control law: u = Nu r - K (x - Nx r) - Ki x_I, x_I[k+1] = x_I[k] + (gamma - r).
     Margins are given for ideal state feedback and for the loop as implemented, with
     the complementary filter, the velocity filter and the encoders in it; the verdict
-    (stable or not as implemented) is the one every command uses.
+    (stable or not as implemented) is the one every command uses.  Peak |S| and |T|
+    (loop broken at the plant input) are given for both loops.
     """
     from ..design import design_to_dict, margins_to_dict, render_design, render_margins
     from ..loop import verdict_to_dict
-    from ..pipeline import build_design, build_filter, build_verdict, design_file_dict
+    from ..pipeline import build_design, build_filter, build_loop, build_verdict, design_file_dict
+    from ..views import design_loop, loop_response, peaks_to_dict
+    from ..views_render import render_loop_peaks
 
     inputs = {"PARAMS": params, "--q-file": q_file}
     check_output(output, inputs)
+    if plot_dir is not None:
+        check_plot_dir(plot_dir, "--plot-dir", inputs)
     params_file = load_params_arg(params)
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
     # the loop as the firmware closes it, with the estimator in it
     filt = build_filter(params_file, filter_options(order, fc, method), ts=result.design.Ts)
     verdict = build_verdict(result, filt)
+    d = result.design
+    loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins, label="ideal state feedback")]
+    if verdict.stable:
+        impl = build_loop(result, filt)
+        loops.append(loop_response(impl.Phi, impl.Gamma, impl.K, impl.Ts, margins=verdict.margins,
+                                   label="as implemented"))
     if not verdict.stable:
         typer.echo(f"balbot: warning: {verdict.advice()}", err=True)
     if output is not None:
         say_written(output, write_atomic(output, dump_json(design_file_dict(result)),
                                          inputs=inputs))
+    if plot_dir is not None:
+        write_plots(plot_dir, result, loops, inputs)
     if as_json:
         data = design_to_dict(result.design)
         data["implemented"] = verdict_to_dict(verdict)
         data["margins_implemented"] = (None if verdict.margins is None
                                        else margins_to_dict(verdict.margins))
+        data["sensitivity"] = {"ideal": peaks_to_dict(loops[0]),
+                               "implemented": peaks_to_dict(loops[1]) if len(loops) > 1
+                               else None}
         typer.echo(dump_json(data), nl=False)
     else:
         if not verdict.stable:
@@ -84,6 +106,20 @@ def design(
                        f" unstable (largest |z| = {verdict.spectral_radius:.6g})")
         else:
             typer.echo(render_margins(verdict.margins, title))
+        typer.echo("\n" + render_loop_peaks(loops))
+
+
+def write_plots(folder: Path, result, loops, inputs=None) -> None:
+    """The loop views and the root locus of a design, as SVG files in ``folder``."""
+    from ..figures import fig_loop_bode, fig_nyquist, fig_root_locus, fig_sensitivity, render
+    from ..views import root_locus
+
+    rl = root_locus(result.design)
+    files = render({"loop_bode.svg": lambda: fig_loop_bode(loops),
+                    "loop_nyquist.svg": lambda: fig_nyquist(loops),
+                    "loop_sensitivity.svg": lambda: fig_sensitivity(loops),
+                    "root_locus.svg": lambda: fig_root_locus(rl)})
+    write_plot_dir(folder, files, "--plot-dir", inputs)
 
 
 def unstable_banner(verdict) -> str:
