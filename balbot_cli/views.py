@@ -116,7 +116,7 @@ def input_model(lm: LinearModel, kind: str = "voltage") -> InputModel:
 
 
 def transmission_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Finite zeros of the SISO system (A, B, C, 0): roots of its numerator
+    r"""Finite zeros of the SISO system (A, B, C, 0): roots of its numerator
     :math:`\det(sI - A + BC) - \det(sI - A)` (the identity
     :math:`1 + C(sI - A)^{-1}B = \det(sI - A + BC)/\det(sI - A)`); numpy only, so that
     ``balbot model`` stays light.  Coefficients below 1e-12 of the largest are the
