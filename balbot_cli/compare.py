@@ -88,7 +88,7 @@ def build_comparison(params: ParamsFile, *, design_files: Sequence[Path] = (),
             impl = loop_response(lp.Phi, lp.Gamma, lp.K, lp.Ts, margins=verdict.margins,
                                  label=f"{label}, as implemented")
         step = simulate(controller_config(dr, filt), dr.model.plant, params.robot,
-                        SimOptions(setpoint=STEP, t_end=t_end))
+                        SimOptions(theta0=0.0, setpoint=STEP, t_end=t_end))
         entries.append(CompareEntry(label=label, source=source, design_result=dr,
                                     verdict=verdict, loops=(ideal, impl), step=step))
     return Comparison(entries=tuple(entries), t_end=t_end)
