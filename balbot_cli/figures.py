@@ -133,7 +133,7 @@ def fig_naive(ev):
     fig = new_figure((11.0, 4.8), wspace=0.28, top=0.88)
     ax_a, ax_g = fig.subplots(1, 2)
     for i, a in enumerate(ev.accel_only):
-        ax_a.plot(a.t, (a.theta_acc - a.theta) * _DEG, color=f"C{i}", lw=1.0,
+        ax_a.plot(a.t, (a.theta_acc - a.theta) * _DEG, color=f"C{i}", lw=1.8 - 0.5 * i,
                   label=f"{a.title} (max {a.max_abs * _DEG:.2g} deg)")
     ax_a.set_xlabel("time [s]")
     ax_a.set_ylabel("θ_a − θ [deg]")

@@ -28,7 +28,6 @@ sizes; the page shows the parameter file's SHA-256 and the tool version, never a
 from __future__ import annotations
 
 import html
-import io
 import math
 import re
 from collections.abc import Sequence
@@ -71,8 +70,9 @@ __all__ = [
 #: Complementary filter orders compared in the report.
 ORDERS = (1, 2, 3)
 #: Figure files of the report, in page order.
-FIGURES = ("fig_bode.svg", "fig_bode_orders.svg", "fig_poles.svg", "fig_scenarios.svg",
-           "fig_estimator.svg")
+FIGURES = ("fig_plant_bode.svg", "fig_bode.svg", "fig_bode_orders.svg", "fig_naive.svg",
+           "fig_tradeoff.svg", "fig_estimator.svg", "fig_poles.svg", "fig_root_locus.svg",
+           "fig_loop_bode.svg", "fig_nyquist.svg", "fig_sensitivity.svg", "fig_scenarios.svg")
 #: Gyro bias [rad/s] and drift [rad/s^2] of the estimator-error figure (0.5 deg/s, 0.05 deg/s^2).
 GYRO_BIAS = math.radians(0.5)
 GYRO_DRIFT = math.radians(0.05)
@@ -212,6 +212,18 @@ def estimator_errors(filters: Sequence[ComplementaryFilter], *, g: float = 9.81,
 
 # --------------------------------------------------------------------------- report
 @dataclass(frozen=True, eq=False)
+class ReportViews:
+    """The engineer's views of :mod:`balbot_cli.views` that the report shows."""
+
+    eom: object           # EomTerms
+    tfs: object           # PlantTransferFunctions (voltage input)
+    tfs_torque: object    # PlantTransferFunctions (torque input)
+    estimator: object     # EstimatorViews
+    loops: tuple          # LoopResponse: ideal, then implemented when stable
+    locus: object         # RootLocus
+
+
+@dataclass(frozen=True, eq=False)
 class Report:
     """Everything the report shows (see :func:`build_report`)."""
 
@@ -225,6 +237,7 @@ class Report:
     scenarios: tuple[ScenarioRun, ...]
     tool: str
     verdict: Verdict
+    views: ReportViews
 
     @property
     def margins_implemented(self) -> Margins | None:
@@ -299,11 +312,40 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         runs.append(ScenarioRun(
             scenario=sc, nonlinear=simulate(cfg, dr.model.plant, params.robot, opts),
             linear=simulate_linear(d, opts, wheel_radius=dr.model.plant.r)))
+    verdict = build_verdict(dr, filt)
     return Report(
         params=params, design_result=dr, design_source=source, filter=filt,
         bode=bode_data(tilt), bode_orders=tuple(bode_data(f) for f in orders),
         estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
-        tool=f"balbot {__version__}", verdict=build_verdict(dr, filt))
+        tool=f"balbot {__version__}", verdict=verdict,
+        views=_views(params, dr, filt, verdict, runs))
+
+
+def _views(params, dr, filt, verdict, runs) -> ReportViews:
+    from .pipeline import build_loop
+    from .views import (
+        design_loop,
+        eom_terms,
+        estimator_views,
+        loop_response,
+        plant_transfer_functions,
+        root_locus,
+    )
+
+    d = dr.design
+    loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins,
+                           label="ideal state feedback")]
+    if verdict.stable:
+        lp = build_loop(dr, filt)
+        loops.append(loop_response(lp.Phi, lp.Gamma, lp.K, lp.Ts, margins=verdict.margins,
+                                   label="as implemented"))
+    scen = [(run.scenario.title, run.nonlinear.t, run.nonlinear.x,
+             run.nonlinear.u_applied + run.nonlinear.disturbance) for run in runs]
+    return ReportViews(
+        eom=eom_terms(dr.model.plant), tfs=plant_transfer_functions(dr.model.linear, "voltage"),
+        tfs_torque=plant_transfer_functions(dr.model.linear, "torque"),
+        estimator=estimator_views(params, filt, runs=scen), loops=tuple(loops),
+        locus=root_locus(d, points=21))
 
 
 def report_dirname(name: str) -> str:
@@ -313,36 +355,15 @@ def report_dirname(name: str) -> str:
 
 
 # --------------------------------------------------------------------------- matplotlib
-_RC = {
-    "svg.hashsalt": "balbot",
-    "svg.fonttype": "path",
-    "font.size": 10.0,
-    "axes.titlesize": 11.0,
-    "axes.labelsize": 10.0,
-    "legend.fontsize": 8.5,
-    "xtick.labelsize": 9.0,
-    "ytick.labelsize": 9.0,
-    "axes.grid": True,
-    "grid.alpha": 0.35,
-    "lines.linewidth": 1.5,
-    "legend.framealpha": 0.9,
-}
+def _new_figure(figsize: tuple[float, float], **adjust):
+    """A figure with a fixed layout (see :func:`balbot_cli.figures.new_figure`)."""
+    from .figures import new_figure
 
-
-def _svg(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": f"balbot {__version__}"})
-    return buf.getvalue()
-
-
-def _new_figure(figsize: tuple[float, float]):
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=figsize, layout="constrained")
+    return new_figure(figsize, **adjust)
 
 
 def _fig_bode(b: BodeData, method: str):
-    fig = _new_figure((10.0, 6.0))
+    fig = _new_figure((10.0, 6.0), hspace=0.12, top=0.93)
     ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     curves = ((b.H, "H (low-pass, accelerometer)", "C0", "-"),
               (b.HP, "1 - H (high-pass, gyro)", "C1", "-"),
@@ -366,7 +387,7 @@ def _fig_bode(b: BodeData, method: str):
 
 
 def _fig_bode_orders(bodes: Sequence[BodeData], chosen: int):
-    fig = _new_figure((10.0, 6.0))
+    fig = _new_figure((10.0, 6.0), top=0.93)
     ax = fig.subplots()
     for i, b in enumerate(bodes):
         mark = " (chosen)" if b.order == chosen else ""
@@ -434,7 +455,7 @@ def _fig_poles(r: Report):
     ts = d.Ts
     ol = np.linalg.eigvals(np.asarray(d.Phi))
     cl = np.asarray(d.poles)
-    fig = _new_figure((10.0, 5.6))
+    fig = _new_figure((10.0, 5.6), left=0.07, right=0.98, wspace=0.22, top=0.88)
     ax_full, ax_zoom = fig.subplots(1, 2)
     circle = np.exp(1j * np.linspace(0.0, 2.0 * math.pi, 721))
     for ax in (ax_full, ax_zoom):
@@ -490,7 +511,8 @@ def _rect(x, y, w, h):
 
 def _fig_scenarios(r: Report):
     runs = r.scenarios
-    fig = _new_figure((11.0, 7.5))
+    fig = _new_figure((11.0, 7.5), left=0.07, right=0.98, top=0.9, bottom=0.08, hspace=0.12,
+                      wspace=0.2)
     axes = np.atleast_2d(fig.subplots(3, len(runs), sharex=True, squeeze=False))
     v_bus = r.params.robot.battery.voltage
     for j, run in enumerate(runs):
@@ -529,7 +551,7 @@ def _fig_scenarios(r: Report):
 
 
 def _fig_estimator(e: EstimatorErrors):
-    fig = _new_figure((10.0, 6.0))
+    fig = _new_figure((10.0, 6.0), top=0.89, wspace=0.25)
     ax_b, ax_d = fig.subplots(1, 2)
     t = e.t
     for i, filt in enumerate(e.filters):
@@ -573,18 +595,24 @@ def _fig_estimator(e: EstimatorErrors):
 
 def render_figures(r: Report) -> dict[str, bytes]:
     """The report's SVG figures, ``{file name: bytes}`` (deterministic)."""
-    import matplotlib
-    import matplotlib.style
+    from . import figures as fg
 
-    with matplotlib.style.context("default"), matplotlib.rc_context(_RC):
-        makers = {
-            "fig_bode.svg": lambda: _fig_bode(r.bode, r.filter.tilt.method),
-            "fig_bode_orders.svg": lambda: _fig_bode_orders(r.bode_orders, r.filter.tilt.order),
-            "fig_poles.svg": lambda: _fig_poles(r),
-            "fig_scenarios.svg": lambda: _fig_scenarios(r),
-            "fig_estimator.svg": lambda: _fig_estimator(r.estimator),
-        }
-        return {name: _svg(make()) for name, make in makers.items()}
+    v = r.views
+    makers = {
+        "fig_plant_bode.svg": lambda: fg.fig_plant_bode(v.tfs),
+        "fig_bode.svg": lambda: _fig_bode(r.bode, r.filter.tilt.method),
+        "fig_bode_orders.svg": lambda: _fig_bode_orders(r.bode_orders, r.filter.tilt.order),
+        "fig_naive.svg": lambda: fg.fig_naive(v.estimator),
+        "fig_tradeoff.svg": lambda: fg.fig_tradeoff(v.estimator.tradeoff),
+        "fig_estimator.svg": lambda: _fig_estimator(r.estimator),
+        "fig_poles.svg": lambda: _fig_poles(r),
+        "fig_root_locus.svg": lambda: fg.fig_root_locus(v.locus),
+        "fig_loop_bode.svg": lambda: fg.fig_loop_bode(v.loops),
+        "fig_nyquist.svg": lambda: fg.fig_nyquist(v.loops),
+        "fig_sensitivity.svg": lambda: fg.fig_sensitivity(v.loops),
+        "fig_scenarios.svg": lambda: _fig_scenarios(r),
+    }
+    return fg.render({name: makers[name] for name in FIGURES})
 
 
 # --------------------------------------------------------------------------- numbers
@@ -897,14 +925,15 @@ def _html_design(r: Report) -> str:
             + weights + _table(["gain", "value", "unit"], _gain_rows(d), num_cols=(1,))
             + "<h2 id=\"poles\">Closed-loop poles</h2>"
             + _table(["z", "|z|", "damping ζ", "ωn [rad/s]", "ωn [Hz]", "τ [s]"],
-                     _pole_rows(d), num_cols=range(6))
+                     _pole_rows(d), num_cols=range(6)) + _fig("fig_poles.svg")
+            + _html_locus(r)
             + "<h2 id=\"margins\">Stability margins</h2>" + _html_verdict(r)
             + "<p class=\"note\">Loop broken at the"
               " plant input. State feedback: L(z) = K_e (zI - Φ_e)⁻¹ Γ_e, the LQR's own loop."
               " As implemented: the same gains acting on the estimates (complementary tilt"
               " filter, real derivative, encoders; the accelerometer sees the plant's"
               " acceleration), the loop the firmware closes.</p>"
-            + _table(_MARGIN_HEAD, _margin_rows(r), num_cols=(1, 2)))
+            + _table(_MARGIN_HEAD, _margin_rows(r), num_cols=(1, 2)) + _html_views_design(r))
 
 
 def _err(filt: ComplementaryFilter, which: str, scale: float) -> str:
@@ -933,46 +962,201 @@ def _html_filter(r: Report) -> str:
             f" {_e(f.method)}, fc = {_e(_n(f.fc, 'g'))} Hz (Tc = {_e(_n(f.Tc, '.4g'))} s),"
             f" Ts = {_e(_n(f.Ts, 'g'))} s; velocity filter (1 - z^-{r.filter.velocity.N})"
             f" / ({r.filter.velocity.N} Ts).</p>" + coeff
-            + "<h3>Steady-state tilt error (closed form)</h3>" + errs)
+            + "<h3>Steady-state tilt error (closed form)</h3>" + errs + _fig("fig_estimator.svg")
+            + _html_estimator_views(r))
 
 
 _CAPTIONS = {
-    "fig_bode.svg": "Bode diagram of the discrete complementary pair: low-pass H on the"
-                    " accelerometer, high-pass 1 − H on the integrated gyro, and their sum,"
-                    " which is 1 (0 dB, 0 deg) at every frequency. The dotted line marks the"
-                    " crossover frequency.",
-    "fig_bode_orders.svg": "Magnitudes of H and 1 − H for filter orders 1, 2 and 3 at the same"
-                           " crossover: higher orders roll off faster but overshoot near fc.",
-    "fig_poles.svg": "z-plane: unit circle, open-loop poles of Φ (×) and closed-loop poles"
-                     " (o) with lines of constant damping ζ and natural frequency ωn"
-                     " (s-plane lines mapped through z = exp(s Ts)); right: zoom near z = 1,"
-                     " where the poles of a fast-sampled plant cluster (dashed box on the"
-                     " left).",
-    "fig_scenarios.svg": "The lab's three scenarios: tilt, position and motor voltage;"
-                         " nonlinear simulation with noisy, quantized sensors, the estimator,"
-                         " PWM and the battery limit (solid) against the design's linear"
-                         " discrete closed loop with ideal state feedback and no limits"
-                         " (dashed). Dotted red lines: ± battery voltage.",
-    "fig_estimator.svg": "Tilt-estimate error of the runtime estimator with the robot at rest"
-                         " and an exact accelerometer, under a constant gyro bias (left) and a"
-                         " gyro drift (right), for orders 1, 2 and 3. Dotted: the closed-form"
-                         " steady-state errors (for order 1 under drift, the asymptote).",
+    "fig_plant_bode.svg": "Plant transfer functions from u_a: read the right-half-plane zero of"
+                          " u_a → γ (dashed), which bounds how fast the position can be"
+                          " controlled.",
+    "fig_bode.svg": "The discrete complementary pair: H passes the accelerometer below fc,"
+                    " 1 − H the integrated gyro above it; their sum is 1 (0 dB, 0°) at every"
+                    " frequency.",
+    "fig_bode_orders.svg": "Orders 1, 2, 3 at the same fc: higher orders roll off faster but"
+                           " overshoot near fc.",
+    "fig_naive.svg": "Why neither sensor alone will do: the accelerometer tilt is off by"
+                     " degrees whenever the robot accelerates (left), the gyro integral drifts"
+                     " without bound under a bias (right).",
+    "fig_tradeoff.svg": "How fc is chosen: sensor noise (rises with fc) against the error a"
+                        " gyro bias leaves (falls with fc); the circle is the chosen fc, the"
+                        " square the least total.",
+    "fig_estimator.svg": "The runtime estimator at rest under a gyro bias (left) and drift"
+                         " (right): order 1 keeps Tc·b, order 2 rejects the bias, order 3 also"
+                         " the drift (dotted: closed forms).",
+    "fig_poles.svg": "z-plane: open-loop (×) and closed-loop (o) poles with lines of constant ζ"
+                     " and ωn; right: zoom near z = 1 where the poles of a fast-sampled plant"
+                     " cluster.",
+    "fig_root_locus.svg": "Closed-loop poles as R varies over two decades (colour): a larger R"
+                          " moves them toward the open-loop poles and the unstable pole's"
+                          " mirror 1/z (slower, gentler); the circles are the chosen R.",
+    "fig_loop_bode.svg": "Loop gain L at the plant input, ideal and as implemented: read the"
+                         " crossover and the phase and gain margins annotated on it.",
+    "fig_nyquist.svg": "Nyquist of L: the curve must encircle −1 once (one unstable pole) and"
+                       " stay out of the shaded disks; the disks' size is the disk margin.",
+    "fig_sensitivity.svg": "|S| and |T| at the plant input: the peaks (markers) are the"
+                           " robustness numbers; |S| above 0 dB means disturbances are"
+                           " amplified there.",
+    "fig_scenarios.svg": "The lab's three scenarios: nonlinear simulation with sensors, PWM and"
+                         " battery limit (solid) against the linear loop with ideal state"
+                         " feedback (dashed); dotted red: ± battery voltage.",
 }
 _ALTS = {
+    "fig_plant_bode.svg": "Bode magnitude of u to gamma and u to theta",
     "fig_bode.svg": "Bode magnitude and phase of H, 1 - H and their sum",
     "fig_bode_orders.svg": "Magnitude of H and 1 - H for orders 1 to 3",
-    "fig_poles.svg": "z-plane map of the open-loop and closed-loop poles",
-    "fig_scenarios.svg": "Tilt, position and voltage in the three scenarios",
+    "fig_naive.svg": "Accelerometer-only and gyro-only tilt errors",
+    "fig_tradeoff.svg": "Noise rms and bias error against the crossover frequency",
     "fig_estimator.svg": "Tilt-estimate error under gyro bias and drift",
+    "fig_poles.svg": "z-plane map of the open-loop and closed-loop poles",
+    "fig_root_locus.svg": "Closed-loop poles as the input weight R varies",
+    "fig_loop_bode.svg": "Bode diagram of the loop gain at the plant input",
+    "fig_nyquist.svg": "Nyquist diagram of the loop gain with the disk margin",
+    "fig_sensitivity.svg": "Magnitude of S and T with their peaks",
+    "fig_scenarios.svg": "Tilt, position and voltage in the three scenarios",
 }
 
 
-def _html_figures() -> str:
-    out = ["<h2 id=\"figures\">Figures</h2>"]
-    for i, name in enumerate(FIGURES, start=1):
-        out.append(f"<figure><img src=\"{_e(name)}\" alt=\"{_e(_ALTS[name])}\">"
-                   f"<figcaption>Figure {i}. {_e(_CAPTIONS[name])}</figcaption></figure>")
-    return "\n".join(out)
+def _fig(name: str) -> str:
+    i = FIGURES.index(name) + 1
+    return (f"<figure><img src=\"{_e(name)}\" alt=\"{_e(_ALTS[name])}\">"
+            f"<figcaption>Figure {i}. {_e(_CAPTIONS[name])}</figcaption></figure>")
+
+
+_PARTS = (
+    ("Body", "what the robot is: parts, composite body", ("parameters", "body")),
+    ("Model", "Lagrangian EoM, linearization, ZOH, transfer functions",
+     ("eom", "model", "discrete", "tfs")),
+    ("Estimators", "naive estimators, complementary filter, the choice of fc", ("filter",)),
+    ("Design", "LQR gains, poles, root locus over R, margins and loop views",
+     ("gains", "poles", "locus", "margins")),
+    ("Verification", "the lab's scenarios on the nonlinear robot", ("scenarios",)),
+    ("Firmware", "what goes on the robot", ("firmware",)),
+)
+
+
+def _html_contents() -> str:
+    items = "".join(f"<li><strong>{_e(name)}</strong>: {_e(what)} ("
+                    + ", ".join(f"<a href=\"#{a}\">{_e(a)}</a>" for a in anchors) + ")</li>"
+                    for name, what, anchors in _PARTS)
+    return ("<p class=\"note\">Sections follow the lab handout: body, model, estimators,"
+            f" design, verification, firmware.</p><ol>{items}</ol>")
+
+
+def _html_eom(r: Report) -> str:
+    from .views_render import eom_latex, render_eom
+
+    e = r.views.eom
+    latex = "\n".join(eom_latex(e))
+    return ("<h2 id=\"eom\">Nonlinear model</h2><p>The handout's equations of motion with the"
+            " numbers of this robot (SI; q = [γ, θ] in rad). The same text comes from"
+            " <code>balbot model</code>.</p>"
+            f"<pre class=\"mono\">{_e(render_eom(e))}</pre>"
+            "<h3>LaTeX</h3><pre class=\"mono\">" + _e(latex) + "</pre>")
+
+
+def _html_tfs(r: Report) -> str:
+    from .views_render import fmt_poly, fmt_root, limit_sentences
+
+    out = ["<h2 id=\"tfs\">Transfer functions and zeros</h2>"]
+    for ptf in (r.views.tfs, r.views.tfs_torque):
+        m = ptf.model
+        rows = []
+        for t in ptf.tfs:
+            rows.append((f"{m.input_name} → {t.output}",
+                         f"{fmt_poly(float(t.num[0]), t.zeros)} / {fmt_poly(1.0, t.poles)}",
+                         ", ".join(fmt_root(z, ".5g") + (" (RHP)" if z.real > 0 else "")
+                                   for z in t.zeros),
+                         ", ".join(fmt_root(z, ".5g") for z in t.poles)))
+        what = ("armature voltage u_a [V]" if m.kind == "voltage"
+                else "motor torque u = 2τ [N·m], before the motor is folded in")
+        out.append(f"<h3>Input: {_e(what)}</h3>" + _table(
+            ["transfer function", "G(s) [rad per input unit]", "zeros [rad/s]",
+             "poles [rad/s]"], rows))
+    for text in limit_sentences(r.views.tfs):
+        out.append(f"<p>{_e(' '.join(text.split()))}</p>")
+    out.append(_fig("fig_plant_bode.svg"))
+    return "".join(out)
+
+
+def _html_estimator_views(r: Report) -> str:
+    from .views_render import _g
+
+    ev = r.views.estimator
+    acc = _table(["scenario", "max |θ_a − θ| [deg]", "rms [deg]"],
+                 [(a.title, _g(a.max_abs * _DEG, ".3g"), _g(a.rms * _DEG, ".3g"))
+                  for a in ev.accel_only], num_cols=(1, 2))
+    g = ev.gyro_only
+    gyro = _table(["after [s]", "error from the bias [deg]", "noise std [deg]"],
+                  [(_g(t, "g"), _g(g.bias_error(t) * _DEG, ".3g"),
+                    _g(g.noise_std(t) * _DEG, ".3g")) for t in g.times], num_cols=(0, 1, 2))
+    to = ev.tradeoff
+    i, b = to.i_chosen, to.i_best
+    trade = _table(["", "fc [Hz]", "noise rms [deg]", "bias error [deg]", "total [deg]"], [
+        (label, _g(to.fc[k], ".3g"), _g(to.noise[k] * _DEG, ".3g"),
+         _g(to.bias_err[k] * _DEG, ".3g"), _g(to.total[k] * _DEG, ".3g"))
+        for label, k in (("chosen", i), ("least total", b))], num_cols=(1, 2, 3, 4))
+    resp = _table(["f [Hz]", "|H| [dB]", "arg H [deg]", "|1 − H| [dB]", "arg (1 − H) [deg]"],
+                  [(_g(f, ".4g"), _n(20 * math.log10(abs(h)), ".2f"),
+                    _n(math.degrees(np.angle(h)), ".2f"),
+                    _n(20 * math.log10(abs(hp)), ".2f") if abs(hp) > 0 else "-∞",
+                    _n(math.degrees(np.angle(hp)), ".2f"))
+                   for f, h, hp in zip(ev.table.f, ev.table.H, ev.table.HP, strict=True)],
+                  num_cols=range(5))
+    return ("<h3>Naive estimators (handout)</h3><p>Accelerometer only, θ_a = atan2(−f_x, f_z)"
+            " from the physical specific force at the IMU (noise-free), in the lab's"
+            " scenarios:</p>" + acc
+            + f"<p>Gyro only, θ_g = ∫ y_g, under a {_g(g.bias * _DEG, 'g')} deg/s bias and the"
+              f" [imu] gyro noise ({_g(g.sigma * _DEG, '.3g')} deg/s rms per sample):</p>"
+            + gyro + _fig("fig_naive.svg")
+            + "<h3>Frequency response of H and 1 − H</h3>" + resp
+            + _fig("fig_bode.svg") + _fig("fig_bode_orders.svg")
+            + "<h3>Choosing the crossover: noise against bias</h3><p class=\"note\">Noise:"
+              " stationary rms of the estimate from the [imu] noise densities (per sample"
+              f" accelerometer tilt {_g(to.sigma_theta_acc * _DEG, '.3g')} deg, gyro"
+              f" {_g(to.sigma_gyro * _DEG, '.3g')} deg/s), exact for the discrete filter."
+              f" Bias: the steady error a {_g(to.bias * _DEG, 'g')} deg/s gyro bias leaves"
+              " (zero for order ≥ 2). The least total ignores the acceleration contamination"
+              " above and the loop's stability, which keep the lab's fc lower.</p>"
+            + trade + _fig("fig_tradeoff.svg"))
+
+
+def _html_views_design(r: Report) -> str:
+    from .views_render import _g
+
+    rows = [(lr.label, _g(lr.peak_S, ".4g"), _g(20 * math.log10(lr.peak_S), ".2f"),
+             _g(lr.f_peak_S, ".4g"), _g(lr.peak_T, ".4g"), _g(20 * math.log10(lr.peak_T), ".2f"),
+             _g(lr.f_peak_T, ".4g")) for lr in r.views.loops]
+    return ("<h3>Sensitivity peaks</h3>"
+            + _table(["loop", "peak |S|", "[dB]", "at [Hz]", "peak |T|", "[dB]", "at [Hz]"],
+                     rows, num_cols=range(1, 7))
+            + _fig("fig_loop_bode.svg") + _fig("fig_nyquist.svg") + _fig("fig_sensitivity.svg"))
+
+
+def _html_locus(r: Report) -> str:
+    rl = r.views.locus
+    return (f"<h2 id=\"locus\">Root locus over R</h2><p>The LQR closed-loop poles for R from"
+            f" {_e(_n(rl.r[0], '.3g'))} to {_e(_n(rl.r[-1], '.3g'))} 1/V² (Q and q_I fixed);"
+            f" the design uses R = {_e(_n(rl.r_chosen, '.4g'))}. <code>balbot design"
+            " --plot-dir DIR</code> draws it for any design; <code>balbot compare --r"
+            " R1,R2</code> sets designs side by side.</p>" + _fig("fig_root_locus.svg"))
+
+
+def _html_firmware(r: Report) -> str:
+    d = r.design
+    f = r.filter.tilt
+    rows = [("balbot export-gains -o gains.h", "K, Ki, Nx, Nu, Ts, the tilt-filter and velocity"
+             " coefficients as C macros (or --format json)"),
+            ("balbot export-controller -o DIR", "the whole discrete controller in C99 (estimator,"
+             " LQR with integral action and anti-windup, yaw PI), the same difference"
+             " equations the simulator runs")]
+    state = ("stable as implemented: the exporters accept it" if r.verdict.stable else
+             "UNSTABLE as implemented: the exporters refuse it unless --force")
+    return ("<h2 id=\"firmware\">Firmware</h2>"
+            f"<p>This design ({_e(state)}) runs at Ts = {_e(_n(d.Ts, 'g'))} s with an order"
+            f" {f.order} {_e(f.method)} tilt filter at {_e(_n(f.fc, 'g'))} Hz and a"
+            f" {r.filter.velocity.N}-sample real derivative.</p>"
+            + _table(["command", "what it writes"], rows))
 
 
 def _scenario_rows(r: Report) -> list[tuple[str, ...]]:
@@ -1009,8 +1193,8 @@ def _html_scenarios(r: Report) -> str:
             " (\"Simulation verdicts\"); step metrics (rise 10–90 %, overshoot, 2 % band,"
             " error at the end) on the position r·γ. Peak |u| is the"
             f" H-bridge voltage (battery {_e(_n(v_bus, 'g'))} V; the linear loop has no"
-            " limit).</p>" + _table(_SCENARIO_HEAD, _scenario_rows(r),
-                                    num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
+            " limit).</p>" + _fig("fig_scenarios.svg")
+            + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
 
 
 def _html_banner(r: Report) -> str:
@@ -1037,13 +1221,16 @@ def render_html(r: Report) -> str:
         "<body>",
         _html_header(r),
         _html_banner(r),
+        _html_contents(),
         _html_parameters(r),
         _html_body(r),
+        _html_eom(r),
         _html_model(r),
-        _html_design(r),
+        _html_tfs(r),
         _html_filter(r),
-        _html_figures(),
+        _html_design(r),
         _html_scenarios(r),
+        _html_firmware(r),
         f"<p class=\"note\">Generated by {_e(r.tool)} from parameters with SHA-256"
         f" <span class=\"mono\">{_e(r.params.sha256)}</span>.</p>",
         "</body>",

@@ -138,7 +138,10 @@ def test_page_has_every_table_of_the_issue(lab_report, lab_files):
                    "Fv (without back-EMF) [N·m·s/rad]", "G [N·m/rad]", "A", "B",
                    "Discrete model (exact zero-order hold, Ts = 0.01 s)", "Φ (Phi)", "Γ (Gamma)",
                    "Controller gains", "Closed-loop poles", "Stability margins", "Tilt estimator",
-                   "Figures", "Scenario summary", "State order and sign conventions"):
+                   "Scenario summary", "State order and sign conventions", "Nonlinear model",
+                   "Transfer functions and zeros", "Naive estimators (handout)",
+                   "Choosing the crossover: noise against bias", "Root locus over R",
+                   "Sensitivity peaks", "Firmware"):
         assert needed in heads, f"missing heading {needed!r}; have {heads}"
     assert page.tables >= 25
     for needle in (lab_report.params.sha256, f"balbot {__version__}", "K[theta]", "Ki", "Nu",
