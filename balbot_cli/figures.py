@@ -164,8 +164,9 @@ def fig_loop_bode(loops: Sequence, title: str = "Loop broken at the plant input"
         m = lr.margins
         if m is not None and m.phase_crossover_hz is not None:
             ax_m.axvline(m.phase_crossover_hz, color=c, lw=0.9, ls=":")
-            ax_m.annotate(f"PM {m.phase_deg:.1f}°, GM ({20 * math.log10(m.gain_min) if m.gain_min > 0 else -math.inf:.1f},"
-                          f" {20 * math.log10(m.gain_max) if math.isfinite(m.gain_max) else math.inf:.1f}) dB"
+            gm_lo = 20 * math.log10(m.gain_min) if m.gain_min > 0 else -math.inf
+            gm_hi = 20 * math.log10(m.gain_max) if math.isfinite(m.gain_max) else math.inf
+            ax_m.annotate(f"PM {m.phase_deg:.1f}°, GM ({gm_lo:.1f}, {gm_hi:.1f}) dB"
                           f" at {m.phase_crossover_hz:.3g} Hz",
                           xy=(m.phase_crossover_hz, 0.0), xytext=(5, 12 + 14 * i),
                           textcoords="offset points", fontsize=8, color=c)

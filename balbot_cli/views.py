@@ -442,19 +442,25 @@ def gyro_only_errors(*, bias: float, sigma: float, Ts: float,
 
 def h2_norm_sq(num: Sequence[float], den: Sequence[float]) -> float:
     """:math:`\\sum_k h[k]^2` of the discrete ``num/den`` (same-length coefficient lists,
-    powers of :math:`z^{-1}`), from the discrete Lyapunov equation; ``inf`` if unstable."""
-    from scipy.linalg import solve_discrete_lyapunov
-    from scipy.signal import tf2ss
+    powers of :math:`z^{-1}`); ``inf`` if unstable.
+
+    Summed over the impulse response (``scipy.signal.lfilter``) up to ``60/(1 - |p|)``
+    samples, ``|p|`` the largest pole radius, where the tail is below 1e-20 of the sum:
+    the discrete Lyapunov route loses digits for the clustered poles near z = 1 of a
+    low crossover (order 3 at 0.01 Hz: the Kronecker system has rcond ~ 1e-17).
+    """
+    from scipy.signal import lfilter
 
     num = np.asarray(num, dtype=float)
     den = np.asarray(den, dtype=float)
-    if np.max(np.abs(np.roots(den))) >= 1.0 if den.size > 1 else False:
+    radius = float(np.max(np.abs(np.roots(den)))) if den.size > 1 else 0.0
+    if radius >= 1.0:
         return math.inf
-    a, b, c, d = tf2ss(num, den)
-    if a.size == 0:
-        return float(d[0, 0] ** 2)
-    p = solve_discrete_lyapunov(a, b @ b.T)
-    return float((c @ p @ c.T)[0, 0] + d[0, 0] ** 2)
+    n = int(min(6e6, max(64, math.ceil(60.0 * den.size / max(1.0 - radius, 1e-12)))))
+    x = np.zeros(n)
+    x[0] = 1.0
+    h = lfilter(num, den, x)
+    return float(np.sum(h * h))  # not np.dot: BLAS threads cost more than the sum
 
 
 def filter_noise_rms(filt, *, sigma_theta_acc: float, sigma_gyro: float) -> tuple[float, float]:

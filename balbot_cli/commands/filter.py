@@ -1,4 +1,4 @@
-"""`balbot filter`: complementary tilt filter, frequency response, naive estimators, fc trade-off."""
+"""`balbot filter`: tilt filter, frequency response, naive estimators, the fc trade-off."""
 
 from __future__ import annotations
 
