@@ -345,7 +345,7 @@ def _views(params, dr, filt, verdict, runs) -> ReportViews:
         eom=eom_terms(dr.model.plant), tfs=plant_transfer_functions(dr.model.linear, "voltage"),
         tfs_torque=plant_transfer_functions(dr.model.linear, "torque"),
         estimator=estimator_views(params, filt, runs=scen), loops=tuple(loops),
-        locus=root_locus(d, points=21))
+        locus=root_locus(d))
 
 
 def report_dirname(name: str) -> str:

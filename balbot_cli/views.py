@@ -301,8 +301,8 @@ def loop_response(Phi, Gamma, K, Ts: float, *, label: str = "", points: int = 80
     def sens(w):
         return 1.0 - _loop_at(closed, gamma, k, np.exp(1j * np.asarray(w, dtype=float)))
 
-    dense = np.unique(np.concatenate([np.geomspace(1e-6, np.pi, 4001),
-                                      np.linspace(0.0, np.pi, 4001)]))
+    dense = np.unique(np.concatenate([np.geomspace(1e-6, np.pi, 1501),
+                                      np.linspace(0.0, np.pi, 1501)]))
     ps, ws = _peak(lambda w: np.abs(sens(w)), dense)
     pt, wt = _peak(lambda w: np.abs(1.0 - sens(w)), dense)
     s_grid = sens(2.0 * np.pi * f * ts)
@@ -343,15 +343,35 @@ class RootLocus:
 
 
 def root_locus(design, *, decades: float = 1.0, points: int = 41) -> RootLocus:
-    """Poles of the DLQR closed loop for ``R = R0 10^t``, ``t`` in ``[-decades, decades]``."""
-    from .design import dlqr
+    """Poles of the DLQR closed loop for ``R = R0 10^t``, ``t`` in ``[-decades, decades]``.
 
+    For each R the closed-loop poles are the n eigenvalues inside the unit circle of the
+    symplectic matrix of the LQR's Hamiltonian recursion (the symmetric root locus),
+
+    .. math::
+
+        Z = \\begin{bmatrix} \\Phi + G\\Phi^{-T}Q & -G\\Phi^{-T} \\\\
+            -\\Phi^{-T}Q & \\Phi^{-T} \\end{bmatrix}, \\qquad G = \\Gamma R^{-1}\\Gamma^T,
+
+    whose eigenvalues come in pairs :math:`(z, 1/z)`: one eigenvalue problem per R, no
+    Riccati equation (the tests solve those, as the oracle).  Phi is the exact ZOH
+    :math:`e^{A T_s}`, always invertible.
+    """
     phi, gamma, _ = design_loop(design)
     w = design.weights
-    q = np.diag([w.qi, *w.q]) if design.integral else np.diag(w.q)
+    q = np.diag([w.qi, *w.q]) if design.integral else np.diag(np.asarray(w.q, dtype=float))
+    n = phi.shape[0]
     r0 = float(w.r)
     rs = r0 * np.logspace(-decades, decades, points)
-    poles = np.array([np.sort_complex(dlqr(phi, gamma, q, np.array([[r]])).poles) for r in rs])
+    phi_it = np.linalg.inv(phi).T
+    gg = gamma @ gamma.T
+    zs = np.empty((points, 2 * n, 2 * n))
+    for i, r in enumerate(rs):
+        g = gg / r
+        zs[i] = np.block([[phi + g @ phi_it @ q, -g @ phi_it], [-phi_it @ q, phi_it]])
+    eig = np.linalg.eigvals(zs)
+    order = np.argsort(np.abs(eig), axis=1)[:, :n]  # the n stable ones of each pair
+    poles = np.sort_complex(np.take_along_axis(eig, order, axis=1))
     return RootLocus(r=rs, poles=poles, r_chosen=r0,
                      poles_chosen=np.sort_complex(np.asarray(design.poles)),
                      open_loop=np.linalg.eigvals(phi), Ts=float(design.Ts))
