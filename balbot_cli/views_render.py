@@ -147,6 +147,10 @@ def render_tfs(ptf: PlantTransferFunctions) -> str:
                      + f"/ {fmt_poly(1.0, t.poles)}   [{t.output_unit}/{m.input_unit}]")
     lines += ["", table(["transfer function", "", "s [rad/s]", "|s| [Hz]", "half-plane"], rows,
                         align="llrrl")]
+    for t in ptf.tfs:
+        if np.any(t.zeros == 0) and np.any(t.poles == 0):
+            lines += ["", f"{m.input_name} -> {t.output}: the zero at s = 0 cancels the pole at"
+                      " s = 0 (the wheel-angle integrator), which this output does not see."]
     limits = limit_sentences(ptf)
     if limits:
         lines += ["", *limits]
