@@ -605,23 +605,33 @@ def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
 
     ``runs`` (title, t, x, u_plant) for the accelerometer-only view; by default the
     report's three lab scenarios are simulated with ``design_result`` (the
-    parameter file's design when ``None``) and the filter ``filt``.
+    parameter file's design when ``None``) and the file's own estimator (the motion does
+    not depend on the filter under study).
     """
     robot = params.robot
     tilt = filt.tilt
     if runs is None:
-        from .pipeline import build_design, controller_config
+        # the motion the accelerometer sees does not depend on the filter under study: run
+        # the lab scenarios with the file's own design and estimator
+        from .pipeline import build_design, build_filter, controller_config
         from .report import LAB_SCENARIOS
         from .simulate import SimOptions, simulate
 
-        dr = design_result or build_design(params)
-        cfg = controller_config(dr, filt)
+        from .errors import BalbotError
+
         runs = []
-        for sc in LAB_SCENARIOS:
+        try:
+            dr = design_result or build_design(params)
+            cfg = controller_config(dr, build_filter(params, ts=dr.design.Ts))
+        except BalbotError:  # no design with the file's defaults: no scenario to run
+            cfg = None
+        for sc in LAB_SCENARIOS if cfg is not None else ():
             o = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint, disturbance=sc.disturbance,
                            disturbance_at=sc.disturbance_at, t_end=t_end)
             res = simulate(cfg, dr.model.plant, robot, o)
-            runs.append((sc.title, res.t, res.x, res.u_applied + res.disturbance))
+            title = sc.title + (f" (fell at {res.summary.fell_at:.3g} s)" if res.summary.fell
+                                else "")
+            runs.append((title, res.t, res.x, res.u_applied + res.disturbance))
     from .pipeline import build_model
 
     plant = build_model(params).plant
