@@ -613,11 +613,10 @@ def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
     if runs is None:
         # the motion the accelerometer sees does not depend on the filter under study: run
         # the lab scenarios with the file's own design and estimator
+        from .errors import BalbotError
         from .pipeline import build_design, build_filter, controller_config
         from .report import LAB_SCENARIOS
         from .simulate import SimOptions, simulate
-
-        from .errors import BalbotError
 
         runs = []
         try:
