@@ -229,11 +229,14 @@ def render_filter_table(fr: FilterResponse) -> str:
 
 def render_naive(accel, gyro) -> str:
     rows = [[a.title, _g(a.max_abs * _DEG, ".3g"), _g(a.rms * _DEG, ".3g")] for a in accel]
-    out = ["Accelerometer only, theta_a = atan2(-f_x, f_z) (noise-free, physical specific"
-           " force)\nin the lab scenarios, run with the file's design and estimator:", table(["scenario", "max |theta_a - theta| [deg]", "rms [deg]"], rows,
-                             align="lrr")] if accel else [
-        "Accelerometer only: not shown (the file's design defaults give no controller to run"
-        " the lab scenarios with)."]
+    if accel:
+        out = ["Accelerometer only, theta_a = atan2(-f_x, f_z) (noise-free, physical specific"
+               " force)\nin the lab scenarios, run with the file's design and estimator:",
+               table(["scenario", "max |theta_a - theta| [deg]", "rms [deg]"], rows,
+                     align="lrr")]
+    else:
+        out = ["Accelerometer only: not shown (the file's design defaults give no controller"
+               " to run the lab scenarios with)."]
     g_rows = [[_g(t, "g"), _g(gyro.bias_error(t) * _DEG, ".3g"),
                _g(gyro.noise_std(t) * _DEG, ".3g")] for t in gyro.times]
     out += ["", f"Gyro only, theta_g = integral of y_g (bias {_g(gyro.bias * _DEG, 'g')} deg/s,"
