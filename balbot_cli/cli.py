@@ -18,7 +18,7 @@ from typing import Annotated
 import typer
 
 from . import __version__
-from .cli_common import JsonOpt, ParamsArg, dump_json, load_params_arg, say_written, write_atomic
+from .cli_common import dump_json, say_written, write_atomic
 from .commands.compare import compare_cmd as _compare_cmd
 from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd

@@ -359,7 +359,9 @@ def root_locus(design, *, decades: float = 1.0, points: int = 41) -> RootLocus:
     """
     phi, gamma, _ = design_loop(design)
     w = design.weights
-    q = np.diag([w.qi, *w.q]) if design.integral else np.diag(np.asarray(w.q, dtype=float))
+    q = np.asarray(w.Q, dtype=float)
+    if design.integral:  # the augmented state [x_I, x]
+        q = np.block([[np.array([[float(w.qi)]]), np.zeros((1, 4))], [np.zeros((4, 1)), q]])
     n = phi.shape[0]
     r0 = float(w.r)
     rs = r0 * np.logspace(-decades, decades, points)

@@ -41,7 +41,10 @@ def test_gains_of_each_r_solve_the_dare(compared, lab_model):
         disc = zoh(lab_model.linear.A, lab_model.linear.B, d["Ts"])
         phi_e, gamma_e = augment(np.asarray(disc.Phi), np.asarray(disc.Gamma),
                                  np.array([[1.0, 0, 0, 0]]))
-        q = np.diag([d["weights"]["qi"], *d["weights"]["q"]])
+        w = np.asarray(d["weights"]["q"], dtype=float)
+        q = np.zeros((5, 5))
+        q[0, 0] = d["weights"]["qi"]
+        q[1:, 1:] = np.diag(w) if w.size == 4 else w.reshape(4, 4)
         r = np.array([[d["weights"]["r"]]])
         p = solve_discrete_are(phi_e, gamma_e, q, r)
         k = np.linalg.solve(r + gamma_e.T @ p @ gamma_e, gamma_e.T @ p @ phi_e)[0]

@@ -164,7 +164,9 @@ def test_root_locus_endpoints_match_independent_dare_solves(lab_loops):
     d = dr.design
     rl = root_locus(d, points=5)
     phi, gamma = np.asarray(d.Phi_e), np.asarray(d.Gamma_e)
-    q = np.diag([d.weights.qi, *d.weights.q])
+    q = np.zeros((5, 5))
+    q[0, 0] = d.weights.qi
+    q[1:, 1:] = d.weights.Q
     assert_close(rl.r[[0, -1]], [d.weights.r / 10, d.weights.r * 10], rtol=1e-12)
     for i in (0, 2, -1):
         assert_close(np.sort_complex(rl.poles[i]), _dare_poles(phi, gamma, q, rl.r[i]),

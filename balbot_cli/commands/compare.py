@@ -47,8 +47,9 @@ def compare_cmd(
     if len(files) + len(r_values) < 2:
         raise OptionError("DESIGN.json/--r", "give at least two designs to compare (saved"
                           " design files, R values with --r, or both)")
+    inputs = {"--params": params, **{f"DESIGN {f}": f for f in files}}
     if plot_dir is not None:
-        check_plot_dir(plot_dir, "--plot-dir")
+        check_plot_dir(plot_dir, "--plot-dir", inputs)
     comparison = build_comparison(load_params_arg(params), design_files=files,
                                   r_values=r_values,
                                   filter_opts=filter_options(order, fc, method))
@@ -62,7 +63,7 @@ def compare_cmd(
             "compare_bode.svg": lambda: fig_loop_bode(
                 loops, "Loops as implemented (ideal where unstable), broken at the plant"
                        " input")})
-        write_plot_dir(plot_dir, files_out, "--plot-dir")
+        write_plot_dir(plot_dir, files_out, "--plot-dir", inputs)
     if as_json:
         typer.echo(dump_json(comparison_to_dict(comparison)), nl=False)
     else:

@@ -16,6 +16,7 @@ from ..cli_common import (
     dump_json,
     filter_options,
     load_params_arg,
+    say_written,
     write_atomic,
 )
 from ..errors import OptionError
@@ -60,6 +61,7 @@ def filter_cmd(
     response of H and 1 - H, the handout's naive estimators (accelerometer only in the
     lab scenarios, gyro only under a bias) and the crossover trade-off (rms error from the
     [imu] noise densities against the error from a gyro bias, as a function of fc)."""
+    from .. import fileio
     from ..estimators import render_filter
     from ..pipeline import build_filter, filter_to_json
     from ..textfmt import heading
@@ -71,8 +73,12 @@ def filter_cmd(
         tradeoff_to_dict,
     )
 
-    if plot is not None and plot.suffix.lower() != ".svg":
-        raise OptionError("--plot", f"expected a file name ending in .svg, got {str(plot)!r}")
+    inputs = {"PARAMS": params}
+    if plot is not None:
+        if plot.suffix.lower() != ".svg":
+            raise OptionError("--plot", f"expected a file name ending in .svg, got"
+                              f" {str(plot)!r}")
+        fileio.check_output_file(plot, option="--plot", inputs=inputs)
     params_file = load_params_arg(params)
     # the analysis shows unstable filters too (marked UNSTABLE); the method's lost
     # properties come out as warnings on stderr
@@ -91,8 +97,7 @@ def filter_cmd(
         t = result.tilt
         svg = render({"f": lambda: fig_filter(views, f"Complementary filter, order {t.order},"
                                                      f" {t.method}, Ts = {t.Ts:g} s")})["f"]
-        write_atomic(plot, svg, option="--plot")
-        typer.echo(f"wrote {plot}", err=True)
+        say_written(plot, write_atomic(plot, svg, option="--plot", inputs=inputs))
     if as_json:
         data = filter_to_json(result)
         if views is not None:
