@@ -70,8 +70,8 @@ __all__ = [
 #: Complementary filter orders compared in the report.
 ORDERS = (1, 2, 3)
 #: Figure files of the report, in page order.
-FIGURES = ("fig_plant_bode.svg", "fig_bode.svg", "fig_bode_orders.svg", "fig_naive.svg",
-           "fig_tradeoff.svg", "fig_estimator.svg", "fig_poles.svg", "fig_root_locus.svg",
+FIGURES = ("fig_plant_bode.svg", "fig_naive.svg", "fig_bode.svg", "fig_bode_orders.svg",
+           "fig_estimator.svg", "fig_tradeoff.svg", "fig_poles.svg", "fig_root_locus.svg",
            "fig_loop_bode.svg", "fig_nyquist.svg", "fig_sensitivity.svg", "fig_scenarios.svg")
 #: Gyro bias [rad/s] and drift [rad/s^2] of the estimator-error figure (0.5 deg/s, 0.05 deg/s^2).
 GYRO_BIAS = math.radians(0.5)
@@ -958,12 +958,14 @@ def _html_filter(r: Report) -> str:
                    f"error under {_n(e.bias * _DEG, 'g')} deg/s bias [deg]",
                    f"error under {_n(e.drift * _DEG, 'g')} deg/s² drift [deg]"], rows,
                   num_cols=(0, 1, 2, 3))
+    naive, response, tradeoff = _html_estimator_views(r)
     return (f"<h2 id=\"filter\">Tilt estimator</h2><p>Complementary filter order {f.order},"
             f" {_e(f.method)}, fc = {_e(_n(f.fc, 'g'))} Hz (Tc = {_e(_n(f.Tc, '.4g'))} s),"
             f" Ts = {_e(_n(f.Ts, 'g'))} s; velocity filter (1 - z^-{r.filter.velocity.N})"
-            f" / ({r.filter.velocity.N} Ts).</p>" + coeff
+            f" / ({r.filter.velocity.N} Ts).</p>" + naive
+            + "<h3>Complementary filter coefficients</h3>" + coeff + response
             + "<h3>Steady-state tilt error (closed form)</h3>" + errs + _fig("fig_estimator.svg")
-            + _html_estimator_views(r))
+            + tradeoff)
 
 
 _CAPTIONS = {
@@ -1079,7 +1081,8 @@ def _html_tfs(r: Report) -> str:
     return "".join(out)
 
 
-def _html_estimator_views(r: Report) -> str:
+def _html_estimator_views(r: Report) -> tuple[str, str, str]:
+    """(naive estimators, frequency response, crossover trade-off) of the estimator section."""
     from .views_render import _g
 
     ev = r.views.estimator
@@ -1103,15 +1106,15 @@ def _html_estimator_views(r: Report) -> str:
                     _n(math.degrees(np.angle(hp)), ".2f"))
                    for f, h, hp in zip(ev.table.f, ev.table.H, ev.table.HP, strict=True)],
                   num_cols=range(5))
-    return ("<h3>Naive estimators (handout)</h3><p>Accelerometer only, θ_a = atan2(−f_x, f_z)"
+    naive = ("<h3>Naive estimators (handout)</h3><p>Accelerometer only, θ_a = atan2(−f_x, f_z)"
             " from the physical specific force at the IMU (noise-free), in the lab's"
             " scenarios:</p>" + acc
             + f"<p>Gyro only, θ_g = ∫ y_g, under a {_g(g.bias * _DEG, 'g')} deg/s bias and the"
               f" [imu] gyro noise ({_g(g.sigma * _DEG, '.3g')} deg/s rms per sample):</p>"
-            + gyro + _fig("fig_naive.svg")
-            + "<h3>Frequency response of H and 1 − H</h3>" + resp
-            + _fig("fig_bode.svg") + _fig("fig_bode_orders.svg")
-            + "<h3>Choosing the crossover: noise against bias</h3><p class=\"note\">Noise:"
+             + gyro + _fig("fig_naive.svg"))
+    response = ("<h3>Frequency response of H and 1 − H</h3>" + resp
+                + _fig("fig_bode.svg") + _fig("fig_bode_orders.svg"))
+    tradeoff = ("<h3>Choosing the crossover: noise against bias</h3><p class=\"note\">Noise:"
               " stationary rms of the estimate from the [imu] noise densities (per sample"
               f" accelerometer tilt {_g(to.sigma_theta_acc * _DEG, '.3g')} deg, gyro"
               f" {_g(to.sigma_gyro * _DEG, '.3g')} deg/s), exact for the discrete filter."
@@ -1119,6 +1122,7 @@ def _html_estimator_views(r: Report) -> str:
               " (zero for order ≥ 2). The least total ignores the acceleration contamination"
               " above and the loop's stability, which keep the lab's fc lower.</p>"
             + trade + _fig("fig_tradeoff.svg"))
+    return naive, response, tradeoff
 
 
 def _html_views_design(r: Report) -> str:

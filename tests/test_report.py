@@ -6,6 +6,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -303,3 +304,38 @@ def test_scenarios_are_the_labs_three(lab_report):
         assert not run.nonlinear.summary.fell
         assert run.nonlinear.t[-1] == pytest.approx(15.0)  # long enough to settle
         assert run.nonlinear.summary.verdict == "settled"
+
+
+def test_sections_follow_the_handout_and_figures_sit_in_them(lab_files):
+    """body, model, estimators, design, verification, firmware; every figure inline, numbered
+    in page order, with a one-line caption."""
+    text = lab_files[1]["report.html"].decode("utf-8")
+    order = ["parameters", "body", "eom", "model", "discrete", "tfs", "filter", "gains",
+             "poles", "locus", "margins", "scenarios", "firmware"]
+    pos = [text.index(f'<h2 id="{a}">') for a in order]
+    assert pos == sorted(pos)
+    imgs = re.findall(r'<img src="([^"]+)"', text)
+    assert imgs == list(FIGURES)
+    caps = re.findall(r"<figcaption>Figure (\d+)\. ([^<]+)</figcaption>", text)
+    assert [int(n) for n, _ in caps] == list(range(1, len(FIGURES) + 1))
+    assert all("\n" not in c and len(c) < 260 for _, c in caps)
+    # each figure after its own section's heading: the plant's in the model, the loop views
+    # in the margins, the scenarios in the verification
+    for fig, section in (("fig_plant_bode.svg", "tfs"), ("fig_tradeoff.svg", "filter"),
+                         ("fig_root_locus.svg", "locus"), ("fig_nyquist.svg", "margins"),
+                         ("fig_scenarios.svg", "scenarios")):
+        i = order.index(section)
+        start = pos[i]
+        end = pos[i + 1] if i + 1 < len(pos) else len(text)
+        assert start < text.index(f'src="{fig}"') < end, fig
+
+
+def test_report_numbers_are_the_views(lab_report, lab_files):
+    """The RHP zero, the peak |S| and the trade-off's chosen fc on the page are the views'."""
+    text = lab_files[1]["report.html"].decode("utf-8")
+    (lim,) = lab_report.views.tfs.limits()
+    assert f"+{lim['rhp_zero']:.4g} rad/s" in text
+    ideal = lab_report.views.loops[0]
+    assert f"<td class=\"num\">{ideal.peak_S:.4g}</td>" in text
+    to = lab_report.views.estimator.tradeoff
+    assert to.fc[to.i_chosen] == lab_report.filter.tilt.fc
