@@ -1261,6 +1261,7 @@ def render_summary(r: Report) -> str:
     b = r.design_result.model.bodies.body
     lm = r.design_result.model.linear
     ol = sorted(np.asarray(lm.poles, complex), key=lambda s: (s.real, s.imag))
+    to = r.views.estimator.tradeoff
     out = [
         f"# balbot report: {_md_cell(p.robot.name)}",
         "",
@@ -1281,6 +1282,24 @@ def render_summary(r: Report) -> str:
         _md_table(["s [1/s]", "z = exp(s Ts)"], [(_z(s), _z(complex(np.exp(s * d.Ts))))
                                                    for s in ol]),
         "",
+        "## Transfer functions (input u_a [V])",
+        "",
+        _md_table(["transfer function", "zeros [rad/s]", "poles [rad/s]"], [
+            (f"u_a → {t.output}", ", ".join(_z(z) for z in t.zeros),
+             ", ".join(_z(z) for z in t.poles)) for t in r.views.tfs.tfs]),
+        "",
+        *(f"RHP zero of u_a -> {lim['output']}: +{_n(lim['rhp_zero'], '.4g')} rad/s; position"
+          f" bandwidth below about {_n(lim['bandwidth_max'], '.3g')} rad/s; peak |S| >="
+          f" {_n(lim['peak_bound'], '.3g')} for a loop on {lim['output']} alone." for lim in
+          r.views.tfs.limits()),
+        "",
+        "## Tilt filter crossover",
+        "",
+        _md_table(["", "fc [Hz]", "noise rms [deg]", "bias error [deg]", "total [deg]"], [
+            (label, _n(to.fc[k], ".3g"), _n(to.noise[k] * _DEG, ".3g"),
+             _n(to.bias_err[k] * _DEG, ".3g"), _n(to.total[k] * _DEG, ".3g"))
+            for label, k in (("chosen", to.i_chosen), ("least total", to.i_best))]),
+        "",
         "## Gains",
         "",
         _md_table(["gain", "value", "unit"], _gain_rows(d)),
@@ -1294,6 +1313,10 @@ def render_summary(r: Report) -> str:
         _md_cell(verdict_text(r)),
         "",
         _md_table(_MARGIN_HEAD, _margin_rows(r)),
+        "",
+        _md_table(["loop", "peak |S|", "at [Hz]", "peak |T|", "at [Hz]"], [
+            (lr.label, _n(lr.peak_S, ".4g"), _n(lr.f_peak_S, ".4g"), _n(lr.peak_T, ".4g"),
+             _n(lr.f_peak_T, ".4g")) for lr in r.views.loops]),
         "",
         "## Scenarios",
         "",
