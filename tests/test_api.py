@@ -242,7 +242,11 @@ def test_filter_design_matches_the_cli_filter_json(capsys, robot):
                           "tustin", "--json"))
     from balbot_cli.pipeline import filter_to_json
 
-    assert filter_to_json(f) == data
+    # the CLI adds its views (response table, naive estimators, fc trade-off) after the
+    # filter's own keys
+    expected = filter_to_json(f)
+    assert {k: data[k] for k in expected} == expected
+    assert set(data) - set(expected) == {"response", "naive", "tradeoff"}
 
 
 def test_export_c_is_export_controller_byte_for_byte(capsys, tmp_path, robot):
