@@ -46,6 +46,7 @@ if TYPE_CHECKING:
     from .estimators import ComplementaryFilter
     from .loop import Verdict
     from .pipeline import DesignOptions, DesignResult, FilterOptions, FilterResult
+    from .robust import RobustResult
     from .simulate import LinearSimResult, SimResult
 
 __all__ = [
@@ -69,6 +70,8 @@ __all__ = [
 
 #: Complementary filter orders compared in the report.
 ORDERS = (1, 2, 3)
+#: Sampled robots in the report's robustness section (the lab robot: about 0.5 s).
+ROBUST_RUNS = 200
 #: Figure files of the report, in page order.
 FIGURES = ("fig_plant_bode.svg", "fig_naive.svg", "fig_bode.svg", "fig_bode_orders.svg",
            "fig_estimator.svg", "fig_tradeoff.svg", "fig_poles.svg", "fig_root_locus.svg",
@@ -238,6 +241,8 @@ class Report:
     tool: str
     verdict: Verdict
     views: ReportViews
+    warnings: tuple[str, ...] = ()
+    robust: RobustResult | None = None
 
     @property
     def margins_implemented(self) -> Margins | None:
@@ -253,7 +258,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
                  design_opts: DesignOptions | None = None, *,
                  design_file: str | Path | None = None, t_end: float = 15.0,
                  scenarios: Sequence[Scenario] = LAB_SCENARIOS,
-                 filter_opts: FilterOptions | None = None) -> Report:
+                 filter_opts: FilterOptions | None = None,
+                 robust_runs: int = ROBUST_RUNS) -> Report:
     """Compute the report of a parameter file.
 
     Parameters
@@ -270,6 +276,9 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         Default: :data:`LAB_SCENARIOS`.
     filter_opts : FilterOptions, optional
         Tilt filter settings (default: the ``[estimator]`` table).
+    robust_runs : int
+        Sampled robots of the robustness section (:mod:`balbot_cli.robust`, the 5 deg tilt
+        recovery over the ``[tolerance]`` spreads, seed 0); 0 leaves the section out.
 
     A design that is unstable as implemented is reported, not refused: the verdict
     opens the page in a banner.
@@ -313,12 +322,22 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
             scenario=sc, nonlinear=simulate(cfg, dr.model.plant, params.robot, opts),
             linear=simulate_linear(d, opts, wheel_radius=dr.model.plant.r)))
     verdict = build_verdict(dr, filt)
+    robust = None
+    if robust_runs and params.robot.battery is not None and params.robot.pwm is not None \
+            and params.robot.encoder is not None:
+        from .robust import run_robust
+
+        robust = run_robust(params, design_opts, runs=int(robust_runs), design_file=design_file,
+                            filter_opts=filter_opts, scenario="tilt", seed=0)
+    from .params import plausibility
+
     return Report(
         params=params, design_result=dr, design_source=source, filter=filt,
         bode=bode_data(tilt), bode_orders=tuple(bode_data(f) for f in orders),
         estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
         tool=f"balbot {__version__}", verdict=verdict,
-        views=_views(params, dr, filt, verdict, runs))
+        views=_views(params, dr, filt, verdict, runs),
+        warnings=tuple(plausibility(params.robot)) + tuple(filt.tilt.warnings), robust=robust)
 
 
 def _views(params, dr, filt, verdict, runs) -> ReportViews:
@@ -778,7 +797,9 @@ def _html_header(r: Report) -> str:
     ]
     meta = _table(["item", "value"], rows, cls="meta")
     signs = "".join(f"<li>{_e(s)}</li>" for s in _SIGNS)
-    return (f"<h1>Design report: {_e(p.robot.name)}</h1>\n{meta}\n"
+    warn = ("" if not r.warnings else "<h3>Warnings</h3><ul class=\"warnings\">"
+            + "".join(f"<li>{_e(w)}</li>" for w in r.warnings) + "</ul>")
+    return (f"<h1>Design report: {_e(p.robot.name)}</h1>\n{meta}\n{warn}"
             f"<h3>State order and sign conventions</h3><ul>{signs}</ul>")
 
 
@@ -1201,6 +1222,40 @@ def _html_scenarios(r: Report) -> str:
             + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
 
 
+def _robust_rows(r: Report) -> list[tuple[str, str]]:
+    res = r.robust
+    sc = res.scenarios[0]
+    rows = [("sampled robots", f"{res.runs} (seed {res.seed}; spreads"
+             f" {'from [tolerance]' if res.tolerance_given else 'lab-grade defaults'})"),
+            ("fell", f"{100 * sc.fell:.3g} %"), ("unstable (fell, limit cycle, saturated)",
+                                                   f"{100 * sc.unstable:.3g} %"),
+            ("settled", f"{100 * sc.settled:.3g} %"),
+            ("implemented loop unstable (linear check)", f"{100 * res.linear_unstable:.3g} %")]
+    names = {"settling_time": ("settling time", 1.0, "s"),
+             "peak_voltage": ("peak voltage", 1.0, "V"),
+             "max_tilt": ("max tilt", _DEG, "deg")}
+    for key, (label, scale, unit) in names.items():
+        p = sc.percentiles.get(key)
+        if p is not None:
+            rows.append((f"{label} p5 / p50 / p95",
+                         " / ".join(_n(v * scale, ".3g") for v in p) + f" {unit}"))
+    if res.influence and res.failed.any():  # correlation with failure: only when some failed
+        rows.append(("most influential", ", ".join(f"{n} ({c:.2f})"
+                                                   for n, c in res.influence[:3])))
+    return rows
+
+
+def _html_robust(r: Report) -> str:
+    if r.robust is None:
+        return ""
+    return ("<h2 id=\"robust\">Robustness: the robots you could build</h2><p class=\"note\">"
+            "The nominal controller, as flashed, on robots sampled from the parameter file's"
+            " tolerances (masses, CoM heights, wheel radius, motor constants, friction, battery"
+            " voltage, IMU mounting, gyro bias), each run through the 5 deg tilt recovery on the"
+            " nonlinear model with sensors and limits (`balbot robust` for more runs and"
+            " scenarios).</p>" + _table(["quantity", "value"], _robust_rows(r), num_cols=(1,)))
+
+
 def _html_banner(r: Report) -> str:
     if r.verdict.stable:
         return ""
@@ -1234,6 +1289,7 @@ def render_html(r: Report) -> str:
         _html_filter(r),
         _html_design(r),
         _html_scenarios(r),
+        _html_robust(r),
         _html_firmware(r),
         f"<p class=\"note\">Generated by {_e(r.tool)} from parameters with SHA-256"
         f" <span class=\"mono\">{_e(r.params.sha256)}</span>.</p>",
@@ -1322,6 +1378,10 @@ def render_summary(r: Report) -> str:
         "",
         _md_table(_SCENARIO_HEAD, _scenario_rows(r)),
         "",
+        *(() if r.robust is None else ("## Robustness (5 deg tilt, sampled robots)", "",
+                                       _md_table(["quantity", "value"], _robust_rows(r)), "")),
+        *(() if not r.warnings else ("## Warnings", "", *(f"- {_md_cell(w)}"
+                                                         for w in r.warnings), "")),
     ]
     return "\n".join(out)
 

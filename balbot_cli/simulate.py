@@ -892,9 +892,9 @@ def run_verdict(t: np.ndarray, theta: np.ndarray, saturated: np.ndarray, *, fell
     """One word for how a run ends (README, "Simulation verdicts").
 
     In order: ``"fell"``; ``"limit cycle"`` when, over the final window (the last third
-    of the run, at least :data:`VERDICT_WINDOW` s of it), the tilt swings
-    about its mean by more than :data:`SETTLE_THETA` in the window's second half, crosses its mean at
-    least :data:`VERDICT_CROSSINGS` times, and the swing of the window's second half is
+    of the run, at least :data:`VERDICT_WINDOW` s of it), the tilt swings about its
+    mean by more than :data:`SETTLE_THETA` in the window's second half, crosses its mean
+    at least :data:`VERDICT_CROSSINGS` times, and the swing of the window's second half is
     at least :data:`VERDICT_DECAY` times that of its first half (not decaying);
     ``"saturated"`` when the voltage is at the limit in at least
     :data:`VERDICT_SATURATED` of the final window; then ``"settled"`` (the settling
