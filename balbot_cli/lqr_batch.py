@@ -1,0 +1,366 @@
+"""Batched numerics for many designs at once: DARE, gains, poles, margins, step responses.
+
+Every function takes a leading batch axis ``N`` (one design is a batch of one) and has no
+Python loop over designs; the loops that remain run over iterations of an algorithm
+(doubling steps, bisection steps) or over the few distinct sample times / filters.
+
+* :func:`dare` -- the stabilizing DARE solution by the structured doubling algorithm (SDA),
+  checked in the tests against :func:`scipy.linalg.solve_discrete_are` and by its residual.
+* :func:`dlqr` -- gains, closed-loop poles and relative residuals.
+* :func:`loop_from_poles` -- :math:`L(e^{j\\omega})` of a rank-one loop from its closed- and
+  open-loop eigenvalues, :math:`1 + L(z) = \\det(zI - A_{cl}) / \\det(zI - A_{ol})`.
+* :func:`margins` -- gain interval, phase margin (with its crossover) and symmetric disk
+  margin, the same definitions as :func:`balbot_cli.design.loop_margins`.
+* :func:`implemented_basis` / :func:`implemented_gains` -- the implemented loop
+  (:func:`balbot_cli.loop.implemented_loop`) for a batch of gains: its ``Phi`` and
+  ``Gamma`` do not depend on the gains and its gain row is linear in ``[Ki, K]``.
+* :func:`step_responses` -- the linear closed loop from many initial states at once, by
+  doubling the simulated horizon with matrix powers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DesignError
+
+__all__ = ["dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles", "BatchMargins", "margins",
+           "frequency_grid", "ImplementedBasis", "implemented_basis", "implemented_gains",
+           "step_responses"]
+
+
+# --------------------------------------------------------------------------- DARE
+def dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, *, max_iter: int = 64,
+         tol: float = 1e-15, strict: bool = True):
+    """Stabilizing solutions ``X`` (N, n, n) of the DARE for a batch of problems.
+
+    .. math::
+
+        A^T X A - X - A^T X B (R + B^T X B)^{-1} B^T X A + Q = 0 .
+
+    Structured doubling (SDA, Chu, Fan, Lin & Wang 2004): with :math:`A_0 = A`,
+    :math:`G_0 = B R^{-1} B^T`, :math:`H_0 = Q` and :math:`W_k = I + G_k H_k`,
+
+    .. math::
+
+        A_{k+1} = A_k W_k^{-1} A_k, \\quad G_{k+1} = G_k + A_k W_k^{-1} G_k A_k^T, \\quad
+        H_{k+1} = H_k + A_k^T H_k W_k^{-1} A_k,
+
+    and :math:`H_k \\to X` quadratically (the error falls like
+    :math:`\\rho(A_{cl})^{2^{k+1}}`).  ``A``, ``B`` broadcast against ``Q`` (N, n, n) and
+    ``R`` (N, m, m).
+
+    Returns ``X``; with ``strict=False`` ``(X, converged)``, ``converged`` (N,) bool.
+
+    Raises
+    ------
+    DesignError
+        (``strict``) When some problem has not converged after ``max_iter`` doublings (no
+        stabilizing solution: a closed-loop pole would sit on the unit circle).
+    """
+    Q = np.asarray(Q, float)
+    R = np.asarray(R, float)
+    N, n = Q.shape[0], Q.shape[-1]
+    a = np.broadcast_to(np.asarray(A, float), (N, n, n)).copy()
+    b = np.broadcast_to(np.asarray(B, float), (N, n, R.shape[-1]))
+    g = b @ np.linalg.solve(R, np.swapaxes(b, -1, -2))
+    h = Q.copy()
+    eye = np.eye(n)
+    active = np.arange(N)
+    for _ in range(max_iter):
+        ak, gk, hk = a[active], g[active], h[active]
+        sol = np.linalg.solve(eye + gk @ hk, np.concatenate([ak, gk], axis=-1))
+        w_a, w_g = sol[..., :n], sol[..., n:]
+        at = np.swapaxes(ak, -1, -2)
+        h_new = hk + at @ hk @ w_a
+        h_new = (h_new + np.swapaxes(h_new, -1, -2)) / 2.0
+        g_new = gk + ak @ w_g @ at
+        a[active] = ak @ w_a
+        g[active] = (g_new + np.swapaxes(g_new, -1, -2)) / 2.0
+        change = (np.linalg.norm(h_new - hk, axis=(-2, -1))
+                  / np.maximum(1.0, np.linalg.norm(h_new, axis=(-2, -1))))
+        h[active] = h_new
+        active = active[~(change <= tol)]
+        if active.size == 0:
+            break
+    if not strict:
+        converged = np.ones(N, bool)
+        converged[active] = False
+        return h, converged
+    if active.size == 0:
+        return h
+    raise DesignError(f"the discrete Riccati equation did not converge for {active.size} of"
+                      f" {N} weight sets (no stabilizing solution)")
+
+
+@dataclass(frozen=True, eq=False)
+class BatchLQR:
+    """Gains ``K`` (N, m, n), DARE solutions ``S``, closed-loop ``poles`` (N, n) and the
+    relative residuals ``residual`` (N,) (:math:`\\|\\mathcal R(S)\\|_F / \\max(1, \\|S\\|_F)`)."""
+
+    K: np.ndarray
+    S: np.ndarray
+    poles: np.ndarray
+    residual: np.ndarray
+
+
+def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> BatchLQR:
+    """Discrete LQR for a batch of weight sets (``A``, ``B`` shared or batched)."""
+    Q = np.asarray(Q, float)
+    R = np.asarray(R, float)
+    N, n = Q.shape[0], Q.shape[-1]
+    a = np.broadcast_to(np.asarray(A, float), (N, n, n))
+    b = np.broadcast_to(np.asarray(B, float), (N, n, R.shape[-1]))
+    return lqr_from_dare(a, b, Q, R, dare(a, b, Q, R))
+
+
+def lqr_from_dare(A, B, Q, R, S) -> BatchLQR:
+    """Gains, poles and residuals from DARE solutions ``S`` (N, n, n)."""
+    Q = np.asarray(Q, float)
+    R = np.asarray(R, float)
+    N, n = Q.shape[0], Q.shape[-1]
+    a = np.broadcast_to(np.asarray(A, float), (N, n, n))
+    b = np.broadcast_to(np.asarray(B, float), (N, n, R.shape[-1]))
+    s = S
+    bt = np.swapaxes(b, -1, -2)
+    at = np.swapaxes(a, -1, -2)
+    gsg = R + bt @ s @ b
+    k = np.linalg.solve(gsg, bt @ s @ a)
+    res = at @ s @ a - s - at @ s @ b @ k + Q
+    residual = (np.linalg.norm(res, axis=(-2, -1))
+                / np.maximum(1.0, np.linalg.norm(s, axis=(-2, -1))))
+    poles = np.linalg.eigvals(a - b @ k)
+    return BatchLQR(K=k, S=s, poles=poles, residual=residual)
+
+
+# --------------------------------------------------------------------------- margins
+def frequency_grid(points: int = 1200) -> np.ndarray:
+    """(0, pi] rad/sample: geometric near 0 (where the loop has its poles) plus uniform."""
+    return np.unique(np.concatenate([np.geomspace(1e-5, np.pi, points),
+                                     np.linspace(0.0, np.pi, points // 3 + 1)[1:]]))
+
+
+def loop_from_poles(w: np.ndarray, poles_cl: np.ndarray, poles_ol: np.ndarray) -> np.ndarray:
+    """``L(e^{jw})`` (N, W) of rank-one loops from their eigenvalues.
+
+    For :math:`L(z) = K (zI - \\Phi)^{-1}\\Gamma`,
+    :math:`\\det(zI - \\Phi + \\Gamma K) = \\det(zI - \\Phi)\\,(1 + L(z))` (matrix
+    determinant lemma), so :math:`L = \\prod(z - \\lambda^{cl}_i) / \\prod(z - \\lambda^{ol}_i)
+    - 1`.  ``w`` is (W,) shared or (N, W); ``inf`` where ``z`` is an open-loop pole.
+    """
+    w = np.asarray(w, float)
+    z = np.exp(1j * w)
+    if z.ndim == 1:
+        z = z[None, :]
+    ratio = np.ones(np.broadcast_shapes(z.shape, (poles_cl.shape[0], 1)), complex)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for i in range(poles_cl.shape[-1]):  # alternate factors: no overflow for n ~ 20
+            ratio *= (z - poles_cl[:, i:i + 1]) / (z - poles_ol[:, i:i + 1])
+        out = ratio - 1.0
+    return np.where(np.isfinite(out), out, complex(math.inf, 0.0))
+
+
+@dataclass(frozen=True, eq=False)
+class BatchMargins:
+    """Margins of N loops, arrays (N,), the fields of :class:`balbot_cli.design.Margins`
+    (``phase_crossover_hz`` NaN where there is no unit-gain crossing)."""
+
+    gain_min: np.ndarray
+    gain_max: np.ndarray
+    phase_deg: np.ndarray
+    phase_crossover_hz: np.ndarray
+    disk_alpha: np.ndarray
+
+
+def _bisect(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 52):
+    """Vectorized bisection of ``fun(rows, w)`` on brackets ``[lo, hi]`` with a sign change."""
+    f_lo = fun(rows, lo)
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        f_mid = fun(rows, mid)
+        left = np.sign(f_mid) == np.sign(f_lo)
+        lo = np.where(left, mid, lo)
+        f_lo = np.where(left, f_mid, f_lo)
+        hi = np.where(left, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
+            w: np.ndarray | None = None) -> BatchMargins:
+    """Gain interval, phase margin and symmetric disk margin of N stable rank-one loops.
+
+    The definitions of :func:`balbot_cli.design.loop_margins`: candidate gains
+    :math:`-1/L` where :math:`L(e^{j\\omega})` is real and negative (sign changes of
+    :math:`\\sin\\angle L` on the grid, bisected to round-off; :math:`z = \\pm 1`
+    included, :math:`k = 0` always a candidate), the interval around 1; the smallest
+    :math:`|\\angle(-L)|` over the unit-gain crossings (sign changes of
+    :math:`\\log|L|`); :math:`\\alpha = 1/\\max_\\omega |S - 1/2|`,
+    :math:`S = 1/(1 + L)`, golden-section refined around the grid maximum.
+    """
+    poles_cl = np.asarray(poles_cl, complex)
+    N = poles_cl.shape[0]
+    poles_ol = np.broadcast_to(np.asarray(poles_ol, complex), poles_cl.shape)
+    ts = np.broadcast_to(np.asarray(Ts, float), (N,))
+    w = frequency_grid() if w is None else np.asarray(w, float)
+
+    def at(rows, x):
+        return loop_from_poles(x[:, None], poles_cl[rows], poles_ol[rows])[:, 0]
+
+    L = loop_from_poles(w, poles_cl, poles_ol)  # (N, W)
+    finite = np.isfinite(L)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sp = np.where(finite & (L != 0), L.imag / np.abs(L), np.nan)
+        lm = np.where(finite, np.log(np.abs(L)), np.nan)
+
+    # --- gain interval
+    def sin_phase(rows, x):
+        v = at(rows, x)
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(v) & (v != 0), v.imag / np.abs(v), 0.0)
+
+    rows, cols = np.nonzero(sp[:, :-1] * sp[:, 1:] < 0.0)
+    x = _bisect(sin_phase, rows, w[cols], w[cols + 1])
+    cand_rows = [rows, np.arange(N), np.arange(N)]
+    cand_vals = [at(rows, x), at(np.arange(N), np.zeros(N)), at(np.arange(N), np.full(N, np.pi))]
+    v = np.concatenate(cand_vals)
+    r = np.concatenate(cand_rows)
+    ok = np.isfinite(v) & (v.real < 0.0) & (np.abs(v.imag) <= 1e-6 * np.abs(v))
+    with np.errstate(divide="ignore"):
+        c = np.where(ok, -1.0 / np.where(ok, v.real, -1.0), np.nan)
+    gain_min = np.zeros(N)
+    gain_max = np.full(N, math.inf)
+    below, above = ok & (c < 1.0), ok & (c > 1.0)
+    np.maximum.at(gain_min, r[below], c[below])
+    np.minimum.at(gain_max, r[above], c[above])
+
+    # --- phase margin
+    def log_mag(rows, x):
+        with np.errstate(divide="ignore"):
+            return np.log(np.abs(at(rows, x)))
+
+    rows, cols = np.nonzero(lm[:, :-1] * lm[:, 1:] < 0.0)
+    x = _bisect(log_mag, rows, w[cols], w[cols + 1])
+    pm = np.degrees(np.abs(np.angle(-at(rows, x))))
+    phase = np.full(N, math.inf)
+    np.minimum.at(phase, rows, pm)
+    best = np.full(N, np.nan)
+    hit = np.isfinite(phase)
+    # the crossing that attains the minimum (first of equal ones)
+    is_min = pm == phase[rows]
+    order = np.flatnonzero(is_min)[::-1]
+    best[rows[order]] = x[order]
+    crossover = np.where(hit, best / (2.0 * np.pi * ts), np.nan)
+
+    # --- symmetric disk margin: max |S - 1/2|, S = 1/(1 + L)
+    def half_s_minus_t(rows, x):
+        v = at(rows, x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m = np.abs(1.0 / (1.0 + v) - 0.5)
+        return np.where(np.isinf(v), 0.5, m)
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mgrid = np.where(np.isinf(L), 0.5, np.abs(1.0 / (1.0 + L) - 0.5))
+    i = np.nanargmax(mgrid, axis=1)
+    all_rows = np.arange(N)
+    lo, hi = w[np.maximum(i - 1, 0)], w[np.minimum(i + 1, w.size - 1)]
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    a_, b_ = lo.copy(), hi.copy()
+    c_, d_ = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
+    fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
+    for _ in range(60):  # golden section: maximize
+        left = fc_ > fd_
+        b_ = np.where(left, d_, b_)
+        a_ = np.where(left, a_, c_)
+        c_new, d_new = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
+        c_, d_ = c_new, d_new
+        fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
+    peak = np.fmax(mgrid[all_rows, i], np.fmax(fc_, fd_))
+    peak = np.fmax(peak, half_s_minus_t(all_rows, np.zeros(N)))
+    peak = np.fmax(peak, half_s_minus_t(all_rows, np.full(N, np.pi)))
+    with np.errstate(divide="ignore"):
+        alpha = np.where(peak > 0, 1.0 / peak, math.inf)
+    return BatchMargins(gain_min=gain_min, gain_max=gain_max, phase_deg=phase,
+                        phase_crossover_hz=crossover, disk_alpha=alpha)
+
+
+# --------------------------------------------------------------------------- implemented loop
+@dataclass(frozen=True)
+class _GainsOnly:
+    """What :func:`balbot_cli.loop.implemented_loop` reads from a design."""
+
+    Ts: float
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    K: np.ndarray
+    Ki: float | None
+
+
+@dataclass(frozen=True, eq=False)
+class ImplementedBasis:
+    """The implemented loop of one (Ts, filter, window) for any gains.
+
+    ``Phi`` (m, m) and ``Gamma`` (m, 1) of :class:`balbot_cli.loop.ImplementedLoop`, and
+    ``M`` (5, m) (integral; (4, m) nominal) with ``K_L = [Ki, K] @ M``.
+    """
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    M: np.ndarray
+    labels: tuple[str, ...]
+    Ts: float
+
+
+def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, velocity_window: int,
+                      *, integral: bool, A: np.ndarray, B: np.ndarray, imu_height: float,
+                      gravity: float, wheel_radius: float) -> ImplementedBasis:
+    """The implemented loop's matrices for any gains, from :func:`~balbot_cli.loop.implemented_loop`.
+
+    The loop's ``Phi_L``, ``Gamma_L`` are the plant and estimator equations, independent of
+    the gains, and its gain row ``K_L`` is linear in ``[Ki, K]``; so ``len([Ki, K])``
+    evaluations of ``implemented_loop`` with unit gains give ``K_L`` for every design.
+    """
+    from .loop import implemented_loop
+
+    n_g = 5 if integral else 4
+    rows = []
+    loop = None
+    for j in range(n_g):
+        e = np.zeros(n_g)
+        e[j] = 1.0
+        ki, k = (float(e[0]), e[1:]) if integral else (None, e)
+        stub = _GainsOnly(Ts=float(Ts), Phi=np.asarray(Phi), Gamma=np.asarray(Gamma), K=k, Ki=ki)
+        loop = implemented_loop(stub, tilt, velocity_window, A=A, B=B, imu_height=imu_height,
+                                gravity=gravity, wheel_radius=wheel_radius)
+        rows.append(loop.K[0])
+    return ImplementedBasis(Phi=loop.Phi, Gamma=loop.Gamma, M=np.array(rows), labels=loop.labels,
+                            Ts=float(Ts))
+
+
+def implemented_gains(basis: ImplementedBasis, gains: np.ndarray) -> np.ndarray:
+    """``K_L`` (N, 1, m) of the implemented loop for gains ``[Ki, K]`` (N, 5) (or ``K`` (N, 4))."""
+    return (np.asarray(gains, float) @ basis.M)[:, None, :]
+
+
+# --------------------------------------------------------------------------- step responses
+def step_responses(A_cl: np.ndarray, x0: np.ndarray, samples: int) -> np.ndarray:
+    """States (N, n, C, samples) of ``x[k+1] = A_cl x[k]`` from C initial states ``x0`` (N, n, C).
+
+    The horizon is doubled with matrix powers, ``X[:, :, m:2m] = A^m X[:, :, 0:m]``,
+    ``A^{2m} = (A^m)^2``: log2(samples) batched matrix products instead of one per sample.
+    """
+    A_cl = np.asarray(A_cl, float)
+    N, n = A_cl.shape[0], A_cl.shape[-1]
+    C = x0.shape[-1]
+    out = np.empty((N, n, samples * C))
+    out[:, :, :C] = x0
+    m, power = 1, A_cl.copy()
+    while m < samples:
+        take = min(m, samples - m)
+        out[:, :, m * C:(m + take) * C] = power @ out[:, :, :take * C]
+        m += take
+        if m < samples:
+            power = power @ power
+    return out.reshape(N, n, samples, C).transpose(0, 1, 3, 2)
