@@ -27,6 +27,7 @@ from .commands.report import report_cmd as _report_cmd
 from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .commands.verify import verify_cmd as _verify_cmd
+from .commands.sweep import sweep_cmd as _sweep_cmd
 from .errors import BalbotError, InputError, OptionError
 from .fileio import check_output_file
 from .warnings import BalbotWarning
@@ -112,6 +113,7 @@ app.command("simulate")(_simulate_cmd)
 app.command("report")(_report_cmd)
 app.command("verify")(_verify_cmd)
 app.command("robust")(_robust_cmd)
+app.command("sweep")(_sweep_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

@@ -27,9 +27,9 @@ import numpy as np
 
 from .errors import DesignError
 
-__all__ = ["dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles", "BatchMargins", "margins",
-           "frequency_grid", "ImplementedBasis", "implemented_basis", "implemented_gains",
-           "step_responses"]
+__all__ = ["dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles", "BatchMargins",
+           "margins", "frequency_grid", "ImplementedBasis", "implemented_basis",
+           "implemented_gains", "step_responses"]
 
 
 # --------------------------------------------------------------------------- DARE
@@ -316,7 +316,7 @@ class ImplementedBasis:
 def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, velocity_window: int,
                       *, integral: bool, A: np.ndarray, B: np.ndarray, imu_height: float,
                       gravity: float, wheel_radius: float) -> ImplementedBasis:
-    """The implemented loop's matrices for any gains, from :func:`~balbot_cli.loop.implemented_loop`.
+    """The implemented loop's matrices for any gains (from ``loop.implemented_loop``).
 
     The loop's ``Phi_L``, ``Gamma_L`` are the plant and estimator equations, independent of
     the gains, and its gain row ``K_L`` is linear in ``[Ki, K]``; so ``len([Ki, K])``

@@ -212,7 +212,8 @@ def _check_values(grids: dict[str, tuple[float, ...]]) -> None:
             if key in ("qi", "q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot") and v < 0:
                 raise OptionError(option, f"expected values >= 0, got {v:g}")
             if key == "ts" and not 0 < v <= MAX_TS:
-                raise OptionError(option, f"expected sample times 0 < Ts <= {MAX_TS:g} s, got {v:g}")
+                raise OptionError(option, f"expected sample times 0 < Ts <= {MAX_TS:g} s,"
+                                  f" got {v:g}")
             if key == "order" and v not in (1, 2, 3):
                 raise OptionError(option, f"expected filter orders 1, 2 or 3, got {v:g}")
             if key == "fc" and not v > 0:
@@ -530,15 +531,15 @@ def load_sweep_row(path, row: int) -> dict[str, float]:
     OptionError
         ``--from-sweep``/``--row``: unreadable file, not a sweep, no such row.
     """
-    from pathlib import Path
+    from .fileio import read_input
 
     label = str(path)
+    raw = read_input(path, fail=lambda why: OptionError("--from-sweep", f"{label}: {why}"),
+                     expected="a `balbot sweep` CSV or JSON file").data
     try:
-        text = Path(path).read_text("utf-8")
-    except FileNotFoundError:
-        raise OptionError("--from-sweep", f"{label}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OptionError("--from-sweep", f"{label}: cannot read it ({exc})") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise OptionError("--from-sweep", f"{label}: not a sweep file ({exc})") from None
     rows: list[dict]
     if text.lstrip().startswith("{"):
         try:

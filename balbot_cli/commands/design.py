@@ -44,6 +44,12 @@ def design(
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", help="Save the design (with the parameter file's SHA-256) for"
         " export-gains/report --design.", show_default=False)] = None,
+    from_sweep: Annotated[Optional[Path], typer.Option(
+        "--from-sweep", metavar="FILE", help="Take the weights, Ts and filter settings of"
+        " row --row of a `balbot sweep` CSV (-o) or JSON output.", show_default=False)] = None,
+    row: Annotated[Optional[int], typer.Option(
+        "--row", help="Design index (the sweep's 'index' column) for --from-sweep.",
+        show_default=False)] = None,
 ) -> None:
     """Discrete LQR design: gains K, Ki, Nx, Nu, closed-loop poles and stability margins.
 
@@ -56,8 +62,27 @@ def design(
     from ..loop import verdict_to_dict
     from ..pipeline import build_design, build_filter, build_verdict, design_file_dict
 
-    inputs = {"PARAMS": params, "--q-file": q_file}
+    inputs = {"PARAMS": params, "--q-file": q_file, "--from-sweep": from_sweep}
     check_output(output, inputs)
+    if (from_sweep is None) != (row is None):
+        from ..errors import OptionError
+
+        raise OptionError("--row" if from_sweep is None else "--from-sweep",
+                          "needs --from-sweep FILE" if from_sweep is None else "needs --row N")
+    if from_sweep is not None:
+        from ..errors import OptionError
+        from ..sweep import load_sweep_row
+
+        clash = [f for f, v in (("--q", q), ("--q-file", q_file), ("--qi", qi), ("--r", r),
+                                ("--ts", ts), ("--order", order), ("--fc", fc))
+                 if v is not None]
+        if clash or no_integral:
+            raise OptionError("--from-sweep", f"cannot be combined with"
+                              f" {', '.join(clash or ['--no-integral'])} (the sweep's row fixes"
+                              " them)")
+        s = load_sweep_row(from_sweep, row)
+        q = ",".join(repr(s[k]) for k in ("q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot"))
+        qi, r, ts, order, fc = s["qi"], s["r"], s["ts"], s["order"], s["fc"]
     params_file = load_params_arg(params)
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
     # the loop as the firmware closes it, with the estimator in it

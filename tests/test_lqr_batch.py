@@ -1,0 +1,151 @@
+"""Batched numerics against independent oracles: scipy's DARE, the single-design path,
+direct frequency responses, loop.implemented_loop and a plain time-stepping loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+from conftest import assert_close, example_plant
+
+from balbot_cli import lqr_batch as lb
+from balbot_cli.design import Weights, augment, design_lqr, loop_margins
+from balbot_cli.discretize import zoh
+from balbot_cli.errors import DesignError
+from balbot_cli.estimators import design_complementary
+from balbot_cli.loop import implemented_loop
+
+H = np.array([[1.0, 0.0, 0.0, 0.0]])
+
+
+def _random_weights(rng, n):
+    q = np.zeros((n, 5, 5))
+    diag = np.column_stack([10 ** rng.uniform(-3, 0, n), 10 ** rng.uniform(0, 2, n),
+                            10 ** rng.uniform(2, 4.5, n), rng.uniform(0, 5, n),
+                            rng.uniform(0, 5, n)])
+    q[:, np.arange(5), np.arange(5)] = diag
+    r = 10 ** rng.uniform(0.5, 3.5, n)
+    return q, r[:, None, None]
+
+
+@pytest.fixture(scope="module")
+def lab_e(lab_model):
+    d = zoh(lab_model.linear.A, lab_model.linear.B, 0.01)
+    return d, *augment(d.Phi, d.Gamma, H)
+
+
+def test_dare_matches_scipy_and_has_a_small_residual(lab_e):
+    _, phi_e, gamma_e = lab_e
+    rng = np.random.default_rng(1)
+    q, r = _random_weights(rng, 40)
+    x = lb.dare(phi_e, gamma_e, q, r)
+    for i in range(q.shape[0]):
+        ref = scipy.linalg.solve_discrete_are(phi_e, gamma_e, q[i], r[i])
+        assert_close(x[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max(), what=f"set {i}")
+        s = x[i]
+        res = (phi_e.T @ s @ phi_e - s + q[i] - phi_e.T @ s @ gamma_e
+               @ np.linalg.solve(r[i] + gamma_e.T @ s @ gamma_e, gamma_e.T @ s @ phi_e))
+        assert np.linalg.norm(res) / max(1.0, np.linalg.norm(s)) < 1e-12
+
+
+def test_dare_scalar_closed_form():
+    # x+ = a x + b u: X solves b^2 X^2 - (a^2 - 1) r X ... ; the stabilizing root
+    a, b, q, r = 1.2, 0.5, 2.0, 3.0
+    # a^2 X - X - a^2 b^2 X^2 / (r + b^2 X) + q = 0  <=>  b^2 X^2 + (r - a^2 r - q b^2) X - q r = 0
+    c2, c1, c0 = b * b, r - a * a * r - q * b * b, -q * r
+    x_ref = (-c1 + np.sqrt(c1 * c1 - 4 * c2 * c0)) / (2 * c2)
+    x = lb.dare(np.array([[a]]), np.array([[b]]), np.array([[[q]]]), np.array([[[r]]]))
+    assert_close(x[0, 0, 0], x_ref, rtol=1e-14, atol=0.0)
+
+
+def test_dare_refuses_a_problem_without_stabilizing_solution():
+    # the integrator is unweighted and on the unit circle: no stabilizing solution
+    phi = np.array([[1.0, 0.0], [0.0, 0.5]])
+    gam = np.array([[0.0], [1.0]])  # mode 1 uncontrollable and unstable-marginal
+    q = np.array([np.eye(2)])
+    with pytest.raises(DesignError, match="did not converge"):
+        lb.dare(phi, gam, q, np.array([[[1.0]]]))
+    _, conv = lb.dare(phi, gam, q, np.array([[[1.0]]]), strict=False)
+    assert not conv[0]
+
+
+def test_batched_design_equals_the_single_design_path(lab_model):
+    A, B = lab_model.linear.A, lab_model.linear.B
+    rng = np.random.default_rng(7)
+    q, r = _random_weights(rng, 25)
+    for ts in (0.005, 0.01, 0.02):
+        d = zoh(A, B, ts)
+        phi_e, gamma_e = augment(d.Phi, d.Gamma, H)
+        sol = lb.dlqr(phi_e, gamma_e, q, r)
+        assert np.all(sol.residual < 1e-12)
+        for i in range(0, 25, 3):
+            w = Weights(q=tuple(np.diag(q[i])[1:]), qi=float(q[i, 0, 0]), r=float(r[i, 0, 0]))
+            one = design_lqr(A, B, Ts=ts, weights=w, integral=True)
+            assert_close(sol.K[i, 0, 1:], one.K, rtol=1e-9, atol=0.0)
+            assert_close(sol.K[i, 0, 0], one.Ki, rtol=1e-9, atol=0.0)
+            assert_close(np.sort_complex(sol.poles[i]), np.sort_complex(one.poles), rtol=0,
+                         atol=1e-9)
+
+
+def test_loop_from_poles_equals_the_direct_solve():
+    A, B = example_plant()
+    d = zoh(A, B, 0.01)
+    phi_e, gamma_e = augment(d.Phi, d.Gamma, H)
+    q, r = _random_weights(np.random.default_rng(3), 3)
+    sol = lb.dlqr(phi_e, gamma_e, q, r)
+    w = np.linspace(0.01, np.pi, 50)
+    L = lb.loop_from_poles(w, sol.poles, np.broadcast_to(np.linalg.eigvals(phi_e), (3, 5)))
+    for i in range(3):
+        z = np.exp(1j * w)
+        direct = np.array([(sol.K[i] @ np.linalg.solve(zz * np.eye(5) - phi_e, gamma_e))[0, 0]
+                           for zz in z])
+        assert_close(L[i], direct, rtol=1e-9, atol=1e-12)
+
+
+def test_batched_margins_equal_loop_margins(lab_e):
+    d, phi_e, gamma_e = lab_e
+    q, r = _random_weights(np.random.default_rng(11), 12)
+    sol = lb.dlqr(phi_e, gamma_e, q, r)
+    m = lb.margins(sol.poles, np.broadcast_to(np.linalg.eigvals(phi_e), sol.poles.shape), d.Ts)
+    for i in range(12):
+        ref = loop_margins(phi_e, gamma_e, sol.K[i], d.Ts)
+        assert_close(m.gain_min[i], ref.gain_min, rtol=1e-6, atol=1e-9)
+        assert_close(m.gain_max[i], ref.gain_max, rtol=1e-6, atol=0.0)
+        assert_close(m.phase_deg[i], ref.phase_deg, rtol=1e-6, atol=0.0)
+        assert_close(m.phase_crossover_hz[i], ref.phase_crossover_hz, rtol=1e-6, atol=0.0)
+        assert_close(m.disk_alpha[i], ref.disk_alpha, rtol=1e-6, atol=0.0)
+
+
+@pytest.mark.parametrize("order, fc", [(1, 0.2), (2, 0.5), (3, 1.0)])
+def test_implemented_basis_equals_implemented_loop(lab, lab_model, order, fc):
+    A, B = lab_model.linear.A, lab_model.linear.B
+    ts = 0.01
+    d = zoh(A, B, ts)
+    tilt = design_complementary(order=order, Ts=ts, fc=fc, method="backward-euler")
+    kw = dict(A=A, B=B, imu_height=lab.robot.imu.position[2], gravity=lab_model.plant.g,
+              wheel_radius=lab_model.plant.r)
+    basis = lb.implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True, **kw)
+    rng = np.random.default_rng(order)
+    gains = rng.normal(size=(4, 5)) * [0.01, 2, 60, 2, 7]
+    kl = lb.implemented_gains(basis, gains)
+    for i in range(4):
+        one = design_lqr(A, B, Ts=ts, weights=Weights(q=(1, 1, 0, 0), qi=0.1, r=500.0))
+        stub = type("D", (), {"Ts": ts, "Phi": d.Phi, "Gamma": d.Gamma, "K": gains[i, 1:],
+                              "Ki": float(gains[i, 0])})()
+        ref = implemented_loop(stub, tilt, 3, **kw)
+        assert one.Ts == ts
+        assert_close(basis.Phi, ref.Phi, rtol=0, atol=1e-15)
+        assert_close(basis.Gamma, ref.Gamma, rtol=0, atol=1e-15)
+        assert_close(kl[i], ref.K, rtol=1e-13, atol=1e-15)
+
+
+def test_step_responses_equal_a_plain_loop():
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(3, 6, 6)) * 0.3
+    x0 = rng.normal(size=(3, 6, 2))
+    out = lb.step_responses(a, x0, 37)
+    for i in range(3):
+        x = x0[i].copy()
+        for k in range(37):
+            assert_close(out[i, :, :, k], x, rtol=1e-10, atol=1e-12, what=f"k={k}")
+            x = a[i] @ x
