@@ -10,6 +10,7 @@ exit 1; ``--debug`` shows the traceback instead.
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -119,6 +120,12 @@ app.command("sweep")(_sweep_cmd)
 # --------------------------------------------------------------------------- entry point
 def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit status (also used by the tests)."""
+    # One BLAS thread: on balbot's 5x5..16x16 matrices threads cost more than they save
+    # (expm 11 ms instead of 21 us on a busy 2-core machine).  Set in the environment
+    # before numpy loads (threadpoolctl could only limit an already loaded BLAS, and this
+    # costs no import); a value the user set wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     args = list(sys.argv[1:] if argv is None else argv)
     debug = _global_debug(args)
     with warnings.catch_warnings():

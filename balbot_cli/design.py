@@ -657,6 +657,22 @@ def _loop_response(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray, w: np.ndar
     return out
 
 
+def _loop_response_eig(w: np.ndarray, poles_cl: np.ndarray, poles_ol: np.ndarray) -> np.ndarray:
+    """L(e^{jw}) from eigenvalues: ``1 + L(z) = det(zI - Phi + Gamma K) / det(zI - Phi)``.
+
+    The matrix determinant lemma for the rank-one loop, so that
+    :math:`L = \\prod_i (z - \\lambda^{cl}_i)/(z - \\lambda^{ol}_i) - 1`: ``n`` complex
+    multiplications per frequency instead of an ``n x n`` solve; ``inf`` at open-loop poles.
+    """
+    z = np.exp(1j * np.asarray(w, dtype=float))
+    ratio = np.ones(z.shape, complex)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for lc, lo in zip(poles_cl, poles_ol, strict=True):
+            ratio *= (z - lc) / (z - lo)
+        out = ratio - 1.0
+    return np.where(np.isfinite(out), out, complex(math.inf, 0.0))
+
+
 def _spectral_radius(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray, gain: complex) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(phi - gain * (gamma @ k)))))
 
@@ -668,10 +684,102 @@ def _frequency_grid() -> np.ndarray:
     )
 
 
+def bracketed_root(fun, a: float, b: float, *, xtol: float = 1e-15,
+                   rtol: float = 4 * np.finfo(float).eps, maxiter: int = 200) -> float:
+    """A root of ``fun`` in ``[a, b]``, where ``fun(a)`` and ``fun(b)`` differ in sign.
+
+    Brent's method (Brent 1973, *Algorithms for Minimization without Derivatives*, ch. 4;
+    the ``zeroin`` algorithm): inverse quadratic interpolation or secant steps, with a
+    bisection whenever they would leave the bracket or converge too slowly, so it never
+    needs more than about ``log2((b - a)/xtol)^2`` evaluations.  Stops when the bracket is
+    narrower than ``2 (xtol + rtol |x|)``.  Replaces ``scipy.optimize.brentq`` (whose import
+    alone costs ~0.16 s) with the same algorithm and tolerances.
+
+    Raises
+    ------
+    ValueError
+        If ``fun(a)`` and ``fun(b)`` have the same (non-zero) sign.
+    """
+    fa, fb = float(fun(a)), float(fun(b))
+    if fa == 0.0:
+        return float(a)
+    if fb == 0.0:
+        return float(b)
+    if (fa > 0.0) == (fb > 0.0):
+        raise ValueError(f"bracketed_root: f(a) = {fa:g} and f(b) = {fb:g} have the same sign")
+    c, fc = a, fa
+    d = e = b - a
+    for _ in range(maxiter):
+        if (fb > 0.0) == (fc > 0.0):  # keep the root between b and c
+            c, fc = a, fa
+            d = e = b - a
+        if abs(fc) < abs(fb):  # b is the best estimate
+            a, b, c = b, c, b
+            fa, fb, fc = fb, fc, fb
+        tol = 2.0 * np.finfo(float).eps * abs(b) + 0.5 * xtol + 0.5 * rtol * abs(b)
+        m = 0.5 * (c - b)
+        if abs(m) <= tol or fb == 0.0:
+            return float(b)
+        if abs(e) >= tol and abs(fa) > abs(fb):
+            s = fb / fa
+            if a == c:  # secant
+                p, q = 2.0 * m * s, 1.0 - s
+            else:  # inverse quadratic interpolation
+                q, r = fa / fc, fb / fc
+                p = s * (2.0 * m * q * (q - r) - (b - a) * (r - 1.0))
+                q = (q - 1.0) * (r - 1.0) * (s - 1.0)
+            if p > 0.0:
+                q = -q
+            else:
+                p = -p
+            if 2.0 * p < min(3.0 * m * q - abs(tol * q), abs(e * q)):
+                e, d = d, p / q
+            else:
+                d = e = m  # bisection
+        else:
+            d = e = m
+        a, fa = b, fb
+        b += d if abs(d) > tol else (tol if m > 0 else -tol)
+        fb = float(fun(b))
+    return float(b)
+
+
+def golden_max(fun, a: float, b: float, *, xtol: float = 1e-13) -> tuple[float, float]:
+    """``(x, fun(x))`` at a maximum of ``fun`` on ``[a, b]`` by golden-section search.
+
+    Converges to a local maximum (the global one for a unimodal ``fun``), shrinking the
+    interval by 0.618 per evaluation until it is narrower than ``xtol``; the endpoints
+    are not evaluated.
+    """
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - invphi * (b - a), a + invphi * (b - a)
+    fc, fd = fun(c), fun(d)
+    while b - a > xtol:
+        if fc > fd:
+            b, d, fd = d, c, fc
+            c = b - invphi * (b - a)
+            fc = fun(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + invphi * (b - a)
+            fd = fun(d)
+        if b - a <= xtol or c >= d:
+            break
+    return (c, fc) if fc > fd else (d, fd)
+
+
+def _root_near(fun, a: float, b: float) -> float:
+    """The root in ``[a, b]`` of a sign change seen on the grid; when a point evaluation
+    does not confirm it (round-off at a value ~1e-16, e.g. L real at z = -1, where the
+    vectorized and the scalar exp differ in the last bit), the endpoint nearer zero."""
+    fa, fb = float(fun(a)), float(fun(b))
+    if fa == 0.0 or fb == 0.0 or (fa > 0.0) != (fb > 0.0):
+        return bracketed_root(fun, a, b, xtol=1e-15)
+    return a if abs(fa) <= abs(fb) else b
+
+
 def _refine_roots(fun, w: np.ndarray, vals: np.ndarray) -> list[float]:
     """Roots of ``fun`` bracketed by the sign changes of ``vals`` on the grid ``w``."""
-    from scipy.optimize import brentq  # lazy
-
     roots = []
     finite = np.isfinite(vals)
     for i in range(len(w) - 1):
@@ -681,9 +789,7 @@ def _refine_roots(fun, w: np.ndarray, vals: np.ndarray) -> list[float]:
         if a == 0.0:
             roots.append(float(w[i]))
         elif a * b < 0.0:
-            roots.append(
-                float(brentq(fun, w[i], w[i + 1], xtol=1e-15, rtol=4 * np.finfo(float).eps))
-            )
+            roots.append(_root_near(fun, float(w[i]), float(w[i + 1])))
     if finite[-1] and vals[-1] == 0.0:
         roots.append(float(w[-1]))
     return roots
@@ -755,15 +861,17 @@ def loop_margins(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Ts: float) -
     gamma = _matrix("Gamma", Gamma, (n, 1))
     k = _matrix("K", K, (1, n))
     ts = float(Ts)
-    rho1 = _spectral_radius(phi, gamma, k, 1.0)
+    poles_cl = np.linalg.eigvals(phi - gamma @ k)
+    rho1 = float(np.max(np.abs(poles_cl)))
     if not rho1 < 1.0:
         raise DesignError(f"margins: the closed loop is not stable (largest |z| = {rho1:.6g})")
+    poles_ol = np.linalg.eigvals(phi)
 
     w = _frequency_grid()
-    L = _loop_response(phi, gamma, k, w)
+    L = _loop_response_eig(w, poles_cl, poles_ol)
 
     def loop_at(x: float) -> complex:
-        return complex(_loop_response(phi, gamma, k, np.array([x]))[0])
+        return complex(_loop_response_eig(np.array([x]), poles_cl, poles_ol)[0])
 
     # --- gain interval: frequencies where L is real and negative
     def sin_phase(x: float) -> float:
@@ -772,13 +880,11 @@ def loop_margins(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Ts: float) -
 
     with np.errstate(invalid="ignore", divide="ignore"):
         sp = np.where(np.isfinite(L) & (L != 0), L.imag / np.abs(L), np.nan)
-    from scipy.optimize import brentq  # lazy
-
     seeds = []
     for w0 in _real_loop_frequencies(phi, gamma, k):
         lo, hi = max(w0 * (1 - 1e-2), 1e-9), min(w0 * (1 + 1e-2), math.pi)
         if hi > lo and sin_phase(lo) * sin_phase(hi) < 0.0:
-            seeds.append(float(brentq(sin_phase, lo, hi, xtol=1e-15)))
+            seeds.append(_root_near(sin_phase, lo, hi))
     candidates = [0.0]
     for x in _refine_roots(sin_phase, w, sp) + seeds + [0.0, math.pi]:
         v = loop_at(x)
@@ -815,17 +921,11 @@ def loop_margins(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Ts: float) -
     m = half_s_minus_t(L)
     i = int(np.nanargmax(m))
     peak = float(m[i])
-    from scipy.optimize import minimize_scalar  # lazy
-
     lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
     if hi > lo:
-        res = minimize_scalar(
-            lambda x: -float(half_s_minus_t(np.array([loop_at(x)]))[0]),
-            bounds=(lo, hi),
-            method="bounded",
-            options={"xatol": 1e-13},
-        )
-        peak = max(peak, -float(res.fun))
+        _, best = golden_max(lambda x: float(half_s_minus_t(np.array([loop_at(x)]))[0]),
+                             float(lo), float(hi), xtol=1e-13)
+        peak = max(peak, best)
     # the endpoints z = 1 and z = -1
     for x in (0.0, math.pi):
         peak = max(peak, float(half_s_minus_t(np.array([loop_at(x)]))[0]))

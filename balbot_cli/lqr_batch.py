@@ -137,10 +137,25 @@ def lqr_from_dare(A, B, Q, R, S) -> BatchLQR:
 
 
 # --------------------------------------------------------------------------- margins
-def frequency_grid(points: int = 1200) -> np.ndarray:
-    """(0, pi] rad/sample: geometric near 0 (where the loop has its poles) plus uniform."""
+def frequency_grid(points: int = 300) -> np.ndarray:
+    """(0, pi] rad/sample: geometric near 0 (where the loop has its poles) plus uniform.
+
+    Coarse on purpose: the grid only brackets the crossings, which are then bisected to
+    round-off on the exact response (4.5 % spacing: two crossings of a smooth LQR loop are
+    farther apart than that).
+    """
     return np.unique(np.concatenate([np.geomspace(1e-5, np.pi, points),
-                                     np.linspace(0.0, np.pi, points // 3 + 1)[1:]]))
+                                     np.linspace(0.0, np.pi, points // 4 + 1)[1:]]))
+
+
+def _char(z: np.ndarray, poles: np.ndarray) -> np.ndarray:
+    """``prod_i (z - p_i)``: (N, W) for poles (N, n) and z (W,) or (N, W)."""
+    out = z - poles[:, :1]
+    tmp = np.empty_like(out)
+    for i in range(1, poles.shape[-1]):
+        np.subtract(z, poles[:, i:i + 1], out=tmp)
+        out *= tmp
+    return out
 
 
 def loop_from_poles(w: np.ndarray, poles_cl: np.ndarray, poles_ol: np.ndarray) -> np.ndarray:
@@ -149,18 +164,21 @@ def loop_from_poles(w: np.ndarray, poles_cl: np.ndarray, poles_ol: np.ndarray) -
     For :math:`L(z) = K (zI - \\Phi)^{-1}\\Gamma`,
     :math:`\\det(zI - \\Phi + \\Gamma K) = \\det(zI - \\Phi)\\,(1 + L(z))` (matrix
     determinant lemma), so :math:`L = \\prod(z - \\lambda^{cl}_i) / \\prod(z - \\lambda^{ol}_i)
-    - 1`.  ``w`` is (W,) shared or (N, W); ``inf`` where ``z`` is an open-loop pole.
+    - 1`.  ``w`` is (W,) shared or (N, W); ``poles_ol`` (n,) shared or (N, n); ``inf``
+    where ``z`` is an open-loop pole.
     """
     w = np.asarray(w, float)
     z = np.exp(1j * w)
     if z.ndim == 1:
         z = z[None, :]
-    ratio = np.ones(np.broadcast_shapes(z.shape, (poles_cl.shape[0], 1)), complex)
+    poles_ol = np.asarray(poles_ol, complex)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for i in range(poles_cl.shape[-1]):  # alternate factors: no overflow for n ~ 20
-            ratio *= (z - poles_cl[:, i:i + 1]) / (z - poles_ol[:, i:i + 1])
-        out = ratio - 1.0
+        den = _char(z, poles_ol[None, :] if poles_ol.ndim == 1 else poles_ol)
+        out = _char(z, poles_cl) / den - 1.0
     return np.where(np.isfinite(out), out, complex(math.inf, 0.0))
+
+
+_MARGIN_CHUNK = 2000
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,7 +193,7 @@ class BatchMargins:
     disk_alpha: np.ndarray
 
 
-def _bisect(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 52):
+def _bisect(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 44):
     """Vectorized bisection of ``fun(rows, w)`` on brackets ``[lo, hi]`` with a sign change."""
     f_lo = fun(rows, lo)
     for _ in range(iters):
@@ -194,42 +212,55 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
 
     The definitions of :func:`balbot_cli.design.loop_margins`: candidate gains
     :math:`-1/L` where :math:`L(e^{j\\omega})` is real and negative (sign changes of
-    :math:`\\sin\\angle L` on the grid, bisected to round-off; :math:`z = \\pm 1`
+    :math:`\\mathrm{Im}\\, L` on the grid, bisected to round-off; :math:`z = \\pm 1`
     included, :math:`k = 0` always a candidate), the interval around 1; the smallest
-    :math:`|\\angle(-L)|` over the unit-gain crossings (sign changes of
-    :math:`\\log|L|`); :math:`\\alpha = 1/\\max_\\omega |S - 1/2|`,
-    :math:`S = 1/(1 + L)`, golden-section refined around the grid maximum.
+    :math:`|\\angle(-L)|` over the unit-gain crossings (sign changes of :math:`|L|^2 - 1`);
+    :math:`\\alpha = 1/\\max_\\omega |S - 1/2|`, :math:`S = 1/(1 + L)`, golden-section
+    refined around the grid maximum.  ``poles_ol`` is (n,) when all loops share it.
     """
     poles_cl = np.asarray(poles_cl, complex)
     N = poles_cl.shape[0]
-    poles_ol = np.broadcast_to(np.asarray(poles_ol, complex), poles_cl.shape)
+    poles_ol = np.asarray(poles_ol, complex)
+    shared = poles_ol.ndim == 1
     ts = np.broadcast_to(np.asarray(Ts, float), (N,))
+    if N > _MARGIN_CHUNK:  # rows in cache-sized blocks (the grid arrays are N x W complex)
+        parts = [margins(poles_cl[i:i + _MARGIN_CHUNK],
+                         poles_ol if shared else poles_ol[i:i + _MARGIN_CHUNK],
+                         ts[i:i + _MARGIN_CHUNK], w) for i in range(0, N, _MARGIN_CHUNK)]
+        return BatchMargins(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                              ("gain_min", "gain_max", "phase_deg", "phase_crossover_hz",
+                               "disk_alpha")))
     w = frequency_grid() if w is None else np.asarray(w, float)
 
     def at(rows, x):
-        return loop_from_poles(x[:, None], poles_cl[rows], poles_ol[rows])[:, 0]
+        return loop_from_poles(x[:, None], poles_cl[rows],
+                               poles_ol if shared else poles_ol[rows])[:, 0]
 
-    L = loop_from_poles(w, poles_cl, poles_ol)  # (N, W)
-    finite = np.isfinite(L)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sp = np.where(finite & (L != 0), L.imag / np.abs(L), np.nan)
-        lm = np.where(finite, np.log(np.abs(L)), np.nan)
+    # the grid, in real arithmetic on the characteristic polynomials (the open loop's once
+    # when shared): L = (p_cl - p_ol)/p_ol, so sign Im L = sign Im(p_cl conj p_ol) and
+    # sign(|L|^2 - 1) = sign(|p_cl - p_ol|^2 - |p_ol|^2)
+    z = np.exp(1j * w)[None, :]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        p_ol = _char(z, poles_ol[None, :] if shared else poles_ol)
+        p_cl = _char(z, poles_cl)
+        cross = p_cl * np.conj(p_ol)
+        im = cross.imag
+        ol2 = p_ol.real ** 2 + p_ol.imag ** 2
+        cl2 = p_cl.real ** 2 + p_cl.imag ** 2
+        mag = cl2 - 2.0 * cross.real  # |p_cl - p_ol|^2 - |p_ol|^2
+    all_rows = np.arange(N)
 
     # --- gain interval
-    def sin_phase(rows, x):
+    def im_part(rows, x):
         v = at(rows, x)
-        with np.errstate(invalid="ignore"):
-            return np.where(np.isfinite(v) & (v != 0), v.imag / np.abs(v), 0.0)
+        return np.where(np.isfinite(v), v.imag, 0.0)
 
-    rows, cols = np.nonzero(sp[:, :-1] * sp[:, 1:] < 0.0)
-    x = _bisect(sin_phase, rows, w[cols], w[cols + 1])
-    cand_rows = [rows, np.arange(N), np.arange(N)]
-    cand_vals = [at(rows, x), at(np.arange(N), np.zeros(N)), at(np.arange(N), np.full(N, np.pi))]
-    v = np.concatenate(cand_vals)
-    r = np.concatenate(cand_rows)
+    rows, cols = np.nonzero(im[:, :-1] * im[:, 1:] < 0.0)
+    x = _bisect(im_part, rows, w[cols], w[cols + 1])
+    v = np.concatenate([at(rows, x), at(all_rows, np.zeros(N)), at(all_rows, np.full(N, np.pi))])
+    r = np.concatenate([rows, all_rows, all_rows])
     ok = np.isfinite(v) & (v.real < 0.0) & (np.abs(v.imag) <= 1e-6 * np.abs(v))
-    with np.errstate(divide="ignore"):
-        c = np.where(ok, -1.0 / np.where(ok, v.real, -1.0), np.nan)
+    c = np.where(ok, -1.0 / np.where(ok, v.real, -1.0), np.nan)
     gain_min = np.zeros(N)
     gain_max = np.full(N, math.inf)
     below, above = ok & (c < 1.0), ok & (c > 1.0)
@@ -241,43 +272,39 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
         with np.errstate(divide="ignore"):
             return np.log(np.abs(at(rows, x)))
 
-    rows, cols = np.nonzero(lm[:, :-1] * lm[:, 1:] < 0.0)
+    rows, cols = np.nonzero(mag[:, :-1] * mag[:, 1:] < 0.0)
     x = _bisect(log_mag, rows, w[cols], w[cols + 1])
     pm = np.degrees(np.abs(np.angle(-at(rows, x))))
     phase = np.full(N, math.inf)
     np.minimum.at(phase, rows, pm)
     best = np.full(N, np.nan)
-    hit = np.isfinite(phase)
-    # the crossing that attains the minimum (first of equal ones)
-    is_min = pm == phase[rows]
-    order = np.flatnonzero(is_min)[::-1]
-    best[rows[order]] = x[order]
-    crossover = np.where(hit, best / (2.0 * np.pi * ts), np.nan)
+    is_min = np.flatnonzero(pm == phase[rows])[::-1]  # the first crossing attaining it
+    best[rows[is_min]] = x[is_min]
+    crossover = np.where(np.isfinite(phase), best / (2.0 * np.pi * ts), np.nan)
 
-    # --- symmetric disk margin: max |S - 1/2|, S = 1/(1 + L)
+    # --- symmetric disk margin: max |S - 1/2| = |2 p_ol - p_cl| / (2 |p_cl|)
     def half_s_minus_t(rows, x):
         v = at(rows, x)
         with np.errstate(invalid="ignore", divide="ignore"):
             m = np.abs(1.0 / (1.0 + v) - 0.5)
         return np.where(np.isinf(v), 0.5, m)
 
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mgrid = np.where(np.isinf(L), 0.5, np.abs(1.0 / (1.0 + L) - 0.5))
-    i = np.nanargmax(mgrid, axis=1)
-    all_rows = np.arange(N)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        # |2 p_ol - p_cl|^2 / |p_cl|^2 = (4 |p_ol|^2 - 4 Re(p_cl conj p_ol) + |p_cl|^2) / |p_cl|^2
+        m2 = (4.0 * ol2 - 4.0 * cross.real + cl2) / cl2
+    i = np.argmax(m2, axis=1)
     lo, hi = w[np.maximum(i - 1, 0)], w[np.minimum(i + 1, w.size - 1)]
     invphi = (math.sqrt(5.0) - 1.0) / 2.0
     a_, b_ = lo.copy(), hi.copy()
     c_, d_ = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
     fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
-    for _ in range(60):  # golden section: maximize
+    for _ in range(60):  # golden section, maximizing
         left = fc_ > fd_
         b_ = np.where(left, d_, b_)
         a_ = np.where(left, a_, c_)
-        c_new, d_new = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
-        c_, d_ = c_new, d_new
+        c_, d_ = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
         fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
-    peak = np.fmax(mgrid[all_rows, i], np.fmax(fc_, fd_))
+    peak = np.fmax(np.sqrt(m2[all_rows, i]) / 2.0, np.fmax(fc_, fd_))
     peak = np.fmax(peak, half_s_minus_t(all_rows, np.zeros(N)))
     peak = np.fmax(peak, half_s_minus_t(all_rows, np.full(N, np.pi)))
     with np.errstate(divide="ignore"):

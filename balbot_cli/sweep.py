@@ -158,15 +158,18 @@ def pareto_front(objectives: np.ndarray) -> np.ndarray:
     f = np.asarray(objectives, float)
     ok = np.flatnonzero(np.all(np.isfinite(f), axis=1))
     order = ok[np.lexsort(f[ok].T[::-1])]
-    front: list[int] = []
-    fr = np.empty((0, f.shape[1]))
+    front = np.empty(order.size, dtype=int)
+    fr = np.empty((order.size, f.shape[1]))
+    count = 0
     for i in order:
         p = f[i]
-        if fr.size and np.any(np.all(fr <= p, axis=1) & np.any(fr < p, axis=1)):
-            continue
-        front.append(int(i))
-        fr = f[front]
-    return np.array(sorted(front), dtype=int)
+        if count:
+            prev = fr[:count]
+            if np.any(np.all(prev <= p, axis=1) & np.any(prev < p, axis=1)):
+                continue
+        front[count], fr[count] = i, p
+        count += 1
+    return np.sort(front[:count])
 
 
 def pareto_brute_force(objectives: np.ndarray) -> np.ndarray:
@@ -286,7 +289,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         g_idx = sel[good]
         if g_idx.size:
             ol = np.linalg.eigvals(phi_e)
-            m = lb.margins(lq.poles[good], np.broadcast_to(ol, lq.poles[good].shape), ts)
+            m = lb.margins(lq.poles[good], ol, ts)
             out["gain_min"][g_idx], out["gain_max"][g_idx] = m.gain_min, m.gain_max
             out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
         n_w = robot.estimator.window_samples(float(ts))
@@ -316,7 +319,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                 s_idx = idx[stable]
                 if s_idx.size:
                     ol = np.linalg.eigvals(basis.Phi)
-                    m = lb.margins(cl[stable], np.broadcast_to(ol, cl[stable].shape), ts)
+                    m = lb.margins(cl[stable], ol, ts)
                     out["gain_min_implemented"][s_idx] = m.gain_min
                     out["gain_max_implemented"][s_idx] = m.gain_max
                     out["phase_margin_implemented"][s_idx] = m.phase_deg

@@ -149,3 +149,51 @@ def test_step_responses_equal_a_plain_loop():
         for k in range(37):
             assert_close(out[i, :, :, k], x, rtol=1e-10, atol=1e-12, what=f"k={k}")
             x = a[i] @ x
+
+
+# --------------------------------------------------------------------------- single design
+def test_bracketed_root_against_closed_forms_and_scipy():
+    import math
+
+    from scipy.optimize import brentq
+
+    from balbot_cli.design import bracketed_root
+
+    cases = [(math.cos, 0.0, 3.0, math.pi / 2), (lambda x: x**3 - 2.0, 0.0, 2.0, 2 ** (1 / 3)),
+             (lambda x: math.exp(x) - 10.0, -5.0, 5.0, math.log(10.0)),
+             (lambda x: (x - 1e-7) * 1e12, 0.0, 1.0, 1e-7),
+             (lambda x: math.copysign(1.0, x - 0.3), 0.0, 1.0, 0.3)]  # a step: bisection
+    for f, a, b, root in cases:
+        x = bracketed_root(f, a, b, xtol=1e-15)
+        assert_close(x, root, rtol=1e-14, atol=1e-15)
+        assert_close(x, brentq(f, a, b, xtol=1e-15), rtol=1e-14, atol=1e-15)
+    assert bracketed_root(math.sin, 0.0, 1.0) == 0.0
+    with pytest.raises(ValueError, match="same sign"):
+        bracketed_root(math.cos, 0.0, 1.0)
+
+
+def test_golden_max_finds_a_closed_form_maximum():
+    import math
+
+    from balbot_cli.design import golden_max
+
+    x, fx = golden_max(lambda t: -(t - 0.7) ** 2 + 3.0, 0.0, 2.0, xtol=1e-13)
+    assert_close(x, 0.7, rtol=0, atol=1e-6)  # the flat top: f is exact to (dx)^2
+    assert_close(fx, 3.0, rtol=1e-15, atol=0.0)
+    x, _ = golden_max(lambda t: math.sin(t), 0.0, 3.0, xtol=1e-13)
+    assert_close(x, math.pi / 2, rtol=0, atol=1e-6)
+
+
+def test_single_design_loop_response_by_eigenvalues_equals_the_direct_solve(lab, lab_model):
+    from balbot_cli.design import _frequency_grid, _loop_response, _loop_response_eig
+    from balbot_cli.pipeline import build_design, build_filter, build_loop
+
+    dr = build_design(lab)
+    loop = build_loop(dr, build_filter(lab, ts=dr.design.Ts))
+    d = dr.design
+    k_e = np.concatenate([[d.Ki], d.K])[None, :]
+    w = _frequency_grid()
+    for phi, gam, k in ((d.Phi_e, d.Gamma_e, k_e), (loop.Phi, loop.Gamma, loop.K)):
+        direct = _loop_response(np.asarray(phi), np.asarray(gam), k, w)
+        fast = _loop_response_eig(w, np.linalg.eigvals(phi - gam @ k), np.linalg.eigvals(phi))
+        assert_close(fast, direct, rtol=1e-7, atol=1e-12)

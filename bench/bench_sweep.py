@@ -1,0 +1,114 @@
+"""Issue 13's speed targets (`make bench`, not timed tests).
+
+1. 10,000 designs with K, poles and ideal margins in process: <= 1 s.
+2. 10,000 designs with implemented margins and step metrics (`run_sweep`) in process: <= 10 s.
+3. `balbot sweep` of 1,000 designs end to end <= 0.2 x the python-control peer script
+   (bench/peer_dlqr_loop.py: `dlqr` + `margin` in a loop over the same 1,000 weight sets).
+   Fresh processes, medians of 3.
+(`balbot design --json` against the python-control design script, <= 0.40 x, is
+bench/bench_design.py.)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the balbot CLI does
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+from run import BALBOT  # noqa: E402
+
+R_GRID = "50:5000:100:log"     # 100 x 10 = 1,000 designs for the end-to-end comparison
+QT_GRID = "3000:30000:10:log"
+
+
+def timed(fn, repeat: int = 3) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def run_s(cmd: list[str], repeat: int = 3) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def line(label: str, seconds: float, target: str = "") -> None:
+    print(f"{label:<60} {seconds * 1e3:9.1f} ms  {target}")
+
+
+def main() -> None:
+    import numpy as np
+
+    from balbot_cli import lqr_batch as lb
+    from balbot_cli.design import augment
+    from balbot_cli.discretize import zoh
+    from balbot_cli.params import load_params
+    from balbot_cli.pipeline import build_model
+    from balbot_cli.sweep import Sweep, _defaults, parse_grid, run_sweep
+
+    params = load_params()
+    model = build_model(params)
+    d = zoh(model.linear.A, model.linear.B, params.robot.design.ts)
+    phi_e, gamma_e = augment(d.Phi, d.Gamma, np.array([[1.0, 0, 0, 0]]))
+    rng = np.random.default_rng(0)
+    n = 10_000
+    q = np.zeros((n, 5, 5))
+    q[:, range(5), range(5)] = np.column_stack([
+        10 ** rng.uniform(-2, 0, n), 10 ** rng.uniform(0.5, 2, n), 10 ** rng.uniform(3, 4.5, n),
+        np.zeros(n), np.zeros(n)])
+    r = (10 ** rng.uniform(1.7, 3.7, n))[:, None, None]
+    ol = np.linalg.eigvals(phi_e)
+
+    def ideal():
+        sol = lb.dlqr(phi_e, gamma_e, q, r)
+        lb.margins(sol.poles, ol, d.Ts)
+
+    print("in process, median of 3 after a warm-up (lab robot)")
+    t1 = timed(ideal)
+    line("10,000 designs: K, poles, ideal margins", t1, f"target <= 1000 ms: "
+         f"{'met' if t1 <= 1.0 else 'NOT met'}")
+    grid = Sweep({"r": parse_grid("--r", "50:5000:100:log"),
+                  "fc": parse_grid("--fc", "0.1:1:10:log"),
+                  "q_theta": parse_grid("--q-theta", "3000:30000:10:log")})
+    t2 = timed(lambda: run_sweep(params, grid), repeat=1)
+    line("10,000 designs: + implemented margins, step metrics", t2,
+         f"target <= 10000 ms: {'met' if t2 <= 10.0 else 'NOT met'}")
+
+    dflt = _defaults(params)
+    weights = [[dflt["qi"], dflt["q_gamma"], qt, dflt["q_gamma_dot"], dflt["q_theta_dot"], rr]
+               for rr in parse_grid("--r", R_GRID) for qt in parse_grid("--q-theta", QT_GRID)]
+    with tempfile.TemporaryDirectory() as tmp:
+        wfile = Path(tmp) / "weights.json"
+        wfile.write_text(json.dumps({"A": model.linear.A.tolist(), "B": model.linear.B.tolist(),
+                                     "Ts": d.Ts, "weights": weights}))
+        ours = run_s([*BALBOT, "sweep", "--r", R_GRID, "--q-theta", QT_GRID, "-o",
+                      str(Path(tmp) / "s.csv")])
+        peer = run_s([sys.executable, str(ROOT / "bench" / "peer_dlqr_loop.py"), str(wfile)])
+    print("\nfresh processes, median of 3")
+    line(f"balbot sweep, {len(weights)} designs (end to end, CSV)", ours)
+    line(f"python-control dlqr + margin loop, {len(weights)} weight sets", peer)
+    ratio = ours / peer
+    print(f"{'ratio (balbot sweep / python-control loop)':<60} {ratio:9.3f}     target <= 0.2:"
+          f" {'met' if ratio <= 0.2 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
