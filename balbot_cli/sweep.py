@@ -483,9 +483,10 @@ def render_front(result: SweepResult, limit: int = 20) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_front(result: SweepResult) -> bytes:
-    """SVG: settling time vs peak voltage of every stable design, coloured by the implemented
-    phase margin, the front drawn over it and the parameter file's design marked."""
+def plot_front(result: SweepResult, fmt: str = "svg") -> bytes:
+    """SVG (or ``fmt``, e.g. ``"png"``): settling time vs peak voltage of every stable
+    design, coloured by the implemented phase margin, the front drawn over it and the
+    parameter file's design marked."""
     from matplotlib import rc_context
     from matplotlib.figure import Figure
 
@@ -500,7 +501,7 @@ def plot_front(result: SweepResult) -> bytes:
         ax = fig.add_subplot(1, 1, 1)
         sc = ax.scatter(cols["settling_time"][ok], cols["peak_voltage_step"][ok], s=12,
                         c=cols["phase_margin_implemented"][ok], cmap="viridis",
-                        label=f"stable designs ({int(ok.sum())})")
+                        label=f"stable, settled in {HORIZON_S:g} s ({int(ok.sum())})")
         fig.colorbar(sc, ax=ax, label="implemented phase margin [deg]")
         p = result.pareto[np.argsort(cols["settling_time"][result.pareto], kind="stable")]
         ax.plot(cols["settling_time"][p], cols["peak_voltage_step"][p], "o", mfc="none",
@@ -519,7 +520,8 @@ def plot_front(result: SweepResult) -> bytes:
                  " voltage, implemented phase margin).", fontsize=7.5, wrap=True)
         fig.subplots_adjust(bottom=0.16)
         buf = io.BytesIO()
-        fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": f"balbot {__version__}"})
+        meta = {"Date": None, "Creator": f"balbot {__version__}"} if fmt == "svg" else None
+        fig.savefig(buf, format=fmt, metadata=meta)
     return buf.getvalue()
 
 

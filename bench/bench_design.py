@@ -41,6 +41,7 @@ def main() -> None:
     try:
         compare("balbot design --json (end to end)", [*BALBOT, "design", "--json"],
                 [sys.executable, fh.name], "python-control c2d + dlqr script")
+        print(f"{'target (issue 13)':<48}    <= 0.40")
     finally:
         Path(fh.name).unlink()
 

@@ -82,7 +82,8 @@ def design(
                               " them)")
         s = load_sweep_row(from_sweep, row)
         q = ",".join(repr(s[k]) for k in ("q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot"))
-        qi, r, ts, order, fc = s["qi"], s["r"], s["ts"], s["order"], s["fc"]
+        qi, r, order = s["qi"], s["r"], s["order"]
+        ts, fc = repr(s["ts"]), repr(s["fc"])  # these flags take quantity strings
     params_file = load_params_arg(params)
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
     # the loop as the firmware closes it, with the estimator in it
