@@ -36,8 +36,9 @@ Stability margins (:func:`loop_margins`) are those of the discrete loop broken a
 the plant input, :math:`L(z) = K_e (zI - \\Phi_e)^{-1} \\Gamma_e` (nominal:
 :math:`K (zI - \\Phi)^{-1} \\Gamma`).
 
-Only numpy is imported at module level; scipy is imported inside the functions
-that need it, python-control is not used.
+Only numpy is used: the ZOH and the Riccati equation go through the batched solvers of
+:mod:`balbot_cli.lqr_batch` (a single design is a batch of one), the root finding through
+:func:`bracketed_root`; neither scipy nor python-control is imported.
 """
 
 from __future__ import annotations
@@ -50,8 +51,10 @@ from numbers import Real
 
 import numpy as np
 
-from .discretize import zoh
+from .discretize import Discrete, _as_real_matrix, _check_ts
 from .errors import DesignError, InputError, OptionError
+from .lqr_batch import dare
+from .lqr_batch import zoh as zoh_batch
 from .textfmt import heading, table
 
 __all__ = [
@@ -498,14 +501,18 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
 
     _check_stabilizable(phi, gamma)
 
-    import scipy.linalg  # lazy
-
-    try:
-        s = scipy.linalg.solve_discrete_are(phi, gamma, q, r)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(
-            f"the discrete Riccati equation has no stabilizing solution ({exc})"
-        ) from None
+    # a batch of one through the sweep's structured-doubling solver (no scipy import)
+    with np.errstate(all="ignore"):
+        try:
+            s_b, converged = dare(phi, gamma, q[None], r[None], strict=False)
+        except np.linalg.LinAlgError as exc:
+            raise DesignError(
+                f"the discrete Riccati equation has no stabilizing solution ({exc})"
+            ) from None
+    s = s_b[0]
+    if not (converged[0] and np.all(np.isfinite(s))):
+        raise DesignError("the discrete Riccati equation has no stabilizing solution (the"
+                          " doubling iteration did not converge)")
     s = (s + s.T) / 2.0
     gsg = r + gamma.T @ s @ gamma
     k = np.linalg.solve(gsg, gamma.T @ s @ phi)
@@ -1060,7 +1067,12 @@ def design_lqr(
     if not integral and weights.qi is not None:
         raise DesignError("weights.qi: must be None for a design without integral action")
 
-    d = zoh(a, b, Ts)
+    # exact ZOH, the batched (scipy-free) expm of the sweep; discretize.zoh checks Ts
+    ts = _check_ts(Ts)
+    a = _as_real_matrix("A", a)
+    b = _as_real_matrix("B", b, vector_as_column=True)
+    phi_b, gamma_b = zoh_batch(a, b, [ts])
+    d = Discrete(Phi=phi_b[0], Gamma=gamma_b[0], Ts=ts)
     phi, gamma = np.array(d.Phi), np.array(d.Gamma)
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
     nx, nu = feedforward(phi, gamma, h)

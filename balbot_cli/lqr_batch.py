@@ -27,9 +27,66 @@ import numpy as np
 
 from .errors import DesignError
 
-__all__ = ["dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles", "BatchMargins",
-           "margins", "frequency_grid", "ImplementedBasis", "implemented_basis",
+__all__ = ["expm", "zoh", "dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles",
+           "BatchMargins", "margins", "frequency_grid", "ImplementedBasis", "implemented_basis",
            "implemented_gains", "step_responses"]
+
+
+# --------------------------------------------------------------------------- ZOH
+# Higham (2005), "The scaling and squaring method for the matrix exponential revisited":
+# the [13/13] Pade approximant is accurate to double precision for ||A||_1 <= theta_13.
+_THETA13 = 5.371920351148152
+_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+           129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+           40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+
+
+def expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponentials of a batch (N, n, n) by scaling and squaring with the [13/13]
+    Pade approximant (Higham 2005, Algorithm 2.3 with m = 13 throughout).
+
+    Each matrix is scaled by :math:`2^{-s}`, :math:`s = \\max(0, \\lceil\\log_2
+    (\\|M\\|_1/\\theta_{13})\\rceil)`, and the approximant squared ``s`` times; no scipy
+    (its import is a large part of a single `balbot design`).  Checked against
+    :func:`scipy.linalg.expm` in the tests.
+    """
+    M = np.asarray(M, float)
+    n = M.shape[-1]
+    norm = np.abs(M).sum(axis=-2).max(axis=-1)
+    with np.errstate(divide="ignore"):
+        s = np.maximum(0, np.ceil(np.log2(norm / _THETA13))).astype(int)
+    A = M * (2.0 ** -s)[:, None, None]
+    b = _PADE13
+    eye = np.eye(n)
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A4 @ A2
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2
+             + b[1] * eye)
+    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * eye
+    R = np.linalg.solve(V - U, V + U)
+    for k in range(int(s.max(initial=0))):
+        sel = s > k
+        R[sel] = R[sel] @ R[sel]
+    return R
+
+
+def zoh(A: np.ndarray, B: np.ndarray, Ts) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH ``Phi`` (T, n, n), ``Gamma`` (T, n, m) for sample times ``Ts`` (T,).
+
+    The block identity of :func:`balbot_cli.discretize.zoh`,
+    :math:`\\exp([[A, B], [0, 0]] T_s) = [[\\Phi, \\Gamma], [0, I]]`, for all ``Ts`` in
+    one batched :func:`expm`.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float).reshape(A.shape[0], -1)
+    ts = np.atleast_1d(np.asarray(Ts, float))
+    n, m = B.shape
+    big = np.zeros((ts.size, n + m, n + m))
+    big[:, :n, :n] = A
+    big[:, :n, n:] = B
+    e = expm(big * ts[:, None, None])
+    return e[:, :n, :n], e[:, :n, n:]
 
 
 # --------------------------------------------------------------------------- DARE

@@ -238,7 +238,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
     """
     from . import lqr_batch as lb
     from .design import augment, feedforward
-    from .discretize import zoh
+    from .discretize import Discrete
     from .pipeline import FilterOptions, build_filter, build_model
 
     grids = {k: tuple(v) for k, v in sweep.grids.items()}
@@ -265,9 +265,11 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         out[k] = col[k].copy()
     caught: list[str] = []
     done = 0
-    for ts in np.unique(col["ts"]):
+    all_ts = np.unique(col["ts"])
+    phis, gammas = lb.zoh(A, B, all_ts)  # one batched expm for every distinct Ts
+    for j_ts, ts in enumerate(all_ts):
         sel = np.flatnonzero(col["ts"] == ts)
-        d = zoh(A, B, float(ts))
+        d = Discrete(Phi=phis[j_ts], Gamma=gammas[j_ts], Ts=float(ts))
         nx, nu = feedforward(d.Phi, d.Gamma, h)
         phi_e, gamma_e = augment(d.Phi, d.Gamma, h)
         q_e = np.zeros((sel.size, 5, 5))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -31,27 +32,40 @@ R_GRID = "50:5000:100:log"     # 100 x 10 = 1,000 designs for the end-to-end com
 QT_GRID = "3000:30000:10:log"
 
 
-def timed(fn, repeat: int = 3) -> float:
+# Wall clock is what the targets are stated in; CPU time (user + sys) is printed next
+# to it because on a shared machine the wall clock mostly measures the other processes.
+def timed(fn, repeat: int = 3) -> tuple[float, float]:
     fn()  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
-def run_s(cmd: list[str], repeat: int = 3) -> float:
-    times = []
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_s(cmd: list[str], repeat: int = 3) -> tuple[float, float]:
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        t0, c0 = time.perf_counter(), _children_cpu()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       cwd=ROOT)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(_children_cpu() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
-def line(label: str, seconds: float, target: str = "") -> None:
-    print(f"{label:<60} {seconds * 1e3:9.1f} ms  {target}")
+def line(label: str, t: tuple[float, float], target: float | None = None) -> None:
+    met = "" if target is None else (f"target <= {target * 1e3:.0f} ms:"
+                                     f" {'met' if t[0] <= target else 'NOT met'} (wall),"
+                                     f" {'met' if t[1] <= target else 'NOT met'} (cpu)")
+    print(f"{label:<56} {t[0] * 1e3:8.1f} ms wall {t[1] * 1e3:8.1f} ms cpu  {met}")
 
 
 def main() -> None:
@@ -82,15 +96,12 @@ def main() -> None:
         lb.margins(sol.poles, ol, d.Ts)
 
     print("in process, median of 3 after a warm-up (lab robot)")
-    t1 = timed(ideal)
-    line("10,000 designs: K, poles, ideal margins", t1, f"target <= 1000 ms: "
-         f"{'met' if t1 <= 1.0 else 'NOT met'}")
+    line("10,000 designs: K, poles, ideal margins", timed(ideal), 1.0)
     grid = Sweep({"r": parse_grid("--r", "50:5000:100:log"),
                   "fc": parse_grid("--fc", "0.1:1:10:log"),
                   "q_theta": parse_grid("--q-theta", "3000:30000:10:log")})
-    t2 = timed(lambda: run_sweep(params, grid), repeat=1)
-    line("10,000 designs: + implemented margins, step metrics", t2,
-         f"target <= 10000 ms: {'met' if t2 <= 10.0 else 'NOT met'}")
+    line("10,000 designs: + implemented margins, step metrics",
+         timed(lambda: run_sweep(params, grid), repeat=1), 10.0)
 
     dflt = _defaults(params)
     weights = [[dflt["qi"], dflt["q_gamma"], qt, dflt["q_gamma_dot"], dflt["q_theta_dot"], rr]
@@ -105,9 +116,10 @@ def main() -> None:
     print("\nfresh processes, median of 3")
     line(f"balbot sweep, {len(weights)} designs (end to end, CSV)", ours)
     line(f"python-control dlqr + margin loop, {len(weights)} weight sets", peer)
-    ratio = ours / peer
-    print(f"{'ratio (balbot sweep / python-control loop)':<60} {ratio:9.3f}     target <= 0.2:"
-          f" {'met' if ratio <= 0.2 else 'NOT met'}")
+    for i, kind in ((0, "wall"), (1, "cpu")):
+        ratio = ours[i] / peer[i]
+        print(f"{'ratio (balbot sweep / python-control loop), ' + kind:<56} {ratio:8.3f}"
+              f"   target <= 0.2: {'met' if ratio <= 0.2 else 'NOT met'}")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ median is reported.  Comparisons print both medians and their ratio.
 
 from __future__ import annotations
 
+import resource
 import statistics
 import subprocess
 import sys
@@ -32,12 +33,29 @@ def case(label: str, cmd: list[str]) -> float:
     return t
 
 
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _one(cmd: list[str]) -> tuple[float, float]:
+    t0, c0 = time.perf_counter(), _children_cpu()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+    return time.perf_counter() - t0, _children_cpu() - c0
+
+
 def compare(label: str, ours: list[str], theirs: list[str], theirs_label: str) -> None:
-    a = median_seconds(ours)
-    b = median_seconds(theirs)
-    print(f"{label:<48} {a * 1e3:8.1f} ms")
-    print(f"{theirs_label:<48} {b * 1e3:8.1f} ms")
-    print(f"{'ratio (balbot / reference)':<48} {a / b:8.3f}")
+    """Side by side: the two commands alternate (load on a shared machine hits both alike);
+    medians of wall clock and of CPU time (user + sys)."""
+    a, b = [], []
+    for _ in range(REPEAT):
+        a.append(_one(ours))
+        b.append(_one(theirs))
+    aw, ac = (statistics.median(x) for x in zip(*a, strict=True))
+    bw, bc = (statistics.median(x) for x in zip(*b, strict=True))
+    print(f"{label:<48} {aw * 1e3:8.1f} ms wall {ac * 1e3:8.1f} ms cpu")
+    print(f"{theirs_label:<48} {bw * 1e3:8.1f} ms wall {bc * 1e3:8.1f} ms cpu")
+    print(f"{'ratio (balbot / reference)':<48} {aw / bw:8.3f} wall {ac / bc:8.3f} cpu")
 
 
 CASES = {

@@ -197,3 +197,24 @@ def test_single_design_loop_response_by_eigenvalues_equals_the_direct_solve(lab,
         direct = _loop_response(np.asarray(phi), np.asarray(gam), k, w)
         fast = _loop_response_eig(w, np.linalg.eigvals(phi - gam @ k), np.linalg.eigvals(phi))
         assert_close(fast, direct, rtol=1e-7, atol=1e-12)
+
+
+def test_expm_and_zoh_against_scipy(lab_model):
+    from balbot_cli.discretize import zoh as zoh_scipy
+
+    rng = np.random.default_rng(9)
+    m = rng.normal(size=(30, 6, 6)) * rng.uniform(1e-3, 20.0, 30)[:, None, None]
+    e = lb.expm(m)
+    for i in range(30):
+        ref = scipy.linalg.expm(m[i])
+        assert_close(e[i], ref, rtol=0, atol=1e-11 * np.abs(ref).max(), what=f"matrix {i}")
+    # the double integrator's ZOH in closed form
+    phi, gam = lb.zoh([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [0.1, 0.5])
+    assert_close(phi[1], [[1.0, 0.5], [0.0, 1.0]], rtol=0, atol=1e-15)
+    assert_close(gam[:, :, 0], [[0.005, 0.1], [0.125, 0.5]], rtol=1e-14, atol=1e-17)
+    ts = [0.002, 0.01, 0.05, 0.2]
+    phi, gam = lb.zoh(lab_model.linear.A, lab_model.linear.B, ts)
+    for i, t in enumerate(ts):
+        d = zoh_scipy(lab_model.linear.A, lab_model.linear.B, t)
+        assert_close(phi[i], d.Phi, rtol=1e-13, atol=1e-15)
+        assert_close(gam[i], d.Gamma, rtol=1e-12, atol=1e-17)
