@@ -110,10 +110,13 @@ def main() -> None:
         wfile = Path(tmp) / "weights.json"
         wfile.write_text(json.dumps({"A": model.linear.A.tolist(), "B": model.linear.B.tolist(),
                                      "Ts": d.Ts, "weights": weights}))
-        ours = run_s([*BALBOT, "sweep", "--r", R_GRID, "--q-theta", QT_GRID, "-o",
-                      str(Path(tmp) / "s.csv")])
-        peer = run_s([sys.executable, str(ROOT / "bench" / "peer_dlqr_loop.py"), str(wfile)])
-    print("\nfresh processes, median of 3")
+        ours_cmd = [*BALBOT, "sweep", "--r", R_GRID, "--q-theta", QT_GRID, "-o",
+                    str(Path(tmp) / "s.csv")]
+        peer_cmd = [sys.executable, str(ROOT / "bench" / "peer_dlqr_loop.py"), str(wfile)]
+        runs = [(run_s(ours_cmd, 1), run_s(peer_cmd, 1)) for _ in range(3)]  # side by side
+    ours = tuple(statistics.median(r[0][i] for r in runs) for i in (0, 1))
+    peer = tuple(statistics.median(r[1][i] for r in runs) for i in (0, 1))
+    print("\nfresh processes, alternating, median of 3")
     line(f"balbot sweep, {len(weights)} designs (end to end, CSV)", ours)
     line(f"python-control dlqr + margin loop, {len(weights)} weight sets", peer)
     for i, kind in ((0, "wall"), (1, "cpu")):
