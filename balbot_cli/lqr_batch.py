@@ -250,7 +250,7 @@ class BatchMargins:
     disk_alpha: np.ndarray
 
 
-def _bisect(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 44):
+def _bisect(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 40):
     """Vectorized bisection of ``fun(rows, w)`` on brackets ``[lo, hi]`` with a sign change."""
     f_lo = fun(rows, lo)
     for _ in range(iters):
@@ -355,7 +355,7 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     a_, b_ = lo.copy(), hi.copy()
     c_, d_ = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
     fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
-    for _ in range(60):  # golden section, maximizing
+    for _ in range(44):  # golden section, maximizing: 0.618^44 ~ 1e-9 of the bracket
         left = fc_ > fd_
         b_ = np.where(left, d_, b_)
         a_ = np.where(left, a_, c_)

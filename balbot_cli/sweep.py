@@ -50,7 +50,7 @@ MAX_DESIGNS = 1_000_000
 STEP_M = 0.1        # position step [m]
 TILT_DEG = 5.0      # initial tilt of the recovery [deg]
 HORIZON_S = 10.0    # simulated horizon of both responses [s]
-_CHUNK = 32         # designs per batch of the step simulation (~9 MB: cache-sized, 4x faster than 256)
+_CHUNK = 32         # designs per step-simulation batch (~9 MB, cache-sized: 4x faster than 256)
 
 #: Per-design columns (name, unit), in CSV order.
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -152,22 +152,28 @@ class SweepResult:
 def pareto_front(objectives: np.ndarray) -> np.ndarray:
     """Indices (ascending) of the non-dominated rows of ``objectives`` (N, k), all minimized.
 
-    Rows are visited in lexicographic order; a row can only be dominated by one before it,
-    so it is compared with the front found so far.  Rows with a NaN are never on the front.
+    Up to 2,000 candidates: every pair at once in one broadcast comparison.  More: rows are
+    visited in lexicographic order; a row can only be dominated by one before it, so it is
+    compared with the front found so far.  Rows with a NaN are never on the front.
     """
     f = np.asarray(objectives, float)
     ok = np.flatnonzero(np.all(np.isfinite(f), axis=1))
-    order = ok[np.lexsort(f[ok].T[::-1])]
+    g = f[ok]
+    if ok.size <= 2000:
+        le = np.all(g[None, :, :] <= g[:, None, :], axis=2)  # [i, j]: g_j <= g_i
+        lt = np.any(g[None, :, :] < g[:, None, :], axis=2)
+        return ok[~np.any(le & lt, axis=1)]
+    order = np.lexsort(g.T[::-1])
     front = np.empty(order.size, dtype=int)
     fr = np.empty((order.size, f.shape[1]))
     count = 0
     for i in order:
-        p = f[i]
+        p = g[i]
         if count:
             prev = fr[:count]
             if np.any(np.all(prev <= p, axis=1) & np.any(prev < p, axis=1)):
                 continue
-        front[count], fr[count] = i, p
+        front[count], fr[count] = ok[i], p
         count += 1
     return np.sort(front[:count])
 
@@ -430,12 +436,21 @@ def sweep_to_dict(result: SweepResult) -> dict:
             "designs": designs, "pareto": [int(i) for i in result.pareto], "baseline": base}
 
 
-def _csv_value(name: str, v: float) -> str:
-    if name in ("index", "order", "stable_implemented", "pareto"):
-        return str(int(v))
-    if not math.isfinite(v):
-        return "" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    return repr(float(v) + 0.0)
+_INT_COLUMNS = ("index", "order", "stable_implemented", "pareto")
+
+
+def _csv_column(name: str, values: np.ndarray) -> list[str]:
+    if name in _INT_COLUMNS:
+        return [str(v) for v in values.astype(int).tolist()]
+    out = []
+    for v in (values + 0.0).tolist():  # + 0.0: no "-0.0"
+        if v != v:
+            out.append("")
+        elif v in (math.inf, -math.inf):
+            out.append("inf" if v > 0 else "-inf")
+        else:
+            out.append(repr(v))
+    return out
 
 
 def sweep_to_csv(result: SweepResult) -> str:
@@ -444,9 +459,8 @@ def sweep_to_csv(result: SweepResult) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([f"{n} [{u}]" for n, u in COLUMNS])
-    cols = result.columns
-    for i in range(result.size):
-        w.writerow([_csv_value(n, cols[n][i]) for n, _ in COLUMNS])
+    cols = [_csv_column(n, result.columns[n]) for n, _ in COLUMNS]
+    w.writerows(zip(*cols, strict=True))
     return buf.getvalue()
 
 

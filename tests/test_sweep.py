@@ -65,8 +65,8 @@ def test_bad_grids_exit_2_and_write_nothing(tmp_path, capsys, args, message):
 # --------------------------------------------------------------------------- Pareto
 def test_pareto_equals_brute_force_on_random_points_with_ties():
     rng = np.random.default_rng(0)
-    for n in (1, 2, 17, 300):
-        f = rng.integers(0, 6, size=(n, 3)).astype(float)
+    for n in (1, 2, 17, 300, 2500):  # 2500: the incremental path
+        f = rng.integers(0, 12, size=(n, 3)).astype(float)
         f[rng.random(n) < 0.1, 1] = np.nan
         assert np.array_equal(pareto_front(f), pareto_brute_force(f))
 
