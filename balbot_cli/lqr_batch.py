@@ -68,6 +68,12 @@ def expm(M: np.ndarray) -> np.ndarray:
     for k in range(int(s.max(initial=0))):
         sel = s > k
         R[sel] = R[sel] @ R[sel]
+    # exact structure: M e_j = 0 implies exp(M) e_j = e_j (a pure integrator's column stays
+    # exactly [.., 1, ..], as the robot's gamma, so that Nx = e_1, Nu = 0 come out exactly)
+    zero_cols = ~np.any(M != 0.0, axis=-2)  # (N, n)
+    if zero_cols.any():
+        d, j = np.nonzero(zero_cols)
+        R[d, :, j] = eye[j]
     return R
 
 

@@ -337,9 +337,10 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                 done += idx.size
                 if progress is not None:
                     progress(min(done, n_all), n_all)
-        done += int((~good).sum())
-        if progress is not None:
-            progress(min(done, n_all), n_all)
+        if not good.all():
+            done += int((~good).sum())
+            if progress is not None:
+                progress(min(done, n_all), n_all)
     out["stable_implemented"] = np.where(np.isnan(out["stable_implemented"]), 0.0,
                                          out["stable_implemented"])
     grid_cols = {k: v[:-1] for k, v in out.items()}

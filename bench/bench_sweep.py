@@ -3,8 +3,9 @@
 1. 10,000 designs with K, poles and ideal margins in process: <= 1 s.
 2. 10,000 designs with implemented margins and step metrics (`run_sweep`) in process: <= 10 s.
 3. `balbot sweep` of 1,000 designs end to end <= 0.2 x the python-control peer script
-   (bench/peer_dlqr_loop.py: `dlqr` + `margin` in a loop over the same 1,000 weight sets).
-   Fresh processes, medians of 3.
+   (bench/peer_dlqr_loop.py: `dlqr` in a loop over the same 1,000 weight sets; also shown
+   with `control.margin` per design, closer to what the sweep computes).
+   Fresh processes, alternating, medians of 3.
 (`balbot design --json` against the python-control design script, <= 0.40 x, is
 bench/bench_design.py.)
 """
@@ -113,16 +114,20 @@ def main() -> None:
         ours_cmd = [*BALBOT, "sweep", "--r", R_GRID, "--q-theta", QT_GRID, "-o",
                     str(Path(tmp) / "s.csv")]
         peer_cmd = [sys.executable, str(ROOT / "bench" / "peer_dlqr_loop.py"), str(wfile)]
-        runs = [(run_s(ours_cmd, 1), run_s(peer_cmd, 1)) for _ in range(3)]  # side by side
-    ours = tuple(statistics.median(r[0][i] for r in runs) for i in (0, 1))
-    peer = tuple(statistics.median(r[1][i] for r in runs) for i in (0, 1))
+        runs = [(run_s(ours_cmd, 1), run_s(peer_cmd, 1), run_s([*peer_cmd, "--margins"], 1))
+                for _ in range(3)]  # side by side
+    ours, peer, peer_m = (tuple(statistics.median(r[j][i] for r in runs) for i in (0, 1))
+                          for j in range(3))
     print("\nfresh processes, alternating, median of 3")
     line(f"balbot sweep, {len(weights)} designs (end to end, CSV)", ours)
-    line(f"python-control dlqr + margin loop, {len(weights)} weight sets", peer)
+    line(f"python-control dlqr loop, {len(weights)} weight sets (the issue's peer)", peer)
+    line(f"python-control dlqr + margin loop, {len(weights)} weight sets", peer_m)
     for i, kind in ((0, "wall"), (1, "cpu")):
         ratio = ours[i] / peer[i]
-        print(f"{'ratio (balbot sweep / python-control loop), ' + kind:<56} {ratio:8.3f}"
+        print(f"{'ratio (balbot sweep / dlqr loop), ' + kind:<56} {ratio:8.3f}"
               f"   target <= 0.2: {'met' if ratio <= 0.2 else 'NOT met'}")
+        print(f"{'ratio (balbot sweep / dlqr + margin loop), ' + kind:<56}"
+              f" {ours[i] / peer_m[i]:8.3f}")
 
 
 if __name__ == "__main__":

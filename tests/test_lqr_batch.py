@@ -218,3 +218,30 @@ def test_expm_and_zoh_against_scipy(lab_model):
         d = zoh_scipy(lab_model.linear.A, lab_model.linear.B, t)
         assert_close(phi[i], d.Phi, rtol=1e-13, atol=1e-15)
         assert_close(gam[i], d.Gamma, rtol=1e-12, atol=1e-17)
+
+
+def test_expm_keeps_a_pure_integrator_exact(lab_model):
+    # column 0 of A is zero (gamma is a pure integrator): exp(A Ts) e_0 = e_0 exactly, so
+    # the feedforward Nx = e_0, Nu = 0 come out exactly (as with scipy.linalg.expm)
+    from balbot_cli.design import feedforward
+
+    phi, gam = lb.zoh(lab_model.linear.A, lab_model.linear.B, [0.01])
+    assert phi[0, :, 0].tolist() == [1.0, 0.0, 0.0, 0.0]
+    nx, nu = feedforward(phi[0], gam[0], H)
+    assert nx.tolist() == [1.0, 0.0, 0.0, 0.0] and nu == 0.0
+
+
+def test_sda_residual_is_below_scipys(lab_e):
+    # the golden exports moved by ~1e-12 relative when the design switched to this solver
+    _, phi_e, gamma_e = lab_e
+    q = np.diag([0.1, 32.8, 13131.0, 0.0, 0.0])
+    r = np.array([[500.0]])
+
+    def residual(s):
+        g = np.linalg.solve(r + gamma_e.T @ s @ gamma_e, gamma_e.T @ s @ phi_e)
+        return np.linalg.norm(phi_e.T @ s @ phi_e - s - phi_e.T @ s @ gamma_e @ g + q) \
+            / np.linalg.norm(s)
+
+    ours = residual(lb.dare(phi_e, gamma_e, q[None], r[None])[0])
+    theirs = residual(scipy.linalg.solve_discrete_are(phi_e, gamma_e, q, r))
+    assert ours < 1e-14 and ours <= theirs
