@@ -27,8 +27,8 @@ from .commands.filter import filter_cmd as _filter_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
-from .commands.verify import verify_cmd as _verify_cmd
 from .commands.sweep import sweep_cmd as _sweep_cmd
+from .commands.verify import verify_cmd as _verify_cmd
 from .errors import BalbotError, InputError, OptionError
 from .fileio import check_output_file
 from .warnings import BalbotWarning
