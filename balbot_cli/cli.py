@@ -10,6 +10,7 @@ exit 1; ``--debug`` shows the traceback instead.
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -28,6 +29,7 @@ from .commands.model import model_cmd as _model_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
+from .commands.sweep import sweep_cmd as _sweep_cmd
 from .commands.verify import verify_cmd as _verify_cmd
 from .errors import BalbotError, InputError, OptionError
 from .fileio import check_output_file
@@ -107,11 +109,18 @@ app.command("report")(_report_cmd)
 app.command("verify")(_verify_cmd)
 app.command("robust")(_robust_cmd)
 app.command("compare")(_compare_cmd)
+app.command("sweep")(_sweep_cmd)
 
 
 # --------------------------------------------------------------------------- entry point
 def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit status (also used by the tests)."""
+    # One BLAS thread: on balbot's 5x5..16x16 matrices threads cost more than they save
+    # (expm 11 ms instead of 21 us on a busy 2-core machine).  Set in the environment
+    # before numpy loads (threadpoolctl could only limit an already loaded BLAS, and this
+    # costs no import); a value the user set wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     args = list(sys.argv[1:] if argv is None else argv)
     debug = _global_debug(args)
     with warnings.catch_warnings():

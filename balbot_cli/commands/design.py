@@ -50,6 +50,12 @@ def design(
         help="Write loop views of the ideal and the implemented loop (Bode with margins,"
              " Nyquist with the disk margin, |S| and |T| with their peaks) and the root locus"
              " over R/10 ... 10 R as SVG files in DIR.", show_default=False)] = None,
+    from_sweep: Annotated[Optional[Path], typer.Option(
+        "--from-sweep", metavar="FILE", help="Take the weights, Ts and filter settings of"
+        " row --row of a `balbot sweep` CSV (-o) or JSON output.", show_default=False)] = None,
+    row: Annotated[Optional[int], typer.Option(
+        "--row", help="Design index (the sweep's 'index' column) for --from-sweep.",
+        show_default=False)] = None,
 ) -> None:
     """Discrete LQR design: gains K, Ki, Nx, Nu, closed-loop poles and stability margins.
 
@@ -65,10 +71,30 @@ def design(
     from ..views import design_loop, loop_response, peaks_to_dict
     from ..views_render import render_loop_peaks
 
-    inputs = {"PARAMS": params, "--q-file": q_file}
+    inputs = {"PARAMS": params, "--q-file": q_file, "--from-sweep": from_sweep}
     check_output(output, inputs)
     if plot_dir is not None:
         check_plot_dir(plot_dir, "--plot-dir", inputs)
+    if (from_sweep is None) != (row is None):
+        from ..errors import OptionError
+
+        raise OptionError("--row" if from_sweep is None else "--from-sweep",
+                          "needs --from-sweep FILE" if from_sweep is None else "needs --row N")
+    if from_sweep is not None:
+        from ..errors import OptionError
+        from ..sweep import load_sweep_row
+
+        clash = [f for f, v in (("--q", q), ("--q-file", q_file), ("--qi", qi), ("--r", r),
+                                ("--ts", ts), ("--order", order), ("--fc", fc))
+                 if v is not None]
+        if clash or no_integral:
+            raise OptionError("--from-sweep", f"cannot be combined with"
+                              f" {', '.join(clash or ['--no-integral'])} (the sweep's row fixes"
+                              " them)")
+        s = load_sweep_row(from_sweep, row)
+        q = ",".join(repr(s[k]) for k in ("q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot"))
+        qi, r, order = s["qi"], s["r"], s["order"]
+        ts, fc = repr(s["ts"]), repr(s["fc"])  # these flags take quantity strings
     params_file = load_params_arg(params)
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
     # the loop as the firmware closes it, with the estimator in it
