@@ -78,10 +78,12 @@ if TYPE_CHECKING:
     import control
 
     from .interop import FilterSystems
+    from .robust import RobustResult
+    from .sweep import SweepResult
 
 __all__ = [
     "load_robot", "model", "design", "load_design", "filter_design", "verdict", "simulate",
-    "export_c", "export_json",
+    "export_c", "export_json", "sweep", "robust",
     "Plant", "Design", "Filter", "Loop", "SimOptions",
 ]
 
@@ -679,3 +681,84 @@ def export_json(design: Design, *, force: bool = False) -> str:
     from .export_json import generate_json
 
     return generate_json(_bundle(design, force))
+
+
+def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
+          allow_large: bool = False) -> SweepResult:
+    """Design, analyse and rank a grid of designs at once (``balbot sweep``).
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+    grid : mapping
+        Swept key -> values: a sequence of numbers or the CLI's grid text
+        (``"50:5000:40:log"``, ``"1,2,3"``). Keys: ``r``, ``qi``, ``q_gamma``, ``q_theta``,
+        ``q_gamma_dot``, ``q_theta_dot``, ``fc`` [Hz], ``order``, ``ts`` [s]; the others
+        keep the parameter file's defaults.
+    allow_large : bool
+        Allow more than 1,000,000 designs (the CLI's ``--yes``).
+
+    Returns
+    -------
+    SweepResult
+        Per-design columns (``K``, ``Ki``, poles, ideal and implemented margins, the
+        implemented verdict, linear step metrics with the estimator) and the indices of the
+        Pareto front over (settling time, peak voltage, implemented phase margin).
+
+    Raises
+    ------
+    OptionError
+        ``--<key>: ...`` for a bad grid (the CLI's flag name).
+    """
+    from .sweep import Sweep, parse_grid, run_sweep
+
+    if not isinstance(grid, Mapping) or not grid:
+        raise OptionError("grid", f"expected a mapping of swept keys to values, got {grid!r}")
+    grids = {}
+    for key, values in grid.items():
+        option = "--" + str(key).replace("_", "-")
+        if isinstance(values, str):
+            grids[key] = parse_grid(option, values, integer=key == "order")
+        else:
+            try:
+                grids[key] = tuple(float(v) for v in values)
+            except (TypeError, ValueError):
+                raise OptionError(option, f"expected numbers, got {values!r}") from None
+    return run_sweep(_params(robot), Sweep(grids=grids), allow_large=allow_large)
+
+
+def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = "tilt",
+           seed: int = 0, first: int = 0, **options: Any) -> RobustResult:
+    """The nominal design against ``runs`` robots sampled from ``[tolerance]`` (``balbot robust``).
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+    runs : int
+        Number of sampled robots (1 to the CLI's maximum).
+    scenario : {"tilt", "step", "disturbance", "all"}
+    seed : int
+        Run ``i`` is the same robot with the same noise whatever ``runs`` or ``first``.
+    first : int
+        Index of the first run (re-run run ``i`` with ``first=i, runs=1``).
+    **options
+        Passed to :func:`balbot_cli.robust.prepare` (``design_opts``, ``filter_opts``,
+        ``t_end`` [s], ``theta0`` [rad], ``setpoint`` [m], ``disturbance`` [V]).
+
+    Returns
+    -------
+    RobustResult
+        Fractions that fell / were unstable / settled, 5/50/95 percentiles of settling
+        time, overshoot, peak voltage and max tilt, the worst run and the linear check.
+
+    Raises
+    ------
+    OptionError
+        ``--runs``, ``--first``, ``--seed`` or ``--scenario`` out of range (the CLI's flags).
+    ParameterError
+        A bad ``[tolerance]`` table.
+    """
+    from .robust import run_robust
+
+    return run_robust(_params(robot), runs=runs, scenario=scenario, seed=seed, first=first,
+                      **options)

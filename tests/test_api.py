@@ -665,3 +665,45 @@ def test_examples_run(script, tmp_path):
 def test_there_is_an_example_per_use_case():
     assert {p.name for p in (ROOT / "examples").glob("*.py")} >= {"design_study.py",
                                                                   "filter_study.py"}
+
+
+# ------------------------------------------------------------------ sweep and robust
+def test_api_sweep_is_the_cli_sweep(capsys):
+    import json
+
+    from balbot_cli.cli import main
+
+    lab = bb.load_robot()
+    res = bb.sweep(lab, {"r": "100,500", "fc": [0.1, 0.2]})
+    assert res.size == 4
+    assert main(["sweep", "--r", "100,500", "--fc", "0.1,0.2", "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    assert [d["index"] for d in cli["designs"]] == list(range(4))
+    for key in ("Ki", "max_abs_pole"):
+        if key in res.columns:
+            got = [float(v) for v in res.columns[key]]
+            want = [d[key] for d in cli["designs"]]
+            assert got == want, key
+    # each row's gains are the single design's (an independent solve through design())
+    row = int(np.flatnonzero((res.columns["r"] == 500.0) & (res.columns["fc"] == 0.2))[0])
+    single = bb.design(lab, r=500.0, estimator={"fc": 0.2})
+    assert_close(res.columns["Ki"][row], single.design.Ki, rtol=1e-9)
+
+
+def test_api_sweep_refuses_a_bad_grid():
+    with pytest.raises(OptionError) as exc:
+        bb.sweep(bb.load_robot(), {"r": "10:1:0"})
+    assert str(exc.value).startswith("--r: ")
+    with pytest.raises(OptionError):
+        bb.sweep(bb.load_robot(), {})
+
+
+def test_api_robust_zero_spread_is_the_nominal_simulation():
+    from balbot_cli.tolerance import Tolerance
+
+    lab = bb.load_robot()
+    res = bb.robust(lab, 3, tolerance=Tolerance.model_validate(
+        {k: 0 for k in Tolerance.model_fields if k != "part"}))
+    assert res.runs == 3 and res.scenarios[0].fell == 0.0 and res.scenarios[0].settled == 1.0
+    # with no spread every sampled robot is the same (only the sensor noise differs)
+    assert np.array_equal(res.values, np.repeat(res.values[:1], 3, axis=0))
