@@ -129,6 +129,20 @@ SIMULATE_VALUES = {
     "--gyro-bias": ["nan", "inf"],
     "--gyro-drift": ["nan", "-inf"],
 }
+# the commands that came later: sweep, robust, verify, compare
+NEW_COMMAND_VALUES = {
+    "sweep": {"--r": ["0:1:3", "10:1:0", "1:10:-2", "-1:10:3:log", "a,b", "", "1:2", "nan"],
+              "--fc": ["0", "-1,0.2", "100", "0.1:1:0"], "--order": ["0", "4", "1.5"],
+              "--ts": ["0", "-0.01", "5"], "--q-theta": ["-1", "nan"],
+              "--qi": ["-1"], "--q-gamma-dot": ["1:1e30:1000000:log,2"]},
+    "robust": {"--runs": ["0", "-1", "abc", "1e12"], "--scenario": ["x", ""],
+               "--seed": ["-1"], "--first": ["-1"], "--t-end": ["0", "-1", "nan"],
+               "--theta0": ["90", "nan"], "--fc": ["0"], "--r": ["0"]},
+    "verify": {"--engine": ["bullet", ""], "--scenario": ["x"], "--theta0": ["45", "nan"],
+               "--turn": ["720"], "--t-end": ["0", "1e4"], "--timestep": ["0", "-1", "0.003"],
+               "--friction": ["0", "-1", "nan"], "--r": ["-1"]},
+    "compare": {"--r": ["0", "a", "-1,2", ""], "--fc": ["0"], "--order": ["7"]},
+}
 FILTER_VALUES = {
     "--order": ["0", "4", "abc", "-1"],
     "--fc": ["0", "-1", "nan", "inf", "1e6"],
@@ -307,6 +321,22 @@ def corpus(seed: int = SEED, n_random: int = N_RANDOM) -> list[Case]:
         for v in values:
             add(f"filter{flag}={v!r}", lambda d, f=flag, v=v: ["filter", f, v])
     add("filter--fc-and--tc", lambda d: ["filter", "--fc", "1", "--tc", "0.1"])
+    for command, flags in NEW_COMMAND_VALUES.items():
+        for flag, values in flags.items():
+            for v in values:
+                add(f"{command}{flag}={v!r}", lambda d, c=command, f=flag, v=v: [c, f, v])
+        add(f"{command}-unknown-option", lambda d, c=command: [c, "--bogus"])
+        for kind, make in PARAMS_KINDS.items():
+            if command == "compare":
+                add(f"compare-params-{kind}", lambda d, m=make: ["compare", "--params", m()])
+            else:
+                add(f"{command}-params-{kind}", lambda d, c=command, m=make: [c, m()])
+    add("compare-design-missing", lambda d: ["compare", "absent.json"])
+    add("compare-design-not-json", lambda d: ["compare", str(_write("x.json", "{{"))])
+    add("sweep-output-is-params", lambda d: ["sweep", str(_write("p.toml", LAB)), "--r",
+                                             "1,2", "-o", "p.toml"])
+    add("robust-output-device", lambda d: ["robust", "--runs", "1", "-o", str(_chardev("dev"))]
+        if ROOT else ["robust", "--runs", "0"])
     for v in ["x", "", "h", "C99"]:
         add(f"export-gains--format={v!r}", lambda d, v=v: ["export-gains", "--format", v])
     add("export-gains-no-format", lambda d: ["export-gains"])
@@ -371,7 +401,7 @@ def test_the_corpus_is_large_enough():
     assert len({c.id for c in CASES}) == len(CASES)
     covered = {a for c in CASES for a in [c.id.split("-")[0]]}
     assert {"model", "design", "filter", "export", "simulate", "report", "init",
-            "schema"} <= covered
+            "schema", "sweep", "robust", "verify", "compare"} <= covered
 
 
 # ----------------------------------------------------------------------------- running
