@@ -4,7 +4,11 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test fuzz report report-check bench lint clean
+.PHONY: install test fuzz report report-check bench lint clean toolchains firmware-bench
+
+# cross-compilers and the AVR simulator for the firmware tests (Debian packages)
+FW_TOOLS := avr-gcc avr-g++ arm-none-eabi-gcc arm-none-eabi-g++ simavr gcc g++
+FW_PKGS  := gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr gcc g++
 
 install: $(STAMP)
 
@@ -14,7 +18,19 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-test: $(STAMP)
+# installs what is missing (as root), else says what to install; the tests skip nothing
+toolchains:
+	@missing=""; for t in $(FW_TOOLS); do command -v $$t >/dev/null 2>&1 || missing="$$missing $$t"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing firmware toolchains (missing:$$missing)"; \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	      --no-install-recommends $(FW_PKGS) >/dev/null; } \
+	    || { echo "apt-get install $(FW_PKGS) failed"; exit 1; }; \
+	  else echo "run as root or: sudo apt-get install --no-install-recommends $(FW_PKGS)"; exit 1; fi; \
+	fi
+
+test: $(STAMP) toolchains
 	$(BIN)/python -m pytest
 
 # a longer randomized campaign of the bad-input corpus (tests/test_fuzz_cli.py), not in
@@ -25,6 +41,12 @@ fuzz: $(STAMP)
 	@echo "fuzz: seed $(FUZZ_SEED), $(FUZZ_N) random cases"
 	BALBOT_FUZZ_SEED=$(FUZZ_SEED) BALBOT_FUZZ_RANDOM=$(FUZZ_N) $(BIN)/python -m pytest -q \
 	  -p no:cacheprovider tests/test_fuzz_cli.py tests/test_fileio.py
+
+# cycles of one controller step on an ATmega32U4, counted in simavr
+firmware-bench: $(STAMP) toolchains
+	@rm -rf build/firmware-bench && mkdir -p build
+	@$(BIN)/balbot export-controller -o build/firmware-bench 2>/dev/null
+	@$(BIN)/python tools/firmware.py bench build/firmware-bench
 
 report: $(STAMP)
 	$(BIN)/balbot report

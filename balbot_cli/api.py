@@ -640,7 +640,7 @@ def export_c(design: Design, *, force: bool = False) -> dict[str, str]:
     -------
     dict of str to str
         File name -> content, in the order ``balbot_gains.h``, ``balbot_controller.h``,
-        ``balbot_controller.c``.
+        ``balbot_controller.c``, ``test_vectors.json`` (raw inputs -> expected outputs).
 
     Raises
     ------
@@ -650,9 +650,12 @@ def export_c(design: Design, *, force: bool = False) -> dict[str, str]:
         A number is not finite.
     """
     from .export_c import GAINS_HEADER, generate_controller, generate_header
+    from .export_vectors import VECTORS_FILE, test_vectors, vectors_json
 
     bundle = _bundle(design, force)
-    return {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
+    d = _design(design)
+    return {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle),
+            VECTORS_FILE: vectors_json(test_vectors(d, d.filter, bundle))}
 
 
 def export_json(design: Design, *, force: bool = False) -> str:
@@ -679,8 +682,11 @@ def export_json(design: Design, *, force: bool = False) -> str:
         A number is not finite.
     """
     from .export_json import generate_json
+    from .export_vectors import test_vectors
 
-    return generate_json(_bundle(design, force))
+    bundle = _bundle(design, force)
+    d = _design(design)
+    return generate_json(bundle, test_vectors(d, d.filter, bundle))
 
 
 def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,

@@ -92,8 +92,15 @@ def init(
 
 
 @app.command()
-def schema() -> None:
+def schema(export: Annotated[bool, typer.Option(
+        "--export", help="The JSON Schema of `export-gains --format json` instead.")] = False,
+           ) -> None:
     """Print the JSON Schema of the parameter file (for editors that validate TOML)."""
+    if export:
+        from .export_json import json_schema as export_schema
+
+        typer.echo(dump_json(export_schema()), nl=False)
+        return
     from .params import json_schema
 
     typer.echo(dump_json(json_schema()), nl=False)

@@ -1,30 +1,66 @@
-"""The discrete controller the firmware runs: estimator + LQR with integral action + yaw PI.
+"""The discrete controller the firmware runs: estimator + LQR with integral action + yaw PI,
+hardened for a real robot (arming, fall cut-off, sensor checks, ramps, bus voltage).
 
 This is the single specification of the on-robot controller.  The simulator
 drives it, and the C99 reference controller (``balbot export-controller``) is
 tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
 
-1. state estimate ``x_hat = [gamma, theta, gamma_dot, theta_dot]`` and yaw ``psi_hat``
-   from the raw measurements (:class:`~balbot_cli.estimators.Estimator`);
-2. set-point ``r = x_ref / r_w`` [rad] from the position set-point ``x_ref`` [m];
-3. common-mode voltage (the handout's law)
-   ``u = Nu r - K (x_hat - Nx r) - Ki x_I``, saturated to ``u_sum = clip(u, ±V_max)``;
-4. integrator ``x_I[k+1] = x_I[k] + (y - r)``, ``y = gamma_hat``, with anti-windup by
+1. sensor checks on the raw sample (:class:`FirmwareConfig`): a non-finite or
+   out-of-range value, an all-zero accelerometer (every ``|f_i| < acc_min``), an
+   encoder jump above ``enc_step_max`` counts, or ``stuck_samples`` identical IMU
+   samples in a row make the sample BAD (``FAULT_SENSOR``).  A bad sample is not fed to
+   the estimator: the last good estimate is held.  More than ``hold_samples`` bad
+   samples in a row latch ``FAULT_SENSOR_TIMEOUT`` (motors off);
+2. state estimate ``x_hat = [gamma, theta, gamma_dot, theta_dot]`` and yaw ``psi_hat``
+   from the raw measurements (:class:`~balbot_cli.estimators.Estimator`; with
+   ``fast_tilt`` the accelerometer tilt is ``t`` for ``|t| <= tilt_linear_max`` and
+   ``t - t^3/3`` for ``|t| <= tilt_ratio_max``, ``t = -f_x/f_z``, ``f_z > 0``; see
+   :func:`fast_tilt`);
+3. arming (modes ``DISARMED -> ARMING -> ARMED``): with ``arm`` on and no latched
+   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt`` and
+   ``|theta_dot| < arm_rate`` arm the motors; at arming the integrators restart at 0 and
+   (``capture_reference``) the set-points start at the current encoder position and
+   heading.  ``|theta_hat| > fall_limit`` while armed latches ``FAULT_FALL``.  Latched
+   faults clear only when ``arm`` goes off; until then (and whenever not ARMED) all
+   voltages and duties are 0 and the integrators are held at 0;
+4. set-points, kept as an integer count plus a float fraction (encoder-count units)
+   so that they do not lose resolution far from the start: forward velocity command
+   ``v_cmd`` [m/s] rate-limited by ``ramp_accel`` and integrated; position command
+   ``x_ref`` [m] (relative to the reference origin) rate-limited by ``ramp_speed``.
+   The same for yaw (``yaw_rate_cmd`` [rad/s] by ``yaw_ramp_accel``, ``psi_cmd`` [rad]
+   by ``yaw_ramp_rate``).  ``r`` [rad] is the wheel-angle set-point;
+5. common-mode voltage (the handout's law)
+   ``u = Nu r - K (x_hat - Nx r) - Ki x_I``, with ``gamma - r`` formed from the
+   integer difference of encoder counts, saturated to
+   ``u_sum = clip(u, +-v_lim)``; ``v_lim`` is the measured bus voltage when it lies in
+   ``[v_bus_min, v_bus_max]``, else the nominal ``v_max`` (``FAULT_VBUS``);
+6. integrator ``x_I[k+1] = x_I[k] + (y - r)``, ``y = gamma_hat``, with anti-windup by
    conditional integration: the update is skipped when ``u`` is saturated and the
    update would push ``u`` further into saturation (``-Ki (y - r)`` has the sign of ``u``);
-5. differential-mode voltage from the yaw PI, ``u_delta`` (psi_ref = 0);
-6. ``u_l = clip(u_sum - u_delta, ±V_max)``, ``u_r = clip(u_sum + u_delta, ±V_max)``;
-7. PWM duty codes ``round(u * (2^bits - 1) / V_bus)`` (signed: the sign is the
-   H-bridge direction); the voltage the motor sees is ``duty * V_bus / (2^bits - 1)``.
+7. differential mode with common-mode priority: yaw PI ``u_d = kp e + ki x_yaw``,
+   ``e = psi_ref - psi_hat``, clipped to the headroom ``v_lim - |u_sum|`` (the balance
+   voltage is never sacrificed to yaw); ``x_yaw[k+1] = x_yaw[k] + Ts e`` unless the
+   clip is active and ``e`` has the sign of ``u_d`` (anti-windup), and
+   ``|x_yaw| <= v_max / ki``;
+8. ``u_l = u_sum - u_delta``, ``u_r = u_sum + u_delta`` (within +-v_lim by construction);
+9. PWM duty codes ``round(u * s)``, round half away from zero, clipped to
+   ``+-(2^bits - 1)``; ``s = (2^bits - 1) / V_max`` (nominal) or, with a measured bus
+   voltage, ``s`` tracks ``(2^bits - 1) / v_bus`` by one Newton step
+   ``s <- s (2 - (v_bus / (2^bits - 1)) s)`` per sample (no division; the relative error squares
+   at each sample: 12 % off -> 1.4 % -> 2e-4 -> 4e-8 after three samples).
 
-``V_max`` is the battery voltage.  Without integral action (``Ki = None``) step 4 is
-skipped and ``x_I`` stays 0.
+Defaults: :data:`LEGACY_FIRMWARE` (every check off, armed from the first sample, no
+ramps, set-points relative to encoder zero, exact ``atan2``) so that
+:func:`balbot_cli.simulate.simulate` runs the plain law; the only change a simulation
+can see is step 7 (yaw clipped to the headroom) when the common mode saturates.
+Without integral action (``Ki = None``) step 6 is skipped and ``x_I`` stays 0.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import struct
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,11 +69,92 @@ from .estimators import (
     EstimatorConfig,
     Measurements,
     StateEstimate,
-    YawController,
     YawPI,
 )
 
-__all__ = ["ControllerConfig", "ControlOutput", "Controller", "duty_code"]
+__all__ = ["ControllerConfig", "ControlOutput", "Controller", "FirmwareConfig",
+           "LEGACY_FIRMWARE", "duty_code", "fast_tilt", "MODE_DISARMED", "MODE_ARMING",
+           "MODE_ARMED", "FAULT_SENSOR", "FAULT_SENSOR_TIMEOUT", "FAULT_FALL", "FAULT_VBUS"]
+
+MODE_DISARMED, MODE_ARMING, MODE_ARMED = 0, 1, 2
+#: this sample was rejected (estimate held); not latched
+FAULT_SENSOR = 1
+#: more than hold_samples bad samples in a row; latched until arm goes off
+FAULT_SENSOR_TIMEOUT = 2
+#: |theta_hat| > fall_limit while armed; latched until arm goes off
+FAULT_FALL = 4
+#: measured bus voltage missing or outside [v_bus_min, v_bus_max]: nominal used; not latched
+FAULT_VBUS = 8
+_LATCHED = FAULT_SENSOR_TIMEOUT | FAULT_FALL
+_INF = math.inf
+
+#: Taylor polynomial of atan used by the fast tilt: t + C3 t^3
+ATAN_C3 = -1.0 / 3.0
+
+
+def fast_tilt(f_x: float, f_z: float, ratio_max: float, linear_max: float = 0.0) -> float:
+    """``atan2(-f_x, f_z)`` the firmware's way, ``t = -f_x / f_z``: for ``f_z > 0`` and
+    ``|t| <= linear_max`` just ``t`` (error <= linear_max^3 / 3), for ``|t| <= ratio_max``
+    ``t (1 + C3 t^2)`` (error <= ratio_max^5 / 5: alternating series), else atan2."""
+    if f_z > 0.0:
+        t = -f_x / f_z
+        if abs(t) <= linear_max:
+            return t
+        if abs(t) <= ratio_max:
+            return t * (1.0 + ATAN_C3 * (t * t))
+    return math.atan2(-f_x, f_z)
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Arming, safety, set-point ramps and bus-voltage handling (SI units).
+
+    The defaults (:data:`LEGACY_FIRMWARE`) switch everything off; the export uses
+    :meth:`for_robot`.  See the module docstring for what each limit does.
+    """
+
+    fall_limit: float = _INF          # [rad]
+    arm_samples: int = 0              # consecutive settled samples before the motors run
+    arm_tilt: float = _INF            # [rad]
+    arm_rate: float = _INF            # [rad/s]
+    capture_reference: bool = False   # set-points start at the position/heading at arming
+    sensor_checks: bool = False
+    acc_max: float = _INF             # per axis [m/s^2] (full scale)
+    gyro_max: float = _INF            # per axis [rad/s] (full scale)
+    acc_min: float = 0.0              # every |f_i| below: implausible (all-zero) [m/s^2]
+    cmd_max: float = 1e6              # |command| above (or NaN): ignored
+    enc_step_max: int = 2 ** 30       # counts per sample per wheel
+    stuck_samples: int = 0            # identical IMU samples in a row that count as bad; 0 off
+    hold_samples: int = 0             # bad samples tolerated (estimate held) before disarming
+    ramp_speed: float = _INF          # position set-point rate limit [m/s]
+    ramp_accel: float = _INF          # velocity command rate limit [m/s^2]
+    yaw_ramp_rate: float = _INF       # yaw set-point rate limit [rad/s]
+    yaw_ramp_accel: float = _INF      # yaw rate command rate limit [rad/s^2]
+    v_bus_min: float = 0.0            # accepted measured bus voltage [V]
+    v_bus_max: float = _INF
+    fast_tilt: bool = False
+    tilt_ratio_max: float = 0.25      # |f_x / f_z| up to which the polynomial is used
+    tilt_linear_max: float = 0.05     # |f_x / f_z| up to which theta_acc = t
+
+    @classmethod
+    def for_robot(cls, v_max: float, gravity: float = 9.81, Ts: float = 0.01) -> FirmwareConfig:
+        """The firmware defaults for a robot with nominal battery voltage ``v_max``."""
+        return cls(fall_limit=0.6, arm_samples=max(1, round(0.5 / Ts)), arm_tilt=0.1,
+                   arm_rate=0.5, capture_reference=True, sensor_checks=True,
+                   acc_max=4.0 * gravity * 0.999, gyro_max=34.0,
+                   acc_min=0.25 * gravity, enc_step_max=2000, stuck_samples=10,
+                   hold_samples=5, ramp_speed=0.3, ramp_accel=0.5, yaw_ramp_rate=2.0,
+                   yaw_ramp_accel=4.0, v_bus_min=0.6 * v_max, v_bus_max=1.4 * v_max,
+                   fast_tilt=True, tilt_ratio_max=0.25)
+
+    def tilt_error_bound(self) -> float:
+        """Bound on ``|poly(t) - atan(t)|`` for ``|t| <= tilt_ratio_max`` (next Taylor term)."""
+        if not self.fast_tilt:
+            return 0.0
+        return max(self.tilt_ratio_max ** 5 / 5.0, self.tilt_linear_max ** 3 / 3.0)
+
+
+LEGACY_FIRMWARE = FirmwareConfig()
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,7 +174,7 @@ class ControllerConfig:
     Nu : float
         Input feedforward [V/rad].
     v_max : float
-        Voltage limit (battery) [V].
+        Nominal bus (battery) voltage, the voltage limit without a measurement [V].
     pwm_bits : int
         PWM resolution; duty codes run from ``-(2^bits - 1)`` to ``2^bits - 1``.
     wheel_radius : float
@@ -71,6 +188,8 @@ class ControllerConfig:
     v_bus : float or None
         Bus (battery) voltage that a full duty applies [V]; ``None``: ``v_max``.  ``v_max``
         is then the command limit (``[battery] voltage_limit``), at most ``v_bus``.
+    firmware : FirmwareConfig
+        Arming, checks, ramps (default :data:`LEGACY_FIRMWARE`: all off).
     """
 
     Ts: float
@@ -86,6 +205,7 @@ class ControllerConfig:
     anti_windup: bool = True
     pwm_max: int | None = None
     v_bus: float | None = None
+    firmware: FirmwareConfig = field(default=LEGACY_FIRMWARE)
 
     @property
     def max_code(self) -> int:
@@ -93,19 +213,34 @@ class ControllerConfig:
         return int(self.pwm_max) if self.pwm_max is not None else 2 ** self.pwm_bits - 1
 
     @property
+    def nominal_v_bus(self) -> float:
+        """Bus voltage that a full duty applies when none is measured [V]."""
+        return float(self.v_max if self.v_bus is None else self.v_bus)
+
+    @property
     def duty_per_volt(self) -> float:
-        """PWM duty codes per volt: ``max_code / V_bus``."""
-        return self.max_code / (self.v_max if self.v_bus is None else self.v_bus)
+        """PWM duty codes per volt at the nominal bus voltage: ``max_code / V_bus``."""
+        return self.max_code / self.nominal_v_bus
+
+    @property
+    def counts_per_rad(self) -> float:
+        """Encoder counts per rad of wheel angle relative to the body: ``cpr N / (2 pi)``."""
+        e = self.estimator
+        return float(e.counts_per_rev) * float(e.gear_ratio) / (2.0 * math.pi)
 
 
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """One sample of controller output.
 
-    ``u_l``, ``u_r``: commanded motor voltages after saturation [V]; ``duty_l``,
-    ``duty_r``: signed PWM codes; ``u_sum`` (saturated common mode), ``u_unsat``
-    (before saturation), ``u_delta`` (yaw) [V]; ``x_I`` the integrator state *used*
-    in this sample [rad*sample]; ``saturated``: the common mode hit the limit.
+    ``u_l``, ``u_r``: commanded motor voltages [V]; ``duty_l``, ``duty_r``: signed PWM
+    codes; ``u_sum`` (saturated common mode), ``u_unsat`` (before saturation),
+    ``u_delta`` (yaw, after the headroom clip) [V]; ``x_I`` the integrator state *used*
+    in this sample [rad*sample]; ``saturated``: the common mode hit the limit;
+    ``mode`` (``MODE_*``), ``fault`` (``FAULT_*`` bits), ``e_gamma`` = ``gamma - r``
+    [rad], ``v_lim`` the voltage limit used [V], ``x_yaw`` the yaw integrator used [rad s];
+    ``e_psi`` = ``(enc_r - enc_l) - psi_ref`` in counts (``-e / psi_per_count``) and
+    ``x_yaw_counts`` = ``-x_yaw / (Ts psi_per_count)``, the C's units.
     """
 
     u_l: float
@@ -118,6 +253,13 @@ class ControlOutput:
     x_I: float
     saturated: bool
     estimate: StateEstimate
+    mode: int = MODE_ARMED
+    fault: int = 0
+    e_gamma: float = 0.0
+    v_lim: float = 0.0
+    x_yaw: float = 0.0
+    e_psi: float = 0.0
+    x_yaw_counts: float = 0.0
 
 
 def duty_code(u: float, duty_per_volt: float, max_code: int) -> int:
@@ -127,6 +269,56 @@ def duty_code(u: float, duty_per_volt: float, max_code: int) -> int:
     code = math.floor(abs(u) * duty_per_volt + 0.5)
     code = min(code, max_code)
     return int(code) if u >= 0 else -int(code)
+
+
+def _clip(x: float, lim: float) -> float:
+    return min(max(x, -lim), lim)
+
+
+def _same_sign(a: float, b: float) -> bool:
+    """``a b > 0`` without forming the product (no underflow; what the C does)."""
+    return (a > 0.0 and b > 0.0) or (a < 0.0 and b < 0.0)
+
+
+def _ramp(y: float, target: float, step: float) -> float:
+    """``y`` moved toward ``target`` by at most ``step``, landing on it exactly."""
+    d = target - y
+    if d > step:
+        return y + step
+    if d < -step:
+        return y - step
+    return target
+
+
+class _FixedPoint:
+    """A set-point in count units as an integer plus a float fraction, ``|frac| < 1``."""
+
+    __slots__ = ("i", "f")
+
+    def __init__(self) -> None:
+        self.i = 0
+        self.f = 0.0
+
+    def add(self, d: float) -> None:
+        self.f += d
+        if self.f >= 1.0 or self.f <= -1.0:
+            n = int(self.f)  # truncation toward zero, as the C (int32_t) cast
+            self.i += n
+            self.f -= n
+
+
+class _TiltEstimator(Estimator):
+    """The estimator with the firmware's accelerometer tilt (``fast_tilt``)."""
+
+    def __init__(self, config: EstimatorConfig, ratio_max: float, linear_max: float):
+        super().__init__(config)
+        self._ratio = float(ratio_max)
+        self._linear = float(linear_max)
+
+    def accel_tilt(self, meas: Measurements) -> float:
+        fx = self._sx * float(meas.acc[self._ix])
+        fz = self._sz * float(meas.acc[self._iz])
+        return fast_tilt(fx, fz, self._ratio, self._linear)
 
 
 class Controller:
@@ -143,43 +335,216 @@ class Controller:
         self._vmax = float(config.v_max)
         self._duty_per_volt = config.duty_per_volt
         self._max_code = config.max_code
-        self._inv_rw = 1.0 / float(config.wheel_radius)
-        self.estimator = Estimator(config.estimator)
-        self.yaw = YawController(config.yaw)
-        self.x_I = 0.0
+        fw = config.firmware
+        self.fw = fw
+        est = config.estimator
+        cpr = config.counts_per_rad
+        self._half_rpc = 0.5 / cpr                # rad of gamma per count of (enc_l + enc_r)
+        self._ksum = 2.0 * cpr / float(config.wheel_radius)  # (enc_l + enc_r) counts per m
+        self._psi_pc = float(est.wheel_radius) / float(est.wheel_distance) / cpr
+        self._kdiff = 1.0 / self._psi_pc          # (enc_r - enc_l) counts per rad of yaw
+        self._ts = float(config.Ts)
+        self._kp = float(config.yaw.kp)
+        self._kiy = float(config.yaw.ki)
+        self._xyaw_max = self._vmax / self._kiy if self._kiy > 0.0 else 1e30
+        self.estimator = (_TiltEstimator(est, fw.tilt_ratio_max, fw.tilt_linear_max)
+                          if fw.fast_tilt else Estimator(est))
+        self.reset()
 
     def reset(self, theta0: float = 0.0) -> None:
-        """Restart: estimator at tilt ``theta0`` [rad], integrators at 0."""
+        """Restart: estimator at tilt ``theta0`` [rad], integrators and set-points at 0,
+        DISARMED (the next sample with ``arm`` on starts the arming sequence)."""
         self.estimator.reset(theta0)
-        self.yaw.reset()
         self.x_I = 0.0
+        self.x_yaw = 0.0
+        self.mode = MODE_DISARMED
+        self.latched = 0
+        self.settle = 0
+        self.bad = 0
+        self.stuck = 0
+        self.prev_imu: tuple | None = None
+        self.prev_enc: tuple[int, int] | None = None
+        self.last: StateEstimate | None = None
+        self.last_cnt: tuple = (0, 0)
+        self.scale = self._duty_per_volt  # Newton estimate of (2^bits - 1) / v_bus
+        self.fwd = _FixedPoint()    # (enc_l + enc_r) units
+        self.yawp = _FixedPoint()   # (enc_r - enc_l) units
+        self.off_c = 0.0
+        self.yoff_c = 0.0
+        self.x_done = self.psi_done = 0.0
+        self.v_sp = 0.0
+        self.w_sp = 0.0
 
-    def step(self, meas: Measurements, x_ref: float = 0.0) -> ControlOutput:
-        """Process one sample of raw measurements; ``x_ref`` is the position set-point [m]."""
-        est = self.estimator.step(meas)
-        r = float(x_ref) * self._inv_rw
-        x = (est.gamma, est.theta, est.gamma_dot, est.theta_dot)
+    # ------------------------------------------------------------------ checks
+    def _sample_ok(self, meas: Measurements) -> bool:
+        fw = self.fw
+        enc = (int(meas.enc_left), int(meas.enc_right))
+        imu = tuple(float(v) for v in (*meas.acc, *meas.gyro))
+        if not fw.sensor_checks:
+            return True
+        ok = all(abs(a) <= fw.acc_max for a in imu[:3]) \
+            and all(abs(g) <= fw.gyro_max for g in imu[3:])  # NaN compares false
+        ok = ok and max(abs(imu[0]), abs(imu[1]), abs(imu[2])) >= fw.acc_min
+        if self.prev_enc is not None:
+            ok = ok and abs(enc[0] - self.prev_enc[0]) <= fw.enc_step_max \
+                and abs(enc[1] - self.prev_enc[1]) <= fw.enc_step_max
+        self.prev_enc = enc
+        if fw.stuck_samples > 0:
+            bits = struct.pack("<6f", *imu) if all(
+                abs(v) <= 3e38 for v in imu) else None  # bit patterns, as the C
+            same = bits is not None and bits == self.prev_imu
+            imu = bits  # type: ignore[assignment]
+            self.stuck = min(self.stuck + 1, 255) if same else 0
+            self.prev_imu = imu
+            ok = ok and self.stuck < fw.stuck_samples
+        return ok
+
+    def _arm(self, meas: Measurements) -> None:
+        """Start of an armed run: integrators at 0, set-points at the current pose."""
+        self.x_I = 0.0
+        self.x_yaw = 0.0
+        self.fwd = _FixedPoint()
+        self.yawp = _FixedPoint()
+        self.v_sp = 0.0
+        self.w_sp = 0.0
+        self.off_c = self.yoff_c = 0.0
+        self.x_done = self.psi_done = 0.0
+        if self.fw.capture_reference:
+            self.fwd.i = int(meas.enc_left + meas.enc_right)
+            self.yawp.i = int(meas.enc_right - meas.enc_left)
+
+    # ------------------------------------------------------------------ step
+    def step(self, meas: Measurements, x_ref: float = 0.0, *, v_cmd: float = 0.0,
+             psi_cmd: float = 0.0, yaw_rate_cmd: float = 0.0, v_bus: float | None = None,
+             arm: bool = True) -> ControlOutput:
+        """Process one sample of raw measurements.
+
+        ``x_ref`` [m] and ``psi_cmd`` [rad]: position and heading commands relative to the
+        reference origin; ``v_cmd`` [m/s], ``yaw_rate_cmd`` [rad/s]: velocity commands that
+        move the origin; ``v_bus`` [V] the measured bus voltage (``None``: nominal);
+        ``arm``: request the motors (off clears latched faults).
+        """
+        fw = self.fw
+        fault = 0
+        ok = self._sample_ok(meas)
+        if ok:
+            est = self.estimator.step(meas)
+            self.last = est
+            self.last_cnt = (meas.enc_left + meas.enc_right, meas.enc_right - meas.enc_left)
+            self.bad = 0
+        else:
+            fault |= FAULT_SENSOR
+            self.bad = min(self.bad + 1, 255)
+            est = self.last
+            if self.bad > fw.hold_samples:
+                self.latched |= FAULT_SENSOR_TIMEOUT
+        if est is None:  # no good sample yet: nothing to hold
+            est = StateEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+        # bus voltage: the measured one when plausible, else the nominal
+        if v_bus is not None and fw.v_bus_min <= v_bus <= fw.v_bus_max:
+            v_lim = min(float(v_bus), self._vmax)  # the command limit still holds
+            scale = self.scale * (2.0 - (float(v_bus) / self._max_code) * self.scale)
+            self.scale = scale
+        else:
+            if v_bus is not None and v_bus != 0.0:  # 0: not measured
+                fault |= FAULT_VBUS
+            v_lim = self._vmax
+            self.scale = scale = self._duty_per_volt
+
+        # arming and the fall cut-off
+        if not arm:
+            self.latched = 0
+            self.mode = MODE_DISARMED
+        elif self.latched:
+            self.mode = MODE_DISARMED
+        else:
+            if self.mode == MODE_DISARMED:
+                self.mode = MODE_ARMING
+                self.settle = 0
+            if self.mode == MODE_ARMING:
+                if ok and abs(est.theta) < fw.arm_tilt and abs(est.theta_dot) < fw.arm_rate:
+                    self.settle = min(self.settle + 1, 65535)
+                else:
+                    self.settle = 0
+                if self.settle >= fw.arm_samples:
+                    self.mode = MODE_ARMED
+                    self._arm(meas)
+            if self.mode == MODE_ARMED and not abs(est.theta) <= fw.fall_limit:  # NaN too
+                self.latched |= FAULT_FALL
+                self.mode = MODE_DISARMED
+        fault |= self.latched
+        # counts of the estimate (held with it); integers on a robot, the simulator's
+        # test inputs may be fractional
+        csum, cdiff = self.last_cnt
+
+        if self.mode != MODE_ARMED:
+            self.x_I = 0.0
+            self.x_yaw = 0.0
+            return ControlOutput(
+                u_l=0.0, u_r=0.0, duty_l=0, duty_r=0, u_sum=0.0, u_unsat=0.0, u_delta=0.0,
+                x_I=0.0, saturated=False, estimate=est, mode=self.mode, fault=fault,
+                e_gamma=0.0, v_lim=v_lim, x_yaw=0.0)
+
+        # set-point ramps (count units): a command is followed at the ramp rate until it is
+        # reached exactly; non-finite or huge commands are ignored
+        ts = self._ts
+        cmax = fw.cmd_max
+        if v_cmd != self.v_sp and abs(v_cmd) <= cmax:
+            self.v_sp = _ramp(self.v_sp, float(v_cmd), fw.ramp_accel * ts)
+        if self.v_sp != 0.0:
+            self.fwd.add(self.v_sp * (ts * self._ksum))
+        if x_ref != self.x_done and abs(x_ref) <= cmax:
+            target = float(x_ref) * self._ksum
+            self.off_c = _ramp(self.off_c, target, fw.ramp_speed * ts * self._ksum)
+            if self.off_c == target:
+                self.x_done = float(x_ref)
+        if yaw_rate_cmd != self.w_sp and abs(yaw_rate_cmd) <= cmax:
+            self.w_sp = _ramp(self.w_sp, float(yaw_rate_cmd), fw.yaw_ramp_accel * ts)
+        if self.w_sp != 0.0:
+            self.yawp.add(self.w_sp * (ts * self._kdiff))
+        if psi_cmd != self.psi_done and abs(psi_cmd) <= cmax:
+            target = float(psi_cmd) * self._kdiff
+            self.yoff_c = _ramp(self.yoff_c, target, fw.yaw_ramp_rate * ts * self._kdiff)
+            if self.yoff_c == target:
+                self.psi_done = float(psi_cmd)
+
+        # position error from the integer count difference; r for the feedforward terms
+        e_c = float(csum - self.fwd.i) - (self.fwd.f + self.off_c)
+        theta = est.theta
+        e_gamma = e_c * self._half_rpc + theta
+        r = (self.fwd.i + self.fwd.f + self.off_c) * self._half_rpc
+        x = (e_gamma + (1.0 - self._Nx[0]) * r, theta - self._Nx[1] * r,
+             est.gamma_dot - self._Nx[2] * r, est.theta_dot - self._Nx[3] * r)
         u = self._Nu * r
         for i in range(4):
-            u -= self._K[i] * (x[i] - self._Nx[i] * r)
+            u -= self._K[i] * x[i]
         x_i = self.x_I
         if self._Ki is not None:
             u -= self._Ki * x_i
-        vmax = self._vmax
-        saturated = u > vmax or u < -vmax
-        u_sum = min(max(u, -vmax), vmax)
+        saturated = u > v_lim or u < -v_lim
+        u_sum = min(max(u, -v_lim), v_lim)
         if self._Ki is not None:
-            err = est.gamma - r
-            pushes_further = (-self._Ki * err) * u > 0.0
+            pushes_further = _same_sign(-self._Ki * e_gamma, u)
             if not (self.config.anti_windup and saturated and pushes_further):
-                self.x_I = x_i + err
-        u_delta = self.yaw.step(est.psi, 0.0)
-        u_l = min(max(u_sum - u_delta, -vmax), vmax)
-        u_r = min(max(u_sum + u_delta, -vmax), vmax)
+                self.x_I = x_i + e_gamma
+
+        # yaw PI with common-mode priority and anti-windup
+        e_psi = float(cdiff - self.yawp.i) - (self.yawp.f + self.yoff_c)
+        e_y = -e_psi * self._psi_pc
+        x_y = self.x_yaw
+        u_d_raw = self._kp * e_y + self._kiy * x_y
+        head = v_lim - abs(u_sum)
+        u_delta = min(max(u_d_raw, -head), head)
+        clipped = u_delta != u_d_raw
+        if not (clipped and _same_sign(e_y, u_d_raw)):
+            self.x_yaw = min(max(x_y + ts * e_y, -self._xyaw_max), self._xyaw_max)
+        u_l = u_sum - u_delta
+        u_r = u_sum + u_delta
         return ControlOutput(
             u_l=u_l, u_r=u_r,
-            duty_l=duty_code(u_l, self._duty_per_volt, self._max_code),
-            duty_r=duty_code(u_r, self._duty_per_volt, self._max_code),
+            duty_l=duty_code(u_l, scale, self._max_code),
+            duty_r=duty_code(u_r, scale, self._max_code),
             u_sum=u_sum, u_unsat=u, u_delta=u_delta, x_I=x_i, saturated=saturated,
-            estimate=est,
-        )
+            estimate=est, mode=self.mode, fault=fault, e_gamma=e_gamma, v_lim=v_lim,
+            x_yaw=x_y, e_psi=e_psi, x_yaw_counts=-x_y / (ts * self._psi_pc))

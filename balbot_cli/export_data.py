@@ -10,12 +10,16 @@ writes files.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import __version__
+from .controller import FirmwareConfig
 from .errors import ExportError, OptionError
 
 if TYPE_CHECKING:
@@ -99,6 +103,11 @@ class ExportBundle:
         Largest ``|z|`` of the implemented closed loop.
     forced : bool
         Exported with ``--force`` although unstable as implemented.
+    firmware : FirmwareConfig
+        Arming, checks, ramps, bus-voltage range and tilt approximation the firmware runs.
+    design_sha256 : str
+        SHA-256 of the whole design (every other field of the bundle: parameter-file
+        hash, weights' result K/Ki/Nx/Nu, estimator, firmware limits, balbot version).
     """
 
     tool_version: str
@@ -139,11 +148,38 @@ class ExportBundle:
     spectral_radius: float = 0.0
     forced: bool = False
     filter_warnings: tuple[str, ...] = ()
+    firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
+    design_sha256: str = ""
 
     @property
     def vel_gain(self) -> float:
         """``1 / (N_w Ts)`` [1/s], the gain of the real derivative."""
         return 1.0 / (self.velocity_window * self.Ts)
+
+    @property
+    def counts_per_rad(self) -> float:
+        """Encoder counts per rad of wheel angle (relative to the body)."""
+        return self.counts_per_rev * self.gear_ratio / (2.0 * math.pi)
+
+    @property
+    def rate_hz(self) -> int | None:
+        """The sample rate as an integer [Hz], ``None`` when ``1/Ts`` is not one."""
+        hz = round(1.0 / self.Ts)
+        return hz if abs(hz * self.Ts - 1.0) < 1e-9 else None
+
+    @property
+    def ts_us(self) -> int:
+        """The sample period in whole microseconds."""
+        return round(self.Ts * 1e6)
+
+
+def design_hash(bundle: ExportBundle) -> str:
+    """SHA-256 over every field of ``bundle`` but the hash itself (canonical JSON, floats
+    in ``repr`` precision); no timestamp, so the same design gives the same hash."""
+    d = dataclasses.asdict(bundle)
+    d.pop("design_sha256", None)
+    text = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def _floats(values, n: int, what: str) -> tuple[float, ...]:
@@ -178,6 +214,14 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
                           " verdict is then stated in the files)")
 
     cfg = controller_config(design_result, filter_result, anti_windup=anti_windup)
+    nx = [float(v) for v in cfg.Nx.ravel()]
+    if any(abs(a - b) > 1e-12 for a, b in zip(nx, (1.0, 0.0, 0.0, 0.0), strict=True)) \
+            or abs(float(cfg.Nu)) > 1e-12:
+        raise ExportError(f"the firmware needs a translation-invariant design (Nx = [1, 0, 0,"
+                          f" 0], Nu = 0); got Nx = {nx}, Nu = {float(cfg.Nu)!r}")
+    if not 1 <= int(cfg.estimator.velocity_window) <= 255:
+        raise ExportError("velocity window: the firmware keeps at most 255 samples, got"
+                          f" {cfg.estimator.velocity_window}")
     est = cfg.estimator
     f = est.filter
     params = design_result.model.params
@@ -224,9 +268,11 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         spectral_radius=float(verdict.spectral_radius),
         forced=bool(force and not verdict.stable),
         filter_warnings=tuple(f.warnings),
+        firmware=FirmwareConfig.for_robot(float(cfg.nominal_v_bus),
+                                          float(design_result.model.plant.g), float(cfg.Ts)),
     )
     _check_finite(bundle)
-    return bundle
+    return dataclasses.replace(bundle, design_sha256=design_hash(bundle))
 
 
 def _check_finite(b: ExportBundle) -> None:

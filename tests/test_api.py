@@ -253,7 +253,8 @@ def test_export_c_is_export_controller_byte_for_byte(capsys, tmp_path, robot):
     d = bb.design(robot, r=2.0)
     files = bb.export_c(d)
     cli(capsys, "export-controller", "--r", "2", "-o", str(tmp_path))
-    assert list(files) == ["balbot_gains.h", "balbot_controller.h", "balbot_controller.c"]
+    assert list(files) == ["balbot_gains.h", "balbot_controller.h", "balbot_controller.c",
+                           "test_vectors.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
     for name, text in files.items():
         assert (tmp_path / name).read_text("utf-8") == text

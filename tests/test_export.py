@@ -14,6 +14,7 @@ import re
 import shutil
 import struct
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ from balbot_cli.export_c import (
 )
 from balbot_cli.export_data import ExportBundle, build_export, export_bundle
 from balbot_cli.export_json import generate_json
+from balbot_cli.export_vectors import firmware_controller_config
 from balbot_cli.params import default_params_text, parse_params
 from balbot_cli.pipeline import (
     DesignOptions,
@@ -44,6 +46,9 @@ from balbot_cli.pipeline import (
     build_filter,
     controller_config,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import firmware as fw  # noqa: E402
 
 GOLDEN = Path(__file__).parent / "golden"
 GCC = shutil.which("gcc")
@@ -215,7 +220,29 @@ def _expected_floats(b: ExportBundle) -> dict[str, list[float]]:
         [b.rad_per_count_wheel], "BALBOT_WHEEL_RADIUS": [b.wheel_radius],
         "BALBOT_WHEEL_DISTANCE": [b.wheel_distance], "BALBOT_V_MAX": [b.v_max],
         "BALBOT_DUTY_PER_VOLT": [b.duty_per_volt], "BALBOT_YAW_KP": [b.yaw_kp],
-        "BALBOT_YAW_KI": [b.yaw_ki],
+        "BALBOT_YAW_KI": [b.yaw_ki], **_firmware_floats(b),
+    }
+
+
+def _firmware_floats(b: ExportBundle) -> dict[str, list[float]]:
+    """The derived firmware constants, from the bundle's primary numbers."""
+    fw = b.firmware
+    half = b.rad_per_count_wheel / 2            # gamma per count of enc_l + enc_r
+    ppc = b.rad_per_count_wheel * b.wheel_radius / b.wheel_distance  # yaw per count diff
+    csum_m = 2 / (b.rad_per_count_wheel * b.wheel_radius)
+    xmax = b.v_max / b.yaw_ki
+    return {
+        "BALBOT_GDOT_PER_COUNT": [half / (b.velocity_window * b.Ts)],
+        "BALBOT_HALF_RAD_PER_COUNT": [half], "BALBOT_PSI_PER_COUNT": [ppc],
+        "BALBOT_CSUM_PER_M": [csum_m], "BALBOT_CDIFF_PER_RAD": [1 / ppc],
+        "BALBOT_INV_PWM_MAX": [1 / b.pwm_max], "BALBOT_X_YAW_MAX": [xmax],
+        "BALBOT_YAW_KP_C": [-b.yaw_kp * ppc], "BALBOT_YAW_KI_C": [-b.yaw_ki * b.Ts * ppc],
+        "BALBOT_X_YAW_MAX_C": [xmax / (b.Ts * ppc)], "BALBOT_FALL_LIMIT": [fw.fall_limit],
+        "BALBOT_RAMP_SPEED_C": [fw.ramp_speed * b.Ts * csum_m],
+        "BALBOT_RAMP_ACCEL_TS": [fw.ramp_accel * b.Ts], "BALBOT_CSUM_PER_M_TS": [csum_m * b.Ts],
+        "BALBOT_YAW_RAMP_RATE_C": [fw.yaw_ramp_rate * b.Ts / ppc],
+        "BALBOT_YAW_RAMP_ACCEL_TS": [fw.yaw_ramp_accel * b.Ts],
+        "BALBOT_CDIFF_PER_RAD_TS": [b.Ts / ppc], "BALBOT_ATAN_C3": [-1 / 3],
     }
 
 
@@ -230,7 +257,10 @@ def test_header_numbers_are_the_python_controllers(lab, lab_bundle, lab_design):
         for lit, v in zip(lits[name], values, strict=True):
             assert re.fullmatch(r"-?\d+\.\d*(e[+-]\d+)?f|-?\d+(\.\d*)?e[+-]\d+f", lit), lit
             assert len(re.sub(r"e.*|[-.f]", "", lit).lstrip("0")) <= 9, lit
-            assert np.float32(lit[:-1]) == np.float32(v), (name, lit, v)
+            # derived constants: float64 formulas in another order, so one float32 ulp
+            assert np.float32(lit[:-1]) == np.float32(v) or (
+                name in _firmware_floats(lab_bundle)
+                and abs(float(np.float32(lit[:-1])) - v) <= 2 ** -23 * abs(v)), (name, lit, v)
     # the bundle holds what the Python controller runs
     cfg = controller_config(lab_design, build_filter(lab))
     assert_close(lab_bundle.K, cfg.K, rtol=0, atol=0)
@@ -266,7 +296,8 @@ def test_header_comment_block_states_the_contract(lab, lab_bundle):
     header = generate_header(lab_bundle)
     banner = header.split("*/", 1)[0]
     for text in ("gamma", "theta_dot", "[rad/s]", "u = Nu r - K (x_hat - Nx r) - Ki x_I",
-                 "x_I[k+1] = x_I[k] + (y - r),  y = gamma", "conditional integration",
+                 "x_I[k+1] = x_I[k] + e_gamma", "conditional integration",
+                 "int32 count difference", "BALBOT_RAMP_SPEED_C", "common-mode priority",
                  "exact zero-order hold", "backward-euler", "fc = 0.2 Hz",
                  f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 1",
                  "theta_acc = atan2(-f_x, f_z)", "Verdict: stable as implemented",
@@ -333,12 +364,13 @@ def test_golden_lab_robot(lab_bundle, update_golden, generate, golden):
 
 
 # ----------------------------------------------------------------------------- JSON
-JSON_KEYS = ["tool", "robot", "parts", "params_sha256", "implemented", "state_order",
-             "state_units", "input",
-             "control_law", "integrator", "anti_windup", "discretization", "Ts", "K", "Ki",
-             "has_integral", "Nx", "Nu", "filter", "velocity_window", "encoder", "gear_ratio",
-             "wheel_radius", "wheel_distance", "v_max", "pwm_bits", "pwm_max", "duty_per_volt",
-             "yaw", "imu"]
+JSON_KEYS = ["schema_version", "tool", "robot", "parts", "params_sha256", "design_sha256",
+             "abi_version", "implemented", "units", "state_order", "state_units", "input",
+             "control_law", "control_law_firmware", "integrator", "anti_windup",
+             "discretization", "Ts", "rate_hz", "ts_us", "K", "Ki", "has_integral", "Nx",
+             "Nu", "filter", "estimator", "velocity_window", "encoder", "kinematics",
+             "gear_ratio", "wheel_radius", "wheel_distance", "v_max", "pwm_bits", "pwm_max",
+             "duty_per_volt", "yaw", "clipping_order", "duty_rounding", "imu", "firmware"]
 
 
 def test_json_has_the_headers_content_in_full_precision(lab, lab_bundle, lab_design):
@@ -356,9 +388,9 @@ def test_json_has_the_headers_content_in_full_precision(lab, lab_bundle, lab_des
                                    "incr_num", "warnings"}
     f = build_filter(lab).tilt
     assert data["filter"]["den"] == list(f.lp_den) and data["filter"]["acc_num"] == list(f.lp_num)
-    assert data["encoder"] == {"counts_per_rev": 64,
-                               "rad_per_count_wheel": 2 * math.pi / (64 * 30.0)}
-    assert data["yaw"] == {"kp": 3.3, "ki": 0.7} and data["pwm_max"] == 255
+    assert data["encoder"]["counts_per_rev"] == 64
+    assert data["encoder"]["rad_per_count_wheel"] == 2 * math.pi / (64 * 30.0)
+    assert (data["yaw"]["kp"], data["yaw"]["ki"]) == (3.3, 0.7) and data["pwm_max"] == 255
 
 
 def test_json_refuses_non_finite(lab_bundle):
@@ -369,55 +401,13 @@ def test_json_refuses_non_finite(lab_bundle):
 
 
 # ----------------------------------------------------------------------------- C == Python
-DRIVER = r"""
-#include <stdio.h>
-#include "balbot_controller.h"
-
-/* stdin: theta0, then one line per sample:
-   enc_left enc_right acc[0] acc[1] acc[2] gyro[0] gyro[1] gyro[2] x_ref (sensor axes) */
-int main(void)
-{
-    float theta0, a0, a1, a2, g0, g1, g2, xr;
-    long el, er;
-    balbot_state_t s;
-    balbot_input_t in;
-    balbot_output_t o;
-    if (scanf("%f", &theta0) != 1) {
-        return 2;
-    }
-    balbot_init(&s, theta0);
-    while (scanf("%ld %ld %f %f %f %f %f %f %f", &el, &er, &a0, &a1, &a2, &g0, &g1, &g2,
-                 &xr) == 9) {
-        in.enc_left = (int32_t)el;
-        in.enc_right = (int32_t)er;
-        in.acc[0] = a0;
-        in.acc[1] = a1;
-        in.acc[2] = a2;
-        in.gyro[0] = g0;
-        in.gyro[1] = g1;
-        in.gyro[2] = g2;
-        in.x_ref = xr;
-        o = balbot_step(&s, &in);
-        printf("%.9g %.9g %ld %ld %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %d\n",
-               (double)o.u_l, (double)o.u_r, (long)o.duty_l, (long)o.duty_r, (double)o.gamma,
-               (double)o.theta, (double)o.gamma_dot, (double)o.theta_dot, (double)o.psi,
-               (double)o.u_sum, (double)o.u_unsat, (double)o.x_I, (int)o.saturated);
-    }
-    return 0;
-}
-"""
-
-
 def build_c_controller(folder: Path, bundle: ExportBundle) -> Path:
-    """Write the three exported files and the driver, compile, return the executable."""
+    """Write the three exported files and the stdin/stdout runner, compile, return it."""
     (folder / "balbot_gains.h").write_text(generate_header(bundle))
     for fname, text in generate_controller(bundle).items():
         (folder / fname).write_text(text)
-    (folder / "driver.c").write_text(DRIVER)
-    compile_c([*CONTROLLER_FLAGS, "-c", "balbot_controller.c", "-o", "balbot_controller.o"],
-              folder)
-    compile_c([*STRICT, "-O2", "driver.c", "balbot_controller.o", "-lm", "-o", "driver"], folder)
-    return folder / "driver"
+    compile_c([*CONTROLLER_FLAGS, "-c", "balbot_controller.c", "-o", "ctl.o"], folder)
+    return fw.build_host(folder)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -425,9 +415,11 @@ class Scenario:
     name: str
     integral: bool = True
     theta0: float = 0.03
-    x_ref: float = 0.2          # position step [m] at t_step
+    x_ref: float = 0.2          # position command [m] at t_step
     t_step: float = 1.0
-    psi0: float = 0.1           # initial yaw [rad]
+    psi_cmd: float = 0.1        # heading command [rad] at t_step
+    kick: float = 0.0           # theta_dot impulse [rad/s] at t_kick (saturates)
+    t_kick: float = 2.0
     n: int = 800
     anti_windup: bool = True
     filter_opts: FilterOptions = FilterOptions()
@@ -436,9 +428,8 @@ class Scenario:
 
 SCENARIOS = [
     Scenario("nominal start, integral, set-point step"),
-    Scenario("saturating: large tilt and set-point", theta0=0.25, x_ref=0.2, t_step=0.5),
-    Scenario("saturating, anti-windup off", theta0=0.25, x_ref=0.2, t_step=0.5,
-             anti_windup=False),
+    Scenario("saturating: a kick", kick=1.8),
+    Scenario("saturating, anti-windup off", kick=1.8, anti_windup=False),
     Scenario("nominal design (no integral)", integral=False, x_ref=0.0),
     Scenario("order-2 tustin filter, 0.1 Hz",
              filter_opts=FilterOptions(order=2, fc=0.1, method="tustin")),
@@ -463,10 +454,11 @@ def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
     Sensors: the specific force of a body at rest, in body axes x = -g sin(theta) + noise,
     z = g cos(theta) + noise, gyro = theta_dot + bias + noise, rotated into the sensor's axes
     by the scenario's mounting (written out here from ``axes``), encoder counts =
-    floor(N (wheel - theta) cpr / (2 pi)) per
-    wheel, yaw a pure integrator of the differential voltage.  Every measurement is rounded
-    to float32 BEFORE the Python controller sees it, so the recorded sequence is exactly
-    what both controllers get.  Returns ``(rows, outputs)``.
+    floor(N (wheel - theta) cpr / (2 pi)) per wheel, yaw a pure integrator of the
+    differential voltage; the robot is held still until the controller arms.  Every
+    measurement is rounded to float32 BEFORE the Python controller sees it, so the recorded
+    sequence is exactly what both controllers get.  Returns ``(samples, outputs)`` with
+    samples in the test-vector format.
     """
     rng = np.random.default_rng(seed)
     d = design_result.design
@@ -475,12 +467,14 @@ def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
     k_enc = est.gear_ratio * est.counts_per_rev / (2 * math.pi)
     half_track = est.wheel_distance / (2 * est.wheel_radius)  # wheel angle per rad of yaw
     x = np.array([0.0, sc.theta0, 0.0, 0.0])
-    psi = sc.psi0
+    psi = 0.0
     ctl = Controller(cfg)
-    ctl.reset(theta0=sc.theta0)
+    ctl.reset(theta0=f32(sc.theta0))
     bias = 0.02  # rad/s gyro bias
-    rows, outs = [], []
+    samples, outs = [], []
     for k in range(sc.n):
+        if sc.kick and k == round(sc.t_kick / d.Ts):
+            x[3] += sc.kick
         gamma, theta, _, theta_dot = x
         enc_l = math.floor(k_enc * (gamma - half_track * psi - theta))
         enc_r = math.floor(k_enc * (gamma + half_track * psi - theta))
@@ -490,25 +484,22 @@ def closed_loop(design_result, cfg, sc: Scenario, seed: int = 1):
         w_body = (0.005 * rng.standard_normal(), theta_dot + bias + 0.005 * rng.standard_normal(),
                   0.005 * rng.standard_normal())
         # sensor axis i reads sign * (body axis named by axes[i])
-        acc = tuple(f32(sensor_axis(a, f_body)) for a in sc.axes)
-        gyro = tuple(f32(sensor_axis(a, w_body)) for a in sc.axes)
-        x_ref = f32(sc.x_ref if k * d.Ts >= sc.t_step else 0.0)
-        out = ctl.step(Measurements(enc_left=enc_l, enc_right=enc_r, acc=acc, gyro=gyro),
-                       x_ref=x_ref)
-        rows.append((enc_l, enc_r, *acc, *gyro, x_ref))
+        acc = [f32(sensor_axis(a, f_body)) for a in sc.axes]
+        gyro = [f32(sensor_axis(a, w_body)) for a in sc.axes]
+        on = k * d.Ts >= sc.t_step
+        x_ref, psi_cmd = f32(sc.x_ref if on else 0.0), f32(sc.psi_cmd if on else 0.0)
+        out = ctl.step(Measurements(enc_left=enc_l, enc_right=enc_r, acc=tuple(acc),
+                                    gyro=tuple(gyro)), x_ref=x_ref, psi_cmd=psi_cmd)
+        samples.append({"in": {"enc_left": enc_l, "enc_right": enc_r, "acc": acc,
+                               "gyro": gyro, "v_bus": 0.0, "x_cmd": x_ref, "v_cmd": 0.0,
+                               "psi_cmd": psi_cmd, "yaw_rate_cmd": 0.0, "arm": 1}})
         outs.append(out)
-        x = phi @ x + gam * (0.5 * (out.u_l + out.u_r))
-        psi += d.Ts * 2.0 * (out.u_r - out.u_l) * 0.5
-    return rows, outs
-
-
-def run_c(exe: Path, theta0: float, rows) -> np.ndarray:
-    lines = [format(f32(theta0), ".9g")]
-    lines += [" ".join([str(el), str(er), *(format(v, ".9g") for v in rest)])
-              for el, er, *rest in rows]
-    done = subprocess.run([exe], input="\n".join(lines) + "\n", capture_output=True, text=True,
-                          check=True)
-    return np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines()])
+        if out.mode == 2:
+            x = phi @ x + gam * (0.5 * (out.u_l + out.u_r))
+            psi += d.Ts * 2.0 * (out.u_r - out.u_l) * 0.5
+        else:
+            x = np.array([x[0], sc.theta0, 0.0, 0.0])
+    return samples, outs
 
 
 def assert_duties_match(duty_c, duty_py, u_c, u_py, dpv: float, vmax: float) -> int:
@@ -540,44 +531,54 @@ def test_c_controller_equals_python_controller(tmp_path, lab, sc):
         assert tuple(lab.robot.imu.axes) == sc.axes
     design = build_design(lab, DesignOptions(integral=sc.integral))
     filt = build_filter(lab, sc.filter_opts, ts=design.design.Ts)
-    cfg = controller_config(design, filt, anti_windup=sc.anti_windup)
     bundle = export_bundle(design, filt, anti_windup=sc.anti_windup)
-    rows, outs = closed_loop(design, cfg, sc)
-    c = run_c(build_c_controller(tmp_path, bundle), sc.theta0, rows)
-    assert c.shape == (sc.n, 13)
+    cfg = firmware_controller_config(design, filt, bundle)
+    samples, outs = closed_loop(design, cfg, sc)
+    build_c_controller(tmp_path, bundle)
+    c = fw.replay_host(tmp_path, {"theta0": f32(sc.theta0), "samples": samples})
+    assert len(c) == sc.n
 
     vmax = cfg.v_max
-    py = np.array([[o.u_l, o.u_r, o.duty_l, o.duty_r, o.estimate.gamma, o.estimate.theta,
-                    o.estimate.gamma_dot, o.estimate.theta_dot, o.estimate.psi, o.u_sum,
-                    o.u_unsat, o.x_I, o.saturated] for o in outs])
+    col = {f: np.array([float(r[f]) for r in c]) for f in fw.OUT_FIELDS}
+    py = {"u_l": [o.u_l for o in outs], "u_r": [o.u_r for o in outs],
+          "duty_l": [o.duty_l for o in outs], "duty_r": [o.duty_r for o in outs],
+          "e_gamma": [o.e_gamma for o in outs], "theta": [o.estimate.theta for o in outs],
+          "gamma_dot": [o.estimate.gamma_dot for o in outs],
+          "theta_dot": [o.estimate.theta_dot for o in outs], "e_psi": [o.e_psi for o in outs],
+          "u_sum": [o.u_sum for o in outs], "u_unsat": [o.u_unsat for o in outs],
+          "x_I": [o.x_I for o in outs], "saturated": [o.saturated for o in outs],
+          "mode": [o.mode for o in outs]}
+    py = {k: np.array(v, dtype=float) for k, v in py.items()}
+    assert (col["mode"] == py["mode"]).all() and (col["mode"][-300:] == 2).all()
     # the estimates first (a mismatch there explains one in the voltages)
-    assert_close(c[:, 5], py[:, 5], rtol=0, atol=1e-5, what="theta")
-    assert_close(c[:, 4], py[:, 4], rtol=0, atol=1e-5, what="gamma")
-    assert_close(c[:, 6:8], py[:, 6:8], rtol=0, atol=1e-3, what="rates")
-    assert_close(c[:, 8], py[:, 8], rtol=0, atol=1e-5, what="psi")
+    assert_close(col["theta"], py["theta"], rtol=0, atol=1e-5, what="theta")
+    assert_close(col["e_gamma"], py["e_gamma"], rtol=0, atol=1e-5, what="e_gamma")
+    assert_close(col["gamma_dot"], py["gamma_dot"], rtol=0, atol=1e-3, what="gamma_dot")
+    assert_close(col["theta_dot"], py["theta_dot"], rtol=0, atol=1e-3, what="theta_dot")
+    assert_close(col["e_psi"], py["e_psi"], rtol=0, atol=1e-3, what="e_psi [counts]")
     # x_I sums ~N float32 roundings of gamma: compare what it contributes, Ki x_I [V]
     ki = cfg.Ki or 0.0
-    assert_close(ki * c[:, 11], ki * py[:, 11], rtol=0, atol=1e-5 * vmax, what="Ki x_I")
+    assert_close(ki * col["x_I"], ki * py["x_I"], rtol=0, atol=1e-5 * vmax, what="Ki x_I")
     # the voltages, to float32 tolerance relative to the voltage limit, at every sample
-    assert_close(c[:, 0], py[:, 0], rtol=0, atol=1e-4 * vmax, what="u_l")
-    assert_close(c[:, 1], py[:, 1], rtol=0, atol=1e-4 * vmax, what="u_r")
-    assert_close(c[:, 9], py[:, 9], rtol=0, atol=1e-4 * vmax, what="u_sum")
+    for f in ("u_l", "u_r", "u_sum"):
+        assert_close(col[f], py[f], rtol=0, atol=1e-4 * vmax, what=f)
     # saturation flags agree except within float32 noise of the limit
-    near_limit = np.abs(np.abs(py[:, 10]) - vmax) < 1e-4 * vmax
-    assert ((c[:, 12] == py[:, 12]) | near_limit).all(), "saturation flags differ"
-    for side in (0, 1):
-        assert_duties_match(c[:, 2 + side], py[:, 2 + side], c[:, side], py[:, side],
-                            cfg.duty_per_volt, vmax)
+    near_limit = np.abs(np.abs(py["u_unsat"]) - vmax) < 1e-4 * vmax
+    assert ((col["saturated"] == py["saturated"]) | near_limit).all(), "saturation flags"
+    for side in ("l", "r"):
+        assert_duties_match(col[f"duty_{side}"], py[f"duty_{side}"], col[f"u_{side}"],
+                            py[f"u_{side}"], cfg.duty_per_volt, vmax)
 
-    saturated = py[:, 12].astype(bool)
+    saturated = py["saturated"].astype(bool)
     if sc.name.startswith("saturating"):
         assert saturated.sum() >= 5, "scenario should saturate"
-        held = [k for k in range(sc.n - 1) if saturated[k] and py[k + 1, 11] == py[k, 11]]
+        held = [k for k in range(sc.n - 1) if saturated[k] and py["x_I"][k + 1] == py["x_I"][k]
+                and py["mode"][k + 1] == 2]
         assert bool(held) == sc.anti_windup  # the anti-windup branch ran (or not)
     if not sc.integral:
-        assert (c[:, 11] == 0).all()
+        assert (col["x_I"] == 0).all()
     # the loop is closed and well-behaved: the robot ends upright near its set-point
-    assert abs(py[-1, 5]) < 0.05
+    assert abs(py["theta"][-1]) < 0.05
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -613,7 +614,9 @@ def test_export_gains_stdout_and_file(run, tmp_path, lab_bundle):
     assert (code, out, err) == (0, "", f"wrote {target}\n")
     assert target.read_text() == generate_header(lab_bundle)
     code, out, _ = run("export-gains", "--format", "json")
-    assert code == 0 and out == generate_json(lab_bundle)
+    doc = json.loads(out)
+    assert code == 0 and len(doc.pop("test_vectors")["samples"]) > 300
+    assert doc == json.loads(generate_json(lab_bundle))
     assert [p.name for p in tmp_path.iterdir()] == ["gains.h"]  # no temp files left
 
 
@@ -667,11 +670,12 @@ def test_design_file_round_trip_and_refusals(run, tmp_path, lab_bundle):
 
 
 @needs_gcc
-def test_export_controller_writes_three_files_that_compile(run, tmp_path):
+def test_export_controller_writes_four_files_that_compile(run, tmp_path):
     folder = tmp_path / "fw" / "gen"  # created with its parents
     code, out, err = run("export-controller", "-o", str(folder))
     assert code == 0 and out == ""
-    names = ["balbot_gains.h", "balbot_controller.h", "balbot_controller.c"]
+    names = ["balbot_gains.h", "balbot_controller.h", "balbot_controller.c",
+             "test_vectors.json"]
     assert err == "".join(f"wrote {folder / n}\n" for n in names)
     assert sorted(p.name for p in folder.iterdir()) == sorted(names)
     compile_c([*CONTROLLER_FLAGS, "-c", "balbot_controller.c", "-o", "c.o"], folder)
@@ -694,7 +698,7 @@ def test_export_controller_refuses_a_file_as_dir(run, tmp_path):
 def test_failed_generation_writes_nothing(run, tmp_path, monkeypatch):
     import balbot_cli.export_c as export_c
 
-    def boom(bundle):
+    def boom(bundle, prefix="balbot"):
         raise ExportError("synthetic failure")
 
     monkeypatch.setattr(export_c, "generate_controller", boom)

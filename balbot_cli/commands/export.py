@@ -34,13 +34,22 @@ FORMATS = ("c", "json")
 
 FormatOpt = Annotated[str, typer.Option(
     "--format", metavar="c|json", help="c: C99 header balbot_gains.h; json: the same content"
-    " as JSON.", show_default=False)]
+    " as JSON with the estimator equations and the test vectors (schema: balbot schema"
+    " --export).", show_default=False)]
 DirOpt = Annotated[Path, typer.Option(
     "-o", "--output", metavar="DIR", help="Folder for balbot_gains.h, balbot_controller.h and"
     " balbot_controller.c (created if missing; files written atomically).",
     show_default=False)]
 
 
+LayoutOpt = Annotated[str, typer.Option(
+    "--layout", metavar="plain|arduino|platformio", help="plain: the C files and"
+    " test_vectors.json; arduino: a library (library.properties, src/,"
+    " examples/Balance/Balance.ino); platformio: a project with leonardo and nucleo_f401re"
+    " environments.")]
+PrefixOpt = Annotated[str, typer.Option(
+    "--prefix", metavar="NAME", help="Symbol, macro and file prefix (balbot_step ->"
+    " NAME_step, BALBOT_K -> NAME_K); lower-case letters and digits.")]
 ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Export even when the loop as implemented is unstable (the verdict is"
     " then stated in the files).")]
@@ -78,16 +87,21 @@ def export_gains_cmd(
         raise OptionError("--format", f"expected c or json, got {fmt!r}")
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
-    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
-                     q_file)
     if fmt == "c":
         from ..export_c import generate_header
 
+        bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
+                         q_file)
         text = generate_header(bundle)
     else:
         from ..export_json import generate_json
+        from ..export_vectors import build_firmware
 
-        text = generate_json(bundle)
+        bundle, vectors = build_firmware(load_params_arg(params),
+                                         design_options(q, qi, r, ts, no_integral, q_file),
+                                         design, filter_options(order, fc, method),
+                                         force=force)
+        text = generate_json(bundle, vectors)
     emit(text, output, inputs)
 
 
@@ -104,19 +118,35 @@ def export_controller_cmd(
     fc: FcOpt = None,
     method: MethodOpt = None,
     force: ForceOpt = False,
+    layout: LayoutOpt = "plain",
+    prefix: PrefixOpt = "balbot",
     output: DirOpt = ...,
 ) -> None:
-    """Write a dependency-free C99 reference controller (estimator, LQR, anti-windup, yaw PI).
+    """Write a dependency-free C99 firmware controller and its test vectors.
 
-    Files: balbot_gains.h, balbot_controller.h, balbot_controller.c; API
-    balbot_init(&state, theta0) and balbot_step(&state, &input) -> voltages and PWM duties.
+    Estimator, LQR with anti-windup, yaw PI, arming, fall cut-off, sensor checks, ramps.
+    Files: balbot_gains.h, balbot_controller.h, balbot_controller.c, test_vectors.json;
+    API balbot_init(&state, theta0), balbot_step(&state, &input, &output).
     """
-    from ..export_c import GAINS_HEADER, generate_controller, generate_header
+    from ..export_c import check_prefix
+    from ..export_layout import LAYOUTS, layout_files
+    from ..export_vectors import build_firmware, vectors_json
 
+    if layout not in LAYOUTS:
+        raise OptionError("--layout", f"expected plain, arduino or platformio, got {layout!r}")
+    check_prefix(prefix)
     folder = Path(output)
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)
-    bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
-                     q_file)
-    files = {GAINS_HEADER: generate_header(bundle), **generate_controller(bundle)}
-    write_files(folder, files, inputs)  # everything is generated before the first byte is written
+    opts = design_options(q, qi, r, ts, no_integral, q_file)
+    bundle, vectors = build_firmware(load_params_arg(params), opts, design,
+                                     filter_options(order, fc, method), force=force)
+    files = layout_files(bundle, vectors_json(vectors), layout, prefix)
+    # everything is generated before the first byte is written; each folder of the layout
+    # is replaced all or nothing (the top folder first: it drops stale subfolders)
+    groups: dict[Path, dict[str, str]] = {}
+    for name, text in files.items():
+        rel = Path(name)
+        groups.setdefault(rel.parent, {})[rel.name] = text
+    for sub in sorted(groups, key=lambda p: (len(p.parts), str(p))):
+        write_files(folder / sub, groups[sub], inputs)

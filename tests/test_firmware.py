@@ -1,0 +1,456 @@
+"""The exported firmware: host and simavr replay of the test vectors, cross-compilation for
+the ATmega32U4 and a Cortex-M4F, the fault cases the header promises, the Arduino example,
+a closed loop at 5 km from the origin, and the cycle count.
+
+The toolchains (gcc, avr-gcc, arm-none-eabi-gcc, simavr) are installed by `make test`;
+these tests do not skip when one is missing: they fail and say what to install.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import assert_close
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import firmware as fw  # noqa: E402
+
+from balbot_cli.cli import main  # noqa: E402
+
+TOOLS = ("gcc", "avr-gcc", "avr-g++", "arm-none-eabi-gcc", "arm-none-eabi-g++", "simavr")
+
+
+def _need(*tools: str) -> None:
+    missing = [t for t in tools if not fw.have(t)]
+    assert not missing, (f"{', '.join(missing)} not installed: run `make test` (it installs"
+                         " gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr)")
+
+
+def _export(folder: Path, *args: str) -> Path:
+    assert main(["export-controller", "-o", str(folder), *args]) == 0
+    return folder
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> Path:
+    return _export(tmp_path_factory.mktemp("fw"))
+
+
+@pytest.fixture(scope="module")
+def vectors(exported) -> dict:
+    return fw.load_vectors(exported)
+
+
+def _header_int(folder: Path, name: str) -> int:
+    m = re.search(rf"#define BALBOT_{name} (\d+)[uUL]*", (folder / "balbot_gains.h").read_text())
+    assert m, name
+    return int(m.group(1))
+
+
+def _header_float(folder: Path, name: str) -> float:
+    m = re.search(rf"static const float BALBOT_{name} = ([-0-9.e+]+)f;",
+                  (folder / "balbot_gains.h").read_text())
+    assert m, name
+    return float(m.group(1))
+
+
+def _compare(rows: list[dict], vectors: dict, v_max: float) -> None:
+    """C outputs against the Python specification, field by field, every sample."""
+    exp = vectors["samples"]
+    assert len(rows) == len(exp)
+    for f in fw.OUT_FIELDS:
+        c = np.array([float(r[f]) for r in rows])
+        p = np.array([float(s["out"][f]) for s in exp])
+        if f in ("mode", "fault", "saturated"):
+            assert (c == p).all(), (f, np.nonzero(c != p)[0][:10])
+        elif f in ("duty_l", "duty_r"):
+            assert np.abs(c - p).max() <= 1, f  # a rounding boundary between float32 and 64
+        elif f in ("u_l", "u_r", "u_sum", "u_unsat", "u_delta"):
+            assert_close(c, p, rtol=0, atol=1e-4 * v_max, what=f)
+        elif f in ("e_psi", "x_yaw", "x_I"):
+            assert_close(c, p, rtol=1e-4, atol=1e-2, what=f)  # count units, sums
+        elif f in ("gamma_dot", "theta_dot"):
+            assert_close(c, p, rtol=0, atol=1e-3, what=f)
+        else:
+            assert_close(c, p, rtol=1e-6, atol=1e-5, what=f)
+
+
+def test_vectors_cover_every_case(vectors):
+    out = [s["out"] for s in vectors["samples"]]
+    modes = {o["mode"] for o in out}
+    faults = 0
+    for o in out:
+        faults |= o["fault"]
+    assert modes == {0, 1, 2}
+    assert faults == 1 | 2 | 4 | 8
+    assert any(o["saturated"] for o in out)
+    assert any(abs(o["u_delta"]) > 0.1 for o in out)  # yaw at work
+    assert any(s["in"]["arm"] == 0 for s in vectors["samples"][10:])  # re-arming
+
+
+def test_host_replay_equals_python(exported, vectors, lab):
+    _need("gcc")
+    rows = fw.replay_host(exported, vectors)
+    _compare(rows, vectors, lab.robot.battery.voltage)
+
+
+def test_simavr_replay_equals_python(exported, vectors, lab, tmp_path):
+    _need("avr-gcc", "simavr")
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    rows, cycles = fw.replay_simavr(tmp_path, vectors)
+    _compare(rows, vectors, lab.robot.battery.voltage)
+    assert cycles["armed_samples"] > 100
+
+
+@pytest.mark.parametrize("target", ["avr", "arm", "host-c++"])
+def test_cross_compiles_clean(exported, tmp_path, target):
+    _need("avr-gcc", "arm-none-eabi-gcc", "gcc")
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    if target == "avr":
+        fw.run([*fw.AVR, *fw.WARN, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
+        size = fw.run(["avr-size", "c.o"], tmp_path).stdout
+        assert int(size.splitlines()[1].split()[2]) == 0  # no mutable globals (bss)
+    elif target == "arm":
+        fw.run([*fw.ARM, *fw.WARN, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
+    else:
+        (tmp_path / "inc.cpp").write_text('#include "balbot_controller.h"\nint main() {'
+                                          ' balbot_state_t s; balbot_init(&s, 0.0f); }\n')
+        fw.run(["g++", "-std=c++11", "-Wall", "-Wextra", "-Werror", "-c", "inc.cpp"], tmp_path)
+
+
+def test_abi_mismatch_does_not_compile(exported, tmp_path):
+    _need("gcc")
+    for f in ("balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    gains = (exported / "balbot_gains.h").read_text()
+    (tmp_path / "balbot_gains.h").write_text(
+        re.sub(r"#define BALBOT_ABI_VERSION \d+", "#define BALBOT_ABI_VERSION 1", gains))
+    done = subprocess.run(["gcc", "-std=c99", "-c", "balbot_controller.c"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert done.returncode != 0 and "ABI version" in done.stderr
+
+
+def test_rate_macros_are_integers_usable_in_if(exported, tmp_path):
+    _need("gcc")
+    (tmp_path / "balbot_gains.h").write_text((exported / "balbot_gains.h").read_text())
+    (tmp_path / "t.c").write_text('#include "balbot_gains.h"\n#if BALBOT_RATE_HZ * BALBOT_TS_US'
+                                  ' != 1000000L\n#error rate\n#endif\nint main(void)'
+                                  ' { return 0; }\n')
+    fw.run(["gcc", "-std=c99", "-Wall", "-Werror", "t.c", "-o", "t"], tmp_path)
+
+
+def test_fault_cases_do_what_the_header_says(exported, vectors):
+    """On the C's own outputs, against the rules in the controller banner (no Python)."""
+    _need("gcc")
+    rows = fw.replay_host(exported, vectors)
+    ins = [s["in"] for s in vectors["samples"]]
+    arm_n = _header_int(exported, "ARM_SAMPLES")
+    hold = _header_int(exported, "HOLD_SAMPLES")
+    stuck_n = _header_int(exported, "STUCK_SAMPLES")
+    fall = _header_float(exported, "FALL_LIMIT")
+    v_nom = _header_float(exported, "V_MAX")
+    bad_run = 0
+    for k, (o, i) in enumerate(zip(rows, ins, strict=True)):
+        # whenever not armed the motors get nothing; voltages never exceed the limit
+        if o["mode"] != 2:
+            assert o["duty_l"] == o["duty_r"] == 0 and o["u_l"] == o["u_r"] == 0.0
+        assert abs(o["u_l"]) <= o["v_lim"] * (1 + 1e-6)
+        assert abs(o["u_r"]) <= o["v_lim"] * (1 + 1e-6)
+        assert abs(o["u_sum"]) + abs(o["u_delta"]) <= o["v_lim"] * (1 + 1e-6)  # priority
+        bad = not all(math.isfinite(float(v)) for v in (*i["acc"], *i["gyro"])) \
+            or max(abs(float(v)) for v in i["acc"]) < 2.0 or float(i["acc"][2]) > 100.0
+        if bad:
+            assert o["fault"] & 1, k
+        if o["fault"] & 1 and k > 0 and rows[k - 1]["fault"] & 1 == 0:
+            assert o["theta"] == rows[k - 1]["theta"], k  # the last good estimate is held
+        bad_run = bad_run + 1 if o["fault"] & 1 else 0
+        if bad_run > hold and i["arm"]:
+            assert o["fault"] & 2 and o["mode"] == 0, k
+        if o["fault"] & 2 and k + 1 < len(rows) and ins[k + 1]["arm"]:
+            assert rows[k + 1]["fault"] & 2, k  # latched while arm stays on
+        if i["arm"] == 0:
+            assert o["fault"] & 6 == 0 and o["mode"] == 0  # arm off clears latched faults
+        if o["mode"] == 2 and k > 0 and rows[k - 1]["mode"] == 1:
+            assert all(rows[j]["mode"] == 1 for j in range(k - arm_n + 1, k)), k
+        if o["fault"] & 4 and rows[k - 1]["fault"] & 4 == 0:
+            assert abs(o["theta"]) > fall and rows[k - 1]["mode"] == 2, k
+        v_bus = float(i["v_bus"])
+        if v_bus != 0.0 and not 0.6 * v_nom * 0.999 <= v_bus <= 1.4 * v_nom * 1.001:
+            assert o["fault"] & 8 and o["v_lim"] == pytest.approx(v_nom, rel=1e-7), k
+    # every case occurred: a stuck IMU is rejected once it repeats stuck_n times
+    stuck = [k for k, i in enumerate(ins[1:], 1) if i["acc"] == ins[k - 1]["acc"]
+             and i["gyro"] == ins[k - 1]["gyro"] and max(map(abs, i["acc"])) > 2]
+    assert len(stuck) >= stuck_n and rows[stuck[stuck_n - 1]]["fault"] & 1
+    assert any(o["fault"] & 4 for o in rows) and any(o["fault"] & 2 for o in rows)
+
+
+def test_prefix_renames_every_symbol(tmp_path):
+    _need("gcc")
+    folder = _export(tmp_path / "p", "--prefix", "robot1")
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["robot1_controller.c", "robot1_controller.h", "robot1_gains.h",
+                     "test_vectors.json"]
+    fw.run(["gcc", *fw.WARN, "-O2", "-c", "robot1_controller.c", "-o", "c.o"], folder)
+    syms = fw.run(["nm", "c.o"], folder).stdout
+    assert "robot1_step" in syms and "balbot" not in syms
+    for f in names[:3]:
+        assert not re.search(r"\bBALBOT_|\bbalbot_(?!cli)", (folder / f).read_text()), f
+
+
+ARDUINO_SHIM = r"""
+#ifndef ARDUINO_SHIM_H
+#define ARDUINO_SHIM_H
+/* Minimal stand-in for the Arduino core (not installed here): just enough declarations
+   to compile and link the generated sketch for the ATmega32U4 with avr-g++. */
+#include <stdint.h>
+#include <avr/io.h>
+#define HIGH 1
+#define LOW 0
+#define OUTPUT 1
+void pinMode(uint8_t pin, uint8_t mode);
+void digitalWrite(uint8_t pin, uint8_t value);
+void analogWrite(uint8_t pin, int value);
+unsigned long micros(void);
+#define noInterrupts() __asm__ __volatile__("cli")
+#define interrupts() __asm__ __volatile__("sei")
+#endif
+"""
+
+WIRE_SHIM = r"""
+#ifndef WIRE_SHIM_H
+#define WIRE_SHIM_H
+#include <stdint.h>
+class TwoWire {
+public:
+    void begin();
+    void beginTransmission(uint8_t address);
+    uint8_t write(uint8_t value);
+    uint8_t endTransmission();
+    uint8_t requestFrom(uint8_t address, uint8_t count);
+    int read();
+};
+extern TwoWire Wire;
+#endif
+"""
+
+SHIM_MAIN = r"""
+#include "Arduino.h"
+#include "Wire.h"
+void pinMode(uint8_t, uint8_t) {}
+void digitalWrite(uint8_t, uint8_t) {}
+void analogWrite(uint8_t, int) {}
+unsigned long micros(void) { return 0; }
+void TwoWire::begin() {}
+void TwoWire::beginTransmission(uint8_t) {}
+uint8_t TwoWire::write(uint8_t) { return 1; }
+uint8_t TwoWire::endTransmission() { return 0; }
+uint8_t TwoWire::requestFrom(uint8_t, uint8_t n) { return n; }
+int TwoWire::read() { return 0; }
+TwoWire Wire;
+void setup();
+void loop();
+int main() { setup(); for (;;) { loop(); } }
+"""
+
+
+def test_arduino_library_compiles_for_the_32u4(tmp_path):
+    """The Arduino layout: library.properties, src/, examples/Balance/Balance.ino, compiled
+    and linked for the ATmega32U4 by avr-g++ against a minimal Arduino shim (the Arduino
+    core itself is not installed)."""
+    _need("avr-gcc", "avr-g++")
+    lib = _export(tmp_path / "lib", "--layout", "arduino")
+    props = (lib / "library.properties").read_text()
+    assert "name=balbot_controller" in props and "architectures=*" in props
+    ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
+    isr = ino[ino.index("ISR(TIMER1_COMPA_vect)"):]
+    assert isr[:isr.index("}")].count(";") == 1  # the ISR only sets the flag
+    assert "ATOMIC_BLOCK" in ino and "Sign checklist" in ino
+    build = tmp_path / "build"
+    build.mkdir()
+    (build / "Arduino.h").write_text(ARDUINO_SHIM)
+    (build / "Wire.h").write_text(WIRE_SHIM)
+    (build / "shim.cpp").write_text(SHIM_MAIN)
+    src = lib / "src"
+    fw.run([*fw.AVR, *fw.WARN, "-c", str(src / "balbot_controller.c"), "-o", "ctl.o"], build)
+    cxx = ["avr-g++", "-mmcu=atmega32u4", "-Os", "-DF_CPU=16000000UL", "-Wall", "-Wextra",
+           "-Werror", "-Wdouble-promotion", "-I.", f"-I{src}"]
+    fw.run([*cxx, "-x", "c++", "-c", str(lib / "examples" / "Balance" / "Balance.ino"),
+            "-o", "ino.o"], build)
+    fw.run([*cxx, "-c", "shim.cpp", "-o", "shim.o"], build)
+    fw.run([*cxx, "ino.o", "shim.o", "ctl.o", "-lm", "-o", "balance.elf"], build)
+    assert (build / "balance.elf").stat().st_size > 0
+
+
+def test_platformio_layout(tmp_path):
+    proj = _export(tmp_path / "pio", "--layout", "platformio", "--prefix", "bot")
+    ini = (proj / "platformio.ini").read_text()
+    assert "[env:leonardo]" in ini and "board = leonardo" in ini
+    assert "[env:nucleo_f401re]" in ini and "board = nucleo_f401re" in ini
+    assert (proj / "lib" / "bot_controller" / "src" / "bot_controller.c").is_file()
+    main_cpp = (proj / "src" / "main.cpp").read_text()
+    assert "bot_step(&ctl, &in, &out)" in main_cpp
+
+
+def test_bad_layout_and_prefix_are_one_line_exit_2(tmp_path, capsys):
+    for args, key in ((["--layout", "zip"], "--layout"), (["--prefix", "9x"], "--prefix"),
+                      (["--prefix", "Bal"], "--prefix")):
+        assert main(["export-controller", "-o", str(tmp_path / "x"), *args]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and key in err
+        assert not (tmp_path / "x").exists()
+
+
+def test_design_hash_covers_the_weights_and_is_deterministic(tmp_path):
+    a = (_export(tmp_path / "a") / "balbot_gains.h").read_text()
+    b = (_export(tmp_path / "b") / "balbot_gains.h").read_text()
+    c = (_export(tmp_path / "c", "--r", "300") / "balbot_gains.h").read_text()
+
+    def h(t: str) -> str:
+        return re.search(r'BALBOT_DESIGN_SHA256 "([0-9a-f]{64})"', t).group(1)
+
+    def p(t: str) -> str:
+        return re.search(r'BALBOT_PARAMS_SHA256 "([0-9a-f]{64})"', t).group(1)
+
+    assert a == b and h(a) == h(b)
+    assert p(a) == p(c) and h(a) != h(c)  # same parameter file, other weights
+
+
+# ----------------------------------------------------------------------------- 5 km
+def _closed_loop_c(exe: Path, lab, x0_m: float, n: int = 450) -> np.ndarray:
+    """The C controller (host driver) in closed loop with balbot's NONLINEAR plant (RK4 of
+    plant.state_derivative, 8 substeps per sample), sensors from the simulator's own model
+    (specific force with the accelerations, noise and quantization, floor-quantized
+    encoders), float32 inputs.  The robot starts x0_m metres from the origin, is held still
+    until the controller arms, gets a 0.2 m position command at 1.5 s and a kick at 3 s."""
+    from balbot_cli.plant import state_derivative
+    from balbot_cli.simulate import _controller, measure, rk4, sensor_model
+
+    cfg, plant = _controller(lab, None, None)
+    sm = sensor_model(lab.robot, plant)
+    ts = cfg.Ts
+    x = np.array([x0_m / plant.r, 0.01, 0.0, 0.0])
+    drv = fw.Driver(exe, fw_f32(0.0))
+    rng = np.random.default_rng(5)  # the same sensor noise in both runs
+    rec = []
+    armed = False
+    for k in range(n):
+        u_prev = rec[-1][3] if rec else 0.0
+        xd = state_derivative(plant, x, u_prev)
+        meas = measure(sm, x, float(xd[2]), float(xd[3]), k * ts, rng.standard_normal(6))
+        enc = meas.enc_left
+        o = drv.step(enc, enc, [fw_f32(v) for v in meas.acc], [fw_f32(v) for v in meas.gyro],
+                     v_bus=fw_f32(11.1), x_cmd=fw_f32(0.2 if k * ts >= 1.5 else 0.0))
+        u = 0.5 * (o["duty_l"] + o["duty_r"]) * o["v_lim"] / (2 ** lab.robot.pwm.bits - 1)
+        armed = armed or o["mode"] == 2
+        rec.append((x[0] * plant.r - x0_m, x[1], o["mode"], u, o["e_gamma"], o["fault"]))
+        if armed:
+            if k == round(3.0 / ts):
+                x = x + np.array([0.0, 0.0, 0.0, 0.5])
+            x = rk4(plant, x, u, ts / 8, 8)
+        else:
+            x = np.array([x[0], 0.01, 0.0, 0.0])
+    drv.close()
+    return np.array(rec)
+
+
+def fw_f32(v: float) -> float:
+    return fw.struct.unpack("<f", fw.struct.pack("<f", float(v)))[0]
+
+
+def test_c_controller_at_5_km_behaves_as_at_the_origin(exported, lab, tmp_path):
+    _need("gcc")
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    exe = fw.build_host(tmp_path)
+    home = _closed_loop_c(exe, lab, 0.0)
+    far = _closed_loop_c(exe, lab, 5000.0)
+    assert (home[:, 2] == far[:, 2]).all()  # armed at the same sample, never faulted
+    assert (home[-100:, 2] == 2).all()
+    # the robot moved 0.2 m and balanced in both runs; the runs agree to the encoder
+    # quantum (1 count = 2 pi r / (cpr N) of travel) and float32 rounding
+    assert abs(home[-1, 0] - 0.2) < 0.05 and abs(home[-1, 1]) < 0.03
+    assert_close(far[:, 0], home[:, 0], rtol=0, atol=2e-3, what="position from the start [m]")
+    assert_close(far[:, 1], home[:, 1], rtol=0, atol=2e-3, what="tilt [rad]")
+    assert_close(far[:, 3], home[:, 3], rtol=0, atol=0.05 * lab.robot.battery.voltage,
+                 what="voltage [V]")
+
+
+# ----------------------------------------------------------------------------- cycles
+def test_cycles_per_step_on_the_32u4(exported, tmp_path):
+    """simavr counts cycles exactly (deterministic, not a timing measurement)."""
+    _need("avr-gcc", "simavr")
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    still = fw.bench(tmp_path, still=True)
+    moving = fw.bench(tmp_path)
+    assert still["samples"] == moving["samples"] == 300
+    assert still["worst"] <= 8000, still  # balancing in place: 5 % of a 10 ms period
+    assert moving["worst"] <= 10000, moving  # all four set-point ramps live
+
+
+# ----------------------------------------------------------------------------- JSON
+def _validate(value, schema: dict, path: str = "$") -> None:
+    """The subset of JSON Schema that ``balbot schema --export`` uses (no library here)."""
+    types = schema.get("type")
+    if types is not None:
+        types = [types] if isinstance(types, str) else types
+        py = {"object": dict, "array": list, "string": str, "null": type(None),
+              "integer": int, "number": (int, float)}
+        ok = any(isinstance(value, py[t]) and not (t in ("integer", "number")
+                                                    and isinstance(value, bool))
+                 for t in types)
+        assert ok, f"{path}: {type(value).__name__} is not {types}"
+    if "const" in schema:
+        assert value == schema["const"], path
+    for key in schema.get("required", []):
+        assert key in value, f"{path}: missing {key}"
+    for key, sub in schema.get("properties", {}).items():
+        if isinstance(value, dict) and key in value:
+            _validate(value[key], sub, f"{path}.{key}")
+    if isinstance(value, list):
+        if "minItems" in schema:
+            assert schema["minItems"] <= len(value) <= schema["maxItems"], path
+        for i, item in enumerate(value[:50]):
+            _validate(item, schema.get("items", {}), f"{path}[{i}]")
+
+
+def test_json_export_follows_its_schema(capsys):
+    import json
+
+    assert main(["schema", "--export"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert main(["export-gains", "--format", "json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    _validate(doc, schema)
+    assert doc["schema_version"] == 2 and doc["rate_hz"] * doc["ts_us"] == 1_000_000
+    assert len(doc["test_vectors"]["samples"]) > 300
+    # the kinematics constants are the encoder geometry, written out independently
+    cpr_rad = doc["encoder"]["counts_per_rev"] * doc["gear_ratio"] / (2 * math.pi)
+    assert doc["kinematics"]["half_rad_per_count"] == pytest.approx(0.5 / cpr_rad, rel=1e-12)
+    with pytest.raises(AssertionError):
+        _validate({"schema_version": 1}, schema)  # the validator can fail
+
+
+def test_fast_tilt_error_bound_holds():
+    """|fast tilt - atan2| <= the bound the header states, against math.atan2."""
+    from balbot_cli.controller import FirmwareConfig, fast_tilt
+
+    fwc = FirmwareConfig.for_robot(11.1)
+    bound = fwc.tilt_error_bound()
+    g = 9.81
+    worst = 0.0
+    for th in np.linspace(-0.6, 0.6, 4001):
+        for scale in (0.7, 1.0, 1.3):  # the ratio form does not care about |f|
+            fx, fz = -g * scale * math.sin(th), g * scale * math.cos(th)
+            worst = max(worst, abs(fast_tilt(fx, fz, fwc.tilt_ratio_max, fwc.tilt_linear_max)
+                                   - math.atan2(-fx, fz)))
+    assert worst <= bound * (1 + 1e-9)
+    assert worst >= 0.5 * bound  # the bound is tight, not vacuous

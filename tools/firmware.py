@@ -1,0 +1,407 @@
+"""Build and run the exported firmware controller on the host, in simavr, and cross-compiled.
+
+Used by tests/test_firmware.py and by `make firmware-bench` (``python tools/firmware.py
+bench DIR``, DIR written by ``balbot export-controller``).  Nothing here is part of the
+balbot package.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+WARN = ["-std=c99", "-Werror", "-Wall", "-Wextra", "-Wconversion", "-Wdouble-promotion",
+        "-Wshadow", "-pedantic"]
+AVR = ["avr-gcc", "-mmcu=atmega32u4", "-Os", "-DF_CPU=16000000UL"]
+ARM = ["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard",
+       "-mfpu=fpv4-sp-d16", "-O2"]
+OUT_FIELDS = ("u_l", "u_r", "duty_l", "duty_r", "e_gamma", "theta", "gamma_dot", "theta_dot",
+              "e_psi", "u_sum", "u_unsat", "u_delta", "x_I", "x_yaw", "v_lim", "saturated",
+              "mode", "fault")
+_INT = {"duty_l", "duty_r", "saturated", "mode", "fault"}
+
+# one line in: el er a0 a1 a2 g0 g1 g2 v_bus x_cmd v_cmd psi_cmd yaw_rate_cmd arm
+# one line out: the OUT_FIELDS; flushed per line, so a driver can close the loop
+HOST_RUNNER = r"""
+#include <stdio.h>
+#include "balbot_controller.h"
+
+int main(void)
+{
+    float theta0, a0, a1, a2, g0, g1, g2, vb, xc, vc, pc, yc;
+    long el, er;
+    int arm;
+    balbot_state_t s;
+    balbot_input_t in;
+    balbot_output_t o;
+    if (scanf("%f", &theta0) != 1) {
+        return 2;
+    }
+    balbot_init(&s, theta0);
+    while (scanf("%ld %ld %f %f %f %f %f %f %f %f %f %f %f %d", &el, &er, &a0, &a1, &a2,
+                 &g0, &g1, &g2, &vb, &xc, &vc, &pc, &yc, &arm) == 14) {
+        in.enc_left = (int32_t)el;
+        in.enc_right = (int32_t)er;
+        in.acc[0] = a0; in.acc[1] = a1; in.acc[2] = a2;
+        in.gyro[0] = g0; in.gyro[1] = g1; in.gyro[2] = g2;
+        in.v_bus = vb; in.x_cmd = xc; in.v_cmd = vc; in.psi_cmd = pc; in.yaw_rate_cmd = yc;
+        in.arm = (uint8_t)arm;
+        balbot_step(&s, &in, &o);
+        printf("%.9g %.9g %ld %ld %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g"
+               " %d %d %d\n", (double)o.u_l, (double)o.u_r, (long)o.duty_l, (long)o.duty_r,
+               (double)o.e_gamma, (double)o.theta, (double)o.gamma_dot, (double)o.theta_dot,
+               (double)o.e_psi, (double)o.u_sum, (double)o.u_unsat, (double)o.u_delta,
+               (double)o.x_I, (double)o.x_yaw, (double)o.v_lim, (int)o.saturated,
+               (int)o.mode, (int)o.fault);
+        fflush(stdout);
+    }
+    return 0;
+}
+"""
+
+AVR_RUNNER = r"""
+#include <avr/io.h>
+#include <avr/interrupt.h>
+#include <avr/pgmspace.h>
+#include <avr/sleep.h>
+#include <string.h>
+#include "balbot_controller.h"
+#include "vectors_avr.h"
+
+static void putch(char c)
+{
+    while (!(UCSR1A & (1 << UDRE1))) {
+    }
+    UDR1 = (uint8_t)c;
+}
+
+static void puthex(uint32_t v)
+{
+    int8_t i;
+    for (i = 28; i >= 0; i -= 4) {
+        putch("0123456789abcdef"[(v >> i) & 15u]);
+    }
+    putch(' ');
+}
+
+static uint32_t fbits(float x)
+{
+    uint32_t b;
+    memcpy(&b, &x, sizeof b);
+    return b;
+}
+
+static void putdec(uint32_t v)
+{
+    char b[12];
+    uint8_t n = 0;
+    do {
+        b[n++] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v);
+    while (n) {
+        putch(b[--n]);
+    }
+}
+
+static balbot_state_t s;
+static balbot_input_t in;
+static balbot_output_t o;
+
+int main(void)
+{
+    uint16_t k, t0, dt, worst = 0;
+    uint32_t sum = 0, armed = 0;
+    UCSR1B = (1 << TXEN1);
+    TCCR1A = 0;
+    TCCR1B = 1; /* Timer1 at F_CPU: cycle counter */
+    balbot_init(&s, VEC_THETA0);
+    for (k = 0; k < VEC_N; ++k) {
+        memcpy_P(&in, &VEC_IN[k], sizeof in);
+        t0 = TCNT1;
+        balbot_step(&s, &in, &o);
+        dt = (uint16_t)(TCNT1 - t0);
+        if (o.mode == BALBOT_MODE_ARMED) {
+            sum += dt;
+            armed++;
+            if (dt > worst) {
+                worst = dt;
+            }
+        }
+        puthex(fbits(o.u_l)); puthex(fbits(o.u_r)); puthex((uint32_t)o.duty_l);
+        puthex((uint32_t)o.duty_r); puthex(fbits(o.e_gamma)); puthex(fbits(o.theta));
+        puthex(fbits(o.gamma_dot)); puthex(fbits(o.theta_dot)); puthex(fbits(o.e_psi));
+        puthex(fbits(o.u_sum)); puthex(fbits(o.u_unsat)); puthex(fbits(o.u_delta));
+        puthex(fbits(o.x_I)); puthex(fbits(o.x_yaw)); puthex(fbits(o.v_lim));
+        puthex(o.saturated); puthex(o.mode); puthex(o.fault);
+        putch('\n');
+    }
+    putch('C'); putch(' '); putdec(armed ? sum / armed : 0); putch(' '); putdec(worst);
+    putch(' '); putdec(armed); putch('\n');
+    cli();
+    sleep_enable();
+    sleep_cpu();
+    return 0;
+}
+"""
+
+
+def have(*tools: str) -> bool:
+    return all(shutil.which(t) for t in tools)
+
+
+def run(cmd: list[str], cwd: Path, **kw) -> subprocess.CompletedProcess:
+    done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, **kw)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr}")
+    return done
+
+
+def load_vectors(folder: Path) -> dict:
+    return json.loads((folder / "test_vectors.json").read_text())
+
+
+def _num(v) -> float:
+    return float(v)  # "nan", "inf" parse as well
+
+
+def input_line(smp: dict) -> str:
+    i = smp["in"]
+    vals = [str(i["enc_left"]), str(i["enc_right"]),
+            *(format(_num(v), ".9g") for v in (*i["acc"], *i["gyro"])),
+            *(format(_num(i[k]), ".9g") for k in ("v_bus", "x_cmd", "v_cmd", "psi_cmd",
+                                                   "yaw_rate_cmd")),
+            str(int(i["arm"]))]
+    return " ".join(vals)
+
+
+def parse_outputs(lines: list[str]) -> list[dict]:
+    rows = []
+    for line in lines:
+        vals = line.split()
+        rows.append({f: (int(v) if f in _INT else float(v))
+                     for f, v in zip(OUT_FIELDS, vals, strict=True)})
+    return rows
+
+
+def build_host(folder: Path, extra: list[str] | None = None) -> Path:
+    """Compile the controller (strict warnings) and the stdin/stdout runner with gcc."""
+    (folder / "runner.c").write_text(HOST_RUNNER)
+    run(["gcc", *WARN, "-O2", *(extra or []), "-c", "balbot_controller.c", "-o", "ctl.o"],
+        folder)
+    run(["gcc", "-std=c99", "-O2", "runner.c", "ctl.o", "-lm", "-o", "runner"], folder)
+    return folder / "runner"
+
+
+def replay_host(folder: Path, vectors: dict) -> list[dict]:
+    exe = build_host(folder)
+    text = format(vectors["theta0"], ".9g") + "\n" + "\n".join(
+        input_line(s) for s in vectors["samples"]) + "\n"
+    done = run([str(exe)], folder, input=text)
+    return parse_outputs(done.stdout.splitlines())
+
+
+class Driver:
+    """The host runner as a process: one sample in, one output line out."""
+
+    def __init__(self, exe: Path, theta0: float):
+        self.p = subprocess.Popen([str(exe)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  text=True, bufsize=1)
+        self.p.stdin.write(format(theta0, ".9g") + "\n")
+
+    def step(self, el: int, er: int, acc, gyro, v_bus=0.0, x_cmd=0.0, v_cmd=0.0,
+             psi_cmd=0.0, yaw_rate_cmd=0.0, arm=1) -> dict:
+        vals = [str(int(el)), str(int(er)), *(format(float(v), ".9g") for v in (*acc, *gyro)),
+                *(format(float(v), ".9g") for v in (v_bus, x_cmd, v_cmd, psi_cmd,
+                                                     yaw_rate_cmd)), str(int(arm))]
+        self.p.stdin.write(" ".join(vals) + "\n")
+        self.p.stdin.flush()
+        return parse_outputs([self.p.stdout.readline()])[0]
+
+    def close(self) -> None:
+        self.p.stdin.close()
+        self.p.wait(timeout=30)
+
+
+def _f32_literal(x: float) -> str:
+    if x != x:
+        return "__builtin_nanf(\"\")"
+    if x in (float("inf"), float("-inf")):
+        return "__builtin_inff()" if x > 0 else "-__builtin_inff()"
+    return float(x).hex() + "f"  # a C99 hex literal: exact
+
+
+def vectors_header(vectors: dict, n: int | None = None) -> str:
+    """A C header with the inputs in flash (PROGMEM) for the AVR runner."""
+    samples = vectors["samples"][:n]
+    rows = []
+    for smp in samples:
+        i = smp["in"]
+        fl = [_f32_literal(_num(v)) for v in (*i["acc"], *i["gyro"])]
+        cmd = [_f32_literal(_num(i[k])) for k in ("v_bus", "x_cmd", "v_cmd", "psi_cmd",
+                                                   "yaw_rate_cmd")]
+        rows.append(f"    {{{i['enc_left']}L, {i['enc_right']}L, {{{', '.join(fl[:3])}}},"
+                    f" {{{', '.join(fl[3:])}}}, {', '.join(cmd)}, {int(i['arm'])}u}}")
+    return "\n".join([
+        "#include <math.h>",
+        f"#define VEC_N {len(samples)}u",
+        f"#define VEC_THETA0 {_f32_literal(vectors['theta0'])}",
+        "static const balbot_input_t VEC_IN[VEC_N] PROGMEM = {",
+        ",\n".join(rows),
+        "};",
+        "",
+    ])
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def replay_simavr(folder: Path, vectors: dict) -> tuple[list[dict], dict]:
+    """Cross-compile for the ATmega32U4, replay the vectors in simavr; outputs and cycles."""
+    (folder / "avr_runner.c").write_text(AVR_RUNNER)
+    (folder / "vectors_avr.h").write_text(vectors_header(vectors))
+    run([*AVR, "-std=gnu99", "-o", "avr_runner.elf", "avr_runner.c", "balbot_controller.c",
+         "-lm"], folder)
+    done = run(["simavr", "-m", "atmega32u4", "-f", "16000000", "avr_runner.elf"], folder,
+               timeout=600)
+    rows, cycles = [], {}
+    for raw in (done.stdout + done.stderr).splitlines():
+        line = _ANSI.sub("", raw).strip().rstrip(".").strip()
+        if line.startswith("C "):
+            avg, worst, armed = (int(v) for v in line.split()[1:4])
+            cycles = {"mean": avg, "worst": worst, "armed_samples": armed}
+            continue
+        vals = line.split()
+        if len(vals) != len(OUT_FIELDS) or not all(re.fullmatch(r"[0-9a-f]{8}", v)
+                                                  for v in vals):
+            continue
+        row = {}
+        for f, v in zip(OUT_FIELDS, vals, strict=True):
+            u = int(v, 16)
+            if f in _INT:
+                row[f] = u - (1 << 32) if u >= 1 << 31 else u
+            else:
+                row[f] = struct.unpack("<f", struct.pack("<I", u))[0]
+        rows.append(row)
+    return rows, cycles
+
+
+BENCH = r"""
+#include <avr/io.h>
+#include <avr/interrupt.h>
+#include <avr/sleep.h>
+#include "balbot_controller.h"
+
+static void putch(char c)
+{
+    while (!(UCSR1A & (1 << UDRE1))) {
+    }
+    UDR1 = (uint8_t)c;
+}
+
+static void putdec(uint32_t v)
+{
+    char b[12];
+    uint8_t n = 0;
+    do {
+        b[n++] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v);
+    while (n) {
+        putch(b[--n]);
+    }
+}
+
+static balbot_state_t s;
+static balbot_input_t in;
+static balbot_output_t o;
+
+int main(void)
+{
+    uint16_t k, t0, dt, worst = 0;
+    uint32_t sum = 0, n = 0;
+    UCSR1B = (1 << TXEN1);
+    TCCR1A = 0;
+    TCCR1B = 1;
+    balbot_init(&s, 0.0f);
+    in.arm = 1;
+    for (k = 0; k < 400; ++k) {
+        /* a robot balancing near upright with sensor noise, a measured bus voltage,
+           moving slowly forward and turning (the ramps and yaw are live) */
+        in.acc[BALBOT_IMU_BODY_X_AXIS] = BALBOT_IMU_BODY_X_SIGN * ((k & 1) ? -0.3f : 0.25f);
+        in.acc[BALBOT_IMU_BODY_Y_AXIS] = 0.01f;
+        in.acc[BALBOT_IMU_BODY_Z_AXIS] = BALBOT_IMU_BODY_Z_SIGN * (9.80f + (float)(k & 3) * 0.01f);
+        in.gyro[BALBOT_IMU_BODY_X_AXIS] = 0.001f;
+        in.gyro[BALBOT_IMU_BODY_Y_AXIS] = BALBOT_IMU_BODY_Y_SIGN * ((k & 1) ? 0.01f : -0.012f);
+        in.gyro[BALBOT_IMU_BODY_Z_AXIS] = 0.002f;
+        in.v_bus = 11.5f + (float)(k & 7) * 0.01f;
+#ifdef BENCH_STILL
+        in.enc_left = (int32_t)(k & 7u);
+        in.enc_right = (int32_t)((k >> 1) & 7u);
+#else
+        in.enc_left = (int32_t)(k * 3u + (k & 7u));
+        in.enc_right = (int32_t)(k * 3u + ((k >> 1) & 7u));
+        in.v_cmd = k > 150 ? 0.1f : 0.0f;
+        in.yaw_rate_cmd = k > 150 ? 0.5f : 0.0f;
+        in.x_cmd = k > 200 ? 0.2f : 0.0f;
+#endif
+        t0 = TCNT1;
+        balbot_step(&s, &in, &o);
+        dt = (uint16_t)(TCNT1 - t0);
+        if (k >= 100 && o.mode == BALBOT_MODE_ARMED) {
+            sum += dt;
+            n++;
+            if (dt > worst) {
+                worst = dt;
+            }
+        }
+    }
+    putch('B'); putch(' '); putdec(n ? sum / n : 0); putch(' '); putdec(worst); putch(' ');
+    putdec(n); putch('\n');
+    cli();
+    sleep_enable();
+    sleep_cpu();
+    return 0;
+}
+"""
+
+
+def bench(folder: Path, still: bool = False) -> dict:
+    """Cycles of balbot_step on an ATmega32U4 (avr-gcc -Os, simavr at 16 MHz), armed;
+    ``still``: balancing in place (no commands), else driving and turning with every
+    set-point ramp live."""
+    (folder / "bench.c").write_text(BENCH)
+    run([*AVR, *(["-DBENCH_STILL"] if still else []), "-std=gnu99", "-o", "bench.elf",
+         "bench.c", "balbot_controller.c", "-lm"], folder)
+    done = run(["simavr", "-m", "atmega32u4", "-f", "16000000", "bench.elf"], folder,
+               timeout=600)
+    for raw in (done.stdout + done.stderr).splitlines():
+        line = _ANSI.sub("", raw).strip().rstrip(".").strip()
+        if line.startswith("B "):
+            mean, worst, n = (int(v) for v in line.split()[1:4])
+            return {"mean": mean, "worst": worst, "samples": n}
+    raise RuntimeError(f"no result from simavr:\n{done.stdout}\n{done.stderr}")
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 3 or argv[1] != "bench":
+        print("usage: firmware.py bench DIR", file=sys.stderr)
+        return 2
+    still = bench(Path(argv[2]), still=True)
+    moving = bench(Path(argv[2]))
+    print(f"cycles per step: {still['worst']}")
+    print(f"  balancing in place: worst {still['worst']}, mean {still['mean']} over"
+          f" {still['samples']} armed samples ({still['worst'] / 16000:.3f} ms at 16 MHz)")
+    print(f"  driving and turning, every ramp live: worst {moving['worst']}, mean"
+          f" {moving['mean']} ({moving['worst'] / 16000:.3f} ms at 16 MHz)")
+    print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
