@@ -341,6 +341,7 @@ class Controller:
         cpr = config.counts_per_rad
         self._half_rpc = 0.5 / cpr                # rad of gamma per count of (enc_l + enc_r)
         self._ksum = 2.0 * cpr / float(config.wheel_radius)  # (enc_l + enc_r) counts per m
+        self._inv_rw = 1.0 / float(config.wheel_radius)
         self._psi_pc = float(est.wheel_radius) / float(est.wheel_distance) / cpr
         self._kdiff = 1.0 / self._psi_pc          # (enc_r - enc_l) counts per rad of yaw
         self._ts = float(config.Ts)
@@ -476,7 +477,7 @@ class Controller:
         fault |= self.latched
         # counts of the estimate (held with it); integers on a robot, the simulator's
         # test inputs may be fractional
-        csum, cdiff = self.last_cnt
+        cdiff = self.last_cnt[1]
 
         if self.mode != MODE_ARMED:
             self.x_I = 0.0
@@ -495,8 +496,8 @@ class Controller:
         if self.v_sp != 0.0:
             self.fwd.add(self.v_sp * (ts * self._ksum))
         if x_ref != self.x_done and abs(x_ref) <= cmax:
-            target = float(x_ref) * self._ksum
-            self.off_c = _ramp(self.off_c, target, fw.ramp_speed * ts * self._ksum)
+            target = float(x_ref)  # metres here; the C ramps the same in count units
+            self.off_c = _ramp(self.off_c, target, fw.ramp_speed * ts)
             if self.off_c == target:
                 self.x_done = float(x_ref)
         if yaw_rate_cmd != self.w_sp and abs(yaw_rate_cmd) <= cmax:
@@ -509,12 +510,13 @@ class Controller:
             if self.yoff_c == target:
                 self.psi_done = float(psi_cmd)
 
-        # position error from the integer count difference; r for the feedforward terms
-        e_c = float(csum - self.fwd.i) - (self.fwd.f + self.off_c)
+        # r [rad]: the origin (whole counts + fraction) and the ramped offset; float64
+        # holds gamma - r exactly enough at any distance (the C forms the int32 count
+        # difference first, the same algebra)
         theta = est.theta
-        e_gamma = e_c * self._half_rpc + theta
-        r = (self.fwd.i + self.fwd.f + self.off_c) * self._half_rpc
-        x = (e_gamma + (1.0 - self._Nx[0]) * r, theta - self._Nx[1] * r,
+        r = (self.fwd.i + self.fwd.f) * self._half_rpc + self.off_c * self._inv_rw
+        e_gamma = est.gamma - r
+        x = (est.gamma - self._Nx[0] * r, theta - self._Nx[1] * r,
              est.gamma_dot - self._Nx[2] * r, est.theta_dot - self._Nx[3] * r)
         u = self._Nu * r
         for i in range(4):
