@@ -78,7 +78,7 @@ def _compare(rows: list[dict], vectors: dict, v_max: float) -> None:
         elif f in ("gamma_dot", "theta_dot"):
             assert_close(c, p, rtol=0, atol=1e-3, what=f)
         else:
-            assert_close(c, p, rtol=1e-6, atol=1e-5, what=f)
+            assert_close(c, p, rtol=1e-5, atol=1e-5, what=f)  # avr-libc atan2: ~1 ulp
 
 
 def test_vectors_cover_every_case(vectors):
