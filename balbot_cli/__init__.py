@@ -6,11 +6,12 @@ voltage [V], the same on both motors.  SI units inside.
 
 The library API is :mod:`balbot_cli.api` (``import balbot_cli.api as bb``):
 ``load_robot``, ``model``, ``design``, ``load_design``, ``filter_design``, ``verdict``,
-``simulate``, ``export_c``, ``export_json``, ``sweep``, ``robust`` and the result types.  Importing this package
-stays as light as ``balbot --help`` (no numpy): the API is imported on first use, and the
-names below are resolved lazily from it (``balbot_cli.load_robot``).  ``design``,
-``simulate``, ``export_c``, ``export_json``, ``sweep`` and ``robust`` are not among them: at the top level those
-names are the pipeline's stage modules (:mod:`balbot_cli.design`, ...).
+``simulate``, ``export_c``, ``export_json``, ``sweep``, ``robust`` and the result types.
+Importing this package stays as light as ``balbot --help`` (no numpy): the API is imported
+on first use, and the names below are resolved lazily from it (``balbot_cli.load_robot``).
+``design``, ``simulate``, ``export_c``, ``export_json``, ``sweep`` and ``robust`` are not
+among them: at the top level those names are the pipeline's stage modules
+(:mod:`balbot_cli.design`, ...).
 """
 
 from __future__ import annotations
