@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test fuzz report report-check bench lint clean toolchains firmware-bench
+.PHONY: install test fuzz mutate report report-check bench lint clean toolchains firmware-bench
 
 # cross-compilers and the AVR simulator for the firmware tests (Debian packages)
 FW_TOOLS := avr-gcc avr-g++ arm-none-eabi-gcc arm-none-eabi-g++ simavr gcc g++
@@ -47,6 +47,15 @@ firmware-bench: $(STAMP) toolchains
 	@rm -rf build/firmware-bench && mkdir -p build
 	@$(BIN)/balbot export-controller -o build/firmware-bench 2>/dev/null
 	@$(BIN)/python tools/firmware.py bench build/firmware-bench
+
+# mutation testing (mutmut) of plant.py, design.py and estimators.py against the numeric
+# tests, stopped after MUTATE_SECONDS; not in `make test`.  Survivors: `mutmut results`,
+# one diff: `mutmut show NAME`.
+MUTATE_SECONDS ?= 300
+mutate: $(STAMP)
+	rm -rf mutants
+	-timeout --signal=INT $(MUTATE_SECONDS) $(BIN)/mutmut run --max-children 2
+	$(BIN)/mutmut results
 
 report: $(STAMP)
 	$(BIN)/balbot report

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -60,8 +61,13 @@ def test_model_json_keys_and_values(capsys, lab_model):
     assert data["params_sha256"] == lab_model.params.sha256
 
 
-def test_model_json_is_byte_identical_on_rerun(capsys):
-    assert run(capsys, "model", "--json") == run(capsys, "model", "--json")
+def test_model_json_is_byte_identical_across_processes(capsys):
+    # another interpreter with another string-hash seed: no set/dict-order or id() leaks
+    code = "import sys; from balbot_cli.cli import main; sys.exit(main(['model', '--json']))"
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           cwd=ROOT, env={**os.environ, "PYTHONHASHSEED": "12345"})
+    assert (other.returncode, other.stderr) == (0, "")
+    assert run(capsys, "model", "--json") == (0, other.stdout, "")
 
 
 BROKEN = {
@@ -297,7 +303,8 @@ def test_simulate_json_keys(capsys):
                 "saturated_fraction", "settling_time"):
         assert key in data
     assert data["fell"] is False
-    assert_close(data["max_abs_theta"], np.radians(5), rtol=0.05)
+    # the largest tilt is the initial 5 deg (the controller turns it back at once): exact
+    assert_close(data["max_abs_theta"], np.radians(5), rtol=1e-15)
 
 
 def test_simulate_monte_carlo(capsys, tmp_path):

@@ -557,9 +557,8 @@ def test_design_to_dict_encodes_infinite_margins_as_null(design_i):
     assert out["margins"]["gain_max"] is None and out["margins"]["phase_deg"] is None
 
 
-def test_render_design_is_deterministic_and_has_units(design_i, design_n):
+def test_render_design_has_units(design_i, design_n):
     text = render_design(design_i)
-    assert text == render_design(design_i)
     assert "V/rad" in text and "V/(rad/s)" in text and "V/(rad*sample)" in text
     assert "= [1, 0, 0, 0]" in text and "= 0 V/rad" in text
     assert all(line == line.rstrip() for line in text.splitlines())

@@ -2,8 +2,8 @@
 
 Oracles: the handout's continuous formulas (sympy), symbolic substitution of the
 Euler rules (sympy, exact rationals), ``scipy.signal.bilinear`` (Tustin),
-``control.c2d(..., 'zoh')``, and the :class:`Estimator` itself run on synthetic
-sensor data for the closed-form bias/drift errors.
+``control.c2d(..., 'zoh')``, ``scipy.signal.lfilter`` of the filters' transfer functions
+and the final-value theorem (sympy) for the closed-form bias/drift errors.
 """
 
 from __future__ import annotations
@@ -256,34 +256,84 @@ def test_forward_euler_stability_boundary_is_ts_below_2tc():
 
 
 # --------------------------------------------------------------------------- bias / drift
+def lfilter_tilt_error(f: ComplementaryFilter, *, theta: float, bias: float = 0.0,
+                       drift: float = 0.0, steps: int) -> np.ndarray:
+    """The handout's fusion run by scipy.signal.lfilter on the filter's transfer functions.
+
+    theta_hat = H(z) theta_a + [1 - H(z)] theta_g, theta_g[k] = theta_g[k-1] + Ts y_g[k],
+    theta_g[-1] = theta_a = theta (at rest), y_g[k] = bias + drift k Ts: a second
+    implementation (direct-form filtering of H and 1 - H, not the estimator's increment form).
+    """
+    from scipy.signal import lfilter, lfilter_zi
+
+    k = np.arange(steps)
+    theta_g = theta + np.cumsum(f.Ts * (bias + drift * k * f.Ts))
+    theta_a = np.full(steps, theta)
+    lp = lfilter(f.lp_num, f.lp_den, theta_a, zi=lfilter_zi(f.lp_num, f.lp_den) * theta)[0]
+    hp = lfilter(f.hp_num, f.hp_den, theta_g, zi=lfilter_zi(f.hp_num, f.hp_den) * theta)[0]
+    return lp + hp - theta
+
+
 @pytest.mark.parametrize(("n", "method"), ALL)
-def test_bias_error_closed_form_matches_running_estimator(n, method):
+def test_bias_error_closed_form_matches_lfilter(n, method):
     f = design_complementary(order=n, Ts=TS, fc=FC, method=method)
     b = 0.3  # rad/s
-    err, est = run_tilt(f, theta=0.05, bias=b, steps=1500)
+    ref = lfilter_tilt_error(f, theta=0.05, bias=b, steps=1500)
     assert f.bias_error.bounded and f.bias_error.slope == 0.0
-    assert_close(err[-1], b * f.bias_error.value, rtol=1e-6, atol=1e-9)
-    assert_close(err[-50:], b * f.bias_error.value, rtol=1e-6, atol=1e-9)  # settled
+    assert_close(ref[-50:], b * f.bias_error.value, rtol=1e-6, atol=1e-9)  # settled
+    # the running estimator (increment form) reproduces the direct-form filtering
+    err, est = run_tilt(f, theta=0.05, bias=b, steps=1500)
+    assert_close(err[-50:], ref[-50:], rtol=1e-9, atol=1e-12)
     # no free-running integrator: the gyro branch state stays bounded under a bias
     assert max(abs(v) for v in est.s_tilt + est.s_diag) < 10 * b
 
 
 @pytest.mark.parametrize(("n", "method"), ALL)
-def test_drift_error_closed_form_matches_running_estimator(n, method):
+def test_drift_error_closed_form_matches_lfilter(n, method):
     f = design_complementary(order=n, Ts=TS, fc=FC, method=method)
     d = 0.1  # rad/s^2
     steps = 1500
-    err, _ = run_tilt(f, theta=-0.04, drift=d, steps=steps)
+    ref = lfilter_tilt_error(f, theta=-0.04, drift=d, steps=steps)
     de = f.drift_error
     t = np.arange(steps) * TS
     if de.bounded:
         assert de.slope == 0.0 and de.offset == de.value
-        assert_close(err[-50:], d * de.value, rtol=1e-6, atol=1e-9)
+        assert_close(ref[-50:], d * de.value, rtol=1e-6, atol=1e-9)
     else:
         assert de.value == math.inf and de.slope > 0
-        assert_close(err[-50:], d * (de.slope * t[-50:] + de.offset), rtol=1e-6, atol=1e-9)
+        assert_close(ref[-50:], d * (de.slope * t[-50:] + de.offset), rtol=1e-6, atol=1e-9)
     expected_bounded = {1: False, 2: method != "zoh", 3: method != "zoh"}[n]
     assert de.bounded == expected_bounded
+    err, _ = run_tilt(f, theta=-0.04, drift=d, steps=steps)
+    # rounding: both filter a gyro angle that grows to d Ts^2 k^2 / 2 ~ 11 rad (eps ~ 2e-15)
+    assert_close(err[-50:], ref[-50:], rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("method", ["backward-euler", "forward-euler", "tustin"])
+@pytest.mark.parametrize("n", ORDERS)
+def test_bias_and_drift_errors_by_the_final_value_theorem(n, method):
+    """Exact rationals: H(z) by substitution into the handout's H_n(s), then the final-value
+    theorem on E(z) = [1 - H(z)] (theta_g(z) - theta/(1 - z^-1))."""
+    f = design_complementary(order=n, Ts=TS, fc=FC, method=method)
+    s, z = sp.symbols("s z")
+    tc, ts = sp.Rational(f.Tc), sp.Rational(f.Ts)
+    _, hp_s = handout_pair_s(n, tc, s)
+    sub = {"backward-euler": (1 - 1 / z) / ts, "forward-euler": (z - 1) / ts,
+           "tustin": 2 / ts * (z - 1) / (z + 1)}[method]
+    hp_z = sp.cancel(sp.together(hp_s.subs(s, sub)))
+    # gyro error e_g[k] = 1 (bias) or k Ts (drift); theta_g - theta = Ts sum_{j<=k} e_g[j]
+    ramp = ts * z ** 2 / (z - 1) ** 2                        # Ts (k + 1)
+    quad = ts ** 2 * z ** 2 * (z + 1) / (2 * (z - 1) ** 3) - ts ** 2 * z ** 2 / (
+        2 * (z - 1) ** 2)                                     # Ts^2 k (k + 1) / 2
+    bias_value = sp.limit(sp.cancel((z - 1) * hp_z * ramp), z, 1)
+    assert_close(f.bias_error.value, float(bias_value), rtol=1e-10, atol=1e-15)
+    e_drift = sp.cancel((z - 1) * hp_z * quad)
+    drift_value = sp.limit(e_drift, z, 1)
+    if drift_value.is_finite:
+        assert_close(f.drift_error.value, float(drift_value), rtol=1e-10, atol=1e-15)
+    else:  # a ramp: slope t_k + offset; slope = lim (z-1)^2 E(z) / (z Ts) at z = 1
+        slope = sp.limit(sp.cancel((z - 1) ** 2 * hp_z * quad / (z * ts)), z, 1)
+        assert_close(f.drift_error.slope, float(slope), rtol=1e-10)
 
 
 def test_order1_errors_are_the_handout_values_for_the_substitution_methods():
@@ -530,11 +580,10 @@ def test_filter_to_dict_is_json_and_complete():
     assert du["stable"] is False and du["bias_error"] is None and du["drift_error_slope"] is None
 
 
-def test_render_filter_is_deterministic_and_complete():
+def test_render_filter_is_complete():
     f = design_complementary(order=2, Ts=0.01, fc=0.35, method="zoh")
     vel = velocity_filter(3, 0.01)
     text = render_filter(f, vel)
-    assert text == render_filter(f, vel)
     for needle in ("order 2, zoh", "low-pass H(z)", "high-pass 1 - H(z)", "DC gains",
                    "zeros of 1 - H(z) at z = 1: 1", "velocity filter", "warnings:",
                    "constant gyro bias is not rejected"):

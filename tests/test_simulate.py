@@ -268,8 +268,11 @@ def test_nominal_design_keeps_the_predicted_offset(setups, lab):
     assert not s.fell and s.saturated_fraction == 0.0
     assert abs(s.final_position) > 5e-3
     assert np.sign(s.final_position) == np.sign(expected)
-    # slowest implemented pole |z| = 0.9969 (tau ~ 3.3 s): after 29 s the transient is ~1e-4
-    assert_close(s.final_position, expected, rtol=0.02, atol=0.0)
+    # slowest implemented pole |z| = 0.9969 (tau ~ 3.3 s): after 29 s the transient is ~1e-4;
+    # the 8-bit PWM (one code = V_bus/255) can hold the equilibrium voltage off by half a
+    # code, which moves the offset by (half a code / 2 V) of it (the offset is linear in d)
+    v_code = lab.robot.battery.voltage / (2 ** lab.robot.pwm.bits - 1)
+    assert_close(s.final_position, expected, rtol=0.5 * v_code / 2.0 + 2e-4, atol=0.0)
 
 
 def test_falls_without_feedback(setups, lab):
@@ -320,8 +323,12 @@ def test_noise_rms_at_rest(lab):
                   (measure(sm, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, zi) for zi in z.tolist())])
     g = lab.robot.gravity
     rms = np.sqrt(np.mean((m - [0.0, g, 0.0]) ** 2, axis=0))
-    expected = [400e-6 * G0 * math.sqrt(94.0)] * 2 + [0.005 * DEG * math.sqrt(98.0)]
-    assert_close(rms, expected, rtol=0.10, atol=0.0)
+    sigma = np.array([400e-6 * G0 * math.sqrt(94.0)] * 2 + [0.005 * DEG * math.sqrt(98.0)])
+    # quantization adds lsb^2/12 of variance (sigma >> lsb: uniform rounding error)
+    lsb = np.array([sm.acc_lsb, sm.acc_lsb, sm.gyro_lsb])
+    expected = np.sqrt(sigma ** 2 + lsb ** 2 / 12)
+    # the rms of n Gaussian samples has relative std 1/sqrt(2n): 4 of them
+    assert_close(rms, expected, rtol=4 / math.sqrt(2 * len(z)), atol=0.0)
     # every reading is a whole number of LSBs
     for col, lsb in ((0, sm.acc_lsb), (1, sm.acc_lsb), (2, sm.gyro_lsb)):
         codes = m[:, col] / lsb
