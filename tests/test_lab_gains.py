@@ -11,6 +11,7 @@ the numbers under test (and no golden file).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -90,8 +91,9 @@ def _zoh(a, b, ts):
     return e[:4, :4], e[:4, 4:]
 
 
-@pytest.fixture(scope="module")
-def oracle():
+@functools.cache
+def independent_design() -> dict:
+    """The lab design solved here (also the oracle of tests/test_oracles.py)."""
     a, b = _linear_model()
     phi, gam = _zoh(a, b, TS)
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
@@ -106,6 +108,11 @@ def oracle():
                          np.r_[np.zeros(4), 1.0])
     return {"A": a, "B": b, "Phi": phi, "Gamma": gam, "K": k_e[0, 1:], "Ki": k_e[0, 0],
             "poles": np.linalg.eigvals(phi_e - gam_e @ k_e), "Nx": ff[:4], "Nu": ff[4]}
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    return independent_design()
 
 
 @pytest.fixture(scope="module")
