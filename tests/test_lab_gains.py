@@ -60,7 +60,7 @@ def _body():
 
 
 def _linear_model():
-    m_b, (_, _, l), (_, i_b, _) = _body()
+    m_b, (_, _, l), (_, i_b, _) = _body()  # noqa: E741 - the handout's name
     m_w, (r, _), _ = WHEEL
     i_w = m_w * r * r / 2
     m_rot, (r_rot, _), (_, _, z_rot) = ROTOR

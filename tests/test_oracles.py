@@ -299,3 +299,26 @@ def test_filter_json_has_the_transfer_functions():
     d = json.loads(json.dumps(filter_to_dict(f, velocity_filter(3, 0.01))))
     assert d["lowpass"] == {"num": list(f.lp_num), "den": list(f.lp_den)}
     assert d["highpass"] == {"num": list(f.hp_num), "den": list(f.hp_den)}
+
+
+def test_design_margins_text_and_json_state_the_margins(capsys, lab):
+    m = build_design(lab).design.margins
+    code, text, _ = _run(capsys, "design")
+    section = text.split("Margins (state feedback", 1)[1]
+    gi = _value(section, "gain interval")
+    lin, db = gi.split(" = ")
+    lo, hi = (float(v) for v in lin.strip("()").split(","))
+    db_lo, db_hi = (float(v) for v in db.removesuffix(" dB").strip("()").split(","))
+    assert_close([lo, hi], [m.gain_min, m.gain_max], rtol=0, atol=5e-5)
+    assert_close([db_lo, db_hi], [20 * math.log10(m.gain_min), 20 * math.log10(m.gain_max)],
+                 rtol=0, atol=5e-3)
+    assert_close(float(_value(section, "phase margin").split()[0]), m.phase_deg, rtol=0,
+                 atol=5e-3)
+    assert_close(float(_value(section, "disk margin alpha")), m.disk_alpha, rtol=0, atol=5e-5)
+    assert _value(text, "DARE residual") == "< 1e-10"
+    code, js, _ = _run(capsys, "design", "--json")
+    d = json.loads(js)["margins"]
+    assert_close([d["gain_min"], d["gain_max"], d["phase_deg"], d["phase_crossover_hz"]],
+                 [m.gain_min, m.gain_max, m.phase_deg, m.phase_crossover_hz], rtol=1e-15)
+    assert_close([d["disk"][k] for k in ("alpha", "gain_min", "gain_max", "phase_deg")],
+                 [m.disk_alpha, m.disk_gain_min, m.disk_gain_max, m.disk_phase_deg], rtol=1e-15)

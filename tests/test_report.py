@@ -278,9 +278,19 @@ def test_bode_magnitude_at_crossover_matches_the_continuous_pair(lab_report):
 
 
 def test_estimator_error_curves_converge_to_the_closed_forms(lab_report):
+    """The report's curves against scipy.signal.lfilter of each filter's 1 - H(z) driven by
+    the integrated gyro error (at rest, exact accelerometer: theta_hat = [1 - H] theta_g),
+    sample by sample; then their ends against the closed forms."""
+    from scipy.signal import lfilter
+
     e = lab_report.estimator
     t_end = float(e.t[-1])
+    ts = e.filters[0].Ts
     for f, bias_run, drift_run in zip(e.filters, e.bias_error, e.drift_error, strict=True):
+        for run, gyro in ((bias_run, np.full(len(e.t), e.bias)), (drift_run, e.drift * e.t)):
+            ref = lfilter(f.hp_num, f.hp_den, np.cumsum(ts * gyro))
+            assert_close(run, ref, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(ref))),
+                         what=f"order {f.order}: the report's curve vs lfilter")
         scale_b = f.Tc * e.bias  # the order-1 bias error, the size of these errors
         want_b = f.bias_error.value * e.bias
         assert_close(bias_run[-1], want_b, rtol=1e-3, atol=1e-3 * scale_b * (want_b == 0),
