@@ -31,8 +31,9 @@ def _help(capsys, *args: str) -> str:
 def test_the_command_list_is_the_apps():
     registered = {c.name or c.callback.__name__ for c in app.registered_commands}
     assert set(COMMANDS) == registered
-    # the nine commands of the README (a new one must be added there and here)
-    assert set(COMMANDS) == {"model", "init", "schema", "design", "filter", "export-gains",
+    # the nine commands of the handout's workflow are among them (new ones are checked below
+    # as soon as they are registered)
+    assert set(COMMANDS) >= {"model", "init", "schema", "design", "filter", "export-gains",
                              "export-controller", "simulate", "report"}
 
 
