@@ -322,3 +322,24 @@ def test_design_margins_text_and_json_state_the_margins(capsys, lab):
                  [m.gain_min, m.gain_max, m.phase_deg, m.phase_crossover_hz], rtol=1e-15)
     assert_close([d["disk"][k] for k in ("alpha", "gain_min", "gain_max", "phase_deg")],
                  [m.disk_alpha, m.disk_gain_min, m.disk_gain_max, m.disk_phase_deg], rtol=1e-15)
+
+
+def test_design_json_gains_are_the_independent_ones(capsys):
+    from test_lab_gains import independent_design
+
+    o = independent_design()
+    code, js, _ = _run(capsys, "design", "--json")
+    d = json.loads(js)
+    assert_close(d["K"], o["K"], rtol=1e-8)
+    assert_close(d["Ki"], o["Ki"], rtol=1e-8)
+
+
+def test_parse_q_reads_matrix_rows_separated_by_semicolons_or_newlines():
+    from balbot_cli.design import parse_q
+
+    q = np.diag([1.0, 2.0, 3.0, 4.0])
+    q[0, 1] = q[1, 0] = 0.5
+    rows = [", ".join(f"{v:g}" for v in row) for row in q]
+    for sep in ("; ", "\n", ";\n"):
+        assert_close(parse_q(sep.join(rows)), q.ravel(), rtol=0, atol=0)
+    assert parse_q("1, 2, 3, 4") == (1.0, 2.0, 3.0, 4.0)
