@@ -592,7 +592,11 @@ class Estimator(_Table):
     crossover: Q("frequency", gt=0) = 0.2
     method: Literal["backward-euler", "tustin", "zoh", "forward-euler"] = "backward-euler"
     velocity_window: Annotated[int | float, BeforeValidator(_window)] = Field(
-        default=0.03, description="span of the real derivative (1 - z^-N)/(N Ts): a time"
+        default=0.03, json_schema_extra={"anyOf": [
+            {"type": "integer", "minimum": 1, "maximum": MAX_WINDOW},
+            {"type": "number", "exclusiveMinimum": 0, "maximum": 1.0},
+            {"type": "string", "pattern": r"^\s*[-+]?(\d|\.\d)"}]},
+        description="span of the real derivative (1 - z^-N)/(N Ts): a time"
         " (\"30 ms\" or 0.03 [s], N = round(window / ts), at most 1 s) or an integer number"
         " of samples N")
 
@@ -828,10 +832,33 @@ def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:
 
 def json_schema() -> dict:
     """The JSON Schema of the parameter file (for editors validating TOML)."""
-    schema = Robot.model_json_schema(mode="validation")
+    schema = _json_schema_keywords(Robot.model_json_schema(mode="validation"))
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "balbot robot parameter file"
     return schema
+
+
+#: pydantic's constraint names -> JSON Schema keywords (pydantic writes the raw names where a
+#: BeforeValidator stands in front of the constraint, as for the quantities)
+_BOUNDS = {"gt": "exclusiveMinimum", "ge": "minimum", "lt": "exclusiveMaximum",
+           "le": "maximum"}
+
+
+def _json_schema_keywords(node: Any) -> Any:
+    """Bounds as JSON Schema keywords, and a quantity (a node with a ``unit``) as what the
+    file accepts: an SI number within the bounds, or a string with a unit (checked by
+    balbot, not by the schema)."""
+    if isinstance(node, list):
+        return [_json_schema_keywords(v) for v in node]
+    if not isinstance(node, dict):
+        return node
+    out = {_BOUNDS.get(k, k): _json_schema_keywords(v) for k, v in node.items()}
+    if "unit" in out and out.get("type") == "number":
+        number = {k: out.pop(k) for k in ("type", *_BOUNDS.values()) if k in out}
+        out["anyOf"] = [number, {"type": "string", "pattern": r"^\s*[-+]?(\d|\.\d)",
+                                 "description": f"a number and a unit, converted to"
+                                                f" {out['unit']}"}]
+    return out
 
 
 # --------------------------------------------------------------------------- messages

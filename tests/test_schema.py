@@ -60,10 +60,6 @@ def test_shipped_file_loads(path):
     load_params(path)  # the oracle's premise: balbot accepts every shipped file
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (balbot_cli/params.py:84-92, Q()): quantity fields are typed {'type': 'number'} in"
-    " the schema, but the files give them as unit strings ('456 g', '80 mm'); every shipped"
-    " file fails the schema (28 errors in lab_robot.toml, 18 in balboa_32u4.toml)"))
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_shipped_file_validates_against_the_schema(validator, path):
     errors = _errors(validator, tomllib.loads(path.read_text("utf-8")))
@@ -130,10 +126,6 @@ def test_a_broken_file_fails_the_schema(validator, name):
     assert _new_errors(validator, data), f"{name}: the schema accepts it"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (balbot_cli/params.py, json_schema()): the bounds come out as 'gt'/'ge'/'le' keys"
-    " (56 of them), which are not JSON Schema keywords (exclusiveMinimum/minimum/maximum),"
-    " so validators ignore them and a negative mass passes the schema"))
 def test_an_out_of_range_value_fails_the_schema(validator):
     data = copy.deepcopy(_lab())
     data["friction"]["wheel"] = -0.0015
