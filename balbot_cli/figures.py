@@ -168,8 +168,8 @@ def fig_loop_bode(loops: Sequence, title: str = "Loop broken at the plant input"
             gm_hi = 20 * math.log10(m.gain_max) if math.isfinite(m.gain_max) else math.inf
             ax_m.annotate(f"PM {m.phase_deg:.1f}°, GM ({gm_lo:.1f}, {gm_hi:.1f}) dB"
                           f" at {m.phase_crossover_hz:.3g} Hz",
-                          xy=(m.phase_crossover_hz, 0.0), xytext=(5, 12 + 14 * i),
-                          textcoords="offset points", fontsize=8, color=c)
+                          xy=(m.phase_crossover_hz, 0.0), xytext=(-5, 12 + 14 * i),
+                          textcoords="offset points", fontsize=8, color=c, ha="right")
     ax_m.axhline(0.0, color="0.3", lw=0.8)
     ax_m.set_ylabel("|L| [dB]")
     ax_m.set_ylim(-60.0, 60.0)
