@@ -198,6 +198,9 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     """
     if opts.plant_model != "nonlinear":
         raise ValueError("run_batch: only the nonlinear plant is vectorized")
+    if opts.yaw_active:
+        raise ValueError("run_batch: the vectorized engine is planar (no yaw set-point, yaw"
+                         " disturbance or initial heading); use simulate")
     m = plant.runs
     ts = float(cfg.Ts)
     n = int(math.floor(opts.t_end / ts + 1e-9)) + 1

@@ -22,8 +22,8 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    axes by the mounting ``R_sb`` (``[imu] axes``): the controller gets raw readings in
    sensor axes, as on the robot.  (The handout's ``R_o^b(p'' + g^o)`` has the gravity
    term with the wrong sign relative to the kinematic one; see README.)  The
-   encoders read 0 at the reference pose ``gamma = theta = 0``; with the planar model
-   (no yaw, ``psi = 0``) both encoders see the same angle.  IMU noise is white,
+   encoders read 0 at the reference pose ``gamma = theta = psi = 0``; without a turn
+   (``psi = 0``) both encoders see the same angle.  IMU noise is white,
    independent per sample and per sensor axis, with rms
    ``noise_density * sqrt(bandwidth)``: the MPU6050's
    output low-pass (94 Hz accelerometer, 98 Hz gyro) sits near the 50 Hz Nyquist
@@ -31,6 +31,12 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    uncorrelated and this is the standard discrete model.  Then both IMU channels are
    quantized to ``bits`` at ``full_scale`` (``LSB = 2 full_scale / 2^bits``, code
    ``floor(v/LSB + 1/2)`` clipped to ``[-2^(bits-1), 2^(bits-1) - 1]``).
+   The encoders see each wheel's angle relative to the body: with the heading ``psi``
+   (positive turning left) the wheels turn ``gamma -+ (w / 2r) psi`` (``w`` the track
+   width), so ``enc_l = floor(k (gamma - (w/2r) psi - theta))``,
+   ``enc_r = floor(k (gamma + (w/2r) psi - theta))``, ``k = N cpr / (2 pi)``; the
+   estimator's ``psi_hat = (r/w)(theta_r - theta_l)`` is then ``psi`` up to one count
+   of the difference.
    ``ideal_sensors``: no noise and no quantization (IMU and encoders; the encoders then
    report real-valued counts, which the estimator accepts); a gyro bias/drift, when
    given, is still applied.
@@ -39,18 +45,34 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    tilt ``atan2(-f_x, f_z)``, as the firmware does at start-up.
 3. **actuator**: the motor voltage is held over ``[t_k, t_{k+1})`` (zero-order hold);
    with PWM quantization (default) each motor sees ``duty * V_bus / (2^bits - 1)``
-   and the planar plant gets the common mode ``u_a = (u_l + u_r) / 2``; it is within
-   ``±V_bus`` because the controller clips.  ``delay``: the voltage computed at
+   and the planar plant gets the common mode ``u_a = (u_l + u_r) / 2``, the yaw model
+   the differential mode ``u_Delta = (u_r - u_l) / 2`` (both after the quantization);
+   they are within ``±V_bus`` because the controller clips.  ``delay``: the voltage computed at
    sample ``k`` is applied from ``t_{k+1}`` (0 V during the first period).  The
    input disturbance ``d`` [V] is added to the motor voltage on every period that
    starts at or after ``disturbance_at`` (it models a load, so it is not clipped by
-   the battery).
+   the battery); ``yaw_disturbance`` [V] is added to ``u_Delta`` the same way.
 4. **plant**: fixed-step classical RK4 with ``substeps`` steps per ``Ts`` on the
    nonlinear model.  :class:`PlantDynamics` transcribes
    :func:`~balbot_cli.plant.state_derivative` operation for operation, on Python floats
    for single runs (~50x faster than numpy on 4-element arrays) and on one numpy array
    per state component for batches (:func:`simulate_batch`); tests check both are
    bitwise equal to RK4 on :func:`~balbot_cli.plant.state_derivative` itself.
+
+5. **yaw**: the decoupled linear yaw model of :mod:`balbot_cli.yaw`,
+   ``J psi'' = -b psi' + k u_Delta``, advanced over each period by its exact
+   zero-order-hold discretization (:func:`~balbot_cli.yaw.discretize_yaw`, closed form;
+   the differential voltage is held over the period, so this is exact, not an
+   approximation of the model).  The pitch-yaw coupling terms of the 3D robot
+   (centrifugal and gyroscopic terms while turning and tilting, the yaw inertia's
+   dependence on the tilt) are neglected: ``balbot verify --engine mujoco`` measures
+   what that costs.  Without yaw commands, yaw disturbance and initial heading the yaw
+   state stays exactly 0 and the pitch run is bit for bit the planar one.
+   The top-view path follows from the samples, ``x' = r gamma' cos psi``,
+   ``y' = r gamma' sin psi`` (planar approximation), each period integrated as an arc of
+   constant curvature: ``dx = r dgamma sinc(dpsi/2) cos(psi_mid)``, ``dy = ... sin``,
+   exact when ``psi`` is affine in ``gamma`` over the period (a straight run gives
+   ``y = 0`` exactly).
 
 A run stops early (series truncated after the sample) when ``|theta| > 45 deg`` or the
 state is not finite: it *fell*.
@@ -113,6 +135,10 @@ __all__ = [
     "sim_to_csv",
     "render_sim",
     "CSV_COLUMNS",
+    "YawMetrics",
+    "yaw_metrics",
+    "top_view_path",
+    "SETTLE_PSI",
 ]
 
 #: |theta| beyond which the robot has fallen [rad] (45 deg).
@@ -122,9 +148,16 @@ SETTLE_THETA = math.radians(0.5)
 #: ... and the position error below max(this [m], 2 % of the set-point step).
 SETTLE_POSITION = 5e-3
 _SETTLE_REL = 0.02
+#: Heading settled: |psi - psi*| below max(this [rad] (0.5 deg), 2 % of the heading step).
+SETTLE_PSI = math.radians(0.5)
+#: Largest |yaw set-point| and |initial heading| [rad] (one turn).
+MAX_YAW_SETPOINT = 2.0 * math.pi
+#: Largest |yaw disturbance| [V].
+MAX_YAW_DISTURBANCE = 100.0
 
 CSV_COLUMNS = ("t", "gamma", "theta", "gamma_dot", "theta_dot", "gamma_hat", "theta_hat",
-               "gamma_dot_hat", "theta_dot_hat", "u_cmd", "u_applied", "duty_l", "duty_r")
+               "gamma_dot_hat", "theta_dot_hat", "u_cmd", "u_applied", "duty_l", "duty_r",
+               "psi", "psi_dot", "psi_hat", "u_delta_applied", "pos_x", "pos_y")
 
 
 # --------------------------------------------------------------------------- options
@@ -169,6 +202,15 @@ class SimOptions:
     plant_model : "nonlinear" or "linear"
         ``"linear"`` replaces the plant by its linearization ``A x + B u`` (sensors
         unchanged): the reference that isolates the plant's nonlinearity in tests.
+    yaw_setpoint : float
+        Heading set-point step at ``t = 0`` [rad] (the controller's ``psi_cmd``, positive
+        turning left); ``|yaw_setpoint| <= 2 pi``.
+    yaw_disturbance : float
+        Differential voltage disturbance [V] added to ``u_Delta = (u_r - u_l)/2`` from
+        ``disturbance_at`` on (it turns the robot left when positive); ``|V| <= 100``.
+    psi0 : float
+        Initial heading [rad] relative to the reference heading at which the encoders
+        read 0 (a heading error the yaw loop removes); ``|psi0| <= 2 pi``.
     """
 
     theta0: float = math.radians(5.0)
@@ -184,6 +226,14 @@ class SimOptions:
     quantize_pwm: bool = True
     substeps: int = 10
     plant_model: Literal["nonlinear", "linear"] = "nonlinear"
+    yaw_setpoint: float = 0.0
+    yaw_disturbance: float = 0.0
+    psi0: float = 0.0
+
+    @property
+    def yaw_active(self) -> bool:
+        """A yaw command, yaw disturbance or initial heading: the run turns."""
+        return self.yaw_setpoint != 0.0 or self.yaw_disturbance != 0.0 or self.psi0 != 0.0
 
     def __post_init__(self) -> None:
         th = _finite("--theta0", self.theta0, "a tilt in rad")
@@ -213,6 +263,16 @@ class SimOptions:
                 or not 1 <= self.substeps <= 10000:
             raise OptionError("substeps", f"expected an integer from 1 to 10000, got"
                               f" {self.substeps!r}")
+        for name, value, unit, lim in (
+                ("--yaw-setpoint", self.yaw_setpoint, "a heading in rad", MAX_YAW_SETPOINT),
+                ("--yaw-disturbance", self.yaw_disturbance, "a voltage in V",
+                 MAX_YAW_DISTURBANCE),
+                ("psi0", self.psi0, "a heading in rad", MAX_YAW_SETPOINT)):
+            v = _finite(name, value, unit)
+            if abs(v) > lim:
+                shown = (f"{math.degrees(lim):g} deg, got {math.degrees(v):g} deg"
+                         if "heading" in unit else f"{lim:g} V, got {v:g} V")
+                raise OptionError(name, f"expected |value| <= {shown}")
         if self.plant_model not in ("nonlinear", "linear"):
             raise OptionError("plant_model", f"I don't know the plant model {self.plant_model!r};"
                               " I know: 'nonlinear', 'linear'")
@@ -323,6 +383,18 @@ class SimResult:
     summary : SimSummary
     options : SimOptions
     Ts, wheel_radius, v_bus : float
+    psi, psi_dot : ndarray (n,)
+        True heading [rad] (positive turning left) and yaw rate [rad/s].
+    psi_hat : ndarray (n,)
+        The estimator's heading ``(r/w)(theta_r - theta_l)`` from the encoders [rad].
+    u_delta_applied : ndarray (n,)
+        Differential voltage ``(u_r - u_l)/2`` held over ``[t_k, t_{k+1})`` (PWM-quantized,
+        delayed with ``delay``; the yaw disturbance excluded) [V].
+    position : ndarray (n, 2)
+        Top-view path ``(x, y)`` of the axle midpoint [m] (module docstring), from the
+        start point, ``x`` along the initial heading ``psi = 0``.
+    psi_ref : float
+        Heading set-point [rad].
     """
 
     t: np.ndarray
@@ -340,6 +412,12 @@ class SimResult:
     Ts: float
     wheel_radius: float
     v_bus: float
+    psi: np.ndarray | None = None
+    psi_dot: np.ndarray | None = None
+    psi_hat: np.ndarray | None = None
+    u_delta_applied: np.ndarray | None = None
+    position: np.ndarray | None = None
+    psi_ref: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -374,7 +452,8 @@ class SensorModel:
     ``acc_sigma``, ``gyro_sigma``: per-sample noise rms [m/s², rad/s];
     ``acc_lsb``, ``gyro_lsb``: quantization steps; ``acc_bits``, ``gyro_bits``;
     ``counts_per_rad``: encoder counts per rad of rotor angle relative to the body
-    times the gear ratio, ``N cpr / (2 pi)`` [1/rad of gamma - theta].
+    times the gear ratio, ``N cpr / (2 pi)`` [1/rad of gamma - theta]; ``track``: the
+    track width ``w`` [m] (the wheels turn ``-+ (w/2r) psi`` with the heading).
     """
 
     imu_x: float
@@ -390,6 +469,7 @@ class SensorModel:
     counts_per_rad: float
     mounting: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0),
                                                         (0.0, 0.0, 1.0))
+    track: float = 0.0
 
 
 def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
@@ -403,7 +483,7 @@ def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
         gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth),
         gyro_lsb=2.0 * gyr.full_scale / 2 ** gyr.bits, gyro_bits=gyr.bits,
         counts_per_rad=plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi),
-        mounting=robot.imu.mounting,
+        mounting=robot.imu.mounting, track=plant.w,
     )
 
 
@@ -422,35 +502,52 @@ def quantize(value: float, lsb: float, bits: int) -> float:
     return code * lsb
 
 
-def encoder_counts(sm: SensorModel, gamma: float, theta: float, *, ideal: bool = False):
-    """``floor(N (gamma - theta) cpr / (2 pi))`` (int), or the exact real value if ``ideal``."""
+def encoder_counts(sm: SensorModel, gamma: float, theta: float, *, ideal: bool = False,
+                   psi: float = 0.0):
+    """``floor(N (gamma - theta) cpr / (2 pi))`` (int), or the exact real value if ``ideal``;
+    with a heading ``psi`` the pair ``(left, right)`` of ``floor(k (gamma -+ (w/2r) psi -
+    theta))``."""
+    if psi != 0.0:
+        return tuple(c if ideal else math.floor(c) for c in _wheel_counts(sm, gamma, theta, psi))
     c = sm.counts_per_rad * (gamma - theta)
     return c if ideal else math.floor(c)
 
 
+def _wheel_counts(sm: SensorModel, gamma: float, theta: float, psi: float
+                  ) -> tuple[float, float]:
+    """Real-valued counts ``k (gamma -+ (w/2r) psi - theta)`` of the left and right wheel."""
+    d = (sm.track / (2.0 * sm.r)) * psi
+    k = sm.counts_per_rad
+    return k * ((gamma - d) - theta), k * ((gamma + d) - theta)
+
+
 def measure(sm: SensorModel, x: Sequence[float], gamma_ddot: float, theta_ddot: float,
             t: float, noise: Sequence[float] | None, *, gyro_bias: float = 0.0,
-            gyro_drift: float = 0.0) -> Measurements:
+            gyro_drift: float = 0.0, psi: float = 0.0) -> Measurements:
     """Raw measurements (sensor axes) at state ``x`` with accelerations ``gamma_ddot, theta_ddot``.
 
     ``noise``: six standard-normal draws (accelerometer x, y, z, then gyro x, y, z, in
     the sensor's axes), scaled here by the sensor rms; ``None`` for ideal sensors (no
     noise, no quantization, real-valued encoder counts).  The gyro bias and drift act on
-    the pitch axis.
+    the pitch axis.  ``psi`` [rad]: the heading, which makes the wheels' counts differ
+    (module docstring); at ``psi = 0`` both read ``k (gamma - theta)``.
     """
     gamma, theta, _, theta_dot = x
     fx, fz = accelerometer(sm, theta, theta_dot, gamma_ddot, theta_ddot)
     gy = theta_dot + gyro_bias + gyro_drift * t
     acc = to_sensor(sm.mounting, (fx, 0.0, fz))
     gyro = to_sensor(sm.mounting, (0.0, gy, 0.0))
+    if psi == 0.0:
+        enc_l = enc_r = sm.counts_per_rad * (gamma - theta)
+    else:
+        enc_l, enc_r = _wheel_counts(sm, gamma, theta, psi)
     if noise is None:
-        enc = sm.counts_per_rad * (gamma - theta)
-        return Measurements(enc, enc, acc, gyro)
-    enc = math.floor(sm.counts_per_rad * (gamma - theta))
+        return Measurements(enc_l, enc_r, acc, gyro)
+    enc_l, enc_r = math.floor(enc_l), math.floor(enc_r)
     a_s, a_l, a_b = sm.acc_sigma, sm.acc_lsb, sm.acc_bits
     g_s, g_l, g_b = sm.gyro_sigma, sm.gyro_lsb, sm.gyro_bits
     return Measurements(
-        enc, enc,
+        enc_l, enc_r,
         (quantize(acc[0] + a_s * noise[0], a_l, a_b), quantize(acc[1] + a_s * noise[1], a_l, a_b),
          quantize(acc[2] + a_s * noise[2], a_l, a_b)),
         (quantize(gyro[0] + g_s * noise[3], g_l, g_b), quantize(gyro[1] + g_s * noise[4], g_l, g_b),
@@ -604,6 +701,9 @@ class _Run:
         self.d_from = opts.disturbance_at - 1e-9 * self.ts
         self.pending = 0.0  # delayed command
         self.u_hold = 0.0   # plant input held before the current sample (bridge + d)
+        self.psi_ref = float(opts.yaw_setpoint)
+        self.pending_d = 0.0  # delayed differential command
+        self.ud_hold = 0.0    # yaw input held over the next period (bridge + yaw disturbance)
         self.n = 0
         self.fell_at: float | None = None
         self.t = np.empty(n)
@@ -614,38 +714,56 @@ class _Run:
         self.dist = np.empty(n)
         self.duty = np.empty((n, 2), dtype=np.int64)
         self.sat = np.zeros(n, dtype=bool)
+        self.psi = np.zeros(n)
+        self.psi_dot = np.zeros(n)
+        self.psi_hat = np.zeros(n)
+        self.ud_app = np.zeros(n)
 
-    def sample(self, k: int, x: tuple, gdd: float, tdd: float) -> float | None:
-        """Record sample ``k`` at state ``x``; return the plant input for the next period
-        (``None``: the run fell, stop)."""
+    def sample(self, k: int, x: tuple, gdd: float, tdd: float, psi: float = 0.0,
+               psi_dot: float = 0.0) -> float | None:
+        """Record sample ``k`` at state ``x`` and heading ``psi``; return the plant input
+        for the next period (``None``: the run fell, stop); the yaw input for it is left
+        in ``ud_hold``."""
         t = k * self.ts
         self.t[k] = t
         self.x[k] = x
+        self.psi[k] = psi
+        self.psi_dot[k] = psi_dot
         self.n = k + 1
         if not (math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
-                and math.isfinite(x[3]) and math.isfinite(gdd) and math.isfinite(tdd)):
+                and math.isfinite(x[3]) and math.isfinite(gdd) and math.isfinite(tdd)
+                and math.isfinite(psi) and math.isfinite(psi_dot)):
             self.x_hat[k] = math.nan
             self.u_cmd[k] = self.u_app[k] = self.dist[k] = math.nan
+            self.psi_hat[k] = self.ud_app[k] = math.nan
             self.duty[k] = 0
             self.fell_at = t
             return None
         o = self.opts
         meas = measure(self.sm, x, gdd, tdd, t, None if self.noise is None else self.noise[k],
-                       gyro_bias=o.gyro_bias, gyro_drift=o.gyro_drift)
+                       gyro_bias=o.gyro_bias, gyro_drift=o.gyro_drift, psi=psi)
         if k == 0:
             self.ctrl.reset(self.ctrl.estimator.accel_tilt(meas))
-        out = self.ctrl.step(meas, self.x_ref)
+        out = self.ctrl.step(meas, self.x_ref, psi_cmd=self.psi_ref)
         if o.quantize_pwm:
             u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
+            ud_new = 0.5 * (out.duty_r - out.duty_l) * self.volt_per_duty
         else:
             u_new = 0.5 * (out.u_l + out.u_r) * self.bus_scale
+            ud_new = 0.5 * (out.u_r - out.u_l) * self.bus_scale
         if o.delay:
             u_app, self.pending = self.pending, u_new
+            ud_app, self.pending_d = self.pending_d, ud_new
         else:
             u_app = u_new
-        d = o.disturbance if t >= self.d_from else 0.0
+            ud_app = ud_new
+        on = t >= self.d_from
+        d = o.disturbance if on else 0.0
         e = out.estimate
         self.x_hat[k] = (e.gamma, e.theta, e.gamma_dot, e.theta_dot)
+        self.psi_hat[k] = e.psi
+        self.ud_app[k] = ud_app
+        self.ud_hold = ud_app + (o.yaw_disturbance if on else 0.0)
         self.u_cmd[k] = out.u_sum
         self.u_app[k] = u_app
         self.dist[k] = d
@@ -664,18 +782,43 @@ class _Run:
         u_app = self.u_app[:n].copy()
         summary = summarize(self.t[:n], x, u_app, self.sat[:n], setpoint=self.x_ref,
                             wheel_radius=r, fell_at=self.fell_at)
+        psi = self.psi[:n].copy()
         return SimResult(
             t=self.t[:n].copy(), x=x, x_hat=self.x_hat[:n].copy(), u_cmd=self.u_cmd[:n].copy(),
             u_applied=u_app, disturbance=self.dist[:n].copy(),
             duty_l=self.duty[:n, 0].copy(), duty_r=self.duty[:n, 1].copy(),
             saturated=self.sat[:n].copy(), reference=np.full(n, self.x_ref / r),
             summary=summary, options=self.opts, Ts=self.ts, wheel_radius=r,
-            v_bus=float(cfg.v_max))
+            v_bus=float(cfg.v_max), psi=psi, psi_dot=self.psi_dot[:n].copy(),
+            psi_hat=self.psi_hat[:n].copy(), u_delta_applied=self.ud_app[:n].copy(),
+            position=top_view_path(x[:, 0], psi, r), psi_ref=self.psi_ref)
+
+
+def top_view_path(gamma: np.ndarray, psi: np.ndarray, wheel_radius: float) -> np.ndarray:
+    """``(x, y)`` [m] of the axle midpoint from sampled ``gamma`` and ``psi`` (n, 2).
+
+    Each period is an arc of constant curvature: ``ds = r dgamma``,
+    ``dx = ds sinc(dpsi/2) cos(psi_mid)``, ``dy = ds sinc(dpsi/2) sin(psi_mid)`` with
+    ``psi_mid`` the mean heading of the period (exact when ``psi`` is affine in ``gamma``
+    over it); starts at ``(0, 0)``.
+    """
+    gamma = np.asarray(gamma, dtype=float)
+    psi = np.asarray(psi, dtype=float)
+    out = np.zeros((gamma.size, 2))
+    if gamma.size < 2:
+        return out
+    dpsi = np.diff(psi)
+    mid = 0.5 * (psi[:-1] + psi[1:])
+    ds = float(wheel_radius) * np.diff(gamma) * np.sinc(dpsi / (2.0 * math.pi))
+    out[1:, 0] = np.cumsum(ds * np.cos(mid))
+    out[1:, 1] = np.cumsum(ds * np.sin(mid))
+    return out
 
 
 def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
              opts: SimOptions = SimOptions(), *, noise: np.ndarray | None = None,
-             v_bus: float | None = None, sensors: SensorModel | None = None) -> SimResult:
+             v_bus: float | None = None, sensors: SensorModel | None = None,
+             yaw=None) -> SimResult:
     """Run the controller ``cfg`` on the nonlinear ``plant`` with ``robot``'s sensors.
 
     The robot starts at rest at ``theta0`` with ``gamma = 0``; samples ``t_k = k Ts``
@@ -686,23 +829,51 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     ``noise`` (n, 6) replaces the standard normals drawn from ``opts.seed``; ``v_bus`` is
     the true battery voltage [V] while the controller assumes the nominal one (the bridge
     gives ``duty * v_bus / max_code``); ``sensors`` replaces ``sensor_model(robot,
-    plant)`` (e.g. a mounting with a pitch offset).
+    plant)`` (e.g. a mounting with a pitch offset).  ``yaw``: the
+    :class:`~balbot_cli.yaw.YawModel` to turn with (default ``yaw_model(robot, plant=plant)``;
+    a robot whose parts leave ``Izz`` out has none, and then runs only without yaw
+    commands, heading ``psi = 0``).
     """
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
     run = _Run(cfg, sensor_model(robot, plant) if sensors is None else sensors, opts, n,
                noise=noise, v_bus=v_bus)
     dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
+    yaw_zoh = _yaw_zoh(robot, plant, opts, ts, yaw)
     h = ts / opts.substeps
     x = (0.0, float(opts.theta0), 0.0, 0.0)
+    psi, psi_dot = float(opts.psi0), 0.0
     u = 0.0
     for k in range(n):
         gdd, tdd = dyn.accel(x[1], x[2], x[3], u, x[0])
-        u = run.sample(k, x, gdd, tdd)
+        u = run.sample(k, x, gdd, tdd, psi, psi_dot)
         if u is None or k == n - 1:
             break
         x = dyn.rk4(x, u, h, opts.substeps)
+        if yaw_zoh is not None:
+            f, e, g1, g2 = yaw_zoh
+            ud = run.ud_hold
+            psi, psi_dot = psi + f * psi_dot + g1 * ud, e * psi_dot + g2 * ud
     return run.result(cfg, plant)
+
+
+def _yaw_zoh(robot, plant: PlantParams, opts: SimOptions, ts: float, yaw
+             ) -> tuple[float, float, float, float] | None:
+    """``(Phi[0,1], Phi[1,1], Gamma[0], Gamma[1])`` of the yaw model's exact ZOH (``Phi[0,0]
+    = 1``, ``Phi[1,0] = 0``), or ``None`` without a yaw model and without yaw commands."""
+    from .errors import ParameterError
+    from .yaw import discretize_yaw, yaw_model
+
+    if yaw is None:
+        try:
+            yaw = yaw_model(robot, plant=plant)
+        except (ParameterError, AttributeError, TypeError, ValueError):
+            # a planar run does not need the yaw model (e.g. a part without Izz)
+            if opts.yaw_active:
+                raise
+            return None
+    phi, gam = discretize_yaw(yaw, ts)
+    return float(phi[0, 1]), float(phi[1, 1]), float(gam[0, 0]), float(gam[1, 0])
 
 
 #: From this many runs on, :func:`simulate_batch` integrates the runs as one numpy batch.
@@ -735,7 +906,7 @@ def simulate_batch(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
         return []
     if vectorize is None:
         vectorize = len(seeds) >= VECTORIZE_MIN_RUNS
-    if not vectorize:
+    if not vectorize or opts.yaw_active:  # the batch path is planar
         return [simulate(cfg, plant, robot, o).summary for o in runs_opts]
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
@@ -954,7 +1125,10 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
     Keys: ``stable``, ``verdict`` (:func:`run_verdict`), ``fell``, ``max_abs_theta`` [rad],
     ``final_theta`` [rad], ``final_position`` [m],
     ``peak_voltage`` [V], ``saturated_fraction``, ``settling_time`` [s or null], ``step``
-    (position-step metrics, :class:`StepMetrics`, or null without a set-point step), then
+    (position-step metrics, :class:`StepMetrics`, or null without a set-point step),
+    ``yaw`` (nonlinear runs: :class:`YawMetrics`, ``final_heading``, ``heading_error``,
+    ``max_abs_heading_error`` [rad], ``settling_time`` [s or null], ``final_x``,
+    ``final_y`` [m], ``peak_u_delta`` [V], and ``yaw_setpoint`` [rad]), then
     ``fell_at``, ``t_end``, ``samples``, ``Ts``, ``seed`` and ``options``.
     """
     s = result.summary
@@ -975,6 +1149,7 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
             "undershoot": _json_num(st.undershoot),
             "settling_time": _json_num(st.settling_time),
             "steady_state_error": _json_num(st.steady_state_error)},
+        **({"yaw": _yaw_dict(result)} if isinstance(result, SimResult) else {}),
         "fell_at": _json_num(s.fell_at),
         "t_end": _json_num(s.t_end),
         "samples": s.samples,
@@ -983,6 +1158,12 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
         "options": {k: (v if isinstance(v, (bool, str, int)) else _json_num(v))
                     for k, v in asdict(o).items()},
     }
+
+
+def _yaw_dict(result: SimResult) -> dict:
+    y = yaw_metrics(result)
+    return {"yaw_setpoint": _json_num(result.psi_ref),
+            **{k: _json_num(v) for k, v in asdict(y).items()}}
 
 
 def _csv_num(v) -> str:
@@ -998,9 +1179,65 @@ def sim_to_csv(result: SimResult) -> str:
     lines = [",".join(CSV_COLUMNS)]
     cols = np.column_stack([result.t, result.x, result.x_hat, result.u_cmd,
                             result.u_applied]).tolist()
-    for row, dl, dr in zip(cols, result.duty_l.tolist(), result.duty_r.tolist(), strict=True):
-        lines.append(",".join([*(_csv_num(v) for v in row), str(int(dl)), str(int(dr))]))
+    n = result.t.size
+    yaw = np.column_stack([_series(result.psi, n), _series(result.psi_dot, n),
+                           _series(result.psi_hat, n), _series(result.u_delta_applied, n),
+                           np.zeros((n, 2)) if result.position is None
+                           else result.position]).tolist()
+    for row, dl, dr, yw in zip(cols, result.duty_l.tolist(), result.duty_r.tolist(), yaw,
+                               strict=True):
+        lines.append(",".join([*(_csv_num(v) for v in row), str(int(dl)), str(int(dr)),
+                               *(_csv_num(v) for v in yw)]))
     return "\n".join(lines) + "\n"
+
+
+def _series(v: np.ndarray | None, n: int) -> np.ndarray:
+    return np.zeros(n) if v is None else np.asarray(v, dtype=float)
+
+
+@dataclass(frozen=True)
+class YawMetrics:
+    """How the heading ends (SI units).
+
+    ``final_heading`` ``psi`` at the last sample [rad]; ``heading_error`` ``psi - psi*`` there
+    [rad]; ``max_abs_heading_error`` over the run [rad] (from the start: with a set-point
+    step it is at least the step); ``settling_time`` the earliest sample time after which
+    ``|psi - psi*| <= max(0.5 deg, 2 % |psi* - psi0|)`` holds to the end of the run [s],
+    ``None`` when the condition fails at the last sample or the robot fell;
+    ``final_x``, ``final_y`` the top-view position [m]; ``peak_u_delta`` the largest
+    ``|u_Delta|`` applied [V].
+    """
+
+    final_heading: float
+    heading_error: float
+    max_abs_heading_error: float
+    settling_time: float | None
+    final_x: float
+    final_y: float
+    peak_u_delta: float
+
+
+def yaw_metrics(result: SimResult) -> YawMetrics:
+    """:class:`YawMetrics` of a run."""
+    n = result.t.size
+    psi = _series(result.psi, n)
+    pos = np.zeros((n, 2)) if result.position is None else result.position
+    ref = float(result.psi_ref)
+    err = psi - ref
+    tol = max(SETTLE_PSI, _SETTLE_REL * abs(ref - float(result.options.psi0)))
+    with np.errstate(invalid="ignore"):
+        inside = np.abs(err) <= tol
+    settle: float | None = None
+    if result.summary.fell_at is None and inside.size and inside[-1]:
+        outside = np.flatnonzero(~inside)
+        settle = float(result.t[0]) if outside.size == 0 else float(result.t[outside[-1] + 1])
+    ud = np.abs(_series(result.u_delta_applied, n))
+    ud = ud[np.isfinite(ud)]
+    return YawMetrics(final_heading=float(psi[-1]), heading_error=float(err[-1]),
+                      max_abs_heading_error=float(np.max(np.abs(err))) if n else 0.0,
+                      settling_time=settle, final_x=float(pos[-1, 0]),
+                      final_y=float(pos[-1, 1]), peak_u_delta=float(ud.max()) if ud.size
+                      else 0.0)
 
 
 def _fmt(v: float | None, scale: float = 1.0, fmt: str = ".4g") -> str:
@@ -1020,6 +1257,10 @@ def render_sim(result: SimResult) -> str:
         f"initial tilt {_fmt(o.theta0, 180 / math.pi)} deg, set-point {_fmt(o.setpoint)} m,"
         f" disturbance {_fmt(o.disturbance)} V from {_fmt(o.disturbance_at)} s,"
         f" t_end {_fmt(o.t_end)} s, Ts {_fmt(result.Ts)} s",
+        *([f"yaw: heading set-point {_fmt(o.yaw_setpoint, 180 / math.pi)} deg, initial heading"
+           f" {_fmt(o.psi0, 180 / math.pi)} deg, differential disturbance"
+           f" {_fmt(o.yaw_disturbance)} V from {_fmt(o.disturbance_at)} s (decoupled linear"
+           " yaw model)"] if o.yaw_active else []),
         f"sensors {sensors}; gyro bias {_fmt(o.gyro_bias)} rad/s, drift"
         f" {_fmt(o.gyro_drift)} rad/s^2; PWM {'quantized' if o.quantize_pwm else 'ideal'};"
         f" computation delay {'1 sample' if o.delay else 'none'};"
@@ -1051,6 +1292,18 @@ def render_sim(result: SimResult) -> str:
              if st.settling_time is None else _fmt(st.settling_time), "s"
              if st.settling_time is not None else ""],
             ["step: steady-state error", _fmt(st.steady_state_error, 1e3), "mm"],
+        ]
+    if o.yaw_active:
+        y = yaw_metrics(result)
+        deg = 180 / math.pi
+        rows += [
+            ["yaw: final heading", _fmt(y.final_heading, deg), "deg"],
+            ["yaw: heading error", _fmt(y.heading_error, deg), "deg"],
+            ["yaw: settling time (max(0.5 deg, 2 %))", "not within " + _fmt(s.t_end) + " s"
+             if y.settling_time is None else _fmt(y.settling_time), "s"
+             if y.settling_time is not None else ""],
+            ["yaw: peak differential voltage", _fmt(y.peak_u_delta), "V"],
+            ["top view: final x, y", f"{_fmt(y.final_x, 1e3)}, {_fmt(y.final_y, 1e3)}", "mm"],
         ]
     note = ("settling time: from when on |theta| <= 0.5 deg and |position - set-point| <="
             " max(5 mm, 2 % of the step) hold to the end of the run; verdict rules: README,"
@@ -1093,8 +1346,9 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
     chunks of :func:`~balbot_cli.simbatch.chunk_runs` runs, each run's noise drawn from
     its own seed exactly as :func:`simulate` draws it, so every summary equals that of
     ``simulate`` with the same seed) when there are at least :data:`VECTORIZE_MIN_RUNS`
-    runs (below that one numpy batch costs more than the scalar runs); fewer runs, or the
-    linear plant model, run one at a time through :func:`simulate_batch`.  ``progress``,
+    runs (below that one numpy batch costs more than the scalar runs); fewer runs, the
+    linear plant model, or a run that turns (the vectorized engine is planar) run through
+    :func:`simulate_batch`.  ``progress``,
     if given, is called with the number of runs finished after each chunk, so the caller can
     show a progress bar.
     """
@@ -1102,7 +1356,8 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
     if not seeds:
         raise OptionError("--runs", "expected at least 1 run")
     summaries: list[SimSummary] = []
-    if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS:
+    if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS \
+            and not opts.yaw_active:  # the vectorized engine is planar
         from .simbatch import BatchPlant, BatchSensors, chunk_runs, noise_array, run_batch
 
         n = _n_samples(opts.t_end, float(cfg.Ts))

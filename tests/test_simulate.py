@@ -439,7 +439,8 @@ def test_csv_and_json(setups, lab):
     text = sim_to_csv(res)
     lines = text.split("\n")
     assert lines[0] == ("t,gamma,theta,gamma_dot,theta_dot,gamma_hat,theta_hat,gamma_dot_hat,"
-                        "theta_dot_hat,u_cmd,u_applied,duty_l,duty_r")
+                        "theta_dot_hat,u_cmd,u_applied,duty_l,duty_r,psi,psi_dot,psi_hat,"
+                        "u_delta_applied,pos_x,pos_y")
     assert lines[-1] == "" and "\r" not in text
     rows = [ln.split(",") for ln in lines[1:-1]]
     assert len(rows) == res.t.size == 51
