@@ -33,6 +33,9 @@ from ..errors import OptionError
 
 #: Largest accepted |--disturbance| [V] (the lab robot's battery gives about 7 V).
 MAX_DISTURBANCE = 100.0
+#: Largest accepted |--yaw-setpoint| [deg] (one turn) and |--yaw-disturbance| [V].
+MAX_YAW_SETPOINT_DEG = 360.0
+MAX_YAW_DISTURBANCE = 100.0
 
 
 def simulate_cmd(
@@ -59,6 +62,15 @@ def simulate_cmd(
         f" |V| <= {MAX_DISTURBANCE:g}.")] = 0.0,
     disturbance_at: Annotated[float, typer.Option(
         "--disturbance-at", metavar="S", help="When the disturbance starts [s].")] = 0.0,
+    yaw_setpoint: Annotated[float, typer.Option(
+        "--yaw-setpoint", metavar="DEG",
+        help="Heading set-point step at t = 0 [deg], positive turning left (the right wheel"
+        f" ahead); |DEG| <= {MAX_YAW_SETPOINT_DEG:g}.  The heading runs on the decoupled"
+        " linear yaw model (balbot model shows it).")] = 0.0,
+    yaw_disturbance: Annotated[float, typer.Option(
+        "--yaw-disturbance", metavar="V",
+        help="Differential voltage disturbance added to (u_r - u_l)/2 from --disturbance-at"
+        f" [V] (positive turns left); |V| <= {MAX_YAW_DISTURBANCE:g}.")] = 0.0,
     t_end: Annotated[float, typer.Option(
         "--t-end", metavar="S", help="Simulated time [s] (0 < t_end <= 3600).")] = 10.0,
     seed: Annotated[int, typer.Option(
@@ -87,7 +99,8 @@ def simulate_cmd(
     """Nonlinear closed-loop simulation: the controller on the robot's real sensors and limits.
 
     Prints a summary (fell, max |theta|, final position, peak voltage, saturation,
-    settling time); --json prints it as JSON in SI units; -o writes the time series.
+    settling time; with a turn the heading metrics and the top-view position); --json
+    prints it as JSON in SI units; -o writes the time series.
     """
     import math
 
@@ -108,7 +121,15 @@ def simulate_cmd(
     if not abs(disturbance) <= MAX_DISTURBANCE:  # NaN too
         raise OptionError("--disturbance", f"expected a voltage with |V| <= {MAX_DISTURBANCE:g},"
                           f" got {disturbance:g}")
+    if not abs(yaw_setpoint) <= MAX_YAW_SETPOINT_DEG:  # NaN too
+        raise OptionError("--yaw-setpoint", f"expected a heading with |DEG| <="
+                          f" {MAX_YAW_SETPOINT_DEG:g}, got {yaw_setpoint:g}")
+    if not abs(yaw_disturbance) <= MAX_YAW_DISTURBANCE:
+        raise OptionError("--yaw-disturbance", f"expected a voltage with |V| <="
+                          f" {MAX_YAW_DISTURBANCE:g}, got {yaw_disturbance:g}")
     sim_opts = SimOptions(theta0=math.radians(theta0), setpoint=setpoint,
+                          yaw_setpoint=math.radians(yaw_setpoint),
+                          yaw_disturbance=yaw_disturbance,
                           disturbance=disturbance, disturbance_at=disturbance_at, t_end=t_end,
                           seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
                           ideal_sensors=ideal_sensors)
