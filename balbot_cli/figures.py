@@ -18,7 +18,7 @@ from . import __version__
 
 __all__ = ["RC", "svg", "new_figure", "render", "fig_filter", "fig_tradeoff", "fig_naive",
            "fig_loop_bode", "fig_nyquist", "fig_sensitivity", "fig_root_locus",
-           "fig_compare_steps", "fig_plant_bode"]
+           "fig_compare_steps", "fig_plant_bode", "fig_top_view"]
 
 RC = {
     "svg.hashsalt": "balbot",
@@ -313,4 +313,50 @@ def fig_compare_steps(entries: Sequence[tuple[str, object]]):
     ax_x.legend(loc="lower right")
     ax_t.set_ylabel("tilt θ [deg]")
     ax_t.set_xlabel("time [s]")
+    return fig
+
+
+def fig_top_view(entries: Sequence[tuple[str, object]]):
+    """Top view of runs: ``entries`` are ``(title, SimResult)``.
+
+    Left: the x-y path of each run (``SimResult.position``, x along the initial heading,
+    y to the left), equal axes, start and end marked, an arrow along the final heading.
+    Right: the heading ``psi`` [deg] of the runs that turn, with their set-points dotted.
+    """
+    fig = new_figure((11.0, 4.8), left=0.07, right=0.98, top=0.88, bottom=0.12, wspace=0.22)
+    ax_xy, ax_psi = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.25, 1.0]})
+    for i, (title, res) in enumerate(entries):
+        c = f"C{i % 10}"
+        pos = np.zeros((res.t.size, 2)) if res.position is None else res.position
+        psi = np.zeros(res.t.size) if res.psi is None else res.psi
+        ax_xy.plot(pos[:, 0], pos[:, 1], color=c, label=title)
+        ax_xy.plot(pos[-1, 0], pos[-1, 1], "o", color=c, ms=4)
+        turns = res.options.yaw_active
+        if turns:
+            ax_psi.plot(res.t, psi * _DEG, color=c, label=title)
+            ax_psi.axhline(res.psi_ref * _DEG, color=c, ls=":", lw=1.0)
+        x_e, y_e, p_e = float(pos[-1, 0]), float(pos[-1, 1]), float(psi[-1])
+        ax_xy.annotate("", xy=(x_e + 0.02 * math.cos(p_e), y_e + 0.02 * math.sin(p_e)),
+                       xytext=(x_e, y_e), arrowprops={"arrowstyle": "->", "color": c})
+    ax_xy.plot(0.0, 0.0, "k+", ms=9, label="start")
+    lo = np.min([np.min(e[1].position, axis=0) for e in entries if e[1].position is not None]
+                + [np.zeros(2)], axis=0)
+    hi = np.max([np.max(e[1].position, axis=0) for e in entries if e[1].position is not None]
+                + [np.zeros(2)], axis=0)
+    pad = 0.03 + 0.1 * float(np.max(hi - lo))
+    ax_xy.set_xlim(float(lo[0]) - pad, float(hi[0]) + pad)
+    ax_xy.set_ylim(float(lo[1]) - pad, float(hi[1]) + 4.0 * pad)  # room for the legend
+    ax_xy.set_aspect("equal", adjustable="box")
+    ax_xy.set_xlabel("x [m] (initial heading)")
+    ax_xy.set_ylabel("y [m] (to the left)")
+    ax_xy.set_title("Path of the axle midpoint (o: end, arrow: final heading)")
+    ax_xy.legend(loc="upper left", fontsize=7.5)
+    ax_psi.set_xlabel("time [s]")
+    ax_psi.set_ylabel("heading ψ [deg]")
+    ax_psi.set_title("Heading of the turning scenarios (dotted: set-point)")
+    if ax_psi.lines:
+        ax_psi.legend(loc="lower right")
+    else:
+        ax_psi.text(0.5, 0.5, "no turning scenario", transform=ax_psi.transAxes, ha="center")
+    fig.suptitle("Top view: planar approximation x' = r γ' cos ψ, y' = r γ' sin ψ")
     return fig

@@ -2,9 +2,10 @@
 
 :func:`build_report` computes everything through the pipeline (model, design, tilt
 filter) and :mod:`balbot_cli.simulate` (the lab's three scenarios, nonlinear and
-linear); :func:`render_report` turns the result into ``{file name: bytes}``:
-``report.html`` (inline CSS, figures referenced as files next to it), ``summary.md``
-and five SVG figures.  Nothing here writes to disk.
+linear, and two turning scenarios, :data:`TURN_SCENARIOS`); :func:`render_report` turns
+the result into ``{file name: bytes}``: ``report.html`` (inline CSS, figures referenced as
+files next to it), ``summary.md`` and the SVG figures :data:`FIGURES` (among them the
+top view of every scenario's path).  Nothing here writes to disk.
 
 The only numerics of this module are plotting aids: the frequency responses of the
 tilt filters on a grid,
@@ -75,7 +76,8 @@ ROBUST_RUNS = 200
 #: Figure files of the report, in page order.
 FIGURES = ("fig_plant_bode.svg", "fig_naive.svg", "fig_bode.svg", "fig_bode_orders.svg",
            "fig_estimator.svg", "fig_tradeoff.svg", "fig_poles.svg", "fig_root_locus.svg",
-           "fig_loop_bode.svg", "fig_nyquist.svg", "fig_sensitivity.svg", "fig_scenarios.svg")
+           "fig_loop_bode.svg", "fig_nyquist.svg", "fig_sensitivity.svg", "fig_scenarios.svg",
+           "fig_top_view.svg")
 #: Gyro bias [rad/s] and drift [rad/s^2] of the estimator-error figure (0.5 deg/s, 0.05 deg/s^2).
 GYRO_BIAS = math.radians(0.5)
 GYRO_DRIFT = math.radians(0.05)
@@ -88,7 +90,8 @@ class Scenario:
     """One of the lab's test scenarios (SI units).
 
     ``theta0`` initial tilt [rad]; ``setpoint`` position step at t = 0 [m];
-    ``disturbance`` input voltage disturbance [V] from ``disturbance_at`` [s].
+    ``disturbance`` input voltage disturbance [V] from ``disturbance_at`` [s];
+    ``yaw_setpoint`` heading step at t = 0 [rad] (positive turning left).
     """
 
     key: str
@@ -97,6 +100,7 @@ class Scenario:
     setpoint: float = 0.0
     disturbance: float = 0.0
     disturbance_at: float = 0.0
+    yaw_setpoint: float = 0.0
 
 
 #: The three scenarios of the lab handout.
@@ -106,6 +110,24 @@ LAB_SCENARIOS: tuple[Scenario, ...] = (
     Scenario("disturbance", "0.1 m step, 5 V disturbance at 3 s", setpoint=0.1,
              disturbance=5.0, disturbance_at=3.0),
 )
+
+
+#: Turning scenarios (nonlinear pitch with the decoupled linear yaw model): a turn in place
+#: and a drive-and-turn.  The step is the lab's 0.1 m: the lab robot falls on a 0.3 m step
+#: (the voltage saturates), turning or not.
+TURN_SCENARIOS: tuple[Scenario, ...] = (
+    Scenario("turn", "90 deg turn in place", yaw_setpoint=math.radians(90.0)),
+    Scenario("drive-turn", "0.1 m step with a 45 deg turn", setpoint=0.1,
+             yaw_setpoint=math.radians(45.0)),
+)
+
+
+@dataclass(frozen=True, eq=False)
+class TurnRun:
+    """A turning scenario on the nonlinear robot (heading on the linear yaw model)."""
+
+    scenario: Scenario
+    nonlinear: SimResult
 
 
 @dataclass(frozen=True, eq=False)
@@ -243,6 +265,7 @@ class Report:
     views: ReportViews
     warnings: tuple[str, ...] = ()
     robust: RobustResult | None = None
+    turns: tuple[TurnRun, ...] = ()
 
     @property
     def margins_implemented(self) -> Margins | None:
@@ -259,7 +282,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
                  design_file: str | Path | None = None, t_end: float = 15.0,
                  scenarios: Sequence[Scenario] = LAB_SCENARIOS,
                  filter_opts: FilterOptions | None = None,
-                 robust_runs: int = ROBUST_RUNS) -> Report:
+                 robust_runs: int = ROBUST_RUNS,
+                 turns: Sequence[Scenario] = TURN_SCENARIOS) -> Report:
     """Compute the report of a parameter file.
 
     Parameters
@@ -279,6 +303,10 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     robust_runs : int
         Sampled robots of the robustness section (:mod:`balbot_cli.robust`, the 5 deg tilt
         recovery over the ``[tolerance]`` spreads, seed 0); 0 leaves the section out.
+    turns : sequence of Scenario
+        Turning scenarios (default :data:`TURN_SCENARIOS`), simulated when the robot has a
+        yaw model (every part's ``Izz``); with the lab scenarios they make the top-view
+        figure.
 
     A design that is unstable as implemented is reported, not refused: the verdict
     opens the page in a banner.
@@ -321,6 +349,21 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         runs.append(ScenarioRun(
             scenario=sc, nonlinear=simulate(cfg, dr.model.plant, params.robot, opts),
             linear=simulate_linear(d, opts, wheel_radius=dr.model.plant.r)))
+    turn_runs = []
+    if turns:
+        from .errors import ParameterError
+        from .yaw import yaw_model
+
+        try:
+            ym = yaw_model(params.robot, plant=dr.model.plant)
+        except ParameterError:
+            ym = None
+        for sc in turns if ym is not None else ():
+            opts = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint,
+                              disturbance=sc.disturbance, disturbance_at=sc.disturbance_at,
+                              t_end=t_end, yaw_setpoint=sc.yaw_setpoint)
+            turn_runs.append(TurnRun(scenario=sc, nonlinear=simulate(
+                cfg, dr.model.plant, params.robot, opts, yaw=ym)))
     verdict = build_verdict(dr, filt)
     robust = None
     if robust_runs and params.robot.battery is not None and params.robot.pwm is not None \
@@ -337,7 +380,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
         tool=f"balbot {__version__}", verdict=verdict,
         views=_views(params, dr, filt, verdict, runs),
-        warnings=tuple(plausibility(params.robot)) + tuple(filt.tilt.warnings), robust=robust)
+        warnings=tuple(plausibility(params.robot)) + tuple(filt.tilt.warnings), robust=robust,
+        turns=tuple(turn_runs))
 
 
 def _views(params, dr, filt, verdict, runs) -> ReportViews:
@@ -630,6 +674,8 @@ def render_figures(r: Report) -> dict[str, bytes]:
         "fig_nyquist.svg": lambda: fg.fig_nyquist(v.loops),
         "fig_sensitivity.svg": lambda: fg.fig_sensitivity(v.loops),
         "fig_scenarios.svg": lambda: _fig_scenarios(r),
+        "fig_top_view.svg": lambda: fg.fig_top_view(
+            [(run.scenario.title, run.nonlinear) for run in (*r.scenarios, *r.turns)]),
     }
     return fg.render({name: makers[name] for name in FIGURES})
 
@@ -1023,6 +1069,9 @@ _CAPTIONS = {
     "fig_scenarios.svg": "The lab's three scenarios: nonlinear simulation with sensors, PWM and"
                          " battery limit (solid) against the linear loop with ideal state"
                          " feedback (dashed); dotted red: ± battery voltage.",
+    "fig_top_view.svg": "Top view of every scenario's path (x along the initial heading, y to"
+                        " the left; equal axes) and the turning scenarios' heading ψ: the"
+                        " heading runs on the decoupled linear yaw model.",
 }
 _ALTS = {
     "fig_plant_bode.svg": "Bode magnitude of u to gamma and u to theta",
@@ -1037,6 +1086,7 @@ _ALTS = {
     "fig_nyquist.svg": "Nyquist diagram of the loop gain with the disk margin",
     "fig_sensitivity.svg": "Magnitude of S and T with their peaks",
     "fig_scenarios.svg": "Tilt, position and voltage in the three scenarios",
+    "fig_top_view.svg": "Top-view x-y paths of the scenarios and the heading of the turns",
 }
 
 
@@ -1219,7 +1269,40 @@ def _html_scenarios(r: Report) -> str:
             " error at the end) on the position r·γ. Peak |u| is the"
             f" H-bridge voltage (battery {_e(_n(v_bus, 'g'))} V; the linear loop has no"
             " limit).</p>" + _fig("fig_scenarios.svg")
-            + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6, 7, 8, 9, 10)))
+            + _table(_SCENARIO_HEAD, _scenario_rows(r), num_cols=(3, 4, 5, 6, 7, 8, 9, 10))
+            + _html_turns(r))
+
+
+_TURN_HEAD = ("turning scenario", "verdict", "final heading [deg]", "heading error [deg]",
+              "yaw settling [s]", "peak |u_Δ| [V]", "final x [mm]", "final y [mm]")
+
+
+def _turn_rows(r: Report) -> list[tuple[str, ...]]:
+    from .simulate import yaw_metrics
+
+    rows = []
+    for run in r.turns:
+        s, y = run.nonlinear.summary, yaw_metrics(run.nonlinear)
+        rows.append((
+            run.scenario.title, f"fell at {_n(s.fell_at, '.3g')} s" if s.fell else s.verdict,
+            _n(y.final_heading * _DEG, ".4g"), _n(y.heading_error * _DEG, ".3g"),
+            _n(y.settling_time, ".3g") if y.settling_time is not None
+            else f"not settled within {_n(s.t_end, 'g')} s",
+            _n(y.peak_u_delta, ".3g"), _n(y.final_x * 1e3, ".3g"), _n(y.final_y * 1e3, ".3g")))
+    return rows
+
+
+def _html_turns(r: Report) -> str:
+    if not r.turns:
+        return ("<p class=\"note\">No turning scenarios: the robot has no yaw model (a part"
+                " leaves its Izz out).</p>" + _fig("fig_top_view.svg"))
+    return ("<h3 id=\"turns\">Turning</h3><p class=\"note\">Pitch on the nonlinear model,"
+            " heading ψ on the decoupled linear yaw model (J ψ'' = −b ψ' + k u_Δ, exact ZOH,"
+            " driven by the applied (u_r − u_l)/2); the pitch–yaw coupling of the 3D robot is"
+            " neglected (balbot verify --engine mujoco measures it). Yaw settled: |ψ − ψ*| ≤"
+            " max(0.5 deg, 2 % of the heading step) from then on.</p>"
+            + _fig("fig_top_view.svg")
+            + _table(_TURN_HEAD, _turn_rows(r), num_cols=(2, 3, 4, 5, 6, 7)))
 
 
 def _robust_rows(r: Report) -> list[tuple[str, str]]:
@@ -1378,6 +1461,8 @@ def render_summary(r: Report) -> str:
         "",
         _md_table(_SCENARIO_HEAD, _scenario_rows(r)),
         "",
+        *(() if not r.turns else ("## Turning (heading on the linear yaw model)", "",
+                                  _md_table(_TURN_HEAD, _turn_rows(r)), "")),
         *(() if r.robust is None else ("## Robustness (5 deg tilt, sampled robots)", "",
                                        _md_table(["quantity", "value"], _robust_rows(r)), "")),
         *(() if not r.warnings else ("## Warnings", "", *(f"- {_md_cell(w)}"

@@ -271,3 +271,48 @@ def test_cli_yaw_options(tmp_path, capsys):
     code = main(["simulate", "--yaw-setpoint", "-15", "--t-end", "1"])
     out, _ = capsys.readouterr()
     assert code == 0 and "yaw: final heading" in out
+
+
+# --------------------------------------------------------------------------- report
+@pytest.fixture(scope="module")
+def turn_report(lab):
+    from balbot_cli.report import build_report
+
+    return build_report(lab, t_end=6.0, robust_runs=0)
+
+
+def test_report_turn_scenarios(turn_report, setup, lab):
+    """The report's turns are simulate() runs of the stated scenarios; the table shows them."""
+    from balbot_cli.report import TURN_SCENARIOS, render_html, render_summary
+
+    assert [t.scenario.key for t in turn_report.turns] == [s.key for s in TURN_SCENARIOS]
+    for t in turn_report.turns:
+        sc = t.scenario
+        ref = run(setup, lab, theta0=sc.theta0, setpoint=sc.setpoint, t_end=6.0,
+                  yaw_setpoint=sc.yaw_setpoint)
+        assert np.array_equal(t.nonlinear.psi, ref.psi)
+        assert np.array_equal(t.nonlinear.position, ref.position)
+        # a PI turns the whole way: within 10 % of the heading step after 6 s
+        assert abs(t.nonlinear.psi[-1] - sc.yaw_setpoint) < 0.1 * abs(sc.yaw_setpoint)
+    html = render_html(turn_report)
+    assert "fig_top_view.svg" in html and "90 deg turn in place" in html
+    md = render_summary(turn_report)
+    assert "## Turning" in md and "0.1 m step with a 45 deg turn" in md
+
+
+def test_top_view_figure_has_equal_axes_and_units(turn_report):
+    from balbot_cli import figures as fg
+
+    entries = [(r.scenario.title, r.nonlinear)
+               for r in (*turn_report.scenarios, *turn_report.turns)]
+    fig = fg.fig_top_view(entries)
+    ax_xy, ax_psi = fig.axes[:2]
+    assert ax_xy.get_aspect() == 1.0
+    assert "[m]" in ax_xy.get_xlabel() and "[m]" in ax_xy.get_ylabel()
+    assert "[deg]" in ax_psi.get_ylabel() and "[s]" in ax_psi.get_xlabel()
+    paths = [ln for ln in ax_xy.lines if ln.get_label() in dict(entries)]
+    assert len(paths) == len(entries)
+    for ln, (_, res) in zip(paths, entries, strict=True):
+        assert np.array_equal(ln.get_xydata(), res.position)
+    assert fg.render({"a.svg": lambda: fg.fig_top_view(entries)}) == \
+        fg.render({"a.svg": lambda: fg.fig_top_view(entries)})
