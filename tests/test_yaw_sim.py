@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -316,3 +317,19 @@ def test_top_view_figure_has_equal_axes_and_units(turn_report):
         assert np.array_equal(ln.get_xydata(), res.position)
     assert fg.render({"a.svg": lambda: fg.fig_top_view(entries)}) == \
         fg.render({"a.svg": lambda: fg.fig_top_view(entries)})
+
+
+def test_balboa_turn_equals_the_discrete_loop():
+    """The same oracle on the Balboa preset (its own yaw inertia, track, gains, PWM)."""
+    from balbot_cli.params import load_params
+    from balbot_cli.pipeline import DesignOptions, build_design, build_filter, controller_config
+
+    bal = load_params(Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml")
+    dr = build_design(bal, DesignOptions())
+    cfg = controller_config(dr, build_filter(bal, ts=dr.design.Ts))
+    res = simulate(cfg, dr.model.plant, bal.robot, SimOptions(
+        theta0=0.0, yaw_setpoint=90 * DEG, t_end=4.0, ideal_sensors=True, quantize_pwm=False))
+    psi_ref, u_ref = _oracle(bal, cfg, res.t.size, ref=90 * DEG)
+    assert np.max(np.abs(u_ref)) < 0.9 * cfg.v_max
+    assert_close(res.psi, psi_ref, rtol=0.0, atol=1e-10)
+    assert_close(res.psi_hat, res.psi, rtol=0.0, atol=1e-12)
