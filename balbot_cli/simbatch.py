@@ -17,7 +17,8 @@ controller, actuator, RK4 plant), with every per-run quantity an array over the 
   (``cfg.v_bus``, or ``cfg.v_max``); the H-bridge gives ``duty * V_bus / max_code`` with
   each run's TRUE ``V_bus``.  The yaw PI sees
   ``psi = 0`` exactly in the planar model (both encoders read the same), so its output is
-  0 and is not computed.
+  0 and is not computed: runs that turn (a yaw set-point, yaw disturbance or initial
+  heading) are refused, :func:`~balbot_cli.simulate.simulate` integrates the heading.
 
 No Python runs per run and per sample.  A run that falls (``|theta| > 45 deg`` or a
 non-finite state) is recorded up to that sample, as :func:`simulate` does, and is then
