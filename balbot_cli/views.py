@@ -268,17 +268,17 @@ class LoopResponse:
 
 def _peak(fun, w: np.ndarray) -> tuple[float, float]:
     """max of fun on [0, pi] rad/sample: dense grid, then a bounded refinement."""
-    from scipy.optimize import minimize_scalar
+    from .design import golden_max  # not scipy.optimize: its import costs 0.2 s per command
 
     vals = fun(w)
     i = int(np.nanargmax(vals))
     best, at = float(vals[i]), float(w[i])
     lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
     if hi > lo:
-        res = minimize_scalar(lambda x: -float(fun(np.array([x]))[0]), bounds=(lo, hi),
-                              method="bounded", options={"xatol": 1e-12})
-        if -res.fun > best:
-            best, at = float(-res.fun), float(res.x)
+        x, v = golden_max(lambda x: float(fun(np.array([x]))[0]), float(lo), float(hi),
+                          xtol=1e-12)
+        if v > best:
+            best, at = float(v), float(x)
     return best, at
 
 
