@@ -5,7 +5,10 @@ Imported at start-up by every command module: keep it light (no numpy, scipy, ..
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import tempfile
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -118,10 +121,53 @@ def filter_options(order, fc, method, tc=None):
 
 
 def load_params_arg(params: Path | None):
-    """The parameter file PARAMS (or the embedded lab robot), read under the input policy."""
-    from .params import load_params
+    """The parameter file PARAMS (or the embedded lab robot), read under the input policy.
 
-    return load_params(params)
+    A validated robot is cached by the hash of the file's bytes and of the schema code
+    (:func:`balbot_cli.params.cache_key`) in ``$BALBOT_CACHE_DIR`` (default
+    ``$XDG_CACHE_HOME/balbot`` or ``~/.cache/balbot``): the next command on the same file
+    skips the unit parsing (pint), about 0.1 s.  ``BALBOT_NO_CACHE=1`` turns it off; a
+    missing, unwritable or corrupt cache is ignored.
+    """
+    from .params import cache_key, params_from_cache, parse_params, read_params, robot_to_cache
+
+    data, source = read_params(params)
+    folder = _cache_dir()
+    if folder is None:
+        return parse_params(data, source=source)
+    entry = folder / f"params-{cache_key(data)}.json"
+    try:
+        cached = params_from_cache(entry.read_text("utf-8"), data, source=source) \
+            if entry.is_file() and not entry.is_symlink() else None
+    except (OSError, UnicodeDecodeError):
+        cached = None
+    if cached is not None:
+        return cached
+    result = parse_params(data, source=source)
+    tmp = None
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".params-", suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(robot_to_cache(result.robot))
+        os.replace(tmp, entry)
+        tmp = None
+    except (OSError, ValueError):
+        pass  # the cache is an optimization only
+    finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+    return result
+
+
+def _cache_dir() -> Path | None:
+    if os.environ.get("BALBOT_NO_CACHE"):
+        return None
+    if os.environ.get("BALBOT_CACHE_DIR"):
+        return Path(os.environ["BALBOT_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "balbot"
 
 
 def write_atomic(path: Path, data: str | bytes, *, option: str = "-o",

@@ -787,6 +787,13 @@ def load_params(path: str | Path | None = None) -> ParamsFile:
     ParameterError
         With one line naming the file and the dotted key (or line, for syntax errors).
     """
+    data, source = read_params(path)
+    return parse_params(data, source=source)
+
+
+def read_params(path: str | Path | None = None) -> tuple[bytes, str]:
+    """The bytes and the source label of a parameter file (input policy: a regular file of
+    at most 1 MiB, nesting checked), or of the embedded lab robot for ``None``."""
     if path is None:
         data = default_params_text().encode("utf-8")
         source = f"<embedded {DEFAULT_PARAMS_NAME}>"
@@ -800,7 +807,41 @@ def load_params(path: str | Path | None = None) -> ParamsFile:
 
         data = read_input(path, fail=fail, expected="a TOML parameter file").data
         check_nesting(data.decode("utf-8", "replace"), syntax="toml", fail=fail)
-    return parse_params(data, source=source)
+    return data, source
+
+
+def cache_key(data: bytes) -> str:
+    """SHA-256 of the file bytes and of the schema's own source (params, units, tolerance):
+    a validated robot stored under this key is valid for exactly these bytes and this code."""
+    from . import tolerance, units
+
+    h = hashlib.sha256(data)
+    for mod in (__file__, units.__file__, tolerance.__file__):
+        h.update(Path(mod).read_bytes())
+    return h.hexdigest()
+
+
+def robot_to_cache(robot: Robot) -> str:
+    """The validated robot as JSON (SI numbers only: reading it back needs no unit parsing)."""
+    import json
+
+    return json.dumps(robot.model_dump(mode="json", exclude_unset=True), allow_nan=True)
+
+
+def params_from_cache(text: str, data: bytes, *, source: str) -> ParamsFile | None:
+    """A :class:`ParamsFile` from :func:`robot_to_cache` output (validated again, cheaply:
+    plain SI numbers), or ``None`` if the cached text is not a valid robot.  The
+    plausibility warnings are issued as for a fresh parse."""
+    import json
+
+    try:
+        robot = Robot.model_validate(json.loads(text))
+    except (ValueError, ValidationError, RecursionError):
+        return None
+    for message in plausibility(robot):
+        warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
+    return ParamsFile(robot=robot, source=source, sha256=hashlib.sha256(data).hexdigest(),
+                      text=data.decode("utf-8"))
 
 
 def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:

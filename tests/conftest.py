@@ -17,6 +17,10 @@ settings.register_profile("balbot", derandomize=bool(os.environ.get("CI")), data
                           deadline=None)
 settings.load_profile("balbot")
 
+# the CLI caches validated parameter files in ~/.cache/balbot; the tests must neither read a
+# developer's cache nor write one (tests/test_params_cache.py turns it on in a tmp folder)
+os.environ["BALBOT_NO_CACHE"] = "1"
+
 
 def assert_close(actual, expected, *, rtol: float, atol: float = 0.0, what: str = "") -> None:
     """numpy's assert_allclose with explicit tolerances (always pass both on purpose)."""
