@@ -265,6 +265,7 @@ class Report:
     views: ReportViews
     warnings: tuple[str, ...] = ()
     robust: RobustResult | None = None
+    mujoco: object | None = None  # balbot_cli.verify.VerifyResult, when MuJoCo is installed
     turns: tuple[TurnRun, ...] = ()
 
     @property
@@ -283,7 +284,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
                  scenarios: Sequence[Scenario] = LAB_SCENARIOS,
                  filter_opts: FilterOptions | None = None,
                  robust_runs: int = ROBUST_RUNS,
-                 turns: Sequence[Scenario] = TURN_SCENARIOS) -> Report:
+                 turns: Sequence[Scenario] = TURN_SCENARIOS,
+                 mujoco: bool | None = None) -> Report:
     """Compute the report of a parameter file.
 
     Parameters
@@ -303,6 +305,10 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     robust_runs : int
         Sampled robots of the robustness section (:mod:`balbot_cli.robust`, the 5 deg tilt
         recovery over the ``[tolerance]`` spreads, seed 0); 0 leaves the section out.
+    mujoco : bool or None
+        The section "Verification in MuJoCo" (:mod:`balbot_cli.verify`: tilt, step and turn
+        in the 3D engine against balbot's simulator, and the two linearizations); ``None``:
+        when the ``mujoco`` package is installed and the robot gives every moment of inertia.
     turns : sequence of Scenario
         Turning scenarios (default :data:`TURN_SCENARIOS`), simulated when the robot has a
         yaw model (every part's ``Izz``); with the lab scenarios they make the top-view
@@ -372,6 +378,19 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
 
         robust = run_robust(params, design_opts, runs=int(robust_runs), design_file=design_file,
                             filter_opts=filter_opts, scenario="tilt", seed=0)
+    verified = None
+    if mujoco is None:
+        import importlib.util
+
+        mujoco = importlib.util.find_spec("mujoco") is not None
+    if mujoco:
+        from .errors import ParameterError
+        from .verify import run_verify
+
+        try:
+            verified = run_verify(params, design_opts, filter_opts, design_file=design_file)
+        except ParameterError:  # a lumped robot without Ixx/Izz: the 3D model cannot be built
+            verified = None
     from .params import plausibility
 
     return Report(
@@ -381,7 +400,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         tool=f"balbot {__version__}", verdict=verdict,
         views=_views(params, dr, filt, verdict, runs),
         warnings=tuple(plausibility(params.robot)) + tuple(filt.tilt.warnings), robust=robust,
-        turns=tuple(turn_runs))
+        turns=tuple(turn_runs), mujoco=verified)
 
 
 def _views(params, dr, filt, verdict, runs) -> ReportViews:
@@ -1328,6 +1347,41 @@ def _robust_rows(r: Report) -> list[tuple[str, str]]:
     return rows
 
 
+_MUJOCO_HEAD = ("scenario", "max |Δθ| [deg]", "rms |Δθ| [deg]", "max |Δ position| [mm]",
+                "max |Δψ| [deg]", "note")
+
+
+def _mujoco_rows(r: Report) -> list[tuple[str, ...]]:
+    rows = []
+    for sc in r.mujoco.scenarios:
+        a = sc.agreement
+        notes = [n for n, on in (("MuJoCo fell", sc.mujoco.fell), ("balbot fell", sc.balbot.fell),
+                                 ("wheels slip", abs(sc.mujoco.slip_position) > 1e-3
+                                  or abs(sc.mujoco.slip_heading) > math.radians(1.0)))
+                 if on]
+        rows.append((sc.description, _n(a.theta_max * _DEG, ".3g"),
+                     _n(a.theta_rms * _DEG, ".3g"), _n(a.position_max * 1e3, ".3g"),
+                     _n(a.psi_max * _DEG, ".3g"), ", ".join(notes) or "–"))
+    lin = r.mujoco.linearization
+    rows.append(("linearization at upright: max |A, B difference| / max |balbot|",
+                 f"pitch A {lin.rel_A:.2g}", f"pitch B {lin.rel_B:.2g}",
+                 f"yaw A {lin.rel_A_yaw:.2g}", f"yaw B {lin.rel_B_yaw:.2g}", "–"))
+    return rows
+
+
+def _html_mujoco(r: Report) -> str:
+    if r.mujoco is None:
+        return ""
+    t_end = r.mujoco.options.t_end
+    return ("<h2 id=\"mujoco\">Verification in MuJoCo</h2><p class=\"note\">The same"
+            " controller (the Python specification of the firmware) closes the loop on a 3D"
+            " MuJoCo model of the robot built from the parameter file (wheels rolling on a"
+            f" plane with friction, RK4 at 1 ms), {_e(_n(t_end, 'g'))} s per scenario, reading"
+            " MuJoCo's accelerometer, gyro and encoders; the differences are against balbot's"
+            " own simulator (`balbot verify` for the details and a figure).</p>"
+            + _table(_MUJOCO_HEAD, _mujoco_rows(r), num_cols=(1, 2, 3, 4)))
+
+
 def _html_robust(r: Report) -> str:
     if r.robust is None:
         return ""
@@ -1373,6 +1427,7 @@ def render_html(r: Report) -> str:
         _html_design(r),
         _html_scenarios(r),
         _html_robust(r),
+        _html_mujoco(r),
         _html_firmware(r),
         f"<p class=\"note\">Generated by {_e(r.tool)} from parameters with SHA-256"
         f" <span class=\"mono\">{_e(r.params.sha256)}</span>.</p>",
@@ -1465,6 +1520,8 @@ def render_summary(r: Report) -> str:
                                   _md_table(_TURN_HEAD, _turn_rows(r)), "")),
         *(() if r.robust is None else ("## Robustness (5 deg tilt, sampled robots)", "",
                                        _md_table(["quantity", "value"], _robust_rows(r)), "")),
+        *(() if r.mujoco is None else ("## Verification in MuJoCo", "",
+                                       _md_table(_MUJOCO_HEAD, _mujoco_rows(r)), "")),
         *(() if not r.warnings else ("## Warnings", "", *(f"- {_md_cell(w)}"
                                                          for w in r.warnings), "")),
     ]

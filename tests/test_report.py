@@ -349,3 +349,22 @@ def test_report_numbers_are_the_views(lab_report, lab_files):
     assert f"<td class=\"num\">{ideal.peak_S:.4g}</td>" in text
     to = lab_report.views.estimator.tradeoff
     assert to.fc[to.i_chosen] == lab_report.filter.tilt.fc
+
+
+def test_the_mujoco_section_is_verify_s_numbers(lab):
+    """With MuJoCo installed the report carries `balbot verify`'s agreement figures."""
+    import math
+
+    from balbot_cli.report import build_report, render_html, render_summary
+    from balbot_cli.verify import run_verify
+
+    r = build_report(lab, robust_runs=0, mujoco=True)
+    assert r.mujoco is not None
+    v = run_verify(lab)
+    assert [s.agreement.theta_max for s in r.mujoco.scenarios] == \
+        [s.agreement.theta_max for s in v.scenarios]
+    assert r.mujoco.scenarios[0].agreement.theta_max < math.radians(0.1)
+    assert "<h2 id=\"mujoco\">Verification in MuJoCo</h2>" in render_html(r)
+    assert "## Verification in MuJoCo" in render_summary(r)
+    off = build_report(lab, robust_runs=0, mujoco=False)
+    assert off.mujoco is None and "Verification in MuJoCo" not in render_html(off)
