@@ -303,8 +303,7 @@ def build_export(params_file: ParamsFile, design_opts: DesignOptions,
     OptionError
         ``--design: ...`` for a missing, foreign or mismatching design file.
     """
-    from .pipeline import FilterOptions, build_filter, resolve_design
+    from .pipeline import resolve_controller
 
-    design = resolve_design(params_file, design_opts, design_file)
-    filt = build_filter(params_file, filter_opts or FilterOptions(), ts=design.design.Ts)
+    design, filt = resolve_controller(params_file, design_opts, design_file, filter_opts)
     return export_bundle(design, filt, force=force)

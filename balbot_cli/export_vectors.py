@@ -196,9 +196,8 @@ def build_firmware(params_file, design_opts, design_file=None, filter_opts=None,
                    force: bool = False):
     """Design (or load) and export: ``(bundle, vectors)``; see :func:`test_vectors`."""
     from .export_data import export_bundle
-    from .pipeline import FilterOptions, build_filter, resolve_design
+    from .pipeline import resolve_controller
 
-    design = resolve_design(params_file, design_opts, design_file)
-    filt = build_filter(params_file, filter_opts or FilterOptions(), ts=design.design.Ts)
+    design, filt = resolve_controller(params_file, design_opts, design_file, filter_opts)
     bundle = export_bundle(design, filt, force=force)
     return bundle, test_vectors(design, filt, bundle)

@@ -36,7 +36,7 @@ __all__ = [
     "DesignOptions", "DesignResult", "build_design", "resolve_design", "design_file_dict",
     "load_design_file",
     "FilterOptions", "FilterResult", "build_filter", "filter_to_json", "controller_config",
-    "build_loop", "build_verdict",
+    "build_loop", "build_verdict", "resolve_controller",
 ]
 
 
@@ -511,6 +511,16 @@ def build_loop(design_result: DesignResult, filt: FilterResult) -> ImplementedLo
     return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
                             imu_height=robot.imu.position[2], gravity=plant.g,
                             wheel_radius=plant.r)
+
+
+def resolve_controller(params: ParamsFile, design_opts: DesignOptions | None = None,
+                       design_file: Path | None = None,
+                       filter_opts: FilterOptions | None = None
+                       ) -> tuple[DesignResult, FilterResult]:
+    """The design (:func:`resolve_design`: a saved one or a new one) and its estimator at the
+    design's ``Ts`` (:func:`build_filter`): what every command that runs a controller needs."""
+    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
+    return dr, build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
 
 
 def build_verdict(design_result: DesignResult, filt: FilterResult) -> Verdict:

@@ -324,17 +324,14 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     """
     from .estimators import design_complementary
     from .pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_filter,
         build_verdict,
         controller_config,
-        resolve_design,
+        resolve_controller,
     )
     from .simulate import SimOptions, simulate, simulate_linear
 
     params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)
-    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
+    dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     if design_file is not None:
         source = f"design file {Path(design_file).name}"
     elif design_opts is None or not design_opts.given():
@@ -342,7 +339,6 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     else:
         source = "design options"
     d = dr.design
-    filt = build_filter(params, filter_opts or FilterOptions(), ts=d.Ts)
     tilt = filt.tilt
     orders = tuple(tilt if n == tilt.order else
                    design_complementary(order=n, Ts=tilt.Ts, fc=tilt.fc, method=tilt.method)

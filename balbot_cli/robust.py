@@ -416,21 +416,14 @@ def prepare(params: ParamsFile, design_opts: DesignOptions | None = None, *,
             theta0: float = TILT, setpoint: float = STEP,
             disturbance: float = DISTURBANCE, tolerance: Tolerance | None = None) -> Setup:
     """The nominal design and controller of ``params`` and the scenario(s) to run."""
-    from .pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_filter,
-        controller_config,
-        resolve_design,
-    )
+    from .pipeline import controller_config, resolve_controller
 
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise OptionError("--seed", f"expected an integer >= 0, got {seed!r}")
     names = SCENARIOS if scenario == "all" else (scenario,)
     scen = tuple((nm, scenario_options(nm, t_end=t_end, theta0=theta0, setpoint=setpoint,
                                        disturbance=disturbance)) for nm in names)
-    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
-    filt = build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
+    dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     cfg = controller_config(dr, filt)
     robot = params.robot
     tol = tolerance if tolerance is not None else (robot.tolerance or Tolerance())

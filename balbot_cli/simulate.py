@@ -996,16 +996,9 @@ def simulate_linear(design: Design, opts: SimOptions = SimOptions(), *,
 def _controller(params: ParamsFile, design_opts: DesignOptions | None,
                 design_file: Path | None, filter_opts: FilterOptions | None = None
                 ) -> tuple[ControllerConfig, PlantParams]:
-    from .pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_filter,
-        controller_config,
-        resolve_design,
-    )
+    from .pipeline import controller_config, resolve_controller
 
-    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
-    filt = build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
+    dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     return controller_config(dr, filt), dr.model.plant
 
 

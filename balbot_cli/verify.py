@@ -360,17 +360,10 @@ def run_verify(params, design_opts=None, filter_opts=None, opts: VerifyOptions =
                *, design_file=None, contact=None) -> VerifyResult:
     """Parameter file -> controller -> each scenario in MuJoCo and in balbot, compared."""
     from .mjcf import calibrated_contact
-    from .pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_filter,
-        controller_config,
-        resolve_design,
-    )
+    from .pipeline import controller_config, resolve_controller
     from .yaw import interaction, yaw_design, yaw_model
 
-    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
-    filt = build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
+    dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     cfg = controller_config(dr, filt)
     model = dr.model
     robot, bodies, plant = params.robot, model.bodies, model.plant

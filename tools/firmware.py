@@ -64,6 +64,30 @@ int main(void)
 }
 """
 
+#: UART output on the 32U4's USART1 (simavr prints it): shared by the AVR runners
+_PUTCH = r"""
+static void putch(char c)
+{
+    while (!(UCSR1A & (1 << UDRE1))) {
+    }
+    UDR1 = (uint8_t)c;
+}
+"""
+_PUTDEC = r"""
+static void putdec(uint32_t v)
+{
+    char b[12];
+    uint8_t n = 0;
+    do {
+        b[n++] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v);
+    while (n) {
+        putch(b[--n]);
+    }
+}
+"""
+
 AVR_RUNNER = r"""
 #include <avr/io.h>
 #include <avr/interrupt.h>
@@ -73,12 +97,7 @@ AVR_RUNNER = r"""
 #include "balbot_controller.h"
 #include "vectors_avr.h"
 
-static void putch(char c)
-{
-    while (!(UCSR1A & (1 << UDRE1))) {
-    }
-    UDR1 = (uint8_t)c;
-}
+@PUTCH@
 
 static void puthex(uint32_t v)
 {
@@ -96,18 +115,7 @@ static uint32_t fbits(float x)
     return b;
 }
 
-static void putdec(uint32_t v)
-{
-    char b[12];
-    uint8_t n = 0;
-    do {
-        b[n++] = (char)('0' + v % 10u);
-        v /= 10u;
-    } while (v);
-    while (n) {
-        putch(b[--n]);
-    }
-}
+@PUTDEC@
 
 static balbot_state_t s;
 static balbot_input_t in;
@@ -148,7 +156,7 @@ int main(void)
     sleep_cpu();
     return 0;
 }
-"""
+""".replace("@PUTCH@\n", _PUTCH).replace("@PUTDEC@\n", _PUTDEC)
 
 
 def have(*tools: str) -> bool:
@@ -297,25 +305,7 @@ BENCH = r"""
 #include <avr/sleep.h>
 #include "balbot_controller.h"
 
-static void putch(char c)
-{
-    while (!(UCSR1A & (1 << UDRE1))) {
-    }
-    UDR1 = (uint8_t)c;
-}
-
-static void putdec(uint32_t v)
-{
-    char b[12];
-    uint8_t n = 0;
-    do {
-        b[n++] = (char)('0' + v % 10u);
-        v /= 10u;
-    } while (v);
-    while (n) {
-        putch(b[--n]);
-    }
-}
+@SERIAL@
 
 static balbot_state_t s;
 static balbot_input_t in;
@@ -368,7 +358,7 @@ int main(void)
     sleep_cpu();
     return 0;
 }
-"""
+""".replace("@SERIAL@\n", _PUTCH + "\n" + _PUTDEC)
 
 
 def bench(folder: Path, still: bool = False) -> dict:
