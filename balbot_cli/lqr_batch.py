@@ -207,8 +207,9 @@ def frequency_grid(points: int = 300) -> np.ndarray:
     round-off on the exact response (4.5 % spacing: two crossings of a smooth LQR loop are
     farther apart than that).
     """
-    return np.unique(np.concatenate([np.geomspace(1e-5, np.pi, points),
-                                     np.linspace(0.0, np.pi, points // 4 + 1)[1:]]))
+    w = np.sort(np.concatenate([np.geomspace(1e-5, np.pi, points),
+                                np.linspace(0.0, np.pi, points // 4 + 1)[1:]]))
+    return w[np.concatenate([[True], np.diff(w) > 0])]  # (np.unique would import numpy.ma)
 
 
 def _char(z: np.ndarray, poles: np.ndarray) -> np.ndarray:
@@ -241,7 +242,7 @@ def loop_from_poles(w: np.ndarray, poles_cl: np.ndarray, poles_ol: np.ndarray) -
     return np.where(np.isfinite(out), out, complex(math.inf, 0.0))
 
 
-_MARGIN_CHUNK = 2000
+_MARGIN_CHUNK = 500
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,17 +257,53 @@ class BatchMargins:
     disk_alpha: np.ndarray
 
 
-def _bisect(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 40):
-    """Vectorized bisection of ``fun(rows, w)`` on brackets ``[lo, hi]`` with a sign change."""
-    f_lo = fun(rows, lo)
+def _illinois(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 14):
+    """Vectorized Illinois (modified regula falsi) roots of ``fun(rows, w)`` on brackets
+    ``[lo, hi]`` with a sign change: the iterate of smallest ``|fun|`` after ``iters`` steps.
+
+    The bracket is kept; a step falling outside it (or a flat secant) bisects instead.  On a
+    smooth function the error goes as ``e**1.44`` per evaluation, so from the grid's 4.5 %
+    brackets 14 steps reach round-off (against 40 for bisection).
+    """
+    a, b = lo.astype(float), hi.astype(float)
+    fa, fb = fun(rows, a), fun(rows, b)
+    best_x = np.where(np.abs(fb) < np.abs(fa), b, a)
+    best_f = np.minimum(np.abs(fa), np.abs(fb))
     for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        f_mid = fun(rows, mid)
-        left = np.sign(f_mid) == np.sign(f_lo)
-        lo = np.where(left, mid, lo)
-        f_lo = np.where(left, f_mid, f_lo)
-        hi = np.where(left, hi, mid)
-    return 0.5 * (lo + hi)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c = b - fb * (b - a) / (fb - fa)
+        inside = (c > np.minimum(a, b)) & (c < np.maximum(a, b))
+        c = np.where(inside, c, 0.5 * (a + b))
+        fc = fun(rows, c)
+        better = np.abs(fc) < best_f
+        best_x = np.where(better, c, best_x)
+        best_f = np.where(better, np.abs(fc), best_f)
+        flip = np.signbit(fc) != np.signbit(fb)  # the root lies between b and c
+        a = np.where(flip, b, a)
+        fa = np.where(flip, fb, 0.5 * fa)
+        b, fb = c, fc
+    return best_x
+
+
+def _golden_max(fun, lo: np.ndarray, hi: np.ndarray, iters: int = 32):
+    """Vectorized golden-section maximum of ``fun(x)`` on ``[lo, hi]``: the best value seen.
+
+    One new evaluation per step; 0.618**32 ~ 2e-7 of the bracket in the argument, which is
+    ~1e-14 in the value of a smooth maximum (the error there is quadratic).
+    """
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo.astype(float), hi.astype(float)
+    c, d = b - invphi * (b - a), a + invphi * (b - a)
+    fc, fd = fun(c), fun(d)
+    for _ in range(iters):
+        left = fc > fd  # the maximum is in [a, d]: d <- c, new c
+        b = np.where(left, d, b)
+        a = np.where(left, a, c)
+        new = np.where(left, b - invphi * (b - a), a + invphi * (b - a))
+        fn = fun(new)
+        c, d = np.where(left, new, d), np.where(left, c, new)
+        fc, fd = np.where(left, fn, fd), np.where(left, fc, fn)
+    return np.fmax(fc, fd)
 
 
 def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
@@ -319,7 +356,7 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
         return np.where(np.isfinite(v), v.imag, 0.0)
 
     rows, cols = np.nonzero(im[:, :-1] * im[:, 1:] < 0.0)
-    x = _bisect(im_part, rows, w[cols], w[cols + 1])
+    x = _illinois(im_part, rows, w[cols], w[cols + 1])
     v = np.concatenate([at(rows, x), at(all_rows, np.zeros(N)), at(all_rows, np.full(N, np.pi))])
     r = np.concatenate([rows, all_rows, all_rows])
     ok = np.isfinite(v) & (v.real < 0.0) & (np.abs(v.imag) <= 1e-6 * np.abs(v))
@@ -336,7 +373,7 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
             return np.log(np.abs(at(rows, x)))
 
     rows, cols = np.nonzero(mag[:, :-1] * mag[:, 1:] < 0.0)
-    x = _bisect(log_mag, rows, w[cols], w[cols + 1])
+    x = _illinois(log_mag, rows, w[cols], w[cols + 1])
     pm = np.degrees(np.abs(np.angle(-at(rows, x))))
     phase = np.full(N, math.inf)
     np.minimum.at(phase, rows, pm)
@@ -357,17 +394,8 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
         m2 = (4.0 * ol2 - 4.0 * cross.real + cl2) / cl2
     i = np.argmax(m2, axis=1)
     lo, hi = w[np.maximum(i - 1, 0)], w[np.minimum(i + 1, w.size - 1)]
-    invphi = (math.sqrt(5.0) - 1.0) / 2.0
-    a_, b_ = lo.copy(), hi.copy()
-    c_, d_ = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
-    fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
-    for _ in range(44):  # golden section, maximizing: 0.618^44 ~ 1e-9 of the bracket
-        left = fc_ > fd_
-        b_ = np.where(left, d_, b_)
-        a_ = np.where(left, a_, c_)
-        c_, d_ = b_ - invphi * (b_ - a_), a_ + invphi * (b_ - a_)
-        fc_, fd_ = half_s_minus_t(all_rows, c_), half_s_minus_t(all_rows, d_)
-    peak = np.fmax(np.sqrt(m2[all_rows, i]) / 2.0, np.fmax(fc_, fd_))
+    top = _golden_max(lambda x: half_s_minus_t(all_rows, x), lo, hi)
+    peak = np.fmax(np.sqrt(m2[all_rows, i]) / 2.0, top)
     peak = np.fmax(peak, half_s_minus_t(all_rows, np.zeros(N)))
     peak = np.fmax(peak, half_s_minus_t(all_rows, np.full(N, np.pi)))
     with np.errstate(divide="ignore"):

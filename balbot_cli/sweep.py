@@ -160,8 +160,13 @@ def pareto_front(objectives: np.ndarray) -> np.ndarray:
     ok = np.flatnonzero(np.all(np.isfinite(f), axis=1))
     g = f[ok]
     if ok.size <= 2000:
-        le = np.all(g[None, :, :] <= g[:, None, :], axis=2)  # [i, j]: g_j <= g_i
-        lt = np.any(g[None, :, :] < g[:, None, :], axis=2)
+        # [i, j]: g_j <= g_i in every objective and < in one (one 2-D pass per objective:
+        # several times faster than reducing an (N, N, k) array over its short last axis)
+        le = np.ones((g.shape[0], g.shape[0]), dtype=bool)
+        lt = np.zeros_like(le)
+        for col in g.T:
+            le &= col[None, :] <= col[:, None]
+            lt |= col[None, :] < col[:, None]
         return ok[~np.any(le & lt, axis=1)]
     order = np.lexsort(g.T[::-1])
     front = np.empty(order.size, dtype=int)
@@ -271,7 +276,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         out[k] = col[k].copy()
     caught: list[str] = []
     done = 0
-    all_ts = np.unique(col["ts"])
+    all_ts = np.array(sorted(set(col["ts"].tolist())))  # (np.unique imports numpy.ma)
     phis, gammas = lb.zoh(A, B, all_ts)  # one batched expm for every distinct Ts
     for j_ts, ts in enumerate(all_ts):
         sel = np.flatnonzero(col["ts"] == ts)
@@ -302,8 +307,8 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
             out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
         n_w = robot.estimator.window_samples(float(ts))
         ff = nu + ke[:, 1:] @ nx  # u = -K_L xi + (Nu + K Nx) r
-        for order in np.unique(col["order"][sel]):
-            for fc in np.unique(col["fc"][sel]):
+        for order in sorted(set(col["order"][sel].tolist())):
+            for fc in sorted(set(col["fc"][sel].tolist())):
                 sub_mask = good & (col["order"][sel] == order) & (col["fc"][sel] == fc)
                 if not sub_mask.any():
                     continue

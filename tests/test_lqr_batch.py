@@ -245,3 +245,30 @@ def test_sda_residual_is_below_scipys(lab_e):
     ours = residual(lb.dare(phi_e, gamma_e, q[None], r[None])[0])
     theirs = residual(scipy.linalg.solve_discrete_are(phi_e, gamma_e, q, r))
     assert ours < 1e-14 and ours <= theirs
+
+
+def test_illinois_finds_closed_form_roots_to_round_off():
+    """Oracle: the roots of cos(a w) - c are arccos(c)/a; of w**3 - b, the cube root of b.
+    Brackets as the margin grid gives them (a few % wide), one row per problem."""
+    rng = np.random.default_rng(7)
+    a = rng.uniform(0.5, 3.0, 200)
+    c = rng.uniform(-0.9, 0.9, 200)
+    root = np.arccos(c) / a
+    lo, hi = root * (1 - rng.uniform(0.001, 0.045, 200)), root * (1 + rng.uniform(0.001, 0.045, 200))
+    x = lb._illinois(lambda rows, w: np.cos(a[rows] * w) - c[rows], np.arange(200), lo, hi)
+    assert_close(x, root, rtol=1e-13, atol=0.0)
+    b = rng.uniform(0.1, 10.0, 50)
+    cube = np.cbrt(b)
+    x = lb._illinois(lambda rows, w: w ** 3 - b[rows], np.arange(50), 0.9 * cube, 1.1 * cube)
+    assert_close(x, cube, rtol=1e-13, atol=0.0)
+
+
+def test_golden_max_finds_the_closed_form_maximum():
+    """Oracle: max of 1/(1 + (w - m)**2) is 1 at w = m; of sin(w) on [1, 2], 1 at pi/2."""
+    rng = np.random.default_rng(8)
+    m = rng.uniform(0.1, 3.0, 300)
+    top = lb._golden_max(lambda w: 1.0 / (1.0 + (w - m) ** 2), m - rng.uniform(0.01, 0.2, 300),
+                         m + rng.uniform(0.01, 0.2, 300))
+    assert_close(top, np.ones(300), rtol=1e-13, atol=0.0)
+    top = lb._golden_max(np.sin, np.array([1.0]), np.array([2.0]))
+    assert_close(top, np.array([1.0]), rtol=1e-13, atol=0.0)
