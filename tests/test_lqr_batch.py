@@ -254,7 +254,8 @@ def test_illinois_finds_closed_form_roots_to_round_off():
     a = rng.uniform(0.5, 3.0, 200)
     c = rng.uniform(-0.9, 0.9, 200)
     root = np.arccos(c) / a
-    lo, hi = root * (1 - rng.uniform(0.001, 0.045, 200)), root * (1 + rng.uniform(0.001, 0.045, 200))
+    lo = root * (1 - rng.uniform(0.001, 0.045, 200))
+    hi = root * (1 + rng.uniform(0.001, 0.045, 200))
     x = lb._illinois(lambda rows, w: np.cos(a[rows] * w) - c[rows], np.arange(200), lo, hi)
     assert_close(x, root, rtol=1e-13, atol=0.0)
     b = rng.uniform(0.1, 10.0, 50)
