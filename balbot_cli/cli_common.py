@@ -125,9 +125,10 @@ def load_params_arg(params: Path | None):
 
     A validated robot is cached by the hash of the file's bytes and of the schema code
     (:func:`balbot_cli.params.cache_key`) in ``$BALBOT_CACHE_DIR`` (default
-    ``$XDG_CACHE_HOME/balbot`` or ``~/.cache/balbot``): the next command on the same file
-    skips the unit parsing (pint), about 0.1 s.  ``BALBOT_NO_CACHE=1`` turns it off; a
-    missing, unwritable or corrupt cache is ignored.
+    ``$XDG_CACHE_HOME/balbot`` or ``~/.cache/balbot``, created private): the next command
+    on the same file skips the unit parsing (pint) and the validation, about 0.13 s.
+    ``BALBOT_NO_CACHE=1`` turns it off; a missing, unwritable or corrupt cache is ignored,
+    and so is an entry that another user owns or can write.
     """
     from .params import cache_key, params_from_cache, parse_params, read_params, robot_to_cache
 
@@ -135,11 +136,11 @@ def load_params_arg(params: Path | None):
     folder = _cache_dir()
     if folder is None:
         return parse_params(data, source=source)
-    entry = folder / f"params-{cache_key(data)}.json"
+    entry = folder / f"params-{cache_key(data)}.pickle"
     try:
-        cached = params_from_cache(entry.read_text("utf-8"), data, source=source) \
-            if entry.is_file() and not entry.is_symlink() else None
-    except (OSError, UnicodeDecodeError):
+        cached = params_from_cache(entry.read_bytes(), data, source=source) \
+            if _private_file(entry) else None
+    except OSError:
         cached = None
     if cached is not None:
         return cached
@@ -148,7 +149,7 @@ def load_params_arg(params: Path | None):
     try:
         folder.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".params-", suffix=".tmp")
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        with os.fdopen(fd, "wb") as fh:
             fh.write(robot_to_cache(result.robot))
         os.replace(tmp, entry)
         tmp = None
@@ -159,6 +160,18 @@ def load_params_arg(params: Path | None):
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
     return result
+
+
+def _private_file(path: Path) -> bool:
+    """A regular file (not a link) that this user owns and no one else can write."""
+    import stat
+
+    try:
+        st = path.lstat()
+    except OSError:
+        return False
+    return (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
+            and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
 
 
 def _cache_dir() -> Path | None:

@@ -15,7 +15,8 @@ Python loop over designs; the loops that remain run over iterations of an algori
   (:func:`balbot_cli.loop.implemented_loop`) for a batch of gains: its ``Phi`` and
   ``Gamma`` do not depend on the gains and its gain row is linear in ``[Ki, K]``.
 * :func:`step_responses` -- the linear closed loop from many initial states at once, by
-  doubling the simulated horizon with matrix powers.
+  doubling the simulated horizon with matrix powers; :func:`output_responses` -- a few
+  outputs of it, blocked so that the states are only formed every few dozen samples.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from .errors import DesignError
 
 __all__ = ["expm", "zoh", "dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles",
            "BatchMargins", "margins", "frequency_grid", "ImplementedBasis", "implemented_basis",
-           "implemented_gains", "step_responses"]
+           "implemented_gains", "step_responses", "output_responses"]
 
 
 # --------------------------------------------------------------------------- ZOH
@@ -482,3 +483,36 @@ def step_responses(A_cl: np.ndarray, x0: np.ndarray, samples: int) -> np.ndarray
         if m < samples:
             power = power @ power
     return out.reshape(N, n, samples, C).transpose(0, 1, 3, 2)
+
+
+def output_responses(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, samples: int,
+                     block: int = 32) -> np.ndarray:
+    """Outputs (N, p, C, samples) ``y[k] = C_out x[k]`` of ``x[k+1] = A_cl x[k]`` from C initial
+    states ``x0`` (N, n, C); ``C_out`` is (p, n) or (N, p, n).
+
+    Blocked in time: the states only every ``block`` samples, ``x[(j+1)B] = A^B x[jB]``
+    (:func:`step_responses` with ``A^B``), and inside a block ``y[jB + i] = (C A^i) x[jB]``
+    with the rows ``C A^i``, ``i < B``, formed once by doubling.  Per sample and initial state
+    that is ``p n`` multiply-adds instead of the ``n^2`` of forming every state: 8x fewer for
+    the implemented loop's 16 states and 2 outputs.  ``block`` is rounded up to a power of 2.
+    """
+    A = np.asarray(A_cl, float)
+    N, n = A.shape[0], A.shape[-1]
+    Cm = np.broadcast_to(np.asarray(C_out, float), (N, *np.shape(C_out)[-2:]))
+    p = Cm.shape[1]
+    B = 2
+    while B < min(block, samples):
+        B *= 2
+    G = np.empty((N, B, p, n))  # G[:, i] = C A^i
+    G[:, 0] = Cm
+    m, power = 1, A.copy()
+    while m < B:
+        G[:, m:2 * m] = G[:, :m] @ power[:, None]
+        m *= 2
+        power = power @ power  # A^m after the block is doubled: A^B at the end
+    nb = -(-samples // B)
+    xb = step_responses(power, x0, nb)  # (N, n, C, nb): the states at k = j B
+    C = xb.shape[2]
+    y = G.reshape(N, B * p, n) @ xb.reshape(N, n, C * nb)  # (N, B p, C nb)
+    y = y.reshape(N, B, p, C, nb).transpose(0, 2, 3, 4, 1).reshape(N, p, C, nb * B)
+    return y[..., :samples]

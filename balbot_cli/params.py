@@ -124,8 +124,10 @@ Vec3 = Annotated[list[Length], Field(min_length=3, max_length=3)]
 
 
 class _Table(BaseModel):
+    # defer_build: the validators are built on first use, so a command that reads a cached
+    # robot (cli_common.load_params_arg) never builds them
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True,
-                              populate_by_name=True)
+                              populate_by_name=True, defer_build=True)
 
 
 class KeyedError(ValueError):
@@ -651,9 +653,9 @@ class Robot(_Table):
     pwm_: Pwm | None = Field(None, alias="pwm")
     encoder_: Encoder | None = Field(None, alias="encoder")
     imu_: Imu | None = Field(None, alias="imu")
-    design: Design = Design()
-    estimator: Estimator = Estimator()
-    yaw: Yaw = Yaw()
+    design: Design = Design.model_construct()
+    estimator: Estimator = Estimator.model_construct()
+    yaw: Yaw = Yaw.model_construct()
     tolerance: Tolerance | None = None
 
     def _section(self, name: str):
@@ -811,37 +813,65 @@ def read_params(path: str | Path | None = None) -> tuple[bytes, str]:
 
 
 def cache_key(data: bytes) -> str:
-    """SHA-256 of the file bytes and of the schema's own source (params, units, tolerance):
-    a validated robot stored under this key is valid for exactly these bytes and this code."""
+    """SHA-256 of the file bytes, of the schema's own source (params, units, tolerance) and
+    of the Python and pydantic versions (the layout of a pickled model): a validated robot
+    stored under this key is valid for exactly these bytes and this code."""
+    import sys
+
+    import pydantic
+
     from . import tolerance, units
 
     h = hashlib.sha256(data)
     for mod in (__file__, units.__file__, tolerance.__file__):
         h.update(Path(mod).read_bytes())
+    h.update(f"{sys.version}|pydantic {pydantic.VERSION}".encode())
     return h.hexdigest()
 
 
-def robot_to_cache(robot: Robot) -> str:
-    """The validated robot as JSON (SI numbers only: reading it back needs no unit parsing)."""
-    import json
+def robot_to_cache(robot: Robot) -> bytes:
+    """The validated robot as a pickle (read back by :func:`params_from_cache` without
+    validating again, so without building the models' validators: ~25 ms a command)."""
+    import pickle
 
-    return json.dumps(robot.model_dump(mode="json", exclude_unset=True), allow_nan=True)
+    return pickle.dumps(robot, protocol=pickle.HIGHEST_PROTOCOL)
 
 
-def params_from_cache(text: str, data: bytes, *, source: str) -> ParamsFile | None:
-    """A :class:`ParamsFile` from :func:`robot_to_cache` output (validated again, cheaply:
-    plain SI numbers), or ``None`` if the cached text is not a valid robot.  The
-    plausibility warnings are issued as for a fresh parse."""
-    import json
+def params_from_cache(blob: bytes, data: bytes, *, source: str) -> ParamsFile | None:
+    """A :class:`ParamsFile` from :func:`robot_to_cache` output, or ``None`` if the bytes are
+    not a pickled :class:`Robot`.  The unpickler loads balbot's own model classes and
+    nothing else (no other global, so no code runs); the plausibility warnings are issued as
+    for a fresh parse."""
+    import io
 
     try:
-        robot = Robot.model_validate(json.loads(text))
-    except (ValueError, ValidationError, RecursionError):
+        robot = _model_unpickler()(io.BytesIO(blob)).load()
+    except Exception:  # noqa: BLE001 - any unreadable entry is a cache miss
+        return None
+    if type(robot) is not Robot:
         return None
     for message in plausibility(robot):
         warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
     return ParamsFile(robot=robot, source=source, sha256=hashlib.sha256(data).hexdigest(),
                       text=data.decode("utf-8"))
+
+
+def _model_unpickler():
+    import pickle
+    import sys
+
+    class ModelUnpickler(pickle.Unpickler):
+        """Only the pydantic models of ``balbot_cli.params`` and ``balbot_cli.tolerance``
+        (the "restricting globals" recipe of the :mod:`pickle` documentation)."""
+
+        def find_class(self, module, name):
+            if module in ("balbot_cli.params", "balbot_cli.tolerance"):
+                obj = getattr(sys.modules.get(module), name, None)
+                if isinstance(obj, type) and issubclass(obj, BaseModel):
+                    return obj
+            raise pickle.UnpicklingError(f"{module}.{name} is not a balbot model")
+
+    return ModelUnpickler
 
 
 def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:

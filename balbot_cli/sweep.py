@@ -50,7 +50,7 @@ MAX_DESIGNS = 1_000_000
 STEP_M = 0.1        # position step [m]
 TILT_DEG = 5.0      # initial tilt of the recovery [deg]
 HORIZON_S = 10.0    # simulated horizon of both responses [s]
-_CHUNK = 32         # designs per step-simulation batch (~9 MB, cache-sized: 4x faster than 256)
+_CHUNK = 64         # designs per step-simulation batch (cache-sized)
 
 #: Per-design columns (name, unit), in CSV order.
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -392,10 +392,13 @@ def _step_metrics(out, idx, a_cl, kl, basis, ff, ts: float, wheel_radius: float)
         x0[:, 1, 1] = theta0
         x0[:, i_ta, 1] = theta0
         x0[:, i_ht0:i_ht0 + n_w, 1] = theta0
-        xs = lb.step_responses(big, x0, samples)  # (n, size + 1, 2, samples)
-        c_u = np.concatenate([-kl[sl][:, 0, :], ff[sl][:, None]], axis=1)  # (n, size + 1)
-        u = np.einsum("ns,nsck->nck", c_u, xs)
-        y = wheel_radius * xs[:, 0, 0, :]
+        c_out = np.zeros((n, 2, size + 1))
+        c_out[:, 0, 0] = wheel_radius  # position r gamma
+        c_out[:, 1, :size] = -kl[sl][:, 0, :]  # u = -K_L xi + ff r
+        c_out[:, 1, size] = ff[sl]
+        ys = lb.output_responses(big, c_out, x0, samples)  # (n, 2 outputs, 2 cases, samples)
+        u = ys[:, 1]
+        y = ys[:, 0, 0, :]
         rel = y / target
         i10 = np.argmax(rel >= 0.1, axis=1)
         i90 = np.argmax(rel >= 0.9, axis=1)
@@ -448,15 +451,11 @@ _INT_COLUMNS = ("index", "order", "stable_implemented", "pareto")
 def _csv_column(name: str, values: np.ndarray) -> list[str]:
     if name in _INT_COLUMNS:
         return [str(v) for v in values.astype(int).tolist()]
-    out = []
-    for v in (values + 0.0).tolist():  # + 0.0: no "-0.0"
-        if v != v:
-            out.append("")
-        elif v in (math.inf, -math.inf):
-            out.append("inf" if v > 0 else "-inf")
-        else:
-            out.append(repr(v))
-    return out
+    if values.size == 0:
+        return []
+    # repr of the whole list at once (each float's shortest round-trip repr, as repr(v)),
+    # 5x faster than one repr per value; + 0.0: no "-0.0"; NaN is an empty cell
+    return ["" if v == "nan" else v for v in repr((values + 0.0).tolist())[1:-1].split(", ")]
 
 
 def sweep_to_csv(result: SweepResult) -> str:

@@ -87,7 +87,7 @@ class Spread(BaseModel):
     normal's standard deviation (offset).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, defer_build=True)
 
     dist: Literal["uniform", "normal"]
     relative: bool
@@ -247,15 +247,17 @@ def _spec(kind: str, *, zero_nominal: bool = False) -> Any:
 
 
 def _u(half: float) -> Spread:
-    return Spread(dist="uniform", relative=True, lo=-half, hi=half)
+    return Spread.model_construct(dist="uniform", relative=True, lo=-half, hi=half)
 
 
 #: 3S LiPo: 3.3 V (empty) to 4.2 V (full) per cell of a nominal 3.7 V cell.
-BATTERY_DEFAULT = Spread(dist="uniform", relative=True, lo=3.3 / 3.7 - 1.0, hi=4.2 / 3.7 - 1.0)
+BATTERY_DEFAULT = Spread.model_construct(
+    dist="uniform", relative=True, lo=3.3 / 3.7 - 1.0, hi=4.2 / 3.7 - 1.0)
 
 
 class _Table(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True,
+                              defer_build=True)
 
 
 class PartTolerance(_Table):
@@ -269,22 +271,24 @@ class Tolerance(_Table):
     """The ``[tolerance]`` table: one spread per physical quantity (module docstring)."""
 
     mass: _spec("mass") = _u(0.02)
-    com_height: _spec("length") = Spread(dist="uniform", relative=False, lo=-3e-3, hi=3e-3)
-    wheel_radius: _spec("length") = Spread(dist="uniform", relative=False, lo=-5e-4, hi=5e-4)
+    com_height: _spec("length") = Spread.model_construct(
+        dist="uniform", relative=False, lo=-3e-3, hi=3e-3)
+    wheel_radius: _spec("length") = Spread.model_construct(
+        dist="uniform", relative=False, lo=-5e-4, hi=5e-4)
     resistance: _spec("resistance") = _u(0.10)
     torque_constant: _spec("torque_constant") = _u(0.10)
     back_emf_constant: _spec("back_emf_constant") = _u(0.10)
     gearbox_friction: _spec("rotational_damping") = _u(0.30)
     wheel_friction: _spec("rotational_damping") = _u(0.30)
     battery: _spec("voltage") = BATTERY_DEFAULT
-    imu_pitch: _spec("angle", zero_nominal=True) = Spread(
+    imu_pitch: _spec("angle", zero_nominal=True) = Spread.model_construct(
         dist="uniform", relative=False, lo=-math.radians(2.0), hi=math.radians(2.0))
-    gyro_bias: _spec("angular_velocity", zero_nominal=True) = Spread(
+    gyro_bias: _spec("angular_velocity", zero_nominal=True) = Spread.model_construct(
         dist="normal", relative=False, sigma=math.radians(0.3))
     part: dict[str, PartTolerance] = Field(default_factory=dict)
 
 
-_ZERO = Spread(dist="uniform", relative=False)
+_ZERO = Spread.model_construct(dist="uniform", relative=False)
 
 
 def zero_tolerance() -> Tolerance:

@@ -151,6 +151,24 @@ def test_step_responses_equal_a_plain_loop():
             x = a[i] @ x
 
 
+@pytest.mark.parametrize(("samples", "block"), [(37, 8), (1001, 32), (5, 32), (64, 16)])
+def test_output_responses_equal_a_plain_loop(samples, block):
+    """Oracle: x <- A x one sample at a time, y = C x (per-design and shared C)."""
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(3, 7, 7))
+    a *= 0.97 / np.max(np.abs(np.linalg.eigvals(a)), axis=1)[:, None, None]  # stable
+    x0 = rng.normal(size=(3, 7, 2))
+    for c in (rng.normal(size=(2, 7)), rng.normal(size=(3, 2, 7))):
+        out = lb.output_responses(a, c, x0, samples, block=block)
+        assert out.shape == (3, 2, 2, samples)
+        for i in range(3):
+            ci = c if c.ndim == 2 else c[i]
+            x = x0[i].copy()
+            for k in range(samples):
+                assert_close(out[i, :, :, k], ci @ x, rtol=1e-9, atol=1e-12, what=f"k={k}")
+                x = a[i] @ x
+
+
 # --------------------------------------------------------------------------- single design
 def test_bracketed_root_against_closed_forms_and_scipy():
     import math

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import pickle
 import warnings
 from pathlib import Path
 
 import pytest
 
 from balbot_cli.cli_common import load_params_arg
-from balbot_cli.params import cache_key, parse_params, read_params
+from balbot_cli.params import (
+    cache_key,
+    params_from_cache,
+    parse_params,
+    read_params,
+    robot_to_cache,
+)
+from balbot_cli.tolerance import Spread
 from balbot_cli.warnings import BalbotWarning
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,7 +39,7 @@ def cache(tmp_path, monkeypatch):
 def test_a_cached_robot_is_the_fresh_one(cache, path):
     fresh = _parse(path)
     first = load_params_arg(path)           # miss: parses, writes the entry
-    assert len(list(cache.glob("params-*.json"))) == 1
+    assert len(list(cache.glob("params-*.pickle"))) == 1
     second = load_params_arg(path)          # hit
     for got in (first, second):
         assert got.robot == fresh.robot
@@ -50,14 +58,36 @@ def test_a_hit_warns_like_a_parse(cache, tmp_path):
         assert any("robot mass" in str(w.message) for w in caught)
 
 
-def test_a_corrupt_or_foreign_entry_is_ignored(cache, tmp_path):
+@pytest.mark.parametrize("blob", [
+    b"not a pickle",
+    pickle.dumps({"name": "not a robot"}),
+    # a pickle that would run a command: the unpickler loads no global but balbot's models
+    b"cos\nsystem\n(S'touch /tmp/balbot-pwned'\ntR.",
+    pickle.dumps(Spread(dist="uniform", relative=False)),  # a balbot model, not a robot
+], ids=["garbage", "dict", "global", "other-model"])
+def test_a_corrupt_or_foreign_entry_is_ignored(cache, blob):
     p = ROOT / "params" / "lab_robot.toml"
     data, _ = read_params(p)
     cache.mkdir(parents=True)
-    entry = cache / f"params-{cache_key(data)}.json"
-    entry.write_text('{"name": "not a robot"}')
+    entry = cache / f"params-{cache_key(data)}.pickle"
+    entry.write_bytes(blob)
+    assert params_from_cache(blob, data, source="x") is None
     assert load_params_arg(p).robot == _parse(p).robot
-    assert "not a robot" not in entry.read_text()  # replaced by the valid entry
+    assert entry.read_bytes() != blob  # replaced by the valid entry
+
+
+def test_an_entry_others_can_write_is_not_read(cache):
+    p = ROOT / "params" / "lab_robot.toml"
+    data, _ = read_params(p)
+    load_params_arg(p)  # writes the entry
+    entry = cache / f"params-{cache_key(data)}.pickle"
+    planted = _parse(ROOT / "params" / "balboa_32u4.toml").robot
+    entry.write_bytes(robot_to_cache(planted))
+    entry.chmod(0o666)
+    assert load_params_arg(p).robot == _parse(p).robot  # not the planted robot
+    entry.write_bytes(robot_to_cache(planted))  # (the miss above rewrote the entry)
+    entry.chmod(0o600)
+    assert load_params_arg(p).robot == planted  # the check above was the permission
 
 
 def test_an_edited_file_has_another_key(tmp_path):
