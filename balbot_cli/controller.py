@@ -13,8 +13,8 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    samples in a row latch ``FAULT_SENSOR_TIMEOUT`` (motors off);
 2. state estimate ``x_hat = [gamma, theta, gamma_dot, theta_dot]`` and yaw ``psi_hat``
    from the raw measurements (:class:`~balbot_cli.estimators.Estimator`; with
-   ``fast_tilt`` the accelerometer tilt is ``t`` for ``|t| <= tilt_linear_max`` and
-   ``t - t^3/3`` for ``|t| <= tilt_ratio_max``, ``t = -f_x/f_z``, ``f_z > 0``; see
+   ``fast_tilt`` the accelerometer tilt is the division-free ``s (4 - c) / 3``,
+   ``s = -f_x / g``, ``c = f_z / g`` (``theta - theta^5/30 + ...`` for ``|f| = g``); see
    :func:`fast_tilt`);
 3. arming (modes ``DISARMED -> ARMING -> ARMED``): with ``arm`` on and no latched
    fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt`` and
@@ -23,12 +23,17 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    heading.  ``|theta_hat| > fall_limit`` while armed latches ``FAULT_FALL``.  Latched
    faults clear only when ``arm`` goes off; until then (and whenever not ARMED) all
    voltages and duties are 0 and the integrators are held at 0;
-4. set-points, kept as an integer count plus a float fraction (encoder-count units)
-   so that they do not lose resolution far from the start: forward velocity command
-   ``v_cmd`` [m/s] rate-limited by ``ramp_accel`` and integrated; position command
-   ``x_ref`` [m] (relative to the reference origin) rate-limited by ``ramp_speed``.
-   The same for yaw (``yaw_rate_cmd`` [rad/s] by ``yaw_ramp_accel``, ``psi_cmd`` [rad]
-   by ``yaw_ramp_rate``).  ``r`` [rad] is the wheel-angle set-point;
+4. set-points in integer arithmetic (:class:`SetpointScales`: ``q`` = 1/256 encoder
+   count, :data:`Q_BITS`), so that they do not lose resolution far from the start and
+   cost no float operation while a ramp is idle: the forward origin is an integer count
+   plus a fraction in ``q``; a command is converted to ``q`` (float32 product, truncated)
+   only when it changes; forward velocity command ``v_cmd`` [m/s] rate-limited by
+   ``ramp_accel`` and integrated into the origin; position command ``x_ref`` [m]
+   (relative to the origin) rate-limited by ``ramp_speed``.  The same for yaw
+   (``yaw_rate_cmd`` [rad/s] by ``yaw_ramp_accel``, ``psi_cmd`` [rad] by
+   ``yaw_ramp_rate``).  ``r`` [rad] is the wheel-angle set-point.  Without finite ramps
+   (:data:`LEGACY_FIRMWARE`, the simulator) the set-points are plain floats, followed at
+   once;
 5. common-mode voltage (the handout's law)
    ``u = Nu r - K (x_hat - Nx r) - Ki x_I``, with ``gamma - r`` formed from the
    integer difference of encoder counts, saturated to
@@ -43,7 +48,8 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    clip is active and ``e`` has the sign of ``u_d`` (anti-windup), and
    ``|x_yaw| <= v_max / ki``;
 8. ``u_l = u_sum - u_delta``, ``u_r = u_sum + u_delta`` (within +-v_lim by construction);
-9. PWM duty codes ``round(u * s)``, round half away from zero, clipped to
+9. PWM duty codes ``round(u * s)``, round half away from zero (``(floor(2 |u| s) + 1) >> 1``:
+   no addition of 0.5), clipped to
    ``+-(2^bits - 1)``; ``s = (2^bits - 1) / V_max`` (nominal) or, with a measured bus
    voltage, ``s`` tracks ``(2^bits - 1) / v_bus`` by one Newton step
    ``s <- s (2 - (v_bus / (2^bits - 1)) s)`` per sample (no division; the relative error squares
@@ -73,7 +79,8 @@ from .estimators import (
 )
 
 __all__ = ["ControllerConfig", "ControlOutput", "Controller", "FirmwareConfig",
-           "LEGACY_FIRMWARE", "duty_code", "fast_tilt", "MODE_DISARMED", "MODE_ARMING",
+           "LEGACY_FIRMWARE", "SetpointScales", "Q_BITS", "duty_code", "fast_tilt",
+           "tilt_constants", "tilt_error_bound", "MODE_DISARMED", "MODE_ARMING",
            "MODE_ARMED", "FAULT_SENSOR", "FAULT_SENSOR_TIMEOUT", "FAULT_FALL", "FAULT_VBUS"]
 
 MODE_DISARMED, MODE_ARMING, MODE_ARMED = 0, 1, 2
@@ -88,21 +95,159 @@ FAULT_VBUS = 8
 _LATCHED = FAULT_SENSOR_TIMEOUT | FAULT_FALL
 _INF = math.inf
 
-#: Taylor polynomial of atan used by the fast tilt: t + C3 t^3
-ATAN_C3 = -1.0 / 3.0
+#: fraction bits of the fixed-point set-points: q = 2^-Q_BITS encoder counts
+Q_BITS = 8
+_Q = 1 << Q_BITS
+#: |set-point quantities| in q stay below this (int32 with room for a ramp step)
+_Q_LIMIT = 2 ** 30
 
 
-def fast_tilt(f_x: float, f_z: float, ratio_max: float, linear_max: float = 0.0) -> float:
-    """``atan2(-f_x, f_z)`` the firmware's way, ``t = -f_x / f_z``: for ``f_z > 0`` and
-    ``|t| <= linear_max`` just ``t`` (error <= linear_max^3 / 3), for ``|t| <= ratio_max``
-    ``t (1 + C3 t^2)`` (error <= ratio_max^5 / 5: alternating series), else atan2."""
+def tilt_constants(gravity: float) -> tuple[float, float, float]:
+    """``(A, B, C)`` of the division-free tilt: ``theta_acc = f_x (f_z A + B)`` for
+    ``f_z > 0``, i.e. ``s (4 - c) / 3`` with ``s = -f_x / g``, ``c = f_z / g``
+    (``A = 1 / (3 g^2)``, ``B = -4 / (3 g)``); beyond 90 deg (``f_z <= 0``)
+    ``theta_acc = sign(-f_x) (4/3 + f_z C)``, ``C = -1 / (3 g)``."""
+    g = float(gravity)
+    return 1.0 / (3.0 * g * g), -4.0 / (3.0 * g), -1.0 / (3.0 * g)
+
+
+def fast_tilt(f_x: float, f_z: float, gravity: float) -> float:
+    """The accelerometer tilt the firmware's way, without a division or ``atan2``.
+
+    With ``s = -f_x / g`` and ``c = f_z / g`` (body-axis specific force), for ``f_z > 0``
+    ``theta_acc = s (4 - c) / 3``.  For a static sensor (``|f| = g``: ``s = sin theta``,
+    ``c = cos theta``) that is ``theta - theta^5/30 + theta^7/252 - ...``, an alternating
+    series with decreasing terms up to 90 deg, so ``|theta_acc - theta| <= theta^5 / 30``
+    (0.01 deg at 20 deg, 0.07 deg at 30 deg, 0.15 deg at 34.4 deg = 0.6 rad), and it rises
+    monotonically to 4/3 rad at 90 deg.  Beyond (``f_z <= 0``) it reads
+    ``sign(s) (4 - c) / 3``: 4/3 to 5/3 rad, monotonic up to 180 deg, so a robot lying on
+    its face or held upside down is never "upright" (no arming, the fall cut-off trips).
+
+    Unlike ``atan2`` it depends on the accelerometer's scale: with gains ``1 + e_x``,
+    ``1 + e_z`` on the two axes (see :func:`tilt_error_bound`) the reading moves by
+    ``(e_x (4 - c) - e_z (1 + e_x) c) s / 3``, about ``(e_x - e_z / 3) theta``; a common
+    scale error ``e`` (``|f| = (1 + e) g``) gives about ``(2/3) e theta``.
+    """
+    a, b, c = tilt_constants(gravity)
     if f_z > 0.0:
-        t = -f_x / f_z
-        if abs(t) <= linear_max:
-            return t
-        if abs(t) <= ratio_max:
-            return t * (1.0 + ATAN_C3 * (t * t))
-    return math.atan2(-f_x, f_z)
+        return f_x * (f_z * a + b)
+    return math.copysign(4.0 / 3.0 + f_z * c, -f_x)
+
+
+def tilt_error_bound(theta: float, e_x: float = 0.0, e_z: float = 0.0) -> float:
+    """Bound on ``|fast_tilt - theta|`` for ``|theta| <= pi/2`` with accelerometer gains
+    ``1 + e_x`` (body x) and ``1 + e_z`` (body z): the static series bound
+    ``theta^5 / 30`` plus the exact scale term ``|s| (|e_x| (4 - c) + |e_z| (1 + |e_x|) c)
+    / 3`` (``s = sin theta``, ``c = cos theta``)."""
+    t = abs(float(theta))
+    if t > math.pi / 2:
+        raise ValueError("tilt_error_bound: |theta| <= pi/2")
+    s, c = math.sin(t), math.cos(t)
+    return t ** 5 / 30.0 + s * (abs(e_x) * (4.0 - c) + abs(e_z) * (1.0 + abs(e_x)) * c) / 3.0
+
+
+def _f32(x: float) -> float:
+    """``x`` rounded to float32 (the C's arithmetic for the command conversions)."""
+    return struct.unpack("<f", struct.pack("<f", float(x)))[0]
+
+
+def _ramp_int(y: int, target: int, step: int) -> int:
+    d = target - y
+    if d > step:
+        return y + step
+    if d < -step:
+        return y - step
+    return target
+
+
+def _trunc_q(x: float) -> int:
+    """float -> int32 as the C cast does (toward zero)."""
+    return int(x)
+
+
+@dataclass(frozen=True)
+class SetpointScales:
+    """The fixed-point set-point constants the C and the Python controller share.
+
+    ``*_q`` are float32 factors from a command to ``q`` (1/256 count; ``v``, ``w`` per
+    sample), ``*_step`` integer ramp steps in ``q`` per sample, ``*_max`` the largest
+    accepted |command| (``cmd_max`` or the int32 range of the target, whichever is
+    smaller; a larger or non-finite command is ignored).
+    """
+
+    x_q: float          # q of (enc_l + enc_r) per metre
+    v_q: float          # q per sample per (m/s)
+    psi_q: float        # q of (enc_r - enc_l) per rad
+    w_q: float          # q per sample per (rad/s)
+    x_step: int         # position ramp [q per sample]
+    v_step: int         # speed ramp [q per sample per sample]
+    psi_step: int
+    w_step: int
+    x_max: float
+    v_max: float
+    psi_max: float
+    w_max: float
+
+    @classmethod
+    def for_robot(cls, counts_per_rad: float, wheel_radius: float, wheel_distance: float,
+                  Ts: float, fw: FirmwareConfig) -> SetpointScales:
+        csum_per_m = 2.0 * float(counts_per_rad) / float(wheel_radius)
+        cdiff_per_rad = float(wheel_distance) / float(wheel_radius) * float(counts_per_rad)
+        ts = float(Ts)
+        x_q = _f32(csum_per_m * _Q)
+        v_q = _f32(csum_per_m * ts * _Q)
+        psi_q = _f32(cdiff_per_rad * _Q)
+        w_q = _f32(cdiff_per_rad * ts * _Q)
+
+        def step(rate: float, per_unit: float) -> int:
+            return max(1, round(rate * ts * per_unit))
+
+        def cap(k: float) -> float:
+            return _f32(min(fw.cmd_max, 0.999 * _Q_LIMIT / k))
+
+        return cls(x_q=x_q, v_q=v_q, psi_q=psi_q, w_q=w_q,
+                   x_step=step(fw.ramp_speed, x_q), v_step=step(fw.ramp_accel, v_q),
+                   psi_step=step(fw.yaw_ramp_rate, psi_q), w_step=step(fw.yaw_ramp_accel, w_q),
+                   x_max=cap(x_q), v_max=cap(v_q), psi_max=cap(psi_q), w_max=cap(w_q))
+
+
+class _IntSetpoint:
+    """One fixed-point set-point pair as the C runs it: an origin (int count ``i`` plus a
+    fraction ``f`` in q, 0 <= f < 256) moved by a ramped rate ``rate`` [q per sample], and a
+    ramped offset ``off`` [q]; the targets come from the last accepted commands."""
+
+    __slots__ = ("i", "f", "rate", "rate_t", "rate_cmd", "off", "off_t", "off_cmd")
+
+    def __init__(self, origin: int = 0) -> None:
+        self.i = int(origin)
+        self.f = 0
+        self.rate = self.rate_t = self.off = self.off_t = 0
+        self.rate_cmd = self.off_cmd = 0.0
+
+    def step(self, rate_cmd: float, off_cmd: float, k_rate: float, k_off: float,
+             max_rate: float, max_off: float, rate_step: int, off_step: int) -> None:
+        if rate_cmd != self.rate_cmd and abs(rate_cmd) <= max_rate:  # NaN compares false
+            self.rate_cmd = rate_cmd
+            self.rate_t = _trunc_q(_f32(_f32(rate_cmd) * k_rate))
+        if self.rate != self.rate_t:
+            self.rate = _ramp_int(self.rate, self.rate_t, rate_step)
+        if self.rate != 0:
+            self.f += self.rate
+            self.i += self.f >> Q_BITS   # floor, as the C's arithmetic shift
+            self.f &= _Q - 1
+        if off_cmd != self.off_cmd and abs(off_cmd) <= max_off:
+            self.off_cmd = off_cmd
+            self.off_t = _trunc_q(_f32(_f32(off_cmd) * k_off))
+        if self.off != self.off_t:
+            self.off = _ramp_int(self.off, self.off_t, off_step)
+
+    def error_q(self, counts: float) -> float:
+        """``counts - set-point`` in q; saturated at +-2^30 q when ``|counts - i|`` reaches
+        2^22 counts (the C's int32 range)."""
+        d = counts - self.i
+        if abs(d) >= 2 ** 22:
+            return float(_Q_LIMIT if d > 0 else -_Q_LIMIT)
+        return float(d * _Q - self.f - self.off)
 
 
 @dataclass(frozen=True)
@@ -132,9 +277,8 @@ class FirmwareConfig:
     yaw_ramp_accel: float = _INF      # yaw rate command rate limit [rad/s^2]
     v_bus_min: float = 0.0            # accepted measured bus voltage [V]
     v_bus_max: float = _INF
-    fast_tilt: bool = False
-    tilt_ratio_max: float = 0.25      # |f_x / f_z| up to which the polynomial is used
-    tilt_linear_max: float = 0.05     # |f_x / f_z| up to which theta_acc = t
+    fast_tilt: bool = False           # the division-free tilt (fast_tilt) instead of atan2
+    gravity: float = 9.81             # g of the fast tilt's constants [m/s^2]
 
     @classmethod
     def for_robot(cls, v_max: float, gravity: float = 9.81, Ts: float = 0.01) -> FirmwareConfig:
@@ -145,13 +289,21 @@ class FirmwareConfig:
                    acc_min=0.25 * gravity, enc_step_max=2000, stuck_samples=10,
                    hold_samples=5, ramp_speed=0.3, ramp_accel=0.5, yaw_ramp_rate=2.0,
                    yaw_ramp_accel=4.0, v_bus_min=0.6 * v_max, v_bus_max=1.4 * v_max,
-                   fast_tilt=True, tilt_ratio_max=0.25)
+                   fast_tilt=True, gravity=float(gravity))
 
-    def tilt_error_bound(self) -> float:
-        """Bound on ``|poly(t) - atan(t)|`` for ``|t| <= tilt_ratio_max`` (next Taylor term)."""
+    @property
+    def fixed_point(self) -> bool:
+        """True when every ramp is finite: the set-points run in the C's integer arithmetic."""
+        return all(math.isfinite(v) for v in (self.ramp_speed, self.ramp_accel,
+                                              self.yaw_ramp_rate, self.yaw_ramp_accel))
+
+    def tilt_error_bound(self, theta: float | None = None) -> float:
+        """Static bound on ``|theta_acc - theta|`` up to ``|theta|`` (default: the fall
+        limit, or 90 deg), ``theta^5 / 30``; 0 without the fast tilt (exact atan2)."""
         if not self.fast_tilt:
             return 0.0
-        return max(self.tilt_ratio_max ** 5 / 5.0, self.tilt_linear_max ** 3 / 3.0)
+        t = min(self.fall_limit, math.pi / 2) if theta is None else float(theta)
+        return tilt_error_bound(t)
 
 
 LEGACY_FIRMWARE = FirmwareConfig()
@@ -263,11 +415,16 @@ class ControlOutput:
 
 
 def duty_code(u: float, duty_per_volt: float, max_code: int) -> int:
-    """Signed PWM code for voltage ``u``: round half away from zero, clipped; NaN gives 0."""
+    """Signed PWM code for voltage ``u``: round half away from zero, clipped; NaN gives 0.
+
+    ``floor(x + 0.5) = (floor(2 x) + 1) >> 1`` for ``x = |u| s >= 0``: what the C does (the
+    doubling is exact, no addition rounds)."""
     if u != u:  # NaN: the motor gets nothing (the C controller does the same)
         return 0
-    code = math.floor(abs(u) * duty_per_volt + 0.5)
-    code = min(code, max_code)
+    a2 = abs(u) * (2.0 * duty_per_volt)
+    if a2 >= 2.0 * max_code:
+        return max_code if u >= 0 else -max_code
+    code = (math.floor(a2) + 1) >> 1
     return int(code) if u >= 0 else -int(code)
 
 
@@ -310,15 +467,14 @@ class _FixedPoint:
 class _TiltEstimator(Estimator):
     """The estimator with the firmware's accelerometer tilt (``fast_tilt``)."""
 
-    def __init__(self, config: EstimatorConfig, ratio_max: float, linear_max: float):
+    def __init__(self, config: EstimatorConfig, gravity: float):
         super().__init__(config)
-        self._ratio = float(ratio_max)
-        self._linear = float(linear_max)
+        self._g = float(gravity)
 
     def accel_tilt(self, meas: Measurements) -> float:
         fx = self._sx * float(meas.acc[self._ix])
         fz = self._sz * float(meas.acc[self._iz])
-        return fast_tilt(fx, fz, self._ratio, self._linear)
+        return fast_tilt(fx, fz, self._g)
 
 
 class Controller:
@@ -348,8 +504,10 @@ class Controller:
         self._kp = float(config.yaw.kp)
         self._kiy = float(config.yaw.ki)
         self._xyaw_max = self._vmax / self._kiy if self._kiy > 0.0 else 1e30
-        self.estimator = (_TiltEstimator(est, fw.tilt_ratio_max, fw.tilt_linear_max)
-                          if fw.fast_tilt else Estimator(est))
+        self.estimator = (_TiltEstimator(est, fw.gravity) if fw.fast_tilt else Estimator(est))
+        self._fixed = fw.fixed_point
+        self.scales = (SetpointScales.for_robot(cpr, est.wheel_radius, est.wheel_distance,
+                                                config.Ts, fw) if self._fixed else None)
         self.reset()
 
     def reset(self, theta0: float = 0.0) -> None:
@@ -375,6 +533,8 @@ class Controller:
         self.x_done = self.psi_done = 0.0
         self.v_sp = 0.0
         self.w_sp = 0.0
+        self.fwd_q = _IntSetpoint()
+        self.yaw_q = _IntSetpoint()
 
     # ------------------------------------------------------------------ checks
     def _sample_ok(self, meas: Measurements) -> bool:
@@ -413,6 +573,8 @@ class Controller:
         if self.fw.capture_reference:
             self.fwd.i = int(meas.enc_left + meas.enc_right)
             self.yawp.i = int(meas.enc_right - meas.enc_left)
+        self.fwd_q = _IntSetpoint(self.fwd.i)
+        self.yaw_q = _IntSetpoint(self.yawp.i)
 
     # ------------------------------------------------------------------ step
     def step(self, meas: Measurements, x_ref: float = 0.0, *, v_cmd: float = 0.0,
@@ -487,8 +649,62 @@ class Controller:
                 x_I=0.0, saturated=False, estimate=est, mode=self.mode, fault=fault,
                 e_gamma=0.0, v_lim=v_lim, x_yaw=0.0)
 
-        # set-point ramps (count units): a command is followed at the ramp rate until it is
-        # reached exactly; non-finite or huge commands are ignored
+        ts = self._ts
+        theta = est.theta
+        if self._fixed:
+            # the firmware's integer set-points (q = 1/256 count), exactly as the C
+            sc = self.scales
+            self.fwd_q.step(float(v_cmd), float(x_ref), sc.v_q, sc.x_q, sc.v_max, sc.x_max,
+                            sc.v_step, sc.x_step)
+            self.yaw_q.step(float(yaw_rate_cmd), float(psi_cmd), sc.w_q, sc.psi_q, sc.w_max,
+                            sc.psi_max, sc.w_step, sc.psi_step)
+            e_gamma = self.fwd_q.error_q(self.last_cnt[0]) * (self._half_rpc / _Q) + theta
+            r = est.gamma - e_gamma
+            e_psi = self.yaw_q.error_q(cdiff) / _Q
+        else:
+            r, e_psi = self._float_setpoints(x_ref, v_cmd, psi_cmd, yaw_rate_cmd, cdiff)
+            e_gamma = est.gamma - r
+        x = (est.gamma - self._Nx[0] * r, theta - self._Nx[1] * r,
+             est.gamma_dot - self._Nx[2] * r, est.theta_dot - self._Nx[3] * r)
+        if self._Nx[0] == 1.0:
+            x = (e_gamma, *x[1:])  # the C's form (no cancellation far from the origin)
+        u = self._Nu * r
+        for i in range(4):
+            u -= self._K[i] * x[i]
+        x_i = self.x_I
+        if self._Ki is not None:
+            u -= self._Ki * x_i
+        saturated = u > v_lim or u < -v_lim
+        u_sum = min(max(u, -v_lim), v_lim)
+        if self._Ki is not None:
+            pushes_further = _same_sign(-self._Ki * e_gamma, u)
+            if not (self.config.anti_windup and saturated and pushes_further):
+                self.x_I = x_i + e_gamma
+
+        # yaw PI with common-mode priority and anti-windup
+        e_y = -e_psi * self._psi_pc
+        x_y = self.x_yaw
+        u_d_raw = self._kp * e_y + self._kiy * x_y
+        head = v_lim - abs(u_sum)
+        clipped = abs(u_d_raw) > head
+        u_delta = min(max(u_d_raw, -head), head)
+        if not (clipped and _same_sign(e_y, u_d_raw)):
+            self.x_yaw = min(max(x_y + ts * e_y, -self._xyaw_max), self._xyaw_max)
+        u_l = u_sum - u_delta
+        u_r = u_sum + u_delta
+        return ControlOutput(
+            u_l=u_l, u_r=u_r,
+            duty_l=duty_code(u_l, scale, self._max_code),
+            duty_r=duty_code(u_r, scale, self._max_code),
+            u_sum=u_sum, u_unsat=u, u_delta=u_delta, x_I=x_i, saturated=saturated,
+            estimate=est, mode=self.mode, fault=fault, e_gamma=e_gamma, v_lim=v_lim,
+            x_yaw=x_y, e_psi=e_psi, x_yaw_counts=-x_y / (ts * self._psi_pc))
+
+    def _float_setpoints(self, x_ref: float, v_cmd: float, psi_cmd: float,
+                         yaw_rate_cmd: float, cdiff: float) -> tuple[float, float]:
+        """Set-points as floats (no finite ramp: the simulator): ``(r [rad], e_psi [counts])``.
+        A command is followed at the ramp rate (at once when infinite)."""
+        fw = self.fw
         ts = self._ts
         cmax = fw.cmd_max
         if v_cmd != self.v_sp and abs(v_cmd) <= cmax:
@@ -510,43 +726,7 @@ class Controller:
             if self.yoff_c == target:
                 self.psi_done = float(psi_cmd)
 
-        # r [rad]: the origin (whole counts + fraction) and the ramped offset; float64
-        # holds gamma - r exactly enough at any distance (the C forms the int32 count
-        # difference first, the same algebra)
-        theta = est.theta
+        # r [rad]: the origin (whole counts + fraction) and the ramped offset
         r = (self.fwd.i + self.fwd.f) * self._half_rpc + self.off_c * self._inv_rw
-        e_gamma = est.gamma - r
-        x = (est.gamma - self._Nx[0] * r, theta - self._Nx[1] * r,
-             est.gamma_dot - self._Nx[2] * r, est.theta_dot - self._Nx[3] * r)
-        u = self._Nu * r
-        for i in range(4):
-            u -= self._K[i] * x[i]
-        x_i = self.x_I
-        if self._Ki is not None:
-            u -= self._Ki * x_i
-        saturated = u > v_lim or u < -v_lim
-        u_sum = min(max(u, -v_lim), v_lim)
-        if self._Ki is not None:
-            pushes_further = _same_sign(-self._Ki * e_gamma, u)
-            if not (self.config.anti_windup and saturated and pushes_further):
-                self.x_I = x_i + e_gamma
-
-        # yaw PI with common-mode priority and anti-windup
         e_psi = float(cdiff - self.yawp.i) - (self.yawp.f + self.yoff_c)
-        e_y = -e_psi * self._psi_pc
-        x_y = self.x_yaw
-        u_d_raw = self._kp * e_y + self._kiy * x_y
-        head = v_lim - abs(u_sum)
-        u_delta = min(max(u_d_raw, -head), head)
-        clipped = u_delta != u_d_raw
-        if not (clipped and _same_sign(e_y, u_d_raw)):
-            self.x_yaw = min(max(x_y + ts * e_y, -self._xyaw_max), self._xyaw_max)
-        u_l = u_sum - u_delta
-        u_r = u_sum + u_delta
-        return ControlOutput(
-            u_l=u_l, u_r=u_r,
-            duty_l=duty_code(u_l, scale, self._max_code),
-            duty_r=duty_code(u_r, scale, self._max_code),
-            u_sum=u_sum, u_unsat=u, u_delta=u_delta, x_I=x_i, saturated=saturated,
-            estimate=est, mode=self.mode, fault=fault, e_gamma=e_gamma, v_lim=v_lim,
-            x_yaw=x_y, e_psi=e_psi, x_yaw_counts=-x_y / (ts * self._psi_pc))
+        return r, e_psi

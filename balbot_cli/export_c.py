@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from fractions import Fraction
 from string import Template
 
+from .controller import Q_BITS, SetpointScales, tilt_constants
 from .errors import ExportError, OptionError
 from .export_data import ExportBundle
 
@@ -177,8 +178,9 @@ $states
  * Input u: common-mode motor armature voltage [V]; SI units throughout.
  *
  * Control law at sample k (period BALBOT_TS [s] = BALBOT_TS_US us), relative form:
- *   e_gamma = gamma - r = ((enc_l + enc_r) - ref_i - ref_f - off_c) BALBOT_HALF_RAD_PER_COUNT
- *             + theta       (int32 count difference first: no loss far from the start)
+ *   e_gamma = gamma - r = e_q BALBOT_HALF_RAD_PER_Q + theta, e_q = ((enc_l + enc_r) - ref_i)
+ *             2^BALBOT_Q_BITS - ref_q - off_q  (int32, q = 2^-BALBOT_Q_BITS count: no loss far
+ *             from the start; |e_q| saturates at 2^30 q)
  *   u = -K [e_gamma, theta, gamma_dot, theta_dot] - Ki x_I,  u_sum = clip(u, +-v_lim)
  *   (the handout's u = Nu r - K (x_hat - Nx r) - Ki x_I with Nx = [1, 0, 0, 0], Nu = 0:
  *   the robot is translation invariant and those products are left out)
@@ -186,11 +188,14 @@ $states
  *   (x_I[k] is the integrator state before this sample's update.)
  *   v_lim = min(measured v_bus, BALBOT_V_MAX) if v_bus is within BALBOT_V_BUS_{MIN,MAX}_BITS,
  *   else BALBOT_V_MAX (the command limit).
- * Set-points (count units of enc_l + enc_r; the origin is taken at arming):
- *   v_sp += clip(v_cmd - v_sp, +-BALBOT_RAMP_ACCEL_TS); ref += v_sp BALBOT_CSUM_PER_M_TS
- *   off_c += clip(x_cmd BALBOT_CSUM_PER_M - off_c, +-BALBOT_RAMP_SPEED_C)
- *   ref is int32 ref_i plus a float fraction |ref_f| < 1; the same for yaw in counts of
- *   enc_r - enc_l (BALBOT_CDIFF_PER_RAD, BALBOT_YAW_RAMP_*).
+ * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); a command is
+ *   converted only when it changes: v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
+ *   truncated), x_t = (int32)(x_cmd BALBOT_X_CMD_Q); then, integer only:
+ *   v_q += clip(v_t - v_q, +-BALBOT_RAMP_ACCEL_Q); ref_q += v_q, ref_i += ref_q >> Q_BITS,
+ *   ref_q &= 2^Q_BITS - 1 (origin = ref_i counts + ref_q q);
+ *   off_q += clip(x_t - off_q, +-BALBOT_RAMP_SPEED_Q).
+ *   The same for yaw in q of enc_r - enc_l (BALBOT_W_CMD_Q, BALBOT_PSI_CMD_Q,
+ *   BALBOT_YAW_RAMP_*_Q).  A command beyond BALBOT_*_CMD_MAX_BITS or non-finite is ignored.
  * Integral action: $integral
  * Anti-windup: $anti_windup
  * Yaw PI, common-mode priority: e = psi_ref - psi,
@@ -200,13 +205,14 @@ $states
  *   (|u_l|, |u_r| <= v_lim by construction: the balance voltage is never given up for yaw).
  * PWM duty = sign(u) min(floor(|u| s + 0.5), BALBOT_PWM_MAX), s = BALBOT_DUTY_PER_VOLT
  *   (nominal) or s <- s (2 - v_bus BALBOT_INV_PWM_MAX s) once per sample (-> PWM_MAX / v_bus)
- *   (round half away from zero; the sign is the H-bridge direction).
+ *   (round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
+ *   BALBOT_DUTY2_PER_VOLT; the sign is the H-bridge direction).
  *
  * Discretization: plant linearized upright and discretized by exact zero-order hold
  *   at Ts = $ts s; discrete LQR on that model.
  * Complementary tilt filter: order $order, $method,
  *   fc = $fc Hz, Tc = 1/(2 pi fc) = $tc s.
- *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc = atan2(-f_x, f_z)
+ *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc ~ atan2(-f_x, f_z) (below)
  *   with (f_x, f_z) the accelerometer's specific force in BODY axes and w_y the body
  *   pitch rate (raw sensor axes mapped by BALBOT_IMU_BODY_{X,Y,Z}_{AXIS,SIGN}),
  *   H(z) = BALBOT_CF_ACC_NUM / BALBOT_CF_DEN, 1 - H(z) = BALBOT_CF_GYRO_NUM / BALBOT_CF_DEN,
@@ -214,9 +220,16 @@ $states
  *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
  *   v = BALBOT_TS w_y - (theta_acc[k] - theta_acc[k-1]),
  *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
-$fw *   Accelerometer tilt, t = -f_x / f_z: for f_z > 0 and |t| <= BALBOT_TILT_LINEAR_MAX
- *   theta_acc = t, up to BALBOT_TILT_RATIO_MAX t (1 + BALBOT_ATAN_C3 t^2), else atan2f;
- *   |error| <= $tilt_err rad (alternating Taylor series: next term at the zone edges).
+$fw *   Accelerometer tilt without a division or atan2f: s = -f_x / g, c = f_z / g,
+ *   theta_acc = s (4 - c) / 3 = f_x (f_z BALBOT_TILT_A + BALBOT_TILT_B) for f_z > 0, and
+ *   sign(s) (4 - c) / 3 = sign(-f_x) (BALBOT_TILT_D + f_z BALBOT_TILT_C) for f_z <= 0.
+ *   Static sensor (|f| = g): theta - theta^5/30 + theta^7/252 - ..., so |error| <=
+ *   theta^5 / 30 up to 90 deg (0.01 deg at 20, 0.07 deg at 30, $tilt_err rad at the fall
+ *   limit), monotonic up to 180 deg (an upside-down robot never reads upright).
+ *   Scale: with accelerometer gains 1 + e_x, 1 + e_z it reads about (e_x - e_z / 3) theta
+ *   more (a common |f| = (1 + e) g: (2/3) e theta; 3 % on x alone: 0.15 deg at 5 deg).  That
+ *   is a gain error, zero upright: the complementary filter uses theta_acc only below fc
+ *   and the integral action removes the effect of a constant tilt bias on the position.
  * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w = BALBOT_VEL_WINDOW, on
  *   the int32 count sum: gamma_dot = d(enc_l + enc_r) BALBOT_GDOT_PER_COUNT + theta_dot.
  * Wheel angles: counts BALBOT_RAD_PER_COUNT_WHEEL + theta_hat; gamma = mean of both wheels,
@@ -253,7 +266,7 @@ def _emit_banner(b: ExportBundle, file: str) -> str:
         fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"),
         fw=_filter_warnings(b.filter_warnings), verdict=_verdict_lines(b),
         axes=c_comment_text(" ".join(b.imu_axes)), checklist=_checklist(b),
-        design=b.design_sha256, tilt_err=format(b.firmware.tilt_error_bound(), ".3g"))
+        design=b.design_sha256, tilt_err=format(b.firmware.tilt_error_bound(), ".2g"))
 
 
 def _verdict_lines(b: ExportBundle) -> str:
@@ -364,6 +377,8 @@ def _emit_filter(b: ExportBundle) -> str:
         _const("BALBOT_VEL_GAIN", b.vel_gain, "1 / (N_w Ts) [1/s]"),
         _define("BALBOT_CF_POLE_FORM", "1" if _pole_form(b) else "0",
                 "1: order 1 with CF_INCR_NUM[0] = -CF_DEN[1] (one product per sample)"),
+        _define("BALBOT_CF_INCR_ANTI", "1" if _anti_form(b) else "0",
+                "1: order 2 with CF_INCR_NUM = [b, -b, 0] (b v computed once)"),
         _const("BALBOT_GDOT_PER_COUNT", 0.5 / b.counts_per_rad * b.vel_gain,
                "gamma_dot per count of (enc_l + enc_r) over the window [rad/s]"),
     ])
@@ -395,8 +410,11 @@ def _emit_actuator(b: ExportBundle) -> str:
         _define("BALBOT_PWM_BITS", str(b.pwm_bits), "PWM resolution [bits]"),
         _define("BALBOT_PWM_MAX", str(b.pwm_max), "largest duty code (full bus voltage)"),
         _const("BALBOT_DUTY_PER_VOLT", b.duty_per_volt, "BALBOT_PWM_MAX / bus voltage [1/V]"),
-        _const("BALBOT_INV_PWM_MAX", 1.0 / b.pwm_max, "1 / BALBOT_PWM_MAX"),
-        _bits_define("BALBOT_PWM_MAX_BITS", float(b.pwm_max), "float bits of BALBOT_PWM_MAX"),
+        _const("BALBOT_DUTY2_PER_VOLT", 2.0 * b.duty_per_volt,
+               "2 BALBOT_DUTY_PER_VOLT, what the duty rounding keeps [1/V]"),
+        _const("BALBOT_INV_2PWM_MAX", 0.5 / b.pwm_max, "1 / (2 BALBOT_PWM_MAX)"),
+        _bits_define("BALBOT_PWM_MAX2_BITS", 2.0 * b.pwm_max,
+                     "float bits of 2 BALBOT_PWM_MAX"),
     ])
 
 
@@ -434,6 +452,17 @@ def _pole_form(b: ExportBundle) -> bool:
     return b.filter_order == 1 and _f32(b.cf_incr_num[0]) == _f32(-b.cf_den[1])
 
 
+def _anti_form(b: ExportBundle) -> bool:
+    return (b.filter_order == 2 and _f32(b.cf_incr_num[1]) == _f32(-b.cf_incr_num[0])
+            and b.cf_incr_num[2] == 0.0)
+
+
+def setpoint_scales(b: ExportBundle) -> SetpointScales:
+    """The fixed-point set-point constants of ``b`` (the Python controller's own)."""
+    return SetpointScales.for_robot(b.counts_per_rad, b.wheel_radius, b.wheel_distance, b.Ts,
+                                    b.firmware)
+
+
 def _bits_define(name: str, value: float, comment: str) -> str:
     return _define(name, f"0x{_f32_bits(abs(_f32(value))):08X}UL", comment)
 
@@ -443,8 +472,11 @@ def _emit_firmware(b: ExportBundle) -> str:
     ts = b.Ts
     if fw.stuck_samples < 1 or fw.arm_samples < 1:
         raise ExportError("firmware: stuck_samples and arm_samples must be >= 1")
-    k = 2.0 * b.counts_per_rad / b.wheel_radius
-    ky = b.wheel_distance / b.wheel_radius * b.counts_per_rad
+    sc = setpoint_scales(b)
+    q = 1 << Q_BITS
+    ta, tb, tc = tilt_constants(fw.gravity)
+    if not fw.fast_tilt:
+        raise ExportError("firmware: the exported controller runs the fast tilt (fast_tilt)")
     return "\n".join([
         _const("BALBOT_FALL_LIMIT", fw.fall_limit, "|theta| beyond: motors off, latched [rad]"),
         _bits_define("BALBOT_FALL_LIMIT_BITS", fw.fall_limit,
@@ -461,32 +493,46 @@ def _emit_firmware(b: ExportBundle) -> str:
                      f"per-axis gyro limit {fw.gyro_max:.6g} rad/s"),
         _bits_define("BALBOT_ACC_MIN_BITS", fw.acc_min,
                      f"max |f_i| below {fw.acc_min:.6g} m/s^2: implausible (all-zero read)"),
-        _bits_define("BALBOT_CMD_MAX_BITS", fw.cmd_max,
-                     f"|command| above {fw.cmd_max:g} (or NaN): ignored"),
+        _bits_define("BALBOT_X_CMD_MAX_BITS", sc.x_max,
+                     f"|x_cmd| above {sc.x_max:.6g} m (or NaN): ignored"),
+        _bits_define("BALBOT_V_CMD_MAX_BITS", sc.v_max,
+                     f"|v_cmd| above {sc.v_max:.6g} m/s (or NaN): ignored"),
+        _bits_define("BALBOT_PSI_CMD_MAX_BITS", sc.psi_max,
+                     f"|psi_cmd| above {sc.psi_max:.6g} rad (or NaN): ignored"),
+        _bits_define("BALBOT_W_CMD_MAX_BITS", sc.w_max,
+                     f"|yaw_rate_cmd| above {sc.w_max:.6g} rad/s (or NaN): ignored"),
         _define("BALBOT_ENC_STEP_MAX", f"{fw.enc_step_max}L",
                 "largest plausible encoder step per sample [counts]"),
         _define("BALBOT_STUCK_SAMPLES", f"{fw.stuck_samples}u",
                 "identical IMU samples in a row that are rejected"),
         _define("BALBOT_HOLD_SAMPLES", f"{fw.hold_samples}u",
                 "rejected samples in a row before the motors go off"),
-        _const("BALBOT_RAMP_SPEED_C", fw.ramp_speed * ts * k,
-               f"position ramp {fw.ramp_speed:g} m/s, counts per sample"),
-        _const("BALBOT_RAMP_ACCEL_TS", fw.ramp_accel * ts,
-               f"speed ramp {fw.ramp_accel:g} m/s^2, m/s per sample"),
-        _const("BALBOT_CSUM_PER_M_TS", k * ts, "BALBOT_CSUM_PER_M BALBOT_TS"),
-        _const("BALBOT_YAW_RAMP_RATE_C", fw.yaw_ramp_rate * ts * ky,
-               f"heading ramp {fw.yaw_ramp_rate:g} rad/s, counts per sample"),
-        _const("BALBOT_YAW_RAMP_ACCEL_TS", fw.yaw_ramp_accel * ts,
-               f"yaw-rate ramp {fw.yaw_ramp_accel:g} rad/s^2, rad/s per sample"),
-        _const("BALBOT_CDIFF_PER_RAD_TS", ky * ts, "BALBOT_CDIFF_PER_RAD BALBOT_TS"),
+        _define("BALBOT_Q_BITS", str(Q_BITS), "set-points in q = 2^-Q_BITS encoder counts"),
+        _const("BALBOT_HALF_RAD_PER_Q", 0.5 / b.counts_per_rad / q,
+               "gamma per q of (enc_l + enc_r) [rad]"),
+        _const("BALBOT_X_CMD_Q", sc.x_q, "q of (enc_l + enc_r) per metre of x_cmd"),
+        _const("BALBOT_V_CMD_Q", sc.v_q, "q per sample per m/s of v_cmd"),
+        _const("BALBOT_PSI_CMD_Q", sc.psi_q, "q of (enc_r - enc_l) per rad of psi_cmd"),
+        _const("BALBOT_W_CMD_Q", sc.w_q, "q per sample per rad/s of yaw_rate_cmd"),
+        _define("BALBOT_RAMP_SPEED_Q", f"{sc.x_step}L",
+                f"position ramp {fw.ramp_speed:g} m/s: q per sample"
+                f" ({sc.x_step / (sc.x_q * ts):.6g} m/s)"),
+        _define("BALBOT_RAMP_ACCEL_Q", f"{sc.v_step}L",
+                f"speed ramp {fw.ramp_accel:g} m/s^2: q per sample^2"
+                f" ({sc.v_step / (sc.v_q * ts):.6g} m/s^2)"),
+        _define("BALBOT_YAW_RAMP_RATE_Q", f"{sc.psi_step}L",
+                f"heading ramp {fw.yaw_ramp_rate:g} rad/s: q per sample"
+                f" ({sc.psi_step / (sc.psi_q * ts):.6g} rad/s)"),
+        _define("BALBOT_YAW_RAMP_ACCEL_Q", f"{sc.w_step}L",
+                f"yaw-rate ramp {fw.yaw_ramp_accel:g} rad/s^2: q per sample^2"
+                f" ({sc.w_step / (sc.w_q * ts):.6g} rad/s^2)"),
         _bits_define("BALBOT_V_BUS_MIN_BITS", fw.v_bus_min,
                      f"plausible measured bus voltage from {fw.v_bus_min:.6g} V"),
         _bits_define("BALBOT_V_BUS_MAX_BITS", fw.v_bus_max, f"to {fw.v_bus_max:.6g} V"),
-        _bits_define("BALBOT_TILT_LINEAR_MAX_BITS", fw.tilt_linear_max,
-                     f"|f_x / f_z| up to {fw.tilt_linear_max:g}: theta_acc = t"),
-        _bits_define("BALBOT_TILT_RATIO_MAX_BITS", fw.tilt_ratio_max,
-                     f"|f_x / f_z| up to {fw.tilt_ratio_max:g}: the tilt polynomial is used"),
-        _const("BALBOT_ATAN_C3", -1.0 / 3.0, "atan Taylor coefficient of t^3"),
+        _const("BALBOT_TILT_A", ta, f"1 / (3 g^2), g = {fw.gravity:g} m/s^2 [s^4/m^2]"),
+        _const("BALBOT_TILT_B", tb, "-4 / (3 g) [s^2/m]"),
+        _const("BALBOT_TILT_C", tc, "-1 / (3 g) [s^2/m]"),
+        _const("BALBOT_TILT_D", 4.0 / 3.0, "4 / 3"),
     ])
 
 
@@ -531,12 +577,12 @@ _CONTROLLER_BANNER = Template("""\
  * Design SHA-256: $design
  *
  * The same difference equations as balbot's Python controller (balbot_cli.controller),
- * in float arithmetic (no double, no division by a constant, no %, no dynamic memory):
- * sensor checks, complementary tilt filter, encoder kinematics on int32 counts, real
- * derivative, arming and fall cut-off, set-point ramps, LQR with integral action and
- * conditional-integration anti-windup, yaw PI with common-mode priority, PWM duty codes.
+ * in float arithmetic (no double, no division, no %, no dynamic memory): sensor checks,
+ * the accelerometer tilt as a polynomial (no atan2f), complementary tilt filter, encoder
+ * kinematics on int32 counts, real derivative, arming and fall cut-off, set-point ramps in
+ * int32 fixed point, LQR with integral action and conditional-integration anti-windup, yaw
+ * PI with common-mode priority, PWM duty codes.
  * Every number comes from balbot_gains.h (ABI version $abi, checked at compile time).
- * One division per sample remains: the accelerometer ratio f_x / f_z of the tilt.
  *
  * Modes: BALBOT_MODE_DISARMED -> (arm = 1, no latched fault) BALBOT_MODE_ARMING ->
  *   (BALBOT_ARM_SAMPLES good samples in a row with |theta| < BALBOT_ARM_TILT and
@@ -614,18 +660,17 @@ typedef struct {
     uint32_t prev_imu[6];                  /* previous raw acc, gyro bits (stuck check) */
     int32_t prev_enc_l, prev_enc_r;
     float x_I;                             /* position integrator [rad*sample] */
-    float x_yaw;                           /* yaw integrator [rad*s] */
-    float scale;                           /* Newton estimate of PWM_MAX / v_bus [1/V] */
-    int32_t ref_i;                         /* forward origin, (enc_l + enc_r) counts */
-    float ref_f;                           /* its fraction, |ref_f| < 1 */
-    float off_c;                           /* ramped x_cmd in the same units */
-    float x_done, psi_done;                /* commands reached (no ramp work left) */
-    float ref_t, yref_t;                   /* ref_f + off_c, yref_f + yoff_c */
-    float dref, dyref;                     /* v_sp, w_sp in counts per sample */
-    float x_last, x_target, psi_last, psi_target; /* last command and it in counts */
-    float v_sp;                            /* ramped v_cmd [m/s] */
-    int32_t yref_i;                        /* heading origin, (enc_r - enc_l) counts */
-    float yref_f, yoff_c, w_sp;
+    float x_yaw;                           /* yaw integrator [count*sample] */
+    float scale;                           /* Newton estimate of 2 PWM_MAX / v_bus [1/V] */
+    /* set-points in q = 2^-BALBOT_Q_BITS counts: forward (of enc_l + enc_r) */
+    int32_t ref_i;                         /* origin, whole counts */
+    int32_t ref_q;                         /* its fraction [q], 0 <= ref_q < 2^Q_BITS */
+    int32_t v_q, v_t;                      /* ramped speed, its target [q per sample] */
+    int32_t off_q, x_t;                    /* ramped x_cmd offset, its target [q] */
+    float v_last, x_last;                  /* last accepted v_cmd, x_cmd */
+    /* heading (of enc_r - enc_l), the same */
+    int32_t yref_i, yref_q, w_q, w_t, yoff_q, psi_t;
+    float w_last, psi_last;
     uint16_t settle;                       /* settled samples while arming */
     uint8_t hist_index;                    /* oldest entry of the histories */
     uint8_t started;                       /* 1 once a good sample filled the histories */
@@ -645,18 +690,10 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 _CONTROLLER_C = """\
 #include "balbot_controller.h"
 
-#include <math.h>
 #include <string.h>
 
 #if !defined(BALBOT_ABI_VERSION) || BALBOT_ABI_VERSION != @ABI@
 #error "balbot_gains.h does not fit this controller (ABI version @ABI@): regenerate both"
-#endif
-
-#if defined(__AVR__)
-/* avr-libc: double is float and atan2f is atan2 (no double promotion in fact) */
-#define BALBOT_ATAN2F(y, x) ((float)atan2((double)(y), (double)(x)))
-#else
-#define BALBOT_ATAN2F(y, x) atan2f((y), (x))
 #endif
 
 static uint32_t balbot_abs_bits(float x)
@@ -710,38 +747,87 @@ static int balbot_same_sign(float a, float b)
            && ((balbot_bits(a) ^ balbot_bits(b)) & 0x80000000UL) == 0;
 }
 
-static int32_t balbot_duty(float u, float scale)
+static int32_t balbot_duty(float u, float scale2)
 {
-    /* round half away from zero, clipped; a NaN voltage gives duty 0 */
+    /* round half away from zero, clipped; a NaN voltage gives duty 0.  scale2 = 2 s:
+       floor(|u| s + 0.5) = (floor(2 |u| s) + 1) >> 1 (no addition, the doubling is exact) */
     const uint32_t ab = balbot_abs_bits(u);
-    float a;
+    float a2;
     int32_t c;
     if (ab > 0x7F800000UL) {
         return 0;
     }
-    a = balbot_from_bits(ab) * scale + 0.5f;
-    c = balbot_bits(a) >= BALBOT_PWM_MAX_BITS ? (int32_t)BALBOT_PWM_MAX : (int32_t)a;
+    a2 = balbot_from_bits(ab) * scale2;
+    c = balbot_bits(a2) >= BALBOT_PWM_MAX2_BITS ? (int32_t)BALBOT_PWM_MAX
+                                                 : (((int32_t)a2 + 1) >> 1);
     return (balbot_bits(u) & 0x80000000UL) ? -c : c;
 }
 
-static float balbot_ramp(float y, float target, float step)
+/* the set-point origin uses an arithmetic right shift (floor) of a negative int32 */
+typedef char balbot_asr_check[((-256L >> 8) == -1L) ? 1 : -1];
+
+static int32_t balbot_ramp_q(int32_t y, int32_t target, int32_t step)
 {
-    /* move y toward target by at most step; land on it exactly */
-    const float d = target - y;
-    if (balbot_abs_bits(d) > balbot_bits(step)) { /* |d| > step (step >= 0) */
-        return (balbot_bits(d) & 0x80000000UL) ? y - step : y + step;
+    /* move y toward target by at most step; land on it exactly (|y|, |target| <= 2^30) */
+    const int32_t d = target - y;
+    if (d > step) {
+        return y + step;
+    }
+    if (d < -step) {
+        return y - step;
     }
     return target;
 }
 
-static void balbot_carry(int32_t *i, float *f)
+static void balbot_advance(int32_t *whole, int32_t *frac, int32_t rate)
 {
-    /* keep |f| < 1: move whole counts into the integer part */
-    if (balbot_abs_bits(*f) >= 0x3F800000UL) { /* |f| >= 1 */
-        const int32_t n = (int32_t)*f;
-        *i += n;
-        *f -= (float)n;
+    /* origin += rate [q]: whole counts in *whole, 0 <= *frac < 2^Q_BITS */
+    *frac += rate;
+    *whole += *frac >> BALBOT_Q_BITS;
+    *frac &= (int32_t)((1L << BALBOT_Q_BITS) - 1);
+}
+
+static int32_t balbot_error_q(int32_t counts, int32_t whole, int32_t frac_off)
+{
+    /* counts - (whole + frac_off q) in q; saturated at +-2^30 q from 2^(30 - Q_BITS) counts */
+    const int32_t d = counts - whole;
+    if (d >= (1L << (30 - BALBOT_Q_BITS)) || d <= -(1L << (30 - BALBOT_Q_BITS))) {
+        return d > 0 ? (int32_t)(1L << 30) : -(int32_t)(1L << 30);
     }
+    return d * (int32_t)(1L << BALBOT_Q_BITS) - frac_off;
+}
+
+static float balbot_q_to_counts(float x)
+{
+    /* x 2^-Q_BITS exactly (an exponent change; x is integer valued here) */
+    uint32_t b = balbot_bits(x);
+    if ((b & 0x7F800000UL) > ((uint32_t)BALBOT_Q_BITS << 23)) {
+        b -= (uint32_t)BALBOT_Q_BITS << 23;
+    } else {
+        b &= 0x80000000UL;
+    }
+    return balbot_from_bits(b);
+}
+
+static void balbot_setpoints_at(balbot_state_t *s, int32_t csum, int32_t cdiff)
+{
+    /* origins at the given counts, every ramp at rest, no command seen */
+    s->ref_i = csum;
+    s->ref_q = 0;
+    s->v_q = 0;
+    s->v_t = 0;
+    s->off_q = 0;
+    s->x_t = 0;
+    s->v_last = 0.0f;
+    s->x_last = 0.0f;
+    s->yref_i = cdiff;
+    s->yref_q = 0;
+    s->w_q = 0;
+    s->w_t = 0;
+    s->yoff_q = 0;
+    s->psi_t = 0;
+    s->w_last = 0.0f;
+    s->psi_last = 0.0f;
 }
 
 void balbot_init(balbot_state_t *s, float theta0)
@@ -767,25 +853,8 @@ void balbot_init(balbot_state_t *s, float theta0)
     s->prev_enc_r = 0;
     s->x_I = 0.0f;
     s->x_yaw = 0.0f;
-    s->scale = BALBOT_DUTY_PER_VOLT;
-    s->ref_i = 0;
-    s->ref_f = 0.0f;
-    s->off_c = 0.0f;
-    s->x_done = 0.0f;
-    s->psi_done = 0.0f;
-    s->ref_t = 0.0f;
-    s->yref_t = 0.0f;
-    s->dref = 0.0f;
-    s->dyref = 0.0f;
-    s->x_last = 0.0f;
-    s->x_target = 0.0f;
-    s->psi_last = 0.0f;
-    s->psi_target = 0.0f;
-    s->v_sp = 0.0f;
-    s->yref_i = 0;
-    s->yref_f = 0.0f;
-    s->yoff_c = 0.0f;
-    s->w_sp = 0.0f;
+    s->scale = BALBOT_DUTY2_PER_VOLT;
+    balbot_setpoints_at(s, 0, 0);
     s->settle = 0;
     s->hist_index = 0;
     s->started = 0;
@@ -802,7 +871,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     uint8_t i;
     int ok;
     float v_lim, scale, e_gamma, u, x_i, u_sum, e_y, x_y, u_raw, head, u_delta;
-    int saturated;
+    int saturated, clipped;
 
     /* 1. sensor checks (a NaN fails every comparison) */
     {
@@ -850,13 +919,13 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         const int32_t csum = in->enc_left + in->enc_right;
         float theta_acc, gyro_incr, v, c, theta, theta_dot;
         uint8_t j;
-        const float t = -f_x / f_z;
-        if (balbot_key(f_z) > 0 && balbot_abs_bits(t) <= BALBOT_TILT_LINEAR_MAX_BITS) {
-            theta_acc = t; /* atan(t) ~ t, t = -f_x / f_z */
-        } else if (balbot_key(f_z) > 0 && balbot_abs_bits(t) <= BALBOT_TILT_RATIO_MAX_BITS) {
-            theta_acc = t * (1.0f + BALBOT_ATAN_C3 * (t * t)); /* atan(t) ~ t - t^3 / 3 */
+        /* accelerometer tilt, no division: s = -f_x / g, c = f_z / g, theta_acc =
+           s (4 - c) / 3 (theta - theta^5 / 30 for |f| = g); beyond 90 deg sign(s) (4 - c) / 3 */
+        if (balbot_key(f_z) > 0) {
+            theta_acc = f_x * (f_z * BALBOT_TILT_A + BALBOT_TILT_B);
         } else {
-            theta_acc = BALBOT_ATAN2F(-f_x, f_z);
+            theta_acc = balbot_from_bits(balbot_bits(f_z * BALBOT_TILT_C + BALBOT_TILT_D)
+                                         | (~balbot_bits(f_x) & 0x80000000UL));
         }
         gyro_incr = BALBOT_TS * w_y;
         v = gyro_incr - (theta_acc - s->theta_acc_prev);
@@ -867,6 +936,14 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
            theta = theta_acc + p (theta[k-1] + Ts w_y - theta_acc) */
         (void)v;
         c = BALBOT_CF_INCR_NUM[0] * (gyro_incr + s->theta - theta_acc);
+#elif BALBOT_CF_ORDER == 2 && BALBOT_CF_INCR_ANTI
+        {
+            /* CF_INCR_NUM = [b, -b, 0]: the DF2T with b v formed once */
+            const float bv = BALBOT_CF_INCR_NUM[0] * v;
+            c = bv + s->s_tilt[0];
+            s->s_tilt[0] = s->s_tilt[1] - bv - BALBOT_CF_DEN[1] * c;
+            s->s_tilt[1] = -BALBOT_CF_DEN[2] * c;
+        }
 #else
         c = BALBOT_CF_INCR_NUM[0] * v + s->s_tilt[0];
         for (i = 0; i + 1 < BALBOT_CF_ORDER; ++i) {
@@ -910,18 +987,18 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     /* 4. bus voltage: the measured one when plausible (1/v by Newton), else nominal */
     if (balbot_bits(in->v_bus) >= BALBOT_V_BUS_MIN_BITS
         && balbot_bits(in->v_bus) <= BALBOT_V_BUS_MAX_BITS) {
-        /* scale tracks BALBOT_PWM_MAX / v_bus: scale <- scale (2 - (v_bus / PWM_MAX) scale) */
+        /* scale tracks 2 PWM_MAX / v_bus: scale <- scale (2 - (v_bus / (2 PWM_MAX)) scale) */
         /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
         v_lim = balbot_bits(in->v_bus) < balbot_bits(BALBOT_V_MAX) ? in->v_bus : BALBOT_V_MAX;
-        scale = s->scale * (2.0f - (in->v_bus * BALBOT_INV_PWM_MAX) * s->scale);
+        scale = s->scale * (2.0f - (in->v_bus * BALBOT_INV_2PWM_MAX) * s->scale);
         s->scale = scale;
     } else {
-        if (in->v_bus != 0.0f) {
+        if (balbot_abs_bits(in->v_bus) != 0) {
             fault |= BALBOT_FAULT_VBUS;
         }
         v_lim = BALBOT_V_MAX;
-        s->scale = BALBOT_DUTY_PER_VOLT;
-        scale = BALBOT_DUTY_PER_VOLT;
+        s->scale = BALBOT_DUTY2_PER_VOLT;
+        scale = BALBOT_DUTY2_PER_VOLT;
     }
 
     /* 5. arming and the fall cut-off */
@@ -948,24 +1025,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
                 s->mode = BALBOT_MODE_ARMED;
                 s->x_I = 0.0f;
                 s->x_yaw = 0.0f;
-                s->ref_i = s->csum;
-                s->ref_f = 0.0f;
-                s->off_c = 0.0f;
-                s->x_done = 0.0f;
-                s->ref_t = 0.0f;
-                s->yref_t = 0.0f;
-                s->dref = 0.0f;
-                s->dyref = 0.0f;
-                s->x_last = 0.0f;
-                s->x_target = 0.0f;
-                s->psi_last = 0.0f;
-                s->psi_target = 0.0f;
-                s->v_sp = 0.0f;
-                s->yref_i = s->cdiff;
-                s->yref_f = 0.0f;
-                s->yoff_c = 0.0f;
-                s->psi_done = 0.0f;
-                s->w_sp = 0.0f;
+                balbot_setpoints_at(s, s->csum, s->cdiff);
             }
         }
         if (s->mode == BALBOT_MODE_ARMED && balbot_abs_bits(s->theta) > BALBOT_FALL_LIMIT_BITS) {
@@ -998,57 +1058,51 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         return;
     }
 
-    /* 6. set-point ramps (count units; the origin as int32 + fraction).  A command is
-       followed at the ramp rate until reached exactly; non-finite commands are ignored.
-       ref_t = ref_f + off_c (and yref_t) is refreshed whenever either changes. */
-    if (balbot_bits(in->v_cmd) != balbot_bits(s->v_sp)
-        && balbot_abs_bits(in->v_cmd) <= BALBOT_CMD_MAX_BITS) {
-        s->v_sp = balbot_ramp(s->v_sp, in->v_cmd, BALBOT_RAMP_ACCEL_TS);
-        s->dref = s->v_sp * BALBOT_CSUM_PER_M_TS; /* counts per sample */
+    /* 6. set-points in q (int32).  A command is converted to q (one float32 product,
+       truncated) only when it changes and lies within BALBOT_*_CMD_MAX (else it is
+       ignored); the ramps and the origins are integer, and an idle ramp costs a compare. */
+    if (balbot_bits(in->v_cmd) != balbot_bits(s->v_last)
+        && balbot_abs_bits(in->v_cmd) <= BALBOT_V_CMD_MAX_BITS) {
+        s->v_last = in->v_cmd;
+        s->v_t = (int32_t)(in->v_cmd * BALBOT_V_CMD_Q);
     }
-    if (balbot_abs_bits(s->dref) != 0) {
-        s->ref_f += s->dref;
-        balbot_carry(&s->ref_i, &s->ref_f);
-        s->ref_t = s->ref_f + s->off_c;
+    if (s->v_q != s->v_t) {
+        s->v_q = balbot_ramp_q(s->v_q, s->v_t, BALBOT_RAMP_ACCEL_Q);
     }
-    if (balbot_bits(in->x_cmd) != balbot_bits(s->x_done)
-        && balbot_abs_bits(in->x_cmd) <= BALBOT_CMD_MAX_BITS) {
-        if (balbot_bits(in->x_cmd) != balbot_bits(s->x_last)) {
-            s->x_last = in->x_cmd;
-            s->x_target = in->x_cmd * BALBOT_CSUM_PER_M;
-        }
-        s->off_c = balbot_ramp(s->off_c, s->x_target, BALBOT_RAMP_SPEED_C);
-        if (balbot_bits(s->off_c) == balbot_bits(s->x_target)) {
-            s->x_done = in->x_cmd;
-        }
-        s->ref_t = s->ref_f + s->off_c;
+    if (s->v_q != 0) {
+        balbot_advance(&s->ref_i, &s->ref_q, s->v_q);
     }
-    if (balbot_bits(in->yaw_rate_cmd) != balbot_bits(s->w_sp)
-        && balbot_abs_bits(in->yaw_rate_cmd) <= BALBOT_CMD_MAX_BITS) {
-        s->w_sp = balbot_ramp(s->w_sp, in->yaw_rate_cmd, BALBOT_YAW_RAMP_ACCEL_TS);
-        s->dyref = s->w_sp * BALBOT_CDIFF_PER_RAD_TS;
+    if (balbot_bits(in->x_cmd) != balbot_bits(s->x_last)
+        && balbot_abs_bits(in->x_cmd) <= BALBOT_X_CMD_MAX_BITS) {
+        s->x_last = in->x_cmd;
+        s->x_t = (int32_t)(in->x_cmd * BALBOT_X_CMD_Q);
     }
-    if (balbot_abs_bits(s->dyref) != 0) {
-        s->yref_f += s->dyref;
-        balbot_carry(&s->yref_i, &s->yref_f);
-        s->yref_t = s->yref_f + s->yoff_c;
+    if (s->off_q != s->x_t) {
+        s->off_q = balbot_ramp_q(s->off_q, s->x_t, BALBOT_RAMP_SPEED_Q);
     }
-    if (balbot_bits(in->psi_cmd) != balbot_bits(s->psi_done)
-        && balbot_abs_bits(in->psi_cmd) <= BALBOT_CMD_MAX_BITS) {
-        if (balbot_bits(in->psi_cmd) != balbot_bits(s->psi_last)) {
-            s->psi_last = in->psi_cmd;
-            s->psi_target = in->psi_cmd * BALBOT_CDIFF_PER_RAD;
-        }
-        s->yoff_c = balbot_ramp(s->yoff_c, s->psi_target, BALBOT_YAW_RAMP_RATE_C);
-        if (balbot_bits(s->yoff_c) == balbot_bits(s->psi_target)) {
-            s->psi_done = in->psi_cmd;
-        }
-        s->yref_t = s->yref_f + s->yoff_c;
+    if (balbot_bits(in->yaw_rate_cmd) != balbot_bits(s->w_last)
+        && balbot_abs_bits(in->yaw_rate_cmd) <= BALBOT_W_CMD_MAX_BITS) {
+        s->w_last = in->yaw_rate_cmd;
+        s->w_t = (int32_t)(in->yaw_rate_cmd * BALBOT_W_CMD_Q);
+    }
+    if (s->w_q != s->w_t) {
+        s->w_q = balbot_ramp_q(s->w_q, s->w_t, BALBOT_YAW_RAMP_ACCEL_Q);
+    }
+    if (s->w_q != 0) {
+        balbot_advance(&s->yref_i, &s->yref_q, s->w_q);
+    }
+    if (balbot_bits(in->psi_cmd) != balbot_bits(s->psi_last)
+        && balbot_abs_bits(in->psi_cmd) <= BALBOT_PSI_CMD_MAX_BITS) {
+        s->psi_last = in->psi_cmd;
+        s->psi_t = (int32_t)(in->psi_cmd * BALBOT_PSI_CMD_Q);
+    }
+    if (s->yoff_q != s->psi_t) {
+        s->yoff_q = balbot_ramp_q(s->yoff_q, s->psi_t, BALBOT_YAW_RAMP_RATE_Q);
     }
 
     /* 7. u = -K (x_hat - Nx r) - Ki x_I (Nx = [1, 0, 0, 0], Nu = 0), saturated */
-    e_gamma = ((float)(s->csum - s->ref_i) - s->ref_t) * BALBOT_HALF_RAD_PER_COUNT
-              + s->theta;
+    e_gamma = (float)balbot_error_q(s->csum, s->ref_i, s->ref_q + s->off_q)
+              * BALBOT_HALF_RAD_PER_Q + s->theta;
     u = -BALBOT_K[0] * e_gamma - BALBOT_K[1] * s->theta - BALBOT_K[2] * s->gamma_dot
         - BALBOT_K[3] * s->theta_dot;
     x_i = s->x_I;
@@ -1072,12 +1126,13 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     /* 9. yaw PI, clipped to the headroom the common mode leaves, with anti-windup */
     /* in count units: e_c = (enc_r - enc_l) - psi_ref counts = -e / BALBOT_PSI_PER_COUNT,
        x_c = -x_yaw / (BALBOT_TS BALBOT_PSI_PER_COUNT) */
-    e_y = (float)(s->cdiff - s->yref_i) - s->yref_t;
+    e_y = balbot_q_to_counts((float)balbot_error_q(s->cdiff, s->yref_i, s->yref_q + s->yoff_q));
     x_y = s->x_yaw;
     u_raw = BALBOT_YAW_KP_C * e_y + BALBOT_YAW_KI_C * x_y;
     head = v_lim - balbot_abs(u_sum);
-    u_delta = balbot_clip(u_raw, head);
-    if (!(u_delta != u_raw && balbot_same_sign(-e_y, u_raw))) {
+    clipped = balbot_abs_bits(u_raw) > balbot_bits(head); /* head >= 0 */
+    u_delta = clipped ? ((balbot_bits(u_raw) & 0x80000000UL) ? -head : head) : u_raw;
+    if (!(clipped && balbot_same_sign(-e_y, u_raw))) {
         s->x_yaw = balbot_clip(x_y + e_y, BALBOT_X_YAW_MAX_C);
     }
 

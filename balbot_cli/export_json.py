@@ -16,7 +16,7 @@ __all__ = ["CONTROL_LAW", "INTEGRATOR", "SCHEMA_VERSION", "generate_json", "expo
            "json_schema"]
 
 #: bumped when a key changes meaning or disappears (new keys do not bump it)
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 CONTROL_LAW = "u = Nu r - K (x_hat - Nx r) - Ki x_I, r = x_ref / wheel_radius"
 INTEGRATOR = "x_I[k+1] = x_I[k] + (y - r), y = gamma, x_I[0] = 0"
@@ -41,10 +41,13 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
     kinematics, the yaw PI form, the clipping order, the duty rounding, the sensor signs and
     units, the firmware limits, and (``vectors``) the test vectors to check the port with.
     """
-    from .export_c import ABI_VERSION
+    from .controller import Q_BITS, tilt_constants
+    from .export_c import ABI_VERSION, setpoint_scales
 
     b = bundle
     fwc = b.firmware
+    sc = setpoint_scales(b)
+    tilt = tilt_constants(fwc.gravity)
     cpr_rad = b.counts_per_rad
     d = {
         "schema_version": SCHEMA_VERSION,
@@ -95,8 +98,8 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                                  " direct-form coefficients; den[0] = 1",
             "equations": [
                 "f_b = body(acc), w_y = body(gyro)[y]  (imu.body_from_sensor)",
-                "t = -f_x / f_z; theta_acc = t if f_z > 0 and |t| <= tilt_linear_max; "
-                "t (1 - t^2/3) if |t| <= tilt_ratio_max; else atan2(-f_x, f_z)",
+                "theta_acc = f_x (f_z tilt_a + tilt_b) if f_z > 0 (= s (4 - c) / 3, s = -f_x / g,"
+                " c = f_z / g: no division); else copysign(tilt_d + f_z tilt_c, -f_x)",
                 "v = Ts w_y - (theta_acc - theta_acc_prev); theta_acc_prev = theta_acc",
                 "c = incr_num[0] v + s[0]; s[i] = incr_num[i+1] v - den[i+1] c + s[i+1]"
                 " (i < n-1); s[n-1] = -den[n] c  (DF2T of D(z) = incr_num / den)",
@@ -108,6 +111,9 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
             ],
             "velocity_window": b.velocity_window,
             "tilt_error_bound_rad": fwc.tilt_error_bound(),
+            "tilt_error": "|theta_acc - theta| <= theta^5 / 30 for |f| = g, |theta| <= 90 deg"
+                          " (tilt_error_bound_rad: at the fall limit); accelerometer gains"
+                          " 1 + e_x, 1 + e_z add about (e_x - e_z / 3) theta",
         },
         "velocity_window": b.velocity_window,
         "encoder": {"counts_per_rev": b.counts_per_rev,
@@ -139,11 +145,12 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                            "u_l = u_sum - u_delta, u_r = u_sum + u_delta (no further clip)"],
         "duty_rounding": "duty = sign(u) min(floor(|u| s + 0.5), pwm_max), round half away"
                          " from zero; s = duty_per_volt, or with a measured bus voltage"
-                         " s <- s (2 - (v_bus / pwm_max) s) once per sample; NaN gives 0",
+                         " s <- s (2 - (v_bus / pwm_max) s) once per sample; computed as"
+                         " (floor(2 |u| s) + 1) >> 1 (no addition of 0.5); NaN gives 0",
         "imu": {
             "axes": list(b.imu_axes),
             "accelerometer": "specific force in the sensor's axes (upright at rest: +g up)",
-            "tilt": "theta_acc = atan2(-f_x, f_z), f in body axes",
+            "tilt": "theta_acc ~ atan2(-f_x, f_z), f in body axes (see estimator.equations)",
             "body_from_sensor": [{"axis": i, "sign": s} for i, s in b.imu_body_axes],
             "signs": {"upright_at_rest": "body z reads +g",
                       "tilted_forward": "body x reads -g sin(theta) < 0",
@@ -164,7 +171,22 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
             "ramp_accel": fwc.ramp_accel, "yaw_ramp_rate": fwc.yaw_ramp_rate,
             "yaw_ramp_accel": fwc.yaw_ramp_accel, "v_bus_min": fwc.v_bus_min,
             "v_bus_max": fwc.v_bus_max, "cmd_max": fwc.cmd_max,
-            "tilt_linear_max": fwc.tilt_linear_max, "tilt_ratio_max": fwc.tilt_ratio_max,
+            "tilt_a": tilt[0], "tilt_b": tilt[1], "tilt_c": tilt[2], "tilt_d": 4.0 / 3.0,
+            "setpoints": {
+                "q_bits": Q_BITS,
+                "form": "int32 in q = 2^-q_bits counts (of enc_l + enc_r forward, enc_r - enc_l"
+                        " yaw); a command is converted only when it changes: target ="
+                        " trunc(float32(cmd * factor)); rate += clip(target - rate, +-step);"
+                        " frac += rate, whole += frac >> q_bits, frac &= 2^q_bits - 1; offset +="
+                        " clip(target - offset, +-step); e_q = (counts - whole) 2^q_bits - frac -"
+                        " offset (|counts - whole| >= 2^(30 - q_bits): +-2^30); a command above"
+                        " its max or non-finite is ignored",
+                "x_cmd_q": sc.x_q, "v_cmd_q": sc.v_q, "psi_cmd_q": sc.psi_q, "w_cmd_q": sc.w_q,
+                "ramp_speed_q": sc.x_step, "ramp_accel_q": sc.v_step,
+                "yaw_ramp_rate_q": sc.psi_step, "yaw_ramp_accel_q": sc.w_step,
+                "x_cmd_max": sc.x_max, "v_cmd_max": sc.v_max, "psi_cmd_max": sc.psi_max,
+                "yaw_rate_cmd_max": sc.w_max,
+            },
         },
     }
     if vectors is not None:

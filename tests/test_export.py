@@ -235,14 +235,17 @@ def _firmware_floats(b: ExportBundle) -> dict[str, list[float]]:
         "BALBOT_GDOT_PER_COUNT": [half / (b.velocity_window * b.Ts)],
         "BALBOT_HALF_RAD_PER_COUNT": [half], "BALBOT_PSI_PER_COUNT": [ppc],
         "BALBOT_CSUM_PER_M": [csum_m], "BALBOT_CDIFF_PER_RAD": [1 / ppc],
-        "BALBOT_INV_PWM_MAX": [1 / b.pwm_max], "BALBOT_X_YAW_MAX": [xmax],
+        "BALBOT_DUTY2_PER_VOLT": [2 * b.duty_per_volt], "BALBOT_INV_2PWM_MAX": [0.5 / b.pwm_max],
+        "BALBOT_X_YAW_MAX": [xmax],
         "BALBOT_YAW_KP_C": [-b.yaw_kp * ppc], "BALBOT_YAW_KI_C": [-b.yaw_ki * b.Ts * ppc],
         "BALBOT_X_YAW_MAX_C": [xmax / (b.Ts * ppc)], "BALBOT_FALL_LIMIT": [fw.fall_limit],
-        "BALBOT_RAMP_SPEED_C": [fw.ramp_speed * b.Ts * csum_m],
-        "BALBOT_RAMP_ACCEL_TS": [fw.ramp_accel * b.Ts], "BALBOT_CSUM_PER_M_TS": [csum_m * b.Ts],
-        "BALBOT_YAW_RAMP_RATE_C": [fw.yaw_ramp_rate * b.Ts / ppc],
-        "BALBOT_YAW_RAMP_ACCEL_TS": [fw.yaw_ramp_accel * b.Ts],
-        "BALBOT_CDIFF_PER_RAD_TS": [b.Ts / ppc], "BALBOT_ATAN_C3": [-1 / 3],
+        # set-points in q = 1/256 count
+        "BALBOT_HALF_RAD_PER_Q": [half / 256], "BALBOT_X_CMD_Q": [csum_m * 256],
+        "BALBOT_V_CMD_Q": [csum_m * b.Ts * 256], "BALBOT_PSI_CMD_Q": [256 / ppc],
+        "BALBOT_W_CMD_Q": [b.Ts / ppc * 256],
+        # the division-free tilt s (4 - c) / 3 = f_x (f_z A + B), s = -f_x / g, c = f_z / g
+        "BALBOT_TILT_A": [1 / (3 * fw.gravity ** 2)], "BALBOT_TILT_B": [-4 / (3 * fw.gravity)],
+        "BALBOT_TILT_C": [-1 / (3 * fw.gravity)], "BALBOT_TILT_D": [4 / 3],
     }
 
 
@@ -297,10 +300,10 @@ def test_header_comment_block_states_the_contract(lab, lab_bundle):
     banner = header.split("*/", 1)[0]
     for text in ("gamma", "theta_dot", "[rad/s]", "u = Nu r - K (x_hat - Nx r) - Ki x_I",
                  "x_I[k+1] = x_I[k] + e_gamma", "conditional integration",
-                 "int32 count difference", "BALBOT_RAMP_SPEED_C", "common-mode priority",
+                 "no loss far", "BALBOT_RAMP_SPEED_Q", "common-mode priority",
                  "exact zero-order hold", "backward-euler", "fc = 0.2 Hz",
                  f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 1",
-                 "theta_acc = atan2(-f_x, f_z)", "Verdict: stable as implemented",
+                 "theta_acc = s (4 - c) / 3", "theta^5 / 30", "Verdict: stable as implemented",
                  "acc[2] = +9.81 m/s^2", "acc[0] < 0", "gyro[1] > 0"):
         assert text in banner, text
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", header)  # no timestamps

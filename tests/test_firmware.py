@@ -430,7 +430,7 @@ def test_json_export_follows_its_schema(capsys):
     assert main(["export-gains", "--format", "json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     _validate(doc, schema)
-    assert doc["schema_version"] == 2 and doc["rate_hz"] * doc["ts_us"] == 1_000_000
+    assert doc["schema_version"] == 3 and doc["rate_hz"] * doc["ts_us"] == 1_000_000
     assert len(doc["test_vectors"]["samples"]) > 300
     # the kinematics constants are the encoder geometry, written out independently
     cpr_rad = doc["encoder"]["counts_per_rev"] * doc["gear_ratio"] / (2 * math.pi)
@@ -439,18 +439,100 @@ def test_json_export_follows_its_schema(capsys):
         _validate({"schema_version": 1}, schema)  # the validator can fail
 
 
-def test_fast_tilt_error_bound_holds():
-    """|fast tilt - atan2| <= the bound the header states, against math.atan2."""
-    from balbot_cli.controller import FirmwareConfig, fast_tilt
+def _c_step_body(folder: Path) -> str:
+    """The code of balbot_step (and every helper it calls), comments and strings removed."""
+    src = (folder / "balbot_controller.c").read_text()
+    src = re.sub(r"/\*.*?\*/", " ", src, flags=re.S)
+    src = re.sub(r"//[^\n]*", " ", src)
+    src = re.sub(r'"(\\.|[^"\\])*"', '""', src)
+    return src[src.index("#endif", src.index("BALBOT_ABI_VERSION")):]
 
-    fwc = FirmwareConfig.for_robot(11.1)
-    bound = fwc.tilt_error_bound()
+
+def test_no_division_or_modulo_in_the_controller(exported):
+    """The step and its helpers (everything after the ABI check) have no '/' or '%'."""
+    body = _c_step_body(exported)
+    assert "balbot_step" in body and "balbot_duty" in body
+    assert "/" not in body and "%" not in body
+    assert "atan2" not in body and "double" not in body
+    with pytest.raises(AssertionError):  # the check can fail
+        assert "/" not in body.replace("balbot_step", "a / b")
+
+
+def _static_acc(theta: np.ndarray, g: float, e_x: float = 0.0, e_z: float = 0.0):
+    """Body-axis specific force of a still sensor tilted by theta, axis gains 1 + e."""
+    return -g * (1 + e_x) * np.sin(theta), g * (1 + e_z) * np.cos(theta)
+
+
+def test_fast_tilt_is_within_theta5_over_30_of_atan2():
+    """|s (4 - c) / 3 - theta| <= theta^5 / 30 up to 90 deg (the alternating series
+    theta - theta^5/30 + theta^7/252 - ..., oracle: sympy's series and math.atan2), and the
+    bound is tight to the next term."""
+    import sympy as sp
+
+    from balbot_cli.controller import fast_tilt, tilt_error_bound
+
+    t = sp.symbols("t")
+    series = sp.series(sp.sin(t) * (4 - sp.cos(t)) / 3, t, 0, 9).removeO()
+    assert sp.expand(series - (t - t ** 5 / 30 + t ** 7 / 252)) == 0
     g = 9.81
-    worst = 0.0
-    for th in np.linspace(-0.6, 0.6, 4001):
-        for scale in (0.7, 1.0, 1.3):  # the ratio form does not care about |f|
-            fx, fz = -g * scale * math.sin(th), g * scale * math.cos(th)
-            worst = max(worst, abs(fast_tilt(fx, fz, fwc.tilt_ratio_max, fwc.tilt_linear_max)
-                                   - math.atan2(-fx, fz)))
-    assert worst <= bound * (1 + 1e-9)
-    assert worst >= 0.5 * bound  # the bound is tight, not vacuous
+    for th in np.linspace(-math.pi / 2, math.pi / 2, 20001):
+        fx, fz = _static_acc(th, g)
+        exact = math.atan2(-fx, fz)
+        err = abs(fast_tilt(fx, fz, g) - exact)
+        assert err <= abs(exact) ** 5 / 30 + 1e-15, th
+        assert err >= abs(exact) ** 5 / 30 - abs(exact) ** 7 / 252 - 1e-15, th
+        assert tilt_error_bound(exact) == pytest.approx(abs(exact) ** 5 / 30, rel=1e-12)
+    # the figures the header and README state
+    for deg, at_most in ((20, 0.01), (30, 0.073), (34.4, 0.15)):
+        fx, fz = _static_acc(math.radians(deg), g)
+        assert math.degrees(abs(fast_tilt(fx, fz, g) - math.radians(deg))) <= at_most
+
+
+def test_fast_tilt_scale_error_bound_and_monotonic_to_180_deg():
+    """Accelerometer gains 1 + e_x, 1 + e_z: within tilt_error_bound (series bound plus the
+    exact scale term); a common 3 % is 2/3 of 3 % of theta; the reading rises monotonically
+    up to 180 deg, so the fall cut-off trips and an upside-down robot never reads upright."""
+    from balbot_cli.controller import FirmwareConfig, fast_tilt, tilt_error_bound
+
+    g = 9.81
+    th = np.linspace(-math.pi / 2, math.pi / 2, 4001)
+    for e_x, e_z in ((0.03, 0.0), (0.0, 0.03), (-0.03, 0.03), (0.03, 0.03), (-0.05, -0.02)):
+        fx, fz = _static_acc(th, g, e_x, e_z)
+        got = np.array([fast_tilt(a, b, g) for a, b in zip(fx, fz, strict=True)])
+        bound = np.array([tilt_error_bound(t, e_x, e_z) for t in th])
+        assert (np.abs(got - th) <= bound + 1e-12).all(), (e_x, e_z)
+    fx, fz = _static_acc(math.radians(5), g, 0.03, 0.0)
+    assert math.degrees(fast_tilt(fx, fz, g)) - 5 == pytest.approx(0.15, abs=0.01)
+    fx, fz = _static_acc(math.radians(5), g, 0.03, 0.03)
+    assert math.degrees(fast_tilt(fx, fz, g)) - 5 == pytest.approx(2 / 3 * 0.15, abs=0.01)
+    full = np.linspace(0.0, math.pi, 20001)
+    fx, fz = _static_acc(full, g)
+    reading = np.array([fast_tilt(a, b, g) for a, b in zip(fx, fz, strict=True)])
+    assert (np.diff(reading) > 0).all()
+    fwc = FirmwareConfig.for_robot(11.1)
+    trips = full[reading > fwc.fall_limit]
+    assert trips[0] <= fwc.fall_limit + tilt_error_bound(fwc.fall_limit) * 1.01
+    assert trips[-1] == full[-1] and reading[-1] == pytest.approx(5 / 3)
+    assert abs(fast_tilt(0.0, -g, g)) == pytest.approx(5 / 3)  # upside down: never armed
+
+
+def test_c_tilt_equals_python_over_the_whole_circle(tmp_path, exported):
+    """The C's accelerometer tilt against the Python fast_tilt from -178 to 178 deg (both
+    branches): a still sensor after balbot_init at that angle, so the filter's output is the
+    accelerometer tilt itself (disarmed: the estimator runs, the motors do not)."""
+    _need("gcc")
+    from balbot_cli.controller import fast_tilt
+
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    exe = fw.build_host(tmp_path)
+    g = 9.81  # the lab robot's [robot] gravity
+    for th in np.linspace(-3.1, 3.1, 63):
+        fx, fz = (fw_f32(v) for v in _static_acc(th, g))
+        drv = fw.Driver(exe, fw_f32(float(fast_tilt(fx, fz, g))))
+        acc = [0.0, 0.0, 0.0]
+        acc[0], acc[2] = fx, fz  # the lab robot's IMU is aligned with the body
+        o = drv.step(0, 0, acc, [0.0, 0.0, 0.0], arm=0)
+        drv.close()
+        # at rest with theta0 = theta_acc the filter's output is theta_acc itself
+        assert o["theta"] == pytest.approx(fast_tilt(fx, fz, g), rel=1e-6, abs=1e-6), th

@@ -321,24 +321,29 @@ int main(void)
     balbot_init(&s, 0.0f);
     in.arm = 1;
     for (k = 0; k < 400; ++k) {
-        /* a robot balancing near upright with sensor noise, a measured bus voltage,
-           moving slowly forward and turning (the ramps and yaw are live) */
+        /* a robot balancing near upright with sensor noise and a measured bus voltage near
+           its nominal (the Newton step runs); BENCH_STILL: in place, no command; else from
+           k = 151 driving and turning with all four set-point ramps live at once (speed,
+           yaw rate, position and heading commands stepped) and every command changing at
+           every sample (a joystick: each is converted anew) */
+        const float jitter = (float)(k & 3u) * 0.001f;
         in.acc[BALBOT_IMU_BODY_X_AXIS] = BALBOT_IMU_BODY_X_SIGN * ((k & 1) ? -0.3f : 0.25f);
         in.acc[BALBOT_IMU_BODY_Y_AXIS] = 0.01f;
         in.acc[BALBOT_IMU_BODY_Z_AXIS] = BALBOT_IMU_BODY_Z_SIGN * (9.80f + (float)(k & 3) * 0.01f);
         in.gyro[BALBOT_IMU_BODY_X_AXIS] = 0.001f;
         in.gyro[BALBOT_IMU_BODY_Y_AXIS] = BALBOT_IMU_BODY_Y_SIGN * ((k & 1) ? 0.01f : -0.012f);
         in.gyro[BALBOT_IMU_BODY_Z_AXIS] = 0.002f;
-        in.v_bus = 11.5f + (float)(k & 7) * 0.01f;
+        in.v_bus = BENCH_V_BUS * (1.0f + jitter);
 #ifdef BENCH_STILL
         in.enc_left = (int32_t)(k & 7u);
         in.enc_right = (int32_t)((k >> 1) & 7u);
 #else
         in.enc_left = (int32_t)(k * 3u + (k & 7u));
         in.enc_right = (int32_t)(k * 3u + ((k >> 1) & 7u));
-        in.v_cmd = k > 150 ? 0.1f : 0.0f;
-        in.yaw_rate_cmd = k > 150 ? 0.5f : 0.0f;
-        in.x_cmd = k > 200 ? 0.2f : 0.0f;
+        in.v_cmd = k > 150 ? 0.3f + jitter : 0.0f;          /* ramp: 60 samples */
+        in.yaw_rate_cmd = k > 150 ? 1.0f + jitter : 0.0f;   /* 25 samples */
+        in.x_cmd = k > 150 ? 0.5f + jitter : 0.0f;          /* 167 samples */
+        in.psi_cmd = k > 150 ? 1.0f + jitter : 0.0f;        /* 50 samples */
 #endif
         t0 = TCNT1;
         balbot_step(&s, &in, &o);
@@ -361,13 +366,23 @@ int main(void)
 """.replace("@SERIAL@\n", _PUTCH + "\n" + _PUTDEC)
 
 
+def nominal_v_bus(folder: Path) -> float:
+    """The bus voltage a full duty applies, from the gains header: PWM_MAX / DUTY_PER_VOLT."""
+    text = next(folder.glob("*_gains.h")).read_text()
+    pwm = int(re.search(r"#define \w+_PWM_MAX (\d+)", text).group(1))
+    dpv = float(re.search(r"static const float \w+_DUTY_PER_VOLT = ([-0-9.e+]+)f;",
+                          text).group(1))
+    return pwm / dpv
+
+
 def bench(folder: Path, still: bool = False) -> dict:
     """Cycles of balbot_step on an ATmega32U4 (avr-gcc -Os, simavr at 16 MHz), armed;
     ``still``: balancing in place (no commands), else driving and turning with every
     set-point ramp live."""
     (folder / "bench.c").write_text(BENCH)
-    run([*AVR, *(["-DBENCH_STILL"] if still else []), "-std=gnu99", "-o", "bench.elf",
-         "bench.c", "balbot_controller.c", "-lm"], folder)
+    v_bus = nominal_v_bus(folder)
+    run([*AVR, *(["-DBENCH_STILL"] if still else []), f"-DBENCH_V_BUS={v_bus!r}f",
+         "-std=gnu99", "-o", "bench.elf", "bench.c", "balbot_controller.c", "-lm"], folder)
     done = run(["simavr", "-m", "atmega32u4", "-f", "16000000", "bench.elf"], folder,
                timeout=600)
     for raw in (done.stdout + done.stderr).splitlines():
