@@ -7,8 +7,11 @@ STAMP  := $(VENV)/.installed
 .PHONY: install test fuzz mutate report report-check bench lint clean toolchains firmware-bench
 
 # cross-compilers and the AVR simulator for the firmware tests (Debian packages)
+# and the Arduino AVR core (arduino-core-avr: the Arduino example is built against it)
 FW_TOOLS := avr-gcc avr-g++ arm-none-eabi-gcc arm-none-eabi-g++ simavr gcc g++
-FW_PKGS  := gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr gcc g++
+FW_FILES := /usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h
+FW_PKGS  := gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr gcc g++ \
+            arduino-core-avr
 
 install: $(STAMP)
 
@@ -22,6 +25,7 @@ $(STAMP): pyproject.toml
 # installs what is missing (as root), else says what to install; the tests skip nothing
 toolchains:
 	@missing=""; for t in $(FW_TOOLS); do command -v $$t >/dev/null 2>&1 || missing="$$missing $$t"; done; \
+	for f in $(FW_FILES); do [ -f $$f ] || missing="$$missing $$f"; done; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing firmware toolchains (missing:$$missing)"; \
 	  if [ "$$(id -u)" = 0 ]; then \
@@ -45,9 +49,11 @@ fuzz: $(STAMP)
 
 # cycles of one controller step on an ATmega32U4, counted in simavr
 firmware-bench: $(STAMP) toolchains
-	@rm -rf build/firmware-bench && mkdir -p build
-	@$(BIN)/balbot export-controller -o build/firmware-bench 2>/dev/null
-	@$(BIN)/python tools/firmware.py bench build/firmware-bench
+	@rm -rf build/firmware-bench && mkdir -p build/firmware-bench
+	@$(BIN)/balbot export-controller -o build/firmware-bench/lab 2>/dev/null
+	@$(BIN)/balbot export-controller params/balboa_32u4.toml -o build/firmware-bench/balboa \
+	  2>/dev/null
+	@$(BIN)/python tools/firmware.py bench build/firmware-bench/lab build/firmware-bench/balboa
 
 # mutation testing (mutmut) of plant.py, design.py and estimators.py against the numeric
 # tests, stopped after MUTATE_SECONDS; not in `make test`.  Survivors: `mutmut results`,

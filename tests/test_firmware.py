@@ -205,88 +205,37 @@ def test_prefix_renames_every_symbol(tmp_path):
         assert not re.search(r"\bBALBOT_|\bbalbot_(?!cli)", (folder / f).read_text()), f
 
 
-ARDUINO_SHIM = r"""
-#ifndef ARDUINO_SHIM_H
-#define ARDUINO_SHIM_H
-/* Minimal stand-in for the Arduino core (not installed here): just enough declarations
-   to compile and link the generated sketch for the ATmega32U4 with avr-g++. */
-#include <stdint.h>
-#include <avr/io.h>
-#define HIGH 1
-#define LOW 0
-#define OUTPUT 1
-void pinMode(uint8_t pin, uint8_t mode);
-void digitalWrite(uint8_t pin, uint8_t value);
-void analogWrite(uint8_t pin, int value);
-unsigned long micros(void);
-#define noInterrupts() __asm__ __volatile__("cli")
-#define interrupts() __asm__ __volatile__("sei")
-#endif
-"""
-
-WIRE_SHIM = r"""
-#ifndef WIRE_SHIM_H
-#define WIRE_SHIM_H
-#include <stdint.h>
-class TwoWire {
-public:
-    void begin();
-    void beginTransmission(uint8_t address);
-    uint8_t write(uint8_t value);
-    uint8_t endTransmission();
-    uint8_t requestFrom(uint8_t address, uint8_t count);
-    int read();
-};
-extern TwoWire Wire;
-#endif
-"""
-
-SHIM_MAIN = r"""
-#include "Arduino.h"
-#include "Wire.h"
-void pinMode(uint8_t, uint8_t) {}
-void digitalWrite(uint8_t, uint8_t) {}
-void analogWrite(uint8_t, int) {}
-unsigned long micros(void) { return 0; }
-void TwoWire::begin() {}
-void TwoWire::beginTransmission(uint8_t) {}
-uint8_t TwoWire::write(uint8_t) { return 1; }
-uint8_t TwoWire::endTransmission() { return 0; }
-uint8_t TwoWire::requestFrom(uint8_t, uint8_t n) { return n; }
-int TwoWire::read() { return 0; }
-TwoWire Wire;
-void setup();
-void loop();
-int main() { setup(); for (;;) { loop(); } }
-"""
-
-
-def test_arduino_library_compiles_for_the_32u4(tmp_path):
-    """The Arduino layout: library.properties, src/, examples/Balance/Balance.ino, compiled
-    and linked for the ATmega32U4 by avr-g++ against a minimal Arduino shim (the Arduino
-    core itself is not installed)."""
+@pytest.fixture(scope="module")
+def arduino_core(tmp_path_factory) -> list[Path]:
+    """The Arduino AVR core 1.8.7 (Debian arduino-core-avr) and Wire, built for the Leonardo."""
     _need("avr-gcc", "avr-g++")
-    lib = _export(tmp_path / "lib", "--layout", "arduino")
+    assert (fw.ARDUINO_AVR / "cores" / "arduino" / "Arduino.h").is_file(), (
+        "the Arduino AVR core is not installed: run `make test` (it installs arduino-core-avr)")
+    return fw.build_core(tmp_path_factory.mktemp("core"))
+
+
+@pytest.mark.parametrize("params", [None, "balboa_32u4.toml"])
+def test_arduino_library_builds_against_the_arduino_core(tmp_path, arduino_core, params):
+    """The Arduino layout (library.properties, src/, examples/Balance/Balance.ino), built as
+    the Arduino IDE does for a Leonardo (ATmega32U4): the sketch as a .cpp after
+    #include <Arduino.h>, the library's src/ (strict warnings), the real core and Wire,
+    linked; it fits the 32U4 behind the Caterina bootloader, with RAM to spare."""
+    args = ["--layout", "arduino"]
+    if params:
+        args = [str(Path(__file__).resolve().parent.parent / "params" / params), *args]
+    lib = _export(tmp_path / "lib", *args)
     props = (lib / "library.properties").read_text()
     assert "name=balbot_controller" in props and "architectures=*" in props
     ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
     isr = ino[ino.index("ISR(TIMER1_COMPA_vect)"):]
     assert isr[:isr.index("}")].count(";") == 1  # the ISR only sets the flag
     assert "ATOMIC_BLOCK" in ino and "Sign checklist" in ino
-    build = tmp_path / "build"
-    build.mkdir()
-    (build / "Arduino.h").write_text(ARDUINO_SHIM)
-    (build / "Wire.h").write_text(WIRE_SHIM)
-    (build / "shim.cpp").write_text(SHIM_MAIN)
-    src = lib / "src"
-    fw.run([*fw.AVR, *fw.WARN, "-c", str(src / "balbot_controller.c"), "-o", "ctl.o"], build)
-    cxx = ["avr-g++", "-mmcu=atmega32u4", "-Os", "-DF_CPU=16000000UL", "-Wall", "-Wextra",
-           "-Werror", "-Wdouble-promotion", "-I.", f"-I{src}"]
-    fw.run([*cxx, "-x", "c++", "-c", str(lib / "examples" / "Balance" / "Balance.ino"),
-            "-o", "ino.o"], build)
-    fw.run([*cxx, "-c", "shim.cpp", "-o", "shim.o"], build)
-    fw.run([*cxx, "ino.o", "shim.o", "ctl.o", "-lm", "-o", "balance.elf"], build)
-    assert (build / "balance.elf").stat().st_size > 0
+    size = fw.build_arduino_sketch(lib, tmp_path / "build", arduino_core)
+    syms = fw.run(["avr-nm", str(size["elf"])], tmp_path).stdout
+    assert re.search(r" T balbot_step\b", syms) and re.search(r" T main\b", syms)
+    assert re.search(r" T setup\b", syms) and "__vector_17" in syms  # TIMER1_COMPA ISR
+    assert 4096 < size["flash"] <= fw.FLASH_32U4, size
+    assert size["ram"] <= fw.RAM_32U4 // 2, size  # the stack keeps more than half
 
 
 def test_platformio_layout(tmp_path):

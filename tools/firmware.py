@@ -393,19 +393,102 @@ def bench(folder: Path, still: bool = False) -> dict:
     raise RuntimeError(f"no result from simavr:\n{done.stdout}\n{done.stderr}")
 
 
+#: Debian's arduino-core-avr (Arduino AVR core 1.8.7) and the Leonardo (ATmega32U4) build
+ARDUINO_AVR = Path("/usr/share/arduino/hardware/arduino/avr")
+LEONARDO = ["-mmcu=atmega32u4", "-DF_CPU=16000000L", "-DARDUINO=10807",
+            "-DARDUINO_AVR_LEONARDO", "-DARDUINO_ARCH_AVR", "-DUSB_VID=0x2341",
+            "-DUSB_PID=0x8036", '-DUSB_MANUFACTURER="Unknown"',
+            '-DUSB_PRODUCT="Arduino Leonardo"']
+#: the Arduino builder's flags (platform.txt of core 1.8.7), without LTO
+_ARD_C = ["avr-gcc", "-c", "-Os", "-std=gnu11", "-ffunction-sections", "-fdata-sections"]
+_ARD_CXX = ["avr-g++", "-c", "-Os", "-std=gnu++11", "-fpermissive", "-fno-exceptions",
+            "-ffunction-sections", "-fdata-sections", "-fno-threadsafe-statics",
+            "-Wno-error=narrowing"]
+#: flash left by the Caterina bootloader (4 KiB of 32 KiB), RAM of the ATmega32U4
+FLASH_32U4 = 28672
+RAM_32U4 = 2560
+
+
+def build_core(build: Path, core: Path = ARDUINO_AVR) -> list[Path]:
+    """Compile the Arduino core and the Wire library for the Leonardo: object files."""
+    inc = [f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
+           f"-I{core / 'libraries' / 'Wire' / 'src'}"]
+    sources = sorted((core / "cores" / "arduino").glob("*.c*")) + sorted(
+        (core / "cores" / "arduino").glob("*.S")) + [
+        core / "libraries" / "Wire" / "src" / "Wire.cpp",
+        core / "libraries" / "Wire" / "src" / "utility" / "twi.c"]
+    build.mkdir(parents=True, exist_ok=True)
+    objs = []
+    for i, src in enumerate(sources):
+        obj = build / f"core{i}_{src.stem}.o"
+        if src.suffix == ".c":
+            cmd = [*_ARD_C, *LEONARDO, *inc]
+        elif src.suffix == ".S":
+            cmd = ["avr-gcc", "-c", "-x", "assembler-with-cpp", *LEONARDO, *inc]
+        else:  # Debian's avr-gcc 5.4 gives C++ no DECIMAL_DIG (core 1.8.7 wants gcc 7)
+            cmd = [*_ARD_CXX, *LEONARDO, "-DDECIMAL_DIG=__DECIMAL_DIG__", *inc]
+        run([*cmd, str(src), "-o", str(obj)], build)
+        objs.append(obj)
+    return objs
+
+
+def build_arduino_sketch(lib: Path, build: Path, core_objs: list[Path],
+                         core: Path = ARDUINO_AVR) -> dict:
+    """Build ``lib`` (an ``--layout arduino`` export) as the Arduino IDE does for a Leonardo:
+    examples/Balance/Balance.ino turned into a .cpp with ``#include <Arduino.h>`` first, the
+    library's src/ and the core, linked with --gc-sections.  ``{"flash": bytes, "ram": bytes}``
+    from avr-size (flash = .text + .data, RAM = .data + .bss)."""
+    inc = [f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
+           f"-I{core / 'libraries' / 'Wire' / 'src'}", f"-I{lib / 'src'}"]
+    build.mkdir(parents=True, exist_ok=True)
+    ino = lib / "examples" / "Balance" / "Balance.ino"
+    (build / "Balance.ino.cpp").write_text('#include <Arduino.h>\n#line 1 "Balance.ino"\n'
+                                           + ino.read_text())
+    objs = [build / "sketch.o"]
+    run([*_ARD_CXX, *LEONARDO, "-Wall", "-Wextra", "-Werror", *inc, "Balance.ino.cpp", "-o",
+         "sketch.o"], build)
+    for src in sorted((lib / "src").glob("*.c")):
+        obj = build / f"lib_{src.stem}.o"
+        run([*_ARD_C, *LEONARDO, *WARN[1:], *inc, str(src), "-o", str(obj)], build)
+        objs.append(obj)
+    run(["avr-gcc", "-Os", "-Wl,--gc-sections", "-mmcu=atmega32u4", "-o", "Balance.elf",
+         *map(str, objs), *map(str, core_objs), "-lm"], build)
+    text, data, bss = (int(v) for v in run(["avr-size", "Balance.elf"], build)
+                       .stdout.splitlines()[1].split()[:3])
+    return {"flash": text + data, "ram": data + bss, "elf": build / "Balance.elf"}
+
+
+#: cycles per step the firmware must stay within: 5 % of a 10 ms period at 16 MHz
+TARGET_CYCLES = 8000
+
+
+def robot_name(folder: Path) -> str:
+    text = next(folder.glob("*_gains.h")).read_text()
+    m = re.search(r"^ \* Robot: (.*)$", text, flags=re.M)
+    return m.group(1) if m else folder.name
+
+
 def main(argv: list[str]) -> int:
-    if len(argv) != 3 or argv[1] != "bench":
-        print("usage: firmware.py bench DIR", file=sys.stderr)
+    if len(argv) < 3 or argv[1] != "bench":
+        print("usage: firmware.py bench DIR [DIR ...]", file=sys.stderr)
         return 2
-    still = bench(Path(argv[2]), still=True)
-    moving = bench(Path(argv[2]))
-    print(f"cycles per step: {still['worst']}")
-    print(f"  balancing in place: worst {still['worst']}, mean {still['mean']} over"
-          f" {still['samples']} armed samples ({still['worst'] / 16000:.3f} ms at 16 MHz)")
-    print(f"  driving and turning, every ramp live: worst {moving['worst']}, mean"
-          f" {moving['mean']} ({moving['worst'] / 16000:.3f} ms at 16 MHz)")
-    print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step)")
-    return 0
+    rows = []
+    for arg in argv[2:]:
+        folder = Path(arg)
+        rows.append((robot_name(folder), "balancing in place", bench(folder, still=True)))
+        rows.append((robot_name(folder), "all four ramps live, commands changing",
+                     bench(folder)))
+    worst = max(r[2]["worst"] for r in rows)
+    print(f"cycles per step: {worst} (worst case of every robot and mode; target"
+          f" <= {TARGET_CYCLES})")
+    for name, mode, r in rows:
+        verdict = "ok" if r["worst"] <= TARGET_CYCLES else "OVER"
+        print(f"  {name}, {mode}: worst {r['worst']}, mean {r['mean']} over {r['samples']}"
+              f" armed samples ({r['worst'] / 16000:.3f} ms at 16 MHz) <= {TARGET_CYCLES}:"
+              f" {verdict}")
+    print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step;"
+          " measured bus voltage near nominal)")
+    return 0 if worst <= TARGET_CYCLES else 1
 
 
 if __name__ == "__main__":
