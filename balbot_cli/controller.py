@@ -224,20 +224,19 @@ class _IntSetpoint:
         self.rate = self.rate_t = self.off = self.off_t = 0
         self.rate_cmd = self.off_cmd = 0.0
 
-    def step(self, rate_cmd: float, off_cmd: float, k_rate: float, k_off: float,
-             max_rate: float, max_off: float, rate_step: int, off_step: int) -> None:
-        if rate_cmd != self.rate_cmd and abs(rate_cmd) <= max_rate:  # NaN compares false
-            self.rate_cmd = rate_cmd
-            self.rate_t = _trunc_q(_f32(_f32(rate_cmd) * k_rate))
+    def take(self, which: str, cmd: float, k: float, max_cmd: float) -> None:
+        """Convert a changed, plausible command (``which``: "rate" or "off")."""
+        if cmd != getattr(self, which + "_cmd") and abs(cmd) <= max_cmd:  # NaN: false
+            setattr(self, which + "_cmd", cmd)
+            setattr(self, which + "_t", _trunc_q(_f32(_f32(cmd) * k)))
+
+    def step(self, rate_step: int, off_step: int) -> None:
         if self.rate != self.rate_t:
             self.rate = _ramp_int(self.rate, self.rate_t, rate_step)
         if self.rate != 0:
             self.f += self.rate
             self.i += self.f >> Q_BITS   # floor, as the C's arithmetic shift
             self.f &= _Q - 1
-        if off_cmd != self.off_cmd and abs(off_cmd) <= max_off:
-            self.off_cmd = off_cmd
-            self.off_t = _trunc_q(_f32(_f32(off_cmd) * k_off))
         if self.off != self.off_t:
             self.off = _ramp_int(self.off, self.off_t, off_step)
 
@@ -535,6 +534,9 @@ class Controller:
         self.w_sp = 0.0
         self.fwd_q = _IntSetpoint()
         self.yaw_q = _IntSetpoint()
+        self.slot = 0
+        self.newton_half = False
+        self.newton_e = 0.0
 
     # ------------------------------------------------------------------ checks
     def _sample_ok(self, meas: Measurements) -> bool:
@@ -575,6 +577,7 @@ class Controller:
             self.yawp.i = int(meas.enc_right - meas.enc_left)
         self.fwd_q = _IntSetpoint(self.fwd.i)
         self.yaw_q = _IntSetpoint(self.yawp.i)
+        self.slot = 0
 
     # ------------------------------------------------------------------ step
     def step(self, meas: Measurements, x_ref: float = 0.0, *, v_cmd: float = 0.0,
@@ -607,13 +610,20 @@ class Controller:
         # bus voltage: the measured one when plausible, else the nominal
         if v_bus is not None and fw.v_bus_min <= v_bus <= fw.v_bus_max:
             v_lim = min(float(v_bus), self._vmax)  # the command limit still holds
-            scale = self.scale * (2.0 - (float(v_bus) / self._max_code) * self.scale)
-            self.scale = scale
+            if not self._fixed:  # the simulator: one Newton step per sample
+                self.scale = self.scale * (2.0 - (float(v_bus) / self._max_code) * self.scale)
+            elif self.newton_half:  # the firmware: one step every two samples, in halves
+                self.scale = self.scale * (2.0 - self.newton_e)
+            else:
+                self.newton_e = (float(v_bus) / self._max_code) * self.scale
+            self.newton_half = not self.newton_half
+            scale = self.scale
         else:
             if v_bus is not None and v_bus != 0.0:  # 0: not measured
                 fault |= FAULT_VBUS
             v_lim = self._vmax
             self.scale = scale = self._duty_per_volt
+            self.newton_half = False
 
         # arming and the fall cut-off
         if not arm:
@@ -654,10 +664,16 @@ class Controller:
         if self._fixed:
             # the firmware's integer set-points (q = 1/256 count), exactly as the C
             sc = self.scales
-            self.fwd_q.step(float(v_cmd), float(x_ref), sc.v_q, sc.x_q, sc.v_max, sc.x_max,
-                            sc.v_step, sc.x_step)
-            self.yaw_q.step(float(yaw_rate_cmd), float(psi_cmd), sc.w_q, sc.psi_q, sc.w_max,
-                            sc.psi_max, sc.w_step, sc.psi_step)
+            # one command per sample is looked at, in turn v, x, yaw rate, heading
+            sp, which, cmd, k, mx = ((self.fwd_q, "rate", v_cmd, sc.v_q, sc.v_max),
+                                     (self.fwd_q, "off", x_ref, sc.x_q, sc.x_max),
+                                     (self.yaw_q, "rate", yaw_rate_cmd, sc.w_q, sc.w_max),
+                                     (self.yaw_q, "off", psi_cmd, sc.psi_q, sc.psi_max)
+                                     )[self.slot]
+            sp.take(which, float(cmd), k, mx)
+            self.slot = (self.slot + 1) & 3
+            self.fwd_q.step(sc.v_step, sc.x_step)
+            self.yaw_q.step(sc.w_step, sc.psi_step)
             e_gamma = self.fwd_q.error_q(self.last_cnt[0]) * (self._half_rpc / _Q) + theta
             r = est.gamma - e_gamma
             e_psi = self.yaw_q.error_q(cdiff) / _Q

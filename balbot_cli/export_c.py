@@ -188,8 +188,9 @@ $states
  *   (x_I[k] is the integrator state before this sample's update.)
  *   v_lim = min(measured v_bus, BALBOT_V_MAX) if v_bus is within BALBOT_V_BUS_{MIN,MAX}_BITS,
  *   else BALBOT_V_MAX (the command limit).
- * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); a command is
- *   converted only when it changes: v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
+ * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); one command
+ *   per sample is looked at (v, x, yaw rate, heading in turn) and converted if it changed:
+ *   v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
  *   truncated), x_t = (int32)(x_cmd BALBOT_X_CMD_Q); then, integer only:
  *   v_q += clip(v_t - v_q, +-BALBOT_RAMP_ACCEL_Q); ref_q += v_q, ref_i += ref_q >> Q_BITS,
  *   ref_q &= 2^Q_BITS - 1 (origin = ref_i counts + ref_q q);
@@ -204,7 +205,8 @@ $states
  *   and e u_raw > 0 (anti-windup); u_l = u_sum - u_delta, u_r = u_sum + u_delta
  *   (|u_l|, |u_r| <= v_lim by construction: the balance voltage is never given up for yaw).
  * PWM duty = sign(u) min(floor(|u| s + 0.5), BALBOT_PWM_MAX), s = BALBOT_DUTY_PER_VOLT
- *   (nominal) or s <- s (2 - v_bus BALBOT_INV_PWM_MAX s) once per sample (-> PWM_MAX / v_bus)
+ *   (nominal) or s <- s (2 - v_bus BALBOT_INV_PWM_MAX s) every two samples, split in halves
+ *   (e = v_bus BALBOT_INV_PWM_MAX s on one, s <- s (2 - e) on the next; -> PWM_MAX / v_bus)
  *   (round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
  *   BALBOT_DUTY2_PER_VOLT; the sign is the H-bridge direction).
  *
@@ -671,6 +673,9 @@ typedef struct {
     /* heading (of enc_r - enc_l), the same */
     int32_t yref_i, yref_q, w_q, w_t, yoff_q, psi_t;
     float w_last, psi_last;
+    uint8_t slot;                          /* the command looked at this sample (0..3) */
+    uint8_t newton_half;                   /* 1: the second half of the Newton step is due */
+    float newton_e;                        /* its first half, (v_bus / (2 PWM_MAX)) scale */
     uint16_t settle;                       /* settled samples while arming */
     uint8_t hist_index;                    /* oldest entry of the histories */
     uint8_t started;                       /* 1 once a good sample filled the histories */
@@ -797,6 +802,15 @@ static int32_t balbot_error_q(int32_t counts, int32_t whole, int32_t frac_off)
     return d * (int32_t)(1L << BALBOT_Q_BITS) - frac_off;
 }
 
+static void balbot_take(float cmd, float *last, int32_t *target, float k, uint32_t max_bits)
+{
+    /* a changed, plausible command: its target in q (float32 product, truncated) */
+    if (balbot_bits(cmd) != balbot_bits(*last) && balbot_abs_bits(cmd) <= max_bits) {
+        *last = cmd;
+        *target = (int32_t)(cmd * k);
+    }
+}
+
 static float balbot_q_to_counts(float x)
 {
     /* x 2^-Q_BITS exactly (an exponent change; x is integer valued here) */
@@ -828,6 +842,7 @@ static void balbot_setpoints_at(balbot_state_t *s, int32_t csum, int32_t cdiff)
     s->psi_t = 0;
     s->w_last = 0.0f;
     s->psi_last = 0.0f;
+    s->slot = 0;
 }
 
 void balbot_init(balbot_state_t *s, float theta0)
@@ -854,6 +869,8 @@ void balbot_init(balbot_state_t *s, float theta0)
     s->x_I = 0.0f;
     s->x_yaw = 0.0f;
     s->scale = BALBOT_DUTY2_PER_VOLT;
+    s->newton_half = 0;
+    s->newton_e = 0.0f;
     balbot_setpoints_at(s, 0, 0);
     s->settle = 0;
     s->hist_index = 0;
@@ -987,17 +1004,24 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     /* 4. bus voltage: the measured one when plausible (1/v by Newton), else nominal */
     if (balbot_bits(in->v_bus) >= BALBOT_V_BUS_MIN_BITS
         && balbot_bits(in->v_bus) <= BALBOT_V_BUS_MAX_BITS) {
-        /* scale tracks 2 PWM_MAX / v_bus: scale <- scale (2 - (v_bus / (2 PWM_MAX)) scale) */
+        /* scale tracks 2 PWM_MAX / v_bus by one Newton step every two samples, split in
+           halves: e = (v_bus / (2 PWM_MAX)) scale, then scale <- scale (2 - e) */
         /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
         v_lim = balbot_bits(in->v_bus) < balbot_bits(BALBOT_V_MAX) ? in->v_bus : BALBOT_V_MAX;
-        scale = s->scale * (2.0f - (in->v_bus * BALBOT_INV_2PWM_MAX) * s->scale);
-        s->scale = scale;
+        if (s->newton_half) {
+            s->scale = s->scale * (2.0f - s->newton_e);
+        } else {
+            s->newton_e = (in->v_bus * BALBOT_INV_2PWM_MAX) * s->scale;
+        }
+        s->newton_half = (uint8_t)!s->newton_half;
+        scale = s->scale;
     } else {
         if (balbot_abs_bits(in->v_bus) != 0) {
             fault |= BALBOT_FAULT_VBUS;
         }
         v_lim = BALBOT_V_MAX;
         s->scale = BALBOT_DUTY2_PER_VOLT;
+        s->newton_half = 0;
         scale = BALBOT_DUTY2_PER_VOLT;
     }
 
@@ -1058,43 +1082,41 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         return;
     }
 
-    /* 6. set-points in q (int32).  A command is converted to q (one float32 product,
-       truncated) only when it changes and lies within BALBOT_*_CMD_MAX (else it is
-       ignored); the ramps and the origins are integer, and an idle ramp costs a compare. */
-    if (balbot_bits(in->v_cmd) != balbot_bits(s->v_last)
-        && balbot_abs_bits(in->v_cmd) <= BALBOT_V_CMD_MAX_BITS) {
-        s->v_last = in->v_cmd;
-        s->v_t = (int32_t)(in->v_cmd * BALBOT_V_CMD_Q);
+    /* 6. set-points in q (int32).  One command per sample is looked at, in turn v_cmd,
+       x_cmd, yaw_rate_cmd, psi_cmd (a change waits at most 3 samples); it is converted to q
+       (one float32 product, truncated) when it changed and lies within BALBOT_*_CMD_MAX, else
+       ignored.  The ramps and the origins are integer; an idle ramp costs a compare. */
+    switch (s->slot) {
+    case 0u:
+        balbot_take(in->v_cmd, &s->v_last, &s->v_t, BALBOT_V_CMD_Q, BALBOT_V_CMD_MAX_BITS);
+        break;
+    case 1u:
+        balbot_take(in->x_cmd, &s->x_last, &s->x_t, BALBOT_X_CMD_Q, BALBOT_X_CMD_MAX_BITS);
+        break;
+    case 2u:
+        balbot_take(in->yaw_rate_cmd, &s->w_last, &s->w_t, BALBOT_W_CMD_Q,
+                    BALBOT_W_CMD_MAX_BITS);
+        break;
+    default:
+        balbot_take(in->psi_cmd, &s->psi_last, &s->psi_t, BALBOT_PSI_CMD_Q,
+                    BALBOT_PSI_CMD_MAX_BITS);
+        break;
     }
+    s->slot = (uint8_t)((s->slot + 1u) & 3u);
     if (s->v_q != s->v_t) {
         s->v_q = balbot_ramp_q(s->v_q, s->v_t, BALBOT_RAMP_ACCEL_Q);
     }
     if (s->v_q != 0) {
         balbot_advance(&s->ref_i, &s->ref_q, s->v_q);
     }
-    if (balbot_bits(in->x_cmd) != balbot_bits(s->x_last)
-        && balbot_abs_bits(in->x_cmd) <= BALBOT_X_CMD_MAX_BITS) {
-        s->x_last = in->x_cmd;
-        s->x_t = (int32_t)(in->x_cmd * BALBOT_X_CMD_Q);
-    }
     if (s->off_q != s->x_t) {
         s->off_q = balbot_ramp_q(s->off_q, s->x_t, BALBOT_RAMP_SPEED_Q);
-    }
-    if (balbot_bits(in->yaw_rate_cmd) != balbot_bits(s->w_last)
-        && balbot_abs_bits(in->yaw_rate_cmd) <= BALBOT_W_CMD_MAX_BITS) {
-        s->w_last = in->yaw_rate_cmd;
-        s->w_t = (int32_t)(in->yaw_rate_cmd * BALBOT_W_CMD_Q);
     }
     if (s->w_q != s->w_t) {
         s->w_q = balbot_ramp_q(s->w_q, s->w_t, BALBOT_YAW_RAMP_ACCEL_Q);
     }
     if (s->w_q != 0) {
         balbot_advance(&s->yref_i, &s->yref_q, s->w_q);
-    }
-    if (balbot_bits(in->psi_cmd) != balbot_bits(s->psi_last)
-        && balbot_abs_bits(in->psi_cmd) <= BALBOT_PSI_CMD_MAX_BITS) {
-        s->psi_last = in->psi_cmd;
-        s->psi_t = (int32_t)(in->psi_cmd * BALBOT_PSI_CMD_Q);
     }
     if (s->yoff_q != s->psi_t) {
         s->yoff_q = balbot_ramp_q(s->yoff_q, s->psi_t, BALBOT_YAW_RAMP_RATE_Q);
