@@ -381,6 +381,8 @@ def _emit_filter(b: ExportBundle) -> str:
                 "1: order 1 with CF_INCR_NUM[0] = -CF_DEN[1] (one product per sample)"),
         _define("BALBOT_CF_INCR_ANTI", "1" if _anti_form(b) else "0",
                 "1: order 2 with CF_INCR_NUM = [b, -b, 0] (b v computed once)"),
+        _define("BALBOT_CF_BE2", "1" if _be2_form(b) else "0",
+                "1: that and CF_DEN[2] = b (backward Euler): direct form I, two products"),
         _const("BALBOT_GDOT_PER_COUNT", 0.5 / b.counts_per_rad * b.vel_gain,
                "gamma_dot per count of (enc_l + enc_r) over the window [rad/s]"),
     ])
@@ -457,6 +459,10 @@ def _pole_form(b: ExportBundle) -> bool:
 def _anti_form(b: ExportBundle) -> bool:
     return (b.filter_order == 2 and _f32(b.cf_incr_num[1]) == _f32(-b.cf_incr_num[0])
             and b.cf_incr_num[2] == 0.0)
+
+
+def _be2_form(b: ExportBundle) -> bool:
+    return _anti_form(b) and _f32(b.cf_den[2]) == _f32(b.cf_incr_num[0])
 
 
 def setpoint_scales(b: ExportBundle) -> SetpointScales:
@@ -654,7 +660,8 @@ typedef struct {
 /* Controller state; set it with balbot_init() before the first balbot_step(). */
 typedef struct {
     float theta_acc_prev;                  /* previous accelerometer tilt [rad] */
-    float s_tilt[BALBOT_CF_ORDER];         /* DF2T states of D(z) */
+    float s_tilt[BALBOT_CF_ORDER];         /* states of D(z) (DF2T; BALBOT_CF_BE2: c[k-1..k-2]) */
+    float v_prev;                          /* D(z)'s previous input (BALBOT_CF_BE2) */
     int32_t csum_hist[BALBOT_VEL_WINDOW];  /* last N_w (enc_left + enc_right) */
     float theta_hist[BALBOT_VEL_WINDOW];   /* last N_w tilts [rad] */
     float theta, gamma_dot, theta_dot;     /* last good estimate */
@@ -849,6 +856,7 @@ void balbot_init(balbot_state_t *s, float theta0)
 {
     uint8_t i;
     s->theta_acc_prev = theta0;
+    s->v_prev = 0.0f;
     for (i = 0; i < BALBOT_CF_ORDER; ++i) {
         s->s_tilt[i] = 0.0f;
     }
@@ -953,6 +961,14 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
            theta = theta_acc + p (theta[k-1] + Ts w_y - theta_acc) */
         (void)v;
         c = BALBOT_CF_INCR_NUM[0] * (gyro_incr + s->theta - theta_acc);
+#elif BALBOT_CF_ORDER == 2 && BALBOT_CF_BE2
+        /* CF_INCR_NUM = [b, -b, 0] and CF_DEN[2] = b: D(z) in direct form I,
+           c[k] = b (v[k] - v[k-1] - c[k-2]) - CF_DEN[1] c[k-1]; s_tilt = [c[k-1], c[k-2]] */
+        c = BALBOT_CF_INCR_NUM[0] * (v - s->v_prev - s->s_tilt[1])
+            - BALBOT_CF_DEN[1] * s->s_tilt[0];
+        s->v_prev = v;
+        s->s_tilt[1] = s->s_tilt[0];
+        s->s_tilt[0] = c;
 #elif BALBOT_CF_ORDER == 2 && BALBOT_CF_INCR_ANTI
         {
             /* CF_INCR_NUM = [b, -b, 0]: the DF2T with b v formed once */

@@ -47,6 +47,15 @@ def vectors(exported) -> dict:
     return fw.load_vectors(exported)
 
 
+BALBOA = Path(__file__).resolve().parent.parent / "params" / "balboa_32u4.toml"
+
+
+@pytest.fixture(scope="module")
+def exported_balboa(tmp_path_factory) -> Path:
+    """The Balboa preset: order-2 backward-Euler filter (BALBOT_CF_BE2), 400-step PWM."""
+    return _export(tmp_path_factory.mktemp("fw_balboa"), str(BALBOA))
+
+
 def _header_int(folder: Path, name: str) -> int:
     m = re.search(rf"#define BALBOT_{name} (\d+)[uUL]*", (folder / "balbot_gains.h").read_text())
     assert m, name
@@ -106,6 +115,21 @@ def test_simavr_replay_equals_python(exported, vectors, lab, tmp_path):
         (tmp_path / f).write_text((exported / f).read_text())
     rows, cycles = fw.replay_simavr(tmp_path, vectors)
     _compare(rows, vectors, lab.robot.battery.voltage)
+    assert cycles["armed_samples"] > 100
+
+
+def test_balboa_replays_equal_python_on_host_and_simavr(exported_balboa, tmp_path):
+    """The Balboa export runs the other filter form (direct form I of the order-2 backward
+    Euler D(z)) and another PWM range: host and simavr against its own vectors."""
+    _need("gcc", "avr-gcc", "simavr")
+    assert "#define BALBOT_CF_BE2 1" in (exported_balboa / "balbot_gains.h").read_text()
+    vec = fw.load_vectors(exported_balboa)
+    v_max = _header_float(exported_balboa, "V_MAX")
+    _compare(fw.replay_host(exported_balboa, vec), vec, v_max)
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported_balboa / f).read_text())
+    rows, cycles = fw.replay_simavr(tmp_path, vec)
+    _compare(rows, vec, v_max)
     assert cycles["armed_samples"] > 100
 
 
@@ -333,16 +357,21 @@ def test_c_controller_at_5_km_behaves_as_at_the_origin(exported, lab, tmp_path):
 
 
 # ----------------------------------------------------------------------------- cycles
-def test_cycles_per_step_on_the_32u4(exported, tmp_path):
-    """simavr counts cycles exactly (deterministic, not a timing measurement)."""
+@pytest.mark.parametrize("robot", ["lab", "balboa"])
+def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot):
+    """simavr counts cycles exactly (deterministic, not a timing measurement): at most 8,000
+    per step (5 % of a 10 ms period at 16 MHz) balancing in place and with all four
+    set-point ramps live and every command changing at every sample, for both presets."""
     _need("avr-gcc", "simavr")
+    src = exported if robot == "lab" else exported_balboa
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
-        (tmp_path / f).write_text((exported / f).read_text())
+        (tmp_path / f).write_text((src / f).read_text())
     still = fw.bench(tmp_path, still=True)
     moving = fw.bench(tmp_path)
     assert still["samples"] == moving["samples"] == 300
-    assert still["worst"] <= 8000, still  # balancing in place: 5 % of a 10 ms period
-    assert moving["worst"] <= 10000, moving  # all four set-point ramps live
+    assert still["worst"] <= fw.TARGET_CYCLES == 8000, still
+    assert moving["worst"] <= fw.TARGET_CYCLES, moving
+    assert moving["mean"] != still["mean"]  # the two benches run different paths
 
 
 # ----------------------------------------------------------------------------- JSON
