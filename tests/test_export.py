@@ -431,8 +431,12 @@ class Scenario:
 
 SCENARIOS = [
     Scenario("nominal start, integral, set-point step"),
-    Scenario("saturating: a kick", kick=1.8),
-    Scenario("saturating, anti-windup off", kick=1.8, anti_windup=False),
+    # a 1.6 rad/s kick saturates for 20+ samples and the robot recovers whatever the phase of
+    # the set-point response (every step time within +-30 ms, either anti-windup setting);
+    # 1.8 rad/s recovered or fell depending on +-10 ms of that phase (the firmware takes a
+    # changed command within 3 samples), which made the closing assertion a coin toss
+    Scenario("saturating: a kick", kick=1.6),
+    Scenario("saturating, anti-windup off", kick=1.6, anti_windup=False),
     Scenario("nominal design (no integral)", integral=False, x_ref=0.0),
     Scenario("order-2 tustin filter, 0.1 Hz",
              filter_opts=FilterOptions(order=2, fc=0.1, method="tustin")),

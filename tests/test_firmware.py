@@ -360,18 +360,20 @@ def test_c_controller_at_5_km_behaves_as_at_the_origin(exported, lab, tmp_path):
 @pytest.mark.parametrize("robot", ["lab", "balboa"])
 def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot):
     """simavr counts cycles exactly (deterministic, not a timing measurement): at most 8,000
-    per step (5 % of a 10 ms period at 16 MHz) balancing in place and with all four
-    set-point ramps live and every command changing at every sample, for both presets."""
+    per step (5 % of a 10 ms period at 16 MHz) balancing in place, with all four set-point
+    ramps live, and with every command changing at every sample too, for both presets."""
     _need("avr-gcc", "simavr")
     src = exported if robot == "lab" else exported_balboa
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
         (tmp_path / f).write_text((src / f).read_text())
     still = fw.bench(tmp_path, still=True)
     moving = fw.bench(tmp_path)
-    assert still["samples"] == moving["samples"] == 300
+    joystick = fw.bench(tmp_path, joystick=True)
+    assert still["samples"] == moving["samples"] == joystick["samples"] == 300
     assert still["worst"] <= fw.TARGET_CYCLES == 8000, still
     assert moving["worst"] <= fw.TARGET_CYCLES, moving
-    assert moving["mean"] != still["mean"]  # the two benches run different paths
+    assert joystick["worst"] <= fw.TARGET_CYCLES, joystick
+    assert len({still["mean"], moving["mean"], joystick["mean"]}) == 3  # different paths
 
 
 # ----------------------------------------------------------------------------- JSON

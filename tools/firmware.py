@@ -324,16 +324,20 @@ int main(void)
         /* a robot balancing near upright with sensor noise and a measured bus voltage near
            its nominal (the Newton step runs); BENCH_STILL: in place, no command; else from
            k = 151 driving and turning with all four set-point ramps live at once (speed,
-           yaw rate, position and heading commands stepped) and every command changing at
-           every sample (a joystick: each is converted anew) */
+           yaw rate, position and heading commands stepped); BENCH_JOYSTICK: and every
+           command changing at every sample (each is converted anew) */
+#ifdef BENCH_JOYSTICK
         const float jitter = (float)(k & 3u) * 0.001f;
+#else
+        const float jitter = 0.0f;
+#endif
         in.acc[BALBOT_IMU_BODY_X_AXIS] = BALBOT_IMU_BODY_X_SIGN * ((k & 1) ? -0.3f : 0.25f);
         in.acc[BALBOT_IMU_BODY_Y_AXIS] = 0.01f;
         in.acc[BALBOT_IMU_BODY_Z_AXIS] = BALBOT_IMU_BODY_Z_SIGN * (9.80f + (float)(k & 3) * 0.01f);
         in.gyro[BALBOT_IMU_BODY_X_AXIS] = 0.001f;
         in.gyro[BALBOT_IMU_BODY_Y_AXIS] = BALBOT_IMU_BODY_Y_SIGN * ((k & 1) ? 0.01f : -0.012f);
         in.gyro[BALBOT_IMU_BODY_Z_AXIS] = 0.002f;
-        in.v_bus = BENCH_V_BUS * (1.0f + jitter);
+        in.v_bus = BENCH_V_BUS * (1.0f + (float)(k & 3u) * 0.001f); /* ADC noise */
 #ifdef BENCH_STILL
         in.enc_left = (int32_t)(k & 7u);
         in.enc_right = (int32_t)((k >> 1) & 7u);
@@ -375,13 +379,14 @@ def nominal_v_bus(folder: Path) -> float:
     return pwm / dpv
 
 
-def bench(folder: Path, still: bool = False) -> dict:
+def bench(folder: Path, still: bool = False, joystick: bool = False) -> dict:
     """Cycles of balbot_step on an ATmega32U4 (avr-gcc -Os, simavr at 16 MHz), armed;
     ``still``: balancing in place (no commands), else driving and turning with every
-    set-point ramp live."""
+    set-point ramp live; ``joystick``: and every command changing at every sample."""
     (folder / "bench.c").write_text(BENCH)
     v_bus = nominal_v_bus(folder)
-    run([*AVR, *(["-DBENCH_STILL"] if still else []), f"-DBENCH_V_BUS={v_bus!r}f",
+    flags = ["-DBENCH_STILL"] if still else (["-DBENCH_JOYSTICK"] if joystick else [])
+    run([*AVR, *flags, f"-DBENCH_V_BUS={v_bus!r}f",
          "-std=gnu99", "-o", "bench.elf", "bench.c", "balbot_controller.c", "-lm"], folder)
     done = run(["simavr", "-m", "atmega32u4", "-f", "16000000", "bench.elf"], folder,
                timeout=600)
@@ -476,8 +481,9 @@ def main(argv: list[str]) -> int:
     for arg in argv[2:]:
         folder = Path(arg)
         rows.append((robot_name(folder), "balancing in place", bench(folder, still=True)))
-        rows.append((robot_name(folder), "all four ramps live, commands changing",
-                     bench(folder)))
+        rows.append((robot_name(folder), "all four set-point ramps live", bench(folder)))
+        rows.append((robot_name(folder), "and every command changing at every sample",
+                     bench(folder, joystick=True)))
     worst = max(r[2]["worst"] for r in rows)
     print(f"cycles per step: {worst} (worst case of every robot and mode; target"
           f" <= {TARGET_CYCLES})")

@@ -28,8 +28,9 @@
  *   (x_I[k] is the integrator state before this sample's update.)
  *   v_lim = min(measured v_bus, BALBOT_V_MAX) if v_bus is within BALBOT_V_BUS_{MIN,MAX}_BITS,
  *   else BALBOT_V_MAX (the command limit).
- * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); a command is
- *   converted only when it changes: v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
+ * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); one command
+ *   per sample is looked at (v, x, yaw rate, heading in turn) and converted if it changed:
+ *   v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
  *   truncated), x_t = (int32)(x_cmd BALBOT_X_CMD_Q); then, integer only:
  *   v_q += clip(v_t - v_q, +-BALBOT_RAMP_ACCEL_Q); ref_q += v_q, ref_i += ref_q >> Q_BITS,
  *   ref_q &= 2^Q_BITS - 1 (origin = ref_i counts + ref_q q);
@@ -46,7 +47,8 @@
  *   and e u_raw > 0 (anti-windup); u_l = u_sum - u_delta, u_r = u_sum + u_delta
  *   (|u_l|, |u_r| <= v_lim by construction: the balance voltage is never given up for yaw).
  * PWM duty = sign(u) min(floor(|u| s + 0.5), BALBOT_PWM_MAX), s = BALBOT_DUTY_PER_VOLT
- *   (nominal) or s <- s (2 - v_bus BALBOT_INV_PWM_MAX s) once per sample (-> PWM_MAX / v_bus)
+ *   (nominal) or s <- s (2 - v_bus BALBOT_INV_PWM_MAX s) every two samples, split in halves
+ *   (e = v_bus BALBOT_INV_PWM_MAX s on one, s <- s (2 - e) on the next; -> PWM_MAX / v_bus)
  *   (round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
  *   BALBOT_DUTY2_PER_VOLT; the sign is the H-bridge direction).
  *
@@ -128,6 +130,7 @@ static const float BALBOT_CF_INCR_NUM[BALBOT_CF_ORDER + 1] = {0.987589583f, 0.0f
 static const float BALBOT_VEL_GAIN = 33.3333333f; /* 1 / (N_w Ts) [1/s] */
 #define BALBOT_CF_POLE_FORM 1 /* 1: order 1 with CF_INCR_NUM[0] = -CF_DEN[1] (one product per sample) */
 #define BALBOT_CF_INCR_ANTI 0 /* 1: order 2 with CF_INCR_NUM = [b, -b, 0] (b v computed once) */
+#define BALBOT_CF_BE2 0 /* 1: that and CF_DEN[2] = b (backward Euler): direct form I, two products */
 static const float BALBOT_GDOT_PER_COUNT = 0.0545415391f; /* gamma_dot per count of (enc_l + enc_r) over the window [rad/s] */
 
 #define BALBOT_ENCODER_CPR 64 /* encoder counts per MOTOR revolution (after quadrature) */
