@@ -27,7 +27,10 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    count, :data:`Q_BITS`), so that they do not lose resolution far from the start and
    cost no float operation while a ramp is idle: the forward origin is an integer count
    plus a fraction in ``q``; a command is converted to ``q`` (float32 product, truncated)
-   only when it changes; forward velocity command ``v_cmd`` [m/s] rate-limited by
+   only when it changes (float32 bits), and only one command is looked at per sample, in
+   turn ``v_cmd``, ``x_ref``, ``yaw_rate_cmd``, ``psi_cmd`` from the first armed sample (a
+   change waits at most 3 samples; no sample pays more than one conversion); forward
+   velocity command ``v_cmd`` [m/s] rate-limited by
    ``ramp_accel`` and integrated into the origin; position command ``x_ref`` [m]
    (relative to the origin) rate-limited by ``ramp_speed``.  The same for yaw
    (``yaw_rate_cmd`` [rad/s] by ``yaw_ramp_accel``, ``psi_cmd`` [rad] by
@@ -51,9 +54,11 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
 9. PWM duty codes ``round(u * s)``, round half away from zero (``(floor(2 |u| s) + 1) >> 1``:
    no addition of 0.5), clipped to
    ``+-(2^bits - 1)``; ``s = (2^bits - 1) / V_max`` (nominal) or, with a measured bus
-   voltage, ``s`` tracks ``(2^bits - 1) / v_bus`` by one Newton step
-   ``s <- s (2 - (v_bus / (2^bits - 1)) s)`` per sample (no division; the relative error squares
-   at each sample: 12 % off -> 1.4 % -> 2e-4 -> 4e-8 after three samples).
+   voltage, ``s`` tracks ``(2^bits - 1) / v_bus`` by Newton steps
+   ``s <- s (2 - (v_bus / (2^bits - 1)) s)`` (no division; the relative error squares at each
+   step: 12 % off -> 1.4 % -> 2e-4 -> 4e-8 after three steps).  With the firmware's fixed-point
+   set-points one step takes two samples, split in halves (``e = (v_bus / (2^bits - 1)) s``
+   on one, ``s <- s (2 - e)`` on the next: no sample pays a whole step); else one per sample.
 
 Defaults: :data:`LEGACY_FIRMWARE` (every check off, armed from the first sample, no
 ramps, set-points relative to encoder zero, exact ``atan2``) so that

@@ -145,7 +145,8 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                            "u_l = u_sum - u_delta, u_r = u_sum + u_delta (no further clip)"],
         "duty_rounding": "duty = sign(u) min(floor(|u| s + 0.5), pwm_max), round half away"
                          " from zero; s = duty_per_volt, or with a measured bus voltage"
-                         " s <- s (2 - (v_bus / pwm_max) s) once per sample; computed as"
+                         " s <- s (2 - (v_bus / pwm_max) s) every two samples, in halves (e = (v_bus /"
+                         " pwm_max) s on one sample, s <- s (2 - e) on the next); computed as"
                          " (floor(2 |u| s) + 1) >> 1 (no addition of 0.5); NaN gives 0",
         "imu": {
             "axes": list(b.imu_axes),
@@ -175,7 +176,9 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
             "setpoints": {
                 "q_bits": Q_BITS,
                 "form": "int32 in q = 2^-q_bits counts (of enc_l + enc_r forward, enc_r - enc_l"
-                        " yaw); a command is converted only when it changes: target ="
+                        " yaw); one command per sample is looked at, in turn v_cmd, x_cmd,"
+                        " yaw_rate_cmd, psi_cmd from the first armed sample, and converted"
+                        " when it changed (float32 bits): target ="
                         " trunc(float32(cmd * factor)); rate += clip(target - rate, +-step);"
                         " frac += rate, whole += frac >> q_bits, frac &= 2^q_bits - 1; offset +="
                         " clip(target - offset, +-step); e_q = (counts - whole) 2^q_bits - frac -"
