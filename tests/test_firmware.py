@@ -216,6 +216,64 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
     assert any(o["fault"] & 4 for o in rows) and any(o["fault"] & 2 for o in rows)
 
 
+def test_c_setpoint_ramps_follow_the_rates_the_header_states(exported, tmp_path):
+    """On the C alone, a still robot (theta = 0 exactly, encoders at 0) after arming: a
+    position step x_cmd is taken within 3 samples and ramped at ramp_speed to x_cmd / r_w of
+    e_gamma; v_cmd moves the origin at v_cmd once ramped up at ramp_accel; a heading step
+    moves e_psi at yaw_ramp_rate to psi_cmd w / r counts per rad of wheel angle.  Oracles:
+    the firmware's documented rates and the wheel geometry in closed form."""
+    from balbot_cli.controller import FirmwareConfig
+
+    _need("gcc")
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((exported / f).read_text())
+    exe = fw.build_host(tmp_path)
+    fwc = FirmwareConfig.for_robot(11.1)
+    ts = _header_float(exported, "TS")
+    r_w = _header_float(exported, "WHEEL_RADIUS")
+    w = _header_float(exported, "WHEEL_DISTANCE")
+    cpr = _header_int(exported, "ENCODER_CPR") * _header_float(exported, "GEAR_RATIO")
+    counts_per_rad_yaw = w / r_w * cpr / (2 * math.pi)  # of enc_r - enc_l per rad of yaw
+
+    def run_still(n: int, cmd_from: int, **cmd) -> list[dict]:
+        drv = fw.Driver(exe, 0.0)
+        rows = []
+        for k in range(n):
+            acc = [0.0, 0.01 if k & 1 else -0.01, 9.81]  # upright, not stuck
+            rows.append(drv.step(0, 0, acc, [0.0, 0.0, 0.0],
+                                 **({key: v for key, v in cmd.items()} if k >= cmd_from
+                                    else {})))
+        drv.close()
+        return rows
+
+    k0 = 80
+    rows = run_still(160, k0, x_cmd=0.1)
+    assert all(r["mode"] == 2 for r in rows[60:]) and rows[k0 - 1]["e_gamma"] == 0.0
+    e = np.array([r["e_gamma"] for r in rows])
+    moving = np.nonzero(np.diff(e))[0] + 1
+    assert k0 <= moving[0] <= k0 + 3  # taken within 3 samples
+    steps = -np.diff(e)[moving[:-1] - 1]
+    assert_close(steps, fwc.ramp_speed * ts / r_w, rtol=2e-4, atol=0, what="ramp [rad/sample]")
+    assert len(moving) == math.ceil(0.1 / (fwc.ramp_speed * ts) - 1e-6)
+    assert_close(e[-1], -0.1 / r_w, rtol=1e-4, atol=0, what="x_cmd / r_w")
+
+    rows = run_still(260, k0, v_cmd=0.2)
+    e = np.array([r["e_gamma"] for r in rows])
+    slope = -np.diff(e)  # origin speed in wheel angle per sample
+    assert_close(slope[-30:], 0.2 * ts / r_w, rtol=2e-3, atol=0, what="v_cmd ts / r_w")
+    ramp = np.nonzero((slope > 1e-9) & (slope < 0.2 * ts / r_w * 0.999))[0]
+    assert_close(np.diff(slope[ramp][2:-2]), fwc.ramp_accel * ts * ts / r_w, rtol=2e-2,
+                 atol=0, what="ramp_accel ts^2 / r_w")
+
+    rows = run_still(200, k0, psi_cmd=0.2)
+    ep = np.array([r["e_psi"] for r in rows])
+    moving = np.nonzero(np.diff(ep))[0] + 1
+    assert k0 <= moving[0] <= k0 + 3
+    assert_close(-np.diff(ep)[moving[:-1] - 1], fwc.yaw_ramp_rate * ts * counts_per_rad_yaw,
+                 rtol=2e-4, atol=0, what="yaw ramp [counts/sample]")
+    assert_close(ep[-1], -0.2 * counts_per_rad_yaw, rtol=1e-4, atol=0, what="psi_cmd counts")
+
+
 def test_prefix_renames_every_symbol(tmp_path):
     _need("gcc")
     folder = _export(tmp_path / "p", "--prefix", "robot1")
