@@ -145,8 +145,9 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                            "u_l = u_sum - u_delta, u_r = u_sum + u_delta (no further clip)"],
         "duty_rounding": "duty = sign(u) min(floor(|u| s + 0.5), pwm_max), round half away"
                          " from zero; s = duty_per_volt, or with a measured bus voltage"
-                         " s <- s (2 - (v_bus / pwm_max) s) every two samples, in halves (e = (v_bus /"
-                         " pwm_max) s on one sample, s <- s (2 - e) on the next); computed as"
+                         " s <- s (2 - (v_bus / pwm_max) s) every two samples, in halves"
+                         " (e = (v_bus / pwm_max) s on one sample, s <- s (2 - e) on the next);"
+                         " computed as"
                          " (floor(2 |u| s) + 1) >> 1 (no addition of 0.5); NaN gives 0",
         "imu": {
             "axes": list(b.imu_axes),
