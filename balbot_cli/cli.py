@@ -155,9 +155,31 @@ def _global_debug(args: list[str]) -> bool:
     return False
 
 
+def _command_app(args: list[str]) -> typer.Typer:
+    """The app to run ``args`` with: when they name a command (after the global options),
+    a copy of :data:`app` holding that command only, so that typer builds the options of
+    one command instead of all thirteen (~20 ms of every run); else :data:`app` itself
+    (``balbot --help``, ``--version``, an unknown command and its suggestions)."""
+    import copy
+
+    for arg in args:
+        if arg == "--debug":
+            continue
+        if arg.startswith("-"):
+            return app
+        infos = [c for c in app.registered_commands
+                 if (c.name or c.callback.__name__.replace("_", "-")) == arg]
+        if len(infos) != 1:
+            return app
+        lean = copy.copy(app)
+        lean.registered_commands = infos
+        return lean
+    return app
+
+
 def _run(args: list[str], debug: bool) -> int:
     try:
-        result = app(args=args, prog_name="balbot", standalone_mode=False)
+        result = _command_app(args)(args=args, prog_name="balbot", standalone_mode=False)
     except typer.Exit as exc:
         return int(exc.exit_code)
     except typer.Abort:

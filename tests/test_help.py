@@ -85,3 +85,22 @@ def test_unknown_option_is_a_one_line_usage_error(capsys, name):
     out, err = capsys.readouterr()
     assert code == 2
     assert "--no-such-option" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_a_command_runs_as_in_the_whole_app(capsys, name):
+    """main() gives typer only the named command (cli._command_app); oracle: the same help
+    and the same usage error from the app with all commands (typer's own group)."""
+    from typer.testing import CliRunner
+
+    runner = CliRunner()
+    for args in ([name, "--help"], [name, "--no-such-option"]):
+        code = main(list(args))
+        out, err = capsys.readouterr()
+        whole = runner.invoke(app, args, prog_name="balbot")
+        assert code == whole.exit_code, args
+        if code == 0:
+            assert out == whole.output, args
+        else:  # main prints click's message on one line; the group prints it after usage
+            assert err.startswith("balbot: error: No such option: --no-such-option"), err
+            assert "No such option: --no-such-option" in whole.output
