@@ -29,7 +29,8 @@ import numpy as np
 from .errors import DesignError
 
 __all__ = ["expm", "zoh", "dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles",
-           "BatchMargins", "margins", "frequency_grid", "ImplementedBasis", "implemented_basis",
+           "BatchMargins", "margins", "loop_grid", "frequency_grid", "ImplementedBasis",
+           "implemented_basis",
            "implemented_gains", "step_responses", "output_responses"]
 
 
@@ -307,8 +308,25 @@ def _golden_max(fun, lo: np.ndarray, hi: np.ndarray, iters: int = 32):
     return np.fmax(fc, fd)
 
 
+def loop_grid(Phi: np.ndarray, Gamma: np.ndarray, gains: np.ndarray, w: np.ndarray,
+              M: np.ndarray | None = None) -> np.ndarray:
+    """``L(e^{jw})`` (N, W) of the loops ``u = -(gains @ M) x`` around one ``Phi``, ``Gamma``.
+
+    ``L = gains @ M (zI - Phi)^{-1} Gamma``: one (W, n, n) complex solve shared by every
+    design, then one (N, k) x (k, W) product, instead of N x W characteristic-polynomial
+    products.  ``M`` (k, n) is the identity when omitted (then ``gains`` is ``K`` itself).
+    """
+    phi = np.asarray(Phi, float)
+    n = phi.shape[0]
+    z = np.exp(1j * np.asarray(w, float))
+    res = np.linalg.solve(z[:, None, None] * np.eye(n) - phi,
+                          np.broadcast_to(np.asarray(Gamma, float)[:, :1], (z.size, n, 1)))
+    h = res[..., 0] if M is None else res[..., 0] @ np.asarray(M, float).T  # (W, k)
+    return np.asarray(gains, float) @ h.T
+
+
 def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
-            w: np.ndarray | None = None) -> BatchMargins:
+            w: np.ndarray | None = None, grid: np.ndarray | None = None) -> BatchMargins:
     """Gain interval, phase margin and symmetric disk margin of N stable rank-one loops.
 
     The definitions of :func:`balbot_cli.design.loop_margins`: candidate gains
@@ -318,6 +336,8 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     :math:`|\\angle(-L)|` over the unit-gain crossings (sign changes of :math:`|L|^2 - 1`);
     :math:`\\alpha = 1/\\max_\\omega |S - 1/2|`, :math:`S = 1/(1 + L)`, golden-section
     refined around the grid maximum.  ``poles_ol`` is (n,) when all loops share it.
+    ``grid``: ``L`` (N, W) on ``w`` when already known (:func:`loop_grid`); it only brackets,
+    the refinement is on the eigenvalue form.
     """
     poles_cl = np.asarray(poles_cl, complex)
     N = poles_cl.shape[0]
@@ -327,7 +347,9 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     if N > _MARGIN_CHUNK:  # rows in cache-sized blocks (the grid arrays are N x W complex)
         parts = [margins(poles_cl[i:i + _MARGIN_CHUNK],
                          poles_ol if shared else poles_ol[i:i + _MARGIN_CHUNK],
-                         ts[i:i + _MARGIN_CHUNK], w) for i in range(0, N, _MARGIN_CHUNK)]
+                         ts[i:i + _MARGIN_CHUNK], w,
+                         None if grid is None else grid[i:i + _MARGIN_CHUNK])
+                 for i in range(0, N, _MARGIN_CHUNK)]
         return BatchMargins(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                               ("gain_min", "gain_max", "phase_deg", "phase_crossover_hz",
                                "disk_alpha")))
@@ -342,13 +364,23 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     # sign(|L|^2 - 1) = sign(|p_cl - p_ol|^2 - |p_ol|^2)
     z = np.exp(1j * w)[None, :]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        p_ol = _char(z, poles_ol[None, :] if shared else poles_ol)
-        p_cl = _char(z, poles_cl)
-        cross = p_cl * np.conj(p_ol)
-        im = cross.imag
-        ol2 = p_ol.real ** 2 + p_ol.imag ** 2
-        cl2 = p_cl.real ** 2 + p_cl.imag ** 2
-        mag = cl2 - 2.0 * cross.real  # |p_cl - p_ol|^2 - |p_ol|^2
+        if grid is None:
+            p_ol = _char(z, poles_ol[None, :] if shared else poles_ol)
+            p_cl = _char(z, poles_cl)
+            cross = p_cl * np.conj(p_ol)
+            im = cross.imag
+            ol2 = p_ol.real ** 2 + p_ol.imag ** 2
+            cl2 = p_cl.real ** 2 + p_cl.imag ** 2
+            mag = cl2 - 2.0 * cross.real  # |p_cl - p_ol|^2 - |p_ol|^2
+            # |2 p_ol - p_cl|^2 / |p_cl|^2 = (4 |p_ol|^2 - 4 Re(p_cl conj p_ol) + |p_cl|^2)
+            #  / |p_cl|^2: 4 |S - 1/2|^2
+            m2 = (4.0 * ol2 - 4.0 * cross.real + cl2) / cl2
+        else:  # the same signs and ratio from L itself
+            L = np.asarray(grid, complex)
+            im = L.imag
+            l2 = L.real ** 2 + L.imag ** 2
+            mag = l2 - 1.0
+            m2 = (l2 - 2.0 * L.real + 1.0) / (l2 + 2.0 * L.real + 1.0)  # |1 - L|^2/|1 + L|^2
     all_rows = np.arange(N)
 
     # --- gain interval
@@ -390,9 +422,6 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
             m = np.abs(1.0 / (1.0 + v) - 0.5)
         return np.where(np.isinf(v), 0.5, m)
 
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        # |2 p_ol - p_cl|^2 / |p_cl|^2 = (4 |p_ol|^2 - 4 Re(p_cl conj p_ol) + |p_cl|^2) / |p_cl|^2
-        m2 = (4.0 * ol2 - 4.0 * cross.real + cl2) / cl2
     i = np.argmax(m2, axis=1)
     lo, hi = w[np.maximum(i - 1, 0)], w[np.minimum(i + 1, w.size - 1)]
     top = _golden_max(lambda x: half_s_minus_t(all_rows, x), lo, hi)

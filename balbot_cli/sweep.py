@@ -302,7 +302,9 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         g_idx = sel[good]
         if g_idx.size:
             ol = np.linalg.eigvals(phi_e)
-            m = lb.margins(lq.poles[good], ol, ts)
+            w = lb.frequency_grid()
+            m = lb.margins(lq.poles[good], ol, ts, w,
+                           lb.loop_grid(phi_e, gamma_e, lq.K[good][:, 0, :], w))
             out["gain_min"][g_idx], out["gain_max"][g_idx] = m.gain_min, m.gain_max
             out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
         n_w = robot.estimator.window_samples(float(ts))
@@ -332,7 +334,10 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                 s_idx = idx[stable]
                 if s_idx.size:
                     ol = np.linalg.eigvals(basis.Phi)
-                    m = lb.margins(cl[stable], ol, ts)
+                    w = lb.frequency_grid()
+                    m = lb.margins(cl[stable], ol, ts, w,
+                                   lb.loop_grid(basis.Phi, basis.Gamma,
+                                                ke[sub_mask][stable], w, basis.M))
                     out["gain_min_implemented"][s_idx] = m.gain_min
                     out["gain_max_implemented"][s_idx] = m.gain_max
                     out["phase_margin_implemented"][s_idx] = m.phase_deg

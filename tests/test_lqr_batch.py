@@ -151,6 +151,29 @@ def test_step_responses_equal_a_plain_loop():
             x = a[i] @ x
 
 
+def test_loop_grid_equals_the_eigenvalue_form_and_margins_agree(lab_e):
+    """Oracle: L from closed- and open-loop eigenvalues (determinant lemma), and the margins
+    computed without the precomputed grid."""
+    d, phi_e, gamma_e = lab_e
+    rng = np.random.default_rng(9)
+    n = 40
+    q = np.zeros((n, 5, 5))
+    q[:, range(5), range(5)] = np.column_stack([10 ** rng.uniform(-2, 0, n),
+                                                10 ** rng.uniform(0.5, 2, n),
+                                                10 ** rng.uniform(3, 4.5, n),
+                                                np.zeros(n), np.zeros(n)])
+    sol = lb.dlqr(phi_e, gamma_e, q, (10 ** rng.uniform(1.7, 3.7, n))[:, None, None])
+    w = lb.frequency_grid()
+    ol = np.linalg.eigvals(phi_e)
+    grid = lb.loop_grid(phi_e, gamma_e, sol.K[:, 0, :], w)
+    ref = lb.loop_from_poles(w, sol.poles, ol)
+    assert_close(grid, ref, rtol=1e-7, atol=0.0)
+    m = lb.margins(sol.poles, ol, d.Ts, w, grid)
+    m0 = lb.margins(sol.poles, ol, d.Ts, w)
+    for f in ("gain_min", "gain_max", "phase_deg", "disk_alpha"):
+        assert_close(getattr(m, f), getattr(m0, f), rtol=1e-9, atol=0.0, what=f)
+
+
 @pytest.mark.parametrize(("samples", "block"), [(37, 8), (1001, 32), (5, 32), (64, 16)])
 def test_output_responses_equal_a_plain_loop(samples, block):
     """Oracle: x <- A x one sample at a time, y = C x (per-design and shared C)."""
