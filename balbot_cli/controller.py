@@ -17,16 +17,19 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    ``s = -f_x / g``, ``c = f_z / g`` (``theta - theta^5/30 + ...`` for ``|f| = g``); see
    :func:`fast_tilt`);
 3. arming (modes ``DISARMED -> ARMING -> ARMED``): with ``arm`` on and no latched
-   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt`` and
-   ``|theta_dot| < arm_rate`` arm the motors; at arming the integrators restart at 0 and
-   (``capture_reference``) the set-points start at the current encoder position and
-   heading.  ``|theta_hat| > fall_limit`` while armed latches ``FAULT_FALL``.  Latched
+   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt``,
+   ``|theta_dot| < arm_rate`` and body ``f_z >= arm_fz_min`` (not lying on a side, where
+   the tilt reads ~0, nor upside down) arm the motors; at arming the integrators restart
+   at 0 and (``capture_reference``) the set-points start at the current encoder position
+   and heading.  While armed, ``|theta_hat| > fall_limit`` or ``fall_fz_samples`` good
+   samples in a row with ``f_z < fall_fz_min`` latch ``FAULT_FALL``.  Latched
    faults clear only when ``arm`` goes off; until then (and whenever not ARMED) all
    voltages and duties are 0 and the integrators are held at 0;
 4. set-points in integer arithmetic (:class:`SetpointScales`: ``q`` = 1/256 encoder
    count, :data:`Q_BITS`), so that they do not lose resolution far from the start and
    cost no float operation while a ramp is idle: the forward origin is an integer count
-   plus a fraction in ``q``; a command is converted to ``q`` (float32 product, truncated)
+   plus a fraction in ``q``; the error ``counts - origin`` is clamped to +-(2^22 - 1)
+   counts before it is scaled (monotonic, within int32); a command is converted to ``q`` (float32 product, truncated)
    only when it changes (float32 bits), and only one command is looked at per sample, in
    turn ``v_cmd``, ``x_ref``, ``yaw_rate_cmd``, ``psi_cmd`` from the first armed sample (a
    change waits at most 3 samples; no sample pays more than one conversion); forward
@@ -53,12 +56,15 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
 8. ``u_l = u_sum - u_delta``, ``u_r = u_sum + u_delta`` (within +-v_lim by construction);
 9. PWM duty codes ``round(u * s)``, round half away from zero (``(floor(2 |u| s) + 1) >> 1``:
    no addition of 0.5), clipped to
-   ``+-(2^bits - 1)``; ``s = (2^bits - 1) / V_max`` (nominal) or, with a measured bus
-   voltage, ``s`` tracks ``(2^bits - 1) / v_bus`` by Newton steps
-   ``s <- s (2 - (v_bus / (2^bits - 1)) s)`` (no division; the relative error squares at each
-   step: 12 % off -> 1.4 % -> 2e-4 -> 4e-8 after three steps).  With the firmware's fixed-point
-   set-points one step takes two samples, split in halves (``e = (v_bus / (2^bits - 1)) s``
-   on one, ``s <- s (2 - e)`` on the next: no sample pays a whole step); else one per sample.
+   ``+-(2^bits - 1)`` after rounding (the sign of ``u``); ``s = (2^bits - 1) / V_max``
+   (nominal) or, with a measured bus voltage, ``s`` tracks ``P / v_bus`` (``P`` the largest
+   code) by Newton steps ``s <- s (2 - e)``, ``e = clip((v_bus / P) s, 0.5, 1.5)`` (no
+   division; near the fixed point the relative error squares at each step: 12 % off ->
+   1.4 % -> 2e-4; the clip makes it converge from any bus step inside the window, where
+   ``e (2 - e)`` alone diverges for ``e >= 2``), and ``s`` is kept within
+   ``[P / v_bus_max, P / v_bus_min]``.  With the firmware's fixed-point set-points one step
+   takes four samples, one float operation each (``t = v_bus / P``; ``e = clip(t s)``;
+   ``f = 2 - e``; ``s <- clip(s f)``); else one step per sample.
 
 Defaults: :data:`LEGACY_FIRMWARE` (every check off, armed from the first sample, no
 ramps, set-points relative to encoder zero, exact ``atan2``) so that
@@ -105,6 +111,8 @@ Q_BITS = 8
 _Q = 1 << Q_BITS
 #: |set-point quantities| in q stay below this (int32 with room for a ramp step)
 _Q_LIMIT = 2 ** 30
+#: |counts - origin| is clamped to this before the error is formed (2^22 - 1 counts)
+_D_LIMIT = 2 ** (30 - Q_BITS) - 1
 
 
 def tilt_constants(gravity: float) -> tuple[float, float, float]:
@@ -125,15 +133,24 @@ def fast_tilt(f_x: float, f_z: float, gravity: float) -> float:
     series with decreasing terms up to 90 deg, so ``|theta_acc - theta| <= theta^5 / 30``
     (0.01 deg at 20 deg, 0.07 deg at 30 deg, 0.15 deg at 34.4 deg = 0.6 rad), and it rises
     monotonically to 4/3 rad at 90 deg.  Beyond (``f_z <= 0``) it reads
-    ``sign(s) (4 - c) / 3``: 4/3 to 5/3 rad, monotonic up to 180 deg, so a robot lying on
-    its face or held upside down is never "upright" (no arming, the fall cut-off trips).
+    ``sign(s) (4 - c) / 3``: 4/3 to 5/3 rad, monotonic up to 180 deg (a robot pitched onto
+    its face reads past the fall limit).  ``f_x`` is first clamped to ``[-g, g]`` and
+    ``f_z`` to ``[-g, 4 g]`` (cheap compares): a shock with ``|f_x| > g`` reads at most
+    1 rad (``f_z = g``) and every reading is within 5/3 rad; a still sensor (``|f| = g``)
+    is not affected, nor is the scale behaviour below (``f_z`` above ``g`` is kept).
+    The tilt alone cannot tell upright from lying on a side (gravity on body y: ``f_x ~ 0``,
+    ``f_z ~ 0``): the controller's arming and cut-off also look at ``f_z``
+    (:class:`FirmwareConfig` ``arm_fz_min``, ``fall_fz_min``).
 
     Unlike ``atan2`` it depends on the accelerometer's scale: with gains ``1 + e_x``,
     ``1 + e_z`` on the two axes (see :func:`tilt_error_bound`) the reading moves by
     ``(e_x (4 - c) - e_z (1 + e_x) c) s / 3``, about ``(e_x - e_z / 3) theta``; a common
     scale error ``e`` (``|f| = (1 + e) g``) gives about ``(2/3) e theta``.
     """
-    a, b, c = tilt_constants(gravity)
+    g = float(gravity)
+    a, b, c = tilt_constants(g)
+    f_x = min(max(f_x, -g), g)  # |f_x| > g (a shock): |s| <= 1, the reading stays bounded
+    f_z = min(max(f_z, -g), 4.0 * g)  # 4 - c >= 0 (the firmware rejects |f_z| > 4 g anyway)
     if f_z > 0.0:
         return f_x * (f_z * a + b)
     return math.copysign(4.0 / 3.0 + f_z * c, -f_x)
@@ -207,13 +224,14 @@ class SetpointScales:
         def step(rate: float, per_unit: float) -> int:
             return max(1, round(rate * ts * per_unit))
 
-        def cap(k: float) -> float:
-            return _f32(min(fw.cmd_max, 0.999 * _Q_LIMIT / k))
+        def cap(k: float, limit: float) -> float:
+            return _f32(min(fw.cmd_max, limit, 0.999 * _Q_LIMIT / k))
 
         return cls(x_q=x_q, v_q=v_q, psi_q=psi_q, w_q=w_q,
                    x_step=step(fw.ramp_speed, x_q), v_step=step(fw.ramp_accel, v_q),
                    psi_step=step(fw.yaw_ramp_rate, psi_q), w_step=step(fw.yaw_ramp_accel, w_q),
-                   x_max=cap(x_q), v_max=cap(v_q), psi_max=cap(psi_q), w_max=cap(w_q))
+                   x_max=cap(x_q, fw.x_cmd_max), v_max=cap(v_q, fw.v_cmd_max),
+                   psi_max=cap(psi_q, fw.psi_cmd_max), w_max=cap(w_q, fw.w_cmd_max))
 
 
 class _IntSetpoint:
@@ -246,11 +264,9 @@ class _IntSetpoint:
             self.off = _ramp_int(self.off, self.off_t, off_step)
 
     def error_q(self, counts: float) -> float:
-        """``counts - set-point`` in q; saturated at +-2^30 q when ``|counts - i|`` reaches
-        2^22 counts (the C's int32 range)."""
-        d = counts - self.i
-        if abs(d) >= 2 ** 22:
-            return float(_Q_LIMIT if d > 0 else -_Q_LIMIT)
+        """``counts - set-point`` in q, with ``counts - i`` clamped to +-(2^22 - 1) counts
+        first (the C's int32 range): monotonic in ``counts`` and within +-2^31 q."""
+        d = min(max(counts - self.i, -_D_LIMIT), _D_LIMIT)
         return float(d * _Q - self.f - self.off)
 
 
@@ -272,6 +288,13 @@ class FirmwareConfig:
     gyro_max: float = _INF            # per axis [rad/s] (full scale)
     acc_min: float = 0.0              # every |f_i| below: implausible (all-zero) [m/s^2]
     cmd_max: float = 1e6              # |command| above (or NaN): ignored
+    x_cmd_max: float = 1e6            # per command: |x_cmd| [m], |v_cmd| [m/s],
+    v_cmd_max: float = 1e6            #   |psi_cmd| [rad], |yaw_rate_cmd| [rad/s] above
+    psi_cmd_max: float = 1e6          #   (or NaN): ignored (and cmd_max, the int32 range)
+    w_cmd_max: float = 1e6
+    arm_fz_min: float = -_INF         # arming needs body f_z >= this on every settle sample
+    fall_fz_min: float = -_INF        # armed: f_z below it for fall_fz_samples: FAULT_FALL
+    fall_fz_samples: int = 0          #   (lying on a side); 0 off
     enc_step_max: int = 2 ** 30       # counts per sample per wheel
     stuck_samples: int = 0            # identical IMU samples in a row that count as bad; 0 off
     hold_samples: int = 0             # bad samples tolerated (estimate held) before disarming
@@ -285,15 +308,40 @@ class FirmwareConfig:
     gravity: float = 9.81             # g of the fast tilt's constants [m/s^2]
 
     @classmethod
-    def for_robot(cls, v_max: float, gravity: float = 9.81, Ts: float = 0.01) -> FirmwareConfig:
-        """The firmware defaults for a robot with nominal battery voltage ``v_max``."""
-        return cls(fall_limit=0.6, arm_samples=max(1, round(0.5 / Ts)), arm_tilt=0.1,
+    def for_robot(cls, v_max: float, gravity: float = 9.81, Ts: float = 0.01, *,
+                  gyro_full_scale: float | None = None, top_speed: float | None = None,
+                  wheel_distance: float | None = None) -> FirmwareConfig:
+        """The firmware defaults for a robot with nominal battery voltage ``v_max``.
+
+        ``gyro_full_scale`` [rad/s] (the IMU's configured range): the gyro plausibility
+        limit is 1.2 times it (no real reading goes beyond the full scale but for the
+        sensitivity tolerance and the LSB rounding: an LSM6DS33 at +-1000 dps reads up to
+        1147 dps; a saturated reading passes, a larger one is garbage); ``None``: 34 rad/s.  ``top_speed`` [m/s] (the wheels'
+        no-load speed at the command limit times the wheel radius) caps ``|v_cmd|``, and
+        ``2 top_speed / wheel_distance`` caps ``|yaw_rate_cmd|`` (the wheels at no-load
+        speed in opposite directions); ``None``: 5 m/s and 20 rad/s.  Position and heading
+        commands are moves relative to the origin: ``|x_cmd| <= 20 m``,
+        ``|psi_cmd| <= 4 pi`` (two turns); farther goes through ``v_cmd``/``yaw_rate_cmd``.
+        Arming needs ``f_z >= 0.9 g cos(arm_tilt)`` on every settle sample (not on a side,
+        not upside down); armed, ``f_z < 0.3 g`` (tilted past 72 deg any way, or weightless)
+        for 10 samples (0.1 s at 100 Hz) cuts the motors off like a fall.
+        """
+        g = float(gravity)
+        v_top = 5.0 if top_speed is None else float(top_speed)
+        w_top = 20.0 if top_speed is None or not wheel_distance else \
+            2.0 * float(top_speed) / float(wheel_distance)
+        arm_tilt = 0.1
+        return cls(fall_limit=0.6, arm_samples=max(1, round(0.5 / Ts)), arm_tilt=arm_tilt,
                    arm_rate=0.5, capture_reference=True, sensor_checks=True,
-                   acc_max=4.0 * gravity * 0.999, gyro_max=34.0,
-                   acc_min=0.25 * gravity, enc_step_max=2000, stuck_samples=10,
+                   acc_max=4.0 * g * 0.999,
+                   gyro_max=34.0 if gyro_full_scale is None else 1.2 * float(gyro_full_scale),
+                   acc_min=0.25 * g, enc_step_max=2000, stuck_samples=10,
                    hold_samples=5, ramp_speed=0.3, ramp_accel=0.5, yaw_ramp_rate=2.0,
                    yaw_ramp_accel=4.0, v_bus_min=0.6 * v_max, v_bus_max=1.4 * v_max,
-                   fast_tilt=True, gravity=float(gravity))
+                   x_cmd_max=20.0, v_cmd_max=v_top, psi_cmd_max=4.0 * math.pi,
+                   w_cmd_max=w_top, arm_fz_min=0.9 * g * math.cos(arm_tilt),
+                   fall_fz_min=0.3 * g, fall_fz_samples=max(1, round(0.1 / Ts)),
+                   fast_tilt=True, gravity=g)
 
     @property
     def fixed_point(self) -> bool:
@@ -426,10 +474,15 @@ def duty_code(u: float, duty_per_volt: float, max_code: int) -> int:
     if u != u:  # NaN: the motor gets nothing (the C controller does the same)
         return 0
     a2 = abs(u) * (2.0 * duty_per_volt)
-    if a2 >= 2.0 * max_code:
-        return max_code if u >= 0 else -max_code
-    code = (math.floor(a2) + 1) >> 1
+    if not a2 >= 0.0:  # a NaN or negative scale: nothing (the controller never has one)
+        return 0
+    # clipped after rounding, symmetric: |code| <= max_code, the sign of u
+    code = max_code if a2 >= 2.0 * max_code else min((math.floor(a2) + 1) >> 1, max_code)
     return int(code) if u >= 0 else -int(code)
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return min(max(x, lo), hi)
 
 
 def _clip(x: float, lim: float) -> float:
@@ -510,6 +563,13 @@ class Controller:
         self._xyaw_max = self._vmax / self._kiy if self._kiy > 0.0 else 1e30
         self.estimator = (_TiltEstimator(est, fw.gravity) if fw.fast_tilt else Estimator(est))
         self._fixed = fw.fixed_point
+        # the Newton estimate stays within max_code / v for every accepted v (float32, as
+        # the C's constants: 2 s there, so the same bits halved)
+        self._scale_lo = (_f32(2.0 * self._max_code / fw.v_bus_max) / 2.0
+                          if fw.v_bus_max < _INF else 0.0)
+        self._scale_hi = (_f32(2.0 * self._max_code / fw.v_bus_min) / 2.0
+                          if fw.v_bus_min > 0.0 else _INF)
+        (_, _), (_, _), (self._iz, self._sz) = est.body_axes()
         self.scales = (SetpointScales.for_robot(cpr, est.wheel_radius, est.wheel_distance,
                                                 config.Ts, fw) if self._fixed else None)
         self.reset()
@@ -540,8 +600,10 @@ class Controller:
         self.fwd_q = _IntSetpoint()
         self.yaw_q = _IntSetpoint()
         self.slot = 0
-        self.newton_half = False
+        self.newton_stage = 0
         self.newton_e = 0.0
+        self.f_z = 0.0       # body f_z of the last good sample [m/s^2]
+        self.low_fz = 0      # good samples in a row with f_z < fall_fz_min
 
     # ------------------------------------------------------------------ checks
     def _sample_ok(self, meas: Measurements) -> bool:
@@ -601,6 +663,8 @@ class Controller:
         if ok:
             est = self.estimator.step(meas)
             self.last = est
+            self.f_z = f_z = self._sz * float(meas.acc[self._iz])
+            self.low_fz = 0 if f_z >= fw.fall_fz_min else min(self.low_fz + 1, 255)
             self.last_cnt = (meas.enc_left + meas.enc_right, meas.enc_right - meas.enc_left)
             self.bad = 0
         else:
@@ -615,20 +679,28 @@ class Controller:
         # bus voltage: the measured one when plausible, else the nominal
         if v_bus is not None and fw.v_bus_min <= v_bus <= fw.v_bus_max:
             v_lim = min(float(v_bus), self._vmax)  # the command limit still holds
+            # e = v_bus s / max_code, 1 at the fixed point, clamped to [0.5, 1.5] so that the
+            # step converges from any s (e (2 - e) alone diverges for e >= 2: a bus step of
+            # ratio >= 2, inside the accepted window); s kept within max_code / v_bus_{max,min}
             if not self._fixed:  # the simulator: one Newton step per sample
-                self.scale = self.scale * (2.0 - (float(v_bus) / self._max_code) * self.scale)
-            elif self.newton_half:  # the firmware: one step every two samples, in halves
-                self.scale = self.scale * (2.0 - self.newton_e)
+                e = _clamp((float(v_bus) / self._max_code) * self.scale, 0.5, 1.5)
+                self.scale = _clamp(self.scale * (2.0 - e), self._scale_lo, self._scale_hi)
+            elif self.newton_stage == 0:  # the firmware: one step every four samples,
+                self.newton_e = float(v_bus) / self._max_code  # one operation each
+            elif self.newton_stage == 1:
+                self.newton_e = _clamp(self.newton_e * self.scale, 0.5, 1.5)
+            elif self.newton_stage == 2:
+                self.newton_e = 2.0 - self.newton_e
             else:
-                self.newton_e = (float(v_bus) / self._max_code) * self.scale
-            self.newton_half = not self.newton_half
+                self.scale = _clamp(self.scale * self.newton_e, self._scale_lo, self._scale_hi)
+            self.newton_stage = (self.newton_stage + 1) & 3
             scale = self.scale
         else:
             if v_bus is not None and v_bus != 0.0:  # 0: not measured
                 fault |= FAULT_VBUS
             v_lim = self._vmax
             self.scale = scale = self._duty_per_volt
-            self.newton_half = False
+            self.newton_stage = 0
 
         # arming and the fall cut-off
         if not arm:
@@ -641,14 +713,19 @@ class Controller:
                 self.mode = MODE_ARMING
                 self.settle = 0
             if self.mode == MODE_ARMING:
-                if ok and abs(est.theta) < fw.arm_tilt and abs(est.theta_dot) < fw.arm_rate:
+                if ok and abs(est.theta) < fw.arm_tilt and abs(est.theta_dot) < fw.arm_rate \
+                        and self.f_z >= fw.arm_fz_min:
                     self.settle = min(self.settle + 1, 65535)
                 else:
                     self.settle = 0
                 if self.settle >= fw.arm_samples:
                     self.mode = MODE_ARMED
                     self._arm(meas)
-            if self.mode == MODE_ARMED and not abs(est.theta) <= fw.fall_limit:  # NaN too
+            # lying on a side reads theta ~ 0: low_fz (good samples in a row with f_z below
+            # fall_fz_min) tells
+            if self.mode == MODE_ARMED and (not abs(est.theta) <= fw.fall_limit  # NaN too
+                                            or (fw.fall_fz_samples > 0
+                                                and self.low_fz >= fw.fall_fz_samples)):
                 self.latched |= FAULT_FALL
                 self.mode = MODE_DISARMED
         fault |= self.latched
@@ -728,20 +805,20 @@ class Controller:
         fw = self.fw
         ts = self._ts
         cmax = fw.cmd_max
-        if v_cmd != self.v_sp and abs(v_cmd) <= cmax:
+        if v_cmd != self.v_sp and abs(v_cmd) <= min(cmax, fw.v_cmd_max):
             self.v_sp = _ramp(self.v_sp, float(v_cmd), fw.ramp_accel * ts)
         if self.v_sp != 0.0:
             self.fwd.add(self.v_sp * (ts * self._ksum))
-        if x_ref != self.x_done and abs(x_ref) <= cmax:
+        if x_ref != self.x_done and abs(x_ref) <= min(cmax, fw.x_cmd_max):
             target = float(x_ref)  # metres here; the C ramps the same in count units
             self.off_c = _ramp(self.off_c, target, fw.ramp_speed * ts)
             if self.off_c == target:
                 self.x_done = float(x_ref)
-        if yaw_rate_cmd != self.w_sp and abs(yaw_rate_cmd) <= cmax:
+        if yaw_rate_cmd != self.w_sp and abs(yaw_rate_cmd) <= min(cmax, fw.w_cmd_max):
             self.w_sp = _ramp(self.w_sp, float(yaw_rate_cmd), fw.yaw_ramp_accel * ts)
         if self.w_sp != 0.0:
             self.yawp.add(self.w_sp * (ts * self._kdiff))
-        if psi_cmd != self.psi_done and abs(psi_cmd) <= cmax:
+        if psi_cmd != self.psi_done and abs(psi_cmd) <= min(cmax, fw.psi_cmd_max):
             target = float(psi_cmd) * self._kdiff
             self.yoff_c = _ramp(self.yoff_c, target, fw.yaw_ramp_rate * ts * self._kdiff)
             if self.yoff_c == target:

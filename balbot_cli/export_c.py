@@ -180,7 +180,8 @@ $states
  * Control law at sample k (period BALBOT_TS [s] = BALBOT_TS_US us), relative form:
  *   e_gamma = gamma - r = e_q BALBOT_HALF_RAD_PER_Q + theta, e_q = ((enc_l + enc_r) - ref_i)
  *             2^BALBOT_Q_BITS - ref_q - off_q  (int32, q = 2^-BALBOT_Q_BITS count: no loss far
- *             from the start; |e_q| saturates at 2^30 q)
+ *             from the start; (enc_l + enc_r) - ref_i is clamped to +-(2^22 - 1) counts
+ *             first, so e_q saturates monotonically within int32)
  *   u = -K [e_gamma, theta, gamma_dot, theta_dot] - Ki x_I,  u_sum = clip(u, +-v_lim)
  *   (the handout's u = Nu r - K (x_hat - Nx r) - Ki x_I with Nx = [1, 0, 0, 0], Nu = 0:
  *   the robot is translation invariant and those products are left out)
@@ -205,10 +206,15 @@ $states
  *   and e u_raw > 0 (anti-windup); u_l = u_sum - u_delta, u_r = u_sum + u_delta
  *   (|u_l|, |u_r| <= v_lim by construction: the balance voltage is never given up for yaw).
  * PWM duty = sign(u) min(floor(|u| s + 0.5), BALBOT_PWM_MAX), s = BALBOT_DUTY_PER_VOLT
- *   (nominal) or s <- s (2 - v_bus BALBOT_INV_PWM_MAX s) every two samples, split in halves
- *   (e = v_bus BALBOT_INV_PWM_MAX s on one, s <- s (2 - e) on the next; -> PWM_MAX / v_bus)
- *   (round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
- *   BALBOT_DUTY2_PER_VOLT; the sign is the H-bridge direction).
+ *   (nominal), or with a measured bus voltage s -> PWM_MAX / v_bus by Newton steps
+ *   s <- s (2 - e), e = clip(v_bus s / PWM_MAX, 0.5, 1.5), one every four samples with one
+ *   float operation each (t = v_bus BALBOT_INV_2PWM_MAX; e = clip(t 2s); f = 2 - e;
+ *   2s <- clip(2s f, BALBOT_SCALE_MIN, BALBOT_SCALE_MAX)).  The clip on e makes it converge
+ *   from any bus step inside the window (e (2 - e) alone diverges for e >= 2): relative
+ *   error below 1e-3 within 5 steps (20 samples) for any step up to v_bus_max / v_bus_min.
+ *   (Round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
+ *   BALBOT_DUTY2_PER_VOLT; |duty| <= PWM_MAX with the sign of u; the sign is the H-bridge
+ *   direction.)
  *
  * Discretization: plant linearized upright and discretized by exact zero-order hold
  *   at Ts = $ts s; discrete LQR on that model.
@@ -222,12 +228,17 @@ $states
  *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
  *   v = BALBOT_TS w_y - (theta_acc[k] - theta_acc[k-1]),
  *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
-$fw *   Accelerometer tilt without a division or atan2f: s = -f_x / g, c = f_z / g,
+$fw *   Accelerometer tilt without a division or atan2f: f_x clamped to +-g (BALBOT_G) and
+ *   f_z to >= -g (f_z <= BALBOT_ACC_MAX < 4 g already), s = -f_x / g, c = f_z / g,
  *   theta_acc = s (4 - c) / 3 = f_x (f_z BALBOT_TILT_A + BALBOT_TILT_B) for f_z > 0, and
  *   sign(s) (4 - c) / 3 = sign(-f_x) (BALBOT_TILT_D + f_z BALBOT_TILT_C) for f_z <= 0.
  *   Static sensor (|f| = g): theta - theta^5/30 + theta^7/252 - ..., so |error| <=
  *   theta^5 / 30 up to 90 deg (0.01 deg at 20, 0.07 deg at 30, $tilt_err rad at the fall
- *   limit), monotonic up to 180 deg (an upside-down robot never reads upright).
+ *   limit), monotonic up to 180 deg in pitch.  The clamp bounds every reading to 5/3 rad
+ *   and a horizontal shock (|f_x| > g, f_z = g) to 1 rad.  The tilt cannot tell upright
+ *   from lying on a side (gravity on body y reads ~0) or, with noise, from upside down
+ *   (the reading jumps between +-5/3): arming also needs f_z >= BALBOT_ARM_FZ_BITS and
+ *   f_z < BALBOT_FALL_FZ_BITS for BALBOT_FALL_FZ_SAMPLES samples cuts the motors off.
  *   Scale: with accelerometer gains 1 + e_x, 1 + e_z it reads about (e_x - e_z / 3) theta
  *   more (a common |f| = (1 + e) g: (2/3) e theta; 3 % on x alone: 0.15 deg at 5 deg).  That
  *   is a gain error, zero upright: the complementary filter uses theta_acc only below fc
@@ -541,6 +552,20 @@ def _emit_firmware(b: ExportBundle) -> str:
         _const("BALBOT_TILT_B", tb, "-4 / (3 g) [s^2/m]"),
         _const("BALBOT_TILT_C", tc, "-1 / (3 g) [s^2/m]"),
         _const("BALBOT_TILT_D", 4.0 / 3.0, "4 / 3"),
+        _const("BALBOT_G", fw.gravity, "g [m/s^2]: |f_x| and -f_z are clamped to it (tilt)"),
+        _bits_define("BALBOT_G_BITS", fw.gravity, "its float bits"),
+        _bits_define("BALBOT_ARM_FZ_BITS", fw.arm_fz_min,
+                     f"arming needs body f_z >= {fw.arm_fz_min:.6g} m/s^2 (0.9 g cos(arm tilt):"
+                     " not on a side, not upside down)"),
+        _bits_define("BALBOT_FALL_FZ_BITS", fw.fall_fz_min,
+                     f"armed: body f_z below {fw.fall_fz_min:.6g} m/s^2 (0.3 g) for"),
+        _define("BALBOT_FALL_FZ_SAMPLES", f"{fw.fall_fz_samples}u",
+                "samples in a row: motors off, FAULT_FALL (lying on a side)"),
+        _const("BALBOT_SCALE_MIN", 2.0 * b.pwm_max / fw.v_bus_max,
+               "the Newton scale's range: 2 PWM_MAX / V_BUS_MAX"),
+        _const("BALBOT_SCALE_MAX", 2.0 * b.pwm_max / fw.v_bus_min, "to 2 PWM_MAX / V_BUS_MIN"),
+        _bits_define("BALBOT_SCALE_MIN_BITS", 2.0 * b.pwm_max / fw.v_bus_max, "its float bits"),
+        _bits_define("BALBOT_SCALE_MAX_BITS", 2.0 * b.pwm_max / fw.v_bus_min, "its float bits"),
     ])
 
 
@@ -574,7 +599,7 @@ def generate_header(bundle: ExportBundle, prefix: str = "balbot") -> str:
 
 # --------------------------------------------------------------------------- controller
 #: bumped whenever the gains header and the controller sources stop fitting each other
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 _CONTROLLER_BANNER = Template("""\
 /*
@@ -593,8 +618,9 @@ _CONTROLLER_BANNER = Template("""\
  * Every number comes from balbot_gains.h (ABI version $abi, checked at compile time).
  *
  * Modes: BALBOT_MODE_DISARMED -> (arm = 1, no latched fault) BALBOT_MODE_ARMING ->
- *   (BALBOT_ARM_SAMPLES good samples in a row with |theta| < BALBOT_ARM_TILT and
- *   |theta_dot| < BALBOT_ARM_RATE) BALBOT_MODE_ARMED.  Arming zeroes both integrators and
+ *   (BALBOT_ARM_SAMPLES good samples in a row with |theta| < BALBOT_ARM_TILT,
+ *   |theta_dot| < BALBOT_ARM_RATE and body f_z >= BALBOT_ARM_FZ_BITS, 0.9 g cos(arm tilt):
+ *   not lying on a side, not upside down) BALBOT_MODE_ARMED.  Arming zeroes both integrators and
  *   takes the current encoder position and heading as the set-point origin.
  * Faults (out.fault bits): BALBOT_FAULT_SENSOR (this sample rejected: a value non-finite or
  *   beyond BALBOT_ACC_MAX_BITS / BALBOT_GYRO_MAX_BITS, every |f_i| below
@@ -602,7 +628,9 @@ _CONTROLLER_BANNER = Template("""\
  *   BALBOT_STUCK_SAMPLES identical IMU samples in a row; the last good estimate is held),
  *   BALBOT_FAULT_SENSOR_TIMEOUT
  *   (more than BALBOT_HOLD_SAMPLES rejected in a row: motors off, latched),
- *   BALBOT_FAULT_FALL (|theta| > BALBOT_FALL_LIMIT while armed: motors off, latched),
+ *   BALBOT_FAULT_FALL (while armed |theta| > BALBOT_FALL_LIMIT, or body f_z below
+ *   BALBOT_FALL_FZ_BITS (0.3 g: past 72 deg any way, e.g. on a side) on
+ *   BALBOT_FALL_FZ_SAMPLES good samples in a row: motors off, latched),
  *   BALBOT_FAULT_VBUS (v_bus given but outside [BALBOT_V_BUS_MIN_BITS, BALBOT_V_BUS_MAX_BITS]: the
  *   nominal BALBOT_V_MAX is used).  Latched faults clear only when arm goes to 0.
  *   Whenever the mode is not ARMED both duties are 0.
@@ -681,8 +709,9 @@ typedef struct {
     int32_t yref_i, yref_q, w_q, w_t, yoff_q, psi_t;
     float w_last, psi_last;
     uint8_t slot;                          /* the command looked at this sample (0..3) */
-    uint8_t newton_half;                   /* 1: the second half of the Newton step is due */
-    float newton_e;                        /* its first half, (v_bus / (2 PWM_MAX)) scale */
+    uint8_t newton_stage;                  /* the quarter of the Newton step due (0..3) */
+    float newton_e;                        /* its partial result: t, e (clamped), 2 - e */
+    uint8_t low_fz;                        /* good samples in a row with f_z < FALL_FZ */
     uint16_t settle;                       /* settled samples while arming */
     uint8_t hist_index;                    /* oldest entry of the histories */
     uint8_t started;                       /* 1 once a good sample filled the histories */
@@ -799,12 +828,22 @@ static void balbot_advance(int32_t *whole, int32_t *frac, int32_t rate)
     *frac &= (int32_t)((1L << BALBOT_Q_BITS) - 1);
 }
 
-static int32_t balbot_error_q(int32_t counts, int32_t whole, int32_t frac_off)
+/* kept out of line: inlined twice, -Os on the AVR spills the step's pointers (+100 cycles) */
+#if defined(__GNUC__)
+#define BALBOT_NOINLINE __attribute__((noinline))
+#else
+#define BALBOT_NOINLINE
+#endif
+
+static BALBOT_NOINLINE int32_t balbot_error_q(int32_t counts, int32_t whole, int32_t frac_off)
 {
-    /* counts - (whole + frac_off q) in q; saturated at +-2^30 q from 2^(30 - Q_BITS) counts */
-    const int32_t d = counts - whole;
-    if (d >= (1L << (30 - BALBOT_Q_BITS)) || d <= -(1L << (30 - BALBOT_Q_BITS))) {
-        return d > 0 ? (int32_t)(1L << 30) : -(int32_t)(1L << 30);
+    /* counts - (whole + frac_off q) in q, counts - whole clamped to +-(2^(30 - Q_BITS) - 1)
+       first: monotonic in counts, within int32 (|frac_off| < 2^30) */
+    int32_t d = counts - whole;
+    if (d > (1L << (30 - BALBOT_Q_BITS)) - 1) {
+        d = (int32_t)((1L << (30 - BALBOT_Q_BITS)) - 1);
+    } else if (d < -((1L << (30 - BALBOT_Q_BITS)) - 1)) {
+        d = -(int32_t)((1L << (30 - BALBOT_Q_BITS)) - 1);
     }
     return d * (int32_t)(1L << BALBOT_Q_BITS) - frac_off;
 }
@@ -877,8 +916,9 @@ void balbot_init(balbot_state_t *s, float theta0)
     s->x_I = 0.0f;
     s->x_yaw = 0.0f;
     s->scale = BALBOT_DUTY2_PER_VOLT;
-    s->newton_half = 0;
+    s->newton_stage = 0;
     s->newton_e = 0.0f;
+    s->low_fz = 0;
     balbot_setpoints_at(s, 0, 0);
     s->settle = 0;
     s->hist_index = 0;
@@ -938,19 +978,38 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 
     if (ok) {
         /* 2. tilt: theta = theta_acc + D(z) v, D(z) = CF_INCR_NUM / CF_DEN in DF2T */
-        const float f_x = BALBOT_IMU_BODY_X_SIGN * in->acc[BALBOT_IMU_BODY_X_AXIS];
-        const float f_z = BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS];
+        float f_x = BALBOT_IMU_BODY_X_SIGN * in->acc[BALBOT_IMU_BODY_X_AXIS];
+        float f_z = BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS];
+        const int32_t kz = balbot_key(f_z);
         const float w_y = BALBOT_IMU_BODY_Y_SIGN * in->gyro[BALBOT_IMU_BODY_Y_AXIS];
         const int32_t csum = in->enc_left + in->enc_right;
         float theta_acc, gyro_incr, v, c, theta, theta_dot;
         uint8_t j;
         /* accelerometer tilt, no division: s = -f_x / g, c = f_z / g, theta_acc =
-           s (4 - c) / 3 (theta - theta^5 / 30 for |f| = g); beyond 90 deg sign(s) (4 - c) / 3 */
-        if (balbot_key(f_z) > 0) {
+           s (4 - c) / 3 (theta - theta^5 / 30 for |f| = g); beyond 90 deg sign(s) (4 - c) / 3;
+           |f_x| clamped to g first, and f_z to >= -g (a shock reads at most 1 rad upright,
+           every reading is within 5/3 rad) */
+        if (balbot_abs_bits(f_x) > BALBOT_G_BITS) {
+            f_x = balbot_from_bits(BALBOT_G_BITS | (balbot_bits(f_x) & 0x80000000UL));
+        }
+        if (kz >= (int32_t)BALBOT_FALL_FZ_BITS) {
+            /* f_z >= FALL_FZ: the usual case, one compare (f_z <= ACC_MAX < 4 g here, so
+               4 - c > 0 and |theta_acc| < 4/3) */
+            s->low_fz = 0;
             theta_acc = f_x * (f_z * BALBOT_TILT_A + BALBOT_TILT_B);
         } else {
-            theta_acc = balbot_from_bits(balbot_bits(f_z * BALBOT_TILT_C + BALBOT_TILT_D)
-                                         | (~balbot_bits(f_x) & 0x80000000UL));
+            if (s->low_fz < 255u) {
+                s->low_fz = (uint8_t)(s->low_fz + 1u); /* f_z < FALL_FZ: lying on a side? */
+            }
+            if (kz > 0) {
+                theta_acc = f_x * (f_z * BALBOT_TILT_A + BALBOT_TILT_B);
+            } else {
+                if (kz < -(int32_t)BALBOT_G_BITS) {
+                    f_z = -BALBOT_G;
+                }
+                theta_acc = balbot_from_bits(balbot_bits(f_z * BALBOT_TILT_C + BALBOT_TILT_D)
+                                             | (~balbot_bits(f_x) & 0x80000000UL));
+            }
         }
         gyro_incr = BALBOT_TS * w_y;
         v = gyro_incr - (theta_acc - s->theta_acc_prev);
@@ -1020,16 +1079,37 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     /* 4. bus voltage: the measured one when plausible (1/v by Newton), else nominal */
     if (balbot_bits(in->v_bus) >= BALBOT_V_BUS_MIN_BITS
         && balbot_bits(in->v_bus) <= BALBOT_V_BUS_MAX_BITS) {
-        /* scale tracks 2 PWM_MAX / v_bus by one Newton step every two samples, split in
-           halves: e = (v_bus / (2 PWM_MAX)) scale, then scale <- scale (2 - e) */
+        /* scale tracks 2 PWM_MAX / v_bus by one Newton step every four samples, one
+           float operation each: t = v_bus / (2 PWM_MAX); e = t scale; f = 2 - e;
+           scale <- scale f */
         /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
         v_lim = balbot_bits(in->v_bus) < balbot_bits(BALBOT_V_MAX) ? in->v_bus : BALBOT_V_MAX;
-        if (s->newton_half) {
-            s->scale = s->scale * (2.0f - s->newton_e);
+        /* e is clamped to [0.5, 1.5] (e (2 - e) alone diverges for e >= 2, a bus step of
+           ratio >= 2 inside the window), scale to [SCALE_MIN, SCALE_MAX]: both positive,
+           compared as bits; from any e in the window the relative error is below 1e-3
+           after 5 steps (20 samples) */
+        if (s->newton_stage == 0u) {
+            s->newton_e = in->v_bus * BALBOT_INV_2PWM_MAX;
+        } else if (s->newton_stage == 1u) {
+            float e = s->newton_e * s->scale;
+            if (balbot_bits(e) > 0x3FC00000UL) {
+                e = 1.5f;
+            } else if (balbot_bits(e) < 0x3F000000UL) {
+                e = 0.5f;
+            }
+            s->newton_e = e;
+        } else if (s->newton_stage == 2u) {
+            s->newton_e = 2.0f - s->newton_e;
         } else {
-            s->newton_e = (in->v_bus * BALBOT_INV_2PWM_MAX) * s->scale;
+            float sc = s->scale * s->newton_e;
+            if (balbot_bits(sc) > BALBOT_SCALE_MAX_BITS) {
+                sc = BALBOT_SCALE_MAX;
+            } else if (balbot_bits(sc) < BALBOT_SCALE_MIN_BITS) {
+                sc = BALBOT_SCALE_MIN;
+            }
+            s->scale = sc;
         }
-        s->newton_half = (uint8_t)!s->newton_half;
+        s->newton_stage = (uint8_t)((s->newton_stage + 1u) & 3u);
         scale = s->scale;
     } else {
         if (balbot_abs_bits(in->v_bus) != 0) {
@@ -1037,7 +1117,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         }
         v_lim = BALBOT_V_MAX;
         s->scale = BALBOT_DUTY2_PER_VOLT;
-        s->newton_half = 0;
+        s->newton_stage = 0;
         scale = BALBOT_DUTY2_PER_VOLT;
     }
 
@@ -1054,7 +1134,9 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         }
         if (s->mode == BALBOT_MODE_ARMING) {
             if (ok && balbot_abs_bits(s->theta) < BALBOT_ARM_TILT_BITS
-                && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS) {
+                && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
+                && balbot_key(BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS])
+                   >= (int32_t)BALBOT_ARM_FZ_BITS) {
                 if (s->settle < 65535u) {
                     s->settle = (uint16_t)(s->settle + 1u);
                 }
@@ -1068,7 +1150,10 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
                 balbot_setpoints_at(s, s->csum, s->cdiff);
             }
         }
-        if (s->mode == BALBOT_MODE_ARMED && balbot_abs_bits(s->theta) > BALBOT_FALL_LIMIT_BITS) {
+        /* lying on a side reads theta ~ 0: low_fz (good samples in a row with f_z below
+           BALBOT_FALL_FZ) tells */
+        if (s->mode == BALBOT_MODE_ARMED && (balbot_abs_bits(s->theta) > BALBOT_FALL_LIMIT_BITS
+                                             || s->low_fz >= BALBOT_FALL_FZ_SAMPLES)) {
             s->latched |= BALBOT_FAULT_FALL;
             s->mode = BALBOT_MODE_DISARMED;
         }

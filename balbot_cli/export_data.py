@@ -224,6 +224,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
                           f" {cfg.estimator.velocity_window}")
     est = cfg.estimator
     f = est.filter
+    plant = design_result.model.plant
     params = design_result.model.params
     robot = params.robot
     n = f.order
@@ -268,8 +269,12 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         spectral_radius=float(verdict.spectral_radius),
         forced=bool(force and not verdict.stable),
         filter_warnings=tuple(f.warnings),
-        firmware=FirmwareConfig.for_robot(float(cfg.nominal_v_bus),
-                                          float(design_result.model.plant.g), float(cfg.Ts)),
+        firmware=FirmwareConfig.for_robot(
+            float(cfg.nominal_v_bus), float(plant.g), float(cfg.Ts),
+            gyro_full_scale=float(robot.imu.gyroscope.full_scale),
+            # the wheels' no-load speed at the command limit (back EMF = v_max), times r_w
+            top_speed=float(cfg.v_max) / (float(plant.motor.k_e) * float(plant.N))
+            * float(plant.r), wheel_distance=float(plant.w)),
     )
     _check_finite(bundle)
     return dataclasses.replace(bundle, design_sha256=design_hash(bundle))

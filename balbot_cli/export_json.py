@@ -113,7 +113,9 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
             "tilt_error_bound_rad": fwc.tilt_error_bound(),
             "tilt_error": "|theta_acc - theta| <= theta^5 / 30 for |f| = g, |theta| <= 90 deg"
                           " (tilt_error_bound_rad: at the fall limit); accelerometer gains"
-                          " 1 + e_x, 1 + e_z add about (e_x - e_z / 3) theta",
+                          " 1 + e_x, 1 + e_z add about (e_x - e_z / 3) theta; f_x, f_z are"
+                          " clamped to +-g first (every reading within 5/3 rad, a horizontal"
+                          " shock at most 1 rad)",
         },
         "velocity_window": b.velocity_window,
         "encoder": {"counts_per_rev": b.counts_per_rev,
@@ -145,10 +147,12 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                            "u_l = u_sum - u_delta, u_r = u_sum + u_delta (no further clip)"],
         "duty_rounding": "duty = sign(u) min(floor(|u| s + 0.5), pwm_max), round half away"
                          " from zero; s = duty_per_volt, or with a measured bus voltage"
-                         " s <- s (2 - (v_bus / pwm_max) s) every two samples, in halves"
-                         " (e = (v_bus / pwm_max) s on one sample, s <- s (2 - e) on the next);"
-                         " computed as"
-                         " (floor(2 |u| s) + 1) >> 1 (no addition of 0.5); NaN gives 0",
+                         " s <- clip(s (2 - e), pwm_max / v_bus_max, pwm_max / v_bus_min),"
+                         " e = clip((v_bus / pwm_max) s, 0.5, 1.5), one step every four"
+                         " samples, one operation each (t = v_bus / pwm_max; e = clip(t s);"
+                         " f = 2 - e; s <- clip(s f)); computed as"
+                         " (floor(2 |u| s) + 1) >> 1 (no addition of 0.5); |duty| <= pwm_max"
+                         " with the sign of u; NaN gives 0",
         "imu": {
             "axes": list(b.imu_axes),
             "accelerometer": "specific force in the sensor's axes (upright at rest: +g up)",
@@ -173,6 +177,11 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
             "ramp_accel": fwc.ramp_accel, "yaw_ramp_rate": fwc.yaw_ramp_rate,
             "yaw_ramp_accel": fwc.yaw_ramp_accel, "v_bus_min": fwc.v_bus_min,
             "v_bus_max": fwc.v_bus_max, "cmd_max": fwc.cmd_max,
+            "arm_fz_min": fwc.arm_fz_min, "fall_fz_min": fwc.fall_fz_min,
+            "fall_fz_samples": fwc.fall_fz_samples,
+            "attitude": "arming needs body f_z >= arm_fz_min on every settle sample; armed,"
+                        " f_z < fall_fz_min on fall_fz_samples good samples in a row is a"
+                        " fall (lying on a side reads theta ~ 0)",
             "tilt_a": tilt[0], "tilt_b": tilt[1], "tilt_c": tilt[2], "tilt_d": 4.0 / 3.0,
             "setpoints": {
                 "q_bits": Q_BITS,
@@ -183,8 +192,8 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                         " trunc(float32(cmd * factor)); rate += clip(target - rate, +-step);"
                         " frac += rate, whole += frac >> q_bits, frac &= 2^q_bits - 1; offset +="
                         " clip(target - offset, +-step); e_q = (counts - whole) 2^q_bits - frac -"
-                        " offset (|counts - whole| >= 2^(30 - q_bits): +-2^30); a command above"
-                        " its max or non-finite is ignored",
+                        " offset, counts - whole clamped to +-(2^(30 - q_bits) - 1) first"
+                        " (monotonic); a command above its max or non-finite is ignored",
                 "x_cmd_q": sc.x_q, "v_cmd_q": sc.v_q, "psi_cmd_q": sc.psi_q, "w_cmd_q": sc.w_q,
                 "ramp_speed_q": sc.x_step, "ramp_accel_q": sc.v_step,
                 "yaw_ramp_rate_q": sc.psi_step, "yaw_ramp_accel_q": sc.w_step,

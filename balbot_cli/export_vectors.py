@@ -65,15 +65,18 @@ def firmware_controller_config(design_result: DesignResult, filter_result: Filte
     return dataclasses.replace(cfg, firmware=bundle.firmware)
 
 
-def _script(k: int) -> dict:
-    """Commands and injected faults at sample ``k`` (what each segment exercises)."""
+def _script(k: int, v_nom: float = 11.1) -> dict:
+    """Commands and injected faults at sample ``k`` (what each segment exercises);
+    ``v_nom`` the nominal bus voltage (the second run's bus steps are relative to it)."""
+    if k >= SECOND_RUN:
+        return _script_second_run(k, v_nom)
     ev: dict = {"arm": 1 if (5 <= k < 220 or k >= 222) else 0,
                 "x_cmd": 0.1 if k >= 70 else 0.0,
                 "psi_cmd": 0.4 if k >= 90 else 0.0,
                 "v_bus": 12.6 if 90 <= k < 140 else (9.9 if k >= 140 else 0.0),
                 "v_cmd": 0.15 if 125 <= k < 150 else 0.0,
                 "yaw_rate_cmd": 1.0 if 125 <= k < 150 else 0.0,
-                "kick": 2.5 if k == 110 else (8.0 if k == 300 else 0.0)}
+                "kick": 2.5 if k == 110 else 0.0}
     if k == 170:
         ev["v_bus"] = 3.0                          # implausible: nominal, FAULT_VBUS
     if k in (160, 161, 162) or 205 <= k < 213:
@@ -89,8 +92,48 @@ def _script(k: int) -> dict:
     return ev
 
 
+#: the second run: from this sample the robot is picked up and set upright, arm off
+SECOND_RUN = 232
+#: it arms again (held upright from 330, the estimate settled) at about this sample
+REARMED = 495
+#: samples in all
+N_SAMPLES = 580
+
+
+def _script_second_run(k: int, v_nom: float) -> dict:
+    """From :data:`SECOND_RUN`: set upright (``reset``) with arm off; arm on while it lies
+    on its side (236-299) and upside down (300-329): it must not arm; held upright it arms
+    (about :data:`REARMED`); the bus steps from 1.38 to 0.62 times nominal (the Newton
+    reciprocal's worst case inside the window, ratio 2.2; 0.62 -> 1.38 is in the first
+    samples after the reset); a 3.9 g horizontal shock for 5 samples (no fall); commands
+    beyond their limits (ignored); then it tips onto its side while armed (the f_z
+    cut-off)."""
+    a = REARMED
+    ev: dict = {"arm": 0 if k < SECOND_RUN + 4 else 1, "x_cmd": 0.0, "psi_cmd": 0.0,
+                "v_cmd": 0.0, "yaw_rate_cmd": 0.0, "kick": 0.0,
+                "v_bus": (0.62 if SECOND_RUN + 2 <= k < SECOND_RUN + 40 else 1.38
+                          if k < a + 10 else 0.62) * v_nom}
+    if k == SECOND_RUN:
+        ev["reset"] = True
+    if 236 <= k < 300 or k >= a + 60:
+        ev["side"] = True                          # gravity on body y
+    elif 300 <= k < 330:
+        ev["upside_down"] = True
+    if a + 25 <= k < a + 30:
+        ev["shock"] = 3.9                          # f_x = -3.9 g (inside the full scale)
+    if a + 35 <= k < a + 45:
+        ev["v_cmd"] = 50.0                         # beyond the robot's top speed: ignored
+        ev["x_cmd"] = 1e3                          # beyond the position command limit
+        ev["yaw_rate_cmd"] = 500.0                 # beyond the yaw-rate limit
+        ev["psi_cmd"] = 100.0                      # beyond the heading limit
+    elif k >= a + 45:
+        ev["x_cmd"] = 0.05
+        ev["yaw_rate_cmd"] = 0.5
+    return ev
+
+
 def test_vectors(design_result: DesignResult, filter_result: FilterResult,
-                 bundle: ExportBundle, n: int = 330, seed: int = 16) -> dict:
+                 bundle: ExportBundle, n: int = N_SAMPLES, seed: int = 16) -> dict:
     """The vectors as a JSON-ready dict: ``{"fields": ..., "samples": [...], ...}``."""
     cfg = firmware_controller_config(design_result, filter_result, bundle)
     d = design_result.design
@@ -107,8 +150,11 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
     ctl.reset(theta0=f32(theta0))
     stuck_imu = None
     samples = []
+    v_nom = cfg.nominal_v_bus
     for k in range(n):
-        ev = _script(k)
+        ev = _script(k, v_nom)
+        if ev.get("reset"):
+            x = np.array([x[0], theta0, 0.0, 0.0])
         x[3] += ev["kick"]
         gamma, theta, _, theta_dot = x
         enc_l = math.floor(k_enc * (gamma - half_track * psi - theta))
@@ -121,6 +167,13 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
         for j, (i, s) in enumerate(((ix, sx), (iy, sy), (iz, sz))):
             acc[i] = f32(s * f_b[j])
             gyro[i] = f32(s * w_b[j])
+        if ev.get("side") or ev.get("upside_down") or ev.get("shock"):
+            n3 = 0.05 * rng.standard_normal(3)
+            f_b = ((n3[0], _G + n3[1], 0.2 + n3[2]) if ev.get("side") else
+                   (n3[0], n3[1], -_G + n3[2]) if ev.get("upside_down") else
+                   (-ev["shock"] * _G, f_b[1], f_b[2]))
+            for j, (i, s) in enumerate(((ix, sx), (iy, sy), (iz, sz))):
+                acc[i] = f32(s * f_b[j])
         if ev.get("acc_zero"):
             acc = [0.0, 0.0, 0.0]
         if ev.get("gyro_nan"):

@@ -246,6 +246,10 @@ def _firmware_floats(b: ExportBundle) -> dict[str, list[float]]:
         # the division-free tilt s (4 - c) / 3 = f_x (f_z A + B), s = -f_x / g, c = f_z / g
         "BALBOT_TILT_A": [1 / (3 * fw.gravity ** 2)], "BALBOT_TILT_B": [-4 / (3 * fw.gravity)],
         "BALBOT_TILT_C": [-1 / (3 * fw.gravity)], "BALBOT_TILT_D": [4 / 3],
+        "BALBOT_G": [fw.gravity],
+        # the Newton reciprocal's range: 2 PWM_MAX over the accepted bus voltages
+        "BALBOT_SCALE_MIN": [2 * b.pwm_max / fw.v_bus_max],
+        "BALBOT_SCALE_MAX": [2 * b.pwm_max / fw.v_bus_min],
     }
 
 

@@ -69,6 +69,14 @@ def _header_float(folder: Path, name: str) -> float:
     return float(m.group(1))
 
 
+def _header_bits_float(folder: Path, name: str) -> float:
+    """A limit the header gives as float bits (``#define BALBOT_X_BITS 0x...UL``)."""
+    m = re.search(rf"#define BALBOT_{name} 0x([0-9A-F]{{8}})UL",
+                  (folder / "balbot_gains.h").read_text())
+    assert m, name
+    return float(np.frombuffer(bytes.fromhex(m.group(1))[::-1], dtype="<f4")[0])
+
+
 def _compare(rows: list[dict], vectors: dict, v_max: float) -> None:
     """C outputs against the Python specification, field by field, every sample."""
     exp = vectors["samples"]
@@ -86,8 +94,12 @@ def _compare(rows: list[dict], vectors: dict, v_max: float) -> None:
             assert_close(c, p, rtol=1e-4, atol=1e-2, what=f)  # count units, sums
         elif f in ("gamma_dot", "theta_dot"):
             assert_close(c, p, rtol=0, atol=1e-3, what=f)
+        elif f in ("theta", "e_gamma"):
+            # the vectors' stated angle tolerance: float32 rounding accumulates in the
+            # tilt filter after the upside-down samples (readings jumping by 10/3 rad)
+            assert_close(c, p, rtol=0, atol=vectors["tolerance"]["angle_rad"], what=f)
         else:
-            assert_close(c, p, rtol=1e-5, atol=1e-5, what=f)  # avr-libc atan2: ~1 ulp
+            assert_close(c, p, rtol=1e-5, atol=1e-5, what=f)
 
 
 def test_vectors_cover_every_case(vectors):
@@ -181,6 +193,17 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
     stuck_n = _header_int(exported, "STUCK_SAMPLES")
     fall = _header_float(exported, "FALL_LIMIT")
     v_nom = _header_float(exported, "V_MAX")
+    pwm_max = _header_int(exported, "PWM_MAX")
+    fall_fz_n = _header_int(exported, "FALL_FZ_SAMPLES")
+    arm_fz = _header_bits_float(exported, "ARM_FZ_BITS")
+    fall_fz = _header_bits_float(exported, "FALL_FZ_BITS")
+    z_axis = _header_int(exported, "IMU_BODY_Z_AXIS")
+    z_sign = -1.0 if "BALBOT_IMU_BODY_Z_SIGN -1" in (exported / "balbot_gains.h").read_text() \
+        else 1.0
+
+    def f_z(j: int) -> float:
+        return z_sign * float(ins[j]["acc"][z_axis])
+
     bad_run = 0
     for k, (o, i) in enumerate(zip(rows, ins, strict=True)):
         # whenever not armed the motors get nothing; voltages never exceed the limit
@@ -204,8 +227,16 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
             assert o["fault"] & 6 == 0 and o["mode"] == 0  # arm off clears latched faults
         if o["mode"] == 2 and k > 0 and rows[k - 1]["mode"] == 1:
             assert all(rows[j]["mode"] == 1 for j in range(k - arm_n + 1, k)), k
+            # upright on every settle sample: body f_z >= BALBOT_ARM_FZ (not on a side, not
+            # upside down)
+            assert all(f_z(j) >= arm_fz for j in range(k - arm_n + 1, k + 1)), k
         if o["fault"] & 4 and rows[k - 1]["fault"] & 4 == 0:
-            assert abs(o["theta"]) > fall and rows[k - 1]["mode"] == 2, k
+            lying = all(f_z(j) < fall_fz for j in range(k - fall_fz_n + 1, k + 1))
+            assert (abs(o["theta"]) > fall or lying) and rows[k - 1]["mode"] == 2, k
+        # duties within the PWM range with the sign of the voltage
+        for side in ("l", "r"):
+            d, u = o["duty_" + side], o["u_" + side]
+            assert abs(d) <= pwm_max and (d == 0 or (d > 0) == (u > 0)), (k, d, u)
         v_bus = float(i["v_bus"])
         if v_bus != 0.0 and not 0.6 * v_nom * 0.999 <= v_bus <= 1.4 * v_nom * 1.001:
             assert o["fault"] & 8 and o["v_lim"] == pytest.approx(v_nom, rel=1e-7), k

@@ -130,7 +130,20 @@ int main(void)
     TCCR1B = 1; /* Timer1 at F_CPU: cycle counter */
     balbot_init(&s, VEC_THETA0);
     for (k = 0; k < VEC_N; ++k) {
-        memcpy_P(&in, &VEC_IN[k], sizeof in);
+        vec_sample_t smp;
+        vec_cmd_t cmd;
+        memcpy_P(&smp, &VEC_IN[k], sizeof smp);
+        memcpy_P(&cmd, &VEC_CMD[smp.cmd], sizeof cmd);
+        in.enc_left = smp.enc_left;
+        in.enc_right = smp.enc_right;
+        memcpy(in.acc, smp.acc, sizeof in.acc);
+        memcpy(in.gyro, smp.gyro, sizeof in.gyro);
+        in.v_bus = cmd.v_bus;
+        in.x_cmd = cmd.x_cmd;
+        in.v_cmd = cmd.v_cmd;
+        in.psi_cmd = cmd.psi_cmd;
+        in.yaw_rate_cmd = cmd.yaw_rate_cmd;
+        in.arm = cmd.arm;
         t0 = TCNT1;
         balbot_step(&s, &in, &o);
         dt = (uint16_t)(TCNT1 - t0);
@@ -245,21 +258,36 @@ def _f32_literal(x: float) -> str:
 
 
 def vectors_header(vectors: dict, n: int | None = None) -> str:
-    """A C header with the inputs in flash (PROGMEM) for the AVR runner."""
+    """A C header with the inputs in flash (PROGMEM) for the AVR runner: per sample the
+    encoders, accelerometer and gyro, and an index into a table of the distinct command
+    tuples (commands change rarely: 33 bytes a sample instead of 57, so that more samples
+    fit the 32U4's 32 KiB)."""
     samples = vectors["samples"][:n]
-    rows = []
+    rows, table, index = [], [], {}
     for smp in samples:
         i = smp["in"]
         fl = [_f32_literal(_num(v)) for v in (*i["acc"], *i["gyro"])]
-        cmd = [_f32_literal(_num(i[k])) for k in ("v_bus", "x_cmd", "v_cmd", "psi_cmd",
-                                                   "yaw_rate_cmd")]
+        cmd = tuple([_f32_literal(_num(i[k])) for k in ("v_bus", "x_cmd", "v_cmd", "psi_cmd",
+                                                         "yaw_rate_cmd")] + [f"{int(i['arm'])}u"])
+        if cmd not in index:
+            index[cmd] = len(table)
+            table.append(cmd)
         rows.append(f"    {{{i['enc_left']}L, {i['enc_right']}L, {{{', '.join(fl[:3])}}},"
-                    f" {{{', '.join(fl[3:])}}}, {', '.join(cmd)}, {int(i['arm'])}u}}")
+                    f" {{{', '.join(fl[3:])}}}, {index[cmd]}u}}")
+    if len(table) > 255:
+        raise ValueError(f"{len(table)} distinct command tuples: at most 255")
     return "\n".join([
         "#include <math.h>",
         f"#define VEC_N {len(samples)}u",
         f"#define VEC_THETA0 {_f32_literal(vectors['theta0'])}",
-        "static const balbot_input_t VEC_IN[VEC_N] PROGMEM = {",
+        "typedef struct { int32_t enc_left, enc_right; float acc[3], gyro[3]; uint8_t cmd; }"
+        " vec_sample_t;",
+        "typedef struct { float v_bus, x_cmd, v_cmd, psi_cmd, yaw_rate_cmd; uint8_t arm; }"
+        " vec_cmd_t;",
+        f"static const vec_cmd_t VEC_CMD[{len(table)}] PROGMEM = {{",
+        ",\n".join(f"    {{{', '.join(c)}}}" for c in table),
+        "};",
+        "static const vec_sample_t VEC_IN[VEC_N] PROGMEM = {",
         ",\n".join(rows),
         "};",
         "",
