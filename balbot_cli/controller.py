@@ -29,7 +29,8 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    count, :data:`Q_BITS`), so that they do not lose resolution far from the start and
    cost no float operation while a ramp is idle: the forward origin is an integer count
    plus a fraction in ``q``; the error ``counts - origin`` is clamped to +-(2^22 - 1)
-   counts before it is scaled (monotonic, within int32); a command is converted to ``q`` (float32 product, truncated)
+   counts before it is scaled (monotonic, within int32); a command is converted to ``q``
+   (float32 product, truncated)
    only when it changes (float32 bits), and only one command is looked at per sample, in
    turn ``v_cmd``, ``x_ref``, ``yaw_rate_cmd``, ``psi_cmd`` from the first armed sample (a
    change waits at most 3 samples; no sample pays more than one conversion); forward
@@ -316,8 +317,9 @@ class FirmwareConfig:
         ``gyro_full_scale`` [rad/s] (the IMU's configured range): the gyro plausibility
         limit is 1.2 times it (no real reading goes beyond the full scale but for the
         sensitivity tolerance and the LSB rounding: an LSM6DS33 at +-1000 dps reads up to
-        1147 dps; a saturated reading passes, a larger one is garbage); ``None``: 34 rad/s.  ``top_speed`` [m/s] (the wheels'
-        no-load speed at the command limit times the wheel radius) caps ``|v_cmd|``, and
+        1147 dps; a saturated reading passes, a larger one is garbage); ``None``: 34 rad/s.
+        ``top_speed`` [m/s] (the wheels' no-load speed at the command limit times the wheel
+        radius) caps ``|v_cmd|``, and
         ``2 top_speed / wheel_distance`` caps ``|yaw_rate_cmd|`` (the wheels at no-load
         speed in opposite directions); ``None``: 5 m/s and 20 rad/s.  Position and heading
         commands are moves relative to the origin: ``|x_cmd| <= 20 m``,
