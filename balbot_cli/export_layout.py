@@ -41,9 +41,27 @@ _SKETCH = Template("""\
  *   - a positive duty drives that wheel forward.
  * Wiring checklist: see README "Flashing it".
  *
- * Fill in the four hardware functions below for your board (the defaults are for a
- * Pololu Balboa 32U4 style robot: encoder counts from pin-change interrupts, an
- * LSM6DS33 IMU on I2C at 0x6B, PWM on pins 9/10 with direction pins 15/16).
+ * Fill in the hardware functions below for your board (the defaults are for a Pololu
+ * Balboa 32U4 style robot: encoder counts from pin-change interrupts, an LSM6DS33 IMU on
+ * I2C at 0x6B, motor PWM on pins 9 (right) / 10 (left) with direction pins 15 / 16).
+ *
+ * Timers on the ATmega32U4 (Arduino Leonardo, Balboa 32U4):
+ *   Timer0  the Arduino core's millis()/micros()/delay(): untouched.
+ *   Timer1  the motors: pins 9 and 10 ARE OC1A and OC1B, so the PWM must come from
+ *           Timer1 and the tick cannot.  Phase- and frequency-correct PWM (mode 8, as
+ *           Pololu's Balboa32U4Motors), TOP = ICR1 = BALBOT_PWM_MAX, no prescaler: a
+ *           duty code d applies exactly d / PWM_MAX of the bus voltage (OCR1x = TOP is
+ *           full on), at F_CPU / (2 TOP) = 20 kHz for TOP 400 (Balboa) or 31.4 kHz for
+ *           TOP 255 at 16 MHz: above hearing.  OCR1A/OCR1B are written directly
+ *           (double-buffered, taken at BOTTOM: no glitch); analogWrite() is 8-bit and
+ *           would turn Timer1 back into the core's 490 Hz 8-bit PWM.  Do not call
+ *           analogWrite() or digitalWrite() on pins 9/10, nor use the Servo library.
+ *   Timer3  the BALBOT_RATE_HZ tick: CTC (mode 4, TOP = OCR3A), compare-match A
+ *           interrupt, OC3A (pin 5) disconnected.  16-bit, on no motor pin, free on
+ *           the Balboa (Pololu's buzzer uses Timer4).  Do not use tone() (Timer3 on
+ *           the 32U4) or analogWrite(5).
+ *   Timer4  left alone (buzzer on pin 6, LED on pin 13).
+ * Other boards: a micros() poll for the tick and analogWrite() scaled to 8 bits.
  */
 #include <Arduino.h>
 #include <Wire.h>
@@ -54,6 +72,52 @@ _SKETCH = Template("""\
 #include <util/atomic.h>
 #endif
 
+#if BALBOT_PWM_MAX < 1 || BALBOT_PWM_MAX > 65535
+#error "BALBOT_PWM_MAX must be 1..65535 (a 16-bit timer TOP)"
+#endif
+#if BALBOT_RATE_HZ < 1
+#error "BALBOT_RATE_HZ must be a positive integer"
+#endif
+#define MOTOR_TOP BALBOT_PWM_MAX
+
+#if defined(__AVR_ATmega32U4__)
+#if !defined(F_CPU)
+#error "F_CPU is not defined"
+#endif
+/* the motor PWM frequency: the counter runs up and down, 2 TOP clocks per period */
+#define MOTOR_PWM_HZ (F_CPU / (2UL * MOTOR_TOP))
+#if MOTOR_PWM_HZ < 10000UL
+#warning "motor PWM below 10 kHz (F_CPU / (2 BALBOT_PWM_MAX)): audible, more current ripple"
+#endif
+/* the tick: the smallest Timer3 prescaler at which OCR3A fits 16 bits (finest step) */
+#if F_CPU / BALBOT_RATE_HZ <= 65536UL
+#define TICK_PRESCALE 1UL
+#define TICK_CS ((uint8_t)(1u << CS30))
+#elif F_CPU / 8UL / BALBOT_RATE_HZ <= 65536UL
+#define TICK_PRESCALE 8UL
+#define TICK_CS ((uint8_t)(1u << CS31))
+#elif F_CPU / 64UL / BALBOT_RATE_HZ <= 65536UL
+#define TICK_PRESCALE 64UL
+#define TICK_CS ((uint8_t)((1u << CS31) | (1u << CS30)))
+#elif F_CPU / 256UL / BALBOT_RATE_HZ <= 65536UL
+#define TICK_PRESCALE 256UL
+#define TICK_CS ((uint8_t)(1u << CS32))
+#elif F_CPU / 1024UL / BALBOT_RATE_HZ <= 65536UL
+#define TICK_PRESCALE 1024UL
+#define TICK_CS ((uint8_t)((1u << CS32) | (1u << CS30)))
+#else
+#error "BALBOT_RATE_HZ too low for Timer3 at this F_CPU (OCR3A > 65535 at clk/1024)"
+#endif
+/* period (OCR3A + 1) TICK_PRESCALE / F_CPU: 19999 at clk/8 for 100 Hz at 16 MHz */
+#define TICK_OCR ((F_CPU / TICK_PRESCALE + BALBOT_RATE_HZ / 2) / BALBOT_RATE_HZ - 1UL)
+#if TICK_OCR < 1UL || TICK_OCR > 65535UL
+#error "the tick's OCR3A does not fit 16 bits"
+#endif
+#if (F_CPU / TICK_PRESCALE) % BALBOT_RATE_HZ != 0 || F_CPU % TICK_PRESCALE != 0
+#warning "the tick is not exactly BALBOT_RATE_HZ at this F_CPU (the nearest OCR3A is used)"
+#endif
+#endif
+
 static volatile uint8_t tick = 0;          /* set by the timer ISR, cleared by loop() */
 volatile int32_t enc_left_count = 0;       /* updated by your encoder ISRs */
 volatile int32_t enc_right_count = 0;
@@ -62,21 +126,70 @@ static $state_t ctl;
 static $input_t in;
 static $output_t out;
 
-#if defined(__AVR__)
-ISR(TIMER1_COMPA_vect)
+/* |duty| as a timer compare value, clamped to TOP (the controller already limits it) */
+static uint16_t duty_code(int32_t duty)
+{
+    if (duty >= (int32_t)MOTOR_TOP || duty <= -(int32_t)MOTOR_TOP) {
+        return (uint16_t)MOTOR_TOP;
+    }
+    return (uint16_t)(duty < 0 ? -duty : duty);
+}
+
+#if defined(__AVR_ATmega32U4__)
+ISR(TIMER3_COMPA_vect)
 {
     tick = 1; /* only the flag: the control step runs in loop() */
 }
 
 static void start_timer(void)
 {
-    /* Timer1 CTC at F_CPU / 8 / (OCR1A + 1) = BALBOT_RATE_HZ */
-    cli();
-    TCCR1A = 0;
-    TCCR1B = (uint8_t)((1u << WGM12) | (1u << CS11));
-    OCR1A = (uint16_t)(F_CPU / 8UL / (unsigned long)BALBOT_RATE_HZ - 1UL);
-    TIMSK1 = (uint8_t)(1u << OCIE1A);
-    sei();
+    /* Timer3 CTC at F_CPU / TICK_PRESCALE / (OCR3A + 1) = BALBOT_RATE_HZ; every bit is
+       written: the core's init() left Timer3 in 8-bit phase-correct PWM at clk/64 */
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+    {
+        TCCR3B = 0;                              /* stopped while set up */
+        TCCR3A = 0;                              /* WGM31:0 = 0, OC3A disconnected */
+        TCCR3C = 0;
+        TCNT3 = 0;
+        OCR3A = (uint16_t)TICK_OCR;
+        TIFR3 = (uint8_t)(1u << OCF3A);          /* drop a stale compare flag */
+        TIMSK3 = (uint8_t)(1u << OCIE3A);
+        TCCR3B = (uint8_t)((1u << WGM32) | TICK_CS); /* mode 4: CTC, TOP = OCR3A */
+    }
+}
+
+static void start_motors(void)
+{
+    /* motors off (pins low, compare 0) before Timer1 drives pins 9/10 */
+    digitalWrite(9, LOW);
+    digitalWrite(10, LOW);
+    digitalWrite(15, LOW);
+    digitalWrite(16, LOW);
+    pinMode(9, OUTPUT);  /* OC1A: right PWM */
+    pinMode(10, OUTPUT); /* OC1B: left PWM */
+    pinMode(15, OUTPUT); /* right direction */
+    pinMode(16, OUTPUT); /* left direction */
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+    {
+        TCCR1B = 0;                              /* stopped: ICR1 is not double-buffered */
+        TIMSK1 = 0;                              /* no Timer1 interrupt */
+        TCCR1A = (uint8_t)((1u << COM1A1) | (1u << COM1B1)); /* non-inverting, WGM11:10 = 0 */
+        TCCR1C = 0;
+        ICR1 = (uint16_t)MOTOR_TOP;              /* TOP = the header's full-scale duty */
+        OCR1A = 0;
+        OCR1B = 0;
+        TCNT1 = 0;
+        TCCR1B = (uint8_t)((1u << WGM13) | (1u << CS10)); /* mode 8, clk/1 */
+    }
+}
+
+/* positive duty = forward: direction pin LOW (Balboa32U4Motors without flips) */
+static void set_motors(int32_t duty_l, int32_t duty_r)
+{
+    OCR1B = duty_code(duty_l); /* pin 10, left; no ISR uses the 16-bit TEMP register */
+    OCR1A = duty_code(duty_r); /* pin 9, right */
+    digitalWrite(16, duty_l < 0 ? HIGH : LOW);
+    digitalWrite(15, duty_r < 0 ? HIGH : LOW);
 }
 #else
 static uint32_t next_us = 0;
@@ -90,6 +203,26 @@ static void poll_timer(void)
         next_us += (uint32_t)BALBOT_TS_US;
         tick = 1;
     }
+}
+
+static void start_motors(void)
+{
+    pinMode(15, OUTPUT);
+    pinMode(16, OUTPUT);
+}
+
+/* analogWrite() is 8-bit by default: the duty code scaled from 0..PWM_MAX to 0..255 */
+static void set_motor(uint8_t pwm_pin, uint8_t dir_pin, int32_t duty)
+{
+    const uint32_t code = duty_code(duty);
+    digitalWrite(dir_pin, duty < 0 ? HIGH : LOW);
+    analogWrite(pwm_pin, (int)((code * 255UL + MOTOR_TOP / 2) / MOTOR_TOP));
+}
+
+static void set_motors(int32_t duty_l, int32_t duty_r)
+{
+    set_motor(10, 16, duty_l);
+    set_motor(9, 15, duty_r);
 }
 #endif
 
@@ -146,14 +279,9 @@ static float read_vbus(void)
     return 0.0f; /* 0: not measured (the nominal BALBOT_V_MAX is used); put your ADC here */
 }
 
-static void set_motor(uint8_t pwm_pin, uint8_t dir_pin, int32_t duty)
-{
-    digitalWrite(dir_pin, duty < 0 ? HIGH : LOW);
-    analogWrite(pwm_pin, (int)(duty < 0 ? -duty : duty));
-}
-
 void setup()
 {
+    start_motors();
     Wire.begin();
     Wire.beginTransmission((uint8_t)0x6B); /* CTRL1_XL: 1.66 kHz, +-4 g */
     Wire.write((uint8_t)0x10);
@@ -163,8 +291,6 @@ void setup()
     Wire.write((uint8_t)0x11);
     Wire.write((uint8_t)0x88);
     Wire.endTransmission();
-    pinMode(15, OUTPUT);
-    pinMode(16, OUTPUT);
     $init(&ctl, 0.0f);
     in.x_cmd = 0.0f;
     in.v_cmd = 0.0f;
@@ -176,7 +302,7 @@ void setup()
 
 void loop()
 {
-#if !defined(__AVR__)
+#if !defined(__AVR_ATmega32U4__)
     poll_timer();
 #endif
     if (!tick) {
@@ -187,8 +313,7 @@ void loop()
     read_imu(in.acc, in.gyro);
     in.v_bus = read_vbus();
     $step(&ctl, &in, &out);
-    set_motor(10, 16, out.duty_l);
-    set_motor(9, 15, out.duty_r);
+    set_motors(out.duty_l, out.duty_r);
 }
 """)
 

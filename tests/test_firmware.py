@@ -318,39 +318,6 @@ def test_prefix_renames_every_symbol(tmp_path):
         assert not re.search(r"\bBALBOT_|\bbalbot_(?!cli)", (folder / f).read_text()), f
 
 
-@pytest.fixture(scope="module")
-def arduino_core(tmp_path_factory) -> list[Path]:
-    """The Arduino AVR core 1.8.7 (Debian arduino-core-avr) and Wire, built for the Leonardo."""
-    _need("avr-gcc", "avr-g++")
-    assert (fw.ARDUINO_AVR / "cores" / "arduino" / "Arduino.h").is_file(), (
-        "the Arduino AVR core is not installed: run `make test` (it installs arduino-core-avr)")
-    return fw.build_core(tmp_path_factory.mktemp("core"))
-
-
-@pytest.mark.parametrize("params", [None, "balboa_32u4.toml"])
-def test_arduino_library_builds_against_the_arduino_core(tmp_path, arduino_core, params):
-    """The Arduino layout (library.properties, src/, examples/Balance/Balance.ino), built as
-    the Arduino IDE does for a Leonardo (ATmega32U4): the sketch as a .cpp after
-    #include <Arduino.h>, the library's src/ (strict warnings), the real core and Wire,
-    linked; it fits the 32U4 behind the Caterina bootloader, with RAM to spare."""
-    args = ["--layout", "arduino"]
-    if params:
-        args = [str(Path(__file__).resolve().parent.parent / "params" / params), *args]
-    lib = _export(tmp_path / "lib", *args)
-    props = (lib / "library.properties").read_text()
-    assert "name=balbot_controller" in props and "architectures=*" in props
-    ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
-    isr = ino[ino.index("ISR(TIMER1_COMPA_vect)"):]
-    assert isr[:isr.index("}")].count(";") == 1  # the ISR only sets the flag
-    assert "ATOMIC_BLOCK" in ino and "Sign checklist" in ino
-    size = fw.build_arduino_sketch(lib, tmp_path / "build", arduino_core)
-    syms = fw.run(["avr-nm", str(size["elf"])], tmp_path).stdout
-    assert re.search(r" T balbot_step\b", syms) and re.search(r" T main\b", syms)
-    assert re.search(r" T setup\b", syms) and "__vector_17" in syms  # TIMER1_COMPA ISR
-    assert 4096 < size["flash"] <= fw.FLASH_32U4, size
-    assert size["ram"] <= fw.RAM_32U4 // 2, size  # the stack keeps more than half
-
-
 def test_platformio_layout(tmp_path):
     proj = _export(tmp_path / "pio", "--layout", "platformio", "--prefix", "bot")
     ini = (proj / "platformio.ini").read_text()

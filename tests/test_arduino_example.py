@@ -1,0 +1,358 @@
+"""The Arduino example (``--layout arduino``: examples/Balance/Balance.ino) on the ATmega32U4.
+
+Built as the Arduino IDE builds it for a Leonardo (the core as an archive, core.a, so that
+only the core's objects the sketch needs are linked), then checked where a firmware engineer
+would look: the symbols and the tick ISR's assembly, the timers' registers as the running
+firmware writes them and the tick period, both measured in simavr, and the sketch's
+preprocessor checks.
+
+The oracles are the ATmega32U4 datasheet's closed forms (CTC period (OCR3A + 1) N / F_CPU;
+phase- and frequency-correct PWM period 2 N TOP / F_CPU), the gains header's BALBOT_RATE_HZ
+and BALBOT_PWM_MAX, and Pololu's published 20 kHz for its Balboa32U4Motors (TOP 400 at
+16 MHz).  The bug this guards against: the tick on Timer1 with the motors' analogWrite() on
+pins 9/10 (OC1A/OC1B) rewriting OCR1A, so that the tick ran at 2 MHz / (duty + 1).
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import assert_close
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import firmware as fw  # noqa: E402
+
+from balbot_cli.cli import main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+BALBOA = ROOT / "params" / "balboa_32u4.toml"
+PRESETS = pytest.mark.parametrize("params", [None, BALBOA], ids=["lab", "balboa"])
+F_CPU = int(next(f for f in fw.LEONARDO if f.startswith("-DF_CPU="))[8:].rstrip("UL"))
+#: ATmega32U4 I/O addresses (data space), datasheet register summary / avr/iom32u4.h
+REG = {"TCCR1A": 0x80, "TCCR1B": 0x81, "ICR1L": 0x86, "ICR1H": 0x87, "OCR1AL": 0x88,
+       "OCR1AH": 0x89, "OCR1BL": 0x8A, "OCR1BH": 0x8B, "TCCR3A": 0x90, "TCCR3B": 0x91,
+       "OCR3AL": 0x98, "OCR3AH": 0x99}
+TIMER3_COMPA = 32  # vector number (__vector_32); Timer1's COMPA is 17
+#: clock select bits CS2:0 -> prescaler (timers 1 and 3)
+PRESCALER = {1: 1, 2: 8, 3: 64, 4: 256, 5: 1024}
+
+
+def _need() -> None:
+    missing = [t for t in ("avr-gcc", "avr-g++", "avr-gcc-ar", "avr-objdump", "simavr")
+               if not fw.have(t)]
+    assert not missing, f"{', '.join(missing)} not installed: run `make test`"
+    assert (fw.ARDUINO_AVR / "cores" / "arduino" / "Arduino.h").is_file(), (
+        "the Arduino AVR core is not installed: run `make test` (it installs arduino-core-avr)")
+
+
+def _export(folder: Path, params: Path | None) -> Path:
+    args = [str(params)] if params else []
+    assert main(["export-controller", *args, "-o", str(folder), "--layout", "arduino"]) == 0
+    return folder
+
+
+def _header_int(lib: Path, name: str) -> int:
+    text = (lib / "src" / "balbot_gains.h").read_text()
+    m = re.search(rf"#define BALBOT_{name} (\d+)[uUL]*\b", text)
+    assert m, name
+    return int(m.group(1))
+
+
+@pytest.fixture(scope="module")
+def core_a(tmp_path_factory) -> Path:
+    """The Arduino AVR core 1.8.7 and Wire for the Leonardo as the IDE links them: core.a."""
+    _need()
+    build = tmp_path_factory.mktemp("core")
+    objs = fw.build_core(build)
+    fw.run(["avr-gcc-ar", "rcs", "core.a", *map(str, objs)], build)
+    return build / "core.a"
+
+
+@pytest.fixture(scope="module", params=[None, BALBOA], ids=["lab", "balboa"])
+def built(request, tmp_path_factory, core_a) -> dict:
+    tmp = tmp_path_factory.mktemp("ino")
+    lib = _export(tmp / "lib", request.param)
+    size = fw.build_arduino_sketch(lib, tmp / "build", [core_a])
+    return {**size, "lib": lib, "build": tmp / "build"}
+
+
+def test_library_layout_and_sketch_text(built):
+    lib = built["lib"]
+    props = (lib / "library.properties").read_text()
+    assert "name=balbot_controller" in props and "architectures=*" in props
+    ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
+    isr = ino[ino.index("ISR(TIMER3_COMPA_vect)"):]
+    assert isr[:isr.index("}")].count(";") == 1  # the ISR only sets the flag
+    assert "TIMER1_COMPA_vect" not in ino
+    assert "ATOMIC_BLOCK" in ino and "Sign checklist" in ino
+    # on the 32U4 the duties go to OCR1A/OCR1B; analogWrite() only for other boards
+    u4 = ino[ino.index("#if defined(__AVR_ATmega32U4__)\nISR"):]
+    u4 = u4[:u4.index("#else")]
+    assert "analogWrite(" not in u4 and "OCR1A = duty_code(" in u4 and "ICR1 =" in u4
+
+
+def test_sketch_builds_and_fits_the_32u4(built):
+    """Linked against the real core: the controller, setup/loop, the Timer3 ISR, no
+    analogWrite and no Timer1 interrupt; flash behind the Caterina bootloader, RAM with
+    more than half left to the stack."""
+    syms = fw.run(["avr-nm", str(built["elf"])], built["build"]).stdout
+    assert re.search(r" T balbot_step\b", syms) and re.search(r" T main\b", syms)
+    assert re.search(r" T setup\b", syms) and re.search(r" T __vector_32\b", syms)
+    assert not re.search(r" T __vector_17\b", syms)  # TIMER1_COMPA: only the default
+    assert "analogWrite" not in syms
+    assert 4096 < built["flash"] <= fw.FLASH_32U4, built
+    assert built["ram"] <= fw.RAM_32U4 // 2, built
+
+
+def test_tick_isr_assembly_only_stores_the_flag(built):
+    """__vector_32 (TIMER3_COMPA) as linked: no call, one store, to ``tick``."""
+    syms = fw.run(["avr-nm", str(built["elf"])], built["build"]).stdout
+    tick = re.search(r"^([0-9a-f]+) [bBdD] (?:_ZL4)?tick$", syms, re.M)  # C++: static
+    assert tick, "no `tick` variable in the ELF"
+    tick_addr = int(tick.group(1), 16) & 0xFFFF  # avr-nm adds 0x800000 to data addresses
+    dis = fw.run(["avr-objdump", "-d", str(built["elf"])], built["build"]).stdout
+    body = dis[dis.index("<__vector_32>:"):]
+    body = body[:body.index("reti")]
+    assert not re.search(r"\b(r?call|icall|eicall|jmp|rjmp)\b", body), body
+    stores = re.findall(r"\bsts\s+0x([0-9A-Fa-f]+)", body)
+    assert [int(s, 16) for s in stores] == [tick_addr], body
+
+
+# ----------------------------------------------------------------------------- simavr
+#: a test double of the Wire library: an LSM6DS33 reading upright, tilted slightly forward
+#: (body x = -SIM_TILT_LSB), with one LSB of alternating noise (the controller rejects a
+#: stuck sensor); after SIM_SAMPLES reads, cli + sleep ends the simulation
+FAKE_WIRE_H = r"""
+#pragma once
+#include <stdint.h>
+class FakeWire {
+public:
+    void begin(void);
+    void beginTransmission(uint8_t addr);
+    uint8_t write(uint8_t b);
+    uint8_t endTransmission(void);
+    uint8_t requestFrom(uint8_t addr, uint8_t n);
+    int read(void);
+};
+extern FakeWire Wire;
+"""
+FAKE_WIRE_CPP = r"""
+#include <avr/interrupt.h>
+#include <avr/sleep.h>
+#include "Wire.h"
+#include "balbot_gains.h"
+FakeWire Wire;
+static int16_t raw[6];
+static uint8_t pos;
+static uint16_t reads;
+void FakeWire::begin(void) {}
+void FakeWire::beginTransmission(uint8_t) {}
+uint8_t FakeWire::write(uint8_t) { return 1; }
+uint8_t FakeWire::endTransmission(void) { return 0; }
+static int16_t sgn(float s, int16_t v) { return s > 0.0f ? v : (int16_t)-v; }
+uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
+{
+    if (++reads > SIM_SAMPLES) {
+        cli();
+        sleep_enable();
+        sleep_cpu();
+    }
+    const int16_t e = (int16_t)(reads & 1u);
+    raw[BALBOT_IMU_BODY_X_AXIS] = sgn(BALBOT_IMU_BODY_X_SIGN, e);        /* gyro */
+    raw[BALBOT_IMU_BODY_Y_AXIS] = sgn(BALBOT_IMU_BODY_Y_SIGN, (int16_t)-e);
+    raw[BALBOT_IMU_BODY_Z_AXIS] = sgn(BALBOT_IMU_BODY_Z_SIGN, e);
+    raw[3 + BALBOT_IMU_BODY_X_AXIS] = sgn(BALBOT_IMU_BODY_X_SIGN, (int16_t)(e - SIM_TILT_LSB));
+    raw[3 + BALBOT_IMU_BODY_Y_AXIS] = sgn(BALBOT_IMU_BODY_Y_SIGN, e);
+    raw[3 + BALBOT_IMU_BODY_Z_AXIS] = sgn(BALBOT_IMU_BODY_Z_SIGN, (int16_t)(8197 - e));
+    pos = 0;
+    return n;
+}
+int FakeWire::read(void)
+{
+    if (pos >= 12) {
+        return -1;
+    }
+    const uint16_t v = (uint16_t)raw[pos / 2];
+    return (pos++ & 1u) ? (uint8_t)(v >> 8) : (uint8_t)v;
+}
+"""
+#: simavr's .mmcu ELF section (simavr/sim/avr/avr_mcu_section.h, as read by sim_elf.c of
+#: simavr 1.6): a VCD file with the TIMER3_COMPA interrupt's pending line (raised at the
+#: compare match) and the values written to the timer registers
+SIM_TRACE_C = r"""
+#include <avr/io.h>
+#include <stdint.h>
+struct mmcu_string { uint8_t tag, len; char s[64]; } __attribute__((packed));
+struct mmcu_trace { uint8_t tag, len, mask; void *what; char name[32]; } __attribute__((packed));
+struct mmcu { struct mmcu_string file; struct mmcu_trace t[@N@]; } __attribute__((packed));
+#define VCD_FILENAME 12
+#define VCD_TRACE 14
+#define VCD_IRQ 16
+#define TR(tag, mask, what, name) { tag, sizeof(struct mmcu_trace) - 2, mask, (void *)(what), name }
+const struct mmcu simavr_trace __attribute__((section(".mmcu"), used)) = {
+    { VCD_FILENAME, sizeof(struct mmcu_string) - 2, "sim.vcd" },
+    { TR(VCD_IRQ, @VECTOR@, 0, "tick_pending"),
+@TRACES@ }
+};
+"""
+
+
+def _sim_trace_c() -> str:
+    traces = ",\n".join(f'      TR(VCD_TRACE, 0xff, 0x{a:02x}, "{n}")' for n, a in REG.items())
+    return (SIM_TRACE_C.replace("@N@", str(1 + len(REG))).replace("@VECTOR@", str(TIMER3_COMPA))
+            .replace("@TRACES@", traces))
+
+
+def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
+    """Times [10 ns] of the tick's pending rises; per register, (time, value written)."""
+    ids, rises, writes, now = {}, [], {n: [] for n in REG}, 0
+    for line in path.read_text().splitlines():
+        if m := re.match(r"\$var wire \d+ (\S+) (\S+) \$end", line):
+            ids[m.group(1)] = m.group(2)
+        elif line.startswith("#"):
+            now = int(line[1:])
+        elif m := re.fullmatch(r"([01x])(\S+)", line):
+            if ids.get(m.group(2)) == "tick_pending" and m.group(1) == "1":
+                rises.append(now)
+        elif m := re.fullmatch(r"b([01]+) (\S+)", line):
+            writes[ids[m.group(2)]].append((now, int(m.group(1), 2)))
+    return rises, writes
+
+
+def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200) -> Path:
+    """The sketch, the library and the core (as in the IDE build), with the Wire test double
+    and the trace section, run in simavr at 16 MHz: the VCD file."""
+    build.mkdir(parents=True, exist_ok=True)
+    fake = build / "fake"
+    fake.mkdir(exist_ok=True)
+    (fake / "Wire.h").write_text(FAKE_WIRE_H)
+    (build / "fake_wire.cpp").write_text(FAKE_WIRE_CPP)
+    (build / "sim_trace.c").write_text(_sim_trace_c())
+    core = fw.ARDUINO_AVR
+    inc = [f"-I{fake}", f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
+           f"-I{lib / 'src'}"]
+    ino = lib / "examples" / "Balance" / "Balance.ino"
+    (build / "Balance.ino.cpp").write_text('#include <Arduino.h>\n#line 1 "Balance.ino"\n'
+                                           + ino.read_text())
+    fw.run([*fw._ARD_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror", *inc,
+            "Balance.ino.cpp", "-o", "sketch.o"], build)
+    fw.run([*fw._ARD_CXX, *fw.LEONARDO, *inc, f"-DSIM_SAMPLES={samples}", "-DSIM_TILT_LSB=400",
+            "fake_wire.cpp", "-o", "fake_wire.o"], build)
+    fw.run(["avr-gcc", "-c", "-Os", "-mmcu=atmega32u4", "sim_trace.c", "-o", "sim_trace.o"],
+           build)
+    objs = ["sketch.o", "fake_wire.o", "sim_trace.o"]
+    for src in sorted((lib / "src").glob("*.c")):
+        fw.run([*fw._ARD_C, *fw.LEONARDO, *inc, str(src), "-o", f"lib_{src.stem}.o"], build)
+        objs.append(f"lib_{src.stem}.o")
+    fw.run(["avr-gcc", "-Os", "-Wl,--gc-sections", "-Wl,--undefined=simavr_trace",
+            "-mmcu=atmega32u4", "-o", "sim.elf", *objs, str(core_a), "-lm"], build)
+    fw.run(["simavr", "-m", "atmega32u4", "-f", str(F_CPU), "sim.elf"], build, timeout=300)
+    return build / "sim.vcd"
+
+
+def _last(writes: dict, lo: str, hi: str | None = None) -> int:
+    v = writes[lo][-1][1]
+    return v | (writes[hi][-1][1] << 8) if hi else v
+
+
+@PRESETS
+def test_timers_and_tick_period_in_simavr(tmp_path, core_a, params):
+    """The linked sketch running in simavr (the core's USB start-up, init(), setup(), loop()
+    with a test double for the IMU): Timer3 in CTC with (OCR3A + 1) N = F_CPU / RATE_HZ,
+    Timer1 in phase- and frequency-correct PWM with TOP = ICR1 = BALBOT_PWM_MAX, and the
+    tick interrupt measured every F_CPU / RATE_HZ cycles while the controller, armed, writes
+    non-zero duties to OCR1A/OCR1B."""
+    lib = _export(tmp_path / "lib", params)
+    rate, top = _header_int(lib, "RATE_HZ"), _header_int(lib, "PWM_MAX")
+    rises, w = _read_vcd(_simulate(lib, tmp_path / "sim", core_a))
+
+    # Timer3: mode 4 (CTC, TOP = OCR3A): WGM33:32 = 01, WGM31:30 = 00; no output compare pin
+    tccr3a, tccr3b = _last(w, "TCCR3A"), _last(w, "TCCR3B")
+    assert tccr3a == 0 and (tccr3b >> 3) & 3 == 0b01, (tccr3a, tccr3b)
+    n3, ocr3a = PRESCALER[tccr3b & 7], _last(w, "OCR3AL", "OCR3AH")
+    assert (ocr3a + 1) * n3 == F_CPU // rate and F_CPU % rate == 0, (n3, ocr3a)
+
+    # Timer1: WGM13:10 = 1000 (mode 8: phase and frequency correct, TOP = ICR1), COM1A/B = 10
+    # (non-inverting), clk/1, TOP = the header's full-scale duty
+    tccr1a, tccr1b = _last(w, "TCCR1A"), _last(w, "TCCR1B")
+    wgm = ((tccr1b >> 3) & 3) << 2 | (tccr1a & 3)
+    assert wgm == 8 and tccr1a >> 4 == 0b1010, (tccr1a, tccr1b)
+    n1, icr1 = PRESCALER[tccr1b & 7], _last(w, "ICR1L", "ICR1H")
+    assert n1 == 1 and icr1 == top
+    f_pwm = F_CPU / (2 * n1 * icr1)  # datasheet: f = f_clk / (2 N TOP)
+    if params == BALBOA:
+        assert top == 400
+        assert_close(f_pwm, 20e3, rtol=0, atol=1e-9, what="Balboa PWM [Hz] (Pololu: 20 kHz)")
+    assert f_pwm >= 20e3
+
+    # the duties the firmware wrote: within TOP, and non-zero once armed
+    def duties(lo: str, hi: str) -> list[tuple[int, int]]:
+        # avr-gcc writes a 16-bit register high byte first, then the low byte
+        events = sorted([(t, 0, v) for t, v in w[hi]] + [(t, 1, v) for t, v in w[lo]])
+        out, h = [], 0
+        for t, is_low, v in events:
+            if is_low:
+                out.append((t, v | h << 8))
+            else:
+                h = v
+        return out
+
+    ocr = duties("OCR1AL", "OCR1AH") + duties("OCR1BL", "OCR1BH")
+    assert max(v for _, v in ocr) <= top
+    t_on = min(t for t, v in ocr if v > 0)  # the first non-zero duty
+
+    # the tick: pending rises [10 ns] after the timer was set up, in CPU cycles
+    t_setup = w["TCCR3B"][-1][0]
+    cyc = np.array([t for t in rises if t > t_setup]) * 10e-9 * F_CPU
+    period = np.diff(cyc)
+    on = period[cyc[1:] > t_on * 10e-9 * F_CPU]
+    assert len(on) >= 50, len(on)  # >= 0.5 s of ticks with the motors driven
+    assert_close(np.mean(period), F_CPU / rate, rtol=0, atol=1.0,
+                 what="mean tick period [cycles]")
+    # each one within an AVR instruction (simavr runs its timers between instructions)
+    assert_close(on, F_CPU / rate, rtol=0, atol=4.0, what="tick periods, motors on [cycles]")
+    nonzero = [v for t, v in ocr if t > t_on]
+    assert sum(v > 0 for v in nonzero) >= len(nonzero) // 2, nonzero[:20]
+
+
+# ----------------------------------------------------------------------------- #error
+def _syntax(lib: Path, tmp: Path, **header: str) -> subprocess.CompletedProcess:
+    """Compile the sketch (syntax only) for the Leonardo against a gains header with the
+    macros in ``header`` redefined; -Werror, so a #warning fails too."""
+    src = tmp / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    for f in (lib / "src").iterdir():
+        text = f.read_text()
+        for name, value in header.items():
+            text, n = re.subn(rf"(#define BALBOT_{name}) \S+", rf"\1 {value}", text)
+            assert n or f.name != "balbot_gains.h", name
+        (src / f.name).write_text(text)
+    core = fw.ARDUINO_AVR
+    (tmp / "s.cpp").write_text("#include <Arduino.h>\n"
+                               + (lib / "examples" / "Balance" / "Balance.ino").read_text())
+    return subprocess.run(
+        ["avr-g++", "-fsyntax-only", "-Os", "-std=gnu++11", *fw.LEONARDO, "-Wall", "-Werror",
+         f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
+         f"-I{core / 'libraries' / 'Wire' / 'src'}", f"-I{src}", "s.cpp"],
+        cwd=tmp, capture_output=True, text=True)
+
+
+def test_preprocessor_checks_of_the_sketch(tmp_path):
+    _need()
+    lib = _export(tmp_path / "lib", BALBOA)
+    assert _syntax(lib, tmp_path / "ok").returncode == 0
+    cases = [({"PWM_MAX": "70000"}, "BALBOT_PWM_MAX must be 1..65535"),
+             ({"PWM_MAX": "0"}, "BALBOT_PWM_MAX must be 1..65535"),
+             ({"PWM_MAX": "1023"}, "motor PWM below 10 kHz"),  # 7.8 kHz at 16 MHz
+             ({"RATE_HZ": "0"}, "BALBOT_RATE_HZ must be a positive integer"),
+             ({"RATE_HZ": "3"}, "not exactly BALBOT_RATE_HZ")]  # 16 MHz / 256 / 3
+    for i, (macros, message) in enumerate(cases):
+        done = _syntax(lib, tmp_path / f"c{i}", **macros)
+        assert done.returncode != 0 and message in done.stderr, (macros, done.stderr[-800:])
+    # a low rate takes a larger prescaler and still fits: 1 Hz at clk/256 (OCR3A 62499)
+    assert _syntax(lib, tmp_path / "slow", RATE_HZ="1").returncode == 0
