@@ -356,3 +356,18 @@ def test_preprocessor_checks_of_the_sketch(tmp_path):
         assert done.returncode != 0 and message in done.stderr, (macros, done.stderr[-800:])
     # a low rate takes a larger prescaler and still fits: 1 Hz at clk/256 (OCR3A 62499)
     assert _syntax(lib, tmp_path / "slow", RATE_HZ="1").returncode == 0
+
+
+def test_other_boards_branch_compiles_for_an_uno(tmp_path):
+    """Off the 32U4 (here an ATmega328P, Arduino Uno variant) the sketch falls back to a
+    micros() poll and analogWrite() scaled to 8 bits: it compiles there with -Werror."""
+    _need()
+    lib = _export(tmp_path / "lib", BALBOA)
+    core = fw.ARDUINO_AVR
+    (tmp_path / "s.cpp").write_text("#include <Arduino.h>\n"
+                                    + (lib / "examples" / "Balance" / "Balance.ino").read_text())
+    fw.run(["avr-g++", "-fsyntax-only", "-Os", "-std=gnu++11", "-mmcu=atmega328p",
+            "-DF_CPU=16000000L", "-DARDUINO=10807", "-DARDUINO_AVR_UNO", "-DARDUINO_ARCH_AVR",
+            "-Wall", "-Wextra", "-Werror", f"-I{core / 'cores' / 'arduino'}",
+            f"-I{core / 'variants' / 'standard'}", f"-I{core / 'libraries' / 'Wire' / 'src'}",
+            f"-I{lib / 'src'}", "s.cpp"], tmp_path)
