@@ -9,6 +9,7 @@ import contextlib
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -145,21 +146,78 @@ def load_params_arg(params: Path | None):
     if cached is not None:
         return cached
     result = parse_params(data, source=source)
+    _write_cache(folder, entry, robot_to_cache(result.robot))
+    return result
+
+
+def load_sweep_base_arg(params: Path | None):
+    """:func:`balbot_cli.sweep.sweep_base` of PARAMS, cached like :func:`load_params_arg` but
+    as plain JSON (``sweep-<key>.json``), keyed by the file's bytes and every source file of
+    balbot, numpy's and pydantic's versions: a hit reads and hashes the file, parses one
+    JSON object and imports neither pydantic nor the schema (~70 ms of a sweep).  The file's
+    plausibility warnings are issued again on a hit."""
+    from .paramfile import read_params
+    from .sweep import SweepBase, sweep_base
+    from .warnings import BalbotWarning
+
+    data, source = read_params(params)
+    folder = _cache_dir()
+    entry = None if folder is None else folder / f"sweep-{_code_key(data)}.json"
+    if entry is not None and _private_file(entry):
+        try:
+            base = SweepBase.from_json(entry.read_text("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+            base = None
+        if base is not None:
+            import dataclasses
+
+            for message in base.warnings:
+                warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
+            return dataclasses.replace(base, source=source)
+    base = sweep_base(load_params_arg(params))
+    if entry is not None:
+        _write_cache(folder, entry, base.to_json().encode("utf-8"))
+    return base
+
+
+def _code_key(data: bytes) -> str:
+    """SHA-256 of ``data``, of every balbot source file, and of the Python, numpy and
+    pydantic versions (pydantic's from its version file: no import)."""
+    import hashlib
+    import importlib.util
+    import sys
+
+    import numpy as np
+
+    h = hashlib.sha256(data)
+    pkg = Path(__file__).resolve().parent
+    for src in sorted(pkg.rglob("*.py")):
+        h.update(src.relative_to(pkg).as_posix().encode() + b"\0" + src.read_bytes())
+    spec = importlib.util.find_spec("pydantic")
+    if spec is not None and spec.origin:
+        version = Path(spec.origin).with_name("version.py")
+        h.update(version.read_bytes() if version.is_file() else b"")
+    h.update(f"{sys.version}|numpy {np.__version__}".encode())
+    return h.hexdigest()
+
+
+def _write_cache(folder: Path, entry: Path, blob: bytes) -> None:
+    """Write a cache entry atomically; any failure leaves no entry (the cache is an
+    optimization only)."""
     tmp = None
     try:
         folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".params-", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".entry-", suffix=".tmp")
         with os.fdopen(fd, "wb") as fh:
-            fh.write(robot_to_cache(result.robot))
+            fh.write(blob)
         os.replace(tmp, entry)
         tmp = None
     except (OSError, ValueError):
-        pass  # the cache is an optimization only
+        pass
     finally:
         if tmp is not None:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
-    return result
 
 
 def _private_file(path: Path) -> bool:

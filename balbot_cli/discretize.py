@@ -28,7 +28,10 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Discrete", "zoh"]
+__all__ = ["Discrete", "zoh", "MAX_TS"]
+
+#: Longest accepted controller sample time [s] (the lab uses 0.01 s).
+MAX_TS = 1.0
 
 
 @dataclass(frozen=True, eq=False)

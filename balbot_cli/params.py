@@ -20,7 +20,6 @@ import math
 import tomllib
 import warnings
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -35,6 +34,13 @@ from pydantic import (
 )
 
 from .errors import ParameterError
+from .paramfile import (  # noqa: F401 - re-exported: the reading side lives there
+    DEFAULT_PARAMS_NAME,
+    PRESETS,
+    default_params_text,
+    preset_text,
+    read_params,
+)
 from .tolerance import Tolerance
 from .units import UnitConversionError, to_si
 from .warnings import BalbotWarning
@@ -61,7 +67,6 @@ __all__ = [
     "unit_of",
 ]
 
-DEFAULT_PARAMS_NAME = "lab_robot.toml"
 
 
 # --------------------------------------------------------------------------- quantities
@@ -755,30 +760,6 @@ class ParamsFile:
 
 
 #: ``balbot init --preset NAME``: the embedded parameter files.
-PRESETS: dict[str, str] = {"lab": DEFAULT_PARAMS_NAME, "balboa-32u4": "balboa_32u4.toml"}
-
-
-def default_params_text() -> str:
-    """The embedded lab robot's parameter file (TOML text)."""
-    return preset_text("lab")
-
-
-def preset_text(preset: str, *, name: str | None = None) -> str:
-    """An embedded parameter file; ``name`` replaces its ``name = ...`` line.
-
-    Raises
-    ------
-    KeyError
-        For an unknown preset (the CLI lists :data:`PRESETS`).
-    """
-    import json
-    import re
-
-    text = resources.files("balbot_cli").joinpath("data", PRESETS[preset]).read_text("utf-8")
-    if name is not None:  # a TOML basic string: JSON's escapes are valid TOML escapes
-        text = re.sub(r'^name = ".*"$', lambda _: f"name = {json.dumps(name)}", text, count=1,
-                      flags=re.MULTILINE)
-    return text
 
 
 def load_params(path: str | Path | None = None) -> ParamsFile:
@@ -791,25 +772,6 @@ def load_params(path: str | Path | None = None) -> ParamsFile:
     """
     data, source = read_params(path)
     return parse_params(data, source=source)
-
-
-def read_params(path: str | Path | None = None) -> tuple[bytes, str]:
-    """The bytes and the source label of a parameter file (input policy: a regular file of
-    at most 1 MiB, nesting checked), or of the embedded lab robot for ``None``."""
-    if path is None:
-        data = default_params_text().encode("utf-8")
-        source = f"<embedded {DEFAULT_PARAMS_NAME}>"
-    else:
-        from .fileio import check_nesting, read_input
-
-        source = str(Path(path))
-
-        def fail(why: str) -> ParameterError:
-            return ParameterError(f"{source}: {why}")
-
-        data = read_input(path, fail=fail, expected="a TOML parameter file").data
-        check_nesting(data.decode("utf-8", "replace"), syntax="toml", fail=fail)
-    return data, source
 
 
 def cache_key(data: bytes) -> str:

@@ -19,6 +19,7 @@ import numpy as np
 
 from . import __version__
 from .bodies import RobotBodies, robot_bodies
+from .discretize import MAX_TS
 from .errors import DesignError, OptionError, ParameterError
 from .params import ParamsFile
 from .plant import STATE_UNITS, STATES, LinearModel, PlantParams, linear_model, plant_params
@@ -276,8 +277,6 @@ def resolve_design(params: ParamsFile, opts: DesignOptions = DesignOptions(),
 
 
 DESIGN_FILE_KIND = "balbot-design"
-#: Longest accepted controller sample time [s] (the lab uses 0.01 s).
-MAX_TS = 1.0
 
 
 def design_file_dict(result: DesignResult) -> dict:

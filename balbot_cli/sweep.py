@@ -21,7 +21,6 @@ import io
 import itertools
 import json
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -148,6 +147,81 @@ class SweepResult:
         return int(self.columns["index"].size)
 
 
+@dataclass(frozen=True, eq=False)
+class SweepBase:
+    """What a sweep reads from a validated parameter file, as plain data (no pydantic): the
+    linear model, the defaults of every grid key and the estimator settings.  The CLI caches
+    it (``cli_common.load_sweep_base_arg``), so a sweep of a cached file imports no schema.
+    ``warnings``: the file's plausibility messages, issued again on a cache hit."""
+
+    robot: str
+    source: str
+    params_sha256: str
+    defaults: dict[str, float]
+    A: np.ndarray
+    B: np.ndarray
+    gravity: float
+    wheel_radius: float
+    imu_height: float
+    method: str
+    velocity_window: float | int  # a time [s], or samples (int)
+    max_window: int
+    warnings: tuple[str, ...] = ()
+
+    def window_samples(self, ts: float) -> int:
+        """The real derivative's ``N_w`` at ``ts`` (as ``params.Estimator.window_samples``)."""
+        if isinstance(self.velocity_window, int):
+            return self.velocity_window
+        return max(1, min(self.max_window, int(math.floor(self.velocity_window / ts + 0.5))))
+
+    def tilt_filter(self, order: int, fc: float, ts: float):
+        """The complementary tilt filter of ``order`` at ``fc``, ``ts`` with the file's method,
+        refused when unstable (as ``pipeline.build_filter`` for a controller)."""
+        from .errors import ParameterError
+        from .estimators import design_complementary
+
+        tilt = design_complementary(order=order, Ts=ts, fc=fc, Tc=None, method=self.method)
+        if not tilt.stable:
+            raise ParameterError(
+                f"{self.source}: estimator.method: the {tilt.method} tilt filter is unstable"
+                f" at Ts = {ts:g} s (pole {tilt.pole:.6g}; forward Euler needs Ts < 2 Tc ="
+                f" {2 * tilt.Tc:.6g} s): use backward-euler, tustin or zoh, or a lower"
+                " crossover", key="estimator.method", source=self.source)
+        return tilt
+
+    def to_json(self) -> str:
+        return json.dumps({"kind": "balbot-sweep-base", **{
+            k: (v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple)
+                else v) for k, v in vars(self).items()}})
+
+    @classmethod
+    def from_json(cls, text: str) -> SweepBase:
+        """Raises ``ValueError``/``KeyError``/``TypeError`` for text that is not one."""
+        d = json.loads(text)
+        if not isinstance(d, dict) or d.pop("kind", None) != "balbot-sweep-base":
+            raise ValueError("not a sweep base")
+        d["A"] = np.array(d["A"], dtype=float)
+        d["B"] = np.array(d["B"], dtype=float)
+        d["warnings"] = tuple(d["warnings"])
+        return cls(**d)
+
+
+def sweep_base(params) -> SweepBase:
+    """The :class:`SweepBase` of a validated :class:`~balbot_cli.params.ParamsFile`."""
+    from .params import MAX_WINDOW, plausibility
+    from .pipeline import build_model
+
+    model = build_model(params)
+    robot, plant = params.robot, model.plant
+    return SweepBase(robot=robot.name, source=params.source, params_sha256=params.sha256,
+                     defaults=_defaults(params), A=np.array(model.linear.A, dtype=float),
+                     B=np.array(model.linear.B, dtype=float), gravity=float(plant.g),
+                     wheel_radius=float(plant.r), imu_height=float(robot.imu.position[2]),
+                     method=str(robot.estimator.method),
+                     velocity_window=robot.estimator.velocity_window, max_window=MAX_WINDOW,
+                     warnings=tuple(plausibility(robot)))
+
+
 # --------------------------------------------------------------------------- Pareto
 def pareto_front(objectives: np.ndarray) -> np.ndarray:
     """Indices (ascending) of the non-dominated rows of ``objectives`` (N, k), all minimized.
@@ -216,7 +290,7 @@ def _defaults(params) -> dict[str, float]:
 
 
 def _check_values(grids: dict[str, tuple[float, ...]]) -> None:
-    from .pipeline import MAX_TS
+    from .discretize import MAX_TS
 
     for key, values in grids.items():
         option = GRID_KEYS[key][0]
@@ -250,14 +324,14 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
     from . import lqr_batch as lb
     from .design import augment, feedforward
     from .discretize import Discrete
-    from .pipeline import FilterOptions, build_filter, build_model
 
+    base = params if isinstance(params, SweepBase) else sweep_base(params)
     grids = {k: tuple(v) for k, v in sweep.grids.items()}
     _check_values(grids)
     if sweep.size > MAX_DESIGNS and not allow_large:
         raise OptionError("--yes", f"the grid has {sweep.size:,} designs (> {MAX_DESIGNS:,});"
                           " give --yes to run it anyway")
-    defaults = _defaults(params)
+    defaults = base.defaults
     keys = list(GRID_KEYS)
     axes = [grids.get(k, (defaults[k],)) for k in keys]
     table = np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(keys))
@@ -265,9 +339,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
     table = np.vstack([table, [defaults[k] for k in keys]])
     col = {k: table[:, i] for i, k in enumerate(keys)}
     n_all = table.shape[0]
-    model = build_model(params)
-    A, B = model.linear.A, model.linear.B
-    robot, plant = params.robot, model.plant
+    A, B = base.A, base.B
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
 
     out = {name: np.full(n_all, np.nan) for name, _ in COLUMNS}
@@ -307,22 +379,20 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                            lb.loop_grid(phi_e, gamma_e, lq.K[good][:, 0, :], w))
             out["gain_min"][g_idx], out["gain_max"][g_idx] = m.gain_min, m.gain_max
             out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
-        n_w = robot.estimator.window_samples(float(ts))
+        n_w = base.window_samples(float(ts))
         ff = nu + ke[:, 1:] @ nx  # u = -K_L xi + (Nu + K Nx) r
         for order in sorted(set(col["order"][sel].tolist())):
             for fc in sorted(set(col["fc"][sel].tolist())):
                 sub_mask = good & (col["order"][sel] == order) & (col["fc"][sel] == fc)
                 if not sub_mask.any():
                     continue
-                with warnings.catch_warnings(record=True) as rec:
-                    warnings.simplefilter("always")
-                    filt = build_filter(params, FilterOptions(order=int(order), fc=float(fc)),
-                                        ts=float(ts))
-                caught.extend(str(w.message) for w in rec)
-                basis = lb.implemented_basis(d.Phi, d.Gamma, float(ts), filt.tilt, n_w,
+                tilt = base.tilt_filter(int(order), float(fc), float(ts))
+                caught.extend(tilt.warnings)
+                basis = lb.implemented_basis(d.Phi, d.Gamma, float(ts), tilt, n_w,
                                              integral=True, A=A, B=B,
-                                             imu_height=robot.imu.position[2],
-                                             gravity=plant.g, wheel_radius=plant.r)
+                                             imu_height=base.imu_height,
+                                             gravity=base.gravity,
+                                             wheel_radius=base.wheel_radius)
                 idx = sel[sub_mask]
                 kl = lb.implemented_gains(basis, ke[sub_mask])
                 a_cl = basis.Phi[None] - basis.Gamma[None] @ kl
@@ -343,7 +413,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                     out["phase_margin_implemented"][s_idx] = m.phase_deg
                     out["disk_alpha_implemented"][s_idx] = m.disk_alpha
                     _step_metrics(out, s_idx, a_cl[stable], kl[stable], basis,
-                                  ff[sub_mask][stable], float(ts), plant.r)
+                                  ff[sub_mask][stable], float(ts), base.wheel_radius)
                 done += idx.size
                 if progress is not None:
                     progress(min(done, n_all), n_all)
@@ -361,7 +431,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
     baseline["pareto"] = math.nan
     return SweepResult(grids=grids, defaults={k: defaults[k] for k in keys if k not in grids},
                        columns=grid_cols, pareto=pareto, baseline=baseline,
-                       robot=robot.name, params_sha256=params.sha256,
+                       robot=base.robot, params_sha256=base.params_sha256,
                        warnings=tuple(dict.fromkeys(caught)))
 
 

@@ -14,7 +14,7 @@ from ..cli_common import (
     ParamsArg,
     check_output,
     dump_json,
-    load_params_arg,
+    load_sweep_base_arg,
     say_written,
     write_atomic,
 )
@@ -100,7 +100,7 @@ def sweep_cmd(
     check_output(output, inputs)
     if plot is not None:
         check_output_file(plot, option="--plot", inputs={**inputs, "-o": output})
-    params_file = load_params_arg(params)
+    params_file = load_sweep_base_arg(params)  # plain data, cached: no schema import
     bar = _Progress()
     try:
         result = run_sweep(params_file, Sweep(grids), allow_large=yes, progress=bar)
