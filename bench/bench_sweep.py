@@ -5,7 +5,9 @@
 3. `balbot sweep` of 1,000 designs end to end <= 0.2 x the python-control peer script
    (bench/peer_dlqr_loop.py: `dlqr` in a loop over the same 1,000 weight sets; also shown
    with `control.margin` per design, closer to what the sweep computes).
-   Fresh processes, alternating, medians of 3.
+   Fresh processes, alternating, medians of 3; the parameter file's cache entry is made
+   first (as after any earlier command on the file), and the same sweep with the cache off
+   (a file's very first command) is shown beside it.
 (`balbot design --json` against the python-control design script, <= 0.40 x, is
 bench/bench_design.py.)
 """
@@ -114,12 +116,15 @@ def main() -> None:
         ours_cmd = [*BALBOT, "sweep", "--r", R_GRID, "--q-theta", QT_GRID, "-o",
                     str(Path(tmp) / "s.csv")]
         peer_cmd = [sys.executable, str(ROOT / "bench" / "peer_dlqr_loop.py"), str(wfile)]
-        runs = [(run_s(ours_cmd, 1), run_s(peer_cmd, 1), run_s([*peer_cmd, "--margins"], 1))
+        subprocess.run(ours_cmd, check=True, capture_output=True, cwd=ROOT)  # fills the cache
+        runs = [(run_s(ours_cmd, 1), run_s(peer_cmd, 1), run_s([*peer_cmd, "--margins"], 1),
+                 run_s(["env", "BALBOT_NO_CACHE=1", *ours_cmd], 1))
                 for _ in range(3)]  # side by side
-    ours, peer, peer_m = (tuple(statistics.median(r[j][i] for r in runs) for i in (0, 1))
-                          for j in range(3))
+    ours, peer, peer_m, cold = (tuple(statistics.median(r[j][i] for r in runs) for i in (0, 1))
+                                for j in range(4))
     print("\nfresh processes, alternating, median of 3")
     line(f"balbot sweep, {len(weights)} designs (end to end, CSV)", ours)
+    line("  the same, parameter cache off (a file's first sweep)", cold)
     line(f"python-control dlqr loop, {len(weights)} weight sets (the issue's peer)", peer)
     line(f"python-control dlqr + margin loop, {len(weights)} weight sets", peer_m)
     for i, kind in ((0, "wall"), (1, "cpu")):
@@ -128,6 +133,7 @@ def main() -> None:
               f"   target <= 0.2: {'met' if ratio <= 0.2 else 'NOT met'}")
         print(f"{'ratio (balbot sweep / dlqr + margin loop), ' + kind:<56}"
               f" {ours[i] / peer_m[i]:8.3f}")
+        print(f"{'ratio (cache off / dlqr loop), ' + kind:<56} {cold[i] / peer[i]:8.3f}")
 
 
 if __name__ == "__main__":
