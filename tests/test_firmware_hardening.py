@@ -210,13 +210,19 @@ def test_horizontal_shock_does_not_trip_the_fall_cut_off(host_exe, host_exe_balb
     samples with f_z = g on a robot at rest: before the fix the Balboa read 0.80 rad (past
     the 0.6 rad fall limit); now the tilt estimate stays below half the fall limit, bounded
     by the filter's response to a 1 rad input for 5 samples."""
+    from balbot_cli.params import load_params
+    from balbot_cli.sensors import to_sensor
+
     exe = host_exe if robot == "lab" else host_exe_balboa
+    # body-frame readings in the sensor's own axes (the Balboa's chip x points up)
+    mount = load_params(None if robot == "lab" else BALBOA).robot.imu.mounting
     for spike in (3.0, 4.0):
         d = fw.Driver(exe, 0.0)
         peak = 0.0
         for k in range(200):
             fx = -spike * G * 0.999 if 100 <= k < 105 else 0.0
-            o = d.step(0, 0, [fx, 0.02 * (-1) ** k, G], [0.0, 0.0, 0.0], arm=0)
+            acc = [float(v) for v in to_sensor(mount, (fx, 0.02 * (-1) ** k, G))]
+            o = d.step(0, 0, acc, [0.0, 0.0, 0.0], arm=0)
             assert o["fault"] & 1 == 0, k  # the shock is a plausible reading
             peak = max(peak, abs(o["theta"]))
         d.close()
