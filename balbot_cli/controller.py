@@ -9,8 +9,12 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    out-of-range value, an all-zero accelerometer (every ``|f_i| < acc_min``), an
    encoder jump above ``enc_step_max`` counts, or ``stuck_samples`` identical IMU
    samples in a row make the sample BAD (``FAULT_SENSOR``).  A bad sample is not fed to
-   the estimator: the last good estimate is held.  More than ``hold_samples`` bad
-   samples in a row latch ``FAULT_SENSOR_TIMEOUT`` (motors off);
+   the estimator: the last good estimate is held, and the velocity window restarts at the
+   next good sample (refilled from its counts and tilt: the rates read 0 and build up over
+   ``N_w`` samples, never above the true rate).  More than ``hold_samples`` bad
+   samples in a row latch ``FAULT_SENSOR_TIMEOUT`` (motors off); an encoder jump also
+   latches ``FAULT_ENCODER`` (motors off: a wrapped 16-bit counter, 65,536 counts, would
+   otherwise land in the position error on the next sample);
 2. state estimate ``x_hat = [gamma, theta, gamma_dot, theta_dot]`` and yaw ``psi_hat``
    from the raw measurements (:class:`~balbot_cli.estimators.Estimator`; with
    ``fast_tilt`` the accelerometer tilt is the division-free ``s (4 - c) / 3``,
@@ -93,7 +97,8 @@ from .estimators import (
 __all__ = ["ControllerConfig", "ControlOutput", "Controller", "FirmwareConfig",
            "LEGACY_FIRMWARE", "SetpointScales", "Q_BITS", "duty_code", "fast_tilt",
            "tilt_constants", "tilt_error_bound", "MODE_DISARMED", "MODE_ARMING",
-           "MODE_ARMED", "FAULT_SENSOR", "FAULT_SENSOR_TIMEOUT", "FAULT_FALL", "FAULT_VBUS"]
+           "MODE_ARMED", "FAULT_SENSOR", "FAULT_SENSOR_TIMEOUT", "FAULT_FALL", "FAULT_VBUS",
+           "FAULT_ENCODER"]
 
 MODE_DISARMED, MODE_ARMING, MODE_ARMED = 0, 1, 2
 #: this sample was rejected (estimate held); not latched
@@ -104,7 +109,10 @@ FAULT_SENSOR_TIMEOUT = 2
 FAULT_FALL = 4
 #: measured bus voltage missing or outside [v_bus_min, v_bus_max]: nominal used; not latched
 FAULT_VBUS = 8
-_LATCHED = FAULT_SENSOR_TIMEOUT | FAULT_FALL
+#: an encoder step above enc_step_max (a wrapped 16-bit counter, a glitch): the counts can
+#: no longer be trusted as a position; latched until arm goes off
+FAULT_ENCODER = 16
+_LATCHED = FAULT_SENSOR_TIMEOUT | FAULT_FALL | FAULT_ENCODER
 _INF = math.inf
 
 #: fraction bits of the fixed-point set-points: q = 2^-Q_BITS encoder counts
@@ -617,9 +625,10 @@ class Controller:
         ok = all(abs(a) <= fw.acc_max for a in imu[:3]) \
             and all(abs(g) <= fw.gyro_max for g in imu[3:])  # NaN compares false
         ok = ok and max(abs(imu[0]), abs(imu[1]), abs(imu[2])) >= fw.acc_min
-        if self.prev_enc is not None:
-            ok = ok and abs(enc[0] - self.prev_enc[0]) <= fw.enc_step_max \
-                and abs(enc[1] - self.prev_enc[1]) <= fw.enc_step_max
+        if self.prev_enc is not None and (abs(enc[0] - self.prev_enc[0]) > fw.enc_step_max
+                                          or abs(enc[1] - self.prev_enc[1]) > fw.enc_step_max):
+            ok = False
+            self.latched |= FAULT_ENCODER  # the jump would land in the position error
         self.prev_enc = enc
         if fw.stuck_samples > 0:
             bits = struct.pack("<6f", *imu) if all(
@@ -672,6 +681,9 @@ class Controller:
         else:
             fault |= FAULT_SENSOR
             self.bad = min(self.bad + 1, 255)
+            # the velocity window restarts from the next good sample (refilled from its
+            # counts and tilt): the held samples would otherwise stretch the difference
+            self.estimator.started = False
             est = self.last
             if self.bad > fw.hold_samples:
                 self.latched |= FAULT_SENSOR_TIMEOUT

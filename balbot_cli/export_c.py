@@ -625,7 +625,10 @@ _CONTROLLER_BANNER = Template("""\
  * Faults (out.fault bits): BALBOT_FAULT_SENSOR (this sample rejected: a value non-finite or
  *   beyond BALBOT_ACC_MAX_BITS / BALBOT_GYRO_MAX_BITS, every |f_i| below
  *   BALBOT_ACC_MIN_BITS (an all-zero read), an encoder step > BALBOT_ENC_STEP_MAX, or
- *   BALBOT_STUCK_SAMPLES identical IMU samples in a row; the last good estimate is held),
+ *   BALBOT_STUCK_SAMPLES identical IMU samples in a row; the last good estimate is held and
+ *   the velocity window restarts at the next good sample),
+ *   BALBOT_FAULT_ENCODER (an encoder step > BALBOT_ENC_STEP_MAX, e.g. a 16-bit counter
+ *   wrapping: motors off, latched),
  *   BALBOT_FAULT_SENSOR_TIMEOUT
  *   (more than BALBOT_HOLD_SAMPLES rejected in a row: motors off, latched),
  *   BALBOT_FAULT_FALL (while armed |theta| > BALBOT_FALL_LIMIT, or body f_z below
@@ -644,6 +647,7 @@ _CONTROLLER_H = """\
 #define BALBOT_FAULT_SENSOR_TIMEOUT 2u
 #define BALBOT_FAULT_FALL 4u
 #define BALBOT_FAULT_VBUS 8u
+#define BALBOT_FAULT_ENCODER 16u
 
 /* One sample of raw measurements and commands. */
 typedef struct {
@@ -956,6 +960,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         if (dl > BALBOT_ENC_STEP_MAX || dl < -BALBOT_ENC_STEP_MAX
             || dr > BALBOT_ENC_STEP_MAX || dr < -BALBOT_ENC_STEP_MAX) {
             ok = 0;
+            s->latched |= BALBOT_FAULT_ENCODER; /* the jump would land in the position */
         }
     }
     s->prev_enc_l = in->enc_left;
@@ -1068,6 +1073,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         s->bad = 0;
     } else {
         fault |= BALBOT_FAULT_SENSOR;
+        s->started = 0; /* the velocity window restarts from the next good sample */
         if (s->bad < 255u) {
             s->bad = (uint8_t)(s->bad + 1u);
         }

@@ -87,8 +87,9 @@ def _script(k: int, v_nom: float = 11.1) -> dict:
         ev["acc_big"] = True                       # beyond full scale
     if 175 <= k < 188:
         ev["stuck"] = True                         # the IMU repeats sample 175
-    if k == 195:
-        ev["enc_jump"] = 5000
+    if 195 <= k < 200:
+        ev["enc_jump"] = -65536                    # a 16-bit counter wrapped (and back):
+        #                                            FAULT_ENCODER, latched until arm off
     return ev
 
 

@@ -109,7 +109,7 @@ def test_vectors_cover_every_case(vectors):
     for o in out:
         faults |= o["fault"]
     assert modes == {0, 1, 2}
-    assert faults == 1 | 2 | 4 | 8
+    assert faults == 1 | 2 | 4 | 8 | 16
     assert any(o["saturated"] for o in out)
     assert any(abs(o["u_delta"]) > 0.1 for o in out)  # yaw at work
     assert any(s["in"]["arm"] == 0 for s in vectors["samples"][10:])  # re-arming
@@ -205,6 +205,7 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
         return z_sign * float(ins[j]["acc"][z_axis])
 
     bad_run = 0
+    wraps = 0
     for k, (o, i) in enumerate(zip(rows, ins, strict=True)):
         # whenever not armed the motors get nothing; voltages never exceed the limit
         if o["mode"] != 2:
@@ -224,7 +225,7 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
         if o["fault"] & 2 and k + 1 < len(rows) and ins[k + 1]["arm"]:
             assert rows[k + 1]["fault"] & 2, k  # latched while arm stays on
         if i["arm"] == 0:
-            assert o["fault"] & 6 == 0 and o["mode"] == 0  # arm off clears latched faults
+            assert o["fault"] & 22 == 0 and o["mode"] == 0  # arm off clears latched faults
         if o["mode"] == 2 and k > 0 and rows[k - 1]["mode"] == 1:
             assert all(rows[j]["mode"] == 1 for j in range(k - arm_n + 1, k)), k
             # upright on every settle sample: body f_z >= BALBOT_ARM_FZ (not on a side, not
@@ -237,6 +238,16 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
         for side in ("l", "r"):
             d, u = o["duty_" + side], o["u_" + side]
             assert abs(d) <= pwm_max and (d == 0 or (d > 0) == (u > 0)), (k, d, u)
+        if k > 0 and i["arm"] and max(abs(i["enc_left"] - ins[k - 1]["enc_left"]),
+                                      abs(i["enc_right"] - ins[k - 1]["enc_right"])) > 2000:
+            # an encoder jump (a 16-bit counter wrapping by 65536) latches FAULT_ENCODER:
+            # motors off at once and until arm goes off (the jump never reaches the law)
+            assert o["fault"] & 17 == 17 and o["mode"] == 0, k
+            j = k
+            while j < len(rows) and ins[j]["arm"]:
+                assert rows[j]["fault"] & 16 and rows[j]["duty_l"] == rows[j]["duty_r"] == 0
+                j += 1
+            wraps += 1
         v_bus = float(i["v_bus"])
         if v_bus != 0.0 and not 0.6 * v_nom * 0.999 <= v_bus <= 1.4 * v_nom * 1.001:
             assert o["fault"] & 8 and o["v_lim"] == pytest.approx(v_nom, rel=1e-7), k
@@ -245,6 +256,7 @@ def test_fault_cases_do_what_the_header_says(exported, vectors):
              and i["gyro"] == ins[k - 1]["gyro"] and max(map(abs, i["acc"])) > 2]
     assert len(stuck) >= stuck_n and rows[stuck[stuck_n - 1]]["fault"] & 1
     assert any(o["fault"] & 4 for o in rows) and any(o["fault"] & 2 for o in rows)
+    assert wraps >= 1
 
 
 def test_c_setpoint_ramps_follow_the_rates_the_header_states(exported, tmp_path):
