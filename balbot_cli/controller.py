@@ -48,8 +48,11 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
 5. common-mode voltage (the handout's law)
    ``u = Nu r - K (x_hat - Nx r) - Ki x_I``, with ``gamma - r`` formed from the
    integer difference of encoder counts, saturated to
-   ``u_sum = clip(u, +-v_lim)``; ``v_lim`` is the measured bus voltage when it lies in
-   ``[v_bus_min, v_bus_max]``, else the nominal ``v_max`` (``FAULT_VBUS``);
+   ``u_sum = clip(u, +-v_lim)``; ``v_lim`` is the measured bus voltage (at most ``v_max``),
+   a finite positive reading clamped into ``[v_bus_min, v_bus_max]`` (compared in float32;
+   outside: ``FAULT_VBUS``; the loop gain stays continuous at the window edges), and
+   the nominal ``v_max`` for no reading (0) or a negative, NaN or infinite one
+   (``FAULT_VBUS``);
 6. integrator ``x_I[k+1] = x_I[k] + (y - r)``, ``y = gamma_hat``, with anti-windup by
    conditional integration: the update is skipped when ``u`` is saturated and the
    update would push ``u`` further into saturation (``-Ki (y - r)`` has the sign of ``u``);
@@ -107,7 +110,8 @@ FAULT_SENSOR = 1
 FAULT_SENSOR_TIMEOUT = 2
 #: |theta_hat| > fall_limit while armed; latched until arm goes off
 FAULT_FALL = 4
-#: measured bus voltage missing or outside [v_bus_min, v_bus_max]: nominal used; not latched
+#: measured bus voltage outside [v_bus_min, v_bus_max] (clamped into it) or negative/NaN/inf
+#: (nominal used); not latched
 FAULT_VBUS = 8
 #: an encoder step above enc_step_max (a wrapped 16-bit counter, a glitch): the counts can
 #: no longer be trusted as a position; latched until arm goes off
@@ -579,6 +583,9 @@ class Controller:
                           if fw.v_bus_max < _INF else 0.0)
         self._scale_hi = (_f32(2.0 * self._max_code / fw.v_bus_min) / 2.0
                           if fw.v_bus_min > 0.0 else _INF)
+        # the bus-voltage window in float32 (the C compares float32 bit patterns)
+        self._vbus_lo = _f32(fw.v_bus_min)
+        self._vbus_hi = _f32(fw.v_bus_max) if fw.v_bus_max < 3.4e38 else _INF
         (_, _), (_, _), (self._iz, self._sz) = est.body_axes()
         self.scales = (SetpointScales.for_robot(cpr, est.wheel_radius, est.wheel_distance,
                                                 config.Ts, fw) if self._fixed else None)
@@ -690,8 +697,17 @@ class Controller:
         if est is None:  # no good sample yet: nothing to hold
             est = StateEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-        # bus voltage: the measured one when plausible, else the nominal
-        if v_bus is not None and fw.v_bus_min <= v_bus <= fw.v_bus_max:
+        # bus voltage: a finite positive measurement clamped into the window (compared in
+        # float32, as the C), else (None, 0, negative, NaN, inf) the nominal
+        vb = _f32(v_bus) if v_bus is not None and 0.0 < v_bus < _INF else None
+        if vb is not None:
+            if vb < self._vbus_lo:
+                vb = self._vbus_lo
+                fault |= FAULT_VBUS
+            elif vb > self._vbus_hi:
+                vb = self._vbus_hi
+                fault |= FAULT_VBUS
+            v_bus = vb
             v_lim = min(float(v_bus), self._vmax)  # the command limit still holds
             # e = v_bus s / max_code, 1 at the fixed point, clamped to [0.5, 1.5] so that the
             # step converges from any s (e (2 - e) alone diverges for e >= 2: a bus step of
@@ -710,7 +726,7 @@ class Controller:
             self.newton_stage = (self.newton_stage + 1) & 3
             scale = self.scale
         else:
-            if v_bus is not None and v_bus != 0.0:  # 0: not measured
+            if v_bus is not None and v_bus != 0.0:  # 0: not measured (NaN != 0: a fault)
                 fault |= FAULT_VBUS
             v_lim = self._vmax
             self.scale = scale = self._duty_per_volt

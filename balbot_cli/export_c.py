@@ -548,6 +548,9 @@ def _emit_firmware(b: ExportBundle) -> str:
         _bits_define("BALBOT_V_BUS_MIN_BITS", fw.v_bus_min,
                      f"plausible measured bus voltage from {fw.v_bus_min:.6g} V"),
         _bits_define("BALBOT_V_BUS_MAX_BITS", fw.v_bus_max, f"to {fw.v_bus_max:.6g} V"),
+        _const("BALBOT_V_BUS_MIN", fw.v_bus_min,
+               "a finite positive v_bus below the window is taken as this [V]"),
+        _const("BALBOT_V_BUS_MAX", fw.v_bus_max, "and one above it as this [V]"),
         _const("BALBOT_TILT_A", ta, f"1 / (3 g^2), g = {fw.gravity:g} m/s^2 [s^4/m^2]"),
         _const("BALBOT_TILT_B", tb, "-4 / (3 g) [s^2/m]"),
         _const("BALBOT_TILT_C", tc, "-1 / (3 g) [s^2/m]"),
@@ -634,8 +637,9 @@ _CONTROLLER_BANNER = Template("""\
  *   BALBOT_FAULT_FALL (while armed |theta| > BALBOT_FALL_LIMIT, or body f_z below
  *   BALBOT_FALL_FZ_BITS (0.3 g: past 72 deg any way, e.g. on a side) on
  *   BALBOT_FALL_FZ_SAMPLES good samples in a row: motors off, latched),
- *   BALBOT_FAULT_VBUS (v_bus given but outside [BALBOT_V_BUS_MIN_BITS, BALBOT_V_BUS_MAX_BITS]: the
- *   nominal BALBOT_V_MAX is used).  Latched faults clear only when arm goes to 0.
+ *   BALBOT_FAULT_VBUS (v_bus given but outside [BALBOT_V_BUS_MIN, BALBOT_V_BUS_MAX]: a finite
+ *   positive reading is clamped into that window, a negative, NaN or infinite one gives the
+ *   nominal BALBOT_V_MAX; 0 means not measured: nominal, no fault).  Latched faults clear only when arm goes to 0.
  *   Whenever the mode is not ARMED both duties are 0.
  */""")
 
@@ -1082,20 +1086,28 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         }
     }
 
-    /* 4. bus voltage: the measured one when plausible (1/v by Newton), else nominal */
-    if (balbot_bits(in->v_bus) >= BALBOT_V_BUS_MIN_BITS
-        && balbot_bits(in->v_bus) <= BALBOT_V_BUS_MAX_BITS) {
+    /* 4. bus voltage: a finite positive measurement clamped into [V_BUS_MIN, V_BUS_MAX]
+       (outside: FAULT_VBUS; 1/v by Newton), else (0, negative, NaN, inf) the nominal */
+    if (balbot_bits(in->v_bus) - 1UL < 0x7F7FFFFFUL) { /* bits 1..0x7F7FFFFF: 0 < v < inf */
+        float v_bus = in->v_bus;
+        if (balbot_bits(v_bus) < BALBOT_V_BUS_MIN_BITS) {
+            v_bus = BALBOT_V_BUS_MIN;
+            fault |= BALBOT_FAULT_VBUS;
+        } else if (balbot_bits(v_bus) > BALBOT_V_BUS_MAX_BITS) {
+            v_bus = BALBOT_V_BUS_MAX;
+            fault |= BALBOT_FAULT_VBUS;
+        }
         /* scale tracks 2 PWM_MAX / v_bus by one Newton step every four samples, one
            float operation each: t = v_bus / (2 PWM_MAX); e = t scale; f = 2 - e;
            scale <- scale f */
         /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
-        v_lim = balbot_bits(in->v_bus) < balbot_bits(BALBOT_V_MAX) ? in->v_bus : BALBOT_V_MAX;
+        v_lim = balbot_bits(v_bus) < balbot_bits(BALBOT_V_MAX) ? v_bus : BALBOT_V_MAX;
         /* e is clamped to [0.5, 1.5] (e (2 - e) alone diverges for e >= 2, a bus step of
            ratio >= 2 inside the window), scale to [SCALE_MIN, SCALE_MAX]: both positive,
            compared as bits; from any e in the window the relative error is below 1e-3
            after 5 steps (20 samples) */
         if (s->newton_stage == 0u) {
-            s->newton_e = in->v_bus * BALBOT_INV_2PWM_MAX;
+            s->newton_e = v_bus * BALBOT_INV_2PWM_MAX;
         } else if (s->newton_stage == 1u) {
             float e = s->newton_e * s->scale;
             if (balbot_bits(e) > 0x3FC00000UL) {

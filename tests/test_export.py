@@ -248,6 +248,7 @@ def _firmware_floats(b: ExportBundle) -> dict[str, list[float]]:
         "BALBOT_TILT_C": [-1 / (3 * fw.gravity)], "BALBOT_TILT_D": [4 / 3],
         "BALBOT_G": [fw.gravity],
         # the Newton reciprocal's range: 2 PWM_MAX over the accepted bus voltages
+        "BALBOT_V_BUS_MIN": [fw.v_bus_min], "BALBOT_V_BUS_MAX": [fw.v_bus_max],
         "BALBOT_SCALE_MIN": [2 * b.pwm_max / fw.v_bus_max],
         "BALBOT_SCALE_MAX": [2 * b.pwm_max / fw.v_bus_min],
     }

@@ -153,3 +153,58 @@ def test_velocity_is_not_overestimated_after_held_samples(impl, m, lab_fw, host_
     assert max(seen) <= true * (1 + 1e-5), (max(seen), true)
     assert abs(seen[-1] - true) <= 1e-5 * true
     d.close()
+
+
+# ------------------------------------------------ M3, L2: the bus-voltage window's edges
+def _f32_next(x: float, up: bool) -> float:
+    b = struct.unpack("<I", struct.pack("<f", f32(x)))[0]
+    return struct.unpack("<f", struct.pack("<I", b + (1 if up else -1)))[0]
+
+
+def _tilted(k: int, th: float = 0.05):
+    import math
+    return [-G * math.sin(th), 0.01 if k & 1 else -0.01, G * math.cos(th)], [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("impl", ["python", "c"])
+@pytest.mark.parametrize("where", ["below", "above"])
+def test_bus_voltage_just_outside_the_window_keeps_the_loop_gain(impl, where, lab_fw,
+                                                                  host_exe):
+    """A true bus 0.01 V below v_bus_min (above v_bus_max) is clamped into the window: the
+    voltage the motor gets, duty v_true / PWM_MAX, is the commanded u to the clamp's
+    ratio (0.9985 / 1.0006) and 1 code, where the fallback to the nominal gave 0.60 / 1.40
+    (V_MAX exceeded by 40 %)."""
+    cfg = lab_fw[0]
+    fwc = cfg.firmware
+    v_true = fwc.v_bus_min - 0.01 if where == "below" else fwc.v_bus_max + 0.01
+    v_seen = fwc.v_bus_min if where == "below" else fwc.v_bus_max
+    d = _impl(impl, lab_fw, host_exe)
+    outs = [d.step(0, 0, *_tilted(k), v_bus=v_true) for k in range(120)]
+    assert outs[-1]["mode"] == MODE_ARMED
+    for o in outs[60:]:  # the reciprocal converged (Newton, 20 samples)
+        assert o["fault"] & 8
+        assert o["v_lim"] == pytest.approx(min(v_seen, cfg.v_max), rel=1e-6)
+        applied = o["duty_l"] * v_true / cfg.max_code
+        assert abs(o["u_l"]) > 1.0
+        assert abs(applied - o["u_l"] * v_true / v_seen) <= v_true / cfg.max_code * 0.51 \
+            + 1e-4 * abs(o["u_l"]), (applied, o["u_l"])
+    d.close()
+
+
+@pytest.mark.parametrize("impl", ["python", "c"])
+@pytest.mark.parametrize("bound", ["min", "max"])
+def test_window_bounds_compare_in_float32(impl, bound, lab_fw, host_exe):
+    """The reviewer's case: f32(6.66) (the lab's lower bound, 0.6 * 11.1 in float64 is
+    6.659999999999999) is inside the window for the C and the Python alike; one float32
+    step outside is outside (FAULT_VBUS) for both."""
+    fwc = lab_fw[0].firmware
+    b = fwc.v_bus_min if bound == "min" else fwc.v_bus_max
+    d = _impl(impl, lab_fw, host_exe)
+    o = d.step(0, 0, *_upright(0), v_bus=f32(b))
+    assert o["fault"] & 8 == 0 and o["v_lim"] == pytest.approx(min(b, lab_fw[0].v_max))
+    o = d.step(0, 0, *_upright(1), v_bus=_f32_next(b, up=(bound == "max")))
+    assert o["fault"] & 8
+    for bad in (float("nan"), float("inf"), -3.0):
+        o = d.step(0, 0, *_upright(2), v_bus=bad)
+        assert o["fault"] & 8 and o["v_lim"] == pytest.approx(lab_fw[0].v_max, rel=1e-6)
+    d.close()

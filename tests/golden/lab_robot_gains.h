@@ -203,6 +203,8 @@ static const float BALBOT_W_CMD_Q = 4601.6377f; /* q per sample per rad/s of yaw
 #define BALBOT_YAW_RAMP_ACCEL_Q 184L /* yaw-rate ramp 4 rad/s^2: q per sample^2 (3.99858 rad/s^2) */
 #define BALBOT_V_BUS_MIN_BITS 0x40D51EB8UL /* plausible measured bus voltage from 6.66 V */
 #define BALBOT_V_BUS_MAX_BITS 0x4178A3D7UL /* to 15.54 V */
+static const float BALBOT_V_BUS_MIN = 6.66f; /* a finite positive v_bus below the window is taken as this [V] */
+static const float BALBOT_V_BUS_MAX = 15.54f; /* and one above it as this [V] */
 static const float BALBOT_TILT_A = 0.00346370368f; /* 1 / (3 g^2), g = 9.81 m/s^2 [s^4/m^2] */
 static const float BALBOT_TILT_B = -0.135915732f; /* -4 / (3 g) [s^2/m] */
 static const float BALBOT_TILT_C = -0.0339789331f; /* -1 / (3 g) [s^2/m] */
