@@ -207,7 +207,8 @@ class SetpointScales:
     ``*_q`` are float32 factors from a command to ``q`` (1/256 count; ``v``, ``w`` per
     sample), ``*_step`` integer ramp steps in ``q`` per sample, ``*_max`` the largest
     accepted |command| (``cmd_max`` or the int32 range of the target, whichever is
-    smaller; a larger or non-finite command is ignored).
+    smaller; a larger command is clamped to it, a non-finite rate command means 0 and a
+    non-finite position or heading command is ignored).
     """
 
     x_q: float          # q of (enc_l + enc_r) per metre
@@ -261,10 +262,18 @@ class _IntSetpoint:
         self.rate_cmd = self.off_cmd = 0.0
 
     def take(self, which: str, cmd: float, k: float, max_cmd: float) -> None:
-        """Convert a changed, plausible command (``which``: "rate" or "off")."""
-        if cmd != getattr(self, which + "_cmd") and abs(cmd) <= max_cmd:  # NaN: false
+        """Convert a changed command (``which``: "rate" or "off"): beyond ``max_cmd``
+        clamped to it; non-finite: a rate 0 (stop), an offset ignored."""
+        if cmd != getattr(self, which + "_cmd"):  # NaN: always converted again (as the C)
             setattr(self, which + "_cmd", cmd)
-            setattr(self, which + "_t", _trunc_q(_f32(_f32(cmd) * k)))
+            c = _f32(cmd)
+            if not math.isfinite(c):
+                if which == "rate":
+                    setattr(self, which + "_t", 0)
+                return
+            if abs(c) > max_cmd:
+                c = math.copysign(max_cmd, c)
+            setattr(self, which + "_t", _trunc_q(_f32(c * k)))
 
     def step(self, rate_step: int, off_step: int) -> None:
         if self.rate != self.rate_t:
@@ -300,10 +309,10 @@ class FirmwareConfig:
     acc_max: float = _INF             # per axis [m/s^2] (full scale)
     gyro_max: float = _INF            # per axis [rad/s] (full scale)
     acc_min: float = 0.0              # every |f_i| below: implausible (all-zero) [m/s^2]
-    cmd_max: float = 1e6              # |command| above (or NaN): ignored
+    cmd_max: float = 1e6              # |command| above: clamped (a NaN/inf rate: 0,
     x_cmd_max: float = 1e6            # per command: |x_cmd| [m], |v_cmd| [m/s],
-    v_cmd_max: float = 1e6            #   |psi_cmd| [rad], |yaw_rate_cmd| [rad/s] above
-    psi_cmd_max: float = 1e6          #   (or NaN): ignored (and cmd_max, the int32 range)
+    v_cmd_max: float = 1e6            #   |psi_cmd| [rad], |yaw_rate_cmd| [rad/s] above:
+    psi_cmd_max: float = 1e6          #   a NaN/inf position: ignored; and cmd_max, int32)
     w_cmd_max: float = 1e6
     arm_fz_min: float = -_INF         # arming needs body f_z >= this on every settle sample
     fall_fz_min: float = -_INF        # armed: f_z below it for fall_fz_samples: FAULT_FALL
@@ -330,10 +339,13 @@ class FirmwareConfig:
         limit is 1.2 times it (no real reading goes beyond the full scale but for the
         sensitivity tolerance and the LSB rounding: an LSM6DS33 at +-1000 dps reads up to
         1147 dps; a saturated reading passes, a larger one is garbage); ``None``: 34 rad/s.
-        ``top_speed`` [m/s] (the wheels' no-load speed at the command limit times the wheel
-        radius) caps ``|v_cmd|``, and
-        ``2 top_speed / wheel_distance`` caps ``|yaw_rate_cmd|`` (the wheels at no-load
-        speed in opposite directions); ``None``: 5 m/s and 20 rad/s.  Position and heading
+        ``top_speed`` [m/s] (the export: the steady speed at half the voltage limit, back
+        EMF and friction included, :func:`balbot_cli.export_data.speed_limit`) caps
+        ``|v_cmd|``, and ``2 top_speed / wheel_distance`` caps ``|yaw_rate_cmd|`` (the
+        wheels at that speed in opposite directions: the same voltage per wheel);
+        ``None``: 5 m/s and 20 rad/s.  A finite rate command beyond its cap is clamped to
+        it, a non-finite one means 0 (stop); a position or heading command beyond its cap
+        is clamped, a non-finite one ignored.  Position and heading
         commands are moves relative to the origin: ``|x_cmd| <= 20 m``,
         ``|psi_cmd| <= 4 pi`` (two turns); farther goes through ``v_cmd``/``yaw_rate_cmd``.
         Arming needs ``f_z >= 0.9 g cos(arm_tilt)`` on every settle sample (not on a side,
@@ -835,20 +847,26 @@ class Controller:
         fw = self.fw
         ts = self._ts
         cmax = fw.cmd_max
-        if v_cmd != self.v_sp and abs(v_cmd) <= min(cmax, fw.v_cmd_max):
+        v_cmd = _clip(v_cmd, min(cmax, fw.v_cmd_max)) if math.isfinite(v_cmd) else 0.0
+        yaw_rate_cmd = (_clip(yaw_rate_cmd, min(cmax, fw.w_cmd_max))
+                        if math.isfinite(yaw_rate_cmd) else 0.0)
+        x_ref = _clip(x_ref, min(cmax, fw.x_cmd_max)) if math.isfinite(x_ref) else self.x_done
+        psi_cmd = (_clip(psi_cmd, min(cmax, fw.psi_cmd_max)) if math.isfinite(psi_cmd)
+                   else self.psi_done)
+        if v_cmd != self.v_sp:
             self.v_sp = _ramp(self.v_sp, float(v_cmd), fw.ramp_accel * ts)
         if self.v_sp != 0.0:
             self.fwd.add(self.v_sp * (ts * self._ksum))
-        if x_ref != self.x_done and abs(x_ref) <= min(cmax, fw.x_cmd_max):
+        if x_ref != self.x_done:
             target = float(x_ref)  # metres here; the C ramps the same in count units
             self.off_c = _ramp(self.off_c, target, fw.ramp_speed * ts)
             if self.off_c == target:
                 self.x_done = float(x_ref)
-        if yaw_rate_cmd != self.w_sp and abs(yaw_rate_cmd) <= min(cmax, fw.w_cmd_max):
+        if yaw_rate_cmd != self.w_sp:
             self.w_sp = _ramp(self.w_sp, float(yaw_rate_cmd), fw.yaw_ramp_accel * ts)
         if self.w_sp != 0.0:
             self.yawp.add(self.w_sp * (ts * self._kdiff))
-        if psi_cmd != self.psi_done and abs(psi_cmd) <= min(cmax, fw.psi_cmd_max):
+        if psi_cmd != self.psi_done:
             target = float(psi_cmd) * self._kdiff
             self.yoff_c = _ramp(self.yoff_c, target, fw.yaw_ramp_rate * ts * self._kdiff)
             if self.yoff_c == target:

@@ -197,7 +197,8 @@ $states
  *   ref_q &= 2^Q_BITS - 1 (origin = ref_i counts + ref_q q);
  *   off_q += clip(x_t - off_q, +-BALBOT_RAMP_SPEED_Q).
  *   The same for yaw in q of enc_r - enc_l (BALBOT_W_CMD_Q, BALBOT_PSI_CMD_Q,
- *   BALBOT_YAW_RAMP_*_Q).  A command beyond BALBOT_*_CMD_MAX_BITS or non-finite is ignored.
+ *   BALBOT_YAW_RAMP_*_Q).  A command beyond BALBOT_*_CMD_MAX_BITS is clamped to it; a
+ *   non-finite v_cmd or yaw_rate_cmd means 0 (stop), a non-finite x_cmd or psi_cmd is ignored.
  * Integral action: $integral
  * Anti-windup: $anti_windup
  * Yaw PI, common-mode priority: e = psi_ref - psi,
@@ -513,13 +514,13 @@ def _emit_firmware(b: ExportBundle) -> str:
         _bits_define("BALBOT_ACC_MIN_BITS", fw.acc_min,
                      f"max |f_i| below {fw.acc_min:.6g} m/s^2: implausible (all-zero read)"),
         _bits_define("BALBOT_X_CMD_MAX_BITS", sc.x_max,
-                     f"|x_cmd| above {sc.x_max:.6g} m (or NaN): ignored"),
+                     f"|x_cmd| above {sc.x_max:.6g} m: clamped (NaN, inf: ignored)"),
         _bits_define("BALBOT_V_CMD_MAX_BITS", sc.v_max,
-                     f"|v_cmd| above {sc.v_max:.6g} m/s (or NaN): ignored"),
+                     f"|v_cmd| above {sc.v_max:.6g} m/s: clamped (NaN, inf: 0)"),
         _bits_define("BALBOT_PSI_CMD_MAX_BITS", sc.psi_max,
-                     f"|psi_cmd| above {sc.psi_max:.6g} rad (or NaN): ignored"),
+                     f"|psi_cmd| above {sc.psi_max:.6g} rad: clamped (NaN, inf: ignored)"),
         _bits_define("BALBOT_W_CMD_MAX_BITS", sc.w_max,
-                     f"|yaw_rate_cmd| above {sc.w_max:.6g} rad/s (or NaN): ignored"),
+                     f"|yaw_rate_cmd| above {sc.w_max:.6g} rad/s: clamped (NaN, inf: 0)"),
         _define("BALBOT_ENC_STEP_MAX", f"{fw.enc_step_max}L",
                 "largest plausible encoder step per sample [counts]"),
         _define("BALBOT_STUCK_SAMPLES", f"{fw.stuck_samples}u",
@@ -856,11 +857,24 @@ static BALBOT_NOINLINE int32_t balbot_error_q(int32_t counts, int32_t whole, int
     return d * (int32_t)(1L << BALBOT_Q_BITS) - frac_off;
 }
 
-static void balbot_take(float cmd, float *last, int32_t *target, float k, uint32_t max_bits)
+static void balbot_take(float cmd, float *last, int32_t *target, float k, uint32_t max_bits,
+                        uint8_t rate)
 {
-    /* a changed, plausible command: its target in q (float32 product, truncated) */
-    if (balbot_bits(cmd) != balbot_bits(*last) && balbot_abs_bits(cmd) <= max_bits) {
+    /* a changed command: its target in q (float32 product, truncated); beyond max_bits
+       clamped to it; non-finite: a rate command means 0 (stop), an offset is ignored */
+    const uint32_t b = balbot_bits(cmd);
+    if (b != balbot_bits(*last)) {
+        const uint32_t a = b & 0x7FFFFFFFUL;
         *last = cmd;
+        if (a >= 0x7F800000UL) {
+            if (rate) {
+                *target = 0;
+            }
+            return;
+        }
+        if (a > max_bits) {
+            cmd = balbot_from_bits(max_bits | (b & 0x80000000UL));
+        }
         *target = (int32_t)(cmd * k);
     }
 }
@@ -1203,22 +1217,23 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 
     /* 6. set-points in q (int32).  One command per sample is looked at, in turn v_cmd,
        x_cmd, yaw_rate_cmd, psi_cmd (a change waits at most 3 samples); it is converted to q
-       (one float32 product, truncated) when it changed and lies within BALBOT_*_CMD_MAX, else
-       ignored.  The ramps and the origins are integer; an idle ramp costs a compare. */
+       (one float32 product, truncated) when it changed, clamped to BALBOT_*_CMD_MAX (a
+       non-finite rate command: 0, a non-finite offset: ignored).  The ramps and the origins
+       are integer; an idle ramp costs a compare. */
     switch (s->slot) {
     case 0u:
-        balbot_take(in->v_cmd, &s->v_last, &s->v_t, BALBOT_V_CMD_Q, BALBOT_V_CMD_MAX_BITS);
+        balbot_take(in->v_cmd, &s->v_last, &s->v_t, BALBOT_V_CMD_Q, BALBOT_V_CMD_MAX_BITS, 1u);
         break;
     case 1u:
-        balbot_take(in->x_cmd, &s->x_last, &s->x_t, BALBOT_X_CMD_Q, BALBOT_X_CMD_MAX_BITS);
+        balbot_take(in->x_cmd, &s->x_last, &s->x_t, BALBOT_X_CMD_Q, BALBOT_X_CMD_MAX_BITS, 0u);
         break;
     case 2u:
         balbot_take(in->yaw_rate_cmd, &s->w_last, &s->w_t, BALBOT_W_CMD_Q,
-                    BALBOT_W_CMD_MAX_BITS);
+                    BALBOT_W_CMD_MAX_BITS, 1u);
         break;
     default:
         balbot_take(in->psi_cmd, &s->psi_last, &s->psi_t, BALBOT_PSI_CMD_Q,
-                    BALBOT_PSI_CMD_MAX_BITS);
+                    BALBOT_PSI_CMD_MAX_BITS, 0u);
         break;
     }
     s->slot = (uint8_t)((s->slot + 1u) & 3u);

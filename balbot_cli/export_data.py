@@ -272,12 +272,35 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         firmware=FirmwareConfig.for_robot(
             float(cfg.nominal_v_bus), float(plant.g), float(cfg.Ts),
             gyro_full_scale=float(robot.imu.gyroscope.full_scale),
-            # the wheels' no-load speed at the command limit (back EMF = v_max), times r_w
-            top_speed=float(cfg.v_max) / (float(plant.motor.k_e) * float(plant.N))
-            * float(plant.r), wheel_distance=float(plant.w)),
+            top_speed=speed_limit(plant, float(cfg.v_max)),
+            wheel_distance=float(plant.w)),
     )
     _check_finite(bundle)
     return dataclasses.replace(bundle, design_sha256=design_hash(bundle))
+
+
+#: the fraction of the voltage limit a steady forward speed (or yaw rate) may take; the rest
+#: is the headroom for balancing and for the ramp's acceleration (a closed-loop run at the
+#: limit in the nominal nonlinear model peaks at about 73 % of the limit on the lab robot,
+#: 68 % on the Balboa; both fall near 0.8)
+SPEED_VOLTAGE_FRACTION = 0.5
+
+
+def steady_speed_voltage(plant, speed: float) -> float:
+    """The voltage that holds a steady forward ``speed`` [m/s] in the nonlinear model
+    (``theta_dot = 0``, no acceleration): ``u = (speed / r) (N k_e + 2 (B + B_w) / k_u)``,
+    back EMF plus the gearbox and rolling friction (the two rows of the dynamics with
+    ``gamma_ddot = theta_ddot = 0`` add to ``mlz g sin(theta) = 2 B_w gamma_dot``)."""
+    omega = float(speed) / float(plant.r)
+    return omega * (float(plant.N) * float(plant.motor.k_e)
+                    + 2.0 * (float(plant.B) + float(plant.B_w)) / float(plant.k_u))
+
+
+def speed_limit(plant, v_max: float) -> float:
+    """The largest accepted ``|v_cmd|`` [m/s]: the steady speed at
+    :data:`SPEED_VOLTAGE_FRACTION` of ``v_max`` (:func:`steady_speed_voltage` is linear in
+    the speed)."""
+    return SPEED_VOLTAGE_FRACTION * float(v_max) / steady_speed_voltage(plant, 1.0)
 
 
 def _check_finite(b: ExportBundle) -> None:

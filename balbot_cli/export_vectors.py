@@ -107,7 +107,7 @@ def _script_second_run(k: int, v_nom: float) -> dict:
     (about :data:`REARMED`); the bus steps from 1.38 to 0.62 times nominal (the Newton
     reciprocal's worst case inside the window, ratio 2.2; 0.62 -> 1.38 is in the first
     samples after the reset); a 3.9 g horizontal shock for 5 samples (no fall); commands
-    beyond their limits (ignored); then it tips onto its side while armed (the f_z
+    beyond their limits (clamped to them); then it tips onto its side while armed (the f_z
     cut-off)."""
     a = REARMED
     ev: dict = {"arm": 0 if k < SECOND_RUN + 4 else 1, "x_cmd": 0.0, "psi_cmd": 0.0,
@@ -123,7 +123,7 @@ def _script_second_run(k: int, v_nom: float) -> dict:
     if a + 25 <= k < a + 30:
         ev["shock"] = 3.9                          # f_x = -3.9 g (inside the full scale)
     if a + 35 <= k < a + 45:
-        ev["v_cmd"] = 50.0                         # beyond the robot's top speed: ignored
+        ev["v_cmd"] = 50.0                         # beyond the speed limit: clamped
         ev["x_cmd"] = 1e3                          # beyond the position command limit
         ev["yaw_rate_cmd"] = 500.0                 # beyond the yaw-rate limit
         ev["psi_cmd"] = 100.0                      # beyond the heading limit

@@ -389,37 +389,11 @@ def test_error_saturates_monotonically_far_from_the_target_c(tmp_path, host_exe)
     assert (errs >= sat * (1 + 1e-4)).all()
 
 
-def test_command_limits_follow_the_robot(lab_fw):
-    """|v_cmd| <= the wheels' no-load speed at the command limit times r_w (the motor
-    constants in closed form), |yaw_rate_cmd| <= 2 v_top / w, |x_cmd| <= 20 m,
-    |psi_cmd| <= 4 pi; a command beyond its limit is ignored."""
-    from balbot_cli.plant import motor_model
-
-    cfg, bundle = lab_fw
-    fwc = bundle.firmware
-    import tomllib
-
-    raw = tomllib.loads((ROOT / "params" / "lab_robot.toml").read_text())["motor"]
-    ds = raw["datasheet"]
-    u_n = float(ds["nominal_voltage"].split()[0])
-    i_s = float(ds["stall_current"].split()[0])
-    i_0 = float(ds["no_load_current"].split()[0])
-    w0 = float(ds["no_load_speed"].split()[0]) * 2 * math.pi / 60  # rad/s at the output
-    k_e_out = (u_n - u_n / i_s * i_0) / w0  # V per rad/s at the wheel (datasheet form)
-    v_top = bundle.v_max / k_e_out * bundle.wheel_radius
-    assert fwc.v_cmd_max == pytest.approx(v_top, rel=1e-9)
-    assert fwc.w_cmd_max == pytest.approx(2 * v_top / bundle.wheel_distance, rel=1e-9)
+def test_position_and_heading_limits(lab_fw):
+    """|x_cmd| <= 20 m, |psi_cmd| <= 4 pi (the speed and yaw-rate limits: see
+    tests/test_firmware_review2.py)."""
+    fwc = lab_fw[1].firmware
     assert fwc.x_cmd_max == 20.0 and fwc.psi_cmd_max == pytest.approx(4 * math.pi)
-    assert 0.5 < v_top < 3.0  # a few m/s at most
-    del motor_model
-    ctl = Controller(cfg)
-    ctl.reset(0.0)
-    for k in range(60):
-        ctl.step(_meas(*_upright(k)))
-    outs = [ctl.step(_meas(*_upright(k)), v_cmd=v_top * 1.01, x_ref=25.0,
-                     yaw_rate_cmd=fwc.w_cmd_max * 1.01, psi_cmd=13.0) for k in range(40)]
-    assert all(o.e_gamma == pytest.approx(outs[0].e_gamma, abs=1e-12) for o in outs)
-    assert all(o.e_psi == 0.0 for o in outs)
 
 
 # ----------------------------------------------------------------------------- 5. limits

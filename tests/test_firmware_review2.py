@@ -208,3 +208,133 @@ def test_window_bounds_compare_in_float32(impl, bound, lab_fw, host_exe):
         o = d.step(0, 0, *_upright(2), v_bus=bad)
         assert o["fault"] & 8 and o["v_lim"] == pytest.approx(lab_fw[0].v_max, rel=1e-6)
     d.close()
+
+
+# ------------------------------------------------------------- H4: speed and yaw-rate limits
+def _steady_voltage_numeric(plant, speed: float) -> float:
+    """The oracle: the voltage that holds ``speed`` in the nonlinear model, a root of
+    plant.state_derivative (gamma_ddot = theta_ddot = 0 at theta_dot = 0) by scipy."""
+    import numpy as np
+    from scipy.optimize import fsolve
+
+    from balbot_cli.plant import state_derivative
+
+    omega = speed / plant.r
+
+    def f(z):
+        th, u = z
+        d = state_derivative(plant, np.array([0.0, th, omega, 0.0]), u)
+        return [d[2], d[3]]
+
+    th, u = fsolve(f, [0.0, 1.0], xtol=1e-13)
+    assert max(abs(v) for v in f([th, u])) < 1e-9
+    return float(u)
+
+
+@pytest.fixture(scope="module", params=["lab", "balboa"])
+def robot(request, lab):
+    from balbot_cli import params as P
+    from balbot_cli.export_data import export_bundle
+    from balbot_cli.export_vectors import firmware_controller_config
+    from balbot_cli.pipeline import resolve_controller
+    from balbot_cli.simulate import _controller
+
+    pf = lab if request.param == "lab" else P.load_params(BALBOA)
+    design, filt = resolve_controller(pf)
+    bundle = export_bundle(design, filt)
+    cfg = firmware_controller_config(design, filt, bundle)
+    _, plant = _controller(pf, None, None)
+    return request.param, pf, cfg, bundle, plant
+
+
+def test_speed_limits_against_the_steady_state_voltage(robot):
+    """|v_cmd| <= the speed whose steady voltage (back EMF, gearbox and rolling friction)
+    is half the voltage limit; |yaw_rate_cmd| <= 2 v / w (each wheel at that speed, the
+    same voltage).  On the lab robot the friction halves the old no-load figure (1.23 m/s,
+    where it fell at 0.4)."""
+    name, _, cfg, bundle, plant = robot
+    fwc = bundle.firmware
+    u1 = _steady_voltage_numeric(plant, 1.0)
+    v_top = 0.5 * cfg.v_max / u1
+    assert fwc.v_cmd_max == pytest.approx(v_top, rel=1e-6)
+    assert fwc.w_cmd_max == pytest.approx(2 * v_top / plant.w, rel=1e-6)
+    assert _steady_voltage_numeric(plant, fwc.v_cmd_max) == pytest.approx(0.5 * cfg.v_max,
+                                                                           rel=1e-6)
+    if name == "lab":
+        assert 0.2 < fwc.v_cmd_max < 0.4
+
+
+def _closed_loop(cfg, plant, pf, v_cmd, n: int = 1500):
+    """The Python controller (the C equals it on the vectors) in closed loop with the
+    NONLINEAR plant (RK4, 8 substeps), the simulator's sensor model; held still until armed,
+    then v_cmd (a function of the armed sample)."""
+    import numpy as np
+
+    from balbot_cli.plant import state_derivative
+    from balbot_cli.simulate import measure, rk4, sensor_model
+
+    sm = sensor_model(pf.robot, plant)
+    ts = cfg.Ts
+    ctl = Controller(cfg)
+    ctl.reset(0.0)
+    x = np.array([0.0, 0.01, 0.0, 0.0])
+    u, armed_at, rec = 0.0, None, []
+    rng = np.random.default_rng(5)
+    for k in range(n):
+        xd = state_derivative(plant, x, u)
+        m = measure(sm, x, float(xd[2]), float(xd[3]), k * ts, rng.standard_normal(6))
+        j = 0 if armed_at is None else k - armed_at
+        o = ctl.step(Measurements(enc_left=int(m.enc_left), enc_right=int(m.enc_right),
+                                  acc=tuple(map(f32, m.acc)), gyro=tuple(map(f32, m.gyro))),
+                     v_cmd=f32(v_cmd(j)))
+        u = 0.5 * (o.duty_l + o.duty_r) * cfg.nominal_v_bus / cfg.max_code
+        if armed_at is None and o.mode == MODE_ARMED:
+            armed_at = k
+        if armed_at is not None:
+            rec.append((o.mode, o.u_sum, o.saturated, x[2] * plant.r))
+            x = rk4(plant, x, u, ts / 8, 8)
+        else:
+            x = np.array([x[0], 0.01, 0.0, 0.0])
+    return rec
+
+
+def test_closed_loop_at_the_speed_limit_stays_up(robot):
+    """A speed command at the limit (and one 10 x beyond it: clamped) in the nominal
+    nonlinear model: armed to the end, never saturated, at the commanded speed (2 %) at
+    the end; the voltage peaks below 85 % of the limit."""
+    _, pf, cfg, bundle, plant = robot
+    v = bundle.firmware.v_cmd_max
+    for cmd in (v, 10.0 * v):
+        rec = _closed_loop(cfg, plant, pf, lambda j, c=cmd: c if j >= 50 else 0.0)
+        assert all(r[0] == MODE_ARMED for r in rec)
+        assert not any(r[2] for r in rec)
+        assert max(abs(r[1]) for r in rec) < 0.85 * cfg.v_max
+        assert rec[-1][3] == pytest.approx(v, rel=0.02)
+
+
+@pytest.mark.parametrize("impl", ["python", "c"])
+def test_over_limit_commands_are_clamped_and_non_finite_rates_stop(impl, lab_fw, host_exe):
+    """A finite command beyond its limit acts as the limit (the same outputs sample by
+    sample as the limit itself); a NaN or infinite speed / yaw-rate command acts as 0 (the
+    same outputs as 0); a NaN position / heading command is ignored (the previous one
+    stays)."""
+    fwc = lab_fw[1].firmware
+    vm, wm = f32(fwc.v_cmd_max), f32(fwc.w_cmd_max)
+
+    def run(cmds):
+        d = _impl(impl, lab_fw, host_exe)
+        _arm(d)
+        outs = []
+        for k, (v, x, w, p) in enumerate(cmds):
+            o = d.step(0, 0, *_upright(k), x_cmd=x, v_cmd=v, psi_cmd=p, yaw_rate_cmd=w)
+            outs.append((o["u_l"], o["duty_l"], o["duty_r"], o["mode"]))
+        d.close()
+        return outs
+
+    n = 60
+    assert run([(5 * vm, 25.0, -7 * wm, 20.0)] * n) == run([(vm, 20.0, -wm, 4 * 3.14159274)] * n)
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        a = run([(0.1, 0.05, 0.5, 0.2)] * 20 + [(bad, bad, bad, bad)] * 40)
+        b = run([(0.1, 0.05, 0.5, 0.2)] * 20 + [(0.0, 0.05, 0.0, 0.2)] * 40)
+        assert a == b
+        assert a != run([(0.1, 0.05, 0.5, 0.2)] * 60)  # the stop is visible
