@@ -866,13 +866,13 @@ static void balbot_take(float cmd, float *last, int32_t *target, float k, uint32
     if (b != balbot_bits(*last)) {
         const uint32_t a = b & 0x7FFFFFFFUL;
         *last = cmd;
-        if (a >= 0x7F800000UL) {
-            if (rate) {
-                *target = 0;
+        if (a > max_bits) { /* rare: beyond the limit or non-finite */
+            if (a >= 0x7F800000UL) {
+                if (rate) {
+                    *target = 0;
+                }
+                return;
             }
-            return;
-        }
-        if (a > max_bits) {
             cmd = balbot_from_bits(max_bits | (b & 0x80000000UL));
         }
         *target = (int32_t)(cmd * k);
@@ -1102,15 +1102,25 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 
     /* 4. bus voltage: a finite positive measurement clamped into [V_BUS_MIN, V_BUS_MAX]
        (outside: FAULT_VBUS; 1/v by Newton), else (0, negative, NaN, inf) the nominal */
-    if (balbot_bits(in->v_bus) - 1UL < 0x7F7FFFFFUL) { /* bits 1..0x7F7FFFFF: 0 < v < inf */
-        float v_bus = in->v_bus;
-        if (balbot_bits(v_bus) < BALBOT_V_BUS_MIN_BITS) {
-            v_bus = BALBOT_V_BUS_MIN;
-            fault |= BALBOT_FAULT_VBUS;
-        } else if (balbot_bits(v_bus) > BALBOT_V_BUS_MAX_BITS) {
-            v_bus = BALBOT_V_BUS_MAX;
-            fault |= BALBOT_FAULT_VBUS;
+    float v_bus = in->v_bus;
+    uint8_t measured = 1u;
+    {
+        const uint32_t vb = balbot_bits(v_bus);
+        if (vb - BALBOT_V_BUS_MIN_BITS > BALBOT_V_BUS_MAX_BITS - BALBOT_V_BUS_MIN_BITS) {
+            /* outside the window (one unsigned compare when inside) */
+            if (vb - 1UL < 0x7F7FFFFFUL) { /* bits 1..0x7F7FFFFF: 0 < v < inf, clamped */
+                v_bus = balbot_from_bits(vb < BALBOT_V_BUS_MIN_BITS ? BALBOT_V_BUS_MIN_BITS
+                                                                    : BALBOT_V_BUS_MAX_BITS);
+                fault |= BALBOT_FAULT_VBUS;
+            } else {
+                measured = 0u;
+                if (vb & 0x7FFFFFFFUL) {
+                    fault |= BALBOT_FAULT_VBUS; /* negative, NaN, inf; 0: not measured */
+                }
+            }
         }
+    }
+    if (measured) {
         /* scale tracks 2 PWM_MAX / v_bus by one Newton step every four samples, one
            float operation each: t = v_bus / (2 PWM_MAX); e = t scale; f = 2 - e;
            scale <- scale f */
@@ -1144,9 +1154,6 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         s->newton_stage = (uint8_t)((s->newton_stage + 1u) & 3u);
         scale = s->scale;
     } else {
-        if (balbot_abs_bits(in->v_bus) != 0) {
-            fault |= BALBOT_FAULT_VBUS;
-        }
         v_lim = BALBOT_V_MAX;
         s->scale = BALBOT_DUTY2_PER_VOLT;
         s->newton_stage = 0;

@@ -372,7 +372,8 @@ int main(void)
 #else
         in.enc_left = (int32_t)(k * 3u + (k & 7u));
         in.enc_right = (int32_t)(k * 3u + ((k >> 1) & 7u));
-        in.v_cmd = k > 150 ? 0.3f + jitter : 0.0f;          /* ramp: 60 samples */
+        in.v_cmd = k > 150 ? 0.2f + jitter : 0.0f;          /* ramp: 40 samples (within
+                                                               the speed limits) */
         in.yaw_rate_cmd = k > 150 ? 1.0f + jitter : 0.0f;   /* 25 samples */
         in.x_cmd = k > 150 ? 0.5f + jitter : 0.0f;          /* 167 samples */
         in.psi_cmd = k > 150 ? 1.0f + jitter : 0.0f;        /* 50 samples */
