@@ -21,7 +21,9 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    ``s = -f_x / g``, ``c = f_z / g`` (``theta - theta^5/30 + ...`` for ``|f| = g``); see
    :func:`fast_tilt`);
 3. arming (modes ``DISARMED -> ARMING -> ARMED``): with ``arm`` on and no latched
-   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt``,
+   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt``
+   (the tilt filter restarts at the accelerometer tilt at the first sample of each
+   settle run, so that a filter still converging cannot arm a tilted robot),
    ``|theta_dot| < arm_rate`` and body ``f_z >= arm_fz_min`` (not lying on a side, where
    the tilt reads ~0, nor upside down) arm the motors; at arming the integrators restart
    at 0 and (``capture_reference``) the set-points start at the current encoder position
@@ -83,6 +85,7 @@ Without integral action (``Ki = None``) step 6 is skipped and ``x_I`` stays 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from dataclasses import dataclass, field
@@ -659,6 +662,22 @@ class Controller:
             ok = ok and self.stuck < fw.stuck_samples
         return ok
 
+    def _restart_tilt(self, est: StateEstimate) -> StateEstimate:
+        """Restart the tilt filter at this sample's accelerometer tilt (its states at 0:
+        ``theta_hat = theta_acc``), as at the first sample of every settle run while arming:
+        a filter still converging (order 1 at 0.2 Hz: time constant 0.8 s) must not arm a
+        robot held at 12 deg that it reads as 5.6 deg."""
+        e = self.estimator
+        for i in range(len(e.s_tilt)):
+            e.s_tilt[i] = 0.0
+        e.started = False  # and the velocity window (the jump is no motion)
+        th = est.theta_acc
+        d = th - est.theta
+        est = dataclasses.replace(est, theta=th, gamma=est.gamma + d,
+                                  theta_l=est.theta_l + d, theta_r=est.theta_r + d)
+        self.last = est
+        return est
+
     def _arm(self, meas: Measurements) -> None:
         """Start of an armed run: integrators at 0, set-points at the current pose."""
         self.x_I = 0.0
@@ -755,6 +774,8 @@ class Controller:
                 self.mode = MODE_ARMING
                 self.settle = 0
             if self.mode == MODE_ARMING:
+                if ok and self.settle == 0 and fw.arm_samples > 0:
+                    est = self._restart_tilt(est)
                 if ok and abs(est.theta) < fw.arm_tilt and abs(est.theta_dot) < fw.arm_rate \
                         and self.f_z >= fw.arm_fz_min:
                     self.settle = min(self.settle + 1, 65535)

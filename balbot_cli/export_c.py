@@ -622,7 +622,8 @@ _CONTROLLER_BANNER = Template("""\
  * Every number comes from balbot_gains.h (ABI version $abi, checked at compile time).
  *
  * Modes: BALBOT_MODE_DISARMED -> (arm = 1, no latched fault) BALBOT_MODE_ARMING ->
- *   (BALBOT_ARM_SAMPLES good samples in a row with |theta| < BALBOT_ARM_TILT,
+ *   (BALBOT_ARM_SAMPLES good samples in a row with |theta| < BALBOT_ARM_TILT, the tilt
+ *   filter restarted at the accelerometer tilt at the first sample of each such run,
  *   |theta_dot| < BALBOT_ARM_RATE and body f_z >= BALBOT_ARM_FZ_BITS, 0.9 g cos(arm tilt):
  *   not lying on a side, not upside down) BALBOT_MODE_ARMED.  Arming zeroes both integrators and
  *   takes the current encoder position and heading as the set-point origin.
@@ -913,6 +914,39 @@ static void balbot_setpoints_at(balbot_state_t *s, int32_t csum, int32_t cdiff)
     s->slot = 0;
 }
 
+/* out of line (it runs only while arming: inlined it costs the armed step cycles): count
+   settled samples, arm after BALBOT_ARM_SAMPLES of them.  The first sample of each settle
+   run starts the tilt filter at the accelerometer tilt (states at 0), so that a filter
+   still converging (order 1 at 0.2 Hz: 0.8 s) cannot arm a tilted robot it reads as upright */
+static BALBOT_NOINLINE void balbot_arming(balbot_state_t *s, const balbot_input_t *in, int ok)
+{
+    uint8_t i;
+    if (ok && s->settle == 0u) {
+        s->theta = s->theta_acc_prev;
+        s->v_prev = 0.0f;
+        s->started = 0; /* and the velocity window (the jump is no motion) */
+        for (i = 0; i < BALBOT_CF_ORDER; ++i) {
+            s->s_tilt[i] = 0.0f;
+        }
+    }
+    if (ok && balbot_abs_bits(s->theta) < BALBOT_ARM_TILT_BITS
+        && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
+        && balbot_key(BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS])
+           >= (int32_t)BALBOT_ARM_FZ_BITS) {
+        if (s->settle < 65535u) {
+            s->settle = (uint16_t)(s->settle + 1u);
+        }
+    } else {
+        s->settle = 0;
+    }
+    if (s->settle >= BALBOT_ARM_SAMPLES) {
+        s->mode = BALBOT_MODE_ARMED;
+        s->x_I = 0.0f;
+        s->x_yaw = 0.0f;
+        balbot_setpoints_at(s, s->csum, s->cdiff);
+    }
+}
+
 void balbot_init(balbot_state_t *s, float theta0)
 {
     uint8_t i;
@@ -1172,22 +1206,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
             s->settle = 0;
         }
         if (s->mode == BALBOT_MODE_ARMING) {
-            if (ok && balbot_abs_bits(s->theta) < BALBOT_ARM_TILT_BITS
-                && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
-                && balbot_key(BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS])
-                   >= (int32_t)BALBOT_ARM_FZ_BITS) {
-                if (s->settle < 65535u) {
-                    s->settle = (uint16_t)(s->settle + 1u);
-                }
-            } else {
-                s->settle = 0;
-            }
-            if (s->settle >= BALBOT_ARM_SAMPLES) {
-                s->mode = BALBOT_MODE_ARMED;
-                s->x_I = 0.0f;
-                s->x_yaw = 0.0f;
-                balbot_setpoints_at(s, s->csum, s->cdiff);
-            }
+            balbot_arming(s, in, ok);
         }
         /* lying on a side reads theta ~ 0: low_fz (good samples in a row with f_z below
            BALBOT_FALL_FZ) tells */

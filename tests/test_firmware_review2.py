@@ -338,3 +338,43 @@ def test_over_limit_commands_are_clamped_and_non_finite_rates_stop(impl, lab_fw,
         b = run([(0.1, 0.05, 0.5, 0.2)] * 20 + [(0.0, 0.05, 0.0, 0.2)] * 40)
         assert a == b
         assert a != run([(0.1, 0.05, 0.5, 0.2)] * 60)  # the stop is visible
+
+
+# -------------------------------------------------- M2: arming only on a settled estimate
+def _held(k: int, th: float):
+    import math
+    return [-G * math.sin(th), 0.01 if k & 1 else -0.01, G * math.cos(th)], [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("impl", ["python", "c"])
+@pytest.mark.parametrize("deg", [6.0, 8.0, 12.0, 18.0, 25.0])
+def test_held_still_tilted_never_arms(impl, deg, lab_fw, host_exe):
+    """The reviewer's case: held still at 6-25 deg from power-on (balbot_init at 0) with arm
+    on, the lab preset's order-1 filter (0.2 Hz) used to pass through |theta_hat| < 0.1 rad
+    while converging and arm (12 deg: at sample 49 with theta_hat 0.097, a 6.6 V kick).
+    The oracle is the tilt itself: above arm_tilt = 0.1 rad (5.73 deg), never armed in 1000
+    samples (10 s)."""
+    import math
+    fwc = lab_fw[0].firmware
+    assert math.radians(deg) > fwc.arm_tilt
+    d = _impl(impl, lab_fw, host_exe)
+    for k in range(1000):
+        o = d.step(0, 0, *_held(k, math.radians(deg)))
+        assert o["mode"] != MODE_ARMED, k
+    d.close()
+
+
+@pytest.mark.parametrize("impl", ["python", "c"])
+@pytest.mark.parametrize("deg", [0.0, 2.0, -3.0])
+def test_upright_arms_in_the_documented_number_of_samples(impl, deg, lab_fw, host_exe):
+    """Held still within arm_tilt it arms after exactly arm_samples (0.5 s: 50) samples,
+    and the estimate then reads the tilt (fast-tilt bound theta^5 / 30 plus the filter's
+    gyro increment: 1e-3 rad)."""
+    import math
+    fwc = lab_fw[0].firmware
+    d = _impl(impl, lab_fw, host_exe)
+    modes = [d.step(0, 0, *_held(k, math.radians(deg))) for k in range(fwc.arm_samples + 5)]
+    first = next(k for k, o in enumerate(modes) if o["mode"] == MODE_ARMED)
+    assert first == fwc.arm_samples - 1  # the arm-on sample counts as the first
+    assert abs(modes[first]["theta"] - math.radians(deg)) < 1e-3
+    d.close()
