@@ -355,7 +355,7 @@ int main(void)
            yaw rate, position and heading commands stepped); BENCH_JOYSTICK: and every
            command changing at every sample (each is converted anew) */
 #ifdef BENCH_JOYSTICK
-        const float jitter = (float)(k & 3u) * 0.001f;
+        const float jitter = (float)((k >> 2) & 3u) * 0.001f; /* a new value at every look */
 #else
         const float jitter = 0.0f;
 #endif
