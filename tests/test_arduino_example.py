@@ -86,9 +86,9 @@ def test_library_layout_and_sketch_text(built):
     props = (lib / "library.properties").read_text()
     assert "name=balbot_controller" in props and "architectures=*" in props
     ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
-    isr = ino[ino.index("ISR(TIMER3_COMPA_vect)"):]
-    assert isr[:isr.index("}")].count(";") == 1  # the ISR only sets the flag
     assert "TIMER1_COMPA_vect" not in ino
+    assert "Wire.setWireTimeout(3000UL, true)" in ino and "Wire.setClock(400000UL)" in ino
+    assert "#define WATCHDOG_TIMEOUT WDTO_60MS" in ino and "wdt_reset()" in ino
     assert "ATOMIC_BLOCK" in ino and "Sign checklist" in ino
     # on the 32U4 the duties go to OCR1A/OCR1B; analogWrite() only for other boards
     u4 = ino[ino.index("#if defined(__AVR_ATmega32U4__)\nISR"):]
@@ -110,17 +110,26 @@ def test_sketch_builds_and_fits_the_32u4(built):
 
 
 def test_tick_isr_assembly_only_stores_the_flag(built):
-    """__vector_32 (TIMER3_COMPA) as linked: no call, one store, to ``tick``."""
+    """__vector_32 (TIMER3_COMPA) as linked: no call; stores only to the two tick counters
+    (``tick``, ``since_step``) and, for the stall cut-off, OCR1A/OCR1B."""
     syms = fw.run(["avr-nm", str(built["elf"])], built["build"]).stdout
-    tick = re.search(r"^([0-9a-f]+) [bBdD] (?:_ZL4)?tick$", syms, re.M)  # C++: static
-    assert tick, "no `tick` variable in the ELF"
-    tick_addr = int(tick.group(1), 16) & 0xFFFF  # avr-nm adds 0x800000 to data addresses
+    addrs = set()
+    for name in ("tick", "since_step"):
+        m = re.search(rf"^([0-9a-f]+) [bBdD] (?:_ZL\d+)?{name}$", syms, re.M)  # C++: static
+        assert m, f"no `{name}` variable in the ELF"
+        addrs.add(int(m.group(1), 16) & 0xFFFF)  # avr-nm adds 0x800000 to data addresses
     dis = fw.run(["avr-objdump", "-d", str(built["elf"])], built["build"]).stdout
     body = dis[dis.index("<__vector_32>:"):]
     body = body[:body.index("reti")]
-    assert not re.search(r"\b(r?call|icall|eicall|jmp|rjmp)\b", body), body
+    assert not re.search(r"\b(r?call|icall|eicall|ijmp|eijmp)\b", body), body
+    start = int(re.search(r"^([0-9a-f]+) <__vector_32>:", dis, re.M).group(1), 16)
+    ends = [int(a, 16) for a in re.findall(r"^\s*([0-9a-f]+):.*\breti\b", dis[dis.index(
+        "<__vector_32>:"):], re.M)]
+    for target in re.findall(r"\br?jmp\s+\.?[+-]?\d*\s*;\s*0x([0-9a-f]+)", body):
+        assert start <= int(target, 16) <= ends[0], body  # a branch inside the ISR
     stores = re.findall(r"\bsts\s+0x([0-9A-Fa-f]+)", body)
-    assert [int(s, 16) for s in stores] == [tick_addr], body
+    ocr1 = {REG["OCR1AL"], REG["OCR1AH"], REG["OCR1BL"], REG["OCR1BH"]}
+    assert {int(s, 16) for s in stores} == addrs | ocr1, body
 
 
 # ----------------------------------------------------------------------------- simavr
@@ -133,9 +142,11 @@ FAKE_WIRE_H = r"""
 class FakeWire {
 public:
     void begin(void);
+    void setClock(uint32_t) {}
+    void setWireTimeout(uint32_t, bool) {}
     void beginTransmission(uint8_t addr);
     uint8_t write(uint8_t b);
-    uint8_t endTransmission(void);
+    uint8_t endTransmission(uint8_t stop = 1);
     uint8_t requestFrom(uint8_t addr, uint8_t n);
     int read(void);
 };
@@ -148,19 +159,44 @@ FAKE_WIRE_CPP = r"""
 #include "balbot_gains.h"
 FakeWire Wire;
 static int16_t raw[6];
-static uint8_t pos;
+static uint8_t pos, reg, nwritten, whoami;
 static uint16_t reads;
-void FakeWire::begin(void) {}
-void FakeWire::beginTransmission(uint8_t) {}
-uint8_t FakeWire::write(uint8_t) { return 1; }
-uint8_t FakeWire::endTransmission(void) { return 0; }
+extern uint8_t reset_flags;
+static void halt(void) { cli(); sleep_enable(); sleep_cpu(); }
+static uint8_t booted __attribute__((section(".noinit"))); /* kept over a reset */
+void FakeWire::begin(void)
+{
+    if (booted == 0xB7) {
+        GPIOR1 = 0xA5; /* traced: the second boot */
+        halt();
+    }
+}
+void FakeWire::beginTransmission(uint8_t) { nwritten = 0; }
+uint8_t FakeWire::write(uint8_t b)
+{
+    if (nwritten++ == 0) {
+        reg = b;
+    }
+    return 1;
+}
+uint8_t FakeWire::endTransmission(uint8_t) { return 0; }
 static int16_t sgn(float s, int16_t v) { return s > 0.0f ? v : (int16_t)-v; }
 uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
 {
-    if (++reads > SIM_SAMPLES) {
-        cli();
-        sleep_enable();
-        sleep_cpu();
+    if (n == 1 && reg == 0x0F) {
+        whoami = 1;
+        return 1;
+    }
+    whoami = 0;
+    ++reads;
+    if (reads > SIM_SAMPLES) {
+#if SIM_STALL
+        booted = 0xB7;
+        GPIOR1 = 0x5A; /* traced: the stall starts */
+        for (;;) {
+        }
+#endif
+        halt();
     }
     const int16_t e = (int16_t)(reads & 1u);
     raw[BALBOT_IMU_BODY_X_AXIS] = sgn(BALBOT_IMU_BODY_X_SIGN, e);        /* gyro */
@@ -174,6 +210,10 @@ uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
 }
 int FakeWire::read(void)
 {
+    if (whoami) {
+        whoami = 0;
+        return 0x69;
+    }
     if (pos >= 12) {
         return -1;
     }
@@ -203,14 +243,15 @@ const struct mmcu simavr_trace __attribute__((section(".mmcu"), used)) = {
 
 
 def _sim_trace_c() -> str:
-    traces = ",\n".join(f'      TR(VCD_TRACE, 0xff, 0x{a:02x}, "{n}")' for n, a in REG.items())
-    return (SIM_TRACE_C.replace("@N@", str(1 + len(REG))).replace("@VECTOR@", str(TIMER3_COMPA))
+    regs = {**REG, "GPIOR1": 0x4A, "GPIOR2": 0x4B}
+    traces = ",\n".join(f'      TR(VCD_TRACE, 0xff, 0x{a:02x}, "{n}")' for n, a in regs.items())
+    return (SIM_TRACE_C.replace("@N@", str(1 + len(regs))).replace("@VECTOR@", str(TIMER3_COMPA))
             .replace("@TRACES@", traces))
 
 
 def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
     """Times [10 ns] of the tick's pending rises; per register, (time, value written)."""
-    ids, rises, writes, now = {}, [], {n: [] for n in REG}, 0
+    ids, rises, writes, now = {}, [], {n: [] for n in [*REG, "GPIOR1", "GPIOR2"]}, 0
     for line in path.read_text().splitlines():
         if m := re.match(r"\$var wire \d+ (\S+) (\S+) \$end", line):
             ids[m.group(1)] = m.group(2)
@@ -224,9 +265,11 @@ def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
     return rises, writes
 
 
-def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200) -> Path:
+def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: bool = False,
+              sketch_flags: tuple = ()
+              ) -> tuple[Path, str]:
     """The sketch, the library and the core (as in the IDE build), with the Wire test double
-    and the trace section, run in simavr at 16 MHz: the VCD file."""
+    and the trace section, run in simavr at 16 MHz: the VCD file and simavr's output."""
     build.mkdir(parents=True, exist_ok=True)
     fake = build / "fake"
     fake.mkdir(exist_ok=True)
@@ -239,9 +282,10 @@ def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200) -> Path:
     ino = lib / "examples" / "Balance" / "Balance.ino"
     (build / "Balance.ino.cpp").write_text('#include <Arduino.h>\n#line 1 "Balance.ino"\n'
                                            + ino.read_text())
-    fw.run([*fw._ARD_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror", *inc,
+    fw.run([*fw._ARD_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror", *sketch_flags, *inc,
             "Balance.ino.cpp", "-o", "sketch.o"], build)
     fw.run([*fw._ARD_CXX, *fw.LEONARDO, *inc, f"-DSIM_SAMPLES={samples}", "-DSIM_TILT_LSB=400",
+            f"-DSIM_STALL={int(stall)}",
             "fake_wire.cpp", "-o", "fake_wire.o"], build)
     fw.run(["avr-gcc", "-c", "-Os", "-mmcu=atmega32u4", "sim_trace.c", "-o", "sim_trace.o"],
            build)
@@ -250,9 +294,11 @@ def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200) -> Path:
         fw.run([*fw._ARD_C, *fw.LEONARDO, *inc, str(src), "-o", f"lib_{src.stem}.o"], build)
         objs.append(f"lib_{src.stem}.o")
     fw.run(["avr-gcc", "-Os", "-Wl,--gc-sections", "-Wl,--undefined=simavr_trace",
-            "-mmcu=atmega32u4", "-o", "sim.elf", *objs, str(core_a), "-lm"], build)
-    fw.run(["simavr", "-m", "atmega32u4", "-f", str(F_CPU), "sim.elf"], build, timeout=300)
-    return build / "sim.vcd"
+            "-mmcu=atmega32u4", "-o", "sim.elf", *objs,
+            str(core_a), "-lm"], build)
+    done = fw.run(["simavr", "-m", "atmega32u4", "-f", str(F_CPU), "sim.elf"], build,
+                  timeout=300)
+    return build / "sim.vcd", done.stdout + done.stderr
 
 
 def _last(writes: dict, lo: str, hi: str | None = None) -> int:
@@ -269,7 +315,7 @@ def test_timers_and_tick_period_in_simavr(tmp_path, core_a, params):
     non-zero duties to OCR1A/OCR1B."""
     lib = _export(tmp_path / "lib", params)
     rate, top = _header_int(lib, "RATE_HZ"), _header_int(lib, "PWM_MAX")
-    rises, w = _read_vcd(_simulate(lib, tmp_path / "sim", core_a))
+    rises, w = _read_vcd(_simulate(lib, tmp_path / "sim", core_a)[0])
 
     # Timer3: mode 4 (CTC, TOP = OCR3A): WGM33:32 = 01, WGM31:30 = 00; no output compare pin
     tccr3a, tccr3b = _last(w, "TCCR3A"), _last(w, "TCCR3B")
@@ -371,3 +417,124 @@ def test_other_boards_branch_compiles_for_an_uno(tmp_path):
             "-Wall", "-Wextra", "-Werror", f"-I{core / 'cores' / 'arduino'}",
             f"-I{core / 'variants' / 'standard'}", f"-I{core / 'libraries' / 'Wire' / 'src'}",
             f"-I{lib / 'src'}", "s.cpp"], tmp_path)
+
+
+# ------------------------------------------------------------------ encoders (host)
+#: the sketch's encoder code (from "Pololu's quadrature update" to the end of
+#: start_encoders()) compiled for the host, the 32U4's pin registers as variables and the
+#: ISRs called after each pin change, as the pin-change / INT6 interrupts do.  (simavr 1.6
+#: does not drive PE2/PE6 from a test's PORTE writes: PINE reads 0xFC, so this runs on the
+#: host.)
+ENC_HARNESS = r"""
+#include <stdint.h>
+#include <stdio.h>
+static volatile uint8_t PINB, PINE, PINF, DDRB, DDRE, DDRF, PORTB, PORTE, PORTF;
+static volatile uint8_t PCICR, PCMSK0, PCIFR;
+#define PB4 4
+#define PE2 2
+#define PE6 6
+#define PF0 0
+#define PCIE0 0
+#define PCINT4 4
+#define PCIF0 0
+#define ISR(vector) static void vector(void)
+#define ATOMIC_BLOCK(type)
+#define ENC_LEFT_SIGN 1
+#define ENC_RIGHT_SIGN 1
+#define CHANGE 1
+#define digitalPinToInterrupt(p) ((p) == 7 ? 4 : -1)
+static void (*int6)(void);
+static void attachInterrupt(int n, void (*f)(void), int mode)
+{
+    if (n == 4 && mode == CHANGE) {
+        int6 = f;
+    }
+}
+volatile int32_t enc_left_count, enc_right_count;
+@CODE@
+/* (A, B) = 00 10 11 01 (index 0..3): A leading B.  The pins carry B and XOR = A ^ B */
+static unsigned il, ir;
+static unsigned qa(unsigned i) { return ((i + 1u) >> 1) & 1u; }
+static unsigned qb(unsigned i) { return (i >> 1) & 1u; }
+static void edge_left(int d)
+{
+    il = (il + (unsigned)d) & 3u;
+    PINE = (uint8_t)((PINE & ~(1u << PE2)) | (qb(il) << PE2));
+    PINB = (uint8_t)((PINB & ~(1u << PB4)) | ((qa(il) ^ qb(il)) << PB4));
+    PCINT0_vect();
+}
+static void edge_right(int d)
+{
+    ir = (ir + (unsigned)d) & 3u;
+    PINF = (uint8_t)((PINF & ~(1u << PF0)) | (qb(ir) << PF0));
+    PINE = (uint8_t)((PINE & ~(1u << PE6)) | ((qa(ir) ^ qb(ir)) << PE6));
+    int6();
+}
+int main(void)
+{
+    unsigned i;
+    start_encoders();
+    printf("%ld %ld\n", (long)enc_left_count, (long)enc_right_count);
+    for (i = 0; i < 40000u; ++i) { edge_left(1); }
+    for (i = 0; i < 100u; ++i) { edge_right(-1); }
+    printf("%ld %ld\n", (long)enc_left_count, (long)enc_right_count);
+    for (i = 0; i < 50u; ++i) { edge_left(-1); edge_right(1); }
+    printf("%ld %ld %u %u %u\n", (long)enc_left_count, (long)enc_right_count,
+           (unsigned)PCICR, (unsigned)PCMSK0, (unsigned)((PORTB >> PB4) & 1u));
+    return 0;
+}
+"""
+
+
+def test_encoder_isrs_count_quadrature(tmp_path):
+    """The sketch's encoder ISRs (left PCINT4 on PB4 with B on PE2, right INT6 on PE6 with
+    B on PF0, A = XOR ^ B) fed the quadrature sequence.  Oracle: the number of edges with
+    their direction (each edge of each channel counts one; A leading B counts up, Pololu's
+    sense): 40,000 left edges, past int16's 32,767 (an int16 counter, as Pololu's
+    getCountsLeft(), would read -25,536), 100 right edges backwards, then 50 back on each;
+    and the set-up enables PCINT4 only, with the pull-up on PB4."""
+    lib = _export(tmp_path / "lib", BALBOA)
+    ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
+    a = ino.index("/* Pololu's quadrature update")
+    b = ino.index("\n}\n", ino.index("static void start_encoders(void)")) + 3
+    (tmp_path / "enc.c").write_text(ENC_HARNESS.replace("@CODE@", ino[a:b]))
+    fw.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function",
+            "enc.c", "-o", "enc"], tmp_path)
+    out = fw.run([str(tmp_path / "enc")], tmp_path).stdout.split()
+    assert [int(v) for v in out] == [0, 0, 40000, -100, 39950, -50, 1, 16, 1], out
+
+
+# ------------------------------------------------------------- stall, watchdog (simavr)
+@pytest.mark.parametrize("wdto", ["WDTO_60MS", "WDTO_2S"])
+def test_stall_cutoff_and_watchdog_in_simavr(tmp_path, core_a, wdto):
+    """loop() stalls in an IMU read (interrupts on) after 100 steps: the watchdog must reset
+    the MCU (the test double sees a second boot).  simavr 1.6 runs the watchdog faster than
+    the datasheet's 64 ms for WDTO_60MS (it resets before the 3rd tick), so the tick ISR's
+    cut-off is checked with WATCHDOG_TIMEOUT = WDTO_2S: OCR1A and OCR1B zeroed in the ISR
+    of the 3rd tick after the stall began (STALL_TICKS), and nothing but 0 written until the
+    reset."""
+    lib = _export(tmp_path / "lib", BALBOA)
+    vcd, log = _simulate(lib, tmp_path / "sim", core_a, samples=100, stall=True,
+                         sketch_flags=(f"-DWATCHDOG_TIMEOUT={wdto}",))
+    rises, w = _read_vcd(vcd)
+    marks = dict((v, t) for t, v in w["GPIOR1"])
+    assert 0x5A in marks and 0xA5 in marks, (w["GPIOR1"], log)  # the stall; the 2nd boot
+    t_stall, t_boot2 = marks[0x5A], marks[0xA5]
+    assert t_boot2 > t_stall
+    if wdto == "WDTO_60MS":
+        assert (t_boot2 - t_stall) * 10e-9 < 0.064 + 0.010, (t_stall, t_boot2)
+        return
+
+    def last_before(reg: str, t: int) -> int:
+        return [v for tw, v in w[reg] if tw <= t][-1]
+
+    # the motors were driven when the stall began (else the cut-off would prove nothing)
+    assert last_before("OCR1AL", t_stall) or last_before("OCR1AH", t_stall)
+    assert last_before("OCR1BL", t_stall) or last_before("OCR1BH", t_stall)
+    ticks = [t for t in rises if t_stall < t < t_boot2]
+    assert len(ticks) >= 3, ticks
+    for reg in ("OCR1AL", "OCR1AH", "OCR1BL", "OCR1BH"):
+        after = [(tw, v) for tw, v in w[reg] if t_stall < tw < t_boot2]
+        assert after and all(v == 0 for _, v in after), (reg, after)
+        # zeroed in the ISR of the third tick after the stall began, not before
+        assert ticks[2] <= after[0][0] < ticks[2] + 2000, (reg, after[0], ticks[:4])  # 20 us
