@@ -183,7 +183,11 @@ uint8_t FakeWire::endTransmission(uint8_t) { return 0; }
 static int16_t sgn(float s, int16_t v) { return s > 0.0f ? v : (int16_t)-v; }
 uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
 {
+    static uint16_t asked;
     if (n == 1 && reg == 0x0F) {
+        if (++asked > SIM_SAMPLES) {
+            halt(); /* the IMU never came up */
+        }
         whoami = 1;
         return 1;
     }
@@ -212,7 +216,7 @@ int FakeWire::read(void)
 {
     if (whoami) {
         whoami = 0;
-        return 0x69;
+        return SIM_WHOAMI;
     }
     if (pos >= 12) {
         return -1;
@@ -266,8 +270,7 @@ def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
 
 
 def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: bool = False,
-              sketch_flags: tuple = ()
-              ) -> tuple[Path, str]:
+              sketch_flags: tuple = (), whoami: int = 0x69) -> tuple[Path, str]:
     """The sketch, the library and the core (as in the IDE build), with the Wire test double
     and the trace section, run in simavr at 16 MHz: the VCD file and simavr's output."""
     build.mkdir(parents=True, exist_ok=True)
@@ -285,7 +288,7 @@ def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: b
     fw.run([*fw._ARD_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror", *sketch_flags, *inc,
             "Balance.ino.cpp", "-o", "sketch.o"], build)
     fw.run([*fw._ARD_CXX, *fw.LEONARDO, *inc, f"-DSIM_SAMPLES={samples}", "-DSIM_TILT_LSB=400",
-            f"-DSIM_STALL={int(stall)}",
+            f"-DSIM_STALL={int(stall)}", f"-DSIM_WHOAMI={whoami}",
             "fake_wire.cpp", "-o", "fake_wire.o"], build)
     fw.run(["avr-gcc", "-c", "-Os", "-mmcu=atmega32u4", "sim_trace.c", "-o", "sim_trace.o"],
            build)
@@ -538,3 +541,15 @@ def test_stall_cutoff_and_watchdog_in_simavr(tmp_path, core_a, wdto):
         assert after and all(v == 0 for _, v in after), (reg, after)
         # zeroed in the ISR of the third tick after the stall began, not before
         assert ticks[2] <= after[0][0] < ticks[2] + 2000, (reg, after[0], ticks[:4])  # 20 us
+
+
+def test_wrong_imu_keeps_the_motors_off_in_simavr(tmp_path, core_a):
+    """An IMU answering WHO_AM_I with 0x6A instead of the LSM6DS33's 0x69 (datasheet): the
+    set-up is retried every tick and every duty written is 0 (the Timer1 set-up's OCR1x =
+    0 included); with 0x69 the same build drives the motors (test above)."""
+    lib = _export(tmp_path / "lib", BALBOA)
+    vcd, _ = _simulate(lib, tmp_path / "sim", core_a, samples=50, whoami=0x6A)
+    rises, w = _read_vcd(vcd)
+    assert len(rises) >= 45, len(rises)  # it ran ~50 ticks of retries
+    for reg in ("OCR1AL", "OCR1AH", "OCR1BL", "OCR1BH"):
+        assert w[reg] and all(v == 0 for _, v in w[reg]), (reg, w[reg][:10])
