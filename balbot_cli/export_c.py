@@ -641,7 +641,8 @@ _CONTROLLER_BANNER = Template("""\
  *   BALBOT_FALL_FZ_SAMPLES good samples in a row: motors off, latched),
  *   BALBOT_FAULT_VBUS (v_bus given but outside [BALBOT_V_BUS_MIN, BALBOT_V_BUS_MAX]: a finite
  *   positive reading is clamped into that window, a negative, NaN or infinite one gives the
- *   nominal BALBOT_V_MAX; 0 means not measured: nominal, no fault).  Latched faults clear only when arm goes to 0.
+ *   nominal BALBOT_V_MAX; 0 means not measured: nominal, no fault).  Latched faults clear
+ *   only when arm goes to 0.
  *   Whenever the mode is not ARMED both duties are 0.
  */""")
 

@@ -193,8 +193,9 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                         " frac += rate, whole += frac >> q_bits, frac &= 2^q_bits - 1; offset +="
                         " clip(target - offset, +-step); e_q = (counts - whole) 2^q_bits - frac -"
                         " offset, counts - whole clamped to +-(2^(30 - q_bits) - 1) first"
-                        " (monotonic); a finite command above its max is clamped to it, a non-finite"
-                        " v_cmd or yaw_rate_cmd means 0 (stop), a non-finite x_cmd or psi_cmd"
+                        " (monotonic); a finite command above its max is clamped to it, a"
+                        " non-finite v_cmd or yaw_rate_cmd means 0 (stop), a non-finite x_cmd or"
+                        " psi_cmd"
                         " is ignored",
                 "x_cmd_q": sc.x_q, "v_cmd_q": sc.v_q, "psi_cmd_q": sc.psi_q, "w_cmd_q": sc.w_q,
                 "ramp_speed_q": sc.x_step, "ramp_accel_q": sc.v_step,

@@ -141,7 +141,7 @@ def test_velocity_is_not_overestimated_after_held_samples(impl, m, lab_fw, host_
         o = d.step(el, el, *_upright(k), arm=0)
     true = o["gamma_dot"]
     assert true > 0.0
-    for k in range(m):
+    for _ in range(m):
         el += c
         o = d.step(el, el, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], arm=0)
         assert o["fault"] & FAULT_SENSOR
