@@ -16,6 +16,7 @@ pins 9/10 (OC1A/OC1B) rewriting OCR1A, so that the tick ran at 2 MHz / (duty + 1
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
 
 from balbot_cli.cli import main  # noqa: E402
+from balbot_cli.params import load_params  # noqa: E402
+from balbot_cli.sensors import to_sensor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BALBOA = ROOT / "params" / "balboa_32u4.toml"
@@ -203,6 +206,25 @@ uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
         halt();
     }
     const int16_t e = (int16_t)(reads & 1u);
+#ifdef SIM_RAW
+    {
+        /* a known reading in raw LSB (sensor axes), +1 LSB on odd reads; GPIOR2 marks
+           each read; from read SIM_TURN_AT on, the right wheel count ramps (a turn) */
+        extern volatile int32_t enc_right_count;
+        raw[0] = (int16_t)(SIM_RAW0 + e); /* immediates: no initialiser in .rodata */
+        raw[1] = (int16_t)(SIM_RAW1 + e);
+        raw[2] = (int16_t)(SIM_RAW2 + e);
+        raw[3] = (int16_t)(SIM_RAW3 + e);
+        raw[4] = (int16_t)(SIM_RAW4 + e);
+        raw[5] = (int16_t)(SIM_RAW5 + e);
+        GPIOR2 = (uint8_t)reads;
+        if (reads >= SIM_TURN_AT) {
+            enc_right_count = (int32_t)(reads - SIM_TURN_AT + 1) * SIM_TURN_STEP;
+        }
+        pos = 0;
+        return n;
+    }
+#endif
     raw[BALBOT_IMU_BODY_X_AXIS] = sgn(BALBOT_IMU_BODY_X_SIGN, e);        /* gyro */
     raw[BALBOT_IMU_BODY_Y_AXIS] = sgn(BALBOT_IMU_BODY_Y_SIGN, (int16_t)-e);
     raw[BALBOT_IMU_BODY_Z_AXIS] = sgn(BALBOT_IMU_BODY_Z_SIGN, e);
@@ -247,7 +269,7 @@ const struct mmcu simavr_trace __attribute__((section(".mmcu"), used)) = {
 
 
 def _sim_trace_c() -> str:
-    regs = {**REG, "GPIOR1": 0x4A, "GPIOR2": 0x4B}
+    regs = {**REG, "GPIOR1": 0x4A, "GPIOR2": 0x4B, "PORTB": 0x25}
     traces = ",\n".join(f'      TR(VCD_TRACE, 0xff, 0x{a:02x}, "{n}")' for n, a in regs.items())
     return (SIM_TRACE_C.replace("@N@", str(1 + len(regs))).replace("@VECTOR@", str(TIMER3_COMPA))
             .replace("@TRACES@", traces))
@@ -255,7 +277,7 @@ def _sim_trace_c() -> str:
 
 def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
     """Times [10 ns] of the tick's pending rises; per register, (time, value written)."""
-    ids, rises, writes, now = {}, [], {n: [] for n in [*REG, "GPIOR1", "GPIOR2"]}, 0
+    ids, rises, writes, now = {}, [], {n: [] for n in [*REG, "GPIOR1", "GPIOR2", "PORTB"]}, 0
     for line in path.read_text().splitlines():
         if m := re.match(r"\$var wire \d+ (\S+) (\S+) \$end", line):
             ids[m.group(1)] = m.group(2)
@@ -270,7 +292,8 @@ def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
 
 
 def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: bool = False,
-              sketch_flags: tuple = (), whoami: int = 0x69) -> tuple[Path, str]:
+              sketch_flags: tuple = (), whoami: int = 0x69,
+              wire_flags: tuple = ()) -> tuple[Path, str]:
     """The sketch, the library and the core (as in the IDE build), with the Wire test double
     and the trace section, run in simavr at 16 MHz: the VCD file and simavr's output."""
     build.mkdir(parents=True, exist_ok=True)
@@ -288,7 +311,7 @@ def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: b
     fw.run([*fw._ARD_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror", *sketch_flags, *inc,
             "Balance.ino.cpp", "-o", "sketch.o"], build)
     fw.run([*fw._ARD_CXX, *fw.LEONARDO, *inc, f"-DSIM_SAMPLES={samples}", "-DSIM_TILT_LSB=400",
-            f"-DSIM_STALL={int(stall)}", f"-DSIM_WHOAMI={whoami}",
+            f"-DSIM_STALL={int(stall)}", f"-DSIM_WHOAMI={whoami}", *wire_flags,
             "fake_wire.cpp", "-o", "fake_wire.o"], build)
     fw.run(["avr-gcc", "-c", "-Os", "-mmcu=atmega32u4", "sim_trace.c", "-o", "sim_trace.o"],
            build)
@@ -553,3 +576,134 @@ def test_wrong_imu_keeps_the_motors_off_in_simavr(tmp_path, core_a):
     assert len(rises) >= 45, len(rises)  # it ran ~50 ticks of retries
     for reg in ("OCR1AL", "OCR1AH", "OCR1BL", "OCR1BH"):
         assert w[reg] and all(v == 0 for _, v in w[reg]), (reg, w[reg][:10])
+
+
+# ------------------------------------------------ wiring and scale factors (simavr vs host)
+#: the LSM6DS33 scale factors as the sketch documents them (datasheet table 3): 0.122 mg/LSB
+#: at +-4 g, 35 mdps/LSB at +-1000 dps; the sketch computes them in float
+ACC_LSB = np.float32(np.float32(0.122e-3) * np.float32(9.80665))  # m/s^2 per LSB
+GYRO_LSB = np.float32(np.float32(35.0e-3) * np.float32(0.01745329))  # rad/s per LSB
+G0 = 9.80665
+WIRING_SAMPLES = 110
+TURN_AT, TURN_STEP = 60, 3  # from this read on, the right wheel count ramps by 3 a step
+#: one wiring or scale mistake each: (what the sketch says, the mistake); each must fail
+MUTATIONS = {
+    "left_direction_flipped": ("digitalWrite(16, duty_l < 0 ? HIGH : LOW);",
+                               "digitalWrite(16, duty_l < 0 ? LOW : HIGH);"),
+    "pwm_outputs_swapped": ("OCR1B = duty_code(duty_l); /* pin 10, left; no ISR uses the"
+                            " 16-bit TEMP register */\n    OCR1A = duty_code(duty_r);",
+                            "OCR1B = duty_code(duty_r);\n    OCR1A = duty_code(duty_l);"),
+    "acc_lsb_doubled": ("const float acc_lsb = 0.122e-3f",
+                        "const float acc_lsb = 2.0f * 0.122e-3f"),
+    "gyro_lsb_doubled": ("const float gyro_lsb = 35.0e-3f",
+                         "const float gyro_lsb = 2.0f * 35.0e-3f"),
+}
+
+
+def _raw_reading(params: Path | None) -> tuple[list[int], list[int]]:
+    """A robot tilted 0.03 rad forward and pitching forward at 0.05 rad/s, at rest otherwise:
+    specific force (-g sin theta, 0, g cos theta) and rate (0, theta_dot, 0) in {b}, in the
+    preset's sensor axes (its mounting), in LSB: (acc, gyro)."""
+    r_sb = load_params(params).robot.imu.mounting
+    th, th_dot = 0.03, 0.05
+    acc = to_sensor(r_sb, (-G0 * np.sin(th), 0.0, G0 * np.cos(th)))
+    gyro = to_sensor(r_sb, (0.0, th_dot, 0.0))
+    return ([int(round(v / float(ACC_LSB))) for v in acc],
+            [int(round(v / float(GYRO_LSB))) for v in gyro])
+
+
+def _host_duties(lib: Path, tmp: Path, acc_raw: list[int], gyro_raw: list[int]) -> list[tuple]:
+    """The oracle: the same exported controller built for the host, fed sample by sample
+    what the sketch should compute from the raw reading (float32 LSB x scale) and the
+    encoder counts the Wire double sets: (duty_l, duty_r, mode) per sample."""
+    shutil.copytree(lib / "src", tmp)
+    drv = fw.Driver(fw.build_host(tmp), 0.0)
+    out = []
+    try:
+        for k in range(1, WIRING_SAMPLES + 1):
+            e = k & 1
+            acc = [np.float32(np.float32(r + e) * ACC_LSB) for r in acc_raw]
+            gyro = [np.float32(np.float32(r + e) * GYRO_LSB) for r in gyro_raw]
+            enc_r = max(0, k - TURN_AT) * TURN_STEP  # set at read k - 1, taken at step k
+            o = drv.step(0, enc_r, acc, gyro)
+            out.append((o["duty_l"], o["duty_r"], o["mode"]))
+    finally:
+        drv.close()
+    return out
+
+
+def _sketch_motors(lib: Path, build: Path, core_a: Path, acc_raw: list[int],
+                   gyro_raw: list[int]) -> list[tuple]:
+    """The sketch in simavr with the Wire double returning the raw reading: per step, the
+    signed duties it drives, read from the registers just before the next IMU read (the
+    GPIOR2 mark): left = OCR1B (pin 10) with pin 16 = PB2, right = OCR1A (pin 9) with
+    pin 15 = PB1, a HIGH direction pin = reverse.  (magnitude, pin level) per wheel."""
+    raw = [f"-DSIM_RAW{i}={v}" for i, v in enumerate((*gyro_raw, *acc_raw))]  # gyro first
+    vcd, log = _simulate(lib, build, core_a, samples=WIRING_SAMPLES + 1,
+                         wire_flags=("-DSIM_RAW", *raw, f"-DSIM_TURN_AT={TURN_AT}",
+                                     f"-DSIM_TURN_STEP={TURN_STEP}"))
+    _, w = _read_vcd(vcd)
+    marks = [t for t, _ in w["GPIOR2"]]
+    assert [v for _, v in w["GPIOR2"]] == list(range(1, WIRING_SAMPLES + 2)), log[-800:]
+
+    def at(reg: str, t: int) -> int:
+        before = [v for tw, v in w[reg] if tw < t]
+        return before[-1] if before else 0  # the reset value: not traced unless written
+
+    rows = []
+    for t in marks[1:]:
+        portb = at("PORTB", t)
+        rows.append((at("OCR1BL", t) | at("OCR1BH", t) << 8, (portb >> 2) & 1,
+                     at("OCR1AL", t) | at("OCR1AH", t) << 8, (portb >> 1) & 1))
+    return rows
+
+
+def _expected(host: list[tuple]) -> list[tuple]:
+    return [(abs(dl), int(dl < 0), abs(dr), int(dr < 0)) for dl, dr, _ in host]
+
+
+@pytest.fixture(scope="module", params=[None, BALBOA], ids=["lab", "balboa"])
+def wiring(request, tmp_path_factory, core_a) -> dict:
+    tmp = tmp_path_factory.mktemp("wiring")
+    lib = _export(tmp / "lib", request.param)
+    acc_raw, gyro_raw = _raw_reading(request.param)
+    host = _host_duties(lib, tmp / "host", acc_raw, gyro_raw)
+    return {"lib": lib, "acc": acc_raw, "gyro": gyro_raw, "host": host, "tmp": tmp,
+            "params": request.param}
+
+
+def test_sketch_drives_the_host_controllers_duties_in_simavr(wiring, core_a):
+    """The sketch's wiring and scale factors end to end: the duties it writes to OCR1B/OCR1A
+    and the direction pins 16/15 equal, sample by sample, the host build's duty_l/duty_r
+    for the same reading in SI units (exact integers).  The oracle is armed for at least 40
+    of the samples, the duties are non-zero, and left and right differ (the turn), so that
+    a swap of the outputs, a flipped direction pin or a wrong LSB shows."""
+    host = wiring["host"]
+    armed = [i for i, (_, _, mode) in enumerate(host) if mode == 2]
+    assert len(armed) >= 40, host
+    assert all(dl > 0 and dr > 0 for dl, dr, _ in (host[i] for i in armed)), host
+    assert sum(dl != dr for dl, dr, _ in host) >= 20, host
+    # the reading is what the preset's mounting says: +g on the sensor axis along body z
+    if wiring["params"] == BALBOA:
+        assert wiring["acc"][0] > 8000 and wiring["acc"][2] > 0 and wiring["gyro"][1] > 0
+    else:
+        assert wiring["acc"][2] > 8000 and wiring["acc"][0] < 0 and wiring["gyro"][1] > 0
+    got = _sketch_motors(wiring["lib"], wiring["tmp"] / "sim", core_a, wiring["acc"],
+                         wiring["gyro"])
+    assert got == _expected(host), [(i, g, e) for i, (g, e) in
+                                    enumerate(zip(got, _expected(host), strict=True)) if g != e]
+
+
+@pytest.mark.parametrize("mutation", list(MUTATIONS))
+def test_wiring_check_catches_a_mutated_sketch(wiring, core_a, mutation, tmp_path):
+    """Each of the wiring/scale mistakes in MUTATIONS, made to a copy of the generated
+    sketch, makes the comparison above fail."""
+    lib = tmp_path / "lib"
+    shutil.copytree(wiring["lib"], lib)
+    ino = lib / "examples" / "Balance" / "Balance.ino"
+    old, new = MUTATIONS[mutation]
+    text = ino.read_text()
+    assert text.count(old) == 1, old
+    ino.write_text(text.replace(old, new))
+    got = _sketch_motors(lib, tmp_path / "sim", core_a, wiring["acc"], wiring["gyro"])
+    assert got != _expected(wiring["host"])
