@@ -211,7 +211,7 @@ uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
         /* a known reading in raw LSB (sensor axes), +1 LSB on odd reads; GPIOR2 marks
            each read; from read SIM_TURN_AT on, the right wheel count ramps (a turn) */
         extern volatile int32_t enc_right_count;
-        raw[0] = (int16_t)(SIM_RAW0 + e); /* immediates: no initialiser in .rodata */
+        raw[0] = (int16_t)(SIM_RAW0 + e);
         raw[1] = (int16_t)(SIM_RAW1 + e);
         raw[2] = (int16_t)(SIM_RAW2 + e);
         raw[3] = (int16_t)(SIM_RAW3 + e);
@@ -319,7 +319,11 @@ def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: b
     for src in sorted((lib / "src").glob("*.c")):
         fw.run([*fw._ARD_C, *fw.LEONARDO, *inc, str(src), "-o", f"lib_{src.stem}.o"], build)
         objs.append(f"lib_{src.stem}.o")
+    # .mmcu out of the flash image: left after .text, it pushed .data's load address past
+    # where simavr 1.6 loads .data (straight after .text), so every initialised variable (the
+    # core's intFunc[], _initEndpoints, Serial_'s vtable, any static const table) read 0
     fw.run(["avr-gcc", "-Os", "-Wl,--gc-sections", "-Wl,--undefined=simavr_trace",
+            "-Wl,--section-start=.mmcu=0x910000",
             "-mmcu=atmega32u4", "-o", "sim.elf", *objs,
             str(core_a), "-lm"], build)
     done = fw.run(["simavr", "-m", "atmega32u4", "-f", str(F_CPU), "sim.elf"], build,
