@@ -131,9 +131,15 @@ def load_params_arg(params: Path | None):
     ``BALBOT_NO_CACHE=1`` turns it off; a missing, unwritable or corrupt cache is ignored,
     and so is an entry that another user owns or can write.
     """
-    from .params import cache_key, params_from_cache, parse_params, read_params, robot_to_cache
+    from .paramfile import read_params
 
-    data, source = read_params(params)
+    return _validated(*read_params(params))
+
+
+def _validated(data: bytes, source: str):
+    """:func:`load_params_arg` for bytes already read."""
+    from .params import cache_key, params_from_cache, parse_params, robot_to_cache
+
     folder = _cache_dir()
     if folder is None:
         return parse_params(data, source=source)
@@ -174,7 +180,7 @@ def load_sweep_base_arg(params: Path | None):
             for message in base.warnings:
                 warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
             return dataclasses.replace(base, source=source)
-    base = sweep_base(load_params_arg(params))
+    base = sweep_base(_validated(data, source))  # the bytes read once
     if entry is not None:
         _write_cache(folder, entry, base.to_json().encode("utf-8"))
     return base

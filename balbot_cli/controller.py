@@ -189,15 +189,6 @@ def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", float(x)))[0]
 
 
-def _ramp_int(y: int, target: int, step: int) -> int:
-    d = target - y
-    if d > step:
-        return y + step
-    if d < -step:
-        return y - step
-    return target
-
-
 def _trunc_q(x: float) -> int:
     """float -> int32 as the C cast does (toward zero)."""
     return int(x)
@@ -280,13 +271,13 @@ class _IntSetpoint:
 
     def step(self, rate_step: int, off_step: int) -> None:
         if self.rate != self.rate_t:
-            self.rate = _ramp_int(self.rate, self.rate_t, rate_step)
+            self.rate = _ramp(self.rate, self.rate_t, rate_step)
         if self.rate != 0:
             self.f += self.rate
             self.i += self.f >> Q_BITS   # floor, as the C's arithmetic shift
             self.f &= _Q - 1
         if self.off != self.off_t:
-            self.off = _ramp_int(self.off, self.off_t, off_step)
+            self.off = _ramp(self.off, self.off_t, off_step)
 
     def error_q(self, counts: float) -> float:
         """``counts - set-point`` in q, with ``counts - i`` clamped to +-(2^22 - 1) counts
@@ -523,8 +514,9 @@ def _same_sign(a: float, b: float) -> bool:
     return (a > 0.0 and b > 0.0) or (a < 0.0 and b < 0.0)
 
 
-def _ramp(y: float, target: float, step: float) -> float:
-    """``y`` moved toward ``target`` by at most ``step``, landing on it exactly."""
+def _ramp(y, target, step):
+    """``y`` moved toward ``target`` by at most ``step``, landing on it exactly (ints stay
+    ints: the firmware's fixed-point set-points, or floats)."""
     d = target - y
     if d > step:
         return y + step

@@ -447,6 +447,13 @@ def _method_warnings(n: int, q: int, method: str, fac: _Factored, Ts: float, Tc:
     return tuple(out)
 
 
+def unstable_filter_message(tilt, ts: float) -> str:
+    """Why an unstable tilt filter (``tilt.stable`` false) is refused for a controller."""
+    return (f"the {tilt.method} tilt filter is unstable at Ts = {ts:g} s (pole"
+            f" {tilt.pole:.6g}; forward Euler needs Ts < 2 Tc = {2 * tilt.Tc:.6g} s):"
+            " use backward-euler, tustin or zoh, or a lower crossover")
+
+
 def design_complementary(*, order: int, Ts: float, fc: float | None = None,
                          Tc: float | None = None,
                          method: Method = DEFAULT_METHOD) -> ComplementaryFilter:

@@ -7,16 +7,26 @@ without importing pydantic.
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 from pathlib import Path
 
 from .errors import ParameterError
 
-__all__ = ["DEFAULT_PARAMS_NAME", "PRESETS", "preset_text", "default_params_text",
-           "read_params"]
+__all__ = ["DEFAULT_PARAMS_NAME", "PRESETS", "MAX_WINDOW", "preset_text",
+           "default_params_text", "read_params", "window_samples"]
 
 DEFAULT_PARAMS_NAME = "lab_robot.toml"
 PRESETS: dict[str, str] = {"lab": DEFAULT_PARAMS_NAME, "balboa-32u4": "balboa_32u4.toml"}
+MAX_WINDOW = 100  # samples: the longest velocity window
+
+
+def window_samples(velocity_window: float | int, ts: float) -> int:
+    """The real derivative's ``N_w`` at sample time ``ts`` [s] for ``[estimator]
+    velocity_window``: samples (an int) as given, a time [s] rounded to samples."""
+    if isinstance(velocity_window, int):
+        return velocity_window
+    return max(1, min(MAX_WINDOW, int(math.floor(velocity_window / ts + 0.5))))
 
 
 def preset_text(preset: str, *, name: str | None = None) -> str:

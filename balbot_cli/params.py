@@ -36,10 +36,12 @@ from pydantic import (
 from .errors import ParameterError
 from .paramfile import (  # noqa: F401 - re-exported: the reading side lives there
     DEFAULT_PARAMS_NAME,
+    MAX_WINDOW,
     PRESETS,
     default_params_text,
     preset_text,
     read_params,
+    window_samples,
 )
 from .tolerance import Tolerance
 from .units import UnitConversionError, to_si
@@ -570,7 +572,6 @@ class Design(_Table):
         return self
 
 
-MAX_WINDOW = 100  # samples
 
 
 def _window(value: Any) -> Any:
@@ -609,9 +610,7 @@ class Estimator(_Table):
 
     def window_samples(self, ts: float) -> int:
         """The real derivative's ``N_w`` at sample time ``ts`` [s]."""
-        if isinstance(self.velocity_window, int):
-            return self.velocity_window
-        return max(1, min(MAX_WINDOW, int(math.floor(self.velocity_window / ts + 0.5))))
+        return window_samples(self.velocity_window, ts)
 
 
 class Yaw(_Table):

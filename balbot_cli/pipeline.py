@@ -462,7 +462,7 @@ def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
     are issued as :class:`~balbot_cli.warnings.BalbotWarning`.  With ``for_controller``
     (every use except the analysis of `balbot filter`) an unstable filter is refused.
     """
-    from .estimators import design_complementary, velocity_filter
+    from .estimators import design_complementary, unstable_filter_message, velocity_filter
 
     e = params.robot.estimator
     ts_from_option = ts is not None and ts != params.robot.design.ts
@@ -484,9 +484,7 @@ def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
                              key="estimator.crossover", source=params.source) from None
     if for_controller and not tilt.stable:
         where = "--method" if opts.method else f"{params.source}: estimator.method"
-        msg = (f"the {tilt.method} tilt filter is unstable at Ts = {ts:g} s (pole"
-               f" {tilt.pole:.6g}; forward Euler needs Ts < 2 Tc = {2 * tilt.Tc:.6g} s):"
-               " use backward-euler, tustin or zoh, or a lower crossover")
+        msg = unstable_filter_message(tilt, ts)
         if opts.method:
             raise OptionError("--method", msg)
         raise ParameterError(f"{where}: {msg}", key="estimator.method", source=params.source)

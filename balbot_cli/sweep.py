@@ -165,28 +165,25 @@ class SweepBase:
     imu_height: float
     method: str
     velocity_window: float | int  # a time [s], or samples (int)
-    max_window: int
     warnings: tuple[str, ...] = ()
 
     def window_samples(self, ts: float) -> int:
-        """The real derivative's ``N_w`` at ``ts`` (as ``params.Estimator.window_samples``)."""
-        if isinstance(self.velocity_window, int):
-            return self.velocity_window
-        return max(1, min(self.max_window, int(math.floor(self.velocity_window / ts + 0.5))))
+        """The real derivative's ``N_w`` at ``ts`` (``paramfile.window_samples``)."""
+        from .paramfile import window_samples
+
+        return window_samples(self.velocity_window, ts)
 
     def tilt_filter(self, order: int, fc: float, ts: float):
         """The complementary tilt filter of ``order`` at ``fc``, ``ts`` with the file's method,
         refused when unstable (as ``pipeline.build_filter`` for a controller)."""
         from .errors import ParameterError
-        from .estimators import design_complementary
+        from .estimators import design_complementary, unstable_filter_message
 
         tilt = design_complementary(order=order, Ts=ts, fc=fc, Tc=None, method=self.method)
         if not tilt.stable:
             raise ParameterError(
-                f"{self.source}: estimator.method: the {tilt.method} tilt filter is unstable"
-                f" at Ts = {ts:g} s (pole {tilt.pole:.6g}; forward Euler needs Ts < 2 Tc ="
-                f" {2 * tilt.Tc:.6g} s): use backward-euler, tustin or zoh, or a lower"
-                " crossover", key="estimator.method", source=self.source)
+                f"{self.source}: estimator.method: {unstable_filter_message(tilt, ts)}",
+                key="estimator.method", source=self.source)
         return tilt
 
     def to_json(self) -> str:
@@ -208,7 +205,7 @@ class SweepBase:
 
 def sweep_base(params) -> SweepBase:
     """The :class:`SweepBase` of a validated :class:`~balbot_cli.params.ParamsFile`."""
-    from .params import MAX_WINDOW, plausibility
+    from .params import plausibility
     from .pipeline import build_model
 
     model = build_model(params)
@@ -218,7 +215,7 @@ def sweep_base(params) -> SweepBase:
                      B=np.array(model.linear.B, dtype=float), gravity=float(plant.g),
                      wheel_radius=float(plant.r), imu_height=float(robot.imu.position[2]),
                      method=str(robot.estimator.method),
-                     velocity_window=robot.estimator.velocity_window, max_window=MAX_WINDOW,
+                     velocity_window=robot.estimator.velocity_window,
                      warnings=tuple(plausibility(robot)))
 
 

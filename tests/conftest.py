@@ -70,3 +70,42 @@ def _close_figures():
 
     if "matplotlib.pyplot" in sys.modules:
         sys.modules["matplotlib.pyplot"].close("all")
+
+
+# --------------------------------------------------------------------------- firmware
+@pytest.fixture(scope="module")
+def lab_fw(lab):
+    """The Python controller configuration the exported C implements (lab robot), and its
+    export bundle."""
+    from balbot_cli.export_data import export_bundle
+    from balbot_cli.export_vectors import firmware_controller_config
+    from balbot_cli.pipeline import resolve_controller
+
+    design, filt = resolve_controller(lab)
+    bundle = export_bundle(design, filt)
+    return firmware_controller_config(design, filt, bundle), bundle
+
+
+def _host_build(tmp_path_factory, *params: str):
+    from fwtests import fw, need
+
+    from balbot_cli.cli import main
+
+    need("gcc")
+    folder = tmp_path_factory.mktemp("fw_host")
+    assert main(["export-controller", *params, "-o", str(folder)]) == 0
+    return fw.build_host(folder)
+
+
+@pytest.fixture(scope="module")
+def host_exe(tmp_path_factory):
+    """The lab robot's exported controller built for the host (tools/firmware.py)."""
+    return _host_build(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def host_exe_balboa(tmp_path_factory):
+    """The Balboa preset's exported controller built for the host."""
+    from fwtests import BALBOA
+
+    return _host_build(tmp_path_factory, str(BALBOA))

@@ -14,71 +14,21 @@ from __future__ import annotations
 import math
 import re
 import struct
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import assert_close
+from fwtests import BALBOA, G, f32, fw, upright
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
-import firmware as fw  # noqa: E402
-
-from balbot_cli.cli import main  # noqa: E402
-from balbot_cli.controller import (  # noqa: E402
+from balbot_cli.cli import main
+from balbot_cli.controller import (
     FAULT_FALL,
     MODE_ARMED,
     Controller,
     duty_code,
     fast_tilt,
 )
-from balbot_cli.estimators import Measurements  # noqa: E402
-
-G = 9.81
-ROOT = Path(__file__).resolve().parent.parent
-BALBOA = ROOT / "params" / "balboa_32u4.toml"
-
-
-def f32(x: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", float(x)))[0]
-
-
-def _need(*tools: str) -> None:
-    missing = [t for t in tools if not fw.have(t)]
-    assert not missing, f"{', '.join(missing)} not installed: run `make test`"
-
-
-@pytest.fixture(scope="module")
-def lab_fw(lab):
-    """The Python controller configuration the exported C implements (lab robot)."""
-    from balbot_cli.export_data import export_bundle
-    from balbot_cli.export_vectors import firmware_controller_config
-    from balbot_cli.pipeline import resolve_controller
-
-    design, filt = resolve_controller(lab)
-    bundle = export_bundle(design, filt)
-    return firmware_controller_config(design, filt, bundle), bundle
-
-
-@pytest.fixture(scope="module")
-def host_exe(tmp_path_factory) -> Path:
-    _need("gcc")
-    folder = tmp_path_factory.mktemp("fw_hard")
-    assert main(["export-controller", "-o", str(folder)]) == 0
-    return fw.build_host(folder)
-
-
-@pytest.fixture(scope="module")
-def host_exe_balboa(tmp_path_factory) -> Path:
-    _need("gcc")
-    folder = tmp_path_factory.mktemp("fw_hard_balboa")
-    assert main(["export-controller", str(BALBOA), "-o", str(folder)]) == 0
-    return fw.build_host(folder)
-
-
-def _upright(k: int) -> tuple[list[float], list[float]]:
-    """A still robot upright (aligned IMU): +g on body z, a little noise so it is not stuck."""
-    return [0.0, 0.01 if k & 1 else -0.01, G], [0.0, 0.0, 0.0]
+from balbot_cli.estimators import Measurements
 
 
 def _meas(acc, gyro, el: int = 0, er: int = 0) -> Measurements:
@@ -91,13 +41,13 @@ def _newton_after_step(cfg, v0: float, v1: float, n: int = 24) -> list[float]:
     sample after the bus steps from v0 (converged) to v1."""
     ctl = Controller(cfg)
     ctl.reset(0.0)
-    acc, gyro = _upright(0)
+    acc, gyro = upright(0)
     for k in range(80):  # converge at v0 (and arm: the firmware's path is the same)
-        ctl.step(_meas(*_upright(k)), v_bus=f32(v0))
+        ctl.step(_meas(*upright(k)), v_bus=f32(v0))
     assert abs(ctl.scale * v0 / cfg.max_code - 1.0) < 1e-6
     errs = []
     for k in range(n):
-        ctl.step(_meas(*_upright(k)), v_bus=f32(v1))
+        ctl.step(_meas(*upright(k)), v_bus=f32(v1))
         errs.append(ctl.scale * f32(v1) / cfg.max_code - 1.0)
     return errs
 
@@ -133,7 +83,7 @@ def test_newton_step_of_6_7_to_14_volts_and_back_in_the_c(host_exe, lab_fw):
     rows = []
     for k in range(240):
         vb = 14.0 if 120 <= k < 180 else 6.7
-        acc, gyro = _upright(k)
+        acc, gyro = upright(k)
         o = d.step(0, 0, acc, gyro, v_bus=vb, x_cmd=0.0 if k < 100 else 0.02)
         rows.append((k, vb, o))
     d.close()
@@ -165,7 +115,7 @@ def test_c_duty_within_range_with_the_sign_of_u_over_random_bus_steps(host_exe, 
             vb = float(rng.uniform(fwc.v_bus_min * 1.001, fwc.v_bus_max * 0.999))
             left = int(rng.integers(1, 16))
         left -= 1
-        acc, gyro = _upright(k)
+        acc, gyro = upright(k)
         o = d.step(0, 0, acc, gyro, v_bus=vb, x_cmd=0.05 * math.sin(k / 40.0) if k > 60 else 0)
         assert o["fault"] == 0, k
         for side in ("l", "r"):
@@ -304,7 +254,7 @@ def test_tipping_onto_a_side_while_armed_cuts_off(lab_fw, host_exe, impl):
         def step(acc, gyro):
             return d.step(0, 0, acc, gyro)
     for k in range(80):
-        assert step(*_upright(k))["mode"] == MODE_ARMED or k < 60
+        assert step(*upright(k))["mode"] == MODE_ARMED or k < 60
     first_low = None
     for k in range(60):
         phi = min(k / 20.0, 1.0) * math.pi / 2
@@ -319,7 +269,7 @@ def test_tipping_onto_a_side_while_armed_cuts_off(lab_fw, host_exe, impl):
     else:
         pytest.fail("an armed robot tipped onto its side was never cut off")
     for k in range(20):  # latched while arm stays on, even upright again
-        assert step(*_upright(k))["mode"] != MODE_ARMED
+        assert step(*upright(k))["mode"] != MODE_ARMED
     if impl == "c":
         d.close()
 
@@ -361,11 +311,11 @@ def test_error_saturates_monotonically_far_from_the_target_c(tmp_path, host_exe)
     d = fw.Driver(host_exe, 0.0)
     k = 0
     for k in range(60):
-        d.step(0, 0, *_upright(k))
+        d.step(0, 0, *upright(k))
     x_cmd = x_max * 0.999
     o = None
     for k in range(60, 60 + int(x_cmd / 0.003) + 200):  # the ramp at 0.3 m/s
-        o = d.step(0, 0, *_upright(k), x_cmd=x_cmd)
+        o = d.step(0, 0, *upright(k), x_cmd=x_cmd)
     target_counts = x_cmd * csum_per_m  # of enc_l + enc_r
     assert_close(o["e_gamma"], -target_counts * half, rtol=1e-3, what="e_gamma at rest")
     # walk the encoders (both wheels) toward and past 2^22 counts of difference
@@ -374,7 +324,7 @@ def test_error_saturates_monotonically_far_from_the_target_c(tmp_path, host_exe)
     k0 = k
     for j in range(1, 1200):
         pos = -j * 1800  # per wheel, within BALBOT_ENC_STEP_MAX per sample
-        o = d.step(pos, pos, *_upright(k0 + j), x_cmd=x_cmd)
+        o = d.step(pos, pos, *upright(k0 + j), x_cmd=x_cmd)
         assert o["mode"] == MODE_ARMED or o["fault"] & 4, j  # it may cut off; it may not jump
         if o["mode"] != MODE_ARMED:
             break

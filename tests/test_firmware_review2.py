@@ -9,59 +9,18 @@ controller banner states.
 from __future__ import annotations
 
 import struct
-import sys
-from pathlib import Path
 
 import pytest
+from fwtests import BALBOA, G, f32, fw, upright
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
-import firmware as fw  # noqa: E402
-
-from balbot_cli.cli import main  # noqa: E402
-from balbot_cli.controller import (  # noqa: E402
+from balbot_cli.controller import (
     FAULT_ENCODER,
     FAULT_SENSOR,
     MODE_ARMED,
     MODE_DISARMED,
     Controller,
 )
-from balbot_cli.estimators import Measurements  # noqa: E402
-
-G = 9.81
-ROOT = Path(__file__).resolve().parent.parent
-BALBOA = ROOT / "params" / "balboa_32u4.toml"
-
-
-def f32(x: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", float(x)))[0]
-
-
-def _need(*tools: str) -> None:
-    missing = [t for t in tools if not fw.have(t)]
-    assert not missing, f"{', '.join(missing)} not installed: run `make test`"
-
-
-@pytest.fixture(scope="module")
-def lab_fw(lab):
-    from balbot_cli.export_data import export_bundle
-    from balbot_cli.export_vectors import firmware_controller_config
-    from balbot_cli.pipeline import resolve_controller
-
-    design, filt = resolve_controller(lab)
-    bundle = export_bundle(design, filt)
-    return firmware_controller_config(design, filt, bundle), bundle
-
-
-@pytest.fixture(scope="module")
-def host_exe(tmp_path_factory) -> Path:
-    _need("gcc")
-    folder = tmp_path_factory.mktemp("fw_rev2")
-    assert main(["export-controller", "-o", str(folder)]) == 0
-    return fw.build_host(folder)
-
-
-def _upright(k: int) -> tuple[list[float], list[float]]:
-    return [0.0, 0.01 if k & 1 else -0.01, G], [0.0, 0.0, 0.0]
+from balbot_cli.estimators import Measurements
 
 
 class _Py:
@@ -92,7 +51,7 @@ def _impl(impl, lab_fw, host_exe):
 
 def _arm(d, n: int = 80, el: int = 0) -> None:
     for k in range(n):
-        o = d.step(el, el, *_upright(k))
+        o = d.step(el, el, *upright(k))
     assert o["mode"] == MODE_ARMED
 
 
@@ -108,15 +67,15 @@ def test_a_16_bit_encoder_wrap_latches_a_fault_motors_off_until_rearmed(impl, la
     _arm(d, el=32000)
     for k in range(40):
         el = 32000 + k - 65536  # wrapped
-        o = d.step(el, 32000 + k, *_upright(k))
+        o = d.step(el, 32000 + k, *upright(k))
         assert o["fault"] & FAULT_ENCODER and o["mode"] == MODE_DISARMED, k
         assert o["duty_l"] == o["duty_r"] == 0 and o["u_l"] == 0.0, k
         if k == 0:
             assert o["fault"] & FAULT_SENSOR
-    o = d.step(el, 32040, *_upright(0), arm=0)
+    o = d.step(el, 32040, *upright(0), arm=0)
     assert o["fault"] & FAULT_ENCODER == 0 and o["mode"] == MODE_DISARMED
     for k in range(80):
-        o = d.step(el, 32040, *_upright(k))
+        o = d.step(el, 32040, *upright(k))
     assert o["mode"] == MODE_ARMED and o["fault"] == 0
     d.close()
 
@@ -138,7 +97,7 @@ def test_velocity_is_not_overestimated_after_held_samples(impl, m, lab_fw, host_
     el = 0
     for k in range(40):
         el += c
-        o = d.step(el, el, *_upright(k), arm=0)
+        o = d.step(el, el, *upright(k), arm=0)
     true = o["gamma_dot"]
     assert true > 0.0
     for _ in range(m):
@@ -148,7 +107,7 @@ def test_velocity_is_not_overestimated_after_held_samples(impl, m, lab_fw, host_
     seen = []
     for k in range(nw + 2):
         el += c
-        o = d.step(el, el, *_upright(k), arm=0)
+        o = d.step(el, el, *upright(k), arm=0)
         seen.append(o["gamma_dot"])
     assert max(seen) <= true * (1 + 1e-5), (max(seen), true)
     assert abs(seen[-1] - true) <= 1e-5 * true
@@ -200,12 +159,12 @@ def test_window_bounds_compare_in_float32(impl, bound, lab_fw, host_exe):
     fwc = lab_fw[0].firmware
     b = fwc.v_bus_min if bound == "min" else fwc.v_bus_max
     d = _impl(impl, lab_fw, host_exe)
-    o = d.step(0, 0, *_upright(0), v_bus=f32(b))
+    o = d.step(0, 0, *upright(0), v_bus=f32(b))
     assert o["fault"] & 8 == 0 and o["v_lim"] == pytest.approx(min(b, lab_fw[0].v_max))
-    o = d.step(0, 0, *_upright(1), v_bus=_f32_next(b, up=(bound == "max")))
+    o = d.step(0, 0, *upright(1), v_bus=_f32_next(b, up=(bound == "max")))
     assert o["fault"] & 8
     for bad in (float("nan"), float("inf"), -3.0):
-        o = d.step(0, 0, *_upright(2), v_bus=bad)
+        o = d.step(0, 0, *upright(2), v_bus=bad)
         assert o["fault"] & 8 and o["v_lim"] == pytest.approx(lab_fw[0].v_max, rel=1e-6)
     d.close()
 
@@ -326,7 +285,7 @@ def test_over_limit_commands_are_clamped_and_non_finite_rates_stop(impl, lab_fw,
         _arm(d)
         outs = []
         for k, (v, x, w, p) in enumerate(cmds):
-            o = d.step(0, 0, *_upright(k), x_cmd=x, v_cmd=v, psi_cmd=p, yaw_rate_cmd=w)
+            o = d.step(0, 0, *upright(k), x_cmd=x, v_cmd=v, psi_cmd=p, yaw_rate_cmd=w)
             outs.append((o["u_l"], o["duty_l"], o["duty_r"], o["mode"]))
         d.close()
         return outs

@@ -14,7 +14,7 @@ import pytest
 
 from balbot_cli.cli_common import load_sweep_base_arg
 from balbot_cli.errors import ParameterError
-from balbot_cli.params import MAX_WINDOW, load_params, parse_params
+from balbot_cli.params import load_params, parse_params
 from balbot_cli.pipeline import FilterOptions, build_filter, build_model
 from balbot_cli.sweep import Sweep, SweepBase, parse_grid, run_sweep, sweep_base, sweep_to_csv
 from balbot_cli.warnings import BalbotWarning
@@ -41,7 +41,6 @@ def test_the_base_is_the_files_model_and_settings(path):
     assert np.array_equal(base.A, model.linear.A) and np.array_equal(base.B, model.linear.B)
     assert (base.gravity, base.wheel_radius) == (model.plant.g, model.plant.r)
     assert base.imu_height == params.robot.imu.position[2]
-    assert base.max_window == MAX_WINDOW
     for ts in (0.001, 0.004, 0.01, 0.0123, 0.05, 1.0):
         assert base.window_samples(ts) == params.robot.estimator.window_samples(ts), ts
     for order in (1, 2, 3):
