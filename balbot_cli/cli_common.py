@@ -21,7 +21,7 @@ from .fileio import Inputs
 
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QFileOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
-    "DesignFileOpt", "OrderOpt", "FcOpt", "MethodOpt", "design_options",
+    "DesignFileOpt", "LatencyOpt", "ForceOpt", "latency_option", "OrderOpt", "FcOpt", "MethodOpt", "design_options",
     "filter_options", "write_atomic", "dump_json", "load_params_arg",
     "emit", "check_folder", "check_output", "write_files", "say_written", "Inputs",
 ]
@@ -65,6 +65,13 @@ FcOpt = Annotated[Optional[str], typer.Option(
 MethodOpt = Annotated[Optional[str], typer.Option(
     "--method", help="Tilt filter discretization: backward-euler, tustin, zoh or"
     " forward-euler; default: estimator.method.", show_default=False)]
+LatencyOpt = Annotated[Optional[str], typer.Option(
+    "--latency", metavar="TIME", help="Time from the sampling instant to the new duty taking"
+    " effect (\"3.4 ms\"; seconds without a unit), >= 0 and at most 10 sample periods;"
+    " default: the [timing] table (0 without it).", show_default=False)]
+ForceOpt = Annotated[bool, typer.Option(
+    "--force", help="Export a design that is not ready to flash (fragile or unstable as"
+    " implemented); the files state its verdict and every failed floor.")]
 DesignFileOpt = Annotated[Optional[Path], typer.Option(
     "--design", help="Use a design saved by `balbot design -o` (its parameter hash must"
                      " match) instead of the design options.", show_default=False)]
@@ -80,6 +87,14 @@ def design_options(q, qi, r, ts, no_integral, q_file=None):
         q = read_q_file(q_file)
     return DesignOptions(q=q, qi=qi, r=r, ts=quantity_option("--ts", ts, "time"),
                          integral=not no_integral)
+
+
+def latency_option(text: str | None) -> float | None:
+    """``--latency``: a time >= 0 [s] (the range against Ts is checked by the library)."""
+    value = quantity_option("--latency", text, "time")
+    if value is not None and not (value >= 0.0 and value < float("inf")):
+        raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got {text!r}")
+    return value
 
 
 def read_q_file(path: Path) -> str:

@@ -326,7 +326,7 @@ class FirmwareConfig:
     @classmethod
     def for_robot(cls, v_max: float, gravity: float = 9.81, Ts: float = 0.01, *,
                   gyro_full_scale: float | None = None, top_speed: float | None = None,
-                  wheel_distance: float | None = None) -> FirmwareConfig:
+                  wheel_distance: float | None = None, setpoints=None) -> FirmwareConfig:
         """The firmware defaults for a robot with nominal battery voltage ``v_max``.
 
         ``gyro_full_scale`` [rad/s] (the IMU's configured range): the gyro plausibility
@@ -345,19 +345,25 @@ class FirmwareConfig:
         Arming needs ``f_z >= 0.9 g cos(arm_tilt)`` on every settle sample (not on a side,
         not upside down); armed, ``f_z < 0.3 g`` (tilted past 72 deg any way, or weightless)
         for 10 samples (0.1 s at 100 Hz) cuts the motors off like a fall.
+        ``setpoints`` (the parameter file's ``[setpoints]``: ``speed``, ``acceleration``,
+        ``yaw_rate``, ``yaw_acceleration``) are the set-point ramps; ``None``: 0.3 m/s,
+        0.5 m/s², 2 rad/s, 4 rad/s² (the table's defaults).
         """
         g = float(gravity)
         v_top = 5.0 if top_speed is None else float(top_speed)
         w_top = 20.0 if top_speed is None or not wheel_distance else \
             2.0 * float(top_speed) / float(wheel_distance)
         arm_tilt = 0.1
+        ramps = (0.3, 0.5, 2.0, 4.0) if setpoints is None else (
+            float(setpoints.speed), float(setpoints.acceleration), float(setpoints.yaw_rate),
+            float(setpoints.yaw_acceleration))
         return cls(fall_limit=0.6, arm_samples=max(1, round(0.5 / Ts)), arm_tilt=arm_tilt,
                    arm_rate=0.5, capture_reference=True, sensor_checks=True,
                    acc_max=4.0 * g * 0.999,
                    gyro_max=34.0 if gyro_full_scale is None else 1.2 * float(gyro_full_scale),
                    acc_min=0.25 * g, enc_step_max=2000, stuck_samples=10,
-                   hold_samples=5, ramp_speed=0.3, ramp_accel=0.5, yaw_ramp_rate=2.0,
-                   yaw_ramp_accel=4.0, v_bus_min=0.6 * v_max, v_bus_max=1.4 * v_max,
+                   hold_samples=5, ramp_speed=ramps[0], ramp_accel=ramps[1],
+                   yaw_ramp_rate=ramps[2], yaw_ramp_accel=ramps[3], v_bus_min=0.6 * v_max, v_bus_max=1.4 * v_max,
                    x_cmd_max=20.0, v_cmd_max=v_top, psi_cmd_max=4.0 * math.pi,
                    w_cmd_max=w_top, arm_fz_min=0.9 * g * math.cos(arm_tilt),
                    fall_fz_min=0.3 * g, fall_fz_samples=max(1, round(0.1 / Ts)),

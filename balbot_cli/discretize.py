@@ -28,7 +28,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Discrete", "zoh", "MAX_TS"]
+__all__ = ["Discrete", "zoh", "MAX_TS", "DelayedDiscrete", "zoh_delayed", "split_latency",
+           "MAX_LATENCY_SAMPLES"]
 
 #: Longest accepted controller sample time [s] (the lab uses 0.01 s).
 MAX_TS = 1.0
@@ -154,3 +155,95 @@ def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> Discrete:
     phi.setflags(write=False)
     gamma.setflags(write=False)
     return Discrete(Phi=phi, Gamma=gamma, Ts=ts)
+
+
+@dataclass(frozen=True, eq=False)
+class DelayedDiscrete:
+    """Exact ZOH of ``dx/dt = A x + B u(t - tau)`` with a latency ``tau = d Ts + delta``.
+
+    The command ``u[k]`` computed at ``t_k`` takes effect at ``t_k + tau`` and is held
+    until ``t_{k+1} + tau``, so over ``[t_k, t_{k+1})`` the plant sees ``u[k-d-1]`` until
+    ``t_k + delta`` and ``u[k-d]`` after it:
+
+    .. math::
+
+        x[k+1] = \\Phi x[k] + \\Gamma_0 u[k-d] + \\Gamma_1 u[k-d-1],
+
+        \\Gamma_0 = \\int_0^{T_s-\\delta} e^{A\\eta} d\\eta\\, B, \\qquad
+        \\Gamma_1 = e^{A (T_s-\\delta)} \\int_0^{\\delta} e^{A\\eta} d\\eta\\, B
+
+    (the ZOH integral split at ``delta``; ``Gamma_0 + Gamma_1`` is the plain ZOH
+    ``Gamma``).  ``delta = 0`` gives ``Gamma_1 = 0``.
+
+    Attributes
+    ----------
+    Phi : ndarray (n, n)
+    Gamma0, Gamma1 : ndarray (n, m)
+    Ts : float
+        Sample period [s].
+    latency : float
+        ``tau`` [s].
+    whole : int
+        ``d``: whole samples of the latency.
+    fraction : float
+        ``delta`` [s], ``0 <= delta < Ts``.
+    """
+
+    Phi: np.ndarray
+    Gamma0: np.ndarray
+    Gamma1: np.ndarray
+    Ts: float
+    latency: float
+    whole: int
+    fraction: float
+
+
+#: Longest accepted latency, in sample periods.
+MAX_LATENCY_SAMPLES = 10
+
+
+def split_latency(latency: float, Ts: float) -> tuple[int, float]:
+    """``(d, delta)`` with ``latency = d Ts + delta``, ``0 <= delta < Ts``.
+
+    A latency within 1e-9 Ts of a whole number of samples is that whole number (so that
+    ``3 * 0.01`` is 3 samples, not 2 samples and 0.01 s).
+    """
+    ts = _check_ts(Ts)
+    tau = float(latency)
+    if not (math.isfinite(tau) and tau >= 0.0):
+        raise InputError(f"latency: expected a finite time >= 0 [s], got {latency!r}")
+    if tau > MAX_LATENCY_SAMPLES * ts:
+        raise InputError(f"latency: expected at most {MAX_LATENCY_SAMPLES} sample periods"
+                         f" ({MAX_LATENCY_SAMPLES * ts:g} s), got {tau:g} s")
+    d = math.floor(tau / ts)
+    rest = tau - d * ts
+    if rest >= ts * (1.0 - 1e-9):
+        d, rest = d + 1, 0.0
+    if rest <= ts * 1e-9:
+        rest = 0.0
+    return int(d), float(rest)
+
+
+def zoh_delayed(A: np.ndarray, B: np.ndarray, Ts: float, latency: float) -> DelayedDiscrete:
+    """Exact ZOH with an input latency (see :class:`DelayedDiscrete`).
+
+    Two block-matrix exponentials (Van Loan), at ``Ts - delta`` and ``delta``; with
+    ``delta = 0`` the result is :func:`zoh`'s ``Phi`` and ``Gamma`` exactly, with
+    ``Gamma1 = 0``.
+    """
+    ts = _check_ts(Ts)
+    d, delta = split_latency(latency, ts)
+    plain = zoh(A, B, ts)
+    if delta == 0.0:
+        g1 = np.zeros_like(plain.Gamma)
+        g1.setflags(write=False)
+        return DelayedDiscrete(Phi=plain.Phi, Gamma0=plain.Gamma, Gamma1=g1, Ts=ts,
+                               latency=float(latency), whole=d, fraction=0.0)
+    late = zoh(A, B, ts - delta)    # Phi(Ts - delta), Gamma(Ts - delta)
+    early = zoh(A, B, delta)        # Gamma(delta)
+    g1 = np.array(late.Phi @ early.Gamma)
+    g0 = np.array(late.Gamma)
+    g0.setflags(write=False)
+    g1.setflags(write=False)
+    return DelayedDiscrete(Phi=plain.Phi, Gamma0=g0, Gamma1=g1, Ts=ts, latency=float(latency),
+                           whole=d, fraction=delta)

@@ -204,7 +204,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     OptionError
         ``--force``: the loop as implemented is unstable and ``force`` is off.
     """
-    from .pipeline import build_verdict, controller_config
+    from .pipeline import build_verdict, controller_config, firmware_config
 
     if verdict is None:
         verdict = build_verdict(design_result, filter_result)
@@ -269,11 +269,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         spectral_radius=float(verdict.spectral_radius),
         forced=bool(force and not verdict.stable),
         filter_warnings=tuple(f.warnings),
-        firmware=FirmwareConfig.for_robot(
-            float(cfg.nominal_v_bus), float(plant.g), float(cfg.Ts),
-            gyro_full_scale=float(robot.imu.gyroscope.full_scale),
-            top_speed=speed_limit(plant, float(cfg.v_max)),
-            wheel_distance=float(plant.w)),
+        firmware=firmware_config(design_result, cfg),
     )
     _check_finite(bundle)
     return dataclasses.replace(bundle, design_sha256=design_hash(bundle))

@@ -36,7 +36,10 @@ from .estimators import ComplementaryFilter
 from .sensors import accel_tilt_linear
 
 __all__ = ["ImplementedLoop", "implemented_loop", "implemented_margins", "EstimatorSettings",
-           "Verdict", "verdict", "verdict_to_dict"]
+           "Verdict", "verdict", "verdict_to_dict", "delay_loop", "I_U"]
+
+#: Index of ``u_held`` (the previous command, ``u[k-1]``) in the implemented loop's state.
+I_U = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,11 +51,58 @@ class ImplementedLoop:
     K: np.ndarray
     labels: tuple[str, ...]
     Ts: float
+    latency: float = 0.0
+
+
+def delay_loop(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Gamma0: np.ndarray,
+               Gamma1: np.ndarray, whole: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The implemented loop with the command taking effect ``d Ts + delta`` after sampling.
+
+    ``Phi`` (..., s, s), ``Gamma`` (..., s, 1), ``K`` (..., 1, s) are an implemented loop
+    without latency (its plant rows ``0:4`` are ``Phi_p x + Gamma_p u``, its state
+    :data:`I_U` holds ``u[k-1]``); ``Gamma0``, ``Gamma1`` (..., 4, 1) the split ZOH of
+    :func:`balbot_cli.discretize.zoh_delayed` and ``whole`` = ``d``.  The result has ``d``
+    more states, ``u[k-2] .. u[k-1-d]``, and:
+
+    * plant: ``x[k+1] = Phi_p x + Gamma0 u[k-d] + Gamma1 u[k-d-1]``;
+    * estimator and controller: the accelerometer samples at ``t_k`` the voltage applied
+      just before it, ``u[k-1-d]`` (``u[k-1]`` without whole samples, as before).
+
+    With ``d = 0`` and ``Gamma1 = 0`` the loop is returned unchanged.  Batched over the
+    leading dimensions (the Monte Carlo plants, the sweep's bases).
+    """
+    phi, gam, k = np.asarray(Phi, float), np.asarray(Gamma, float), np.asarray(K, float)
+    g0, g1 = np.asarray(Gamma0, float), np.asarray(Gamma1, float)
+    s, d = phi.shape[-1], int(whole)
+    size = s + d
+    lead = phi.shape[:-2]
+    P = np.zeros((*lead, size, size))
+    G = np.zeros((*lead, size, 1))
+    KL = np.zeros((*lead, 1, size))
+    P[..., :s, :s] = phi
+    G[..., :s, :] = gam
+    KL[..., :, :s] = k
+    oldest = I_U if d == 0 else size - 1          # u[k-1-d]: applied just before t_k
+    if d > 0:  # the estimator and the controller read the oldest held voltage
+        P[..., :, oldest] += P[..., :, I_U]
+        P[..., :, I_U] = 0.0
+        KL[..., :, oldest] += KL[..., :, I_U]
+        KL[..., :, I_U] = 0.0
+        for j in range(1, d + 1):  # state s+j-1 holds u[k-1-j] <- u[k-j]
+            P[..., s + j - 1, I_U if j == 1 else s + j - 2] = 1.0
+    # plant rows: Gamma u[k] replaced by Gamma0 u[k-d] + Gamma1 u[k-d-1]
+    if d == 0:
+        G[..., :4, :] = g0
+    else:
+        G[..., :4, :] = 0.0
+        P[..., :4, I_U if d == 1 else s + d - 2] += g0[..., 0]
+    P[..., :4, oldest] += g1[..., 0]
+    return P, G, KL
 
 
 def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window: int, *,
                      A: np.ndarray, B: np.ndarray, imu_height: float, gravity: float,
-                     wheel_radius: float) -> ImplementedLoop:
+                     wheel_radius: float, latency: float = 0.0) -> ImplementedLoop:
     """The discrete loop the controller of ``design`` closes with its estimator.
 
     Parameters
@@ -67,6 +117,9 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
         The continuous linear model (for the accelerations the accelerometer sees).
     imu_height, gravity, wheel_radius : float
         ``z_imu`` [m], ``g`` [m/s²], ``r`` [m].
+    latency : float
+        Time from the sampling instant to the new duty taking effect [s] (IMU data age,
+        bus transfer, the controller step); see :func:`delay_loop`.
     """
     ts = float(design.Ts)
     d = np.asarray(tilt.hp_incr_num, dtype=float)
@@ -124,7 +177,14 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
     phi = np.column_stack([step(eye[j], 0.0) for j in range(size)])
     gamma = step(np.zeros(size), 1.0)[:, None]
     k = -np.array([[control(eye[j]) for j in range(size)]])
-    return ImplementedLoop(Phi=phi, Gamma=gamma, K=k, labels=labels, Ts=ts)
+    if latency:
+        from .discretize import zoh_delayed
+
+        dd = zoh_delayed(A, B, ts, latency)
+        phi, gamma, k = delay_loop(phi, gamma, k, dd.Gamma0, dd.Gamma1, dd.whole)
+        labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, dd.whole + 1)))
+    return ImplementedLoop(Phi=phi, Gamma=gamma, K=k, labels=labels, Ts=ts,
+                           latency=float(latency))
 
 
 def implemented_margins(loop: ImplementedLoop) -> Margins:
@@ -162,14 +222,26 @@ class Verdict:
     spectral_radius: float
     margins: Margins | None
     estimator: EstimatorSettings
+    latency: float = 0.0
+    readiness: object = None  # balbot_cli.readiness.Readiness (pipeline.build_verdict)
+
+    @property
+    def level(self) -> str:
+        """``ready``, ``fragile`` or ``unstable`` (:mod:`balbot_cli.readiness`); without a
+        readiness evaluation ``stable`` counts as ``ready``."""
+        if not self.stable:
+            return "unstable"
+        return "ready" if self.readiness is None else self.readiness.level
 
     def advice(self) -> str:
         """One line: what to change when the loop as implemented is unstable."""
         e = self.estimator
+        lat = f", latency {self.latency * 1e3:.4g} ms" if self.latency else ""
         return (f"the loop as implemented (order-{e.order} {e.method} tilt filter at"
-                f" {e.fc:.4g} Hz, velocity window {e.velocity_window} samples) is UNSTABLE"
+                f" {e.fc:.4g} Hz, velocity window {e.velocity_window} samples{lat}) is UNSTABLE"
                 f" (largest |z| = {self.spectral_radius:.6g}): lower the crossover (--fc),"
-                " use a first-order filter (--order 1), or change the weights (--q/--r)")
+                " use a first-order filter (--order 1), shorten the sample time (--ts),"
+                " or change the weights (--q/--r)")
 
 
 def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: int) -> Verdict:
@@ -180,12 +252,14 @@ def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: i
     settings = EstimatorSettings(order=int(tilt.order), fc=float(tilt.fc), method=str(tilt.method),
                                  velocity_window=int(velocity_window))
     return Verdict(stable=stable, spectral_radius=radius,
-                   margins=implemented_margins(loop) if stable else None, estimator=settings)
+                   margins=implemented_margins(loop) if stable else None, estimator=settings,
+                   latency=float(getattr(loop, "latency", 0.0)))
 
 
 def verdict_to_dict(v: Verdict) -> dict:
-    """JSON-ready verdict: ``stable``, ``spectral_radius``, ``estimator``."""
+    """JSON-ready verdict: ``stable``, ``spectral_radius``, ``estimator``, ``latency_s``."""
     e = v.estimator
     return {"stable": v.stable, "spectral_radius": v.spectral_radius,
             "estimator": {"order": e.order, "fc": e.fc, "method": e.method,
-                          "velocity_window": e.velocity_window}}
+                          "velocity_window": e.velocity_window},
+            "latency_s": v.latency}

@@ -511,6 +511,12 @@ class Imu(_Table):
         description="body axis along which each sensor axis (x, y, z) points")
     accelerometer: Accelerometer
     gyroscope: Gyroscope
+    output_rate: Q("frequency", gt=0) | None = Field(
+        None, description="output data rate of the IMU [Hz]: a sample read at a random"
+        " instant is on average 1/(2 rate) old (part of [timing]'s latency)")
+    filter_delay: Q("time", ge=0, le=1.0) | None = Field(
+        None, description="group delay of the IMU's own low-pass filter [s] (datasheet;"
+        " part of [timing]'s latency)")
 
     @model_validator(mode="after")
     def _rotation(self) -> Imu:
@@ -572,6 +578,78 @@ class Design(_Table):
         return self
 
 
+
+
+class Timing(_Table):
+    """When a new duty takes effect after the sampling instant: the loop's latency.
+
+    Either ``latency`` (the whole delay, measured or estimated), or its parts: the IMU's
+    mean data age ``1 / (2 imu.output_rate)`` and ``imu.filter_delay``, ``bus_transfer``
+    (the sensor read over I2C/SPI) and ``controller_cycles / clock`` (the control step).
+    Without the table the latency is 0 (the duty lands at the sampling instant).
+    """
+
+    latency: Q("time", ge=0, le=1.0) | None = Field(
+        None, description="time from the sampling instant to the new duty [s]; instead of"
+        " the parts")
+    bus_transfer: Q("time", ge=0, le=1.0) | None = Field(
+        None, description="time to read the sensors over the bus [s]")
+    controller_cycles: Annotated[Int, Field(ge=0, le=10**9)] | None = Field(
+        None, description="CPU cycles of one controller step (`make firmware-bench`)")
+    clock: Q("frequency", gt=0) | None = Field(None, description="MCU clock [Hz]")
+
+    @model_validator(mode="after")
+    def _one_way(self) -> Timing:
+        parts = sorted({"bus_transfer", "controller_cycles", "clock"} & self.model_fields_set)
+        if self.latency is not None and parts:
+            raise KeyedError(parts[0], "give either timing.latency or its parts"
+                             " (bus_transfer, controller_cycles, clock), not both")
+        if (self.controller_cycles is None) != (self.clock is None):
+            raise KeyedError("clock" if self.clock is None else "controller_cycles",
+                             "controller_cycles and clock go together (the step takes"
+                             " cycles / clock seconds)")
+        return self
+
+
+class Setpoints(_Table):
+    """The set-point ramps the firmware applies (and the simulation with it)."""
+
+    speed: Q("speed", gt=0) = Field(0.3, description="position set-point rate limit [m/s]")
+    acceleration: Q("acceleration", gt=0) = Field(
+        0.5, description="speed command rate limit [m/s^2]")
+    yaw_rate: Q("angular_velocity", gt=0) = Field(
+        2.0, description="heading set-point rate limit [rad/s]")
+    yaw_acceleration: Q("angular_acceleration", gt=0) = Field(
+        4.0, description="yaw-rate command rate limit [rad/s^2]")
+
+
+class Requirements(_Table):
+    """Floors a design must meet to be ``ready`` to flash (README, "Ready to flash").
+
+    Margins are those of the loop as implemented (estimator and latency in it), broken at
+    the plant input; the scenario figures come from the reference scenarios
+    (:mod:`balbot_cli.scenarios`) on the linear loop as implemented.
+    """
+
+    gain_margin_down: Q("dimensionless", ge=0) = Field(
+        3.0, description="the loop must stay stable with the loop gain lowered by this many"
+        " dB (lower gain margin) [dB]")
+    gain_margin_up: Q("dimensionless", ge=0) = Field(
+        3.0, description="... and raised by this many dB (upper gain margin) [dB]")
+    phase_margin: Q("angle", ge=0, le=math.pi) = Field(
+        math.radians(30.0), description="smallest phase margin [rad]")
+    disk_margin: Q("dimensionless", ge=0, le=2) = Field(
+        0.3, description="smallest symmetric disk margin alpha")
+    peak_sensitivity: Q("dimensionless", ge=1) = Field(
+        2.0, description="largest peak |S| of the sensitivity at the plant input")
+    voltage_headroom: Q("dimensionless", gt=0, le=1) = Field(
+        0.9, description="peak voltage of every reference scenario at most this fraction of"
+        " the lowest battery voltage of [tolerance] battery")
+    friction: Q("dimensionless", gt=0) = Field(
+        0.6, description="wheel-ground friction coefficient: the ground force per wheel in"
+        " every reference scenario at most friction x load")
+    settling_time: Q("time", gt=0) = Field(
+        4.0, description="tilt recovery and position step settle within this time [s]")
 
 
 def _window(value: Any) -> Any:
@@ -661,6 +739,43 @@ class Robot(_Table):
     estimator: Estimator = Estimator.model_construct()
     yaw: Yaw = Yaw.model_construct()
     tolerance: Tolerance | None = None
+    timing: Timing = Timing.model_construct()
+    setpoints: Setpoints = Setpoints.model_construct()
+    requirements: Requirements = Requirements.model_construct()
+
+    @property
+    def latency(self) -> float:
+        """The latency [s]: ``[timing] latency``, or the sum of its parts (0 without them)."""
+        t = self.timing
+        if t.latency is not None:
+            return float(t.latency)
+        total = 0.0
+        if self.imu_ is not None:
+            if self.imu_.output_rate is not None:
+                total += 0.5 / self.imu_.output_rate
+            if self.imu_.filter_delay is not None:
+                total += self.imu_.filter_delay
+        if t.bus_transfer is not None:
+            total += t.bus_transfer
+        if t.controller_cycles is not None and t.clock is not None:
+            total += t.controller_cycles / t.clock
+        return total
+
+    def latency_parts(self) -> list[tuple[str, float]]:
+        """``(what, seconds)`` of :attr:`latency` (one row when it is given whole)."""
+        t = self.timing
+        if t.latency is not None:
+            return [("timing.latency", float(t.latency))]
+        rows = []
+        if self.imu_ is not None and self.imu_.output_rate is not None:
+            rows.append(("IMU data age 1/(2 imu.output_rate)", 0.5 / self.imu_.output_rate))
+        if self.imu_ is not None and self.imu_.filter_delay is not None:
+            rows.append(("imu.filter_delay", float(self.imu_.filter_delay)))
+        if t.bus_transfer is not None:
+            rows.append(("timing.bus_transfer", float(t.bus_transfer)))
+        if t.controller_cycles is not None and t.clock is not None:
+            rows.append(("timing.controller_cycles / clock", t.controller_cycles / t.clock))
+        return rows
 
     def _section(self, name: str):
         value = getattr(self, name + "_")

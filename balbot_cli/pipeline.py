@@ -37,7 +37,7 @@ __all__ = [
     "DesignOptions", "DesignResult", "build_design", "resolve_design", "design_file_dict",
     "load_design_file",
     "FilterOptions", "FilterResult", "build_filter", "filter_to_json", "controller_config",
-    "build_loop", "build_verdict", "resolve_controller",
+    "build_loop", "build_verdict", "resolve_controller", "loop_latency", "firmware_config",
 ]
 
 
@@ -499,15 +499,43 @@ def filter_to_json(result: FilterResult) -> dict:
     return filter_to_dict(result.tilt, result.velocity)
 
 
-def build_loop(design_result: DesignResult, filt: FilterResult) -> ImplementedLoop:
-    """The loop the controller closes with its estimator (see :mod:`balbot_cli.loop`)."""
+def loop_latency(design_result: DesignResult, latency: float | None = None) -> float:
+    """The latency a loop is built with [s]: ``latency`` (``--latency``) or the parameter
+    file's (:attr:`balbot_cli.params.Robot.latency`), checked against the sample time."""
+    from .discretize import MAX_LATENCY_SAMPLES
+
+    robot = design_result.model.params.robot
+    ts = float(design_result.design.Ts)
+    if latency is None:
+        value = robot.latency
+        if value > MAX_LATENCY_SAMPLES * ts:
+            raise ParameterError(
+                f"{design_result.model.params.source}: timing: the latency {value * 1e3:g} ms"
+                f" is more than {MAX_LATENCY_SAMPLES} sample periods ({ts * 1e3:g} ms each)",
+                key="timing", source=design_result.model.params.source)
+        return float(value)
+    if isinstance(latency, bool) or not isinstance(latency, int | float) \
+            or not math.isfinite(latency) or latency < 0:
+        raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got {latency!r}")
+    if latency > MAX_LATENCY_SAMPLES * ts:
+        raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample periods"
+                          f" ({MAX_LATENCY_SAMPLES * ts * 1e3:g} ms at Ts = {ts * 1e3:g} ms),"
+                          f" got {latency * 1e3:g} ms")
+    return float(latency)
+
+
+def build_loop(design_result: DesignResult, filt: FilterResult, *,
+               latency: float | None = None) -> ImplementedLoop:
+    """The loop the controller closes with its estimator (see :mod:`balbot_cli.loop`), with
+    the duty landing :func:`loop_latency` after the sampling instant."""
     from .loop import implemented_loop
 
     robot, plant = design_result.model.params.robot, design_result.model.plant
     lm = design_result.model.linear
     return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
                             imu_height=robot.imu.position[2], gravity=plant.g,
-                            wheel_radius=plant.r)
+                            wheel_radius=plant.r,
+                            latency=loop_latency(design_result, latency))
 
 
 def resolve_controller(params: ParamsFile, design_opts: DesignOptions | None = None,
@@ -520,11 +548,22 @@ def resolve_controller(params: ParamsFile, design_opts: DesignOptions | None = N
     return dr, build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
 
 
-def build_verdict(design_result: DesignResult, filt: FilterResult) -> Verdict:
-    """The stability verdict of the loop as implemented (:func:`balbot_cli.loop.verdict`)."""
-    from .loop import verdict
+def build_verdict(design_result: DesignResult, filt: FilterResult, *,
+                  latency: float | None = None) -> Verdict:
+    """The verdict of the loop as implemented, with the latency: stable or not
+    (:func:`balbot_cli.loop.verdict`) and ready, fragile or unstable
+    (:func:`balbot_cli.readiness.readiness`, in ``verdict.readiness``)."""
+    import dataclasses
 
-    return verdict(build_loop(design_result, filt), filt.tilt, filt.velocity.N)
+    from .loop import verdict
+    from .readiness import readiness
+
+    loop = build_loop(design_result, filt, latency=latency)
+    v = verdict(loop, filt.tilt, filt.velocity.N)
+    model = design_result.model
+    ready = readiness(v, loop, design_result.design, A=model.linear.A, B=model.linear.B,
+                      plant=model.plant, robot=model.params.robot, peak_sensitivity=None)
+    return dataclasses.replace(v, readiness=ready)
 
 
 # --------------------------------------------------------------------------- controller
@@ -556,3 +595,18 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
                             yaw=YawPI(kp=yaw.kp, ki=yaw.ki, Ts=d.Ts),
                             anti_windup=anti_windup, pwm_max=robot.pwm.top,
                             v_bus=robot.battery.voltage)
+
+
+def firmware_config(design_result: DesignResult, cfg: ControllerConfig):
+    """The exported firmware's arming, checks, limits and set-point ramps
+    (:class:`balbot_cli.controller.FirmwareConfig`, ramps from ``[setpoints]``): what the C
+    runs, and what ``simulate`` runs with it."""
+    from .controller import FirmwareConfig
+    from .export_data import speed_limit
+
+    robot, plant = design_result.model.params.robot, design_result.model.plant
+    return FirmwareConfig.for_robot(
+        float(cfg.nominal_v_bus), float(plant.g), float(cfg.Ts),
+        gyro_full_scale=float(robot.imu.gyroscope.full_scale),
+        top_speed=speed_limit(plant, float(cfg.v_max)), wheel_distance=float(plant.w),
+        setpoints=robot.setpoints)

@@ -112,6 +112,15 @@ class Spread(BaseModel):
         s = (self.hi - self.lo) / math.sqrt(12.0) if self.dist == "uniform" else self.sigma
         return abs(nominal) * s if self.relative and not self.absolute else s
 
+    def lowest(self, nominal: float) -> float:
+        """The lowest value a draw takes: a uniform's lower bound, a normal's mean - 3 sigma."""
+        if self.dist == "normal":
+            return self.mean(nominal) - 3.0 * self.std(nominal)
+        if self.absolute:
+            return min(self.lo, self.hi)
+        off = min(self.lo, self.hi)
+        return nominal * (1.0 + off) if self.relative else nominal + off
+
     def draw(self, nominal: float, u: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Values from standard uniforms ``u`` in [0, 1) and standard normals ``z``."""
         if self.dist == "normal":

@@ -88,6 +88,7 @@ UNITS: dict[str, UnitKind] = {
     "inertia": UnitKind("kg*m^2", "2.2 g*m^2", "a moment of inertia"),
     "angular_acceleration": UnitKind("rad/s^2", "0.01 deg/s^2", "an angular acceleration"),
     "voltage_per_angle": UnitKind("V/rad", "3.3 V/rad", "a gain in volts per radian"),
+    "speed": UnitKind("m/s", "0.3 m/s", "a speed"),
     "voltage_per_angle_time": UnitKind("V/rad/s", "0.7 V/(rad*s)",
                                        "a gain in volts per radian-second"),
 }
