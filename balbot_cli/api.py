@@ -173,11 +173,15 @@ class Loop(ImplementedLoop):
     Phi : ndarray, shape (m, m)
     Gamma : ndarray, shape (m, 1)
     K : ndarray, shape (1, m)
-        ``m = 6 + order + 2 N_w + (1 with integral action)``; 14 for the lab robot.
+        ``m = 6 + order + 2 N_w + (1 with integral action) + d`` (``d`` whole samples of
+        latency); 14 for the lab robot.
     labels : tuple of str
-        State names (plant state, held voltage, estimator and integrator states).
+        State names (plant state, held voltage, estimator and integrator states, the
+        delay line ``u[k-2] ..`` of a latency of whole samples).
     Ts : float
         Sample period [s].
+    latency : float
+        Time from the sampling instant to the duty taking effect [s].
     """
 
     def to_control(self) -> control.StateSpace:
@@ -415,7 +419,7 @@ def filter_design(robot: ParamsFile | str | os.PathLike, *, order: int | None = 
 
 def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | None = None,
            qi: float | None = None, ts: float | None = None, integral: bool = True,
-           estimator: Any = None) -> Design:
+           estimator: Any = None, latency: float | None = None) -> Design:
     """Discrete LQR with integral action, its estimator and its verdict (``balbot design``).
 
     Exact ZOH of the plant at ``Ts``, then DLQR on the augmented model
@@ -454,11 +458,17 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
         [Hz], ``tc`` [s], ``method``; or a :class:`Filter` from :func:`filter_design`
         (its order, crossover and method, rebuilt at this design's ``ts``).  Default
         ``[estimator]``.
+    latency : float, optional
+        Time from the sampling instant to the new duty taking effect [s] (``--latency``);
+        default the ``[timing]`` table's (0 without it).  The loop, its verdict and the
+        exports use it.
 
     Returns
     -------
     Design
-        ``design`` (gains, poles, ideal margins), ``filter``, ``loop``, ``verdict``,
+        ``design`` (gains, poles, ideal margins), ``filter``, ``loop``, ``verdict``
+        (``verdict.level``: ``ready``, ``fragile`` or ``unstable``; ``verdict.readiness``:
+        the floors, :mod:`balbot_cli.readiness`),
         ``model``, ``to_control()``.  An unstable-as-implemented design is returned
         with ``verdict.stable`` false (``verdict.advice()`` says what to change);
         :func:`export_c` and :func:`export_json` refuse it unless ``force=True``.
@@ -478,11 +488,11 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     fopts = _filter_options(estimator)
     result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r, ts=ts,
                                                 integral=integral))
-    return _assemble(result, _filter(params, fopts, ts=result.design.Ts))
+    return _assemble(result, _filter(params, fopts, ts=result.design.Ts), latency)
 
 
 def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, *,
-                estimator: Any = None) -> Design:
+                estimator: Any = None, latency: float | None = None) -> Design:
     """A design saved by ``balbot design -o FILE`` (the CLI's ``--design FILE``).
 
     The file holds the gains, ``Ts`` and the parameter file's SHA-256; it is refused when
@@ -499,6 +509,8 @@ def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, 
         The saved design (JSON).
     estimator : Filter, FilterOptions or dict, optional
         As in :func:`design`; default ``[estimator]``.
+    latency : float, optional
+        As in :func:`design`.
 
     Returns
     -------
@@ -519,15 +531,15 @@ def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, 
         raise OptionError("--design", f"expected a file path, got {type(path).__name__}")
     fopts = _filter_options(estimator)
     result = load_design_file(Path(path), params)
-    return _assemble(result, _filter(params, fopts, ts=result.design.Ts))
+    return _assemble(result, _filter(params, fopts, ts=result.design.Ts), latency)
 
 
-def _assemble(result: DesignResult, filt: Filter) -> Design:
+def _assemble(result: DesignResult, filt: Filter, latency: float | None = None) -> Design:
     plant = result.model if isinstance(result.model, Plant) else _upgrade(Plant, result.model)
     base = DesignResult(model=plant, design=result.design)
     return Design(model=plant, design=result.design, filter=filt,
-                  loop=_upgrade(Loop, build_loop(base, filt)),
-                  verdict=build_verdict(base, filt))
+                  loop=_upgrade(Loop, build_loop(base, filt, latency=latency)),
+                  verdict=build_verdict(base, filt, latency=latency))
 
 
 def verdict(design: Design, *, estimator: Any = None) -> Verdict:
@@ -559,7 +571,7 @@ def verdict(design: Design, *, estimator: Any = None) -> Verdict:
     if estimator is None:
         return d.verdict
     filt = _filter(d.model.params, _filter_options(estimator), ts=d.design.Ts)
-    return build_verdict(d, filt)
+    return build_verdict(d, filt, latency=d.verdict.latency)
 
 
 def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = None

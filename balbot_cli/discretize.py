@@ -228,22 +228,27 @@ def zoh_delayed(A: np.ndarray, B: np.ndarray, Ts: float, latency: float) -> Dela
     """Exact ZOH with an input latency (see :class:`DelayedDiscrete`).
 
     Two block-matrix exponentials (Van Loan), at ``Ts - delta`` and ``delta``; with
-    ``delta = 0`` the result is :func:`zoh`'s ``Phi`` and ``Gamma`` exactly, with
-    ``Gamma1 = 0``.
+    ``delta = 0`` ``Gamma1 = 0`` and ``Gamma0`` is the plain ZOH ``Gamma``.  The
+    exponentials are numpy's (:func:`balbot_cli.lqr_batch.expm`, checked against scipy's
+    in the tests): no scipy import on the design path.
     """
+    from .lqr_batch import zoh as zoh_batch  # numpy's Pade expm: no scipy on the design path
+
     ts = _check_ts(Ts)
     d, delta = split_latency(latency, ts)
-    plain = zoh(A, B, ts)
+    a = _as_real_matrix("A", A)
+    b = _as_real_matrix("B", B, vector_as_column=True)
+    if a.ndim != 2 or a.shape[0] != a.shape[1] or b.shape[0] != a.shape[0] or a.size == 0:
+        raise InputError(f"A, B: expected shapes (n, n) and (n, m), got {a.shape}, {b.shape}")
+    # Phi(Ts), Gamma(Ts), Phi(Ts - delta), Gamma(Ts - delta), Gamma(delta): one batched
+    # exponential
+    phis, gams = zoh_batch(a, b, [ts, ts - delta, delta] if delta else [ts])
     if delta == 0.0:
-        g1 = np.zeros_like(plain.Gamma)
-        g1.setflags(write=False)
-        return DelayedDiscrete(Phi=plain.Phi, Gamma0=plain.Gamma, Gamma1=g1, Ts=ts,
-                               latency=float(latency), whole=d, fraction=0.0)
-    late = zoh(A, B, ts - delta)    # Phi(Ts - delta), Gamma(Ts - delta)
-    early = zoh(A, B, delta)        # Gamma(delta)
-    g1 = np.array(late.Phi @ early.Gamma)
-    g0 = np.array(late.Gamma)
-    g0.setflags(write=False)
-    g1.setflags(write=False)
-    return DelayedDiscrete(Phi=plain.Phi, Gamma0=g0, Gamma1=g1, Ts=ts, latency=float(latency),
+        g0, g1 = np.array(gams[0]), np.zeros_like(gams[0])
+    else:
+        g0, g1 = np.array(gams[1]), np.array(phis[1] @ gams[2])
+    phi = np.array(phis[0])
+    for m in (phi, g0, g1):
+        m.setflags(write=False)
+    return DelayedDiscrete(Phi=phi, Gamma0=g0, Gamma1=g1, Ts=ts, latency=float(latency),
                            whole=d, fraction=delta)

@@ -284,11 +284,21 @@ def _emit_banner(b: ExportBundle, file: str) -> str:
 
 
 def _verdict_lines(b: ExportBundle) -> str:
-    """Banner lines with the stability verdict of the loop as implemented."""
+    """Banner lines with the verdict: ready, fragile (the failed floors) or unstable."""
+    lat = f"latency {b.latency * 1e3:.4g} ms"
+    if b.verdict_level == "ready":
+        return (" * Verdict: READY to flash: stable as implemented (estimator and"
+                f" {lat} in the loop),\n *   largest |z| = {b.spectral_radius:.6g}, every"
+                " [requirements] floor met.\n")
     if b.implemented_stable:
-        return (" * Verdict: stable as implemented (estimator in the loop), largest |z| ="
-                f" {b.spectral_radius:.6g}.\n")
-    return (" * Verdict: UNSTABLE AS IMPLEMENTED (largest |z| ="
+        lines = [f" * Verdict: FRAGILE: stable as implemented ({lat}, largest |z| ="
+                 f" {b.spectral_radius:.6g})",
+                 " *   but NOT READY to flash; exported with --force. Failed floors:"]
+        from .readiness import Floor
+
+        lines += [f" *   - {c_comment_text(Floor(*f).describe())}" for f in b.failed_floors]
+        return "\n".join(lines) + "\n"
+    return (f" * Verdict: UNSTABLE AS IMPLEMENTED ({lat}, largest |z| ="
             f" {b.spectral_radius:.6g}); exported with --force.\n"
             " *   Do not flash this on a robot: change the crossover, order or weights.\n")
 

@@ -102,7 +102,13 @@ class ExportBundle:
     spectral_radius : float
         Largest ``|z|`` of the implemented closed loop.
     forced : bool
-        Exported with ``--force`` although unstable as implemented.
+        Exported with ``--force`` although not ready to flash (fragile or unstable).
+    verdict_level : str
+        ``ready``, ``fragile`` or ``unstable`` (:mod:`balbot_cli.readiness`).
+    failed_floors : tuple of (name, value, limit, unit, kind)
+        Each failed floor of a fragile design (:class:`balbot_cli.readiness.Floor`).
+    latency : float
+        The latency the verdict was reached with [s] (``[timing]`` or ``--latency``).
     firmware : FirmwareConfig
         Arming, checks, ramps, bus-voltage range and tilt approximation the firmware runs.
     design_sha256 : str
@@ -147,6 +153,9 @@ class ExportBundle:
     implemented_stable: bool = True
     spectral_radius: float = 0.0
     forced: bool = False
+    verdict_level: str = "ready"
+    failed_floors: tuple[tuple[str, float, float, str, str], ...] = ()
+    latency: float = 0.0
     filter_warnings: tuple[str, ...] = ()
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
     design_sha256: str = ""
@@ -191,7 +200,7 @@ def _floats(values, n: int, what: str) -> tuple[float, ...]:
 
 def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
                   anti_windup: bool = True, verdict: Verdict | None = None,
-                  force: bool = False) -> ExportBundle:
+                  force: bool = False, latency: float | None = None) -> ExportBundle:
     """The export of a design and its estimator, with the robot's limits.
 
     The numbers come from :func:`balbot_cli.pipeline.controller_config`, the
@@ -202,16 +211,25 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     ExportError
         A number is not finite (the generated C would not compile or would lie).
     OptionError
-        ``--force``: the loop as implemented is unstable and ``force`` is off.
+        ``--force``: the design is not ready to flash (fragile or unstable as implemented,
+        with the latency) and ``force`` is off.
     """
     from .pipeline import build_verdict, controller_config, firmware_config
 
     if verdict is None:
-        verdict = build_verdict(design_result, filter_result)
+        verdict = build_verdict(design_result, filter_result, latency=latency)
     if not verdict.stable and not force:
         raise OptionError("--force", "refusing to export a controller that is unstable as"
                           f" implemented: {verdict.advice()}; --force exports it anyway (the"
                           " verdict is then stated in the files)")
+    level = verdict.level
+    failed = () if verdict.readiness is None else tuple(
+        (f.name, float(f.value), float(f.limit), f.unit, f.kind)
+        for f in verdict.readiness.failed)
+    if level == "fragile" and not force:
+        raise OptionError("--force", "refusing to export a design that is not ready to flash:"
+                          f" {verdict.readiness.summary()}; --force exports it anyway (the"
+                          " verdict and the failed floors are then stated in the files)")
 
     cfg = controller_config(design_result, filter_result, anti_windup=anti_windup)
     nx = [float(v) for v in cfg.Nx.ravel()]
@@ -267,7 +285,10 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         gravity=float(design_result.model.plant.g),
         implemented_stable=verdict.stable,
         spectral_radius=float(verdict.spectral_radius),
-        forced=bool(force and not verdict.stable),
+        forced=bool(force and level != "ready"),
+        verdict_level=level,
+        failed_floors=failed,
+        latency=float(verdict.latency),
         filter_warnings=tuple(f.warnings),
         firmware=firmware_config(design_result, cfg),
     )
@@ -309,7 +330,7 @@ def _check_finite(b: ExportBundle) -> None:
 
 def build_export(params_file: ParamsFile, design_opts: DesignOptions,
                  design_file: Path | None = None, filter_opts: FilterOptions | None = None,
-                 *, force: bool = False) -> ExportBundle:
+                 *, force: bool = False, latency: float | None = None) -> ExportBundle:
     """Design (or load a saved design) and its estimator, as an export bundle.
 
     Parameters
@@ -330,4 +351,4 @@ def build_export(params_file: ParamsFile, design_opts: DesignOptions,
     from .pipeline import resolve_controller
 
     design, filt = resolve_controller(params_file, design_opts, design_file, filter_opts)
-    return export_bundle(design, filt, force=force)
+    return export_bundle(design, filt, force=force, latency=latency)

@@ -7,6 +7,8 @@ here writes a file.
 
 from __future__ import annotations
 
+import math
+
 import json
 
 from .errors import ExportError
@@ -16,7 +18,7 @@ __all__ = ["CONTROL_LAW", "INTEGRATOR", "SCHEMA_VERSION", "generate_json", "expo
            "json_schema"]
 
 #: bumped when a key changes meaning or disappears (new keys do not bump it)
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4  # 4: "verdict" (ready/fragile/unstable, failed floors), latency_s
 
 CONTROL_LAW = "u = Nu r - K (x_hat - Nx r) - Ki x_I, r = x_ref / wheel_radius"
 INTEGRATOR = "x_I[k+1] = x_I[k] + (y - r), y = gamma, x_I[0] = 0"
@@ -59,7 +61,11 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
         "abi_version": ABI_VERSION,
         "implemented": {"stable": b.implemented_stable,
                         "spectral_radius": b.spectral_radius,
-                        "forced": b.forced},
+                        "forced": b.forced,
+                        "latency_s": b.latency},
+        "verdict": {"level": b.verdict_level,
+                    "failed": [{"name": n, "value": v if math.isfinite(v) else None,
+                                "limit": lim, "unit": u} for n, v, lim, u, _ in b.failed_floors]},
         "units": {"angle": "rad", "rate": "rad/s", "length": "m", "voltage": "V",
                   "time": "s", "acceleration": "m/s^2", "encoder": "counts"},
         "state_order": list(_STATES),
@@ -258,7 +264,8 @@ def json_schema() -> dict:
         "title": "balbot export-gains --format json",
         "type": "object",
         "required": ["schema_version", "tool", "robot", "params_sha256", "design_sha256",
-                     "abi_version", "units", "state_order", "control_law", "Ts", "rate_hz",
+                     "abi_version", "implemented", "verdict", "units", "state_order",
+                     "control_law", "Ts", "rate_hz",
                      "ts_us", "K", "Ki", "Nx", "Nu", "filter", "estimator", "encoder",
                      "kinematics", "wheel_radius", "wheel_distance", "v_max", "pwm_bits",
                      "pwm_max", "duty_per_volt", "yaw", "clipping_order", "duty_rounding",
@@ -267,6 +274,13 @@ def json_schema() -> dict:
             "schema_version": {"const": SCHEMA_VERSION},
             "tool": str_, "robot": str_, "params_sha256": str_, "design_sha256": str_,
             "abi_version": {"type": "integer"},
+            "implemented": {"type": "object",
+                            "required": ["stable", "spectral_radius", "forced", "latency_s"]},
+            "verdict": {"type": "object", "required": ["level", "failed"],
+                        "properties": {"level": {"enum": ["ready", "fragile", "unstable"]},
+                                       "failed": {"type": "array", "items": {
+                                           "type": "object",
+                                           "required": ["name", "value", "limit", "unit"]}}}},
             "units": {"type": "object"},
             "state_order": {"type": "array", "items": str_},
             "control_law": str_, "control_law_firmware": str_, "integrator": str_,

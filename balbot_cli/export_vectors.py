@@ -247,11 +247,11 @@ def vectors_json(vectors: dict) -> str:
 
 
 def build_firmware(params_file, design_opts, design_file=None, filter_opts=None, *,
-                   force: bool = False):
+                   force: bool = False, latency: float | None = None):
     """Design (or load) and export: ``(bundle, vectors)``; see :func:`test_vectors`."""
     from .export_data import export_bundle
     from .pipeline import resolve_controller
 
     design, filt = resolve_controller(params_file, design_opts, design_file, filter_opts)
-    bundle = export_bundle(design, filt, force=force)
+    bundle = export_bundle(design, filt, force=force, latency=latency)
     return bundle, test_vectors(design, filt, bundle)

@@ -514,7 +514,7 @@ class Imu(_Table):
     output_rate: Q("frequency", gt=0) | None = Field(
         None, description="output data rate of the IMU [Hz]: a sample read at a random"
         " instant is on average 1/(2 rate) old (part of [timing]'s latency)")
-    filter_delay: Q("time", ge=0, le=1.0) | None = Field(
+    filter_delay: Q("time", ge=0) | None = Field(
         None, description="group delay of the IMU's own low-pass filter [s] (datasheet;"
         " part of [timing]'s latency)")
 
@@ -589,10 +589,10 @@ class Timing(_Table):
     Without the table the latency is 0 (the duty lands at the sampling instant).
     """
 
-    latency: Q("time", ge=0, le=1.0) | None = Field(
+    latency: Q("time", ge=0) | None = Field(
         None, description="time from the sampling instant to the new duty [s]; instead of"
         " the parts")
-    bus_transfer: Q("time", ge=0, le=1.0) | None = Field(
+    bus_transfer: Q("time", ge=0) | None = Field(
         None, description="time to read the sensors over the bus [s]")
     controller_cycles: Annotated[Int, Field(ge=0, le=10**9)] | None = Field(
         None, description="CPU cycles of one controller step (`make firmware-bench`)")
@@ -649,7 +649,7 @@ class Requirements(_Table):
         0.6, description="wheel-ground friction coefficient: the ground force per wheel in"
         " every reference scenario at most friction x load")
     settling_time: Q("time", gt=0) = Field(
-        4.0, description="tilt recovery and position step settle within this time [s]")
+        6.0, description="tilt recovery and position step settle within this time [s]")
 
 
 def _window(value: Any) -> Any:

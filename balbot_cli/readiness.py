@@ -50,7 +50,7 @@ import numpy as np
 from .scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT, ramp
 
 __all__ = ["Floor", "ScenarioFigures", "Readiness", "readiness", "readiness_to_dict",
-           "loop_inputs", "scenario_figures", "lowest_battery", "peak_sensitivity", "LEVELS", "SETTLE_BAND"]
+           "loop_inputs", "scenario_figures", "lowest_battery", "peak_sensitivity", "render_readiness", "LEVELS", "SETTLE_BAND"]
 
 LEVELS = ("ready", "fragile", "unstable")
 #: Settling band, a fraction of the initial tilt or of the step.
@@ -75,8 +75,9 @@ class Floor:
         return v >= self.limit if self.kind == "min" else v <= self.limit
 
     def describe(self) -> str:
-        op = ">=" if self.kind == "min" else "<="
-        return f"{self.name} {_fmt(self.value)} {self.unit} (needs {op} {_fmt(self.limit)})"
+        op = "at least" if self.kind == "min" else "at most"
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.name} {_fmt(self.value)}{unit} (needs {op} {_fmt(self.limit)}{unit})"
 
 
 def _fmt(v: float) -> str:
@@ -285,6 +286,21 @@ def peak_sensitivity(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray) -> float
         _, best = golden_max(lambda x: float(mag(np.array(x))), lo, hi, xtol=1e-13)
         peak = max(peak, best)
     return peak
+
+
+def render_readiness(r) -> str:
+    """The ready-to-flash table: every floor, its value, its limit, met or not."""
+    from .textfmt import heading, table
+
+    rows = [[f.name, ("inf" if f.value == float("inf") else f"{f.value:.4g}"),
+             (">= " if f.kind == "min" else "<= ") + f"{f.limit:.4g}", f.unit,
+             "ok" if f.ok else "FAILS"] for f in r.floors]
+    head = heading(f"Ready to flash: {r.level.upper()} (latency {r.latency * 1e3:.4g} ms,"
+                   f" lowest battery {r.battery_low:.4g} V)")
+    if not rows:
+        return head + "\nunstable as implemented: no floor is evaluated\n"
+    return head + "\n" + table(["floor", "value", "limit", "unit", ""], rows,
+                               align="lrrll") + "\n"
 
 
 def _num(v: float) -> float | None:

@@ -103,20 +103,25 @@ class Scenario:
     yaw_setpoint: float = 0.0
 
 
-#: The three scenarios of the lab handout.
-LAB_SCENARIOS: tuple[Scenario, ...] = (
-    Scenario("recovery", "5 deg tilt recovery", theta0=math.radians(5.0)),
-    Scenario("step", "0.1 m position step", setpoint=0.1),
-    Scenario("disturbance", "0.1 m step, 5 V disturbance at 3 s", setpoint=0.1,
-             disturbance=5.0, disturbance_at=3.0),
-)
+def _catalogue(name: str) -> Scenario:
+    from .scenarios import scenario
+
+    c = scenario(name)
+    return Scenario(c.name, c.title, theta0=c.theta0, setpoint=c.setpoint,
+                    disturbance=c.disturbance, disturbance_at=c.disturbance_at,
+                    yaw_setpoint=c.yaw_setpoint)
 
 
-#: Turning scenarios (nonlinear pitch with the decoupled linear yaw model): a turn in place
-#: and a drive-and-turn.  The step is the lab's 0.1 m: the lab robot falls on a 0.3 m step
-#: (the voltage saturates), turning or not.
+#: The reference scenarios of :mod:`balbot_cli.scenarios` (tilt recovery, ramped position
+#: step, voltage disturbance): the same as every other command's.
+LAB_SCENARIOS: tuple[Scenario, ...] = tuple(_catalogue(n) for n in ("tilt", "step",
+                                                                    "disturbance"))
+
+
+#: Turning scenarios (nonlinear pitch with the decoupled linear yaw model): the catalogue's
+#: turn in place and a drive-and-turn with the catalogue's step.
 TURN_SCENARIOS: tuple[Scenario, ...] = (
-    Scenario("turn", "90 deg turn in place", yaw_setpoint=math.radians(90.0)),
+    _catalogue("turn"),
     Scenario("drive-turn", "0.1 m step with a 45 deg turn", setpoint=0.1,
              yaw_setpoint=math.radians(45.0)),
 )
@@ -280,7 +285,7 @@ class Report:
 
 def build_report(params_file: ParamsFile | str | Path | None = None,
                  design_opts: DesignOptions | None = None, *,
-                 design_file: str | Path | None = None, t_end: float = 15.0,
+                 design_file: str | Path | None = None, t_end: float | None = None,
                  scenarios: Sequence[Scenario] = LAB_SCENARIOS,
                  filter_opts: FilterOptions | None = None,
                  robust_runs: int = ROBUST_RUNS,
@@ -296,8 +301,9 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         Design options (ignored when ``design_file`` is given).
     design_file : path, optional
         A design saved by ``balbot design -o`` for these parameters.
-    t_end : float
-        Simulated time of each scenario [s] (the tables say "not settled within t_end").
+    t_end : float or None
+        Simulated time of each scenario [s] (the tables say "not settled within t_end");
+        default: the catalogue's :data:`balbot_cli.scenarios.T_END`.
     scenarios : sequence of Scenario
         Default: :data:`LAB_SCENARIOS`.
     filter_opts : FilterOptions, optional
@@ -330,6 +336,9 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     )
     from .simulate import SimOptions, simulate, simulate_linear
 
+    from .scenarios import T_END
+
+    t_end = T_END if t_end is None else t_end
     params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)
     dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     if design_file is not None:
@@ -766,6 +775,7 @@ def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
 _CSS = """
 .banner { background: #ffebe9; border: 2px solid #cf222e; color: #82071e; padding: 10px 14px;
           margin: 12px 0; border-radius: 6px; }
+.banner.ready { background: #dafbe1; border-color: #1a7f37; color: #116329; }
 .verdict.ok { color: #116329; } .verdict.bad { color: #82071e; font-weight: bold; }
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; color: #1b1f24;
        max-width: 1100px; margin: 0 auto; padding: 16px 28px 48px; line-height: 1.45;
@@ -980,17 +990,38 @@ def _margin_rows(r: Report) -> list[tuple[str, str, str]]:
 
 
 def verdict_text(r: Report) -> str:
-    """One sentence: the stability verdict of the loop as implemented."""
+    """One sentence: the verdict (ready, fragile with its failed floors, or unstable)."""
     v = r.verdict
-    if v.stable:
-        return (f"Stable as implemented (estimator in the loop): largest |z| ="
-                f" {v.spectral_radius:.6g}.")
+    lat = f"latency {v.latency * 1e3:.4g} ms"
+    if v.level == "ready":
+        return (f"Ready to flash: stable as implemented (estimator and {lat} in the loop),"
+                f" largest |z| = {v.spectral_radius:.6g}, every [requirements] floor met.")
+    if v.level == "fragile":
+        return (f"FRAGILE, not ready to flash: stable as implemented ({lat}, largest |z| ="
+                f" {v.spectral_radius:.6g}) but "
+                + "; ".join(f.describe() for f in v.readiness.failed) + ".")
     return "UNSTABLE AS IMPLEMENTED: " + v.advice() + "."
 
 
 def _html_verdict(r: Report) -> str:
-    cls = "verdict ok" if r.verdict.stable else "verdict bad"
-    return f"<p class=\"{cls}\" id=\"verdict\">{_e(verdict_text(r))}</p>"
+    cls = "verdict ok" if r.verdict.level == "ready" else "verdict bad"
+    return (f"<p class=\"{cls}\" id=\"verdict\">{_e(verdict_text(r))}</p>"
+            + _html_readiness(r))
+
+
+def _html_readiness(r: Report) -> str:
+    """The floors of ``[requirements]``: value, limit, met or not."""
+    rd = r.verdict.readiness
+    if rd is None or not rd.floors:
+        return ""
+    rows = [(f.name, "inf" if f.value == math.inf else f"{f.value:.4g}",
+             ("≥ " if f.kind == "min" else "≤ ") + f"{f.limit:.4g}", f.unit,
+             "met" if f.ok else "FAILS") for f in rd.floors]
+    return ("<p>Ready to flash needs every floor of [requirements] met on the loop as"
+            f" implemented with {rd.latency * 1e3:.4g} ms of latency; the voltage floor is a"
+            f" fraction of the lowest battery voltage, {rd.battery_low:.4g} V (README,"
+            " \"Ready to flash\").</p>"
+            + _table(["floor", "value", "limit", "unit", ""], rows, num_cols=(1, 2)))
 
 
 def _html_design(r: Report) -> str:
@@ -1390,11 +1421,15 @@ def _html_robust(r: Report) -> str:
 
 
 def _html_banner(r: Report) -> str:
-    if r.verdict.stable:
-        return ""
+    level = r.verdict.level
+    if level == "ready":
+        return (f"<div class=\"banner ready\" role=\"status\"><strong>"
+                f"{_e(verdict_text(r))}</strong></div>")
+    why = ("The gains below would not hold the robot up" if level == "unstable" else
+           "The robot may balance on the bench and fall on a real floor, an empty battery or"
+           " a robot a little off its parameters")
     return (f"<div class=\"banner\" role=\"alert\"><strong>{_e(verdict_text(r))}</strong>"
-            " The gains below would not hold the robot up; `balbot export-*` refuses them"
-            " without --force.</div>")
+            f" {why}; `balbot export-*` refuses them without --force.</div>")
 
 
 def render_html(r: Report) -> str:
@@ -1455,7 +1490,8 @@ def render_summary(r: Report) -> str:
     out = [
         f"# balbot report: {_md_cell(p.robot.name)}",
         "",
-        *(() if r.verdict.stable else (f"> **{_md_cell(verdict_text(r))}**", "")),
+        f"> **{_md_cell(verdict_text(r))}**",
+        "",
         f"Parameters SHA-256 `{p.sha256}`, {r.tool}, {r.design_source}, Ts = {_n(d.Ts, 'g')} s."
         " State x = [gamma, theta, gamma_dot, theta_dot] (rad, rad/s), input u [V].",
         "",

@@ -602,7 +602,7 @@ def default_frequencies(filt) -> list[float]:
 def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
                     runs: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]] | None = None,
                     design_result=None, bias: float = GYRO_BIAS, drift: float = GYRO_DRIFT,
-                    t_end: float = 15.0) -> EstimatorViews:
+                    t_end: float = 10.0) -> EstimatorViews:
     """Frequency table and curve, the naive estimators and the fc trade-off.
 
     ``runs`` (title, t, x, u_plant) for the accelerometer-only view; by default the
@@ -617,7 +617,7 @@ def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
         # the lab scenarios with the file's own design and estimator
         from .errors import BalbotError
         from .pipeline import build_design, build_filter, controller_config
-        from .report import LAB_SCENARIOS
+        from .scenarios import REFERENCE
         from .simulate import SimOptions, simulate
 
         runs = []
@@ -626,7 +626,7 @@ def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
             cfg = controller_config(dr, build_filter(params, ts=dr.design.Ts))
         except BalbotError:  # no design with the file's defaults: no scenario to run
             cfg = None
-        for sc in LAB_SCENARIOS if cfg is not None else ():
+        for sc in (REFERENCE[:3] if cfg is not None else ()):
             o = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint, disturbance=sc.disturbance,
                            disturbance_at=sc.disturbance_at, t_end=t_end)
             res = simulate(cfg, dr.model.plant, robot, o)

@@ -182,7 +182,10 @@ def test_load_design_reads_what_design_o_saved(capsys, tmp_path, robot):
     assert isinstance(d, bb.Design) and d.design.Ki is None
     assert_close(d.design.K, ref.design.K, rtol=0, atol=0)
     assert d.verdict.spectral_radius == ref.verdict.spectral_radius
-    assert bb.export_json(d) == bb.export_json(ref)
+    # no integral action: fragile (the tilt recovery needs more than the lowest battery's
+    # headroom), so both exports need force; they are the same export
+    assert d.verdict.level == ref.verdict.level == "fragile"
+    assert bb.export_json(d, force=True) == bb.export_json(ref, force=True)
     other = ROOT / "params" / "balboa_32u4.toml"  # other parameters: refused by the hash
     with pytest.raises(OptionError, match=r"^--design: .* was designed for parameters"):
         bb.load_design(other, saved)
@@ -251,8 +254,8 @@ def test_filter_design_matches_the_cli_filter_json(capsys, robot):
 
 def test_export_c_is_export_controller_byte_for_byte(capsys, tmp_path, robot):
     d = bb.design(robot, r=2.0)
-    files = bb.export_c(d)
-    cli(capsys, "export-controller", "--r", "2", "-o", str(tmp_path))
+    files = bb.export_c(d, force=True)  # R = 2 drives too hard for the lowest battery
+    cli(capsys, "export-controller", "--r", "2", "--force", "-o", str(tmp_path))
     assert list(files) == ["balbot_gains.h", "balbot_controller.h", "balbot_controller.c",
                            "test_vectors.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(files)
@@ -262,8 +265,8 @@ def test_export_c_is_export_controller_byte_for_byte(capsys, tmp_path, robot):
 
 def test_export_json_is_export_gains_json_byte_for_byte(capsys, robot):
     d = bb.design(robot, r=2.0, integral=False)
-    assert bb.export_json(d) == cli(capsys, "export-gains", "--r", "2", "--no-integral",
-                                    "--format", "json")
+    assert bb.export_json(d, force=True) == cli(capsys, "export-gains", "--r", "2",
+                                                "--no-integral", "--force", "--format", "json")
 
 
 def test_simulate_is_the_clis_run_bit_for_bit(robot, lab_design):
@@ -602,7 +605,7 @@ def test_exports_refuse_an_unstable_design_unless_forced(capsys, unstable_design
     assert "UNSTABLE" in bb.export_c(unstable_design, force=True)["balbot_gains.h"]
     assert json.loads(bb.export_json(unstable_design, force=True))["implemented"] == {
         "stable": False, "spectral_radius": unstable_design.verdict.spectral_radius,
-        "forced": True}
+        "forced": True, "latency_s": unstable_design.verdict.latency}
     assert capsys.readouterr() == ("", "")
     assert issubclass(ExportError, ValueError)
 

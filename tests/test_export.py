@@ -308,7 +308,8 @@ def test_header_comment_block_states_the_contract(lab, lab_bundle):
                  "no loss far", "BALBOT_RAMP_SPEED_Q", "common-mode priority",
                  "exact zero-order hold", "backward-euler", "fc = 0.2 Hz",
                  f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 1",
-                 "theta_acc = s (4 - c) / 3", "theta^5 / 30", "Verdict: stable as implemented",
+                 "theta_acc = s (4 - c) / 3", "theta^5 / 30",
+                 "Verdict: READY to flash: stable as implemented", "latency 4.367 ms",
                  "acc[2] = +9.81 m/s^2", "acc[0] < 0", "gyro[1] > 0"):
         assert text in banner, text
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", header)  # no timestamps
@@ -319,7 +320,9 @@ def test_header_comment_block_states_the_contract(lab, lab_bundle):
 
 
 def test_nominal_header_has_no_integral(lab):
-    bundle = build_export(lab, DesignOptions(integral=False), None)
+    # without integral action the tilt recovery peaks above the lowest battery's headroom:
+    # fragile, exported with --force (the header then says so)
+    bundle = build_export(lab, DesignOptions(integral=False), None, force=True)
     header = generate_header(bundle)
     assert "#define BALBOT_HAS_INTEGRAL 0" in header
     assert "static const float BALBOT_KI = 0.0f;" in header
@@ -373,7 +376,7 @@ def test_golden_lab_robot(lab_bundle, update_golden, generate, golden):
 
 # ----------------------------------------------------------------------------- JSON
 JSON_KEYS = ["schema_version", "tool", "robot", "parts", "params_sha256", "design_sha256",
-             "abi_version", "implemented", "units", "state_order", "state_units", "input",
+             "abi_version", "implemented", "verdict", "units", "state_order", "state_units", "input",
              "control_law", "control_law_firmware", "integrator", "anti_windup",
              "discretization", "Ts", "rate_hz", "ts_us", "K", "Ki", "has_integral", "Nx",
              "Nu", "filter", "estimator", "velocity_window", "encoder", "kinematics",
@@ -543,7 +546,7 @@ def test_c_controller_equals_python_controller(tmp_path, lab, sc):
         assert tuple(lab.robot.imu.axes) == sc.axes
     design = build_design(lab, DesignOptions(integral=sc.integral))
     filt = build_filter(lab, sc.filter_opts, ts=design.design.Ts)
-    bundle = export_bundle(design, filt, anti_windup=sc.anti_windup)
+    bundle = export_bundle(design, filt, anti_windup=sc.anti_windup, force=True)
     cfg = firmware_controller_config(design, filt, bundle)
     samples, outs = closed_loop(design, cfg, sc)
     build_c_controller(tmp_path, bundle)
@@ -754,7 +757,7 @@ def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
     with _w.catch_warnings():
         _w.simplefilter("ignore", BalbotWarning)
         filt = build_filter(lab, FilterOptions(order=2, method="zoh"), ts=design.design.Ts)
-    header = generate_header(export_bundle(design, filt))
+    header = generate_header(export_bundle(design, filt, force=True))
     assert filt.tilt.warnings and " *   WARNING: zoh: high-pass has only 1 zero at z = 1" in header
     (tmp_path / "balbot_gains.h").write_text(header)
     main = tmp_path / "main.c"

@@ -481,7 +481,7 @@ def test_json_export_follows_its_schema(capsys):
     assert main(["export-gains", "--format", "json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     _validate(doc, schema)
-    assert doc["schema_version"] == 3 and doc["rate_hz"] * doc["ts_us"] == 1_000_000
+    assert doc["schema_version"] == 4 and doc["rate_hz"] * doc["ts_us"] == 1_000_000
     assert len(doc["test_vectors"]["samples"]) > 300
     # the kinematics constants are the encoder geometry, written out independently
     cpr_rad = doc["encoder"]["counts_per_rev"] * doc["gear_ratio"] / (2 * math.pi)

@@ -305,14 +305,19 @@ def test_estimator_error_curves_converge_to_the_closed_forms(lab_report):
     assert not e.filters[0].drift_error.bounded
 
 
-def test_scenarios_are_the_labs_three(lab_report):
+def test_scenarios_are_the_catalogues(lab_report):
+    """The report runs the reference scenarios of balbot_cli.scenarios (the catalogue every
+    command uses): 5 deg tilt recovery, 0.1 m step, 1 V disturbance from 1 s, 10 s each."""
     runs = {r.scenario.key: r for r in lab_report.scenarios}
-    assert sorted(runs) == ["disturbance", "recovery", "step"]
-    assert runs["recovery"].nonlinear.options.theta0 == pytest.approx(math.radians(5))
-    assert runs["disturbance"].nonlinear.options.disturbance == 5.0
+    assert sorted(runs) == ["disturbance", "step", "tilt"]
+    assert runs["tilt"].nonlinear.options.theta0 == pytest.approx(math.radians(5))
+    assert runs["step"].nonlinear.options.setpoint == 0.1
+    assert runs["step"].nonlinear.options.theta0 == 0.0
+    assert runs["disturbance"].nonlinear.options.disturbance == 1.0
+    assert runs["disturbance"].nonlinear.options.disturbance_at == 1.0
     for run in runs.values():
         assert not run.nonlinear.summary.fell
-        assert run.nonlinear.t[-1] == pytest.approx(15.0)  # long enough to settle
+        assert run.nonlinear.t[-1] == pytest.approx(10.0)
         assert run.nonlinear.summary.verdict == "settled"
 
 

@@ -2,7 +2,8 @@
 
 For the lab robot's default LQR design (integral action, Ts = 10 ms) and each complementary
 filter (order 1-3 x crossover x method), the loop as the firmware closes it: largest |z|,
-the gain interval and the phase margin at the plant input.  ``--check`` exits 1 when
+the gain interval and the phase margin at the plant input, with the file's latency
+([timing]), and the verdict (ready, fragile or unstable).  ``--check`` exits 1 when
 README.md's table differs from what this prints (a test runs it).
 
     python tools/stability_table.py          # print the table
@@ -30,7 +31,8 @@ def _cell(v) -> str:
         return f"**unstable** ({v.spectral_radius:.5f})"
     m = v.margins
     db = 20 * math.log10(m.gain_min)
-    return f"{v.spectral_radius:.4f}; {db:+.1f} dB; {m.phase_deg:.0f}°"
+    level = v.level if v.level == "ready" else f"**{v.level}**"
+    return f"{v.spectral_radius:.4f}; {db:+.1f} dB; {m.phase_deg:.0f}°; {level}"
 
 
 def table() -> str:

@@ -10,6 +10,7 @@ import typer
 from ..cli_common import (
     FcOpt,
     JsonOpt,
+    LatencyOpt,
     MethodOpt,
     NoIntegralOpt,
     OrderOpt,
@@ -23,6 +24,7 @@ from ..cli_common import (
     design_options,
     dump_json,
     filter_options,
+    latency_option,
     load_params_arg,
     say_written,
     write_atomic,
@@ -41,6 +43,7 @@ def design(
     order: OrderOpt = None,
     fc: FcOpt = None,
     method: MethodOpt = None,
+    latency: LatencyOpt = None,
     as_json: JsonOpt = False,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", help="Save the design (with the parameter file's SHA-256) for"
@@ -61,9 +64,11 @@ def design(
 
     Control law: u = Nu r - K (x - Nx r) - Ki x_I, x_I[k+1] = x_I[k] + (gamma - r).
     Margins are given for ideal state feedback and for the loop as implemented, with
-    the complementary filter, the velocity filter and the encoders in it; the verdict
-    (stable or not as implemented) is the one every command uses.  Peak |S| and |T|
-    (loop broken at the plant input) are given for both loops.
+    the complementary filter, the velocity filter, the encoders and the latency
+    (--latency or [timing]) in it.  The verdict every command uses: ready (stable as
+    implemented and every [requirements] floor met), fragile (stable, a floor fails: each
+    is listed) or unstable.  Peak |S| and |T| (loop broken at the plant input) are given
+    for both loops.
     """
     from ..design import design_to_dict, margins_to_dict, render_design, render_margins
     from ..loop import verdict_to_dict
@@ -99,22 +104,28 @@ def design(
     result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
     # the loop as the firmware closes it, with the estimator in it
     filt = build_filter(params_file, filter_options(order, fc, method), ts=result.design.Ts)
-    verdict = build_verdict(result, filt)
+    lat = latency_option(latency)
+    verdict = build_verdict(result, filt, latency=lat)
     d = result.design
     loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins, label="ideal state feedback")]
     if verdict.stable:
-        impl = build_loop(result, filt)
+        impl = build_loop(result, filt, latency=lat)
         loops.append(loop_response(impl.Phi, impl.Gamma, impl.K, impl.Ts, margins=verdict.margins,
                                    label="as implemented"))
     if not verdict.stable:
         typer.echo(f"balbot: warning: {verdict.advice()}", err=True)
+    elif verdict.level == "fragile":
+        typer.echo(f"balbot: warning: {verdict.readiness.summary()}", err=True)
     if output is not None:
         say_written(output, write_atomic(output, dump_json(design_file_dict(result)),
                                          inputs=inputs))
     if plot_dir is not None:
         write_plots(plot_dir, result, loops, inputs)
     if as_json:
+        from ..readiness import readiness_to_dict
+
         data = design_to_dict(result.design)
+        data["verdict"] = readiness_to_dict(verdict.readiness)
         data["implemented"] = verdict_to_dict(verdict)
         data["margins_implemented"] = (None if verdict.margins is None
                                        else margins_to_dict(verdict.margins))
@@ -125,6 +136,8 @@ def design(
     else:
         if not verdict.stable:
             typer.echo(unstable_banner(verdict))
+        elif verdict.level == "fragile":
+            typer.echo(fragile_banner(verdict))
         typer.echo(render_design(result.design))
         title = "Margins as implemented (with the estimator in the loop)"
         if verdict.margins is None:
@@ -133,6 +146,9 @@ def design(
         else:
             typer.echo(render_margins(verdict.margins, title))
         typer.echo("\n" + render_loop_peaks(loops))
+        from ..readiness import render_readiness
+
+        typer.echo("\n" + render_readiness(verdict.readiness))
 
 
 def write_plots(folder: Path, result, loops, inputs=None) -> None:
@@ -146,6 +162,19 @@ def write_plots(folder: Path, result, loops, inputs=None) -> None:
                     "loop_sensitivity.svg": lambda: fig_sensitivity(loops),
                     "root_locus.svg": lambda: fig_root_locus(rl)})
     write_plot_dir(folder, files, "--plot-dir", inputs)
+
+
+def fragile_banner(verdict) -> str:
+    """The banner that opens a command's text output for a fragile design."""
+    import textwrap
+
+    line = "!" * 78
+    r = verdict.readiness
+    rows = ["!! FRAGILE: stable as implemented, but not ready to flash"
+            f" (latency {r.latency * 1e3:.3g} ms)"]
+    for f in r.failed:
+        rows += ["!! " + b for b in textwrap.wrap("- " + f.describe(), 74)]
+    return "\n".join([line, *rows, line, ""])
 
 
 def unstable_banner(verdict) -> str:

@@ -10,6 +10,8 @@ import typer
 from ..cli_common import (
     DesignFileOpt,
     FcOpt,
+    ForceOpt,
+    LatencyOpt,
     MethodOpt,
     NoIntegralOpt,
     OrderOpt,
@@ -25,6 +27,7 @@ from ..cli_common import (
     design_options,
     emit,
     filter_options,
+    latency_option,
     load_params_arg,
     write_files,
 )
@@ -50,17 +53,16 @@ LayoutOpt = Annotated[str, typer.Option(
 PrefixOpt = Annotated[str, typer.Option(
     "--prefix", metavar="NAME", help="Symbol, macro and file prefix (balbot_step ->"
     " NAME_step, BALBOT_K -> NAME_K); lower-case letters and digits.")]
-ForceOpt = Annotated[bool, typer.Option(
-    "--force", help="Export even when the loop as implemented is unstable (the verdict is"
-    " then stated in the files).")]
 
 
-def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force, q_file=None):
+def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force, q_file=None,
+            latency=None):
     from ..export_data import build_export
 
     opts = design_options(q, qi, r, ts, no_integral, q_file)
     return build_export(load_params_arg(params), opts, design,
-                        filter_options(order, fc, method), force=force)
+                        filter_options(order, fc, method), force=force,
+                        latency=latency_option(latency))
 
 
 def export_gains_cmd(
@@ -75,6 +77,7 @@ def export_gains_cmd(
     order: OrderOpt = None,
     fc: FcOpt = None,
     method: MethodOpt = None,
+    latency: LatencyOpt = None,
     force: ForceOpt = False,
     fmt: FormatOpt = ...,
     output: OutOpt = None,
@@ -91,7 +94,7 @@ def export_gains_cmd(
         from ..export_c import generate_header
 
         bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
-                         q_file)
+                         q_file, latency)
         text = generate_header(bundle)
     else:
         from ..export_json import generate_json
@@ -100,7 +103,7 @@ def export_gains_cmd(
         bundle, vectors = build_firmware(load_params_arg(params),
                                          design_options(q, qi, r, ts, no_integral, q_file),
                                          design, filter_options(order, fc, method),
-                                         force=force)
+                                         force=force, latency=latency_option(latency))
         text = generate_json(bundle, vectors)
     emit(text, output, inputs)
 
@@ -117,6 +120,7 @@ def export_controller_cmd(
     order: OrderOpt = None,
     fc: FcOpt = None,
     method: MethodOpt = None,
+    latency: LatencyOpt = None,
     force: ForceOpt = False,
     layout: LayoutOpt = "plain",
     prefix: PrefixOpt = "balbot",
@@ -140,7 +144,8 @@ def export_controller_cmd(
     check_folder(folder, inputs)
     opts = design_options(q, qi, r, ts, no_integral, q_file)
     bundle, vectors = build_firmware(load_params_arg(params), opts, design,
-                                     filter_options(order, fc, method), force=force)
+                                     filter_options(order, fc, method), force=force,
+                                     latency=latency_option(latency))
     files = layout_files(bundle, vectors_json(vectors), layout, prefix)
     # everything is generated before the first byte is written; each folder of the layout
     # is replaced all or nothing (the top folder first: it drops stale subfolders)
