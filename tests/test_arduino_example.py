@@ -588,8 +588,9 @@ def test_wrong_imu_keeps_the_motors_off_in_simavr(tmp_path, core_a):
 ACC_LSB = np.float32(np.float32(0.122e-3) * np.float32(9.80665))  # m/s^2 per LSB
 GYRO_LSB = np.float32(np.float32(35.0e-3) * np.float32(0.01745329))  # rad/s per LSB
 G0 = 9.80665
-WIRING_SAMPLES = 110
-TURN_AT, TURN_STEP = 60, 3  # from this read on, the right wheel count ramps by 3 a step
+WIRING_SAMPLES = 160  # arming takes 0.5 s: 50 samples at 10 ms, 100 at the Balboa's 5 ms
+#: from read TURN_AT on (both presets armed by then) the right wheel count ramps by 3 a step
+TURN_AT, TURN_STEP = 110, 3
 #: one wiring or scale mistake each: (what the sketch says, the mistake); each must fail
 MUTATIONS = {
     "left_direction_flipped": ("digitalWrite(16, duty_l < 0 ? HIGH : LOW);",

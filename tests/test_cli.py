@@ -296,15 +296,22 @@ def test_bad_filter_options_exit_2(capsys, args, expected):
 
 # ----------------------------------------------------------------------------- simulate
 def test_simulate_json_keys(capsys):
-    code, out, _ = run(capsys, "simulate", "--json", "--t-end", "3")
+    code, out, _ = run(capsys, "simulate", "--json", "--t-end", "3", "--latency", "0")
     assert code == 0
     data = json.loads(out)
     for key in ("fell", "max_abs_theta", "final_theta", "final_position", "peak_voltage",
                 "saturated_fraction", "settling_time"):
         assert key in data
     assert data["fell"] is False
-    # the largest tilt is the initial 5 deg (the controller turns it back at once): exact
+    # without latency the largest tilt is the initial 5 deg (the controller turns it back at
+    # once): exact
     assert_close(data["max_abs_theta"], np.radians(5), rtol=1e-15)
+    # with the file's 4.37 ms the robot falls on until the first duty lands: a little more
+    # (the linear pendulum's free fall over 4.4 ms is theta0 cosh(~15/s x 4.4 ms) = 1.002
+    # theta0; the first duties then act late too)
+    code, out, _ = run(capsys, "simulate", "--json", "--t-end", "3")
+    late = json.loads(out)["max_abs_theta"]
+    assert np.radians(5) < late < np.radians(5) * 1.05
 
 
 def test_simulate_monte_carlo(capsys, tmp_path):
@@ -378,7 +385,8 @@ def test_lost_filter_properties_are_warned_by_every_command(capsys, tmp_path, la
     params = tmp_path / "zoh.toml"
     params.write_text(lab.text.replace('method = "backward-euler"', 'method = "zoh"')
                       .replace("order = 1 ", "order = 2 "))
-    code, _, err = run(capsys, "export-gains", str(params), "--format", "json")
+    # (the zoh filter's design is fragile with the file's latency: --force)
+    code, _, err = run(capsys, "export-gains", str(params), "--format", "json", "--force")
     assert code == 0
     assert err.startswith("balbot: warning: zoh: high-pass has only 1 zero at z = 1")
 

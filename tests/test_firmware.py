@@ -430,9 +430,11 @@ def test_c_controller_at_5_km_behaves_as_at_the_origin(exported, lab, tmp_path):
 # ----------------------------------------------------------------------------- cycles
 @pytest.mark.parametrize("robot", ["lab", "balboa"])
 def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot):
-    """simavr counts cycles exactly (deterministic, not a timing measurement): at most 8,000
-    per step (5 % of a 10 ms period at 16 MHz) balancing in place, with all four set-point
-    ramps live, and with every command changing at every sample too, for both presets."""
+    """simavr counts cycles exactly (deterministic, not a timing measurement): balancing in
+    place, with all four set-point ramps live, and with every command changing at every
+    sample too, a step takes at most 1/8 of the sample period at 16 MHz (lab 20,000 cycles
+    at 10 ms, Balboa 10,000 at 5 ms) and at most the preset's [timing] controller_cycles,
+    so that the latency the verdict is reached with covers the real step."""
     _need("avr-gcc", "simavr")
     src = exported if robot == "lab" else exported_balboa
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
@@ -441,9 +443,14 @@ def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot)
     moving = fw.bench(tmp_path)
     joystick = fw.bench(tmp_path, joystick=True)
     assert still["samples"] == moving["samples"] == joystick["samples"] == 300
-    assert still["worst"] <= fw.TARGET_CYCLES == 8000, still
-    assert moving["worst"] <= fw.TARGET_CYCLES, moving
-    assert joystick["worst"] <= fw.TARGET_CYCLES, joystick
+    from balbot_cli.params import load_params
+
+    timing = load_params(None if robot == "lab" else BALBOA).robot
+    stated = timing.timing.controller_cycles
+    ts_us = round(timing.design.ts * 1e6)
+    assert fw.target_cycles(tmp_path) == ts_us * 16 // 8
+    for r in (still, moving, joystick):
+        assert r["worst"] <= min(fw.target_cycles(tmp_path), stated), (r, stated)
     assert len({still["mean"], moving["mean"], joystick["mean"]}) == 3  # different paths
 
 

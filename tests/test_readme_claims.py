@@ -51,3 +51,9 @@ def test_the_shipped_default_keeps_the_stated_margins(lab, ts):
     dr = build_design(lab, DesignOptions(ts=ts))
     m = build_verdict(dr, build_filter(lab, ts=ts)).margins
     assert -_db(m.gain_min) >= 3.6 and m.phase_deg >= 61.0
+
+
+def test_latency_table_is_up_to_date():
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "latency_table.py"), "--check"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr

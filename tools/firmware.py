@@ -492,8 +492,24 @@ def build_arduino_sketch(lib: Path, build: Path, core_objs: list[Path],
     return {"flash": text + data, "ram": data + bss, "elf": build / "Balance.elf"}
 
 
-#: cycles per step the firmware must stay within: 5 % of a 10 ms period at 16 MHz
-TARGET_CYCLES = 8000
+#: the share of the sample period one step may take at 16 MHz (the rest: the IMU read, the
+#: encoder interrupts, USB); 1/8: 20,000 cycles at 10 ms, 10,000 at 5 ms
+TARGET_FRACTION = 1 / 8
+F_CPU = 16_000_000
+
+
+def period_us(folder: Path) -> int:
+    text = next(folder.glob("*_gains.h")).read_text()
+    m = re.search(r"^#define \w+_TS_US (\d+)", text, flags=re.M)
+    if not m:
+        raise ValueError(f"{folder}: no *_TS_US in the gains header")
+    return int(m.group(1))
+
+
+def target_cycles(folder: Path) -> int:
+    """Cycles one step may take for the robot exported in ``folder``: TARGET_FRACTION of its
+    sample period at 16 MHz."""
+    return int(period_us(folder) * (F_CPU // 1_000_000) * TARGET_FRACTION)
 
 
 def robot_name(folder: Path) -> str:
@@ -509,21 +525,25 @@ def main(argv: list[str]) -> int:
     rows = []
     for arg in argv[2:]:
         folder = Path(arg)
-        rows.append((robot_name(folder), "balancing in place", bench(folder, still=True)))
-        rows.append((robot_name(folder), "all four set-point ramps live", bench(folder)))
+        target = target_cycles(folder)
+        rows.append((robot_name(folder), "balancing in place", bench(folder, still=True),
+                     target))
+        rows.append((robot_name(folder), "all four set-point ramps live", bench(folder),
+                     target))
         rows.append((robot_name(folder), "and every command changing at every sample",
-                     bench(folder, joystick=True)))
+                     bench(folder, joystick=True), target))
     worst = max(r[2]["worst"] for r in rows)
-    print(f"cycles per step: {worst} (worst case of every robot and mode; target"
-          f" <= {TARGET_CYCLES})")
-    for name, mode, r in rows:
-        verdict = "ok" if r["worst"] <= TARGET_CYCLES else "OVER"
+    over = [r for r in rows if r[2]["worst"] > r[3]]
+    print(f"cycles per step: {worst} (worst case of every robot and mode; target: 1/8 of each"
+          " robot's sample period; put the worst into [timing] controller_cycles)")
+    for name, mode, r, target in rows:
+        verdict = "ok" if r["worst"] <= target else "OVER"
         print(f"  {name}, {mode}: worst {r['worst']}, mean {r['mean']} over {r['samples']}"
-              f" armed samples ({r['worst'] / 16000:.3f} ms at 16 MHz) <= {TARGET_CYCLES}:"
+              f" armed samples ({r['worst'] / 16000:.3f} ms at 16 MHz) <= {target}:"
               f" {verdict}")
     print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step;"
           " measured bus voltage near nominal)")
-    return 0 if worst <= TARGET_CYCLES else 1
+    return 1 if over else 0
 
 
 if __name__ == "__main__":
