@@ -290,7 +290,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
                  filter_opts: FilterOptions | None = None,
                  robust_runs: int = ROBUST_RUNS,
                  turns: Sequence[Scenario] = TURN_SCENARIOS,
-                 mujoco: bool | None = None) -> Report:
+                 mujoco: bool | None = None, latency: float | None = None) -> Report:
     """Compute the report of a parameter file.
 
     Parameters
@@ -320,8 +320,14 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         yaw model (every part's ``Izz``); with the lab scenarios they make the top-view
         figure.
 
-    A design that is unstable as implemented is reported, not refused: the verdict
-    opens the page in a banner.
+    latency : float or None
+        Time from the sampling instant to the duty taking effect [s] (``--latency``);
+        default the ``[timing]`` table's.  The verdict, the scenarios (the exported
+        firmware's controller, ramps and limits, started armed), the robustness and the
+        MuJoCo sections use it.
+
+    Every design is reported, not refused: the verdict (ready, fragile or unstable)
+    opens the page in a banner, green only when ready.
 
     Raises
     ------
@@ -352,11 +358,18 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     orders = tuple(tilt if n == tilt.order else
                    design_complementary(order=n, Ts=tilt.Ts, fc=tilt.fc, method=tilt.method)
                    for n in ORDERS)
+    from dataclasses import replace
+
+    from .pipeline import firmware_config, loop_latency
+
+    lat = loop_latency(dr, latency)
     cfg = controller_config(dr, filt)
+    if params.robot.imu_ is not None and params.robot.battery_ is not None:
+        cfg = replace(cfg, firmware=firmware_config(dr, cfg))  # what is flashed
     runs = []
     for sc in scenarios:
         opts = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint, disturbance=sc.disturbance,
-                          disturbance_at=sc.disturbance_at, t_end=t_end)
+                          disturbance_at=sc.disturbance_at, t_end=t_end, latency=lat)
         runs.append(ScenarioRun(
             scenario=sc, nonlinear=simulate(cfg, dr.model.plant, params.robot, opts),
             linear=simulate_linear(d, opts, wheel_radius=dr.model.plant.r)))
@@ -372,17 +385,17 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         for sc in turns if ym is not None else ():
             opts = SimOptions(theta0=sc.theta0, setpoint=sc.setpoint,
                               disturbance=sc.disturbance, disturbance_at=sc.disturbance_at,
-                              t_end=t_end, yaw_setpoint=sc.yaw_setpoint)
+                              t_end=t_end, yaw_setpoint=sc.yaw_setpoint, latency=lat)
             turn_runs.append(TurnRun(scenario=sc, nonlinear=simulate(
                 cfg, dr.model.plant, params.robot, opts, yaw=ym)))
-    verdict = build_verdict(dr, filt)
+    verdict = build_verdict(dr, filt, latency=lat)
     robust = None
     if robust_runs and params.robot.battery is not None and params.robot.pwm is not None \
             and params.robot.encoder is not None:
         from .robust import run_robust
 
         robust = run_robust(params, design_opts, runs=int(robust_runs), design_file=design_file,
-                            filter_opts=filter_opts, scenario="tilt", seed=0)
+                            filter_opts=filter_opts, scenario="tilt", seed=0, latency=lat)
     verified = None
     if mujoco is None:
         import importlib.util
@@ -393,7 +406,13 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         from .verify import run_verify
 
         try:
-            verified = run_verify(params, design_opts, filter_opts, design_file=design_file)
+            from dataclasses import replace as _replace
+
+            from .verify import VerifyOptions
+
+            verified = run_verify(params, design_opts, filter_opts,
+                                  _replace(VerifyOptions(), latency=lat),
+                                  design_file=design_file)
         except ParameterError:  # a lumped robot without Ixx/Izz: the 3D model cannot be built
             verified = None
     from .params import plausibility
@@ -423,7 +442,7 @@ def _views(params, dr, filt, verdict, runs) -> ReportViews:
     loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins,
                            label="ideal state feedback")]
     if verdict.stable:
-        lp = build_loop(dr, filt)
+        lp = build_loop(dr, filt, latency=verdict.latency)
         loops.append(loop_response(lp.Phi, lp.Gamma, lp.K, lp.Ts, margins=verdict.margins,
                                    label="as implemented"))
     scen = [(run.scenario.title, run.nonlinear.t, run.nonlinear.x,

@@ -10,6 +10,7 @@ import typer
 from ..cli_common import (
     DesignFileOpt,
     FcOpt,
+    LatencyOpt,
     MethodOpt,
     NoIntegralOpt,
     OrderOpt,
@@ -22,6 +23,7 @@ from ..cli_common import (
     check_folder,
     design_options,
     filter_options,
+    latency_option,
     load_params_arg,
     write_files,
 )
@@ -39,6 +41,7 @@ def report_cmd(
     order: OrderOpt = None,
     fc: FcOpt = None,
     method: MethodOpt = None,
+    latency: LatencyOpt = None,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", metavar="DIR", help="Folder for report.html, summary.md and the"
         " figures (created with its parents); default: reports/<parameter file name>/.",
@@ -56,7 +59,8 @@ def report_cmd(
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)  # before the work: a refused folder costs nothing
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral, q_file),
-                          design_file=design, filter_opts=filter_options(order, fc, method))
+                          design_file=design, filter_opts=filter_options(order, fc, method),
+                          latency=latency_option(latency))
     files = render_report(report)
     write_files(folder, files, inputs)
 
