@@ -2,8 +2,12 @@
 
 :func:`build_comparison` takes saved designs (``balbot design -o``) and/or input weights R
 to design on the fly, all for one parameter file and one tilt filter; every entry is
-judged by the one verdict (:func:`balbot_cli.pipeline.build_verdict`) and simulated in
-the lab's position-step scenario on the nonlinear robot.  Nothing here prints or writes.
+judged by the one verdict (:func:`balbot_cli.pipeline.build_verdict`: ready, fragile or
+unstable as implemented, with the failed floors) with the robot's latency (``[timing]``, or
+``latency``) and simulated in the catalogue's position-step scenario
+(:mod:`balbot_cli.scenarios`: 0.1 m from upright, the set-point ramped at ``[setpoints]
+speed``) on the nonlinear robot with the exported firmware's controller, as ``balbot
+simulate --setpoint 0.1 --theta0 0`` runs it, with the same latency.  Nothing here prints or writes.
 """
 
 from __future__ import annotations
@@ -14,12 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .params import ParamsFile
+from .scenarios import STEP, T_END
 
 __all__ = ["CompareEntry", "Comparison", "build_comparison", "render_comparison",
            "comparison_to_dict", "parse_r_list", "STEP"]
 
-#: The compared scenario: a 0.1 m position step (the report's "step" scenario).
-STEP = 0.1
+# The compared scenario: the catalogue's position step STEP [m] (balbot_cli.scenarios; the
+# name stays importable from here), ramped at [setpoints] speed, T_END [s].
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,12 +35,14 @@ class CompareEntry:
     verdict: object
     loops: tuple  # (ideal, implemented or None) LoopResponse
     step: object  # SimResult of the position step
+    latency: float = 0.0  # [s] of the verdict and the step
 
 
 @dataclass(frozen=True, eq=False)
 class Comparison:
     entries: tuple[CompareEntry, ...]
     t_end: float
+    ramp_speed: float = float("inf")  # the step's set-point ramp [m/s]
 
 
 def parse_r_list(text: str) -> list[float]:
@@ -57,8 +64,12 @@ def parse_r_list(text: str) -> list[float]:
 
 def build_comparison(params: ParamsFile, *, design_files: Sequence[Path] = (),
                      r_values: Sequence[float] = (), filter_opts=None,
-                     t_end: float = 10.0) -> Comparison:
-    """Entries for each saved design, then one per R (the file's other design defaults)."""
+                     t_end: float = T_END, latency: float | None = None) -> Comparison:
+    """Entries for each saved design, then one per R (the file's other design defaults).
+
+    ``latency`` [s] (``--latency``; ``None``: the robot's ``[timing]``) is in each entry's
+    verdict, its loop as implemented and its simulated step.
+    """
     from .pipeline import (
         DesignOptions,
         FilterOptions,
@@ -68,8 +79,10 @@ def build_comparison(params: ParamsFile, *, design_files: Sequence[Path] = (),
         build_verdict,
         controller_config,
         load_design_file,
+        loop_latency,
     )
     from .simulate import SimOptions, simulate
+    from .verify import as_exported
     from .views import design_loop, loop_response
 
     items = [(Path(f).name, f"design file {Path(f).name}", load_design_file(Path(f), params))
@@ -80,18 +93,22 @@ def build_comparison(params: ParamsFile, *, design_files: Sequence[Path] = (),
     for label, source, dr in items:
         d = dr.design
         filt = build_filter(params, filter_opts or FilterOptions(), ts=d.Ts)
-        verdict = build_verdict(dr, filt)
+        lat = loop_latency(dr, latency)
+        verdict = build_verdict(dr, filt, latency=lat)
         ideal = loop_response(*design_loop(d), d.Ts, margins=d.margins, label=label)
         impl = None
         if verdict.stable:
-            lp = build_loop(dr, filt)
+            lp = build_loop(dr, filt, latency=lat)
             impl = loop_response(lp.Phi, lp.Gamma, lp.K, lp.Ts, margins=verdict.margins,
                                  label=f"{label}, as implemented")
-        step = simulate(controller_config(dr, filt), dr.model.plant, params.robot,
-                        SimOptions(theta0=0.0, setpoint=STEP, t_end=t_end))
+        step = simulate(as_exported(dr, controller_config(dr, filt)), dr.model.plant,
+                        params.robot, SimOptions(theta0=0.0, setpoint=STEP, t_end=t_end,
+                                                 latency=lat))
         entries.append(CompareEntry(label=label, source=source, design_result=dr,
-                                    verdict=verdict, loops=(ideal, impl), step=step))
-    return Comparison(entries=tuple(entries), t_end=t_end)
+                                    verdict=verdict, loops=(ideal, impl), step=step,
+                                    latency=lat))
+    return Comparison(entries=tuple(entries), t_end=t_end,
+                      ramp_speed=float(params.robot.setpoints.speed))
 
 
 def _g(x, fmt: str = ".4g") -> str:
@@ -125,7 +142,9 @@ def _rows(c: Comparison) -> list[tuple[str, list[str]]]:
     add("slowest pole |z|", lambda e: _g(abs(e.design_result.design.pole_info[0].z), ".5f"))
     add("slowest tau [s]", lambda e: _g(e.design_result.design.pole_info[0].tau))
     add("least damping zeta", lambda e: _g(min(p.zeta for p in e.design_result.design.pole_info)))
-    add("verdict (as implemented)", lambda e: "stable" if e.verdict.stable else "UNSTABLE")
+    add("latency [ms]", lambda e: _g(e.latency * 1e3, ".4g"))
+    add("verdict (as implemented)", lambda e: e.verdict.level)
+    add("failed floors", lambda e: ", ".join(f.name for f in _failed(e)) or "-")
     add("spectral radius", lambda e: _g(e.verdict.spectral_radius, ".5f"))
     for tag, get in (("ideal", lambda e: e.design_result.design.margins),
                      ("impl.", lambda e: e.verdict.margins)):
@@ -154,19 +173,35 @@ def _rows(c: Comparison) -> list[tuple[str, list[str]]]:
     return rows
 
 
+def _failed(e: CompareEntry) -> tuple:
+    """The failed floors of an entry's verdict (:class:`balbot_cli.readiness.Floor`)."""
+    r = e.verdict.readiness
+    return () if r is None else tuple(r.failed)
+
+
 def render_comparison(c: Comparison) -> str:
     from .textfmt import table
 
     head = ["", *(e.label for e in c.entries)]
     body = [[name, *cells] for name, cells in _rows(c)]
-    return (f"{len(c.entries)} designs; step: {STEP:g} m position step, nonlinear simulation"
-            f" with sensors and limits, {c.t_end:g} s\n"
-            + table(head, body, align="l" + "r" * len(c.entries)))
+    ramp = "" if c.ramp_speed == float("inf") else f" ramped at {c.ramp_speed:g} m/s,"
+    notes = [f"{e.label}: {e.verdict.readiness.summary()}" for e in c.entries
+             if e.verdict.readiness is not None and e.verdict.level != "ready"]
+    return (f"{len(c.entries)} designs; verdicts and step with the latency; step: {STEP:g} m"
+            f" position step,{ramp} nonlinear simulation with sensors and limits,"
+            f" {c.t_end:g} s\n"
+            + table(head, body, align="l" + "r" * len(c.entries))
+            + "".join(f"\n{line}" for line in notes))
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
 
 
 def comparison_to_dict(c: Comparison) -> dict:
     from .design import design_to_dict, margins_to_dict
     from .loop import verdict_to_dict
+    from .readiness import readiness_to_dict
     from .views import peaks_to_dict
 
     out = []
@@ -177,12 +212,17 @@ def comparison_to_dict(c: Comparison) -> dict:
             "label": e.label, "source": e.source,
             "design": design_to_dict(e.design_result.design),
             "implemented": verdict_to_dict(e.verdict),
+            "verdict": {"level": e.verdict.level,
+                        "failed": [] if e.verdict.readiness is None
+                        else readiness_to_dict(e.verdict.readiness)["failed"]},
+            "latency_s": e.latency,
             "margins_implemented": None if e.verdict.margins is None
             else margins_to_dict(e.verdict.margins),
             "sensitivity": {"ideal": peaks_to_dict(e.loops[0]),
                             "implemented": None if e.loops[1] is None
                             else peaks_to_dict(e.loops[1])},
-            "step": {"setpoint": STEP, "verdict": s.verdict, "stable": s.stable,
+            "step": {"setpoint": STEP, "ramp_speed": _finite(c.ramp_speed),
+                     "verdict": s.verdict, "stable": s.stable,
                      "peak_voltage": s.peak_voltage, "max_abs_theta": s.max_abs_theta,
                      "metrics": None if st is None else {
                          "rise_time": st.rise_time, "overshoot": st.overshoot,

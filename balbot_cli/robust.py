@@ -19,11 +19,20 @@ lab-grade defaults when it is absent).  For each sampled robot:
    perturbed plant, with the battery's gain ``V_bus / V_nominal`` in the input; its
    spectral radius and its gain interval (:func:`gain_intervals`).
 
-Scenarios: ``tilt`` (start at rest tilted 5 deg), ``step`` (0.1 m position step from
-upright), ``disturbance`` (1 V input disturbance from 1 s, from upright); ``all`` runs the
-three.  A run *fell* (|theta| > 45 deg), is *unstable* (:func:`balbot_cli.simulate.run_verdict`:
-fell, limit cycle or sustained saturation) or *settled* (the settling condition of
-:class:`~balbot_cli.simulate.SimSummary` holds to the end).
+Scenarios (sizes from the one catalogue, :mod:`balbot_cli.scenarios`): ``tilt`` (start at
+rest tilted 5 deg), ``step`` (0.1 m position step from upright), ``disturbance`` (1 V input
+disturbance from 1 s, from upright); ``all`` runs the three.  The vectorized engine runs
+the plain control law, so the step is a raw step (not ramped at ``[setpoints] speed`` as
+``simulate``'s exported firmware ramps it).  A run *fell* (|theta| > 45 deg), is
+*unstable* (:func:`balbot_cli.simulate.run_verdict`: fell, limit cycle or sustained
+saturation) or *settled* (the settling condition of :class:`~balbot_cli.simulate.SimSummary`
+holds to the end).
+
+Latency: the robot's ``[timing]`` latency (or ``--latency``) is in both the linear check
+(the exact delayed ZOH of each sampled plant, :func:`implemented_loops`) and the nonlinear
+runs (:class:`~balbot_cli.simulate.SimOptions` ``latency``).  The nominal design's
+ready/fragile/unstable verdict (:func:`balbot_cli.pipeline.build_verdict`, with that
+latency) heads the answer, with its failed floors.
 
 Chunks: :func:`prepare` builds a picklable :class:`Setup`; :func:`run_chunk` runs the
 runs ``start..stop-1`` of it (run ``i`` depends only on the seed and ``i``, never on the
@@ -43,6 +52,7 @@ import numpy as np
 from .bodies import robot_bodies
 from .errors import OptionError, ParameterError
 from .plant import PlantParams, motor_model, plant_params
+from .scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT
 from .simbatch import BatchPlant, BatchSensors, chunk_runs, noise_array, pitch_mounting, run_batch
 from .simulate import SimOptions, sensor_model
 from .textfmt import table
@@ -54,38 +64,39 @@ if TYPE_CHECKING:
     from .controller import ControllerConfig
     from .design import Design
     from .estimators import ComplementaryFilter
+    from .loop import Verdict
     from .params import ParamsFile, Robot
     from .pipeline import DesignOptions, FilterOptions
 
 __all__ = ["SCENARIOS", "Scenario", "Setup", "Chunk", "ScenarioStats", "LinearStats",
            "RobustResult", "scenario_options", "prepare", "run_chunk", "combine", "run_robust",
-           "plants_from_samples", "linear_check", "implemented_loops", "gain_intervals",
+           "plants_from_samples", "linear_check", "implemented_loops", "delayed_gammas",
+           "gain_intervals", "TILT", "STEP", "DISTURBANCE", "DISTURBANCE_AT", "T_END",
            "robust_to_dict", "robust_to_csv", "render_robust", "robust_svg", "MAX_RUNS"]
 
 Scenario = Literal["tilt", "step", "disturbance"]
 SCENARIOS: tuple[str, ...] = ("tilt", "step", "disturbance")
-#: Default scenario sizes: initial tilt [rad], position step [m], input disturbance [V]
-#: from DISTURBANCE_AT [s].
-TILT = math.radians(5.0)
-STEP = 0.1
-DISTURBANCE = 1.0
-DISTURBANCE_AT = 1.0
+# Default scenario sizes, the catalogue's (balbot_cli.scenarios; the names stay importable
+# from here): initial tilt TILT [rad], position step STEP [m], input disturbance
+# DISTURBANCE [V] from DISTURBANCE_AT [s], each run T_END [s].
 MAX_RUNS = 10_000_000
 PERCENTILES = (5, 50, 95)
 METRICS = (("settling_time", "s"), ("overshoot", "%"), ("peak_voltage", "V"),
            ("max_tilt", "rad"))
 
 
-def scenario_options(name: str, *, t_end: float = 10.0, theta0: float = TILT,
-                     setpoint: float = STEP, disturbance: float = DISTURBANCE) -> SimOptions:
-    """The :class:`SimOptions` of scenario ``name``."""
+def scenario_options(name: str, *, t_end: float = T_END, theta0: float = TILT,
+                     setpoint: float = STEP, disturbance: float = DISTURBANCE,
+                     latency: float | None = None) -> SimOptions:
+    """The :class:`SimOptions` of scenario ``name``, with the duty landing ``latency`` [s]
+    after each sampling instant (``None``: the simulator's default)."""
     if name == "tilt":
-        return SimOptions(theta0=theta0, t_end=t_end)
+        return SimOptions(theta0=theta0, t_end=t_end, latency=latency)
     if name == "step":
-        return SimOptions(theta0=0.0, setpoint=setpoint, t_end=t_end)
+        return SimOptions(theta0=0.0, setpoint=setpoint, t_end=t_end, latency=latency)
     if name == "disturbance":
         return SimOptions(theta0=0.0, disturbance=disturbance, disturbance_at=DISTURBANCE_AT,
-                          t_end=t_end)
+                          t_end=t_end, latency=latency)
     raise OptionError("--scenario", f"I don't know the scenario {name!r}; I know: tilt, step,"
                       " disturbance, all")
 
@@ -207,15 +218,35 @@ def _zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarra
     return out[:, :4, :4], out[:, :4, 4:]
 
 
+def delayed_gammas(A: np.ndarray, B: np.ndarray, ts: float, latency: float
+                   ) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`balbot_cli.discretize.zoh_delayed` of ``m`` plants at once: ``(Gamma0 (m, 4, 1),
+    Gamma1 (m, 4, 1), d)`` with ``latency = d Ts + delta``: ``Gamma0`` the ZOH input matrix
+    over ``Ts - delta``, ``Gamma1 = Phi(Ts - delta) Gamma(delta)`` (batched :func:`_zoh`);
+    ``delta = 0``: ``Gamma0`` the plain ZOH ``Gamma``, ``Gamma1 = 0``."""
+    from .discretize import split_latency
+
+    d, delta = split_latency(latency, ts)
+    if delta == 0.0:
+        _, g0 = _zoh(A, B, ts)
+        return g0, np.zeros_like(g0), d
+    phi_late, g0 = _zoh(A, B, ts - delta)
+    _, g_early = _zoh(A, B, delta)
+    return g0, phi_late @ g_early, d
+
+
 def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window: int, *,
                       A: np.ndarray, B: np.ndarray, Phi: np.ndarray, Gamma: np.ndarray,
-                      imu_height: float, gravity: float, wheel_radius: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      imu_height: float, gravity: float, wheel_radius: np.ndarray,
+                      latency: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`balbot_cli.loop.implemented_loop` for ``m`` plants at once (same equations,
     same state order): ``(Phi_L (m, s, s), Gamma_L (m, s, 1), K_L (m, 1, s))``.
 
     ``design`` gives the controller (``K``, ``Ki``, ``Ts``); ``A``, ``B`` (m, 4, 4/1) the
-    true plants' continuous models, ``Phi``, ``Gamma`` their exact ZOH.
+    true plants' continuous models, ``Phi``, ``Gamma`` their exact ZOH.  ``latency`` [s]:
+    the duty lands that long after the sampling instant; each plant's split ZOH
+    (:func:`delayed_gammas`) goes into :func:`balbot_cli.loop.delay_loop`, which adds the
+    ``d`` whole samples as a delay line (``s + d`` states).
     """
     ts = float(design.Ts)
     d = np.asarray(tilt.hp_incr_num, dtype=float)
@@ -262,6 +293,11 @@ def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window
     phi_l = np.swapaxes(out[:, :size, :], 1, 2)
     gamma_l = out[:, size, :, None]
     k_l = -ctrl[:, None, :size]
+    if latency:
+        from .loop import delay_loop
+
+        g0, g1, whole = delayed_gammas(A, B, ts, float(latency))
+        phi_l, gamma_l, k_l = delay_loop(phi_l, gamma_l, k_l, g0, g1, whole)
     return phi_l, gamma_l, k_l
 
 
@@ -356,14 +392,15 @@ class LinearStats:
 
 def linear_check(design: Design, tilt: ComplementaryFilter, velocity_window: int,
                  plants: list[PlantParams], *, bus_scale: np.ndarray, imu_height: float,
-                 margins: bool = True) -> LinearStats:
-    """The implemented loop of the nominal controller on each perturbed plant (batched)."""
+                 margins: bool = True, latency: float = 0.0) -> LinearStats:
+    """The implemented loop of the nominal controller on each perturbed plant (batched),
+    with the duty landing ``latency`` [s] after the sampling instant."""
     a, b = _linear_ab(plants, np.asarray(bus_scale, dtype=float))
     phi, gam = _zoh(a, b, float(design.Ts))
     r = np.array([p.r for p in plants])
     pl, gl, kl = implemented_loops(design, tilt, velocity_window, A=a, B=b, Phi=phi,
                                    Gamma=gam, imu_height=imu_height, gravity=plants[0].g,
-                                   wheel_radius=r)
+                                   wheel_radius=r, latency=latency)
     with np.errstate(all="ignore"):
         roots = np.linalg.eigvals(pl - gl @ kl)
         rho = np.max(np.abs(roots), axis=1)
@@ -393,6 +430,8 @@ class Setup:
     seed: int
     source: str
     tolerance_given: bool
+    latency: float = 0.0
+    nominal: Verdict | None = None  # the nominal design's verdict (with the latency)
 
 
 @dataclass(frozen=True, eq=False)
@@ -412,25 +451,33 @@ _RUN_FIELDS = ("fell", "stable", "settled", "settling_time", "overshoot", "peak_
 
 def prepare(params: ParamsFile, design_opts: DesignOptions | None = None, *,
             filter_opts: FilterOptions | None = None, design_file: Path | None = None,
-            scenario: str = "tilt", seed: int = 0, t_end: float = 10.0,
+            scenario: str = "tilt", seed: int = 0, t_end: float = T_END,
             theta0: float = TILT, setpoint: float = STEP,
-            disturbance: float = DISTURBANCE, tolerance: Tolerance | None = None) -> Setup:
-    """The nominal design and controller of ``params`` and the scenario(s) to run."""
-    from .pipeline import controller_config, resolve_controller
+            disturbance: float = DISTURBANCE, tolerance: Tolerance | None = None,
+            latency: float | None = None) -> Setup:
+    """The nominal design and controller of ``params``, its verdict, and the scenario(s) to
+    run; ``latency`` [s] (``--latency``; ``None``: the robot's ``[timing]``) goes into the
+    linear check and the nonlinear runs."""
+    from .pipeline import build_verdict, controller_config, loop_latency, resolve_controller
 
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise OptionError("--seed", f"expected an integer >= 0, got {seed!r}")
     names = SCENARIOS if scenario == "all" else (scenario,)
-    scen = tuple((nm, scenario_options(nm, t_end=t_end, theta0=theta0, setpoint=setpoint,
-                                       disturbance=disturbance)) for nm in names)
+    if any(nm not in SCENARIOS for nm in names):
+        scenario_options(names[0])  # the one-line --scenario error
     dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
+    lat = loop_latency(dr, latency)
+    scen = tuple((nm, scenario_options(nm, t_end=t_end, theta0=theta0, setpoint=setpoint,
+                                       disturbance=disturbance, latency=lat)) for nm in names)
+    nominal = build_verdict(dr, filt, latency=lat)
     cfg = controller_config(dr, filt)
     robot = params.robot
     tol = tolerance if tolerance is not None else (robot.tolerance or Tolerance())
     pars = parameters(robot, tol, nominal_motor=motor_model(robot.motor))
     return Setup(cfg=cfg, design=dr.design, tilt=filt.tilt, velocity_window=filt.velocity.N,
                  robot=robot, parameters=pars, scenarios=scen, seed=seed, source=params.source,
-                 tolerance_given=tolerance is not None or robot.tolerance is not None)
+                 tolerance_given=tolerance is not None or robot.tolerance is not None,
+                 latency=lat, nominal=nominal)
 
 
 def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
@@ -450,7 +497,9 @@ def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
         ts = float(setup.cfg.Ts)
         n = int(math.floor(opts.t_end / ts + 1e-9)) + 1
         noise = noise_array([run_streams(setup.seed, int(i))[1] for i in runs], n)
-        res = run_batch(setup.cfg, bp, sens, opts, v_bus=v_bus, noise=noise)
+        # opts.latency None: the robot's (SimOptions' convention; the engine has no robot)
+        res = run_batch(setup.cfg, bp, sens, opts, v_bus=v_bus, noise=noise,
+                        latency=float(robot.latency))
         sums = res.summaries()
         fields = {k: np.empty(runs.size, dtype=bool if k in ("fell", "stable", "settled")
                               else float) for k in _RUN_FIELDS}
@@ -465,7 +514,7 @@ def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
         scen[name] = fields
     lin = linear_check(setup.design, setup.tilt, setup.velocity_window, plants,
                        bus_scale=v_bus / _nominal_bus(setup.cfg),
-                       imu_height=float(robot.imu.position[2]))
+                       imu_height=float(robot.imu.position[2]), latency=setup.latency)
     return Chunk(runs=runs, values=smp.values, scenarios=scen, linear=lin)
 
 
@@ -520,6 +569,8 @@ class RobustResult:
     failed: np.ndarray
     worst: int
     influence: tuple[tuple[str, float], ...]
+    latency: float = 0.0
+    nominal: Verdict | None = None  # the nominal design's verdict (Setup.nominal)
 
 
 def _pct(v: np.ndarray) -> tuple[float, float, float] | None:
@@ -568,7 +619,8 @@ def combine(setup: Setup, chunks: list[Chunk]) -> RobustResult:
         values=values, scenarios=tuple(stats), linear=lin,
         linear_unstable=float((~lin.stable).mean()), margin_percentiles=margins,
         failed=failed, worst=worst, influence=_influence(setup.parameters, values, failed,
-                                                         lin.spectral_radius))
+                                                         lin.spectral_radius),
+        latency=setup.latency, nominal=setup.nominal)
 
 
 def _influence(pars: tuple[Parameter, ...], values: np.ndarray, failed: np.ndarray,
@@ -618,12 +670,43 @@ def _pct_dict(p) -> dict | None:
     return None if p is None else {f"p{q}": _num(v) for q, v in zip(PERCENTILES, p, strict=True)}
 
 
+def _nominal_dict(res: RobustResult) -> dict | None:
+    """The nominal design's verdict: level, failed floors (as ``design --json``'s)."""
+    v = res.nominal
+    if v is None:
+        return None
+    failed = []
+    if v.readiness is not None:
+        from .readiness import readiness_to_dict
+
+        failed = readiness_to_dict(v.readiness)["failed"]
+    return {"level": v.level, "stable": v.stable, "spectral_radius": _num(v.spectral_radius),
+            "failed": failed}
+
+
+def _nominal_lines(res: RobustResult) -> list[str]:
+    """Two lines of text: the latency, and the nominal design's verdict."""
+    lines = [f"latency {res.latency * 1e3:.4g} ms (linear check and nonlinear runs)"]
+    v = res.nominal
+    if v is not None:
+        if v.readiness is not None:
+            summary = v.readiness.summary()
+        elif v.stable:
+            summary = "stable as implemented"
+        else:
+            summary = "UNSTABLE as implemented"
+        lines.append(f"nominal design: {summary}")
+    return lines
+
+
 def robust_to_dict(res: RobustResult) -> dict:
     """JSON-ready result (SI units)."""
     w = res.worst
     return {
         "runs": res.runs, "first": res.first, "seed": res.seed, "source": res.source,
         "tolerance": "file" if res.tolerance_given else "defaults",
+        "latency_s": res.latency,
+        "nominal": _nominal_dict(res),
         "parameters": [{"name": p.name, "unit": p.unit, "nominal": _num(p.nominal),
                         "spread": p.spread.describe(p.unit)} for p in res.parameters],
         "scenarios": [{
@@ -708,7 +791,7 @@ def render_robust(res: RobustResult) -> str:
     infl = ", ".join(f"{n} ({c:.2f})" for n, c in res.influence[:3])
     wi = int(res.run_index[w])
     return "\n".join([
-        head, "", t1, "", t2, "", t3, "",
+        head, *_nominal_lines(res), "", t1, "", t2, "", t3, "",
         f"worst run: {wi} (re-run: balbot robust --seed {res.seed} --first {wi} --runs 1)",
         t4, "", f"most influential (|correlation| with failure): {infl}",
         "unstable: fell, limit cycle or sustained saturation (README, \"Simulation verdicts\");"

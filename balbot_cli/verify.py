@@ -11,18 +11,31 @@ site).  Per sample ``k`` (``t_k = k Ts``), as :func:`balbot_cli.simulate.simulat
    ``N cpr / 2 pi`` counts per rad; ``floor`` and the IMU quantized to its bits unless
    ``ideal_sensors``; no noise either way).
 2. :meth:`balbot_cli.controller.Controller.step`, the specification the C controller is
-   tested against (estimator reset to the first accelerometer tilt at ``k = 0``).
-3. Left and right voltages (PWM-quantized ``duty V_bus / (2^bits - 1)``) held over
-   ``[t_k, t_{k+1})``: ``Ts / timestep`` MuJoCo steps, with balbot's rolling friction
-   applied as a torque on each wheel before each step (:func:`balbot_cli.mjcf.rolling_friction`).
+   tested against, with the exported firmware's configuration (:func:`as_exported`:
+   arming, checks, limits, set-point ramps), started armed at ``k = 0`` with the
+   estimator reset to the first accelerometer tilt, as balbot's simulator starts it.
+3. Left and right voltages (PWM-quantized ``duty V_bus / (2^bits - 1)``) computed at
+   ``t_k`` take effect at ``t_k + latency`` (the robot's ``[timing]`` latency or
+   ``--latency``, ``latency = d Ts + delta``, ``0 <= delta < Ts``) and are held until the
+   next command lands: over ``[t_k, t_{k+1})`` the wheels get the command of sample
+   ``k - d - 1`` until ``t_k + delta`` and that of sample ``k - d`` after it (none yet:
+   0 V), as in :func:`balbot_cli.discretize.zoh_delayed`.  The interval is ``Ts /
+   timestep`` MuJoCo steps; the step that contains ``t_k + delta`` is cut in two at it
+   (``model.opt.timestep`` set to the two parts for those two steps), so the duty lands
+   exactly at ``t_k + latency``, not at the nearest step (a switch within ``1e-9 Ts`` of a
+   step boundary is taken at the boundary).  Balbot's rolling friction is applied as a
+   torque on each wheel before each step (:func:`balbot_cli.mjcf.rolling_friction`).
 
-Scenarios: ``tilt`` (start at ``theta0`` at rest), ``step`` (position set-point step),
-``turn`` (heading step: the controller's ``psi_ref`` is fixed at 0, so the turn is an
-initial heading error in the encoders, ``-turn``; the robot then turns by ``+turn``).
+Scenarios (sizes from :mod:`balbot_cli.scenarios`): ``tilt`` (start at ``theta0`` at rest),
+``step`` (position set-point step from upright, ramped by the firmware at ``[setpoints]
+speed``), ``turn`` (heading step: the controller's ``psi_ref`` is fixed
+at 0, so the turn is an initial heading error in the encoders, ``-turn``; the robot then
+turns by ``+turn``).
 
 balbot's side: :func:`balbot_cli.simulate.simulate` (the planar nonlinear model, with
-ideal sensors when the MuJoCo run has them), and for the heading the decoupled linear yaw
-loop :func:`balbot_cli.yaw.yaw_step` (balbot's simulator has no yaw).  Compared: rms and
+ideal sensors when the MuJoCo run has them, and the same latency), and for the heading the
+decoupled linear yaw loop :func:`balbot_cli.yaw.yaw_step` (balbot's simulator has no yaw;
+the yaw loop there has no latency).  Compared: rms and
 max differences of ``theta``, of the position (MuJoCo: the axle midpoint's displacement
 along the initial heading; balbot: ``r gamma``) and of ``psi`` (MuJoCo: the chassis'
 heading).
@@ -43,6 +56,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import OptionError
+from .scenarios import STEP, T_END, TILT, TURN
 
 __all__ = [
     "SCENARIOS",
@@ -54,6 +68,8 @@ __all__ = [
     "VerifyResult",
     "mujoco_closed_loop",
     "balbot_closed_loop",
+    "switch_steps",
+    "as_exported",
     "agreement",
     "linearization_check",
     "run_verify",
@@ -74,19 +90,22 @@ class VerifyOptions:
     """What ``balbot verify`` runs (SI units).
 
     ``scenarios``: a subset of :data:`SCENARIOS`; ``theta0`` [rad] initial tilt of
-    ``tilt``; ``setpoint`` [m] of ``step``; ``turn`` [rad] heading step of ``turn``;
-    ``t_end`` [s] per scenario; ``timestep`` [s] and ``integrator`` of MuJoCo;
-    ``ideal_sensors``: no quantization of IMU and encoders (both engines).
+    ``tilt``; ``setpoint`` [m] of ``step``; ``turn`` [rad] heading step of ``turn``
+    (defaults: the catalogue's, :mod:`balbot_cli.scenarios`); ``t_end`` [s] per scenario;
+    ``timestep`` [s] and ``integrator`` of MuJoCo; ``ideal_sensors``: no quantization of
+    IMU and encoders (both engines); ``latency`` [s]: from the sampling instant to the new
+    duty taking effect (both engines; ``None``: the robot's ``[timing]``).
     """
 
     scenarios: tuple[str, ...] = SCENARIOS
-    theta0: float = math.radians(5.0)
-    setpoint: float = 0.2
-    turn: float = math.radians(90.0)
-    t_end: float = 5.0
+    theta0: float = TILT
+    setpoint: float = STEP
+    turn: float = TURN
+    t_end: float = T_END
     timestep: float = 1e-3
     integrator: str = "RK4"
     ideal_sensors: bool = True
+    latency: float | None = None
 
     def __post_init__(self) -> None:
         bad = [s for s in self.scenarios if s not in SCENARIOS]
@@ -105,12 +124,19 @@ class VerifyOptions:
                               f" {math.degrees(self.turn):g} deg")
         if not (math.isfinite(self.t_end) and 0 < self.t_end <= 60):
             raise OptionError("--t-end", f"expected 0 < t_end <= 60 s, got {self.t_end:g}")
+        if self.latency is not None and (
+                isinstance(self.latency, bool) or not isinstance(self.latency, int | float)
+                or not (math.isfinite(self.latency) and self.latency >= 0)):
+            raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got"
+                              f" {self.latency!r}")
 
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """One closed-loop run: ``t``, ``theta`` [rad], ``position`` [m], ``psi`` [rad], the
-    held voltages ``u_l``, ``u_r`` [V] (all (n,)); ``fell``: |theta| > 45 deg;
+    held voltages ``u_l``, ``u_r`` [V] (all (n,); with a latency ``d Ts + delta``: the
+    voltages over ``[t_k + delta, t_{k+1})``, the commands of sample ``k - d``);
+    ``fell``: |theta| > 45 deg;
     ``slip_position`` [m], ``slip_heading`` [rad]: the largest gap between the wheels'
     odometry (``r (theta + mean wheel angle)``, ``(r/w) (right - left)``) and the true
     motion (MuJoCo: wheels slipping on the floor; 0 for balbot, which assumes rolling)."""
@@ -193,6 +219,8 @@ class VerifyResult:
     yaw: object  # balbot_cli.yaw.YawDesign
     interaction: object  # balbot_cli.yaw.Interaction
     contact: object = field(default=None)  # balbot_cli.mjcf.ContactModel
+    latency: float = 0.0  # [s], both engines
+    ramp_speed: float = math.inf  # the step's set-point ramp [m/s]
 
 
 # --------------------------------------------------------------------------- MuJoCo
@@ -201,23 +229,58 @@ def _unwrap_add(prev: float, new: float) -> float:
     return new + 2 * math.pi * round((prev - new) / (2 * math.pi))
 
 
-def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoint: float = 0.0,
-                       heading_error: float = 0.0, t_end: float = 5.0, timestep: float = 1e-3,
-                       integrator: str = "RK4", ideal_sensors: bool = True,
-                       contact=None) -> Trajectory:
-    """The controller ``cfg`` on the 3D MuJoCo model (module docstring)."""
-    import mujoco
+def switch_steps(ts: float, timestep: float, latency: float
+                 ) -> tuple[int, tuple[float, ...], int]:
+    """How one sample interval is stepped with the latency: ``(d, steps, at)``.
 
-    from . import mjcf
-    from .controller import Controller
-    from .estimators import Measurements
-    from .simulate import quantize
+    ``latency = d Ts + delta``; ``steps``: the MuJoCo step lengths [s] of ``[t_k, t_{k+1})``
+    (they sum to ``Ts``), with a boundary exactly at ``delta``: ``Ts / timestep`` steps, the
+    one containing ``delta`` cut in two; ``at``: the number of steps before ``delta``, where
+    the new command is applied.  A ``delta`` within ``1e-9 Ts`` of a step boundary is that
+    boundary (no sliver step).
 
-    ts = float(cfg.Ts)
+    Raises
+    ------
+    OptionError
+        ``--timestep`` when it does not divide ``Ts``; ``--latency`` when out of range.
+    """
+    from .discretize import split_latency
+    from .errors import InputError
+
     sub = int(round(ts / timestep))
     if sub < 1 or abs(sub * timestep - ts) > 1e-9 * ts:
         raise OptionError("--timestep", f"expected a divisor of the sample time {ts:g} s,"
                           f" got {timestep:g} s")
+    try:
+        d, delta = split_latency(latency, ts)
+    except InputError as exc:
+        raise OptionError("--latency", str(exc).removeprefix("latency: ")) from None
+    h = ts / sub
+    j = delta / h  # delta < Ts (1 - 1e-9): j < sub (1 - 1e-9)
+    near = round(j)
+    if abs(j - near) <= 1e-9 * sub:  # on a step boundary
+        return d, (h,) * sub, near
+    whole = math.floor(j)
+    first = delta - whole * h
+    return d, (h,) * whole + (first, h - first) + (h,) * (sub - whole - 1), whole + 1
+
+
+def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoint: float = 0.0,
+                       heading_error: float = 0.0, t_end: float = 5.0, timestep: float = 1e-3,
+                       integrator: str = "RK4", ideal_sensors: bool = True,
+                       contact=None, latency: float = 0.0) -> Trajectory:
+    """The controller ``cfg`` on the 3D MuJoCo model (module docstring), the duty computed
+    at ``t_k`` taking effect at ``t_k + latency`` [s]."""
+    import mujoco
+
+    from . import mjcf
+    from .controller import MODE_ARMED, Controller
+    from .estimators import Measurements
+    from .simulate import quantize
+
+    ts = float(cfg.Ts)
+    whole, steps, at = switch_steps(ts, timestep, latency)
+    cut = len(steps) != int(round(ts / timestep))  # a step split at the switch
     model, data = mjcf.compile_model(mjcf.robot_mjcf(robot, bodies, plant, planar=False,
                                                      timestep=timestep, integrator=integrator,
                                                      contact=contact))
@@ -239,6 +302,8 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
     psi_prev = 0.0
     fell = False
     slip_pos = slip_psi = 0.0
+    commands: list[tuple[float, float]] = []  # (u_l, u_r) of samples 0..k
+    data.ctrl[:] = (0.0, 0.0)                 # no command has landed yet
     for k in range(n):
         mjcf.rolling_friction(model, data, smap)
         mujoco.mj_forward(model, data)
@@ -253,6 +318,7 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
                             tuple(float(v) for v in gyro))
         if k == 0:
             ctrl.reset(ctrl.estimator.accel_tilt(meas))
+            ctrl.mode = MODE_ARMED  # armed from the start, as balbot's simulator
         o = ctrl.step(meas, setpoint)
         u_l, u_r = o.duty_l * volt_per_duty, o.duty_r * volt_per_duty
         psi, theta = mjcf.heading_tilt(data)
@@ -265,15 +331,22 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
         if heading_error == 0.0:  # straight runs: the odometry is the path length
             slip_pos = max(slip_pos, abs(odo - pos))
         slip_psi = max(slip_psi, abs(odo_psi - psi))
-        out[k] = (theta, pos, psi, u_l, u_r)
+        commands.append((u_l, u_r))
+        landing = commands[k - whole] if k >= whole else None  # lands at t_k + delta
+        out[k] = (theta, pos, psi, *(landing or (0.0, 0.0)))
         if not np.isfinite(theta) or abs(theta) > FALL_ANGLE:
             fell = True
             out = out[:k + 1]
             break
-        data.ctrl[:] = (u_l, u_r)
-        for _ in range(sub):
+        for i, h in enumerate(steps):
+            if i == at and landing is not None:
+                data.ctrl[:] = landing
+            if cut:
+                model.opt.timestep = h
             mjcf.rolling_friction(model, data, smap)
             mujoco.mj_step(model, data)
+        if cut:
+            model.opt.timestep = timestep
     m = out.shape[0]
     return Trajectory(t=np.arange(m) * ts, theta=out[:, 0], position=out[:, 1], psi=out[:, 2],
                       u_l=out[:, 3], u_r=out[:, 4], fell=fell, slip_position=slip_pos,
@@ -282,14 +355,16 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
 
 def balbot_closed_loop(cfg, robot, plant, yaw_design, *, theta0: float = 0.0,
                        setpoint: float = 0.0, heading_error: float = 0.0, t_end: float = 5.0,
-                       ideal_sensors: bool = True) -> Trajectory:
-    """balbot's planar :func:`~balbot_cli.simulate.simulate` for theta and position, and the
-    decoupled linear yaw loop (:func:`~balbot_cli.yaw.yaw_step`) for psi."""
+                       ideal_sensors: bool = True, latency: float = 0.0) -> Trajectory:
+    """balbot's planar :func:`~balbot_cli.simulate.simulate` for theta and position (the
+    duty landing ``latency`` [s] after each sampling instant), and the decoupled linear yaw
+    loop (:func:`~balbot_cli.yaw.yaw_step`, without latency) for psi."""
     from .simulate import SimOptions, simulate
     from .yaw import yaw_step
 
     res = simulate(cfg, plant, robot, SimOptions(theta0=theta0, setpoint=setpoint,
-                                                 t_end=t_end, ideal_sensors=ideal_sensors))
+                                                 t_end=t_end, ideal_sensors=ideal_sensors,
+                                                 latency=float(latency)))
     n = res.t.size
     ys = yaw_step(yaw_design.model, yaw_design.gains, float(cfg.Ts), psi0=heading_error,
                   t_end=t_end, v_max=float(cfg.v_max))
@@ -356,24 +431,41 @@ def linearization_check(robot, bodies, plant, linear, yaw_model, *, h: float = 1
 
 
 # --------------------------------------------------------------------------- glue
+def as_exported(design_result, cfg):
+    """``cfg`` with the exported firmware's configuration
+    (:func:`balbot_cli.pipeline.firmware_config`: arming, sensor checks, command limits,
+    the ``[setpoints]`` ramps): the controller ``balbot simulate`` runs by default, started
+    armed (so the step scenario's set-point is ramped as on the robot,
+    :mod:`balbot_cli.scenarios`)."""
+    import dataclasses
+
+    from .pipeline import firmware_config
+
+    return dataclasses.replace(cfg, firmware=firmware_config(design_result, cfg))
+
+
 def run_verify(params, design_opts=None, filter_opts=None, opts: VerifyOptions = VerifyOptions(),
                *, design_file=None, contact=None) -> VerifyResult:
     """Parameter file -> controller -> each scenario in MuJoCo and in balbot, compared."""
     from .mjcf import calibrated_contact
-    from .pipeline import controller_config, resolve_controller
+    from .pipeline import controller_config, loop_latency, resolve_controller
     from .yaw import interaction, yaw_design, yaw_model
 
     dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
-    cfg = controller_config(dr, filt)
+    latency = loop_latency(dr, opts.latency)
+    cfg = as_exported(dr, controller_config(dr, filt))
     model = dr.model
     robot, bodies, plant = params.robot, model.bodies, model.plant
+    switch_steps(float(cfg.Ts), opts.timestep, latency)  # --timestep before any work
     contact = calibrated_contact(robot, bodies, plant, contact)
     ym = yaw_model(robot, bodies, plant)
     yd = yaw_design(robot, ym, ts=dr.design.Ts)
+    speed = float(cfg.firmware.ramp_speed)
     runs = {
         "tilt": (f"recover from a {math.degrees(opts.theta0):g} deg tilt",
                  {"theta0": opts.theta0}),
-        "step": (f"position step of {opts.setpoint:g} m", {"setpoint": opts.setpoint}),
+        "step": (f"position step of {opts.setpoint:g} m (ramped at {speed:g} m/s)",
+                 {"setpoint": opts.setpoint}),
         "turn": (f"turn by {math.degrees(opts.turn):g} deg in place",
                  {"heading_error": -opts.turn}),
     }
@@ -382,14 +474,15 @@ def run_verify(params, design_opts=None, filter_opts=None, opts: VerifyOptions =
         desc, kw = runs[name]
         mj = mujoco_closed_loop(cfg, robot, bodies, plant, t_end=opts.t_end,
                                 timestep=opts.timestep, integrator=opts.integrator,
-                                ideal_sensors=opts.ideal_sensors, contact=contact, **kw)
+                                ideal_sensors=opts.ideal_sensors, contact=contact,
+                                latency=latency, **kw)
         bb = balbot_closed_loop(cfg, robot, plant, yd, t_end=opts.t_end,
-                                ideal_sensors=opts.ideal_sensors, **kw)
+                                ideal_sensors=opts.ideal_sensors, latency=latency, **kw)
         results.append(ScenarioResult(name=name, description=desc, mujoco=mj, balbot=bb,
                                       agreement=agreement(mj, bb)))
     lin = linearization_check(robot, bodies, plant, model.linear, ym, contact=contact)
     tilt = balbot_closed_loop(cfg, robot, plant, yd, theta0=opts.theta0, t_end=opts.t_end,
-                              ideal_sensors=opts.ideal_sensors)
+                              ideal_sensors=opts.ideal_sensors, latency=latency)
     balance_peak = float(np.max(np.abs(0.5 * (tilt.u_l + tilt.u_r))))
     mass = model.bodies.body.mass + 2.0 * (model.bodies.wheel.mass + model.bodies.rotor.mass)
     inter = interaction(yd, heading_step=opts.turn, balance_peak=balance_peak,
@@ -397,10 +490,14 @@ def run_verify(params, design_opts=None, filter_opts=None, opts: VerifyOptions =
                         gravity=plant.g, friction=contact.friction)
     return VerifyResult(robot=robot.name, params_sha256=params.sha256, options=opts,
                         scenarios=tuple(results), linearization=lin, yaw=yd, interaction=inter,
-                        contact=contact)
+                        contact=contact, latency=latency, ramp_speed=speed)
 
 
 # --------------------------------------------------------------------------- rendering
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
 def _mat(a) -> list:
     return (np.asarray(a, dtype=float) + 0.0).tolist()
 
@@ -420,7 +517,8 @@ def verify_to_dict(result: VerifyResult) -> dict:
         "engine": "mujoco",
         "options": {"theta0": o.theta0, "setpoint": o.setpoint, "turn": o.turn,
                     "t_end": o.t_end, "timestep": o.timestep, "integrator": o.integrator,
-                    "ideal_sensors": o.ideal_sensors},
+                    "ideal_sensors": o.ideal_sensors, "latency": result.latency,
+                    "setpoint_ramp": _finite_or_none(result.ramp_speed)},
         "contact": {"friction": c.friction, "timeconst": c.timeconst, "solimp": list(c.solimp),
                     "impratio": c.impratio, "tyre_offset": c.tyre_offset, "condim": 3,
                     "cone": "elliptic"},
@@ -501,6 +599,9 @@ def render_verify(result: VerifyResult) -> str:
         f" {o.integrator} at {o.timestep * 1e3:g} ms, wheel contact friction {c.friction:g},"
         f" solref {c.timeconst * 1e3:g} ms, {'ideal' if o.ideal_sensors else 'quantized'}"
         " sensors",
+        f"latency {result.latency * 1e3:.4g} ms: the duty computed at t_k lands at t_k +"
+        f" {result.latency * 1e3:.4g} ms in MuJoCo (exactly: the step at the switch is cut in"
+        " two) and in balbot's simulator (not in its linear yaw loop)",
         heading("Closed loop: |MuJoCo - balbot| over " + f"{o.t_end:g} s") + "\n" + agree
         + "\n(balbot: planar nonlinear simulator for theta and position, decoupled linear yaw"
         " loop for psi)",

@@ -8,6 +8,7 @@ one-line errors; SVG outputs deterministic and written only when asked.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +157,73 @@ def test_filter_plot_and_json(capsys, tmp_path):
 ])
 def test_filter_bad_options(capsys, args, message):
     assert run(capsys, "filter", *args) == (2, "", f"balbot: error: {message}\n")
+
+
+# --------------------------------------------------------------------------- ready to flash
+def test_compare_columns_show_the_verdict_level_and_failed_floors(capsys):
+    """Oracle: build_verdict of each design with the same latency (the one verdict); the
+    Balboa preset at 13.4 ms of latency with the old 0.35 Hz second-order filter gives one
+    unstable and one fragile design, so both non-ready levels are shown."""
+    from balbot_cli.params import load_params
+    from balbot_cli.pipeline import (
+        DesignOptions,
+        FilterOptions,
+        build_design,
+        build_filter,
+        build_verdict,
+    )
+
+    path = Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml"
+    args = ["compare", "--params", str(path), "--r", "100,500", "--order", "2", "--fc",
+            "0.35", "--latency", "13.4 ms"]
+    code, out, _ = run(capsys, *args, "--json")
+    assert code == 0
+    data = json.loads(out)
+    pf = load_params(path)
+    levels = []
+    for entry, r in zip(data["entries"], (100.0, 500.0), strict=True):
+        dr = build_design(pf, DesignOptions(r=r))
+        filt = build_filter(pf, FilterOptions(order=2, fc=0.35), ts=dr.design.Ts)
+        ref = build_verdict(dr, filt, latency=13.4e-3)
+        failed = [] if ref.readiness is None else [f.name for f in ref.readiness.failed]
+        assert entry["verdict"]["level"] == ref.level
+        assert [f["name"] for f in entry["verdict"]["failed"]] == failed
+        assert entry["latency_s"] == pytest.approx(13.4e-3, rel=1e-12)
+        assert entry["implemented"]["latency_s"] == pytest.approx(13.4e-3, rel=1e-12)
+        levels.append((ref.level, failed))
+    assert {lv for lv, _ in levels} == {"unstable", "fragile"}
+    code, out, _ = run(capsys, *args)
+    assert code == 0
+    rows = {line.split("  ")[0]: line for line in out.splitlines()}
+    verdict_row = rows["verdict (as implemented)"].split()
+    assert verdict_row[-2:] == [lv for lv, _ in levels]
+    floors = rows["failed floors"]
+    for _, failed in levels:
+        for name in failed:
+            assert name in floors
+    assert "latency [ms]" in rows and rows["latency [ms]"].split()[-2:] == ["13.4", "13.4"]
+
+
+def test_compare_step_is_the_catalogue_step_with_the_latency(capsys):
+    """The step column equals `balbot simulate --scenario step --latency` (the catalogue's
+    0.1 m ramped step, exported firmware, the same latency)."""
+    from balbot_cli import scenarios
+
+    code, out, _ = run(capsys, "compare", "--r", "500,2000", "--latency", "3.4 ms", "--json")
+    assert code == 0
+    entry = json.loads(out)["entries"][0]
+    assert entry["step"]["setpoint"] == scenarios.STEP
+    assert entry["step"]["ramp_speed"] == pytest.approx(0.3, rel=1e-12)
+    code, out, _ = run(capsys, "simulate", "--scenario", "step", "--r", "500", "--latency",
+                       "3.4 ms", "--json")
+    assert code == 0
+    metrics = json.loads(out)["step"]
+    for key in ("rise_time", "overshoot", "settling_time", "steady_state_error"):
+        assert_close(entry["step"]["metrics"][key], metrics[key], rtol=1e-12, atol=0.0,
+                     what=key)
+
+
+def test_compare_bad_latency_is_one_line(capsys):
+    code, out, err = run(capsys, "compare", "--r", "100,500", "--latency", "-1 ms")
+    assert (code, out) == (2, "")
+    assert err.startswith("balbot: error: --latency: ") and err.count("\n") == 1

@@ -270,8 +270,10 @@ def test_battery_range_known_fraction(lab):
     smp = sample(setup.parameters, 4, range(n))
     plants = plants_from_samples(lab.robot, smp)
     scale = smp.column("battery") / v
+    assert setup.latency == lab.robot.latency  # the verdict's latency, the robot's
     lin = linear_check(setup.design, setup.tilt, setup.velocity_window, plants,
-                       bus_scale=scale, imu_height=lab.robot.imu.position[2], margins=False)
+                       bus_scale=scale, imu_height=lab.robot.imu.position[2], margins=False,
+                       latency=setup.latency)
     frac = float((~lin.stable).mean())
     assert abs(frac - p_unstable) <= 4 * math.sqrt(p_unstable * (1 - p_unstable) / n)
     assert np.array_equal(~lin.stable, scale < g)  # the same runs, not just the fraction

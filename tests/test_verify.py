@@ -121,24 +121,32 @@ def _scenario(result, name):
     return next(s for s in result.scenarios if s.name == name)
 
 
-def test_lab_closed_loops_agree(lab_verify):
+def test_lab_closed_loops_agree(lab_verify, lab):
     """Tolerances: about four times the residual seen at 1 ms and 0.25 ms steps and with
     the contact 10x stiffer (the residual changed by < 20 % across those): tilt (5 deg):
-    theta 1e-3 rad, position 1 mm; step (0.2 m, saturating at the start): theta 3e-3 rad,
-    position 3 mm; turn (90 deg): psi 0.025 rad (half of it is the PWM rounding, which the
-    linear yaw loop does not have), theta 1e-3 rad."""
+    theta 1e-3 rad, position 1 mm; step (the catalogue's, ramped; set when it was 0.2 m and
+    saturating at the start): theta 3e-3 rad, position 3 mm; turn (90 deg): psi 0.025 rad
+    (half of it is the PWM rounding, which the linear yaw loop does not have), theta 1e-3
+    rad.  Both engines with the lab robot's [timing] latency."""
+    from balbot_cli import scenarios
+
+    assert lab_verify.latency == pytest.approx(lab.robot.latency, rel=1e-15)
+    assert lab_verify.latency > 0
     tilt, step, turn = (_scenario(lab_verify, n) for n in ("tilt", "step", "turn"))
+    n = round(scenarios.T_END / 0.01) + 1
     for s in (tilt, step, turn):
         assert not s.mujoco.fell and not s.balbot.fell
-        assert s.agreement.samples == 501
+        assert s.agreement.samples == n
         assert s.mujoco.slip_position < 1e-3 and s.mujoco.slip_heading < 0.5 * DEG
     assert tilt.agreement.theta_max < 1e-3 and tilt.agreement.position_max < 1e-3
     assert step.agreement.theta_max < 3e-3 and step.agreement.position_max < 3e-3
     assert turn.agreement.psi_max < 0.025 and turn.agreement.theta_max < 1e-3
     # the runs go somewhere: the step reaches its set-point, the turn its heading
-    assert abs(step.mujoco.position[-1] - 0.2) < 0.01
+    assert lab_verify.options.setpoint == scenarios.STEP
+    assert abs(step.mujoco.position[-1] - scenarios.STEP) < 0.01
     assert abs(turn.mujoco.psi[-1] - math.pi / 2) < 0.15
-    assert max(abs(tilt.mujoco.theta)) == pytest.approx(5 * DEG, rel=1e-9)
+    # with 0 V until the first duty lands (the latency) the robot leans a little further
+    assert 5 * DEG <= max(abs(tilt.mujoco.theta)) < 5.1 * DEG
 
 
 def test_lab_interaction_and_yaw_pi(lab_verify):

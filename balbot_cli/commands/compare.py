@@ -10,10 +10,12 @@ import typer
 from ..cli_common import (
     FcOpt,
     JsonOpt,
+    LatencyOpt,
     MethodOpt,
     OrderOpt,
     dump_json,
     filter_options,
+    latency_option,
     load_params_arg,
 )
 from ..errors import OptionError
@@ -33,16 +35,22 @@ def compare_cmd(
     order: OrderOpt = None,
     fc: FcOpt = None,
     method: MethodOpt = None,
+    latency: LatencyOpt = None,
     plot_dir: Annotated[Optional[Path], typer.Option(
         "--plot-dir", metavar="DIR", help="Write overlaid step/tilt responses and loop Bode"
         " diagrams as SVG files in DIR.", show_default=False)] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Gains, poles, margins, verdicts, sensitivity peaks and step metrics of two or more
-    designs side by side (0.1 m position step on the nonlinear robot)."""
+    designs side by side (0.1 m position step on the nonlinear robot).
+
+    Each design's verdict (ready, fragile or unstable as implemented, and the failed
+    floors) and its step are with the latency ([timing] or --latency); the step's
+    set-point is ramped at [setpoints] speed, as the firmware does."""
     from ..compare import build_comparison, comparison_to_dict, parse_r_list, render_comparison
 
     r_values = parse_r_list(r) if r is not None else []
+    lat = latency_option(latency)
     files = list(designs or [])
     if len(files) + len(r_values) < 2:
         raise OptionError("DESIGN.json/--r", "give at least two designs to compare (saved"
@@ -52,7 +60,8 @@ def compare_cmd(
         check_plot_dir(plot_dir, "--plot-dir", inputs)
     comparison = build_comparison(load_params_arg(params), design_files=files,
                                   r_values=r_values,
-                                  filter_opts=filter_options(order, fc, method))
+                                  filter_opts=filter_options(order, fc, method),
+                                  latency=lat)
     if plot_dir is not None:
         from ..figures import fig_compare_steps, fig_loop_bode, render
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -12,6 +13,7 @@ from ..cli_common import (
     DesignFileOpt,
     FcOpt,
     JsonOpt,
+    LatencyOpt,
     MethodOpt,
     NoIntegralOpt,
     OrderOpt,
@@ -24,12 +26,14 @@ from ..cli_common import (
     design_options,
     dump_json,
     filter_options,
+    latency_option,
     load_params_arg,
     say_written,
     write_atomic,
 )
 from ..errors import OptionError
 from ..fileio import check_output_file
+from ..scenarios import DISTURBANCE, STEP, T_END, TILT
 
 _SCENARIOS = ("tilt", "step", "disturbance", "all")
 
@@ -54,14 +58,16 @@ def robust_cmd(
         "--first", metavar="I", help="Index of the first run (re-run run I alone with"
         " --first I --runs 1).")] = 0,
     t_end: Annotated[float, typer.Option(
-        "--t-end", metavar="S", help="Simulated time per run [s].")] = 10.0,
+        "--t-end", metavar="S", help="Simulated time per run [s].")] = T_END,
     theta0: Annotated[float, typer.Option(
-        "--theta0", metavar="DEG", help="Initial tilt of the tilt scenario [deg].")] = 5.0,
+        "--theta0", metavar="DEG", help="Initial tilt of the tilt scenario [deg].")
+    ] = round(math.degrees(TILT), 12),
     setpoint: Annotated[float, typer.Option(
-        "--setpoint", metavar="M", help="Position step of the step scenario [m].")] = 0.1,
+        "--setpoint", metavar="M", help="Position step of the step scenario [m].")] = STEP,
     disturbance: Annotated[float, typer.Option(
         "--disturbance", metavar="V",
-        help="Input voltage disturbance of the disturbance scenario [V].")] = 1.0,
+        help="Input voltage disturbance of the disturbance scenario [V].")] = DISTURBANCE,
+    latency: LatencyOpt = None,
     q: QOpt = None,
     q_file: QFileOpt = None,
     qi: QiOpt = None,
@@ -86,11 +92,11 @@ def robust_cmd(
     Samples N robots from the parameter file's [tolerance] table (lab-grade defaults when
     it is absent), rebuilds each true plant, runs the nominal controller on it in the
     nonlinear closed loop (sensors, quantization, saturation; all runs vectorized) and
-    checks its implemented loop linearly.  Prints the fractions that fell / were unstable /
-    settled, percentiles (5/50/95), the linear check and the worst run's parameters.
+    checks its implemented loop linearly, both with the latency ([timing] or --latency).
+    Prints the latency and the nominal design's verdict (ready/fragile/unstable, failed
+    floors), the fractions that fell / were unstable / settled, percentiles (5/50/95), the
+    linear check and the worst run's parameters.
     """
-    import math
-
     if scenario not in _SCENARIOS:
         raise OptionError("--scenario", f"I don't know the scenario {scenario!r}; I know:"
                           f" {', '.join(_SCENARIOS)}")
@@ -100,6 +106,7 @@ def robust_cmd(
     if not math.isfinite(theta0) or abs(theta0) >= 90.0:
         raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
     _check_plot_name(plot)
+    lat = latency_option(latency)
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output_file(output, option="-o", inputs=inputs) if output is not None else None
     check_output_file(plot, option="--plot", inputs=inputs) if plot is not None else None
@@ -110,7 +117,8 @@ def robust_cmd(
     params_file = load_params_arg(params)
     kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,
                   theta0=math.radians(theta0), setpoint=setpoint, disturbance=disturbance,
-                  design_file=design, filter_opts=filter_options(order, fc, method))
+                  design_file=design, filter_opts=filter_options(order, fc, method),
+                  latency=lat)
     dopts = design_options(q, qi, r, ts, no_integral, q_file)
     if sys.stderr.isatty():
         with typer.progressbar(length=runs, label="robust", file=sys.stderr) as bar:

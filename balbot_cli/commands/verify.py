@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -11,6 +12,7 @@ from ..cli_common import (
     DesignFileOpt,
     FcOpt,
     JsonOpt,
+    LatencyOpt,
     MethodOpt,
     NoIntegralOpt,
     OrderOpt,
@@ -22,10 +24,12 @@ from ..cli_common import (
     design_options,
     dump_json,
     filter_options,
+    latency_option,
     load_params_arg,
     write_atomic,
 )
 from ..errors import OptionError
+from ..scenarios import STEP, T_END, TILT, TURN
 
 ENGINES = ("mujoco",)
 SCENARIO_NAMES = ("tilt", "step", "turn")
@@ -41,15 +45,16 @@ def verify_cmd(
         show_default=False)] = None,
     theta0: Annotated[float, typer.Option(
         "--theta0", metavar="DEG", help="Initial tilt of the tilt scenario [deg], |theta0| <"
-        " 30.")] = 5.0,
+        " 30.")] = round(math.degrees(TILT), 12),
     setpoint: Annotated[float, typer.Option(
-        "--setpoint", metavar="M", help="Position step of the step scenario [m].")] = 0.2,
+        "--setpoint", metavar="M", help="Position step of the step scenario [m] (ramped at"
+        " [setpoints] speed, as the firmware does).")] = STEP,
     turn: Annotated[float, typer.Option(
         "--turn", metavar="DEG", help="Heading step of the turn scenario [deg], |turn| <="
-        " 180.")] = 90.0,
+        " 180.")] = round(math.degrees(TURN), 12),
     t_end: Annotated[float, typer.Option(
         "--t-end", metavar="S", help="Simulated time per scenario [s] (0 < t_end <= 60).")
-    ] = 5.0,
+    ] = T_END,
     timestep: Annotated[float, typer.Option(
         "--timestep", metavar="S", help="MuJoCo time step [s] (a divisor of the sample"
         " time; RK4).")] = 1e-3,
@@ -59,6 +64,7 @@ def verify_cmd(
     quantized: Annotated[bool, typer.Option(
         "--quantized-sensors", help="Quantize the IMU and the encoders (both engines);"
         " default: ideal sensors, so only the physics differs.")] = False,
+    latency: LatencyOpt = None,
     q: QOpt = None,
     qi: QiOpt = None,
     r: ROpt = None,
@@ -78,9 +84,8 @@ def verify_cmd(
     Per scenario: rms and max differences of theta, position and heading between MuJoCo and
     balbot's simulator; and MuJoCo's linearization (A, B of pitch and yaw) against
     balbot's, with the relative difference.  Also the yaw PI and its voltage interaction.
+    Both engines apply each duty the latency ([timing] or --latency) after its sample.
     """
-    import math
-
     if engine not in ENGINES:
         raise OptionError("--engine", f"I don't know the engine {engine!r}; I know:"
                           f" {', '.join(ENGINES)}")
@@ -105,13 +110,14 @@ def verify_cmd(
         raise OptionError("--friction", f"expected 0 < mu <= 10, got {friction:g}")
     if not 0 < timestep <= 0.01:
         raise OptionError("--timestep", f"expected 0 < timestep <= 0.01 s, got {timestep:g}")
+    lat = latency_option(latency)
 
     from ..mjcf import ContactModel
     from ..verify import VerifyOptions, render_verify, run_verify, verify_figure, verify_to_dict
 
     opts = VerifyOptions(scenarios=tuple(dict.fromkeys(names)), theta0=math.radians(theta0),
                          setpoint=setpoint, turn=math.radians(turn), t_end=t_end,
-                         timestep=timestep, ideal_sensors=not quantized)
+                         timestep=timestep, ideal_sensors=not quantized, latency=lat)
     result = run_verify(load_params_arg(params), design_options(q, qi, r, ts, no_integral),
                         filter_options(order, fc, method), opts, design_file=design,
                         contact=ContactModel(friction=friction))
