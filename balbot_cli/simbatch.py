@@ -13,6 +13,16 @@ controller, actuator, RK4 plant), with every per-run quantity an array over the 
 * **controller**: the nominal controller as flashed (one :class:`ControllerConfig` for all
   runs): estimator (complementary filter in increment form, real derivative), LQR law,
   saturation at the nominal ``V_max``, conditional-integration anti-windup, PWM duty codes.
+  The plain law only (``cfg.firmware`` :data:`~balbot_cli.controller.LEGACY_FIRMWARE`: no
+  arming, sensor checks, fast tilt or set-point ramps); a controller with the exported
+  firmware's configuration is refused (:func:`~balbot_cli.simulate.simulate` runs it);
+* **latency** as in :func:`~balbot_cli.simulate.simulate` (its module docstring, step 3):
+  the duty computed at ``t_k`` takes effect at ``t_k + d Ts + delta``; whole samples go
+  through a queue of pending commands, and each period's RK4 is split at ``t_k + delta``
+  (:func:`~balbot_cli.simulate.substep_split`); the accelerometer at ``t_k`` sees the
+  voltage applied just before it.  ``opts.latency`` or, when it is ``None``, the
+  ``latency`` argument of :func:`run_batch` (the robot's, which the engine does not see);
+  ``opts.delay`` is one sample period.
   The firmware converts volts to duty codes for the nominal bus voltage
   (``cfg.v_bus``, or ``cfg.v_max``); the H-bridge gives ``duty * V_bus / max_code`` with
   each run's TRUE ``V_bus``.  The yaw PI sees
@@ -38,9 +48,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import ControllerConfig
+from .controller import LEGACY_FIRMWARE, ControllerConfig
 from .plant import PlantParams
-from .simulate import FALL_ANGLE, PlantDynamics, SensorModel, SimOptions, SimSummary, summarize
+from .simulate import (
+    FALL_ANGLE,
+    PlantDynamics,
+    SensorModel,
+    SimOptions,
+    SimSummary,
+    resolve_latency,
+    substep_split,
+    summarize,
+)
 
 __all__ = ["BatchPlant", "BatchSensors", "BatchResult", "run_batch", "pitch_mounting",
            "noise_array", "chunk_runs", "MEMORY_BUDGET", "MAX_CHUNK"]
@@ -180,7 +199,7 @@ def _quantize(v: np.ndarray, lsb: float, bits: int) -> np.ndarray:
 
 def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
               opts: SimOptions, *, v_bus: np.ndarray | float | None = None,
-              noise: np.ndarray | None = None) -> BatchResult:
+              noise: np.ndarray | None = None, latency: float | None = None) -> BatchResult:
     """Simulate ``m = plant.runs`` runs of the scenario ``opts`` at once.
 
     Parameters
@@ -196,14 +215,23 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     noise : array (n, m, 6), optional
         Standard-normal draws (accelerometer x, y, z, gyro x, y, z per sample); required
         unless ``opts.ideal_sensors``.
+    latency : float, optional
+        The robot's latency [s] (:attr:`balbot_cli.params.Robot.latency`), used when
+        ``opts.latency`` is ``None`` (as :func:`~balbot_cli.simulate.simulate` uses its
+        robot's); ``None``: 0.  At most 10 sample periods.
     """
     if opts.plant_model != "nonlinear":
         raise ValueError("run_batch: only the nonlinear plant is vectorized")
     if opts.yaw_active:
         raise ValueError("run_batch: the vectorized engine is planar (no yaw set-point, yaw"
                          " disturbance or initial heading); use simulate")
+    if cfg.firmware != LEGACY_FIRMWARE:
+        raise ValueError("run_batch: the vectorized engine runs the plain law (LEGACY_FIRMWARE:"
+                         " no arming, checks or set-point ramps); use simulate")
     m = plant.runs
     ts = float(cfg.Ts)
+    _, whole, delta = resolve_latency(opts, 0.0 if latency is None else latency, ts)
+    parts = substep_split(ts, delta, opts.substeps)
     n = int(math.floor(opts.t_end / ts + 1e-9)) + 1
     ideal = opts.ideal_sensors
     if not ideal and (noise is None or noise.shape != (n, m, 6)):
@@ -255,8 +283,24 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
         return (m22 * f1 - m12 * f2) / det, (m11 * f2 - m12 * f1) / det
 
     m11m22 = m11 * m22  # the same product the scalar path forms at every call
-    h = ts / opts.substeps
-    h2, h6 = 0.5 * h, h / 6.0
+
+    def rk4(g, th, gd, td, ku, nku, h, steps):
+        """``steps`` RK4 steps of ``h``, input held (the operations of PlantDynamics.rk4)."""
+        h2, h6 = 0.5 * h, h / 6.0
+        for _ in range(steps):
+            # (the intermediate gammas are not needed: f does not depend on gamma)
+            a1, b1 = accel(th, gd, td, ku, nku)
+            t2, gd2, td2 = th + h2 * td, gd + h2 * a1, td + h2 * b1
+            a2, b2 = accel(t2, gd2, td2, ku, nku)
+            t3, gd3, td3 = th + h2 * td2, gd + h2 * a2, td + h2 * b2
+            a3, b3 = accel(t3, gd3, td3, ku, nku)
+            t4, gd4, td4 = th + h * td3, gd + h * a3, td + h * b3
+            a4, b4 = accel(t4, gd4, td4, ku, nku)
+            g = g + h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
+            th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
+            gd = gd + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            td = td + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+        return g, th, gd, td
 
     # recorded series
     xs = np.full((n, m, 4), np.nan)
@@ -273,7 +317,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     gd = np.zeros(m)
     td = np.zeros(m)
     u = np.zeros(m)
-    pending = np.zeros(m)
+    # bridge voltages of the samples k-d-1 .. k-1 (pending commands; 0 V before the start)
+    queue = [np.zeros(m) for _ in range(whole + 1)]
     s_tilt = [np.zeros(m) for _ in range(nf)]
     hist_g = [np.zeros(m) for _ in range(nw)]
     hist_t = [np.zeros(m) for _ in range(nw)]
@@ -356,10 +401,10 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
                 u_new = 0.5 * (code + code) * vpd
             else:
                 u_new = 0.5 * (u_sum + u_sum) * bus_scale
-            if opts.delay:
-                u_a, pending = pending, u_new
-            else:
-                u_a = u_new
+            # the latency: the command of sample k-d-1 until t_k + delta, that of k-d after
+            queue.append(u_new)
+            u_first = queue.pop(0)
+            u_a = queue[0]
             dist = opts.disturbance if t >= d_from else 0.0
             # --- record; falls
             rec = alive
@@ -376,22 +421,12 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
                 if not alive.any():
                     samples = np.minimum(samples, k + 1)
                 break
-            # --- plant: substeps of RK4, input held
+            # --- plant: substeps of RK4, input held (split at t_k + delta with a latency)
+            if len(parts) == 2:
+                ku = k_u * np.where(alive, u_first + dist, 0.0)
+                g, th, gd, td = rk4(g, th, gd, td, ku, -ku, *parts[0])
             ku = k_u * u
-            nku = -ku
-            for _ in range(opts.substeps):
-                # (the intermediate gammas are not needed: f does not depend on gamma)
-                a1, b1 = accel(th, gd, td, ku, nku)
-                t2, gd2, td2 = th + h2 * td, gd + h2 * a1, td + h2 * b1
-                a2, b2 = accel(t2, gd2, td2, ku, nku)
-                t3, gd3, td3 = th + h2 * td2, gd + h2 * a2, td + h2 * b2
-                a3, b3 = accel(t3, gd3, td3, ku, nku)
-                t4, gd4, td4 = th + h * td3, gd + h * a3, td + h * b3
-                a4, b4 = accel(t4, gd4, td4, ku, nku)
-                g = g + h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
-                th = th + h6 * (td + 2.0 * (td2 + td3) + td4)
-                gd = gd + h6 * (a1 + 2.0 * (a2 + a3) + a4)
-                td = td + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+            g, th, gd, td = rk4(g, th, gd, td, ku, -ku, *parts[-1])
     # a run that falls records only up to its fall sample; samples after that are NaN
     return BatchResult(t=np.arange(n) * ts, x=xs, u_applied=u_app_s, u_cmd=u_cmd_s,
                        saturated=sat_s, samples=samples, fell_at=fell_at, setpoint=x_ref,

@@ -6,7 +6,8 @@ DC-motor actuator, inductance neglected); the controller is
 fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
 
 1. **sensors** from the true state ``x(t_k)`` and the accelerations
-   ``f(x(t_k), u_{k-1})`` (the voltage held up to the sample instant): the physical
+   ``f(x(t_k), u(t_k^-))`` (the voltage applied just before the sample instant: with a
+   latency ``d Ts + delta`` that of sample ``k-d-1``): the physical
    accelerometer (specific force, :mod:`balbot_cli.sensors`), the gyro and the encoders
 
    .. math::
@@ -42,16 +43,38 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    given, is still applied.
 2. **controller**: :meth:`Controller.step` (estimator, LQR law, anti-windup, yaw PI,
    PWM duty codes).  At ``k = 0`` the estimator is reset to the first accelerometer
-   tilt ``atan2(-f_x, f_z)``, as the firmware does at start-up.
-3. **actuator**: the motor voltage is held over ``[t_k, t_{k+1})`` (zero-order hold);
-   with PWM quantization (default) each motor sees ``duty * V_bus / (2^bits - 1)``
-   and the planar plant gets the common mode ``u_a = (u_l + u_r) / 2``, the yaw model
-   the differential mode ``u_Delta = (u_r - u_l) / 2`` (both after the quantization);
-   they are within ``±V_bus`` because the controller clips.  ``delay``: the voltage computed at
-   sample ``k`` is applied from ``t_{k+1}`` (0 V during the first period).  The
-   input disturbance ``d`` [V] is added to the motor voltage on every period that
+   tilt ``atan2(-f_x, f_z)`` (the firmware's ``fast_tilt`` when the configuration has
+   it), as the firmware does at start-up, and the controller starts **armed**
+   (``Controller.mode = MODE_ARMED`` right after :meth:`Controller.reset`, which leaves
+   the integrators and the set-point origins at 0, exactly what arming at encoder zero
+   does): with the exported firmware's configuration
+   (:func:`balbot_cli.pipeline.firmware_config`: arming, checks, limits, set-point ramps)
+   the run is that of a robot held upright at ``gamma = 0``, heading 0, through the
+   firmware's settle phase, armed there (the reference captured at encoder zero), then
+   put at ``theta0`` and released at ``t = 0``: it does not wait ``arm_samples``.  With
+   the default :data:`~balbot_cli.controller.LEGACY_FIRMWARE` (no arming, checks or
+   ramps) this is what the controller does by itself at its first sample.
+3. **actuator**: with PWM quantization (default) each motor sees
+   ``duty * V_bus / (2^bits - 1)`` and the planar plant gets the common mode
+   ``u_a = (u_l + u_r) / 2``, the yaw model the differential mode
+   ``u_Delta = (u_r - u_l) / 2`` (both after the quantization); they are within
+   ``±V_bus`` because the controller clips.  **Latency** ``tau = d Ts + delta``
+   (``0 <= delta < Ts``, :func:`balbot_cli.discretize.split_latency`; ``latency``, by
+   default the robot's ``[timing]``, :attr:`balbot_cli.params.Robot.latency`): the duty
+   computed at ``t_k`` takes effect at ``t_k + tau`` and is held until the next one
+   does, so over ``[t_k, t_{k+1})`` the bridge gives the voltage of sample ``k-d-1``
+   until ``t_k + delta`` and that of sample ``k-d`` after it (0 V for samples before
+   the first); whole samples go through a queue of pending commands, and the RK4
+   integration of the period is split at ``t_k + delta`` (each part in equal steps no
+   longer than ``Ts / substeps``).  This is the loop of
+   :func:`balbot_cli.loop.implemented_loop` with ``latency``.  With ``tau = 0`` the
+   voltage is held over ``[t_k, t_{k+1})`` (zero-order hold) and nothing is split.
+   ``delay``: a latency of exactly one sample period (the voltage computed at sample
+   ``k`` is applied from ``t_{k+1}``; 0 V during the first period); it replaces the
+   robot's latency and cannot be combined with an explicit ``latency``.  The input
+   disturbance ``d`` [V] is added to the motor voltage on every period that
    starts at or after ``disturbance_at`` (it models a load, so it is not clipped by
-   the battery); ``yaw_disturbance`` [V] is added to ``u_Delta`` the same way.
+   the battery, nor delayed); ``yaw_disturbance`` [V] is added to ``u_Delta`` the same way.
 4. **plant**: fixed-step classical RK4 with ``substeps`` steps per ``Ts`` on the
    nonlinear model.  :class:`PlantDynamics` transcribes
    :func:`~balbot_cli.plant.state_derivative` operation for operation, on Python floats
@@ -89,8 +112,8 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from .controller import Controller, ControllerConfig
-from .errors import OptionError
+from .controller import LEGACY_FIRMWARE, MODE_ARMED, Controller, ControllerConfig, FirmwareConfig
+from .errors import OptionError, ParameterError
 from .estimators import Measurements
 from .plant import PlantParams, linear_model, state_derivative
 from .sensors import specific_force, to_sensor
@@ -139,6 +162,8 @@ __all__ = [
     "yaw_metrics",
     "top_view_path",
     "SETTLE_PSI",
+    "resolve_latency",
+    "substep_split",
 ]
 
 #: |theta| beyond which the robot has fallen [rad] (45 deg).
@@ -191,7 +216,8 @@ class SimOptions:
     gyro_drift : float
         Gyro drift [rad/s²]: the gyro error is ``gyro_bias + gyro_drift * t``.
     delay : bool
-        One-sample computation delay: the voltage computed at sample k acts from k+1.
+        One-sample computation delay: the voltage computed at sample k acts from k+1; a
+        latency of exactly ``Ts`` that replaces the robot's (not with ``latency``).
     ideal_sensors : bool
         No noise, no quantization (IMU and encoders).
     quantize_pwm : bool
@@ -211,6 +237,11 @@ class SimOptions:
     psi0 : float
         Initial heading [rad] relative to the reference heading at which the encoders
         read 0 (a heading error the yaw loop removes); ``|psi0| <= 2 pi``.
+    latency : float or None
+        Time from the sampling instant to the new duty taking effect [s] (module
+        docstring, step 3), finite and >= 0, at most 10 sample periods (checked by
+        :func:`resolve_latency` where ``Ts`` is known); ``None``: the robot's
+        (:attr:`balbot_cli.params.Robot.latency`, 0 without a ``[timing]`` table).
     """
 
     theta0: float = math.radians(5.0)
@@ -229,6 +260,7 @@ class SimOptions:
     yaw_setpoint: float = 0.0
     yaw_disturbance: float = 0.0
     psi0: float = 0.0
+    latency: float | None = None
 
     @property
     def yaw_active(self) -> bool:
@@ -276,6 +308,63 @@ class SimOptions:
         if self.plant_model not in ("nonlinear", "linear"):
             raise OptionError("plant_model", f"I don't know the plant model {self.plant_model!r};"
                               " I know: 'nonlinear', 'linear'")
+        if self.latency is not None:
+            lat = _finite("--latency", self.latency, "a time >= 0 in s")
+            if lat < 0.0:
+                raise OptionError("--latency", f"expected a time >= 0 s, got {lat:g} s")
+            if self.delay:
+                raise OptionError("--delay", "is a latency of one sample period; give either"
+                                  " --delay or --latency, not both")
+
+
+def resolve_latency(opts: SimOptions, robot_latency: float, ts: float
+                    ) -> tuple[float, int, float]:
+    """``(tau, d, delta)``: the latency a run uses [s], ``tau = d Ts + delta``.
+
+    ``opts.delay``: ``Ts`` (one whole sample); else ``opts.latency``, or ``robot_latency``
+    (the robot's ``[timing]``) when that is ``None``.  At most
+    :data:`~balbot_cli.discretize.MAX_LATENCY_SAMPLES` sample periods: beyond,
+    :class:`OptionError` on ``--latency`` (an option) or :class:`ParameterError` on
+    ``timing`` (the robot's).  ``d``, ``delta`` from
+    :func:`~balbot_cli.discretize.split_latency` (the loop model's split, so that both
+    agree on what is a whole sample).
+    """
+    from .discretize import MAX_LATENCY_SAMPLES, split_latency
+
+    ts = float(ts)
+    if opts.delay:
+        return ts, 1, 0.0
+    limit = MAX_LATENCY_SAMPLES * ts
+    if opts.latency is not None:
+        tau = float(opts.latency)
+        if tau > limit:
+            raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample"
+                              f" periods ({limit * 1e3:g} ms at Ts = {ts * 1e3:g} ms), got"
+                              f" {tau * 1e3:g} ms")
+    else:
+        tau = float(robot_latency)
+        if not (math.isfinite(tau) and 0.0 <= tau <= limit):
+            raise ParameterError(f"timing: the robot's latency {tau * 1e3:g} ms is not a time"
+                                 f" from 0 to {MAX_LATENCY_SAMPLES} sample periods"
+                                 f" ({ts * 1e3:g} ms each)", key="timing")
+    d, delta = split_latency(tau, ts)
+    return tau, d, delta
+
+
+def substep_split(ts: float, delta: float, substeps: int) -> tuple[tuple[float, int], ...]:
+    """The RK4 steps of one period ``Ts`` whose input switches at ``delta`` after its start:
+    ``((h, n),)`` (``n = substeps`` steps of ``Ts / substeps``) for ``delta = 0``, else
+    ``((h1, n1), (h2, n2))``: ``[0, delta)`` and ``[delta, Ts)`` each in equal steps of at
+    most ``Ts / substeps`` (at least one step each)."""
+    ts = float(ts)
+    if delta == 0.0:
+        return ((ts / substeps, int(substeps)),)
+    h = ts / substeps
+    out = []
+    for span in (float(delta), ts - float(delta)):
+        n = max(1, math.ceil(span / h - 1e-9))
+        out.append((span / n, n))
+    return tuple(out)
 
 
 # --------------------------------------------------------------------------- results
@@ -371,8 +460,10 @@ class SimResult:
     u_cmd : ndarray (n,)
         Common-mode voltage the controller commands at sample k (saturated) [V].
     u_applied : ndarray (n,)
-        H-bridge common-mode voltage held over ``[t_k, t_{k+1})`` (PWM-quantized;
-        with ``delay`` it is the previous sample's command) [V].
+        H-bridge common-mode voltage held over ``[t_k + delta, t_{k+1})`` (PWM-quantized):
+        the command of sample ``k - d`` for a latency ``d Ts + delta`` (with ``delay`` the
+        previous sample's; over ``[t_k, t_k + delta)`` the bridge still gives
+        ``u_applied[k-1]``) [V].
     disturbance : ndarray (n,)
         Input disturbance over ``[t_k, t_{k+1})`` [V]; the plant gets ``u_applied + d``.
     duty_l, duty_r : ndarray of int (n,)
@@ -395,6 +486,12 @@ class SimResult:
         start point, ``x`` along the initial heading ``psi = 0``.
     psi_ref : float
         Heading set-point [rad].
+    latency : float
+        The latency the run used [s] (:func:`resolve_latency`).
+    firmware : FirmwareConfig or None
+        The controller's firmware configuration when it is not
+        :data:`~balbot_cli.controller.LEGACY_FIRMWARE` (the exported firmware: arming,
+        checks, limits, set-point ramps; the run starts armed), ``None`` for the plain law.
     """
 
     t: np.ndarray
@@ -418,6 +515,18 @@ class SimResult:
     u_delta_applied: np.ndarray | None = None
     position: np.ndarray | None = None
     psi_ref: float = 0.0
+    latency: float = 0.0
+    firmware: FirmwareConfig | None = None
+
+    @property
+    def ramps(self) -> bool:
+        """The set-points were ramped (the firmware configuration has a finite ramp)."""
+        return _has_ramps(self.firmware)
+
+
+def _has_ramps(fw: FirmwareConfig | None) -> bool:
+    return fw is not None and any(math.isfinite(v) for v in (
+        fw.ramp_speed, fw.ramp_accel, fw.yaw_ramp_rate, fw.yaw_ramp_accel))
 
 
 @dataclass(frozen=True, eq=False)
@@ -681,7 +790,8 @@ class _Run:
     """Sensors + controller + actuator of one run; the plant state lives outside."""
 
     def __init__(self, cfg: ControllerConfig, sm: SensorModel, opts: SimOptions, n: int,
-                 noise: np.ndarray | None = None, v_bus: float | None = None):
+                 noise: np.ndarray | None = None, v_bus: float | None = None,
+                 latency: tuple[float, int, float] = (0.0, 0, 0.0)):
         self.ctrl = Controller(cfg)
         self.sm = sm
         self.opts = opts
@@ -699,11 +809,17 @@ class _Run:
             self.noise = (np.random.Generator(np.random.PCG64(opts.seed))
                           .standard_normal((n, 6)).tolist())
         self.d_from = opts.disturbance_at - 1e-9 * self.ts
-        self.pending = 0.0  # delayed command
-        self.u_hold = 0.0   # plant input held before the current sample (bridge + d)
+        self.latency, whole, self.delta = latency
+        # bridge voltages of the samples k-d-1 .. k-1 (pending commands; 0 V before the start)
+        self.queue = [0.0] * (whole + 1)
+        self.queue_d = [0.0] * (whole + 1)  # the same for the differential mode
+        self.u_hold = 0.0   # plant input over [t_k + delta, t_{k+1}) (bridge + d) ...
+        self.u_early = 0.0  # ... and over [t_k, t_k + delta)
         self.psi_ref = float(opts.yaw_setpoint)
-        self.pending_d = 0.0  # delayed differential command
-        self.ud_hold = 0.0    # yaw input held over the next period (bridge + yaw disturbance)
+        self.ud_hold = 0.0    # yaw input over [t_k + delta, t_{k+1}) (bridge + yaw dist.) ...
+        self.ud_early = 0.0   # ... and over [t_k, t_k + delta)
+        fw = cfg.firmware
+        self.firmware = None if fw == LEGACY_FIRMWARE else fw
         self.n = 0
         self.fell_at: float | None = None
         self.t = np.empty(n)
@@ -722,8 +838,9 @@ class _Run:
     def sample(self, k: int, x: tuple, gdd: float, tdd: float, psi: float = 0.0,
                psi_dot: float = 0.0) -> float | None:
         """Record sample ``k`` at state ``x`` and heading ``psi``; return the plant input
-        for the next period (``None``: the run fell, stop); the yaw input for it is left
-        in ``ud_hold``."""
+        over ``[t_k + delta, t_{k+1})`` (``None``: the run fell, stop); the input over
+        ``[t_k, t_k + delta)`` is left in ``u_early``, the yaw inputs in ``ud_early`` and
+        ``ud_hold``."""
         t = k * self.ts
         self.t[k] = t
         self.x[k] = x
@@ -744,6 +861,9 @@ class _Run:
                        gyro_bias=o.gyro_bias, gyro_drift=o.gyro_drift, psi=psi)
         if k == 0:
             self.ctrl.reset(self.ctrl.estimator.accel_tilt(meas))
+            # armed from the start (module docstring): reset() leaves the integrators and
+            # the set-point origins at 0, what arming at encoder zero leaves
+            self.ctrl.mode = MODE_ARMED
         out = self.ctrl.step(meas, self.x_ref, psi_cmd=self.psi_ref)
         if o.quantize_pwm:
             u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
@@ -751,19 +871,24 @@ class _Run:
         else:
             u_new = 0.5 * (out.u_l + out.u_r) * self.bus_scale
             ud_new = 0.5 * (out.u_r - out.u_l) * self.bus_scale
-        if o.delay:
-            u_app, self.pending = self.pending, u_new
-            ud_app, self.pending_d = self.pending_d, ud_new
-        else:
-            u_app = u_new
-            ud_app = ud_new
+        # the latency: the command of sample k-d-1 until t_k + delta, that of k-d after
+        q, qd = self.queue, self.queue_d
+        q.append(u_new)
+        qd.append(ud_new)
+        u_first = q.pop(0)
+        ud_first = qd.pop(0)
+        u_app = q[0]
+        ud_app = qd[0]
         on = t >= self.d_from
         d = o.disturbance if on else 0.0
         e = out.estimate
         self.x_hat[k] = (e.gamma, e.theta, e.gamma_dot, e.theta_dot)
         self.psi_hat[k] = e.psi
         self.ud_app[k] = ud_app
-        self.ud_hold = ud_app + (o.yaw_disturbance if on else 0.0)
+        yd = o.yaw_disturbance if on else 0.0
+        self.ud_hold = ud_app + yd
+        self.ud_early = ud_first + yd
+        self.u_early = u_first + d
         self.u_cmd[k] = out.u_sum
         self.u_app[k] = u_app
         self.dist[k] = d
@@ -791,7 +916,8 @@ class _Run:
             summary=summary, options=self.opts, Ts=self.ts, wheel_radius=r,
             v_bus=float(cfg.v_max), psi=psi, psi_dot=self.psi_dot[:n].copy(),
             psi_hat=self.psi_hat[:n].copy(), u_delta_applied=self.ud_app[:n].copy(),
-            position=top_view_path(x[:, 0], psi, r), psi_ref=self.psi_ref)
+            position=top_view_path(x[:, 0], psi, r), psi_ref=self.psi_ref,
+            latency=self.latency, firmware=self.firmware)
 
 
 def top_view_path(gamma: np.ndarray, psi: np.ndarray, wheel_radius: float) -> np.ndarray:
@@ -821,8 +947,10 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
              yaw=None) -> SimResult:
     """Run the controller ``cfg`` on the nonlinear ``plant`` with ``robot``'s sensors.
 
-    The robot starts at rest at ``theta0`` with ``gamma = 0``; samples ``t_k = k Ts``
-    for ``t_k <= t_end``.  See the module docstring for the sensor, actuator and
+    The robot starts at rest at ``theta0`` with ``gamma = 0``, the controller armed (also
+    with the exported firmware's arming: module docstring, step 2); samples ``t_k = k Ts``
+    for ``t_k <= t_end``.  The duty lands ``opts.latency`` (default ``robot.latency``) after
+    each sample (step 3).  See the module docstring for the sensor, actuator and
     integration model.  Deterministic for a given ``opts.seed``.
 
     The single-run reference of the vectorized engine (:mod:`balbot_cli.simbatch`):
@@ -836,24 +964,41 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     """
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
+    lat = resolve_latency(opts, robot.latency, ts)
+    delta = lat[2]
     run = _Run(cfg, sensor_model(robot, plant) if sensors is None else sensors, opts, n,
-               noise=noise, v_bus=v_bus)
+               noise=noise, v_bus=v_bus, latency=lat)
     dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
-    yaw_zoh = _yaw_zoh(robot, plant, opts, ts, yaw)
     h = ts / opts.substeps
     x = (0.0, float(opts.theta0), 0.0, 0.0)
     psi, psi_dot = float(opts.psi0), 0.0
     u = 0.0
+    if delta == 0.0:
+        yaw_zoh = _yaw_zoh(robot, plant, opts, ts, yaw)
+        for k in range(n):
+            gdd, tdd = dyn.accel(x[1], x[2], x[3], u, x[0])
+            u = run.sample(k, x, gdd, tdd, psi, psi_dot)
+            if u is None or k == n - 1:
+                break
+            x = dyn.rk4(x, u, h, opts.substeps)
+            if yaw_zoh is not None:
+                f, e, g1, g2 = yaw_zoh
+                ud = run.ud_hold
+                psi, psi_dot = psi + f * psi_dot + g1 * ud, e * psi_dot + g2 * ud
+        return run.result(cfg, plant)
+    # a fractional latency: each period in two parts, the input switching at t_k + delta
+    (h1, n1), (h2, n2) = substep_split(ts, delta, opts.substeps)
+    zoh1 = _yaw_zoh(robot, plant, opts, delta, yaw)
+    zoh2 = _yaw_zoh(robot, plant, opts, ts - delta, yaw)
     for k in range(n):
         gdd, tdd = dyn.accel(x[1], x[2], x[3], u, x[0])
         u = run.sample(k, x, gdd, tdd, psi, psi_dot)
         if u is None or k == n - 1:
             break
-        x = dyn.rk4(x, u, h, opts.substeps)
-        if yaw_zoh is not None:
-            f, e, g1, g2 = yaw_zoh
-            ud = run.ud_hold
-            psi, psi_dot = psi + f * psi_dot + g1 * ud, e * psi_dot + g2 * ud
+        x = dyn.rk4(dyn.rk4(x, run.u_early, h1, n1), u, h2, n2)
+        if zoh1 is not None and zoh2 is not None:
+            for (f, e, g1, g2), ud in ((zoh1, run.ud_early), (zoh2, run.ud_hold)):
+                psi, psi_dot = psi + f * psi_dot + g1 * ud, e * psi_dot + g2 * ud
     return run.result(cfg, plant)
 
 
@@ -910,14 +1055,16 @@ def simulate_batch(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
         return [simulate(cfg, plant, robot, o).summary for o in runs_opts]
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
+    lat = resolve_latency(opts, robot.latency, ts)
+    parts = substep_split(ts, lat[2], opts.substeps)
     sm = sensor_model(robot, plant)
-    runs = [_Run(cfg, sm, o, n) for o in runs_opts]
+    runs = [_Run(cfg, sm, o, n, latency=lat) for o in runs_opts]
     dyn = PlantDynamics(plant, linear=opts.plant_model == "linear")
-    h = ts / opts.substeps
     m = len(runs)
     x = np.zeros((m, 4))
     x[:, 1] = float(opts.theta0)
     u = np.zeros(m)
+    u_early = np.zeros(m)
     active = list(range(m))
     for k in range(n):
         still = []
@@ -926,11 +1073,17 @@ def simulate_batch(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
             ui = runs[i].sample(k, tuple(row), gdd, tdd)
             if ui is not None:
                 u[i] = ui
+                u_early[i] = runs[i].u_early
                 still.append(i)
         active = still
         if not active or k == n - 1:
             break
-        x[active] = dyn.rk4_batch(x[active], u[active], h, opts.substeps)
+        if len(parts) == 1:
+            x[active] = dyn.rk4_batch(x[active], u[active], parts[0][0], parts[0][1])
+        else:
+            (h1, n1), (h2, n2) = parts
+            x[active] = dyn.rk4_batch(dyn.rk4_batch(x[active], u_early[active], h1, n1),
+                                      u[active], h2, n2)
     return [run.result(cfg, plant).summary for run in runs]
 
 
@@ -950,7 +1103,9 @@ def simulate_linear(design: Design, opts: SimOptions = SimOptions(), *,
         x[k+1] = \\Phi x[k] + \\Gamma (u_a[k] + d[k])
 
     with ``u_a[k] = u[k]`` (``u[k-1]``, ``u[-1] = 0``, with ``delay``), ``r = x*/r_w`` and
-    the same initial state, set-point and disturbance as :func:`simulate`.
+    the same initial state, set-point and disturbance as :func:`simulate`.  ``latency`` is
+    not modelled here (ideal state feedback); the loop as implemented with a latency is
+    :func:`balbot_cli.loop.implemented_loop`.
     """
     ts = float(design.Ts)
     n = _n_samples(opts.t_end, ts)
@@ -994,20 +1149,30 @@ def simulate_linear(design: Design, opts: SimOptions = SimOptions(), *,
 
 # --------------------------------------------------------------------------- glue
 def _controller(params: ParamsFile, design_opts: DesignOptions | None,
-                design_file: Path | None, filter_opts: FilterOptions | None = None
-                ) -> tuple[ControllerConfig, PlantParams]:
-    from .pipeline import controller_config, resolve_controller
+                design_file: Path | None, filter_opts: FilterOptions | None = None, *,
+                firmware: bool = False) -> tuple[ControllerConfig, PlantParams]:
+    from .pipeline import controller_config, firmware_config, resolve_controller
 
     dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
-    return controller_config(dr, filt), dr.model.plant
+    cfg = controller_config(dr, filt)
+    if firmware:
+        cfg = replace(cfg, firmware=firmware_config(dr, cfg))
+    return cfg, dr.model.plant
 
 
 def run_simulation(params: ParamsFile, design_opts: DesignOptions | None = None,
                    sim_opts: SimOptions = SimOptions(), *,
                    design_file: Path | None = None,
-                   filter_opts: FilterOptions | None = None) -> SimResult:
-    """Parameter file -> design (or a saved one) -> filter -> controller -> :func:`simulate`."""
-    cfg, plant = _controller(params, design_opts, design_file, filter_opts)
+                   filter_opts: FilterOptions | None = None,
+                   firmware: bool = False) -> SimResult:
+    """Parameter file -> design (or a saved one) -> filter -> controller -> :func:`simulate`.
+
+    ``firmware``: the controller runs the exported firmware's configuration
+    (:func:`balbot_cli.pipeline.firmware_config`: arming, checks, limits, the set-point
+    ramps of ``[setpoints]``), starting armed; otherwise the plain law
+    (:data:`~balbot_cli.controller.LEGACY_FIRMWARE`: set-points followed at once).
+    """
+    cfg, plant = _controller(params, design_opts, design_file, filter_opts, firmware=firmware)
     return simulate(cfg, plant, params.robot, sim_opts)
 
 
@@ -1122,7 +1287,10 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
     ``yaw`` (nonlinear runs: :class:`YawMetrics`, ``final_heading``, ``heading_error``,
     ``max_abs_heading_error`` [rad], ``settling_time`` [s or null], ``final_x``,
     ``final_y`` [m], ``peak_u_delta`` [V], and ``yaw_setpoint`` [rad]), then
-    ``fell_at``, ``t_end``, ``samples``, ``Ts``, ``seed`` and ``options``.
+    ``fell_at``, ``t_end``, ``samples``, ``Ts``, ``seed``, then (nonlinear runs)
+    ``latency_s`` (the latency used [s]), ``ramps`` (the set-points were ramped) and
+    ``firmware`` (:func:`_firmware_dict`: the exported firmware's ramps, or ``null`` for the
+    plain law), and ``options``.
     """
     s = result.summary
     o = result.options
@@ -1148,9 +1316,22 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
         "samples": s.samples,
         "Ts": result.Ts,
         "seed": o.seed,
+        **({"latency_s": result.latency, "ramps": result.ramps,
+            "firmware": _firmware_dict(result.firmware)}
+           if isinstance(result, SimResult) else {}),
         "options": {k: (v if isinstance(v, (bool, str, int)) else _json_num(v))
                     for k, v in asdict(o).items()},
     }
+
+
+def _firmware_dict(fw: FirmwareConfig | None) -> dict | None:
+    """The firmware configuration a run used (``None``: the plain law): its set-point ramps
+    [m/s, m/s², rad/s, rad/s²] (``null`` for none) and that it started armed."""
+    if fw is None:
+        return None
+    return {"ramp_speed": _json_num(fw.ramp_speed), "ramp_accel": _json_num(fw.ramp_accel),
+            "yaw_ramp_rate": _json_num(fw.yaw_ramp_rate),
+            "yaw_ramp_accel": _json_num(fw.yaw_ramp_accel), "armed_at_start": True}
 
 
 def _yaw_dict(result: SimResult) -> dict:
@@ -1242,6 +1423,23 @@ def _fmt(v: float | None, scale: float = 1.0, fmt: str = ".4g") -> str:
     return format(v + 0.0 if abs(v) >= 1e-12 else 0.0, fmt)
 
 
+def _latency_source(o: SimOptions) -> str:
+    if o.delay:
+        return "one sample period, --delay"
+    return "given" if o.latency is not None else "the robot's [timing]"
+
+
+def _ramps_text(result: SimResult) -> str:
+    fw = result.firmware
+    if fw is None:
+        return "set-points: raw steps (plain law: no firmware ramps, arming or checks)"
+    if not result.ramps:
+        return "set-points: raw steps (the exported firmware without ramps), armed at t = 0"
+    return (f"set-points: ramped as the exported firmware does (position"
+            f" {_fmt(fw.ramp_speed)} m/s, heading {_fmt(fw.yaw_ramp_rate)} rad/s), armed"
+            " at t = 0")
+
+
 def render_sim(result: SimResult) -> str:
     """Readable summary: the scenario, then one table of results."""
     o, s = result.options, result.summary
@@ -1256,8 +1454,8 @@ def render_sim(result: SimResult) -> str:
            " yaw model)"] if o.yaw_active else []),
         f"sensors {sensors}; gyro bias {_fmt(o.gyro_bias)} rad/s, drift"
         f" {_fmt(o.gyro_drift)} rad/s^2; PWM {'quantized' if o.quantize_pwm else 'ideal'};"
-        f" computation delay {'1 sample' if o.delay else 'none'};"
         f" {o.plant_model} plant, RK4 {o.substeps} steps/Ts",
+        f"latency {_fmt(result.latency, 1e3)} ms ({_latency_source(o)}); {_ramps_text(result)}",
     ]
     settle = ("not settled within " + _fmt(s.t_end) + " s" if s.settling_time is None
               else _fmt(s.settling_time))
@@ -1314,7 +1512,8 @@ class MonteCarloSummary:
     ``final_position_mean``/``_std`` [m] over the runs that stayed up;
     ``peak_voltage``: the largest |u| of any run [V]; ``saturated_fraction``: mean over
     runs; ``settling_time_median``/``_max`` [s] over the runs that settled, and
-    ``unsettled`` the number of runs that did not (fallen runs included).
+    ``unsettled`` the number of runs that did not (fallen runs included); ``latency`` the
+    latency the runs used [s], ``ramps`` whether the set-points were ramped.
     """
 
     runs: int
@@ -1329,6 +1528,8 @@ class MonteCarloSummary:
     settling_time_max: float | None
     unsettled: int
     per_run: tuple[SimSummary, ...]
+    latency: float = 0.0
+    ramps: bool = False
 
 
 def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: SimOptions,
@@ -1340,8 +1541,9 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
     its own seed exactly as :func:`simulate` draws it, so every summary equals that of
     ``simulate`` with the same seed) when there are at least :data:`VECTORIZE_MIN_RUNS`
     runs (below that one numpy batch costs more than the scalar runs); fewer runs, the
-    linear plant model, or a run that turns (the vectorized engine is planar) run through
-    :func:`simulate_batch`.  ``progress``,
+    linear plant model, a run that turns (the vectorized engine is planar) or a controller
+    with the exported firmware's configuration (the vectorized engine runs the plain law)
+    run through :func:`simulate_batch`.  ``progress``,
     if given, is called with the number of runs finished after each chunk, so the caller can
     show a progress bar.
     """
@@ -1349,8 +1551,10 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
     if not seeds:
         raise OptionError("--runs", "expected at least 1 run")
     summaries: list[SimSummary] = []
+    latency = resolve_latency(opts, robot.latency, float(cfg.Ts))[0]
     if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS \
-            and not opts.yaw_active:  # the vectorized engine is planar
+            and not opts.yaw_active \
+            and cfg.firmware == LEGACY_FIRMWARE:  # the vectorized engine: planar, plain law
         from .simbatch import BatchPlant, BatchSensors, chunk_runs, noise_array, run_batch
 
         n = _n_samples(opts.t_end, float(cfg.Ts))
@@ -1361,7 +1565,8 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
             noise = None if opts.ideal_sensors else noise_array(
                 [np.random.Generator(np.random.PCG64(s)) for s in part], n)
             res = run_batch(cfg, BatchPlant.from_params(plant, len(part)),
-                            BatchSensors.uniform(sm, len(part)), opts, noise=noise)
+                            BatchSensors.uniform(sm, len(part)), opts, noise=noise,
+                            latency=robot.latency)
             summaries += res.summaries()
             if progress is not None:
                 progress(len(summaries))
@@ -1383,17 +1588,20 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
         saturated_fraction=float(np.mean([s.saturated_fraction for s in summaries])),
         settling_time_median=float(np.median(settled)) if settled else None,
         settling_time_max=max(settled) if settled else None,
-        unsettled=len(summaries) - len(settled), per_run=tuple(summaries))
+        unsettled=len(summaries) - len(settled), per_run=tuple(summaries), latency=latency,
+        ramps=_has_ramps(None if cfg.firmware == LEGACY_FIRMWARE else cfg.firmware))
 
 
 def run_monte_carlo(params: ParamsFile, design_opts: DesignOptions | None, sim_opts: SimOptions,
                     runs: int, *, progress=None, design_file: Path | None = None,
-                    filter_opts: FilterOptions | None = None) -> MonteCarloSummary:
-    """Parameter file -> controller -> :func:`monte_carlo` over seeds ``seed .. seed+runs-1``."""
+                    filter_opts: FilterOptions | None = None,
+                    firmware: bool = False) -> MonteCarloSummary:
+    """Parameter file -> controller -> :func:`monte_carlo` over seeds ``seed .. seed+runs-1``
+    (``firmware`` as in :func:`run_simulation`)."""
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise OptionError("--runs", f"expected a whole number of runs from 1 to 100000, got"
                           f" {runs!r}")
-    cfg, plant = _controller(params, design_opts, design_file, filter_opts)
+    cfg, plant = _controller(params, design_opts, design_file, filter_opts, firmware=firmware)
     seeds = range(sim_opts.seed, sim_opts.seed + runs)
     return monte_carlo(cfg, plant, params.robot, sim_opts, seeds, progress=progress)
 
@@ -1414,6 +1622,8 @@ def monte_carlo_to_dict(mc: MonteCarloSummary) -> dict:
         "settling_time_median": _json_num(mc.settling_time_median),
         "settling_time_max": _json_num(mc.settling_time_max),
         "unsettled": mc.unsettled,
+        "latency_s": mc.latency,
+        "ramps": mc.ramps,
         "per_run": [dict(zip(_MC_COLUMNS, (seed, s.fell, *(_json_num(getattr(s, c))
                                                            for c in _MC_COLUMNS[2:])),
                              strict=True))
@@ -1448,5 +1658,7 @@ def render_monte_carlo(mc: MonteCarloSummary) -> str:
         ("settling time median", n(mc.settling_time_median), "s"),
         ("settling time max", n(mc.settling_time_max), "s"),
         ("not settled", str(mc.unsettled), "runs"),
+        ("latency", n(mc.latency, scale=1e3), "ms"),
+        ("set-point ramps", "yes (the exported firmware)" if mc.ramps else "no (raw steps)", ""),
     ]
     return table(("Monte Carlo", "value", "unit"), rows, align="lrl") + "\n"

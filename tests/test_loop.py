@@ -32,6 +32,8 @@ def test_loop_matrices_reproduce_the_controller_in_the_simulator(lab, case):
     sim = simulate(cfg, dr.model.plant, lab.robot,
                    SimOptions(theta0=theta0, t_end=3.0, ideal_sensors=True, quantize_pwm=False,
                               plant_model="linear", substeps=20))
+    # both take the robot's [timing] latency (tests/test_sim_latency.py: given latencies)
+    assert sim.latency == loop.latency == lab.robot.latency
     # initial loop state = what the estimator holds after its start-up at the first sample
     lm, p = dr.model.linear, dr.model.plant
     x0 = np.array([0.0, theta0, 0.0, 0.0])

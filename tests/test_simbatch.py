@@ -46,8 +46,8 @@ def test_zero_spread_ideal_sensors_equal_simulate(lab, nominal, opts):
                                                           smp.column("imu_pitch")),
                         r=np.array([p.r for p in plants]), gyro_bias=smp.column("gyro_bias"))
     res = run_batch(setup.cfg, BatchPlant.from_params(plants), sens, opts,
-                    v_bus=smp.column("battery"))
-    ref = simulate(setup.cfg, plant, lab.robot, opts)
+                    v_bus=smp.column("battery"), latency=lab.robot.latency)
+    ref = simulate(setup.cfg, plant, lab.robot, opts)  # with the robot's latency
     for j in range(5):
         t, x = res.run(j)
         assert x.shape == ref.x.shape
@@ -82,13 +82,13 @@ def test_vectorized_equals_scalar_run_by_run_with_noise(lab, seed, robot):
     smp = sample(setup.parameters, seed, runs)
     plants = plants_from_samples(lab.robot, smp)
     opts = SimOptions(t_end=2.0, setpoint=0.05)
-    n = 201
+    n = round(2.0 / float(setup.cfg.Ts)) + 1
     noise = noise_array([run_streams(seed, i)[1] for i in runs], n)
     sens = BatchSensors(model=sensor_model(lab.robot, plants[0]),
                         mounting=pitch_mounting(lab.robot.imu.mounting, smp.column("imu_pitch")),
                         r=np.array([p.r for p in plants]), gyro_bias=smp.column("gyro_bias"))
     res = run_batch(setup.cfg, BatchPlant.from_params(plants), sens, opts,
-                    v_bus=smp.column("battery"), noise=noise)
+                    v_bus=smp.column("battery"), noise=noise, latency=lab.robot.latency)
     sums = res.summaries()
     for j in range(len(runs)):
         ref = _scalar(setup, lab, plants, smp, j, opts, noise)
@@ -108,7 +108,7 @@ def test_falls_are_recorded_like_the_scalar_path(lab):
     noise = noise_array([np.random.Generator(np.random.PCG64(s)) for s in range(3)], 301)
     res = run_batch(setup.cfg, BatchPlant.from_params(plants),
                     BatchSensors.uniform(sensor_model(lab.robot, plants[0]), 3), opts,
-                    v_bus=v_bus, noise=noise)
+                    v_bus=v_bus, noise=noise, latency=lab.robot.latency)
     sums = res.summaries()
     fell = 0
     for j in range(3):

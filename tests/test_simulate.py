@@ -187,8 +187,10 @@ def test_small_angle_matches_linear_closed_loop_with_estimator(setups, lab, inte
     """
     cfg, dr = setups[integral]
     kw = dict(theta0=0.2 * DEG, setpoint=setpoint, t_end=5.0, delay=delay)
+    # the oracle has no latency but the one-sample delay (tests/test_sim_latency.py: latency)
     sim = simulate(cfg, dr.model.plant, lab.robot,
-                   SimOptions(ideal_sensors=True, quantize_pwm=False, **kw))
+                   SimOptions(ideal_sensors=True, quantize_pwm=False, **kw,
+                              **({} if delay else {"latency": 0.0})))
     xs, xhats, us = linear_loop_with_estimator(cfg, dr, lab.robot, **kw)
     assert not sim.summary.fell and sim.summary.saturated_fraction == 0.0
     for i, name in enumerate(("gamma", "theta", "gamma_dot", "theta_dot")):
@@ -232,13 +234,25 @@ def test_simulate_linear_tracks_the_setpoint(setups, lab):
 
 
 # --------------------------------------------------------------------------- physics
-def test_recovers_from_5_deg_within_the_battery_voltage(setups, lab):
-    res = run(setups, lab)  # default: 5 deg, noisy sensors, quantized PWM, 10 s
+@pytest.mark.parametrize("latency", [0.0, None], ids=["no latency", "robot's latency"])
+def test_recovers_from_5_deg_within_the_battery_voltage(setups, lab, latency):
+    res = run(setups, lab, latency=latency)  # 5 deg, noisy sensors, quantized PWM, 10 s
     s = res.summary
     assert not s.fell
     assert abs(s.final_theta) < 0.5 * DEG
     assert s.peak_voltage <= lab.robot.battery.voltage
-    assert s.max_abs_theta == pytest.approx(5 * DEG, rel=1e-12)  # the largest tilt: t = 0
+    if latency == 0.0:
+        assert s.max_abs_theta == pytest.approx(5 * DEG, rel=1e-12)  # the largest tilt: t = 0
+    else:
+        # the first voltage lands tau after t = 0 and then pushes back: the tilt at the next
+        # sample is above 5 deg but below the free fall (0 V) of the linear plant over Ts
+        import scipy.linalg
+
+        _, dr = setups[True]
+        free = (scipy.linalg.expm(dr.model.linear.A * dr.design.Ts)
+                @ np.array([0.0, 5 * DEG, 0.0, 0.0]))[1]
+        assert res.latency == lab.robot.latency > 0.0
+        assert 5 * DEG < s.max_abs_theta < free
     assert s.settling_time is not None and s.settling_time < 10.0
 
 
