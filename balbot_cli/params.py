@@ -643,7 +643,7 @@ class Requirements(_Table):
     peak_sensitivity: Q("dimensionless", ge=1) = Field(
         2.0, description="largest peak |S| of the sensitivity at the plant input")
     voltage_headroom: Q("dimensionless", gt=0, le=1) = Field(
-        0.9, description="peak voltage of every reference scenario at most this fraction of"
+        0.8, description="peak voltage of every reference scenario at most this fraction of"
         " the lowest battery voltage of [tolerance] battery")
     friction: Q("dimensionless", gt=0) = Field(
         0.6, description="wheel-ground friction coefficient: the ground force per wheel in"

@@ -22,8 +22,9 @@ lab-grade defaults when it is absent).  For each sampled robot:
 Scenarios (sizes from the one catalogue, :mod:`balbot_cli.scenarios`): ``tilt`` (start at
 rest tilted 5 deg), ``step`` (0.1 m position step from upright), ``disturbance`` (1 V input
 disturbance from 1 s, from upright); ``all`` runs the three.  The vectorized engine runs
-the plain control law, so the step is a raw step (not ramped at ``[setpoints] speed`` as
-``simulate``'s exported firmware ramps it).  A run *fell* (|theta| > 45 deg), is
+the plain control law with the firmware's position ramp (``[setpoints] speed``,
+:func:`balbot_cli.scenarios.ramp_at`), so the step is ramped as the flashed robot ramps it.
+A run *fell* (|theta| > 45 deg), is
 *unstable* (:func:`balbot_cli.simulate.run_verdict`: fell, limit cycle or sustained
 saturation) or *settled* (the settling condition of :class:`~balbot_cli.simulate.SimSummary`
 holds to the end).
@@ -87,13 +88,16 @@ METRICS = (("settling_time", "s"), ("overshoot", "%"), ("peak_voltage", "V"),
 
 def scenario_options(name: str, *, t_end: float = T_END, theta0: float = TILT,
                      setpoint: float = STEP, disturbance: float = DISTURBANCE,
-                     latency: float | None = None) -> SimOptions:
+                     latency: float | None = None,
+                     setpoint_rate: float = math.inf) -> SimOptions:
     """The :class:`SimOptions` of scenario ``name``, with the duty landing ``latency`` [s]
-    after each sampling instant (``None``: the simulator's default)."""
+    after each sampling instant (``None``: the simulator's default) and the step ramped at
+    ``setpoint_rate`` [m/s] as the firmware ramps it (``[setpoints] speed``)."""
     if name == "tilt":
         return SimOptions(theta0=theta0, t_end=t_end, latency=latency)
     if name == "step":
-        return SimOptions(theta0=0.0, setpoint=setpoint, t_end=t_end, latency=latency)
+        return SimOptions(theta0=0.0, setpoint=setpoint, t_end=t_end, latency=latency,
+                          setpoint_rate=setpoint_rate)
     if name == "disturbance":
         return SimOptions(theta0=0.0, disturbance=disturbance, disturbance_at=DISTURBANCE_AT,
                           t_end=t_end, latency=latency)
@@ -468,7 +472,9 @@ def prepare(params: ParamsFile, design_opts: DesignOptions | None = None, *,
     dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     lat = loop_latency(dr, latency)
     scen = tuple((nm, scenario_options(nm, t_end=t_end, theta0=theta0, setpoint=setpoint,
-                                       disturbance=disturbance, latency=lat)) for nm in names)
+                                       disturbance=disturbance, latency=lat,
+                                       setpoint_rate=params.robot.setpoints.speed))
+                 for nm in names)
     nominal = build_verdict(dr, filt, latency=lat)
     cfg = controller_config(dr, filt)
     robot = params.robot

@@ -15,8 +15,8 @@ name               what
 
 Each runs ``T_END`` = 10 s.  The set-point ramps are the firmware's
 (:class:`balbot_cli.controller.FirmwareConfig`, numbers from ``[setpoints]``): a position
-command is followed at ``speed`` (the set-point moves ``speed * Ts`` per sample, the first
-move at the command's own sample), a heading command at ``yaw_rate``.
+command is followed at ``speed`` (the set-point moves ``speed * Ts`` per sample from the
+sample the firmware looks at it, :data:`POSITION_SLOT`), a heading command at ``yaw_rate``.
 
 Imports nothing heavy (the CLI's help reads the names).
 """
@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass
 
 __all__ = ["Scenario", "REFERENCE", "SCENARIO_NAMES", "TILT", "STEP", "DISTURBANCE",
-           "DISTURBANCE_AT", "TURN", "T_END", "scenario", "ramp"]
+           "DISTURBANCE_AT", "TURN", "T_END", "scenario", "ramp", "ramp_at", "POSITION_SLOT"]
 
 #: Initial tilt of the tilt recovery [rad].
 TILT = math.radians(5.0)
@@ -75,12 +75,25 @@ def scenario(name: str) -> Scenario:
     raise KeyError(f"I don't know the scenario {name!r}; I know: {', '.join(SCENARIO_NAMES)}")
 
 
-def ramp(target: float, rate: float, ts: float, samples: int) -> list[float]:
-    """The firmware's ramped set-point for a command ``target`` given at sample 0:
-    ``r[k] = sign(target) min(|target|, (k + 1) rate ts)`` (``rate`` infinite: a step)."""
+#: The sample at which the firmware takes a position command given before sample 0: it
+#: looks at one command per sample, in turn v_cmd, x_cmd, yaw_rate_cmd, psi_cmd
+#: (:class:`balbot_cli.controller.Controller`), so x_cmd at sample 1.
+POSITION_SLOT = 1
+
+
+def ramp_at(k: int, target: float, rate: float, ts: float) -> float:
+    """The firmware's ramped position set-point at sample ``k`` for a command ``target``
+    given before sample 0: taken at :data:`POSITION_SLOT` and moved ``rate ts`` that sample
+    and every one after, ``r[k] = sign(target) min(|target|, (k - POSITION_SLOT + 1) rate
+    ts)``, 0 before; ``rate`` infinite: the raw step, ``target`` from sample 0."""
     if not math.isfinite(rate):
-        return [float(target)] * samples
-    step = rate * ts
-    mag = abs(float(target))
-    sign = math.copysign(1.0, target)
-    return [sign * min(mag, (k + 1) * step) for k in range(samples)]
+        return float(target)
+    moves = k - POSITION_SLOT + 1
+    if moves <= 0:
+        return 0.0
+    return math.copysign(min(abs(float(target)), moves * rate * ts), target)
+
+
+def ramp(target: float, rate: float, ts: float, samples: int) -> list[float]:
+    """:func:`ramp_at` for samples ``0 .. samples - 1``."""
+    return [ramp_at(k, target, rate, ts) for k in range(samples)]

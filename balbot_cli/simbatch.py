@@ -50,6 +50,7 @@ import numpy as np
 
 from .controller import LEGACY_FIRMWARE, ControllerConfig
 from .plant import PlantParams
+from .scenarios import ramp_at
 from .simulate import (
     FALL_ANGLE,
     PlantDynamics,
@@ -265,7 +266,9 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     gear = float(est.gear_ratio)
     (ix, sx), (igy, sgy), (iz, sz) = est.body_axes()
     x_ref = float(opts.setpoint)
-    rr = x_ref * (1.0 / float(cfg.wheel_radius))
+    inv_r = 1.0 / float(cfg.wheel_radius)
+    rr = x_ref * inv_r
+    ramped = opts.setpoint_rate != math.inf
     aw = cfg.anti_windup
 
     # plant
@@ -334,6 +337,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     with np.errstate(all="ignore"):
         for k in range(n):
             t = k * ts
+            if ramped:  # the firmware's position ramp (SimOptions.setpoint_rate)
+                rr = ramp_at(k, x_ref, opts.setpoint_rate, ts) * inv_r
             ku = k_u * u
             gdd, tdd = accel(th, gd, td, ku, -ku)
             xs[k, :, 0] = g

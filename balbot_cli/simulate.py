@@ -116,6 +116,7 @@ from .controller import LEGACY_FIRMWARE, MODE_ARMED, Controller, ControllerConfi
 from .errors import OptionError, ParameterError
 from .estimators import Measurements
 from .plant import PlantParams, linear_model, state_derivative
+from .scenarios import ramp_at
 from .sensors import specific_force, to_sensor
 from .textfmt import table
 
@@ -203,6 +204,10 @@ class SimOptions:
         Initial tilt [rad] (the robot starts at rest, ``gamma = 0``); ``|theta0| < 90 deg``.
     setpoint : float
         Position set-point step at ``t = 0`` [m]; ``gamma* = setpoint / r``.
+    setpoint_rate : float
+        For the plain control law (no firmware configuration: its ramps are its own): the
+        position set-point follows ``setpoint`` at this rate [m/s] as the firmware's ramp
+        does (:func:`balbot_cli.scenarios.ramp_at`); infinite (default): a raw step.
     disturbance : float
         Constant input voltage disturbance [V] added to the motor voltage ...
     disturbance_at : float
@@ -246,6 +251,7 @@ class SimOptions:
 
     theta0: float = math.radians(5.0)
     setpoint: float = 0.0
+    setpoint_rate: float = math.inf
     disturbance: float = 0.0
     disturbance_at: float = 0.0
     t_end: float = 10.0
@@ -272,6 +278,11 @@ class SimOptions:
         if abs(th) >= math.pi / 2:
             raise OptionError("--theta0", f"expected |theta0| < 90 deg, got {math.degrees(th):g}"
                               " deg (the robot starts lying on the ground)")
+        rate = self.setpoint_rate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.floating)) \
+                or not rate > 0:
+            raise OptionError("setpoint_rate", f"expected a speed > 0 [m/s] (inf: a raw step),"
+                              f" got {rate!r}")
         sp = _finite("--setpoint", self.setpoint, "a position in m")
         if abs(sp) > 1000.0:
             raise OptionError("--setpoint", f"expected |setpoint| <= 1000 m, got {sp:g} m")
@@ -864,7 +875,9 @@ class _Run:
             # armed from the start (module docstring): reset() leaves the integrators and
             # the set-point origins at 0, what arming at encoder zero leaves
             self.ctrl.mode = MODE_ARMED
-        out = self.ctrl.step(meas, self.x_ref, psi_cmd=self.psi_ref)
+        x_ref = self.x_ref if o.setpoint_rate == math.inf else ramp_at(
+            k, self.x_ref, o.setpoint_rate, self.ts)
+        out = self.ctrl.step(meas, x_ref, psi_cmd=self.psi_ref)
         if o.quantize_pwm:
             u_new = 0.5 * (out.duty_l + out.duty_r) * self.volt_per_duty
             ud_new = 0.5 * (out.duty_r - out.duty_l) * self.volt_per_duty
@@ -965,6 +978,9 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     ts = float(cfg.Ts)
     n = _n_samples(opts.t_end, ts)
     lat = resolve_latency(opts, robot.latency, ts)
+    if opts.setpoint_rate != math.inf and cfg.firmware.fixed_point:
+        raise OptionError("setpoint_rate", "the exported firmware ramps its set-points"
+                          " itself ([setpoints]); setpoint_rate is for the plain law")
     delta = lat[2]
     run = _Run(cfg, sensor_model(robot, plant) if sensors is None else sensors, opts, n,
                noise=noise, v_bus=v_bus, latency=lat)

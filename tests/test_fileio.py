@@ -500,7 +500,8 @@ def test_export_controller_fault_between_renames_keeps_the_old_files(capsys, tmp
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(fileio, "_exchange", broken)
-    code, _, err = run(capsys, "export-controller", "--r", "10", "-o", str(folder))
+    # (R = 10 is fragile: --force, so that the write is what fails)
+    code, _, err = run(capsys, "export-controller", "--r", "10", "--force", "-o", str(folder))
     assert code == 2
     one_line_error(err, "cannot replace folder")
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before

@@ -92,10 +92,11 @@ def test_wheel_radius_overrides_the_rolling_radius_only(lab):
 
 @pytest.mark.parametrize(("window", "db"), [("3", 21), ('"30 ms"', 35)])
 def test_upper_gain_margin_at_2_ms(lab, window, db):
-    """README: at 2 ms: +21 dB with 3 samples, +35 dB with the 30 ms window."""
+    """README: at 2 ms without latency: +21 dB with 3 samples, +35 dB with the 30 ms
+    window (the window's effect alone)."""
     params = _variant(lab, 'velocity_window = "30 ms"', f"velocity_window = {window}")
     dr = build_design(params, DesignOptions(ts=0.002))
-    m = build_verdict(dr, build_filter(params, ts=0.002)).margins
+    m = build_verdict(dr, build_filter(params, ts=0.002), latency=0.0).margins
     assert round(20 * math.log10(m.gain_max)) == db
 
 
@@ -118,9 +119,10 @@ def _rows(text: str) -> dict[str, str]:
 
 
 def test_simulate_text_states_the_json_numbers(capsys, lab):
-    code, text, err = _run(capsys, "simulate", "--t-end", "3")
+    # without latency the largest tilt is the initial one exactly (tested below)
+    code, text, err = _run(capsys, "simulate", "--t-end", "3", "--latency", "0")
     assert (code, err) == (0, "")
-    code, js, _ = _run(capsys, "simulate", "--t-end", "3", "--json")
+    code, js, _ = _run(capsys, "simulate", "--t-end", "3", "--latency", "0", "--json")
     data = json.loads(js)
     assert text.splitlines()[0] == ("initial tilt 5 deg, set-point 0 m, disturbance 0 V from"
                                     " 0 s, t_end 3 s, Ts 0.01 s")

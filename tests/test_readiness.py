@@ -240,3 +240,29 @@ def test_old_balboa_is_stable_without_latency_and_the_verdict_is_not_just_stabil
     v = build_verdict(dr, filt, latency=0.0)
     assert v.stable and v.level == "fragile"
     assert {"upper gain margin", "peak |S|"} <= {f.name for f in v.readiness.failed}
+
+
+@pytest.mark.parametrize("path", [None, BALBOA])
+def test_ramped_step_is_the_firmwares(path):
+    """The verdict's ramped 0.1 m step (linear loop, the firmware's ramp timing of
+    scenarios.ramp_at) against the simulator running the exported firmware's controller
+    (fixed-point set-points, arming, limits; started armed) on the linear plant with ideal
+    sensors and the file's latency: peak voltage to 1 % (the firmware's tilt is s(4 - c)/3,
+    its set-points integer counts), settling time to 2 samples."""
+    from dataclasses import replace
+
+    from balbot_cli.pipeline import controller_config, firmware_config
+    from balbot_cli.simulate import SimOptions, simulate
+
+    p, dr, filt = _case(path)
+    v = build_verdict(dr, filt)
+    step = next(s for s in v.readiness.scenarios if s.name == "step")
+    cfg = controller_config(dr, filt)
+    cfg = replace(cfg, firmware=firmware_config(dr, cfg))
+    sim = simulate(cfg, dr.model.plant, p.robot,
+                   SimOptions(theta0=0.0, setpoint=0.1, t_end=10.0, ideal_sensors=True,
+                              quantize_pwm=False, plant_model="linear", substeps=20))
+    assert_close(np.abs(sim.u_applied).max(), step.peak_voltage, rtol=1e-2)
+    pos = dr.model.plant.r * sim.x[:, 0]
+    settle = _settling(sim.t, pos, 0.1, SETTLE_BAND * 0.1)
+    assert abs(settle - step.settling_time) <= 2 * dr.design.Ts + 1e-12

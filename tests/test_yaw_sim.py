@@ -55,7 +55,10 @@ def setup(lab):
 
 
 def run(setup, lab, **kw):
+    """A run of the plain law; without latency unless given (the discrete oracles have
+    none)."""
     cfg, plant = setup
+    kw.setdefault("latency", 0.0)
     return simulate(cfg, plant, lab.robot, SimOptions(**kw))
 
 
@@ -83,7 +86,8 @@ def test_zero_yaw_equals_the_vectorized_planar_engine(setup, lab):
     n = ref.t.size
     noise = noise_array([np.random.Generator(np.random.PCG64(4))], n)
     res = run_batch(cfg, BatchPlant.from_params(plant, 1),
-                    BatchSensors.uniform(sensor_model(lab.robot, plant), 1), opts, noise=noise)
+                    BatchSensors.uniform(sensor_model(lab.robot, plant), 1), opts, noise=noise,
+                    latency=lab.robot.latency)  # simulate's default: the robot's [timing]
     t, x = res.run(0)
     assert_close(x, ref.x, rtol=1e-12, atol=1e-12)
     assert res.summaries()[0] == ref.summary
@@ -287,10 +291,18 @@ def test_report_turn_scenarios(turn_report, setup, lab):
     from balbot_cli.report import TURN_SCENARIOS, render_html, render_summary
 
     assert [t.scenario.key for t in turn_report.turns] == [s.key for s in TURN_SCENARIOS]
+    from dataclasses import replace
+
+    from balbot_cli.pipeline import build_design, firmware_config
+
+    cfg, plant = setup
+    dr = build_design(lab)
+    cfg = replace(cfg, firmware=firmware_config(dr, cfg))  # the report runs what is flashed
     for t in turn_report.turns:
         sc = t.scenario
-        ref = run(setup, lab, theta0=sc.theta0, setpoint=sc.setpoint, t_end=6.0,
-                  yaw_setpoint=sc.yaw_setpoint)
+        ref = simulate(cfg, plant, lab.robot, SimOptions(
+            theta0=sc.theta0, setpoint=sc.setpoint, t_end=6.0, yaw_setpoint=sc.yaw_setpoint,
+            latency=lab.robot.latency))
         assert np.array_equal(t.nonlinear.psi, ref.psi)
         assert np.array_equal(t.nonlinear.position, ref.position)
         # a PI turns the whole way: within 10 % of the heading step after 6 s
@@ -328,7 +340,8 @@ def test_balboa_turn_equals_the_discrete_loop():
     dr = build_design(bal, DesignOptions())
     cfg = controller_config(dr, build_filter(bal, ts=dr.design.Ts))
     res = simulate(cfg, dr.model.plant, bal.robot, SimOptions(
-        theta0=0.0, yaw_setpoint=90 * DEG, t_end=4.0, ideal_sensors=True, quantize_pwm=False))
+        theta0=0.0, yaw_setpoint=90 * DEG, t_end=4.0, ideal_sensors=True, quantize_pwm=False,
+        latency=0.0))  # the discrete oracle has no latency
     psi_ref, u_ref = _oracle(bal, cfg, res.t.size, ref=90 * DEG)
     assert np.max(np.abs(u_ref)) < 0.9 * cfg.v_max
     assert_close(res.psi, psi_ref, rtol=0.0, atol=1e-10)

@@ -23,6 +23,7 @@ END = "<!-- evidence-table: end -->"
 #: (label, parameter file or None, design options, filter options)
 CASES = (
     ("lab: shipped", None, {}, {}),
+    ("lab: R = 100", None, {"r": 100.0}, {}),
     ("lab: R = 50", None, {"r": 50.0}, {}),
     ("lab: Ts 20 ms", None, {"ts": 0.02}, {}),
     ("lab: Ts 50 ms", None, {"ts": 0.05}, {}),
