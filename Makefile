@@ -4,7 +4,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test fuzz mutate report report-check bench lint clean toolchains firmware-bench
+.PHONY: install test test-fast fuzz mutate report report-check bench lint clean toolchains firmware-bench \
+        evidence
 
 # cross-compilers and the AVR simulator for the firmware tests (Debian packages)
 # and the Arduino AVR core (arduino-core-avr: the Arduino example is built against it)
@@ -46,6 +47,12 @@ fuzz: $(STAMP)
 	@echo "fuzz: seed $(FUZZ_SEED), $(FUZZ_N) random cases"
 	BALBOT_FUZZ_SEED=$(FUZZ_SEED) BALBOT_FUZZ_RANDOM=$(FUZZ_N) $(BIN)/python -m pytest -q \
 	  -p no:cacheprovider tests/test_fuzz_cli.py tests/test_fileio.py
+
+# README "Ready to flash": the default floors against `balbot robust` on designs around both
+# presets (EVIDENCE_RUNS sampled robots each; a few minutes), rewritten into README.md
+EVIDENCE_RUNS ?= 400
+evidence: $(STAMP)
+	$(BIN)/python tools/requirements_evidence.py $(EVIDENCE_RUNS) --write
 
 # cycles of one controller step on an ATmega32U4, counted in simavr
 firmware-bench: $(STAMP) toolchains

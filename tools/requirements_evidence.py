@@ -65,6 +65,7 @@ def table(runs: int) -> str:
             v = build_verdict(dr, build_filter(params, f, ts=dr.design.Ts))
             res = run_robust(params, d, runs=runs, filter_opts=f, scenario="all", seed=0)
         failed = ", ".join(x.name for x in v.readiness.failed) if v.readiness else ""
+        failed = failed.replace("|", "\\|")  # a Markdown table cell
         ok = 1.0 - float(res.failed.mean())
         level = v.level if v.level == "ready" else f"**{v.level}**"
         lines.append(f"| {label} | {level} | {failed or '-'} | {ok * 100:.1f} % of {runs} |")
