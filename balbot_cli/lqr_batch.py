@@ -10,13 +10,16 @@ Python loop over designs; the loops that remain run over iterations of an algori
 * :func:`loop_from_poles` -- :math:`L(e^{j\\omega})` of a rank-one loop from its closed- and
   open-loop eigenvalues, :math:`1 + L(z) = \\det(zI - A_{cl}) / \\det(zI - A_{ol})`.
 * :func:`margins` -- gain interval, phase margin (with its crossover) and symmetric disk
-  margin, the same definitions as :func:`balbot_cli.design.loop_margins`.
+  margin, the same definitions as :func:`balbot_cli.design.loop_margins`; on request the
+  peak sensitivity ``max |S|`` (:func:`balbot_cli.readiness.peak_sensitivity`).
 * :func:`implemented_basis` / :func:`implemented_gains` -- the implemented loop
-  (:func:`balbot_cli.loop.implemented_loop`) for a batch of gains: its ``Phi`` and
-  ``Gamma`` do not depend on the gains and its gain row is linear in ``[Ki, K]``.
+  (:func:`balbot_cli.loop.implemented_loop`, with its latency) for a batch of gains: its
+  ``Phi`` and ``Gamma`` do not depend on the gains and its gain row is linear in
+  ``[Ki, K]``.
 * :func:`step_responses` -- the linear closed loop from many initial states at once, by
   doubling the simulated horizon with matrix powers; :func:`output_responses` -- a few
-  outputs of it, blocked so that the states are only formed every few dozen samples.
+  outputs of it, blocked so that the states are only formed every few dozen samples;
+  :func:`case_outputs` -- the same with its own outputs for each initial state.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from .errors import DesignError
 __all__ = ["expm", "zoh", "dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles",
            "BatchMargins", "margins", "loop_grid", "frequency_grid", "ImplementedBasis",
            "implemented_basis",
-           "implemented_gains", "step_responses", "output_responses"]
+           "implemented_gains", "step_responses", "output_responses", "case_outputs"]
 
 
 # --------------------------------------------------------------------------- ZOH
@@ -250,13 +253,15 @@ _MARGIN_CHUNK = 500
 @dataclass(frozen=True, eq=False)
 class BatchMargins:
     """Margins of N loops, arrays (N,), the fields of :class:`balbot_cli.design.Margins`
-    (``phase_crossover_hz`` NaN where there is no unit-gain crossing)."""
+    (``phase_crossover_hz`` NaN where there is no unit-gain crossing), and the peak
+    ``|S|`` when :func:`margins` was asked for it (else ``None``)."""
 
     gain_min: np.ndarray
     gain_max: np.ndarray
     phase_deg: np.ndarray
     phase_crossover_hz: np.ndarray
     disk_alpha: np.ndarray
+    peak_sensitivity: np.ndarray | None = None
 
 
 def _illinois(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int = 14):
@@ -308,6 +313,49 @@ def _golden_max(fun, lo: np.ndarray, hi: np.ndarray, iters: int = 32):
     return np.fmax(fc, fd)
 
 
+#: A local maximum of the grid is refined when it is at least this fraction of the grid's
+#: largest value (two near-equal peaks: the grid's largest need not be the true one).
+_RIVAL = 0.8
+
+
+def _sharp_modes(poles_cl: np.ndarray, w: np.ndarray):
+    """``(rows, lo, hi)``: brackets around the angle of every closed-loop mode narrower than
+    the grid there (``1 - |p|`` below the local spacing, one of each conjugate pair): its
+    peak can fall between grid points, below a broader one's grid value."""
+    ang = np.abs(np.angle(poles_cl))
+    j = np.clip(np.searchsorted(w, ang), 1, w.size - 1)
+    h = w[j] - w[j - 1]
+    rows, cols = np.nonzero((poles_cl.imag > 0.0) & (1.0 - np.abs(poles_cl) < h))
+    a, step = ang[rows, cols], h[rows, cols]
+    return rows, np.maximum(a - step, 0.0), np.minimum(a + step, math.pi)
+
+
+def _maxima(squares: np.ndarray, w: np.ndarray, sharp=None):
+    """``(rows, lo, hi, top)``: the brackets to refine for the per-row maximum of a positive
+    function given by its squares ``squares`` (N, W) on ``w`` -- every local maximum within
+    :data:`_RIVAL` of the row's largest, between its grid neighbours, and every bracket of
+    ``sharp`` (:func:`_sharp_modes`) -- and the grid's largest value ``top`` (N,).  NaN
+    grid values are never candidates and are ignored (``top`` NaN when a row is all NaN)."""
+    v = squares
+    width = v.shape[1]
+    top2 = np.fmax.reduce(v, axis=1)
+    floor = (_RIVAL * _RIVAL) * top2[:, None]
+    cand = np.zeros(v.shape, dtype=bool)
+    mid = cand[:, 1:-1]
+    np.greater_equal(v[:, 1:-1], v[:, :-2], out=mid)
+    mid &= v[:, 1:-1] > v[:, 2:]
+    cand[:, 0] = v[:, 0] > v[:, 1]
+    cand[:, -1] = v[:, -1] >= v[:, -2]
+    cand &= v >= floor
+    rows, cols = np.nonzero(cand)
+    lo, hi = w[np.maximum(cols - 1, 0)], w[np.minimum(cols + 1, width - 1)]
+    if sharp is not None:
+        rows, lo, hi = (np.concatenate([a, b]) for a, b in zip((rows, lo, hi), sharp,
+                                                               strict=True))
+    with np.errstate(invalid="ignore"):
+        return rows, lo, hi, np.sqrt(top2)
+
+
 def loop_grid(Phi: np.ndarray, Gamma: np.ndarray, gains: np.ndarray, w: np.ndarray,
               M: np.ndarray | None = None) -> np.ndarray:
     """``L(e^{jw})`` (N, W) of the loops ``u = -(gains @ M) x`` around one ``Phi``, ``Gamma``.
@@ -326,7 +374,8 @@ def loop_grid(Phi: np.ndarray, Gamma: np.ndarray, gains: np.ndarray, w: np.ndarr
 
 
 def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
-            w: np.ndarray | None = None, grid: np.ndarray | None = None) -> BatchMargins:
+            w: np.ndarray | None = None, grid: np.ndarray | None = None, *,
+            sensitivity: bool = False) -> BatchMargins:
     """Gain interval, phase margin and symmetric disk margin of N stable rank-one loops.
 
     The definitions of :func:`balbot_cli.design.loop_margins`: candidate gains
@@ -337,7 +386,10 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     :math:`\\alpha = 1/\\max_\\omega |S - 1/2|`, :math:`S = 1/(1 + L)`, golden-section
     refined around the grid maximum.  ``poles_ol`` is (n,) when all loops share it.
     ``grid``: ``L`` (N, W) on ``w`` when already known (:func:`loop_grid`); it only brackets,
-    the refinement is on the eigenvalue form.
+    the refinement is on the eigenvalue form.  ``sensitivity``: also the peak
+    :math:`\\max_\\omega |S|`, :math:`S = 1/(1 + L)` (the definition of
+    :func:`balbot_cli.readiness.peak_sensitivity`: the grid's largest value refined by golden
+    section between its neighbours).
     """
     poles_cl = np.asarray(poles_cl, complex)
     N = poles_cl.shape[0]
@@ -348,16 +400,22 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
         parts = [margins(poles_cl[i:i + _MARGIN_CHUNK],
                          poles_ol if shared else poles_ol[i:i + _MARGIN_CHUNK],
                          ts[i:i + _MARGIN_CHUNK], w,
-                         None if grid is None else grid[i:i + _MARGIN_CHUNK])
+                         None if grid is None else grid[i:i + _MARGIN_CHUNK],
+                         sensitivity=sensitivity)
                  for i in range(0, N, _MARGIN_CHUNK)]
-        return BatchMargins(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                              ("gain_min", "gain_max", "phase_deg", "phase_crossover_hz",
-                               "disk_alpha")))
+        fields = ("gain_min", "gain_max", "phase_deg", "phase_crossover_hz", "disk_alpha",
+                  *(("peak_sensitivity",) if sensitivity else ()))
+        return BatchMargins(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
     w = frequency_grid() if w is None else np.asarray(w, float)
 
+    def gathered(rows):
+        """``L`` at one frequency per entry of ``rows``: the poles gathered once per root
+        or maximum search, not at every iteration."""
+        pc, po = poles_cl[rows], (poles_ol if shared else poles_ol[rows])
+        return lambda x: loop_from_poles(x[:, None], pc, po)[:, 0]
+
     def at(rows, x):
-        return loop_from_poles(x[:, None], poles_cl[rows],
-                               poles_ol if shared else poles_ol[rows])[:, 0]
+        return gathered(rows)(x)
 
     # the grid, in real arithmetic on the characteristic polynomials (the open loop's once
     # when shared): L = (p_cl - p_ol)/p_ol, so sign Im L = sign Im(p_cl conj p_ol) and
@@ -375,23 +433,37 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
             # |2 p_ol - p_cl|^2 / |p_cl|^2 = (4 |p_ol|^2 - 4 Re(p_cl conj p_ol) + |p_cl|^2)
             #  / |p_cl|^2: 4 |S - 1/2|^2
             m2 = (4.0 * ol2 - 4.0 * cross.real + cl2) / cl2
+            s2 = ol2 / cl2 if sensitivity else None  # |S|^2 = |p_ol|^2 / |p_cl|^2
         else:  # the same signs and ratio from L itself
             L = np.asarray(grid, complex)
             im = L.imag
             l2 = L.real ** 2 + L.imag ** 2
             mag = l2 - 1.0
             m2 = (l2 - 2.0 * L.real + 1.0) / (l2 + 2.0 * L.real + 1.0)  # |1 - L|^2/|1 + L|^2
+            s2 = 1.0 / (l2 + 2.0 * L.real + 1.0) if sensitivity else None  # 1/|1 + L|^2
     all_rows = np.arange(N)
 
-    # --- gain interval
-    def im_part(rows, x):
-        v = at(rows, x)
-        return np.where(np.isfinite(v), v.imag, 0.0)
+    # --- the roots of both: Im L = 0 (gain interval) and log |L| = 0 (phase margin), in one
+    # batched Illinois search over the grid's sign changes of each
+    g_rows, g_cols = np.nonzero(im[:, :-1] * im[:, 1:] < 0.0)
+    p_rows, p_cols = np.nonzero(mag[:, :-1] * mag[:, 1:] < 0.0)
+    rows = np.concatenate([g_rows, p_rows])
+    cols = np.concatenate([g_cols, p_cols])
+    is_p = np.arange(rows.size) >= g_rows.size
+    at_rows = gathered(rows)
 
-    rows, cols = np.nonzero(im[:, :-1] * im[:, 1:] < 0.0)
-    x = _illinois(im_part, rows, w[cols], w[cols + 1])
-    v = np.concatenate([at(rows, x), at(all_rows, np.zeros(N)), at(all_rows, np.full(N, np.pi))])
-    r = np.concatenate([rows, all_rows, all_rows])
+    def im_or_log_mag(_, x):
+        v = at_rows(x)
+        with np.errstate(divide="ignore"):
+            return np.where(is_p, np.log(np.abs(v)), np.where(np.isfinite(v), v.imag, 0.0))
+
+    x_all = _illinois(im_or_log_mag, rows, w[cols], w[cols + 1])
+    v_all = at_rows(x_all)
+
+    # --- gain interval
+    v = np.concatenate([v_all[~is_p], at(all_rows, np.zeros(N)),
+                        at(all_rows, np.full(N, np.pi))])
+    r = np.concatenate([g_rows, all_rows, all_rows])
     ok = np.isfinite(v) & (v.real < 0.0) & (np.abs(v.imag) <= 1e-6 * np.abs(v))
     c = np.where(ok, -1.0 / np.where(ok, v.real, -1.0), np.nan)
     gain_min = np.zeros(N)
@@ -401,37 +473,54 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     np.minimum.at(gain_max, r[above], c[above])
 
     # --- phase margin
-    def log_mag(rows, x):
-        with np.errstate(divide="ignore"):
-            return np.log(np.abs(at(rows, x)))
-
-    rows, cols = np.nonzero(mag[:, :-1] * mag[:, 1:] < 0.0)
-    x = _illinois(log_mag, rows, w[cols], w[cols + 1])
-    pm = np.degrees(np.abs(np.angle(-at(rows, x))))
+    x = x_all[is_p]
+    pm = np.degrees(np.abs(np.angle(-v_all[is_p])))
     phase = np.full(N, math.inf)
-    np.minimum.at(phase, rows, pm)
+    np.minimum.at(phase, p_rows, pm)
     best = np.full(N, np.nan)
-    is_min = np.flatnonzero(pm == phase[rows])[::-1]  # the first crossing attaining it
-    best[rows[is_min]] = x[is_min]
+    is_min = np.flatnonzero(pm == phase[p_rows])[::-1]  # the first crossing attaining it
+    best[p_rows[is_min]] = x[is_min]
     crossover = np.where(np.isfinite(phase), best / (2.0 * np.pi * ts), np.nan)
 
-    # --- symmetric disk margin: max |S - 1/2| = |2 p_ol - p_cl| / (2 |p_cl|)
-    def half_s_minus_t(rows, x):
-        v = at(rows, x)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            m = np.abs(1.0 / (1.0 + v) - 0.5)
-        return np.where(np.isinf(v), 0.5, m)
+    # --- symmetric disk margin, max |S - 1/2|, and peak sensitivity, max |S|: one golden
+    # search over the candidates of both, on S = p_ol / p_cl (0 at an open-loop pole on the
+    # circle, where L is infinite: |S - 1/2| = 1/2 there)
+    sharp = _sharp_modes(poles_cl, w)
+    d_rows, d_lo, d_hi, d_top = _maxima(m2, w, sharp)  # m2 = 4 |S - 1/2|^2
+    d_top = d_top / 2.0
+    if sensitivity:
+        s_rows, s_lo, s_hi, s_top = _maxima(s2, w, sharp)
+    else:
+        s_rows = s_lo = s_hi = np.zeros(0, dtype=int)
+    rows = np.concatenate([d_rows, s_rows])
+    is_s = np.arange(rows.size) >= d_rows.size
+    pc, po = poles_cl[rows], (poles_ol[None, :] if shared else poles_ol[rows])
 
-    i = np.argmax(m2, axis=1)
-    lo, hi = w[np.maximum(i - 1, 0)], w[np.minimum(i + 1, w.size - 1)]
-    top = _golden_max(lambda x: half_s_minus_t(all_rows, x), lo, hi)
-    peak = np.fmax(np.sqrt(m2[all_rows, i]) / 2.0, top)
-    peak = np.fmax(peak, half_s_minus_t(all_rows, np.zeros(N)))
-    peak = np.fmax(peak, half_s_minus_t(all_rows, np.full(N, np.pi)))
+    def s_at(x, pc=pc, po=po):
+        z = np.exp(1j * x)[:, None]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            return (_char(z, po) / _char(z, pc))[:, 0]
+
+    def both(x):
+        v = s_at(x)
+        return np.where(is_s, np.abs(v), np.abs(v - 0.5)) if sensitivity else np.abs(v - 0.5)
+
+    best = _golden_max(both, np.concatenate([d_lo, s_lo]), np.concatenate([d_hi, s_hi])) \
+        if rows.size else np.zeros(0)
+    peak = d_top.copy()
+    np.fmax.at(peak, d_rows, best[~is_s])
+    ends = poles_ol[None, :] if shared else poles_ol
+    for edge in (0.0, np.pi):
+        peak = np.fmax(peak, np.abs(s_at(np.full(N, edge), poles_cl, ends) - 0.5))
     with np.errstate(divide="ignore"):
         alpha = np.where(peak > 0, 1.0 / peak, math.inf)
+    peak_s = None
+    if sensitivity:
+        peak_s = s_top.copy()
+        np.fmax.at(peak_s, s_rows, best[is_s])
     return BatchMargins(gain_min=gain_min, gain_max=gain_max, phase_deg=phase,
-                        phase_crossover_hz=crossover, disk_alpha=alpha)
+                        phase_crossover_hz=crossover, disk_alpha=alpha,
+                        peak_sensitivity=peak_s)
 
 
 # --------------------------------------------------------------------------- implemented loop
@@ -451,7 +540,7 @@ class ImplementedBasis:
     """The implemented loop of one (Ts, filter, window) for any gains.
 
     ``Phi`` (m, m) and ``Gamma`` (m, 1) of :class:`balbot_cli.loop.ImplementedLoop`, and
-    ``M`` (5, m) (integral; (4, m) nominal) with ``K_L = [Ki, K] @ M``.
+    ``M`` (5, m) (integral; (4, m) nominal) with ``K_L = [Ki, K] @ M``; ``latency`` [s].
     """
 
     Phi: np.ndarray
@@ -459,18 +548,27 @@ class ImplementedBasis:
     M: np.ndarray
     labels: tuple[str, ...]
     Ts: float
+    latency: float = 0.0
 
 
 def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, velocity_window: int,
                       *, integral: bool, A: np.ndarray, B: np.ndarray, imu_height: float,
-                      gravity: float, wheel_radius: float) -> ImplementedBasis:
+                      gravity: float, wheel_radius: float, latency: float = 0.0,
+                      delayed=None) -> ImplementedBasis:
     """The implemented loop's matrices for any gains (from ``loop.implemented_loop``).
 
     The loop's ``Phi_L``, ``Gamma_L`` are the plant and estimator equations, independent of
     the gains, and its gain row ``K_L`` is linear in ``[Ki, K]``; so ``len([Ki, K])``
     evaluations of ``implemented_loop`` with unit gains give ``K_L`` for every design.
+
+    ``latency`` [s]: the command lands that long after the sampling instant
+    (:func:`balbot_cli.loop.delay_loop`, applied to ``Phi_L``, ``Gamma_L`` and each row of
+    ``M`` as a gain row: the latency does not depend on the gains, and ``delay_loop`` only
+    moves the gain row's entries, so ``K_L`` stays linear in ``[Ki, K]``).  ``delayed``:
+    :func:`balbot_cli.discretize.zoh_delayed` of ``A``, ``B`` at ``Ts`` and ``latency`` when
+    already known (one per sample time, shared by the filters).
     """
-    from .loop import implemented_loop
+    from .loop import delay_loop, implemented_loop
 
     n_g = 5 if integral else 4
     rows = []
@@ -483,8 +581,20 @@ def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, veloc
         loop = implemented_loop(stub, tilt, velocity_window, A=A, B=B, imu_height=imu_height,
                                 gravity=gravity, wheel_radius=wheel_radius)
         rows.append(loop.K[0])
-    return ImplementedBasis(Phi=loop.Phi, Gamma=loop.Gamma, M=np.array(rows), labels=loop.labels,
-                            Ts=float(Ts))
+    phi, gamma, m, labels = loop.Phi, loop.Gamma, np.array(rows), loop.labels
+    if latency:
+        if delayed is None:
+            from .discretize import zoh_delayed
+
+            delayed = zoh_delayed(A, B, float(Ts), float(latency))
+        s = phi.shape[0]
+        p, g, k = delay_loop(np.broadcast_to(phi, (n_g, s, s)),
+                             np.broadcast_to(gamma, (n_g, s, 1)), m[:, None, :],
+                             delayed.Gamma0, delayed.Gamma1, delayed.whole)
+        phi, gamma, m = p[0], g[0], k[:, 0, :]
+        labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, delayed.whole + 1)))
+    return ImplementedBasis(Phi=phi, Gamma=gamma, M=m, labels=labels, Ts=float(Ts),
+                            latency=float(latency))
 
 
 def implemented_gains(basis: ImplementedBasis, gains: np.ndarray) -> np.ndarray:
@@ -545,3 +655,38 @@ def output_responses(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, sample
     y = G.reshape(N, B * p, n) @ xb.reshape(N, n, C * nb)  # (N, B p, C nb)
     y = y.reshape(N, B, p, C, nb).transpose(0, 2, 3, 4, 1).reshape(N, p, C, nb * B)
     return y[..., :samples]
+
+
+def case_outputs(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, samples: int,
+                 rows, block: int = 32) -> list[np.ndarray]:
+    """:func:`output_responses` with each initial state's own outputs: for the ``c``-th
+    initial state (``x0[:, :, c]``) the outputs ``rows[c]`` (indices into ``C_out``'s rows),
+    as an array (N, samples, len(rows[c])), time first (a view: no transposed copy).
+
+    The same blocks (the states every ``block`` samples, the rows ``C A^i`` inside a block);
+    only the products of the outputs asked for are formed.
+    """
+    A = np.asarray(A_cl, float)
+    N, n = A.shape[0], A.shape[-1]
+    Cm = np.broadcast_to(np.asarray(C_out, float), (N, *np.shape(C_out)[-2:]))
+    p = Cm.shape[1]
+    B = 2
+    while B < min(block, samples):
+        B *= 2
+    G = np.empty((N, B, p, n))  # G[:, i] = C A^i
+    G[:, 0] = Cm
+    m, power = 1, A.copy()
+    while m < B:
+        G[:, m:2 * m] = G[:, :m] @ power[:, None]
+        m *= 2
+        power = power @ power  # A^B at the end
+    nb = -(-samples // B)
+    xb = step_responses(power, x0, nb)  # (N, n, C, nb): the states at k = j B
+    out = []
+    for c, r in enumerate(rows):
+        r = list(r)
+        xt = np.ascontiguousarray(xb[:, :, c, :].transpose(0, 2, 1))  # (N, nb, n)
+        g = G[:, :, r, :].reshape(N, B * len(r), n).transpose(0, 2, 1)  # (N, n, B p_c)
+        y = (xt @ g).reshape(N, nb * B, len(r))  # [j, (i, o)] -> sample j B + i, output o
+        out.append(y[:, :samples, :])
+    return out

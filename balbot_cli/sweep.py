@@ -3,20 +3,34 @@
 A grid is a comma list (``"100,500,2000"``) or ``START:STOP:COUNT[:log]`` (COUNT points,
 ends included, uniform or geometric).  Keys not swept keep the parameter file's defaults.
 Every design gets (all in SI units, see :data:`COLUMNS`): ``K``, ``Ki``, the ideal
-closed-loop poles (largest ``|z|``, slowest time constant), ideal and implemented margins,
-the implemented verdict (:func:`balbot_cli.loop.verdict`'s ``stable``), and step metrics of
-the linear implemented loop (plant + estimator + integrator): a 0.1 m position step (rise
-time 10-90 %, overshoot, 2 % settling time, peak voltage) and a 5 deg tilt recovery (peak
-voltage).  The Pareto front is over (settling time, step peak voltage, -implemented phase
-margin), all minimized, among the designs stable as implemented that settle.
+closed-loop poles (largest ``|z|``, slowest time constant), ideal margins, and for the loop
+*as implemented* (plant + estimator + integrator, the command landing the robot's latency
+after the sampling instant, :func:`balbot_cli.loop.implemented_loop`): stability
+(:func:`balbot_cli.loop.verdict`'s ``stable``), margins, peak ``|S|`` and the reference
+scenarios of :mod:`balbot_cli.scenarios` on the linear loop: the 0.1 m position step ramped
+at ``[setpoints] speed`` as the firmware ramps it (rise time 10-90 %, overshoot, 2 %
+settling time, peak voltage), the 5 deg tilt recovery (2 % settling time, peak voltage) and
+the 1 V disturbance from 1 s (peak voltage); the largest motor voltage and ground force /
+load of the three.  From those, the ready-to-flash ``verdict`` of
+:func:`balbot_cli.readiness.readiness` (``ready`` / ``fragile`` / ``unstable``, the same
+floors of ``[requirements]``, voltage against the lowest battery voltage) and the floors
+that failed (``failed``: :data:`FLOORS` names, ``;``-separated in the CSV).
+
+The Pareto front is over (step settling time, peak voltage, -implemented phase margin),
+all minimized, among the **ready** designs only: a fragile or unstable design is never on
+it.
 
 The numerics are :mod:`balbot_cli.lqr_batch`: a Python loop runs over the distinct sample
-times and filters, never over designs.
+times and filters, never over designs.  The scenarios are one batched simulation of three
+responses per design (the tilt recovery, a unit set-point step and a unit disturbance
+step); the ramped step is the superposition of shifted unit-step responses (the ramp's
+increments), the disturbance the unit response shifted to 1 s.
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import itertools
 import json
@@ -28,9 +42,10 @@ import numpy as np
 
 from .errors import OptionError
 
-__all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "parse_grid", "Sweep", "SweepResult",
-           "run_sweep", "pareto_front", "pareto_brute_force", "sweep_to_dict", "sweep_to_csv",
-           "render_front", "plot_front", "load_sweep_row", "STEP_M", "TILT_DEG", "HORIZON_S"]
+__all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "FLOORS", "REQUIREMENT_KEYS", "parse_grid",
+           "Sweep", "SweepResult", "SweepBase", "sweep_base", "run_sweep", "pareto_front",
+           "pareto_brute_force", "sweep_to_dict", "sweep_to_csv", "render_front", "plot_front",
+           "front_figure", "load_sweep_row", "STEP_M", "TILT_DEG", "HORIZON_S"]
 
 #: Sweepable keys, their CLI option, unit and whether they are integers.
 GRID_KEYS: dict[str, tuple[str, str, bool]] = {
@@ -46,10 +61,20 @@ GRID_KEYS: dict[str, tuple[str, str, bool]] = {
 }
 #: More designs than this need an explicit confirmation (``--yes``).
 MAX_DESIGNS = 1_000_000
-STEP_M = 0.1        # position step [m]
-TILT_DEG = 5.0      # initial tilt of the recovery [deg]
-HORIZON_S = 10.0    # simulated horizon of both responses [s]
-_CHUNK = 64         # designs per step-simulation batch (cache-sized)
+STEP_M = 0.1        # position step [m] (scenarios.STEP)
+TILT_DEG = 5.0      # initial tilt of the recovery [deg] (scenarios.TILT)
+HORIZON_S = 10.0    # simulated horizon of the scenarios [s] (scenarios.T_END)
+_CHUNK = 64         # designs per scenario-simulation batch at 1,001 samples (cache-sized)
+
+#: ``[requirements]`` keys the verdict reads (SI: dB, rad, -, -, -, fraction, -, s).
+REQUIREMENT_KEYS = ("gain_margin_down", "gain_margin_up", "phase_margin", "disk_margin",
+                    "peak_sensitivity", "voltage_headroom", "friction", "settling_time")
+#: The floors of :func:`balbot_cli.readiness.readiness`, in its order, by the names the
+#: ``failed`` column uses (the requirement each one reads; settling has one per scenario).
+FLOORS = ("gain_margin_down", "gain_margin_up", "phase_margin", "disk_margin",
+          "peak_sensitivity", "voltage_headroom", "friction", "settling_time_tilt",
+          "settling_time_step")
+_LEVELS = ("ready", "fragile", "unstable")
 
 #: Per-design columns (name, unit), in CSV order.
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -62,9 +87,14 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("stable_implemented", "-"), ("spectral_radius_implemented", "-"),
     ("gain_min_implemented", "-"), ("gain_max_implemented", "-"),
     ("phase_margin_implemented", "deg"), ("disk_alpha_implemented", "-"),
-    ("rise_time", "s"), ("overshoot", "%"), ("settling_time", "s"),
-    ("peak_voltage_step", "V"), ("peak_voltage_tilt", "V"), ("pareto", "-"),
+    ("peak_sensitivity_implemented", "-"),
+    ("rise_time", "s"), ("overshoot", "%"), ("settling_time", "s"), ("settling_time_tilt", "s"),
+    ("peak_voltage_step", "V"), ("peak_voltage_tilt", "V"), ("peak_voltage_disturbance", "V"),
+    ("peak_voltage", "V"), ("traction", "-"), ("verdict", "-"), ("failed", "-"),
+    ("pareto", "-"),
 )
+#: Text columns (the rest are numbers).
+_TEXT_COLUMNS = ("verdict", "failed")
 
 
 # --------------------------------------------------------------------------- grids
@@ -129,9 +159,11 @@ class Sweep:
 
 @dataclass(frozen=True, eq=False)
 class SweepResult:
-    """Per-design ``columns`` (name -> array (N,)), the swept ``grids``, the ``defaults``
-    of the unswept keys, the ``pareto`` indices, the parameter file's own design
-    (``baseline``: column name -> value) and the warnings the filters raised."""
+    """Per-design ``columns`` (name -> array (N,); ``verdict`` and ``failed`` are text), the
+    swept ``grids``, the ``defaults`` of the unswept keys, the ``pareto`` indices, the
+    parameter file's own design (``baseline``: column name -> value), the ``latency`` [s]
+    the loops were built with, the ``requirements`` (SI) and lowest battery voltage
+    ``battery_low`` [V] of the verdict, and the warnings the filters raised."""
 
     grids: dict[str, tuple[float, ...]]
     defaults: dict[str, float]
@@ -141,6 +173,15 @@ class SweepResult:
     robot: str
     params_sha256: str
     warnings: tuple[str, ...] = ()
+    latency: float = 0.0
+    requirements: dict[str, float] = field(default_factory=dict)
+    battery_low: float = math.nan
+    setpoint_speed: float = math.inf
+
+    @property
+    def battery_limit(self) -> float:
+        """The voltage floor: ``voltage_headroom`` x the lowest battery voltage [V]."""
+        return float(self.requirements.get("voltage_headroom", math.nan) * self.battery_low)
 
     @property
     def size(self) -> int:
@@ -150,7 +191,11 @@ class SweepResult:
 @dataclass(frozen=True, eq=False)
 class SweepBase:
     """What a sweep reads from a validated parameter file, as plain data (no pydantic): the
-    linear model, the defaults of every grid key and the estimator settings.  The CLI caches
+    linear model, the defaults of every grid key, the estimator settings and what the
+    ready-to-flash verdict reads from the robot: ``latency`` [s] (:attr:`Robot.latency`),
+    ``requirements`` (:data:`REQUIREMENT_KEYS`, SI), ``setpoint_speed`` [m/s],
+    ``battery_low`` [V] (:func:`balbot_cli.readiness.lowest_battery`), ``total_mass`` [kg]
+    and ``lever`` [kg m] (``m_b l + 2 m_rot z_rot``, for the ground force).  The CLI caches
     it (``cli_common.load_sweep_base_arg``), so a sweep of a cached file imports no schema.
     ``warnings``: the file's plausibility messages, issued again on a cache hit."""
 
@@ -165,6 +210,12 @@ class SweepBase:
     imu_height: float
     method: str
     velocity_window: float | int  # a time [s], or samples (int)
+    latency: float
+    requirements: dict[str, float]
+    setpoint_speed: float
+    battery_low: float
+    total_mass: float
+    lever: float
     warnings: tuple[str, ...] = ()
 
     def window_samples(self, ts: float) -> int:
@@ -200,6 +251,10 @@ class SweepBase:
         d["A"] = np.array(d["A"], dtype=float)
         d["B"] = np.array(d["B"], dtype=float)
         d["warnings"] = tuple(d["warnings"])
+        req = d["requirements"]
+        if not isinstance(req, dict) or set(req) != set(REQUIREMENT_KEYS):
+            raise ValueError("not a sweep base (requirements)")
+        d["requirements"] = {k: float(req[k]) for k in REQUIREMENT_KEYS}
         return cls(**d)
 
 
@@ -207,15 +262,23 @@ def sweep_base(params) -> SweepBase:
     """The :class:`SweepBase` of a validated :class:`~balbot_cli.params.ParamsFile`."""
     from .params import plausibility
     from .pipeline import build_model
+    from .readiness import lowest_battery
 
     model = build_model(params)
     robot, plant = params.robot, model.plant
+    req = robot.requirements
     return SweepBase(robot=robot.name, source=params.source, params_sha256=params.sha256,
                      defaults=_defaults(params), A=np.array(model.linear.A, dtype=float),
                      B=np.array(model.linear.B, dtype=float), gravity=float(plant.g),
                      wheel_radius=float(plant.r), imu_height=float(robot.imu.position[2]),
                      method=str(robot.estimator.method),
                      velocity_window=robot.estimator.velocity_window,
+                     latency=float(robot.latency),
+                     requirements={k: float(getattr(req, k)) for k in REQUIREMENT_KEYS},
+                     setpoint_speed=float(robot.setpoints.speed),
+                     battery_low=float(lowest_battery(robot)),
+                     total_mass=float(plant.m_b + 2.0 * plant.m_w + 2.0 * plant.m_rot),
+                     lever=float(plant.mlz),
                      warnings=tuple(plausibility(robot)))
 
 
@@ -267,8 +330,10 @@ def pareto_brute_force(objectives: np.ndarray) -> np.ndarray:
 
 
 def _objectives(cols: dict[str, np.ndarray]) -> np.ndarray:
-    good = cols["stable_implemented"] > 0
-    f = np.column_stack([cols["settling_time"], cols["peak_voltage_step"],
+    """(step settling time, peak voltage, -implemented phase margin); NaN rows (never on the
+    front) for every design that is not ready."""
+    good = cols["verdict"] == "ready"
+    f = np.column_stack([cols["settling_time"], cols["peak_voltage"],
                          -cols["phase_margin_implemented"]])
     f[~good] = np.nan
     return f
@@ -305,22 +370,53 @@ def _check_values(grids: dict[str, tuple[float, ...]]) -> None:
                 raise OptionError(option, f"expected crossover frequencies > 0 Hz, got {v:g}")
 
 
+def _check_latency(base: SweepBase, latency, all_ts) -> float:
+    """The latency the loops are built with [s]: ``latency`` (``--latency``) or the file's,
+    at most :data:`~balbot_cli.discretize.MAX_LATENCY_SAMPLES` periods of every swept Ts
+    (the rules of :func:`balbot_cli.pipeline.loop_latency`)."""
+    from .discretize import MAX_LATENCY_SAMPLES
+    from .errors import ParameterError
+
+    ts = float(min(all_ts))
+    if latency is None:
+        value = float(base.latency)
+        if value > MAX_LATENCY_SAMPLES * ts:
+            raise ParameterError(
+                f"{base.source}: timing: the latency {value * 1e3:g} ms is more than"
+                f" {MAX_LATENCY_SAMPLES} sample periods ({ts * 1e3:g} ms each)",
+                key="timing", source=base.source)
+        return value
+    if isinstance(latency, bool) or not isinstance(latency, int | float) \
+            or not math.isfinite(latency) or latency < 0:
+        raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got {latency!r}")
+    if latency > MAX_LATENCY_SAMPLES * ts:
+        raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample periods"
+                          f" ({MAX_LATENCY_SAMPLES * ts * 1e3:g} ms at Ts = {ts * 1e3:g} ms),"
+                          f" got {latency * 1e3:g} ms")
+    return float(latency)
+
+
 def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
-              progress: Callable[[int, int], None] | None = None) -> SweepResult:
+              progress: Callable[[int, int], None] | None = None,
+              latency: float | None = None) -> SweepResult:
     """Design, analyse and rank every point of ``sweep`` (see the module docstring).
 
-    ``progress(done, total)`` is called as designs are finished.  Designs whose Riccati
-    equation has no stabilizing solution get NaN metrics and are not stable.
+    ``latency`` [s]: the command lands that long after the sampling instant (``None``: the
+    parameter file's ``[timing]``).  ``progress(done, total)`` is called as designs are
+    finished.  Designs whose Riccati equation has no stabilizing solution get NaN metrics
+    and are not stable (verdict ``unstable``).
 
     Raises
     ------
     OptionError
-        A grid value out of range, or more than :data:`MAX_DESIGNS` designs without
-        ``allow_large``.
+        A grid value out of range, more than :data:`MAX_DESIGNS` designs without
+        ``allow_large``, or ``--latency`` negative or longer than 10 sample periods.
+    ParameterError
+        The file's latency is longer than 10 periods of a swept sample time.
     """
     from . import lqr_batch as lb
     from .design import augment, feedforward
-    from .discretize import Discrete
+    from .discretize import Discrete, zoh_delayed
 
     base = params if isinstance(params, SweepBase) else sweep_base(params)
     grids = {k: tuple(v) for k, v in sweep.grids.items()}
@@ -338,14 +434,15 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
     n_all = table.shape[0]
     A, B = base.A, base.B
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
+    all_ts = np.array(sorted(set(col["ts"].tolist())))  # (np.unique imports numpy.ma)
+    lat = _check_latency(base, latency, all_ts)
 
-    out = {name: np.full(n_all, np.nan) for name, _ in COLUMNS}
+    out = {name: np.full(n_all, np.nan) for name, _ in COLUMNS if name not in _TEXT_COLUMNS}
     out["index"] = np.arange(n_all, dtype=float)
     for k in keys:
         out[k] = col[k].copy()
     caught: list[str] = []
     done = 0
-    all_ts = np.array(sorted(set(col["ts"].tolist())))  # (np.unique imports numpy.ma)
     phis, gammas = lb.zoh(A, B, all_ts)  # one batched expm for every distinct Ts
     for j_ts, ts in enumerate(all_ts):
         sel = np.flatnonzero(col["ts"] == ts)
@@ -378,6 +475,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
             out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
         n_w = base.window_samples(float(ts))
         ff = nu + ke[:, 1:] @ nx  # u = -K_L xi + (Nu + K Nx) r
+        delayed = zoh_delayed(A, B, float(ts), lat) if lat else None  # one per Ts
         for order in sorted(set(col["order"][sel].tolist())):
             for fc in sorted(set(col["fc"][sel].tolist())):
                 sub_mask = good & (col["order"][sel] == order) & (col["fc"][sel] == fc)
@@ -389,7 +487,8 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                                              integral=True, A=A, B=B,
                                              imu_height=base.imu_height,
                                              gravity=base.gravity,
-                                             wheel_radius=base.wheel_radius)
+                                             wheel_radius=base.wheel_radius,
+                                             latency=lat, delayed=delayed)
                 idx = sel[sub_mask]
                 kl = lb.implemented_gains(basis, ke[sub_mask])
                 a_cl = basis.Phi[None] - basis.Gamma[None] @ kl
@@ -404,13 +503,15 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                     w = lb.frequency_grid()
                     m = lb.margins(cl[stable], ol, ts, w,
                                    lb.loop_grid(basis.Phi, basis.Gamma,
-                                                ke[sub_mask][stable], w, basis.M))
+                                                ke[sub_mask][stable], w, basis.M),
+                                   sensitivity=True)
                     out["gain_min_implemented"][s_idx] = m.gain_min
                     out["gain_max_implemented"][s_idx] = m.gain_max
                     out["phase_margin_implemented"][s_idx] = m.phase_deg
                     out["disk_alpha_implemented"][s_idx] = m.disk_alpha
-                    _step_metrics(out, s_idx, a_cl[stable], kl[stable], basis,
-                                  ff[sub_mask][stable], float(ts), base.wheel_radius)
+                    out["peak_sensitivity_implemented"][s_idx] = m.peak_sensitivity
+                    _scenario_metrics(out, s_idx, basis, kl[stable], ff[sub_mask][stable],
+                                      d.Gamma, float(ts), base)
                 done += idx.size
                 if progress is not None:
                     progress(min(done, n_all), n_all)
@@ -420,71 +521,203 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                 progress(min(done, n_all), n_all)
     out["stable_implemented"] = np.where(np.isnan(out["stable_implemented"]), 0.0,
                                          out["stable_implemented"])
+    out["verdict"], out["failed"] = _verdicts(out, base)
     grid_cols = {k: v[:-1] for k, v in out.items()}
     pareto = pareto_front(_objectives(grid_cols))
     grid_cols["pareto"] = np.zeros(n_all - 1)
     grid_cols["pareto"][pareto] = 1.0
-    baseline = {k: float(v[-1]) for k, v in out.items()}
+    baseline = {k: (str(v[-1]) if k in _TEXT_COLUMNS else float(v[-1])) for k, v in out.items()}
     baseline["pareto"] = math.nan
     return SweepResult(grids=grids, defaults={k: defaults[k] for k in keys if k not in grids},
                        columns=grid_cols, pareto=pareto, baseline=baseline,
                        robot=base.robot, params_sha256=base.params_sha256,
-                       warnings=tuple(dict.fromkeys(caught)))
+                       warnings=tuple(dict.fromkeys(caught)), latency=lat,
+                       requirements=dict(base.requirements), battery_low=base.battery_low,
+                       setpoint_speed=base.setpoint_speed)
 
 
-def _step_metrics(out, idx, a_cl, kl, basis, ff, ts: float, wheel_radius: float) -> None:
-    """Position step and tilt recovery of the linear implemented loop, in chunks."""
+def _floor_values(cols: dict[str, np.ndarray], req: dict[str, float], battery_low: float):
+    """``(values, ok)`` (9, N) of the :data:`FLOORS` of every design, the numbers and
+    comparisons of :func:`balbot_cli.readiness.readiness` (NaN fails, as ``Floor.ok``)."""
+    g_min, g_max = cols["gain_min_implemented"], cols["gain_max_implemented"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        down = np.where(g_min > 0, -20.0 * np.log10(np.where(g_min > 0, g_min, 1.0)), math.inf)
+        up = np.where(np.isfinite(g_max), 20.0 * np.log10(np.where(np.isfinite(g_max),
+                                                                    g_max, 1.0)), math.inf)
+
+    def settled(t):  # not settled (NaN) fails: inf, as readiness
+        return np.where(np.isnan(t), math.inf, t)
+
+    rows = (  # (value, limit, "min" | "max") in FLOORS order
+        (down, req["gain_margin_down"], "min"),
+        (up, req["gain_margin_up"], "min"),
+        (cols["phase_margin_implemented"], math.degrees(req["phase_margin"]), "min"),
+        (cols["disk_alpha_implemented"], req["disk_margin"], "min"),
+        (cols["peak_sensitivity_implemented"], req["peak_sensitivity"], "max"),
+        (cols["peak_voltage"], req["voltage_headroom"] * battery_low, "max"),
+        (cols["traction"], req["friction"], "max"),
+        (settled(cols["settling_time_tilt"]), req["settling_time"], "max"),
+        (settled(cols["settling_time"]), req["settling_time"], "max"),
+    )
+    values = np.array([v for v, _, _ in rows])
+    with np.errstate(invalid="ignore"):
+        ok = np.array([(v >= lim) if kind == "min" else (v <= lim) for v, lim, kind in rows])
+    return values, ok
+
+
+def _verdicts(cols: dict[str, np.ndarray], base: SweepBase) -> tuple[np.ndarray, np.ndarray]:
+    """``verdict`` (ready / fragile / unstable) and ``failed`` (the failed :data:`FLOORS`,
+    ``;``-separated) of every design, without a loop over designs: the failed floors as a
+    bit mask, turned into text through a table of every mask."""
+    _, ok = _floor_values(cols, base.requirements, base.battery_low)
+    stable = cols["stable_implemented"] > 0
+    mask = np.zeros(stable.size, dtype=np.int64)
+    for bit, row in enumerate(ok):
+        mask |= (~row).astype(np.int64) << bit
+    mask[~stable] = 0
+    names = np.array([";".join(f for b, f in enumerate(FLOORS) if m >> b & 1)
+                      for m in range(1 << len(FLOORS))], dtype=object)
+    level = np.where(~stable, 2, np.where(mask > 0, 1, 0))
+    return np.array(_LEVELS, dtype=object)[level], names[mask]
+
+
+@functools.lru_cache(maxsize=64)
+def _scenario_plan(ts: float, speed: float, wheel_radius: float):
+    """``(samples, first, n_full, inc, rest, k_dist)`` of the reference scenarios at ``ts``:
+    the firmware's ramp of the step (:func:`balbot_cli.scenarios.ramp`, the list the verdict
+    uses) as a wheel-angle set-point, 0 before sample ``first`` (the firmware takes the
+    command at its slot), then ``n_full`` equal increments ``inc`` and a last one ``rest``
+    (the whole step when the speed is infinite); and the disturbance's first sample."""
+    from .scenarios import DISTURBANCE_AT, STEP, T_END, ramp
+
+    samples = int(math.ceil(T_END / ts)) + 1
+    ref = np.asarray(ramp(STEP, speed, ts, samples)) / wheel_radius
+    target = STEP / wheel_radius
+    moving = np.flatnonzero(ref != 0.0)
+    first = int(moving[0]) if moving.size else samples
+    n_full = int(np.count_nonzero(np.abs(ref[first:]) < abs(target)))
+    inc = float(ref[first]) if n_full else 0.0
+    return (samples, first, n_full, inc, target - n_full * inc,
+            int(round(DISTURBANCE_AT / ts)))
+
+
+def _peaks(u: np.ndarray, a: np.ndarray, level: float, lag: int, c_v: float):
+    """Peak voltage and ground force / load (N,) of one scenario from its first command on:
+    ``u`` (N, m) the commands, ``a`` the plant-state part of the force, ``level`` the
+    disturbance added to the motor voltage meanwhile.  The motor sees at ``t_k`` the command
+    that lands, ``u[k] + level``, and the one held just before, ``u[k - lag] + level``
+    (0 + ``level`` for ``k < lag``)."""
+    m = u.shape[1]
+    new = u + level if level else u
+    volts = np.abs(new).max(axis=1)
+    if level:  # else the held commands are among the landed ones (and 0)
+        volts = np.maximum(volts, abs(level))
+        if lag < m:
+            volts = np.maximum(volts, np.abs(new[:, :m - lag]).max(axis=1))
+    force = np.abs(a + c_v * new).max(axis=1)
+    force = np.maximum(force, np.abs(a[:, :lag] + c_v * level).max(axis=1))
+    if lag < m:
+        force = np.maximum(force, np.abs(a[:, lag:] + c_v * new[:, :m - lag]).max(axis=1))
+    return volts, force
+
+
+def _scenario_metrics(out, idx, basis, kl, ff, gamma_plant, ts: float, base: SweepBase) -> None:
+    """The reference scenarios (:func:`balbot_cli.readiness.scenario_figures`) of the linear
+    implemented loops ``kl`` (N, 1, m) around ``basis``, in chunks of designs.
+
+    One batched simulation per chunk, of the closed loop augmented with the set-point and
+    the disturbance as constant states, from three initial states: the tilt recovery, a
+    unit set-point and a unit disturbance.  The ramped step is
+    ``y[k] = sum_j dr_j y_1[k - j]`` (``dr`` the firmware ramp's increments from the sample
+    it takes the command: ``J`` equal ones and a last partial one), a sliding sum of the
+    unit response; the disturbance is
+    the unit response delayed to 1 s.  The voltage the motor sees at ``t_k``: the landed
+    command ``u[k]`` and the one held just before, ``u[k-1-d]`` (``d`` whole samples of
+    latency), each plus the disturbance.
+    """
     from . import lqr_batch as lb
+    from .readiness import SETTLE_BAND, loop_inputs
+    from .scenarios import DISTURBANCE, STEP, TILT
 
-    size = a_cl.shape[-1]
     labels = basis.labels
-    i_ta, i_ht0 = labels.index("theta_acc_prev"), labels.index("theta_hat[k-1]")
-    n_w = sum(1 for s in labels if s.startswith("theta_hat["))
-    i_xi = labels.index("x_I")
-    samples = int(math.ceil(HORIZON_S / ts)) + 1
+    a_cl, b_r, b_d, c_u, ffv, d_u, _ = loop_inputs(basis.Phi, basis.Gamma, kl, labels, ff,
+                                                   gamma_plant)
+    size = a_cl.shape[-1]
+    lag = 1 + sum(1 for s in labels if s.startswith("u[k-"))  # u[k-1-d] is held before t_k
+    tilt_states = [1] + [j for j, s in enumerate(labels)
+                         if s == "theta_acc_prev" or s.startswith("theta_hat[")]
+    r_w = base.wheel_radius
+    samples, first, n_full, inc, rest, k_dist = _scenario_plan(
+        float(ts), float(base.setpoint_speed), float(r_w))
     t = np.arange(samples) * ts
-    target = STEP_M
-    r_ref = STEP_M / wheel_radius
-    theta0 = math.radians(TILT_DEG)
-    for lo in range(0, idx.size, _CHUNK):
-        sl = slice(lo, lo + _CHUNK)
+    # ground force / load per wheel, linear in the plant state and the applied voltage
+    load = base.total_mass * base.gravity
+    c_x = (base.total_mass * r_w * base.A[2] + base.lever * base.A[3]) / load
+    c_v = float((base.total_mass * r_w * base.B[2, 0] + base.lever * base.B[3, 0]) / load)
+    chunk = max(4, min(_CHUNK, (_CHUNK * 1001) // samples))
+    for lo in range(0, idx.size, chunk):
+        sl = slice(lo, lo + chunk)
         n = a_cl[sl].shape[0]
-        # augmented with the constant set-point r: xi_a = [xi, r]
-        big = np.zeros((n, size + 1, size + 1))
+        big = np.zeros((n, size + 2, size + 2))  # xi_a = [xi, r, d]
         big[:, :size, :size] = a_cl[sl]
-        b_r = basis.Gamma[:, 0][None, :] * ff[sl][:, None]
-        b_r[:, i_xi] -= 1.0  # x_I += gamma_hat - r
-        big[:, :size, size] = b_r
-        big[:, size, size] = 1.0
-        x0 = np.zeros((n, size + 1, 2))
-        x0[:, size, 0] = r_ref  # position step
-        # tilt recovery: at rest at theta0, the estimator settled on it (accelerometer's
-        # previous reading theta0, theta_hat history theta0, gamma_hat = gamma - theta +
-        # theta_hat = 0), integrator and held voltage 0
-        x0[:, 1, 1] = theta0
-        x0[:, i_ta, 1] = theta0
-        x0[:, i_ht0:i_ht0 + n_w, 1] = theta0
-        c_out = np.zeros((n, 2, size + 1))
-        c_out[:, 0, 0] = wheel_radius  # position r gamma
-        c_out[:, 1, :size] = -kl[sl][:, 0, :]  # u = -K_L xi + ff r
-        c_out[:, 1, size] = ff[sl]
-        ys = lb.output_responses(big, c_out, x0, samples)  # (n, 2 outputs, 2 cases, samples)
-        u = ys[:, 1]
-        y = ys[:, 0, 0, :]
-        rel = y / target
-        i10 = np.argmax(rel >= 0.1, axis=1)
-        i90 = np.argmax(rel >= 0.9, axis=1)
-        has90 = np.any(rel >= 0.9, axis=1)
+        big[:, :size, size] = b_r[sl]
+        big[:, :size, size + 1] = b_d[sl]
+        big[:, size, size] = big[:, size + 1, size + 1] = 1.0
+        x0 = np.zeros((n, size + 2, 3))
+        x0[:, tilt_states, 0] = TILT   # at rest at TILT, the estimator settled on it
+        x0[:, size, 1] = 1.0           # unit set-point [rad]
+        x0[:, size + 1, 2] = 1.0       # unit disturbance [V]
+        c_out = np.zeros((n, 4, size + 2))
+        c_out[:, 0, :size] = c_u[sl]   # u = c_u xi + ff r + d_u d
+        c_out[:, 0, size] = ffv[sl]
+        c_out[:, 0, size + 1] = d_u[sl]
+        c_out[:, 1, :4] = c_x          # plant-state part of the ground force / load
+        c_out[:, 2, 1] = 1.0           # theta
+        c_out[:, 3, 0] = 1.0           # gamma
+        # per case (n, samples, outputs): tilt (u, a, theta), unit set-point (u, a, gamma),
+        # unit disturbance (u, a)
+        tilt, unit, unit_d = lb.case_outputs(big, c_out, x0, samples,
+                                             ([0, 1, 2], [0, 1, 3], [0, 1]))
+        # the ramped step: sum_j dr_j y_1[k - j], a sliding sum of the unit step's response
+        # (the ramp's increments dr_j: inc at first .. first + n_full - 1, rest after them)
+        m_s = samples - first
+        part = unit[:, :m_s]
+        ramped = rest * part if n_full == 0 else inc * np.cumsum(part, axis=1)
+        if 0 < n_full < m_s:
+            ramped[:, n_full:] -= ramped[:, :m_s - n_full].copy()
+            ramped[:, n_full:] += rest * part[:, :m_s - n_full]
+        step = np.zeros_like(unit)
+        step[:, first:] = ramped
+        m_d = samples - k_dist  # the disturbance from its first sample on
+        cases = ((tilt[:, :, 0], tilt[:, :, 1], 0.0), (step[:, :, 0], step[:, :, 1], 0.0),
+                 (DISTURBANCE * unit_d[:, :m_d, 0], DISTURBANCE * unit_d[:, :m_d, 1],
+                  DISTURBANCE))
         rows = idx[sl]
-        out["rise_time"][rows] = np.where(has90, t[i90] - t[i10], np.nan)
+        peaks = [_peaks(u, a, level, lag, c_v) for u, a, level in cases]
+        for name, (v, _) in zip(("tilt", "step", "disturbance"), peaks, strict=True):
+            out[f"peak_voltage_{name}"][rows] = v
+        out["peak_voltage"][rows] = np.max([v for v, _ in peaks], axis=0)
+        out["traction"][rows] = np.max([f for _, f in peaks], axis=0)
+        out["settling_time_tilt"][rows] = _settling(t, tilt[:, :, 2], 0.0, SETTLE_BAND * TILT)
+        pos = r_w * step[:, :, 2]
+        out["settling_time"][rows] = _settling(t, pos, STEP, SETTLE_BAND * STEP)
+        rel = pos / STEP
+        above = rel >= 0.9
+        i90 = np.argmax(above, axis=1)
+        i10 = np.argmax(rel >= 0.1, axis=1)
+        out["rise_time"][rows] = np.where(above[np.arange(n), i90], t[i90] - t[i10], np.nan)
         out["overshoot"][rows] = np.maximum(0.0, rel.max(axis=1) - 1.0) * 100.0
-        outside = np.abs(y - target) > 0.02 * abs(target)
-        last = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
-        any_out = outside.any(axis=1)
-        settle = np.where(any_out, t[np.minimum(last + 1, samples - 1)], t[0])
-        out["settling_time"][rows] = np.where(any_out & (last == samples - 1), np.nan, settle)
-        out["peak_voltage_step"][rows] = np.abs(u[:, 0, :]).max(axis=1)
-        out["peak_voltage_tilt"][rows] = np.abs(u[:, 1, :]).max(axis=1)
+
+
+def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> np.ndarray:
+    """2 % settling times (N,) of ``y`` (N, samples), as ``readiness._settling``: the time
+    after the last sample outside the band, 0 when never outside, NaN when the last is."""
+    outside = np.abs(y - target) > band
+    samples = t.size
+    last = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
+    any_out = outside.any(axis=1)
+    settle = np.where(any_out, t[np.minimum(last + 1, samples - 1)], 0.0)
+    return np.where(any_out & (last == samples - 1), np.nan, settle)
 
 
 # --------------------------------------------------------------------------- output
@@ -493,27 +726,42 @@ def _num(v: float) -> float | None:
     return v + 0.0 if math.isfinite(v) else None
 
 
+def _row_dict(get, names) -> dict:
+    row = {n: (get(n) if n in _TEXT_COLUMNS else _num(get(n))) for n in names}
+    row["failed"] = [f for f in str(get("failed")).split(";") if f]
+    return row
+
+
 def sweep_to_dict(result: SweepResult) -> dict:
     """One JSON object: ``grid``, ``defaults``, ``designs`` (list of dicts, SI units;
-    ``null`` for NaN/inf), ``pareto`` (indices), ``baseline`` (the parameter file's design),
-    ``units``, ``robot``, ``params_sha256``."""
+    ``null`` for NaN/inf; ``verdict`` a level, ``failed`` a list of :data:`FLOORS`),
+    ``pareto`` (indices), ``baseline`` (the parameter file's design), ``units``, ``robot``,
+    ``params_sha256``, the ``latency_s``, ``requirements`` (SI), ``battery_low_V`` and
+    ``battery_limit_V`` of the verdict and the ``step`` (scenario sizes)."""
+    from .scenarios import DISTURBANCE, DISTURBANCE_AT
+
     names = [n for n, _ in COLUMNS]
     cols = result.columns
     designs = []
     for i in range(result.size):
-        row = {n: _num(cols[n][i]) for n in names}
+        row = _row_dict(lambda n, i=i: cols[n][i], names)
         row["index"] = i
         row["order"] = int(cols["order"][i])
         row["stable_implemented"] = bool(cols["stable_implemented"][i])
         row["pareto"] = bool(cols["pareto"][i])
         designs.append(row)
-    base = {n: _num(result.baseline[n]) for n in names if n not in ("index", "pareto")}
+    base = _row_dict(lambda n: result.baseline[n], [n for n in names
+                                                     if n not in ("index", "pareto")])
     base["order"] = int(result.baseline["order"])
     base["stable_implemented"] = bool(result.baseline["stable_implemented"])
     return {"kind": "balbot-sweep", "robot": result.robot, "params_sha256": result.params_sha256,
             "grid": {k: list(v) for k, v in result.grids.items()}, "defaults": result.defaults,
-            "units": dict(COLUMNS), "step": {"position_m": STEP_M, "tilt_deg": TILT_DEG,
-                                             "horizon_s": HORIZON_S},
+            "units": dict(COLUMNS),
+            "step": {"position_m": STEP_M, "tilt_deg": TILT_DEG, "horizon_s": HORIZON_S,
+                     "ramp_speed_m_s": _num(result.setpoint_speed),
+                     "disturbance_V": DISTURBANCE, "disturbance_at_s": DISTURBANCE_AT},
+            "latency_s": result.latency, "requirements": dict(result.requirements),
+            "battery_low_V": result.battery_low, "battery_limit_V": result.battery_limit,
             "designs": designs, "pareto": [int(i) for i in result.pareto], "baseline": base}
 
 
@@ -521,6 +769,8 @@ _INT_COLUMNS = ("index", "order", "stable_implemented", "pareto")
 
 
 def _csv_column(name: str, values: np.ndarray) -> list[str]:
+    if name in _TEXT_COLUMNS:
+        return [str(v) for v in values.tolist()]
     if name in _INT_COLUMNS:
         return [str(v) for v in values.astype(int).tolist()]
     if values.size == 0:
@@ -532,7 +782,8 @@ def _csv_column(name: str, values: np.ndarray) -> list[str]:
 
 def sweep_to_csv(result: SweepResult) -> str:
     """One row per design; the header names each column with its unit, ``name [unit]``.
-    Empty cells are NaN (not computed: the design is unstable or never settles)."""
+    Empty cells are NaN (not computed: the design is unstable or never settles); ``failed``
+    lists the failed floors separated by ``;``."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([f"{n} [{u}]" for n, u in COLUMNS])
@@ -545,77 +796,146 @@ def _fmt(v: float, spec: str) -> str:
     return "-" if not math.isfinite(v) else format(v, spec)
 
 
+def _counts(result: SweepResult) -> dict[str, int]:
+    v = result.columns["verdict"]
+    return {level: int(np.count_nonzero(v == level)) for level in _LEVELS}
+
+
+def _floor_line(result: SweepResult) -> str:
+    req, low = result.requirements, result.battery_low
+    return (f"floors ([requirements]): gain margins >= {req['gain_margin_down']:g} dB down and"
+            f" {req['gain_margin_up']:g} dB up, phase margin >="
+            f" {math.degrees(req['phase_margin']):.4g} deg, disk margin >="
+            f" {req['disk_margin']:g}, peak |S| <= {req['peak_sensitivity']:g}, peak voltage <="
+            f" {req['voltage_headroom']:g} x {low:.4g} V (lowest battery) ="
+            f" {result.battery_limit:.4g} V, ground force / load <= {req['friction']:g},"
+            f" settling <= {req['settling_time']:g} s")
+
+
 def render_front(result: SweepResult, limit: int = 20) -> str:
-    """A short text table of the Pareto front (sorted by settling time) and the baseline."""
+    """A short text table of the Pareto front of the ready designs (sorted by settling
+    time), the baseline, the verdict counts and the floors."""
     from .textfmt import heading, table
 
     cols = result.columns
     swept = list(result.grids)
-    head = ["#", *swept, "settle [s]", "peak V", "PM impl [deg]", "rise [s]", "OS [%]",
-            "tilt V"]
+    head = ["#", *swept, "settle [s]", "peak V", "PM impl [deg]", "peak |S|", "rise [s]",
+            "OS [%]", "verdict"]
 
     def row(get, label):
         return [label, *(_fmt(get(k), ".4g") for k in swept), _fmt(get("settling_time"), ".3f"),
-                _fmt(get("peak_voltage_step"), ".3f"), _fmt(get("phase_margin_implemented"), ".2f"),
-                _fmt(get("rise_time"), ".3f"), _fmt(get("overshoot"), ".2f"),
-                _fmt(get("peak_voltage_tilt"), ".3f")]
+                _fmt(get("peak_voltage"), ".3f"), _fmt(get("phase_margin_implemented"), ".2f"),
+                _fmt(get("peak_sensitivity_implemented"), ".3f"), _fmt(get("rise_time"), ".3f"),
+                _fmt(get("overshoot"), ".2f"), str(get("verdict"))]
 
     order = sorted(result.pareto, key=lambda i: (cols["settling_time"][i], i))
-    rows = [row(lambda k, i=i: float(cols[k][i]), str(i)) for i in order[:limit]]
+    rows = [row(lambda k, i=i: cols[k][i] if k in _TEXT_COLUMNS else float(cols[k][i]), str(i))
+            for i in order[:limit]]
     rows.append(row(lambda k: result.baseline[k], "file"))
-    n_stable = int(cols["stable_implemented"].sum())
-    lines = [heading(f"Pareto front: {len(result.pareto)} of {result.size} designs"
-                     f" ({n_stable} stable as implemented)"),
-             table(head, rows, align="r" * len(head))]
+    n = _counts(result)
+    lines = [heading(f"Pareto front of the ready designs: {len(result.pareto)} of"
+                     f" {result.size} designs ({n['ready']} ready, {n['fragile']} fragile,"
+                     f" {n['unstable']} unstable as implemented; latency"
+                     f" {result.latency * 1e3:.4g} ms)"),
+             table(head, rows, align="r" * (len(head) - 1) + "l")]
     if len(order) > limit:
         lines.append(f"({len(order) - limit} more on the front: see --json or -o FILE.csv)")
-    lines.append("objectives: 2 % settling time and peak voltage of a 0.1 m step, and the"
-                 " implemented phase margin; 'file' is the parameter file's design")
+    if not order:
+        lines.append("no design of the grid is ready to flash: nothing is ranked")
+    if n["fragile"]:
+        _, ok = _floor_values(cols, result.requirements, result.battery_low)
+        fragile = cols["verdict"] == "fragile"
+        fails = [(f, int(np.count_nonzero(~row_ok & fragile)))
+                 for f, row_ok in zip(FLOORS, ok, strict=True)]
+        lines.append(f"failed floors of the {n['fragile']} fragile designs: "
+                     + ", ".join(f"{f} {c}" for f, c in fails if c))
+    if result.baseline["verdict"] == "fragile":
+        lines.append(f"the parameter file's design is fragile: {result.baseline['failed']}")
+    lines.append("objectives: 2 % settling time of the 0.1 m step (ramped at"
+                 f" {result.setpoint_speed:g} m/s), peak voltage of the reference scenarios"
+                 " (tilt, step, 1 V disturbance) and the implemented phase margin; only ready"
+                 " designs are ranked; 'file' is the parameter file's design")
+    lines.append(_floor_line(result))
     fixed = ", ".join(f"{k} = {v:.6g}" for k, v in result.defaults.items())
     lines.append(f"not swept: {fixed}")
     return "\n".join(lines) + "\n"
 
 
 def plot_front(result: SweepResult, fmt: str = "svg") -> bytes:
-    """SVG (or ``fmt``, e.g. ``"png"``): settling time vs peak voltage of every stable
-    design, coloured by the implemented phase margin, the front drawn over it and the
-    parameter file's design marked."""
+    """SVG (or ``fmt``, e.g. ``"png"``) of :func:`front_figure`."""
     from matplotlib import rc_context
-    from matplotlib.figure import Figure
 
     from . import __version__
 
-    cols = result.columns
-    ok = (cols["stable_implemented"] > 0) & np.isfinite(cols["settling_time"])
-    rc = {"svg.hashsalt": "balbot", "svg.fonttype": "path", "font.size": 10.0, "axes.grid": True,
-          "grid.alpha": 0.35}
-    with rc_context(rc):
-        fig = Figure(figsize=(7.5, 5.2))
-        ax = fig.add_subplot(1, 1, 1)
-        sc = ax.scatter(cols["settling_time"][ok], cols["peak_voltage_step"][ok], s=12,
-                        c=cols["phase_margin_implemented"][ok], cmap="viridis",
-                        label=f"stable, settled in {HORIZON_S:g} s ({int(ok.sum())})")
-        fig.colorbar(sc, ax=ax, label="implemented phase margin [deg]")
-        p = result.pareto[np.argsort(cols["settling_time"][result.pareto], kind="stable")]
-        ax.plot(cols["settling_time"][p], cols["peak_voltage_step"][p], "o", mfc="none",
-                mec="tab:red", ms=8, mew=1.4, label=f"Pareto front ({p.size})")
-        b = result.baseline
-        if math.isfinite(b["settling_time"]):
-            ax.plot([b["settling_time"]], [b["peak_voltage_step"]], "*", color="black", ms=14,
-                    label="parameter file's design")
-        ax.set_xlabel("settling time (2 %) of a 0.1 m step [s]")
-        ax.set_ylabel("peak voltage of the step [V]")
-        swept = ", ".join(f"{k} ({len(v)})" for k, v in result.grids.items()) or "nothing"
-        ax.set_title(f"{result.robot}: {result.size} designs, swept {swept}")
-        ax.legend(loc="upper right")
-        fig.text(0.01, 0.01, "Linear loop as implemented (plant + tilt and velocity estimators"
-                 " + integrator), no saturation. Front: non-dominated in (settling time, peak"
-                 " voltage, implemented phase margin).", fontsize=7.5, wrap=True)
-        fig.subplots_adjust(bottom=0.16)
+    with rc_context(_RC):
+        fig = front_figure(result)
         buf = io.BytesIO()
         meta = {"Date": None, "Creator": f"balbot {__version__}"} if fmt == "svg" else None
         fig.savefig(buf, format=fmt, metadata=meta)
     return buf.getvalue()
+
+
+_RC = {"svg.hashsalt": "balbot", "svg.fonttype": "path", "font.size": 10.0, "axes.grid": True,
+       "grid.alpha": 0.35}
+
+
+def front_figure(result: SweepResult):
+    """The matplotlib figure of :func:`plot_front`: settling time vs peak voltage of every
+    stable design that settles, the ready ones coloured by the implemented phase margin and
+    the fragile ones crossed (orange when over the battery limit), the battery limit line
+    (``voltage_headroom`` x the lowest battery voltage), the front circled and the parameter
+    file's design starred."""
+    from matplotlib import rc_context
+    from matplotlib.figure import Figure
+
+    cols = result.columns
+    shown = np.isfinite(cols["settling_time"]) & np.isfinite(cols["peak_voltage"])
+    ready = shown & (cols["verdict"] == "ready")
+    fragile = shown & (cols["verdict"] == "fragile")
+    limit = result.battery_limit
+    over = fragile & (cols["peak_voltage"] > limit)
+    with rc_context(_RC):
+        fig = Figure(figsize=(7.5, 5.6))
+        ax = fig.add_subplot(1, 1, 1)
+        ax.scatter(cols["settling_time"][fragile & ~over], cols["peak_voltage"][fragile & ~over],
+                   s=10, marker="x", color="0.6", linewidths=0.8,
+                   label=f"fragile, within the battery limit ({int((fragile & ~over).sum())})")
+        ax.scatter(cols["settling_time"][over], cols["peak_voltage"][over], s=10, marker="x",
+                   color="tab:orange", linewidths=0.8,
+                   label=f"fragile, over the battery limit ({int(over.sum())})")
+        pm = cols["phase_margin_implemented"][ready]
+        sc = ax.scatter(cols["settling_time"][ready], cols["peak_voltage"][ready], s=14, c=pm,
+                        cmap="viridis", vmin=float(pm.min()) if pm.size else 0.0,
+                        vmax=float(pm.max()) if pm.size else 90.0,
+                        label=f"ready to flash ({int(ready.sum())})")
+        fig.colorbar(sc, ax=ax, label="implemented phase margin [deg]")
+        if math.isfinite(limit):
+            ax.axhline(limit, color="tab:red", ls="--", lw=1.2,
+                       label=f"battery limit: {result.requirements['voltage_headroom']:g} x"
+                       f" {result.battery_low:.4g} V (lowest battery) = {limit:.4g} V")
+        p = result.pareto[np.argsort(cols["settling_time"][result.pareto], kind="stable")]
+        ax.plot(cols["settling_time"][p], cols["peak_voltage"][p], "o", mfc="none",
+                mec="tab:red", ms=8, mew=1.4, label=f"Pareto front of the ready designs ({p.size})")
+        b = result.baseline
+        if math.isfinite(b["settling_time"]) and math.isfinite(b["peak_voltage"]):
+            ax.plot([b["settling_time"]], [b["peak_voltage"]], "*", color="black", ms=14,
+                    label=f"parameter file's design ({b['verdict']})")
+        ax.set_xlabel(f"settling time (2 %) of the 0.1 m step, ramped at"
+                      f" {result.setpoint_speed:g} m/s [s]")
+        ax.set_ylabel("peak motor voltage, reference scenarios [V]")
+        swept = ", ".join(f"{k} ({len(v)})" for k, v in result.grids.items()) or "nothing"
+        ax.set_title(f"{result.robot}: {result.size} designs, swept {swept};"
+                     f" latency {result.latency * 1e3:.4g} ms", fontsize=9.5)
+        ax.legend(loc="upper right", fontsize=7.5)
+        n = _counts(result)
+        fig.text(0.01, 0.01, "Linear loop as implemented (plant + tilt and velocity estimators"
+                 " + integrator, with the latency), no saturation. Peak voltage: the largest of"
+                 " the tilt recovery, the ramped step and the 1 V disturbance, against the"
+                 " lowest battery voltage. Front: ready designs non-dominated in (settling"
+                 " time, peak voltage, implemented phase margin)."
+                 f" {n['unstable']} unstable designs are not drawn.", fontsize=7.5, wrap=True)
+        fig.subplots_adjust(bottom=0.17)
+    return fig
 
 
 # --------------------------------------------------------------------------- back to a design

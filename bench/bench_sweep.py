@@ -1,7 +1,9 @@
 """Issue 13's speed targets (`make bench`, not timed tests).
 
 1. 10,000 designs with K, poles and ideal margins in process: <= 1 s.
-2. 10,000 designs with implemented margins and step metrics (`run_sweep`) in process: <= 10 s.
+2. 10,000 designs with implemented margins, the reference scenarios and the ready-to-flash
+   verdict (`run_sweep`, with the file's latency) in process: <= 10 s; also shown with 23.4 ms
+   of latency (two whole samples and a fraction at 10 ms: two more states per loop).
 3. `balbot sweep` of 1,000 designs end to end <= 0.2 x the python-control peer script
    (bench/peer_dlqr_loop.py: `dlqr` in a loop over the same 1,000 weight sets; also shown
    with `control.margin` per design, closer to what the sweep computes).
@@ -103,8 +105,10 @@ def main() -> None:
     grid = Sweep({"r": parse_grid("--r", "50:5000:100:log"),
                   "fc": parse_grid("--fc", "0.1:1:10:log"),
                   "q_theta": parse_grid("--q-theta", "3000:30000:10:log")})
-    line("10,000 designs: + implemented margins, step metrics",
+    line("10,000 designs: + implemented margins, scenarios, verdict",
          timed(lambda: run_sweep(params, grid), repeat=1), 10.0)
+    line("  the same with --latency 23.4 ms",
+         timed(lambda: run_sweep(params, grid, latency=0.0234), repeat=1), 10.0)
 
     dflt = _defaults(params)
     weights = [[dflt["qi"], dflt["q_gamma"], qt, dflt["q_gamma_dot"], dflt["q_theta_dot"], rr]

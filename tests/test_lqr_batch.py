@@ -314,3 +314,102 @@ def test_golden_max_finds_the_closed_form_maximum():
     assert_close(top, np.ones(300), rtol=1e-13, atol=0.0)
     top = lb._golden_max(np.sin, np.array([1.0]), np.array([2.0]))
     assert_close(top, np.array([1.0]), rtol=1e-13, atol=0.0)
+
+
+@pytest.mark.parametrize("latency", [0.0034, 0.01, 0.0234])
+def test_implemented_basis_with_latency_equals_implemented_loop(lab, lab_model, latency):
+    """Oracle: loop.implemented_loop with the latency (delay_loop on the loop of each gain):
+    the basis's Phi, Gamma, labels and K_L = [Ki, K] M, with a fraction of a sample (3.4 ms),
+    one whole sample (10 ms) and two whole samples and a fraction (23.4 ms) at Ts = 10 ms."""
+    A, B = lab_model.linear.A, lab_model.linear.B
+    ts = 0.01
+    d = zoh(A, B, ts)
+    tilt = design_complementary(order=2, Ts=ts, fc=0.4, method="backward-euler")
+    kw = dict(A=A, B=B, imu_height=lab.robot.imu.position[2], gravity=lab_model.plant.g,
+              wheel_radius=lab_model.plant.r)
+    basis = lb.implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True, latency=latency,
+                                 **kw)
+    gains = np.random.default_rng(3).normal(size=(3, 5)) * [0.01, 2, 60, 2, 7]
+    kl = lb.implemented_gains(basis, gains)
+    for i in range(3):
+        stub = type("D", (), {"Ts": ts, "Phi": d.Phi, "Gamma": d.Gamma, "K": gains[i, 1:],
+                              "Ki": float(gains[i, 0])})()
+        ref = implemented_loop(stub, tilt, 3, latency=latency, **kw)
+        assert basis.labels == ref.labels and basis.latency == ref.latency == latency
+        assert_close(basis.Phi, ref.Phi, rtol=0, atol=1e-15)
+        assert_close(basis.Gamma, ref.Gamma, rtol=0, atol=1e-15)
+        assert_close(kl[i], ref.K, rtol=1e-13, atol=1e-15)
+    assert len(basis.labels) == len(implemented_loop(stub, tilt, 3, **kw).labels) \
+        + int(latency / ts + 1e-9)
+
+
+def test_peak_sensitivity_equals_the_single_design_peak(lab, lab_model):
+    """Oracle: readiness.peak_sensitivity (dense grid, scalar golden section) of the same
+    implemented loops, with and without latency."""
+    from balbot_cli.readiness import peak_sensitivity
+
+    A, B = lab_model.linear.A, lab_model.linear.B
+    ts = 0.01
+    d = zoh(A, B, ts)
+    phi_e, gamma_e = augment(d.Phi, d.Gamma, H)
+    q, r = _random_weights(np.random.default_rng(21), 8)
+    sol = lb.dlqr(phi_e, gamma_e, q, r)
+    tilt = design_complementary(order=1, Ts=ts, fc=0.2, method="backward-euler")
+    kw = dict(A=A, B=B, imu_height=lab.robot.imu.position[2], gravity=lab_model.plant.g,
+              wheel_radius=lab_model.plant.r)
+    checked = 0
+    for latency in (0.0, 0.0043):
+        basis = lb.implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True,
+                                     latency=latency, **kw)
+        kl = lb.implemented_gains(basis, sol.K[:, 0, :])
+        cl = np.linalg.eigvals(basis.Phi[None] - basis.Gamma[None] @ kl)
+        stable = np.max(np.abs(cl), axis=1) < 1.0
+        w = lb.frequency_grid()
+        m = lb.margins(cl[stable], np.linalg.eigvals(basis.Phi), ts, w,
+                       lb.loop_grid(basis.Phi, basis.Gamma, sol.K[stable][:, 0, :], w, basis.M),
+                       sensitivity=True)
+        plain = lb.margins(cl[stable], np.linalg.eigvals(basis.Phi), ts)
+        assert plain.peak_sensitivity is None
+        assert_close(plain.disk_alpha, m.disk_alpha, rtol=1e-9, atol=0.0)
+        for j, i in enumerate(np.flatnonzero(stable)):
+            ref = peak_sensitivity(basis.Phi, basis.Gamma, kl[i])
+            assert_close(m.peak_sensitivity[j], ref, rtol=1e-9, atol=0.0, what=f"{latency} {i}")
+            checked += 1
+    assert checked >= 8
+
+
+def test_margins_find_a_narrow_mode_between_grid_points():
+    """A lightly damped closed-loop mode (|z| = 0.995) between two points of the coarse
+    grid, beside a broad peak that is higher on the grid: the peak |S| and the disk margin
+    are the true ones.  Oracle: the same eigenvalue formula on a dense grid of 2,000,001
+    points, refined by scipy's bounded scalar minimizer around its largest point."""
+    from scipy.optimize import minimize_scalar
+
+    w = lb.frequency_grid()
+
+    def pair(radius, angle):
+        return [radius * np.exp(1j * angle), radius * np.exp(-1j * angle)]
+
+    i = np.searchsorted(w, 1.5)
+    angles = [0.5 * (w[i] + w[i + 1]), 2.0, 0.9]
+    ol = np.array([[1.0, 0.6, *pair(0.97, a), *pair(0.5, 1.2)] for a in angles])
+    cl = np.array([[0.7, 0.6, *pair(0.995, a), *pair(0.9, 1.2)] for a in angles])
+    m = lb.margins(cl, ol, 0.01, sensitivity=True)
+    dense = np.linspace(0.0, np.pi, 2_000_001)
+    for k in range(len(angles)):
+        def s(x, k=k):
+            z = np.exp(1j * np.atleast_1d(x))[:, None]
+            return np.prod(z - ol[k], axis=1) / np.prod(z - cl[k], axis=1)
+
+        far = []
+        for f, got in ((lambda x: np.abs(s(x)), m.peak_sensitivity[k]),
+                       (lambda x: np.abs(s(x) - 0.5), 1.0 / m.disk_alpha[k])):
+            j = int(np.argmax(f(dense)))
+            h = dense[1] - dense[0]
+            best = minimize_scalar(lambda x, f=f: -f(x)[0], bounds=(dense[j] - h, dense[j] + h),
+                                   method="bounded", options={"xatol": 1e-13})
+            ref = max(float(f(dense[j])[0]), -best.fun)
+            assert_close(got, ref, rtol=1e-9, atol=0.0, what=f"mode at {angles[k]}")
+            far.append(abs(w[np.argmax(f(w))] - dense[j]) > 0.2)
+        # the grid's own largest point is at the broad peak, far from the true one
+        assert any(far), angles[k]

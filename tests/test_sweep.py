@@ -72,13 +72,25 @@ def test_pareto_equals_brute_force_on_random_points_with_ties():
 
 
 def test_pareto_of_the_sweep_equals_brute_force(result):
+    """Oracle: the front by its definition (sweep's docstring), every pair compared:
+    non-dominated in (step settling time, peak voltage of the reference scenarios,
+    -implemented phase margin) among the *ready* designs only.  (Before the verdict it was
+    over (settling, step peak voltage, -PM) among all designs stable as implemented; the
+    issue "Ready to flash": a fragile or unstable design must never be ranked.)"""
     c = result.columns
-    f = np.column_stack([c["settling_time"], c["peak_voltage_step"],
+    f = np.column_stack([c["settling_time"], c["peak_voltage"],
                          -c["phase_margin_implemented"]])
-    f[c["stable_implemented"] == 0] = np.nan
+    f[c["verdict"] != "ready"] = np.nan
     assert np.array_equal(result.pareto, pareto_brute_force(f))
     assert 0 < result.pareto.size < result.size
     assert np.array_equal(np.flatnonzero(c["pareto"]), result.pareto)
+    assert set(c["verdict"][result.pareto]) == {"ready"}
+    # the restriction matters here: some fragile design would be on an unrestricted front
+    g = f.copy()
+    stable = c["stable_implemented"] > 0
+    g[stable] = np.column_stack([c["settling_time"], c["peak_voltage"],
+                                 -c["phase_margin_implemented"]])[stable]
+    assert set(c["verdict"][pareto_brute_force(g)]) >= {"ready", "fragile"}
 
 
 # --------------------------------------------------------------------------- per design
@@ -130,22 +142,28 @@ def test_sweep_equals_the_single_design_path_and_the_one_verdict(lab, result):
 
 
 def _run(loop, d, n, xi, ref):
-    """n samples of the implemented loop with u = Nu r - K (x_hat - Nx r) - Ki x_I."""
+    """n samples of the implemented loop with u = Nu r - K (x_hat - Nx r) - Ki x_I, the
+    set-point r[k] = ref[k] (a sequence: the firmware's ramp); the states and commands."""
     i_xi = loop.labels.index("x_I")
     xs, us = [], []
-    for _ in range(n):
-        u = float(-(loop.K @ xi)[0] + (d.Nu + d.K @ d.Nx) * ref)
-        xs.append(xi[0])
+    for k in range(n):
+        u = float(-(loop.K @ xi)[0] + (d.Nu + d.K @ d.Nx) * ref[k])
+        xs.append(xi.copy())
         us.append(u)
         xi = loop.Phi @ xi + loop.Gamma[:, 0] * u
-        xi[i_xi] -= ref
+        xi[i_xi] -= ref[k]
     return np.array(xs), np.array(us)
 
 
 def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, result):
-    """Oracle: loop.implemented_loop stepped one sample at a time with the controller law
-    u = Nu r - K (x_hat - Nx r) - Ki x_I written out, and simulate.step_metrics."""
+    """Oracle: loop.implemented_loop (with the file's latency, as the sweep's default)
+    stepped one sample at a time with the controller law u = Nu r - K (x_hat - Nx r) - Ki x_I
+    written out, the set-point ramped as the firmware ramps it (scenarios.ramp at
+    [setpoints] speed: the sweep's step is the reference scenario of the verdict, no longer
+    an unramped step), and simulate.step_metrics; the tilt recovery's 2 % settling by its
+    definition (the first sample after which |theta| stays within 2 % of the tilt)."""
     from balbot_cli.pipeline import build_loop
+    from balbot_cli.scenarios import ramp
     from balbot_cli.simulate import step_metrics
 
     c = result.columns
@@ -153,13 +171,16 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
     for i in stable[[0, len(stable) // 2, -1]]:
         dr, filt = _single(lab, c, i)
         loop = build_loop(dr, filt)
+        assert loop.latency == lab.robot.latency
         d, rw = dr.design, dr.model.plant.r
         ts = d.Ts
         n = int(round(10.0 / ts)) + 1
+        ref = np.array(ramp(STEP_M, lab.robot.setpoints.speed, ts, n)) / rw
+        assert ref[0] < ref[-1] == STEP_M / rw  # ramped
 
-        gam, u = _run(loop, d, n, np.zeros(len(loop.labels)), STEP_M / rw)
+        xs, u = _run(loop, d, n, np.zeros(len(loop.labels)), ref)
         t = np.arange(n) * ts
-        sm = step_metrics(t, rw * gam, STEP_M)
+        sm = step_metrics(t, rw * xs[:, 0], STEP_M)
         assert_close(c["overshoot"][i], sm.overshoot, rtol=1e-9, atol=1e-9)
         assert_close(c["rise_time"][i], sm.rise_time, rtol=0, atol=1e-9)
         assert_close(c["settling_time"][i], sm.settling_time, rtol=0, atol=1e-9)
@@ -170,8 +191,11 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
         for k, lab_ in enumerate(loop.labels):
             if lab_.startswith("theta_hat["):
                 xi0[k] = th
-        _, u = _run(loop, d, n, xi0, 0.0)
+        xs, u = _run(loop, d, n, xi0, np.zeros(n))
         assert_close(c["peak_voltage_tilt"][i], np.abs(u).max(), rtol=1e-9, atol=0)
+        out = np.flatnonzero(np.abs(xs[:, 1]) > 0.02 * th)
+        assert out[-1] < n - 1
+        assert_close(c["settling_time_tilt"][i], t[out[-1] + 1], rtol=0, atol=1e-9)
 
 
 def test_baseline_is_the_parameter_file_design(lab, result):
@@ -188,7 +212,7 @@ def test_cli_outputs_and_from_sweep(tmp_path, capsys, lab):
     args = ["sweep", "--r", "100:2000:3:log", "--fc", "0.2,0.5"]
     assert main([*args, "-o", str(csv_path), "--plot", str(svg)]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("Pareto front: ") and "file" in out
+    assert out.startswith("Pareto front of the ready designs: ") and "file" in out
     rows = list(csv.reader(csv_path.open()))
     assert rows[0] == [f"{n} [{u}]" for n, u in COLUMNS]
     assert rows[0][1] == "r [1/V^2]" and "settling_time [s]" in rows[0]

@@ -50,6 +50,30 @@ def test_the_base_is_the_files_model_and_settings(path):
             assert got == ref, (order, fc)
 
 
+@pytest.mark.parametrize("path", FILES, ids=["lab", "balboa"])
+def test_the_base_holds_what_the_verdict_reads(path):
+    """Oracle: the robot as readiness.readiness reads it (the latency of [timing], the
+    [requirements] floors, the set-point speed, the lowest battery voltage and the masses
+    of the ground force), in SI; and it survives the JSON round trip exactly."""
+    from balbot_cli.readiness import lowest_battery
+
+    params = load_params(path)
+    robot, plant = params.robot, build_model(params).plant
+    base = sweep_base(params)
+    assert base.latency == robot.latency
+    assert base.requirements == {k: getattr(robot.requirements, k) for k in (
+        "gain_margin_down", "gain_margin_up", "phase_margin", "disk_margin",
+        "peak_sensitivity", "voltage_headroom", "friction", "settling_time")}
+    assert base.setpoint_speed == robot.setpoints.speed
+    assert base.battery_low == lowest_battery(robot)
+    assert base.total_mass == plant.m_b + 2 * plant.m_w + 2 * plant.m_rot
+    assert base.lever == plant.m_b * plant.l + 2 * plant.m_rot * plant.z_rot
+    again = SweepBase.from_json(base.to_json())
+    for k, v in vars(base).items():
+        w = getattr(again, k)
+        assert (np.array_equal(v, w) if isinstance(v, np.ndarray) else v == w), k
+
+
 def test_an_unstable_filter_is_refused_as_build_filter_refuses_it():
     text = (ROOT / "params" / "lab_robot.toml").read_text()
     assert 'method = "backward-euler"' in text
@@ -87,8 +111,14 @@ def test_a_hit_warns_like_a_parse(cache, tmp_path):
         assert base.source == str(p)
 
 
+def _without_requirements() -> str:
+    d = json.loads(sweep_base(load_params()).to_json())
+    del d["requirements"]["friction"]
+    return json.dumps(d)
+
+
 @pytest.mark.parametrize("text", ["not json", '{"kind": "balbot-sweep-base"}', "[1, 2]",
-                                  '{"kind": "other"}'])
+                                  '{"kind": "other"}', _without_requirements()])
 def test_a_corrupt_entry_is_a_miss(cache, text):
     load_sweep_base_arg(None)
     (entry,) = cache.glob("sweep-*.json")

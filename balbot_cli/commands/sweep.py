@@ -11,9 +11,11 @@ import typer
 
 from ..cli_common import (
     JsonOpt,
+    LatencyOpt,
     ParamsArg,
     check_output,
     dump_json,
+    latency_option,
     load_sweep_base_arg,
     say_written,
     write_atomic,
@@ -61,6 +63,7 @@ def sweep_cmd(
     fc: _grid_opt("--fc", "Tilt filter crossover [Hz]") = None,
     order: _grid_opt("--order", "Tilt filter order (1, 2, 3)") = None,
     ts: _grid_opt("--ts", "Sample time [s]") = None,
+    latency: LatencyOpt = None,
     yes: Annotated[bool, typer.Option("--yes", help="Run grids of more than 1,000,000"
                                       " designs.")] = False,
     as_json: JsonOpt = False,
@@ -71,14 +74,16 @@ def sweep_cmd(
         "--plot", metavar="FILE.svg", help="Write the Pareto scatter as SVG.",
         show_default=False)] = None,
 ) -> None:
-    """Sweep LQR weights and estimator settings; rank the designs by a Pareto front.
+    """Sweep LQR weights and estimator settings; rank the ready designs by a Pareto front.
 
-    Each design: K, Ki, closed-loop poles, ideal and implemented margins, the
-    implemented verdict, and the linear implemented loop's 0.1 m step (rise,
-    overshoot, settling, peak voltage) and 5 deg tilt recovery (peak voltage).  The
-    front is over (settling time, peak voltage, implemented phase margin).  Keys not
-    swept keep the parameter file's defaults.  Pick a row with `balbot design
-    --from-sweep FILE --row N`.
+    Each design: K, Ki, closed-loop poles, ideal and implemented margins (with the
+    latency), peak |S|, the linear implemented loop's reference scenarios (0.1 m step
+    ramped at the set-point speed: rise, overshoot, settling; 5 deg tilt recovery; 1 V
+    disturbance; peak voltage, ground force / load) and the ready-to-flash verdict
+    (ready, fragile, unstable; the failed [requirements] floors).  The front is over
+    (settling time, peak voltage, implemented phase margin) among the ready designs
+    only.  Keys not swept keep the parameter file's defaults.  Pick a row with `balbot
+    design --from-sweep FILE --row N`.
     """
     from ..sweep import (
         GRID_KEYS,
@@ -96,6 +101,7 @@ def sweep_cmd(
              "ts": ts}
     grids = {k: parse_grid(GRID_KEYS[k][0], v, integer=GRID_KEYS[k][2])
              for k, v in given.items() if v is not None}
+    latency_s = latency_option(latency)
     inputs = {"PARAMS": params}
     check_output(output, inputs)
     if plot is not None:
@@ -103,7 +109,8 @@ def sweep_cmd(
     params_file = load_sweep_base_arg(params)  # plain data, cached: no schema import
     bar = _Progress()
     try:
-        result = run_sweep(params_file, Sweep(grids), allow_large=yes, progress=bar)
+        result = run_sweep(params_file, Sweep(grids), allow_large=yes, progress=bar,
+                           latency=latency_s)
     finally:
         bar.close()
     for message in result.warnings:
