@@ -36,8 +36,16 @@ toolchains:
 	  else echo "run as root or: sudo apt-get install --no-install-recommends $(FW_PKGS)"; exit 1; fi; \
 	fi
 
+# two workers (CI has 2 cores); a test file stays on one worker (its module fixtures are
+# built once)
+PYTEST_JOBS ?= 2
 test: $(STAMP) toolchains
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile
+
+# the inner loop: everything but the slow files (firmware in simavr, MuJoCo, the report; see
+# tests/conftest.py), no toolchain check
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile -m "not slow" -q
 
 # a longer randomized campaign of the bad-input corpus (tests/test_fuzz_cli.py), not in
 # `make test`: FUZZ_N mutated files from a random seed (printed; replay with FUZZ_SEED=S)

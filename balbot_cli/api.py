@@ -702,7 +702,7 @@ def export_json(design: Design, *, force: bool = False) -> str:
 
 
 def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
-          allow_large: bool = False) -> SweepResult:
+          allow_large: bool = False, latency: float | None = None) -> SweepResult:
     """Design, analyse and rank a grid of designs at once (``balbot sweep``).
 
     Parameters
@@ -715,13 +715,17 @@ def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
         keep the parameter file's defaults.
     allow_large : bool
         Allow more than 1,000,000 designs (the CLI's ``--yes``).
+    latency : float, optional
+        Time from the sampling instant to the duty taking effect [s]; default the
+        ``[timing]`` table's.
 
     Returns
     -------
     SweepResult
         Per-design columns (``K``, ``Ki``, poles, ideal and implemented margins, the
-        implemented verdict, linear step metrics with the estimator) and the indices of the
-        Pareto front over (settling time, peak voltage, implemented phase margin).
+        verdict ``ready``/``fragile``/``unstable`` and its failed floors, the reference
+        scenarios' figures) and the indices of the Pareto front of the ready designs over
+        (settling time, peak voltage, implemented phase margin).
 
     Raises
     ------
@@ -742,7 +746,8 @@ def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
                 grids[key] = tuple(float(v) for v in values)
             except (TypeError, ValueError):
                 raise OptionError(option, f"expected numbers, got {values!r}") from None
-    return run_sweep(_params(robot), Sweep(grids=grids), allow_large=allow_large)
+    return run_sweep(_params(robot), Sweep(grids=grids), allow_large=allow_large,
+                     latency=latency)
 
 
 def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = "tilt",

@@ -21,7 +21,8 @@ from .fileio import Inputs
 
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QFileOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
-    "DesignFileOpt", "LatencyOpt", "ForceOpt", "latency_option", "OrderOpt", "FcOpt", "MethodOpt", "design_options",
+    "DesignFileOpt", "LatencyOpt", "ForceOpt", "latency_option", "OrderOpt", "FcOpt",
+    "MethodOpt", "design_options",
     "filter_options", "write_atomic", "dump_json", "load_params_arg",
     "emit", "check_folder", "check_output", "write_files", "say_written", "Inputs",
 ]

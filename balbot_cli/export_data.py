@@ -242,7 +242,6 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
                           f" {cfg.estimator.velocity_window}")
     est = cfg.estimator
     f = est.filter
-    plant = design_result.model.plant
     params = design_result.model.params
     robot = params.robot
     n = f.order

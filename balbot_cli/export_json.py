@@ -7,9 +7,8 @@ here writes a file.
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 
 from .errors import ExportError
 from .export_data import ExportBundle

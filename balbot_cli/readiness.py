@@ -50,7 +50,8 @@ import numpy as np
 from .scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT, ramp
 
 __all__ = ["Floor", "ScenarioFigures", "Readiness", "readiness", "readiness_to_dict",
-           "loop_inputs", "scenario_figures", "lowest_battery", "peak_sensitivity", "render_readiness", "LEVELS", "SETTLE_BAND"]
+           "loop_inputs", "scenario_figures", "lowest_battery", "peak_sensitivity",
+           "render_readiness", "LEVELS", "SETTLE_BAND"]
 
 LEVELS = ("ready", "fragile", "unstable")
 #: Settling band, a fraction of the initial tilt or of the step.

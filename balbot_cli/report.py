@@ -340,9 +340,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         controller_config,
         resolve_controller,
     )
-    from .simulate import SimOptions, simulate, simulate_linear
-
     from .scenarios import T_END
+    from .simulate import SimOptions, simulate, simulate_linear
 
     t_end = T_END if t_end is None else t_end
     params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)

@@ -41,6 +41,19 @@ def example_plant() -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+#: test files marked slow as a whole (`make test-fast` leaves them out): the firmware built
+#: and run in simavr, MuJoCo, the report, the hostile-input corpus
+SLOW_FILES = {"test_firmware.py", "test_firmware_hardening.py", "test_firmware_review2.py",
+              "test_arduino_example.py", "test_mujoco.py", "test_verify.py",
+              "test_verify_latency.py", "test_report.py", "test_fuzz_cli.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in SLOW_FILES:
+            item.add_marker(pytest.mark.slow)
+
+
 def pytest_addoption(parser):
     parser.addoption("--update-golden", action="store_true", default=False,
                      help="rewrite golden files from the current output")

@@ -309,7 +309,8 @@ def test_header_comment_block_states_the_contract(lab, lab_bundle):
                  "exact zero-order hold", "backward-euler", "fc = 0.2 Hz",
                  f"balbot {__version__}", "Robot: lab-robot", lab.sha256, "order 1",
                  "theta_acc = s (4 - c) / 3", "theta^5 / 30",
-                 "Verdict: READY to flash: stable as implemented", "latency 4.367 ms",
+                 "Verdict: READY to flash: stable as implemented",
+                 f"latency {lab.robot.latency * 1e3:.4g} ms",
                  "acc[2] = +9.81 m/s^2", "acc[0] < 0", "gyro[1] > 0"):
         assert text in banner, text
     assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", header)  # no timestamps
@@ -376,8 +377,8 @@ def test_golden_lab_robot(lab_bundle, update_golden, generate, golden):
 
 # ----------------------------------------------------------------------------- JSON
 JSON_KEYS = ["schema_version", "tool", "robot", "parts", "params_sha256", "design_sha256",
-             "abi_version", "implemented", "verdict", "units", "state_order", "state_units", "input",
-             "control_law", "control_law_firmware", "integrator", "anti_windup",
+             "abi_version", "implemented", "verdict", "units", "state_order", "state_units",
+             "input", "control_law", "control_law_firmware", "integrator", "anti_windup",
              "discretization", "Ts", "rate_hz", "ts_us", "K", "Ki", "has_integral", "Nx",
              "Nu", "filter", "estimator", "velocity_window", "encoder", "kinematics",
              "gear_ratio", "wheel_radius", "wheel_distance", "v_max", "pwm_bits", "pwm_max",

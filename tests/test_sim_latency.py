@@ -330,7 +330,7 @@ def test_the_ramped_step_is_the_superposition_of_raw_steps(lab, lab_case):
     target = 0.03
     ramped = simulate(cfw, dr.model.plant, lab.robot, SimOptions(setpoint=target, **kw))
     n = raw.t.size
-    ref = np.concatenate([[0.0], scenarios.ramp(target, fw.ramp_speed, TS, n - 1)])
+    ref = np.asarray(scenarios.ramp(target, fw.ramp_speed, TS, n))  # 0 at sample 0
     assert ref[-1] == target and np.count_nonzero(np.diff(ref)) > 5  # a real ramp
     sup = np.zeros((n, 4))
     for j, step in enumerate(np.diff(np.concatenate([[0.0], ref]))):
