@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import scenarios as _scenarios
 from .errors import OptionError
 
 __all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "FLOORS", "REQUIREMENT_KEYS", "parse_grid",
@@ -61,9 +62,9 @@ GRID_KEYS: dict[str, tuple[str, str, bool]] = {
 }
 #: More designs than this need an explicit confirmation (``--yes``).
 MAX_DESIGNS = 1_000_000
-STEP_M = 0.1        # position step [m] (scenarios.STEP)
-TILT_DEG = 5.0      # initial tilt of the recovery [deg] (scenarios.TILT)
-HORIZON_S = 10.0    # simulated horizon of the scenarios [s] (scenarios.T_END)
+STEP_M = _scenarios.STEP                     # position step [m]
+TILT_DEG = math.degrees(_scenarios.TILT)     # initial tilt of the recovery [deg]
+HORIZON_S = _scenarios.T_END                 # simulated horizon of the scenarios [s]
 _CHUNK = 64         # designs per scenario-simulation batch at 1,001 samples (cache-sized)
 
 #: ``[requirements]`` keys the verdict reads (SI: dB, rad, -, -, -, fraction, -, s).
