@@ -574,8 +574,8 @@ def verdict(design: Design, *, estimator: Any = None) -> Verdict:
     return build_verdict(d, filt, latency=d.verdict.latency)
 
 
-def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = None
-             ) -> SimResult:
+def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = None, *,
+             firmware: bool = True) -> SimResult:
     """Nonlinear closed-loop run of the design's controller (``balbot simulate``).
 
     The nonlinear planar model integrated by RK4, the Python controller the C export is
@@ -590,7 +590,12 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
         ``theta0`` [rad] (default 5 deg), ``setpoint`` [m], ``disturbance`` [V],
         ``disturbance_at`` [s], ``t_end`` [s], ``seed``, ``gyro_bias`` [rad/s],
         ``gyro_drift`` [rad/s²], ``delay``, ``ideal_sensors``, ``quantize_pwm``,
-        ``substeps``, ``plant_model``.
+        ``substeps``, ``plant_model``, ``latency`` (default: the design's, the one its
+        verdict was reached with).
+    firmware : bool
+        Run the exported firmware's controller (arming, checks, limits, the ``[setpoints]``
+        ramps; started armed), as ``balbot simulate`` does; ``False``: the plain law with
+        raw steps (``--raw-step``).
 
     Returns
     -------
@@ -621,7 +626,17 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
     else:
         raise OptionError("scenario", "expected a SimOptions or a dict of its fields, got"
                           f" {type(scenario).__name__}")
+    if not isinstance(firmware, bool):
+        raise OptionError("firmware", f"expected True or False, got {firmware!r}")
+    from dataclasses import replace
+
+    from .pipeline import firmware_config
+
     cfg = controller_config(d, d.filter)
+    if firmware:
+        cfg = replace(cfg, firmware=firmware_config(d, cfg))
+    if opts.latency is None:
+        opts = replace(opts, latency=d.verdict.latency)
     return _run_simulation(cfg, d.model.plant, d.model.params.robot, opts)
 
 
@@ -766,13 +781,15 @@ def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = 
         Index of the first run (re-run run ``i`` with ``first=i, runs=1``).
     **options
         Passed to :func:`balbot_cli.robust.prepare` (``design_opts``, ``filter_opts``,
-        ``t_end`` [s], ``theta0`` [rad], ``setpoint`` [m], ``disturbance`` [V]).
+        ``t_end`` [s], ``theta0`` [rad], ``setpoint`` [m], ``disturbance`` [V],
+        ``latency`` [s], default the ``[timing]`` table's).
 
     Returns
     -------
     RobustResult
         Fractions that fell / were unstable / settled, 5/50/95 percentiles of settling
-        time, overshoot, peak voltage and max tilt, the worst run and the linear check.
+        time, overshoot, peak voltage and max tilt, the worst run, the linear check, the
+        latency and the nominal design's verdict (``nominal.level``).
 
     Raises
     ------

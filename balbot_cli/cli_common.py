@@ -69,7 +69,8 @@ MethodOpt = Annotated[Optional[str], typer.Option(
 LatencyOpt = Annotated[Optional[str], typer.Option(
     "--latency", metavar="TIME", help="Time from the sampling instant to the new duty taking"
     " effect (\"3.4 ms\"; seconds without a unit), >= 0 and at most 10 sample periods;"
-    " default: the [timing] table (0 without it).", show_default=False)]
+    " default: the parameter file's ([timing] and the IMU's output_rate and filter_delay;"
+    " 0 without them).", show_default=False)]
 ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Export a design that is not ready to flash (fragile or unstable as"
     " implemented); the files state its verdict and every failed floor.")]

@@ -583,10 +583,11 @@ class Design(_Table):
 class Timing(_Table):
     """When a new duty takes effect after the sampling instant: the loop's latency.
 
-    Either ``latency`` (the whole delay, measured or estimated), or its parts: the IMU's
-    mean data age ``1 / (2 imu.output_rate)`` and ``imu.filter_delay``, ``bus_transfer``
-    (the sensor read over I2C/SPI) and ``controller_cycles / clock`` (the control step).
-    Without the table the latency is 0 (the duty lands at the sampling instant).
+    Either ``latency`` (the whole delay, measured or estimated; it replaces every part,
+    the IMU's too), or its parts: the IMU's mean data age ``1 / (2 imu.output_rate)`` and
+    ``imu.filter_delay``, ``bus_transfer`` (the sensor read over I2C/SPI) and
+    ``controller_cycles / clock`` (the control step).  With none of them the latency is 0
+    (the duty lands at the sampling instant).
     """
 
     latency: Q("time", ge=0) | None = Field(

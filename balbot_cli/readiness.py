@@ -27,9 +27,15 @@ The floors (defaults in :class:`balbot_cli.params.Requirements`, README "Ready t
     horizontal ground force on the robot is the rate of change of its momentum,
     ``F = M r gamma'' + (m_b l + 2 m_rot z_rot) theta''`` (``M`` the whole mass), shared
     by both wheels; the load is ``M g`` (the linear model's), so the ratio per wheel is
-    ``|F| / (M g)``.  Accelerations at each sample with each voltage the interval sees;
+    ``|F| / (M g)``.  Accelerations at each sample ``t_k`` with each voltage the interval
+    ``[t_k, t_{k+1})`` sees (the held command ``u[k-1-d]``, then ``u[k-d]``);
   - *settling*: the tilt recovery (``|theta| <= 2 %`` of the initial tilt) and the
-    position step (``|r gamma - x*| <= 2 %`` of the step) settle within ``settling_time``.
+    position step (``|r gamma - x*| <= 2 %`` of the step) settle within ``settling_time``
+    (the verdict's own band: ``simulate``'s settled verdict asks |theta| <= 0.5 deg and the
+    position within max(5 mm, 2 %) together, a different question).
+
+The tilt recovery starts as the simulator starts it: released at rest at 5 deg, the
+estimator reset to the first accelerometer reading (:func:`tilt_start`).
 
 The scenarios are linear: within the headroom the voltage does not saturate and at the
 scenarios' small angles the nonlinear robot follows the linear one (``simulate`` runs the
@@ -50,7 +56,7 @@ import numpy as np
 from .scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT, ramp
 
 __all__ = ["Floor", "ScenarioFigures", "Readiness", "readiness", "readiness_to_dict",
-           "loop_inputs", "scenario_figures", "lowest_battery", "peak_sensitivity",
+           "loop_inputs", "tilt_start", "scenario_figures", "lowest_battery", "peak_sensitivity",
            "render_readiness", "LEVELS", "SETTLE_BAND"]
 
 LEVELS = ("ready", "fragile", "unstable")
@@ -133,11 +139,13 @@ def loop_inputs(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, labels, ff,
                 gamma_plant: np.ndarray):
     """Reference and disturbance columns of an implemented loop (batched over leading dims).
 
-    Returns ``(A_cl, b_r, b_d, c_u, ff, d_u, oldest)``: ``xi[k+1] = A_cl xi + b_r r + b_d d``,
-    command ``u = c_u xi + ff r + d_u d`` with ``r`` the wheel-angle set-point [rad] and
-    ``d`` a voltage added to the motor voltage (it reaches the plant through the plain ZOH
-    ``gamma_plant`` and the accelerometer, which sees the voltage applied just before
-    the sample, like the held command); ``oldest`` is the state of that held command.
+    Returns ``(A_cl, b_r, b_d, b_dprev, c_u, ff, d_u, oldest)``:
+    ``xi[k+1] = A_cl xi + b_r r[k] + b_d d[k] + b_dprev d[k-1]``, command
+    ``u[k] = c_u xi + ff r[k] + d_u d[k-1]``, with ``r`` the wheel-angle set-point [rad] and
+    ``d`` a voltage added to the motor voltage over ``[t_k, t_{k+1})``: it drives the plant
+    through the plain ZOH ``gamma_plant`` (``b_d``), and the accelerometer sampled at ``t_k``
+    sees the voltage applied just before it, the held command plus ``d[k-1]`` (``b_dprev``,
+    ``d_u``), as the simulator's does.  ``oldest``: the state of that held command.
     """
     phi, gam, k = np.asarray(Phi, float), np.asarray(Gamma, float), np.asarray(K, float)
     labels = tuple(labels)
@@ -150,22 +158,48 @@ def loop_inputs(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, labels, ff,
     if i_xi is not None:
         b_r[..., i_xi] -= 1.0  # x_I += gamma_hat - r
     est = phi[..., :, oldest].copy()
-    est[..., :4] = 0.0                       # plant rows: the whole ZOH below instead
+    est[..., :4] = 0.0                       # plant rows: the whole ZOH of d[k] instead
     k_o = k[..., 0, oldest]
-    b_d = est - gam[..., 0] * k_o[..., None]
-    b_d[..., :4] += np.asarray(gamma_plant, float)[..., 0]
-    return a_cl, b_r, b_d, -k[..., 0, :], ff, -k_o, oldest
+    b_dprev = est - gam[..., 0] * k_o[..., None]
+    b_d = np.zeros_like(b_dprev)
+    b_d[..., :4] = np.asarray(gamma_plant, float)[..., 0]
+    return a_cl, b_r, b_d, b_dprev, -k[..., 0, :], ff, -k_o, oldest
+
+
+def tilt_start(labels, theta0: float, A: np.ndarray, *, wheel_radius: float,
+               imu_height: float, gravity: float) -> np.ndarray:
+    """The loop state of the tilt recovery at its first sample, as the simulator starts it:
+    at rest at ``theta0``, just released (no voltage yet), the estimator reset to the first
+    accelerometer tilt ``theta_a = theta0 - (r gamma'' + z theta'')/g`` (the falling
+    robot's specific force, :func:`balbot_cli.sensors.accel_tilt_linear`), its history on
+    it, ``gamma_hat = gamma - theta + theta_hat``; integrator and filter states 0."""
+    from .sensors import accel_tilt_linear
+
+    x0 = np.array([0.0, float(theta0), 0.0, 0.0])
+    acc = np.asarray(A, float)[2:] @ x0
+    theta_a = accel_tilt_linear(theta0, acc[0], acc[1], r=wheel_radius, imu_z=imu_height,
+                                g=gravity)
+    xi = np.zeros(len(labels))
+    xi[:4] = x0
+    for j, name in enumerate(labels):
+        if name == "theta_acc_prev" or name.startswith("theta_hat["):
+            xi[j] = theta_a
+        elif name.startswith("gamma_hat["):
+            xi[j] = -theta0 + theta_a
+    return xi
 
 
 def scenario_figures(loop, ff: float, *, A: np.ndarray, B: np.ndarray, gamma_plant,
-                     plant, setpoint_speed: float) -> tuple[ScenarioFigures, ...]:
+                     plant, setpoint_speed: float, imu_height: float
+                     ) -> tuple[ScenarioFigures, ...]:
     """Tilt recovery, ramped position step and voltage disturbance on the linear loop as
     implemented (module docstring); one batch of three runs, one matrix product a sample."""
     labels = loop.labels
     ts = float(loop.Ts)
-    a_cl, b_r, b_d, c_u, ffv, d_u, oldest = loop_inputs(loop.Phi, loop.Gamma, loop.K, labels,
-                                                        ff, gamma_plant)
+    a_cl, b_r, b_d, b_dp, c_u, ffv, d_u, oldest = loop_inputs(
+        loop.Phi, loop.Gamma, loop.K, labels, ff, gamma_plant)
     size = a_cl.shape[0]
+    whole = sum(1 for s in labels if s.startswith("u[k-"))
     n = int(math.ceil(T_END / ts)) + 1
     r_w = float(plant.r)
     # inputs (3 runs, n samples): wheel-angle set-point and disturbance voltage
@@ -173,27 +207,30 @@ def scenario_figures(loop, ff: float, *, A: np.ndarray, B: np.ndarray, gamma_pla
     ref[1] = np.asarray(ramp(STEP, setpoint_speed, ts, n)) / r_w
     dist = np.zeros((3, n))
     dist[2, int(round(DISTURBANCE_AT / ts)):] = DISTURBANCE
+    prev = np.zeros((3, n))            # d[k-1]: what the accelerometer saw at t_k
+    prev[:, 1:] = dist[:, :-1]
     xi = np.zeros((3, size))
-    # tilt recovery: at rest at TILT, the estimator settled on it
-    xi[0, 1] = TILT
-    for j, s in enumerate(labels):
-        if s == "theta_acc_prev" or s.startswith("theta_hat["):
-            xi[0, j] = TILT
+    xi[0] = tilt_start(labels, TILT, A, wheel_radius=r_w, imu_height=imu_height,
+                       gravity=plant.g)
     states = np.empty((n, 3, size))
     u = np.empty((n, 3))
     for k in range(n):
         states[k] = xi
-        u[k] = xi @ c_u + ffv * ref[:, k] + d_u * dist[:, k]
-        xi = xi @ a_cl.T + ref[:, k, None] * b_r + dist[:, k, None] * b_d
-    applied_before = states[:, :, oldest] + dist.T      # the voltage just before t_k
-    applied_new = u + dist.T                              # the command once it lands
-    volts = np.maximum(np.abs(applied_before), np.abs(applied_new)).max(axis=0)
+        u[k] = xi @ c_u + ffv * ref[:, k] + d_u * prev[:, k]
+        xi = (xi @ a_cl.T + ref[:, k, None] * b_r + dist[:, k, None] * b_d
+              + prev[:, k, None] * b_dp)
+    # over [t_k, t_{k+1}) the motor sees the command held before t_k, u[k-1-d], then the
+    # one that lands, u[k-d], each plus the disturbance of the interval
+    held = states[:, :, oldest]
+    landed = u if whole == 0 else np.vstack([np.zeros((whole, 3)), u[:n - whole]])
+    volts = np.maximum(np.abs(held + dist.T), np.abs(landed + dist.T)).max(axis=0)
+    volts = np.maximum(volts, np.abs(u + dist.T).max(axis=0))  # every command lands
     x = states[:, :, :4]
     acc_rows, acc_u = np.asarray(A, float)[2:], np.asarray(B, float)[2:, 0]
     m_tot = plant.m_b + 2.0 * plant.m_w + 2.0 * plant.m_rot
     lever = plant.mlz
     ratio = np.zeros(3)
-    for v in (applied_before, applied_new):
+    for v in (held + dist.T, landed + dist.T):
         acc = x @ acc_rows.T + v[..., None] * acc_u      # (n, 3, 2)
         f = np.abs(m_tot * r_w * acc[..., 0] + lever * acc[..., 1]) / (m_tot * plant.g)
         ratio = np.maximum(ratio, f.max(axis=0))
@@ -245,7 +282,8 @@ def readiness(verdict, loop, design, *, A: np.ndarray, B: np.ndarray, plant, rob
     ]
     ff = float(design.Nu + np.asarray(design.K) @ np.asarray(design.Nx))
     figs = scenario_figures(loop, ff, A=A, B=B, gamma_plant=np.asarray(design.Gamma),
-                            plant=plant, setpoint_speed=robot.setpoints.speed)
+                            plant=plant, setpoint_speed=robot.setpoints.speed,
+                            imu_height=robot.imu.position[2])
     v_peak = max(f.peak_voltage for f in figs)
     worst = max(figs, key=lambda f: f.peak_voltage)
     floors.append(Floor(f"peak voltage ({worst.name})", v_peak,

@@ -602,23 +602,26 @@ def _scenario_plan(ts: float, speed: float, wheel_radius: float):
             int(round(DISTURBANCE_AT / ts)))
 
 
-def _peaks(u: np.ndarray, a: np.ndarray, level: float, lag: int, c_v: float):
+def _peaks(u: np.ndarray, a: np.ndarray, level: float, lag: int, c_v: float,
+           whole: int = 0):
     """Peak voltage and ground force / load (N,) of one scenario from its first command on:
     ``u`` (N, m) the commands, ``a`` the plant-state part of the force, ``level`` the
-    disturbance added to the motor voltage meanwhile.  The motor sees at ``t_k`` the command
-    that lands, ``u[k] + level``, and the one held just before, ``u[k - lag] + level``
-    (0 + ``level`` for ``k < lag``)."""
+    disturbance added to the motor voltage meanwhile.  Over ``[t_k, t_{k+1})`` the motor
+    sees the command held before ``t_k``, ``u[k - lag] + level`` (``lag = 1 + d``; 0 +
+    ``level`` for ``k < lag``), then the one that lands, ``u[k - d] + level`` (``d`` =
+    ``whole`` samples of latency; 0 + ``level`` before); every command lands."""
     m = u.shape[1]
     new = u + level if level else u
     volts = np.abs(new).max(axis=1)
     if level:  # else the held commands are among the landed ones (and 0)
         volts = np.maximum(volts, abs(level))
-        if lag < m:
-            volts = np.maximum(volts, np.abs(new[:, :m - lag]).max(axis=1))
-    force = np.abs(a + c_v * new).max(axis=1)
-    force = np.maximum(force, np.abs(a[:, :lag] + c_v * level).max(axis=1))
-    if lag < m:
-        force = np.maximum(force, np.abs(a[:, lag:] + c_v * new[:, :m - lag]).max(axis=1))
+    force = np.zeros(u.shape[0])
+    for shift in (lag, whole):  # the held and the landed command at each t_k
+        if shift:
+            force = np.maximum(force, np.abs(a[:, :min(shift, m)] + c_v * level).max(axis=1))
+        if shift < m:
+            force = np.maximum(force, np.abs(a[:, shift:] + c_v * new[:, :m - shift]
+                                             ).max(axis=1))
     return volts, force
 
 
@@ -637,16 +640,17 @@ def _scenario_metrics(out, idx, basis, kl, ff, gamma_plant, ts: float, base: Swe
     latency), each plus the disturbance.
     """
     from . import lqr_batch as lb
-    from .readiness import SETTLE_BAND, loop_inputs
+    from .readiness import SETTLE_BAND, loop_inputs, tilt_start
     from .scenarios import DISTURBANCE, STEP, TILT
 
     labels = basis.labels
-    a_cl, b_r, b_d, c_u, ffv, d_u, _ = loop_inputs(basis.Phi, basis.Gamma, kl, labels, ff,
-                                                   gamma_plant)
+    a_cl, b_r, b_d, b_dp, c_u, ffv, d_u, _ = loop_inputs(basis.Phi, basis.Gamma, kl, labels,
+                                                         ff, gamma_plant)
     size = a_cl.shape[-1]
-    lag = 1 + sum(1 for s in labels if s.startswith("u[k-"))  # u[k-1-d] is held before t_k
-    tilt_states = [1] + [j for j, s in enumerate(labels)
-                         if s == "theta_acc_prev" or s.startswith("theta_hat[")]
+    whole = sum(1 for s in labels if s.startswith("u[k-"))
+    lag = 1 + whole  # u[k-1-d] is held before t_k
+    xi_tilt = tilt_start(labels, TILT, base.A, wheel_radius=base.wheel_radius,
+                         imu_height=base.imu_height, gravity=base.gravity)
     r_w = base.wheel_radius
     samples, first, n_full, inc, rest, k_dist = _scenario_plan(
         float(ts), float(base.setpoint_speed), float(r_w))
@@ -659,19 +663,23 @@ def _scenario_metrics(out, idx, basis, kl, ff, gamma_plant, ts: float, base: Swe
     for lo in range(0, idx.size, chunk):
         sl = slice(lo, lo + chunk)
         n = a_cl[sl].shape[0]
-        big = np.zeros((n, size + 2, size + 2))  # xi_a = [xi, r, d]
+        # xi_a = [xi, r, d, d_prev]: d from the disturbance's first sample on, d_prev its
+        # value a sample earlier (what the accelerometer sees at t_k)
+        big = np.zeros((n, size + 3, size + 3))
         big[:, :size, :size] = a_cl[sl]
         big[:, :size, size] = b_r[sl]
         big[:, :size, size + 1] = b_d[sl]
+        big[:, :size, size + 2] = b_dp[sl]
         big[:, size, size] = big[:, size + 1, size + 1] = 1.0
-        x0 = np.zeros((n, size + 2, 3))
-        x0[:, tilt_states, 0] = TILT   # at rest at TILT, the estimator settled on it
+        big[:, size + 2, size + 1] = 1.0
+        x0 = np.zeros((n, size + 3, 3))
+        x0[:, :size, 0] = xi_tilt      # released at rest at TILT (readiness.tilt_start)
         x0[:, size, 1] = 1.0           # unit set-point [rad]
         x0[:, size + 1, 2] = 1.0       # unit disturbance [V]
-        c_out = np.zeros((n, 4, size + 2))
-        c_out[:, 0, :size] = c_u[sl]   # u = c_u xi + ff r + d_u d
+        c_out = np.zeros((n, 4, size + 3))
+        c_out[:, 0, :size] = c_u[sl]   # u = c_u xi + ff r + d_u d_prev
         c_out[:, 0, size] = ffv[sl]
-        c_out[:, 0, size + 1] = d_u[sl]
+        c_out[:, 0, size + 2] = d_u[sl]
         c_out[:, 1, :4] = c_x          # plant-state part of the ground force / load
         c_out[:, 2, 1] = 1.0           # theta
         c_out[:, 3, 0] = 1.0           # gamma
@@ -694,7 +702,7 @@ def _scenario_metrics(out, idx, basis, kl, ff, gamma_plant, ts: float, base: Swe
                  (DISTURBANCE * unit_d[:, :m_d, 0], DISTURBANCE * unit_d[:, :m_d, 1],
                   DISTURBANCE))
         rows = idx[sl]
-        peaks = [_peaks(u, a, level, lag, c_v) for u, a, level in cases]
+        peaks = [_peaks(u, a, level, lag, c_v, whole) for u, a, level in cases]
         for name, (v, _) in zip(("tilt", "step", "disturbance"), peaks, strict=True):
             out[f"peak_voltage_{name}"][rows] = v
         out["peak_voltage"][rows] = np.max([v for v, _ in peaks], axis=0)

@@ -274,13 +274,19 @@ def test_simulate_is_the_clis_run_bit_for_bit(robot, lab_design):
 
     opts = bb.SimOptions(theta0=math.radians(3.0), setpoint=0.05, t_end=1.5, seed=7)
     run = bb.simulate(lab_design, opts)
-    ref = run_simulation(robot, DesignOptions(), opts)
+    ref = run_simulation(robot, DesignOptions(), opts, firmware=True)  # the CLI's default
     assert_close(run.x, ref.x, rtol=0, atol=0)
     assert_close(run.u_applied, ref.u_applied, rtol=0, atol=0)
     assert run.summary == ref.summary
     as_dict = bb.simulate(lab_design, {"theta0": math.radians(3.0), "setpoint": 0.05,
                                        "t_end": 1.5, "seed": 7})
     assert_close(as_dict.x, run.x, rtol=0, atol=0)
+    raw = bb.simulate(lab_design, opts, firmware=False)  # --raw-step
+    ref = run_simulation(robot, DesignOptions(), opts)
+    assert_close(raw.x, ref.x, rtol=0, atol=0)
+    # the design's latency, not the file's, when the design was made with another
+    late = bb.simulate(bb.design(robot, latency=0.0), opts)
+    assert late.latency == 0.0 and run.latency == robot.robot.latency
 
 
 # --------------------------------------------------------------------------- plant

@@ -195,8 +195,9 @@ def test_settling_of_an_exponential():
 def test_scenarios_against_the_simulator_on_the_linear_plant(lab, latency):
     """The readiness scenarios (linear loop as implemented, exact delayed ZOH) against the
     simulator running the Python controller on the linear plant with ideal sensors (RK4, 20
-    steps a sample, the duty switching inside the step): the voltage disturbance and a raw
-    0.1 m step, both from upright rest.  Peak voltage to 1e-4 relative; the ground force
+    steps a sample, the duty switching inside the step): the voltage disturbance (and its
+    onset command by command), a raw 0.1 m step from upright rest and the tilt recovery
+    (both started as the simulator starts them).  Peak voltage to 1e-4 relative; the ground force
     ratio against finite differences of the simulated momentum to 5 % (the difference
     quotient spans a sample)."""
     from balbot_cli.pipeline import controller_config
@@ -210,21 +211,47 @@ def test_scenarios_against_the_simulator_on_the_linear_plant(lab, latency):
     ff = float(d.Nu + np.asarray(d.K) @ np.asarray(d.Nx))
     figs = {f.name: f for f in scenario_figures(
         loop, ff, A=dr.model.linear.A, B=dr.model.linear.B, gamma_plant=np.asarray(d.Gamma),
-        plant=dr.model.plant, setpoint_speed=math.inf)}
+        plant=dr.model.plant, setpoint_speed=math.inf,
+        imu_height=lab.robot.imu.position[2])}
     cfg = controller_config(dr, filt)
     p = dr.model.plant
     m_tot = p.m_b + 2 * p.m_w + 2 * p.m_rot
-    for name, opts in (("disturbance", dict(disturbance=1.0, disturbance_at=1.0)),
-                       ("step", dict(setpoint=0.1))):
+    for name, opts, rtol in (
+            ("disturbance", dict(theta0=0.0, disturbance=1.0, disturbance_at=1.0), 1e-4),
+            ("step", dict(theta0=0.0, setpoint=0.1), 1e-4),
+            # the simulator's accelerometer is atan2 of the specific force: O(theta0^2)
+            ("tilt", dict(theta0=math.radians(5.0)), 3e-3)):
         sim = simulate(cfg, p, lab.robot,
-                       SimOptions(theta0=0.0, t_end=10.0, ideal_sensors=True,
-                                  quantize_pwm=False, plant_model="linear", substeps=20,
-                                  latency=latency, **opts))
+                       SimOptions(t_end=10.0, ideal_sensors=True, quantize_pwm=False,
+                                  plant_model="linear", substeps=20, latency=latency, **opts))
         volts = np.abs(sim.u_applied + sim.disturbance).max()
-        assert_close(volts, figs[name].peak_voltage, rtol=1e-4, what=name)
+        assert_close(volts, figs[name].peak_voltage, rtol=rtol, what=name)
+        if name == "disturbance":  # the onset, sample by sample: d reaches the
+            # accelerometer one sample after the plant (it sees the voltage before t_k)
+            k = round(1.0 / d.Ts)
+            assert_close(sim.u_cmd[k - 2:k + 30], _commands(loop, ff, dr, lab)[k - 2:k + 30],
+                         rtol=0, atol=1e-5 * np.abs(sim.u_cmd).max(), what="onset")
+        if name == "tilt":  # its largest force is at the release, t = 0, where a
+            continue        # difference quotient over a sample cannot resolve it
         momentum = m_tot * p.r * sim.x[:, 2] + p.mlz * sim.x[:, 3]
         force = np.abs(np.diff(momentum)) / d.Ts / (m_tot * p.g)
         assert_close(force.max(), figs[name].traction, rtol=0.05, what=name)
+
+
+def _commands(loop, ff, dr, lab):
+    """The disturbance scenario's commands u[k], by readiness.loop_inputs' equations."""
+    from balbot_cli.readiness import loop_inputs
+
+    a_cl, _, b_d, b_dp, c_u, _, d_u, _ = loop_inputs(loop.Phi, loop.Gamma, loop.K,
+                                                     loop.labels, ff, dr.design.Gamma)
+    n = round(10.0 / dr.design.Ts) + 1
+    k_d = round(1.0 / dr.design.Ts)
+    xi, out = np.zeros(a_cl.shape[0]), []
+    for k in range(n):
+        d, dp = float(k >= k_d), float(k - 1 >= k_d)
+        out.append(c_u @ xi + d_u * dp)
+        xi = a_cl @ xi + b_d * d + b_dp * dp
+    return np.array(out)
 
 
 def test_old_balboa_is_stable_without_latency_and_the_verdict_is_not_just_stability():

@@ -185,12 +185,18 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
         assert_close(c["rise_time"][i], sm.rise_time, rtol=0, atol=1e-9)
         assert_close(c["settling_time"][i], sm.settling_time, rtol=0, atol=1e-9)
         assert_close(c["peak_voltage_step"][i], np.abs(u).max(), rtol=1e-9, atol=0)
+        # released at rest at the tilt: the estimator starts on the first accelerometer
+        # reading, the linearized atan2(-f_x, f_z) of the falling robot (no voltage yet)
         xi0 = np.zeros(len(loop.labels))
         th = math.radians(TILT_DEG)
-        xi0[1] = xi0[loop.labels.index("theta_acc_prev")] = th
+        acc = dr.model.linear.A[2:] @ np.array([0.0, th, 0.0, 0.0])
+        th_a = th - (rw * acc[0] + lab.robot.imu.position[2] * acc[1]) / dr.model.plant.g
+        xi0[1] = th
         for k, lab_ in enumerate(loop.labels):
-            if lab_.startswith("theta_hat["):
-                xi0[k] = th
+            if lab_ == "theta_acc_prev" or lab_.startswith("theta_hat["):
+                xi0[k] = th_a
+            elif lab_.startswith("gamma_hat["):
+                xi0[k] = th_a - th
         xs, u = _run(loop, d, n, xi0, np.zeros(n))
         assert_close(c["peak_voltage_tilt"][i], np.abs(u).max(), rtol=1e-9, atol=0)
         out = np.flatnonzero(np.abs(xs[:, 1]) > 0.02 * th)

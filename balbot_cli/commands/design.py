@@ -55,7 +55,8 @@ def design(
              " over R/10 ... 10 R as SVG files in DIR.", show_default=False)] = None,
     from_sweep: Annotated[Optional[Path], typer.Option(
         "--from-sweep", metavar="FILE", help="Take the weights, Ts and filter settings of"
-        " row --row of a `balbot sweep` CSV (-o) or JSON output.", show_default=False)] = None,
+        " row --row of a `balbot sweep` CSV (-o) or JSON output (the row does not hold the"
+        " latency: give the sweep's --latency again).", show_default=False)] = None,
     row: Annotated[Optional[int], typer.Option(
         "--row", help="Design index (the sweep's 'index' column) for --from-sweep.",
         show_default=False)] = None,
