@@ -302,8 +302,9 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     design_file : path, optional
         A design saved by ``balbot design -o`` for these parameters.
     t_end : float or None
-        Simulated time of each scenario [s] (the tables say "not settled within t_end");
-        default: the catalogue's :data:`balbot_cli.scenarios.T_END`.
+        Simulated time of each scenario [s] (the tables say "not settled within t_end"),
+        of the robustness runs and of the MuJoCo runs; default: the catalogue's
+        :data:`balbot_cli.scenarios.T_END`.
     scenarios : sequence of Scenario
         Default: :data:`LAB_SCENARIOS`.
     filter_opts : FilterOptions, optional
@@ -394,7 +395,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         from .robust import run_robust
 
         robust = run_robust(params, design_opts, runs=int(robust_runs), design_file=design_file,
-                            filter_opts=filter_opts, scenario="tilt", seed=0, latency=lat)
+                            filter_opts=filter_opts, scenario="tilt", seed=0, latency=lat,
+                            t_end=t_end)
     verified = None
     if mujoco is None:
         import importlib.util
@@ -410,7 +412,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
             from .verify import VerifyOptions
 
             verified = run_verify(params, design_opts, filter_opts,
-                                  _replace(VerifyOptions(), latency=lat),
+                                  _replace(VerifyOptions(), latency=lat, t_end=t_end),
                                   design_file=design_file)
         except ParameterError:  # a lumped robot without Ixx/Izz: the 3D model cannot be built
             verified = None
