@@ -29,6 +29,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Discrete", "zoh", "MAX_TS", "DelayedDiscrete", "zoh_delayed", "split_latency",
+           "checked_latency",
            "MAX_LATENCY_SAMPLES"]
 
 #: Longest accepted controller sample time [s] (the lab uses 0.01 s).
@@ -222,6 +223,40 @@ def split_latency(latency: float, Ts: float) -> tuple[int, float]:
     if rest <= ts * 1e-9:
         rest = 0.0
     return int(d), float(rest)
+
+
+def checked_latency(latency: float | None, file_latency: float, Ts: float, *,
+                    source: str) -> float:
+    """The latency a loop is built with [s]: ``latency`` (``--latency``) or, when ``None``,
+    the parameter file's ``file_latency`` (its ``[timing]``), each at most
+    :data:`MAX_LATENCY_SAMPLES` periods of ``Ts``.
+
+    Raises
+    ------
+    OptionError
+        ``--latency`` not a time >= 0 or too long for ``Ts``.
+    ParameterError
+        ``timing`` (of the file ``source``) too long for ``Ts``.
+    """
+    from .errors import OptionError, ParameterError
+
+    ts = float(Ts)
+    if latency is None:
+        value = float(file_latency)
+        if value > MAX_LATENCY_SAMPLES * ts:
+            raise ParameterError(
+                f"{source}: timing: the latency {value * 1e3:g} ms is more than"
+                f" {MAX_LATENCY_SAMPLES} sample periods ({ts * 1e3:g} ms each)",
+                key="timing", source=source)
+        return value
+    if isinstance(latency, bool) or not isinstance(latency, int | float) \
+            or not math.isfinite(latency) or latency < 0:
+        raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got {latency!r}")
+    if latency > MAX_LATENCY_SAMPLES * ts:
+        raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample periods"
+                          f" ({MAX_LATENCY_SAMPLES * ts * 1e3:g} ms at Ts = {ts * 1e3:g} ms),"
+                          f" got {latency * 1e3:g} ms")
+    return float(latency)
 
 
 def zoh_delayed(A: np.ndarray, B: np.ndarray, Ts: float, latency: float) -> DelayedDiscrete:

@@ -501,27 +501,13 @@ def filter_to_json(result: FilterResult) -> dict:
 
 def loop_latency(design_result: DesignResult, latency: float | None = None) -> float:
     """The latency a loop is built with [s]: ``latency`` (``--latency``) or the parameter
-    file's (:attr:`balbot_cli.params.Robot.latency`), checked against the sample time."""
-    from .discretize import MAX_LATENCY_SAMPLES
+    file's (:attr:`balbot_cli.params.Robot.latency`), checked against the sample time
+    (:func:`balbot_cli.discretize.checked_latency`)."""
+    from .discretize import checked_latency
 
-    robot = design_result.model.params.robot
-    ts = float(design_result.design.Ts)
-    if latency is None:
-        value = robot.latency
-        if value > MAX_LATENCY_SAMPLES * ts:
-            raise ParameterError(
-                f"{design_result.model.params.source}: timing: the latency {value * 1e3:g} ms"
-                f" is more than {MAX_LATENCY_SAMPLES} sample periods ({ts * 1e3:g} ms each)",
-                key="timing", source=design_result.model.params.source)
-        return float(value)
-    if isinstance(latency, bool) or not isinstance(latency, int | float) \
-            or not math.isfinite(latency) or latency < 0:
-        raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got {latency!r}")
-    if latency > MAX_LATENCY_SAMPLES * ts:
-        raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample periods"
-                          f" ({MAX_LATENCY_SAMPLES * ts * 1e3:g} ms at Ts = {ts * 1e3:g} ms),"
-                          f" got {latency * 1e3:g} ms")
-    return float(latency)
+    params = design_result.model.params
+    return checked_latency(latency, params.robot.latency, design_result.design.Ts,
+                           source=params.source)
 
 
 def build_loop(design_result: DesignResult, filt: FilterResult, *,

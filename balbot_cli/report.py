@@ -41,6 +41,7 @@ import numpy as np
 from . import __version__
 from .params import ParamsFile, load_params
 from .plant import STATE_UNITS, STATES
+from .scenarios import Scenario as _Scenario
 
 if TYPE_CHECKING:
     from .design import Design, Margins
@@ -85,31 +86,16 @@ _DEG = 180.0 / math.pi
 
 
 # --------------------------------------------------------------------------- scenarios
-@dataclass(frozen=True)
-class Scenario:
-    """One of the lab's test scenarios (SI units).
-
-    ``theta0`` initial tilt [rad]; ``setpoint`` position step at t = 0 [m];
-    ``disturbance`` input voltage disturbance [V] from ``disturbance_at`` [s];
-    ``yaw_setpoint`` heading step at t = 0 [rad] (positive turning left).
-    """
-
-    key: str
-    title: str
-    theta0: float = 0.0
-    setpoint: float = 0.0
-    disturbance: float = 0.0
-    disturbance_at: float = 0.0
-    yaw_setpoint: float = 0.0
+#: One scenario of the report: the catalogue's :class:`balbot_cli.scenarios.Scenario`
+#: (``key`` its name, ``title``, ``theta0`` [rad], ``setpoint`` [m], ``disturbance`` [V] from
+#: ``disturbance_at`` [s], ``yaw_setpoint`` [rad]).
+Scenario = _Scenario
 
 
 def _catalogue(name: str) -> Scenario:
     from .scenarios import scenario
 
-    c = scenario(name)
-    return Scenario(c.name, c.title, theta0=c.theta0, setpoint=c.setpoint,
-                    disturbance=c.disturbance, disturbance_at=c.disturbance_at,
-                    yaw_setpoint=c.yaw_setpoint)
+    return scenario(name)
 
 
 #: The reference scenarios of :mod:`balbot_cli.scenarios` (tilt recovery, ramped position

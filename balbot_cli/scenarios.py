@@ -56,6 +56,11 @@ class Scenario:
     yaw_setpoint: float = 0.0
     t_end: float = T_END
 
+    @property
+    def key(self) -> str:
+        """The report's name for :attr:`name`."""
+        return self.name
+
 
 REFERENCE: tuple[Scenario, ...] = (
     Scenario("tilt", "5 deg tilt recovery", theta0=TILT),

@@ -374,27 +374,10 @@ def _check_values(grids: dict[str, tuple[float, ...]]) -> None:
 def _check_latency(base: SweepBase, latency, all_ts) -> float:
     """The latency the loops are built with [s]: ``latency`` (``--latency``) or the file's,
     at most :data:`~balbot_cli.discretize.MAX_LATENCY_SAMPLES` periods of every swept Ts
-    (the rules of :func:`balbot_cli.pipeline.loop_latency`)."""
-    from .discretize import MAX_LATENCY_SAMPLES
-    from .errors import ParameterError
+    (:func:`balbot_cli.discretize.checked_latency`, the rule of every loop)."""
+    from .discretize import checked_latency
 
-    ts = float(min(all_ts))
-    if latency is None:
-        value = float(base.latency)
-        if value > MAX_LATENCY_SAMPLES * ts:
-            raise ParameterError(
-                f"{base.source}: timing: the latency {value * 1e3:g} ms is more than"
-                f" {MAX_LATENCY_SAMPLES} sample periods ({ts * 1e3:g} ms each)",
-                key="timing", source=base.source)
-        return value
-    if isinstance(latency, bool) or not isinstance(latency, int | float) \
-            or not math.isfinite(latency) or latency < 0:
-        raise OptionError("--latency", f"expected a time >= 0 (\"3.4 ms\"), got {latency!r}")
-    if latency > MAX_LATENCY_SAMPLES * ts:
-        raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample periods"
-                          f" ({MAX_LATENCY_SAMPLES * ts * 1e3:g} ms at Ts = {ts * 1e3:g} ms),"
-                          f" got {latency * 1e3:g} ms")
-    return float(latency)
+    return checked_latency(latency, base.latency, float(min(all_ts)), source=base.source)
 
 
 def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
