@@ -43,6 +43,10 @@ attribute to its submodule once that is imported), so these four functions are r
 ``balbot_cli.api.design`` etc.: ``import balbot_cli.api as bb`` is the one spelling that
 works for every name.  The other names are also available lazily at the top level
 (``balbot_cli.load_robot``, ``balbot_cli.Design``, ...).
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to api/: the one door. It is long because every
+function documents its parameters in full, numpydoc style.
 """
 
 from __future__ import annotations

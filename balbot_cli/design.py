@@ -39,6 +39,10 @@ the plant input, :math:`L(z) = K_e (zI - \\Phi_e)^{-1} \\Gamma_e` (nominal:
 Only numpy is used: the ZOH and the Riccati equation go through the batched solvers of
 :mod:`balbot_cli.lqr_batch` (a single design is a batch of one), the root finding through
 :func:`bracketed_root`; neither scipy nor python-control is imported.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to design/: the weights, the LQR, the margins and root
+finders, and the rendering.
 """
 
 from __future__ import annotations

@@ -226,7 +226,7 @@ def split_latency(latency: float, Ts: float) -> tuple[int, float]:
 
 
 def checked_latency(latency: float | None, file_latency: float, Ts: float, *,
-                    source: str) -> float:
+                    source: str | None = None) -> float:
     """The latency a loop is built with [s]: ``latency`` (``--latency``) or, when ``None``,
     the parameter file's ``file_latency`` (its ``[timing]``), each at most
     :data:`MAX_LATENCY_SAMPLES` periods of ``Ts``.
@@ -243,9 +243,10 @@ def checked_latency(latency: float | None, file_latency: float, Ts: float, *,
     ts = float(Ts)
     if latency is None:
         value = float(file_latency)
-        if value > MAX_LATENCY_SAMPLES * ts:
+        if not (math.isfinite(value) and 0.0 <= value <= MAX_LATENCY_SAMPLES * ts):
+            where = f"{source}: " if source else ""
             raise ParameterError(
-                f"{source}: timing: the latency {value * 1e3:g} ms is more than"
+                f"{where}timing: the latency {value * 1e3:g} ms is more than"
                 f" {MAX_LATENCY_SAMPLES} sample periods ({ts * 1e3:g} ms each)",
                 key="timing", source=source)
         return value

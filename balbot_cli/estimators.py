@@ -48,6 +48,10 @@ of equal length ``n + 1``, ``den[0] == 1``; read as coefficients of
 :math:`z^0, z^{-1}, \\dots, z^{-n}` they are the direct-form coefficients.
 
 ``scipy`` is not used; the module imports only ``numpy`` and the standard library.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to estimate/: the complementary filters, the velocity
+filter and the runtime estimator.
 """
 
 from __future__ import annotations

@@ -13,6 +13,10 @@ sample.  The controller sources do not depend on the robot: every number lives i
 
 Untrusted text (robot and part names from the parameter file) reaches the C only
 through :func:`c_comment_text` and :func:`c_string_literal`.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to firmware/: about 600 lines of it are fixed C held
+in Python strings; they move out to templates/*.c and *.h as package data.
 """
 
 from __future__ import annotations

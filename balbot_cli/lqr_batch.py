@@ -624,17 +624,10 @@ def step_responses(A_cl: np.ndarray, x0: np.ndarray, samples: int) -> np.ndarray
     return out.reshape(N, n, samples, C).transpose(0, 1, 3, 2)
 
 
-def output_responses(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, samples: int,
-                     block: int = 32) -> np.ndarray:
-    """Outputs (N, p, C, samples) ``y[k] = C_out x[k]`` of ``x[k+1] = A_cl x[k]`` from C initial
-    states ``x0`` (N, n, C); ``C_out`` is (p, n) or (N, p, n).
-
-    Blocked in time: the states only every ``block`` samples, ``x[(j+1)B] = A^B x[jB]``
-    (:func:`step_responses` with ``A^B``), and inside a block ``y[jB + i] = (C A^i) x[jB]``
-    with the rows ``C A^i``, ``i < B``, formed once by doubling.  Per sample and initial state
-    that is ``p n`` multiply-adds instead of the ``n^2`` of forming every state: 8x fewer for
-    the implemented loop's 16 states and 2 outputs.  ``block`` is rounded up to a power of 2.
-    """
+def _blocks(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, samples: int, block: int):
+    """The blocked horizon of :func:`output_responses` and :func:`case_outputs`:
+    ``(G, xb, B, nb)`` with ``G[:, i] = C A^i`` (N, B, p, n) for ``i < B`` (``block`` rounded
+    up to a power of 2) and ``xb`` (N, n, C, nb) the states at ``k = j B``."""
     A = np.asarray(A_cl, float)
     N, n = A.shape[0], A.shape[-1]
     Cm = np.broadcast_to(np.asarray(C_out, float), (N, *np.shape(C_out)[-2:]))
@@ -650,7 +643,22 @@ def output_responses(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, sample
         m *= 2
         power = power @ power  # A^m after the block is doubled: A^B at the end
     nb = -(-samples // B)
-    xb = step_responses(power, x0, nb)  # (N, n, C, nb): the states at k = j B
+    return G, step_responses(power, x0, nb), B, nb
+
+
+def output_responses(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, samples: int,
+                     block: int = 32) -> np.ndarray:
+    """Outputs (N, p, C, samples) ``y[k] = C_out x[k]`` of ``x[k+1] = A_cl x[k]`` from C initial
+    states ``x0`` (N, n, C); ``C_out`` is (p, n) or (N, p, n).
+
+    Blocked in time: the states only every ``block`` samples, ``x[(j+1)B] = A^B x[jB]``
+    (:func:`step_responses` with ``A^B``), and inside a block ``y[jB + i] = (C A^i) x[jB]``
+    with the rows ``C A^i``, ``i < B``, formed once by doubling.  Per sample and initial state
+    that is ``p n`` multiply-adds instead of the ``n^2`` of forming every state: 8x fewer for
+    the implemented loop's 16 states and 2 outputs.  ``block`` is rounded up to a power of 2.
+    """
+    G, xb, B, nb = _blocks(A_cl, C_out, x0, samples, block)
+    N, p, n = G.shape[0], G.shape[2], G.shape[3]
     C = xb.shape[2]
     y = G.reshape(N, B * p, n) @ xb.reshape(N, n, C * nb)  # (N, B p, C nb)
     y = y.reshape(N, B, p, C, nb).transpose(0, 2, 3, 4, 1).reshape(N, p, C, nb * B)
@@ -666,22 +674,8 @@ def case_outputs(A_cl: np.ndarray, C_out: np.ndarray, x0: np.ndarray, samples: i
     The same blocks (the states every ``block`` samples, the rows ``C A^i`` inside a block);
     only the products of the outputs asked for are formed.
     """
-    A = np.asarray(A_cl, float)
-    N, n = A.shape[0], A.shape[-1]
-    Cm = np.broadcast_to(np.asarray(C_out, float), (N, *np.shape(C_out)[-2:]))
-    p = Cm.shape[1]
-    B = 2
-    while B < min(block, samples):
-        B *= 2
-    G = np.empty((N, B, p, n))  # G[:, i] = C A^i
-    G[:, 0] = Cm
-    m, power = 1, A.copy()
-    while m < B:
-        G[:, m:2 * m] = G[:, :m] @ power[:, None]
-        m *= 2
-        power = power @ power  # A^B at the end
-    nb = -(-samples // B)
-    xb = step_responses(power, x0, nb)  # (N, n, C, nb): the states at k = j B
+    G, xb, B, nb = _blocks(A_cl, C_out, x0, samples, block)
+    N, n = G.shape[0], G.shape[3]
     out = []
     for c, r in enumerate(rows):
         r = list(r)

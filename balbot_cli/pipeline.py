@@ -548,7 +548,7 @@ def build_verdict(design_result: DesignResult, filt: FilterResult, *,
     v = verdict(loop, filt.tilt, filt.velocity.N)
     model = design_result.model
     ready = readiness(v, loop, design_result.design, A=model.linear.A, B=model.linear.B,
-                      plant=model.plant, robot=model.params.robot, peak_sensitivity=None)
+                      plant=model.plant, robot=model.params.robot)
     return dataclasses.replace(v, readiness=ready)
 
 

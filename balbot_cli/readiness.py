@@ -123,10 +123,6 @@ class Readiness:
                 + "; ".join(f.describe() for f in self.failed))
 
 
-def balbot_peak(loop) -> float:
-    return peak_sensitivity(loop.Phi, loop.Gamma, loop.K)
-
-
 def lowest_battery(robot) -> float:
     """The lowest battery voltage of ``[tolerance] battery`` (its default when absent) [V]."""
     from .tolerance import Tolerance
@@ -251,13 +247,13 @@ def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> float
 
 
 def readiness(verdict, loop, design, *, A: np.ndarray, B: np.ndarray, plant, robot,
-              peak_sensitivity: float | None) -> Readiness:
+              peak_s: float | None = None) -> Readiness:
     """The ready-to-flash verdict of one design (see the module docstring).
 
     ``verdict``: :class:`balbot_cli.loop.Verdict` of ``loop`` (with the latency);
     ``design``: the :class:`balbot_cli.design.Design` (``K``, ``Nx``, ``Nu``, ``Gamma``);
-    ``peak_sensitivity``: peak ``|S|`` of the implemented loop (``None``: computed here
-    with :func:`peak_sensitivity`).
+    ``peak_s``: peak ``|S|`` of the implemented loop when already known (``None``:
+    :func:`peak_sensitivity` of ``loop``).
     """
     req = robot.requirements
     v_low = lowest_battery(robot)
@@ -277,8 +273,9 @@ def readiness(verdict, loop, design, *, A: np.ndarray, B: np.ndarray, plant, rob
               req.gain_margin_up, "dB", "min"),
         Floor("phase margin", m.phase_deg, math.degrees(req.phase_margin), "deg", "min"),
         Floor("disk margin", m.disk_alpha, req.disk_margin, "", "min"),
-        Floor("peak |S|", float(peak_sensitivity if peak_sensitivity is not None
-                                else balbot_peak(loop)), req.peak_sensitivity, "", "max"),
+        Floor("peak |S|", float(peak_sensitivity(loop.Phi, loop.Gamma, loop.K)
+                                if peak_s is None else peak_s), req.peak_sensitivity, "",
+              "max"),
     ]
     ff = float(design.Nu + np.asarray(design.K) @ np.asarray(design.Nx))
     figs = scenario_figures(loop, ff, A=A, B=B, gamma_plant=np.asarray(design.Gamma),

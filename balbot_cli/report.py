@@ -24,6 +24,10 @@ grid of the z-plane, s-plane lines mapped through :math:`z = e^{s T_s}`.
 Reproducible output: matplotlib runs with its default style, ``svg.hashsalt`` fixed,
 text as paths, no ``Date`` and a fixed ``Creator`` in the SVG metadata, fixed figure
 sizes; the page shows the parameter file's SHA-256 and the tool version, never a date.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to render/: the report's scenarios and numerics (now
+the catalogue's), its matplotlib figures, and its HTML and Markdown.
 """
 
 from __future__ import annotations

@@ -101,6 +101,10 @@ A run stops early (series truncated after the sample) when ``|theta| > 45 deg`` 
 state is not finite: it *fell*.
 
 Only numpy is imported at module level; scipy is not used.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to sim/: the sensor model, the scalar engine with its
+latency queue, the summaries and verdicts, the Monte Carlo glue, and the rendering.
 """
 
 from __future__ import annotations
@@ -113,7 +117,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from .controller import LEGACY_FIRMWARE, MODE_ARMED, Controller, ControllerConfig, FirmwareConfig
-from .errors import OptionError, ParameterError
+from .errors import OptionError
 from .estimators import Measurements
 from .plant import PlantParams, linear_model, state_derivative
 from .scenarios import ramp_at
@@ -340,24 +344,12 @@ def resolve_latency(opts: SimOptions, robot_latency: float, ts: float
     :func:`~balbot_cli.discretize.split_latency` (the loop model's split, so that both
     agree on what is a whole sample).
     """
-    from .discretize import MAX_LATENCY_SAMPLES, split_latency
+    from .discretize import checked_latency, split_latency
 
     ts = float(ts)
     if opts.delay:
         return ts, 1, 0.0
-    limit = MAX_LATENCY_SAMPLES * ts
-    if opts.latency is not None:
-        tau = float(opts.latency)
-        if tau > limit:
-            raise OptionError("--latency", f"expected at most {MAX_LATENCY_SAMPLES} sample"
-                              f" periods ({limit * 1e3:g} ms at Ts = {ts * 1e3:g} ms), got"
-                              f" {tau * 1e3:g} ms")
-    else:
-        tau = float(robot_latency)
-        if not (math.isfinite(tau) and 0.0 <= tau <= limit):
-            raise ParameterError(f"timing: the robot's latency {tau * 1e3:g} ms is not a time"
-                                 f" from 0 to {MAX_LATENCY_SAMPLES} sample periods"
-                                 f" ({ts * 1e3:g} ms each)", key="timing")
+    tau = checked_latency(opts.latency, robot_latency, ts)
     d, delta = split_latency(tau, ts)
     return tau, d, delta
 
