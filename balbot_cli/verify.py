@@ -626,7 +626,6 @@ def render_verify(result: VerifyResult) -> str:
 
 def verify_figure(result: VerifyResult) -> str:
     """SVG text: theta, position and psi of each scenario, MuJoCo against balbot."""
-    import io
 
     import matplotlib
 
@@ -634,6 +633,13 @@ def verify_figure(result: VerifyResult) -> str:
     import matplotlib.pyplot as plt
 
     scen = result.scenarios
+    with matplotlib.rc_context({"svg.hashsalt": "balbot"}):  # clip-path ids: the same run
+        return _verify_svg(plt, result, scen)                  # gives the same bytes
+
+
+def _verify_svg(plt, result: VerifyResult, scen) -> str:
+    import io
+
     fig, axes = plt.subplots(3, len(scen), figsize=(4.2 * len(scen), 7.5), squeeze=False,
                              sharex="col")
     signals = (("theta", "tilt theta [deg]", math.degrees(1.0)),

@@ -190,6 +190,15 @@ def test_timestep_must_divide_the_sample_time(lab):
 
 
 # --------------------------------------------------------------------------- command
+def test_verify_figure_is_the_same_bytes_each_run(tmp_path, capsys):
+    """The figure's clip-path ids come from the hash salt, not from a random source."""
+    figs = [tmp_path / "a.svg", tmp_path / "b.svg"]
+    for fig in figs:
+        assert main(["verify", "--scenario", "tilt", "--t-end", "0.2", "--plot", str(fig)]) == 0
+    capsys.readouterr()
+    assert figs[0].read_bytes() == figs[1].read_bytes()
+
+
 def test_verify_text_and_json(capsys, tmp_path):
     plot = tmp_path / "verify.svg"
     args = ["verify", "--engine", "mujoco", "--scenario", "turn", "--turn", "30", "--t-end", "1"]
