@@ -11,7 +11,7 @@ Importing this package stays as light as ``balbot --help`` (no numpy): the API i
 on first use, and the names below are resolved lazily from it (``balbot_cli.load_robot``).
 ``design``, ``simulate``, ``export_c``, ``export_json``, ``sweep`` and ``robust`` are not
 among them: at the top level those names are the pipeline's stage modules
-(:mod:`balbot_cli.design`, ...).
+(:mod:`balbot_cli.design.lqr`, ...).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from importlib import import_module as _import_module
 __version__ = "0.1.0"
 
 #: Names of :mod:`balbot_cli.api` also served at the top level (lazily).
-_API = ("load_robot", "model", "load_design", "filter_design", "verdict",
+_API = ("load_robot", "model", "load_design", "filter_design", "verdict", "simulate",
+        "export_c", "export_json", "sweep", "robust",
         "Plant", "Design", "Filter", "Loop", "SimOptions")
 
 __all__ = ["__version__", "api", *_API]

@@ -12,16 +12,18 @@
     files = bb.export_c(d)                  # {"balbot_gains.h": ..., ...}
     L = d.loop.to_control()                 # python-control, for nyquist_plot & co.
 
-Each function calls the same pipeline functions as the CLI command of the same name
-(:func:`balbot_cli.pipeline.build_model`, :func:`~balbot_cli.pipeline.build_design`,
-:func:`~balbot_cli.pipeline.build_filter`, :func:`~balbot_cli.pipeline.build_verdict`,
-:func:`balbot_cli.export_data.export_bundle`, :func:`balbot_cli.simulate.simulate`), so
-the numbers are the CLI's numbers.  The results are the CLI's frozen result objects
-(:class:`Plant` *is a* :class:`~balbot_cli.pipeline.ModelResult`, :class:`Design` a
-:class:`~balbot_cli.pipeline.DesignResult`, :class:`Filter` a
-:class:`~balbot_cli.pipeline.FilterResult`, :class:`Loop` an
-:class:`~balbot_cli.loop.ImplementedLoop`) with a ``to_control()`` method for
-python-control (:mod:`balbot_cli.interop`; python-control is imported only then).
+Each function calls the same stage functions as the CLI command of the same name
+(:func:`~balbot_cli.analysis.pipeline.build_model`,
+:func:`~balbot_cli.analysis.pipeline.build_design`,
+:func:`~balbot_cli.analysis.pipeline.build_filter`,
+:func:`~balbot_cli.analysis.pipeline.build_verdict`,
+:func:`~balbot_cli.firmware.bundle.export_bundle`, :func:`~balbot_cli.sim.simulate.simulate`),
+so the numbers are the CLI's numbers.  The results are the CLI's frozen result objects
+(:class:`Plant` *is a* :class:`~balbot_cli.analysis.pipeline.ModelResult`, :class:`Design` a
+:class:`~balbot_cli.analysis.pipeline.DesignResult`, :class:`Filter` a
+:class:`~balbot_cli.analysis.pipeline.FilterResult`, :class:`Loop` an
+:class:`~balbot_cli.design.loop.ImplementedLoop`) with a ``to_control()`` method for
+python-control (:mod:`balbot_cli.analysis.interop`; python-control is imported only then).
 
 Conventions: SI units (angles in rad, times in s, voltages in V, even where the CLI
 takes degrees); state order ``[gamma, theta, gamma_dot, theta_dot]``, input ``u_a`` [V].
@@ -34,15 +36,10 @@ option's name (``q=`` -> ``--q: ...``, ``force=`` -> ``--force: ...``,
 filter discretization loses come as :class:`~balbot_cli.warnings.BalbotWarning` through
 :mod:`warnings`.
 
-Parameter sweeps and robustness (Monte Carlo over the ``[tolerance]`` table) will join
-this API as ``sweep(robot, grid)`` and ``robust(robot, runs)`` when their modules land.
-
-Note on names: ``balbot_cli.design``, ``balbot_cli.simulate``, ``balbot_cli.export_c`` and
-``balbot_cli.export_json`` are the pipeline's stage modules (Python binds a package's
-attribute to its submodule once that is imported), so these four functions are reached as
-``balbot_cli.api.design`` etc.: ``import balbot_cli.api as bb`` is the one spelling that
-works for every name.  The other names are also available lazily at the top level
-(``balbot_cli.load_robot``, ``balbot_cli.Design``, ...).
+Note on names: ``import balbot_cli.api as bb`` is the one spelling that works for every
+name.  All but ``design`` are also served lazily at the top level (``balbot_cli.load_robot``,
+``balbot_cli.simulate``, ``balbot_cli.Design``, ...); there ``balbot_cli.design`` is the
+design floor's package.
 
 *Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
 house into packages by stage; it goes to api/: the one door. It is long because every
@@ -59,10 +56,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import OptionError
-from .loop import ImplementedLoop, Verdict
-from .params import ParamsFile, load_params
-from .pipeline import (
+from .analysis.pipeline import (
     DesignOptions,
     DesignResult,
     FilterOptions,
@@ -74,16 +68,19 @@ from .pipeline import (
     build_model,
     build_verdict,
 )
-from .simulate import SimOptions, SimResult
-from .simulate import simulate as _run_simulation
+from .design.loop import ImplementedLoop, Verdict
+from .errors import OptionError
+from .robot.params import ParamsFile, load_params
+from .sim.simulate import SimOptions, SimResult
+from .sim.simulate import simulate as _run_simulation
 from .warnings import BalbotWarning
 
 if TYPE_CHECKING:
     import control
 
-    from .interop import FilterSystems
-    from .robust import RobustResult
-    from .sweep import SweepResult
+    from .analysis.interop import FilterSystems
+    from .design.sweep import SweepResult
+    from .sim.robust import RobustResult
 
 __all__ = [
     "load_robot", "model", "design", "load_design", "filter_design", "verdict", "simulate",
@@ -100,8 +97,8 @@ def _upgrade(cls, obj, **extra):
 # --------------------------------------------------------------------------- results
 @dataclass(frozen=True, eq=False)
 class Plant(ModelResult):
-    """The robot's model: a :class:`~balbot_cli.pipeline.ModelResult` (what ``balbot model``
-    prints) with python-control interop.
+    """The robot's model: a :class:`~balbot_cli.analysis.pipeline.ModelResult` (what
+    ``balbot model`` prints) with python-control interop.
 
     Attributes
     ----------
@@ -133,16 +130,16 @@ class Plant(ModelResult):
         return self.linear.poles
 
     def to_control(self) -> control.StateSpace:
-        """Continuous ``control.StateSpace`` (:func:`balbot_cli.interop.plant_to_control`):
+        """Continuous ``control.StateSpace`` (:func:`balbot_cli.analysis.interop.plant_to_control`):
         states and outputs ``gamma, theta, gamma_dot, theta_dot``, input ``u_a`` [V]."""
-        from .interop import plant_to_control
+        from .analysis.interop import plant_to_control
 
         return plant_to_control(self)
 
 
 @dataclass(frozen=True, eq=False)
 class Filter(FilterResult):
-    """The estimator's filters: a :class:`~balbot_cli.pipeline.FilterResult` (what
+    """The estimator's filters: a :class:`~balbot_cli.analysis.pipeline.FilterResult` (what
     ``balbot filter`` prints) with python-control interop.
 
     Attributes
@@ -157,8 +154,8 @@ class Filter(FilterResult):
 
     def to_control(self) -> FilterSystems:
         """``(H, one_minus_H, velocity)`` as discrete transfer functions, ``dt = Ts``
-        (:func:`balbot_cli.interop.filter_to_control`)."""
-        from .interop import filter_to_control
+        (:func:`balbot_cli.analysis.interop.filter_to_control`)."""
+        from .analysis.interop import filter_to_control
 
         return filter_to_control(self)
 
@@ -166,7 +163,7 @@ class Filter(FilterResult):
 @dataclass(frozen=True, eq=False)
 class Loop(ImplementedLoop):
     """The loop as the firmware closes it, broken at the plant input: an
-    :class:`~balbot_cli.loop.ImplementedLoop` with python-control interop.
+    :class:`~balbot_cli.design.loop.ImplementedLoop` with python-control interop.
 
     .. math::
 
@@ -190,32 +187,32 @@ class Loop(ImplementedLoop):
 
     def to_control(self) -> control.StateSpace:
         """``L(z) = K (zI - Phi)^{-1} Gamma`` as a discrete ``control.StateSpace``
-        (:func:`balbot_cli.interop.loop_to_control`; closed by ``control.feedback(L, 1)``).
+        (:func:`balbot_cli.analysis.interop.loop_to_control`; closed by ``control.feedback(L, 1)``).
 
         For margins use :meth:`frd` (python-control's polynomial margins are unreliable
-        on this loop, see :mod:`balbot_cli.interop`)."""
-        from .interop import loop_to_control
+        on this loop, see :mod:`balbot_cli.analysis.interop`)."""
+        from .analysis.interop import loop_to_control
 
         return loop_to_control(self)
 
     def frd(self, omega=None) -> control.FrequencyResponseData:
         """The loop's frequency response as ``control.frd`` for ``stability_margins``
-        (:func:`balbot_cli.interop.loop_frd`; ``omega`` [rad/s], default a dense grid)."""
-        from .interop import loop_frd
+        (:func:`balbot_cli.analysis.interop.loop_frd`; ``omega`` [rad/s], default a dense grid)."""
+        from .analysis.interop import loop_frd
 
         return loop_frd(self, omega)
 
 
 @dataclass(frozen=True, eq=False)
 class Design(DesignResult):
-    """A controller design: a :class:`~balbot_cli.pipeline.DesignResult` (what
+    """A controller design: a :class:`~balbot_cli.analysis.pipeline.DesignResult` (what
     ``balbot design`` prints) with its estimator, its implemented loop and its verdict.
 
     Attributes
     ----------
     model : Plant
         The model it was designed for.
-    design : balbot_cli.design.Design
+    design : balbot_cli.design.lqr.Design
         ``Ts`` [s], ``Phi``, ``Gamma``, ``K`` [V/rad, V/rad, V/(rad/s), V/(rad/s)], ``Ki``
         [V/(rad sample)] or ``None``, ``Nx``, ``Nu`` [V/rad], ``poles`` (z-plane),
         ``pole_info``, ``margins`` (ideal state feedback), ``weights``.
@@ -234,8 +231,8 @@ class Design(DesignResult):
 
     def to_control(self) -> control.StateSpace:
         """The discrete closed loop with ideal state feedback, ``dt = Ts``, inputs ``r``
-        [rad] and ``d`` [V] (:func:`balbot_cli.interop.design_to_control`)."""
-        from .interop import design_to_control
+        [rad] and ``d`` [V] (:func:`balbot_cli.analysis.interop.design_to_control`)."""
+        from .analysis.interop import design_to_control
 
         return design_to_control(self)
 
@@ -283,7 +280,8 @@ def _filter_options(estimator: object) -> FilterOptions:
 
 def _filter(params: ParamsFile, opts: FilterOptions, *, ts: float | None,
             for_controller: bool = True) -> Filter:
-    """:func:`~balbot_cli.pipeline.build_filter`, its warnings pointed at the API's caller."""
+    """:func:`~balbot_cli.analysis.pipeline.build_filter`, its warnings pointed at the
+    API's caller."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", BalbotWarning)
         result = build_filter(params, opts, ts=ts, for_controller=for_controller)
@@ -346,7 +344,7 @@ def model(robot: ParamsFile | str | os.PathLike) -> Plant:
         B = \\begin{bmatrix} 0 \\\\ M^{-1} \\tau' \\end{bmatrix}
 
     with :math:`q = [\\gamma, \\vartheta]`, :math:`x = [q, \\dot q]`, linearized at the
-    upright equilibrium (:func:`balbot_cli.plant.linear_model`).
+    upright equilibrium (:func:`balbot_cli.robot.plant.linear_model`).
 
     Parameters
     ----------
@@ -357,7 +355,7 @@ def model(robot: ParamsFile | str | os.PathLike) -> Plant:
     -------
     Plant
         ``A`` (4x4), ``B`` (4x1), ``poles`` [1/s], ``to_control()``; the full
-        :class:`~balbot_cli.pipeline.ModelResult` fields.
+        :class:`~balbot_cli.analysis.pipeline.ModelResult` fields.
 
     Raises
     ------
@@ -381,7 +379,7 @@ def filter_design(robot: ParamsFile | str | os.PathLike, *, order: int | None = 
         H_2(s) = \\frac{2 T_c s + 1}{(T_c s + 1)^2}, \\;
         H_3(s) = \\frac{3 T_c^2 s^2 + 3 T_c s + 1}{(T_c s + 1)^3}
 
-    discretized by ``method`` at ``ts`` (:func:`balbot_cli.estimators.design_complementary`).
+    discretized by ``method`` at ``ts`` (:func:`balbot_cli.estimate.filters.design_complementary`).
 
     Parameters
     ----------
@@ -472,7 +470,7 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     Design
         ``design`` (gains, poles, ideal margins), ``filter``, ``loop``, ``verdict``
         (``verdict.level``: ``ready``, ``fragile`` or ``unstable``; ``verdict.readiness``:
-        the floors, :mod:`balbot_cli.readiness`),
+        the floors, :mod:`balbot_cli.design.readiness`),
         ``model``, ``to_control()``.  An unstable-as-implemented design is returned
         with ``verdict.stable`` false (``verdict.advice()`` says what to change);
         :func:`export_c` and :func:`export_json` refuse it unless ``force=True``.
@@ -503,7 +501,7 @@ def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, 
     the hash differs from ``robot``'s, and checked (``Phi``, ``Gamma`` the exact ZOH of
     this model at ``Ts``; ``N_x``, ``N_u`` solve
     :math:`[[\\Phi - I, \\Gamma], [H, 0]] [N_x; N_u] = [0; 1]`; the gains stabilize
-    :math:`\\Phi_e - \\Gamma_e K_e`) by :func:`balbot_cli.pipeline.load_design_file`.
+    :math:`\\Phi_e - \\Gamma_e K_e`) by :func:`balbot_cli.analysis.pipeline.load_design_file`.
 
     Parameters
     ----------
@@ -528,7 +526,7 @@ def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, 
     """
     from pathlib import Path
 
-    from .pipeline import load_design_file
+    from .analysis.pipeline import load_design_file
 
     params = _params(robot)
     if not isinstance(path, str | os.PathLike):
@@ -547,11 +545,11 @@ def _assemble(result: DesignResult, filt: Filter, latency: float | None = None) 
 
 
 def verdict(design: Design, *, estimator: Any = None) -> Verdict:
-    """The stability verdict of the loop as implemented (:func:`balbot_cli.loop.verdict`).
+    """The stability verdict of the loop as implemented (:func:`balbot_cli.design.loop.verdict`).
 
     Stable when every eigenvalue of :math:`\\Phi_L - \\Gamma_L K_L` lies inside the unit
     circle; then with the loop's margins (exact gain interval, phase margin, symmetric
-    disk margin, :func:`balbot_cli.design.loop_margins`).
+    disk margin, :func:`balbot_cli.design.lqr.loop_margins`).
 
     Parameters
     ----------
@@ -584,13 +582,13 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
 
     The nonlinear planar model integrated by RK4, the Python controller the C export is
     tested against, the robot's sensors (specific-force accelerometer, gyro, encoders,
-    noise, quantization), PWM and battery limits (:func:`balbot_cli.simulate.simulate`).
+    noise, quantization), PWM and battery limits (:func:`balbot_cli.sim.simulate.simulate`).
 
     Parameters
     ----------
     design : Design
     scenario : SimOptions or dict, optional
-        :class:`~balbot_cli.simulate.SimOptions` or a dict of its fields, SI units:
+        :class:`~balbot_cli.sim.simulate.SimOptions` or a dict of its fields, SI units:
         ``theta0`` [rad] (default 5 deg), ``setpoint`` [m], ``disturbance`` [V],
         ``disturbance_at`` [s], ``t_end`` [s], ``seed``, ``gyro_bias`` [rad/s],
         ``gyro_drift`` [rad/s²], ``delay``, ``ideal_sensors``, ``quantize_pwm``,
@@ -613,7 +611,7 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
         ``design:``/``scenario:`` of the wrong type, an unknown scenario key, or a value
         outside what is accepted (keyed as the CLI: ``--theta0: ...``).
     """
-    from .pipeline import controller_config
+    from .analysis.pipeline import controller_config
 
     d = _design(design)
     if scenario is None:
@@ -634,7 +632,7 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
         raise OptionError("firmware", f"expected True or False, got {firmware!r}")
     from dataclasses import replace
 
-    from .pipeline import firmware_config
+    from .analysis.pipeline import firmware_config
 
     cfg = controller_config(d, d.filter)
     if firmware:
@@ -645,7 +643,7 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
 
 
 def _bundle(design: Design, force: bool):
-    from .export_data import export_bundle
+    from .firmware.bundle import export_bundle
 
     d = _design(design)
     if not isinstance(force, bool):
@@ -680,8 +678,8 @@ def export_c(design: Design, *, force: bool = False) -> dict[str, str]:
     ExportError
         A number is not finite.
     """
-    from .export_c import GAINS_HEADER, generate_controller, generate_header
-    from .export_vectors import VECTORS_FILE, test_vectors, vectors_json
+    from .firmware.c_source import GAINS_HEADER, generate_controller, generate_header
+    from .firmware.vectors import VECTORS_FILE, test_vectors, vectors_json
 
     bundle = _bundle(design, force)
     d = _design(design)
@@ -712,8 +710,8 @@ def export_json(design: Design, *, force: bool = False) -> str:
     ExportError
         A number is not finite.
     """
-    from .export_json import generate_json
-    from .export_vectors import test_vectors
+    from .firmware.json_export import generate_json
+    from .firmware.vectors import test_vectors
 
     bundle = _bundle(design, force)
     d = _design(design)
@@ -751,7 +749,7 @@ def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
     OptionError
         ``--<key>: ...`` for a bad grid (the CLI's flag name).
     """
-    from .sweep import Sweep, parse_grid, run_sweep
+    from .design.sweep import Sweep, parse_grid, run_sweep
 
     if not isinstance(grid, Mapping) or not grid:
         raise OptionError("grid", f"expected a mapping of swept keys to values, got {grid!r}")
@@ -784,7 +782,7 @@ def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = 
     first : int
         Index of the first run (re-run run ``i`` with ``first=i, runs=1``).
     **options
-        Passed to :func:`balbot_cli.robust.prepare` (``design_opts``, ``filter_opts``,
+        Passed to :func:`balbot_cli.sim.robust.prepare` (``design_opts``, ``filter_opts``,
         ``t_end`` [s], ``theta0`` [rad], ``setpoint`` [m], ``disturbance`` [V],
         ``latency`` [s], default the ``[timing]`` table's).
 
@@ -802,7 +800,7 @@ def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = 
     ParameterError
         A bad ``[tolerance]`` table.
     """
-    from .robust import run_robust
+    from .sim.robust import run_robust
 
     return run_robust(_params(robot), runs=runs, scenario=scenario, seed=seed, first=first,
                       **options)

@@ -42,11 +42,11 @@ def line(label: str, s: tuple[float, float] | float, target: float | None = None
 
 
 def main() -> None:
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import build_design, build_filter, controller_config
-    from balbot_cli.robust import linear_check, plants_from_samples, prepare, run_robust
-    from balbot_cli.simulate import SimOptions, monte_carlo
-    from balbot_cli.tolerance import sample
+    from balbot_cli.analysis.pipeline import build_design, build_filter, controller_config
+    from balbot_cli.robot.params import load_params
+    from balbot_cli.robot.tolerance import sample
+    from balbot_cli.sim.robust import linear_check, plants_from_samples, prepare, run_robust
+    from balbot_cli.sim.simulate import SimOptions, monte_carlo
 
     params = load_params()
     dr = build_design(params)

@@ -34,9 +34,9 @@ def line(label: str, ms: float) -> None:
 
 
 def main() -> None:
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import build_design, build_filter, controller_config
-    from balbot_cli.simulate import SimOptions, simulate, simulate_batch
+    from balbot_cli.analysis.pipeline import build_design, build_filter, controller_config
+    from balbot_cli.robot.params import load_params
+    from balbot_cli.sim.simulate import SimOptions, simulate, simulate_batch
 
     params = load_params()
     dr = build_design(params)

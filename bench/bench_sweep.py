@@ -76,12 +76,12 @@ def line(label: str, t: tuple[float, float], target: float | None = None) -> Non
 def main() -> None:
     import numpy as np
 
-    from balbot_cli import lqr_batch as lb
-    from balbot_cli.design import augment
-    from balbot_cli.discretize import zoh
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import build_model
-    from balbot_cli.sweep import Sweep, _defaults, parse_grid, run_sweep
+    from balbot_cli.analysis.pipeline import build_model
+    from balbot_cli.design import batch as lb
+    from balbot_cli.design.discretize import zoh
+    from balbot_cli.design.lqr import augment
+    from balbot_cli.design.sweep import Sweep, _defaults, parse_grid, run_sweep
+    from balbot_cli.robot.params import load_params
 
     params = load_params()
     model = build_model(params)

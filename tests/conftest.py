@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-from balbot_cli.params import ParamsFile, load_params
+from balbot_cli.robot.params import ParamsFile, load_params
 
 # In CI (the CI variable set) property tests draw the same examples on every run, so CI
 # cannot go red by chance; locally they are random, and `pytest --hypothesis-seed=N`
@@ -71,7 +71,7 @@ def lab() -> ParamsFile:
 
 @pytest.fixture(scope="session")
 def lab_model(lab):
-    from balbot_cli.pipeline import build_model
+    from balbot_cli.analysis.pipeline import build_model
 
     return build_model(lab)
 
@@ -90,9 +90,9 @@ def _close_figures():
 def lab_fw(lab):
     """The Python controller configuration the exported C implements (lab robot), and its
     export bundle."""
-    from balbot_cli.export_data import export_bundle
-    from balbot_cli.export_vectors import firmware_controller_config
-    from balbot_cli.pipeline import resolve_controller
+    from balbot_cli.analysis.pipeline import resolve_controller
+    from balbot_cli.firmware.bundle import export_bundle
+    from balbot_cli.firmware.vectors import firmware_controller_config
 
     design, filt = resolve_controller(lab)
     bundle = export_bundle(design, filt)
@@ -102,7 +102,7 @@ def lab_fw(lab):
 def _host_build(tmp_path_factory, *params: str):
     from fwtests import fw, need
 
-    from balbot_cli.cli import main
+    from balbot_cli.cli.app import main
 
     need("gcc")
     folder = tmp_path_factory.mktemp("fw_host")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from balbot_cli.params import default_params_text
+from balbot_cli.robot.params import default_params_text
 
 # The lab file from the motor section on: motor, friction, battery, PWM, encoder, IMU, design.
 _REST = default_params_text()[default_params_text().index("# --- DC gearmotor"):]
@@ -130,7 +130,7 @@ ts = "10 ms"
 
 def load(text: str, tmp_path_factory, name: str):
     """Write ``text`` to a temporary file and load it."""
-    from balbot_cli.params import load_params
+    from balbot_cli.robot.params import load_params
 
     path = tmp_path_factory.mktemp(name) / f"{name}.toml"
     path.write_text(text, encoding="utf-8")

@@ -1,4 +1,4 @@
-"""The Python API (balbot_cli.api) and its python-control interop (balbot_cli.interop).
+"""The Python API (balbot_cli.api) and its python-control interop (balbot_cli.analysis.interop).
 
 Oracles: the CLI's own output (one code path: the API's numbers and files must be the
 CLI's, byte for byte); python-control as a second library (dlqr, c2d, forced_response,
@@ -25,10 +25,8 @@ from conftest import assert_close
 
 import balbot_cli
 import balbot_cli.api as bb
-from balbot_cli import interop
-from balbot_cli.cli import main
-from balbot_cli.errors import ExportError, InputError, OptionError, ParameterError
-from balbot_cli.pipeline import (
+from balbot_cli.analysis import interop
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     DesignResult,
     FilterOptions,
@@ -36,6 +34,8 @@ from balbot_cli.pipeline import (
     ModelResult,
     build_filter,
 )
+from balbot_cli.cli.app import main
+from balbot_cli.errors import ExportError, InputError, OptionError, ParameterError
 
 ct = pytest.importorskip("control")
 
@@ -100,11 +100,10 @@ def test_top_level_names_are_the_api_and_submodules_stay_modules(lab_design):
         assert getattr(balbot_cli, name) is getattr(bb, name)
         assert name in dir(balbot_cli)
     assert balbot_cli.api is bb
-    # every API name is either served at the top level or is a stage module's name there
-    for name in bb.__all__:
-        if name not in balbot_cli._API:
-            module = importlib.import_module(f"balbot_cli.{name}")
-            assert getattr(balbot_cli, name) is module, name
+    # every API name is either served at the top level or is a floor's package there
+    # (only `design`)
+    assert [n for n in bb.__all__ if n not in balbot_cli._API] == ["design"]
+    assert balbot_cli.design is importlib.import_module("balbot_cli.design")
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         balbot_cli.nope  # noqa: B018
 
@@ -243,7 +242,7 @@ def test_filter_design_matches_the_cli_filter_json(capsys, robot):
     f = bb.filter_design(robot, order=3, fc=0.5, method="tustin")
     data = json.loads(cli(capsys, "filter", "--order", "3", "--fc", "0.5", "--method",
                           "tustin", "--json"))
-    from balbot_cli.pipeline import filter_to_json
+    from balbot_cli.analysis.pipeline import filter_to_json
 
     # the CLI adds its views (response table, naive estimators, fc trade-off) after the
     # filter's own keys
@@ -270,7 +269,7 @@ def test_export_json_is_export_gains_json_byte_for_byte(capsys, robot):
 
 
 def test_simulate_is_the_clis_run_bit_for_bit(robot, lab_design):
-    from balbot_cli.simulate import run_simulation
+    from balbot_cli.sim.simulate import run_simulation
 
     opts = bb.SimOptions(theta0=math.radians(3.0), setpoint=0.05, t_end=1.5, seed=7)
     run = bb.simulate(lab_design, opts)
@@ -370,7 +369,7 @@ def test_design_to_control_dc_gains_track_and_reject(lab_design, nominal_design)
 
 @pytest.mark.parametrize("which", ["integral", "nominal"])
 def test_forced_response_agrees_with_simulate_linear(which, lab_design, nominal_design):
-    from balbot_cli.simulate import simulate_linear
+    from balbot_cli.sim.simulate import simulate_linear
 
     d = lab_design if which == "integral" else nominal_design
     opts = bb.SimOptions(theta0=0.05, setpoint=0.1, disturbance=0.5, disturbance_at=1.0,
@@ -511,7 +510,7 @@ def test_tustin_is_the_continuous_filter_at_the_prewarped_frequency(robot, order
 @pytest.mark.parametrize(("order", "method"), [(1, "backward-euler"), (2, "tustin"),
                                                (3, "zoh")])
 def test_forced_response_of_the_pair_is_what_the_estimator_computes(robot, order, method):
-    from balbot_cli.estimators import Estimator, EstimatorConfig, Measurements
+    from balbot_cli.estimate.filters import Estimator, EstimatorConfig, Measurements
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # zoh loses bias rejection: a BalbotWarning
@@ -580,7 +579,7 @@ def test_api_errors_are_the_packages_keyed_errors_and_print_nothing(capsys, robo
 
 
 def test_bad_parameter_file_names_the_key(tmp_path):
-    from balbot_cli.params import default_params_text
+    from balbot_cli.robot.params import default_params_text
 
     bad = tmp_path / "robot.toml"
     bad.write_text(default_params_text().replace('radius = "34 mm"', 'radius = "-34 mm"'))
@@ -681,7 +680,7 @@ def test_there_is_an_example_per_use_case():
 def test_api_sweep_is_the_cli_sweep(capsys):
     import json
 
-    from balbot_cli.cli import main
+    from balbot_cli.cli.app import main
 
     lab = bb.load_robot()
     res = bb.sweep(lab, {"r": "100,500", "fc": [0.1, 0.2]})
@@ -709,7 +708,7 @@ def test_api_sweep_refuses_a_bad_grid():
 
 
 def test_api_robust_zero_spread_is_the_nominal_simulation():
-    from balbot_cli.tolerance import Tolerance
+    from balbot_cli.robot.tolerance import Tolerance
 
     lab = bb.load_robot()
     res = bb.robust(lab, 3, tolerance=Tolerance.model_validate(

@@ -28,9 +28,9 @@ from conftest import assert_close
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
 
-from balbot_cli.cli import main  # noqa: E402
-from balbot_cli.params import load_params  # noqa: E402
-from balbot_cli.sensors import to_sensor  # noqa: E402
+from balbot_cli.cli.app import main  # noqa: E402
+from balbot_cli.robot.params import load_params  # noqa: E402
+from balbot_cli.robot.sensors import to_sensor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BALBOA = ROOT / "params" / "balboa_32u4.toml"

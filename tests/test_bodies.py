@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.bodies import MIRROR_Y, RigidBody, composite, part_bodies, shape_moments
-from balbot_cli.params import Box, Cylinder, Moments, Part
+from balbot_cli.robot.bodies import MIRROR_Y, RigidBody, composite, part_bodies, shape_moments
+from balbot_cli.robot.params import Box, Cylinder, Moments, Part
 
 
 def test_box_moments_closed_form():

@@ -13,7 +13,7 @@ import pytest
 from conftest import assert_close
 
 from balbot_cli import __version__
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,7 +63,7 @@ def test_model_json_keys_and_values(capsys, lab_model):
 
 def test_model_json_is_byte_identical_across_processes(capsys):
     # another interpreter with another string-hash seed: no set/dict-order or id() leaks
-    code = "import sys; from balbot_cli.cli import main; sys.exit(main(['model', '--json']))"
+    code = "import sys; from balbot_cli.cli.app import main; sys.exit(main(['model', '--json']))"
     other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            cwd=ROOT, env={**os.environ, "PYTHONHASHSEED": "12345"})
     assert (other.returncode, other.stderr) == (0, "")
@@ -164,7 +164,7 @@ HEAVY = ("scipy.linalg", "scipy.signal", "scipy.integrate", "matplotlib", "contr
                                              (["model", "--json"], HEAVY)])
 def test_fast_commands_do_not_import_heavy_libraries(argv, heavy):
     code = (
-        "import sys; from balbot_cli.cli import main; import io, contextlib\n"
+        "import sys; from balbot_cli.cli.app import main; import io, contextlib\n"
         f"with contextlib.redirect_stdout(io.StringIO()): rc = main({argv!r})\n"
         f"heavy = [m for m in {heavy!r} if m in sys.modules]\n"
         "print(rc, heavy)\n"

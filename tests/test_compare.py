@@ -15,7 +15,7 @@ import pytest
 from conftest import assert_close
 from scipy.linalg import solve_discrete_are
 
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 
 
 def run(capsys, *args: str) -> tuple[int, str, str]:
@@ -26,16 +26,16 @@ def run(capsys, *args: str) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def compared():
-    from balbot_cli.compare import build_comparison, comparison_to_dict
-    from balbot_cli.params import load_params
+    from balbot_cli.analysis.compare import build_comparison, comparison_to_dict
+    from balbot_cli.robot.params import load_params
 
     return comparison_to_dict(build_comparison(load_params(), r_values=[100.0, 5000.0],
                                                t_end=6.0))
 
 
 def test_gains_of_each_r_solve_the_dare(compared, lab_model):
-    from balbot_cli.design import augment
-    from balbot_cli.discretize import zoh
+    from balbot_cli.design.discretize import zoh
+    from balbot_cli.design.lqr import augment
 
     for entry in compared["entries"]:
         d = entry["design"]
@@ -164,14 +164,14 @@ def test_compare_columns_show_the_verdict_level_and_failed_floors(capsys):
     """Oracle: build_verdict of each design with the same latency (the one verdict); the
     Balboa preset at 13.4 ms of latency with the old 0.35 Hz second-order filter gives one
     unstable and one fragile design, so both non-ready levels are shown."""
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import (
+    from balbot_cli.analysis.pipeline import (
         DesignOptions,
         FilterOptions,
         build_design,
         build_filter,
         build_verdict,
     )
+    from balbot_cli.robot.params import load_params
 
     path = Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml"
     args = ["compare", "--params", str(path), "--r", "100,500", "--order", "2", "--fc",
@@ -207,7 +207,7 @@ def test_compare_columns_show_the_verdict_level_and_failed_floors(capsys):
 def test_compare_step_is_the_catalogue_step_with_the_latency(capsys):
     """The step column equals `balbot simulate --scenario step --latency` (the catalogue's
     0.1 m ramped step, exported firmware, the same latency)."""
-    from balbot_cli import scenarios
+    from balbot_cli.design import scenarios
 
     code, out, _ = run(capsys, "compare", "--r", "500,2000", "--latency", "3.4 ms", "--json")
     assert code == 0

@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.controller import Controller, duty_code
-from balbot_cli.estimators import Measurements
-from balbot_cli.pipeline import DesignOptions, build_design, build_filter, controller_config
+from balbot_cli.analysis.pipeline import (
+    DesignOptions,
+    build_design,
+    build_filter,
+    controller_config,
+)
+from balbot_cli.estimate.filters import Measurements
+from balbot_cli.firmware.controller import Controller, duty_code
 
 G = 9.81
 

@@ -1,4 +1,4 @@
-"""Tests of balbot_cli.design against closed forms, python-control and direct eigenvalue checks.
+"""Tests of balbot_cli.design.lqr against closed forms, python-control and direct eigenvalue checks.
 
 No expected number below comes from balbot's own output: gains are compared with
 ``control.dlqr`` or a hand-solved scalar DARE, margins with eigenvalues of the
@@ -19,7 +19,7 @@ from conftest import assert_close, example_plant
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from balbot_cli.design import (
+from balbot_cli.design.lqr import (
     STATE_ORDER,
     Design,
     Margins,

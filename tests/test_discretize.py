@@ -1,4 +1,4 @@
-"""Tests of balbot_cli.discretize against closed forms and independent methods."""
+"""Tests of balbot_cli.design.discretize against closed forms and independent methods."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 from conftest import assert_close, example_plant
 
 import balbot_cli
-from balbot_cli.discretize import Discrete, zoh
+from balbot_cli.design.discretize import Discrete, zoh
 from balbot_cli.errors import InputError
 
 
@@ -127,7 +127,7 @@ def test_input_error_is_a_value_error():
 def test_import_does_not_load_scipy():
     # The CLI's --help imports these modules; scipy must only load on first use.
     code = (
-        "import sys; import balbot_cli.discretize, balbot_cli.design; "
+        "import sys; import balbot_cli.design.discretize, balbot_cli.design.lqr; "
         "sys.exit(1 if 'scipy' in sys.modules or 'control' in sys.modules else 0)"
     )
     root = str(Path(balbot_cli.__file__).resolve().parent.parent)

@@ -1,4 +1,4 @@
-"""Tests of balbot_cli.estimators against independent oracles.
+"""Tests of balbot_cli.estimate.filters against independent oracles.
 
 Oracles: the handout's continuous formulas (sympy), symbolic substitution of the
 Euler rules (sympy, exact rationals), ``scipy.signal.bilinear`` (Tustin),
@@ -21,7 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from balbot_cli.errors import InputError, OptionError
-from balbot_cli.estimators import (
+from balbot_cli.estimate.filters import (
     METHODS,
     ComplementaryFilter,
     Estimator,
@@ -596,6 +596,6 @@ def test_render_filter_is_complete():
 
 
 def test_import_does_not_load_scipy():
-    code = ("import sys, balbot_cli.estimators; "
+    code = ("import sys, balbot_cli.estimate.filters; "
             "sys.exit(1 if any(m.split('.')[0] == 'scipy' for m in sys.modules) else 0)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -1,7 +1,7 @@
 """Firmware export: the gains header, the JSON file and the C99 reference controller.
 
 The C is compiled with ``-std=c99 -Wall -Wextra -Werror -pedantic`` (the header also as
-C++) and run: the C controller and the Python :class:`~balbot_cli.controller.Controller`
+C++) and run: the C controller and the Python :class:`~balbot_cli.firmware.controller.Controller`
 are fed the same recorded measurements and must agree at every sample.
 """
 
@@ -25,27 +25,27 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from balbot_cli import __version__
-from balbot_cli.controller import Controller
-from balbot_cli.errors import ExportError
-from balbot_cli.estimators import Measurements
-from balbot_cli.export_c import (
-    c_comment_text,
-    c_float,
-    c_string_literal,
-    generate_controller,
-    generate_header,
-)
-from balbot_cli.export_data import ExportBundle, build_export, export_bundle
-from balbot_cli.export_json import generate_json
-from balbot_cli.export_vectors import firmware_controller_config
-from balbot_cli.params import default_params_text, parse_params
-from balbot_cli.pipeline import (
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     FilterOptions,
     build_design,
     build_filter,
     controller_config,
 )
+from balbot_cli.errors import ExportError
+from balbot_cli.estimate.filters import Measurements
+from balbot_cli.firmware.bundle import ExportBundle, build_export, export_bundle
+from balbot_cli.firmware.c_source import (
+    c_comment_text,
+    c_float,
+    c_string_literal,
+    generate_controller,
+    generate_header,
+)
+from balbot_cli.firmware.controller import Controller
+from balbot_cli.firmware.json_export import generate_json
+from balbot_cli.firmware.vectors import firmware_controller_config
+from balbot_cli.robot.params import default_params_text, parse_params
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
@@ -600,10 +600,10 @@ def test_c_controller_equals_python_controller(tmp_path, lab, sc):
 # ----------------------------------------------------------------------------- CLI
 @pytest.fixture
 def run(monkeypatch, capsys):
-    """``balbot_cli.cli.main`` with the export commands (registered locally until cli.py is)."""
-    from balbot_cli import cli
-    from balbot_cli.commands.design import design as design_cmd
-    from balbot_cli.commands.export import export_controller_cmd, export_gains_cmd
+    """``balbot_cli.cli.app.main`` with the export commands (registered locally until cli.py is)."""
+    from balbot_cli.cli import app as cli
+    from balbot_cli.cli.commands.design import design as design_cmd
+    from balbot_cli.cli.commands.export import export_controller_cmd, export_gains_cmd
 
     names = {c.name for c in cli.app.registered_commands}
     if "export-gains" not in names:
@@ -712,7 +712,7 @@ def test_export_controller_refuses_a_file_as_dir(run, tmp_path):
 
 
 def test_failed_generation_writes_nothing(run, tmp_path, monkeypatch):
-    import balbot_cli.export_c as export_c
+    import balbot_cli.firmware.c_source as export_c
 
     def boom(bundle, prefix="balbot"):
         raise ExportError("synthetic failure")
@@ -749,9 +749,9 @@ def test_nasty_names_from_a_parameter_file_end_to_end(run, tmp_path):
 def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
     import warnings as _w
 
-    from balbot_cli.export_c import generate_header
-    from balbot_cli.export_data import export_bundle
-    from balbot_cli.pipeline import build_design
+    from balbot_cli.analysis.pipeline import build_design
+    from balbot_cli.firmware.bundle import export_bundle
+    from balbot_cli.firmware.c_source import generate_header
     from balbot_cli.warnings import BalbotWarning
 
     design = build_design(lab)
@@ -772,7 +772,7 @@ def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
 @settings(max_examples=500, deadline=None)
 @given(st.text(alphabet=st.characters(codec="utf-8"), max_size=40))
 def test_comment_text_can_never_close_or_open_a_comment(text):
-    from balbot_cli.export_c import c_comment_text
+    from balbot_cli.firmware.c_source import c_comment_text
 
     out = c_comment_text(text)
     assert out.isascii() and out.isprintable()

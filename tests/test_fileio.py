@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 
 from balbot_cli import fileio
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 from balbot_cli.errors import InputError, OptionError
-from balbot_cli.params import default_params_text
+from balbot_cli.robot.params import default_params_text
 
 ROOT = os.geteuid() == 0
 needs_root = pytest.mark.skipif(not ROOT, reason="mknod needs root")
@@ -47,9 +47,9 @@ def params(tmp_path) -> Path:
 
 @pytest.fixture(scope="module")
 def design_json(tmp_path_factory) -> Path:
-    from balbot_cli.cli_common import dump_json
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import build_design, design_file_dict
+    from balbot_cli.analysis.pipeline import build_design, design_file_dict
+    from balbot_cli.cli.common import dump_json
+    from balbot_cli.robot.params import load_params
 
     p = tmp_path_factory.mktemp("design") / "d.json"
     p.write_text(dump_json(design_file_dict(build_design(load_params()))))
@@ -249,7 +249,7 @@ def test_deeply_nested_toml_is_refused_before_parsing(capsys, tmp_path):
 
 
 def test_brackets_in_strings_and_comments_do_not_count(tmp_path, lab):
-    from balbot_cli.params import load_params
+    from balbot_cli.robot.params import load_params
 
     text = default_params_text()
     p = tmp_path / "ok.toml"

@@ -21,7 +21,7 @@ from conftest import assert_close
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
 
-from balbot_cli.cli import main  # noqa: E402
+from balbot_cli.cli.app import main  # noqa: E402
 
 TOOLS = ("gcc", "avr-gcc", "avr-g++", "arm-none-eabi-gcc", "arm-none-eabi-g++", "simavr")
 
@@ -268,7 +268,7 @@ def test_c_setpoint_ramps_follow_the_rates_the_header_states(exported, tmp_path)
     e_gamma; v_cmd moves the origin at v_cmd once ramped up at ramp_accel; a heading step
     moves e_psi at yaw_ramp_rate to psi_cmd w / r counts per rad of wheel angle.  Oracles:
     the firmware's documented rates and the wheel geometry in closed form."""
-    from balbot_cli.controller import FirmwareConfig
+    from balbot_cli.firmware.controller import FirmwareConfig
 
     _need("gcc")
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
@@ -374,8 +374,8 @@ def _closed_loop_c(exe: Path, lab, x0_m: float, n: int = 450) -> np.ndarray:
     (specific force with the accelerations, noise and quantization, floor-quantized
     encoders), float32 inputs.  The robot starts x0_m metres from the origin, is held still
     until the controller arms, gets a 0.2 m position command at 1.5 s and a kick at 3 s."""
-    from balbot_cli.plant import state_derivative
-    from balbot_cli.simulate import _controller, measure, rk4, sensor_model
+    from balbot_cli.robot.plant import state_derivative
+    from balbot_cli.sim.simulate import _controller, measure, rk4, sensor_model
 
     cfg, plant = _controller(lab, None, None)
     sm = sensor_model(lab.robot, plant)
@@ -443,7 +443,7 @@ def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot)
     moving = fw.bench(tmp_path)
     joystick = fw.bench(tmp_path, joystick=True)
     assert still["samples"] == moving["samples"] == joystick["samples"] == 300
-    from balbot_cli.params import load_params
+    from balbot_cli.robot.params import load_params
 
     timing = load_params(None if robot == "lab" else BALBOA).robot
     stated = timing.timing.controller_cycles
@@ -527,7 +527,7 @@ def test_fast_tilt_is_within_theta5_over_30_of_atan2():
     bound is tight to the next term."""
     import sympy as sp
 
-    from balbot_cli.controller import fast_tilt, tilt_error_bound
+    from balbot_cli.firmware.controller import fast_tilt, tilt_error_bound
 
     t = sp.symbols("t")
     series = sp.series(sp.sin(t) * (4 - sp.cos(t)) / 3, t, 0, 9).removeO()
@@ -550,7 +550,7 @@ def test_fast_tilt_scale_error_bound_and_monotonic_to_180_deg():
     """Accelerometer gains 1 + e_x, 1 + e_z: within tilt_error_bound (series bound plus the
     exact scale term); a common 3 % is 2/3 of 3 % of theta; the reading rises monotonically
     up to 180 deg, so the fall cut-off trips and an upside-down robot never reads upright."""
-    from balbot_cli.controller import FirmwareConfig, fast_tilt, tilt_error_bound
+    from balbot_cli.firmware.controller import FirmwareConfig, fast_tilt, tilt_error_bound
 
     g = 9.81
     th = np.linspace(-math.pi / 2, math.pi / 2, 4001)
@@ -579,7 +579,7 @@ def test_c_tilt_equals_python_over_the_whole_circle(tmp_path, exported):
     branches): a still sensor after balbot_init at that angle, so the filter's output is the
     accelerometer tilt itself (disarmed: the estimator runs, the motors do not)."""
     _need("gcc")
-    from balbot_cli.controller import fast_tilt
+    from balbot_cli.firmware.controller import fast_tilt
 
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
         (tmp_path / f).write_text((exported / f).read_text())

@@ -20,15 +20,15 @@ import pytest
 from conftest import assert_close
 from fwtests import BALBOA, G, f32, fw, upright
 
-from balbot_cli.cli import main
-from balbot_cli.controller import (
+from balbot_cli.cli.app import main
+from balbot_cli.estimate.filters import Measurements
+from balbot_cli.firmware.controller import (
     FAULT_FALL,
     MODE_ARMED,
     Controller,
     duty_code,
     fast_tilt,
 )
-from balbot_cli.estimators import Measurements
 
 
 def _meas(acc, gyro, el: int = 0, er: int = 0) -> Measurements:
@@ -160,8 +160,8 @@ def test_horizontal_shock_does_not_trip_the_fall_cut_off(host_exe, host_exe_balb
     samples with f_z = g on a robot at rest: before the fix the Balboa read 0.80 rad (past
     the 0.6 rad fall limit); now the tilt estimate stays below half the fall limit, bounded
     by the filter's response to a 1 rad input for 5 samples."""
-    from balbot_cli.params import load_params
-    from balbot_cli.sensors import to_sensor
+    from balbot_cli.robot.params import load_params
+    from balbot_cli.robot.sensors import to_sensor
 
     exe = host_exe if robot == "lab" else host_exe_balboa
     # body-frame readings in the sensor's own axes (the Balboa's chip x points up)
@@ -279,7 +279,7 @@ def test_error_saturates_monotonically_far_from_the_target_python():
     """_IntSetpoint.error_q: monotonic non-decreasing in the counts and within int32 for a
     set-point anywhere in the accepted range, the reviewer's case included (the set-point at
     the command limit, the robot 0.34 m past it): no jump."""
-    from balbot_cli.controller import _IntSetpoint
+    from balbot_cli.firmware.controller import _IntSetpoint
 
     for origin, frac, off in ((0, 0, 2 ** 30 - 2 ** 20), (0, 255, -(2 ** 30 - 2 ** 20)),
                               (123456, 17, 5000), (-(2 ** 29), 0, 0)):

@@ -13,14 +13,14 @@ import struct
 import pytest
 from fwtests import BALBOA, G, f32, fw, upright
 
-from balbot_cli.controller import (
+from balbot_cli.estimate.filters import Measurements
+from balbot_cli.firmware.controller import (
     FAULT_ENCODER,
     FAULT_SENSOR,
     MODE_ARMED,
     MODE_DISARMED,
     Controller,
 )
-from balbot_cli.estimators import Measurements
 
 
 class _Py:
@@ -176,7 +176,7 @@ def _steady_voltage_numeric(plant, speed: float) -> float:
     import numpy as np
     from scipy.optimize import fsolve
 
-    from balbot_cli.plant import state_derivative
+    from balbot_cli.robot.plant import state_derivative
 
     omega = speed / plant.r
 
@@ -192,11 +192,11 @@ def _steady_voltage_numeric(plant, speed: float) -> float:
 
 @pytest.fixture(scope="module", params=["lab", "balboa"])
 def robot(request, lab):
-    from balbot_cli import params as P
-    from balbot_cli.export_data import export_bundle
-    from balbot_cli.export_vectors import firmware_controller_config
-    from balbot_cli.pipeline import resolve_controller
-    from balbot_cli.simulate import _controller
+    from balbot_cli.analysis.pipeline import resolve_controller
+    from balbot_cli.firmware.bundle import export_bundle
+    from balbot_cli.firmware.vectors import firmware_controller_config
+    from balbot_cli.robot import params as P
+    from balbot_cli.sim.simulate import _controller
 
     pf = lab if request.param == "lab" else P.load_params(BALBOA)
     design, filt = resolve_controller(pf)
@@ -229,8 +229,8 @@ def _closed_loop(cfg, plant, pf, v_cmd, n: int = 1500):
     then v_cmd (a function of the armed sample)."""
     import numpy as np
 
-    from balbot_cli.plant import state_derivative
-    from balbot_cli.simulate import measure, rk4, sensor_model
+    from balbot_cli.robot.plant import state_derivative
+    from balbot_cli.sim.simulate import measure, rk4, sensor_model
 
     sm = sensor_model(pf.robot, plant)
     ts = cfg.Ts

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import pytest
 
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 from balbot_cli.fileio import MAX_INPUT_BYTES
-from balbot_cli.params import default_params_text
+from balbot_cli.robot.params import default_params_text
 
 SEED = int(os.environ.get("BALBOT_FUZZ_SEED", "12"))
 N_RANDOM = int(os.environ.get("BALBOT_FUZZ_RANDOM", "60"))
@@ -97,9 +97,9 @@ _DESIGN_TEXT: list[str] = []
 def design_text() -> str:
     """A valid saved design of the embedded lab robot (computed once)."""
     if not _DESIGN_TEXT:
-        from balbot_cli.cli_common import dump_json
-        from balbot_cli.params import load_params
-        from balbot_cli.pipeline import build_design, design_file_dict
+        from balbot_cli.analysis.pipeline import build_design, design_file_dict
+        from balbot_cli.cli.common import dump_json
+        from balbot_cli.robot.params import load_params
 
         _DESIGN_TEXT.append(dump_json(design_file_dict(build_design(load_params()))))
     return _DESIGN_TEXT[0]

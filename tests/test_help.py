@@ -1,4 +1,4 @@
-"""Every command's --help, the list of commands taken from balbot_cli.cli.app itself.
+"""Every command's --help, the list of commands taken from balbot_cli.cli.app.app itself.
 
 The oracle is the click command typer builds from the declarations: each declared option
 and argument must be in the help text, each command in the root help, and the help must
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import typer.main
 
-from balbot_cli.cli import app, main
+from balbot_cli.cli.app import app, main
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = typer.main.get_command(app)
@@ -67,7 +67,7 @@ def test_command_help_names_every_option(capsys, name, tmp_path, monkeypatch):
 
 def test_no_command_help_imports_heavy_libraries():
     code = (
-        "import sys, io, contextlib\nfrom balbot_cli.cli import main\n"
+        "import sys, io, contextlib\nfrom balbot_cli.cli.app import main\n"
         f"for name in {COMMANDS!r}:\n"
         "    with contextlib.redirect_stdout(io.StringIO()):\n"
         "        assert main([name, '--help']) == 0, name\n"

@@ -10,7 +10,7 @@ import pytest
 
 CODE = """
 import contextlib, io, sys
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 with contextlib.redirect_stdout(io.StringIO()):
     code = main({args!r})
 heavy = [m for m in ("scipy.optimize", "scipy.linalg", "matplotlib", "control", "mujoco")

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from conftest import assert_close, example_plant
 
-from balbot_cli.discretize import split_latency, zoh, zoh_delayed
+from balbot_cli.analysis.pipeline import build_design, build_filter, build_loop
+from balbot_cli.design.discretize import split_latency, zoh, zoh_delayed
 from balbot_cli.errors import InputError
-from balbot_cli.pipeline import build_design, build_filter, build_loop
 
 
 @pytest.mark.parametrize("a", [-3.0, 0.7, 25.0])
@@ -103,7 +103,7 @@ def test_zero_latency_leaves_the_loop_unchanged(lab):
     dr = build_design(lab)
     filt = build_filter(lab, ts=dr.design.Ts)
     plain = build_loop(dr, filt, latency=0.0)
-    from balbot_cli.loop import implemented_loop
+    from balbot_cli.design.loop import implemented_loop
 
     lm, p = dr.model.linear, dr.model.plant
     ref = implemented_loop(dr.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
@@ -131,8 +131,8 @@ def test_balboa_loses_its_loop_near_3_ms_the_lab_robot_does_not(lab):
     """The issue's observation: today's Balboa design (Ts 10 ms, order-2 filter at
     0.35 Hz, rho 500) is stable without latency and with a whole sample, unstable at 3.4 ms;
     the lab robot stays stable from 0 to 5 ms."""
-    from balbot_cli.paramfile import preset_text
-    from balbot_cli.params import parse_params
+    from balbot_cli.robot.paramfile import preset_text
+    from balbot_cli.robot.params import parse_params
 
     text = preset_text("balboa-32u4")
     # today's (issue 23) Balboa design, whatever the preset now ships

@@ -8,12 +8,12 @@ import pytest
 import scipy.linalg
 from conftest import assert_close, example_plant
 
-from balbot_cli import lqr_batch as lb
-from balbot_cli.design import Weights, augment, design_lqr, loop_margins
-from balbot_cli.discretize import zoh
+from balbot_cli.design import batch as lb
+from balbot_cli.design.discretize import zoh
+from balbot_cli.design.loop import implemented_loop
+from balbot_cli.design.lqr import Weights, augment, design_lqr, loop_margins
 from balbot_cli.errors import DesignError
-from balbot_cli.estimators import design_complementary
-from balbot_cli.loop import implemented_loop
+from balbot_cli.estimate.filters import design_complementary
 
 H = np.array([[1.0, 0.0, 0.0, 0.0]])
 
@@ -198,7 +198,7 @@ def test_bracketed_root_against_closed_forms_and_scipy():
 
     from scipy.optimize import brentq
 
-    from balbot_cli.design import bracketed_root
+    from balbot_cli.design.lqr import bracketed_root
 
     cases = [(math.cos, 0.0, 3.0, math.pi / 2), (lambda x: x**3 - 2.0, 0.0, 2.0, 2 ** (1 / 3)),
              (lambda x: math.exp(x) - 10.0, -5.0, 5.0, math.log(10.0)),
@@ -216,7 +216,7 @@ def test_bracketed_root_against_closed_forms_and_scipy():
 def test_golden_max_finds_a_closed_form_maximum():
     import math
 
-    from balbot_cli.design import golden_max
+    from balbot_cli.design.lqr import golden_max
 
     x, fx = golden_max(lambda t: -(t - 0.7) ** 2 + 3.0, 0.0, 2.0, xtol=1e-13)
     assert_close(x, 0.7, rtol=0, atol=1e-6)  # the flat top: f is exact to (dx)^2
@@ -226,8 +226,8 @@ def test_golden_max_finds_a_closed_form_maximum():
 
 
 def test_single_design_loop_response_by_eigenvalues_equals_the_direct_solve(lab, lab_model):
-    from balbot_cli.design import _frequency_grid, _loop_response, _loop_response_eig
-    from balbot_cli.pipeline import build_design, build_filter, build_loop
+    from balbot_cli.analysis.pipeline import build_design, build_filter, build_loop
+    from balbot_cli.design.lqr import _frequency_grid, _loop_response, _loop_response_eig
 
     dr = build_design(lab)
     loop = build_loop(dr, build_filter(lab, ts=dr.design.Ts))
@@ -241,7 +241,7 @@ def test_single_design_loop_response_by_eigenvalues_equals_the_direct_solve(lab,
 
 
 def test_expm_and_zoh_against_scipy(lab_model):
-    from balbot_cli.discretize import zoh as zoh_scipy
+    from balbot_cli.design.discretize import zoh as zoh_scipy
 
     rng = np.random.default_rng(9)
     m = rng.normal(size=(30, 6, 6)) * rng.uniform(1e-3, 20.0, 30)[:, None, None]
@@ -264,7 +264,7 @@ def test_expm_and_zoh_against_scipy(lab_model):
 def test_expm_keeps_a_pure_integrator_exact(lab_model):
     # column 0 of A is zero (gamma is a pure integrator): exp(A Ts) e_0 = e_0 exactly, so
     # the feedforward Nx = e_0, Nu = 0 come out exactly (as with scipy.linalg.expm)
-    from balbot_cli.design import feedforward
+    from balbot_cli.design.lqr import feedforward
 
     phi, gam = lb.zoh(lab_model.linear.A, lab_model.linear.B, [0.01])
     assert phi[0, :, 0].tolist() == [1.0, 0.0, 0.0, 0.0]
@@ -346,7 +346,7 @@ def test_implemented_basis_with_latency_equals_implemented_loop(lab, lab_model, 
 def test_peak_sensitivity_equals_the_single_design_peak(lab, lab_model):
     """Oracle: readiness.peak_sensitivity (dense grid, scalar golden section) of the same
     implemented loops, with and without latency."""
-    from balbot_cli.readiness import peak_sensitivity
+    from balbot_cli.design.readiness import peak_sensitivity
 
     A, B = lab_model.linear.A, lab_model.linear.B
     ts = 0.01

@@ -1,6 +1,6 @@
 """The DC gearmotor against its own electrical equation and its datasheet.
 
-Oracles written here, not read from balbot_cli.plant:
+Oracles written here, not read from balbot_cli.robot.plant:
 
 * the lab datasheet (/work/shared/reference/lab_robot.md): 12 V, 110 oz*in stall torque at
   the output, 5 A stall current, 350 rpm no-load speed at the output, 0.3 A no-load
@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.plant import friction_matrix, input_vector, linear_model, state_derivative
+from balbot_cli.robot.plant import friction_matrix, input_vector, linear_model, state_derivative
 
 # --- the lab datasheet (reference table), SI by hand -----------------------------------
 OZF_IN = 0.028349523125 * 9.80665 * 0.0254  # ounce-force inch [N m] (avoirdupois oz, g0)

@@ -1,13 +1,13 @@
 """balbot's planar physics against MuJoCo, an independent multibody engine.
 
 MuJoCo gets only the bodies (masses, CoMs, inertia tensors), the joints, the gear and
-rolling couplings, the motors and the friction (balbot_cli/mjcf.py); it computes the mass
+rolling couplings, the motors and the friction (balbot_cli/sim/mjcf.py); it computes the mass
 matrix, Coriolis and gravity forces and the IMU readings itself.  Checked here:
 
 * the reduced mass matrix equals balbot's M(theta) (the kinetic energies agree);
 * for random states and voltages, MuJoCo's accelerations equal balbot's
   ``state_derivative`` and MuJoCo's ``accelerometer``/``gyro`` equal balbot's specific-force
-  model (balbot_cli/sensors.py) with balbot's accelerations, in the sensor's own axes;
+  model (balbot_cli/robot/sensors.py) with balbot's accelerations, in the sensor's own axes;
 * balbot's A, B equal the central-difference linearization of MuJoCo's dynamics, and
   ``mjd_transitionFD``'s discrete A, B are close to balbot's exact discretization;
 * hand closed forms of the specific force (rest upright, held tilted, pure forward
@@ -29,11 +29,11 @@ from conftest import assert_close
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from balbot_cli import mjcf
-from balbot_cli.params import default_params_text, load_params
-from balbot_cli.pipeline import build_model
-from balbot_cli.plant import mass_matrix, state_derivative
-from balbot_cli.sensors import specific_force, to_body, to_sensor
+from balbot_cli.analysis.pipeline import build_model
+from balbot_cli.robot.params import default_params_text, load_params
+from balbot_cli.robot.plant import mass_matrix, state_derivative
+from balbot_cli.robot.sensors import specific_force, to_body, to_sensor
+from balbot_cli.sim import mjcf
 
 N_STATES = 200
 DEG = math.pi / 180

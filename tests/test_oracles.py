@@ -16,9 +16,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.params import parse_params
-from balbot_cli.pipeline import (
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     build_design,
     build_filter,
@@ -27,7 +25,9 @@ from balbot_cli.pipeline import (
     build_verdict,
     controller_config,
 )
-from balbot_cli.simulate import SimOptions, simulate
+from balbot_cli.cli.app import main
+from balbot_cli.robot.params import parse_params
+from balbot_cli.sim.simulate import SimOptions, simulate
 
 KGF_CM = 9.80665 * 0.01  # kilogram-force centimetre [N m]
 OZF_IN = 0.028349523125 * 9.80665 * 0.0254
@@ -255,7 +255,7 @@ def test_filter_text_states_the_handout_filter(capsys):
 
 # --------------------------------------------------------------------------- mutation survivors
 def test_continuous_pair_records_its_order_and_time_constant():
-    from balbot_cli.estimators import continuous_pair
+    from balbot_cli.estimate.filters import continuous_pair
 
     for n in (1, 2, 3):
         pair = continuous_pair(n, 0.25)
@@ -265,7 +265,7 @@ def test_continuous_pair_records_its_order_and_time_constant():
 
 
 def test_frictionless_removes_every_friction_and_the_back_emf(lab_model):
-    from balbot_cli.plant import friction_matrix
+    from balbot_cli.robot.plant import friction_matrix
 
     p = lab_model.plant.frictionless()
     assert (p.B, p.B_w, p.motor.B_m, p.motor.k_e) == (0.0, 0.0, 0.0, 0.0)
@@ -274,7 +274,7 @@ def test_frictionless_removes_every_friction_and_the_back_emf(lab_model):
 
 
 def test_coriolis_and_dynamics_broadcast_over_batches(lab_model):
-    from balbot_cli.plant import coriolis_matrix, gravity_vector, state_derivative
+    from balbot_cli.robot.plant import coriolis_matrix, gravity_vector, state_derivative
 
     p = lab_model.plant
     theta = np.array([0.0, 0.1, -0.4])
@@ -295,7 +295,7 @@ def test_coriolis_and_dynamics_broadcast_over_batches(lab_model):
 
 
 def test_filter_json_has_the_transfer_functions():
-    from balbot_cli.estimators import design_complementary, filter_to_dict, velocity_filter
+    from balbot_cli.estimate.filters import design_complementary, filter_to_dict, velocity_filter
 
     f = design_complementary(order=2, Ts=0.01, fc=0.35, method="tustin")
     d = json.loads(json.dumps(filter_to_dict(f, velocity_filter(3, 0.01))))
@@ -337,7 +337,7 @@ def test_design_json_gains_are_the_independent_ones(capsys):
 
 
 def test_parse_q_reads_matrix_rows_separated_by_semicolons_or_newlines():
-    from balbot_cli.design import parse_q
+    from balbot_cli.design.lqr import parse_q
 
     q = np.diag([1.0, 2.0, 3.0, 4.0])
     q[0, 1] = q[1, 0] = 0.5

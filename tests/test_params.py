@@ -15,9 +15,9 @@ from conftest import assert_close
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from balbot_cli.analysis.pipeline import build_model
 from balbot_cli.errors import ParameterError
-from balbot_cli.params import default_params_text, load_params, parse_params
-from balbot_cli.pipeline import build_model
+from balbot_cli.robot.params import default_params_text, load_params, parse_params
 from balbot_cli.warnings import BalbotWarning
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -389,7 +389,7 @@ def test_a_lumped_robot_iyy_only_and_a_rotor_by_inertia():
     assert_close(m.linear.B, r.linear.B, rtol=1e-13)
     assert m.plant.m_rot == 0.0
     assert_close(m.plant.I_rot, 2e-5, rtol=1e-15)
-    from balbot_cli.pipeline import model_to_dict
+    from balbot_cli.analysis.pipeline import model_to_dict
 
     assert model_to_dict(m)["body"]["parts"][0]["inertia"][0][0] is None
 
@@ -398,7 +398,7 @@ def test_datasheet_at_the_motor_shaft_and_at_an_intermediate_gearbox():
     """The same motor three ways: closed form k_t = tau_motor / I_s, k_e = (U - R I0)/w_motor."""
     import copy
 
-    from balbot_cli.plant import motor_model
+    from balbot_cli.robot.plant import motor_model
 
     n, tau_out, w_out = 30.0, 0.7767706995648649, 350 * 2 * math.pi / 60  # lab: 110 oz*in
     k_t = tau_out / n / 5.0

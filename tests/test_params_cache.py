@@ -8,15 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from balbot_cli.cli_common import load_params_arg
-from balbot_cli.params import (
+from balbot_cli.cli.common import load_params_arg
+from balbot_cli.robot.params import (
     cache_key,
     params_from_cache,
     parse_params,
     read_params,
     robot_to_cache,
 )
-from balbot_cli.tolerance import Spread
+from balbot_cli.robot.tolerance import Spread
 from balbot_cli.warnings import BalbotWarning
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,7 +15,7 @@ import pytest
 import sympy as sp
 from conftest import assert_close
 
-from balbot_cli.plant import (
+from balbot_cli.robot.plant import (
     coriolis_matrix,
     energy,
     friction_matrix,

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.params import PRESETS, load_params, preset_text
-from balbot_cli.pipeline import build_model
+from balbot_cli.analysis.pipeline import build_model
+from balbot_cli.cli.app import main
+from balbot_cli.robot.params import PRESETS, load_params, preset_text
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -103,7 +103,7 @@ def test_init_escapes_a_strange_stem(tmp_path):
 
 
 def test_default_report_folder_is_per_file_and_never_another_robots(tmp_path, monkeypatch):
-    from balbot_cli.commands.report import _default_folder
+    from balbot_cli.cli.commands.report import _default_folder
     from balbot_cli.errors import OptionError
 
     monkeypatch.chdir(tmp_path)

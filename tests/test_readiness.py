@@ -20,10 +20,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.paramfile import preset_text
-from balbot_cli.params import load_params, parse_params
-from balbot_cli.pipeline import (
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     FilterOptions,
     build_design,
@@ -31,7 +28,10 @@ from balbot_cli.pipeline import (
     build_loop,
     build_verdict,
 )
-from balbot_cli.readiness import SETTLE_BAND, _settling, lowest_battery, peak_sensitivity
+from balbot_cli.cli.app import main
+from balbot_cli.design.readiness import SETTLE_BAND, _settling, lowest_battery, peak_sensitivity
+from balbot_cli.robot.paramfile import preset_text
+from balbot_cli.robot.params import load_params, parse_params
 
 BALBOA = "params/balboa_32u4.toml"
 #: today's (issue 23) Balboa design: Ts 10 ms, R = rho / u_max^2 = 500, order-2 filter at
@@ -166,7 +166,7 @@ def test_margin_floors_hold_by_eigenvalues(path):
 
 @pytest.mark.parametrize("path,lat", [(None, 0.0), (BALBOA, 0.0034), (BALBOA, 0.0134)])
 def test_peak_sensitivity_against_the_closed_loop_resolvent(path, lat):
-    from balbot_cli.views import loop_response
+    from balbot_cli.analysis.views import loop_response
 
     _, dr, filt = _case(path)
     loop = build_loop(dr, filt, latency=lat)
@@ -200,9 +200,9 @@ def test_scenarios_against_the_simulator_on_the_linear_plant(lab, latency):
     (both started as the simulator starts them).  Peak voltage to 1e-4 relative; the ground force
     ratio against finite differences of the simulated momentum to 5 % (the difference
     quotient spans a sample)."""
-    from balbot_cli.pipeline import controller_config
-    from balbot_cli.readiness import scenario_figures
-    from balbot_cli.simulate import SimOptions, simulate
+    from balbot_cli.analysis.pipeline import controller_config
+    from balbot_cli.design.readiness import scenario_figures
+    from balbot_cli.sim.simulate import SimOptions, simulate
 
     dr = build_design(lab)
     filt = build_filter(lab, ts=dr.design.Ts)
@@ -240,7 +240,7 @@ def test_scenarios_against_the_simulator_on_the_linear_plant(lab, latency):
 
 def _commands(loop, ff, dr, lab):
     """The disturbance scenario's commands u[k], by readiness.loop_inputs' equations."""
-    from balbot_cli.readiness import loop_inputs
+    from balbot_cli.design.readiness import loop_inputs
 
     a_cl, _, b_d, b_dp, c_u, _, d_u, _ = loop_inputs(loop.Phi, loop.Gamma, loop.K,
                                                      loop.labels, ff, dr.design.Gamma)
@@ -278,8 +278,8 @@ def test_ramped_step_is_the_firmwares(path):
     its set-points integer counts), settling time to 2 samples."""
     from dataclasses import replace
 
-    from balbot_cli.pipeline import controller_config, firmware_config
-    from balbot_cli.simulate import SimOptions, simulate
+    from balbot_cli.analysis.pipeline import controller_config, firmware_config
+    from balbot_cli.sim.simulate import SimOptions, simulate
 
     p, dr, filt = _case(path)
     v = build_verdict(dr, filt)

@@ -20,11 +20,17 @@ from conftest import assert_close
 from typer.testing import CliRunner
 
 from balbot_cli import __version__
-from balbot_cli.commands.report import report_cmd
+from balbot_cli.cli.commands.report import report_cmd
 from balbot_cli.errors import ParameterError
-from balbot_cli.estimators import continuous_pair
-from balbot_cli.params import default_params_text, parse_params
-from balbot_cli.report import FIGURES, build_report, render_html, render_report, report_dirname
+from balbot_cli.estimate.filters import continuous_pair
+from balbot_cli.render.report import (
+    FIGURES,
+    build_report,
+    render_html,
+    render_report,
+    report_dirname,
+)
+from balbot_cli.robot.params import default_params_text, parse_params
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -175,7 +181,8 @@ def test_rerender_is_byte_identical(lab_report, lab_files):
 
 
 def test_fresh_process_renders_the_same_bytes(lab_files):
-    code = ("import hashlib, json; from balbot_cli.report import build_report, render_report;"
+    code = ("import hashlib, json;"
+            "from balbot_cli.render.report import build_report, render_report;"
             "f = render_report(build_report(None));"
             "print(json.dumps({k: hashlib.sha256(v).hexdigest() for k, v in f.items()}))")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONHASHSEED": "12345"}
@@ -207,10 +214,10 @@ def test_refused_parameter_file_leaves_no_report(tmp_path):
 
 
 def test_registered_command_refuses_cleanly(tmp_path, capsys):
-    from balbot_cli.cli import app, main
+    from balbot_cli.cli.app import app, main
 
     if "report" not in {c.name for c in app.registered_commands}:
-        pytest.skip("`report` is not registered in balbot_cli/cli.py yet")
+        pytest.skip("`report` is not registered in balbot_cli/cli/app.py yet")
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 1\n", "utf-8")
     out = tmp_path / "rep"
@@ -306,7 +313,7 @@ def test_estimator_error_curves_converge_to_the_closed_forms(lab_report):
 
 
 def test_scenarios_are_the_catalogues(lab_report):
-    """The report runs the reference scenarios of balbot_cli.scenarios (the catalogue every
+    """The report runs the reference scenarios of balbot_cli.design.scenarios (the catalogue every
     command uses): 5 deg tilt recovery, 0.1 m step, 1 V disturbance from 1 s, 10 s each."""
     runs = {r.scenario.key: r for r in lab_report.scenarios}
     assert sorted(runs) == ["disturbance", "step", "tilt"]
@@ -360,8 +367,8 @@ def test_the_mujoco_section_is_verify_s_numbers(lab):
     """With MuJoCo installed the report carries `balbot verify`'s agreement figures."""
     import math
 
-    from balbot_cli.report import build_report, render_html, render_summary
-    from balbot_cli.verify import run_verify
+    from balbot_cli.render.report import build_report, render_html, render_summary
+    from balbot_cli.sim.verify import run_verify
 
     r = build_report(lab, robust_runs=0, mujoco=True)
     assert r.mujoco is not None

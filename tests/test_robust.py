@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 from balbot_cli.errors import ParameterError
-from balbot_cli.params import default_params_text, parse_params
-from balbot_cli.robust import (
+from balbot_cli.robot.params import default_params_text, parse_params
+from balbot_cli.robot.tolerance import Spread, Tolerance, parse_spread, sample, zero_tolerance
+from balbot_cli.sim.robust import (
     _linear_ab,
     _zoh,
     combine,
@@ -28,8 +29,7 @@ from balbot_cli.robust import (
     prepare,
     run_chunk,
 )
-from balbot_cli.simulate import SimOptions
-from balbot_cli.tolerance import Spread, Tolerance, parse_spread, sample, zero_tolerance
+from balbot_cli.sim.simulate import SimOptions
 
 
 def _with_tolerance(text: str):
@@ -172,8 +172,8 @@ def _perturbed_file(smp, j, nominal_bm) -> dict:
 def test_rebuilt_plants_equal_the_perturbed_parameter_file(lab, lab_model):
     """Oracle: the sampled values written into the file's data, validated as a parameter
     file and modelled by the ordinary pipeline (build_model)."""
-    from balbot_cli.params import ParamsFile, Robot
-    from balbot_cli.pipeline import build_model
+    from balbot_cli.analysis.pipeline import build_model
+    from balbot_cli.robot.params import ParamsFile, Robot
 
     setup = prepare(lab, seed=2)
     smp = sample(setup.parameters, 2, range(4))
@@ -198,9 +198,9 @@ def test_zero_spread_gives_the_nominal_plant_bit_for_bit(lab, lab_model):
 # --------------------------------------------------------------------------- linear check
 def _oracle_loop(setup, plant, scale):
     """loop.implemented_loop / verdict on one perturbed plant (the scalar path)."""
-    from balbot_cli.discretize import zoh
-    from balbot_cli.loop import implemented_loop, verdict
-    from balbot_cli.plant import linear_model
+    from balbot_cli.design.discretize import zoh
+    from balbot_cli.design.loop import implemented_loop, verdict
+    from balbot_cli.robot.plant import linear_model
 
     lm = linear_model(plant)
     b = lm.B * scale
@@ -255,7 +255,7 @@ def test_battery_range_known_fraction(lab):
     nominal implemented loop's lower gain margin g (loop_margins, the oracle):
     P = (g - 0.3) / 0.7, about one half.  The linear check matches within its binomial
     error; the nonlinear runs (ideal sensors, 1 deg) agree run by run away from the edge."""
-    from balbot_cli.pipeline import build_design, build_filter, build_verdict
+    from balbot_cli.analysis.pipeline import build_design, build_filter, build_verdict
 
     dr = build_design(lab)
     g = build_verdict(dr, build_filter(lab, ts=dr.design.Ts)).margins.gain_min

@@ -1,10 +1,10 @@
 """`balbot robust` with the loop's latency: the batched implemented loops against the scalar
 loop built one plant at a time, the nominal verdict, and the command's --latency.
 
-Oracle of the batched loops: :func:`balbot_cli.loop.implemented_loop` with ``latency=`` on
-each sampled plant, whose split ZOH comes from :func:`balbot_cli.discretize.zoh_delayed`
+Oracle of the batched loops: :func:`balbot_cli.design.loop.implemented_loop` with ``latency=`` on
+each sampled plant, whose split ZOH comes from :func:`balbot_cli.design.discretize.zoh_delayed`
 (numpy's Pade exponential) while robust's comes from its own batched Taylor exponential
-(:func:`balbot_cli.robust._zoh`): two implementations of the same matrices.
+(:func:`balbot_cli.sim.robust._zoh`): two implementations of the same matrices.
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.robust import (
+from balbot_cli.cli.app import main
+from balbot_cli.robot.tolerance import sample
+from balbot_cli.sim.robust import (
     _linear_ab,
     _zoh,
     delayed_gammas,
@@ -26,16 +27,15 @@ from balbot_cli.robust import (
     plants_from_samples,
     prepare,
 )
-from balbot_cli.tolerance import sample
 
 LATENCIES = (0.0, 3.4e-3, 13.4e-3)
 
 
 def _scalar_loop(setup, plant, scale, latency):
     """loop.implemented_loop / verdict on one perturbed plant, with the latency."""
-    from balbot_cli.discretize import zoh
-    from balbot_cli.loop import implemented_loop, verdict
-    from balbot_cli.plant import linear_model
+    from balbot_cli.design.discretize import zoh
+    from balbot_cli.design.loop import implemented_loop, verdict
+    from balbot_cli.robot.plant import linear_model
 
     lm = linear_model(plant)
     b = lm.B * scale
@@ -115,7 +115,7 @@ def test_latency_changes_the_loops(lab, sampled):
 def test_split_zoh_of_each_plant(sampled, latency, whole):
     """Gamma0 + Gamma1 = Gamma (the ZOH integral split at delta); a whole number of
     samples gives Gamma1 = 0 and Gamma0 = Gamma; against discretize.zoh_delayed."""
-    from balbot_cli.discretize import zoh_delayed
+    from balbot_cli.design.discretize import zoh_delayed
 
     setup, plants, scale = sampled
     ts = setup.design.Ts
@@ -134,7 +134,7 @@ def test_split_zoh_of_each_plant(sampled, latency, whole):
 
 
 def test_prepare_takes_the_robots_latency_and_the_option(lab):
-    from balbot_cli.pipeline import build_verdict, resolve_controller
+    from balbot_cli.analysis.pipeline import build_verdict, resolve_controller
 
     setup = prepare(lab)
     assert setup.latency == pytest.approx(lab.robot.latency, rel=1e-15)
@@ -150,7 +150,7 @@ def test_prepare_takes_the_robots_latency_and_the_option(lab):
 
 
 def test_prepare_uses_the_catalogue_scenarios(lab):
-    from balbot_cli import scenarios
+    from balbot_cli.design import scenarios
 
     setup = prepare(lab, scenario="all")
     got = dict(setup.scenarios)
@@ -161,7 +161,7 @@ def test_prepare_uses_the_catalogue_scenarios(lab):
 
 
 def test_cli_robust_states_the_latency_and_the_nominal_verdict(capsys, tmp_path):
-    from balbot_cli.params import preset_text
+    from balbot_cli.robot.params import preset_text
 
     path = tmp_path / "balboa.toml"
     path.write_text(preset_text("balboa-32u4"), encoding="utf-8")
@@ -171,8 +171,8 @@ def test_cli_robust_states_the_latency_and_the_nominal_verdict(capsys, tmp_path)
     assert code == 0, cap.err
     d = json.loads(cap.out)
     assert d["latency_s"] == pytest.approx(13.4e-3, rel=1e-12)
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import build_verdict, resolve_controller
+    from balbot_cli.analysis.pipeline import build_verdict, resolve_controller
+    from balbot_cli.robot.params import load_params
 
     dr, filt = resolve_controller(load_params(path))
     ref = build_verdict(dr, filt, latency=13.4e-3)

@@ -1,4 +1,4 @@
-"""One scenario catalogue: every command's defaults are balbot_cli.scenarios'.
+"""One scenario catalogue: every command's defaults are balbot_cli.design.scenarios'.
 
 The oracle is the catalogue as the issue states it (5 deg tilt recovery at rest; 0.1 m
 position step from upright, ramped at [setpoints] speed; 1 V added to the motor voltage
@@ -12,8 +12,8 @@ import math
 
 import pytest
 
-from balbot_cli import scenarios
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
+from balbot_cli.design import scenarios
 
 TILT, STEP, DIST, DIST_AT, TURN, T_END = math.radians(5.0), 0.1, 1.0, 1.0, math.radians(90), 10.0
 
@@ -38,10 +38,11 @@ def test_the_firmware_ramp_timing():
 
 
 def test_robust_report_verify_compare_sweep_use_it():
-    from balbot_cli import compare, sweep
-    from balbot_cli.report import LAB_SCENARIOS, TURN_SCENARIOS
-    from balbot_cli.robust import scenario_options
-    from balbot_cli.verify import VerifyOptions
+    from balbot_cli.analysis import compare
+    from balbot_cli.design import sweep
+    from balbot_cli.render.report import LAB_SCENARIOS, TURN_SCENARIOS
+    from balbot_cli.sim.robust import scenario_options
+    from balbot_cli.sim.verify import VerifyOptions
 
     tilt, step, dist = (scenario_options(n) for n in ("tilt", "step", "disturbance"))
     assert (tilt.theta0, tilt.setpoint, tilt.t_end) == (TILT, 0.0, T_END)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 from balbot_cli.errors import ParameterError
-from balbot_cli.params import load_params, parse_params
+from balbot_cli.robot.params import load_params, parse_params
 
 jsonschema = pytest.importorskip("jsonschema")  # dev extra
 
@@ -27,7 +27,7 @@ SHIPPED = sorted([*ROOT.glob("params/*.toml"), *ROOT.glob("balbot_cli/data/*.tom
 
 @pytest.fixture(scope="module")
 def validator():
-    from balbot_cli.params import json_schema
+    from balbot_cli.robot.params import json_schema
 
     s = json_schema()
     cls = jsonschema.validators.validator_for(s)

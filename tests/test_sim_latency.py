@@ -2,8 +2,9 @@
 
 Oracles:
 
-* the loop as implemented with a latency (:func:`balbot_cli.pipeline.build_loop` with
-  ``latency``, the split ZOH of :func:`balbot_cli.discretize.zoh_delayed` and its delay line):
+* the loop as implemented with a latency (:func:`balbot_cli.analysis.pipeline.build_loop`
+  with ``latency``, the split ZOH of :func:`balbot_cli.design.discretize.zoh_delayed` and its
+  delay line):
   the simulator with ideal sensors, the linear plant and no PWM quantization is a linear
   system and must reproduce the loop matrices sample by sample (3.4 ms and 13.4 ms at
   Ts = 10 ms, and a whole sample, 10 ms);
@@ -16,7 +17,7 @@ Oracles:
 * the firmware's set-point ramp: by linearity, the ramped step equals the superposition of
   the plain law's raw-step responses along the ramp;
 * the run starts armed: the first duty is the plain law's but for the firmware's
-  division-free tilt (:func:`balbot_cli.controller.fast_tilt`) of the first sample.
+  division-free tilt (:func:`balbot_cli.firmware.controller.fast_tilt`) of the first sample.
 """
 
 from __future__ import annotations
@@ -29,12 +30,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli import scenarios
-from balbot_cli.cli import main
-from balbot_cli.controller import LEGACY_FIRMWARE
-from balbot_cli.discretize import split_latency
-from balbot_cli.errors import OptionError, ParameterError
-from balbot_cli.pipeline import (
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     build_design,
     build_filter,
@@ -42,8 +38,13 @@ from balbot_cli.pipeline import (
     controller_config,
     firmware_config,
 )
-from balbot_cli.simbatch import BatchPlant, BatchSensors, noise_array, run_batch
-from balbot_cli.simulate import (
+from balbot_cli.cli.app import main
+from balbot_cli.design import scenarios
+from balbot_cli.design.discretize import split_latency
+from balbot_cli.errors import OptionError, ParameterError
+from balbot_cli.firmware.controller import LEGACY_FIRMWARE
+from balbot_cli.sim.batch import BatchPlant, BatchSensors, noise_array, run_batch
+from balbot_cli.sim.simulate import (
     SimOptions,
     resolve_latency,
     sensor_model,
@@ -291,8 +292,8 @@ def test_the_firmware_run_starts_armed(lab, lab_case):
     firmware reads: at the first sample the estimator starts at the accelerometer tilt and
     the rates read 0, so u differs by -(K_gamma + K_theta) (fast_tilt - atan2) of the first
     specific force (the robot falling from rest: gamma'' and theta'' at 0 V)."""
-    from balbot_cli.controller import fast_tilt
-    from balbot_cli.simulate import PlantDynamics, accelerometer
+    from balbot_cli.firmware.controller import fast_tilt
+    from balbot_cli.sim.simulate import PlantDynamics, accelerometer
 
     dr, _, cfg = lab_case
     fw = firmware_config(dr, cfg)

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.params import load_params
-from balbot_cli.robust import plants_from_samples, prepare
-from balbot_cli.simbatch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
-from balbot_cli.simulate import SimOptions, sensor_model, simulate
-from balbot_cli.tolerance import run_streams, sample, zero_tolerance
+from balbot_cli.robot.params import load_params
+from balbot_cli.robot.tolerance import run_streams, sample, zero_tolerance
+from balbot_cli.sim.batch import BatchPlant, BatchSensors, noise_array, pitch_mounting, run_batch
+from balbot_cli.sim.robust import plants_from_samples, prepare
+from balbot_cli.sim.simulate import SimOptions, sensor_model, simulate
 
 
 @pytest.fixture(scope="module")
 def nominal(lab):
     setup = prepare(lab, tolerance=zero_tolerance())
-    from balbot_cli.pipeline import build_model
+    from balbot_cli.analysis.pipeline import build_model
 
     return setup, build_model(lab).plant
 
@@ -139,7 +139,7 @@ def test_batch_needs_noise_unless_ideal(lab, nominal):
 
 
 def test_chunk_size_keeps_the_memory_budget():
-    from balbot_cli.simbatch import MAX_CHUNK, MEMORY_BUDGET, chunk_runs
+    from balbot_cli.sim.batch import MAX_CHUNK, MEMORY_BUDGET, chunk_runs
 
     assert chunk_runs(1001) == MAX_CHUNK  # 10 s at 100 Hz: 2000 runs are ~200 MB
     n = 360_001  # an hour at 100 Hz
@@ -151,7 +151,7 @@ def test_chunk_size_keeps_the_memory_budget():
 def test_simulate_runs_goes_through_the_engine_and_equals_simulate(lab, nominal):
     """`simulate --runs` (monte_carlo) with enough runs to take the vectorized path: each
     summary equals the scalar `simulate` of the same seed (noise drawn from that seed)."""
-    from balbot_cli.simulate import VECTORIZE_MIN_RUNS, monte_carlo
+    from balbot_cli.sim.simulate import VECTORIZE_MIN_RUNS, monte_carlo
 
     setup, plant = nominal
     opts = SimOptions(t_end=1.5, setpoint=0.05)

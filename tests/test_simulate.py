@@ -1,11 +1,11 @@
-"""Tests of balbot_cli.simulate against independent oracles.
+"""Tests of balbot_cli.sim.simulate against independent oracles.
 
-* the integrator: bitwise against RK4 on :func:`balbot_cli.plant.state_derivative`;
+* the integrator: bitwise against RK4 on :func:`balbot_cli.robot.plant.state_derivative`;
   step halving; energy conservation of the frictionless, open-circuit plant;
 * small-angle runs: a linear discrete closed loop built here from the design's
   (Phi, Gamma, K, Ki, Nx, Nu), the linearized accelerometer and a state-space
   realization (``scipy.signal.tf2ss``) of the tilt filter -- the estimator in matrix
-  form, written independently of :class:`~balbot_cli.estimators.Estimator`;
+  form, written independently of :class:`~balbot_cli.estimate.filters.Estimator`;
   and the same pipeline with the plant replaced by ``A x + B u``;
 * physics: recovery, set-point tracking, disturbance rejection, and the static
   offset without integral action from the linear equilibrium;
@@ -24,8 +24,8 @@ import pytest
 from conftest import assert_close
 
 from balbot_cli.errors import InputError, OptionError
-from balbot_cli.plant import energy, linear_model, state_derivative
-from balbot_cli.simulate import (
+from balbot_cli.robot.plant import energy, linear_model, state_derivative
+from balbot_cli.sim.simulate import (
     CSV_COLUMNS,
     FALL_ANGLE,
     PlantDynamics,
@@ -48,7 +48,7 @@ G0 = 9.80665  # standard gravity: the data sheet's "g"
 @pytest.fixture(scope="module")
 def setups(lab):
     """Controller configs (integral / nominal) of the default lab design."""
-    from balbot_cli.pipeline import (
+    from balbot_cli.analysis.pipeline import (
         DesignOptions,
         build_design,
         build_filter,
@@ -324,7 +324,7 @@ def test_sensor_constants_from_the_data_sheet(lab):
 
 
 def linear_model_params(lab):
-    from balbot_cli.pipeline import build_model
+    from balbot_cli.analysis.pipeline import build_model
 
     return build_model(lab).plant
 
@@ -367,7 +367,7 @@ def test_imu_mounting_rotates_the_readings_and_the_estimator_undoes_it(lab):
     channels; the estimator's accelerometer tilt is the same as for an aligned board."""
     from dataclasses import replace as dc_replace
 
-    from balbot_cli.estimators import Estimator
+    from balbot_cli.estimate.filters import Estimator
 
     sm = sensor_model(lab.robot, linear_model_params(lab))
     flipped = dc_replace(sm, mounting=((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0)))
@@ -376,7 +376,7 @@ def test_imu_mounting_rotates_the_readings_and_the_estimator_undoes_it(lab):
     b = measure(flipped, x, gdd, tdd, 0.0, None)
     assert (b.acc[0], b.acc[1], b.acc[2]) == (-a.acc[0], a.acc[1], -a.acc[2])
     assert b.gyro == a.gyro
-    from balbot_cli.pipeline import build_design, build_filter, controller_config
+    from balbot_cli.analysis.pipeline import build_design, build_filter, controller_config
 
     est_cfg = controller_config(build_design(lab), build_filter(lab)).estimator
     est_a = Estimator(est_cfg)
@@ -490,7 +490,7 @@ def test_command_through_a_local_app(tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from balbot_cli.commands.simulate import simulate_cmd
+    from balbot_cli.cli.commands.simulate import simulate_cmd
 
     app = typer.Typer()
     app.command("simulate")(simulate_cmd)
@@ -507,7 +507,7 @@ def test_command_through_a_local_app(tmp_path):
 
 # --------------------------------------------------------------------------- Monte Carlo
 def test_monte_carlo_statistics_are_those_of_the_single_runs(setups, lab):
-    from balbot_cli.simulate import monte_carlo
+    from balbot_cli.sim.simulate import monte_carlo
 
     cfg, dr = setups[True]
     opts = SimOptions(t_end=2.0, setpoint=0.05)

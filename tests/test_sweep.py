@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.errors import OptionError
-from balbot_cli.sweep import (
+from balbot_cli.cli.app import main
+from balbot_cli.design.sweep import (
     COLUMNS,
     STEP_M,
     TILT_DEG,
@@ -23,6 +22,7 @@ from balbot_cli.sweep import (
     parse_grid,
     run_sweep,
 )
+from balbot_cli.errors import OptionError
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,12 @@ def test_pareto_of_the_sweep_equals_brute_force(result):
 
 # --------------------------------------------------------------------------- per design
 def _single(lab, c, i):
-    from balbot_cli.pipeline import DesignOptions, FilterOptions, build_design, build_filter
+    from balbot_cli.analysis.pipeline import (
+        DesignOptions,
+        FilterOptions,
+        build_design,
+        build_filter,
+    )
 
     q = ",".join(repr(float(c[k][i])) for k in ("q_gamma", "q_theta", "q_gamma_dot",
                                                 "q_theta_dot"))
@@ -107,7 +112,7 @@ def _single(lab, c, i):
 
 
 def test_sweep_equals_the_single_design_path_and_the_one_verdict(lab, result):
-    from balbot_cli.pipeline import build_verdict
+    from balbot_cli.analysis.pipeline import build_verdict
 
     c = result.columns
     rng = np.random.default_rng(42)
@@ -162,9 +167,9 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
     [setpoints] speed: the sweep's step is the reference scenario of the verdict, no longer
     an unramped step), and simulate.step_metrics; the tilt recovery's 2 % settling by its
     definition (the first sample after which |theta| stays within 2 % of the tilt)."""
-    from balbot_cli.pipeline import build_loop
-    from balbot_cli.scenarios import ramp
-    from balbot_cli.simulate import step_metrics
+    from balbot_cli.analysis.pipeline import build_loop
+    from balbot_cli.design.scenarios import ramp
+    from balbot_cli.sim.simulate import step_metrics
 
     c = result.columns
     stable = np.flatnonzero(c["stable_implemented"] > 0)
@@ -205,7 +210,7 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
 
 
 def test_baseline_is_the_parameter_file_design(lab, result):
-    from balbot_cli.pipeline import build_design
+    from balbot_cli.analysis.pipeline import build_design
 
     d = build_design(lab).design
     assert_close(result.baseline["Ki"], d.Ki, rtol=1e-9, atol=0.0)
@@ -266,7 +271,7 @@ def test_from_sweep_errors(tmp_path, capsys, monkeypatch, args, message):
 
 
 def test_progress_bar_only_after_a_second(capsys):
-    from balbot_cli.commands.sweep import _Progress
+    from balbot_cli.cli.commands.sweep import _Progress
 
     bar = _Progress()
     bar(1, 10)

@@ -12,11 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from balbot_cli.cli_common import load_sweep_base_arg
+from balbot_cli.analysis.pipeline import FilterOptions, build_filter, build_model
+from balbot_cli.cli.common import load_sweep_base_arg
+from balbot_cli.design.sweep import (
+    Sweep,
+    SweepBase,
+    parse_grid,
+    run_sweep,
+    sweep_base,
+    sweep_to_csv,
+)
 from balbot_cli.errors import ParameterError
-from balbot_cli.params import load_params, parse_params
-from balbot_cli.pipeline import FilterOptions, build_filter, build_model
-from balbot_cli.sweep import Sweep, SweepBase, parse_grid, run_sweep, sweep_base, sweep_to_csv
+from balbot_cli.robot.params import load_params, parse_params
 from balbot_cli.warnings import BalbotWarning
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +62,7 @@ def test_the_base_holds_what_the_verdict_reads(path):
     """Oracle: the robot as readiness.readiness reads it (the latency of [timing], the
     [requirements] floors, the set-point speed, the lowest battery voltage and the masses
     of the ground force), in SI; and it survives the JSON round trip exactly."""
-    from balbot_cli.readiness import lowest_battery
+    from balbot_cli.design.readiness import lowest_battery
 
     params = load_params(path)
     robot, plant = params.robot, build_model(params).plant
@@ -141,15 +148,16 @@ def test_a_cached_sweep_imports_no_schema(tmp_path):
     """A second `balbot sweep` on the same file reads the base from the cache: neither
     pydantic nor balbot's schema module is imported (the point of the cache)."""
     env = {"BALBOT_CACHE_DIR": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin"}
-    probe = ("import sys\nfrom balbot_cli.cli import main\n"
+    probe = ("import sys\nfrom balbot_cli.cli.app import main\n"
              "code = main(['sweep', '--r', '100,1000', '-o', sys.argv[1]])\n"
              "print(sorted(m for m in sys.modules if m.split('.')[0] == 'pydantic'"
-             " or m in ('balbot_cli.params', 'balbot_cli.tolerance', 'balbot_cli.pipeline')))\n"
+             " or m in ('balbot_cli.robot.params', 'balbot_cli.robot.tolerance',"
+             " 'balbot_cli.analysis.pipeline')))\n"
              "sys.exit(code)\n")
     runs = [subprocess.run([sys.executable, "-c", probe, str(tmp_path / f"s{i}.csv")],
                            capture_output=True, text=True, env=env, cwd=ROOT)
             for i in range(2)]
     assert [r.returncode for r in runs] == [0, 0], [r.stderr for r in runs]
-    assert "balbot_cli.params" in runs[0].stdout  # the miss validates the file
+    assert "balbot_cli.robot.params" in runs[0].stdout  # the miss validates the file
     assert runs[1].stdout.strip().splitlines()[-1] == "[]"
     assert (tmp_path / "s0.csv").read_bytes() == (tmp_path / "s1.csv").read_bytes()

@@ -1,6 +1,6 @@
 """The sweep's ready-to-flash verdict: every row's level, failed floors and floor values
 against the single-design path (``pipeline.build_design`` / ``build_filter`` /
-``build_verdict``, i.e. :func:`balbot_cli.readiness.readiness`) on both presets; the front
+``build_verdict``, i.e. :func:`balbot_cli.design.readiness.readiness`) on both presets; the front
 (ready designs only, none over the battery limit); the latency (the file's, ``--latency``);
 the outputs and the plot's battery line."""
 
@@ -16,17 +16,16 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.params import load_params, parse_params
-from balbot_cli.pipeline import (
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     FilterOptions,
     build_design,
     build_filter,
     build_verdict,
 )
-from balbot_cli.readiness import lowest_battery
-from balbot_cli.sweep import (
+from balbot_cli.cli.app import main
+from balbot_cli.design.readiness import lowest_battery
+from balbot_cli.design.sweep import (
     FLOORS,
     Sweep,
     front_figure,
@@ -35,6 +34,7 @@ from balbot_cli.sweep import (
     sweep_to_csv,
     sweep_to_dict,
 )
+from balbot_cli.robot.params import load_params, parse_params
 
 ROOT = Path(__file__).resolve().parents[1]
 BALBOA = ROOT / "params" / "balboa_32u4.toml"

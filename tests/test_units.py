@@ -14,7 +14,7 @@ from conftest import assert_close
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from balbot_cli.units import UnitConversionError, to_si
+from balbot_cli.robot.units import UnitConversionError, to_si
 
 TWO_PI = 2.0 * math.pi
 OZ_IN_NM = 28.349523125e-3 * 9.80665 * 25.4e-3

@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.pipeline import (
+from balbot_cli.analysis.pipeline import (
     DesignOptions,
     FilterOptions,
     build_design,
@@ -25,7 +24,8 @@ from balbot_cli.pipeline import (
     build_verdict,
     controller_config,
 )
-from balbot_cli.simulate import (
+from balbot_cli.cli.app import main
+from balbot_cli.sim.simulate import (
     SETTLE_THETA,
     SimOptions,
     run_verdict,

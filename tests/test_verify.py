@@ -1,6 +1,6 @@
 """`balbot verify --engine mujoco`: balbot's controller closed loop in the 3D MuJoCo model.
 
-MuJoCo's 3D model (balbot_cli/mjcf.py, ``planar=False``) has a free chassis and wheels in
+MuJoCo's 3D model (balbot_cli/sim/mjcf.py, ``planar=False``) has a free chassis and wheels in
 frictional point contact with a floor: nothing in it is balbot's planar model.  Checked:
 
 * the exact (hard no-slip) accelerations of the 3D model equal balbot's nonlinear planar
@@ -28,11 +28,11 @@ import robots
 from conftest import assert_close
 from test_mujoco import random_states, second_robot_text
 
-from balbot_cli import mjcf, verify
-from balbot_cli.cli import main
+from balbot_cli.analysis.pipeline import build_model
+from balbot_cli.cli.app import main
 from balbot_cli.errors import OptionError
-from balbot_cli.pipeline import build_model
-from balbot_cli.plant import state_derivative
+from balbot_cli.robot.plant import state_derivative
+from balbot_cli.sim import mjcf, verify
 
 DEG = math.pi / 180
 
@@ -105,7 +105,7 @@ def test_rolling_accelerations_are_balbots_nonlinear_dynamics(robot3d):
 
 def test_linearizations_agree_to_1e_6(robot3d):
     res = robot3d
-    from balbot_cli.yaw import yaw_model
+    from balbot_cli.robot.yaw import yaw_model
 
     lin = verify.linearization_check(res.params.robot, res.bodies, res.plant, res.linear,
                                      yaw_model(res.params.robot, res.bodies, res.plant))
@@ -128,7 +128,7 @@ def test_lab_closed_loops_agree(lab_verify, lab):
     saturating at the start): theta 3e-3 rad, position 3 mm; turn (90 deg): psi 0.025 rad
     (half of it is the PWM rounding, which the linear yaw loop does not have), theta 1e-3
     rad.  Both engines with the lab robot's [timing] latency."""
-    from balbot_cli import scenarios
+    from balbot_cli.design import scenarios
 
     assert lab_verify.latency == pytest.approx(lab.robot.latency, rel=1e-15)
     assert lab_verify.latency > 0
@@ -248,7 +248,7 @@ def test_the_balboa_preset_runs_in_mujoco(capsys, tmp_path):
     of 1e-9 kg in MJCF) let the 3D model run: the tilt recovery agrees with balbot, and the
     linearization's pitch block to 1e-6 (the rotor disc's Izz, 2 x 1.6e-8 kg m^2, is the
     only difference in yaw: ~1.5e-5 of the yaw inertia)."""
-    from balbot_cli.params import preset_text
+    from balbot_cli.robot.params import preset_text
 
     path = tmp_path / "balboa_32u4.toml"
     path.write_text(preset_text("balboa-32u4"), encoding="utf-8")

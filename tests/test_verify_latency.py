@@ -23,9 +23,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from balbot_cli import mjcf, verify
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 from balbot_cli.errors import OptionError
+from balbot_cli.sim import mjcf, verify
 
 ROOT = Path(__file__).resolve().parents[1]
 DEG = math.pi / 180
@@ -56,7 +56,7 @@ def test_switch_steps_refuses_a_timestep_that_does_not_divide_ts():
 
 @pytest.fixture(scope="module")
 def lab_rig(lab):
-    from balbot_cli.pipeline import controller_config, resolve_controller
+    from balbot_cli.analysis.pipeline import controller_config, resolve_controller
 
     dr, filt = resolve_controller(lab)
     cfg = verify.as_exported(dr, controller_config(dr, filt))
@@ -67,7 +67,7 @@ def lab_rig(lab):
 
 @pytest.mark.parametrize("latency", [0.0, 3.4e-3, 4e-3, 13.4e-3])
 def test_the_duty_lands_at_t_k_plus_latency(lab_rig, monkeypatch, latency):
-    from balbot_cli.controller import Controller
+    from balbot_cli.firmware.controller import Controller
 
     cfg, robot, bodies, plant, contact = lab_rig
     steps, commands = [], []
@@ -128,7 +128,7 @@ def _scenario(result, name):
 def test_lab_closed_loops_agree_with_3_4_ms_of_latency(lab_verify_latency):
     """The tolerances of test_verify.py::test_lab_closed_loops_agree: tilt theta 1e-3 rad,
     position 1 mm; step theta 3e-3 rad, position 3 mm; turn psi 0.025 rad, theta 1e-3 rad."""
-    from balbot_cli import scenarios
+    from balbot_cli.design import scenarios
 
     r = lab_verify_latency
     assert r.latency == 3.4e-3
@@ -145,8 +145,8 @@ def test_lab_closed_loops_agree_with_3_4_ms_of_latency(lab_verify_latency):
 
 def test_balbot_side_has_the_latency(lab, lab_verify_latency):
     """balbot's trajectory is the simulator's with the latency, not without it."""
-    from balbot_cli.pipeline import controller_config, resolve_controller
-    from balbot_cli.simulate import SimOptions, simulate
+    from balbot_cli.analysis.pipeline import controller_config, resolve_controller
+    from balbot_cli.sim.simulate import SimOptions, simulate
 
     dr, filt = resolve_controller(lab)
     cfg = verify.as_exported(dr, controller_config(dr, filt))
@@ -167,20 +167,20 @@ UNSTABLE = dict(ts=0.01, r=500.0, order=2, fc=0.35)
 
 @pytest.fixture(scope="module")
 def balboa_file():
-    from balbot_cli.params import load_params
+    from balbot_cli.robot.params import load_params
 
     return load_params(ROOT / "params" / "balboa_32u4.toml")
 
 
 def _options():
-    from balbot_cli.pipeline import DesignOptions, FilterOptions
+    from balbot_cli.analysis.pipeline import DesignOptions, FilterOptions
 
     return (DesignOptions(ts=UNSTABLE["ts"], r=UNSTABLE["r"]),
             FilterOptions(order=UNSTABLE["order"], fc=UNSTABLE["fc"]))
 
 
 def test_the_unstable_case_is_unstable_as_implemented_only_with_the_latency(balboa_file):
-    from balbot_cli.pipeline import build_loop, resolve_controller
+    from balbot_cli.analysis.pipeline import build_loop, resolve_controller
 
     dopts, fopts = _options()
     dr, filt = resolve_controller(balboa_file, dopts, None, fopts)
@@ -201,7 +201,7 @@ def _unstable_run(balboa_file, latency):
 
 
 def _verdict(tr, v_limit):
-    from balbot_cli.simulate import run_verdict
+    from balbot_cli.sim.simulate import run_verdict
 
     sat = np.maximum(np.abs(tr.u_l), np.abs(tr.u_r)) >= v_limit * (1 - 1e-9)
     return run_verdict(tr.t, tr.theta, sat, fell=tr.fell, settled=False)

@@ -22,10 +22,8 @@ from conftest import assert_close
 from scipy.linalg import solve_discrete_are
 from test_plant import _syms, lagrange  # noqa: F401 - the fixture, derived symbolically
 
-from balbot_cli.cli import main
-from balbot_cli.estimators import Estimator, EstimatorConfig, Measurements, design_complementary
-from balbot_cli.pipeline import build_design, build_filter, build_loop, build_verdict
-from balbot_cli.views import (
+from balbot_cli.analysis.pipeline import build_design, build_filter, build_loop, build_verdict
+from balbot_cli.analysis.views import (
     crossover_tradeoff,
     design_loop,
     filter_noise_rms,
@@ -34,6 +32,13 @@ from balbot_cli.views import (
     plant_transfer_functions,
     root_locus,
     sensor_sigmas,
+)
+from balbot_cli.cli.app import main
+from balbot_cli.estimate.filters import (
+    Estimator,
+    EstimatorConfig,
+    Measurements,
+    design_complementary,
 )
 
 # ---------------------------------------------------------------- transfer functions

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.cli import main
-from balbot_cli.design import augment
+from balbot_cli.analysis.pipeline import DesignOptions, build_design
+from balbot_cli.cli.app import main
+from balbot_cli.design.lqr import augment
 from balbot_cli.errors import OptionError
-from balbot_cli.params import parse_params
-from balbot_cli.pipeline import DesignOptions, build_design
+from balbot_cli.robot.params import parse_params
 
 FULL = [[30.0, 0.0, 2.0, 0.0], [0.0, 13000.0, 0.0, 40.0], [2.0, 0.0, 1.0, 0.0],
         [0.0, 40.0, 0.0, 2.0]]

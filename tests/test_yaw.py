@@ -1,4 +1,4 @@
-"""The yaw model and the yaw PI design (balbot_cli/yaw.py) against independent oracles.
+"""The yaw model and the yaw PI design (balbot_cli/robot/yaw.py) against independent oracles.
 
 Oracles: a hand closed form of the yaw inertia for a robot of boxes and cylinders; MuJoCo's
 mass matrix (the kinetic energy of a pure turn) and MuJoCo's open-loop response to a
@@ -19,10 +19,11 @@ import robots
 from conftest import assert_close
 from scipy.linalg import expm
 
-from balbot_cli import mjcf, yaw
-from balbot_cli.cli import main
+from balbot_cli.analysis.pipeline import build_model
+from balbot_cli.cli.app import main
 from balbot_cli.errors import DesignError
-from balbot_cli.pipeline import build_model
+from balbot_cli.robot import yaw
+from balbot_cli.sim import mjcf
 
 DEG = math.pi / 180
 # python-control falls back from its polynomial to its frequency-response margins for these

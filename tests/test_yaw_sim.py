@@ -1,11 +1,11 @@
 """The coupled pitch + yaw simulation (issue 17) against independent oracles.
 
 * zero yaw commands: the run equals, bit for bit, the same run with the yaw path switched
-  off, and the planar vectorized engine (:mod:`balbot_cli.simbatch`);
+  off, and the planar vectorized engine (:mod:`balbot_cli.sim.batch`);
 * a heading step (and a differential disturbance, an initial heading) equals a discrete
   closed loop written here: the yaw model's exact ZOH from ``scipy.linalg.expm`` of the
   augmented matrix and the controller's yaw PI law as documented in
-  :mod:`balbot_cli.controller` (step 7), no saturation reached;
+  :mod:`balbot_cli.firmware.controller` (step 7), no saturation reached;
 * the encoders: each wheel ``floor(k (gamma -+ (w/2r) psi - theta))`` with ``k`` and ``w``
   from the parameter file; the heading estimate is ``psi`` up to one count of the difference;
 * the sign convention: a positive ``--yaw-setpoint`` turns the robot to positive ``psi``;
@@ -24,11 +24,12 @@ import pytest
 import scipy.linalg
 from conftest import assert_close
 
-from balbot_cli import simulate as simmod
-from balbot_cli.cli import main
+from balbot_cli.cli.app import main
 from balbot_cli.errors import OptionError
-from balbot_cli.simbatch import BatchPlant, BatchSensors, noise_array, run_batch
-from balbot_cli.simulate import (
+from balbot_cli.robot.yaw import yaw_model
+from balbot_cli.sim import simulate as simmod
+from balbot_cli.sim.batch import BatchPlant, BatchSensors, noise_array, run_batch
+from balbot_cli.sim.simulate import (
     CSV_COLUMNS,
     SimOptions,
     measure,
@@ -40,14 +41,18 @@ from balbot_cli.simulate import (
     top_view_path,
     yaw_metrics,
 )
-from balbot_cli.yaw import yaw_model
 
 DEG = math.pi / 180
 
 
 @pytest.fixture(scope="module")
 def setup(lab):
-    from balbot_cli.pipeline import DesignOptions, build_design, build_filter, controller_config
+    from balbot_cli.analysis.pipeline import (
+        DesignOptions,
+        build_design,
+        build_filter,
+        controller_config,
+    )
 
     dr = build_design(lab, DesignOptions())
     cfg = controller_config(dr, build_filter(lab, ts=dr.design.Ts))
@@ -281,19 +286,19 @@ def test_cli_yaw_options(tmp_path, capsys):
 # --------------------------------------------------------------------------- report
 @pytest.fixture(scope="module")
 def turn_report(lab):
-    from balbot_cli.report import build_report
+    from balbot_cli.render.report import build_report
 
     return build_report(lab, t_end=6.0, robust_runs=0)
 
 
 def test_report_turn_scenarios(turn_report, setup, lab):
     """The report's turns are simulate() runs of the stated scenarios; the table shows them."""
-    from balbot_cli.report import TURN_SCENARIOS, render_html, render_summary
+    from balbot_cli.render.report import TURN_SCENARIOS, render_html, render_summary
 
     assert [t.scenario.key for t in turn_report.turns] == [s.key for s in TURN_SCENARIOS]
     from dataclasses import replace
 
-    from balbot_cli.pipeline import build_design, firmware_config
+    from balbot_cli.analysis.pipeline import build_design, firmware_config
 
     cfg, plant = setup
     dr = build_design(lab)
@@ -314,7 +319,7 @@ def test_report_turn_scenarios(turn_report, setup, lab):
 
 
 def test_top_view_figure_has_equal_axes_and_units(turn_report):
-    from balbot_cli import figures as fg
+    from balbot_cli.render import figures as fg
 
     entries = [(r.scenario.title, r.nonlinear)
                for r in (*turn_report.scenarios, *turn_report.turns)]
@@ -333,8 +338,13 @@ def test_top_view_figure_has_equal_axes_and_units(turn_report):
 
 def test_balboa_turn_equals_the_discrete_loop():
     """The same oracle on the Balboa preset (its own yaw inertia, track, gains, PWM)."""
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import DesignOptions, build_design, build_filter, controller_config
+    from balbot_cli.analysis.pipeline import (
+        DesignOptions,
+        build_design,
+        build_filter,
+        controller_config,
+    )
+    from balbot_cli.robot.params import load_params
 
     bal = load_params(Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml")
     dr = build_design(bal, DesignOptions())

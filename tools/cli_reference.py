@@ -20,7 +20,7 @@ END = "<!-- cli-reference: end -->"
 
 
 def help_text(*args: str) -> str:
-    from balbot_cli.cli import main
+    from balbot_cli.cli.app import main
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
@@ -31,7 +31,7 @@ def help_text(*args: str) -> str:
 
 
 def commands() -> list[str]:
-    from balbot_cli.cli import app
+    from balbot_cli.cli.app import app
 
     return [c.name or c.callback.__name__ for c in app.registered_commands]
 

@@ -1,7 +1,7 @@
 """Golden comparison of every command's output, for refactorings that must change nothing.
 
-    python tools/golden.py capture BEFORE.json     # on the old tree
-    python tools/golden.py capture AFTER.json      # on the new tree
+    python tools/golden.py capture BEFORE.json --tag before    # on the old tree
+    python tools/golden.py capture AFTER.json --tag after      # on the new tree
     python tools/golden.py diff BEFORE.json AFTER.json
 
 Each case runs ``balbot`` in its own empty folder (always the same path, so messages that
@@ -16,6 +16,7 @@ manifest with the same interpreter.
 from __future__ import annotations
 
 import argparse
+import difflib
 import hashlib
 import json
 import os
@@ -99,9 +100,12 @@ def cases() -> dict[str, list]:
     return out
 
 
-def run_case(name: str, args: list) -> dict:
-    """Run one case (one or more commands in turn) in its own empty folder; its record."""
-    folder = WORK / name.replace(":", "_")
+def run_case(name: str, args: list, tag: str) -> dict:
+    """Run one case (one or more commands in turn) in its own empty folder; its record.
+
+    The folder stays (``WORK/tag/case``, stdout beside it) for ``diff`` to show the lines.
+    """
+    folder = WORK / tag / name.replace(":", "_")
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
     env = {**os.environ, "COLUMNS": "100", "NO_COLOR": "1", "TERM": "dumb",
@@ -113,26 +117,28 @@ def run_case(name: str, args: list) -> dict:
                               capture_output=True, env=env, timeout=600)
         record["rc"].append(done.returncode)
         record["stdout"].append(hashlib.sha256(done.stdout).hexdigest())
+        folder.with_name(folder.name + f".stdout{len(record['rc'])}").write_bytes(done.stdout)
         record["stderr"] += done.stderr.decode(errors="replace")[-2000:]
     record["files"] = {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
                        for p in sorted(folder.rglob("*")) if p.is_file()}
     return record
 
 
-def capture(path: pathlib.Path, jobs: int) -> None:
+def capture(path: pathlib.Path, jobs: int, tag: str) -> None:
     (WORK / "_params").mkdir(parents=True, exist_ok=True)  # that name it read the same
     shutil.copyfile(ROOT / "params" / "balboa_32u4.toml", BALBOA)
     todo = cases()
     with ThreadPoolExecutor(jobs) as pool:
-        results = dict(zip(todo, pool.map(lambda kv: run_case(*kv), todo.items()),
+        results = dict(zip(todo, pool.map(lambda kv: run_case(*kv, tag), todo.items()),
                            strict=True))
-    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    path.write_text(json.dumps({"tag": tag, "cases": results}, indent=1, sort_keys=True) + "\n")
     print(f"{len(results)} cases, {sum(len(r['files']) for r in results.values())} files "
           f"-> {path}")
 
 
 def diff(before: pathlib.Path, after: pathlib.Path) -> int:
-    a, b = json.loads(before.read_text()), json.loads(after.read_text())
+    ma, mb = json.loads(before.read_text()), json.loads(after.read_text())
+    a, b = ma["cases"], mb["cases"]
     bad = 0
     for name in sorted(set(a) | set(b)):
         if a.get(name) != b.get(name):
@@ -142,6 +148,18 @@ def diff(before: pathlib.Path, after: pathlib.Path) -> int:
             fa, fb = ra.get("files", {}), rb.get("files", {})
             files = sorted(f for f in set(fa) | set(fb) if fa.get(f) != fb.get(f))
             print(f"DIFFERS {name}: {' '.join(keys)} {' '.join(files)}")
+            folder = name.replace(":", "_")
+            shown = [f"{folder}.stdout{i + 1}" for i, (x, y) in
+                     enumerate(zip(ra.get("stdout", []), rb.get("stdout", []), strict=False))
+                     if x != y]
+            for rel in [*shown, *(f"{folder}/{f}" for f in files)]:
+                fa_, fb_ = WORK / ma["tag"] / rel, WORK / mb["tag"] / rel
+                if fa_.is_file() and fb_.is_file():
+                    lines = difflib.unified_diff(
+                        fa_.read_text(errors="replace").splitlines(),
+                        fb_.read_text(errors="replace").splitlines(), str(fa_), str(fb_),
+                        n=0, lineterm="")
+                    print("\n".join(line[:300] for line in list(lines)[:40]))
             if "stderr" in keys:
                 print("  before:", ra.get("stderr", "")[-300:])
                 print("  after: ", rb.get("stderr", "")[-300:])
@@ -155,12 +173,13 @@ def main() -> int:
     c = sub.add_parser("capture")
     c.add_argument("out", type=pathlib.Path)
     c.add_argument("-j", "--jobs", type=int, default=2)
+    c.add_argument("--tag", default="after", help="folder under /tmp/balbot-golden")
     d = sub.add_parser("diff")
     d.add_argument("before", type=pathlib.Path)
     d.add_argument("after", type=pathlib.Path)
     ns = ap.parse_args()
     if ns.cmd == "capture":
-        capture(ns.out, ns.jobs)
+        capture(ns.out, ns.jobs, ns.tag)
         return 0
     return diff(ns.before, ns.after)
 

@@ -26,8 +26,8 @@ LATENCIES_MS = (0.0, 1.0, 2.0, 3.4, 5.0, 10.0)
 
 def _robots():
     sys.path.insert(0, str(ROOT))
-    from balbot_cli.paramfile import preset_text
-    from balbot_cli.params import load_params, parse_params
+    from balbot_cli.robot.paramfile import preset_text
+    from balbot_cli.robot.params import load_params, parse_params
 
     text = preset_text("balboa-32u4")
     for pattern, repl in ((r"(?m)^ts = .*$", 'ts = "10 ms"'), (r"(?m)^rho = .*$", "rho = 500"),
@@ -52,7 +52,7 @@ def _cell(v) -> str:
 
 
 def table() -> str:
-    from balbot_cli.pipeline import build_design, build_filter, build_verdict
+    from balbot_cli.analysis.pipeline import build_design, build_filter, build_verdict
 
     robots = _robots()
     cases = []

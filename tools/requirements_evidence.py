@@ -43,15 +43,15 @@ CASES = (
 
 def table(runs: int) -> str:
     sys.path.insert(0, str(ROOT))
-    from balbot_cli.params import load_params
-    from balbot_cli.pipeline import (
+    from balbot_cli.analysis.pipeline import (
         DesignOptions,
         FilterOptions,
         build_design,
         build_filter,
         build_verdict,
     )
-    from balbot_cli.robust import run_robust
+    from balbot_cli.robot.params import load_params
+    from balbot_cli.sim.robust import run_robust
     from balbot_cli.warnings import BalbotWarning
 
     lines = ["| design | verdict | failed floors | robust: robots that stay up and stable |",

@@ -1,0 +1,2 @@
+"""One module per command of :mod:`balbot_cli.cli.app`.
+"""

@@ -1,1 +1,0 @@
-"""One module per CLI command that is more than a few lines (typer functions only)."""

@@ -1,0 +1,265 @@
+"""The loop as implemented: plant + estimator + integrator, for margins at the plant input.
+
+The LQR margins of :mod:`balbot_cli.design.lqr` are those of ideal state feedback.  The
+firmware feeds back *estimates*: the complementary tilt filter, the real derivative
+and the encoder kinematics add dynamics (and the accelerometer sees the plant's
+acceleration, i.e. the input itself).  This module writes that discrete loop as one
+linear system, at the upright equilibrium, with the loop broken at the plant input:
+
+.. math::
+
+    \\xi[k+1] = \\Phi_L \\xi[k] + \\Gamma_L u[k], \\qquad u[k] = -K_L \\xi[k],
+
+with :math:`\\xi = [x, u_{held}, \\hat\\vartheta_{a,prev}, s_1..s_n, h_\\gamma, h_\\vartheta, x_I]`
+(plant state, the voltage held at the sampling instant, the estimator's previous
+accelerometer tilt, the tilt filter's DF2T states, the velocity filter's histories of
+:math:`\\hat\\gamma, \\hat\\vartheta` over ``N_w`` samples, the integrator).  Small-angle
+sensor models, exactly as the simulator's at small angles: encoders
+:math:`\\Delta\\vartheta_{rot}/N = \\gamma - \\vartheta`, gyro :math:`\\dot\\vartheta`,
+accelerometer tilt :math:`\\vartheta - (r\\ddot\\gamma + z_{imu}\\ddot\\vartheta)/g` (the
+physical specific-force sensor, :func:`balbot_cli.robot.sensors.accel_tilt_linear`) with
+:math:`[\\ddot\\gamma, \\ddot\\vartheta]` from :math:`A x + B u_{held}`.  No saturation,
+quantization or noise; the yaw loop is decoupled in the planar model.
+
+The matrices are obtained by evaluating the (linear) controller and update equations on
+the unit vectors, so they are those equations, not a separate derivation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..estimate.filters import ComplementaryFilter
+from ..robot.sensors import accel_tilt_linear
+from .lqr import Design, Margins, loop_margins
+
+__all__ = ["ImplementedLoop", "implemented_loop", "implemented_margins", "EstimatorSettings",
+           "Verdict", "verdict", "verdict_to_dict", "delay_loop", "I_U"]
+
+#: Index of ``u_held`` (the previous command, ``u[k-1]``) in the implemented loop's state.
+I_U = 4
+
+
+@dataclass(frozen=True, eq=False)
+class ImplementedLoop:
+    """``xi[k+1] = Phi xi[k] + Gamma u[k]``, ``u = -K xi``; ``labels`` name the states."""
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    K: np.ndarray
+    labels: tuple[str, ...]
+    Ts: float
+    latency: float = 0.0
+
+
+def delay_loop(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Gamma0: np.ndarray,
+               Gamma1: np.ndarray, whole: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The implemented loop with the command taking effect ``d Ts + delta`` after sampling.
+
+    ``Phi`` (..., s, s), ``Gamma`` (..., s, 1), ``K`` (..., 1, s) are an implemented loop
+    without latency (its plant rows ``0:4`` are ``Phi_p x + Gamma_p u``, its state
+    :data:`I_U` holds ``u[k-1]``); ``Gamma0``, ``Gamma1`` (..., 4, 1) the split ZOH of
+    :func:`balbot_cli.design.discretize.zoh_delayed` and ``whole`` = ``d``.  The result has ``d``
+    more states, ``u[k-2] .. u[k-1-d]``, and:
+
+    * plant: ``x[k+1] = Phi_p x + Gamma0 u[k-d] + Gamma1 u[k-d-1]``;
+    * estimator and controller: the accelerometer samples at ``t_k`` the voltage applied
+      just before it, ``u[k-1-d]`` (``u[k-1]`` without whole samples, as before).
+
+    With ``d = 0`` and ``Gamma1 = 0`` the loop is returned unchanged.  Batched over the
+    leading dimensions (the Monte Carlo plants, the sweep's bases).
+    """
+    phi, gam, k = np.asarray(Phi, float), np.asarray(Gamma, float), np.asarray(K, float)
+    g0, g1 = np.asarray(Gamma0, float), np.asarray(Gamma1, float)
+    s, d = phi.shape[-1], int(whole)
+    size = s + d
+    lead = phi.shape[:-2]
+    P = np.zeros((*lead, size, size))
+    G = np.zeros((*lead, size, 1))
+    KL = np.zeros((*lead, 1, size))
+    P[..., :s, :s] = phi
+    G[..., :s, :] = gam
+    KL[..., :, :s] = k
+    oldest = I_U if d == 0 else size - 1          # u[k-1-d]: applied just before t_k
+    if d > 0:  # the estimator and the controller read the oldest held voltage
+        P[..., :, oldest] += P[..., :, I_U]
+        P[..., :, I_U] = 0.0
+        KL[..., :, oldest] += KL[..., :, I_U]
+        KL[..., :, I_U] = 0.0
+        for j in range(1, d + 1):  # state s+j-1 holds u[k-1-j] <- u[k-j]
+            P[..., s + j - 1, I_U if j == 1 else s + j - 2] = 1.0
+    # plant rows: Gamma u[k] replaced by Gamma0 u[k-d] + Gamma1 u[k-d-1]
+    if d == 0:
+        G[..., :4, :] = g0
+    else:
+        G[..., :4, :] = 0.0
+        P[..., :4, I_U if d == 1 else s + d - 2] += g0[..., 0]
+    P[..., :4, oldest] += g1[..., 0]
+    return P, G, KL
+
+
+def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window: int, *,
+                     A: np.ndarray, B: np.ndarray, imu_height: float, gravity: float,
+                     wheel_radius: float, latency: float = 0.0) -> ImplementedLoop:
+    """The discrete loop the controller of ``design`` closes with its estimator.
+
+    Parameters
+    ----------
+    design : Design
+        Gains ``K``, ``Ki`` and the plant's exact ZOH ``Phi``, ``Gamma`` at ``Ts``.
+    tilt : ComplementaryFilter
+        The tilt filter (its increment form ``hp_incr_num / lp_den`` is what runs).
+    velocity_window : int
+        ``N_w`` of the real derivative.
+    A, B : ndarray
+        The continuous linear model (for the accelerations the accelerometer sees).
+    imu_height, gravity, wheel_radius : float
+        ``z_imu`` [m], ``g`` [m/s²], ``r`` [m].
+    latency : float
+        Time from the sampling instant to the new duty taking effect [s] (IMU data age,
+        bus transfer, the controller step); see :func:`delay_loop`.
+    """
+    ts = float(design.Ts)
+    d = np.asarray(tilt.hp_incr_num, dtype=float)
+    a = np.asarray(tilt.lp_den, dtype=float)
+    n, nw = len(a) - 1, int(velocity_window)
+    integral = design.Ki is not None
+    labels = ("gamma", "theta", "gamma_dot", "theta_dot", "u_held", "theta_acc_prev",
+              *(f"cf_s{i + 1}" for i in range(n)),
+              *(f"gamma_hat[k-{i + 1}]" for i in range(nw)),
+              *(f"theta_hat[k-{i + 1}]" for i in range(nw)),
+              *(("x_I",) if integral else ()))
+    size = len(labels)
+    i_u, i_ta, i_s = 4, 5, 6
+    i_hg, i_ht, i_xi = 6 + n, 6 + n + nw, 6 + n + 2 * nw
+    acc_rows, acc_u = np.asarray(A, float)[2:], np.asarray(B, float)[2:, 0]
+    k_x, ki = np.asarray(design.K, float), (float(design.Ki) if integral else 0.0)
+
+    def estimate(xi: np.ndarray):
+        x = xi[:4]
+        acc = acc_rows @ x + acc_u * xi[i_u]
+        theta_acc = accel_tilt_linear(x[1], acc[0], acc[1], r=wheel_radius, imu_z=imu_height,
+                                      g=gravity)
+        v = ts * x[3] - (theta_acc - xi[i_ta])
+        s = xi[i_s:i_s + n]
+        c = d[0] * v + s[0]
+        theta_hat = theta_acc + c
+        gamma_hat = (x[0] - x[1]) + theta_hat
+        rates = (np.array([gamma_hat - xi[i_hg + nw - 1], theta_hat - xi[i_ht + nw - 1]])
+                 / (nw * ts))
+        return theta_acc, v, c, gamma_hat, theta_hat, rates
+
+    def control(xi: np.ndarray) -> float:
+        _, _, _, gamma_hat, theta_hat, rates = estimate(xi)
+        u = -k_x @ np.array([gamma_hat, theta_hat, *rates])
+        return u - ki * xi[i_xi] if integral else u
+
+    def step(xi: np.ndarray, u: float) -> np.ndarray:
+        theta_acc, v, c, gamma_hat, theta_hat, _ = estimate(xi)
+        out = np.zeros(size)
+        out[:4] = design.Phi @ xi[:4] + design.Gamma[:, 0] * u
+        out[i_u] = u
+        out[i_ta] = theta_acc
+        s = xi[i_s:i_s + n]
+        for i in range(n):  # DF2T: s_i <- d_i v - a_i c + s_(i+1)
+            out[i_s + i] = d[i + 1] * v - a[i + 1] * c + (s[i + 1] if i + 1 < n else 0.0)
+        out[i_hg] = gamma_hat
+        out[i_hg + 1:i_hg + nw] = xi[i_hg:i_hg + nw - 1]
+        out[i_ht] = theta_hat
+        out[i_ht + 1:i_ht + nw] = xi[i_ht:i_ht + nw - 1]
+        if integral:
+            out[i_xi] = xi[i_xi] + gamma_hat  # x_I += y - r, r = 0
+        return out
+
+    eye = np.eye(size)
+    phi = np.column_stack([step(eye[j], 0.0) for j in range(size)])
+    gamma = step(np.zeros(size), 1.0)[:, None]
+    k = -np.array([[control(eye[j]) for j in range(size)]])
+    if latency:
+        from .discretize import zoh_delayed
+
+        dd = zoh_delayed(A, B, ts, latency)
+        phi, gamma, k = delay_loop(phi, gamma, k, dd.Gamma0, dd.Gamma1, dd.whole)
+        labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, dd.whole + 1)))
+    return ImplementedLoop(Phi=phi, Gamma=gamma, K=k, labels=labels, Ts=ts,
+                           latency=float(latency))
+
+
+def implemented_margins(loop: ImplementedLoop) -> Margins:
+    """Gain, phase and disk margins of the implemented loop, broken at the plant input."""
+    return loop_margins(loop.Phi, loop.Gamma, loop.K, loop.Ts)
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The estimator a verdict was reached with (what `design --json` reports)."""
+
+    order: int
+    fc: float           # crossover [Hz]
+    method: str
+    velocity_window: int  # N_w [samples]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The one stability verdict every command uses: the loop as the firmware closes it.
+
+    Attributes
+    ----------
+    stable : bool
+        All eigenvalues of the implemented closed loop ``Phi - Gamma K`` are inside the
+        unit circle (spectral radius < 1).
+    spectral_radius : float
+        Largest ``|z|`` of the implemented closed loop.
+    margins : Margins or None
+        Margins of the implemented loop broken at the plant input; ``None`` when unstable.
+    estimator : EstimatorSettings
+    """
+
+    stable: bool
+    spectral_radius: float
+    margins: Margins | None
+    estimator: EstimatorSettings
+    latency: float = 0.0
+    readiness: object = None  # balbot_cli.design.readiness.Readiness (pipeline.build_verdict)
+
+    @property
+    def level(self) -> str:
+        """``ready``, ``fragile`` or ``unstable`` (:mod:`balbot_cli.design.readiness`); without a
+        readiness evaluation ``stable`` counts as ``ready``."""
+        if not self.stable:
+            return "unstable"
+        return "ready" if self.readiness is None else self.readiness.level
+
+    def advice(self) -> str:
+        """One line: what to change when the loop as implemented is unstable."""
+        e = self.estimator
+        lat = f", latency {self.latency * 1e3:.4g} ms" if self.latency else ""
+        return (f"the loop as implemented (order-{e.order} {e.method} tilt filter at"
+                f" {e.fc:.4g} Hz, velocity window {e.velocity_window} samples{lat}) is UNSTABLE"
+                f" (largest |z| = {self.spectral_radius:.6g}): lower the crossover (--fc),"
+                " use a first-order filter (--order 1), shorten the sample time (--ts),"
+                " or change the weights (--q/--r)")
+
+
+def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: int) -> Verdict:
+    """Stability and margins of the implemented loop (see :class:`Verdict`)."""
+    closed = loop.Phi - loop.Gamma @ loop.K
+    radius = float(np.max(np.abs(np.linalg.eigvals(closed))))
+    stable = bool(radius < 1.0)
+    settings = EstimatorSettings(order=int(tilt.order), fc=float(tilt.fc), method=str(tilt.method),
+                                 velocity_window=int(velocity_window))
+    return Verdict(stable=stable, spectral_radius=radius,
+                   margins=implemented_margins(loop) if stable else None, estimator=settings,
+                   latency=float(getattr(loop, "latency", 0.0)))
+
+
+def verdict_to_dict(v: Verdict) -> dict:
+    """JSON-ready verdict: ``stable``, ``spectral_radius``, ``estimator``, ``latency_s``."""
+    e = v.estimator
+    return {"stable": v.stable, "spectral_radius": v.spectral_radius,
+            "estimator": {"order": e.order, "fc": e.fc, "method": e.method,
+                          "velocity_window": e.velocity_window},
+            "latency_s": v.latency}

@@ -1,0 +1,1314 @@
+"""Discrete-time LQR design of the balance and position controller.
+
+The continuous model of the robot (state
+:math:`x = [\\gamma, \\vartheta, \\dot\\gamma, \\dot\\vartheta]^T` [rad, rad/s],
+input the armature voltage :math:`u_a` [V], output :math:`y = \\gamma = H x`,
+:math:`H = [1, 0, 0, 0]`) is discretized exactly (:func:`balbot_cli.design.discretize.zoh`)
+with the controller's sample period :math:`T_s` and the feedback gain is computed
+by discrete LQR.  Two designs are available (lab 4 handout, "Balance and position
+control"):
+
+*nominal* (``integral=False``)
+    :math:`u[k] = N_u r[k] - K (x[k] - N_x r[k])`, with :math:`K` minimizing
+    :math:`J = \\sum_k x^T Q x + R u^2` subject to
+    :math:`x[k+1] = \\Phi x[k] + \\Gamma u[k]`.
+
+*integral action* (``integral=True``)
+    :math:`x_I[k+1] = x_I[k] + (y[k] - r[k])` and
+    :math:`u[k] = N_u r[k] - K (x[k] - N_x r[k]) - K_I x_I[k]`, with
+    :math:`K_e = [K_I, K]` minimizing
+    :math:`J_e = \\sum_k x_e^T Q_e x_e + R u^2`, :math:`Q_e = \\mathrm{diag}(q_I, Q)`,
+    subject to the augmented model
+
+    .. math::
+
+        x_e[k+1] = \\underbrace{\\begin{bmatrix} 1 & H \\\\ 0 & \\Phi \\end{bmatrix}}_{\\Phi_e}
+        x_e[k] + \\underbrace{\\begin{bmatrix} 0 \\\\ \\Gamma \\end{bmatrix}}_{\\Gamma_e} u[k]
+        - \\begin{bmatrix} 1 \\\\ 0 \\end{bmatrix} r[k],
+        \\qquad x_e = [x_I, x^T]^T .
+
+The feedforward gains solve
+:math:`\\begin{bmatrix} \\Phi - I & \\Gamma \\\\ H & 0 \\end{bmatrix}
+\\begin{bmatrix} N_x \\\\ N_u \\end{bmatrix} = \\begin{bmatrix} 0 \\\\ 1 \\end{bmatrix}`
+(:func:`feedforward`).
+
+Stability margins (:func:`loop_margins`) are those of the discrete loop broken at
+the plant input, :math:`L(z) = K_e (zI - \\Phi_e)^{-1} \\Gamma_e` (nominal:
+:math:`K (zI - \\Phi)^{-1} \\Gamma`).
+
+Only numpy is used: the ZOH and the Riccati equation go through the batched solvers of
+:mod:`balbot_cli.design.batch` (a single design is a batch of one), the root finding through
+:func:`bracketed_root`; neither scipy nor python-control is imported.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to design/: the weights, the LQR, the margins and root
+finders, and the rendering.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from numbers import Real
+
+import numpy as np
+
+from ..errors import DesignError, InputError, OptionError
+from ..render.text import heading, table
+from .batch import dare
+from .batch import zoh as zoh_batch
+from .discretize import Discrete, _as_real_matrix, _check_ts
+
+__all__ = [
+    "margins_to_dict",
+    "render_margins",
+    "STATE_ORDER",
+    "Weights",
+    "bryson_weights",
+    "make_weights",
+    "parse_q",
+    "feedforward",
+    "LQRSolution",
+    "dlqr",
+    "augment",
+    "PoleInfo",
+    "pole_info",
+    "Margins",
+    "loop_margins",
+    "Design",
+    "design_lqr",
+    "design_to_dict",
+    "render_design",
+]
+
+#: Names of the state components, in order.
+STATE_ORDER: tuple[str, str, str, str] = ("gamma", "theta", "gamma_dot", "theta_dot")
+
+_N_STATES = 4
+_Q_ACCEPTED = ("4 comma-separated numbers >= 0 (the diagonal on gamma, theta, gamma_dot,"
+               " theta_dot) or 16 (a symmetric positive semidefinite 4x4 matrix, row by row)")
+_LAW_INTEGRAL = "u = Nu*r - K*(x - Nx*r) - Ki*x_I; x_I[k+1] = x_I[k] + (y[k] - r[k]); y = gamma"
+_LAW_NOMINAL = "u = Nu*r - K*(x - Nx*r); y = gamma"
+
+
+# --------------------------------------------------------------------------- weights
+
+
+@dataclass(frozen=True)
+class Weights:
+    """LQR weights.
+
+    Attributes
+    ----------
+    q : tuple of 4 or 16 floats
+        Diagonal of :math:`Q` for ``(gamma, theta, gamma_dot, theta_dot)``
+        [1/rad^2, 1/rad^2, s^2/rad^2, s^2/rad^2], or the full symmetric positive
+        semidefinite 4x4 matrix, row by row (16 numbers).
+    qi : float or None
+        Weight :math:`q_I` on the integral of the position error
+        [1/(rad sample)^2]; ``None`` for a design without integral action.
+    r : float
+        Input weight :math:`R` [1/V^2], > 0.
+    """
+
+    q: tuple[float, ...]
+    qi: float | None
+    r: float
+
+    @property
+    def Q(self) -> np.ndarray:  # noqa: N802 - the matrix's name
+        """The 4x4 state weight (from the diagonal or the full matrix)."""
+        q = np.asarray(self.q, dtype=float)
+        return np.diag(q) if q.size == _N_STATES else q.reshape(_N_STATES, _N_STATES)
+
+    @property
+    def diagonal(self) -> bool:
+        """``q`` is a diagonal (4 numbers), not a full matrix."""
+        return len(self.q) == _N_STATES
+
+
+def _finite_number(value: object) -> float | None:
+    """``float(value)`` if it is a finite real number (not a bool), else ``None``."""
+    if isinstance(value, bool) or not isinstance(value, (Real, np.floating, np.integer)):
+        return None
+    out = float(value)
+    return out if math.isfinite(out) else None
+
+
+def _check_q(q: object) -> tuple[float, ...]:
+    if isinstance(q, (str, bytes)) or not isinstance(q, (Sequence, np.ndarray)):
+        raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {q!r}")
+    items = list(np.ravel(q)) if isinstance(q, np.ndarray) else list(q)
+    if items and all(isinstance(row, (Sequence, np.ndarray)) and not isinstance(row, str)
+                     for row in items):  # a nested 4x4 matrix
+        if len(items) != _N_STATES or any(len(row) != _N_STATES for row in items):
+            raise OptionError("--q", f"expected {_Q_ACCEPTED}, got a matrix of shape"
+                              f" {np.shape(np.asarray(items, dtype=object))}")
+        items = [v for row in items for v in row]
+    if len(items) not in (_N_STATES, _N_STATES ** 2):
+        raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {len(items)}")
+    values = []
+    for item in items:
+        v = _finite_number(item)
+        if v is None or (len(items) == _N_STATES and v < 0.0):
+            raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {item!r}")
+        values.append(v)
+    if len(values) == _N_STATES ** 2:
+        m = np.array(values).reshape(_N_STATES, _N_STATES)
+        scale = max(float(np.max(np.abs(m))), 1e-300)
+        asym = float(np.max(np.abs(m - m.T)))
+        if asym > 1e-12 * scale:
+            i, j = np.unravel_index(int(np.argmax(np.abs(m - m.T))), m.shape)
+            raise OptionError("--q", f"the 4x4 Q must be symmetric: Q[{i}][{j}] = {m[i, j]:g}"
+                              f" but Q[{j}][{i}] = {m[j, i]:g}")
+        low = float(np.min(np.linalg.eigvalsh(0.5 * (m + m.T))))
+        if low < -1e-12 * scale:
+            raise OptionError("--q", "the 4x4 Q must be positive semidefinite: its smallest"
+                              f" eigenvalue is {low:.6g}")
+    return tuple(values)
+
+
+def _check_qi(qi: object) -> float:
+    v = _finite_number(qi)
+    if v is None or v < 0.0:
+        raise OptionError("--qi", f"expected a finite number >= 0, got {qi!r}")
+    return v
+
+
+def _check_r(r: object) -> float:
+    v = _finite_number(r)
+    if v is None or v <= 0.0:
+        raise OptionError("--r", f"expected a finite number > 0, got {r!r}")
+    return v
+
+
+def parse_q(text: str) -> tuple[float, ...]:
+    """Parse the ``--q`` option: ``"a,b,c,d"`` (the diagonal, finite numbers >= 0) or 16
+    comma-separated numbers (a symmetric positive semidefinite 4x4 matrix, row by row).
+
+    Raises
+    ------
+    OptionError
+        ``--q: expected 4 comma-separated numbers >= 0 (gamma, theta, gamma_dot,
+        theta_dot), got ...`` naming the count or the offending item.
+    """
+    parts = [p.strip() for p in str(text).replace("\n", ",").replace(";", ",").split(",")]
+    parts = [p for p in parts if p] if len(parts) > _N_STATES else parts
+    if len(parts) not in (_N_STATES, _N_STATES ** 2):
+        raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {len(parts)}")
+    values = []
+    for part in parts:
+        try:
+            values.append(float(part))
+        except ValueError:
+            raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {part!r}") from None
+    return _check_q(values)
+
+
+def bryson_weights(
+    *,
+    gamma_max: float,
+    theta_max: float,
+    u_max: float,
+    rho: float,
+    integrator_weight: float,
+    integral: bool = True,
+) -> Weights:
+    """Weights from Bryson's rule.
+
+    .. math::
+
+        Q = \\mathrm{diag}(1/\\gamma_{max}^2, 1/\\vartheta_{max}^2, 0, 0), \\qquad
+        R = \\rho / u_{max}^2, \\qquad q_I = \\text{integrator\\_weight}.
+
+    Parameters
+    ----------
+    gamma_max : float
+        Acceptable wheel-angle excursion [rad], > 0.
+    theta_max : float
+        Acceptable tilt excursion [rad], > 0.
+    u_max : float
+        Acceptable input voltage [V], > 0.
+    rho : float
+        Control-effort trade-off factor (dimensionless), > 0.
+    integrator_weight : float
+        :math:`q_I` [1/(rad sample)^2], >= 0; ignored (``qi=None``) when
+        ``integral`` is false.
+    integral : bool
+        Whether the design has integral action.
+
+    Raises
+    ------
+    InputError
+        When a value is not finite or out of range; the message names it.
+    """
+    positives = {"gamma_max": gamma_max, "theta_max": theta_max, "u_max": u_max, "rho": rho}
+    checked: dict[str, float] = {}
+    for name, value in positives.items():
+        v = _finite_number(value)
+        if v is None or v <= 0.0:
+            raise InputError(f"{name}: expected a finite number > 0, got {value!r}")
+        checked[name] = v
+    qi_v = _finite_number(integrator_weight)
+    if qi_v is None or qi_v < 0.0:
+        raise InputError(
+            f"integrator_weight: expected a finite number >= 0, got {integrator_weight!r}"
+        )
+    q = (1.0 / checked["gamma_max"] ** 2, 1.0 / checked["theta_max"] ** 2, 0.0, 0.0)
+    return Weights(q=q, qi=qi_v if integral else None, r=checked["rho"] / checked["u_max"] ** 2)
+
+
+def make_weights(
+    *,
+    q: Sequence[float] | None = None,
+    qi: float | None = None,
+    r: float | None = None,
+    defaults: Weights,
+    integral: bool = True,
+) -> Weights:
+    """Combine command-line overrides with default weights and validate them.
+
+    A ``None`` argument takes the value from ``defaults``.  Accepted: ``q``
+    exactly 4 finite numbers >= 0, ``qi`` finite >= 0, ``r`` finite > 0.
+    With ``integral=False`` the result has ``qi=None``; giving ``qi`` explicitly
+    then is an error (it would be silently ignored).
+
+    Raises
+    ------
+    OptionError
+        With option name ``--q``, ``--qi`` or ``--r`` and what is accepted.
+    """
+    q_out = _check_q(defaults.q if q is None else q)
+    r_out = _check_r(defaults.r if r is None else r)
+    if not integral:
+        if qi is not None:
+            raise OptionError(
+                "--qi", "is only accepted for a design with integral action (got integral off)"
+            )
+        return Weights(q=q_out, qi=None, r=r_out)
+    qi_in = defaults.qi if qi is None else qi
+    if qi_in is None:
+        raise OptionError("--qi", "expected a finite number >= 0 for the integral design, got none")
+    return Weights(q=q_out, qi=_check_qi(qi_in), r=r_out)
+
+
+# --------------------------------------------------------------------------- matrices
+
+
+def _matrix(name: str, value: object, shape: tuple[int | None, int | None]) -> np.ndarray:
+    """Finite 2-D float array with the given shape (``None`` = any); else DesignError."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DesignError(f"{name}: expected a real numeric matrix ({exc})") from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        # a vector is taken as a column when rows are prescribed, else as a row
+        arr = arr.reshape(-1, 1) if shape[0] not in (None, 1) else arr.reshape(1, -1)
+    if arr.ndim != 2 or any(
+        want is not None and got != want for want, got in zip(shape, arr.shape, strict=False)
+    ):
+        want_s = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+        raise DesignError(f"{name}: expected shape {want_s}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DesignError(f"{name}: all entries must be finite (got a NaN or inf)")
+    return arr
+
+
+def feedforward(Phi: np.ndarray, Gamma: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, float]:
+    """Feedforward gains for perfect tracking of a constant set-point.
+
+    Solves
+
+    .. math::
+
+        \\begin{bmatrix} \\Phi - I & \\Gamma \\\\ H & 0 \\end{bmatrix}
+        \\begin{bmatrix} N_x \\\\ N_u \\end{bmatrix}
+        = \\begin{bmatrix} 0 \\\\ 1 \\end{bmatrix},
+
+    i.e. :math:`x_{ss} = N_x r`, :math:`u_{ss} = N_u r` is an equilibrium with
+    :math:`y = r`.
+
+    Parameters
+    ----------
+    Phi : array_like, shape (n, n)
+    Gamma : array_like, shape (n, 1) or (n,)
+    H : array_like, shape (1, n) or (n,)
+
+    Returns
+    -------
+    Nx : ndarray, shape (n,)
+        State per unit set-point [rad/rad, (rad/s)/rad].
+    Nu : float
+        Input per unit set-point [V/rad].
+
+    Raises
+    ------
+    DesignError
+        If the matrix is singular (the plant has a zero at :math:`z = 1`, so a
+        constant set-point cannot be held).
+    """
+    phi = _matrix("Phi", Phi, (None, None))
+    n = phi.shape[0]
+    if phi.shape != (n, n):
+        raise DesignError(f"Phi: expected a square matrix, got shape {phi.shape}")
+    gamma = _matrix("Gamma", Gamma, (n, 1))
+    h = _matrix("H", H, (1, n))
+    m = np.block([[phi - np.eye(n), gamma], [h, np.zeros((1, 1))]])
+    rhs = np.zeros(n + 1)
+    rhs[-1] = 1.0
+    if np.linalg.cond(m) > 1e12:
+        raise DesignError(
+            "feedforward: [[Phi - I, Gamma], [H, 0]] is singular: the plant has a "
+            "zero at z = 1, so a constant set-point cannot be tracked"
+        )
+    sol = np.linalg.solve(m, rhs)
+    return sol[:n].copy(), float(sol[n])
+
+
+def augment(Phi: np.ndarray, Gamma: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Augmented model for integral action on the output error.
+
+    .. math::
+
+        \\Phi_e = \\begin{bmatrix} 1 & H \\\\ 0 & \\Phi \\end{bmatrix}, \\qquad
+        \\Gamma_e = \\begin{bmatrix} 0 \\\\ \\Gamma \\end{bmatrix},
+        \\qquad x_e = [x_I, x^T]^T .
+
+    Returns
+    -------
+    Phi_e : ndarray, shape (n + 1, n + 1)
+    Gamma_e : ndarray, shape (n + 1, 1)
+    """
+    phi = _matrix("Phi", Phi, (None, None))
+    n = phi.shape[0]
+    gamma = _matrix("Gamma", Gamma, (n, 1))
+    h = _matrix("H", H, (1, n))
+    phi_e = np.block([[np.ones((1, 1)), h], [np.zeros((n, 1)), phi]])
+    gamma_e = np.vstack([np.zeros((1, 1)), gamma])
+    return phi_e, gamma_e
+
+
+# --------------------------------------------------------------------------- LQR
+
+
+@dataclass(frozen=True, eq=False)
+class LQRSolution:
+    """Result of :func:`dlqr`.
+
+    Attributes
+    ----------
+    K : ndarray, shape (m, n)
+        Optimal gain, :math:`u = -K x`.
+    S : ndarray, shape (n, n)
+        Stabilizing solution of the DARE.
+    poles : ndarray of complex, shape (n,)
+        Eigenvalues of :math:`\\Phi - \\Gamma K` (z-plane).
+    residual : float
+        Relative DARE residual :math:`\\|\\mathcal{R}(S)\\|_F / \\max(1, \\|S\\|_F)`.
+    """
+
+    K: np.ndarray
+    S: np.ndarray
+    poles: np.ndarray
+    residual: float
+
+
+def _check_stabilizable(phi: np.ndarray, gamma: np.ndarray) -> None:
+    """PBH test: rank [zI - Phi, Gamma] = n for every eigenvalue with |z| >= 1."""
+    n = phi.shape[0]
+    scale = max(1.0, float(np.linalg.norm(np.hstack([phi, gamma]), 2)))
+    tol = 1e-8 * scale
+    for z in np.linalg.eigvals(phi):
+        if abs(z) < 1.0 - 1e-9:
+            continue
+        pbh = np.hstack([z * np.eye(n) - phi, gamma.astype(complex)])
+        smin = np.linalg.svd(pbh, compute_uv=False)[-1]
+        if smin <= tol:
+            raise DesignError(
+                f"(Phi, Gamma) is not stabilizable: the mode z = {_fmt_z(z)} "
+                f"(|z| = {abs(z):.6g} >= 1) is not controllable "
+                f"(PBH: smallest singular value {smin:.3g} <= {tol:.3g})"
+            )
+
+
+def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | float) -> LQRSolution:
+    """Discrete-time infinite-horizon LQR.
+
+    Minimizes
+
+    .. math::
+
+        J = \\sum_{k=0}^{\\infty} x^T[k] Q x[k] + u^T[k] R u[k]
+        \\quad \\text{s.t.} \\quad x[k+1] = \\Phi x[k] + \\Gamma u[k],
+
+    through the stabilizing solution :math:`S` of the DARE
+
+    .. math::
+
+        \\Phi^T S \\Phi - S - \\Phi^T S \\Gamma (R + \\Gamma^T S \\Gamma)^{-1}
+        \\Gamma^T S \\Phi + Q = 0, \\qquad
+        K = (R + \\Gamma^T S \\Gamma)^{-1} \\Gamma^T S \\Phi .
+
+    Parameters
+    ----------
+    Phi : array_like, shape (n, n)
+    Gamma : array_like, shape (n, m) or (n,)
+    Q : array_like, shape (n, n)
+        Symmetric positive semidefinite.
+    R : array_like, shape (m, m), or float when m = 1
+        Symmetric positive definite.
+
+    Returns
+    -------
+    LQRSolution
+        ``K`` (m, n), ``S`` (n, n), closed-loop ``poles`` and the relative
+        DARE ``residual``.
+
+    Raises
+    ------
+    DesignError
+        Non-finite or mis-shaped matrices; ``Q`` not symmetric PSD; ``R`` not
+        positive definite; ``(Phi, Gamma)`` not stabilizable (PBH test on the
+        eigenvalues with :math:`|z| \\ge 1`); the Riccati solver fails or its
+        solution is not stabilizing (e.g. an unobservable mode of
+        :math:`(Q^{1/2}, \\Phi)` on the unit circle).
+    """
+    phi = _matrix("Phi", Phi, (None, None))
+    n = phi.shape[0]
+    if phi.shape != (n, n):
+        raise DesignError(f"Phi: expected a square matrix, got shape {phi.shape}")
+    gamma = _matrix("Gamma", Gamma, (n, None))
+    m = gamma.shape[1]
+    q = _matrix("Q", Q, (n, n))
+    r = _matrix("R", R, (m, m))
+
+    q_scale = max(1.0, float(np.linalg.norm(q)))
+    if np.linalg.norm(q - q.T) > 1e-10 * q_scale:
+        raise DesignError("Q: must be symmetric")
+    q = (q + q.T) / 2.0
+    q_min = float(np.min(np.linalg.eigvalsh(q)))
+    if q_min < -1e-10 * q_scale:
+        raise DesignError(f"Q: must be positive semidefinite (smallest eigenvalue {q_min:.6g} < 0)")
+    r_scale = max(1e-300, float(np.linalg.norm(r)))
+    if np.linalg.norm(r - r.T) > 1e-10 * r_scale:
+        raise DesignError("R: must be symmetric")
+    r = (r + r.T) / 2.0
+    r_min = float(np.min(np.linalg.eigvalsh(r)))
+    if not r_min > 0.0:
+        raise DesignError(
+            f"R: must be positive definite (> 0), got smallest eigenvalue {r_min:.6g}"
+        )
+
+    _check_stabilizable(phi, gamma)
+
+    # a batch of one through the sweep's structured-doubling solver (no scipy import)
+    with np.errstate(all="ignore"):
+        try:
+            s_b, converged = dare(phi, gamma, q[None], r[None], strict=False)
+        except np.linalg.LinAlgError as exc:
+            raise DesignError(
+                f"the discrete Riccati equation has no stabilizing solution ({exc})"
+            ) from None
+    s = s_b[0]
+    if not (converged[0] and np.all(np.isfinite(s))):
+        raise DesignError("the discrete Riccati equation has no stabilizing solution (the"
+                          " doubling iteration did not converge)")
+    s = (s + s.T) / 2.0
+    gsg = r + gamma.T @ s @ gamma
+    k = np.linalg.solve(gsg, gamma.T @ s @ phi)
+    poles = np.linalg.eigvals(phi - gamma @ k)
+    rho = float(np.max(np.abs(poles)))
+    if not rho < 1.0:
+        raise DesignError(
+            f"the Riccati solution is not stabilizing (largest closed-loop |z| = {rho:.6g}); "
+            "is a mode on the unit circle unweighted in Q?"
+        )
+    res = phi.T @ s @ phi - s - phi.T @ s @ gamma @ np.linalg.solve(gsg, gamma.T @ s @ phi) + q
+    residual = float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(s))))
+    return LQRSolution(K=k, S=s, poles=poles, residual=residual)
+
+
+# --------------------------------------------------------------------------- poles
+
+
+@dataclass(frozen=True)
+class PoleInfo:
+    """A closed-loop pole and its continuous-time equivalent.
+
+    Attributes
+    ----------
+    z : complex
+        Pole in the z-plane.
+    s : complex
+        :math:`s = \\ln(z) / T_s` [rad/s], principal branch
+        (:math:`-\\pi/T_s < \\mathrm{Im}\\, s \\le \\pi/T_s`).
+    wn : float
+        Natural frequency :math:`|s|` [rad/s].
+    zeta : float
+        Damping ratio :math:`-\\mathrm{Re}(s) / |s|`.
+    tau : float
+        Time constant :math:`-1/\\mathrm{Re}(s)` [s]; ``inf`` for
+        :math:`|z| = 1`, negative for :math:`|z| > 1`.
+
+    Notes
+    -----
+    A pole on the negative real axis (:math:`z = -|z|`) has no continuous
+    equivalent with real coefficients; the principal logarithm places it at the
+    Nyquist frequency, :math:`s = \\ln|z|/T_s + j\\pi/T_s`, so
+    :math:`\\omega_n \\ge \\pi/T_s` and :math:`\\zeta < 1` (oscillation with
+    period :math:`2 T_s`).  A pole at :math:`z = 0` (dead-beat) is reported as
+    :math:`s = -\\infty`, :math:`\\omega_n = \\infty`, :math:`\\zeta = 1`,
+    :math:`\\tau = 0`.
+    """
+
+    z: complex
+    s: complex
+    wn: float
+    zeta: float
+    tau: float
+
+
+def pole_info(poles: Sequence[complex] | np.ndarray, Ts: float) -> tuple[PoleInfo, ...]:
+    """Continuous-time equivalents :math:`s = \\ln(z)/T_s` of z-plane poles.
+
+    See :class:`PoleInfo` for the conventions at :math:`z \\le 0`.
+    """
+    out = []
+    for zc in np.asarray(poles, dtype=complex).ravel():
+        z = complex(zc)
+        if z == 0:
+            out.append(PoleInfo(z=z, s=complex(-math.inf, 0.0), wn=math.inf, zeta=1.0, tau=0.0))
+            continue
+        s = cmath.log(z) / Ts
+        if z.imag == 0.0 and z.real < 0.0:
+            s = complex(s.real, math.pi / Ts)  # the branch cut: take +j*pi/Ts
+        wn = abs(s)
+        zeta = -s.real / wn if wn > 0.0 else 1.0
+        tau = -1.0 / s.real if s.real != 0.0 else math.inf
+        out.append(PoleInfo(z=z, s=s, wn=wn, zeta=zeta, tau=tau))
+    return tuple(out)
+
+
+def _sort_poles(poles: np.ndarray) -> np.ndarray:
+    """Slowest (largest |z|) first, conjugate pairs positive imaginary part first."""
+    poles = np.asarray(poles, dtype=complex)
+    order = sorted(range(poles.size), key=lambda i: (-round(abs(poles[i]), 12), -poles[i].imag))
+    return poles[order]
+
+
+# --------------------------------------------------------------------------- margins
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Stability margins of the discrete loop broken at the plant input.
+
+    Loop transfer :math:`L(z) = K (zI - \\Phi)^{-1} \\Gamma` (for the integral
+    design :math:`K_e`, :math:`\\Phi_e`, :math:`\\Gamma_e`); the closed loop is
+    :math:`\\Phi - k \\Gamma K` for a gain factor :math:`k`.
+
+    Attributes
+    ----------
+    gain_min, gain_max : float
+        The closed loop is stable for every :math:`k \\in (g_{min}, g_{max})`
+        (the interval containing :math:`k = 1`).  For an open-loop unstable
+        plant ``gain_min > 0``; ``gain_max`` may be ``inf``.
+    phase_deg : float
+        Phase margin [deg]: the smallest :math:`|\\angle(-L(e^{j\\omega}))|` over
+        all unit-gain crossings :math:`|L| = 1`; ``inf`` if there is none.
+    phase_crossover_hz : float or None
+        Frequency [Hz] of the crossing where ``phase_deg`` is attained
+        (:math:`\\omega / (2\\pi T_s)`, :math:`\\omega` in rad/sample).
+    disk_alpha : float
+        Symmetric (skew :math:`\\sigma = 0`) disk margin
+        :math:`\\alpha = 1 / \\|(S - T)/2\\|_\\infty`, :math:`S = 1/(1+L)`,
+        :math:`T = L/(1+L)`: the loop stays stable for every multiplicative
+        perturbation :math:`f = (1 + \\delta/2)/(1 - \\delta/2)`,
+        :math:`|\\delta| < \\alpha`.
+    disk_gain_min, disk_gain_max : float
+        :math:`(1 - \\alpha/2)/(1 + \\alpha/2)` and
+        :math:`(1 + \\alpha/2)/(1 - \\alpha/2)` (``0`` and ``inf`` when
+        :math:`\\alpha \\ge 2`).
+    disk_phase_deg : float
+        :math:`2 \\arctan(\\alpha/2)` [deg].
+    """
+
+    gain_min: float
+    gain_max: float
+    phase_deg: float
+    phase_crossover_hz: float | None
+    disk_alpha: float
+    disk_gain_min: float
+    disk_gain_max: float
+    disk_phase_deg: float
+
+
+def _loop_response(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """L(e^{jw}) = K (e^{jw} I - Phi)^{-1} Gamma for each w [rad/sample]; inf at poles."""
+    n = phi.shape[0]
+    z = np.exp(1j * np.asarray(w, dtype=float))
+    mats = z[:, None, None] * np.eye(n)[None, :, :] - phi[None, :, :]
+    rhs = np.broadcast_to(gamma.astype(complex), (z.size, n, 1))
+    try:
+        x = np.linalg.solve(mats, rhs)
+        out = (k.astype(complex) @ x)[:, 0, 0]
+        if np.all(np.isfinite(out)):
+            return out
+    except np.linalg.LinAlgError:
+        pass
+    # some z is (numerically) an eigenvalue of Phi: L is infinite there
+    out = np.full(z.shape, complex(math.inf, 0.0))
+    ok = np.linalg.cond(mats) < 1e13
+    if np.any(ok):
+        out[ok] = (k.astype(complex) @ np.linalg.solve(mats[ok], rhs[ok]))[:, 0, 0]
+    return out
+
+
+def _loop_response_eig(w: np.ndarray, poles_cl: np.ndarray, poles_ol: np.ndarray) -> np.ndarray:
+    """L(e^{jw}) from eigenvalues: ``1 + L(z) = det(zI - Phi + Gamma K) / det(zI - Phi)``.
+
+    The matrix determinant lemma for the rank-one loop, so that
+    :math:`L = \\prod_i (z - \\lambda^{cl}_i)/(z - \\lambda^{ol}_i) - 1`: ``n`` complex
+    multiplications per frequency instead of an ``n x n`` solve; ``inf`` at open-loop poles.
+    """
+    z = np.exp(1j * np.asarray(w, dtype=float))
+    ratio = np.ones(z.shape, complex)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for lc, lo in zip(poles_cl, poles_ol, strict=True):
+            ratio *= (z - lc) / (z - lo)
+        out = ratio - 1.0
+    return np.where(np.isfinite(out), out, complex(math.inf, 0.0))
+
+
+def _spectral_radius(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray, gain: complex) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(phi - gain * (gamma @ k)))))
+
+
+def _frequency_grid() -> np.ndarray:
+    """Dense grid on (0, pi] rad/sample, geometric near 0 where the loop has poles."""
+    return np.unique(
+        np.concatenate([np.geomspace(1e-6, np.pi, 6001), np.linspace(0, np.pi, 6001)[1:]])
+    )
+
+
+def bracketed_root(fun, a: float, b: float, *, xtol: float = 1e-15,
+                   rtol: float = 4 * np.finfo(float).eps, maxiter: int = 200) -> float:
+    """A root of ``fun`` in ``[a, b]``, where ``fun(a)`` and ``fun(b)`` differ in sign.
+
+    Brent's method (Brent 1973, *Algorithms for Minimization without Derivatives*, ch. 4;
+    the ``zeroin`` algorithm): inverse quadratic interpolation or secant steps, with a
+    bisection whenever they would leave the bracket or converge too slowly, so it never
+    needs more than about ``log2((b - a)/xtol)^2`` evaluations.  Stops when the bracket is
+    narrower than ``2 (xtol + rtol |x|)``.  Replaces ``scipy.optimize.brentq`` (whose import
+    alone costs ~0.16 s) with the same algorithm and tolerances.
+
+    Raises
+    ------
+    ValueError
+        If ``fun(a)`` and ``fun(b)`` have the same (non-zero) sign.
+    """
+    fa, fb = float(fun(a)), float(fun(b))
+    if fa == 0.0:
+        return float(a)
+    if fb == 0.0:
+        return float(b)
+    if (fa > 0.0) == (fb > 0.0):
+        raise ValueError(f"bracketed_root: f(a) = {fa:g} and f(b) = {fb:g} have the same sign")
+    c, fc = a, fa
+    d = e = b - a
+    for _ in range(maxiter):
+        if (fb > 0.0) == (fc > 0.0):  # keep the root between b and c
+            c, fc = a, fa
+            d = e = b - a
+        if abs(fc) < abs(fb):  # b is the best estimate
+            a, b, c = b, c, b
+            fa, fb, fc = fb, fc, fb
+        tol = 2.0 * np.finfo(float).eps * abs(b) + 0.5 * xtol + 0.5 * rtol * abs(b)
+        m = 0.5 * (c - b)
+        if abs(m) <= tol or fb == 0.0:
+            return float(b)
+        if abs(e) >= tol and abs(fa) > abs(fb):
+            s = fb / fa
+            if a == c:  # secant
+                p, q = 2.0 * m * s, 1.0 - s
+            else:  # inverse quadratic interpolation
+                q, r = fa / fc, fb / fc
+                p = s * (2.0 * m * q * (q - r) - (b - a) * (r - 1.0))
+                q = (q - 1.0) * (r - 1.0) * (s - 1.0)
+            if p > 0.0:
+                q = -q
+            else:
+                p = -p
+            if 2.0 * p < min(3.0 * m * q - abs(tol * q), abs(e * q)):
+                e, d = d, p / q
+            else:
+                d = e = m  # bisection
+        else:
+            d = e = m
+        a, fa = b, fb
+        b += d if abs(d) > tol else (tol if m > 0 else -tol)
+        fb = float(fun(b))
+    return float(b)
+
+
+def golden_max(fun, a: float, b: float, *, xtol: float = 1e-13) -> tuple[float, float]:
+    """``(x, fun(x))`` at a maximum of ``fun`` on ``[a, b]`` by golden-section search.
+
+    Converges to a local maximum (the global one for a unimodal ``fun``), shrinking the
+    interval by 0.618 per evaluation until it is narrower than ``xtol``; the endpoints
+    are not evaluated.
+    """
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - invphi * (b - a), a + invphi * (b - a)
+    fc, fd = fun(c), fun(d)
+    while b - a > xtol:
+        if fc > fd:
+            b, d, fd = d, c, fc
+            c = b - invphi * (b - a)
+            fc = fun(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + invphi * (b - a)
+            fd = fun(d)
+        if b - a <= xtol or c >= d:
+            break
+    return (c, fc) if fc > fd else (d, fd)
+
+
+def _root_near(fun, a: float, b: float) -> float:
+    """The root in ``[a, b]`` of a sign change seen on the grid; when a point evaluation
+    does not confirm it (round-off at a value ~1e-16, e.g. L real at z = -1, where the
+    vectorized and the scalar exp differ in the last bit), the endpoint nearer zero."""
+    fa, fb = float(fun(a)), float(fun(b))
+    if fa == 0.0 or fb == 0.0 or (fa > 0.0) != (fb > 0.0):
+        return bracketed_root(fun, a, b, xtol=1e-15)
+    return a if abs(fa) <= abs(fb) else b
+
+
+def _refine_roots(fun, w: np.ndarray, vals: np.ndarray) -> list[float]:
+    """Roots of ``fun`` bracketed by the sign changes of ``vals`` on the grid ``w``."""
+    roots = []
+    finite = np.isfinite(vals)
+    for i in range(len(w) - 1):
+        if not (finite[i] and finite[i + 1]):
+            continue
+        a, b = vals[i], vals[i + 1]
+        if a == 0.0:
+            roots.append(float(w[i]))
+        elif a * b < 0.0:
+            roots.append(_root_near(fun, float(w[i]), float(w[i + 1])))
+    if finite[-1] and vals[-1] == 0.0:
+        roots.append(float(w[-1]))
+    return roots
+
+
+def _real_loop_frequencies(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray) -> list[float]:
+    """Frequencies in [0, pi] where L(e^{jw}) is real, from an exact polynomial identity.
+
+    With :math:`a(z) = \\det(zI - \\Phi)` and :math:`b(z) = \\det(zI - \\Phi + \\Gamma K) - a(z)`
+    (so that :math:`L = b/a`), :math:`L` is real on the unit circle where
+    :math:`a(z) \\bar b(z) - \\bar a(z) b(z) = 0`; using :math:`\\bar z = 1/z` this is
+    :math:`p(z) = a(z)\\, z^n b(1/z) - z^n a(1/z)\\, b(z) = 0`.  The roots of ``p`` on the unit
+    circle complement the grid search (they cannot be missed between grid points).  The
+    roots of ``p`` are ill-conditioned when the open-loop poles cluster near :math:`z = 1`
+    (slow sampling of slow modes), so roots within 1e-3 of the circle are only seeds: the
+    caller refines them on the circle.
+    """
+    a = np.poly(phi)
+    b = np.poly(phi - gamma @ k) - a
+    p = np.polysub(np.polymul(a, b[::-1]), np.polymul(a[::-1], b))
+    if not np.any(p):
+        return []
+    p = np.trim_zeros(p / np.max(np.abs(p)), "f")
+    if p.size < 2:
+        return []
+    roots = np.roots(p)
+    on_circle = roots[np.abs(np.abs(roots) - 1.0) < 1e-3]
+    return sorted({float(abs(np.angle(z))) for z in on_circle})
+
+
+def loop_margins(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Ts: float) -> Margins:
+    """Gain, phase and disk margins of the state-feedback loop broken at the input.
+
+    Parameters
+    ----------
+    Phi : array_like, shape (n, n)
+    Gamma : array_like, shape (n, 1)
+    K : array_like, shape (1, n) or (n,)
+        Gain of ``u = -K x``; ``Phi - Gamma K`` must be stable.
+    Ts : float
+        Sample period [s] (only to express frequencies in Hz).
+
+    Returns
+    -------
+    Margins
+
+    Notes
+    -----
+    *Gain interval (exact).*  The loop is rank one, so with a gain factor
+    :math:`k` the characteristic polynomial is :math:`a(z) + k\\, b(z)`,
+    :math:`a = \\det(zI - \\Phi)`, :math:`b = a L`.  A root crosses the unit
+    circle only at a :math:`z = e^{j\\omega}` where :math:`k = -1/L(z)` is real
+    and positive, i.e. where the phase of :math:`L` is 180 deg, or at
+    :math:`z = 1` when :math:`a(1) = 0` (:math:`k = 0`).  Those frequencies are
+    bracketed by sign changes of :math:`\\sin\\angle L(e^{j\\omega})` on a dense
+    grid (including :math:`z = \\pm 1`) and refined with Brent's method; the
+    candidate gains :math:`-1/L` split :math:`(0, \\infty)` into intervals with
+    a constant number of unstable roots, and the one containing :math:`k = 1`
+    is returned.  No gain sweep is involved.
+
+    *Phase margin.*  Unit-gain crossings are bracketed by sign changes of
+    :math:`\\log|L|` on the same grid and refined with Brent's method.
+
+    *Disk margin.*  :math:`\\max_\\omega |(1 - L)/(2(1 + L))|` is located on the
+    grid and refined with a bounded scalar maximization.
+    """
+    phi = _matrix("Phi", Phi, (None, None))
+    n = phi.shape[0]
+    gamma = _matrix("Gamma", Gamma, (n, 1))
+    k = _matrix("K", K, (1, n))
+    ts = float(Ts)
+    poles_cl = np.linalg.eigvals(phi - gamma @ k)
+    rho1 = float(np.max(np.abs(poles_cl)))
+    if not rho1 < 1.0:
+        raise DesignError(f"margins: the closed loop is not stable (largest |z| = {rho1:.6g})")
+    poles_ol = np.linalg.eigvals(phi)
+
+    w = _frequency_grid()
+    L = _loop_response_eig(w, poles_cl, poles_ol)
+
+    def loop_at(x: float) -> complex:
+        return complex(_loop_response_eig(np.array([x]), poles_cl, poles_ol)[0])
+
+    # --- gain interval: frequencies where L is real and negative
+    def sin_phase(x: float) -> float:
+        v = loop_at(x)
+        return v.imag / abs(v) if np.isfinite(v) and v != 0 else 0.0
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sp = np.where(np.isfinite(L) & (L != 0), L.imag / np.abs(L), np.nan)
+    seeds = []
+    for w0 in _real_loop_frequencies(phi, gamma, k):
+        lo, hi = max(w0 * (1 - 1e-2), 1e-9), min(w0 * (1 + 1e-2), math.pi)
+        if hi > lo and sin_phase(lo) * sin_phase(hi) < 0.0:
+            seeds.append(_root_near(sin_phase, lo, hi))
+    candidates = [0.0]
+    for x in _refine_roots(sin_phase, w, sp) + seeds + [0.0, math.pi]:
+        v = loop_at(x)
+        if not np.isfinite(v):
+            continue  # a pole of L on the unit circle: k = 0, already a candidate
+        if v.real < 0.0 and abs(v.imag) <= 1e-6 * abs(v):
+            candidates.append(-1.0 / v.real)
+    candidates = sorted(c for c in candidates if c >= 0.0)
+    below = [c for c in candidates if c < 1.0]
+    above = [c for c in candidates if c > 1.0]
+    gain_min = max(below) if below else 0.0
+    gain_max = min(above) if above else math.inf
+
+    # --- phase margin: unit-gain crossings
+    def log_mag(x: float) -> float:
+        return math.log(abs(loop_at(x)))
+
+    with np.errstate(divide="ignore"):
+        lm = np.log(np.abs(L))
+    best_pm, best_w = math.inf, None
+    for x in _refine_roots(log_mag, w, lm):
+        pm = abs(math.degrees(cmath.phase(-loop_at(x))))
+        if pm < best_pm:
+            best_pm, best_w = pm, x
+    crossover_hz = None if best_w is None else best_w / (2.0 * math.pi * ts)
+
+    # --- symmetric disk margin
+    def half_s_minus_t(v: np.ndarray) -> np.ndarray:
+        v = np.asarray(v, dtype=complex)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.abs((1.0 - v) / (2.0 * (1.0 + v)))
+        return np.where(np.isinf(v), 0.5, out)  # L -> inf: (S - T)/2 -> -1/2
+
+    m = half_s_minus_t(L)
+    i = int(np.nanargmax(m))
+    peak = float(m[i])
+    lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
+    if hi > lo:
+        _, best = golden_max(lambda x: float(half_s_minus_t(np.array([loop_at(x)]))[0]),
+                             float(lo), float(hi), xtol=1e-13)
+        peak = max(peak, best)
+    # the endpoints z = 1 and z = -1
+    for x in (0.0, math.pi):
+        peak = max(peak, float(half_s_minus_t(np.array([loop_at(x)]))[0]))
+    alpha = 1.0 / peak if peak > 0 else math.inf
+    if alpha >= 2.0:
+        dg_min, dg_max = 0.0, math.inf
+    else:
+        dg_min = (1.0 - alpha / 2.0) / (1.0 + alpha / 2.0)
+        dg_max = (1.0 + alpha / 2.0) / (1.0 - alpha / 2.0)
+    disk_phase = math.degrees(2.0 * math.atan(alpha / 2.0))
+
+    return Margins(
+        gain_min=float(gain_min),
+        gain_max=float(gain_max),
+        phase_deg=float(best_pm),
+        phase_crossover_hz=crossover_hz,
+        disk_alpha=float(alpha),
+        disk_gain_min=float(dg_min),
+        disk_gain_max=float(dg_max),
+        disk_phase_deg=float(disk_phase),
+    )
+
+
+# --------------------------------------------------------------------------- design
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """A balance and position controller.
+
+    ``eq=False``: fields are arrays; compare them with ``numpy.allclose``.
+
+    Attributes
+    ----------
+    Ts : float
+        Sample period [s].
+    Phi : ndarray, shape (4, 4)
+    Gamma : ndarray, shape (4, 1)
+        ZOH model, input [V].
+    H : ndarray, shape (4,)
+        Output row, ``y = H x = gamma``.
+    K : ndarray, shape (4,)
+        State gain [V/rad, V/rad, V/(rad/s), V/(rad/s)].
+    Ki : float or None
+        Integral gain [V/(rad sample)]; ``None`` without integral action.
+    Nx : ndarray, shape (4,)
+        State feedforward [per rad of set-point].
+    Nu : float
+        Input feedforward [V/rad].
+    integral : bool
+    poles : ndarray of complex, shape (5,) or (4,)
+        Closed-loop poles, slowest first: eigenvalues of
+        :math:`\\Phi_e - \\Gamma_e K_e` (integral) or :math:`\\Phi - \\Gamma K`.
+    pole_info : tuple of PoleInfo
+        Continuous equivalents of ``poles``, same order.
+    margins : Margins
+    weights : Weights
+    dare_residual : float
+        Relative residual of the DARE that was solved.
+    Phi_e : ndarray, shape (5, 5) or None
+    Gamma_e : ndarray, shape (5, 1) or None
+        Augmented model (``None`` for the nominal design).
+    """
+
+    Ts: float
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    H: np.ndarray
+    K: np.ndarray
+    Ki: float | None
+    Nx: np.ndarray
+    Nu: float
+    integral: bool
+    poles: np.ndarray
+    pole_info: tuple[PoleInfo, ...]
+    margins: Margins
+    weights: Weights
+    dare_residual: float
+    Phi_e: np.ndarray | None
+    Gamma_e: np.ndarray | None
+
+
+def _readonly(a: np.ndarray | None) -> np.ndarray | None:
+    if a is None:
+        return None
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
+
+
+def design_lqr(
+    A: np.ndarray, B: np.ndarray, *, Ts: float, weights: Weights, integral: bool = True
+) -> Design:
+    """Discretize the robot model and design the LQR balance and position controller.
+
+    Parameters
+    ----------
+    A : array_like, shape (4, 4)
+        Continuous state matrix, state ``[gamma, theta, gamma_dot, theta_dot]``.
+    B : array_like, shape (4, 1) or (4,)
+        Continuous input matrix, input the armature voltage [V].
+    Ts : float
+        Sample period [s] (the handout uses 0.01 s).
+    weights : Weights
+        ``weights.qi`` must be a number when ``integral`` is true.
+    integral : bool
+        Integral action on the position error (handout's robust tracking).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    InputError
+        Mis-shaped or non-finite ``A``/``B``, bad ``Ts``.
+    DesignError
+        Inconsistent weights, or the LQR problem has no stabilizing solution.
+    """
+    a = np.array(A, dtype=float) if not isinstance(A, np.ndarray) else A
+    if np.shape(a) != (_N_STATES, _N_STATES):
+        raise InputError(f"A: expected shape (4, 4), got shape {np.shape(a)}")
+    b = np.array(B, dtype=float) if not isinstance(B, np.ndarray) else B
+    if np.shape(b) not in ((_N_STATES, 1), (_N_STATES,)):
+        raise InputError(
+            f"B: expected shape (4, 1) to match A with shape (4, 4), got shape {np.shape(b)}"
+        )
+    if len(weights.q) not in (_N_STATES, _N_STATES ** 2):
+        raise DesignError(f"weights.q: expected 4 or 16 entries, got {len(weights.q)}")
+    if integral and weights.qi is None:
+        raise DesignError("weights.qi: the integral design needs a weight on x_I, got None")
+    if not integral and weights.qi is not None:
+        raise DesignError("weights.qi: must be None for a design without integral action")
+
+    # exact ZOH, the batched (scipy-free) expm of the sweep; discretize.zoh checks Ts
+    ts = _check_ts(Ts)
+    a = _as_real_matrix("A", a)
+    b = _as_real_matrix("B", b, vector_as_column=True)
+    phi_b, gamma_b = zoh_batch(a, b, [ts])
+    d = Discrete(Phi=phi_b[0], Gamma=gamma_b[0], Ts=ts)
+    phi, gamma = np.array(d.Phi), np.array(d.Gamma)
+    h = np.array([[1.0, 0.0, 0.0, 0.0]])
+    nx, nu = feedforward(phi, gamma, h)
+    q = weights.Q
+    r = np.array([[float(weights.r)]])
+
+    if integral:
+        phi_e, gamma_e = augment(phi, gamma, h)
+        q_e = np.zeros((_N_STATES + 1, _N_STATES + 1))
+        q_e[0, 0] = float(weights.qi)
+        q_e[1:, 1:] = q
+        sol = dlqr(phi_e, gamma_e, q_e, r)
+        k_row = sol.K[0]
+        ki: float | None = float(k_row[0])
+        k = k_row[1:].copy()
+        margins = loop_margins(phi_e, gamma_e, sol.K, d.Ts)
+    else:
+        phi_e = gamma_e = None
+        sol = dlqr(phi, gamma, q, r)
+        ki = None
+        k = sol.K[0].copy()
+        margins = loop_margins(phi, gamma, sol.K, d.Ts)
+
+    poles = _sort_poles(sol.poles)
+    return Design(
+        Ts=d.Ts,
+        Phi=_readonly(phi),
+        Gamma=_readonly(gamma),
+        H=_readonly(h[0]),
+        K=_readonly(k),
+        Ki=ki,
+        Nx=_readonly(nx),
+        Nu=nu,
+        integral=bool(integral),
+        poles=_readonly(poles),
+        pole_info=pole_info(poles, d.Ts),
+        margins=margins,
+        weights=weights,
+        dare_residual=sol.residual,
+        Phi_e=_readonly(phi_e),
+        Gamma_e=_readonly(gamma_e),
+    )
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _json_float(x: float | None) -> float | None:
+    """A JSON-safe float: ``inf``/``nan`` (not valid JSON) become ``None``, ``-0.0`` is ``0.0``."""
+    if x is None:
+        return None
+    x = float(x) + 0.0
+    return x if math.isfinite(x) else None
+
+
+def _f(x: float) -> float:
+    """A finite float for JSON, ``-0.0`` normalized to ``0.0``."""
+    return float(x) + 0.0
+
+
+def _rows(a: np.ndarray) -> list:
+    return (np.asarray(a, dtype=float) + 0.0).tolist()
+
+
+def margins_to_dict(mg: Margins) -> dict:
+    """JSON-ready margins (``null`` for infinite values)."""
+    return {
+        "gain_min": _json_float(mg.gain_min),
+        "gain_max": _json_float(mg.gain_max),
+        "phase_deg": _json_float(mg.phase_deg),
+        "phase_crossover_hz": _json_float(mg.phase_crossover_hz),
+        "disk": {
+            "alpha": _json_float(mg.disk_alpha),
+            "gain_min": _json_float(mg.disk_gain_min),
+            "gain_max": _json_float(mg.disk_gain_max),
+            "phase_deg": _json_float(mg.disk_phase_deg),
+        },
+    }
+
+
+def design_to_dict(design: Design) -> dict:
+    """A JSON-ready dictionary of a design (plain lists, floats and ``None``).
+
+    Keys: ``Ts``, ``Phi`` (4x4), ``Gamma`` (4x1 nested list), ``H`` (list of 4),
+    ``K`` (list of 4), ``Ki`` (number or null), ``Nx`` (list of 4), ``Nu``,
+    ``poles`` (list of ``[re, im]``), ``pole_info`` (list of dicts ``z_re``,
+    ``z_im``, ``wn``, ``zeta``, ``tau``), ``margins`` (``gain_min``,
+    ``gain_max``, ``phase_deg``, ``disk``: ``alpha``, ``gain_min``,
+    ``gain_max``, ``phase_deg``), ``weights`` (``q``, ``qi``, ``r``),
+    ``dare_residual``, ``integral``, ``state_order``, ``control_law``.
+
+    Infinite values (``inf`` is not valid JSON), e.g. an unbounded
+    ``gain_max`` or no unit-gain crossing, are encoded as ``null``.
+    The augmented matrices are not included: they follow from ``Phi``,
+    ``Gamma`` and ``H``.
+    """
+    mg = design.margins
+    return {
+        "Ts": _f(design.Ts),
+        "Phi": _rows(design.Phi),
+        "Gamma": _rows(design.Gamma),
+        "H": _rows(design.H),
+        "K": _rows(design.K),
+        "Ki": None if design.Ki is None else _f(design.Ki),
+        "Nx": _rows(design.Nx),
+        "Nu": _f(design.Nu),
+        "poles": [[_f(p.real), _f(p.imag)] for p in design.poles],
+        "pole_info": [
+            {
+                "z_re": _f(p.z.real),
+                "z_im": _f(p.z.imag),
+                "wn": _json_float(p.wn),
+                "zeta": _json_float(p.zeta),
+                "tau": _json_float(p.tau),
+            }
+            for p in design.pole_info
+        ],
+        "margins": margins_to_dict(mg),
+        "weights": {
+            "q": [_f(v) for v in design.weights.q],
+            "qi": None if design.weights.qi is None else _f(design.weights.qi),
+            "r": _f(design.weights.r),
+        },
+        "dare_residual": _f(design.dare_residual),
+        "integral": bool(design.integral),
+        "state_order": list(STATE_ORDER),
+        "control_law": _LAW_INTEGRAL if design.integral else _LAW_NOMINAL,
+    }
+
+
+def _num(x: float | None, spec: str = ".6g") -> str:
+    if x is None:
+        return "n/a"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    if x == 0:
+        x = 0.0  # no "-0"
+    return format(x, spec)
+
+
+def _clean(x: float) -> float:
+    """Round-off below 1e-12 to 0 so that exact structural zeros print the same everywhere."""
+    return 0.0 if abs(float(x)) < 1e-12 else float(x)
+
+
+def _fmt_z(z: complex) -> str:
+    z = complex(z)
+    sign = "-" if z.imag < 0 else "+"
+    return f"{_num(z.real, '.6f')} {sign} {_num(abs(z.imag), '.6f')}j"
+
+
+def render_design(design: Design) -> str:
+    """A deterministic, human-readable summary of a design (no trailing spaces).
+
+    Sections: controller (sample period, law), weights, gains with units,
+    feedforward, closed-loop poles (z, |z|, wn, zeta, tau), margins.  Numbers use
+    fixed formats; round-off below 1e-12 in ``Nx``/``Nu`` prints as 0.
+    """
+    units = ("V/rad", "V/rad", "V/(rad/s)", "V/(rad/s)")
+    wt = design.weights
+    lines = [
+        heading("LQR balance and position controller"),
+        f"sample period Ts  = {_num(design.Ts)} s",
+        f"integral action   = {'yes' if design.integral else 'no'}",
+        f"state x           = [{', '.join(STATE_ORDER)}]; input u [V]; output y = gamma",
+        f"control law       = {_LAW_INTEGRAL if design.integral else _LAW_NOMINAL}",
+        "",
+        heading("Weights"),
+        (f"Q diag            = [{', '.join(_num(v) for v in wt.q)}]" if wt.diagonal else
+         "Q (full)          = " + "; ".join(", ".join(_num(v) for v in row) for row in wt.Q)),
+        f"qi                = {_num(wt.qi) if design.integral else 'n/a'}",
+        f"R                 = {_num(wt.r)}",
+        "",
+        heading("Gains"),
+    ]
+    for name, value, unit in zip(STATE_ORDER, design.K, units, strict=True):
+        lines.append(f"{'K[' + name + ']':<17} = {_num(float(value), '+.6e')} {unit}")
+    if design.integral:
+        lines.append(f"{'Ki':<17} = {_num(design.Ki, '+.6e')} V/(rad*sample)")
+    lines += [
+        "",
+        heading("Feedforward"),
+        f"Nx                = [{', '.join(_num(_clean(v)) for v in design.Nx)}]",
+        f"Nu                = {_num(_clean(design.Nu))} V/rad",
+        "",
+        heading("Closed-loop poles"),
+        table(
+            ["z", "|z|", "wn [rad/s]", "zeta", "tau [s]"],
+            [
+                [
+                    _fmt_z(p.z),
+                    _num(abs(p.z), ".6f"),
+                    _num(p.wn, ".5g"),
+                    _num(p.zeta, ".4f"),
+                    _num(p.tau, ".5g"),
+                ]
+                for p in design.pole_info
+            ],
+            align="rrrrr",
+        ),
+    ]
+    lines += [
+        "",
+        render_margins(design.margins, "Margins (state feedback, loop broken at the plant input)"),
+        f"DARE residual     = {_residual(design.dare_residual)}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def render_margins(mg: Margins, title: str) -> str:
+    """The margins as readable lines under ``title`` (no trailing newline)."""
+    at = "" if mg.phase_crossover_hz is None else f" at {_num(mg.phase_crossover_hz, '.4g')} Hz"
+    return "\n".join([
+        heading(title),
+        f"gain interval     = ({_num(mg.gain_min, '.4f')}, {_num(mg.gain_max, '.4f')})"
+        f" = ({_db(mg.gain_min)}, {_db(mg.gain_max)}) dB",
+        f"phase margin      = {_num(mg.phase_deg, '.2f')} deg{at}",
+        f"disk margin alpha = {_num(mg.disk_alpha, '.4f')}",
+        f"disk gain range   = ({_num(mg.disk_gain_min, '.4f')}, {_num(mg.disk_gain_max, '.4f')})"
+        f" = ({_db(mg.disk_gain_min)}, {_db(mg.disk_gain_max)}) dB",
+        f"disk phase        = +/-{_num(mg.disk_phase_deg, '.2f')} deg",
+    ])
+
+
+def _residual(x: float) -> str:
+    """Round-off level residuals print as a bound: the digits differ between BLAS builds."""
+    return "< 1e-10" if x < 1e-10 else _num(x, ".2e")
+
+
+def _db(k: float) -> str:
+    if k <= 0.0:
+        return "-inf"
+    if math.isinf(k):
+        return "inf"
+    return _num(20.0 * math.log10(k), "+.2f")

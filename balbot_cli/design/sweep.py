@@ -1,0 +1,983 @@
+"""Design sweeps: grids of weights and estimator settings -> batched designs -> metrics -> Pareto.
+
+A grid is a comma list (``"100,500,2000"``) or ``START:STOP:COUNT[:log]`` (COUNT points,
+ends included, uniform or geometric).  Keys not swept keep the parameter file's defaults.
+Every design gets (all in SI units, see :data:`COLUMNS`): ``K``, ``Ki``, the ideal
+closed-loop poles (largest ``|z|``, slowest time constant), ideal margins, and for the loop
+*as implemented* (plant + estimator + integrator, the command landing the robot's latency
+after the sampling instant, :func:`balbot_cli.design.loop.implemented_loop`): stability
+(:func:`balbot_cli.design.loop.verdict`'s ``stable``), margins, peak ``|S|`` and the reference
+scenarios of :mod:`balbot_cli.design.scenarios` on the linear loop: the 0.1 m position step ramped
+at ``[setpoints] speed`` as the firmware ramps it (rise time 10-90 %, overshoot, 2 %
+settling time, peak voltage), the 5 deg tilt recovery (2 % settling time, peak voltage) and
+the 1 V disturbance from 1 s (peak voltage); the largest motor voltage and ground force /
+load of the three.  From those, the ready-to-flash ``verdict`` of
+:func:`balbot_cli.design.readiness.readiness` (``ready`` / ``fragile`` / ``unstable``, the same
+floors of ``[requirements]``, voltage against the lowest battery voltage) and the floors
+that failed (``failed``: :data:`FLOORS` names, ``;``-separated in the CSV).
+
+The Pareto front is over (step settling time, peak voltage, -implemented phase margin),
+all minimized, among the **ready** designs only: a fragile or unstable design is never on
+it.
+
+The numerics are :mod:`balbot_cli.design.batch`: a Python loop runs over the distinct sample
+times and filters, never over designs.  The scenarios are one batched simulation of three
+responses per design (the tilt recovery, a unit set-point step and a unit disturbance
+step); the ramped step is the superposition of shifted unit-step responses (the ramp's
+increments), the disturbance the unit response shifted to 1 s.
+
+*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
+house into packages by stage; it goes to design/sweep: the grid and its base, the batched
+verdict (the reference scenarios, readiness.py's equations in batch), the Pareto front, and
+the CSV, JSON and plot output.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import io
+import itertools
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import OptionError
+from . import scenarios as _scenarios
+
+__all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "FLOORS", "REQUIREMENT_KEYS", "parse_grid",
+           "Sweep", "SweepResult", "SweepBase", "sweep_base", "run_sweep", "pareto_front",
+           "pareto_brute_force", "sweep_to_dict", "sweep_to_csv", "render_front", "plot_front",
+           "front_figure", "load_sweep_row", "STEP_M", "TILT_DEG", "HORIZON_S"]
+
+#: Sweepable keys, their CLI option, unit and whether they are integers.
+GRID_KEYS: dict[str, tuple[str, str, bool]] = {
+    "r": ("--r", "1/V^2", False),
+    "qi": ("--qi", "1/(rad*sample)^2", False),
+    "q_gamma": ("--q-gamma", "1/rad^2", False),
+    "q_theta": ("--q-theta", "1/rad^2", False),
+    "q_gamma_dot": ("--q-gamma-dot", "s^2/rad^2", False),
+    "q_theta_dot": ("--q-theta-dot", "s^2/rad^2", False),
+    "fc": ("--fc", "Hz", False),
+    "order": ("--order", "-", True),
+    "ts": ("--ts", "s", False),
+}
+#: More designs than this need an explicit confirmation (``--yes``).
+MAX_DESIGNS = 1_000_000
+STEP_M = _scenarios.STEP                     # position step [m]
+TILT_DEG = math.degrees(_scenarios.TILT)     # initial tilt of the recovery [deg]
+HORIZON_S = _scenarios.T_END                 # simulated horizon of the scenarios [s]
+_CHUNK = 64         # designs per scenario-simulation batch at 1,001 samples (cache-sized)
+
+#: ``[requirements]`` keys the verdict reads (SI: dB, rad, -, -, -, fraction, -, s).
+REQUIREMENT_KEYS = ("gain_margin_down", "gain_margin_up", "phase_margin", "disk_margin",
+                    "peak_sensitivity", "voltage_headroom", "friction", "settling_time")
+#: The floors of :func:`balbot_cli.design.readiness.readiness`, in its order, by the names the
+#: ``failed`` column uses (the requirement each one reads; settling has one per scenario).
+FLOORS = ("gain_margin_down", "gain_margin_up", "phase_margin", "disk_margin",
+          "peak_sensitivity", "voltage_headroom", "friction", "settling_time_tilt",
+          "settling_time_step")
+_LEVELS = ("ready", "fragile", "unstable")
+
+#: Per-design columns (name, unit), in CSV order.
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("index", "-"),
+    *((k, u) for k, (_, u, _) in GRID_KEYS.items()),
+    ("K_gamma", "V/rad"), ("K_theta", "V/rad"), ("K_gamma_dot", "V/(rad/s)"),
+    ("K_theta_dot", "V/(rad/s)"), ("Ki", "V/(rad*sample)"),
+    ("max_abs_z", "-"), ("slowest_tau", "s"),
+    ("gain_min", "-"), ("gain_max", "-"), ("phase_margin", "deg"), ("disk_alpha", "-"),
+    ("stable_implemented", "-"), ("spectral_radius_implemented", "-"),
+    ("gain_min_implemented", "-"), ("gain_max_implemented", "-"),
+    ("phase_margin_implemented", "deg"), ("disk_alpha_implemented", "-"),
+    ("peak_sensitivity_implemented", "-"),
+    ("rise_time", "s"), ("overshoot", "%"), ("settling_time", "s"), ("settling_time_tilt", "s"),
+    ("peak_voltage_step", "V"), ("peak_voltage_tilt", "V"), ("peak_voltage_disturbance", "V"),
+    ("peak_voltage", "V"), ("traction", "-"), ("verdict", "-"), ("failed", "-"),
+    ("pareto", "-"),
+)
+#: Text columns (the rest are numbers).
+_TEXT_COLUMNS = ("verdict", "failed")
+
+
+# --------------------------------------------------------------------------- grids
+def parse_grid(option: str, text: str, *, integer: bool = False) -> tuple[float, ...]:
+    """Values of one grid option: ``a,b,c`` or ``START:STOP:COUNT[:log]``.
+
+    Raises
+    ------
+    OptionError
+        Naming ``option``: not numbers, COUNT not an integer >= 1, a log grid with a
+        bound <= 0, non-integers for an integer option.
+    """
+    accepted = "a comma list of numbers or START:STOP:COUNT[:log]"
+    text = str(text).strip()
+    if ":" in text:
+        parts = [p.strip() for p in text.split(":")]
+        if len(parts) not in (3, 4) or (len(parts) == 4 and parts[3] != "log"):
+            raise OptionError(option, f"expected {accepted}, got {text!r}")
+        try:
+            start, stop = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise OptionError(option, f"expected numbers for START:STOP, got {text!r}") from None
+        try:
+            count = int(parts[2])
+        except ValueError:
+            raise OptionError(option, f"COUNT must be an integer >= 1, got {parts[2]!r}") from None
+        if count <= 0:
+            raise OptionError(option, f"COUNT must be an integer >= 1, got {count}")
+        if not (math.isfinite(start) and math.isfinite(stop)):
+            raise OptionError(option, f"START and STOP must be finite, got {text!r}")
+        if len(parts) == 4:
+            if start <= 0 or stop <= 0:
+                raise OptionError(option, f"a log grid needs START > 0 and STOP > 0, got {text!r}")
+            values = np.geomspace(start, stop, count)
+        else:
+            values = np.linspace(start, stop, count)
+        out = [float(v) for v in values]
+    else:
+        try:
+            out = [float(p) for p in text.split(",")]
+        except ValueError:
+            raise OptionError(option, f"expected {accepted}, got {text!r}") from None
+        if not all(math.isfinite(v) for v in out):
+            raise OptionError(option, f"expected finite numbers, got {text!r}")
+    if integer:
+        if not all(v == int(v) for v in out):
+            raise OptionError(option, f"expected integers, got {text!r}")
+        out = [int(v) for v in out]
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """The grid: swept keys -> values (other keys take the parameter file's defaults)."""
+
+    grids: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        return math.prod(len(v) for v in self.grids.values())
+
+
+@dataclass(frozen=True, eq=False)
+class SweepResult:
+    """Per-design ``columns`` (name -> array (N,); ``verdict`` and ``failed`` are text), the
+    swept ``grids``, the ``defaults`` of the unswept keys, the ``pareto`` indices, the
+    parameter file's own design (``baseline``: column name -> value), the ``latency`` [s]
+    the loops were built with, the ``requirements`` (SI) and lowest battery voltage
+    ``battery_low`` [V] of the verdict, and the warnings the filters raised."""
+
+    grids: dict[str, tuple[float, ...]]
+    defaults: dict[str, float]
+    columns: dict[str, np.ndarray]
+    pareto: np.ndarray
+    baseline: dict[str, float]
+    robot: str
+    params_sha256: str
+    warnings: tuple[str, ...] = ()
+    latency: float = 0.0
+    requirements: dict[str, float] = field(default_factory=dict)
+    battery_low: float = math.nan
+    setpoint_speed: float = math.inf
+
+    @property
+    def battery_limit(self) -> float:
+        """The voltage floor: ``voltage_headroom`` x the lowest battery voltage [V]."""
+        return float(self.requirements.get("voltage_headroom", math.nan) * self.battery_low)
+
+    @property
+    def size(self) -> int:
+        return int(self.columns["index"].size)
+
+
+@dataclass(frozen=True, eq=False)
+class SweepBase:
+    """What a sweep reads from a validated parameter file, as plain data (no pydantic): the
+    linear model, the defaults of every grid key, the estimator settings and what the
+    ready-to-flash verdict reads from the robot: ``latency`` [s] (:attr:`Robot.latency`),
+    ``requirements`` (:data:`REQUIREMENT_KEYS`, SI), ``setpoint_speed`` [m/s],
+    ``battery_low`` [V] (:func:`balbot_cli.design.readiness.lowest_battery`), ``total_mass`` [kg]
+    and ``lever`` [kg m] (``m_b l + 2 m_rot z_rot``, for the ground force).  The CLI caches
+    it (``cli_common.load_sweep_base_arg``), so a sweep of a cached file imports no schema.
+    ``warnings``: the file's plausibility messages, issued again on a cache hit."""
+
+    robot: str
+    source: str
+    params_sha256: str
+    defaults: dict[str, float]
+    A: np.ndarray
+    B: np.ndarray
+    gravity: float
+    wheel_radius: float
+    imu_height: float
+    method: str
+    velocity_window: float | int  # a time [s], or samples (int)
+    latency: float
+    requirements: dict[str, float]
+    setpoint_speed: float
+    battery_low: float
+    total_mass: float
+    lever: float
+    warnings: tuple[str, ...] = ()
+
+    def window_samples(self, ts: float) -> int:
+        """The real derivative's ``N_w`` at ``ts`` (``paramfile.window_samples``)."""
+        from ..robot.paramfile import window_samples
+
+        return window_samples(self.velocity_window, ts)
+
+    def tilt_filter(self, order: int, fc: float, ts: float):
+        """The complementary tilt filter of ``order`` at ``fc``, ``ts`` with the file's method,
+        refused when unstable (as ``pipeline.build_filter`` for a controller)."""
+        from ..errors import ParameterError
+        from ..estimate.filters import design_complementary, unstable_filter_message
+
+        tilt = design_complementary(order=order, Ts=ts, fc=fc, Tc=None, method=self.method)
+        if not tilt.stable:
+            raise ParameterError(
+                f"{self.source}: estimator.method: {unstable_filter_message(tilt, ts)}",
+                key="estimator.method", source=self.source)
+        return tilt
+
+    def to_json(self) -> str:
+        return json.dumps({"kind": "balbot-sweep-base", **{
+            k: (v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple)
+                else v) for k, v in vars(self).items()}})
+
+    @classmethod
+    def from_json(cls, text: str) -> SweepBase:
+        """Raises ``ValueError``/``KeyError``/``TypeError`` for text that is not one."""
+        d = json.loads(text)
+        if not isinstance(d, dict) or d.pop("kind", None) != "balbot-sweep-base":
+            raise ValueError("not a sweep base")
+        d["A"] = np.array(d["A"], dtype=float)
+        d["B"] = np.array(d["B"], dtype=float)
+        d["warnings"] = tuple(d["warnings"])
+        req = d["requirements"]
+        if not isinstance(req, dict) or set(req) != set(REQUIREMENT_KEYS):
+            raise ValueError("not a sweep base (requirements)")
+        d["requirements"] = {k: float(req[k]) for k in REQUIREMENT_KEYS}
+        return cls(**d)
+
+
+def sweep_base(params) -> SweepBase:
+    """The :class:`SweepBase` of a validated :class:`~balbot_cli.robot.params.ParamsFile`."""
+    from ..analysis.pipeline import build_model
+    from ..robot.params import plausibility
+    from .readiness import lowest_battery
+
+    model = build_model(params)
+    robot, plant = params.robot, model.plant
+    req = robot.requirements
+    return SweepBase(robot=robot.name, source=params.source, params_sha256=params.sha256,
+                     defaults=_defaults(params), A=np.array(model.linear.A, dtype=float),
+                     B=np.array(model.linear.B, dtype=float), gravity=float(plant.g),
+                     wheel_radius=float(plant.r), imu_height=float(robot.imu.position[2]),
+                     method=str(robot.estimator.method),
+                     velocity_window=robot.estimator.velocity_window,
+                     latency=float(robot.latency),
+                     requirements={k: float(getattr(req, k)) for k in REQUIREMENT_KEYS},
+                     setpoint_speed=float(robot.setpoints.speed),
+                     battery_low=float(lowest_battery(robot)),
+                     total_mass=float(plant.m_b + 2.0 * plant.m_w + 2.0 * plant.m_rot),
+                     lever=float(plant.mlz),
+                     warnings=tuple(plausibility(robot)))
+
+
+# --------------------------------------------------------------------------- Pareto
+def pareto_front(objectives: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the non-dominated rows of ``objectives`` (N, k), all minimized.
+
+    Up to 2,000 candidates: every pair at once in one broadcast comparison.  More: rows are
+    visited in lexicographic order; a row can only be dominated by one before it, so it is
+    compared with the front found so far.  Rows with a NaN are never on the front.
+    """
+    f = np.asarray(objectives, float)
+    ok = np.flatnonzero(np.all(np.isfinite(f), axis=1))
+    g = f[ok]
+    if ok.size <= 2000:
+        # [i, j]: g_j <= g_i in every objective and < in one (one 2-D pass per objective:
+        # several times faster than reducing an (N, N, k) array over its short last axis)
+        le = np.ones((g.shape[0], g.shape[0]), dtype=bool)
+        lt = np.zeros_like(le)
+        for col in g.T:
+            le &= col[None, :] <= col[:, None]
+            lt |= col[None, :] < col[:, None]
+        return ok[~np.any(le & lt, axis=1)]
+    order = np.lexsort(g.T[::-1])
+    front = np.empty(order.size, dtype=int)
+    fr = np.empty((order.size, f.shape[1]))
+    count = 0
+    for i in order:
+        p = g[i]
+        if count:
+            prev = fr[:count]
+            if np.any(np.all(prev <= p, axis=1) & np.any(prev < p, axis=1)):
+                continue
+        front[count], fr[count] = ok[i], p
+        count += 1
+    return np.sort(front[:count])
+
+
+def pareto_brute_force(objectives: np.ndarray) -> np.ndarray:
+    """The same front by the definition: every pair compared (O(N^2); for tests)."""
+    f = np.asarray(objectives, float)
+    ok = np.all(np.isfinite(f), axis=1)
+    out = []
+    for i in np.flatnonzero(ok):
+        dom = np.all(f[ok] <= f[i], axis=1) & np.any(f[ok] < f[i], axis=1)
+        if not dom.any():
+            out.append(int(i))
+    return np.array(out, dtype=int)
+
+
+def _objectives(cols: dict[str, np.ndarray]) -> np.ndarray:
+    """(step settling time, peak voltage, -implemented phase margin); NaN rows (never on the
+    front) for every design that is not ready."""
+    good = cols["verdict"] == "ready"
+    f = np.column_stack([cols["settling_time"], cols["peak_voltage"],
+                         -cols["phase_margin_implemented"]])
+    f[~good] = np.nan
+    return f
+
+
+# --------------------------------------------------------------------------- the sweep
+def _defaults(params) -> dict[str, float]:
+    from .lqr import bryson_weights
+
+    d, e = params.robot.design, params.robot.estimator
+    w = bryson_weights(gamma_max=d.gamma_max, theta_max=d.theta_max, u_max=d.u_max, rho=d.rho,
+                       integrator_weight=d.integrator_weight, integral=True)
+    return {"r": w.r, "qi": w.qi, "q_gamma": w.q[0], "q_theta": w.q[1], "q_gamma_dot": w.q[2],
+            "q_theta_dot": w.q[3], "fc": float(e.crossover), "order": int(e.order),
+            "ts": float(d.ts)}
+
+
+def _check_values(grids: dict[str, tuple[float, ...]]) -> None:
+    from .discretize import MAX_TS
+
+    for key, values in grids.items():
+        option = GRID_KEYS[key][0]
+        for v in values:
+            if key == "r" and not v > 0:
+                raise OptionError(option, f"expected values > 0, got {v:g}")
+            if key in ("qi", "q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot") and v < 0:
+                raise OptionError(option, f"expected values >= 0, got {v:g}")
+            if key == "ts" and not 0 < v <= MAX_TS:
+                raise OptionError(option, f"expected sample times 0 < Ts <= {MAX_TS:g} s,"
+                                  f" got {v:g}")
+            if key == "order" and v not in (1, 2, 3):
+                raise OptionError(option, f"expected filter orders 1, 2 or 3, got {v:g}")
+            if key == "fc" and not v > 0:
+                raise OptionError(option, f"expected crossover frequencies > 0 Hz, got {v:g}")
+
+
+def _check_latency(base: SweepBase, latency, all_ts) -> float:
+    """The latency the loops are built with [s]: ``latency`` (``--latency``) or the file's,
+    at most :data:`~balbot_cli.design.discretize.MAX_LATENCY_SAMPLES` periods of every swept Ts
+    (:func:`balbot_cli.design.discretize.checked_latency`, the rule of every loop)."""
+    from .discretize import checked_latency
+
+    return checked_latency(latency, base.latency, float(min(all_ts)), source=base.source)
+
+
+def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
+              progress: Callable[[int, int], None] | None = None,
+              latency: float | None = None) -> SweepResult:
+    """Design, analyse and rank every point of ``sweep`` (see the module docstring).
+
+    ``latency`` [s]: the command lands that long after the sampling instant (``None``: the
+    parameter file's ``[timing]``).  ``progress(done, total)`` is called as designs are
+    finished.  Designs whose Riccati equation has no stabilizing solution get NaN metrics
+    and are not stable (verdict ``unstable``).
+
+    Raises
+    ------
+    OptionError
+        A grid value out of range, more than :data:`MAX_DESIGNS` designs without
+        ``allow_large``, or ``--latency`` negative or longer than 10 sample periods.
+    ParameterError
+        The file's latency is longer than 10 periods of a swept sample time.
+    """
+    from . import batch as lb
+    from .discretize import Discrete, zoh_delayed
+    from .lqr import augment, feedforward
+
+    base = params if isinstance(params, SweepBase) else sweep_base(params)
+    grids = {k: tuple(v) for k, v in sweep.grids.items()}
+    _check_values(grids)
+    if sweep.size > MAX_DESIGNS and not allow_large:
+        raise OptionError("--yes", f"the grid has {sweep.size:,} designs (> {MAX_DESIGNS:,});"
+                          " give --yes to run it anyway")
+    defaults = base.defaults
+    keys = list(GRID_KEYS)
+    axes = [grids.get(k, (defaults[k],)) for k in keys]
+    table = np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(keys))
+    # the parameter file's own design goes last, through the same path
+    table = np.vstack([table, [defaults[k] for k in keys]])
+    col = {k: table[:, i] for i, k in enumerate(keys)}
+    n_all = table.shape[0]
+    A, B = base.A, base.B
+    h = np.array([[1.0, 0.0, 0.0, 0.0]])
+    all_ts = np.array(sorted(set(col["ts"].tolist())))  # (np.unique imports numpy.ma)
+    lat = _check_latency(base, latency, all_ts)
+
+    out = {name: np.full(n_all, np.nan) for name, _ in COLUMNS if name not in _TEXT_COLUMNS}
+    out["index"] = np.arange(n_all, dtype=float)
+    for k in keys:
+        out[k] = col[k].copy()
+    caught: list[str] = []
+    done = 0
+    phis, gammas = lb.zoh(A, B, all_ts)  # one batched expm for every distinct Ts
+    for j_ts, ts in enumerate(all_ts):
+        sel = np.flatnonzero(col["ts"] == ts)
+        d = Discrete(Phi=phis[j_ts], Gamma=gammas[j_ts], Ts=float(ts))
+        nx, nu = feedforward(d.Phi, d.Gamma, h)
+        phi_e, gamma_e = augment(d.Phi, d.Gamma, h)
+        q_e = np.zeros((sel.size, 5, 5))
+        for i, k in enumerate(("qi", "q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot")):
+            q_e[:, i, i] = col[k][sel]
+        r = col["r"][sel][:, None, None]
+        with np.errstate(all="ignore"):
+            x, conv = lb.dare(phi_e, gamma_e, q_e, r, strict=False)
+            lq = lb.lqr_from_dare(phi_e, gamma_e, q_e, r, x)
+        rho = np.max(np.abs(lq.poles), axis=1)
+        good = conv & (rho < 1.0) & np.all(np.isfinite(lq.K[:, 0, :]), axis=1)
+        ke = lq.K[:, 0, :]
+        out["Ki"][sel] = np.where(good, ke[:, 0], np.nan)
+        for j, name in enumerate(("K_gamma", "K_theta", "K_gamma_dot", "K_theta_dot")):
+            out[name][sel] = np.where(good, ke[:, j + 1], np.nan)
+        out["max_abs_z"][sel] = np.where(good, rho, np.nan)
+        with np.errstate(divide="ignore"):
+            out["slowest_tau"][sel] = np.where(good, -ts / np.log(rho), np.nan)
+        g_idx = sel[good]
+        if g_idx.size:
+            ol = np.linalg.eigvals(phi_e)
+            w = lb.frequency_grid()
+            m = lb.margins(lq.poles[good], ol, ts, w,
+                           lb.loop_grid(phi_e, gamma_e, lq.K[good][:, 0, :], w))
+            out["gain_min"][g_idx], out["gain_max"][g_idx] = m.gain_min, m.gain_max
+            out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
+        n_w = base.window_samples(float(ts))
+        ff = nu + ke[:, 1:] @ nx  # u = -K_L xi + (Nu + K Nx) r
+        delayed = zoh_delayed(A, B, float(ts), lat) if lat else None  # one per Ts
+        for order in sorted(set(col["order"][sel].tolist())):
+            for fc in sorted(set(col["fc"][sel].tolist())):
+                sub_mask = good & (col["order"][sel] == order) & (col["fc"][sel] == fc)
+                if not sub_mask.any():
+                    continue
+                tilt = base.tilt_filter(int(order), float(fc), float(ts))
+                caught.extend(tilt.warnings)
+                basis = lb.implemented_basis(d.Phi, d.Gamma, float(ts), tilt, n_w,
+                                             integral=True, A=A, B=B,
+                                             imu_height=base.imu_height,
+                                             gravity=base.gravity,
+                                             wheel_radius=base.wheel_radius,
+                                             latency=lat, delayed=delayed)
+                idx = sel[sub_mask]
+                kl = lb.implemented_gains(basis, ke[sub_mask])
+                a_cl = basis.Phi[None] - basis.Gamma[None] @ kl
+                cl = np.linalg.eigvals(a_cl)
+                radius = np.max(np.abs(cl), axis=1)
+                stable = radius < 1.0
+                out["spectral_radius_implemented"][idx] = radius
+                out["stable_implemented"][idx] = stable.astype(float)
+                s_idx = idx[stable]
+                if s_idx.size:
+                    ol = np.linalg.eigvals(basis.Phi)
+                    w = lb.frequency_grid()
+                    m = lb.margins(cl[stable], ol, ts, w,
+                                   lb.loop_grid(basis.Phi, basis.Gamma,
+                                                ke[sub_mask][stable], w, basis.M),
+                                   sensitivity=True)
+                    out["gain_min_implemented"][s_idx] = m.gain_min
+                    out["gain_max_implemented"][s_idx] = m.gain_max
+                    out["phase_margin_implemented"][s_idx] = m.phase_deg
+                    out["disk_alpha_implemented"][s_idx] = m.disk_alpha
+                    out["peak_sensitivity_implemented"][s_idx] = m.peak_sensitivity
+                    _scenario_metrics(out, s_idx, basis, kl[stable], ff[sub_mask][stable],
+                                      d.Gamma, float(ts), base)
+                done += idx.size
+                if progress is not None:
+                    progress(min(done, n_all), n_all)
+        if not good.all():
+            done += int((~good).sum())
+            if progress is not None:
+                progress(min(done, n_all), n_all)
+    out["stable_implemented"] = np.where(np.isnan(out["stable_implemented"]), 0.0,
+                                         out["stable_implemented"])
+    out["verdict"], out["failed"] = _verdicts(out, base)
+    grid_cols = {k: v[:-1] for k, v in out.items()}
+    pareto = pareto_front(_objectives(grid_cols))
+    grid_cols["pareto"] = np.zeros(n_all - 1)
+    grid_cols["pareto"][pareto] = 1.0
+    baseline = {k: (str(v[-1]) if k in _TEXT_COLUMNS else float(v[-1])) for k, v in out.items()}
+    baseline["pareto"] = math.nan
+    return SweepResult(grids=grids, defaults={k: defaults[k] for k in keys if k not in grids},
+                       columns=grid_cols, pareto=pareto, baseline=baseline,
+                       robot=base.robot, params_sha256=base.params_sha256,
+                       warnings=tuple(dict.fromkeys(caught)), latency=lat,
+                       requirements=dict(base.requirements), battery_low=base.battery_low,
+                       setpoint_speed=base.setpoint_speed)
+
+
+def _floor_values(cols: dict[str, np.ndarray], req: dict[str, float], battery_low: float):
+    """``(values, ok)`` (9, N) of the :data:`FLOORS` of every design, the numbers and
+    comparisons of :func:`balbot_cli.design.readiness.readiness` (NaN fails, as ``Floor.ok``)."""
+    g_min, g_max = cols["gain_min_implemented"], cols["gain_max_implemented"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        down = np.where(g_min > 0, -20.0 * np.log10(np.where(g_min > 0, g_min, 1.0)), math.inf)
+        up = np.where(np.isfinite(g_max), 20.0 * np.log10(np.where(np.isfinite(g_max),
+                                                                    g_max, 1.0)), math.inf)
+
+    def settled(t):  # not settled (NaN) fails: inf, as readiness
+        return np.where(np.isnan(t), math.inf, t)
+
+    rows = (  # (value, limit, "min" | "max") in FLOORS order
+        (down, req["gain_margin_down"], "min"),
+        (up, req["gain_margin_up"], "min"),
+        (cols["phase_margin_implemented"], math.degrees(req["phase_margin"]), "min"),
+        (cols["disk_alpha_implemented"], req["disk_margin"], "min"),
+        (cols["peak_sensitivity_implemented"], req["peak_sensitivity"], "max"),
+        (cols["peak_voltage"], req["voltage_headroom"] * battery_low, "max"),
+        (cols["traction"], req["friction"], "max"),
+        (settled(cols["settling_time_tilt"]), req["settling_time"], "max"),
+        (settled(cols["settling_time"]), req["settling_time"], "max"),
+    )
+    values = np.array([v for v, _, _ in rows])
+    with np.errstate(invalid="ignore"):
+        ok = np.array([(v >= lim) if kind == "min" else (v <= lim) for v, lim, kind in rows])
+    return values, ok
+
+
+def _verdicts(cols: dict[str, np.ndarray], base: SweepBase) -> tuple[np.ndarray, np.ndarray]:
+    """``verdict`` (ready / fragile / unstable) and ``failed`` (the failed :data:`FLOORS`,
+    ``;``-separated) of every design, without a loop over designs: the failed floors as a
+    bit mask, turned into text through a table of every mask."""
+    _, ok = _floor_values(cols, base.requirements, base.battery_low)
+    stable = cols["stable_implemented"] > 0
+    mask = np.zeros(stable.size, dtype=np.int64)
+    for bit, row in enumerate(ok):
+        mask |= (~row).astype(np.int64) << bit
+    mask[~stable] = 0
+    names = np.array([";".join(f for b, f in enumerate(FLOORS) if m >> b & 1)
+                      for m in range(1 << len(FLOORS))], dtype=object)
+    level = np.where(~stable, 2, np.where(mask > 0, 1, 0))
+    return np.array(_LEVELS, dtype=object)[level], names[mask]
+
+
+@functools.lru_cache(maxsize=64)
+def _scenario_plan(ts: float, speed: float, wheel_radius: float):
+    """``(samples, first, n_full, inc, rest, k_dist)`` of the reference scenarios at ``ts``:
+    the firmware's ramp of the step (:func:`balbot_cli.design.scenarios.ramp`, the list the verdict
+    uses) as a wheel-angle set-point, 0 before sample ``first`` (the firmware takes the
+    command at its slot), then ``n_full`` equal increments ``inc`` and a last one ``rest``
+    (the whole step when the speed is infinite); and the disturbance's first sample."""
+    from .scenarios import DISTURBANCE_AT, STEP, T_END, ramp
+
+    samples = int(math.ceil(T_END / ts)) + 1
+    ref = np.asarray(ramp(STEP, speed, ts, samples)) / wheel_radius
+    target = STEP / wheel_radius
+    moving = np.flatnonzero(ref != 0.0)
+    first = int(moving[0]) if moving.size else samples
+    n_full = int(np.count_nonzero(np.abs(ref[first:]) < abs(target)))
+    inc = float(ref[first]) if n_full else 0.0
+    return (samples, first, n_full, inc, target - n_full * inc,
+            int(round(DISTURBANCE_AT / ts)))
+
+
+def _peaks(u: np.ndarray, a: np.ndarray, level: float, lag: int, c_v: float,
+           whole: int = 0):
+    """Peak voltage and ground force / load (N,) of one scenario from its first command on:
+    ``u`` (N, m) the commands, ``a`` the plant-state part of the force, ``level`` the
+    disturbance added to the motor voltage meanwhile.  Over ``[t_k, t_{k+1})`` the motor
+    sees the command held before ``t_k``, ``u[k - lag] + level`` (``lag = 1 + d``; 0 +
+    ``level`` for ``k < lag``), then the one that lands, ``u[k - d] + level`` (``d`` =
+    ``whole`` samples of latency; 0 + ``level`` before); every command lands."""
+    m = u.shape[1]
+    new = u + level if level else u
+    volts = np.abs(new).max(axis=1)
+    if level:  # else the held commands are among the landed ones (and 0)
+        volts = np.maximum(volts, abs(level))
+    force = np.zeros(u.shape[0])
+    for shift in (lag, whole):  # the held and the landed command at each t_k
+        if shift:
+            force = np.maximum(force, np.abs(a[:, :min(shift, m)] + c_v * level).max(axis=1))
+        if shift < m:
+            force = np.maximum(force, np.abs(a[:, shift:] + c_v * new[:, :m - shift]
+                                             ).max(axis=1))
+    return volts, force
+
+
+def _scenario_metrics(out, idx, basis, kl, ff, gamma_plant, ts: float, base: SweepBase) -> None:
+    """The reference scenarios (:func:`balbot_cli.design.readiness.scenario_figures`) of the linear
+    implemented loops ``kl`` (N, 1, m) around ``basis``, in chunks of designs.
+
+    One batched simulation per chunk, of the closed loop augmented with the set-point and
+    the disturbance as constant states, from three initial states: the tilt recovery, a
+    unit set-point and a unit disturbance.  The ramped step is
+    ``y[k] = sum_j dr_j y_1[k - j]`` (``dr`` the firmware ramp's increments from the sample
+    it takes the command: ``J`` equal ones and a last partial one), a sliding sum of the
+    unit response; the disturbance is
+    the unit response delayed to 1 s.  The voltage the motor sees at ``t_k``: the landed
+    command ``u[k]`` and the one held just before, ``u[k-1-d]`` (``d`` whole samples of
+    latency), each plus the disturbance.
+    """
+    from . import batch as lb
+    from .readiness import SETTLE_BAND, loop_inputs, tilt_start
+    from .scenarios import DISTURBANCE, STEP, TILT
+
+    labels = basis.labels
+    a_cl, b_r, b_d, b_dp, c_u, ffv, d_u, _ = loop_inputs(basis.Phi, basis.Gamma, kl, labels,
+                                                         ff, gamma_plant)
+    size = a_cl.shape[-1]
+    whole = sum(1 for s in labels if s.startswith("u[k-"))
+    lag = 1 + whole  # u[k-1-d] is held before t_k
+    xi_tilt = tilt_start(labels, TILT, base.A, wheel_radius=base.wheel_radius,
+                         imu_height=base.imu_height, gravity=base.gravity)
+    r_w = base.wheel_radius
+    samples, first, n_full, inc, rest, k_dist = _scenario_plan(
+        float(ts), float(base.setpoint_speed), float(r_w))
+    t = np.arange(samples) * ts
+    # ground force / load per wheel, linear in the plant state and the applied voltage
+    load = base.total_mass * base.gravity
+    c_x = (base.total_mass * r_w * base.A[2] + base.lever * base.A[3]) / load
+    c_v = float((base.total_mass * r_w * base.B[2, 0] + base.lever * base.B[3, 0]) / load)
+    chunk = max(4, min(_CHUNK, (_CHUNK * 1001) // samples))
+    for lo in range(0, idx.size, chunk):
+        sl = slice(lo, lo + chunk)
+        n = a_cl[sl].shape[0]
+        # xi_a = [xi, r, d, d_prev]: d from the disturbance's first sample on, d_prev its
+        # value a sample earlier (what the accelerometer sees at t_k)
+        big = np.zeros((n, size + 3, size + 3))
+        big[:, :size, :size] = a_cl[sl]
+        big[:, :size, size] = b_r[sl]
+        big[:, :size, size + 1] = b_d[sl]
+        big[:, :size, size + 2] = b_dp[sl]
+        big[:, size, size] = big[:, size + 1, size + 1] = 1.0
+        big[:, size + 2, size + 1] = 1.0
+        x0 = np.zeros((n, size + 3, 3))
+        x0[:, :size, 0] = xi_tilt      # released at rest at TILT (readiness.tilt_start)
+        x0[:, size, 1] = 1.0           # unit set-point [rad]
+        x0[:, size + 1, 2] = 1.0       # unit disturbance [V]
+        c_out = np.zeros((n, 4, size + 3))
+        c_out[:, 0, :size] = c_u[sl]   # u = c_u xi + ff r + d_u d_prev
+        c_out[:, 0, size] = ffv[sl]
+        c_out[:, 0, size + 2] = d_u[sl]
+        c_out[:, 1, :4] = c_x          # plant-state part of the ground force / load
+        c_out[:, 2, 1] = 1.0           # theta
+        c_out[:, 3, 0] = 1.0           # gamma
+        # per case (n, samples, outputs): tilt (u, a, theta), unit set-point (u, a, gamma),
+        # unit disturbance (u, a)
+        tilt, unit, unit_d = lb.case_outputs(big, c_out, x0, samples,
+                                             ([0, 1, 2], [0, 1, 3], [0, 1]))
+        # the ramped step: sum_j dr_j y_1[k - j], a sliding sum of the unit step's response
+        # (the ramp's increments dr_j: inc at first .. first + n_full - 1, rest after them)
+        m_s = samples - first
+        part = unit[:, :m_s]
+        ramped = rest * part if n_full == 0 else inc * np.cumsum(part, axis=1)
+        if 0 < n_full < m_s:
+            ramped[:, n_full:] -= ramped[:, :m_s - n_full].copy()
+            ramped[:, n_full:] += rest * part[:, :m_s - n_full]
+        step = np.zeros_like(unit)
+        step[:, first:] = ramped
+        m_d = samples - k_dist  # the disturbance from its first sample on
+        cases = ((tilt[:, :, 0], tilt[:, :, 1], 0.0), (step[:, :, 0], step[:, :, 1], 0.0),
+                 (DISTURBANCE * unit_d[:, :m_d, 0], DISTURBANCE * unit_d[:, :m_d, 1],
+                  DISTURBANCE))
+        rows = idx[sl]
+        peaks = [_peaks(u, a, level, lag, c_v, whole) for u, a, level in cases]
+        for name, (v, _) in zip(("tilt", "step", "disturbance"), peaks, strict=True):
+            out[f"peak_voltage_{name}"][rows] = v
+        out["peak_voltage"][rows] = np.max([v for v, _ in peaks], axis=0)
+        out["traction"][rows] = np.max([f for _, f in peaks], axis=0)
+        out["settling_time_tilt"][rows] = _settling(t, tilt[:, :, 2], 0.0, SETTLE_BAND * TILT)
+        pos = r_w * step[:, :, 2]
+        out["settling_time"][rows] = _settling(t, pos, STEP, SETTLE_BAND * STEP)
+        rel = pos / STEP
+        above = rel >= 0.9
+        i90 = np.argmax(above, axis=1)
+        i10 = np.argmax(rel >= 0.1, axis=1)
+        out["rise_time"][rows] = np.where(above[np.arange(n), i90], t[i90] - t[i10], np.nan)
+        out["overshoot"][rows] = np.maximum(0.0, rel.max(axis=1) - 1.0) * 100.0
+
+
+def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> np.ndarray:
+    """2 % settling times (N,) of ``y`` (N, samples), as ``readiness._settling``: the time
+    after the last sample outside the band, 0 when never outside, NaN when the last is."""
+    outside = np.abs(y - target) > band
+    samples = t.size
+    last = samples - 1 - np.argmax(outside[:, ::-1], axis=1)
+    any_out = outside.any(axis=1)
+    settle = np.where(any_out, t[np.minimum(last + 1, samples - 1)], 0.0)
+    return np.where(any_out & (last == samples - 1), np.nan, settle)
+
+
+# --------------------------------------------------------------------------- output
+def _num(v: float) -> float | None:
+    v = float(v)
+    return v + 0.0 if math.isfinite(v) else None
+
+
+def _row_dict(get, names) -> dict:
+    row = {n: (get(n) if n in _TEXT_COLUMNS else _num(get(n))) for n in names}
+    row["failed"] = [f for f in str(get("failed")).split(";") if f]
+    return row
+
+
+def sweep_to_dict(result: SweepResult) -> dict:
+    """One JSON object: ``grid``, ``defaults``, ``designs`` (list of dicts, SI units;
+    ``null`` for NaN/inf; ``verdict`` a level, ``failed`` a list of :data:`FLOORS`),
+    ``pareto`` (indices), ``baseline`` (the parameter file's design), ``units``, ``robot``,
+    ``params_sha256``, the ``latency_s``, ``requirements`` (SI), ``battery_low_V`` and
+    ``battery_limit_V`` of the verdict and the ``step`` (scenario sizes)."""
+    from .scenarios import DISTURBANCE, DISTURBANCE_AT
+
+    names = [n for n, _ in COLUMNS]
+    cols = result.columns
+    designs = []
+    for i in range(result.size):
+        row = _row_dict(lambda n, i=i: cols[n][i], names)
+        row["index"] = i
+        row["order"] = int(cols["order"][i])
+        row["stable_implemented"] = bool(cols["stable_implemented"][i])
+        row["pareto"] = bool(cols["pareto"][i])
+        designs.append(row)
+    base = _row_dict(lambda n: result.baseline[n], [n for n in names
+                                                     if n not in ("index", "pareto")])
+    base["order"] = int(result.baseline["order"])
+    base["stable_implemented"] = bool(result.baseline["stable_implemented"])
+    return {"kind": "balbot-sweep", "robot": result.robot, "params_sha256": result.params_sha256,
+            "grid": {k: list(v) for k, v in result.grids.items()}, "defaults": result.defaults,
+            "units": dict(COLUMNS),
+            "step": {"position_m": STEP_M, "tilt_deg": TILT_DEG, "horizon_s": HORIZON_S,
+                     "ramp_speed_m_s": _num(result.setpoint_speed),
+                     "disturbance_V": DISTURBANCE, "disturbance_at_s": DISTURBANCE_AT},
+            "latency_s": result.latency, "requirements": dict(result.requirements),
+            "battery_low_V": result.battery_low, "battery_limit_V": result.battery_limit,
+            "designs": designs, "pareto": [int(i) for i in result.pareto], "baseline": base}
+
+
+_INT_COLUMNS = ("index", "order", "stable_implemented", "pareto")
+
+
+def _csv_column(name: str, values: np.ndarray) -> list[str]:
+    if name in _TEXT_COLUMNS:
+        return [str(v) for v in values.tolist()]
+    if name in _INT_COLUMNS:
+        return [str(v) for v in values.astype(int).tolist()]
+    if values.size == 0:
+        return []
+    # repr of the whole list at once (each float's shortest round-trip repr, as repr(v)),
+    # 5x faster than one repr per value; + 0.0: no "-0.0"; NaN is an empty cell
+    return ["" if v == "nan" else v for v in repr((values + 0.0).tolist())[1:-1].split(", ")]
+
+
+def sweep_to_csv(result: SweepResult) -> str:
+    """One row per design; the header names each column with its unit, ``name [unit]``.
+    Empty cells are NaN (not computed: the design is unstable or never settles); ``failed``
+    lists the failed floors separated by ``;``."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([f"{n} [{u}]" for n, u in COLUMNS])
+    cols = [_csv_column(n, result.columns[n]) for n, _ in COLUMNS]
+    w.writerows(zip(*cols, strict=True))
+    return buf.getvalue()
+
+
+def _fmt(v: float, spec: str) -> str:
+    return "-" if not math.isfinite(v) else format(v, spec)
+
+
+def _counts(result: SweepResult) -> dict[str, int]:
+    v = result.columns["verdict"]
+    return {level: int(np.count_nonzero(v == level)) for level in _LEVELS}
+
+
+def _floor_line(result: SweepResult) -> str:
+    req, low = result.requirements, result.battery_low
+    return (f"floors ([requirements]): gain margins >= {req['gain_margin_down']:g} dB down and"
+            f" {req['gain_margin_up']:g} dB up, phase margin >="
+            f" {math.degrees(req['phase_margin']):.4g} deg, disk margin >="
+            f" {req['disk_margin']:g}, peak |S| <= {req['peak_sensitivity']:g}, peak voltage <="
+            f" {req['voltage_headroom']:g} x {low:.4g} V (lowest battery) ="
+            f" {result.battery_limit:.4g} V, ground force / load <= {req['friction']:g},"
+            f" settling <= {req['settling_time']:g} s")
+
+
+def render_front(result: SweepResult, limit: int = 20) -> str:
+    """A short text table of the Pareto front of the ready designs (sorted by settling
+    time), the baseline, the verdict counts and the floors."""
+    from ..render.text import heading, table
+
+    cols = result.columns
+    swept = list(result.grids)
+    head = ["#", *swept, "settle [s]", "peak V", "PM impl [deg]", "peak |S|", "rise [s]",
+            "OS [%]", "verdict"]
+
+    def row(get, label):
+        return [label, *(_fmt(get(k), ".4g") for k in swept), _fmt(get("settling_time"), ".3f"),
+                _fmt(get("peak_voltage"), ".3f"), _fmt(get("phase_margin_implemented"), ".2f"),
+                _fmt(get("peak_sensitivity_implemented"), ".3f"), _fmt(get("rise_time"), ".3f"),
+                _fmt(get("overshoot"), ".2f"), str(get("verdict"))]
+
+    order = sorted(result.pareto, key=lambda i: (cols["settling_time"][i], i))
+    rows = [row(lambda k, i=i: cols[k][i] if k in _TEXT_COLUMNS else float(cols[k][i]), str(i))
+            for i in order[:limit]]
+    rows.append(row(lambda k: result.baseline[k], "file"))
+    n = _counts(result)
+    lines = [heading(f"Pareto front of the ready designs: {len(result.pareto)} of"
+                     f" {result.size} designs ({n['ready']} ready, {n['fragile']} fragile,"
+                     f" {n['unstable']} unstable as implemented; latency"
+                     f" {result.latency * 1e3:.4g} ms)"),
+             table(head, rows, align="r" * (len(head) - 1) + "l")]
+    if len(order) > limit:
+        lines.append(f"({len(order) - limit} more on the front: see --json or -o FILE.csv)")
+    if not order:
+        lines.append("no design of the grid is ready to flash: nothing is ranked")
+    if n["fragile"]:
+        _, ok = _floor_values(cols, result.requirements, result.battery_low)
+        fragile = cols["verdict"] == "fragile"
+        fails = [(f, int(np.count_nonzero(~row_ok & fragile)))
+                 for f, row_ok in zip(FLOORS, ok, strict=True)]
+        lines.append(f"failed floors of the {n['fragile']} fragile designs: "
+                     + ", ".join(f"{f} {c}" for f, c in fails if c))
+    if result.baseline["verdict"] == "fragile":
+        lines.append(f"the parameter file's design is fragile: {result.baseline['failed']}")
+    lines.append("objectives: 2 % settling time of the 0.1 m step (ramped at"
+                 f" {result.setpoint_speed:g} m/s), peak voltage of the reference scenarios"
+                 " (tilt, step, 1 V disturbance) and the implemented phase margin; only ready"
+                 " designs are ranked; 'file' is the parameter file's design")
+    lines.append(_floor_line(result))
+    fixed = ", ".join(f"{k} = {v:.6g}" for k, v in result.defaults.items())
+    lines.append(f"not swept: {fixed}")
+    return "\n".join(lines) + "\n"
+
+
+def plot_front(result: SweepResult, fmt: str = "svg") -> bytes:
+    """SVG (or ``fmt``, e.g. ``"png"``) of :func:`front_figure`."""
+    from matplotlib import rc_context
+
+    from .. import __version__
+
+    with rc_context(_RC):
+        fig = front_figure(result)
+        buf = io.BytesIO()
+        meta = {"Date": None, "Creator": f"balbot {__version__}"} if fmt == "svg" else None
+        fig.savefig(buf, format=fmt, metadata=meta)
+    return buf.getvalue()
+
+
+_RC = {"svg.hashsalt": "balbot", "svg.fonttype": "path", "font.size": 10.0, "axes.grid": True,
+       "grid.alpha": 0.35}
+
+
+def front_figure(result: SweepResult):
+    """The matplotlib figure of :func:`plot_front`: settling time vs peak voltage of every
+    stable design that settles, the ready ones coloured by the implemented phase margin and
+    the fragile ones crossed (orange when over the battery limit), the battery limit line
+    (``voltage_headroom`` x the lowest battery voltage), the front circled and the parameter
+    file's design starred."""
+    from matplotlib import rc_context
+    from matplotlib.figure import Figure
+
+    cols = result.columns
+    shown = np.isfinite(cols["settling_time"]) & np.isfinite(cols["peak_voltage"])
+    ready = shown & (cols["verdict"] == "ready")
+    fragile = shown & (cols["verdict"] == "fragile")
+    limit = result.battery_limit
+    over = fragile & (cols["peak_voltage"] > limit)
+    with rc_context(_RC):
+        fig = Figure(figsize=(7.5, 5.6))
+        ax = fig.add_subplot(1, 1, 1)
+        ax.scatter(cols["settling_time"][fragile & ~over], cols["peak_voltage"][fragile & ~over],
+                   s=10, marker="x", color="0.6", linewidths=0.8,
+                   label=f"fragile, within the battery limit ({int((fragile & ~over).sum())})")
+        ax.scatter(cols["settling_time"][over], cols["peak_voltage"][over], s=10, marker="x",
+                   color="tab:orange", linewidths=0.8,
+                   label=f"fragile, over the battery limit ({int(over.sum())})")
+        pm = cols["phase_margin_implemented"][ready]
+        sc = ax.scatter(cols["settling_time"][ready], cols["peak_voltage"][ready], s=14, c=pm,
+                        cmap="viridis", vmin=float(pm.min()) if pm.size else 0.0,
+                        vmax=float(pm.max()) if pm.size else 90.0,
+                        label=f"ready to flash ({int(ready.sum())})")
+        fig.colorbar(sc, ax=ax, label="implemented phase margin [deg]")
+        if math.isfinite(limit):
+            ax.axhline(limit, color="tab:red", ls="--", lw=1.2,
+                       label=f"battery limit: {result.requirements['voltage_headroom']:g} x"
+                       f" {result.battery_low:.4g} V (lowest battery) = {limit:.4g} V")
+        p = result.pareto[np.argsort(cols["settling_time"][result.pareto], kind="stable")]
+        ax.plot(cols["settling_time"][p], cols["peak_voltage"][p], "o", mfc="none",
+                mec="tab:red", ms=8, mew=1.4, label=f"Pareto front of the ready designs ({p.size})")
+        b = result.baseline
+        if math.isfinite(b["settling_time"]) and math.isfinite(b["peak_voltage"]):
+            ax.plot([b["settling_time"]], [b["peak_voltage"]], "*", color="black", ms=14,
+                    label=f"parameter file's design ({b['verdict']})")
+        ax.set_xlabel(f"settling time (2 %) of the 0.1 m step, ramped at"
+                      f" {result.setpoint_speed:g} m/s [s]")
+        ax.set_ylabel("peak motor voltage, reference scenarios [V]")
+        swept = ", ".join(f"{k} ({len(v)})" for k, v in result.grids.items()) or "nothing"
+        ax.set_title(f"{result.robot}: {result.size} designs, swept {swept};"
+                     f" latency {result.latency * 1e3:.4g} ms", fontsize=9.5)
+        ax.legend(loc="upper right", fontsize=7.5)
+        n = _counts(result)
+        fig.text(0.01, 0.01, "Linear loop as implemented (plant + tilt and velocity estimators"
+                 " + integrator, with the latency), no saturation. Peak voltage: the largest of"
+                 " the tilt recovery, the ramped step and the 1 V disturbance, against the"
+                 " lowest battery voltage. Front: ready designs non-dominated in (settling"
+                 " time, peak voltage, implemented phase margin)."
+                 f" {n['unstable']} unstable designs are not drawn.", fontsize=7.5, wrap=True)
+        fig.subplots_adjust(bottom=0.17)
+    return fig
+
+
+# --------------------------------------------------------------------------- back to a design
+def load_sweep_row(path, row: int) -> dict[str, float]:
+    """The swept and fixed settings of design ``row`` of a sweep's CSV (``-o``) or JSON.
+
+    Returns ``r, qi, q_gamma, q_theta, q_gamma_dot, q_theta_dot, fc, order, ts``.
+
+    Raises
+    ------
+    OptionError
+        ``--from-sweep``/``--row``: unreadable file, not a sweep, no such row.
+    """
+    from ..fileio import read_input
+
+    label = str(path)
+    raw = read_input(path, fail=lambda why: OptionError("--from-sweep", f"{label}: {why}"),
+                     expected="a `balbot sweep` CSV or JSON file").data
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise OptionError("--from-sweep", f"{label}: not a sweep file ({exc})") from None
+    rows: list[dict]
+    if text.lstrip().startswith("{"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise OptionError("--from-sweep", f"{label}: not a sweep file ({exc})") from None
+        if not isinstance(data, dict) or data.get("kind") != "balbot-sweep":
+            raise OptionError("--from-sweep", f"{label}: not a `balbot sweep --json` output")
+        rows = data.get("designs", [])
+    else:
+        reader = csv.reader(io.StringIO(text))
+        try:
+            header = [h.split(" [", 1)[0] for h in next(reader)]
+        except StopIteration:
+            raise OptionError("--from-sweep", f"{label}: empty file") from None
+        if any(k not in header for k in GRID_KEYS):
+            raise OptionError("--from-sweep", f"{label}: not a `balbot sweep -o FILE.csv` output"
+                              f" (columns {', '.join(GRID_KEYS)} expected)")
+        rows = [dict(zip(header, r, strict=False)) for r in reader]
+    if not 0 <= row < len(rows):
+        raise OptionError("--row", f"expected a design index 0..{len(rows) - 1}, got {row}")
+    try:
+        return {k: (int(float(rows[row][k])) if GRID_KEYS[k][2] else float(rows[row][k]))
+                for k in GRID_KEYS}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise OptionError("--from-sweep", f"{label}: row {row} is incomplete ({exc!r})") from None

@@ -1,0 +1,328 @@
+"""The planar balancing-robot model of the lab handout, with the DC-motor actuator.
+
+Generalized coordinates ``q = [gamma, theta]``: gamma is the common wheel angle
+(pitch of the wheels w.r.t. the vertical) and theta the body tilt, both [rad];
+positive theta tilts the body toward +x, where positive gamma rolls the robot
+(x_v = r gamma).  State ``x = [gamma, theta, gamma_dot, theta_dot]``; input
+``u_a`` [V], the armature voltage applied to both motors.
+
+Nonlinear equations of motion (handout):
+
+.. math::
+
+    M(q)\\ddot q + C(q, \\dot q)\\dot q + F_v' \\dot q + g(q) = \\tau' ,
+
+    M_{11} = 2 I_{w} + 2 N^2 I_{rot} + (m_b + 2 m_w + 2 m_{rot}) r^2
+
+    M_{12} = M_{21} = 2 N (1 - N) I_{rot} + (m_b l + 2 m_{rot} z_{rot}) r \\cos\\theta
+
+    M_{22} = I_{b} + 2 (1 - N)^2 I_{rot} + m_b l^2 + 2 m_{rot} z_{rot}^2
+
+    C_{12} = -(m_b l + 2 m_{rot} z_{rot}) r \\sin\\theta \\, \\dot\\theta, \\quad
+    g(q) = [0, -(m_b l + 2 m_{rot} z_{rot}) g \\sin\\theta]^T
+
+    F_v = \\begin{bmatrix} 2(B + B_w) & -2B \\\\ -2B & 2B \\end{bmatrix}, \\quad
+    F_v' = F_v + \\frac{2 N^2 k_t k_e}{R_a}\\begin{bmatrix} 1 & -1 \\\\ -1 & 1\\end{bmatrix},
+    \\quad \\tau' = \\frac{2 N k_t}{R_a} [1, -1]^T u_a
+
+with B the gearbox friction (load-side gearbox friction plus N² times the motor-side
+friction B_m) and B_w the rolling friction.  Inductance is neglected (L_a/R_a << 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import ParameterError
+from .bodies import RobotBodies, robot_bodies
+from .params import Motor, Robot
+
+__all__ = [
+    "STATES",
+    "MotorModel",
+    "PlantParams",
+    "LinearModel",
+    "motor_model",
+    "plant_params",
+    "linear_model",
+    "mass_matrix",
+    "coriolis_matrix",
+    "gravity_vector",
+    "friction_matrix",
+    "input_vector",
+    "state_derivative",
+    "energy",
+]
+
+STATES = ("gamma", "theta", "gamma_dot", "theta_dot")
+STATE_UNITS = ("rad", "rad", "rad/s", "rad/s")
+
+
+@dataclass(frozen=True)
+class MotorModel:
+    """DC-motor constants, motor side.
+
+    R_a [ohm], k_t [N m/A], k_e [V s/rad], B_m viscous friction [N m s/rad].
+    """
+
+    R_a: float
+    k_t: float
+    k_e: float
+    B_m: float
+
+
+def motor_model(motor: Motor) -> MotorModel:
+    """Motor constants from the parameter file, deriving them from datasheet values.
+
+    From the datasheet (torque and speed at the gearbox output, ratio N), as in the lab:
+    ``R_a = U_N / I_s``, ``k_t = (tau_s / N) / I_s``, ``k_e = (U_N - R_a I_0) / omega_0``
+    and ``B_m = k_t I_0 / omega_0`` with ``omega_0 = N omega_out`` the motor-side no-load speed.
+    """
+    if motor.constants is not None:
+        c = motor.constants
+        return MotorModel(c.resistance, c.torque_constant, c.back_emf_constant, c.friction)
+    d = motor.datasheet
+    assert d is not None
+    n = motor.gear_ratio
+    r_a = d.nominal_voltage / d.stall_current
+    tau_s, omega_0 = d.at_motor_shaft(n)  # datasheet.at / datasheet.ratio
+    k_t = tau_s / d.stall_current
+    k_e = (d.nominal_voltage - r_a * d.no_load_current) / omega_0
+    b_m = k_t * d.no_load_current / omega_0
+    return MotorModel(r_a, k_t, k_e, b_m)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The physical constants of the planar model (SI).
+
+    m_b, l, I_b: body mass, CoM height above the wheel axis, pitch inertia about its CoM;
+    m_w, I_w, r: one wheel's mass, spin inertia, rolling radius; w: wheel distance;
+    m_rot, I_rot, z_rot: one rotor's mass, spin inertia, CoM height;
+    N: gear ratio; B: gearbox friction (load side, incl. N² B_m); B_w: rolling friction;
+    g: gravity; motor: the DC-motor constants.
+    """
+
+    m_b: float
+    l: float  # noqa: E741 - the handout's name
+    I_b: float
+    m_w: float
+    I_w: float
+    r: float
+    w: float
+    m_rot: float
+    I_rot: float
+    z_rot: float
+    N: float
+    B: float
+    B_w: float
+    g: float
+    motor: MotorModel
+
+    @property
+    def mlz(self) -> float:
+        """m_b l + 2 m_rot z_rot [kg m]: the gravity/coupling lever of the model."""
+        return self.m_b * self.l + 2.0 * self.m_rot * self.z_rot
+
+    @property
+    def k_u(self) -> float:
+        """2 N k_t / R_a [N m/V]: generalized torque per volt."""
+        return 2.0 * self.N * self.motor.k_t / self.motor.R_a
+
+    @property
+    def b_emf(self) -> float:
+        """2 N² k_t k_e / R_a [N m s/rad]: back-EMF damping folded into F_v'."""
+        return 2.0 * self.N ** 2 * self.motor.k_t * self.motor.k_e / self.motor.R_a
+
+    def frictionless(self) -> PlantParams:
+        """The same robot with no friction and the motors open-circuited (no back-EMF)."""
+        return replace(self, B=0.0, B_w=0.0,
+                       motor=replace(self.motor, B_m=0.0, k_e=0.0))
+
+
+def plant_params(robot: Robot, bodies: RobotBodies | None = None) -> PlantParams:
+    """Collect the model constants of ``robot``.
+
+    Raises
+    ------
+    ParameterError
+        When the body's centre of mass is off the body z axis (the handout's frame
+        puts it on z) or below the wheel axis is fine, but x must be zero.
+    """
+    bodies = bodies or robot_bodies(robot)
+    body = bodies.body
+    scale = max(abs(body.com[2]), 1e-3)
+    if abs(body.com[0]) > 1e-9 * max(1.0, scale) + 1e-9:
+        raise ParameterError(
+            f"body: the composite centre of mass must lie on the body z axis (x = 0), got"
+            f" x = {body.com[0]:.6g} m; the body frame's z axis passes through it (handout)",
+            key="body",
+        )
+    motor = motor_model(robot.motor)
+    n = robot.motor.gear_ratio
+    return PlantParams(
+        m_b=body.mass,
+        l=float(body.com[2]),
+        I_b=float(body.inertia[1, 1]),
+        m_w=bodies.wheel.mass,
+        I_w=float(bodies.wheel.inertia[1, 1]),
+        r=bodies.wheel_radius,
+        w=2.0 * abs(float(bodies.wheel.com[1])),
+        m_rot=bodies.rotor.mass,
+        I_rot=float(bodies.rotor.inertia[1, 1]),
+        z_rot=float(bodies.rotor.com[2]),
+        N=n,
+        B=robot.friction.gearbox + n ** 2 * motor.B_m,
+        B_w=robot.friction.wheel,
+        g=robot.gravity,
+        motor=motor,
+    )
+
+
+# --------------------------------------------------------------------------- nonlinear
+def mass_matrix(p: PlantParams, theta: np.ndarray | float) -> np.ndarray:
+    """M(q), shape ``theta.shape + (2, 2)``."""
+    theta = np.asarray(theta, dtype=float)
+    m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
+    m12 = 2 * p.N * (1 - p.N) * p.I_rot + p.mlz * p.r * np.cos(theta)
+    m22 = p.I_b + 2 * (1 - p.N) ** 2 * p.I_rot + p.m_b * p.l ** 2 + 2 * p.m_rot * p.z_rot ** 2
+    out = np.empty(theta.shape + (2, 2))
+    out[..., 0, 0] = m11
+    out[..., 0, 1] = m12
+    out[..., 1, 0] = m12
+    out[..., 1, 1] = m22
+    return out
+
+
+def coriolis_matrix(p: PlantParams, theta, theta_dot) -> np.ndarray:
+    """C(q, q_dot): only C12 = -(m_b l + 2 m_rot z_rot) r sin(theta) theta_dot is non-zero."""
+    theta = np.asarray(theta, dtype=float)
+    out = np.zeros(np.broadcast(theta, np.asarray(theta_dot)).shape + (2, 2))
+    out[..., 0, 1] = -p.mlz * p.r * np.sin(theta) * theta_dot
+    return out
+
+
+def gravity_vector(p: PlantParams, theta) -> np.ndarray:
+    """g(q) = [0, -(m_b l + 2 m_rot z_rot) g sin(theta)]."""
+    theta = np.asarray(theta, dtype=float)
+    out = np.zeros(theta.shape + (2,))
+    out[..., 1] = -p.mlz * p.g * np.sin(theta)
+    return out
+
+
+def friction_matrix(p: PlantParams, *, with_back_emf: bool = True) -> np.ndarray:
+    """F_v (``with_back_emf=False``) or F_v' = F_v + back-EMF damping."""
+    fv = np.array([[2 * (p.B + p.B_w), -2 * p.B], [-2 * p.B, 2 * p.B]])
+    if with_back_emf:
+        fv = fv + p.b_emf * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    return fv
+
+
+def input_vector(p: PlantParams) -> np.ndarray:
+    """tau' per volt: (2 N k_t / R_a) [1, -1]."""
+    return p.k_u * np.array([1.0, -1.0])
+
+
+def state_derivative(p: PlantParams, x: np.ndarray, u_a) -> np.ndarray:
+    """Nonlinear dynamics x_dot = f(x, u_a) with the DC-motor actuator.
+
+    Parameters
+    ----------
+    x : array, shape (..., 4)
+        ``[gamma, theta, gamma_dot, theta_dot]``; leading axes batch runs.
+    u_a : float or array broadcasting to ``x.shape[:-1]``
+        Armature voltage [V] (both motors).
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+    """
+    x = np.asarray(x, dtype=float)
+    theta, gd, td = x[..., 1], x[..., 2], x[..., 3]
+    u_a = np.asarray(u_a, dtype=float)
+    mlz_r = p.mlz * p.r
+    m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
+    m12 = 2 * p.N * (1 - p.N) * p.I_rot + mlz_r * np.cos(theta)
+    m22 = p.I_b + 2 * (1 - p.N) ** 2 * p.I_rot + p.m_b * p.l ** 2 + 2 * p.m_rot * p.z_rot ** 2
+    b, bw, be = p.B, p.B_w, p.b_emf
+    slip = gd - td  # wheel speed relative to the body
+    # right-hand side: tau' - C q_dot - F_v' q_dot - g(q)
+    f1 = p.k_u * u_a + mlz_r * np.sin(theta) * td * td - 2 * bw * gd - (2 * b + be) * slip
+    f2 = -p.k_u * u_a + (2 * b + be) * slip + p.mlz * p.g * np.sin(theta)
+    det = m11 * m22 - m12 * m12
+    gdd = (m22 * f1 - m12 * f2) / det
+    tdd = (m11 * f2 - m12 * f1) / det
+    return np.stack(np.broadcast_arrays(gd, td, gdd, tdd), axis=-1)
+
+
+def energy(p: PlantParams, x: np.ndarray) -> np.ndarray:
+    """Mechanical energy T + U [J] (U = 0 with the body's lever horizontal)."""
+    x = np.asarray(x, dtype=float)
+    theta, qd = x[..., 1], x[..., 2:]
+    m = mass_matrix(p, theta)
+    kinetic = 0.5 * np.einsum("...i,...ij,...j->...", qd, m, qd)
+    potential = p.mlz * p.g * np.cos(theta)
+    return kinetic + potential
+
+
+# --------------------------------------------------------------------------- linear
+@dataclass(frozen=True, eq=False)
+class LinearModel:
+    """The linearized model at the upright equilibrium (theta = 0, at rest).
+
+    ``M``, ``Fv`` (without back-EMF), ``Fv_motor`` (F_v', with back-EMF), ``G``: 2x2;
+    ``A`` (4x4), ``B`` (4x1) for ``x = [gamma, theta, gamma_dot, theta_dot]``, ``u = u_a`` [V];
+    ``poles``: eigenvalues of A [1/s]; ``controllable``: rank of [B, AB, A²B, A³B] is 4.
+    """
+
+    params: PlantParams
+    M: np.ndarray
+    Fv: np.ndarray
+    Fv_motor: np.ndarray
+    G: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    poles: np.ndarray
+    controllable: bool
+    controllability_rank: int
+
+
+def linear_model(p: PlantParams) -> LinearModel:
+    """A, B of the handout: A = [[0, I], [-M⁻¹G, -M⁻¹F_v']], B = [0; M⁻¹ (2 N k_t/R_a)[1; -1]]."""
+    m = mass_matrix(p, 0.0)
+    fv = friction_matrix(p, with_back_emf=False)
+    fvm = friction_matrix(p, with_back_emf=True)
+    g = np.array([[0.0, 0.0], [0.0, -p.mlz * p.g]])
+    with np.errstate(all="ignore"):
+        eig = np.linalg.eigvalsh(m) if np.all(np.isfinite(m)) else np.array([np.nan])
+    if not (np.all(np.isfinite(eig)) and eig.min() > 1e-10 * eig.max()):
+        raise ParameterError(
+            "model: the mass matrix M is singular to working precision (eigenvalues"
+            f" {', '.join(f'{e:.3g}' for e in eig)} kg*m^2): check the magnitudes, e.g. of"
+            f" motor.gear_ratio = {p.N:g}")
+    m_inv = np.linalg.inv(m)
+    a = np.zeros((4, 4))
+    a[:2, 2:] = np.eye(2)
+    a[2:, :2] = -m_inv @ g
+    a[2:, 2:] = -m_inv @ fvm
+    b = np.zeros((4, 1))
+    b[2:, 0] = m_inv @ input_vector(p)
+    # Controllability matrix [B, AB, A^2 B, A^3 B] with each column normalized as it is
+    # built (a Krylov sequence): the powers differ by orders of magnitude and, for extreme
+    # parameters, would overflow.
+    with np.errstate(all="ignore"):  # overflow is reported below, not warned
+        cols = [b[:, 0] / max(np.linalg.norm(b), np.finfo(float).tiny)]
+        for _ in range(3):
+            v = a @ cols[-1]
+            cols.append(v / max(np.linalg.norm(v), np.finfo(float).tiny))
+        ctrb = np.column_stack(cols)
+    if not np.all(np.isfinite(a)) or not np.all(np.isfinite(ctrb)):
+        raise ParameterError("model: the parameters give a non-finite linear model (overflow):"
+                             " check the magnitudes of masses, lengths and frictions")
+    rank = int(np.linalg.matrix_rank(ctrb))
+    poles = np.linalg.eigvals(a)
+    poles = poles[np.lexsort((poles.imag, poles.real))]
+    return LinearModel(params=p, M=m, Fv=fv, Fv_motor=fvm, G=g, A=a, B=b, poles=poles,
+                       controllable=rank == 4, controllability_rank=rank)

@@ -1,0 +1,99 @@
+"""The robot's sensors as physics has them: specific-force accelerometer, gyro, mounting.
+
+One module for the sensor physics, read by the simulator, the implemented-loop model
+(:mod:`balbot_cli.design.loop`), the controller (axis map) and the MuJoCo cross-check in the tests.
+
+**Accelerometer.**  A MEMS accelerometer measures *specific force*: the acceleration of
+its proof mass minus the gravitational acceleration, in its own axes,
+
+.. math::
+
+    f^b = R_o^b\\,(\\ddot p^o_{imu} - g^o), \\qquad g^o = [0, -g]^T .
+
+At rest and upright it reads ``+g`` along ``z_b``; accelerating forward by ``a`` it reads
+``+a`` along ``x_b``; tilted forward by ``theta`` at rest it reads ``-g sin(theta)`` along
+``x_b``.  (The lab handout writes ``R_o^b (p'' + g^o)``: no mounting of a real sensor gives
+that expression; see README, "Where balbot departs from the handout".)  With the IMU at
+``(x, z)`` in {b} (``x_b = [cos th, -sin th]``, ``z_b = [sin th, cos th]`` in the world
+x-z plane, positive ``theta`` tilting the body toward +x):
+
+.. math::
+
+    f_x &= r\\ddot\\gamma\\cos\\vartheta + z\\ddot\\vartheta - x\\dot\\vartheta^2
+           - g\\sin\\vartheta \\\\
+    f_z &= r\\ddot\\gamma\\sin\\vartheta - x\\ddot\\vartheta - z\\dot\\vartheta^2
+           + g\\cos\\vartheta
+
+and ``f_y = 0`` in the planar model.  The tilt a board computes from it is
+``theta_a = atan2(-f_x, f_z)``, to first order ``theta - (r gamma'' + z theta'') / g``.
+
+**Gyroscope.**  The body's angular velocity in {b} is ``[0, theta', 0]`` (pitching
+forward is a positive rotation about ``y_b``).
+
+**Mounting.**  ``R_sb`` (rows: the sensor's axes in body coordinates) maps body vectors to
+the sensor's own axes, ``v_s = R_sb v_b``; the firmware maps back with ``R_sb^T``.  balbot
+accepts signed axis permutations that are rotations (``[imu] axes``).
+
+Functions take floats or numpy arrays (elementwise), so the scalar simulator and the
+batched paths share them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+__all__ = [
+    "specific_force",
+    "accel_tilt",
+    "accel_tilt_linear",
+    "to_sensor",
+    "to_body",
+    "ALIGNED",
+]
+
+#: ``R_sb`` of a sensor aligned with {b}.
+ALIGNED = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def specific_force(sin_th, cos_th, theta_dot, gamma_ddot, theta_ddot, *, r: float,
+                   imu_x: float, imu_z: float, g: float):
+    """Specific force ``(f_x, f_z)`` at the IMU in body axes [m/s²] (module docstring).
+
+    Parameters
+    ----------
+    sin_th, cos_th : float or ndarray
+        ``sin(theta)``, ``cos(theta)`` of the body tilt.
+    theta_dot : float or ndarray
+        Tilt rate [rad/s].
+    gamma_ddot, theta_ddot : float or ndarray
+        Wheel and tilt angular accelerations [rad/s²].
+    r, imu_x, imu_z, g : float
+        Wheel radius, IMU position in {b} [m], gravity [m/s²].
+    """
+    lin = r * gamma_ddot
+    w2 = theta_dot * theta_dot
+    fx = lin * cos_th + imu_z * theta_ddot - imu_x * w2 - g * sin_th
+    fz = lin * sin_th - imu_x * theta_ddot - imu_z * w2 + g * cos_th
+    return fx, fz
+
+
+def accel_tilt(f_x: float, f_z: float) -> float:
+    """The tilt a board computes from the body-axis specific force: ``atan2(-f_x, f_z)``."""
+    return math.atan2(-f_x, f_z)
+
+
+def accel_tilt_linear(theta, gamma_ddot, theta_ddot, *, r: float, imu_z: float, g: float):
+    """First-order ``accel_tilt`` at the upright equilibrium: ``theta - (r γ'' + z θ'')/g``."""
+    return theta - (r * gamma_ddot + imu_z * theta_ddot) / g
+
+
+def to_sensor(R_sb: Sequence[Sequence[float]], v_body: Sequence[float]) -> tuple:
+    """``R_sb v_b``: a body-frame vector in the sensor's own axes (works on array entries)."""
+    return tuple(row[0] * v_body[0] + row[1] * v_body[1] + row[2] * v_body[2] for row in R_sb)
+
+
+def to_body(R_sb: Sequence[Sequence[float]], v_sensor: Sequence[float]) -> tuple:
+    """``R_sb^T v_s``: a sensor reading in body axes."""
+    return tuple(R_sb[0][j] * v_sensor[0] + R_sb[1][j] * v_sensor[1] + R_sb[2][j] * v_sensor[2]
+                 for j in range(3))
