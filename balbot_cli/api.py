@@ -13,15 +13,15 @@
     L = d.loop.to_control()                 # python-control, for nyquist_plot & co.
 
 Each function calls the same stage functions as the CLI command of the same name
-(:func:`~balbot_cli.analysis.pipeline.build_model`,
-:func:`~balbot_cli.analysis.pipeline.build_design`,
-:func:`~balbot_cli.analysis.pipeline.build_filter`,
-:func:`~balbot_cli.analysis.pipeline.build_verdict`,
+(:func:`~balbot_cli.robot.model.build_model`,
+:func:`~balbot_cli.design.stages.build_design`,
+:func:`~balbot_cli.estimate.stage.build_filter`,
+:func:`~balbot_cli.design.stages.build_verdict`,
 :func:`~balbot_cli.firmware.bundle.export_bundle`, :func:`~balbot_cli.sim.simulate.simulate`),
 so the numbers are the CLI's numbers.  The results are the CLI's frozen result objects
-(:class:`Plant` *is a* :class:`~balbot_cli.analysis.pipeline.ModelResult`, :class:`Design` a
-:class:`~balbot_cli.analysis.pipeline.DesignResult`, :class:`Filter` a
-:class:`~balbot_cli.analysis.pipeline.FilterResult`, :class:`Loop` an
+(:class:`Plant` *is a* :class:`~balbot_cli.robot.model.ModelResult`, :class:`Design` a
+:class:`~balbot_cli.design.stages.DesignResult`, :class:`Filter` a
+:class:`~balbot_cli.estimate.stage.FilterResult`, :class:`Loop` an
 :class:`~balbot_cli.design.loop.ImplementedLoop`) with a ``to_control()`` method for
 python-control (:mod:`balbot_cli.analysis.interop`; python-control is imported only then).
 
@@ -56,20 +56,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .analysis.pipeline import (
-    DesignOptions,
-    DesignResult,
-    FilterOptions,
-    FilterResult,
-    ModelResult,
-    build_design,
-    build_filter,
-    build_loop,
-    build_model,
-    build_verdict,
-)
 from .design.loop import ImplementedLoop, Verdict
+from .design.stages import DesignOptions, DesignResult, build_design, build_loop, build_verdict
 from .errors import OptionError
+from .estimate.stage import FilterOptions, FilterResult, build_filter
+from .robot.model import ModelResult, build_model
 from .robot.params import ParamsFile, load_params
 from .sim.simulate import SimOptions, SimResult
 from .sim.simulate import simulate as _run_simulation
@@ -97,7 +88,7 @@ def _upgrade(cls, obj, **extra):
 # --------------------------------------------------------------------------- results
 @dataclass(frozen=True, eq=False)
 class Plant(ModelResult):
-    """The robot's model: a :class:`~balbot_cli.analysis.pipeline.ModelResult` (what
+    """The robot's model: a :class:`~balbot_cli.robot.model.ModelResult` (what
     ``balbot model`` prints) with python-control interop.
 
     Attributes
@@ -139,7 +130,7 @@ class Plant(ModelResult):
 
 @dataclass(frozen=True, eq=False)
 class Filter(FilterResult):
-    """The estimator's filters: a :class:`~balbot_cli.analysis.pipeline.FilterResult` (what
+    """The estimator's filters: a :class:`~balbot_cli.estimate.stage.FilterResult` (what
     ``balbot filter`` prints) with python-control interop.
 
     Attributes
@@ -205,7 +196,7 @@ class Loop(ImplementedLoop):
 
 @dataclass(frozen=True, eq=False)
 class Design(DesignResult):
-    """A controller design: a :class:`~balbot_cli.analysis.pipeline.DesignResult` (what
+    """A controller design: a :class:`~balbot_cli.design.stages.DesignResult` (what
     ``balbot design`` prints) with its estimator, its implemented loop and its verdict.
 
     Attributes
@@ -280,7 +271,7 @@ def _filter_options(estimator: object) -> FilterOptions:
 
 def _filter(params: ParamsFile, opts: FilterOptions, *, ts: float | None,
             for_controller: bool = True) -> Filter:
-    """:func:`~balbot_cli.analysis.pipeline.build_filter`, its warnings pointed at the
+    """:func:`~balbot_cli.estimate.stage.build_filter`, its warnings pointed at the
     API's caller."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", BalbotWarning)
@@ -355,7 +346,7 @@ def model(robot: ParamsFile | str | os.PathLike) -> Plant:
     -------
     Plant
         ``A`` (4x4), ``B`` (4x1), ``poles`` [1/s], ``to_control()``; the full
-        :class:`~balbot_cli.analysis.pipeline.ModelResult` fields.
+        :class:`~balbot_cli.robot.model.ModelResult` fields.
 
     Raises
     ------
@@ -501,7 +492,7 @@ def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, 
     the hash differs from ``robot``'s, and checked (``Phi``, ``Gamma`` the exact ZOH of
     this model at ``Ts``; ``N_x``, ``N_u`` solve
     :math:`[[\\Phi - I, \\Gamma], [H, 0]] [N_x; N_u] = [0; 1]`; the gains stabilize
-    :math:`\\Phi_e - \\Gamma_e K_e`) by :func:`balbot_cli.analysis.pipeline.load_design_file`.
+    :math:`\\Phi_e - \\Gamma_e K_e`) by :func:`balbot_cli.design.designfile.load_design_file`.
 
     Parameters
     ----------
@@ -526,7 +517,7 @@ def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, 
     """
     from pathlib import Path
 
-    from .analysis.pipeline import load_design_file
+    from .design.designfile import load_design_file
 
     params = _params(robot)
     if not isinstance(path, str | os.PathLike):
@@ -611,7 +602,7 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
         ``design:``/``scenario:`` of the wrong type, an unknown scenario key, or a value
         outside what is accepted (keyed as the CLI: ``--theta0: ...``).
     """
-    from .analysis.pipeline import controller_config
+    from .firmware.config import controller_config
 
     d = _design(design)
     if scenario is None:
@@ -632,7 +623,7 @@ def simulate(design: Design, scenario: SimOptions | Mapping[str, Any] | None = N
         raise OptionError("firmware", f"expected True or False, got {firmware!r}")
     from dataclasses import replace
 
-    from .analysis.pipeline import firmware_config
+    from .firmware.config import firmware_config
 
     cfg = controller_config(d, d.filter)
     if firmware:

@@ -173,8 +173,8 @@ def check_nesting(text: str, *, syntax: str, fail: Callable[[str], InputError],
 
 
 # --------------------------------------------------------------------------- output
-def _identities(inputs: Inputs) -> list[tuple[str, str, os.stat_result | None]]:
-    out = []
+def _identities(inputs: Inputs | None) -> list[tuple[str, str, os.stat_result | None]]:
+    out: list[tuple[str, str, os.stat_result | None]] = []
     for label, path in (inputs or {}).items():
         if path is None:
             continue
@@ -411,11 +411,12 @@ def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], 
         os.makedirs(parent, exist_ok=True)
     except OSError as exc:
         raise fail(f"cannot create folder {parent!r} ({exc.strerror})") from None
+    stage: str | None  # None once moved into place (the finally removes what is left)
     try:
         stage = tempfile.mkdtemp(dir=parent, prefix=_staging_prefix(name) + "new-")
     except OSError as exc:
         raise fail(f"cannot write in {parent!r} ({exc.strerror})") from None
-    old = None
+    old: str | None = None
     try:
         os.chmod(stage, 0o777 & ~_umask())
         for fname, data in files.items():

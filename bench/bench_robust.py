@@ -42,11 +42,14 @@ def line(label: str, s: tuple[float, float] | float, target: float | None = None
 
 
 def main() -> None:
-    from balbot_cli.analysis.pipeline import build_design, build_filter, controller_config
+    from balbot_cli.design.stages import build_design
+    from balbot_cli.estimate.stage import build_filter
+    from balbot_cli.firmware.config import controller_config
     from balbot_cli.robot.params import load_params
     from balbot_cli.robot.tolerance import sample
+    from balbot_cli.sim.montecarlo import monte_carlo
     from balbot_cli.sim.robust import linear_check, plants_from_samples, prepare, run_robust
-    from balbot_cli.sim.simulate import SimOptions, monte_carlo
+    from balbot_cli.sim.simulate import SimOptions
 
     params = load_params()
     dr = build_design(params)

@@ -34,7 +34,9 @@ def line(label: str, ms: float) -> None:
 
 
 def main() -> None:
-    from balbot_cli.analysis.pipeline import build_design, build_filter, controller_config
+    from balbot_cli.design.stages import build_design
+    from balbot_cli.estimate.stage import build_filter
+    from balbot_cli.firmware.config import controller_config
     from balbot_cli.robot.params import load_params
     from balbot_cli.sim.simulate import SimOptions, simulate, simulate_batch
 

@@ -76,11 +76,11 @@ def line(label: str, t: tuple[float, float], target: float | None = None) -> Non
 def main() -> None:
     import numpy as np
 
-    from balbot_cli.analysis.pipeline import build_model
     from balbot_cli.design import batch as lb
     from balbot_cli.design.discretize import zoh
     from balbot_cli.design.lqr import augment
     from balbot_cli.design.sweep import Sweep, _defaults, parse_grid, run_sweep
+    from balbot_cli.robot.model import build_model
     from balbot_cli.robot.params import load_params
 
     params = load_params()

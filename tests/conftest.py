@@ -71,7 +71,7 @@ def lab() -> ParamsFile:
 
 @pytest.fixture(scope="session")
 def lab_model(lab):
-    from balbot_cli.analysis.pipeline import build_model
+    from balbot_cli.robot.model import build_model
 
     return build_model(lab)
 
@@ -90,7 +90,7 @@ def _close_figures():
 def lab_fw(lab):
     """The Python controller configuration the exported C implements (lab robot), and its
     export bundle."""
-    from balbot_cli.analysis.pipeline import resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
     from balbot_cli.firmware.bundle import export_bundle
     from balbot_cli.firmware.vectors import firmware_controller_config
 

@@ -26,16 +26,11 @@ from conftest import assert_close
 import balbot_cli
 import balbot_cli.api as bb
 from balbot_cli.analysis import interop
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    DesignResult,
-    FilterOptions,
-    FilterResult,
-    ModelResult,
-    build_filter,
-)
 from balbot_cli.cli.app import main
+from balbot_cli.design.stages import DesignOptions, DesignResult
 from balbot_cli.errors import ExportError, InputError, OptionError, ParameterError
+from balbot_cli.estimate.stage import FilterOptions, FilterResult, build_filter
+from balbot_cli.robot.model import ModelResult
 
 ct = pytest.importorskip("control")
 
@@ -242,7 +237,7 @@ def test_filter_design_matches_the_cli_filter_json(capsys, robot):
     f = bb.filter_design(robot, order=3, fc=0.5, method="tustin")
     data = json.loads(cli(capsys, "filter", "--order", "3", "--fc", "0.5", "--method",
                           "tustin", "--json"))
-    from balbot_cli.analysis.pipeline import filter_to_json
+    from balbot_cli.render.model import filter_to_json
 
     # the CLI adds its views (response table, naive estimators, fc trade-off) after the
     # filter's own keys

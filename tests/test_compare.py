@@ -26,7 +26,8 @@ def run(capsys, *args: str) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def compared():
-    from balbot_cli.analysis.compare import build_comparison, comparison_to_dict
+    from balbot_cli.analysis.compare import build_comparison
+    from balbot_cli.render.compare import comparison_to_dict
     from balbot_cli.robot.params import load_params
 
     return comparison_to_dict(build_comparison(load_params(), r_values=[100.0, 5000.0],
@@ -164,13 +165,8 @@ def test_compare_columns_show_the_verdict_level_and_failed_floors(capsys):
     """Oracle: build_verdict of each design with the same latency (the one verdict); the
     Balboa preset at 13.4 ms of latency with the old 0.35 Hz second-order filter gives one
     unstable and one fragile design, so both non-ready levels are shown."""
-    from balbot_cli.analysis.pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_design,
-        build_filter,
-        build_verdict,
-    )
+    from balbot_cli.design.stages import DesignOptions, build_design, build_verdict
+    from balbot_cli.estimate.stage import FilterOptions, build_filter
     from balbot_cli.robot.params import load_params
 
     path = Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml"

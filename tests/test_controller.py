@@ -6,13 +6,10 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    build_design,
-    build_filter,
-    controller_config,
-)
+from balbot_cli.design.stages import DesignOptions, build_design
 from balbot_cli.estimate.filters import Measurements
+from balbot_cli.estimate.stage import build_filter
+from balbot_cli.firmware.config import controller_config
 from balbot_cli.firmware.controller import Controller, duty_code
 
 G = 9.81

@@ -19,6 +19,7 @@ from conftest import assert_close, example_plant
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from balbot_cli.design.designfile import design_to_dict
 from balbot_cli.design.lqr import (
     STATE_ORDER,
     Design,
@@ -26,16 +27,15 @@ from balbot_cli.design.lqr import (
     Weights,
     bryson_weights,
     design_lqr,
-    design_to_dict,
     dlqr,
     feedforward,
     loop_margins,
     make_weights,
     parse_q,
     pole_info,
-    render_design,
 )
 from balbot_cli.errors import DesignError, InputError, OptionError
+from balbot_cli.render.design import render_design
 
 TS = 0.01
 Q_DIAG = (1.0 / (math.pi / 18.0) ** 2, 1.0 / (math.pi / 360.0) ** 2, 0.0, 0.0)

@@ -31,11 +31,10 @@ from balbot_cli.estimate.filters import (
     YawPI,
     continuous_pair,
     design_complementary,
-    filter_to_dict,
-    render_filter,
     split_voltages,
     velocity_filter,
 )
+from balbot_cli.render.filter import filter_to_dict, render_filter
 
 ORDERS = (1, 2, 3)
 G = 9.81

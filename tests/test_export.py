@@ -25,15 +25,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from balbot_cli import __version__
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    FilterOptions,
-    build_design,
-    build_filter,
-    controller_config,
-)
+from balbot_cli.design.stages import DesignOptions, build_design
 from balbot_cli.errors import ExportError
 from balbot_cli.estimate.filters import Measurements
+from balbot_cli.estimate.stage import FilterOptions, build_filter
 from balbot_cli.firmware.bundle import ExportBundle, build_export, export_bundle
 from balbot_cli.firmware.c_source import (
     c_comment_text,
@@ -42,6 +37,7 @@ from balbot_cli.firmware.c_source import (
     generate_controller,
     generate_header,
 )
+from balbot_cli.firmware.config import controller_config
 from balbot_cli.firmware.controller import Controller
 from balbot_cli.firmware.json_export import generate_json
 from balbot_cli.firmware.vectors import firmware_controller_config
@@ -749,7 +745,7 @@ def test_nasty_names_from_a_parameter_file_end_to_end(run, tmp_path):
 def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
     import warnings as _w
 
-    from balbot_cli.analysis.pipeline import build_design
+    from balbot_cli.design.stages import build_design
     from balbot_cli.firmware.bundle import export_bundle
     from balbot_cli.firmware.c_source import generate_header
     from balbot_cli.warnings import BalbotWarning

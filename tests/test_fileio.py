@@ -47,8 +47,9 @@ def params(tmp_path) -> Path:
 
 @pytest.fixture(scope="module")
 def design_json(tmp_path_factory) -> Path:
-    from balbot_cli.analysis.pipeline import build_design, design_file_dict
     from balbot_cli.cli.common import dump_json
+    from balbot_cli.design.designfile import design_file_dict
+    from balbot_cli.design.stages import build_design
     from balbot_cli.robot.params import load_params
 
     p = tmp_path_factory.mktemp("design") / "d.json"

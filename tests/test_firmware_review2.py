@@ -192,7 +192,7 @@ def _steady_voltage_numeric(plant, speed: float) -> float:
 
 @pytest.fixture(scope="module", params=["lab", "balboa"])
 def robot(request, lab):
-    from balbot_cli.analysis.pipeline import resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
     from balbot_cli.firmware.bundle import export_bundle
     from balbot_cli.firmware.vectors import firmware_controller_config
     from balbot_cli.robot import params as P

@@ -97,8 +97,9 @@ _DESIGN_TEXT: list[str] = []
 def design_text() -> str:
     """A valid saved design of the embedded lab robot (computed once)."""
     if not _DESIGN_TEXT:
-        from balbot_cli.analysis.pipeline import build_design, design_file_dict
         from balbot_cli.cli.common import dump_json
+        from balbot_cli.design.designfile import design_file_dict
+        from balbot_cli.design.stages import build_design
         from balbot_cli.robot.params import load_params
 
         _DESIGN_TEXT.append(dump_json(design_file_dict(build_design(load_params()))))

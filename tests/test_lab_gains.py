@@ -19,7 +19,7 @@ import pytest
 import scipy.linalg as sla
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import build_design
+from balbot_cli.design.stages import build_design
 
 # --- the reference table, SI -----------------------------------------------------------
 # (mass, (depth x, width y, height z) or (radius, height along y), CoM (x, y, z)), left parts

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from conftest import assert_close, example_plant
 
-from balbot_cli.analysis.pipeline import build_design, build_filter, build_loop
 from balbot_cli.design.discretize import split_latency, zoh, zoh_delayed
+from balbot_cli.design.stages import build_design, build_loop
 from balbot_cli.errors import InputError
+from balbot_cli.estimate.stage import build_filter
 
 
 @pytest.mark.parametrize("a", [-3.0, 0.7, 25.0])

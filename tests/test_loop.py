@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import DesignOptions, build_design, build_filter, build_loop
 from balbot_cli.design.loop import implemented_margins
+from balbot_cli.design.stages import DesignOptions, build_design, build_loop
+from balbot_cli.estimate.stage import build_filter
 from balbot_cli.sim.simulate import SimOptions, simulate
 
 
 @pytest.fixture(scope="module", params=[True, False], ids=["integral", "nominal"])
 def case(request, lab):
-    from balbot_cli.analysis.pipeline import controller_config
+    from balbot_cli.firmware.config import controller_config
 
     dr = build_design(lab, DesignOptions(integral=request.param))
     filt = build_filter(lab, ts=dr.design.Ts)

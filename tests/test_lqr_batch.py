@@ -10,7 +10,7 @@ from conftest import assert_close, example_plant
 
 from balbot_cli.design import batch as lb
 from balbot_cli.design.discretize import zoh
-from balbot_cli.design.loop import implemented_loop
+from balbot_cli.design.loop import implemented_basis, implemented_gains, implemented_loop
 from balbot_cli.design.lqr import Weights, augment, design_lqr, loop_margins
 from balbot_cli.errors import DesignError
 from balbot_cli.estimate.filters import design_complementary
@@ -124,10 +124,10 @@ def test_implemented_basis_equals_implemented_loop(lab, lab_model, order, fc):
     tilt = design_complementary(order=order, Ts=ts, fc=fc, method="backward-euler")
     kw = dict(A=A, B=B, imu_height=lab.robot.imu.position[2], gravity=lab_model.plant.g,
               wheel_radius=lab_model.plant.r)
-    basis = lb.implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True, **kw)
+    basis = implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True, **kw)
     rng = np.random.default_rng(order)
     gains = rng.normal(size=(4, 5)) * [0.01, 2, 60, 2, 7]
-    kl = lb.implemented_gains(basis, gains)
+    kl = implemented_gains(basis, gains)
     for i in range(4):
         one = design_lqr(A, B, Ts=ts, weights=Weights(q=(1, 1, 0, 0), qi=0.1, r=500.0))
         stub = type("D", (), {"Ts": ts, "Phi": d.Phi, "Gamma": d.Gamma, "K": gains[i, 1:],
@@ -226,8 +226,9 @@ def test_golden_max_finds_a_closed_form_maximum():
 
 
 def test_single_design_loop_response_by_eigenvalues_equals_the_direct_solve(lab, lab_model):
-    from balbot_cli.analysis.pipeline import build_design, build_filter, build_loop
     from balbot_cli.design.lqr import _frequency_grid, _loop_response, _loop_response_eig
+    from balbot_cli.design.stages import build_design, build_loop
+    from balbot_cli.estimate.stage import build_filter
 
     dr = build_design(lab)
     loop = build_loop(dr, build_filter(lab, ts=dr.design.Ts))
@@ -327,10 +328,10 @@ def test_implemented_basis_with_latency_equals_implemented_loop(lab, lab_model, 
     tilt = design_complementary(order=2, Ts=ts, fc=0.4, method="backward-euler")
     kw = dict(A=A, B=B, imu_height=lab.robot.imu.position[2], gravity=lab_model.plant.g,
               wheel_radius=lab_model.plant.r)
-    basis = lb.implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True, latency=latency,
+    basis = implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True, latency=latency,
                                  **kw)
     gains = np.random.default_rng(3).normal(size=(3, 5)) * [0.01, 2, 60, 2, 7]
-    kl = lb.implemented_gains(basis, gains)
+    kl = implemented_gains(basis, gains)
     for i in range(3):
         stub = type("D", (), {"Ts": ts, "Phi": d.Phi, "Gamma": d.Gamma, "K": gains[i, 1:],
                               "Ki": float(gains[i, 0])})()
@@ -359,9 +360,9 @@ def test_peak_sensitivity_equals_the_single_design_peak(lab, lab_model):
               wheel_radius=lab_model.plant.r)
     checked = 0
     for latency in (0.0, 0.0043):
-        basis = lb.implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True,
+        basis = implemented_basis(d.Phi, d.Gamma, ts, tilt, 3, integral=True,
                                      latency=latency, **kw)
-        kl = lb.implemented_gains(basis, sol.K[:, 0, :])
+        kl = implemented_gains(basis, sol.K[:, 0, :])
         cl = np.linalg.eigvals(basis.Phi[None] - basis.Gamma[None] @ kl)
         stable = np.max(np.abs(cl), axis=1) < 1.0
         w = lb.frequency_grid()

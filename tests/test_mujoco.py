@@ -29,7 +29,7 @@ from conftest import assert_close
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from balbot_cli.analysis.pipeline import build_model
+from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import default_params_text, load_params
 from balbot_cli.robot.plant import mass_matrix, state_derivative
 from balbot_cli.robot.sensors import specific_force, to_body, to_sensor

@@ -16,16 +16,11 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    build_design,
-    build_filter,
-    build_loop,
-    build_model,
-    build_verdict,
-    controller_config,
-)
 from balbot_cli.cli.app import main
+from balbot_cli.design.stages import DesignOptions, build_design, build_loop, build_verdict
+from balbot_cli.estimate.stage import build_filter
+from balbot_cli.firmware.config import controller_config
+from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import parse_params
 from balbot_cli.sim.simulate import SimOptions, simulate
 
@@ -295,7 +290,8 @@ def test_coriolis_and_dynamics_broadcast_over_batches(lab_model):
 
 
 def test_filter_json_has_the_transfer_functions():
-    from balbot_cli.estimate.filters import design_complementary, filter_to_dict, velocity_filter
+    from balbot_cli.estimate.filters import design_complementary, velocity_filter
+    from balbot_cli.render.filter import filter_to_dict
 
     f = design_complementary(order=2, Ts=0.01, fc=0.35, method="tustin")
     d = json.loads(json.dumps(filter_to_dict(f, velocity_filter(3, 0.01))))

@@ -15,8 +15,8 @@ from conftest import assert_close
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from balbot_cli.analysis.pipeline import build_model
 from balbot_cli.errors import ParameterError
+from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import default_params_text, load_params, parse_params
 from balbot_cli.warnings import BalbotWarning
 
@@ -389,7 +389,7 @@ def test_a_lumped_robot_iyy_only_and_a_rotor_by_inertia():
     assert_close(m.linear.B, r.linear.B, rtol=1e-13)
     assert m.plant.m_rot == 0.0
     assert_close(m.plant.I_rot, 2e-5, rtol=1e-15)
-    from balbot_cli.analysis.pipeline import model_to_dict
+    from balbot_cli.render.model import model_to_dict
 
     assert model_to_dict(m)["body"]["parts"][0]["inertia"][0][0] is None
 

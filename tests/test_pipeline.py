@@ -6,12 +6,8 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    build_design,
-    design_file_dict,
-    load_design_file,
-)
+from balbot_cli.design.designfile import design_file_dict, load_design_file
+from balbot_cli.design.stages import DesignOptions, build_design
 from balbot_cli.errors import OptionError
 from balbot_cli.robot.params import parse_params
 
@@ -71,7 +67,7 @@ def test_truncated_design_is_refused(lab, saved, tmp_path):
 
 
 def test_design_file_with_design_options_is_refused(lab, saved):
-    from balbot_cli.analysis.pipeline import resolve_design
+    from balbot_cli.design.designfile import resolve_design
 
     _, path = saved
     with pytest.raises(OptionError, match=r"^--design: cannot be combined with --q, --ts,"

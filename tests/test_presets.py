@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import build_model
 from balbot_cli.cli.app import main
+from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import PRESETS, load_params, preset_text
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,16 +20,10 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    FilterOptions,
-    build_design,
-    build_filter,
-    build_loop,
-    build_verdict,
-)
 from balbot_cli.cli.app import main
 from balbot_cli.design.readiness import SETTLE_BAND, _settling, lowest_battery, peak_sensitivity
+from balbot_cli.design.stages import DesignOptions, build_design, build_loop, build_verdict
+from balbot_cli.estimate.stage import FilterOptions, build_filter
 from balbot_cli.robot.paramfile import preset_text
 from balbot_cli.robot.params import load_params, parse_params
 
@@ -200,8 +194,8 @@ def test_scenarios_against_the_simulator_on_the_linear_plant(lab, latency):
     (both started as the simulator starts them).  Peak voltage to 1e-4 relative; the ground force
     ratio against finite differences of the simulated momentum to 5 % (the difference
     quotient spans a sample)."""
-    from balbot_cli.analysis.pipeline import controller_config
     from balbot_cli.design.readiness import scenario_figures
+    from balbot_cli.firmware.config import controller_config
     from balbot_cli.sim.simulate import SimOptions, simulate
 
     dr = build_design(lab)
@@ -278,7 +272,7 @@ def test_ramped_step_is_the_firmwares(path):
     its set-points integer counts), settling time to 2 samples."""
     from dataclasses import replace
 
-    from balbot_cli.analysis.pipeline import controller_config, firmware_config
+    from balbot_cli.firmware.config import controller_config, firmware_config
     from balbot_cli.sim.simulate import SimOptions, simulate
 
     p, dr, filt = _case(path)

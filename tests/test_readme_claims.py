@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from balbot_cli.analysis.pipeline import FilterOptions, build_design, build_filter, build_verdict
+from balbot_cli.design.stages import build_design, build_verdict
+from balbot_cli.estimate.stage import FilterOptions, build_filter
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text("utf-8")
@@ -46,7 +47,7 @@ def test_the_seed_default_figure(lab):
 def test_the_shipped_default_keeps_the_stated_margins(lab, ts):
     """README: at least 3.6 dB downward gain margin and 61 deg phase margin, 2-20 ms (with
     the file's latency)."""
-    from balbot_cli.analysis.pipeline import DesignOptions
+    from balbot_cli.design.stages import DesignOptions
 
     dr = build_design(lab, DesignOptions(ts=ts))
     m = build_verdict(dr, build_filter(lab, ts=ts)).margins

@@ -172,7 +172,7 @@ def _perturbed_file(smp, j, nominal_bm) -> dict:
 def test_rebuilt_plants_equal_the_perturbed_parameter_file(lab, lab_model):
     """Oracle: the sampled values written into the file's data, validated as a parameter
     file and modelled by the ordinary pipeline (build_model)."""
-    from balbot_cli.analysis.pipeline import build_model
+    from balbot_cli.robot.model import build_model
     from balbot_cli.robot.params import ParamsFile, Robot
 
     setup = prepare(lab, seed=2)
@@ -255,7 +255,8 @@ def test_battery_range_known_fraction(lab):
     nominal implemented loop's lower gain margin g (loop_margins, the oracle):
     P = (g - 0.3) / 0.7, about one half.  The linear check matches within its binomial
     error; the nonlinear runs (ideal sensors, 1 deg) agree run by run away from the edge."""
-    from balbot_cli.analysis.pipeline import build_design, build_filter, build_verdict
+    from balbot_cli.design.stages import build_design, build_verdict
+    from balbot_cli.estimate.stage import build_filter
 
     dr = build_design(lab)
     g = build_verdict(dr, build_filter(lab, ts=dr.design.Ts)).margins.gain_min

@@ -134,7 +134,8 @@ def test_split_zoh_of_each_plant(sampled, latency, whole):
 
 
 def test_prepare_takes_the_robots_latency_and_the_option(lab):
-    from balbot_cli.analysis.pipeline import build_verdict, resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
+    from balbot_cli.design.stages import build_verdict
 
     setup = prepare(lab)
     assert setup.latency == pytest.approx(lab.robot.latency, rel=1e-15)
@@ -171,7 +172,8 @@ def test_cli_robust_states_the_latency_and_the_nominal_verdict(capsys, tmp_path)
     assert code == 0, cap.err
     d = json.loads(cap.out)
     assert d["latency_s"] == pytest.approx(13.4e-3, rel=1e-12)
-    from balbot_cli.analysis.pipeline import build_verdict, resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
+    from balbot_cli.design.stages import build_verdict
     from balbot_cli.robot.params import load_params
 
     dr, filt = resolve_controller(load_params(path))

@@ -2,7 +2,7 @@
 
 Oracles:
 
-* the loop as implemented with a latency (:func:`balbot_cli.analysis.pipeline.build_loop`
+* the loop as implemented with a latency (:func:`balbot_cli.design.stages.build_loop`
   with ``latency``, the split ZOH of :func:`balbot_cli.design.discretize.zoh_delayed` and its
   delay line):
   the simulator with ideal sensors, the linear plant and no PWM quantization is a linear
@@ -30,18 +30,13 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    build_design,
-    build_filter,
-    build_loop,
-    controller_config,
-    firmware_config,
-)
 from balbot_cli.cli.app import main
 from balbot_cli.design import scenarios
 from balbot_cli.design.discretize import split_latency
+from balbot_cli.design.stages import DesignOptions, build_design, build_loop
 from balbot_cli.errors import OptionError, ParameterError
+from balbot_cli.estimate.stage import build_filter
+from balbot_cli.firmware.config import controller_config, firmware_config
 from balbot_cli.firmware.controller import LEGACY_FIRMWARE
 from balbot_cli.sim.batch import BatchPlant, BatchSensors, noise_array, run_batch
 from balbot_cli.sim.simulate import (

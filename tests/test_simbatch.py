@@ -20,7 +20,7 @@ from balbot_cli.sim.simulate import SimOptions, sensor_model, simulate
 @pytest.fixture(scope="module")
 def nominal(lab):
     setup = prepare(lab, tolerance=zero_tolerance())
-    from balbot_cli.analysis.pipeline import build_model
+    from balbot_cli.robot.model import build_model
 
     return setup, build_model(lab).plant
 
@@ -151,7 +151,8 @@ def test_chunk_size_keeps_the_memory_budget():
 def test_simulate_runs_goes_through_the_engine_and_equals_simulate(lab, nominal):
     """`simulate --runs` (monte_carlo) with enough runs to take the vectorized path: each
     summary equals the scalar `simulate` of the same seed (noise drawn from that seed)."""
-    from balbot_cli.sim.simulate import VECTORIZE_MIN_RUNS, monte_carlo
+    from balbot_cli.sim.montecarlo import monte_carlo
+    from balbot_cli.sim.simulate import VECTORIZE_MIN_RUNS
 
     setup, plant = nominal
     opts = SimOptions(t_end=1.5, setpoint=0.05)

@@ -24,6 +24,7 @@ import pytest
 from conftest import assert_close
 
 from balbot_cli.errors import InputError, OptionError
+from balbot_cli.render.sim import sim_to_csv, sim_to_dict
 from balbot_cli.robot.plant import energy, linear_model, state_derivative
 from balbot_cli.sim.simulate import (
     CSV_COLUMNS,
@@ -33,8 +34,6 @@ from balbot_cli.sim.simulate import (
     measure,
     rk4,
     sensor_model,
-    sim_to_csv,
-    sim_to_dict,
     simulate,
     simulate_batch,
     simulate_linear,
@@ -48,12 +47,9 @@ G0 = 9.80665  # standard gravity: the data sheet's "g"
 @pytest.fixture(scope="module")
 def setups(lab):
     """Controller configs (integral / nominal) of the default lab design."""
-    from balbot_cli.analysis.pipeline import (
-        DesignOptions,
-        build_design,
-        build_filter,
-        controller_config,
-    )
+    from balbot_cli.design.stages import DesignOptions, build_design
+    from balbot_cli.estimate.stage import build_filter
+    from balbot_cli.firmware.config import controller_config
 
     out = {}
     for integral in (True, False):
@@ -324,7 +320,7 @@ def test_sensor_constants_from_the_data_sheet(lab):
 
 
 def linear_model_params(lab):
-    from balbot_cli.analysis.pipeline import build_model
+    from balbot_cli.robot.model import build_model
 
     return build_model(lab).plant
 
@@ -376,7 +372,9 @@ def test_imu_mounting_rotates_the_readings_and_the_estimator_undoes_it(lab):
     b = measure(flipped, x, gdd, tdd, 0.0, None)
     assert (b.acc[0], b.acc[1], b.acc[2]) == (-a.acc[0], a.acc[1], -a.acc[2])
     assert b.gyro == a.gyro
-    from balbot_cli.analysis.pipeline import build_design, build_filter, controller_config
+    from balbot_cli.design.stages import build_design
+    from balbot_cli.estimate.stage import build_filter
+    from balbot_cli.firmware.config import controller_config
 
     est_cfg = controller_config(build_design(lab), build_filter(lab)).estimator
     est_a = Estimator(est_cfg)
@@ -507,7 +505,7 @@ def test_command_through_a_local_app(tmp_path):
 
 # --------------------------------------------------------------------------- Monte Carlo
 def test_monte_carlo_statistics_are_those_of_the_single_runs(setups, lab):
-    from balbot_cli.sim.simulate import monte_carlo
+    from balbot_cli.sim.montecarlo import monte_carlo
 
     cfg, dr = setups[True]
     opts = SimOptions(t_end=2.0, setpoint=0.05)

@@ -95,12 +95,8 @@ def test_pareto_of_the_sweep_equals_brute_force(result):
 
 # --------------------------------------------------------------------------- per design
 def _single(lab, c, i):
-    from balbot_cli.analysis.pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_design,
-        build_filter,
-    )
+    from balbot_cli.design.stages import DesignOptions, build_design
+    from balbot_cli.estimate.stage import FilterOptions, build_filter
 
     q = ",".join(repr(float(c[k][i])) for k in ("q_gamma", "q_theta", "q_gamma_dot",
                                                 "q_theta_dot"))
@@ -112,7 +108,7 @@ def _single(lab, c, i):
 
 
 def test_sweep_equals_the_single_design_path_and_the_one_verdict(lab, result):
-    from balbot_cli.analysis.pipeline import build_verdict
+    from balbot_cli.design.stages import build_verdict
 
     c = result.columns
     rng = np.random.default_rng(42)
@@ -167,8 +163,8 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
     [setpoints] speed: the sweep's step is the reference scenario of the verdict, no longer
     an unramped step), and simulate.step_metrics; the tilt recovery's 2 % settling by its
     definition (the first sample after which |theta| stays within 2 % of the tilt)."""
-    from balbot_cli.analysis.pipeline import build_loop
     from balbot_cli.design.scenarios import ramp
+    from balbot_cli.design.stages import build_loop
     from balbot_cli.sim.simulate import step_metrics
 
     c = result.columns
@@ -210,7 +206,7 @@ def test_step_metrics_equal_a_sample_by_sample_run_of_the_implemented_loop(lab, 
 
 
 def test_baseline_is_the_parameter_file_design(lab, result):
-    from balbot_cli.analysis.pipeline import build_design
+    from balbot_cli.design.stages import build_design
 
     d = build_design(lab).design
     assert_close(result.baseline["Ki"], d.Ki, rtol=1e-9, atol=0.0)

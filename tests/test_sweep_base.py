@@ -12,17 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from balbot_cli.analysis.pipeline import FilterOptions, build_filter, build_model
 from balbot_cli.cli.common import load_sweep_base_arg
-from balbot_cli.design.sweep import (
-    Sweep,
-    SweepBase,
-    parse_grid,
-    run_sweep,
-    sweep_base,
-    sweep_to_csv,
-)
+from balbot_cli.design.sweep import Sweep, SweepBase, parse_grid, run_sweep, sweep_base
 from balbot_cli.errors import ParameterError
+from balbot_cli.estimate.stage import FilterOptions, build_filter
+from balbot_cli.render.sweep import sweep_to_csv
+from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import load_params, parse_params
 from balbot_cli.warnings import BalbotWarning
 

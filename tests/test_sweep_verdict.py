@@ -16,24 +16,12 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    FilterOptions,
-    build_design,
-    build_filter,
-    build_verdict,
-)
 from balbot_cli.cli.app import main
 from balbot_cli.design.readiness import lowest_battery
-from balbot_cli.design.sweep import (
-    FLOORS,
-    Sweep,
-    front_figure,
-    parse_grid,
-    run_sweep,
-    sweep_to_csv,
-    sweep_to_dict,
-)
+from balbot_cli.design.stages import DesignOptions, build_design, build_verdict
+from balbot_cli.design.sweep import FLOORS, Sweep, parse_grid, run_sweep
+from balbot_cli.estimate.stage import FilterOptions, build_filter
+from balbot_cli.render.sweep import front_figure, sweep_to_csv, sweep_to_dict
 from balbot_cli.robot.params import load_params, parse_params
 
 ROOT = Path(__file__).resolve().parents[1]

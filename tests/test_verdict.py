@@ -15,16 +15,10 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import (
-    DesignOptions,
-    FilterOptions,
-    build_design,
-    build_filter,
-    build_loop,
-    build_verdict,
-    controller_config,
-)
 from balbot_cli.cli.app import main
+from balbot_cli.design.stages import DesignOptions, build_design, build_loop, build_verdict
+from balbot_cli.estimate.stage import FilterOptions, build_filter
+from balbot_cli.firmware.config import controller_config
 from balbot_cli.sim.simulate import (
     SETTLE_THETA,
     SimOptions,

@@ -28,9 +28,9 @@ import robots
 from conftest import assert_close
 from test_mujoco import random_states, second_robot_text
 
-from balbot_cli.analysis.pipeline import build_model
 from balbot_cli.cli.app import main
 from balbot_cli.errors import OptionError
+from balbot_cli.robot.model import build_model
 from balbot_cli.robot.plant import state_derivative
 from balbot_cli.sim import mjcf, verify
 

@@ -56,7 +56,8 @@ def test_switch_steps_refuses_a_timestep_that_does_not_divide_ts():
 
 @pytest.fixture(scope="module")
 def lab_rig(lab):
-    from balbot_cli.analysis.pipeline import controller_config, resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
+    from balbot_cli.firmware.config import controller_config
 
     dr, filt = resolve_controller(lab)
     cfg = verify.as_exported(dr, controller_config(dr, filt))
@@ -145,7 +146,8 @@ def test_lab_closed_loops_agree_with_3_4_ms_of_latency(lab_verify_latency):
 
 def test_balbot_side_has_the_latency(lab, lab_verify_latency):
     """balbot's trajectory is the simulator's with the latency, not without it."""
-    from balbot_cli.analysis.pipeline import controller_config, resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
+    from balbot_cli.firmware.config import controller_config
     from balbot_cli.sim.simulate import SimOptions, simulate
 
     dr, filt = resolve_controller(lab)
@@ -173,14 +175,16 @@ def balboa_file():
 
 
 def _options():
-    from balbot_cli.analysis.pipeline import DesignOptions, FilterOptions
+    from balbot_cli.design.stages import DesignOptions
+    from balbot_cli.estimate.stage import FilterOptions
 
     return (DesignOptions(ts=UNSTABLE["ts"], r=UNSTABLE["r"]),
             FilterOptions(order=UNSTABLE["order"], fc=UNSTABLE["fc"]))
 
 
 def test_the_unstable_case_is_unstable_as_implemented_only_with_the_latency(balboa_file):
-    from balbot_cli.analysis.pipeline import build_loop, resolve_controller
+    from balbot_cli.design.designfile import resolve_controller
+    from balbot_cli.design.stages import build_loop
 
     dopts, fopts = _options()
     dr, filt = resolve_controller(balboa_file, dopts, None, fopts)

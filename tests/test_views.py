@@ -22,7 +22,6 @@ from conftest import assert_close
 from scipy.linalg import solve_discrete_are
 from test_plant import _syms, lagrange  # noqa: F401 - the fixture, derived symbolically
 
-from balbot_cli.analysis.pipeline import build_design, build_filter, build_loop, build_verdict
 from balbot_cli.analysis.views import (
     crossover_tradeoff,
     design_loop,
@@ -34,12 +33,14 @@ from balbot_cli.analysis.views import (
     sensor_sigmas,
 )
 from balbot_cli.cli.app import main
+from balbot_cli.design.stages import build_design, build_loop, build_verdict
 from balbot_cli.estimate.filters import (
     Estimator,
     EstimatorConfig,
     Measurements,
     design_complementary,
 )
+from balbot_cli.estimate.stage import build_filter
 
 # ---------------------------------------------------------------- transfer functions
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
-from balbot_cli.analysis.pipeline import DesignOptions, build_design
 from balbot_cli.cli.app import main
 from balbot_cli.design.lqr import augment
+from balbot_cli.design.stages import DesignOptions, build_design
 from balbot_cli.errors import OptionError
 from balbot_cli.robot.params import parse_params
 

@@ -19,10 +19,10 @@ import robots
 from conftest import assert_close
 from scipy.linalg import expm
 
-from balbot_cli.analysis.pipeline import build_model
 from balbot_cli.cli.app import main
 from balbot_cli.errors import DesignError
 from balbot_cli.robot import yaw
+from balbot_cli.robot.model import build_model
 from balbot_cli.sim import mjcf
 
 DEG = math.pi / 180

@@ -26,6 +26,7 @@ from conftest import assert_close
 
 from balbot_cli.cli.app import main
 from balbot_cli.errors import OptionError
+from balbot_cli.render.sim import sim_to_csv, sim_to_dict
 from balbot_cli.robot.yaw import yaw_model
 from balbot_cli.sim import simulate as simmod
 from balbot_cli.sim.batch import BatchPlant, BatchSensors, noise_array, run_batch
@@ -34,8 +35,6 @@ from balbot_cli.sim.simulate import (
     SimOptions,
     measure,
     sensor_model,
-    sim_to_csv,
-    sim_to_dict,
     simulate,
     simulate_batch,
     top_view_path,
@@ -47,12 +46,9 @@ DEG = math.pi / 180
 
 @pytest.fixture(scope="module")
 def setup(lab):
-    from balbot_cli.analysis.pipeline import (
-        DesignOptions,
-        build_design,
-        build_filter,
-        controller_config,
-    )
+    from balbot_cli.design.stages import DesignOptions, build_design
+    from balbot_cli.estimate.stage import build_filter
+    from balbot_cli.firmware.config import controller_config
 
     dr = build_design(lab, DesignOptions())
     cfg = controller_config(dr, build_filter(lab, ts=dr.design.Ts))
@@ -298,7 +294,8 @@ def test_report_turn_scenarios(turn_report, setup, lab):
     assert [t.scenario.key for t in turn_report.turns] == [s.key for s in TURN_SCENARIOS]
     from dataclasses import replace
 
-    from balbot_cli.analysis.pipeline import build_design, firmware_config
+    from balbot_cli.design.stages import build_design
+    from balbot_cli.firmware.config import firmware_config
 
     cfg, plant = setup
     dr = build_design(lab)
@@ -338,12 +335,9 @@ def test_top_view_figure_has_equal_axes_and_units(turn_report):
 
 def test_balboa_turn_equals_the_discrete_loop():
     """The same oracle on the Balboa preset (its own yaw inertia, track, gains, PWM)."""
-    from balbot_cli.analysis.pipeline import (
-        DesignOptions,
-        build_design,
-        build_filter,
-        controller_config,
-    )
+    from balbot_cli.design.stages import DesignOptions, build_design
+    from balbot_cli.estimate.stage import build_filter
+    from balbot_cli.firmware.config import controller_config
     from balbot_cli.robot.params import load_params
 
     bal = load_params(Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml")

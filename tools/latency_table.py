@@ -52,7 +52,8 @@ def _cell(v) -> str:
 
 
 def table() -> str:
-    from balbot_cli.analysis.pipeline import build_design, build_filter, build_verdict
+    from balbot_cli.design.stages import build_design, build_verdict
+    from balbot_cli.estimate.stage import build_filter
 
     robots = _robots()
     cases = []

@@ -43,13 +43,8 @@ CASES = (
 
 def table(runs: int) -> str:
     sys.path.insert(0, str(ROOT))
-    from balbot_cli.analysis.pipeline import (
-        DesignOptions,
-        FilterOptions,
-        build_design,
-        build_filter,
-        build_verdict,
-    )
+    from balbot_cli.design.stages import DesignOptions, build_design, build_verdict
+    from balbot_cli.estimate.stage import FilterOptions, build_filter
     from balbot_cli.robot.params import load_params
     from balbot_cli.sim.robust import run_robust
     from balbot_cli.warnings import BalbotWarning

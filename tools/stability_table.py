@@ -37,12 +37,8 @@ def _cell(v) -> str:
 
 def table() -> str:
     sys.path.insert(0, str(ROOT))
-    from balbot_cli.analysis.pipeline import (
-        FilterOptions,
-        build_design,
-        build_filter,
-        build_verdict,
-    )
+    from balbot_cli.design.stages import build_design, build_verdict
+    from balbot_cli.estimate.stage import FilterOptions, build_filter
     from balbot_cli.robot.params import load_params
     from balbot_cli.warnings import BalbotWarning
 

@@ -45,7 +45,9 @@ if TYPE_CHECKING:
     import control
 
     from ..design.loop import ImplementedLoop
-    from .pipeline import DesignResult, FilterResult, ModelResult
+    from ..design.stages import DesignResult
+    from ..estimate.stage import FilterResult
+    from ..robot.model import ModelResult
 
 __all__ = ["FilterSystems", "plant_to_control", "design_to_control", "loop_to_control",
            "loop_frd", "filter_to_control"]
@@ -70,7 +72,7 @@ def plant_to_control(model: ModelResult) -> control.StateSpace:
     Parameters
     ----------
     model : ModelResult
-        From :func:`balbot_cli.api.model` (or :func:`balbot_cli.analysis.pipeline.build_model`).
+        From :func:`balbot_cli.api.model` (or :func:`balbot_cli.robot.model.build_model`).
 
     Returns
     -------
@@ -86,7 +88,7 @@ def plant_to_control(model: ModelResult) -> control.StateSpace:
     """
     import control
 
-    from .pipeline import ModelResult
+    from ..robot.model import ModelResult
 
     _require(model, ModelResult, "model")
     lm = model.linear
@@ -156,7 +158,7 @@ def design_to_control(design_result: DesignResult) -> control.StateSpace:
     """
     import control
 
-    from .pipeline import DesignResult
+    from ..design.stages import DesignResult
 
     _require(design_result, DesignResult, "design")
     a, b, c, d, states = _closed_loop_matrices(design_result)
@@ -298,7 +300,7 @@ def filter_to_control(filter_result: FilterResult) -> FilterSystems:
     """
     import control
 
-    from .pipeline import FilterResult
+    from ..estimate.stage import FilterResult
 
     _require(filter_result, FilterResult, "filter")
     f, v = filter_result.tilt, filter_result.velocity

@@ -29,16 +29,13 @@ import numpy as np
 from ..robot.plant import LinearModel, PlantParams, mass_matrix, state_derivative
 from ..robot.sensors import specific_force
 
-__all__ = [
-    "EomTerms", "eom_terms",
-    "InputModel", "input_model", "TransferFunction", "PlantTransferFunctions",
-    "plant_transfer_functions", "transmission_zeros",
-    "LoopResponse", "loop_response", "design_loop", "RootLocus", "root_locus",
-    "FilterResponse", "filter_response", "AccelOnlyError", "accel_only_errors",
-    "GyroOnlyError", "gyro_only_errors", "TradeOff", "crossover_tradeoff",
-    "filter_noise_rms", "h2_norm_sq", "sensor_sigmas", "EstimatorViews", "estimator_views",
-    "default_frequencies", "GYRO_BIAS", "GYRO_DRIFT", "peaks_to_dict",
-]
+__all__ = ["EomTerms", "eom_terms", "InputModel", "input_model", "TransferFunction",
+           "PlantTransferFunctions", "plant_transfer_functions", "transmission_zeros",
+           "LoopResponse", "loop_response", "design_loop", "RootLocus", "root_locus",
+           "FilterResponse", "filter_response", "AccelOnlyError", "accel_only_errors",
+           "GyroOnlyError", "gyro_only_errors", "TradeOff", "crossover_tradeoff",
+           "filter_noise_rms", "h2_norm_sq", "sensor_sigmas", "EstimatorViews", "estimator_views",
+           "default_frequencies", "GYRO_BIAS", "GYRO_DRIFT"]
 
 INPUTS = ("voltage", "torque")
 
@@ -319,11 +316,6 @@ def design_loop(design) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (np.asarray(design.Phi_e), np.asarray(design.Gamma_e),
                 np.concatenate([[design.Ki], design.K])[None, :])
     return np.asarray(design.Phi), np.asarray(design.Gamma), np.asarray(design.K)[None, :]
-
-
-def peaks_to_dict(lr: LoopResponse) -> dict:
-    return {"peak_S": lr.peak_S, "f_peak_S": lr.f_peak_S, "peak_T": lr.peak_T,
-            "f_peak_T": lr.f_peak_T}
 
 
 @dataclass(frozen=True, eq=False)
@@ -616,9 +608,11 @@ def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
         # the motion the accelerometer sees does not depend on the filter under study: run
         # the lab scenarios with the file's own design and estimator
         from ..design.scenarios import REFERENCE
+        from ..design.stages import build_design
         from ..errors import BalbotError
+        from ..estimate.stage import build_filter
+        from ..firmware.config import controller_config
         from ..sim.simulate import SimOptions, simulate
-        from .pipeline import build_design, build_filter, controller_config
 
         runs = []
         try:
@@ -633,7 +627,7 @@ def estimator_views(params, filt, *, freqs: Sequence[float] | None = None,
             title = sc.title + (f" (fell at {res.summary.fell_at:.3g} s)" if res.summary.fell
                                 else "")
             runs.append((title, res.t, res.x, res.u_applied + res.disturbance))
-    from .pipeline import build_model
+    from ..robot.model import build_model
 
     plant = build_model(params).plant
     s_acc, s_gyro = sensor_sigmas(robot)

@@ -81,7 +81,7 @@ DesignFileOpt = Annotated[Optional[Path], typer.Option(
 
 def design_options(q, qi, r, ts, no_integral, q_file=None):
     """The library's DesignOptions from the CLI flags (validated by the library)."""
-    from ..analysis.pipeline import DesignOptions
+    from ..design.stages import DesignOptions
 
     if q_file is not None:
         if q is not None:
@@ -132,7 +132,7 @@ def _si(text: str, kind: str) -> float:
 
 def filter_options(order, fc, method, tc=None):
     """The library's FilterOptions from the CLI flags (validated by the library)."""
-    from ..analysis.pipeline import FilterOptions
+    from ..estimate.stage import FilterOptions
 
     return FilterOptions(order=order, fc=quantity_option("--fc", fc, "frequency"), tc=tc,
                          method=method)

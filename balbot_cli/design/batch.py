@@ -32,9 +32,8 @@ import numpy as np
 from ..errors import DesignError
 
 __all__ = ["expm", "zoh", "dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles",
-           "BatchMargins", "margins", "loop_grid", "frequency_grid", "ImplementedBasis",
-           "implemented_basis",
-           "implemented_gains", "step_responses", "output_responses", "case_outputs"]
+           "BatchMargins", "margins", "loop_grid", "frequency_grid", "step_responses",
+           "output_responses", "case_outputs"]
 
 
 # --------------------------------------------------------------------------- ZOH
@@ -521,85 +520,6 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
     return BatchMargins(gain_min=gain_min, gain_max=gain_max, phase_deg=phase,
                         phase_crossover_hz=crossover, disk_alpha=alpha,
                         peak_sensitivity=peak_s)
-
-
-# --------------------------------------------------------------------------- implemented loop
-@dataclass(frozen=True)
-class _GainsOnly:
-    """What :func:`balbot_cli.design.loop.implemented_loop` reads from a design."""
-
-    Ts: float
-    Phi: np.ndarray
-    Gamma: np.ndarray
-    K: np.ndarray
-    Ki: float | None
-
-
-@dataclass(frozen=True, eq=False)
-class ImplementedBasis:
-    """The implemented loop of one (Ts, filter, window) for any gains.
-
-    ``Phi`` (m, m) and ``Gamma`` (m, 1) of :class:`balbot_cli.design.loop.ImplementedLoop`, and
-    ``M`` (5, m) (integral; (4, m) nominal) with ``K_L = [Ki, K] @ M``; ``latency`` [s].
-    """
-
-    Phi: np.ndarray
-    Gamma: np.ndarray
-    M: np.ndarray
-    labels: tuple[str, ...]
-    Ts: float
-    latency: float = 0.0
-
-
-def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, velocity_window: int,
-                      *, integral: bool, A: np.ndarray, B: np.ndarray, imu_height: float,
-                      gravity: float, wheel_radius: float, latency: float = 0.0,
-                      delayed=None) -> ImplementedBasis:
-    """The implemented loop's matrices for any gains (from ``loop.implemented_loop``).
-
-    The loop's ``Phi_L``, ``Gamma_L`` are the plant and estimator equations, independent of
-    the gains, and its gain row ``K_L`` is linear in ``[Ki, K]``; so ``len([Ki, K])``
-    evaluations of ``implemented_loop`` with unit gains give ``K_L`` for every design.
-
-    ``latency`` [s]: the command lands that long after the sampling instant
-    (:func:`balbot_cli.design.loop.delay_loop`, applied to ``Phi_L``, ``Gamma_L`` and each row of
-    ``M`` as a gain row: the latency does not depend on the gains, and ``delay_loop`` only
-    moves the gain row's entries, so ``K_L`` stays linear in ``[Ki, K]``).  ``delayed``:
-    :func:`balbot_cli.design.discretize.zoh_delayed` of ``A``, ``B`` at ``Ts`` and ``latency`` when
-    already known (one per sample time, shared by the filters).
-    """
-    from .loop import delay_loop, implemented_loop
-
-    n_g = 5 if integral else 4
-    rows = []
-    loop = None
-    for j in range(n_g):
-        e = np.zeros(n_g)
-        e[j] = 1.0
-        ki, k = (float(e[0]), e[1:]) if integral else (None, e)
-        stub = _GainsOnly(Ts=float(Ts), Phi=np.asarray(Phi), Gamma=np.asarray(Gamma), K=k, Ki=ki)
-        loop = implemented_loop(stub, tilt, velocity_window, A=A, B=B, imu_height=imu_height,
-                                gravity=gravity, wheel_radius=wheel_radius)
-        rows.append(loop.K[0])
-    phi, gamma, m, labels = loop.Phi, loop.Gamma, np.array(rows), loop.labels
-    if latency:
-        if delayed is None:
-            from .discretize import zoh_delayed
-
-            delayed = zoh_delayed(A, B, float(Ts), float(latency))
-        s = phi.shape[0]
-        p, g, k = delay_loop(np.broadcast_to(phi, (n_g, s, s)),
-                             np.broadcast_to(gamma, (n_g, s, 1)), m[:, None, :],
-                             delayed.Gamma0, delayed.Gamma1, delayed.whole)
-        phi, gamma, m = p[0], g[0], k[:, 0, :]
-        labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, delayed.whole + 1)))
-    return ImplementedBasis(Phi=phi, Gamma=gamma, M=m, labels=labels, Ts=float(Ts),
-                            latency=float(latency))
-
-
-def implemented_gains(basis: ImplementedBasis, gains: np.ndarray) -> np.ndarray:
-    """``K_L`` (N, 1, m) of the implemented loop for gains ``[Ki, K]`` (N, 5) (or ``K`` (N, 4))."""
-    return (np.asarray(gains, float) @ basis.M)[:, None, :]
 
 
 # --------------------------------------------------------------------------- step responses

@@ -36,7 +36,7 @@ from ..robot.sensors import accel_tilt_linear
 from .lqr import Design, Margins, loop_margins
 
 __all__ = ["ImplementedLoop", "implemented_loop", "implemented_margins", "EstimatorSettings",
-           "Verdict", "verdict", "verdict_to_dict", "delay_loop", "I_U"]
+           "Verdict", "verdict", "delay_loop", "I_U"]
 
 #: Index of ``u_held`` (the previous command, ``u[k-1]``) in the implemented loop's state.
 I_U = 4
@@ -256,10 +256,80 @@ def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: i
                    latency=float(getattr(loop, "latency", 0.0)))
 
 
-def verdict_to_dict(v: Verdict) -> dict:
-    """JSON-ready verdict: ``stable``, ``spectral_radius``, ``estimator``, ``latency_s``."""
-    e = v.estimator
-    return {"stable": v.stable, "spectral_radius": v.spectral_radius,
-            "estimator": {"order": e.order, "fc": e.fc, "method": e.method,
-                          "velocity_window": e.velocity_window},
-            "latency_s": v.latency}
+# --------------------------------------------------------------------------- implemented loop
+@dataclass(frozen=True)
+class _GainsOnly:
+    """What :func:`balbot_cli.design.loop.implemented_loop` reads from a design."""
+
+    Ts: float
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    K: np.ndarray
+    Ki: float | None
+
+
+@dataclass(frozen=True, eq=False)
+class ImplementedBasis:
+    """The implemented loop of one (Ts, filter, window) for any gains.
+
+    ``Phi`` (m, m) and ``Gamma`` (m, 1) of :class:`balbot_cli.design.loop.ImplementedLoop`, and
+    ``M`` (5, m) (integral; (4, m) nominal) with ``K_L = [Ki, K] @ M``; ``latency`` [s].
+    """
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    M: np.ndarray
+    labels: tuple[str, ...]
+    Ts: float
+    latency: float = 0.0
+
+
+def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, velocity_window: int,
+                      *, integral: bool, A: np.ndarray, B: np.ndarray, imu_height: float,
+                      gravity: float, wheel_radius: float, latency: float = 0.0,
+                      delayed=None) -> ImplementedBasis:
+    """The implemented loop's matrices for any gains (from ``loop.implemented_loop``).
+
+    The loop's ``Phi_L``, ``Gamma_L`` are the plant and estimator equations, independent of
+    the gains, and its gain row ``K_L`` is linear in ``[Ki, K]``; so ``len([Ki, K])``
+    evaluations of ``implemented_loop`` with unit gains give ``K_L`` for every design.
+
+    ``latency`` [s]: the command lands that long after the sampling instant
+    (:func:`balbot_cli.design.loop.delay_loop`, applied to ``Phi_L``, ``Gamma_L`` and each row of
+    ``M`` as a gain row: the latency does not depend on the gains, and ``delay_loop`` only
+    moves the gain row's entries, so ``K_L`` stays linear in ``[Ki, K]``).  ``delayed``:
+    :func:`balbot_cli.design.discretize.zoh_delayed` of ``A``, ``B`` at ``Ts`` and ``latency`` when
+    already known (one per sample time, shared by the filters).
+    """
+    from .loop import delay_loop, implemented_loop
+
+    n_g = 5 if integral else 4
+    rows = []
+    loop = None
+    for j in range(n_g):
+        e = np.zeros(n_g)
+        e[j] = 1.0
+        ki, k = (float(e[0]), e[1:]) if integral else (None, e)
+        stub = _GainsOnly(Ts=float(Ts), Phi=np.asarray(Phi), Gamma=np.asarray(Gamma), K=k, Ki=ki)
+        loop = implemented_loop(stub, tilt, velocity_window, A=A, B=B, imu_height=imu_height,
+                                gravity=gravity, wheel_radius=wheel_radius)
+        rows.append(loop.K[0])
+    phi, gamma, m, labels = loop.Phi, loop.Gamma, np.array(rows), loop.labels
+    if latency:
+        if delayed is None:
+            from .discretize import zoh_delayed
+
+            delayed = zoh_delayed(A, B, float(Ts), float(latency))
+        s = phi.shape[0]
+        p, g, k = delay_loop(np.broadcast_to(phi, (n_g, s, s)),
+                             np.broadcast_to(gamma, (n_g, s, 1)), m[:, None, :],
+                             delayed.Gamma0, delayed.Gamma1, delayed.whole)
+        phi, gamma, m = p[0], g[0], k[:, 0, :]
+        labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, delayed.whole + 1)))
+    return ImplementedBasis(Phi=phi, Gamma=gamma, M=m, labels=labels, Ts=float(Ts),
+                            latency=float(latency))
+
+
+def implemented_gains(basis: ImplementedBasis, gains: np.ndarray) -> np.ndarray:
+    """``K_L`` (N, 1, m) of the implemented loop for gains ``[Ki, K]`` (N, 5) (or ``K`` (N, 4))."""
+    return (np.asarray(gains, float) @ basis.M)[:, None, :]

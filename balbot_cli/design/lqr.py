@@ -51,44 +51,29 @@ import cmath
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Real
 
 import numpy as np
 
 from ..errors import DesignError, InputError, OptionError
-from ..render.text import heading, table
+from ..robot.weights import (
+    _N_STATES,
+    _Q_ACCEPTED,
+    _check_q,
+    _check_qi,
+    _check_r,
+    _finite_number,
+)
 from .batch import dare
 from .batch import zoh as zoh_batch
 from .discretize import Discrete, _as_real_matrix, _check_ts
 
-__all__ = [
-    "margins_to_dict",
-    "render_margins",
-    "STATE_ORDER",
-    "Weights",
-    "bryson_weights",
-    "make_weights",
-    "parse_q",
-    "feedforward",
-    "LQRSolution",
-    "dlqr",
-    "augment",
-    "PoleInfo",
-    "pole_info",
-    "Margins",
-    "loop_margins",
-    "Design",
-    "design_lqr",
-    "design_to_dict",
-    "render_design",
-]
+__all__ = ["STATE_ORDER", "Weights", "bryson_weights", "make_weights", "parse_q", "feedforward",
+           "LQRSolution", "dlqr", "augment", "PoleInfo", "pole_info", "Margins", "loop_margins",
+           "Design", "design_lqr"]
 
 #: Names of the state components, in order.
 STATE_ORDER: tuple[str, str, str, str] = ("gamma", "theta", "gamma_dot", "theta_dot")
 
-_N_STATES = 4
-_Q_ACCEPTED = ("4 comma-separated numbers >= 0 (the diagonal on gamma, theta, gamma_dot,"
-               " theta_dot) or 16 (a symmetric positive semidefinite 4x4 matrix, row by row)")
 _LAW_INTEGRAL = "u = Nu*r - K*(x - Nx*r) - Ki*x_I; x_I[k+1] = x_I[k] + (y[k] - r[k]); y = gamma"
 _LAW_NOMINAL = "u = Nu*r - K*(x - Nx*r); y = gamma"
 
@@ -127,61 +112,6 @@ class Weights:
     def diagonal(self) -> bool:
         """``q`` is a diagonal (4 numbers), not a full matrix."""
         return len(self.q) == _N_STATES
-
-
-def _finite_number(value: object) -> float | None:
-    """``float(value)`` if it is a finite real number (not a bool), else ``None``."""
-    if isinstance(value, bool) or not isinstance(value, (Real, np.floating, np.integer)):
-        return None
-    out = float(value)
-    return out if math.isfinite(out) else None
-
-
-def _check_q(q: object) -> tuple[float, ...]:
-    if isinstance(q, (str, bytes)) or not isinstance(q, (Sequence, np.ndarray)):
-        raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {q!r}")
-    items = list(np.ravel(q)) if isinstance(q, np.ndarray) else list(q)
-    if items and all(isinstance(row, (Sequence, np.ndarray)) and not isinstance(row, str)
-                     for row in items):  # a nested 4x4 matrix
-        if len(items) != _N_STATES or any(len(row) != _N_STATES for row in items):
-            raise OptionError("--q", f"expected {_Q_ACCEPTED}, got a matrix of shape"
-                              f" {np.shape(np.asarray(items, dtype=object))}")
-        items = [v for row in items for v in row]
-    if len(items) not in (_N_STATES, _N_STATES ** 2):
-        raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {len(items)}")
-    values = []
-    for item in items:
-        v = _finite_number(item)
-        if v is None or (len(items) == _N_STATES and v < 0.0):
-            raise OptionError("--q", f"expected {_Q_ACCEPTED}, got {item!r}")
-        values.append(v)
-    if len(values) == _N_STATES ** 2:
-        m = np.array(values).reshape(_N_STATES, _N_STATES)
-        scale = max(float(np.max(np.abs(m))), 1e-300)
-        asym = float(np.max(np.abs(m - m.T)))
-        if asym > 1e-12 * scale:
-            i, j = np.unravel_index(int(np.argmax(np.abs(m - m.T))), m.shape)
-            raise OptionError("--q", f"the 4x4 Q must be symmetric: Q[{i}][{j}] = {m[i, j]:g}"
-                              f" but Q[{j}][{i}] = {m[j, i]:g}")
-        low = float(np.min(np.linalg.eigvalsh(0.5 * (m + m.T))))
-        if low < -1e-12 * scale:
-            raise OptionError("--q", "the 4x4 Q must be positive semidefinite: its smallest"
-                              f" eigenvalue is {low:.6g}")
-    return tuple(values)
-
-
-def _check_qi(qi: object) -> float:
-    v = _finite_number(qi)
-    if v is None or v < 0.0:
-        raise OptionError("--qi", f"expected a finite number >= 0, got {qi!r}")
-    return v
-
-
-def _check_r(r: object) -> float:
-    v = _finite_number(r)
-    if v is None or v <= 0.0:
-        raise OptionError("--r", f"expected a finite number > 0, got {r!r}")
-    return v
 
 
 def parse_q(text: str) -> tuple[float, ...]:
@@ -1141,72 +1071,6 @@ def _rows(a: np.ndarray) -> list:
     return (np.asarray(a, dtype=float) + 0.0).tolist()
 
 
-def margins_to_dict(mg: Margins) -> dict:
-    """JSON-ready margins (``null`` for infinite values)."""
-    return {
-        "gain_min": _json_float(mg.gain_min),
-        "gain_max": _json_float(mg.gain_max),
-        "phase_deg": _json_float(mg.phase_deg),
-        "phase_crossover_hz": _json_float(mg.phase_crossover_hz),
-        "disk": {
-            "alpha": _json_float(mg.disk_alpha),
-            "gain_min": _json_float(mg.disk_gain_min),
-            "gain_max": _json_float(mg.disk_gain_max),
-            "phase_deg": _json_float(mg.disk_phase_deg),
-        },
-    }
-
-
-def design_to_dict(design: Design) -> dict:
-    """A JSON-ready dictionary of a design (plain lists, floats and ``None``).
-
-    Keys: ``Ts``, ``Phi`` (4x4), ``Gamma`` (4x1 nested list), ``H`` (list of 4),
-    ``K`` (list of 4), ``Ki`` (number or null), ``Nx`` (list of 4), ``Nu``,
-    ``poles`` (list of ``[re, im]``), ``pole_info`` (list of dicts ``z_re``,
-    ``z_im``, ``wn``, ``zeta``, ``tau``), ``margins`` (``gain_min``,
-    ``gain_max``, ``phase_deg``, ``disk``: ``alpha``, ``gain_min``,
-    ``gain_max``, ``phase_deg``), ``weights`` (``q``, ``qi``, ``r``),
-    ``dare_residual``, ``integral``, ``state_order``, ``control_law``.
-
-    Infinite values (``inf`` is not valid JSON), e.g. an unbounded
-    ``gain_max`` or no unit-gain crossing, are encoded as ``null``.
-    The augmented matrices are not included: they follow from ``Phi``,
-    ``Gamma`` and ``H``.
-    """
-    mg = design.margins
-    return {
-        "Ts": _f(design.Ts),
-        "Phi": _rows(design.Phi),
-        "Gamma": _rows(design.Gamma),
-        "H": _rows(design.H),
-        "K": _rows(design.K),
-        "Ki": None if design.Ki is None else _f(design.Ki),
-        "Nx": _rows(design.Nx),
-        "Nu": _f(design.Nu),
-        "poles": [[_f(p.real), _f(p.imag)] for p in design.poles],
-        "pole_info": [
-            {
-                "z_re": _f(p.z.real),
-                "z_im": _f(p.z.imag),
-                "wn": _json_float(p.wn),
-                "zeta": _json_float(p.zeta),
-                "tau": _json_float(p.tau),
-            }
-            for p in design.pole_info
-        ],
-        "margins": margins_to_dict(mg),
-        "weights": {
-            "q": [_f(v) for v in design.weights.q],
-            "qi": None if design.weights.qi is None else _f(design.weights.qi),
-            "r": _f(design.weights.r),
-        },
-        "dare_residual": _f(design.dare_residual),
-        "integral": bool(design.integral),
-        "state_order": list(STATE_ORDER),
-        "control_law": _LAW_INTEGRAL if design.integral else _LAW_NOMINAL,
-    }
-
-
 def _num(x: float | None, spec: str = ".6g") -> str:
     if x is None:
         return "n/a"
@@ -1226,79 +1090,6 @@ def _fmt_z(z: complex) -> str:
     z = complex(z)
     sign = "-" if z.imag < 0 else "+"
     return f"{_num(z.real, '.6f')} {sign} {_num(abs(z.imag), '.6f')}j"
-
-
-def render_design(design: Design) -> str:
-    """A deterministic, human-readable summary of a design (no trailing spaces).
-
-    Sections: controller (sample period, law), weights, gains with units,
-    feedforward, closed-loop poles (z, |z|, wn, zeta, tau), margins.  Numbers use
-    fixed formats; round-off below 1e-12 in ``Nx``/``Nu`` prints as 0.
-    """
-    units = ("V/rad", "V/rad", "V/(rad/s)", "V/(rad/s)")
-    wt = design.weights
-    lines = [
-        heading("LQR balance and position controller"),
-        f"sample period Ts  = {_num(design.Ts)} s",
-        f"integral action   = {'yes' if design.integral else 'no'}",
-        f"state x           = [{', '.join(STATE_ORDER)}]; input u [V]; output y = gamma",
-        f"control law       = {_LAW_INTEGRAL if design.integral else _LAW_NOMINAL}",
-        "",
-        heading("Weights"),
-        (f"Q diag            = [{', '.join(_num(v) for v in wt.q)}]" if wt.diagonal else
-         "Q (full)          = " + "; ".join(", ".join(_num(v) for v in row) for row in wt.Q)),
-        f"qi                = {_num(wt.qi) if design.integral else 'n/a'}",
-        f"R                 = {_num(wt.r)}",
-        "",
-        heading("Gains"),
-    ]
-    for name, value, unit in zip(STATE_ORDER, design.K, units, strict=True):
-        lines.append(f"{'K[' + name + ']':<17} = {_num(float(value), '+.6e')} {unit}")
-    if design.integral:
-        lines.append(f"{'Ki':<17} = {_num(design.Ki, '+.6e')} V/(rad*sample)")
-    lines += [
-        "",
-        heading("Feedforward"),
-        f"Nx                = [{', '.join(_num(_clean(v)) for v in design.Nx)}]",
-        f"Nu                = {_num(_clean(design.Nu))} V/rad",
-        "",
-        heading("Closed-loop poles"),
-        table(
-            ["z", "|z|", "wn [rad/s]", "zeta", "tau [s]"],
-            [
-                [
-                    _fmt_z(p.z),
-                    _num(abs(p.z), ".6f"),
-                    _num(p.wn, ".5g"),
-                    _num(p.zeta, ".4f"),
-                    _num(p.tau, ".5g"),
-                ]
-                for p in design.pole_info
-            ],
-            align="rrrrr",
-        ),
-    ]
-    lines += [
-        "",
-        render_margins(design.margins, "Margins (state feedback, loop broken at the plant input)"),
-        f"DARE residual     = {_residual(design.dare_residual)}",
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def render_margins(mg: Margins, title: str) -> str:
-    """The margins as readable lines under ``title`` (no trailing newline)."""
-    at = "" if mg.phase_crossover_hz is None else f" at {_num(mg.phase_crossover_hz, '.4g')} Hz"
-    return "\n".join([
-        heading(title),
-        f"gain interval     = ({_num(mg.gain_min, '.4f')}, {_num(mg.gain_max, '.4f')})"
-        f" = ({_db(mg.gain_min)}, {_db(mg.gain_max)}) dB",
-        f"phase margin      = {_num(mg.phase_deg, '.2f')} deg{at}",
-        f"disk margin alpha = {_num(mg.disk_alpha, '.4f')}",
-        f"disk gain range   = ({_num(mg.disk_gain_min, '.4f')}, {_num(mg.disk_gain_max, '.4f')})"
-        f" = ({_db(mg.disk_gain_min)}, {_db(mg.disk_gain_max)}) dB",
-        f"disk phase        = +/-{_num(mg.disk_phase_deg, '.2f')} deg",
-    ])
 
 
 def _residual(x: float) -> str:

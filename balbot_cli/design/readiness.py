@@ -55,9 +55,8 @@ import numpy as np
 
 from .scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT, ramp
 
-__all__ = ["Floor", "ScenarioFigures", "Readiness", "readiness", "readiness_to_dict",
-           "loop_inputs", "tilt_start", "scenario_figures", "lowest_battery", "peak_sensitivity",
-           "render_readiness", "LEVELS", "SETTLE_BAND"]
+__all__ = ["Floor", "ScenarioFigures", "Readiness", "readiness", "loop_inputs", "tilt_start",
+           "scenario_figures", "lowest_battery", "peak_sensitivity", "LEVELS", "SETTLE_BAND"]
 
 LEVELS = ("ready", "fragile", "unstable")
 #: Settling band, a fraction of the initial tilt or of the step.
@@ -324,34 +323,7 @@ def peak_sensitivity(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray) -> float
     return peak
 
 
-def render_readiness(r) -> str:
-    """The ready-to-flash table: every floor, its value, its limit, met or not."""
-    from ..render.text import heading, table
-
-    rows = [[f.name, ("inf" if f.value == float("inf") else f"{f.value:.4g}"),
-             (">= " if f.kind == "min" else "<= ") + f"{f.limit:.4g}", f.unit,
-             "ok" if f.ok else "FAILS"] for f in r.floors]
-    head = heading(f"Ready to flash: {r.level.upper()} (latency {r.latency * 1e3:.4g} ms,"
-                   f" lowest battery {r.battery_low:.4g} V)")
-    if not rows:
-        return head + "\nunstable as implemented: no floor is evaluated\n"
-    return head + "\n" + table(["floor", "value", "limit", "unit", ""], rows,
-                               align="lrrll") + "\n"
-
-
 def _num(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
-def readiness_to_dict(r: Readiness) -> dict:
-    """The pinned JSON: ``{"level", "failed": [{"name", "value", "limit", "unit"}], ...}``."""
-    def floor(f: Floor) -> dict:
-        return {"name": f.name, "value": _num(f.value), "limit": f.limit, "unit": f.unit,
-                "kind": f.kind}
-
-    return {"level": r.level, "failed": [floor(f) for f in r.failed],
-            "floors": [{**floor(f), "ok": f.ok} for f in r.floors],
-            "latency_s": r.latency, "battery_low_V": r.battery_low,
-            "scenarios": [{"name": s.name, "peak_voltage": s.peak_voltage,
-                           "traction": s.traction, "settling_time": _num(s.settling_time)}
-                          for s in r.scenarios]}

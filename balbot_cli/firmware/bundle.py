@@ -1,6 +1,6 @@
 """What the firmware exports contain: one frozen bundle of plain numbers and metadata.
 
-:func:`export_bundle` takes the numbers from :func:`balbot_cli.analysis.pipeline.controller_config`,
+:func:`export_bundle` takes the numbers from :func:`balbot_cli.firmware.config.controller_config`,
 i.e. from the very :class:`~balbot_cli.firmware.controller.ControllerConfig` the Python
 controller (the specification) runs, so the C header, the JSON file and the
 simulation cannot drift apart.  The generators (:mod:`balbot_cli.firmware.c_source`,
@@ -23,8 +23,9 @@ from ..errors import ExportError, OptionError
 from .controller import FirmwareConfig
 
 if TYPE_CHECKING:
-    from ..analysis.pipeline import DesignOptions, DesignResult, FilterOptions, FilterResult
     from ..design.loop import Verdict
+    from ..design.stages import DesignOptions, DesignResult
+    from ..estimate.stage import FilterOptions, FilterResult
     from ..robot.params import ParamsFile
 
 __all__ = ["ExportBundle", "export_bundle", "build_export"]
@@ -203,7 +204,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
                   force: bool = False, latency: float | None = None) -> ExportBundle:
     """The export of a design and its estimator, with the robot's limits.
 
-    The numbers come from :func:`balbot_cli.analysis.pipeline.controller_config`, the
+    The numbers come from :func:`balbot_cli.firmware.config.controller_config`, the
     configuration the Python :class:`~balbot_cli.firmware.controller.Controller` runs.
 
     Raises
@@ -214,7 +215,8 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         ``--force``: the design is not ready to flash (fragile or unstable as implemented,
         with the latency) and ``force`` is off.
     """
-    from ..analysis.pipeline import build_verdict, controller_config, firmware_config
+    from ..design.stages import build_verdict
+    from .config import controller_config, firmware_config
 
     if verdict is None:
         verdict = build_verdict(design_result, filter_result, latency=latency)
@@ -295,30 +297,6 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     return dataclasses.replace(bundle, design_sha256=design_hash(bundle))
 
 
-#: the fraction of the voltage limit a steady forward speed (or yaw rate) may take; the rest
-#: is the headroom for balancing and for the ramp's acceleration (a closed-loop run at the
-#: limit in the nominal nonlinear model peaks at about 73 % of the limit on the lab robot,
-#: 68 % on the Balboa; both fall near 0.8)
-SPEED_VOLTAGE_FRACTION = 0.5
-
-
-def steady_speed_voltage(plant, speed: float) -> float:
-    """The voltage that holds a steady forward ``speed`` [m/s] in the nonlinear model
-    (``theta_dot = 0``, no acceleration): ``u = (speed / r) (N k_e + 2 (B + B_w) / k_u)``,
-    back EMF plus the gearbox and rolling friction (the two rows of the dynamics with
-    ``gamma_ddot = theta_ddot = 0`` add to ``mlz g sin(theta) = 2 B_w gamma_dot``)."""
-    omega = float(speed) / float(plant.r)
-    return omega * (float(plant.N) * float(plant.motor.k_e)
-                    + 2.0 * (float(plant.B) + float(plant.B_w)) / float(plant.k_u))
-
-
-def speed_limit(plant, v_max: float) -> float:
-    """The largest accepted ``|v_cmd|`` [m/s]: the steady speed at
-    :data:`SPEED_VOLTAGE_FRACTION` of ``v_max`` (:func:`steady_speed_voltage` is linear in
-    the speed)."""
-    return SPEED_VOLTAGE_FRACTION * float(v_max) / steady_speed_voltage(plant, 1.0)
-
-
 def _check_finite(b: ExportBundle) -> None:
     for name, value in vars(b).items():
         values = value if isinstance(value, tuple) else (value,)
@@ -347,7 +325,7 @@ def build_export(params_file: ParamsFile, design_opts: DesignOptions,
     OptionError
         ``--design: ...`` for a missing, foreign or mismatching design file.
     """
-    from ..analysis.pipeline import resolve_controller
+    from ..design.designfile import resolve_controller
 
     design, filt = resolve_controller(params_file, design_opts, design_file, filter_opts)
     return export_bundle(design, filt, force=force, latency=latency)

@@ -2,7 +2,10 @@
 
 :func:`generate_header` returns ``balbot_gains.h`` and :func:`generate_controller`
 returns ``balbot_controller.h`` and ``balbot_controller.c``; nothing here writes a
-file.  Each section of the output comes from one ``_emit_<section>()`` function.
+file.  The fixed text of every file is a template in ``templates/`` (package data, read
+with :mod:`importlib.resources`, see :func:`render_template`); the robot-dependent parts
+(the numbers, the verdict, the checklist) come from one ``_emit_<section>()`` function
+each and fill the template's ``${section}`` placeholders.
 
 The reference controller implements, in float arithmetic, exactly the difference
 equations of :meth:`balbot_cli.firmware.controller.Controller.step` (estimator, LQR with
@@ -14,18 +17,31 @@ sample.  The controller sources do not depend on the robot: every number lives i
 Untrusted text (robot and part names from the parameter file) reaches the C only
 through :func:`c_comment_text` and :func:`c_string_literal`.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to firmware/: about 600 lines of it are fixed C held
-in Python strings; they move out to templates/*.c and *.h as package data.
+*Templates.* One substitution scheme for every template (the C files here, the Arduino
+and PlatformIO files of :mod:`.layout`): :class:`string.Template` with braced
+``${name}`` placeholders only and ``$$`` for a literal ``$``; a placeholder without a
+value, a value without a placeholder, a bare ``$name`` or a lone ``$`` raise
+:class:`TemplateError` (:func:`fill_template`).  Every template ends with a newline, the
+``controller_banner.inc`` fragment too, so its ``${banner}`` stands on a line of its own
+right above the line that follows it in the output.  Templates hold the ``balbot_`` /
+``BALBOT_`` names and ``--prefix`` renames them in the rendered text (:func:`apply_prefix`);
+only ``library.properties``, which carries the robot name unrenamed, takes ``${prefix}``.
+
+*Size.* About 660 lines, all Python: the number formatting, the banner's variable
+parts, the ``#define`` tables, the template loader and the prefix renaming.  The fixed C
+(about 870 lines) is in ``templates/``: ``balbot_gains.h``, ``controller_banner.inc``,
+``balbot_controller.h`` and ``balbot_controller.c``.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import struct
 from collections.abc import Sequence
 from fractions import Fraction
+from importlib import resources
 from string import Template
 
 from ..errors import ExportError, OptionError
@@ -33,7 +49,9 @@ from .bundle import ExportBundle
 from .controller import Q_BITS, SetpointScales, tilt_constants
 
 __all__ = [
-    "GAINS_HEADER", "CONTROLLER_HEADER", "CONTROLLER_SOURCE",
+    "GAINS_HEADER", "CONTROLLER_HEADER", "CONTROLLER_SOURCE", "ABI_VERSION", "TEMPLATES",
+    "CONTROLLER_BANNER", "TemplateError", "template_text", "template_placeholders",
+    "fill_template", "render_template",
     "generate_header", "generate_controller", "c_float", "c_comment_text", "c_string_literal",
 ]
 
@@ -41,8 +59,83 @@ GAINS_HEADER = "balbot_gains.h"
 CONTROLLER_HEADER = "balbot_controller.h"
 CONTROLLER_SOURCE = "balbot_controller.c"
 
-_STATES = ("gamma", "theta", "gamma_dot", "theta_dot")
-_STATE_UNITS = ("rad", "rad", "rad/s", "rad/s")
+#: bumped whenever the gains header and the controller sources stop fitting each other
+ABI_VERSION = 3
+
+#: the controller files' shared opening comment, ``${banner}`` of both (a fragment)
+CONTROLLER_BANNER = "controller_banner.inc"
+
+#: every file in ``templates/``: this module's and :mod:`.layout`'s
+TEMPLATES = (GAINS_HEADER, CONTROLLER_BANNER, CONTROLLER_HEADER, CONTROLLER_SOURCE,
+             "Balance.ino", "library.properties", "platformio.ini")
+
+
+# --------------------------------------------------------------------------- templates
+class TemplateError(ValueError):
+    """A template and the values given to it do not fit (a bug in balbot, not in the input):
+    a placeholder without a value or a value without a placeholder, a ``$`` that is neither
+    ``${name}`` nor ``$$``, a value that is not a string, or an unknown template."""
+
+
+@functools.cache
+def template_text(name: str) -> str:
+    """The text of ``templates/<name>`` (package data, through :mod:`importlib.resources`).
+
+    Raises
+    ------
+    TemplateError
+        ``name`` is not one of :data:`TEMPLATES` or the file is missing.
+    """
+    if name not in TEMPLATES:
+        raise TemplateError(f"unknown template {name!r} (known: {', '.join(TEMPLATES)})")
+    path = resources.files("balbot_cli.firmware") / "templates" / name
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise TemplateError(f"template {name!r} is missing from the package"
+                            " (package data: balbot_cli/firmware/templates/*)") from None
+
+
+def template_placeholders(text: str, source: str = "<template>") -> frozenset[str]:
+    """The ``${name}`` placeholders of ``text``; :class:`TemplateError` on any other ``$``
+    (``$$`` is a literal ``$``)."""
+    names = set()
+    for m in Template.pattern.finditer(text):
+        if m.group("braced") is not None:
+            names.add(m.group("braced"))
+        elif m.group("escaped") is None:
+            line = text.count("\n", 0, m.start()) + 1
+            raise TemplateError(f"{source}, line {line}: a '$' must start a ${{name}}"
+                                " placeholder or be doubled ('$$')")
+    return frozenset(names)
+
+
+def fill_template(text: str, values: dict[str, str], source: str = "<template>") -> str:
+    """``text`` with every ``${name}`` replaced by ``values[name]`` and ``$$`` by ``$``.
+
+    Strict both ways: every placeholder needs a value and every value a placeholder; the
+    values are strings (formatting numbers is the caller's job) and are not scanned again.
+
+    Raises
+    ------
+    TemplateError
+        Missing or unused values, a malformed ``$``, a value that is not a string.
+    """
+    names = template_placeholders(text, source)
+    missing = sorted(names - values.keys())
+    unused = sorted(values.keys() - names)
+    if missing or unused:
+        raise TemplateError(f"{source}: placeholders without a value: {missing or 'none'};"
+                            f" values without a placeholder: {unused or 'none'}")
+    bad = sorted(k for k, v in values.items() if not isinstance(v, str))
+    if bad:
+        raise TemplateError(f"{source}: values must be strings: {bad}")
+    return Template(text).substitute(values)
+
+
+def render_template(name: str, /, **values: str) -> str:
+    """Template ``name`` of :data:`TEMPLATES` filled with ``values`` (:func:`fill_template`)."""
+    return fill_template(template_text(name), values, name)
 
 
 # --------------------------------------------------------------------------- literals
@@ -165,104 +258,8 @@ def _define(name: str, value: str, comment: str) -> str:
 
 
 # --------------------------------------------------------------------------- gains header
-_BANNER = Template("""\
-/*
- * $file: gains and constants of the balancing-robot controller.
- *
- * Generated by balbot $version; do not edit (regenerate with `balbot export-gains`).
- * Robot: $robot
- * Parameter file SHA-256: $sha
- * Design SHA-256: $design
- *   (parameters, gains, estimator, firmware limits and balbot version; no timestamp)
- * Parts: $parts
- *
-$verdict *
- * State x = [gamma, theta, gamma_dot, theta_dot]:
-$states
- * Input u: common-mode motor armature voltage [V]; SI units throughout.
- *
- * Control law at sample k (period BALBOT_TS [s] = BALBOT_TS_US us), relative form:
- *   e_gamma = gamma - r = e_q BALBOT_HALF_RAD_PER_Q + theta, e_q = ((enc_l + enc_r) - ref_i)
- *             2^BALBOT_Q_BITS - ref_q - off_q  (int32, q = 2^-BALBOT_Q_BITS count: no loss far
- *             from the start; (enc_l + enc_r) - ref_i is clamped to +-(2^22 - 1) counts
- *             first, so e_q saturates monotonically within int32)
- *   u = -K [e_gamma, theta, gamma_dot, theta_dot] - Ki x_I,  u_sum = clip(u, +-v_lim)
- *   (the handout's u = Nu r - K (x_hat - Nx r) - Ki x_I with Nx = [1, 0, 0, 0], Nu = 0:
- *   the robot is translation invariant and those products are left out)
- *   x_I[k+1] = x_I[k] + e_gamma                              [rad*sample], x_I = 0 at arming
- *   (x_I[k] is the integrator state before this sample's update.)
- *   v_lim = min(measured v_bus, BALBOT_V_MAX) if v_bus is within BALBOT_V_BUS_{MIN,MAX}_BITS,
- *   else BALBOT_V_MAX (the command limit).
- * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); one command
- *   per sample is looked at (v, x, yaw rate, heading in turn) and converted if it changed:
- *   v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
- *   truncated), x_t = (int32)(x_cmd BALBOT_X_CMD_Q); then, integer only:
- *   v_q += clip(v_t - v_q, +-BALBOT_RAMP_ACCEL_Q); ref_q += v_q, ref_i += ref_q >> Q_BITS,
- *   ref_q &= 2^Q_BITS - 1 (origin = ref_i counts + ref_q q);
- *   off_q += clip(x_t - off_q, +-BALBOT_RAMP_SPEED_Q).
- *   The same for yaw in q of enc_r - enc_l (BALBOT_W_CMD_Q, BALBOT_PSI_CMD_Q,
- *   BALBOT_YAW_RAMP_*_Q).  A command beyond BALBOT_*_CMD_MAX_BITS is clamped to it; a
- *   non-finite v_cmd or yaw_rate_cmd means 0 (stop), a non-finite x_cmd or psi_cmd is ignored.
- * Integral action: $integral
- * Anti-windup: $anti_windup
- * Yaw PI, common-mode priority: e = psi_ref - psi,
- *   u_raw = BALBOT_YAW_KP e + BALBOT_YAW_KI x_yaw, u_delta = clip(u_raw, +-(v_lim - |u_sum|));
- *   x_yaw[k+1] = clip(x_yaw[k] + BALBOT_TS e, +-BALBOT_X_YAW_MAX) unless the clip is active
- *   and e u_raw > 0 (anti-windup); u_l = u_sum - u_delta, u_r = u_sum + u_delta
- *   (|u_l|, |u_r| <= v_lim by construction: the balance voltage is never given up for yaw).
- * PWM duty = sign(u) min(floor(|u| s + 0.5), BALBOT_PWM_MAX), s = BALBOT_DUTY_PER_VOLT
- *   (nominal), or with a measured bus voltage s -> PWM_MAX / v_bus by Newton steps
- *   s <- s (2 - e), e = clip(v_bus s / PWM_MAX, 0.5, 1.5), one every four samples with one
- *   float operation each (t = v_bus BALBOT_INV_2PWM_MAX; e = clip(t 2s); f = 2 - e;
- *   2s <- clip(2s f, BALBOT_SCALE_MIN, BALBOT_SCALE_MAX)).  The clip on e makes it converge
- *   from any bus step inside the window (e (2 - e) alone diverges for e >= 2): relative
- *   error below 1e-3 within 5 steps (20 samples) for any step up to v_bus_max / v_bus_min.
- *   (Round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
- *   BALBOT_DUTY2_PER_VOLT; |duty| <= PWM_MAX with the sign of u; the sign is the H-bridge
- *   direction.)
- *
- * Discretization: plant linearized upright and discretized by exact zero-order hold
- *   at Ts = $ts s; discrete LQR on that model.
- * Complementary tilt filter: order $order, $method,
- *   fc = $fc Hz, Tc = 1/(2 pi fc) = $tc s.
- *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc ~ atan2(-f_x, f_z) (below)
- *   with (f_x, f_z) the accelerometer's specific force in BODY axes and w_y the body
- *   pitch rate (raw sensor axes mapped by BALBOT_IMU_BODY_{X,Y,Z}_{AXIS,SIGN}),
- *   H(z) = BALBOT_CF_ACC_NUM / BALBOT_CF_DEN, 1 - H(z) = BALBOT_CF_GYRO_NUM / BALBOT_CF_DEN,
- *   theta_gyro[k] = theta_gyro[k-1] + BALBOT_TS w_y (descending powers of z).
- *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
- *   v = BALBOT_TS w_y - (theta_acc[k] - theta_acc[k-1]),
- *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
-$fw *   Accelerometer tilt without a division or atan2f: f_x clamped to +-g (BALBOT_G) and
- *   f_z to >= -g (f_z <= BALBOT_ACC_MAX < 4 g already), s = -f_x / g, c = f_z / g,
- *   theta_acc = s (4 - c) / 3 = f_x (f_z BALBOT_TILT_A + BALBOT_TILT_B) for f_z > 0, and
- *   sign(s) (4 - c) / 3 = sign(-f_x) (BALBOT_TILT_D + f_z BALBOT_TILT_C) for f_z <= 0.
- *   Static sensor (|f| = g): theta - theta^5/30 + theta^7/252 - ..., so |error| <=
- *   theta^5 / 30 up to 90 deg (0.01 deg at 20, 0.07 deg at 30, $tilt_err rad at the fall
- *   limit), monotonic up to 180 deg in pitch.  The clamp bounds every reading to 5/3 rad
- *   and a horizontal shock (|f_x| > g, f_z = g) to 1 rad.  The tilt cannot tell upright
- *   from lying on a side (gravity on body y reads ~0) or, with noise, from upside down
- *   (the reading jumps between +-5/3): arming also needs f_z >= BALBOT_ARM_FZ_BITS and
- *   f_z < BALBOT_FALL_FZ_BITS for BALBOT_FALL_FZ_SAMPLES samples cuts the motors off.
- *   Scale: with accelerometer gains 1 + e_x, 1 + e_z it reads about (e_x - e_z / 3) theta
- *   more (a common |f| = (1 + e) g: (2/3) e theta; 3 % on x alone: 0.15 deg at 5 deg).  That
- *   is a gain error, zero upright: the complementary filter uses theta_acc only below fc
- *   and the integral action removes the effect of a constant tilt bias on the position.
- * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w = BALBOT_VEL_WINDOW, on
- *   the int32 count sum: gamma_dot = d(enc_l + enc_r) BALBOT_GDOT_PER_COUNT + theta_dot.
- * Wheel angles: counts BALBOT_RAD_PER_COUNT_WHEEL + theta_hat; gamma = mean of both wheels,
- *   psi = (enc_r - enc_l) BALBOT_PSI_PER_COUNT.
- * Float constants are exact float32 values (at most 9 significant digits).
- *
- * Sensor checklist: what a correctly wired robot reads (check before the first power-on,
- * motors disconnected; raw values in the SENSOR's own axes; [imu] axes = $axes):
-$checklist */""")
-
-
-def _emit_banner(b: ExportBundle, file: str) -> str:
-    states = "\n".join(
-        f" *   {i}: {name:<10} [{unit}]" for i, (name, unit)
-        in enumerate(zip(_STATES, _STATE_UNITS, strict=True)))
+def _banner_values(b: ExportBundle) -> dict[str, str]:
+    """The variable parts of the ``balbot_gains.h`` opening comment."""
     if b.integral:
         integral = ("yes (BALBOT_HAS_INTEGRAL 1, BALBOT_KI_NEGATIVE"
                     f" {1 if (b.Ki or 0.0) < 0 else 0}).")
@@ -275,14 +272,14 @@ def _emit_banner(b: ExportBundle, file: str) -> str:
     else:
         integral = "no, nominal design (BALBOT_HAS_INTEGRAL 0, BALBOT_KI = 0, x_I stays 0)."
         anti = "not applicable (no integrator)."
-    return _BANNER.substitute(
-        file=file, version=c_comment_text(b.tool_version), robot=c_comment_text(b.robot_name),
+    return dict(
+        version=c_comment_text(b.tool_version), robot=c_comment_text(b.robot_name),
         sha=c_comment_text(b.params_sha256),
         parts=", ".join(c_comment_text(p) for p in b.part_names) or "none",
-        states=states, integral=integral, anti_windup=anti, ts=format(b.Ts, ".9g"),
-        order=b.filter_order, method=c_comment_text(b.filter_method),
+        integral=integral, anti_windup=anti, ts=format(b.Ts, ".9g"),
+        order=str(b.filter_order), method=c_comment_text(b.filter_method),
         fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"),
-        fw=_filter_warnings(b.filter_warnings), verdict=_verdict_lines(b),
+        filter_warnings=_filter_warnings(b.filter_warnings), verdict=_verdict_lines(b),
         axes=c_comment_text(" ".join(b.imu_axes)), checklist=_checklist(b),
         design=b.design_sha256, tilt_err=format(b.firmware.tilt_error_bound(), ".2g"))
 
@@ -339,20 +336,6 @@ def _filter_warnings(messages: Sequence[str]) -> str:
         wrapped = textwrap.wrap(c_comment_text(m), 84)
         lines += [f" *   WARNING: {wrapped[0]}", *(f" *     {w}" for w in wrapped[1:])]
     return "".join(f"{line}\n" for line in lines)
-
-
-def _guard(file: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in file).upper()
-
-
-def _emit_guard_open(file: str, includes: Sequence[str]) -> str:
-    g = _guard(file)
-    inc = "\n".join(f"#include {i}" for i in includes)
-    return f"#ifndef {g}\n#define {g}\n\n{inc}\n\n#ifdef __cplusplus\nextern \"C\" {{\n#endif"
-
-
-def _emit_guard_close(file: str) -> str:
-    return f"#ifdef __cplusplus\n}}\n#endif\n\n#endif /* {_guard(file)} */\n"
 
 
 def _emit_identity(b: ExportBundle) -> str:
@@ -599,775 +582,35 @@ def generate_header(bundle: ExportBundle, prefix: str = "balbot") -> str:
     """
     if not isinstance(bundle, ExportBundle):
         raise ExportError(f"bundle: expected an ExportBundle, got {type(bundle).__name__}")
-    f = GAINS_HEADER
-    return apply_prefix("\n\n".join([
-        _emit_banner(bundle, f),
-        _emit_guard_open(f, ["<stdint.h>"]),
-        _emit_identity(bundle),
-        _emit_lqr(bundle),
-        _emit_filter(bundle),
-        _emit_kinematics(bundle),
-        _emit_imu(bundle),
-        _emit_actuator(bundle),
-        _emit_yaw(bundle),
-        _emit_firmware(bundle),
-        _emit_guard_close(f),
-    ]), prefix)
+    return apply_prefix(render_template(
+        GAINS_HEADER, **_banner_values(bundle),
+        identity=_emit_identity(bundle),
+        lqr=_emit_lqr(bundle),
+        filter=_emit_filter(bundle),
+        kinematics=_emit_kinematics(bundle),
+        imu=_emit_imu(bundle),
+        actuator=_emit_actuator(bundle),
+        yaw=_emit_yaw(bundle),
+        firmware=_emit_firmware(bundle),
+    ), prefix)
 
 
 # --------------------------------------------------------------------------- controller
-#: bumped whenever the gains header and the controller sources stop fitting each other
-ABI_VERSION = 3
-
-_CONTROLLER_BANNER = Template("""\
-/*
- * $file: C99 reference implementation of the balbot discrete controller.
- *
- * Generated by balbot $version; do not edit (regenerate with `balbot export-controller`).
- * Robot: $robot
- * Design SHA-256: $design
- *
- * The same difference equations as balbot's Python controller (balbot_cli.firmware.controller),
- * in float arithmetic (no double, no division, no %, no dynamic memory): sensor checks,
- * the accelerometer tilt as a polynomial (no atan2f), complementary tilt filter, encoder
- * kinematics on int32 counts, real derivative, arming and fall cut-off, set-point ramps in
- * int32 fixed point, LQR with integral action and conditional-integration anti-windup, yaw
- * PI with common-mode priority, PWM duty codes.
- * Every number comes from balbot_gains.h (ABI version $abi, checked at compile time).
- *
- * Modes: BALBOT_MODE_DISARMED -> (arm = 1, no latched fault) BALBOT_MODE_ARMING ->
- *   (BALBOT_ARM_SAMPLES good samples in a row with |theta| < BALBOT_ARM_TILT, the tilt
- *   filter restarted at the accelerometer tilt at the first sample of each such run,
- *   |theta_dot| < BALBOT_ARM_RATE and body f_z >= BALBOT_ARM_FZ_BITS, 0.9 g cos(arm tilt):
- *   not lying on a side, not upside down) BALBOT_MODE_ARMED.  Arming zeroes both integrators and
- *   takes the current encoder position and heading as the set-point origin.
- * Faults (out.fault bits): BALBOT_FAULT_SENSOR (this sample rejected: a value non-finite or
- *   beyond BALBOT_ACC_MAX_BITS / BALBOT_GYRO_MAX_BITS, every |f_i| below
- *   BALBOT_ACC_MIN_BITS (an all-zero read), an encoder step > BALBOT_ENC_STEP_MAX, or
- *   BALBOT_STUCK_SAMPLES identical IMU samples in a row; the last good estimate is held and
- *   the velocity window restarts at the next good sample),
- *   BALBOT_FAULT_ENCODER (an encoder step > BALBOT_ENC_STEP_MAX, e.g. a 16-bit counter
- *   wrapping: motors off, latched),
- *   BALBOT_FAULT_SENSOR_TIMEOUT
- *   (more than BALBOT_HOLD_SAMPLES rejected in a row: motors off, latched),
- *   BALBOT_FAULT_FALL (while armed |theta| > BALBOT_FALL_LIMIT, or body f_z below
- *   BALBOT_FALL_FZ_BITS (0.3 g: past 72 deg any way, e.g. on a side) on
- *   BALBOT_FALL_FZ_SAMPLES good samples in a row: motors off, latched),
- *   BALBOT_FAULT_VBUS (v_bus given but outside [BALBOT_V_BUS_MIN, BALBOT_V_BUS_MAX]: a finite
- *   positive reading is clamped into that window, a negative, NaN or infinite one gives the
- *   nominal BALBOT_V_MAX; 0 means not measured: nominal, no fault).  Latched faults clear
- *   only when arm goes to 0.
- *   Whenever the mode is not ARMED both duties are 0.
- */""")
-
-_CONTROLLER_H = """\
-#define BALBOT_MODE_DISARMED 0
-#define BALBOT_MODE_ARMING 1
-#define BALBOT_MODE_ARMED 2
-#define BALBOT_FAULT_SENSOR 1u
-#define BALBOT_FAULT_SENSOR_TIMEOUT 2u
-#define BALBOT_FAULT_FALL 4u
-#define BALBOT_FAULT_VBUS 8u
-#define BALBOT_FAULT_ENCODER 16u
-
-/* One sample of raw measurements and commands. */
-typedef struct {
-    int32_t enc_left;   /* cumulative rotor counts RELATIVE TO THE BODY, + = forward */
-    int32_t enc_right;
-    float acc[3];       /* accelerometer specific force, SENSOR axes x, y, z [m/s^2]
-                           (mapped to the body by BALBOT_IMU_BODY_*; upright at rest the
-                           body z axis reads +g) */
-    float gyro[3];      /* gyroscope rate, SENSOR axes x, y, z [rad/s] */
-    float v_bus;        /* measured bus voltage [V]; 0: not measured (nominal used) */
-    float x_cmd;        /* position command [m], relative to the set-point origin */
-    float v_cmd;        /* forward speed command [m/s]: moves the origin */
-    float psi_cmd;      /* heading command [rad], relative to the heading origin */
-    float yaw_rate_cmd; /* yaw rate command [rad/s]: turns the heading origin */
-    uint8_t arm;        /* 1: run the motors (after the arming sequence); 0: off, clears
-                           latched faults */
-} balbot_input_t;
-
-/* One sample of controller output. */
-typedef struct {
-    float u_l;          /* left motor voltage [V] */
-    float u_r;          /* right motor voltage [V] */
-    int32_t duty_l;     /* signed PWM codes, -BALBOT_PWM_MAX..BALBOT_PWM_MAX */
-    int32_t duty_r;
-    float e_gamma;      /* gamma - r, position error as a wheel angle [rad] */
-    float theta;        /* estimates: tilt [rad], rates [rad/s] */
-    float gamma_dot;
-    float theta_dot;
-    float e_psi;        /* (enc_r - enc_l) - psi_ref in counts (-yaw error / PSI_PER_COUNT) */
-    float u_sum;        /* common mode after saturation [V] */
-    float u_unsat;      /* common mode before saturation [V] */
-    float u_delta;      /* yaw voltage after the headroom clip [V] */
-    float x_I;          /* integrator state used in this sample [rad*sample] */
-    float x_yaw;        /* yaw integrator used in this sample [count*sample],
-                           -x_yaw / (BALBOT_TS BALBOT_PSI_PER_COUNT) in rad*s */
-    float v_lim;        /* voltage limit used [V] */
-    uint8_t saturated;  /* 1: |u_unsat| > v_lim */
-    uint8_t mode;       /* BALBOT_MODE_* */
-    uint8_t fault;      /* BALBOT_FAULT_* bits */
-} balbot_output_t;
-
-/* Controller state; set it with balbot_init() before the first balbot_step(). */
-typedef struct {
-    float theta_acc_prev;                  /* previous accelerometer tilt [rad] */
-    float s_tilt[BALBOT_CF_ORDER];         /* states of D(z) (DF2T; BALBOT_CF_BE2: c[k-1..k-2]) */
-    float v_prev;                          /* D(z)'s previous input (BALBOT_CF_BE2) */
-    int32_t csum_hist[BALBOT_VEL_WINDOW];  /* last N_w (enc_left + enc_right) */
-    float theta_hist[BALBOT_VEL_WINDOW];   /* last N_w tilts [rad] */
-    float theta, gamma_dot, theta_dot;     /* last good estimate */
-    int32_t csum, cdiff;                   /* its counts: enc_l + enc_r, enc_r - enc_l */
-    uint32_t prev_imu[6];                  /* previous raw acc, gyro bits (stuck check) */
-    int32_t prev_enc_l, prev_enc_r;
-    float x_I;                             /* position integrator [rad*sample] */
-    float x_yaw;                           /* yaw integrator [count*sample] */
-    float scale;                           /* Newton estimate of 2 PWM_MAX / v_bus [1/V] */
-    /* set-points in q = 2^-BALBOT_Q_BITS counts: forward (of enc_l + enc_r) */
-    int32_t ref_i;                         /* origin, whole counts */
-    int32_t ref_q;                         /* its fraction [q], 0 <= ref_q < 2^Q_BITS */
-    int32_t v_q, v_t;                      /* ramped speed, its target [q per sample] */
-    int32_t off_q, x_t;                    /* ramped x_cmd offset, its target [q] */
-    float v_last, x_last;                  /* last accepted v_cmd, x_cmd */
-    /* heading (of enc_r - enc_l), the same */
-    int32_t yref_i, yref_q, w_q, w_t, yoff_q, psi_t;
-    float w_last, psi_last;
-    uint8_t slot;                          /* the command looked at this sample (0..3) */
-    uint8_t newton_stage;                  /* the quarter of the Newton step due (0..3) */
-    float newton_e;                        /* its partial result: t, e (clamped), 2 - e */
-    uint8_t low_fz;                        /* good samples in a row with f_z < FALL_FZ */
-    uint16_t settle;                       /* settled samples while arming */
-    uint8_t hist_index;                    /* oldest entry of the histories */
-    uint8_t started;                       /* 1 once a good sample filled the histories */
-    uint8_t have_prev;
-    uint8_t stuck;                         /* identical IMU samples in a row */
-    uint8_t bad;                           /* rejected samples in a row */
-    uint8_t mode;
-    uint8_t latched;                       /* latched fault bits */
-} balbot_state_t;
-
-/* Power-on state: DISARMED, filters at rest with tilt theta0 [rad], integrators at 0. */
-void balbot_init(balbot_state_t *s, float theta0);
-
-/* Process one sample (call every BALBOT_TS_US microseconds, BALBOT_RATE_HZ times a second). */
-void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *out);"""
-
-_CONTROLLER_C = """\
-#include "balbot_controller.h"
-
-#include <string.h>
-
-#if !defined(BALBOT_ABI_VERSION) || BALBOT_ABI_VERSION != @ABI@
-#error "balbot_gains.h does not fit this controller (ABI version @ABI@): regenerate both"
-#endif
-
-static uint32_t balbot_abs_bits(float x)
-{
-    /* |x| as its IEEE-754 bit pattern: for x >= 0 the bits order like the values, and a
-       NaN or infinity is above every finite limit (cheap compares on an 8-bit MCU) */
-    uint32_t b;
-    memcpy(&b, &x, sizeof b);
-    return b & 0x7FFFFFFFUL;
-}
-
-static uint32_t balbot_bits(float x)
-{
-    uint32_t b;
-    memcpy(&b, &x, sizeof b);
-    return b;
-}
-
-static float balbot_from_bits(uint32_t b)
-{
-    float x;
-    memcpy(&x, &b, sizeof x);
-    return x;
-}
-
-static float balbot_abs(float x)
-{
-    return balbot_from_bits(balbot_abs_bits(x));
-}
-
-static int32_t balbot_key(float x)
-{
-    /* an int32 that orders like x (non-NaN x): a float compare without a library call */
-    const uint32_t b = balbot_bits(x);
-    return (b & 0x80000000UL) ? -(int32_t)(b & 0x7FFFFFFFUL) : (int32_t)b;
-}
-
-static float balbot_clip(float u, float limit)
-{
-    /* min(max(u, -limit), limit), limit >= 0 */
-    if (balbot_abs_bits(u) > balbot_bits(limit)) {
-        return (balbot_bits(u) & 0x80000000UL) ? -limit : limit;
-    }
-    return u;
-}
-
-static int balbot_same_sign(float a, float b)
-{
-    /* a b > 0 without the product: both non-zero with equal sign bits */
-    return balbot_abs_bits(a) != 0 && balbot_abs_bits(b) != 0
-           && ((balbot_bits(a) ^ balbot_bits(b)) & 0x80000000UL) == 0;
-}
-
-static int32_t balbot_duty(float u, float scale2)
-{
-    /* round half away from zero, clipped; a NaN voltage gives duty 0.  scale2 = 2 s:
-       floor(|u| s + 0.5) = (floor(2 |u| s) + 1) >> 1 (no addition, the doubling is exact) */
-    const uint32_t ab = balbot_abs_bits(u);
-    float a2;
-    int32_t c;
-    if (ab > 0x7F800000UL) {
-        return 0;
-    }
-    a2 = balbot_from_bits(ab) * scale2;
-    c = balbot_bits(a2) >= BALBOT_PWM_MAX2_BITS ? (int32_t)BALBOT_PWM_MAX
-                                                 : (((int32_t)a2 + 1) >> 1);
-    return (balbot_bits(u) & 0x80000000UL) ? -c : c;
-}
-
-/* the set-point origin uses an arithmetic right shift (floor) of a negative int32 */
-typedef char balbot_asr_check[((-256L >> 8) == -1L) ? 1 : -1];
-
-static int32_t balbot_ramp_q(int32_t y, int32_t target, int32_t step)
-{
-    /* move y toward target by at most step; land on it exactly (|y|, |target| <= 2^30) */
-    const int32_t d = target - y;
-    if (d > step) {
-        return y + step;
-    }
-    if (d < -step) {
-        return y - step;
-    }
-    return target;
-}
-
-static void balbot_advance(int32_t *whole, int32_t *frac, int32_t rate)
-{
-    /* origin += rate [q]: whole counts in *whole, 0 <= *frac < 2^Q_BITS */
-    *frac += rate;
-    *whole += *frac >> BALBOT_Q_BITS;
-    *frac &= (int32_t)((1L << BALBOT_Q_BITS) - 1);
-}
-
-/* kept out of line: inlined twice, -Os on the AVR spills the step's pointers (+100 cycles) */
-#if defined(__GNUC__)
-#define BALBOT_NOINLINE __attribute__((noinline))
-#else
-#define BALBOT_NOINLINE
-#endif
-
-static BALBOT_NOINLINE int32_t balbot_error_q(int32_t counts, int32_t whole, int32_t frac_off)
-{
-    /* counts - (whole + frac_off q) in q, counts - whole clamped to +-(2^(30 - Q_BITS) - 1)
-       first: monotonic in counts, within int32 (|frac_off| < 2^30) */
-    int32_t d = counts - whole;
-    if (d > (1L << (30 - BALBOT_Q_BITS)) - 1) {
-        d = (int32_t)((1L << (30 - BALBOT_Q_BITS)) - 1);
-    } else if (d < -((1L << (30 - BALBOT_Q_BITS)) - 1)) {
-        d = -(int32_t)((1L << (30 - BALBOT_Q_BITS)) - 1);
-    }
-    return d * (int32_t)(1L << BALBOT_Q_BITS) - frac_off;
-}
-
-static void balbot_take(float cmd, float *last, int32_t *target, float k, uint32_t max_bits,
-                        uint8_t rate)
-{
-    /* a changed command: its target in q (float32 product, truncated); beyond max_bits
-       clamped to it; non-finite: a rate command means 0 (stop), an offset is ignored */
-    const uint32_t b = balbot_bits(cmd);
-    if (b != balbot_bits(*last)) {
-        const uint32_t a = b & 0x7FFFFFFFUL;
-        *last = cmd;
-        if (a > max_bits) { /* rare: beyond the limit or non-finite */
-            if (a >= 0x7F800000UL) {
-                if (rate) {
-                    *target = 0;
-                }
-                return;
-            }
-            cmd = balbot_from_bits(max_bits | (b & 0x80000000UL));
-        }
-        *target = (int32_t)(cmd * k);
-    }
-}
-
-static float balbot_q_to_counts(float x)
-{
-    /* x 2^-Q_BITS exactly (an exponent change; x is integer valued here) */
-    uint32_t b = balbot_bits(x);
-    if ((b & 0x7F800000UL) > ((uint32_t)BALBOT_Q_BITS << 23)) {
-        b -= (uint32_t)BALBOT_Q_BITS << 23;
-    } else {
-        b &= 0x80000000UL;
-    }
-    return balbot_from_bits(b);
-}
-
-static void balbot_setpoints_at(balbot_state_t *s, int32_t csum, int32_t cdiff)
-{
-    /* origins at the given counts, every ramp at rest, no command seen */
-    s->ref_i = csum;
-    s->ref_q = 0;
-    s->v_q = 0;
-    s->v_t = 0;
-    s->off_q = 0;
-    s->x_t = 0;
-    s->v_last = 0.0f;
-    s->x_last = 0.0f;
-    s->yref_i = cdiff;
-    s->yref_q = 0;
-    s->w_q = 0;
-    s->w_t = 0;
-    s->yoff_q = 0;
-    s->psi_t = 0;
-    s->w_last = 0.0f;
-    s->psi_last = 0.0f;
-    s->slot = 0;
-}
-
-/* out of line (it runs only while arming: inlined it costs the armed step cycles): count
-   settled samples, arm after BALBOT_ARM_SAMPLES of them.  The first sample of each settle
-   run starts the tilt filter at the accelerometer tilt (states at 0), so that a filter
-   still converging (order 1 at 0.2 Hz: 0.8 s) cannot arm a tilted robot it reads as upright */
-static BALBOT_NOINLINE void balbot_arming(balbot_state_t *s, const balbot_input_t *in, int ok)
-{
-    uint8_t i;
-    if (ok && s->settle == 0u) {
-        s->theta = s->theta_acc_prev;
-        s->v_prev = 0.0f;
-        s->started = 0; /* and the velocity window (the jump is no motion) */
-        for (i = 0; i < BALBOT_CF_ORDER; ++i) {
-            s->s_tilt[i] = 0.0f;
-        }
-    }
-    if (ok && balbot_abs_bits(s->theta) < BALBOT_ARM_TILT_BITS
-        && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
-        && balbot_key(BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS])
-           >= (int32_t)BALBOT_ARM_FZ_BITS) {
-        if (s->settle < 65535u) {
-            s->settle = (uint16_t)(s->settle + 1u);
-        }
-    } else {
-        s->settle = 0;
-    }
-    if (s->settle >= BALBOT_ARM_SAMPLES) {
-        s->mode = BALBOT_MODE_ARMED;
-        s->x_I = 0.0f;
-        s->x_yaw = 0.0f;
-        balbot_setpoints_at(s, s->csum, s->cdiff);
-    }
-}
-
-void balbot_init(balbot_state_t *s, float theta0)
-{
-    uint8_t i;
-    s->theta_acc_prev = theta0;
-    s->v_prev = 0.0f;
-    for (i = 0; i < BALBOT_CF_ORDER; ++i) {
-        s->s_tilt[i] = 0.0f;
-    }
-    for (i = 0; i < BALBOT_VEL_WINDOW; ++i) {
-        s->csum_hist[i] = 0;
-        s->theta_hist[i] = 0.0f;
-    }
-    for (i = 0; i < 6; ++i) {
-        s->prev_imu[i] = 0;
-    }
-    s->theta = theta0; /* theta[k-1] of the order-1 pole form: at rest at theta0 */
-    s->gamma_dot = 0.0f;
-    s->theta_dot = 0.0f;
-    s->csum = 0;
-    s->cdiff = 0;
-    s->prev_enc_l = 0;
-    s->prev_enc_r = 0;
-    s->x_I = 0.0f;
-    s->x_yaw = 0.0f;
-    s->scale = BALBOT_DUTY2_PER_VOLT;
-    s->newton_stage = 0;
-    s->newton_e = 0.0f;
-    s->low_fz = 0;
-    balbot_setpoints_at(s, 0, 0);
-    s->settle = 0;
-    s->hist_index = 0;
-    s->started = 0;
-    s->have_prev = 0;
-    s->stuck = 0;
-    s->bad = 0;
-    s->mode = BALBOT_MODE_DISARMED;
-    s->latched = 0;
-}
-
-void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *out)
-{
-    uint8_t fault = 0;
-    uint8_t i;
-    int ok;
-    float v_lim, scale, e_gamma, u, x_i, u_sum, e_y, x_y, u_raw, head, u_delta;
-    int saturated, clipped;
-
-    /* 1. sensor checks (a NaN fails every comparison) */
-    {
-        const uint32_t a0 = balbot_abs_bits(in->acc[0]);
-        const uint32_t a1 = balbot_abs_bits(in->acc[1]);
-        const uint32_t a2 = balbot_abs_bits(in->acc[2]);
-        ok = a0 <= BALBOT_ACC_MAX_BITS && a1 <= BALBOT_ACC_MAX_BITS && a2 <= BALBOT_ACC_MAX_BITS
-             && balbot_abs_bits(in->gyro[0]) <= BALBOT_GYRO_MAX_BITS
-             && balbot_abs_bits(in->gyro[1]) <= BALBOT_GYRO_MAX_BITS
-             && balbot_abs_bits(in->gyro[2]) <= BALBOT_GYRO_MAX_BITS
-             && (a0 >= BALBOT_ACC_MIN_BITS || a1 >= BALBOT_ACC_MIN_BITS
-                 || a2 >= BALBOT_ACC_MIN_BITS);
-    }
-    if (s->have_prev) {
-        const int32_t dl = in->enc_left - s->prev_enc_l;
-        const int32_t dr = in->enc_right - s->prev_enc_r;
-        if (dl > BALBOT_ENC_STEP_MAX || dl < -BALBOT_ENC_STEP_MAX
-            || dr > BALBOT_ENC_STEP_MAX || dr < -BALBOT_ENC_STEP_MAX) {
-            ok = 0;
-            s->latched |= BALBOT_FAULT_ENCODER; /* the jump would land in the position */
-        }
-    }
-    s->prev_enc_l = in->enc_left;
-    s->prev_enc_r = in->enc_right;
-    {
-        int same = s->have_prev;
-        for (i = 0; i < 3; ++i) {
-            const uint32_t a = balbot_bits(in->acc[i]);
-            const uint32_t g = balbot_bits(in->gyro[i]);
-            same = same && a == s->prev_imu[i] && g == s->prev_imu[3 + i];
-            s->prev_imu[i] = a;
-            s->prev_imu[3 + i] = g;
-        }
-        s->stuck = same ? (uint8_t)(s->stuck < 255u ? s->stuck + 1u : 255u) : (uint8_t)0;
-        if (s->stuck >= BALBOT_STUCK_SAMPLES) {
-            ok = 0;
-        }
-    }
-    s->have_prev = 1;
-
-    if (ok) {
-        /* 2. tilt: theta = theta_acc + D(z) v, D(z) = CF_INCR_NUM / CF_DEN in DF2T */
-        float f_x = BALBOT_IMU_BODY_X_SIGN * in->acc[BALBOT_IMU_BODY_X_AXIS];
-        float f_z = BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS];
-        const int32_t kz = balbot_key(f_z);
-        const float w_y = BALBOT_IMU_BODY_Y_SIGN * in->gyro[BALBOT_IMU_BODY_Y_AXIS];
-        const int32_t csum = in->enc_left + in->enc_right;
-        float theta_acc, gyro_incr, v, c, theta, theta_dot;
-        uint8_t j;
-        /* accelerometer tilt, no division: s = -f_x / g, c = f_z / g, theta_acc =
-           s (4 - c) / 3 (theta - theta^5 / 30 for |f| = g); beyond 90 deg sign(s) (4 - c) / 3;
-           |f_x| clamped to g first, and f_z to >= -g (a shock reads at most 1 rad upright,
-           every reading is within 5/3 rad) */
-        if (balbot_abs_bits(f_x) > BALBOT_G_BITS) {
-            f_x = balbot_from_bits(BALBOT_G_BITS | (balbot_bits(f_x) & 0x80000000UL));
-        }
-        if (kz >= (int32_t)BALBOT_FALL_FZ_BITS) {
-            /* f_z >= FALL_FZ: the usual case, one compare (f_z <= ACC_MAX < 4 g here, so
-               4 - c > 0 and |theta_acc| < 4/3) */
-            s->low_fz = 0;
-            theta_acc = f_x * (f_z * BALBOT_TILT_A + BALBOT_TILT_B);
-        } else {
-            if (s->low_fz < 255u) {
-                s->low_fz = (uint8_t)(s->low_fz + 1u); /* f_z < FALL_FZ: lying on a side? */
-            }
-            if (kz > 0) {
-                theta_acc = f_x * (f_z * BALBOT_TILT_A + BALBOT_TILT_B);
-            } else {
-                if (kz < -(int32_t)BALBOT_G_BITS) {
-                    f_z = -BALBOT_G;
-                }
-                theta_acc = balbot_from_bits(balbot_bits(f_z * BALBOT_TILT_C + BALBOT_TILT_D)
-                                             | (~balbot_bits(f_x) & 0x80000000UL));
-            }
-        }
-        gyro_incr = BALBOT_TS * w_y;
-        v = gyro_incr - (theta_acc - s->theta_acc_prev);
-        s->theta_acc_prev = theta_acc;
-#if BALBOT_CF_ORDER == 1 && BALBOT_CF_POLE_FORM
-        /* order 1 with CF_INCR_NUM[0] = -CF_DEN[1] = p: c[k] = p (v[k] + c[k-1]); with
-           theta[k-1] = theta_acc[k-1] + c[k-1] that is the classic
-           theta = theta_acc + p (theta[k-1] + Ts w_y - theta_acc) */
-        (void)v;
-        c = BALBOT_CF_INCR_NUM[0] * (gyro_incr + s->theta - theta_acc);
-#elif BALBOT_CF_ORDER == 2 && BALBOT_CF_BE2
-        /* CF_INCR_NUM = [b, -b, 0] and CF_DEN[2] = b: D(z) in direct form I,
-           c[k] = b (v[k] - v[k-1] - c[k-2]) - CF_DEN[1] c[k-1]; s_tilt = [c[k-1], c[k-2]] */
-        c = BALBOT_CF_INCR_NUM[0] * (v - s->v_prev - s->s_tilt[1])
-            - BALBOT_CF_DEN[1] * s->s_tilt[0];
-        s->v_prev = v;
-        s->s_tilt[1] = s->s_tilt[0];
-        s->s_tilt[0] = c;
-#elif BALBOT_CF_ORDER == 2 && BALBOT_CF_INCR_ANTI
-        {
-            /* CF_INCR_NUM = [b, -b, 0]: the DF2T with b v formed once */
-            const float bv = BALBOT_CF_INCR_NUM[0] * v;
-            c = bv + s->s_tilt[0];
-            s->s_tilt[0] = s->s_tilt[1] - bv - BALBOT_CF_DEN[1] * c;
-            s->s_tilt[1] = -BALBOT_CF_DEN[2] * c;
-        }
-#else
-        c = BALBOT_CF_INCR_NUM[0] * v + s->s_tilt[0];
-        for (i = 0; i + 1 < BALBOT_CF_ORDER; ++i) {
-            s->s_tilt[i] = BALBOT_CF_INCR_NUM[i + 1] * v - BALBOT_CF_DEN[i + 1] * c
-                           + s->s_tilt[i + 1];
-        }
-        /* CF_INCR_NUM[n] = 0 by construction: the last state has no input term */
-        s->s_tilt[BALBOT_CF_ORDER - 1] = -BALBOT_CF_DEN[BALBOT_CF_ORDER] * c;
-#endif
-        theta = theta_acc + c;
-
-        /* 3. real derivative over N_w samples on integer counts */
-        if (!s->started) {
-            for (j = 0; j < BALBOT_VEL_WINDOW; ++j) {
-                s->csum_hist[j] = csum;
-                s->theta_hist[j] = theta;
-            }
-            s->started = 1;
-        }
-        j = s->hist_index; /* oldest entry: the value N_w samples ago */
-        theta_dot = (theta - s->theta_hist[j]) * BALBOT_VEL_GAIN;
-        s->gamma_dot = (float)(csum - s->csum_hist[j]) * BALBOT_GDOT_PER_COUNT + theta_dot;
-        s->csum_hist[j] = csum;
-        s->theta_hist[j] = theta;
-        s->hist_index = (uint8_t)(j + 1u == BALBOT_VEL_WINDOW ? 0u : j + 1u);
-        s->theta = theta;
-        s->theta_dot = theta_dot;
-        s->csum = csum;
-        s->cdiff = in->enc_right - in->enc_left;
-        s->bad = 0;
-    } else {
-        fault |= BALBOT_FAULT_SENSOR;
-        s->started = 0; /* the velocity window restarts from the next good sample */
-        if (s->bad < 255u) {
-            s->bad = (uint8_t)(s->bad + 1u);
-        }
-        if (s->bad > BALBOT_HOLD_SAMPLES) {
-            s->latched |= BALBOT_FAULT_SENSOR_TIMEOUT;
-        }
-    }
-
-    /* 4. bus voltage: a finite positive measurement clamped into [V_BUS_MIN, V_BUS_MAX]
-       (outside: FAULT_VBUS; 1/v by Newton), else (0, negative, NaN, inf) the nominal */
-    float v_bus = in->v_bus;
-    uint8_t measured = 1u;
-    {
-        const uint32_t vb = balbot_bits(v_bus);
-        if (vb - BALBOT_V_BUS_MIN_BITS > BALBOT_V_BUS_MAX_BITS - BALBOT_V_BUS_MIN_BITS) {
-            /* outside the window (one unsigned compare when inside) */
-            if (vb - 1UL < 0x7F7FFFFFUL) { /* bits 1..0x7F7FFFFF: 0 < v < inf, clamped */
-                v_bus = balbot_from_bits(vb < BALBOT_V_BUS_MIN_BITS ? BALBOT_V_BUS_MIN_BITS
-                                                                    : BALBOT_V_BUS_MAX_BITS);
-                fault |= BALBOT_FAULT_VBUS;
-            } else {
-                measured = 0u;
-                if (vb & 0x7FFFFFFFUL) {
-                    fault |= BALBOT_FAULT_VBUS; /* negative, NaN, inf; 0: not measured */
-                }
-            }
-        }
-    }
-    if (measured) {
-        /* scale tracks 2 PWM_MAX / v_bus by one Newton step every four samples, one
-           float operation each: t = v_bus / (2 PWM_MAX); e = t scale; f = 2 - e;
-           scale <- scale f */
-        /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
-        v_lim = balbot_bits(v_bus) < balbot_bits(BALBOT_V_MAX) ? v_bus : BALBOT_V_MAX;
-        /* e is clamped to [0.5, 1.5] (e (2 - e) alone diverges for e >= 2, a bus step of
-           ratio >= 2 inside the window), scale to [SCALE_MIN, SCALE_MAX]: both positive,
-           compared as bits; from any e in the window the relative error is below 1e-3
-           after 5 steps (20 samples) */
-        if (s->newton_stage == 0u) {
-            s->newton_e = v_bus * BALBOT_INV_2PWM_MAX;
-        } else if (s->newton_stage == 1u) {
-            float e = s->newton_e * s->scale;
-            if (balbot_bits(e) > 0x3FC00000UL) {
-                e = 1.5f;
-            } else if (balbot_bits(e) < 0x3F000000UL) {
-                e = 0.5f;
-            }
-            s->newton_e = e;
-        } else if (s->newton_stage == 2u) {
-            s->newton_e = 2.0f - s->newton_e;
-        } else {
-            float sc = s->scale * s->newton_e;
-            if (balbot_bits(sc) > BALBOT_SCALE_MAX_BITS) {
-                sc = BALBOT_SCALE_MAX;
-            } else if (balbot_bits(sc) < BALBOT_SCALE_MIN_BITS) {
-                sc = BALBOT_SCALE_MIN;
-            }
-            s->scale = sc;
-        }
-        s->newton_stage = (uint8_t)((s->newton_stage + 1u) & 3u);
-        scale = s->scale;
-    } else {
-        v_lim = BALBOT_V_MAX;
-        s->scale = BALBOT_DUTY2_PER_VOLT;
-        s->newton_stage = 0;
-        scale = BALBOT_DUTY2_PER_VOLT;
-    }
-
-    /* 5. arming and the fall cut-off */
-    if (!in->arm) {
-        s->latched = 0;
-        s->mode = BALBOT_MODE_DISARMED;
-    } else if (s->latched) {
-        s->mode = BALBOT_MODE_DISARMED;
-    } else {
-        if (s->mode == BALBOT_MODE_DISARMED) {
-            s->mode = BALBOT_MODE_ARMING;
-            s->settle = 0;
-        }
-        if (s->mode == BALBOT_MODE_ARMING) {
-            balbot_arming(s, in, ok);
-        }
-        /* lying on a side reads theta ~ 0: low_fz (good samples in a row with f_z below
-           BALBOT_FALL_FZ) tells */
-        if (s->mode == BALBOT_MODE_ARMED && (balbot_abs_bits(s->theta) > BALBOT_FALL_LIMIT_BITS
-                                             || s->low_fz >= BALBOT_FALL_FZ_SAMPLES)) {
-            s->latched |= BALBOT_FAULT_FALL;
-            s->mode = BALBOT_MODE_DISARMED;
-        }
-    }
-    fault |= s->latched;
-    out->theta = s->theta;
-    out->gamma_dot = s->gamma_dot;
-    out->theta_dot = s->theta_dot;
-    out->v_lim = v_lim;
-    out->mode = s->mode;
-    out->fault = fault;
-    if (s->mode != BALBOT_MODE_ARMED) {
-        s->x_I = 0.0f;
-        s->x_yaw = 0.0f;
-        out->u_l = 0.0f;
-        out->u_r = 0.0f;
-        out->duty_l = 0;
-        out->duty_r = 0;
-        out->e_gamma = 0.0f;
-        out->u_sum = 0.0f;
-        out->u_unsat = 0.0f;
-        out->u_delta = 0.0f;
-        out->x_I = 0.0f;
-        out->x_yaw = 0.0f;
-        out->e_psi = 0.0f;
-        out->saturated = 0;
-        return;
-    }
-
-    /* 6. set-points in q (int32).  One command per sample is looked at, in turn v_cmd,
-       x_cmd, yaw_rate_cmd, psi_cmd (a change waits at most 3 samples); it is converted to q
-       (one float32 product, truncated) when it changed, clamped to BALBOT_*_CMD_MAX (a
-       non-finite rate command: 0, a non-finite offset: ignored).  The ramps and the origins
-       are integer; an idle ramp costs a compare. */
-    switch (s->slot) {
-    case 0u:
-        balbot_take(in->v_cmd, &s->v_last, &s->v_t, BALBOT_V_CMD_Q, BALBOT_V_CMD_MAX_BITS, 1u);
-        break;
-    case 1u:
-        balbot_take(in->x_cmd, &s->x_last, &s->x_t, BALBOT_X_CMD_Q, BALBOT_X_CMD_MAX_BITS, 0u);
-        break;
-    case 2u:
-        balbot_take(in->yaw_rate_cmd, &s->w_last, &s->w_t, BALBOT_W_CMD_Q,
-                    BALBOT_W_CMD_MAX_BITS, 1u);
-        break;
-    default:
-        balbot_take(in->psi_cmd, &s->psi_last, &s->psi_t, BALBOT_PSI_CMD_Q,
-                    BALBOT_PSI_CMD_MAX_BITS, 0u);
-        break;
-    }
-    s->slot = (uint8_t)((s->slot + 1u) & 3u);
-    if (s->v_q != s->v_t) {
-        s->v_q = balbot_ramp_q(s->v_q, s->v_t, BALBOT_RAMP_ACCEL_Q);
-    }
-    if (s->v_q != 0) {
-        balbot_advance(&s->ref_i, &s->ref_q, s->v_q);
-    }
-    if (s->off_q != s->x_t) {
-        s->off_q = balbot_ramp_q(s->off_q, s->x_t, BALBOT_RAMP_SPEED_Q);
-    }
-    if (s->w_q != s->w_t) {
-        s->w_q = balbot_ramp_q(s->w_q, s->w_t, BALBOT_YAW_RAMP_ACCEL_Q);
-    }
-    if (s->w_q != 0) {
-        balbot_advance(&s->yref_i, &s->yref_q, s->w_q);
-    }
-    if (s->yoff_q != s->psi_t) {
-        s->yoff_q = balbot_ramp_q(s->yoff_q, s->psi_t, BALBOT_YAW_RAMP_RATE_Q);
-    }
-
-    /* 7. u = -K (x_hat - Nx r) - Ki x_I (Nx = [1, 0, 0, 0], Nu = 0), saturated */
-    e_gamma = (float)balbot_error_q(s->csum, s->ref_i, s->ref_q + s->off_q)
-              * BALBOT_HALF_RAD_PER_Q + s->theta;
-    u = -BALBOT_K[0] * e_gamma - BALBOT_K[1] * s->theta - BALBOT_K[2] * s->gamma_dot
-        - BALBOT_K[3] * s->theta_dot;
-    x_i = s->x_I;
-#if BALBOT_HAS_INTEGRAL
-    u -= BALBOT_KI * x_i;
-#endif
-    saturated = balbot_abs_bits(u) > balbot_bits(v_lim);
-    u_sum = balbot_clip(u, v_lim);
-
-    /* 8. x_I[k+1] = x_I[k] + (y - r), skipped when saturated and pushing further */
-#if BALBOT_HAS_INTEGRAL
-#if BALBOT_KI_NEGATIVE
-    if (!(BALBOT_ANTI_WINDUP && saturated && balbot_same_sign(e_gamma, u))) {
-#else
-    if (!(BALBOT_ANTI_WINDUP && saturated && balbot_same_sign(-e_gamma, u))) {
-#endif
-        s->x_I = x_i + e_gamma;
-    }
-#endif
-
-    /* 9. yaw PI, clipped to the headroom the common mode leaves, with anti-windup */
-    /* in count units: e_c = (enc_r - enc_l) - psi_ref counts = -e / BALBOT_PSI_PER_COUNT,
-       x_c = -x_yaw / (BALBOT_TS BALBOT_PSI_PER_COUNT) */
-    e_y = balbot_q_to_counts((float)balbot_error_q(s->cdiff, s->yref_i, s->yref_q + s->yoff_q));
-    x_y = s->x_yaw;
-    u_raw = BALBOT_YAW_KP_C * e_y + BALBOT_YAW_KI_C * x_y;
-    head = v_lim - balbot_abs(u_sum);
-    clipped = balbot_abs_bits(u_raw) > balbot_bits(head); /* head >= 0 */
-    u_delta = clipped ? ((balbot_bits(u_raw) & 0x80000000UL) ? -head : head) : u_raw;
-    if (!(clipped && balbot_same_sign(-e_y, u_raw))) {
-        s->x_yaw = balbot_clip(x_y + e_y, BALBOT_X_YAW_MAX_C);
-    }
-
-    /* 10. wheel voltages (within +-v_lim by construction) and PWM duty codes */
-    out->u_l = u_sum - u_delta;
-    out->u_r = u_sum + u_delta;
-    out->duty_l = balbot_duty(out->u_l, scale);
-    out->duty_r = balbot_duty(out->u_r, scale);
-    out->e_gamma = e_gamma;
-    out->u_sum = u_sum;
-    out->u_unsat = u;
-    out->u_delta = u_delta;
-    out->x_I = x_i;
-    out->x_yaw = x_y;
-    out->e_psi = e_y;
-    out->saturated = (uint8_t)saturated;
-}
-""".replace("@ABI@", str(ABI_VERSION))
-
-
 def _emit_controller_banner(b: ExportBundle, file: str) -> str:
-    return _CONTROLLER_BANNER.substitute(
-        file=file, version=c_comment_text(b.tool_version), robot=c_comment_text(b.robot_name),
-        design=b.design_sha256, abi=ABI_VERSION)
+    return render_template(
+        CONTROLLER_BANNER, file=file, version=c_comment_text(b.tool_version),
+        robot=c_comment_text(b.robot_name), design=b.design_sha256, abi=str(ABI_VERSION))
 
 
 def _emit_controller_header(b: ExportBundle) -> str:
-    f = CONTROLLER_HEADER
-    return "\n\n".join([
-        _emit_controller_banner(b, f),
-        _emit_guard_open(f, ["<stdint.h>", f'"{GAINS_HEADER}"']),
-        _CONTROLLER_H,
-        _emit_guard_close(f),
-    ])
+    return render_template(CONTROLLER_HEADER,
+                           banner=_emit_controller_banner(b, CONTROLLER_HEADER))
 
 
 def _emit_controller_source(b: ExportBundle) -> str:
-    return _emit_controller_banner(b, CONTROLLER_SOURCE) + "\n\n" + _CONTROLLER_C
+    return render_template(CONTROLLER_SOURCE,
+                           banner=_emit_controller_banner(b, CONTROLLER_SOURCE),
+                           abi=str(ABI_VERSION))
 
 
 def generate_controller(bundle: ExportBundle, prefix: str = "balbot") -> dict[str, str]:

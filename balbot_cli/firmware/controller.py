@@ -333,7 +333,7 @@ class FirmwareConfig:
         sensitivity tolerance and the LSB rounding: an LSM6DS33 at +-1000 dps reads up to
         1147 dps; a saturated reading passes, a larger one is garbage); ``None``: 34 rad/s.
         ``top_speed`` [m/s] (the export: the steady speed at half the voltage limit, back
-        EMF and friction included, :func:`balbot_cli.firmware.bundle.speed_limit`) caps
+        EMF and friction included, :func:`balbot_cli.firmware.config.speed_limit`) caps
         ``|v_cmd|``, and ``2 top_speed / wheel_distance`` caps ``|yaw_rate_cmd|`` (the
         wheels at that speed in opposite directions: the same voltage per wheel);
         ``None``: 5 m/s and 20 rad/s.  A finite rate command beyond its cap is clamped to

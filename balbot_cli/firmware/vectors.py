@@ -23,7 +23,8 @@ from ..estimate.filters import Measurements
 from .controller import MODE_ARMED, Controller, ControllerConfig
 
 if TYPE_CHECKING:
-    from ..analysis.pipeline import DesignResult, FilterResult
+    from ..design.stages import DesignResult
+    from ..estimate.stage import FilterResult
     from .bundle import ExportBundle
 
 __all__ = ["INPUT_FIELDS", "OUTPUT_FIELDS", "VECTORS_FILE", "firmware_controller_config",
@@ -59,7 +60,7 @@ def from_json_number(x: float | str) -> float:
 def firmware_controller_config(design_result: DesignResult, filter_result: FilterResult,
                                bundle: ExportBundle) -> ControllerConfig:
     """The Python controller configuration that the exported C implements."""
-    from ..analysis.pipeline import controller_config
+    from .config import controller_config
 
     cfg = controller_config(design_result, filter_result, anti_windup=bundle.anti_windup)
     return dataclasses.replace(cfg, firmware=bundle.firmware)
@@ -249,7 +250,7 @@ def vectors_json(vectors: dict) -> str:
 def build_firmware(params_file, design_opts, design_file=None, filter_opts=None, *,
                    force: bool = False, latency: float | None = None):
     """Design (or load) and export: ``(bundle, vectors)``; see :func:`test_vectors`."""
-    from ..analysis.pipeline import resolve_controller
+    from ..design.designfile import resolve_controller
     from .bundle import export_bundle
 
     design, filt = resolve_controller(params_file, design_opts, design_file, filter_opts)

@@ -48,10 +48,11 @@ from ..robot.params import ParamsFile, load_params
 from ..robot.plant import STATE_UNITS, STATES
 
 if TYPE_CHECKING:
-    from ..analysis.pipeline import DesignOptions, DesignResult, FilterOptions, FilterResult
     from ..design.loop import Verdict
     from ..design.lqr import Design, Margins
+    from ..design.stages import DesignOptions, DesignResult
     from ..estimate.filters import ComplementaryFilter
+    from ..estimate.stage import FilterOptions, FilterResult
     from ..sim.robust import RobustResult
     from ..sim.simulate import LinearSimResult, SimResult
 
@@ -325,9 +326,11 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     ParameterError, OptionError, DesignError
         From the pipeline, before anything is rendered.
     """
-    from ..analysis.pipeline import build_verdict, controller_config, resolve_controller
+    from ..design.designfile import resolve_controller
     from ..design.scenarios import T_END
+    from ..design.stages import build_verdict
     from ..estimate.filters import design_complementary
+    from ..firmware.config import controller_config
     from ..sim.simulate import SimOptions, simulate, simulate_linear
 
     t_end = T_END if t_end is None else t_end
@@ -346,7 +349,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
                    for n in ORDERS)
     from dataclasses import replace
 
-    from ..analysis.pipeline import firmware_config, loop_latency
+    from ..design.stages import loop_latency
+    from ..firmware.config import firmware_config
 
     lat = loop_latency(dr, latency)
     cfg = controller_config(dr, filt)
@@ -415,7 +419,6 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
 
 
 def _views(params, dr, filt, verdict, runs) -> ReportViews:
-    from ..analysis.pipeline import build_loop
     from ..analysis.views import (
         design_loop,
         eom_terms,
@@ -424,6 +427,7 @@ def _views(params, dr, filt, verdict, runs) -> ReportViews:
         plant_transfer_functions,
         root_locus,
     )
+    from ..design.stages import build_loop
 
     d = dr.design
     loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins,

@@ -288,3 +288,7 @@ def render_loop_peaks(loops: Sequence[LoopResponse]) -> str:
         ["loop", "peak |S|", "[dB]", "at [Hz]", "peak |T|", "[dB]", "at [Hz]"], rows,
         align="lrrrrrr")
 
+
+def peaks_to_dict(lr: LoopResponse) -> dict:
+    return {"peak_S": lr.peak_S, "f_peak_S": lr.f_peak_S, "peak_T": lr.peak_T,
+            "f_peak_T": lr.f_peak_T}

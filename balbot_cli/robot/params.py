@@ -573,8 +573,8 @@ class Design(_Table):
         _derived("Bryson weight R = rho/u_max^2", lambda: self.rho / (self.u_max * self.u_max),
                  {"rho": self.rho, "u_max": self.u_max})
         if self.q is not None:
-            from ..design.lqr import _check_q  # numpy is loaded by then only when q is given
             from ..errors import OptionError
+            from .weights import _check_q
 
             try:
                 _check_q(self.q)

@@ -42,6 +42,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, TypeVar
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 __all__ = [
     "specific_force",
@@ -55,9 +60,15 @@ __all__ = [
 #: ``R_sb`` of a sensor aligned with {b}.
 ALIGNED = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
+#: A scalar or an array of them (elementwise): the arguments of one call are all floats or
+#: all arrays (numpy is imported for the type checker only).
+_X = TypeVar("_X", float, "npt.NDArray[np.float64]")
+#: A vector of three components.
+Vec3 = tuple[float, float, float]
 
-def specific_force(sin_th, cos_th, theta_dot, gamma_ddot, theta_ddot, *, r: float,
-                   imu_x: float, imu_z: float, g: float):
+
+def specific_force(sin_th: _X, cos_th: _X, theta_dot: _X, gamma_ddot: _X, theta_ddot: _X, *,
+                   r: float, imu_x: float, imu_z: float, g: float) -> tuple[_X, _X]:
     """Specific force ``(f_x, f_z)`` at the IMU in body axes [m/s²] (module docstring).
 
     Parameters
@@ -83,17 +94,22 @@ def accel_tilt(f_x: float, f_z: float) -> float:
     return math.atan2(-f_x, f_z)
 
 
-def accel_tilt_linear(theta, gamma_ddot, theta_ddot, *, r: float, imu_z: float, g: float):
+def accel_tilt_linear(theta: _X, gamma_ddot: _X, theta_ddot: _X, *, r: float, imu_z: float,
+                      g: float) -> _X:
     """First-order ``accel_tilt`` at the upright equilibrium: ``theta - (r γ'' + z θ'')/g``."""
     return theta - (r * gamma_ddot + imu_z * theta_ddot) / g
 
 
-def to_sensor(R_sb: Sequence[Sequence[float]], v_body: Sequence[float]) -> tuple:
+def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def to_sensor(R_sb: Sequence[Sequence[float]], v_body: Sequence[float]) -> Vec3:
     """``R_sb v_b``: a body-frame vector in the sensor's own axes (works on array entries)."""
-    return tuple(row[0] * v_body[0] + row[1] * v_body[1] + row[2] * v_body[2] for row in R_sb)
+    return _dot(R_sb[0], v_body), _dot(R_sb[1], v_body), _dot(R_sb[2], v_body)
 
 
-def to_body(R_sb: Sequence[Sequence[float]], v_sensor: Sequence[float]) -> tuple:
+def to_body(R_sb: Sequence[Sequence[float]], v_sensor: Sequence[float]) -> Vec3:
     """``R_sb^T v_s``: a sensor reading in body axes."""
-    return tuple(R_sb[0][j] * v_sensor[0] + R_sb[1][j] * v_sensor[1] + R_sb[2][j] * v_sensor[2]
-                 for j in range(3))
+    col = [[R_sb[i][j] for i in range(3)] for j in range(3)]
+    return _dot(col[0], v_sensor), _dot(col[1], v_sensor), _dot(col[2], v_sensor)

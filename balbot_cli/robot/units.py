@@ -38,8 +38,14 @@ from __future__ import annotations
 
 import math
 import re
+from decimal import Decimal
 from fractions import Fraction
 from functools import cache
+from numbers import Rational
+from typing import TYPE_CHECKING, SupportsFloat
+
+if TYPE_CHECKING:
+    import pint
 
 __all__ = ["UnitKind", "UNITS", "to_si", "UnitConversionError", "MAX_TEXT", "parse_value"]
 
@@ -56,7 +62,7 @@ class UnitConversionError(ValueError):
 class UnitKind:
     """One physical kind of value: its SI unit and a human example."""
 
-    def __init__(self, si: str, example: str, description: str):
+    def __init__(self, si: str, example: str, description: str) -> None:
         self.si = si
         self.example = example
         self.description = description
@@ -103,10 +109,11 @@ _TOKEN = re.compile(
 
 
 @cache
-def _registry():
+def _registry() -> pint.UnitRegistry[float]:
     import pint
 
     # The cached registry loads in ~0.3 s instead of ~1 s.
+    ureg: pint.UnitRegistry[float]
     try:
         ureg = pint.UnitRegistry(cache_folder=":auto:")
     except Exception:  # pragma: no cover - read-only cache dir and the like
@@ -120,13 +127,13 @@ def _registry():
 class _Parser:
     """Recursive descent over the unit expression; yields (name, exponent) factors."""
 
-    def __init__(self, text: str, whole: str):
+    def __init__(self, text: str, whole: str) -> None:
         self.tokens = self._lex(text, whole)
         self.pos = 0
         self.whole = whole
 
     def _lex(self, text: str, whole: str) -> list[tuple[str, str]]:
-        out = []
+        out: list[tuple[str, str]] = []
         i = 0
         while i < len(text):
             if text[i:].strip() == "":
@@ -137,12 +144,17 @@ class _Parser:
                 raise _refuse(whole, f"unexpected {bad!r} in the unit (separators and"
                                      " trailing text are not accepted)")
             kind = m.lastgroup
+            assert kind is not None  # every alternative of _TOKEN is a named group
             out.append((kind, m.group(kind)))
             i = m.end()
         return out
 
     def peek(self) -> tuple[str, str] | None:
         return self.tokens[self.pos] if self.pos < len(self.tokens) else None
+
+    def _next_kind(self) -> str | None:
+        tok = self.peek()
+        return None if tok is None else tok[0]
 
     def take(self) -> tuple[str, str]:
         tok = self.tokens[self.pos]
@@ -153,9 +165,9 @@ class _Parser:
         if not self.tokens:
             return []
         factors = self.expr(depth=0)
-        if self.peek() is not None:
-            kind, text = self.peek()
-            raise _refuse(self.whole, self._unexpected(kind, text))
+        tok = self.peek()
+        if tok is not None:
+            raise _refuse(self.whole, self._unexpected(*tok))
         return factors
 
     def _unexpected(self, kind: str, text: str) -> str:
@@ -173,8 +185,8 @@ class _Parser:
             self.take()
             sign = -1
         out += [(n, sign * e) for n, e in self.factor(depth)]
-        while self.peek() is not None:
-            kind, text = self.peek()
+        while (tok := self.peek()) is not None:
+            kind, text = tok
             if kind == "op":
                 self.take()
                 sign = -1 if text == "/" else 1
@@ -199,19 +211,19 @@ class _Parser:
                 raise _refuse(self.whole, "parentheses nest too deep")
             self.take()
             base = self.expr(depth + 1)
-            if self.peek() is None or self.peek()[0] != "rp":
+            if self._next_kind() != "rp":
                 raise _refuse(self.whole, "unbalanced parenthesis")
             self.take()
             grouped = True
         else:
             raise _refuse(self.whole, self._unexpected(kind, text))
-        if self.peek() is not None and self.peek()[0] == "pow":
+        if self._next_kind() == "pow":
             self.take()
             exp = self._exponent()
             if grouped and any(e.denominator != 1 or abs(e) != 1 for _, e in base):
                 raise _refuse(self.whole, "a power of a power is not accepted")
             base = [(n, e * exp) for n, e in base]
-            if self.peek() is not None and self.peek()[0] == "pow":
+            if self._next_kind() == "pow":
                 raise _refuse(self.whole, "a power of a power is not accepted")
         return base
 
@@ -262,7 +274,8 @@ def parse_value(text: str) -> tuple[float, list[tuple[str, Fraction]]]:
 
 
 # --------------------------------------------------------------------------- conversion
-def _roots(factors: list[tuple[str, Fraction]], text: str):
+def _roots(factors: list[tuple[str, Fraction]], text: str
+           ) -> tuple[float, dict[str, Fraction]]:
     """(factor to root units, {root unit: exponent}, names) of a parsed unit."""
     ureg = _registry()
     scale = 1.0
@@ -272,10 +285,24 @@ def _roots(factors: list[tuple[str, Fraction]], text: str):
             unit_scale, root = ureg.get_root_units(name)
         except Exception:
             raise _refuse(text, f"{name!r} is not a known unit") from None
-        scale *= float(unit_scale) ** float(exp)
+        scale *= _real(unit_scale) ** float(exp)
         for root_name, root_exp in root._units.items():
-            dims[root_name] = dims.get(root_name, Fraction(0)) + Fraction(root_exp) * exp
+            dims[root_name] = dims.get(root_name, Fraction(0)) + _exact(root_exp) * exp
     return scale, {k: v for k, v in dims.items() if v != 0}
+
+
+def _real(value: object) -> float:
+    """A scale factor from pint as a float (pint types it as any scalar, complex included)."""
+    if not isinstance(value, SupportsFloat):
+        raise TypeError(f"not a real number: {value!r}")
+    return float(value)
+
+
+def _exact(value: object) -> Fraction:
+    """An exponent from pint as an exact fraction (``0.5`` is ``1/2``)."""
+    if isinstance(value, (Rational, float, Decimal)):
+        return Fraction(value)
+    return Fraction(_real(value))
 
 
 def _is_hertz_like(name: str) -> bool:
@@ -284,7 +311,7 @@ def _is_hertz_like(name: str) -> bool:
     return dict(root._units) == {"second": -1}
 
 
-def _show_units(factors) -> str:
+def _show_units(factors: list[tuple[str, Fraction]]) -> str:
     if not factors:
         return "no unit"
     return "*".join(n if e == 1 else f"{n}^{e}" for n, e in factors)

@@ -47,12 +47,8 @@ def compare_cmd(
     Each design's verdict (ready, fragile or unstable as implemented, and the failed
     floors) and its step are with the latency ([timing] or --latency); the step's
     set-point is ramped at [setpoints] speed, as the firmware does."""
-    from ...analysis.compare import (
-        build_comparison,
-        comparison_to_dict,
-        parse_r_list,
-        render_comparison,
-    )
+    from ...analysis.compare import build_comparison, parse_r_list
+    from ...render.compare import comparison_to_dict, render_comparison
 
     r_values = parse_r_list(r) if r is not None else []
     lat = latency_option(latency)

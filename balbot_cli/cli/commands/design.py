@@ -71,17 +71,13 @@ def design(
     is listed) or unstable.  Peak |S| and |T| (loop broken at the plant input) are given
     for both loops.
     """
-    from ...analysis.pipeline import (
-        build_design,
-        build_filter,
-        build_loop,
-        build_verdict,
-        design_file_dict,
-    )
-    from ...analysis.views import design_loop, loop_response, peaks_to_dict
-    from ...design.loop import verdict_to_dict
-    from ...design.lqr import design_to_dict, margins_to_dict, render_design, render_margins
-    from ...render.views import render_loop_peaks
+    from ...analysis.views import design_loop, loop_response
+    from ...design.designfile import design_file_dict, design_to_dict, margins_to_dict
+    from ...design.stages import build_design, build_loop, build_verdict
+    from ...estimate.stage import build_filter
+    from ...render.design import render_design, render_margins
+    from ...render.verdict import verdict_to_dict
+    from ...render.views import peaks_to_dict, render_loop_peaks
 
     inputs = {"PARAMS": params, "--q-file": q_file, "--from-sweep": from_sweep}
     check_output(output, inputs)
@@ -129,7 +125,7 @@ def design(
     if plot_dir is not None:
         write_plots(plot_dir, result, loops, inputs)
     if as_json:
-        from ...design.readiness import readiness_to_dict
+        from ...render.verdict import readiness_to_dict
 
         data = design_to_dict(result.design)
         data["verdict"] = readiness_to_dict(verdict.readiness)
@@ -153,7 +149,7 @@ def design(
         else:
             typer.echo(render_margins(verdict.margins, title))
         typer.echo("\n" + render_loop_peaks(loops))
-        from ...design.readiness import render_readiness
+        from ...render.verdict import render_readiness
 
         typer.echo("\n" + render_readiness(verdict.readiness))
 

@@ -62,9 +62,10 @@ def filter_cmd(
     lab scenarios, gyro only under a bias) and the crossover trade-off (rms error from the
     [imu] noise densities against the error from a gyro bias, as a function of fc)."""
     from ... import fileio
-    from ...analysis.pipeline import build_filter, filter_to_json
     from ...analysis.views import estimator_views
-    from ...estimate.filters import render_filter
+    from ...estimate.stage import build_filter
+    from ...render.filter import render_filter
+    from ...render.model import filter_to_json
     from ...render.text import heading
     from ...render.views import (
         render_filter_table,

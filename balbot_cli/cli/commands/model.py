@@ -21,8 +21,8 @@ def model_cmd(params: ParamsArg = None, input_kind: InputOpt = "voltage",
     numbers, linearized model (M, Fv, G, A, B), open-loop poles, and the transfer functions
     u -> gamma and u -> theta with their zeros (right-half-plane zeros flagged, with the
     bandwidth limit they imply)."""
-    from ...analysis.pipeline import build_model, model_to_dict, render_model
     from ...analysis.views import eom_terms, plant_transfer_functions
+    from ...render.model import model_to_dict, render_model
     from ...render.text import heading
     from ...render.views import (
         eom_to_dict,
@@ -31,6 +31,7 @@ def model_cmd(params: ParamsArg = None, input_kind: InputOpt = "voltage",
         render_tfs,
         tfs_to_dict,
     )
+    from ...robot.model import build_model
 
     result = build_model(load_params_arg(params))
     ptf = plant_transfer_functions(result.linear, input_kind)

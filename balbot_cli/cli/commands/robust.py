@@ -112,7 +112,8 @@ def robust_cmd(
     check_output_file(plot, option="--plot", inputs=inputs) if plot is not None else None
     if output is not None and plot is not None and output.resolve() == plot.resolve():
         raise OptionError("--plot", f"{str(plot)!r} is also the -o file; give another name")
-    from ...sim.robust import render_robust, robust_svg, robust_to_csv, robust_to_dict, run_robust
+    from ...render.robust import render_robust, robust_svg, robust_to_csv, robust_to_dict
+    from ...sim.robust import run_robust
 
     params_file = load_params_arg(params)
     kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,

@@ -145,17 +145,16 @@ def simulate_cmd(
     and whether the set-points were ramped); --json prints it as JSON in SI units; -o
     writes the time series.
     """
-    from ...sim.simulate import (
-        SimOptions,
+    from ...render.sim import (
         monte_carlo_to_csv,
         monte_carlo_to_dict,
         render_monte_carlo,
         render_sim,
-        run_monte_carlo,
-        run_simulation,
         sim_to_csv,
         sim_to_dict,
     )
+    from ...sim.montecarlo import run_monte_carlo
+    from ...sim.simulate import SimOptions, run_simulation
 
     base = _scenario_base(scenario)
     if setpoint is not None and theta0 is None and scenario is None:

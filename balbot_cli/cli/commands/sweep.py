@@ -85,16 +85,8 @@ def sweep_cmd(
     only.  Keys not swept keep the parameter file's defaults.  Pick a row with `balbot
     design --from-sweep FILE --row N`.
     """
-    from ...design.sweep import (
-        GRID_KEYS,
-        Sweep,
-        parse_grid,
-        plot_front,
-        render_front,
-        run_sweep,
-        sweep_to_csv,
-        sweep_to_dict,
-    )
+    from ...design.sweep import GRID_KEYS, Sweep, parse_grid, run_sweep
+    from ...render.sweep import plot_front, render_front, sweep_to_csv, sweep_to_dict
 
     given = {"r": r, "qi": qi, "q_gamma": q_gamma, "q_theta": q_theta,
              "q_gamma_dot": q_gamma_dot, "q_theta_dot": q_theta_dot, "fc": fc, "order": order,

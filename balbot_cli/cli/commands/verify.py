@@ -112,14 +112,9 @@ def verify_cmd(
         raise OptionError("--timestep", f"expected 0 < timestep <= 0.01 s, got {timestep:g}")
     lat = latency_option(latency)
 
+    from ...render.verify import render_verify, verify_figure, verify_to_dict
     from ...sim.mjcf import ContactModel
-    from ...sim.verify import (
-        VerifyOptions,
-        render_verify,
-        run_verify,
-        verify_figure,
-        verify_to_dict,
-    )
+    from ...sim.verify import VerifyOptions, run_verify
 
     opts = VerifyOptions(scenarios=tuple(dict.fromkeys(names)), theta0=math.radians(theta0),
                          setpoint=setpoint, turn=math.radians(turn), t_end=t_end,

@@ -1,0 +1,288 @@
+"""The saved design file (``balbot design -o``): its format, and reading it back checked.
+
+:func:`design_to_dict` is the design's JSON form (also what ``design --json`` prints);
+:func:`load_design_file` recomputes the design from the saved inputs and refuses a file
+whose other fields differ (edited, or made from other parameters); :func:`resolve_design`
+and :func:`resolve_controller` take a saved design or make a new one."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import DesignError, OptionError
+from ..estimate.stage import FilterOptions, FilterResult, build_filter
+from ..robot.model import build_model
+from ..robot.params import ParamsFile
+from .discretize import MAX_TS
+from .lqr import (
+    _LAW_INTEGRAL,
+    _LAW_NOMINAL,
+    STATE_ORDER,
+    Design,
+    Margins,
+    _f,
+    _json_float,
+    _rows,
+)
+from .stages import DesignOptions, DesignResult, build_design
+
+
+def margins_to_dict(mg: Margins) -> dict:
+    """JSON-ready margins (``null`` for infinite values)."""
+    return {
+        "gain_min": _json_float(mg.gain_min),
+        "gain_max": _json_float(mg.gain_max),
+        "phase_deg": _json_float(mg.phase_deg),
+        "phase_crossover_hz": _json_float(mg.phase_crossover_hz),
+        "disk": {
+            "alpha": _json_float(mg.disk_alpha),
+            "gain_min": _json_float(mg.disk_gain_min),
+            "gain_max": _json_float(mg.disk_gain_max),
+            "phase_deg": _json_float(mg.disk_phase_deg),
+        },
+    }
+
+
+def design_to_dict(design: Design) -> dict:
+    """A JSON-ready dictionary of a design (plain lists, floats and ``None``).
+
+    Keys: ``Ts``, ``Phi`` (4x4), ``Gamma`` (4x1 nested list), ``H`` (list of 4),
+    ``K`` (list of 4), ``Ki`` (number or null), ``Nx`` (list of 4), ``Nu``,
+    ``poles`` (list of ``[re, im]``), ``pole_info`` (list of dicts ``z_re``,
+    ``z_im``, ``wn``, ``zeta``, ``tau``), ``margins`` (``gain_min``,
+    ``gain_max``, ``phase_deg``, ``disk``: ``alpha``, ``gain_min``,
+    ``gain_max``, ``phase_deg``), ``weights`` (``q``, ``qi``, ``r``),
+    ``dare_residual``, ``integral``, ``state_order``, ``control_law``.
+
+    Infinite values (``inf`` is not valid JSON), e.g. an unbounded
+    ``gain_max`` or no unit-gain crossing, are encoded as ``null``.
+    The augmented matrices are not included: they follow from ``Phi``,
+    ``Gamma`` and ``H``.
+    """
+    mg = design.margins
+    return {
+        "Ts": _f(design.Ts),
+        "Phi": _rows(design.Phi),
+        "Gamma": _rows(design.Gamma),
+        "H": _rows(design.H),
+        "K": _rows(design.K),
+        "Ki": None if design.Ki is None else _f(design.Ki),
+        "Nx": _rows(design.Nx),
+        "Nu": _f(design.Nu),
+        "poles": [[_f(p.real), _f(p.imag)] for p in design.poles],
+        "pole_info": [
+            {
+                "z_re": _f(p.z.real),
+                "z_im": _f(p.z.imag),
+                "wn": _json_float(p.wn),
+                "zeta": _json_float(p.zeta),
+                "tau": _json_float(p.tau),
+            }
+            for p in design.pole_info
+        ],
+        "margins": margins_to_dict(mg),
+        "weights": {
+            "q": [_f(v) for v in design.weights.q],
+            "qi": None if design.weights.qi is None else _f(design.weights.qi),
+            "r": _f(design.weights.r),
+        },
+        "dare_residual": _f(design.dare_residual),
+        "integral": bool(design.integral),
+        "state_order": list(STATE_ORDER),
+        "control_law": _LAW_INTEGRAL if design.integral else _LAW_NOMINAL,
+    }
+
+
+def resolve_design(params: ParamsFile, opts: DesignOptions = DesignOptions(),  # noqa: B008 (frozen)
+                   design_file: Path | None = None) -> DesignResult:
+    """A saved design (``--design FILE``, hash-checked) or a new one from ``opts``.
+
+    Raises
+    ------
+    OptionError
+        When a design file is combined with design options: the saved design fixes the
+        weights, Ts and integral action, so the options would be silently ignored.
+    """
+    if design_file is None:
+        return build_design(params, opts)
+    given = opts.given()
+    if given:
+        raise OptionError("--design", f"cannot be combined with {', '.join(given)} (the saved"
+                          " design fixes the weights, Ts and integral action)")
+    return load_design_file(Path(design_file), params)
+
+
+def resolve_controller(params: ParamsFile, design_opts: DesignOptions | None = None,
+                       design_file: Path | None = None,
+                       filter_opts: FilterOptions | None = None
+                       ) -> tuple[DesignResult, FilterResult]:
+    """The design (:func:`resolve_design`: a saved one or a new one) and its estimator at the
+    design's ``Ts`` (:func:`build_filter`): what every command that runs a controller needs."""
+    dr = resolve_design(params, design_opts or DesignOptions(), design_file)
+    return dr, build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
+
+
+DESIGN_FILE_KIND = "balbot-design"
+
+
+def design_file_dict(result: DesignResult) -> dict:
+    """What ``balbot design -o FILE`` saves: the design and the parameter file's SHA-256."""
+
+    return {
+        "kind": DESIGN_FILE_KIND,
+        "tool": f"balbot {__version__}",
+        "robot": result.model.params.robot.name,
+        "params_sha256": result.model.params.sha256,
+        "design": design_to_dict(result.design),
+    }
+
+
+#: Relative and absolute tolerance between a saved number and its recomputed value.
+DESIGN_FILE_RTOL, DESIGN_FILE_ATOL = 1e-6, 1e-9
+
+
+def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
+    """Read a saved design; refuse it when it was made from other parameters or edited.
+
+    Only the design's inputs are taken from the file (``Ts``, ``weights``,
+    ``integral``): the design is recomputed from them and this model, and every other
+    saved field (``Phi`` ... ``poles``, ``pole_info``, ``margins``, ``dare_residual``) must
+    equal its recomputed value within :data:`DESIGN_FILE_RTOL`/:data:`DESIGN_FILE_ATOL`.
+    The returned design is the recomputed one: nothing shown or exported is read unchecked.
+
+    Raises
+    ------
+    OptionError
+        ``--design: ...`` for a missing, unreadable, oversized, too deeply nested or
+        foreign file, a hash mismatch, or a field (named) that does not match.
+    """
+    from ..fileio import check_nesting, read_input
+    from .lqr import design_lqr, make_weights
+
+    label = str(path)
+
+    def fail(why: str) -> OptionError:
+        return OptionError("--design", f"{label}: {why}")
+
+    def refuse(why: str) -> OptionError:
+        return fail(f"{why}; the file was edited or is corrupt (redo `balbot design -o`)")
+
+    raw = read_input(path, fail=fail, expected="a balbot design file (JSON)").data
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not a balbot design file (not UTF-8 text, byte {exc.start})") from None
+    check_nesting(text, syntax="json", fail=fail)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit
+        raise fail(f"not a balbot design file ({exc})") from None
+    if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
+        raise fail("not a balbot design file (write one with `balbot design -o FILE`)")
+    if data.get("params_sha256") != params.sha256:
+        raise OptionError(
+            "--design", f"{label} was designed for parameters with SHA-256"
+            f" {str(data.get('params_sha256'))[:12]}..., but {params.source} has"
+            f" {params.sha256[:12]}...; redo `balbot design -o` with these parameters")
+    extra = sorted(set(data) - {"kind", "tool", "robot", "params_sha256", "design"})
+    if extra:
+        raise refuse(f"unknown field {extra[0]!r}")
+    if not isinstance(data.get("tool"), str):
+        raise fail("incomplete design file (no 'tool')")
+    if data.get("robot") != params.robot.name:
+        raise refuse(f"robot = {_short(data.get('robot'))} is not this parameter file's"
+                     f" robot name {params.robot.name!r}")
+    d = data.get("design")
+    if not isinstance(d, dict):
+        raise fail("incomplete design file (no 'design' object)")
+    for key in ("Ts", "weights", "integral"):
+        if key not in d:
+            raise fail(f"incomplete design file (no design.{key})")
+    ts, integral, w = d["Ts"], d["integral"], d["weights"]
+    if isinstance(ts, bool) or not isinstance(ts, int | float) or not (
+            math.isfinite(ts) and 0 < ts <= MAX_TS):
+        raise refuse(f"design.Ts = {_short(ts)} is not a sample time 0 < Ts <= {MAX_TS:g} s")
+    if not isinstance(integral, bool):
+        raise refuse(f"design.integral = {_short(integral)} is not true or false")
+    if not isinstance(w, dict) or set(w) != {"q", "qi", "r"}:
+        raise refuse("design.weights is not an object with q, qi and r")
+    for key in ("q", "r"):
+        if w[key] is None:
+            raise refuse(f"design.weights.{key} is null")
+    if (w["qi"] is None) == integral:
+        raise refuse("design.weights.qi does not match design.integral (a number exactly"
+                     " with integral action)")
+    try:
+        weights = make_weights(q=w["q"], qi=w["qi"], r=w["r"],
+                               defaults=_NO_DEFAULTS, integral=integral)
+    except OptionError as exc:
+        raise refuse(f"design.weights.{exc.option.lstrip('-')}: {str(exc).split(': ', 1)[1]}"
+                     ) from None
+    model = build_model(params)
+    try:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts),
+                                weights=weights, integral=integral)
+    except DesignError as exc:
+        raise refuse(f"its weights give no stabilizing design ({exc})") from None
+    mismatch = _first_mismatch(d, design_to_dict(design), "design")
+    if mismatch is not None:
+        raise (fail if mismatch.startswith("incomplete") else refuse)(mismatch)
+    return DesignResult(model=model, design=design)
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _first_mismatch(saved: object, expected: object, where: str) -> str | None:
+    """The first field of ``saved`` that differs from ``expected`` (dotted path), or None."""
+    if isinstance(expected, dict):
+        if not isinstance(saved, dict):
+            return f"{where} is not an object"
+        for key in saved:
+            if key not in expected:
+                return f"unknown field {where}.{key}"
+        for key, value in expected.items():
+            if key not in saved:
+                return f"incomplete design file (no {where}.{key})"
+            found = _first_mismatch(saved[key], value, f"{where}.{key}")
+            if found is not None:
+                return found
+        return None
+    if isinstance(expected, list):
+        if not isinstance(saved, list) or len(saved) != len(expected):
+            return (f"{where} is not a list of {len(expected)}"
+                    f" (got {_short(saved)})")
+        for i, (s, e) in enumerate(zip(saved, expected, strict=True)):
+            found = _first_mismatch(s, e, f"{where}[{i}]")
+            if found is not None:
+                return found
+        return None
+    if isinstance(expected, bool) or expected is None or isinstance(expected, str):
+        if type(saved) is not type(expected) or saved != expected:
+            return f"{where} = {_short(saved)} does not match the recomputed {_short(expected)}"
+        return None
+    # a number
+    if isinstance(saved, bool) or not isinstance(saved, int | float) or not (
+            abs(saved - expected) <= DESIGN_FILE_ATOL + DESIGN_FILE_RTOL * abs(expected)):
+        return (f"{where} = {_short(saved)} does not match the value recomputed from the model,"
+                f" Ts and weights ({expected:.9g})")
+    return None
+
+
+class _NoDefaults:
+    q = (0.0, 0.0, 0.0, 0.0)
+    qi = 0.0
+    r = 1.0
+
+
+_NO_DEFAULTS = _NoDefaults()  # every weight comes from the file (make_weights needs defaults)

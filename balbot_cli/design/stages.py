@@ -1,0 +1,126 @@
+"""The design stage: design options in, the design of the robot's model out; the loop as
+implemented with its latency, and its verdict (stable, and ready/fragile/unstable).
+
+Each function chains the floors below it (model -> discretize -> DLQR; design and filter ->
+loop as implemented -> verdict) and returns a frozen dataclass."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import DesignError, OptionError, ParameterError
+from ..estimate.stage import FilterResult
+from ..robot.model import ModelResult, build_model
+from ..robot.params import ParamsFile
+from .discretize import MAX_TS
+
+if TYPE_CHECKING:  # heavy or unneeded at import time
+    from .loop import ImplementedLoop, Verdict
+    from .lqr import Design
+
+
+# --------------------------------------------------------------------------- design
+@dataclass(frozen=True)
+class DesignOptions:
+    """The design options shared by `design`, `export-*`, `simulate` and `report`.
+
+    ``None`` takes the parameter file's ``[design]`` default (Bryson's rule for weights).
+    """
+
+    q: str | None = None
+    qi: float | None = None
+    r: float | None = None
+    ts: float | None = None
+    integral: bool = True
+
+    def given(self) -> list[str]:
+        """The command-line flags these options stand for (empty: all defaults)."""
+        flags = [flag for flag, value in (("--q", self.q), ("--qi", self.qi), ("--r", self.r),
+                                          ("--ts", self.ts)) if value is not None]
+        return flags if self.integral else [*flags, "--no-integral"]
+
+
+@dataclass(frozen=True, eq=False)
+class DesignResult:
+    model: ModelResult
+    design: Design
+
+
+def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> DesignResult:
+    """Model, exact ZOH at Ts, DLQR (with integral action unless ``opts.integral`` is off)."""
+    from ..robot.weights import _check_q
+    from .lqr import Weights, bryson_weights, design_lqr, make_weights, parse_q
+
+    d = params.robot.design
+    ts = d.ts if opts.ts is None else opts.ts
+    if not (isinstance(ts, float | int) and math.isfinite(ts) and 0 < ts <= MAX_TS):
+        raise OptionError("--ts", f"expected a sample time 0 < Ts <= {MAX_TS:g} s, got {ts!r}")
+    defaults = bryson_weights(gamma_max=d.gamma_max, theta_max=d.theta_max, u_max=d.u_max,
+                              rho=d.rho, integrator_weight=d.integrator_weight,
+                              integral=opts.integral)
+    if d.q is not None:  # [design] q replaces Bryson's Q (R and q_I still from the table)
+        defaults = Weights(q=_check_q(d.q), qi=defaults.qi, r=defaults.r)
+    weights = make_weights(q=None if opts.q is None else parse_q(opts.q), qi=opts.qi, r=opts.r,
+                           defaults=defaults, integral=opts.integral)
+    model = build_model(params)
+    try:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the DesignError says what failed
+            design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
+                                integral=opts.integral)
+    except DesignError as exc:
+        given = [flag for flag in opts.given() if flag != "--no-integral"]
+        if given:
+            raise OptionError("/".join(given), f"no stabilizing LQR design: {exc}") from None
+        raise ParameterError(f"{params.source}: design: no stabilizing LQR design with the"
+                             f" [design] defaults: {exc}", key="design",
+                             source=params.source) from None
+    return DesignResult(model=model, design=design)
+
+
+def loop_latency(design_result: DesignResult, latency: float | None = None) -> float:
+    """The latency a loop is built with [s]: ``latency`` (``--latency``) or the parameter
+    file's (:attr:`balbot_cli.robot.params.Robot.latency`), checked against the sample time
+    (:func:`balbot_cli.design.discretize.checked_latency`)."""
+    from .discretize import checked_latency
+
+    params = design_result.model.params
+    return checked_latency(latency, params.robot.latency, design_result.design.Ts,
+                           source=params.source)
+
+
+def build_loop(design_result: DesignResult, filt: FilterResult, *,
+               latency: float | None = None) -> ImplementedLoop:
+    """The loop the controller closes with its estimator (see :mod:`balbot_cli.design.loop`), with
+    the duty landing :func:`loop_latency` after the sampling instant."""
+    from .loop import implemented_loop
+
+    robot, plant = design_result.model.params.robot, design_result.model.plant
+    lm = design_result.model.linear
+    return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
+                            imu_height=robot.imu.position[2], gravity=plant.g,
+                            wheel_radius=plant.r,
+                            latency=loop_latency(design_result, latency))
+
+
+def build_verdict(design_result: DesignResult, filt: FilterResult, *,
+                  latency: float | None = None) -> Verdict:
+    """The verdict of the loop as implemented, with the latency: stable or not
+    (:func:`balbot_cli.design.loop.verdict`) and ready, fragile or unstable
+    (:func:`balbot_cli.design.readiness.readiness`, in ``verdict.readiness``)."""
+    import dataclasses
+
+    from .loop import verdict
+    from .readiness import readiness
+
+    loop = build_loop(design_result, filt, latency=latency)
+    v = verdict(loop, filt.tilt, filt.velocity.N)
+    model = design_result.model
+    ready = readiness(v, loop, design_result.design, A=model.linear.A, B=model.linear.B,
+                      plant=model.plant, robot=model.params.robot)
+    return dataclasses.replace(v, readiness=ready)

@@ -1,0 +1,138 @@
+"""Monte Carlo of the simulation: many seeds of the sensor noise on the nominal robot, run
+batched (:mod:`balbot_cli.sim.batch`), summarized (what `simulate --runs N` shows)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import OptionError
+from ..firmware.controller import (
+    LEGACY_FIRMWARE,
+    ControllerConfig,
+)
+from ..robot.plant import PlantParams
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from ..design.stages import DesignOptions
+    from ..estimate.stage import FilterOptions
+    from ..robot.params import ParamsFile, Robot
+from .simulate import (
+    VECTORIZE_MIN_RUNS,
+    SimOptions,
+    SimSummary,
+    _controller,
+    _has_ramps,
+    _n_samples,
+    resolve_latency,
+    sensor_model,
+    simulate_batch,
+)
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+@dataclass(frozen=True)
+class MonteCarloSummary:
+    """Statistics of many runs of the same scenario with different noise seeds.
+
+    ``fell``: how many runs fell; ``max_abs_theta``: the worst |theta| of any run [rad];
+    ``final_position_mean``/``_std`` [m] over the runs that stayed up;
+    ``peak_voltage``: the largest |u| of any run [V]; ``saturated_fraction``: mean over
+    runs; ``settling_time_median``/``_max`` [s] over the runs that settled, and
+    ``unsettled`` the number of runs that did not (fallen runs included); ``latency`` the
+    latency the runs used [s], ``ramps`` whether the set-points were ramped.
+    """
+
+    runs: int
+    seeds: tuple[int, ...]
+    fell: int
+    max_abs_theta: float
+    final_position_mean: float | None
+    final_position_std: float | None
+    peak_voltage: float
+    saturated_fraction: float
+    settling_time_median: float | None
+    settling_time_max: float | None
+    unsettled: int
+    per_run: tuple[SimSummary, ...]
+    latency: float = 0.0
+    ramps: bool = False
+
+
+def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: SimOptions,
+                seeds: Sequence[int], *, progress=None) -> MonteCarloSummary:
+    """Run the scenario once per seed and aggregate the summaries.
+
+    The nonlinear plant runs in the vectorized engine (:func:`balbot_cli.sim.batch.run_batch`,
+    chunks of :func:`~balbot_cli.sim.batch.chunk_runs` runs, each run's noise drawn from
+    its own seed exactly as :func:`simulate` draws it, so every summary equals that of
+    ``simulate`` with the same seed) when there are at least :data:`VECTORIZE_MIN_RUNS`
+    runs (below that one numpy batch costs more than the scalar runs); fewer runs, the
+    linear plant model, a run that turns (the vectorized engine is planar) or a controller
+    with the exported firmware's configuration (the vectorized engine runs the plain law)
+    run through :func:`simulate_batch`.  ``progress``,
+    if given, is called with the number of runs finished after each chunk, so the caller can
+    show a progress bar.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise OptionError("--runs", "expected at least 1 run")
+    summaries: list[SimSummary] = []
+    latency = resolve_latency(opts, robot.latency, float(cfg.Ts))[0]
+    if opts.plant_model == "nonlinear" and len(seeds) >= VECTORIZE_MIN_RUNS \
+            and not opts.yaw_active \
+            and cfg.firmware == LEGACY_FIRMWARE:  # the vectorized engine: planar, plain law
+        from .batch import BatchPlant, BatchSensors, chunk_runs, noise_array, run_batch
+
+        n = _n_samples(opts.t_end, float(cfg.Ts))
+        sm = sensor_model(robot, plant)
+        chunk = chunk_runs(n)
+        for start in range(0, len(seeds), chunk):
+            part = seeds[start:start + chunk]
+            noise = None if opts.ideal_sensors else noise_array(
+                [np.random.Generator(np.random.PCG64(s)) for s in part], n)
+            res = run_batch(cfg, BatchPlant.from_params(plant, len(part)),
+                            BatchSensors.uniform(sm, len(part)), opts, noise=noise,
+                            latency=robot.latency)
+            summaries += res.summaries()
+            if progress is not None:
+                progress(len(summaries))
+    else:
+        chunk = VECTORIZE_MIN_RUNS if len(seeds) >= VECTORIZE_MIN_RUNS else 1
+        for start in range(0, len(seeds), chunk):
+            summaries += simulate_batch(cfg, plant, robot, opts, seeds[start:start + chunk])
+            if progress is not None:
+                progress(len(summaries))
+    up = [s for s in summaries if not s.fell]
+    settled = [s.settling_time for s in summaries if s.settling_time is not None]
+    final = np.array([s.final_position for s in up])
+    return MonteCarloSummary(
+        runs=len(summaries), seeds=tuple(seeds), fell=len(summaries) - len(up),
+        max_abs_theta=max(s.max_abs_theta for s in summaries),
+        final_position_mean=float(final.mean()) if up else None,
+        final_position_std=float(final.std()) if up else None,
+        peak_voltage=max(s.peak_voltage for s in summaries),
+        saturated_fraction=float(np.mean([s.saturated_fraction for s in summaries])),
+        settling_time_median=float(np.median(settled)) if settled else None,
+        settling_time_max=max(settled) if settled else None,
+        unsettled=len(summaries) - len(settled), per_run=tuple(summaries), latency=latency,
+        ramps=_has_ramps(None if cfg.firmware == LEGACY_FIRMWARE else cfg.firmware))
+
+
+def run_monte_carlo(params: ParamsFile, design_opts: DesignOptions | None, sim_opts: SimOptions,
+                    runs: int, *, progress=None, design_file: Path | None = None,
+                    filter_opts: FilterOptions | None = None,
+                    firmware: bool = False) -> MonteCarloSummary:
+    """Parameter file -> controller -> :func:`monte_carlo` over seeds ``seed .. seed+runs-1``
+    (``firmware`` as in :func:`run_simulation`)."""
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
+        raise OptionError("--runs", f"expected a whole number of runs from 1 to 100000, got"
+                          f" {runs!r}")
+    cfg, plant = _controller(params, design_opts, design_file, filter_opts, firmware=firmware)
+    seeds = range(sim_opts.seed, sim_opts.seed + runs)
+    return monte_carlo(cfg, plant, params.robot, sim_opts, seeds, progress=progress)
