@@ -40,10 +40,6 @@ Note on names: ``import balbot_cli.api as bb`` is the one spelling that works fo
 name.  All but ``design`` are also served lazily at the top level (``balbot_cli.load_robot``,
 ``balbot_cli.simulate``, ``balbot_cli.Design``, ...); there ``balbot_cli.design`` is the
 design floor's package.
-
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to api/: the one door. It is long because every
-function documents its parameters in full, numpydoc style.
 """
 
 from __future__ import annotations

@@ -191,6 +191,15 @@ def test_nothing_below_the_cli_prints_or_exits(module):
                                           "typer.Exit")], module
 
 
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_a_module_over_800_lines_says_why(module):
+    """The issue's rule: no module over 800 lines without a stated reason (``*Size.*``)."""
+    text = MODULES[module].read_text()
+    if text.count("\n") > 800:
+        doc = ast.get_docstring(ast.parse(text)) or ""
+        assert "*Size.* Over 800 lines:" in doc, module
+
+
 def test_the_rules_catch_a_violation():
     """The checks above are not vacuous: a planted upward import and circle are seen."""
     planted = {**GRAPH, "balbot_cli.robot.plant": GRAPH["balbot_cli.robot.plant"]

@@ -40,9 +40,9 @@ Only numpy is used: the ZOH and the Riccati equation go through the batched solv
 :mod:`balbot_cli.design.batch` (a single design is a batch of one), the root finding through
 :func:`bracketed_root`; neither scipy nor python-control is imported.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to design/: the weights, the LQR, the margins and root
-finders, and the rendering.
+*Size.* Over 800 lines: the weights, the DLQR with integral action, the feedforward and
+the margins with their root finders are one design and are read together; the rendering
+has left for :mod:`balbot_cli.render.design`.
 """
 
 from __future__ import annotations

@@ -26,10 +26,6 @@ responses per design (the tilt recovery, a unit set-point step and a unit distur
 step); the ramped step is the superposition of shifted unit-step responses (the ramp's
 increments), the disturbance the unit response shifted to 1 s.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to design/sweep: the grid and its base, the batched
-verdict (the reference scenarios, readiness.py's equations in batch), the Pareto front, and
-the CSV, JSON and plot output.
 """
 
 from __future__ import annotations

@@ -49,9 +49,9 @@ of equal length ``n + 1``, ``den[0] == 1``; read as coefficients of
 
 ``scipy`` is not used; the module imports only ``numpy`` and the standard library.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to estimate/: the complementary filters, the velocity
-filter and the runtime estimator.
+*Size.* Over 800 lines: the complementary filters (three orders, four discretizations), the
+velocity filter and the runtime estimator the firmware mirrors, kept together because the
+runtime estimator runs the designed filters' difference equations.
 """
 
 from __future__ import annotations

@@ -82,10 +82,9 @@ ramps, set-points relative to encoder zero, exact ``atan2``) so that
 can see is step 7 (yaw clipped to the headroom) when the common mode saturates.
 Without integral action (``Ki = None``) step 6 is skipped and ``x_I`` stays 0.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to firmware/: the controller spec the C mirrors, line
-for line; split it into the estimator glue, the fixed-point set-points and the safety checks
-only together with export_c.py, so that the two stay comparable.
+*Size.* Over 800 lines: the controller spec the C mirrors, line for line; split it into
+the estimator glue, the fixed-point set-points and the safety checks only together with the
+C templates (``templates/balbot_controller.c``), so that the two stay comparable.
 """
 
 from __future__ import annotations

@@ -25,9 +25,9 @@ Reproducible output: matplotlib runs with its default style, ``svg.hashsalt`` fi
 text as paths, no ``Date`` and a fixed ``Creator`` in the SVG metadata, fixed figure
 sizes; the page shows the parameter file's SHA-256 and the tool version, never a date.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to render/: the report's scenarios and numerics (now
-the catalogue's), its matplotlib figures, and its HTML and Markdown.
+*Size.* Over 800 lines: the report's runs (scenarios from the catalogue, robustness,
+MuJoCo), its figures and its HTML and Markdown. Open in issue 24: its numerics (the
+``build_*`` half) belong below ``render``.
 """
 
 from __future__ import annotations

@@ -12,10 +12,9 @@ between the wheels, y toward the left wheel, z toward the body's centre of mass,
 x by the right-hand rule.  A part with ``mirror = true`` is the *left* part
 (y > 0) and gets a right twin at -y.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to robot/: the schema tables (parts, motor, sensors),
-the new [timing], [setpoints] and [requirements] tables, the pickle cache, and the error
-messages.
+*Size.* Over 800 lines: the schema tables (parts, motor, sensors, [timing], [setpoints],
+[requirements]), the pickle cache and the error messages; the tables are one pydantic model
+and its validators refer to each other.
 """
 
 from __future__ import annotations

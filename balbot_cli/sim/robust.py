@@ -40,9 +40,6 @@ runs ``start..stop-1`` of it (run ``i`` depends only on the seed and ``i``, neve
 chunk); :func:`combine` merges chunks into a :class:`RobustResult`.  ``run_robust`` does
 the three in one process; README shows the same with ``dask.distributed``.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to sim/robust: the sampled plants, the batched
-implemented loops (with the latency), the Monte Carlo chunks, and the rendering.
 """
 
 from __future__ import annotations

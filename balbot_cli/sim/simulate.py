@@ -102,9 +102,9 @@ state is not finite: it *fell*.
 
 Only numpy is imported at module level; scipy is not used.
 
-*Size.* Over 800 lines. This is one stage, kept in one module until issue 24 splits the
-house into packages by stage; it goes to sim/: the sensor model, the scalar engine with its
-latency queue, the summaries and verdicts, the Monte Carlo glue, and the rendering.
+*Size.* Over 800 lines: the sensor model's use, the scalar engine with its latency queue,
+the firmware's arming and ramps, the summaries and verdicts; the rendering has left for
+:mod:`balbot_cli.render.sim`, Monte Carlo for :mod:`balbot_cli.sim.montecarlo`.
 """
 
 from __future__ import annotations
