@@ -97,6 +97,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check balbot_cli tests bench tools
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .benchmarks
