@@ -87,19 +87,19 @@ def test_the_graph_sees_every_module():
                                                             if floor(m) not in FLOORS)
 
 
-def test_no_import_circles():
-    """Tarjan's strongly connected components: every component is one module."""
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Tarjan's strongly connected components of more than one module."""
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
     on: set[str] = set()
-    circles: list[list[str]] = []
+    found: list[list[str]] = []
 
     def visit(v: str) -> None:
         index[v] = low[v] = len(index)
         stack.append(v)
         on.add(v)
-        for w in sorted(GRAPH[v]):
+        for w in sorted(graph[v]):
             if w not in index:
                 visit(w)
                 low[v] = min(low[v], low[w])
@@ -114,19 +114,27 @@ def test_no_import_circles():
                 if w == v:
                     break
             if len(comp) > 1:
-                circles.append(sorted(comp))
+                found.append(sorted(comp))
 
-    for v in sorted(GRAPH):
+    for v in sorted(graph):
         if v not in index:
             visit(v)
-    assert circles == []
+    return found
+
+
+def upward(graph: dict[str, set[str]]) -> list[str]:
+    """Every import from a floor to a higher one."""
+    rank = {f: i for i, f in enumerate(FLOORS)}
+    return sorted(f"{m} ({floor(m)}) -> {t} ({floor(t)})" for m, ts in graph.items()
+                  for t in ts if rank[floor(t)] > rank[floor(m)])
+
+
+def test_no_import_circles():
+    assert circles(GRAPH) == []
 
 
 def test_no_import_from_a_floor_to_a_higher_one():
-    rank = {f: i for i, f in enumerate(FLOORS)}
-    upward = sorted(f"{m} ({floor(m)}) -> {t} ({floor(t)})" for m, ts in GRAPH.items()
-                    for t in ts if rank[floor(t)] > rank[floor(m)])
-    assert upward == []
+    assert upward(GRAPH) == []
 
 
 def test_numerics_import_neither_render_nor_cli():
@@ -201,9 +209,12 @@ def test_a_module_over_800_lines_says_why(module):
 
 
 def test_the_rules_catch_a_violation():
-    """The checks above are not vacuous: a planted upward import and circle are seen."""
-    planted = {**GRAPH, "balbot_cli.robot.plant": GRAPH["balbot_cli.robot.plant"]
-               | {"balbot_cli.render.text"}}
-    rank = {f: i for i, f in enumerate(FLOORS)}
-    assert any(rank[floor(t)] > rank[floor(m)] for m, ts in planted.items() for t in ts)
-    assert "balbot_cli.robot.units" in GRAPH["balbot_cli.robot.params"]
+    """The checks above are not vacuous: a planted upward import and a planted circle are
+    seen by the same functions the tests run on the real graph."""
+    plant, text = "balbot_cli.robot.plant", "balbot_cli.render.text"
+    planted = {**GRAPH, plant: GRAPH[plant] | {text}}
+    assert upward(planted) == [f"{plant} (robot) -> {text} (render)"]
+    loop, lqr = "balbot_cli.design.loop", "balbot_cli.design.lqr"
+    assert lqr in GRAPH[loop]
+    planted = {**GRAPH, lqr: GRAPH[lqr] | {loop}}
+    assert circles(planted) == [[loop, lqr]]
