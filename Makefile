@@ -7,12 +7,14 @@ STAMP  := $(VENV)/.installed
 .PHONY: install test test-fast fuzz mutate report report-check bench lint clean toolchains firmware-bench \
         evidence
 
-# cross-compilers and the AVR simulator for the firmware tests (Debian packages)
-# and the Arduino AVR core (arduino-core-avr: the Arduino example is built against it)
+# cross-compilers and the AVR simulator for the firmware tests (Debian packages),
+# the Arduino AVR core (arduino-core-avr: the Arduino example is built against it) and
+# libsimavr's headers (libsimavr-dev: the firmware-in-the-loop harness, verify --engine simavr)
 FW_TOOLS := avr-gcc avr-g++ arm-none-eabi-gcc arm-none-eabi-g++ simavr gcc g++
-FW_FILES := /usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h
+FW_FILES := /usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h \
+            /usr/include/simavr/sim_avr.h
 FW_PKGS  := gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr gcc g++ \
-            arduino-core-avr
+            arduino-core-avr libsimavr-dev
 
 install: $(STAMP)
 

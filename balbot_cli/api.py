@@ -40,6 +40,9 @@ Note on names: ``import balbot_cli.api as bb`` is the one spelling that works fo
 name.  All but ``design`` are also served lazily at the top level (``balbot_cli.load_robot``,
 ``balbot_cli.simulate``, ``balbot_cli.Design``, ...); there ``balbot_cli.design`` is the
 design floor's package.
+
+*Size.* Over 800 lines: one documented function per command, each a few lines of code
+under its numpydoc docstring; splitting them would split the one door in two.
 """
 
 from __future__ import annotations
@@ -67,11 +70,12 @@ if TYPE_CHECKING:
 
     from .analysis.interop import FilterSystems
     from .design.sweep import SweepResult
+    from .sim.fil.run import FilVerifyResult
     from .sim.robust import RobustResult
 
 __all__ = [
     "load_robot", "model", "design", "load_design", "filter_design", "verdict", "simulate",
-    "export_c", "export_json", "sweep", "robust",
+    "export_c", "export_json", "sweep", "robust", "verify_firmware",
     "Plant", "Design", "Filter", "Loop", "SimOptions",
 ]
 
@@ -791,3 +795,54 @@ def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = 
 
     return run_robust(_params(robot), runs=runs, scenario=scenario, seed=seed, first=first,
                       **options)
+
+
+def verify_firmware(robot: ParamsFile | str | os.PathLike, *, design_opts: Any = None,
+                    filter_opts: Any = None, design_file: str | os.PathLike | None = None,
+                    workdir: str | os.PathLike | None = None, progress: Any = None,
+                    **options: Any) -> FilVerifyResult:
+    """The exported sketch, built for the board, balancing the robot in simavr
+    (``balbot verify --engine simavr``).
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+        Needs ``[imu] chip``.
+    design_opts, filter_opts : DesignOptions, FilterOptions, optional
+        The design and estimator (default: the file's).
+    design_file : path, optional
+        A design saved by ``balbot design -o``.
+    workdir : path, optional
+        Keep the export, the builds and the harness there (default: a temporary folder).
+    progress : callable, optional
+        ``progress(i, n, name)`` before each scenario.
+    **options
+        :class:`balbot_cli.sim.fil.run.FilOptions`: ``scenarios`` (of ``tilt``, ``step``,
+        ``turn``), ``theta0`` [rad], ``setpoint`` [m], ``turn`` [rad], ``t_end`` [s],
+        ``seed``, ``latency`` [s] of balbot's side, ``v_battery`` [V].
+
+    Returns
+    -------
+    FilVerifyResult
+        Per scenario the firmware's run (life cycle, trajectory, telemetry), balbot's
+        simulation of it and their rms/max differences; the flash image's SHA-256 and
+        size.
+
+    Raises
+    ------
+    OptionError
+        ``--engine`` when the toolchain (avr-gcc, the Arduino core, libsimavr) is missing
+        or the file has no ``[imu] chip``; ``--scenario``, ``--theta0`` ... out of range.
+    BalbotError
+        The firmware did not build or never balanced in simavr.
+    """
+    from .sim.fil.run import FilOptions, run_fil_verify
+
+    return run_fil_verify(_params(robot), design_opts, filter_opts, FilOptions(**options),
+                          design_file=None if design_file is None else os.fspath(design_file),
+                          workdir=workdir, progress=progress)
+
+
+# --- telemetry logs: `balbot log` (documented in balbot_cli.firmware.telemetry)
+from .firmware.telemetry import TelemetryDecoder as log_decoder  # noqa: E402,F401
+from .firmware.telemetry import decode_log  # noqa: E402,F401

@@ -711,3 +711,15 @@ def test_api_robust_zero_spread_is_the_nominal_simulation():
     assert res.runs == 3 and res.scenarios[0].fell == 0.0 and res.scenarios[0].settled == 1.0
     # with no spread every sampled robot is the same (only the sensor noise differs)
     assert np.array_equal(res.values, np.repeat(res.values[:1], 3, axis=0))
+
+
+def test_api_verify_firmware_refuses_bad_options_before_any_build(tmp_path):
+    """Keyed like the CLI's flags, before the toolchain is looked at or anything built (the
+    runs themselves are tests/test_fil.py's)."""
+    with pytest.raises(OptionError) as exc:
+        bb.verify_firmware(bb.load_robot(), scenarios=("walk",), workdir=tmp_path)
+    assert str(exc.value).startswith("--scenario: ")
+    with pytest.raises(OptionError) as exc:
+        bb.verify_firmware(bb.load_robot(), theta0=math.radians(10), workdir=tmp_path)
+    assert str(exc.value).startswith("--theta0: ") and "5.7 deg" in str(exc.value)
+    assert list(tmp_path.iterdir()) == []

@@ -1,22 +1,30 @@
 """The Arduino example (``--layout arduino``: examples/Balance/Balance.ino) on the ATmega32U4.
 
-Built as the Arduino IDE builds it for a Leonardo (the core as an archive, core.a, so that
-only the core's objects the sketch needs are linked), then checked where a firmware engineer
-would look: the symbols and the tick ISR's assembly, the timers' registers as the running
-firmware writes them and the tick period, both measured in simavr, and the sketch's
-preprocessor checks.
+Built as the Arduino IDE builds it for a Leonardo (:mod:`balbot_cli.firmware.build`: LTO,
+the core as an archive, core.a, so that only the core's objects the sketch needs are
+linked), then checked where a firmware engineer would look: the symbols and the tick ISR's
+assembly, the timers' registers as the running firmware writes them and the tick period,
+both measured in simavr (a Wire test double: a register-file I2C device holding a reading of
+the preset's chip; the battery at the preset's voltage on the divider's ADC input), the
+stall cut-off and the watchdog, the encoder ISRs on the host against Pololu's rule, the
+refusal of other boards and the sketch's preprocessor checks.
 
 The oracles are the ATmega32U4 datasheet's closed forms (CTC period (OCR3A + 1) N / F_CPU;
 phase- and frequency-correct PWM period 2 N TOP / F_CPU), the gains header's BALBOT_RATE_HZ
-and BALBOT_PWM_MAX, and Pololu's published 20 kHz for its Balboa32U4Motors (TOP 400 at
-16 MHz).  The bug this guards against: the tick on Timer1 with the motors' analogWrite() on
-pins 9/10 (OC1A/OC1B) rewriting OCR1A, so that the tick ran at 2 MHz / (duty + 1).
+and BALBOT_PWM_MAX, Pololu's published 20 kHz for its Balboa32U4Motors (TOP 400 at 16 MHz)
+and Pololu's quadrature rule of Balboa32U4Encoders.cpp, applied in Python.  The bug this
+guards against: the tick on Timer1 with the motors' analogWrite() on pins 9/10 (OC1A/OC1B)
+rewriting OCR1A, so that the tick ran at 2 MHz / (duty + 1).
+
+The sketch's wiring and scale factors end to end (duties and direction pins against the
+controller, each wiring/scale mutation caught) are checked in closed loop with the real I2C
+chip emulation: tests/test_fil_lifecycle.py.
 """
 
 from __future__ import annotations
 
+import math
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -29,8 +37,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
 
 from balbot_cli.cli.app import main  # noqa: E402
+from balbot_cli.firmware import build as ide  # noqa: E402
+from balbot_cli.firmware.imu_chips import chip_config, encode  # noqa: E402
 from balbot_cli.robot.params import load_params  # noqa: E402
 from balbot_cli.robot.sensors import to_sensor  # noqa: E402
+from balbot_cli.sim.fil.loop import ADC_CHANNEL  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BALBOA = ROOT / "params" / "balboa_32u4.toml"
@@ -43,14 +54,15 @@ REG = {"TCCR1A": 0x80, "TCCR1B": 0x81, "ICR1L": 0x86, "ICR1H": 0x87, "OCR1AL": 0
 TIMER3_COMPA = 32  # vector number (__vector_32); Timer1's COMPA is 17
 #: clock select bits CS2:0 -> prescaler (timers 1 and 3)
 PRESCALER = {1: 1, 2: 8, 3: 64, 4: 256, 5: 1024}
+G0 = 9.80665  # standard gravity [m/s^2]
+SIMAVR_H = Path("/usr/include/simavr/sim_avr.h")
 
 
 def _need() -> None:
-    missing = [t for t in ("avr-gcc", "avr-g++", "avr-gcc-ar", "avr-objdump", "simavr")
-               if not fw.have(t)]
+    missing = [*ide.missing(), *(t for t in ("avr-objdump", "cc") if not fw.have(t))]
+    if not SIMAVR_H.is_file():
+        missing.append("libsimavr's headers (libsimavr-dev)")
     assert not missing, f"{', '.join(missing)} not installed: run `make test`"
-    assert (fw.ARDUINO_AVR / "cores" / "arduino" / "Arduino.h").is_file(), (
-        "the Arduino AVR core is not installed: run `make test` (it installs arduino-core-avr)")
 
 
 def _export(folder: Path, params: Path | None) -> Path:
@@ -66,22 +78,31 @@ def _header_int(lib: Path, name: str) -> int:
     return int(m.group(1))
 
 
+def _code(text: str) -> str:
+    """C text without its comments (the sketch's comments name what it must not call)."""
+    return re.sub(r"//[^\n]*", "", re.sub(r"/\*.*?\*/", "", text, flags=re.S))
+
+
+def _symbol(name: str) -> str:
+    """A regex for an avr-nm line of the sketch's data symbol ``name``: C++ mangles a static
+    as _ZL<len><name>, LTO may add .lto_priv.<n>."""
+    return rf"^([0-9a-f]+) [bBdD] (?:_ZL\d+)?{name}(?:\.lto_priv\.\d+)?$"
+
+
 @pytest.fixture(scope="module")
 def core_a(tmp_path_factory) -> Path:
-    """The Arduino AVR core 1.8.7 and Wire for the Leonardo as the IDE links them: core.a."""
+    """The Arduino AVR core 1.8.7 and Wire for the Leonardo as the IDE builds them: core.a."""
     _need()
-    build = tmp_path_factory.mktemp("core")
-    objs = fw.build_core(build)
-    fw.run(["avr-gcc-ar", "rcs", "core.a", *map(str, objs)], build)
-    return build / "core.a"
+    return fw.build_core(tmp_path_factory.mktemp("core"))
 
 
 @pytest.fixture(scope="module", params=[None, BALBOA], ids=["lab", "balboa"])
 def built(request, tmp_path_factory, core_a) -> dict:
     tmp = tmp_path_factory.mktemp("ino")
     lib = _export(tmp / "lib", request.param)
-    size = fw.build_arduino_sketch(lib, tmp / "build", [core_a])
-    return {**size, "lib": lib, "build": tmp / "build"}
+    firmware = fw.build_arduino_sketch(lib, tmp / "build", core_a)
+    return {"elf": firmware.elf, "flash": firmware.flash, "ram": firmware.ram, "lib": lib,
+            "build": tmp / "build"}
 
 
 def test_library_layout_and_sketch_text(built):
@@ -89,24 +110,40 @@ def test_library_layout_and_sketch_text(built):
     props = (lib / "library.properties").read_text()
     assert "name=balbot_controller" in props and "architectures=*" in props
     ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
-    assert "TIMER1_COMPA_vect" not in ino
-    assert "Wire.setWireTimeout(3000UL, true)" in ino and "Wire.setClock(400000UL)" in ino
-    assert "#define WATCHDOG_TIMEOUT WDTO_60MS" in ino and "wdt_reset()" in ino
-    assert "ATOMIC_BLOCK" in ino and "Sign checklist" in ino
-    # on the 32U4 the duties go to OCR1A/OCR1B; analogWrite() only for other boards
-    u4 = ino[ino.index("#if defined(__AVR_ATmega32U4__)\nISR"):]
-    u4 = u4[:u4.index("#else")]
-    assert "analogWrite(" not in u4 and "OCR1A = duty_code(" in u4 and "ICR1 =" in u4
+    code = _code(ino)
+    assert "TIMER1_COMPA_vect" not in code
+    assert "Wire.setWireTimeout(3000UL, true)" in code and "Wire.setClock(400000UL)" in code
+    assert "#define WATCHDOG_TIMEOUT WDTO_60MS" in code and "wdt_reset()" in code
+    assert "ATOMIC_BLOCK" in code and "Sign checklist" in ino
+    # the duties go to OCR1A/OCR1B, TOP to ICR1; analogWrite() nowhere (only in comments
+    # that warn against it)
+    assert "analogWrite(" not in code
+    assert re.search(r"\bOCR1A = duty_code\(", code) and re.search(r"\bOCR1B = duty_code\(",
+                                                                   code)
+    assert "ICR1 =" in code
+    # other boards are refused at compile time
+    assert re.search(r'#if !defined\(__AVR_ATmega32U4__\)\n#error "Balance\.ino is for an'
+                     r' ATmega32U4 board', code)
+    # Pololu's encoder rule, documented and in both ISRs: (last A ^ new B) - (new A ^ last B)
+    assert "(last A ^ new B) - (new A ^ last B)" in ino
+    for w in ("left", "right"):
+        assert re.search(rf"enc_{w}_count \+= ENC_{w.upper()}_SIGN \* \(\(int8_t\)\({w}_a \^ b\)"
+                         rf" - \(int8_t\)\(a \^ {w}_b\)\);", code), w
 
 
 def test_sketch_builds_and_fits_the_32u4(built):
-    """Linked against the real core: the controller, setup/loop, the Timer3 ISR, no
-    analogWrite and no Timer1 interrupt; flash behind the Caterina bootloader, RAM with
-    more than half left to the stack."""
+    """Linked against the real core (the IDE's build, LTO): main with setup/loop and the
+    controller, the Timer3 ISR, no analogWrite and no Timer1 interrupt; flash behind the
+    Caterina bootloader, RAM with more than half left to the stack.  LTO inlines setup(),
+    loop() and balbot_step() into main: their state (the controller's ``ctl``, its input
+    ``in`` and output ``out``, the tick counters) stands for them in the symbol table."""
     syms = fw.run(["avr-nm", str(built["elf"])], built["build"]).stdout
-    assert re.search(r" T balbot_step\b", syms) and re.search(r" T main\b", syms)
-    assert re.search(r" T setup\b", syms) and re.search(r" T __vector_32\b", syms)
-    assert not re.search(r" T __vector_17\b", syms)  # TIMER1_COMPA: only the default
+    assert re.search(r" T main$", syms, re.M) and re.search(r" T __vector_32$", syms, re.M)
+    for name in ("ctl", "in", "out", "tick", "since_step", "balbot_life", "enc_left_count",
+                 "enc_right_count"):
+        assert re.search(_symbol(name), syms, re.M), f"no `{name}` in the ELF"
+    assert re.search(r" T balbot_\w+", syms)  # the controller's own functions
+    assert not re.search(r" T __vector_17$", syms, re.M)  # TIMER1_COMPA: only the default
     assert "analogWrite" not in syms
     assert 4096 < built["flash"] <= fw.FLASH_32U4, built
     assert built["ram"] <= fw.RAM_32U4 // 2, built
@@ -118,7 +155,7 @@ def test_tick_isr_assembly_only_stores_the_flag(built):
     syms = fw.run(["avr-nm", str(built["elf"])], built["build"]).stdout
     addrs = set()
     for name in ("tick", "since_step"):
-        m = re.search(rf"^([0-9a-f]+) [bBdD] (?:_ZL\d+)?{name}$", syms, re.M)  # C++: static
+        m = re.search(_symbol(name), syms, re.M)
         assert m, f"no `{name}` variable in the ELF"
         addrs.add(int(m.group(1), 16) & 0xFFFF)  # avr-nm adds 0x800000 to data addresses
     dis = fw.run(["avr-objdump", "-d", str(built["elf"])], built["build"]).stdout
@@ -136,9 +173,15 @@ def test_tick_isr_assembly_only_stores_the_flag(built):
 
 
 # ----------------------------------------------------------------------------- simavr
-#: a test double of the Wire library: an LSM6DS33 reading upright, tilted slightly forward
-#: (body x = -SIM_TILT_LSB), with one LSB of alternating noise (the controller rejects a
-#: stuck sensor); after SIM_SAMPLES reads, cli + sleep ends the simulation
+#: a test double of the Wire library: the IMU as the bus carries it, a register-file I2C
+#: device (sim_device.h: the chip's address, WHO_AM_I and data block, from the preset).  A
+#: write's first byte sets the register pointer, each further byte lands there and the
+#: pointer increments (the LSM6's IF_INC, the MPU-6050's auto-increment), as it does for
+#: each byte read; another address is NACKed.  Each read of the data block first toggles
+#: bit 0 of every value's low byte (1 LSB of noise: the controller rejects a reading that
+#: repeats); after SIM_SAMPLES data reads, cli + sleep ends the simulation or, with
+#: SIM_STALL, the read never returns (interrupts on); after SIM_SAMPLES WHO_AM_I reads (an
+#: IMU that never came up) cli + sleep too
 FAKE_WIRE_H = r"""
 #pragma once
 #include <stdint.h>
@@ -151,22 +194,24 @@ public:
     uint8_t write(uint8_t b);
     uint8_t endTransmission(uint8_t stop = 1);
     uint8_t requestFrom(uint8_t addr, uint8_t n);
+    int available(void);
     int read(void);
 };
 extern FakeWire Wire;
 """
 FAKE_WIRE_CPP = r"""
 #include <avr/interrupt.h>
+#include <avr/io.h>
 #include <avr/sleep.h>
 #include "Wire.h"
-#include "balbot_gains.h"
+#include "sim_device.h"
 FakeWire Wire;
-static int16_t raw[6];
-static uint8_t pos, reg, nwritten, whoami;
-static uint16_t reads;
-extern uint8_t reset_flags;
-static void halt(void) { cli(); sleep_enable(); sleep_cpu(); }
+static uint8_t regs[128] = SIM_REGS;
+static const uint8_t noise[] = SIM_NOISE;
+static uint8_t tx[32], tx_n, tx_addr, rx[32], rx_n, rx_pos, ptr;
+static uint16_t data_reads, whoami_reads;
 static uint8_t booted __attribute__((section(".noinit"))); /* kept over a reset */
+static void halt(void) { cli(); sleep_enable(); sleep_cpu(); }
 void FakeWire::begin(void)
 {
     if (booted == 0xB7) {
@@ -174,77 +219,143 @@ void FakeWire::begin(void)
         halt();
     }
 }
-void FakeWire::beginTransmission(uint8_t) { nwritten = 0; }
+void FakeWire::beginTransmission(uint8_t addr)
+{
+    tx_addr = addr;
+    tx_n = 0;
+}
 uint8_t FakeWire::write(uint8_t b)
 {
-    if (nwritten++ == 0) {
-        reg = b;
+    if (tx_n >= sizeof tx) {
+        return 0;
     }
+    tx[tx_n++] = b;
     return 1;
 }
-uint8_t FakeWire::endTransmission(uint8_t) { return 0; }
-static int16_t sgn(float s, int16_t v) { return s > 0.0f ? v : (int16_t)-v; }
-uint8_t FakeWire::requestFrom(uint8_t, uint8_t n)
+uint8_t FakeWire::endTransmission(uint8_t)
 {
-    static uint16_t asked;
-    if (n == 1 && reg == 0x0F) {
-        if (++asked > SIM_SAMPLES) {
-            halt(); /* the IMU never came up */
-        }
-        whoami = 1;
-        return 1;
+    uint8_t i;
+    if (tx_addr != SIM_ADDR) {
+        return 2; /* address NACKed */
     }
-    whoami = 0;
-    ++reads;
-    if (reads > SIM_SAMPLES) {
+    if (tx_n > 0) {
+        ptr = (uint8_t)(tx[0] & 0x7Fu);
+        for (i = 1; i < tx_n; ++i) {
+            regs[ptr] = tx[i];
+            ptr = (uint8_t)((ptr + 1u) & 0x7Fu);
+        }
+    }
+    return 0;
+}
+uint8_t FakeWire::requestFrom(uint8_t addr, uint8_t n)
+{
+    uint8_t i;
+    rx_n = 0;
+    rx_pos = 0;
+    if (addr != SIM_ADDR || n == 0 || n > sizeof rx) {
+        return 0;
+    }
+    if (ptr == SIM_WHOAMI_REG && ++whoami_reads > SIM_SAMPLES) {
+        halt(); /* the IMU never came up */
+    }
+    if (ptr == SIM_DATA_REG) {
+        if (++data_reads > SIM_SAMPLES) {
 #if SIM_STALL
-        booted = 0xB7;
-        GPIOR1 = 0x5A; /* traced: the stall starts */
-        for (;;) {
-        }
+            booted = 0xB7;
+            GPIOR1 = 0x5A; /* traced: the stall starts */
+            for (;;) {
+            }
 #endif
-        halt();
-    }
-    const int16_t e = (int16_t)(reads & 1u);
-#ifdef SIM_RAW
-    {
-        /* a known reading in raw LSB (sensor axes), +1 LSB on odd reads; GPIOR2 marks
-           each read; from read SIM_TURN_AT on, the right wheel count ramps (a turn) */
-        extern volatile int32_t enc_right_count;
-        raw[0] = (int16_t)(SIM_RAW0 + e);
-        raw[1] = (int16_t)(SIM_RAW1 + e);
-        raw[2] = (int16_t)(SIM_RAW2 + e);
-        raw[3] = (int16_t)(SIM_RAW3 + e);
-        raw[4] = (int16_t)(SIM_RAW4 + e);
-        raw[5] = (int16_t)(SIM_RAW5 + e);
-        GPIOR2 = (uint8_t)reads;
-        if (reads >= SIM_TURN_AT) {
-            enc_right_count = (int32_t)(reads - SIM_TURN_AT + 1) * SIM_TURN_STEP;
+            halt();
         }
-        pos = 0;
-        return n;
+        for (i = 0; i < sizeof noise; ++i) {
+            regs[noise[i]] ^= 1u;
+        }
     }
-#endif
-    raw[BALBOT_IMU_BODY_X_AXIS] = sgn(BALBOT_IMU_BODY_X_SIGN, e);        /* gyro */
-    raw[BALBOT_IMU_BODY_Y_AXIS] = sgn(BALBOT_IMU_BODY_Y_SIGN, (int16_t)-e);
-    raw[BALBOT_IMU_BODY_Z_AXIS] = sgn(BALBOT_IMU_BODY_Z_SIGN, e);
-    raw[3 + BALBOT_IMU_BODY_X_AXIS] = sgn(BALBOT_IMU_BODY_X_SIGN, (int16_t)(e - SIM_TILT_LSB));
-    raw[3 + BALBOT_IMU_BODY_Y_AXIS] = sgn(BALBOT_IMU_BODY_Y_SIGN, e);
-    raw[3 + BALBOT_IMU_BODY_Z_AXIS] = sgn(BALBOT_IMU_BODY_Z_SIGN, (int16_t)(8197 - e));
-    pos = 0;
+    for (i = 0; i < n; ++i) {
+        rx[i] = regs[ptr];
+        ptr = (uint8_t)((ptr + 1u) & 0x7Fu);
+    }
+    rx_n = n;
     return n;
 }
-int FakeWire::read(void)
+int FakeWire::available(void) { return rx_n - rx_pos; }
+int FakeWire::read(void) { return rx_pos < rx_n ? rx[rx_pos++] : -1; }
+"""
+#: the chips of the presets as their datasheets give them: 7-bit address, WHO_AM_I register
+#: and value, first data register, block length, high byte first (ST LSM6DS33 DocID027170
+#: 8.3 and 8.12-8.23; InvenSense RM-MPU-6000A-00 4.17-4.19 and 4.32)
+DATASHEET = {"lsm6ds33": (0x6B, 0x0F, 0x69, 0x22, 12, False),
+             "mpu6050": (0x68, 0x75, 0x68, 0x3B, 14, True)}
+TILT = 0.05  # [rad] forward: upright (inside the arming cone) but off the set-point
+
+
+def _device_h(params: Path | None, whoami: int | None = None) -> str:
+    """sim_device.h: the register file of the preset's IMU, a robot at rest tilted TILT
+    forward: specific force (-g sin TILT, 0, g cos TILT) in {b}, zero rate, in the preset's
+    sensor axes (its mounting), encoded as the chip's data block; WHO_AM_I the datasheet's
+    (or ``whoami``)."""
+    imu = load_params(params).robot.imu
+    cfg = chip_config(imu)
+    assert (cfg.address, cfg.whoami_reg, cfg.whoami, cfg.data_reg, cfg.data_len,
+            cfg.big_endian) == DATASHEET[cfg.name], cfg
+    acc = to_sensor(imu.mounting, (-G0 * math.sin(TILT), 0.0, G0 * math.cos(TILT)))
+    regs = [0] * 128
+    for reg, byte in encode(cfg, acc, (0.0, 0.0, 0.0)).items():
+        regs[reg] = byte
+    regs[cfg.whoami_reg] = cfg.whoami if whoami is None else whoami
+    low = 1 if cfg.big_endian else 0  # the low byte of each 16-bit value
+    noise = [cfg.data_reg + off + 2 * i + low for off in (cfg.acc_offset, cfg.gyro_offset)
+             for i in range(3)]
+    return (f"#define SIM_ADDR 0x{cfg.address:02X}\n#define SIM_WHOAMI_REG 0x{cfg.whoami_reg:02X}\n"
+            f"#define SIM_DATA_REG 0x{cfg.data_reg:02X}\n"
+            f"#define SIM_REGS {{{', '.join(f'0x{b:02X}' for b in regs)}}}\n"
+            f"#define SIM_NOISE {{{', '.join(f'0x{r:02X}' for r in noise)}}}\n")
+
+
+#: simavr 1.6 running an ELF as its command line does (run_avr.c: the .mmcu section's VCD
+#: traces included), with what the command line cannot set: VCC = AVCC = AREF = 5 V and
+#: millivolts on one ADC input (the battery divider's).  (The command line's --input VCD
+#: cannot name the ADC's inputs: their ioctl is "adc ", with a space.)  At 0 V the sketch
+#: would go to LOW_BATTERY after 1 s, just when the controller arms.
+SIM_RUN_C = r"""
+#include <simavr/sim_avr.h>
+#include <simavr/sim_elf.h>
+#include <simavr/sim_io.h>
+#include <simavr/avr_adc.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+int main(int argc, char **argv)
 {
-    if (whoami) {
-        whoami = 0;
-        return SIM_WHOAMI;
+    static elf_firmware_t f;
+    avr_t *avr;
+    int state;
+    if (argc != 5) {
+        fprintf(stderr, "usage: %s ELF F_CPU ADC_CHANNEL MILLIVOLTS\n", argv[0]);
+        return 2;
     }
-    if (pos >= 12) {
-        return -1;
+    if (elf_read_firmware(argv[1], &f) == -1) {
+        fprintf(stderr, "cannot load %s\n", argv[1]);
+        return 2;
     }
-    const uint16_t v = (uint16_t)raw[pos / 2];
-    return (pos++ & 1u) ? (uint8_t)(v >> 8) : (uint8_t)v;
+    strcpy(f.mmcu, "atmega32u4");
+    f.frequency = (uint32_t)strtoul(argv[2], NULL, 0);
+    avr = avr_make_mcu_by_name(f.mmcu);
+    if (!avr) {
+        return 2;
+    }
+    avr_init(avr);
+    avr_load_firmware(avr, &f);
+    avr->vcc = avr->avcc = avr->aref = 5000;
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + atoi(argv[3])),
+                  (uint32_t)atoi(argv[4]));
+    do {
+        state = avr_run(avr);
+    } while (state != cpu_Done && state != cpu_Crashed);
+    avr_terminate(avr);
+    return state == cpu_Done ? 0 : 1;
 }
 """
 #: simavr's .mmcu ELF section (simavr/sim/avr/avr_mcu_section.h, as read by sim_elf.c of
@@ -266,18 +377,28 @@ const struct mmcu simavr_trace __attribute__((section(".mmcu"), used)) = {
 @TRACES@ }
 };
 """
+TRACED = {**REG, "GPIOR1": 0x4A}
 
 
 def _sim_trace_c() -> str:
-    regs = {**REG, "GPIOR1": 0x4A, "GPIOR2": 0x4B, "PORTB": 0x25}
-    traces = ",\n".join(f'      TR(VCD_TRACE, 0xff, 0x{a:02x}, "{n}")' for n, a in regs.items())
-    return (SIM_TRACE_C.replace("@N@", str(1 + len(regs))).replace("@VECTOR@", str(TIMER3_COMPA))
-            .replace("@TRACES@", traces))
+    traces = ",\n".join(f'      TR(VCD_TRACE, 0xff, 0x{a:02x}, "{n}")' for n, a in TRACED.items())
+    return (SIM_TRACE_C.replace("@N@", str(1 + len(TRACED)))
+            .replace("@VECTOR@", str(TIMER3_COMPA)).replace("@TRACES@", traces))
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory) -> Path:
+    """The simavr runner (SIM_RUN_C) built against Debian's libsimavr."""
+    _need()
+    folder = tmp_path_factory.mktemp("simrun")
+    (folder / "sim_run.c").write_text(SIM_RUN_C)
+    fw.run(["cc", "-O2", "-std=gnu99", "sim_run.c", "-o", "sim_run", "-lsimavr"], folder)
+    return folder / "sim_run"
 
 
 def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
     """Times [10 ns] of the tick's pending rises; per register, (time, value written)."""
-    ids, rises, writes, now = {}, [], {n: [] for n in [*REG, "GPIOR1", "GPIOR2", "PORTB"]}, 0
+    ids, rises, writes, now = {}, [], {n: [] for n in TRACED}, 0
     for line in path.read_text().splitlines():
         if m := re.match(r"\$var wire \d+ (\S+) (\S+) \$end", line):
             ids[m.group(1)] = m.group(2)
@@ -291,43 +412,49 @@ def _read_vcd(path: Path) -> tuple[list[int], dict[str, list[tuple[int, int]]]]:
     return rises, writes
 
 
-def _simulate(lib: Path, build: Path, core_a: Path, samples: int = 200, stall: bool = False,
-              sketch_flags: tuple = (), whoami: int = 0x69,
-              wire_flags: tuple = ()) -> tuple[Path, str]:
-    """The sketch, the library and the core (as in the IDE build), with the Wire test double
-    and the trace section, run in simavr at 16 MHz: the VCD file and simavr's output."""
+def _simulate(lib: Path, build: Path, core_a: Path, sim_run: Path, params: Path | None,
+              samples: int, stall: bool = False, sketch_flags: tuple = (),
+              whoami: int | None = None) -> tuple[Path, str]:
+    """The sketch, the library and the core (built as the IDE does, LTO), with the Wire test
+    double for the preset's IMU and the trace section, run in simavr at 16 MHz with the
+    preset's battery voltage on its divider's ADC input: the VCD file and simavr's
+    output."""
     build.mkdir(parents=True, exist_ok=True)
     fake = build / "fake"
     fake.mkdir(exist_ok=True)
     (fake / "Wire.h").write_text(FAKE_WIRE_H)
     (build / "fake_wire.cpp").write_text(FAKE_WIRE_CPP)
+    (build / "sim_device.h").write_text(_device_h(params, whoami))
     (build / "sim_trace.c").write_text(_sim_trace_c())
     core = fw.ARDUINO_AVR
     inc = [f"-I{fake}", f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
-           f"-I{lib / 'src'}"]
+           f"-I{lib / 'src'}", f"-I{lib / 'examples' / 'Balance'}"]
     ino = lib / "examples" / "Balance" / "Balance.ino"
     (build / "Balance.ino.cpp").write_text('#include <Arduino.h>\n#line 1 "Balance.ino"\n'
                                            + ino.read_text())
-    fw.run([*fw._ARD_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror", *sketch_flags, *inc,
-            "Balance.ino.cpp", "-o", "sketch.o"], build)
-    fw.run([*fw._ARD_CXX, *fw.LEONARDO, *inc, f"-DSIM_SAMPLES={samples}", "-DSIM_TILT_LSB=400",
-            f"-DSIM_STALL={int(stall)}", f"-DSIM_WHOAMI={whoami}", *wire_flags,
+    cxx = ["avr-g++", *ide.IDE_CXX, *fw.LEONARDO, "-Wall", "-Wextra", "-Werror"]
+    fw.run([*cxx, *sketch_flags, *inc, "Balance.ino.cpp", "-o", "sketch.o"], build)
+    fw.run([*cxx, *inc, f"-DSIM_SAMPLES={samples}", f"-DSIM_STALL={int(stall)}",
             "fake_wire.cpp", "-o", "fake_wire.o"], build)
     fw.run(["avr-gcc", "-c", "-Os", "-mmcu=atmega32u4", "sim_trace.c", "-o", "sim_trace.o"],
            build)
     objs = ["sketch.o", "fake_wire.o", "sim_trace.o"]
     for src in sorted((lib / "src").glob("*.c")):
-        fw.run([*fw._ARD_C, *fw.LEONARDO, *inc, str(src), "-o", f"lib_{src.stem}.o"], build)
+        fw.run(["avr-gcc", *ide.IDE_C, *fw.LEONARDO, *inc, str(src), "-o", f"lib_{src.stem}.o"],
+               build)
         objs.append(f"lib_{src.stem}.o")
     # .mmcu out of the flash image: left after .text, it pushed .data's load address past
     # where simavr 1.6 loads .data (straight after .text), so every initialised variable (the
     # core's intFunc[], _initEndpoints, Serial_'s vtable, any static const table) read 0
-    fw.run(["avr-gcc", "-Os", "-Wl,--gc-sections", "-Wl,--undefined=simavr_trace",
-            "-Wl,--section-start=.mmcu=0x910000",
-            "-mmcu=atmega32u4", "-o", "sim.elf", *objs,
+    fw.run(["avr-gcc", *ide.IDE_LINK, "-Wl,--undefined=simavr_trace",
+            "-Wl,--section-start=.mmcu=0x910000", "-mmcu=atmega32u4", "-o", "sim.elf", *objs,
             str(core_a), "-lm"], build)
-    done = fw.run(["simavr", "-m", "atmega32u4", "-f", str(F_CPU), "sim.elf"], build,
-                  timeout=300)
+    battery = load_params(params).robot.battery
+    channel = ADC_CHANNEL[str(battery.sense)]
+    assert channel < 8, channel  # simavr 1.6 takes input voltages on ADC0..ADC7
+    millivolts = round(1000.0 * battery.voltage / battery.divider)
+    done = fw.run([str(sim_run), "sim.elf", str(F_CPU), str(channel), str(millivolts)], build,
+                  timeout=600)
     return build / "sim.vcd", done.stdout + done.stderr
 
 
@@ -336,16 +463,24 @@ def _last(writes: dict, lo: str, hi: str | None = None) -> int:
     return v | (writes[hi][-1][1] << 8) if hi else v
 
 
+def _armed_after(lib: Path) -> int:
+    """Samples before the controller can arm: the gyro calibration (0.5 s, BALBOT_RATE_HZ /
+    2 samples) and BALBOT_ARM_SAMPLES settled samples."""
+    return _header_int(lib, "RATE_HZ") // 2 + _header_int(lib, "ARM_SAMPLES")
+
+
 @PRESETS
-def test_timers_and_tick_period_in_simavr(tmp_path, core_a, params):
+def test_timers_and_tick_period_in_simavr(tmp_path, core_a, sim_run, params):
     """The linked sketch running in simavr (the core's USB start-up, init(), setup(), loop()
-    with a test double for the IMU): Timer3 in CTC with (OCR3A + 1) N = F_CPU / RATE_HZ,
+    with the test double for the IMU): Timer3 in CTC with (OCR3A + 1) N = F_CPU / RATE_HZ,
     Timer1 in phase- and frequency-correct PWM with TOP = ICR1 = BALBOT_PWM_MAX, and the
-    tick interrupt measured every F_CPU / RATE_HZ cycles while the controller, armed, writes
-    non-zero duties to OCR1A/OCR1B."""
+    tick interrupt measured every F_CPU / RATE_HZ cycles while the controller, armed after
+    the calibration and BALBOT_ARM_SAMPLES settled samples, writes non-zero duties to
+    OCR1A/OCR1B for at least 0.5 s."""
     lib = _export(tmp_path / "lib", params)
     rate, top = _header_int(lib, "RATE_HZ"), _header_int(lib, "PWM_MAX")
-    rises, w = _read_vcd(_simulate(lib, tmp_path / "sim", core_a)[0])
+    samples = _armed_after(lib) + rate // 2 + rate // 5  # 0.7 s after arming is possible
+    rises, w = _read_vcd(_simulate(lib, tmp_path / "sim", core_a, sim_run, params, samples)[0])
 
     # Timer3: mode 4 (CTC, TOP = OCR3A): WGM33:32 = 01, WGM31:30 = 00; no output compare pin
     tccr3a, tccr3b = _last(w, "TCCR3A"), _last(w, "TCCR3B")
@@ -387,7 +522,9 @@ def test_timers_and_tick_period_in_simavr(tmp_path, core_a, params):
     cyc = np.array([t for t in rises if t > t_setup]) * 10e-9 * F_CPU
     period = np.diff(cyc)
     on = period[cyc[1:] > t_on * 10e-9 * F_CPU]
-    assert len(on) >= 50, len(on)  # >= 0.5 s of ticks with the motors driven
+    assert len(on) >= rate // 2, (len(on), rate)  # >= 0.5 s of ticks with the motors driven
+    # not before the calibration and the arming (the life cycle): >= that many ticks before
+    assert np.sum(cyc < t_on * 10e-9 * F_CPU) >= _armed_after(lib), t_on
     assert_close(np.mean(period), F_CPU / rate, rtol=0, atol=1.0,
                  what="mean tick period [cycles]")
     # each one within an AVR instruction (simavr runs its timers between instructions)
@@ -396,164 +533,32 @@ def test_timers_and_tick_period_in_simavr(tmp_path, core_a, params):
     assert sum(v > 0 for v in nonzero) >= len(nonzero) // 2, nonzero[:20]
 
 
-# ----------------------------------------------------------------------------- #error
-def _syntax(lib: Path, tmp: Path, **header: str) -> subprocess.CompletedProcess:
-    """Compile the sketch (syntax only) for the Leonardo against a gains header with the
-    macros in ``header`` redefined; -Werror, so a #warning fails too."""
-    src = tmp / "src"
-    src.mkdir(parents=True, exist_ok=True)
-    for f in (lib / "src").iterdir():
-        text = f.read_text()
-        for name, value in header.items():
-            text, n = re.subn(rf"(#define BALBOT_{name}) \S+", rf"\1 {value}", text)
-            assert n or f.name != "balbot_gains.h", name
-        (src / f.name).write_text(text)
-    core = fw.ARDUINO_AVR
-    (tmp / "s.cpp").write_text("#include <Arduino.h>\n"
-                               + (lib / "examples" / "Balance" / "Balance.ino").read_text())
-    return subprocess.run(
-        ["avr-g++", "-fsyntax-only", "-Os", "-std=gnu++11", *fw.LEONARDO, "-Wall", "-Werror",
-         f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
-         f"-I{core / 'libraries' / 'Wire' / 'src'}", f"-I{src}", "s.cpp"],
-        cwd=tmp, capture_output=True, text=True)
-
-
-def test_preprocessor_checks_of_the_sketch(tmp_path):
-    _need()
-    lib = _export(tmp_path / "lib", BALBOA)
-    assert _syntax(lib, tmp_path / "ok").returncode == 0
-    cases = [({"PWM_MAX": "70000"}, "BALBOT_PWM_MAX must be 1..65535"),
-             ({"PWM_MAX": "0"}, "BALBOT_PWM_MAX must be 1..65535"),
-             ({"PWM_MAX": "1023"}, "motor PWM below 10 kHz"),  # 7.8 kHz at 16 MHz
-             ({"RATE_HZ": "0"}, "BALBOT_RATE_HZ must be a positive integer"),
-             ({"RATE_HZ": "3"}, "not exactly BALBOT_RATE_HZ")]  # 16 MHz / 256 / 3
-    for i, (macros, message) in enumerate(cases):
-        done = _syntax(lib, tmp_path / f"c{i}", **macros)
-        assert done.returncode != 0 and message in done.stderr, (macros, done.stderr[-800:])
-    # a low rate takes a larger prescaler and still fits: 1 Hz at clk/256 (OCR3A 62499)
-    assert _syntax(lib, tmp_path / "slow", RATE_HZ="1").returncode == 0
-
-
-def test_other_boards_branch_compiles_for_an_uno(tmp_path):
-    """Off the 32U4 (here an ATmega328P, Arduino Uno variant) the sketch falls back to a
-    micros() poll and analogWrite() scaled to 8 bits: it compiles there with -Werror."""
-    _need()
-    lib = _export(tmp_path / "lib", BALBOA)
-    core = fw.ARDUINO_AVR
-    (tmp_path / "s.cpp").write_text("#include <Arduino.h>\n"
-                                    + (lib / "examples" / "Balance" / "Balance.ino").read_text())
-    fw.run(["avr-g++", "-fsyntax-only", "-Os", "-std=gnu++11", "-mmcu=atmega328p",
-            "-DF_CPU=16000000L", "-DARDUINO=10807", "-DARDUINO_AVR_UNO", "-DARDUINO_ARCH_AVR",
-            "-Wall", "-Wextra", "-Werror", f"-I{core / 'cores' / 'arduino'}",
-            f"-I{core / 'variants' / 'standard'}", f"-I{core / 'libraries' / 'Wire' / 'src'}",
-            f"-I{lib / 'src'}", "s.cpp"], tmp_path)
-
-
-# ------------------------------------------------------------------ encoders (host)
-#: the sketch's encoder code (from "Pololu's quadrature update" to the end of
-#: start_encoders()) compiled for the host, the 32U4's pin registers as variables and the
-#: ISRs called after each pin change, as the pin-change / INT6 interrupts do.  (simavr 1.6
-#: does not drive PE2/PE6 from a test's PORTE writes: PINE reads 0xFC, so this runs on the
-#: host.)
-ENC_HARNESS = r"""
-#include <stdint.h>
-#include <stdio.h>
-static volatile uint8_t PINB, PINE, PINF, DDRB, DDRE, DDRF, PORTB, PORTE, PORTF;
-static volatile uint8_t PCICR, PCMSK0, PCIFR;
-#define PB4 4
-#define PE2 2
-#define PE6 6
-#define PF0 0
-#define PCIE0 0
-#define PCINT4 4
-#define PCIF0 0
-#define ISR(vector) static void vector(void)
-#define ATOMIC_BLOCK(type)
-#define ENC_LEFT_SIGN 1
-#define ENC_RIGHT_SIGN 1
-#define CHANGE 1
-#define digitalPinToInterrupt(p) ((p) == 7 ? 4 : -1)
-static void (*int6)(void);
-static void attachInterrupt(int n, void (*f)(void), int mode)
-{
-    if (n == 4 && mode == CHANGE) {
-        int6 = f;
-    }
-}
-volatile int32_t enc_left_count, enc_right_count;
-@CODE@
-/* (A, B) = 00 10 11 01 (index 0..3): A leading B.  The pins carry B and XOR = A ^ B */
-static unsigned il, ir;
-static unsigned qa(unsigned i) { return ((i + 1u) >> 1) & 1u; }
-static unsigned qb(unsigned i) { return (i >> 1) & 1u; }
-static void edge_left(int d)
-{
-    il = (il + (unsigned)d) & 3u;
-    PINE = (uint8_t)((PINE & ~(1u << PE2)) | (qb(il) << PE2));
-    PINB = (uint8_t)((PINB & ~(1u << PB4)) | ((qa(il) ^ qb(il)) << PB4));
-    PCINT0_vect();
-}
-static void edge_right(int d)
-{
-    ir = (ir + (unsigned)d) & 3u;
-    PINF = (uint8_t)((PINF & ~(1u << PF0)) | (qb(ir) << PF0));
-    PINE = (uint8_t)((PINE & ~(1u << PE6)) | ((qa(ir) ^ qb(ir)) << PE6));
-    int6();
-}
-int main(void)
-{
-    unsigned i;
-    start_encoders();
-    printf("%ld %ld\n", (long)enc_left_count, (long)enc_right_count);
-    for (i = 0; i < 40000u; ++i) { edge_left(1); }
-    for (i = 0; i < 100u; ++i) { edge_right(-1); }
-    printf("%ld %ld\n", (long)enc_left_count, (long)enc_right_count);
-    for (i = 0; i < 50u; ++i) { edge_left(-1); edge_right(1); }
-    printf("%ld %ld %u %u %u\n", (long)enc_left_count, (long)enc_right_count,
-           (unsigned)PCICR, (unsigned)PCMSK0, (unsigned)((PORTB >> PB4) & 1u));
-    return 0;
-}
-"""
-
-
-def test_encoder_isrs_count_quadrature(tmp_path):
-    """The sketch's encoder ISRs (left PCINT4 on PB4 with B on PE2, right INT6 on PE6 with
-    B on PF0, A = XOR ^ B) fed the quadrature sequence.  Oracle: the number of edges with
-    their direction (each edge of each channel counts one; A leading B counts up, Pololu's
-    sense): 40,000 left edges, past int16's 32,767 (an int16 counter, as Pololu's
-    getCountsLeft(), would read -25,536), 100 right edges backwards, then 50 back on each;
-    and the set-up enables PCINT4 only, with the pull-up on PB4."""
-    lib = _export(tmp_path / "lib", BALBOA)
-    ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
-    a = ino.index("/* Pololu's quadrature update")
-    b = ino.index("\n}\n", ino.index("static void start_encoders(void)")) + 3
-    (tmp_path / "enc.c").write_text(ENC_HARNESS.replace("@CODE@", ino[a:b]))
-    fw.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function",
-            "enc.c", "-o", "enc"], tmp_path)
-    out = fw.run([str(tmp_path / "enc")], tmp_path).stdout.split()
-    assert [int(v) for v in out] == [0, 0, 40000, -100, 39950, -50, 1, 16, 1], out
-
-
 # ------------------------------------------------------------- stall, watchdog (simavr)
-@pytest.mark.parametrize("wdto", ["WDTO_60MS", "WDTO_2S"])
-def test_stall_cutoff_and_watchdog_in_simavr(tmp_path, core_a, wdto):
-    """loop() stalls in an IMU read (interrupts on) after 100 steps: the watchdog must reset
-    the MCU (the test double sees a second boot).  simavr 1.6 runs the watchdog faster than
-    the datasheet's 64 ms for WDTO_60MS (it resets before the 3rd tick), so the tick ISR's
-    cut-off is checked with WATCHDOG_TIMEOUT = WDTO_2S: OCR1A and OCR1B zeroed in the ISR
-    of the 3rd tick after the stall began (STALL_TICKS), and nothing but 0 written until the
-    reset."""
+#: the datasheet's watchdog time-outs: 2^(11 + WDP) cycles of the 128 kHz oscillator (typical,
+#: 5 V): WDTO_60MS 8K cycles, WDTO_2S 256K cycles
+WATCHDOG_S = {"WDTO_60MS": 8192 / 128e3, "WDTO_2S": 262144 / 128e3}
+
+
+@pytest.mark.parametrize("wdto", list(WATCHDOG_S))
+def test_stall_cutoff_and_watchdog_in_simavr(tmp_path, core_a, sim_run, wdto):
+    """loop() stalls in an IMU read (interrupts on) 0.1 s after the controller could arm,
+    with the motors driven: the watchdog must reset the MCU (the test double sees a second
+    boot) one time-out after the last completed step (the step in which the stall began
+    started at most one tick before it; 10 ms of tolerance).  Meanwhile the tick ISR's
+    cut-off: OCR1A and OCR1B zeroed in the ISR of the 3rd tick after the stall began
+    (STALL_TICKS), and nothing but 0 written until the reset (2 s of it with WDTO_2S)."""
     lib = _export(tmp_path / "lib", BALBOA)
-    vcd, log = _simulate(lib, tmp_path / "sim", core_a, samples=100, stall=True,
+    rate = _header_int(lib, "RATE_HZ")
+    samples = _armed_after(lib) + rate // 10
+    vcd, log = _simulate(lib, tmp_path / "sim", core_a, sim_run, BALBOA, samples, stall=True,
                          sketch_flags=(f"-DWATCHDOG_TIMEOUT={wdto}",))
     rises, w = _read_vcd(vcd)
     marks = dict((v, t) for t, v in w["GPIOR1"])
     assert 0x5A in marks and 0xA5 in marks, (w["GPIOR1"], log)  # the stall; the 2nd boot
     t_stall, t_boot2 = marks[0x5A], marks[0xA5]
-    assert t_boot2 > t_stall
-    if wdto == "WDTO_60MS":
-        assert (t_boot2 - t_stall) * 10e-9 < 0.064 + 0.010, (t_stall, t_boot2)
-        return
+    timeout = WATCHDOG_S[wdto]
+    dt = (t_boot2 - t_stall) * 10e-9
+    assert timeout - 1.0 / rate - 0.010 < dt < timeout + 0.010, (wdto, dt)
 
     def last_before(reg: str, t: int) -> int:
         return [v for tw, v in w[reg] if tw <= t][-1]
@@ -570,145 +575,222 @@ def test_stall_cutoff_and_watchdog_in_simavr(tmp_path, core_a, wdto):
         assert ticks[2] <= after[0][0] < ticks[2] + 2000, (reg, after[0], ticks[:4])  # 20 us
 
 
-def test_wrong_imu_keeps_the_motors_off_in_simavr(tmp_path, core_a):
+def test_wrong_imu_keeps_the_motors_off_in_simavr(tmp_path, core_a, sim_run):
     """An IMU answering WHO_AM_I with 0x6A instead of the LSM6DS33's 0x69 (datasheet): the
     set-up is retried every tick and every duty written is 0 (the Timer1 set-up's OCR1x =
-    0 included); with 0x69 the same build drives the motors (test above)."""
+    0 included), for as many ticks as the right chip (the control run, same samples) needs
+    to drive the motors."""
     lib = _export(tmp_path / "lib", BALBOA)
-    vcd, _ = _simulate(lib, tmp_path / "sim", core_a, samples=50, whoami=0x6A)
+    samples = _armed_after(lib) + _header_int(lib, "RATE_HZ") // 10
+    vcd, _ = _simulate(lib, tmp_path / "sim", core_a, sim_run, BALBOA, samples, whoami=0x6A)
     rises, w = _read_vcd(vcd)
-    assert len(rises) >= 45, len(rises)  # it ran ~50 ticks of retries
+    assert len(rises) >= samples - 5, (len(rises), samples)  # a WHO_AM_I retry each tick
     for reg in ("OCR1AL", "OCR1AH", "OCR1BL", "OCR1BH"):
         assert w[reg] and all(v == 0 for _, v in w[reg]), (reg, w[reg][:10])
-
-
-# ------------------------------------------------ wiring and scale factors (simavr vs host)
-#: the LSM6DS33 scale factors as the sketch documents them (datasheet table 3): 0.122 mg/LSB
-#: at +-4 g, 35 mdps/LSB at +-1000 dps; the sketch computes them in float
-ACC_LSB = np.float32(np.float32(0.122e-3) * np.float32(9.80665))  # m/s^2 per LSB
-GYRO_LSB = np.float32(np.float32(35.0e-3) * np.float32(0.01745329))  # rad/s per LSB
-G0 = 9.80665
-WIRING_SAMPLES = 160  # arming takes 0.5 s: 50 samples at 10 ms, 100 at the Balboa's 5 ms
-#: from read TURN_AT on (both presets armed by then) the right wheel count ramps by 3 a step
-TURN_AT, TURN_STEP = 110, 3
-#: one wiring or scale mistake each: (what the sketch says, the mistake); each must fail
-MUTATIONS = {
-    "left_direction_flipped": ("digitalWrite(16, duty_l < 0 ? HIGH : LOW);",
-                               "digitalWrite(16, duty_l < 0 ? LOW : HIGH);"),
-    "pwm_outputs_swapped": ("OCR1B = duty_code(duty_l); /* pin 10, left; no ISR uses the"
-                            " 16-bit TEMP register */\n    OCR1A = duty_code(duty_r);",
-                            "OCR1B = duty_code(duty_r);\n    OCR1A = duty_code(duty_l);"),
-    "acc_lsb_doubled": ("const float acc_lsb = 0.122e-3f",
-                        "const float acc_lsb = 2.0f * 0.122e-3f"),
-    "gyro_lsb_doubled": ("const float gyro_lsb = 35.0e-3f",
-                         "const float gyro_lsb = 2.0f * 35.0e-3f"),
-}
-
-
-def _raw_reading(params: Path | None) -> tuple[list[int], list[int]]:
-    """A robot tilted 0.03 rad forward and pitching forward at 0.05 rad/s, at rest otherwise:
-    specific force (-g sin theta, 0, g cos theta) and rate (0, theta_dot, 0) in {b}, in the
-    preset's sensor axes (its mounting), in LSB: (acc, gyro)."""
-    r_sb = load_params(params).robot.imu.mounting
-    th, th_dot = 0.03, 0.05
-    acc = to_sensor(r_sb, (-G0 * np.sin(th), 0.0, G0 * np.cos(th)))
-    gyro = to_sensor(r_sb, (0.0, th_dot, 0.0))
-    return ([int(round(v / float(ACC_LSB))) for v in acc],
-            [int(round(v / float(GYRO_LSB))) for v in gyro])
-
-
-def _host_duties(lib: Path, tmp: Path, acc_raw: list[int], gyro_raw: list[int]) -> list[tuple]:
-    """The oracle: the same exported controller built for the host, fed sample by sample
-    what the sketch should compute from the raw reading (float32 LSB x scale) and the
-    encoder counts the Wire double sets: (duty_l, duty_r, mode) per sample."""
-    shutil.copytree(lib / "src", tmp)
-    drv = fw.Driver(fw.build_host(tmp), 0.0)
-    out = []
-    try:
-        for k in range(1, WIRING_SAMPLES + 1):
-            e = k & 1
-            acc = [np.float32(np.float32(r + e) * ACC_LSB) for r in acc_raw]
-            gyro = [np.float32(np.float32(r + e) * GYRO_LSB) for r in gyro_raw]
-            enc_r = max(0, k - TURN_AT) * TURN_STEP  # set at read k - 1, taken at step k
-            o = drv.step(0, enc_r, acc, gyro)
-            out.append((o["duty_l"], o["duty_r"], o["mode"]))
-    finally:
-        drv.close()
-    return out
-
-
-def _sketch_motors(lib: Path, build: Path, core_a: Path, acc_raw: list[int],
-                   gyro_raw: list[int]) -> list[tuple]:
-    """The sketch in simavr with the Wire double returning the raw reading: per step, the
-    signed duties it drives, read from the registers just before the next IMU read (the
-    GPIOR2 mark): left = OCR1B (pin 10) with pin 16 = PB2, right = OCR1A (pin 9) with
-    pin 15 = PB1, a HIGH direction pin = reverse.  (magnitude, pin level) per wheel."""
-    raw = [f"-DSIM_RAW{i}={v}" for i, v in enumerate((*gyro_raw, *acc_raw))]  # gyro first
-    vcd, log = _simulate(lib, build, core_a, samples=WIRING_SAMPLES + 1,
-                         wire_flags=("-DSIM_RAW", *raw, f"-DSIM_TURN_AT={TURN_AT}",
-                                     f"-DSIM_TURN_STEP={TURN_STEP}"))
+    vcd, _ = _simulate(lib, tmp_path / "control", core_a, sim_run, BALBOA, samples)
     _, w = _read_vcd(vcd)
-    marks = [t for t, _ in w["GPIOR2"]]
-    assert [v for _, v in w["GPIOR2"]] == list(range(1, WIRING_SAMPLES + 2)), log[-800:]
-
-    def at(reg: str, t: int) -> int:
-        before = [v for tw, v in w[reg] if tw < t]
-        return before[-1] if before else 0  # the reset value: not traced unless written
-
-    rows = []
-    for t in marks[1:]:
-        portb = at("PORTB", t)
-        rows.append((at("OCR1BL", t) | at("OCR1BH", t) << 8, (portb >> 2) & 1,
-                     at("OCR1AL", t) | at("OCR1AH", t) << 8, (portb >> 1) & 1))
-    return rows
+    assert any(v for _, v in w["OCR1AL"]) and any(v for _, v in w["OCR1BL"])  # 0x69: driven
 
 
-def _expected(host: list[tuple]) -> list[tuple]:
-    return [(abs(dl), int(dl < 0), abs(dr), int(dr < 0)) for dl, dr, _ in host]
+# ----------------------------------------------------------------------------- #error
+def _syntax(lib: Path, tmp: Path, **header: str) -> subprocess.CompletedProcess:
+    """Compile the sketch (syntax only) for the Leonardo against a gains header with the
+    macros in ``header`` redefined; -Werror, so a #warning fails too.  examples/Balance on
+    the include path: the sketch includes balbot_imu.h and balbot_telemetry.h next to it."""
+    src = tmp / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    for f in (lib / "src").iterdir():
+        text = f.read_text()
+        for name, value in header.items():
+            text, n = re.subn(rf"(#define BALBOT_{name}) \S+", rf"\1 {value}", text)
+            assert n or f.name != "balbot_gains.h", name
+        (src / f.name).write_text(text)
+    core = fw.ARDUINO_AVR
+    (tmp / "s.cpp").write_text("#include <Arduino.h>\n"
+                               + (lib / "examples" / "Balance" / "Balance.ino").read_text())
+    return subprocess.run(
+        ["avr-g++", "-fsyntax-only", "-Os", "-std=gnu++11", *fw.LEONARDO, "-Wall", "-Werror",
+         f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
+         f"-I{core / 'libraries' / 'Wire' / 'src'}", f"-I{src}",
+         f"-I{lib / 'examples' / 'Balance'}", "s.cpp"],
+        cwd=tmp, capture_output=True, text=True)
 
 
-@pytest.fixture(scope="module", params=[None, BALBOA], ids=["lab", "balboa"])
-def wiring(request, tmp_path_factory, core_a) -> dict:
-    tmp = tmp_path_factory.mktemp("wiring")
-    lib = _export(tmp / "lib", request.param)
-    acc_raw, gyro_raw = _raw_reading(request.param)
-    host = _host_duties(lib, tmp / "host", acc_raw, gyro_raw)
-    return {"lib": lib, "acc": acc_raw, "gyro": gyro_raw, "host": host, "tmp": tmp,
-            "params": request.param}
+def test_preprocessor_checks_of_the_sketch(tmp_path):
+    _need()
+    lib = _export(tmp_path / "lib", BALBOA)
+    assert _syntax(lib, tmp_path / "ok").returncode == 0
+    cases = [({"PWM_MAX": "70000"}, "BALBOT_PWM_MAX must be 1..65535"),
+             ({"PWM_MAX": "0"}, "BALBOT_PWM_MAX must be 1..65535"),
+             ({"PWM_MAX": "1023"}, "motor PWM below 10 kHz"),  # 7.8 kHz at 16 MHz
+             ({"RATE_HZ": "0"}, "BALBOT_RATE_HZ must be an integer of at least 2"),
+             ({"RATE_HZ": "1"}, "BALBOT_RATE_HZ must be an integer of at least 2"),
+             ({"RATE_HZ": "3"}, "not exactly BALBOT_RATE_HZ")]  # 16 MHz / 256 / 3
+    for i, (macros, message) in enumerate(cases):
+        done = _syntax(lib, tmp_path / f"c{i}", **macros)
+        assert done.returncode != 0 and message in done.stderr, (macros, done.stderr[-800:])
+    # a low rate takes a larger prescaler and still fits: 2 Hz at clk/256 (OCR3A 31249)
+    assert _syntax(lib, tmp_path / "slow", RATE_HZ="2").returncode == 0
 
 
-def test_sketch_drives_the_host_controllers_duties_in_simavr(wiring, core_a):
-    """The sketch's wiring and scale factors end to end: the duties it writes to OCR1B/OCR1A
-    and the direction pins 16/15 equal, sample by sample, the host build's duty_l/duty_r
-    for the same reading in SI units (exact integers).  The oracle is armed for at least 40
-    of the samples, the duties are non-zero, and left and right differ (the turn), so that
-    a swap of the outputs, a flipped direction pin or a wrong LSB shows."""
-    host = wiring["host"]
-    armed = [i for i, (_, _, mode) in enumerate(host) if mode == 2]
-    assert len(armed) >= 40, host
-    assert all(dl > 0 and dr > 0 for dl, dr, _ in (host[i] for i in armed)), host
-    assert sum(dl != dr for dl, dr, _ in host) >= 20, host
-    # the reading is what the preset's mounting says: +g on the sensor axis along body z
-    if wiring["params"] == BALBOA:
-        assert wiring["acc"][0] > 8000 and wiring["acc"][2] > 0 and wiring["gyro"][1] > 0
-    else:
-        assert wiring["acc"][2] > 8000 and wiring["acc"][0] < 0 and wiring["gyro"][1] > 0
-    got = _sketch_motors(wiring["lib"], wiring["tmp"] / "sim", core_a, wiring["acc"],
-                         wiring["gyro"])
-    assert got == _expected(host), [(i, g, e) for i, (g, e) in
-                                    enumerate(zip(got, _expected(host), strict=True)) if g != e]
+def test_other_boards_are_refused_for_an_uno(tmp_path):
+    """Off the 32U4 (here an ATmega328P, the Arduino Uno's standard variant) the sketch stops
+    with its #error (the old fallback's encoders, watchdog and pins were not real); the
+    same command for the Leonardo compiles (so the failure is the board, not the set-up)."""
+    _need()
+    lib = _export(tmp_path / "lib", BALBOA)
+    core = fw.ARDUINO_AVR
+    (tmp_path / "s.cpp").write_text("#include <Arduino.h>\n"
+                                    + (lib / "examples" / "Balance" / "Balance.ino").read_text())
+
+    def compile_for(mcu: str, board: str, variant: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            ["avr-g++", "-fsyntax-only", "-Os", "-std=gnu++11", f"-mmcu={mcu}",
+             "-DF_CPU=16000000L", "-DARDUINO=10807", f"-DARDUINO_AVR_{board}",
+             "-DARDUINO_ARCH_AVR", "-Wall", "-Wextra", f"-I{core / 'cores' / 'arduino'}",
+             f"-I{core / 'variants' / variant}", f"-I{core / 'libraries' / 'Wire' / 'src'}",
+             f"-I{lib / 'src'}", f"-I{lib / 'examples' / 'Balance'}", "s.cpp"],
+            cwd=tmp_path, capture_output=True, text=True)
+
+    uno = compile_for("atmega328p", "UNO", "standard")
+    assert uno.returncode != 0, uno.stderr
+    errors = [ln for ln in uno.stderr.splitlines() if "error" in ln]
+    assert errors and "#error \"Balance.ino is for an ATmega32U4 board" in errors[0], \
+        uno.stderr[-1500:]
+    leonardo = compile_for("atmega32u4", "LEONARDO", "leonardo")
+    assert leonardo.returncode == 0, leonardo.stderr[-1500:]
 
 
-@pytest.mark.parametrize("mutation", list(MUTATIONS))
-def test_wiring_check_catches_a_mutated_sketch(wiring, core_a, mutation, tmp_path):
-    """Each of the wiring/scale mistakes in MUTATIONS, made to a copy of the generated
-    sketch, makes the comparison above fail."""
-    lib = tmp_path / "lib"
-    shutil.copytree(wiring["lib"], lib)
-    ino = lib / "examples" / "Balance" / "Balance.ino"
-    old, new = MUTATIONS[mutation]
-    text = ino.read_text()
-    assert text.count(old) == 1, old
-    ino.write_text(text.replace(old, new))
-    got = _sketch_motors(lib, tmp_path / "sim", core_a, wiring["acc"], wiring["gyro"])
-    assert got != _expected(wiring["host"])
+# ------------------------------------------------------------------ encoders (host)
+#: the sketch's encoder code (its counters' declarations, and from "Pololu's quadrature
+#: update" to the end of start_encoders()) compiled for the host, the 32U4's pin registers
+#: as variables.  Each line of stdin sets one wheel's pins (w = 0 left: XOR on PB4, B on
+#: PE2; w = 1 right: XOR on PE6, B on PF0) and calls its ISR, as the pin-change / INT6
+#: interrupts do; a line "p" prints both counts.  (simavr 1.6 does not drive PE2/PE6 from
+#: a test's PORTE writes: PINE reads 0xFC, so this runs on the host.)
+ENC_HARNESS = r"""
+#include <stdint.h>
+#include <stdio.h>
+static volatile uint8_t PINB, PINE, PINF, DDRB, DDRE, DDRF, PORTB, PORTE, PORTF;
+static volatile uint8_t PCICR, PCMSK0, PCIFR;
+#define PB4 4
+#define PE2 2
+#define PE6 6
+#define PF0 0
+#define PCIE0 0
+#define PCINT4 4
+#define PCIF0 0
+#define ISR(vector) static void vector(void)
+#define ATOMIC_BLOCK(type)
+#define ENC_LEFT_SIGN @LEFT_SIGN@
+#define ENC_RIGHT_SIGN @RIGHT_SIGN@
+#define CHANGE 1
+#define digitalPinToInterrupt(p) ((p) == 7 ? 4 : -1)
+static void (*int6)(void);
+static void attachInterrupt(int n, void (*f)(void), int mode)
+{
+    if (n == 4 && mode == CHANGE) {
+        int6 = f;
+    }
+}
+@COUNTERS@
+@CODE@
+static uint8_t put(uint8_t reg, unsigned bit, unsigned level)
+{
+    return (uint8_t)((reg & ~(1u << bit)) | ((level & 1u) << bit));
+}
+int main(void)
+{
+    char line[32];
+    unsigned w, x, b;
+    start_encoders();
+    printf("%ld %ld %u %u %u\n", (long)enc_left_count, (long)enc_right_count,
+           (unsigned)PCICR, (unsigned)PCMSK0, (unsigned)((PORTB >> PB4) & 1u));
+    while (fgets(line, sizeof line, stdin)) {
+        if (line[0] == 'p') {
+            printf("%ld %ld\n", (long)enc_left_count, (long)enc_right_count);
+        } else if (sscanf(line, "%u %u %u", &w, &x, &b) == 3) {
+            if (w == 0) {
+                PINE = put(PINE, PE2, b);
+                PINB = put(PINB, PB4, x);
+                PCINT0_vect();
+            } else {
+                PINF = put(PINF, PF0, b);
+                PINE = put(PINE, PE6, x);
+                int6();
+            }
+        }
+    }
+    return 0;
+}
+"""
+#: one quadrature cycle, (A, B); the sequence below walks it up or down
+QUAD = ((0, 0), (1, 0), (1, 1), (0, 1))
+
+
+def _pololu(states: list[tuple[int, int]], a0: int = 0, b0: int = 0) -> int:
+    """The oracle: Pololu's Balboa32U4Encoders.cpp rule for each new (A, B), from (a0, b0):
+    count += (last A ^ new B) - (new A ^ last B) (positive counts forward)."""
+    count, la, lb = 0, a0, b0
+    for a, b in states:
+        count += (la ^ b) - (a ^ lb)
+        la, lb = a, b
+    return count
+
+
+def test_encoder_isrs_count_quadrature(tmp_path):
+    """The sketch's encoder ISRs (left PCINT4 on PB4 with B on PE2, right INT6 on PE6 with
+    B on PF0, A = XOR ^ B) fed a quadrature sequence: 40,000 left edges one way, past
+    int16's 32,767 (an int16 counter, as Pololu's getCountsLeft(), would wrap), 100 right
+    edges the other way, then 50 back on each.  Oracle: Pololu's documented rule applied in
+    Python to the same pin levels (:func:`_pololu`), times the sketch's ENC_*_SIGN as
+    exported (+1); and the set-up enables PCINT4 only, with the pull-up on PB4."""
+    lib = _export(tmp_path / "lib", BALBOA)
+    ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
+    signs = {w: int(re.search(rf"^#define ENC_{w}_SIGN ([-+]?\d+)\b", ino, re.M).group(1))
+             for w in ("LEFT", "RIGHT")}
+    assert signs == {"LEFT": 1, "RIGHT": 1}, signs  # as exported
+    a = ino.index("/* Pololu's quadrature update")
+    b = ino.index("\n}\n", ino.index("static void start_encoders(void)")) + 3
+    counters = re.findall(r"^volatile \w+ enc_(?:left|right)_count\b[^\n]*$", ino, re.M)
+    assert len(counters) == 2, counters
+    (tmp_path / "enc.c").write_text(
+        ENC_HARNESS.replace("@COUNTERS@", "\n".join(counters)).replace("@CODE@", ino[a:b])
+        .replace("@LEFT_SIGN@", str(signs["LEFT"])).replace("@RIGHT_SIGN@", str(signs["RIGHT"])))
+    fw.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function",
+            "enc.c", "-o", "enc"], tmp_path)
+
+    index = [0, 0]  # each wheel's place in QUAD; the pins start low: (A, B) = (0, 0)
+    states: list[list[tuple[int, int]]] = [[], []]
+    lines: list[str] = []
+    checkpoints: list[tuple[int, int]] = []
+
+    def edge(wheel: int, d: int) -> None:
+        index[wheel] = (index[wheel] + d) % 4
+        qa, qb = QUAD[index[wheel]]
+        states[wheel].append((qa, qb))
+        lines.append(f"{wheel} {qa ^ qb} {qb}")  # the pins carry XOR = A ^ B and B
+
+    def checkpoint() -> None:
+        lines.append("p")
+        checkpoints.append((signs["LEFT"] * _pololu(states[0]),
+                            signs["RIGHT"] * _pololu(states[1])))
+
+    for _ in range(40000):
+        edge(0, 1)
+    for _ in range(100):
+        edge(1, -1)
+    checkpoint()
+    for _ in range(50):
+        edge(0, -1)
+        edge(1, 1)
+    checkpoint()
+    done = subprocess.run([str(tmp_path / "enc")], cwd=tmp_path, input="\n".join(lines) + "\n",
+                          capture_output=True, text=True, check=True, timeout=60)
+    out = done.stdout.splitlines()
+    assert [int(v) for v in out[0].split()] == [0, 0, 1, 16, 1], out[0]
+    got = [tuple(int(v) for v in row.split()) for row in out[1:]]
+    assert got == checkpoints, (got, checkpoints)
+    # the oracle's own figures: every edge counts one, 40,000 past int16's range
+    assert [abs(c) for c in checkpoints[0]] == [40000, 100]
+    assert [abs(c) for c in checkpoints[1]] == [39950, 50]

@@ -341,8 +341,11 @@ def test_a_typo_is_reported_as_the_typo(old, new, expected):
     ],
 )
 def test_implausible_values_warn_and_do_not_block(path, value, expected):
+    doc = _edit(path, value)
+    if path == "battery.voltage":  # the lab's 9.9 V cut-off must stay below the voltage
+        del doc["battery"]["cutoff"]
     with pytest.warns(BalbotWarning) as record:
-        params = _parse(_edit(path, value))
+        params = _parse(doc)
     messages = [str(w.message) for w in record]
     assert any(m.startswith("t.toml: ") and expected in m for m in messages), messages
     assert params.robot.name == "lab-robot"
@@ -424,3 +427,53 @@ def test_pwm_max_code_and_voltage_limit():
     assert robot.pwm.top == 400 and robot.battery.limit == 5.85
     assert _parse(LAB).robot.pwm.top == 255 and _parse(LAB).robot.battery.limit == 11.1
     assert "pwm.bits: missing: give bits" in _refused(_edit("pwm", {}))
+
+
+# ----------------------------------------------------------------------------- battery sense
+def test_battery_sense_keys_of_the_lab_file(lab):
+    b = lab.robot.battery
+    assert (b.sense, b.divider) == ("A1", 3.0)
+    assert_close(b.cutoff, 9.9, rtol=1e-15)  # "9.9 V" -> V
+
+
+def test_battery_sense_is_optional():
+    doc = _edit("battery.sense", delete=True)
+    for key in ("divider", "cutoff"):
+        del doc["battery"][key]
+    b = _parse(doc).robot.battery
+    assert (b.sense, b.divider, b.cutoff) == (None, None, None)
+
+
+@pytest.mark.parametrize(
+    ("edits", "expected"),
+    [
+        ({"sense": "A12"}, "battery.sense: must be one of 'A0', 'A1', 'A2', 'A3', 'A4', 'A5',"
+                           " 'A6', 'A7', 'A8', 'A9', 'A10' or 'A11' (got 'A12')"),
+        ({"sense": None}, "battery.sense: missing: battery.sense (the analog pin) and"
+                          " battery.divider (V_battery / V_pin) go together"),
+        ({"divider": None}, "battery.divider: missing: battery.sense"),
+        ({"divider": 1}, "battery.divider: must be greater than 1 (got 1)"),
+        ({"sense": None, "divider": None}, "battery.cutoff: needs battery.sense and"
+                                           " battery.divider"),
+        ({"cutoff": "11.1 V"}, "battery.cutoff: must be below battery.voltage (11.1 V), got"
+                               " 11.1 V"),
+        # 11.1 V x 1.2 / 2.66 = 5.008 V on the pin: above the 5 V reference; the least
+        # divider is 11.1 x 1.2 / 5 = 2.664
+        ({"divider": 2.66}, "battery.divider: battery.voltage 11.1 V x 1.2 / battery.divider"
+                            " 2.66 puts 5.008 V on pin A1, above the 5 V ADC reference: the"
+                            " divider must be at least 2.664"),
+    ],
+)
+def test_bad_battery_sense_is_refused_naming_the_key(edits, expected):
+    doc = _edit("name", "lab-robot")
+    for key, value in edits.items():
+        if value is None:
+            del doc["battery"][key]
+        else:
+            doc["battery"][key] = value
+    msg = _refused(doc)
+    assert msg.startswith("t.toml: ") and expected in msg, msg
+
+
+def test_divider_just_above_the_bound_is_accepted():
+    assert _parse(_edit("battery.divider", 2.67)).robot.battery.divider == 2.67

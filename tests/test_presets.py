@@ -115,3 +115,35 @@ def test_default_report_folder_is_per_file_and_never_another_robots(tmp_path, mo
     with pytest.raises(OptionError, match="holds the report of robot 'lab/robot'"):
         _default_folder(Path("lab-robot.toml"), "lab-robot")
     assert _default_folder(Path("lab robot.toml"), "lab/robot") == Path("reports/lab-robot")
+
+
+# --------------------------------------------------------------------------- IMU chip, battery
+#: what each preset says about its IMU and battery divider (the brief of issue 25, from
+#: Pololu's Balboa32U4.h: VBAT = 3 x the A1 reading; six NiMH cells at 1.0 V; 3S LiPo at 3.3 V)
+PRESET_CHIPS = {
+    "balboa-32u4": dict(chip="lsm6ds33", address=0x6B, acc_g=8, gyro_dps=1000, sense="A1",
+                        divider=3.0, cutoff=6 * 1.0),
+    "lab": dict(chip="mpu6050", address=0x68, acc_g=16, gyro_dps=250, sense="A1",
+                divider=3.0, cutoff=3 * 3.3),
+}
+
+
+@pytest.mark.parametrize("preset", sorted(PRESET_CHIPS))
+def test_presets_name_their_imu_chip_and_battery_divider(preset, tmp_path):
+    want = PRESET_CHIPS[preset]
+    path = tmp_path / "p.toml"
+    path.write_text(preset_text(preset))
+    r = load_params(path).robot
+    assert (r.imu.chip, r.imu.address) == (want["chip"], want["address"])
+    assert_close(r.imu.accelerometer.full_scale, want["acc_g"] * 9.80665, rtol=1e-15)
+    assert_close(r.imu.gyroscope.full_scale, np.radians(want["gyro_dps"]), rtol=1e-15)
+    assert (r.battery.sense, r.battery.divider) == (want["sense"], want["divider"])
+    assert_close(r.battery.cutoff, want["cutoff"], rtol=1e-12)
+    # the pin stays below the 5 V reference with the pack 20 % above its nominal voltage
+    assert 1.2 * r.battery.voltage / r.battery.divider < 5.0
+
+
+def test_the_lab_divider_is_marked_as_an_assumption():
+    text = preset_text("lab")
+    battery = text[text.index("[battery]"):text.index("[pwm]")]
+    assert "# ASSUMPTION:" in battery and "Balboa" in battery

@@ -255,6 +255,7 @@ def test_old_balboa_is_stable_without_latency_and_the_verdict_is_not_just_stabil
     text = re.sub(r"(?m)^ts = .*$", 'ts = "10 ms"', text)
     text = re.sub(r"(?m)^rho = .*$", "rho = 500", text)
     text = re.sub(r"(?m)^crossover = .*$", 'crossover = "0.35 Hz"', text)
+    text = re.sub(r"(?m)^order = .*$", "order = 2", text)  # the old preset's estimator
     old = parse_params(text.encode(), source="old.toml")
     dr = build_design(old)
     filt = build_filter(old, FilterOptions(), ts=dr.design.Ts)

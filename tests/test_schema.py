@@ -115,6 +115,10 @@ BROKEN = {
     "wrong type (table for a number)": lambda d: d["friction"].update(wheel={"a": 1}),
     "unknown shape type": lambda d: d["wheel"]["shape"].update(type="sphere"),
     "bits not an integer": lambda d: d["pwm"].update(bits=8.5),
+    "unknown IMU chip": lambda d: d["imu"].update(chip="bmi160"),
+    "IMU address no chip has": lambda d: d["imu"].update(address=0x70),
+    "unknown analog pin": lambda d: d["battery"].update(sense="A12"),
+    "divider not above 1": lambda d: d["battery"].update(divider=1),
 }
 
 
@@ -131,3 +135,22 @@ def test_an_out_of_range_value_fails_the_schema(validator):
     data["friction"]["wheel"] = -0.0015
     _rejected_by_balbot(data)
     assert _new_errors(validator, data)
+
+
+@pytest.mark.parametrize(("table", "key"), [("Imu", "chip"), ("Imu", "address"),
+                                            ("Battery", "sense"), ("Battery", "divider"),
+                                            ("Battery", "cutoff")])
+def test_the_imu_chip_and_battery_sense_keys_are_described(table, key):
+    from balbot_cli.robot.params import json_schema
+
+    prop = json_schema()["$defs"][table]["properties"][key]
+    assert len(prop["description"]) > 20
+    assert key not in json_schema()["$defs"][table].get("required", [])  # optional
+
+
+def test_the_chip_list_of_the_schema():
+    from balbot_cli.robot.params import json_schema
+
+    chip = json_schema()["$defs"]["Imu"]["properties"]["chip"]
+    enums = [a["enum"] for a in chip["anyOf"] if "enum" in a]
+    assert enums == [["lsm6ds33", "lsm6dso", "mpu6050"]]

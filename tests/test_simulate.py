@@ -314,8 +314,10 @@ def test_sensor_constants_from_the_data_sheet(lab):
     sm = sensor_model(lab.robot, linear_model_params(lab))
     assert_close(sm.acc_sigma, 400e-6 * G0 * math.sqrt(94.0), rtol=1e-12)  # ~3.9 mg
     assert_close(sm.gyro_sigma, 0.005 * DEG * math.sqrt(98.0), rtol=1e-12)  # ~0.05 deg/s
-    assert_close(sm.acc_lsb, 2 * 16 * G0 / 2 ** 16, rtol=1e-12)
-    assert_close(sm.gyro_lsb, 2 * 250 * DEG / 2 ** 16, rtol=1e-12)
+    # [imu] chip = "mpu6050" at +-16 g and +-250 deg/s: the register map's sensitivities
+    # 2048 LSB/g and 131 LSB/(deg/s) (RM-MPU-6000A-00 4.17, 4.19), as the float32 the C uses
+    assert_close(sm.acc_lsb, float(np.float32(G0 / 2048)), rtol=1e-12)
+    assert_close(sm.gyro_lsb, float(np.float32(DEG / 131)), rtol=1e-12)
     assert_close(sm.counts_per_rad, 30 * 64 / (2 * math.pi), rtol=1e-12)
 
 

@@ -2,18 +2,22 @@
 
 Used by tests/test_firmware.py and by `make firmware-bench` (``python tools/firmware.py
 bench DIR``, DIR written by ``balbot export-controller``).  Nothing here is part of the
-balbot package.
+balbot package, except the Arduino sketch's build (``ARDUINO_AVR``, ``LEONARDO``,
+``build_core``, ``build_arduino_sketch``): thin names for :mod:`balbot_cli.firmware.build`.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import struct
 import subprocess
 import sys
 from pathlib import Path
+
+from balbot_cli.firmware import build as ide
 
 WARN = ["-std=c99", "-Werror", "-Wall", "-Wextra", "-Wconversion", "-Wdouble-promotion",
         "-Wshadow", "-pedantic"]
@@ -427,69 +431,330 @@ def bench(folder: Path, still: bool = False, joystick: bool = False) -> dict:
     raise RuntimeError(f"no result from simavr:\n{done.stdout}\n{done.stderr}")
 
 
-#: Debian's arduino-core-avr (Arduino AVR core 1.8.7) and the Leonardo (ATmega32U4) build
-ARDUINO_AVR = Path("/usr/share/arduino/hardware/arduino/avr")
-LEONARDO = ["-mmcu=atmega32u4", "-DF_CPU=16000000L", "-DARDUINO=10807",
-            "-DARDUINO_AVR_LEONARDO", "-DARDUINO_ARCH_AVR", "-DUSB_VID=0x2341",
-            "-DUSB_PID=0x8036", '-DUSB_MANUFACTURER="Unknown"',
-            '-DUSB_PRODUCT="Arduino Leonardo"']
-#: the Arduino builder's flags (platform.txt of core 1.8.7), without LTO
-_ARD_C = ["avr-gcc", "-c", "-Os", "-std=gnu11", "-ffunction-sections", "-fdata-sections"]
-_ARD_CXX = ["avr-g++", "-c", "-Os", "-std=gnu++11", "-fpermissive", "-fno-exceptions",
-            "-ffunction-sections", "-fdata-sections", "-fno-threadsafe-statics",
-            "-Wno-error=narrowing"]
-#: flash left by the Caterina bootloader (4 KiB of 32 KiB), RAM of the ATmega32U4
-FLASH_32U4 = 28672
-RAM_32U4 = 2560
+# ----------------------------------------------------------------------- random campaign
+#: the cycle budget of one armed step at 16 MHz (issue 25): the worst over the scripted
+#: benches and the random campaign, each preset
+BUDGET_CYCLES = 7500
+#: the random campaign's seed (numpy default_rng): the same inputs on every run
+CAMPAIGN_SEED = 25
+#: samples per simavr run (the inputs live in the 32U4's 32 KiB of flash, 27 bytes each)
+CAMPAIGN_SEGMENT = 640
+#: the inputs' fixed-point scales (powers of two: every value is an exact float32):
+#: acc 2^-10 m/s^2 (+-32 m/s^2), gyro 2^-12 rad/s (+-8 rad/s), v_bus 2^-10 V, v_cmd
+#: 2^-12 m/s, x_cmd 2^-10 m, psi_cmd and yaw_rate_cmd 2^-11 rad, rad/s
+_LSB = {"acc": 10, "gyro": 12, "v_bus": 10, "v_cmd": 12, "x_cmd": 10, "psi_cmd": 11,
+        "yaw_rate_cmd": 11}
 
 
-def build_core(build: Path, core: Path = ARDUINO_AVR) -> list[Path]:
-    """Compile the Arduino core and the Wire library for the Leonardo: object files."""
-    inc = [f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
-           f"-I{core / 'libraries' / 'Wire' / 'src'}"]
-    sources = sorted((core / "cores" / "arduino").glob("*.c*")) + sorted(
-        (core / "cores" / "arduino").glob("*.S")) + [
-        core / "libraries" / "Wire" / "src" / "Wire.cpp",
-        core / "libraries" / "Wire" / "src" / "utility" / "twi.c"]
-    build.mkdir(parents=True, exist_ok=True)
-    objs = []
-    for i, src in enumerate(sources):
-        obj = build / f"core{i}_{src.stem}.o"
-        if src.suffix == ".c":
-            cmd = [*_ARD_C, *LEONARDO, *inc]
-        elif src.suffix == ".S":
-            cmd = ["avr-gcc", "-c", "-x", "assembler-with-cpp", *LEONARDO, *inc]
-        else:  # Debian's avr-gcc 5.4 gives C++ no DECIMAL_DIG (core 1.8.7 wants gcc 7)
-            cmd = [*_ARD_CXX, *LEONARDO, "-DDECIMAL_DIG=__DECIMAL_DIG__", *inc]
-        run([*cmd, str(src), "-o", str(obj)], build)
-        objs.append(obj)
-    return objs
+def _header_value(text: str, name: str) -> float:
+    m = re.search(rf"static const float \w+_{name} = ([-0-9.e+]+)f;", text)
+    if m:
+        return float(m.group(1))
+    m = re.search(rf"#define \w+_{name} (0x[0-9A-F]{{8}})UL", text)
+    if m:
+        return struct.unpack("<f", struct.pack("<I", int(m.group(1), 16)))[0]
+    m = re.search(rf"#define \w+_{name} (-?[0-9.]+)[fuL]*\b", text)
+    if not m:
+        raise ValueError(f"no {name} in the gains header")
+    return float(m.group(1))
 
 
-def build_arduino_sketch(lib: Path, build: Path, core_objs: list[Path],
-                         core: Path = ARDUINO_AVR) -> dict:
-    """Build ``lib`` (an ``--layout arduino`` export) as the Arduino IDE does for a Leonardo:
-    examples/Balance/Balance.ino turned into a .cpp with ``#include <Arduino.h>`` first, the
-    library's src/ and the core, linked with --gc-sections.  ``{"flash": bytes, "ram": bytes}``
-    from avr-size (flash = .text + .data, RAM = .data + .bss)."""
-    inc = [f"-I{core / 'cores' / 'arduino'}", f"-I{core / 'variants' / 'leonardo'}",
-           f"-I{core / 'libraries' / 'Wire' / 'src'}", f"-I{lib / 'src'}"]
-    build.mkdir(parents=True, exist_ok=True)
-    ino = lib / "examples" / "Balance" / "Balance.ino"
-    (build / "Balance.ino.cpp").write_text('#include <Arduino.h>\n#line 1 "Balance.ino"\n'
-                                           + ino.read_text())
-    objs = [build / "sketch.o"]
-    run([*_ARD_CXX, *LEONARDO, "-Wall", "-Wextra", "-Werror", *inc, "Balance.ino.cpp", "-o",
-         "sketch.o"], build)
-    for src in sorted((lib / "src").glob("*.c")):
-        obj = build / f"lib_{src.stem}.o"
-        run([*_ARD_C, *LEONARDO, *WARN[1:], *inc, str(src), "-o", str(obj)], build)
-        objs.append(obj)
-    run(["avr-gcc", "-Os", "-Wl,--gc-sections", "-mmcu=atmega32u4", "-o", "Balance.elf",
-         *map(str, objs), *map(str, core_objs), "-lm"], build)
-    text, data, bss = (int(v) for v in run(["avr-size", "Balance.elf"], build)
-                       .stdout.splitlines()[1].split()[:3])
-    return {"flash": text + data, "ram": data + bss, "elf": build / "Balance.elf"}
+def _quantize(x: float, bits: int, lo: int = -32767, hi: int = 32767) -> int:
+    return int(min(max(round(x * (1 << bits)), lo), hi))
+
+
+def random_campaign(folder: Path, n_armed: int, seed: int = CAMPAIGN_SEED) -> list[dict]:
+    """Random plausible inputs of an armed robot for the robot exported in ``folder``, in
+    segments (one simavr run each: ``{"theta0", "samples": [{"in": ...}], "raw": [...]}``,
+    the same ``in`` dicts as the test vectors, ``raw`` their fixed-point record).
+
+    Each segment arms (upright, still, noisy, for ``BALBOT_ARM_SAMPLES`` + 5 samples) and
+    then moves: the tilt a random process (std 0.12 rad, within +-0.45 rad: below the fall
+    limit, past the voltage limit on pushes: saturation, the anti-windup and the yaw
+    headroom clip), the gyro its rate with bias and noise, the accelerometer gravity plus
+    the forward acceleration, noise and rare bumps, the wheels driving and turning
+    (encoder counts moving both ways), the bus voltage over the battery range (nominal
+    +-1/6: the Balboa's [tolerance] battery 6.0-8.4 V, a 3-cell LiPo 9.9-12.6 V) with
+    ADC noise, rare readings outside the window and rare 0 (not measured), and the four
+    commands held, stepped or moved at every sample like a joystick, beyond their limits
+    at times (clamped).  ``numpy.random.default_rng(seed)``: reproducible."""
+    import numpy as np
+
+    text = next(folder.glob("*_gains.h")).read_text()
+    ts = _header_value(text, "TS")
+    g = _header_value(text, "G")
+    arm = int(_header_value(text, "ARM_SAMPLES"))
+    k_enc = 0.5 / _header_value(text, "HALF_RAD_PER_COUNT")  # counts per rad
+    r_w = _header_value(text, "WHEEL_RADIUS")
+    half_track = _header_value(text, "WHEEL_DISTANCE") / (2.0 * r_w)
+    v_nom = nominal_v_bus(folder)
+    lim = {k: _header_value(text, f"{k.upper()}_CMD_MAX_BITS") for k in ("x", "v", "psi", "w")}
+    axes = [(int(_header_value(text, f"IMU_BODY_{a}_AXIS")),
+             _header_value(text, f"IMU_BODY_{a}_SIGN")) for a in "XYZ"]
+    rng = np.random.default_rng(seed)
+    warm = arm + 5
+    per = CAMPAIGN_SEGMENT - warm
+    if per < 1:
+        raise ValueError(f"{arm} arming samples do not fit a segment of {CAMPAIGN_SEGMENT}")
+    segments = []
+    count = -(-n_armed // per)  # segments of equal length
+    for si in range(count):
+        n = n_armed // count + (1 if si < n_armed % count else 0)
+        theta = theta_dot = 0.0
+        gamma = float(rng.uniform(-50.0, 50.0))  # wheel angle [rad]: anywhere
+        psi = float(rng.uniform(-3.0, 3.0))
+        speed = yaw_rate = 0.0                    # wheel [rad/s], yaw [rad/s]
+        battery = float(rng.uniform(5.0, 7.0)) / 6.0 * v_nom
+        cmd = {"x_cmd": 0.0, "v_cmd": 0.0, "psi_cmd": 0.0, "yaw_rate_cmd": 0.0}
+        style = dict.fromkeys(cmd, "hold")
+        scale = {"x_cmd": lim["x"], "v_cmd": lim["v"], "psi_cmd": lim["psi"],
+                 "yaw_rate_cmd": lim["w"]}
+        samples, raw = [], []
+        theta0 = 0.01
+        for k in range(warm + n):
+            moving = k >= warm
+            if moving:
+                # tilt: a damped random oscillation (0.3 s), pushes now and then
+                acc_th = -theta / 0.03 - theta_dot / 0.15 + 40.0 * rng.standard_normal()
+                if rng.random() < 0.01:
+                    theta_dot += float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 2.0))
+                theta_dot += acc_th * ts
+                theta += theta_dot * ts
+                if abs(theta) > 0.45:
+                    theta = math.copysign(0.45, theta)
+                    theta_dot = -0.5 * theta_dot
+                a_fwd = -speed * 0.5 * r_w + 0.5 * rng.standard_normal()
+                speed += (a_fwd / r_w - 0.2 * speed) * ts + 0.3 * rng.standard_normal()
+                yaw_rate += -0.5 * yaw_rate * ts + 0.2 * rng.standard_normal()
+                yaw_rate = min(max(yaw_rate, -4.0), 4.0)
+                gamma += speed * ts
+                psi += yaw_rate * ts
+            else:
+                theta = theta0 + 0.002 * float(rng.standard_normal())
+                theta_dot = 0.0
+                a_fwd = 0.0
+            bump = 2.0 if moving and rng.random() < 0.02 else 0.15
+            f_b = (-g * math.sin(theta) + a_fwd * math.cos(theta) + bump * rng.standard_normal(),
+                   bump * rng.standard_normal(),
+                   g * math.cos(theta) + a_fwd * math.sin(theta) + bump * rng.standard_normal())
+            w_b = (0.02 * rng.standard_normal(),
+                   theta_dot + 0.01 + 0.005 * rng.standard_normal(),
+                   yaw_rate + 0.02 * rng.standard_normal())
+            acc, gyro = [0] * 3, [0] * 3
+            for j, (i, s) in enumerate(axes):
+                acc[i] = _quantize(s * f_b[j], _LSB["acc"])
+                gyro[i] = _quantize(s * w_b[j], _LSB["gyro"])
+            enc_l = math.floor(k_enc * (gamma - half_track * psi - theta))
+            enc_r = math.floor(k_enc * (gamma + half_track * psi - theta))
+            # the bus: the battery drifts, the ADC is noisy, rare glitches
+            battery = min(max(battery + 0.002 * v_nom * rng.standard_normal(),
+                              5.0 / 6.0 * v_nom), 7.0 / 6.0 * v_nom)
+            vb = battery * (1.0 + 0.005 * rng.standard_normal())
+            u = rng.random()
+            if moving and u < 0.004:
+                vb = 0.0                        # not measured
+            elif moving and u < 0.01:
+                vb = v_nom * float(rng.choice([0.4, 1.8]))  # outside the window
+            if moving:
+                for key in cmd:
+                    if rng.random() < 0.01:
+                        style[key] = str(rng.choice(["hold", "step", "joystick"]))
+                    if style[key] == "step" and rng.random() < 0.05:
+                        cmd[key] = float(rng.uniform(-1.2, 1.2)) * scale[key]
+                    elif style[key] == "joystick":
+                        cmd[key] = min(max(cmd[key] + 0.05 * scale[key] * rng.standard_normal(),
+                                           -1.2 * scale[key]), 1.2 * scale[key])
+            rec = {"enc_left": enc_l, "enc_right": enc_r, "acc": acc, "gyro": gyro,
+                   "v_bus": _quantize(vb, _LSB["v_bus"], 0, 65535),
+                   **{key: _quantize(v, _LSB[key]) for key, v in cmd.items()}, "arm": 1}
+            raw.append(rec)
+            samples.append({"in": {
+                "enc_left": enc_l, "enc_right": enc_r,
+                "acc": [a / (1 << _LSB["acc"]) for a in acc],
+                "gyro": [w / (1 << _LSB["gyro"]) for w in gyro],
+                **{key: rec[key] / (1 << _LSB[key]) for key in ("v_bus", *cmd)}, "arm": 1}})
+        segments.append({"theta0": theta0, "samples": samples, "raw": raw})
+    return segments
+
+
+def campaign_header(segment: dict) -> str:
+    """The C header of one segment for :data:`CAMPAIGN_RUNNER`: the fixed-point records in
+    flash, the encoders as steps from the first counts."""
+    raw = segment["raw"]
+    rows, prev = [], (raw[0]["enc_left"], raw[0]["enc_right"])
+    for r in raw:
+        dl, dr = r["enc_left"] - prev[0], r["enc_right"] - prev[1]
+        prev = (r["enc_left"], r["enc_right"])
+        if max(abs(dl), abs(dr)) > 32767:
+            raise ValueError("an encoder step does not fit int16")
+        rows.append(f"    {{{dl}, {dr}, {{{', '.join(map(str, r['acc']))}}},"
+                    f" {{{', '.join(map(str, r['gyro']))}}}, {r['v_bus']}u, {r['x_cmd']},"
+                    f" {r['v_cmd']}, {r['psi_cmd']}, {r['yaw_rate_cmd']}, {r['arm']}u}}")
+    return "\n".join([
+        f"#define RND_N {len(raw)}u",
+        f"#define RND_THETA0 {_f32_literal(segment['theta0'])}",
+        f"#define RND_ENC_L0 {raw[0]['enc_left']}L",
+        f"#define RND_ENC_R0 {raw[0]['enc_right']}L",
+        *(f"#define RND_LSB_{k.upper()} {_f32_literal(2.0 ** -b)}" for k, b in _LSB.items()),
+        "typedef struct { int16_t dl, dr, acc[3], gyro[3]; uint16_t v_bus;"
+        " int16_t x_cmd, v_cmd, psi_cmd, yaw_rate_cmd; uint8_t arm; } rnd_t;",
+        "static const rnd_t RND[RND_N] PROGMEM = {",
+        ",\n".join(rows),
+        "};",
+        "",
+    ])
+
+
+CAMPAIGN_RUNNER = r"""
+#include <avr/io.h>
+#include <avr/interrupt.h>
+#include <avr/pgmspace.h>
+#include <avr/sleep.h>
+#include <string.h>
+#include "balbot_controller.h"
+#include "campaign_avr.h"
+
+@PUTCH@
+
+static void puthex(uint32_t v)
+{
+    int8_t i;
+    for (i = 28; i >= 0; i -= 4) {
+        putch("0123456789abcdef"[(v >> i) & 15u]);
+    }
+    putch(' ');
+}
+
+static uint32_t fbits(float x)
+{
+    uint32_t b;
+    memcpy(&b, &x, sizeof b);
+    return b;
+}
+
+static balbot_state_t s;
+static balbot_input_t in;
+static balbot_output_t o;
+
+int main(void)
+{
+    uint16_t k, t0, dt;
+    uint8_t i;
+    UCSR1B = (1 << TXEN1);
+    TCCR1A = 0;
+    TCCR1B = 1; /* Timer1 at F_CPU: cycle counter */
+    balbot_init(&s, RND_THETA0);
+    in.enc_left = RND_ENC_L0;
+    in.enc_right = RND_ENC_R0;
+    for (k = 0; k < RND_N; ++k) {
+        rnd_t r;
+        memcpy_P(&r, &RND[k], sizeof r);
+        in.enc_left += r.dl;
+        in.enc_right += r.dr;
+        for (i = 0; i < 3; ++i) {
+            in.acc[i] = (float)r.acc[i] * RND_LSB_ACC;
+            in.gyro[i] = (float)r.gyro[i] * RND_LSB_GYRO;
+        }
+        in.v_bus = (float)r.v_bus * RND_LSB_V_BUS;
+        in.x_cmd = (float)r.x_cmd * RND_LSB_X_CMD;
+        in.v_cmd = (float)r.v_cmd * RND_LSB_V_CMD;
+        in.psi_cmd = (float)r.psi_cmd * RND_LSB_PSI_CMD;
+        in.yaw_rate_cmd = (float)r.yaw_rate_cmd * RND_LSB_YAW_RATE_CMD;
+        in.arm = r.arm;
+        t0 = TCNT1;
+        balbot_step(&s, &in, &o);
+        dt = (uint16_t)(TCNT1 - t0);
+        puthex(dt);
+#ifdef RND_OUTPUTS
+        puthex(fbits(o.u_l)); puthex(fbits(o.u_r)); puthex((uint32_t)o.duty_l);
+        puthex((uint32_t)o.duty_r); puthex(fbits(o.e_gamma)); puthex(fbits(o.theta));
+        puthex(fbits(o.gamma_dot)); puthex(fbits(o.theta_dot)); puthex(fbits(o.e_psi));
+        puthex(fbits(o.u_sum)); puthex(fbits(o.u_unsat)); puthex(fbits(o.u_delta));
+        puthex(fbits(o.x_I)); puthex(fbits(o.x_yaw)); puthex(fbits(o.v_lim));
+        puthex(o.saturated);
+#endif
+        puthex(o.mode); puthex(o.fault);
+        putch('\n');
+    }
+    putch('E'); putch('\n');
+    cli();
+    sleep_enable();
+    sleep_cpu();
+    return 0;
+}
+""".replace("@PUTCH@\n", _PUTCH)
+
+
+def run_campaign_segment(folder: Path, segment: dict, outputs: bool = False) -> list[dict]:
+    """One segment in simavr: per sample ``{"cycles", "mode", "fault"}`` and, with
+    ``outputs``, every output field (as :func:`replay_simavr`)."""
+    (folder / "campaign.c").write_text(CAMPAIGN_RUNNER)
+    (folder / "campaign_avr.h").write_text(campaign_header(segment))
+    run([*AVR, *(["-DRND_OUTPUTS"] if outputs else []), "-std=gnu99", "-o", "campaign.elf",
+         "campaign.c", "balbot_controller.c", "-lm"], folder)
+    done = run(["simavr", "-m", "atmega32u4", "-f", "16000000", "campaign.elf"], folder,
+               timeout=600)
+    fields = ("cycles", *(OUT_FIELDS[:-2] if outputs else ()), "mode", "fault")
+    rows, ended = [], False
+    for raw in (done.stdout + done.stderr).splitlines():
+        line = _ANSI.sub("", raw).strip().rstrip(".").strip()
+        if line == "E":
+            ended = True
+            continue
+        vals = line.split()
+        if len(vals) != len(fields) or not all(re.fullmatch(r"[0-9a-f]{8}", v) for v in vals):
+            continue
+        row = {}
+        for f, v in zip(fields, vals, strict=True):
+            u = int(v, 16)
+            if f == "cycles" or f in _INT:
+                row[f] = u - (1 << 32) if u >= 1 << 31 else u
+            else:
+                row[f] = struct.unpack("<f", struct.pack("<I", u))[0]
+        rows.append(row)
+    if not ended or len(rows) != len(segment["samples"]):
+        raise RuntimeError(f"simavr gave {len(rows)} of {len(segment['samples'])} samples:\n"
+                           f"{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+    return rows
+
+
+def campaign_cycles(folder: Path, n_armed: int = 1200, seed: int = CAMPAIGN_SEED) -> dict:
+    """Cycles of the armed steps of :func:`random_campaign`: ``{"worst", "mean",
+    "samples", "worst_at"}`` (``worst_at``: segment and sample of the worst step)."""
+    armed, worst_at = [], (0, 0)
+    for si, seg in enumerate(random_campaign(folder, n_armed, seed)):
+        for k, row in enumerate(run_campaign_segment(folder, seg)):
+            if row["mode"] == 2:  # BALBOT_MODE_ARMED
+                if not armed or row["cycles"] > max(armed):
+                    worst_at = (si, k)
+                armed.append(row["cycles"])
+    if not armed:
+        raise RuntimeError("the random campaign never armed")
+    return {"worst": max(armed), "mean": round(sum(armed) / len(armed)),
+            "samples": len(armed), "worst_at": worst_at}
+
+
+#: the Arduino build is the package's (balbot_cli.firmware.build, the IDE's recipe, LTO
+#: included): the core's folder, the Leonardo's flags (a list), the 32U4's flash and RAM
+ARDUINO_AVR = ide.ARDUINO_AVR
+LEONARDO = list(ide.LEONARDO)
+FLASH_32U4 = ide.FLASH_32U4
+RAM_32U4 = ide.RAM_32U4
+
+
+def build_core(build: Path, core: Path = ARDUINO_AVR) -> Path:
+    """The Arduino core and Wire for the Leonardo as the IDE builds them: the archive
+    ``core.a`` (:func:`balbot_cli.firmware.build.build_core`)."""
+    return ide.build_core(build, core)
+
+
+def build_arduino_sketch(lib: Path, build: Path, core_archive: Path,
+                         core: Path = ARDUINO_AVR,
+                         defines: tuple[str, ...] = ()) -> ide.Firmware:
+    """``lib`` (an ``--layout arduino`` export) built as the Arduino IDE builds it for a
+    Leonardo against ``core_archive`` (:func:`build_core`):
+    :func:`balbot_cli.firmware.build.build_sketch` (ELF, HEX, image, flash and RAM bytes)."""
+    return ide.build_sketch(lib, build, core_archive, core=core, defines=defines)
 
 
 #: the share of the sample period one step may take at 16 MHz (the rest: the IMU read, the
@@ -519,32 +784,55 @@ def robot_name(folder: Path) -> str:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) < 3 or argv[1] != "bench":
-        print("usage: firmware.py bench DIR [DIR ...]", file=sys.stderr)
+    """``bench DIR [DIR ...] [--random N] [--seed S]``: per exported robot the worst armed step
+    of the scripted benches (:func:`bench`) and of the random campaign
+    (:func:`campaign_cycles`, N armed steps, default 1,200), against :data:`BUDGET_CYCLES`
+    (and 1/8 of the sample period); exit 1 when a step is above."""
+    args = list(argv[2:])
+    n_random, seed = 1200, CAMPAIGN_SEED
+    for opt in ("--random", "--seed"):
+        if opt in args:
+            i = args.index(opt)
+            value = int(args[i + 1])
+            del args[i:i + 2]
+            if opt == "--random":
+                n_random = value
+            else:
+                seed = value
+    if len(argv) < 3 or argv[1] != "bench" or not args or n_random < 1:
+        print("usage: firmware.py bench DIR [DIR ...] [--random N] [--seed S]", file=sys.stderr)
         return 2
-    rows = []
-    for arg in argv[2:]:
+    over = False
+    worst_all = 0
+    lines = []
+    for arg in args:
         folder = Path(arg)
-        target = target_cycles(folder)
-        rows.append((robot_name(folder), "balancing in place", bench(folder, still=True),
-                     target))
-        rows.append((robot_name(folder), "all four set-point ramps live", bench(folder),
-                     target))
-        rows.append((robot_name(folder), "and every command changing at every sample",
-                     bench(folder, joystick=True), target))
-    worst = max(r[2]["worst"] for r in rows)
-    over = [r for r in rows if r[2]["worst"] > r[3]]
-    print(f"cycles per step: {worst} (worst case of every robot and mode; target: 1/8 of each"
-          " robot's sample period; put the worst into [timing] controller_cycles)")
-    for name, mode, r, target in rows:
-        verdict = "ok" if r["worst"] <= target else "OVER"
-        print(f"  {name}, {mode}: worst {r['worst']}, mean {r['mean']} over {r['samples']}"
-              f" armed samples ({r['worst'] / 16000:.3f} ms at 16 MHz) <= {target}:"
-              f" {verdict}")
-    print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step;"
-          " measured bus voltage near nominal)")
+        budget = min(BUDGET_CYCLES, target_cycles(folder))
+        scripted = [("balancing in place", bench(folder, still=True)),
+                    ("all four set-point ramps live", bench(folder)),
+                    ("and every command changing at every sample",
+                     bench(folder, joystick=True))]
+        rnd = campaign_cycles(folder, n_random, seed)
+        s_worst = max(r["worst"] for _, r in scripted)
+        worst = max(s_worst, rnd["worst"])
+        worst_all = max(worst_all, worst)
+        verdict = "ok" if worst <= budget else "OVER"
+        over = over or worst > budget
+        lines.append(f"  {robot_name(folder)}: worst armed step {worst} <= {budget}: {verdict}"
+                     f" ({worst / 16000:.3f} ms at 16 MHz)")
+        lines.append(f"    scripted: worst {s_worst}")
+        for mode, r in scripted:
+            lines.append(f"      {mode}: worst {r['worst']}, mean {r['mean']} over"
+                         f" {r['samples']} armed samples")
+        lines.append(f"    random plausible inputs (seed {seed}): worst {rnd['worst']}, mean"
+                     f" {rnd['mean']} over {rnd['samples']} armed samples (worst at segment"
+                     f" {rnd['worst_at'][0]}, sample {rnd['worst_at'][1]})")
+    print(f"cycles per armed step: {worst_all} (worst of every robot, scripted and random;"
+          f" budget {BUDGET_CYCLES} cycles at 16 MHz; put the worst into [timing]"
+          " controller_cycles)")
+    print("\n".join(lines))
+    print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step)")
     return 1 if over else 0
-
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv))

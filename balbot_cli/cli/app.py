@@ -27,6 +27,7 @@ from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
 from .commands.filter import filter_cmd as _filter_cmd
+from .commands.log import log_cmd as _log_cmd
 from .commands.model import model_cmd as _model_cmd
 from .commands.report import report_cmd as _report_cmd
 from .commands.robust import robust_cmd as _robust_cmd
@@ -117,6 +118,7 @@ app.command("verify")(_verify_cmd)
 app.command("robust")(_robust_cmd)
 app.command("compare")(_compare_cmd)
 app.command("sweep")(_sweep_cmd)
+app.command("log")(_log_cmd)
 
 
 # --------------------------------------------------------------------------- entry point

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from ..design.loop import Verdict
     from ..design.stages import DesignOptions, DesignResult
     from ..estimate.stage import FilterOptions, FilterResult
-    from ..robot.params import ParamsFile
+    from ..robot.params import ParamsFile, Robot
 
 __all__ = ["ExportBundle", "export_bundle", "build_export"]
 
@@ -160,6 +160,9 @@ class ExportBundle:
     filter_warnings: tuple[str, ...] = ()
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
     design_sha256: str = ""
+    #: the parameter file's robot (the IMU chip and the battery sense of the sketch's
+    #: files); covered by ``params_sha256``, so not by the design hash
+    robot: Robot | None = field(default=None, compare=False, repr=False)
 
     @property
     def vel_gain(self) -> float:
@@ -186,8 +189,9 @@ class ExportBundle:
 def design_hash(bundle: ExportBundle) -> str:
     """SHA-256 over every field of ``bundle`` but the hash itself (canonical JSON, floats
     in ``repr`` precision); no timestamp, so the same design gives the same hash."""
-    d = dataclasses.asdict(bundle)
+    d = dataclasses.asdict(dataclasses.replace(bundle, robot=None))
     d.pop("design_sha256", None)
+    d.pop("robot", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -292,6 +296,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         latency=float(verdict.latency),
         filter_warnings=tuple(f.warnings),
         firmware=firmware_config(design_result, cfg),
+        robot=robot,
     )
     _check_finite(bundle)
     return dataclasses.replace(bundle, design_sha256=design_hash(bundle))

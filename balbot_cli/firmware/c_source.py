@@ -43,21 +43,31 @@ from collections.abc import Sequence
 from fractions import Fraction
 from importlib import resources
 from string import Template
+from typing import TYPE_CHECKING
 
 from ..errors import ExportError, OptionError
 from .bundle import ExportBundle
 from .controller import Q_BITS, SetpointScales, tilt_constants
 
+if TYPE_CHECKING:
+    from ..robot.params import Robot
+    from .imu_chips import ImuChipConfig
+
 __all__ = [
-    "GAINS_HEADER", "CONTROLLER_HEADER", "CONTROLLER_SOURCE", "ABI_VERSION", "TEMPLATES",
-    "CONTROLLER_BANNER", "TemplateError", "template_text", "template_placeholders",
-    "fill_template", "render_template",
-    "generate_header", "generate_controller", "c_float", "c_comment_text", "c_string_literal",
+    "GAINS_HEADER", "CONTROLLER_HEADER", "CONTROLLER_SOURCE", "IMU_HEADER", "TELEMETRY_HEADER",
+    "ABI_VERSION",
+    "TEMPLATES", "CONTROLLER_BANNER", "TemplateError", "template_text", "template_placeholders",
+    "fill_template", "render_template", "generate_header", "generate_controller",
+    "generate_imu_header", "robot_of", "c_float", "c_comment_text", "c_string_literal",
 ]
 
 GAINS_HEADER = "balbot_gains.h"
 CONTROLLER_HEADER = "balbot_controller.h"
 CONTROLLER_SOURCE = "balbot_controller.c"
+#: the sketch's IMU driver (:func:`generate_imu_header`), next to the sketch
+IMU_HEADER = "balbot_imu.h"
+#: the sketch's telemetry frames (no placeholders; :mod:`.telemetry` decodes them)
+TELEMETRY_HEADER = "balbot_telemetry.h"
 
 #: bumped whenever the gains header and the controller sources stop fitting each other
 ABI_VERSION = 3
@@ -67,7 +77,8 @@ CONTROLLER_BANNER = "controller_banner.inc"
 
 #: every file in ``templates/``: this module's and :mod:`.layout`'s
 TEMPLATES = (GAINS_HEADER, CONTROLLER_BANNER, CONTROLLER_HEADER, CONTROLLER_SOURCE,
-             "Balance.ino", "library.properties", "platformio.ini")
+             IMU_HEADER, TELEMETRY_HEADER, "Balance.ino", "library.properties",
+             "platformio.ini")
 
 
 # --------------------------------------------------------------------------- templates
@@ -442,6 +453,40 @@ def _emit_imu(b: ExportBundle) -> str:
     return "\n".join(lines)
 
 
+def _emit_battery(robot: Robot | None) -> str:
+    """``BALBOT_VBUS_*`` from ``[battery] sense, divider, cutoff`` (``robot`` ``None``: the
+    bundle's parameter file is not known, nothing measured)."""
+    battery = None if robot is None else robot.battery_
+    head = ("/* battery sense ([battery] sense, divider, cutoff): the sketch reads the pin with"
+            "\n   the 10-bit ADC at the 5 V reference, v_bus = V_pin BALBOT_VBUS_DIVIDER; below"
+            "\n   BALBOT_VBUS_CUTOFF the motors stop */")
+    if battery is None or battery.sense is None:
+        why = ("the parameter file of this export is not known" if robot is None else
+               "[battery] sense is not given")
+        return "\n".join([
+            head,
+            f"/* BALBOT_VBUS_PIN: not defined, the battery is not measured ({why}) */",
+            _define("BALBOT_VBUS_DIVIDER", "0.0f", "0: not measured"),
+            _define("BALBOT_VBUS_CUTOFF", "0.0f", "0: no low-battery cut-off"),
+        ])
+    assert battery.divider is not None
+    return "\n".join([
+        head,
+        _define("BALBOT_VBUS_PIN", battery.sense, "[battery] sense: analog pin of the divider"),
+        _define("BALBOT_VBUS_DIVIDER", c_float(battery.divider),
+                "[battery] divider: V_battery / V_pin"),
+        _define("BALBOT_VBUS_CUTOFF", c_float(battery.cutoff or 0.0),
+                "[battery] cutoff [V]" if battery.cutoff is not None
+                else "0: no low-battery cut-off ([battery] cutoff not given)"),
+    ])
+
+
+def robot_of(bundle: ExportBundle, robot: Robot | None = None) -> Robot | None:
+    """``robot``, else the robot of the parameter file the bundle was made from (the
+    bundle carries it), else ``None``."""
+    return robot if robot is not None else bundle.robot
+
+
 def _emit_yaw(b: ExportBundle) -> str:
     return "\n".join([
         _const("BALBOT_YAW_KP", b.yaw_kp, "yaw PI proportional gain [V/rad]"),
@@ -570,10 +615,13 @@ def _emit_firmware(b: ExportBundle) -> str:
     ])
 
 
-def generate_header(bundle: ExportBundle, prefix: str = "balbot") -> str:
+def generate_header(bundle: ExportBundle, prefix: str = "balbot", *,
+                    robot: Robot | None = None) -> str:
     """The gains header ``balbot_gains.h`` (C99 and C++; includes only ``<stdint.h>``).
 
-    Deterministic: the same bundle gives byte-identical text (no timestamps).
+    Deterministic: the same bundle gives byte-identical text (no timestamps).  The battery
+    sense (``BALBOT_VBUS_*``) comes from ``robot``, by default the robot of the bundle's
+    parameter file (:func:`robot_of`).
 
     Raises
     ------
@@ -590,8 +638,49 @@ def generate_header(bundle: ExportBundle, prefix: str = "balbot") -> str:
         kinematics=_emit_kinematics(bundle),
         imu=_emit_imu(bundle),
         actuator=_emit_actuator(bundle),
+        battery=_emit_battery(robot_of(bundle, robot)),
         yaw=_emit_yaw(bundle),
         firmware=_emit_firmware(bundle),
+    ), prefix)
+
+
+# --------------------------------------------------------------------------- IMU driver
+def generate_imu_header(cfg: ImuChipConfig, bundle: ExportBundle,
+                        prefix: str = "balbot") -> str:
+    """The sketch's IMU driver ``balbot_imu.h`` for the chip ``cfg``
+    (:func:`balbot_cli.firmware.imu_chips.chip_config`); C++ with Arduino's Wire."""
+    if not isinstance(bundle, ExportBundle):
+        raise ExportError(f"bundle: expected an ExportBundle, got {type(bundle).__name__}")
+    width = max(len(n.split(":")[0]) for n in cfg.write_notes)
+
+    def hx(v: int) -> str:
+        return f"0x{v:02X}"
+
+    notes = []
+    rows = []
+    for (reg, value), note in zip(cfg.writes, cfg.write_notes, strict=True):
+        name, _, what = note.partition(": ")
+        notes.append(f" *   {name:<{width}} ({hx(reg)}) = {hx(value)}: {what}\n")
+        rows.append(f"        {{{hx(reg)}, {hx(value)}}}, /* {name} */")
+    if cfg.big_endian:
+        layout = "accelerometer x, y, z, temperature, gyro x, y, z; high byte first"
+    else:
+        layout = "gyro x, y, z, then accelerometer x, y, z; low byte first"
+    acc_u, gyro_u = cfg.sensitivity_units.split(", ")
+    return apply_prefix(render_template(
+        IMU_HEADER, title=cfg.title, version=c_comment_text(bundle.tool_version),
+        robot=c_comment_text(bundle.robot_name), datasheet=c_comment_text(cfg.datasheet),
+        chip=cfg.name, address=hx(cfg.address), whoami_reg=hx(cfg.whoami_reg),
+        whoami=hx(cfg.whoami), writes_comment="".join(notes), data_len=str(cfg.data_len),
+        data_reg=hx(cfg.data_reg), layout=layout, acc_fs=format(cfg.acc_full_scale_g, "g"),
+        acc_sens=f"{cfg.acc_sensitivity:g} {acc_u}",
+        gyro_fs=format(cfg.gyro_full_scale_dps, "g"),
+        gyro_sens=f"{cfg.gyro_sensitivity:g} {gyro_u}", odr=format(cfg.odr_hz, ".6g"),
+        acc_lsb=c_float(cfg.acc_lsb), gyro_lsb=c_float(cfg.gyro_lsb),
+        byte_order="high byte first" if cfg.big_endian else "low byte first",
+        hi="0" if cfg.big_endian else "1", lo="1" if cfg.big_endian else "0",
+        n_writes=str(len(cfg.writes)), writes="\n".join(rows),
+        acc_offset=str(cfg.acc_offset), gyro_offset=str(cfg.gyro_offset),
     ), prefix)
 
 

@@ -692,6 +692,12 @@ class Controller:
         self.yaw_q = _IntSetpoint(self.yawp.i)
         self.slot = 0
 
+    def arm_now(self, meas: Measurements) -> None:
+        """ARMED at once, as the arming sequence ends: integrators at 0 and (with the
+        firmware's ``capture_reference``) the set-point origins at this sample's counts."""
+        self.mode = MODE_ARMED
+        self._arm(meas)
+
     # ------------------------------------------------------------------ step
     def step(self, meas: Measurements, x_ref: float = 0.0, *, v_cmd: float = 0.0,
              psi_cmd: float = 0.0, yaw_rate_cmd: float = 0.0, v_bus: float | None = None,

@@ -71,6 +71,8 @@ __all__ = [
     "DEFAULT_PARAMS_NAME",
     "json_schema",
     "unit_of",
+    "IMU_CHIPS",
+    "ImuChipSpec",
 ]
 
 
@@ -435,18 +437,64 @@ class Friction(_Table):
         description="rolling viscous friction per wheel B_w [N*m*s/rad]")
 
 
+#: the ATmega32U4's analog inputs by their Arduino names (``[battery] sense``)
+ANALOG_PINS = tuple(f"A{i}" for i in range(12))
+#: the ADC reference of the exported sketch's battery reading (AVcc on a 5 V board) [V]
+ADC_REFERENCE = 5.0
+#: the battery voltage the divider must stand: ``[battery] voltage`` times this (a charged
+#: pack is above its nominal voltage: 4.2 / 3.7 V per LiPo cell, 1.4 / 1.2 V per NiMH cell)
+CHARGED_FACTOR = 1.2
+
+
 class Battery(_Table):
-    """The supply of the H-bridge; ``voltage_limit`` caps the command below it."""
+    """The supply of the H-bridge; ``voltage_limit`` caps the command below it.
+
+    ``sense`` and ``divider``: the board measures the battery on that analog pin through a
+    divider of ratio ``V_battery / V_pin`` (the Balboa 32U4: A1, 3); without them the
+    firmware does not measure it.  ``cutoff``: below it the firmware stops (needs both).
+    """
 
     voltage: Q("voltage", gt=0)
     voltage_limit: Q("voltage", gt=0) | None = Field(
         None, description="largest commanded voltage (firmware cap) [V]; default: voltage")
+    sense: Literal[ANALOG_PINS] | None = Field(  # type: ignore[valid-type]
+        None, description="analog pin of the board's battery divider, as Arduino names it"
+        " (A0..A11 on the ATmega32U4); absent: the battery is not measured")
+    divider: Q("dimensionless", gt=1) | None = Field(
+        None, description="ratio V_battery / V_pin of that divider (3 on the Balboa 32U4);"
+        " the pin must stay below the 5 V ADC reference at 1.2 x voltage")
+    cutoff: Q("voltage", gt=0) | None = Field(
+        None, description="low-battery cut-off [V]: below it the firmware stops the motors"
+        " (needs sense and divider)")
 
     @model_validator(mode="after")
     def _limit(self) -> Battery:
         if self.voltage_limit is not None and self.voltage_limit > self.voltage:
             raise KeyedError("voltage_limit", f"must be at most battery.voltage"
                              f" ({self.voltage:g} V), got {self.voltage_limit:g} V")
+        return self
+
+    @model_validator(mode="after")
+    def _sense(self) -> Battery:
+        if (self.sense is None) != (self.divider is None):
+            missing = "divider" if self.divider is None else "sense"
+            raise KeyedError(missing, "missing: battery.sense (the analog pin) and"
+                             " battery.divider (V_battery / V_pin) go together")
+        if self.cutoff is not None:
+            if self.sense is None:
+                raise KeyedError("cutoff", "needs battery.sense and battery.divider (the"
+                                 " firmware cuts off on the measured voltage)")
+            if self.cutoff >= self.voltage:
+                raise KeyedError("cutoff", f"must be below battery.voltage ({self.voltage:g}"
+                                 f" V), got {self.cutoff:g} V")
+        if self.divider is not None:
+            pin = CHARGED_FACTOR * self.voltage / self.divider
+            if pin > ADC_REFERENCE:
+                raise KeyedError(
+                    "divider", f"battery.voltage {self.voltage:g} V x {CHARGED_FACTOR:g} /"
+                    f" battery.divider {self.divider:g} puts {pin:.4g} V on pin {self.sense},"
+                    f" above the {ADC_REFERENCE:g} V ADC reference: the divider must be at"
+                    f" least {CHARGED_FACTOR * self.voltage / ADC_REFERENCE:.4g}")
         return self
 
     @property
@@ -500,6 +548,70 @@ class Gyroscope(_Table):
 AXIS_NAMES = ("x", "-x", "y", "-y", "z", "-z")
 
 
+# --------------------------------------------------------------------------- IMU chips
+@dataclass(frozen=True)
+class ImuChipSpec:
+    """What a parameter file may say about one IMU chip (its datasheet's choices).
+
+    The registers that set them up are in :mod:`balbot_cli.firmware.imu_chips`.
+    """
+
+    title: str                        #: maker and part, for messages
+    datasheet: str
+    addresses: tuple[int, ...]        #: the 7-bit I2C addresses the chip can answer at
+    default_address: int
+    accel_g: tuple[float, ...]        #: accelerometer full scales [g0], +-
+    gyro_dps: tuple[float, ...]       #: gyroscope full scales [deg/s], +-
+    rates_hz: tuple[float, ...]       #: output data rates [Hz]
+    rates_text: str                   #: the rates as a message lists them
+    default_rate_hz: float            #: without [imu] output_rate
+
+
+#: MPU-6050 DLPF_CFG 0..6 (register CONFIG 0x1A; RM-MPU-6000A-00 rev 4.2, section 4.3):
+#: (accelerometer bandwidth [Hz], delay [ms], gyroscope bandwidth [Hz], delay [ms]).  With
+#: DLPF_CFG 0 the gyro outputs at 8 kHz, the accelerometer at 1 kHz: not used here.
+MPU6050_DLPF = ((260.0, 0.0, 256.0, 0.98), (184.0, 2.0, 188.0, 1.9), (94.0, 3.0, 98.0, 2.8),
+                (44.0, 4.9, 42.0, 4.8), (21.0, 8.5, 20.0, 8.3), (10.0, 13.8, 10.0, 13.4),
+                (5.0, 19.0, 5.0, 18.6))
+_LSM6_RATES = (12.5, 26.0, 52.0, 104.0, 208.0, 416.0, 833.0, 1660.0, 3330.0, 6660.0)
+
+#: ``[imu] chip``: LSM6DS33 (DocID027170), LSM6DSO (DS12140), MPU-6050 (RM-MPU-6000A-00
+#: rev 4.2 and PS-MPU-6000A-00 rev 3.4).  The LSM6DS33's gyro runs at most 1.66 kHz (ODR_G
+#: 1000): one output_rate sets both sensors, so its accepted rates stop there.
+IMU_CHIPS: dict[str, ImuChipSpec] = {
+    "lsm6ds33": ImuChipSpec(
+        "ST LSM6DS33", "ST LSM6DS33 datasheet DocID027170", (0x6A, 0x6B), 0x6B,
+        (2.0, 4.0, 8.0, 16.0), (125.0, 245.0, 500.0, 1000.0, 2000.0), _LSM6_RATES[:8],
+        "12.5, 26, 52, 104, 208, 416, 833 or 1660 Hz (ODR_XL, ODR_G)", 208.0),
+    "lsm6dso": ImuChipSpec(
+        "ST LSM6DSO", "ST LSM6DSO datasheet DS12140", (0x6A, 0x6B), 0x6B,
+        (2.0, 4.0, 8.0, 16.0), (125.0, 250.0, 500.0, 1000.0, 2000.0), _LSM6_RATES,
+        "12.5, 26, 52, 104, 208, 416, 833, 1660, 3330 or 6660 Hz (ODR_XL, ODR_G)", 208.0),
+    "mpu6050": ImuChipSpec(
+        "InvenSense MPU-6050", "InvenSense MPU-6000/6050 register map RM-MPU-6000A-00"
+        " rev 4.2", (0x68, 0x69), 0x68, (2.0, 4.0, 8.0, 16.0),
+        (250.0, 500.0, 1000.0, 2000.0), tuple(1000.0 / (1 + d) for d in range(256)),
+        "1 kHz / (1 + SMPLRT_DIV), SMPLRT_DIV 0..255 (1000, 500, 333.333, 250, 200, ...,"
+        " 3.90625 Hz)", 1000.0),
+}
+IMU_CHIP_NAMES = tuple(IMU_CHIPS)
+#: standard gravity: the datasheets' g (full scales and sensitivities) [m/s^2]
+G0 = 9.80665
+
+
+def matching(value: float, accepted: tuple[float, ...], rtol: float = 1e-4) -> int | None:
+    """Index of the entry of ``accepted`` within ``rtol`` of ``value`` (``None``: none)."""
+    for i, a in enumerate(accepted):
+        if abs(value - a) <= rtol * abs(a):
+            return i
+    return None
+
+
+def _choices(values: tuple[float, ...]) -> str:
+    text = [format(v, "g") for v in values]
+    return ", ".join(text[:-1]) + " or " + text[-1]
+
+
 class Imu(_Table):
     """The IMU as it sits on the robot.
 
@@ -521,6 +633,74 @@ class Imu(_Table):
     filter_delay: Q("time", ge=0) | None = Field(
         None, description="group delay of the IMU's own low-pass filter [s] (datasheet;"
         " part of [timing]'s latency)")
+    chip: Literal[IMU_CHIP_NAMES] | None = Field(  # type: ignore[valid-type]
+        None, description="the IMU chip: lsm6ds33, lsm6dso or mpu6050 (the exported"
+        " sketch's driver; needed by the arduino and platformio layouts); with a chip the"
+        " full scales, bits and output_rate must be settings it has")
+    address: Int | None = Field(
+        None, json_schema_extra={"enum": [0x68, 0x69, 0x6A, 0x6B]},
+        description="7-bit I2C address of the chip; default LSM6DS33/LSM6DSO 0x6B (SA0"
+        " high; 0x6A with SA0 low), MPU-6050 0x68 (AD0 low; 0x69 with AD0 high)")
+
+    @model_validator(mode="after")
+    def _chip(self) -> Imu:
+        if self.chip is None:
+            if self.address is not None:
+                raise KeyedError("address", "needs imu.chip (one of "
+                                 + ", ".join(repr(c) for c in IMU_CHIP_NAMES) + ")")
+            return self
+        spec = IMU_CHIPS[self.chip]
+        if self.address is not None and self.address not in spec.addresses:
+            raise KeyedError("address", f"the {spec.title} answers at "
+                             + " or ".join(f"0x{a:02X}" for a in spec.addresses)
+                             + f", got {self.address:#04x} ({self.address})")
+        acc, gyr = self.accelerometer, self.gyroscope
+        for key, sensor in (("accelerometer", acc), ("gyroscope", gyr)):
+            if sensor.bits != 16:
+                raise KeyedError(f"{key}.bits", f"the {spec.title} outputs 16-bit codes:"
+                                 f" must be 16 (got {sensor.bits})")
+        g = acc.full_scale / G0
+        if matching(g, spec.accel_g, 1e-6) is None:
+            raise KeyedError("accelerometer.full_scale", f"the {spec.title} measures"
+                             f" +-{_choices(spec.accel_g)} g0 (\"8 g0\"), got {g:.6g} g0")
+        dps = math.degrees(gyr.full_scale)
+        if matching(dps, spec.gyro_dps, 1e-6) is None:
+            raise KeyedError("gyroscope.full_scale", f"the {spec.title} measures"
+                             f" +-{_choices(spec.gyro_dps)} deg/s (\"1000 deg/s\"), got"
+                             f" {dps:.6g} deg/s")
+        if self.output_rate is not None and matching(self.output_rate, spec.rates_hz) is None:
+            raise KeyedError("output_rate", f"the {spec.title} outputs at {spec.rates_text},"
+                             f" got {self.output_rate:.6g} Hz")
+        if self.chip == "mpu6050":
+            _ = self.dlpf_cfg  # refuses a bandwidth that is not in the table
+        return self
+
+    @property
+    def dlpf_cfg(self) -> int:
+        """The MPU-6050's DLPF_CFG (1..6) for ``accelerometer.bandwidth`` (:data:`MPU6050_DLPF`);
+        :class:`KeyedError` for a bandwidth not in the table, or a gyroscope bandwidth that
+        is not the one that DLPF_CFG gives."""
+        accel = tuple(row[0] for row in MPU6050_DLPF[1:])
+        cfg = matching(self.accelerometer.bandwidth, accel, 1e-6)
+        if cfg is None:
+            raise KeyedError("accelerometer.bandwidth", "the MPU-6050's low-pass (DLPF_CFG"
+                             f" 1..6) has {_choices(accel)} Hz, got"
+                             f" {self.accelerometer.bandwidth:.6g} Hz (260 Hz, DLPF_CFG 0,"
+                             " runs the gyro at 8 kHz: not supported)")
+        cfg += 1
+        gyro = MPU6050_DLPF[cfg][2]
+        if matching(self.gyroscope.bandwidth, (gyro,), 1e-6) is None:
+            raise KeyedError("gyroscope.bandwidth", f"the MPU-6050's DLPF_CFG {cfg} (accelerometer"
+                             f" {MPU6050_DLPF[cfg][0]:g} Hz) gives the gyro {gyro:g} Hz, got"
+                             f" {self.gyroscope.bandwidth:.6g} Hz")
+        return cfg
+
+    @property
+    def i2c_address(self) -> int | None:
+        """``address``, or the chip's default address; ``None`` without a chip."""
+        if self.chip is None:
+            return None
+        return self.address if self.address is not None else IMU_CHIPS[self.chip].default_address
 
     @model_validator(mode="after")
     def _rotation(self) -> Imu:
@@ -933,8 +1113,9 @@ def params_from_cache(blob: bytes, data: bytes, *, source: str) -> ParamsFile | 
         return None
     for message in plausibility(robot):
         warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
-    return ParamsFile(robot=robot, source=source, sha256=hashlib.sha256(data).hexdigest(),
-                      text=data.decode("utf-8"))
+    return (ParamsFile(robot=robot, source=source,
+                                sha256=hashlib.sha256(data).hexdigest(),
+                                text=data.decode("utf-8")))
 
 
 def _model_unpickler():
@@ -979,8 +1160,8 @@ def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:
         raise ParameterError(f"{source}: {key}: {message}", key=key, source=source) from None
     for message in plausibility(robot):
         warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
-    return ParamsFile(robot=robot, source=source,
-                      sha256=hashlib.sha256(data).hexdigest(), text=text)
+    return (ParamsFile(robot=robot, source=source,
+                                sha256=hashlib.sha256(data).hexdigest(), text=text))
 
 
 def json_schema() -> dict:

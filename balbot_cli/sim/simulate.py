@@ -224,6 +224,21 @@ class SimOptions:
         docstring, step 3), finite and >= 0, at most 10 sample periods (checked by
         :func:`resolve_latency` where ``Ts`` is known); ``None``: the robot's
         (:attr:`balbot_cli.robot.params.Robot.latency`, 0 without a ``[timing]`` table).
+    imu_delay : float
+        The IMU's reading at ``t_k`` is the state at ``t_k - imu_delay`` [s] (its data age
+        and filter delay: ``0.5 / [imu] output_rate + [imu] filter_delay``) while the
+        encoders are read at ``t_k``; ``latency`` is then the time from the sampling instant
+        to the duty (the bus and the controller).  0 (default): every sensor at ``t_k``,
+        the whole ``[timing]`` latency on the duty (conservative for the encoders).  At most
+        one sample period.
+    held : bool
+        The robot was held still until ``t = 0`` and is let go then: the first sample
+        reads it at rest (no accelerations in the accelerometer's specific force) and the
+        tilt filter starts at the noise-free reading at rest (it has averaged the held
+        robot while arming) and the set-point origins at its encoder counts, as the
+        firmware arms a robot held at ``theta0`` (``balbot verify --engine simavr``).
+        Default: the robot is free from ``t = 0`` and the first reading already has its
+        falling accelerations in it (the estimator then starts off the true tilt).
     """
 
     theta0: float = math.radians(5.0)
@@ -244,6 +259,8 @@ class SimOptions:
     yaw_disturbance: float = 0.0
     psi0: float = 0.0
     latency: float | None = None
+    held: bool = False
+    imu_delay: float = 0.0
 
     @property
     def yaw_active(self) -> bool:
@@ -276,7 +293,7 @@ class SimOptions:
         _finite("--gyro-bias", self.gyro_bias, "a rate in rad/s")
         _finite("--gyro-drift", self.gyro_drift, "a rate change in rad/s^2")
         for name, flag in (("--delay", self.delay), ("--ideal-sensors", self.ideal_sensors),
-                           ("quantize_pwm", self.quantize_pwm)):
+                           ("quantize_pwm", self.quantize_pwm), ("held", self.held)):
             if not isinstance(flag, bool):
                 raise OptionError(name, f"expected true or false, got {flag!r}")
         if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) \
@@ -296,6 +313,9 @@ class SimOptions:
         if self.plant_model not in ("nonlinear", "linear"):
             raise OptionError("plant_model", f"I don't know the plant model {self.plant_model!r};"
                               " I know: 'nonlinear', 'linear'")
+        dly = _finite("imu_delay", self.imu_delay, "a time >= 0 in s")
+        if dly < 0.0:
+            raise OptionError("imu_delay", f"expected a time >= 0 s, got {dly:g} s")
         if self.latency is not None:
             lat = _finite("--latency", self.latency, "a time >= 0 in s")
             if lat < 0.0:
@@ -558,15 +578,27 @@ class SensorModel:
 
 
 def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
-    """The sensors of ``robot``: noise rms ``noise_density * sqrt(bandwidth)`` per sample."""
+    """The sensors of ``robot``: noise rms ``noise_density * sqrt(bandwidth)`` per sample.
+
+    The quantization step is the chip's datasheet sensitivity when ``[imu] chip`` is given
+    (:func:`balbot_cli.firmware.imu_chips.chip_config`, the float32 LSB the exported sketch
+    multiplies by: 35 mdps on the LSM6DS33 at +-1000 dps), else ``2 full_scale / 2^bits``.
+    """
     acc, gyr = robot.imu.accelerometer, robot.imu.gyroscope
+    acc_lsb = 2.0 * acc.full_scale / 2 ** acc.bits
+    gyro_lsb = 2.0 * gyr.full_scale / 2 ** gyr.bits
+    if robot.imu.chip is not None:
+        from ..firmware.imu_chips import chip_config
+
+        chip = chip_config(robot.imu)
+        acc_lsb, gyro_lsb = chip.acc_lsb, chip.gyro_lsb
     return SensorModel(
         imu_x=float(robot.imu.position[0]), imu_z=float(robot.imu.position[2]),
         g=plant.g, r=plant.r,
         acc_sigma=acc.noise_density * math.sqrt(acc.bandwidth),
-        acc_lsb=2.0 * acc.full_scale / 2 ** acc.bits, acc_bits=acc.bits,
+        acc_lsb=acc_lsb, acc_bits=acc.bits,
         gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth),
-        gyro_lsb=2.0 * gyr.full_scale / 2 ** gyr.bits, gyro_bits=gyr.bits,
+        gyro_lsb=gyro_lsb, gyro_bits=gyr.bits,
         counts_per_rad=plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi),
         mounting=robot.imu.mounting, track=plant.w,
     )
@@ -812,7 +844,7 @@ class _Run:
         self.ud_app = np.zeros(n)
 
     def sample(self, k: int, x: tuple, gdd: float, tdd: float, psi: float = 0.0,
-               psi_dot: float = 0.0) -> float | None:
+               psi_dot: float = 0.0, imu: tuple | None = None) -> float | None:
         """Record sample ``k`` at state ``x`` and heading ``psi``; return the plant input
         over ``[t_k + delta, t_{k+1})`` (``None``: the run fell, stop); the input over
         ``[t_k, t_k + delta)`` is left in ``u_early``, the yaw inputs in ``ud_early`` and
@@ -833,13 +865,29 @@ class _Run:
             self.fell_at = t
             return None
         o = self.opts
-        meas = measure(self.sm, x, gdd, tdd, t, None if self.noise is None else self.noise[k],
-                       gyro_bias=o.gyro_bias, gyro_drift=o.gyro_drift, psi=psi)
+        if k == 0 and o.held:
+            gdd = tdd = 0.0  # let go at t = 0: read at rest
+        z = None if self.noise is None else self.noise[k]
+        meas = measure(self.sm, x, gdd, tdd, t, z, gyro_bias=o.gyro_bias,
+                       gyro_drift=o.gyro_drift, psi=psi)
+        if imu is not None:  # the IMU's part from its own (older) instant (imu_delay)
+            xi, gi, ti, t_imu = imu
+            mi = measure(self.sm, xi, gi, ti, t_imu, z, gyro_bias=o.gyro_bias,
+                         gyro_drift=o.gyro_drift, psi=psi)
+            meas = Measurements(meas.enc_left, meas.enc_right, mi.acc, mi.gyro)
         if k == 0:
-            self.ctrl.reset(self.ctrl.estimator.accel_tilt(meas))
-            # armed from the start (module docstring): reset() leaves the integrators and
-            # the set-point origins at 0, what arming at encoder zero leaves
-            self.ctrl.mode = MODE_ARMED
+            # held: the filter has averaged the robot at rest while arming (the noise-free
+            # reading); free: it starts at this sample's accelerometer tilt
+            start = meas if not o.held else measure(self.sm, x, 0.0, 0.0, t, None,
+                                                   gyro_bias=o.gyro_bias, psi=psi)
+            self.ctrl.reset(self.ctrl.estimator.accel_tilt(start))
+            if o.held:
+                # armed as the firmware arms a held robot: origins at these counts
+                self.ctrl.arm_now(meas)
+            else:
+                # armed from the start (module docstring): reset() leaves the integrators
+                # and the set-point origins at 0, what arming at encoder zero leaves
+                self.ctrl.mode = MODE_ARMED
         x_ref = self.x_ref if o.setpoint_rate == math.inf else ramp_at(
             k, self.x_ref, o.setpoint_rate, self.ts)
         out = self.ctrl.step(meas, x_ref, psi_cmd=self.psi_ref)
@@ -954,6 +1002,8 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
     x = (0.0, float(opts.theta0), 0.0, 0.0)
     psi, psi_dot = float(opts.psi0), 0.0
     u = 0.0
+    if opts.imu_delay > 0.0:
+        return _simulate_imu_delayed(cfg, plant, robot, opts, run, dyn, x, n, ts, delta, yaw)
     if delta == 0.0:
         yaw_zoh = _yaw_zoh(robot, plant, opts, ts, yaw)
         for k in range(n):
@@ -980,6 +1030,62 @@ def simulate(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
         if zoh1 is not None and zoh2 is not None:
             for (f, e, g1, g2), ud in ((zoh1, run.ud_early), (zoh2, run.ud_hold)):
                 psi, psi_dot = psi + f * psi_dot + g1 * ud, e * psi_dot + g2 * ud
+    return run.result(cfg, plant)
+
+
+def _simulate_imu_delayed(cfg: ControllerConfig, plant: PlantParams, robot: Robot,
+                          opts: SimOptions, run: _Run, dyn: PlantDynamics, x: tuple, n: int,
+                          ts: float, delta: float, yaw) -> SimResult:
+    """:func:`simulate` with the IMU read ``opts.imu_delay`` before each sampling instant:
+    the plant stepped one RK4 substep at a time, its states kept over the last period and
+    interpolated linearly at ``t_k - imu_delay`` (before ``t = 0``: the start, at rest)."""
+    tau = float(opts.imu_delay)
+    if tau > ts * (1.0 + 1e-9):
+        raise OptionError("imu_delay", f"expected at most one sample period ({ts:g} s), got"
+                          f" {tau:g} s")
+    (h1, n1), (h2, n2) = substep_split(ts, delta, opts.substeps) if delta > 0.0 else (
+        (0.0, 0), (ts / opts.substeps, opts.substeps))
+    zoh1 = _yaw_zoh(robot, plant, opts, delta, yaw) if delta > 0.0 else None
+    zoh2 = _yaw_zoh(robot, plant, opts, ts - delta, yaw)
+    psi, psi_dot = float(opts.psi0), 0.0
+    u = 0.0
+    x0 = x
+    hist: list[tuple[float, tuple, float, float]] = [(0.0, x, 0.0, 0.0)]
+
+    def at(t: float) -> tuple:
+        if t <= 0.0:
+            return x0, 0.0, 0.0, t
+        for i in range(len(hist) - 1, 0, -1):
+            t0, xa, ga, ta = hist[i - 1]
+            t1, xb, gb, tb = hist[i]
+            if t0 <= t <= t1:
+                w = (t - t0) / (t1 - t0)
+                return (tuple(p + w * (q - p) for p, q in zip(xa, xb, strict=True)),
+                        ga + w * (gb - ga), ta + w * (tb - ta), t)
+        _, xl, gl, tl = hist[-1]
+        return xl, gl, tl, t
+
+    for k in range(n):
+        t_k = k * ts
+        gdd, tdd = dyn.accel(x[1], x[2], x[3], u, x[0])
+        if hist[-1][0] == t_k:
+            hist[-1] = (t_k, x, gdd, tdd)
+        u = run.sample(k, x, gdd, tdd, psi, psi_dot, imu=at(t_k - tau))
+        if u is None or k == n - 1:
+            break
+        t = t_k
+        for (hh, nn), uu in (((h1, n1), run.u_early), ((h2, n2), u)):
+            for _ in range(nn):
+                x = dyn.rk4(x, uu, hh, 1)
+                t += hh
+                g2, t2 = dyn.accel(x[1], x[2], x[3], uu, x[0])
+                hist.append((t, x, g2, t2))
+        hist = [e for e in hist if e[0] >= t - ts - tau - 1e-12] or hist[-1:]
+        hist[-1] = ((k + 1) * ts, *hist[-1][1:])
+        for zoh, ud in ((zoh1, run.ud_early), (zoh2, run.ud_hold)):
+            if zoh is not None:
+                f, e, g1, g2_ = zoh
+                psi, psi_dot = psi + f * psi_dot + g1 * ud, e * psi_dot + g2_ * ud
     return run.result(cfg, plant)
 
 

@@ -276,8 +276,10 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
     acc_s, gyro_s = data.sensor("accelerometer"), data.sensor("gyro")
     enc = [data.sensor(f"encoder_{s}") for s in mjcf.SIDES]
     imu = robot.imu
-    a_lsb = 2.0 * imu.accelerometer.full_scale / 2 ** imu.accelerometer.bits
-    g_lsb = 2.0 * imu.gyroscope.full_scale / 2 ** imu.gyroscope.bits
+    from .simulate import sensor_model
+
+    sm = sensor_model(robot, plant)  # the chip's sensitivities when [imu] chip names one
+    a_lsb, g_lsb = sm.acc_lsb, sm.gyro_lsb
     cpr = plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi)
     volt_per_duty = 1.0 / cfg.duty_per_volt
     n = int(math.floor(t_end / ts + 1e-9)) + 1

@@ -48,8 +48,8 @@ DirOpt = Annotated[Path, typer.Option(
 LayoutOpt = Annotated[str, typer.Option(
     "--layout", metavar="plain|arduino|platformio", help="plain: the C files and"
     " test_vectors.json; arduino: a library (library.properties, src/,"
-    " examples/Balance/Balance.ino); platformio: a project with leonardo and nucleo_f401re"
-    " environments.")]
+    " examples/Balance/Balance.ino); platformio: a project with a leonardo environment (the"
+    " sketch is for an ATmega32U4 board wired as the Balboa 32U4).")]
 PrefixOpt = Annotated[str, typer.Option(
     "--prefix", metavar="NAME", help="Symbol, macro and file prefix (balbot_step ->"
     " NAME_step, BALBOT_K -> NAME_K); lower-case letters and digits.")]

@@ -1,4 +1,5 @@
-"""`balbot verify`: the controller closed loop on an independent physics engine (MuJoCo)."""
+"""`balbot verify`: the controller closed loop on an independent physics engine (MuJoCo), or
+the flashed firmware itself in simavr against balbot's plant (``--engine simavr``)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    check_output,
     design_options,
     dump_json,
     filter_options,
@@ -31,15 +33,17 @@ from ..common import (
     write_atomic,
 )
 
-ENGINES = ("mujoco",)
+ENGINES = ("mujoco", "simavr")
 SCENARIO_NAMES = ("tilt", "step", "turn")
 
 
 def verify_cmd(
     params: ParamsArg = None,
     engine: Annotated[str, typer.Option(
-        "--engine", help="Physics engine to verify against: mujoco (pip install"
-        " 'balbot[mujoco]').")] = "mujoco",
+        "--engine", help="mujoco: balbot's controller on MuJoCo's 3D robot (pip install"
+        " 'balbot[mujoco]'); simavr: the exported sketch built for the 32U4 board, running"
+        " in simavr against balbot's plant (avr-gcc, the Arduino core, libsimavr: make"
+        " toolchains).")] = "mujoco",
     scenario: Annotated[Optional[list[str]], typer.Option(
         "--scenario", help="tilt, step or turn (repeat for several); default: all three.",
         show_default=False)] = None,
@@ -91,6 +95,12 @@ def verify_cmd(
                           f" {', '.join(ENGINES)}")
     if plot is not None and plot.suffix.lower() != ".svg":
         raise OptionError("--plot", f"expected a file name ending in .svg, got {str(plot)!r}")
+    # --plot never replaces an input (the parameter file, the design), checked before work
+    check_output(plot, {"PARAMS": params, "--design": design})
+    if engine == "simavr":
+        _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
+                       no_integral, design, order, fc, method, as_json, plot)
+        return
     try:
         import mujoco  # noqa: F401
     except ImportError:
@@ -126,4 +136,33 @@ def verify_cmd(
         write_atomic(plot, verify_figure(result), option="--plot")
         typer.echo(f"wrote {plot}", err=True)
     typer.echo(dump_json(verify_to_dict(result)) if as_json else render_verify(result),
+               nl=False)
+
+
+def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
+                   no_integral, design, order, fc, method, as_json, plot) -> None:
+    """``--engine simavr``: the firmware in the loop (one api call, then render)."""
+    from ... import api
+    from ...render.fil import fil_verify_figure, fil_verify_to_dict, render_fil_verify
+
+    names = tuple(dict.fromkeys(scenario)) if scenario else SCENARIO_NAMES
+    for opt, v in (("--theta0", theta0), ("--setpoint", setpoint), ("--turn", turn),
+                   ("--t-end", t_end)):
+        if not math.isfinite(v):
+            raise OptionError(opt, f"expected a finite number, got {v!r}")
+    opts = {"scenarios": names, "theta0": math.radians(theta0), "setpoint": setpoint,
+            "turn": math.radians(turn), "t_end": t_end, "latency": latency_option(latency)}
+
+    def progress(i: int, n: int, name: str) -> None:
+        typer.echo(f"[{i + 1}/{n}] {name}: building and running the firmware in simavr",
+                   err=True)
+
+    result = api.verify_firmware(load_params_arg(params),
+                                 design_opts=design_options(q, qi, r, ts, no_integral),
+                                 filter_opts=filter_options(order, fc, method),
+                                 design_file=design, progress=progress, **opts)
+    if plot is not None:
+        write_atomic(plot, fil_verify_figure(result), option="--plot")
+        typer.echo(f"wrote {plot}", err=True)
+    typer.echo(dump_json(fil_verify_to_dict(result)) if as_json else render_fil_verify(result),
                nl=False)

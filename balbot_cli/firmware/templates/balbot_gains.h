@@ -114,6 +114,8 @@ ${imu}
 
 ${actuator}
 
+${battery}
+
 ${yaw}
 
 ${firmware}

@@ -1,0 +1,138 @@
+"""Firmware in the loop (``balbot verify --engine simavr``): the sketch as the Arduino IDE
+builds it for the 32U4, on simavr's ATmega32U4 against balbot's plant.
+
+Oracles: Pololu's documented encoder rule (Balboa32U4Encoders: each edge adds
+``(last A ^ new B) - (new A ^ last B)``, A = XOR ^ B, positive forward), transcribed here
+independently of the harness and the sketch; balbot's nonlinear simulator run on the same
+robot, design, latency and sensor noise (the issue's tolerances on the lab robot: tilt within
+0.2 deg, position within 2 mm); the datasheet register values of the IMU chips.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from filtests import BALBOA, build, need_toolchain
+
+from balbot_cli import api
+from balbot_cli.firmware.telemetry import InfoFrame, SampleFrame, decode_stream
+from balbot_cli.robot.params import load_params
+from balbot_cli.sim.fil.board import Board
+
+PRESETS = pytest.mark.parametrize("path", [None, BALBOA], ids=["lab", "balboa"])
+#: ATmega32U4 data-space addresses of the encoder pins' input registers (datasheet)
+PINB, PINE, PINF = 0x23, 0x2C, 0x2F
+
+
+def _pololu_step(last: tuple[int, int], new: tuple[int, int]) -> int:
+    """Pololu's Balboa32U4Encoders update for one pin change: (A, B) before and after."""
+    (la, lb), (na, nb) = last, new
+    return (la ^ nb) - (na ^ lb)
+
+
+@pytest.fixture(scope="module")
+def lab_built(tmp_path_factory):
+    need_toolchain()
+    return build(tmp_path_factory.mktemp("fil-lab"), None)
+
+
+def test_forward_edges_count_up_by_pololus_rule(lab_built):
+    """The harness's edges for a wheel turning forward, read back from the pins the firmware
+    reads (left: XOR on PB4, B on PE2; right: XOR on PE6, B on PF0), each count +1 by
+    Pololu's rule, -1 backwards; and the firmware's counters equal Pololu's count."""
+    b = lab_built
+    a_l, a_r = b.symbols["enc_left_count"][0], b.symbols["enc_right_count"][0]
+    with Board(b.harness, b.firmware.image, int(b.robot.imu.address), b.work / "enc") as bd:
+        bd.watch([a_l + i for i in range(4)] + [a_r + i for i in range(4)] + [PINB, PINE, PINF])
+        cycle = 16_000 * 300  # boot (the encoders are set up in setup())
+        rep = bd.run_until(cycle)
+
+        def pins(w):
+            xl, bl = (w[8] >> 4) & 1, (w[9] >> 2) & 1
+            xr, br = (w[9] >> 6) & 1, w[10] & 1
+            return (xl ^ bl, bl), (xr ^ br, br)
+
+        last = pins(rep.watched)
+        pol = [0, 0]
+        steps = [(k, -k) for k in range(1, 41)] + [(40 - k, -40 + k) for k in range(1, 61)]
+        for left, right in steps:
+            bd.set_encoders(left, right)
+            cycle += 16_000
+            rep = bd.run_until(cycle)
+            now = pins(rep.watched)
+            d = [_pololu_step(last[i], now[i]) for i in range(2)]
+            assert d == [1 if left > pol[0] else -1, 1 if right > pol[1] else -1], (left, d)
+            pol = [pol[0] + d[0], pol[1] + d[1]]
+            last = now
+            w = bytes(rep.watched)
+            fw = (int.from_bytes(w[0:4], "little", signed=True),
+                  int.from_bytes(w[4:8], "little", signed=True))
+            assert fw == (pol[0], pol[1]) == (left, right)
+
+
+@PRESETS
+def test_the_flashed_sketch_balances_and_agrees_with_simulate(path, tmp_path):
+    """Tilt, step and turn through the whole firmware (power-up, gyro calibration, arming
+    when upright, balancing), against balbot's simulator with the sensor timing as on the
+    chip (the IMU's reading its data age and filter delay old, the encoders read at the tick).
+    The lab robot well within the issue's 0.2 deg and 2 mm (measured 0.04 deg, 0.15 mm).
+    The Balboa's LSM6DS33 outputs at 208 Hz against the 200 Hz loop: the age of the sample
+    each step reads sweeps 0..4.8 ms every 125 ms, which the simulator's mean age does not
+    model, so it agrees more loosely (measured 0.53 deg, 0.6 mm)."""
+    need_toolchain()
+    params = load_params(path)
+    res = api.verify_firmware(params, t_end=1.5, workdir=tmp_path)
+    ts = res.ts
+    lab = path is None
+    for s in res.scenarios:
+        a = s.agreement
+        assert not s.fil.fell and not s.balbot.fell, s.name
+        assert [st for _, st in s.fil.life] == ["disarmed", "calibrating", "waiting",
+                                                "balancing"], s.fil.life
+        calibrating = s.fil.life[2][0] - s.fil.life[1][0]
+        assert calibrating == pytest.approx(0.5, abs=2 * ts + 2e-3), s.fil.life  # CAL_SAMPLES
+        assert a.samples >= int(1.5 / ts), a.samples
+        theta_tol, pos_tol = (math.radians(0.1), 0.5e-3) if lab else (math.radians(0.75), 1e-3)
+        assert a.theta_max <= theta_tol, (s.name, math.degrees(a.theta_max))
+        assert a.position_max <= pos_tol, (s.name, a.position_max)
+        assert s.overruns == 0 and s.fil.resets == 0
+        # the whole step, tick to duties, within the period (in cycles at 16 MHz)
+        assert s.cycles_max is not None and 0 < s.cycles_max < ts * 16e6 * 0.5, s.cycles_max
+    final = {s.name: s for s in res.scenarios}
+    step, turn = final["step"], final["turn"]
+    assert 0.09 <= max(step.fil.position) <= 0.2  # the 0.1 m command was taken and moved it
+    assert 70.0 <= math.degrees(turn.fil.psi[-1]) <= 100.0  # turning to the 90 deg command
+    assert turn.agreement.psi_max <= math.radians(0.2)
+
+
+def test_telemetry_on_the_simavr_uart(lab_built):
+    """The sketch's frames on USART1 decode with no CRC error and no gap: one sample frame
+    per step with the life-cycle state, the raw IMU codes at the chip's scale and the duties
+    the PWM registers carry; info frames once a second with the scales of the driver."""
+    from balbot_cli.firmware.imu_chips import chip_config
+    from balbot_cli.sim.fil.loop import FilScenario
+
+    b = lab_built
+    run = b.run(FilScenario(theta0=math.radians(3), t_end=1.0), name="tel")
+    frames, stats = decode_stream(run.uart)
+    samples = [f for f in frames if isinstance(f, SampleFrame)]
+    infos = [f for f in frames if isinstance(f, InfoFrame)]
+    assert stats.crc_errors == 0 and stats.seq_gaps == 0 and stats.dropped_bytes == 0, stats
+    chip = chip_config(b.robot.imu)
+    assert len(infos) >= 2
+    assert infos[0].ts_us == round(b.ts * 1e6) and infos[0].pwm_max == 255
+    assert infos[0].acc_lsb == pytest.approx(chip.acc_lsb, rel=1e-7)
+    assert infos[0].gyro_lsb == pytest.approx(chip.gyro_lsb, rel=1e-7)
+    # about one frame a step from the first step on
+    assert abs(len(samples) - run.chip_time / b.ts) <= 3, (len(samples), run.chip_time)
+    assert [s.seq for s in samples] == list(range(samples[0].seq,
+                                                  samples[0].seq + len(samples)))
+    lives = [s.life for s in samples]
+    assert lives[0] == 1 and lives[-1] == 3  # calibrating at first, balancing at the end
+    upright = [s for s in samples if s.life == 1]
+    g = [abs(v) * chip.acc_lsb for v in upright[0].acc_raw]
+    assert max(g) == pytest.approx(9.80665 * math.cos(math.radians(3)), abs=0.1)
+    assert all(s.duty_l == 0 and s.duty_r == 0 for s in samples if s.life != 3)
+    assert any(s.duty_l != 0 for s in samples if s.life == 3)
+    assert 0 < max(s.cycles for s in samples) < 160_000
