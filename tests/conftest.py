@@ -45,7 +45,8 @@ def example_plant() -> tuple[np.ndarray, np.ndarray]:
 #: and run in simavr, MuJoCo, the report, the hostile-input corpus
 SLOW_FILES = {"test_firmware.py", "test_firmware_hardening.py", "test_firmware_review2.py",
               "test_arduino_example.py", "test_mujoco.py", "test_verify.py",
-              "test_verify_latency.py", "test_report.py", "test_fuzz_cli.py"}
+              "test_verify_latency.py", "test_report.py", "test_fuzz_cli.py", "test_fil.py",
+              "test_fil_lifecycle.py"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -417,3 +417,20 @@ def test_design_reports_the_margins_as_implemented(capsys):
     assert data["margins_implemented"]["gain_max"] < data["margins"]["gain_max"]
     code, out, _ = run(capsys, "design")
     assert "Margins as implemented (with the estimator in the loop)" in out
+
+
+@pytest.mark.parametrize("engine", ["mujoco", "simavr"])
+@pytest.mark.parametrize("how", ["symlink", "hardlink"])
+def test_verify_plot_never_replaces_its_parameter_file(capsys, tmp_path, engine, how):
+    """Issue 31's data loss: `verify ROBOT --plot P` with P a link to ROBOT is refused before
+    any work, naming --plot, and the parameter file keeps its bytes."""
+    robot = tmp_path / "robot.toml"
+    robot.write_bytes((Path(__file__).resolve().parent.parent / "params" / "lab_robot.toml")
+                      .read_bytes())
+    before = robot.read_bytes()
+    plot = tmp_path / "plot.svg"
+    (plot.symlink_to if how == "symlink" else plot.hardlink_to)(robot)
+    code, out, err = run(capsys, "verify", str(robot), "--engine", engine, "--plot", str(plot))
+    assert code == 2 and out == ""
+    assert err.startswith("balbot: error: --plot: ") and "input PARAMS" in err, err
+    assert robot.read_bytes() == before

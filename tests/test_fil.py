@@ -21,6 +21,7 @@ from balbot_cli.robot.params import load_params
 from balbot_cli.sim.fil.board import Board
 
 PRESETS = pytest.mark.parametrize("path", [None, BALBOA], ids=["lab", "balboa"])
+ROOT_PARAMS = BALBOA.parent
 #: ATmega32U4 data-space addresses of the encoder pins' input registers (datasheet)
 PINB, PINE, PINF = 0x23, 0x2C, 0x2F
 
@@ -136,3 +137,43 @@ def test_telemetry_on_the_simavr_uart(lab_built):
     assert all(s.duty_l == 0 and s.duty_r == 0 for s in samples if s.life != 3)
     assert any(s.duty_l != 0 for s in samples if s.life == 3)
     assert 0 < max(s.cycles for s in samples) < 160_000
+    # the capture through `balbot log --replay`: the CSV's SI columns are raw x the scales
+    from balbot_cli.cli.app import main
+
+    cap, csv = b.work / "tel.bin", b.work / "tel.csv"
+    cap.write_bytes(run.uart)
+    assert main(["log", "--replay", str(cap), "-o", str(csv)]) == 0
+    rows = csv.read_text().splitlines()
+    head = rows[0].split(",")
+    assert len(rows) == 1 + len(samples)
+    last = dict(zip(head, rows[-1].split(","), strict=True))
+    assert float(last["acc_z [m/s^2]"]) == pytest.approx(samples[-1].acc_raw[2] * chip.acc_lsb,
+                                                         rel=1e-6, abs=1e-9)
+    assert int(last["counts_left"]) == samples[-1].enc_left
+
+
+def test_verify_engine_simavr_from_the_command_line(tmp_path, capsys):
+    """`balbot verify --engine simavr` end to end (one short scenario, JSON), its --plot, and
+    a parameter file without `[imu] chip` refused in one line naming the option and the key."""
+    import json
+
+    from balbot_cli.cli.app import main
+
+    need_toolchain()
+    plot = tmp_path / "fil.svg"
+    assert main(["verify", "--engine", "simavr", "--scenario", "tilt", "--t-end", "0.5",
+                 "--json", "--plot", str(plot)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["engine"] == "simavr" and out["firmware"]["imu_chip"] == "mpu6050"
+    s = out["scenarios"][0]
+    assert s["name"] == "tilt" and not s["firmware_fell"]
+    assert [x["state"] for x in s["life"]][-1] == "balancing"
+    assert s["agreement"]["theta"]["max"] < math.radians(0.1)
+    assert plot.read_text().startswith("<?xml")
+    text = (ROOT_PARAMS / "lab_robot.toml").read_text()
+    nochip = tmp_path / "nochip.toml"
+    nochip.write_text("\n".join(line for line in text.splitlines()
+                                if not line.startswith(("chip =", "address ="))) + "\n")
+    assert main(["verify", "--engine", "simavr", str(nochip)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("balbot: error: --engine: ") and "[imu] chip" in err[0]

@@ -283,10 +283,12 @@ def check_folder(folder: Path, inputs: Inputs | None = None) -> None:
     fileio.check_output_dir(folder, inputs=inputs)
 
 
-def check_output(output: Path | None, inputs: Inputs | None = None) -> None:
-    """Refuse an output file the policy forbids (before any work is done)."""
+def check_output(output: Path | None, inputs: Inputs | None = None, *,
+                 option: str = "-o") -> None:
+    """Refuse an output file the policy forbids (before any work is done); ``option``
+    names it in the message."""
     if output is not None:
-        fileio.check_output_file(output, inputs=inputs)
+        fileio.check_output_file(output, option=option, inputs=inputs)
 
 
 def say_written(path: Path, overwrote: bool) -> None:

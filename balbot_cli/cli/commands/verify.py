@@ -96,7 +96,7 @@ def verify_cmd(
     if plot is not None and plot.suffix.lower() != ".svg":
         raise OptionError("--plot", f"expected a file name ending in .svg, got {str(plot)!r}")
     # --plot never replaces an input (the parameter file, the design), checked before work
-    check_output(plot, {"PARAMS": params, "--design": design})
+    check_output(plot, {"PARAMS": params, "--design": design}, option="--plot")
     if engine == "simavr":
         _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
                        no_integral, design, order, fc, method, as_json, plot)

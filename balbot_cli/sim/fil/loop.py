@@ -90,7 +90,7 @@ class FilScenario:
     seed: int = 0
     common: np.ndarray | None = None
     dither: float = 0.3
-    chunk: float = 250e-6
+    chunk: float = 500e-6
     release: bool = True
     gyro_bias: float = 0.0
 
