@@ -306,7 +306,7 @@ def test_simulate_json_keys(capsys):
     # without latency the largest tilt is the initial 5 deg (the controller turns it back at
     # once): exact
     assert_close(data["max_abs_theta"], np.radians(5), rtol=1e-15)
-    # with the file's 4.37 ms the robot falls on until the first duty lands: a little more
+    # with the file's 4.6 ms the robot falls on until the first duty lands: a little more
     # (the linear pendulum's free fall over 4.4 ms is theta0 cosh(~15/s x 4.4 ms) = 1.002
     # theta0; the first duties then act late too)
     code, out, _ = run(capsys, "simulate", "--json", "--t-end", "3")

@@ -52,8 +52,15 @@ BALBOA = Path(__file__).resolve().parent.parent / "params" / "balboa_32u4.toml"
 
 @pytest.fixture(scope="module")
 def exported_balboa(tmp_path_factory) -> Path:
-    """The Balboa preset: order-2 backward-Euler filter (BALBOT_CF_BE2), 400-step PWM."""
+    """The Balboa preset: first-order filter, 400-step PWM, 5 ms."""
     return _export(tmp_path_factory.mktemp("fw_balboa"), str(BALBOA))
+
+
+@pytest.fixture(scope="module")
+def exported_balboa_be2(tmp_path_factory) -> Path:
+    """The Balboa with the order-2 backward-Euler filter (BALBOT_CF_BE2, direct form I):
+    no preset uses it now, the option does."""
+    return _export(tmp_path_factory.mktemp("fw_balboa_be2"), str(BALBOA), "--order", "2")
 
 
 def _header_int(folder: Path, name: str) -> int:
@@ -130,16 +137,20 @@ def test_simavr_replay_equals_python(exported, vectors, lab, tmp_path):
     assert cycles["armed_samples"] > 100
 
 
-def test_balboa_replays_equal_python_on_host_and_simavr(exported_balboa, tmp_path):
-    """The Balboa export runs the other filter form (direct form I of the order-2 backward
-    Euler D(z)) and another PWM range: host and simavr against its own vectors."""
+@pytest.mark.parametrize("which", ["preset", "be2"])
+def test_balboa_replays_equal_python_on_host_and_simavr(exported_balboa, exported_balboa_be2,
+                                                        tmp_path, which):
+    """The Balboa export (another PWM range and rate), and with the other filter form (direct
+    form I of the order-2 backward Euler D(z)): host and simavr against its own vectors."""
     _need("gcc", "avr-gcc", "simavr")
-    assert "#define BALBOT_CF_BE2 1" in (exported_balboa / "balbot_gains.h").read_text()
-    vec = fw.load_vectors(exported_balboa)
-    v_max = _header_float(exported_balboa, "V_MAX")
-    _compare(fw.replay_host(exported_balboa, vec), vec, v_max)
+    src = exported_balboa if which == "preset" else exported_balboa_be2
+    be2 = "#define BALBOT_CF_BE2 1" in (src / "balbot_gains.h").read_text()
+    assert be2 == (which == "be2")
+    vec = fw.load_vectors(src)
+    v_max = _header_float(src, "V_MAX")
+    _compare(fw.replay_host(src, vec), vec, v_max)
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
-        (tmp_path / f).write_text((exported_balboa / f).read_text())
+        (tmp_path / f).write_text((src / f).read_text())
     rows, cycles = fw.replay_simavr(tmp_path, vec)
     _compare(rows, vec, v_max)
     assert cycles["armed_samples"] > 100
@@ -337,7 +348,7 @@ def test_platformio_layout(tmp_path):
     proj = _export(tmp_path / "pio", "--layout", "platformio", "--prefix", "bot")
     ini = (proj / "platformio.ini").read_text()
     assert "[env:leonardo]" in ini and "board = leonardo" in ini
-    assert "[env:nucleo_f401re]" in ini and "board = nucleo_f401re" in ini
+    assert "nucleo" not in ini and ini.count("[env:") == 1  # the sketch is for the 32U4 only
     assert (proj / "lib" / "bot_controller" / "src" / "bot_controller.c").is_file()
     main_cpp = (proj / "src" / "main.cpp").read_text()
     assert "bot_step(&ctl, &in, &out)" in main_cpp
@@ -428,14 +439,48 @@ def test_c_controller_at_5_km_behaves_as_at_the_origin(exported, lab, tmp_path):
 
 
 # ----------------------------------------------------------------------------- cycles
+def _campaign_expected(cfg, segment: dict) -> list[dict]:
+    """The Python controller (the specification) over one random-campaign segment."""
+    from balbot_cli.estimate.filters import Measurements
+    from balbot_cli.firmware.controller import Controller
+
+    ctl = Controller(cfg)
+    ctl.reset(theta0=segment["theta0"])
+    rows = []
+    for smp in segment["samples"]:
+        i = smp["in"]
+        out = ctl.step(Measurements(enc_left=i["enc_left"], enc_right=i["enc_right"],
+                                    acc=tuple(i["acc"]), gyro=tuple(i["gyro"])),
+                       x_ref=i["x_cmd"], v_cmd=i["v_cmd"], psi_cmd=i["psi_cmd"],
+                       yaw_rate_cmd=i["yaw_rate_cmd"], v_bus=i["v_bus"], arm=bool(i["arm"]))
+        e = out.estimate
+        rows.append({"out": {
+            "u_l": out.u_l, "u_r": out.u_r, "duty_l": out.duty_l, "duty_r": out.duty_r,
+            "e_gamma": out.e_gamma, "theta": e.theta, "gamma_dot": e.gamma_dot,
+            "theta_dot": e.theta_dot, "e_psi": out.e_psi, "u_sum": out.u_sum,
+            "u_unsat": out.u_unsat, "u_delta": out.u_delta, "x_I": out.x_I,
+            "x_yaw": out.x_yaw_counts, "v_lim": out.v_lim, "saturated": int(out.saturated),
+            "mode": out.mode, "fault": out.fault}})
+    return rows
+
+
 @pytest.mark.parametrize("robot", ["lab", "balboa"])
 def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot):
     """simavr counts cycles exactly (deterministic, not a timing measurement): balancing in
-    place, with all four set-point ramps live, and with every command changing at every
-    sample too, a step takes at most 1/8 of the sample period at 16 MHz (lab 20,000 cycles
-    at 10 ms, Balboa 10,000 at 5 ms) and at most the preset's [timing] controller_cycles,
-    so that the latency the verdict is reached with covers the real step."""
+    place, with all four set-point ramps live, with every command changing at every sample,
+    and over a seeded campaign of random plausible inputs (tools/firmware.py
+    random_campaign: tilts, rates and accelerations with noise, encoders moving, the bus
+    voltage over the battery range, commands held, stepped and moved, saturation), an armed
+    step takes at most fw.BUDGET_CYCLES (7,500 at 16 MHz, issue 25), at most 1/8 of the
+    sample period, and at most the preset's [timing] controller_cycles, so that the latency
+    the verdict is reached with covers the real step.  The campaign's outputs are the
+    Python controller's, sample by sample (the same tolerances as the test vectors)."""
     _need("avr-gcc", "simavr")
+    from balbot_cli.design.designfile import resolve_controller
+    from balbot_cli.firmware.bundle import export_bundle
+    from balbot_cli.firmware.vectors import firmware_controller_config
+    from balbot_cli.robot.params import load_params
+
     src = exported if robot == "lab" else exported_balboa
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
         (tmp_path / f).write_text((src / f).read_text())
@@ -443,14 +488,26 @@ def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot)
     moving = fw.bench(tmp_path)
     joystick = fw.bench(tmp_path, joystick=True)
     assert still["samples"] == moving["samples"] == joystick["samples"] == 300
-    from balbot_cli.robot.params import load_params
+    (segment,) = fw.random_campaign(tmp_path, 300)
+    rows = fw.run_campaign_segment(tmp_path, segment, outputs=True)
+    armed = [r["cycles"] for r in rows if r["mode"] == 2]
+    assert len(armed) >= 300  # armed from the end of the arming run on, never fell
+    assert sum(r["saturated"] for r in rows) > 0  # the campaign reaches the voltage limit
 
-    timing = load_params(None if robot == "lab" else BALBOA).robot
-    stated = timing.timing.controller_cycles
-    ts_us = round(timing.design.ts * 1e6)
+    params = load_params(None if robot == "lab" else BALBOA)
+    design, filt = resolve_controller(params)
+    bundle = export_bundle(design, filt)
+    cfg = firmware_controller_config(design, filt, bundle)
+    _compare(rows, {"samples": _campaign_expected(cfg, segment),
+                    "tolerance": {"angle_rad": 1e-4}}, bundle.v_max)
+
+    stated = params.robot.timing.controller_cycles
+    ts_us = round(params.robot.design.ts * 1e6)
     assert fw.target_cycles(tmp_path) == ts_us * 16 // 8
+    budget = min(fw.BUDGET_CYCLES, fw.target_cycles(tmp_path), stated)
     for r in (still, moving, joystick):
-        assert r["worst"] <= min(fw.target_cycles(tmp_path), stated), (r, stated)
+        assert r["worst"] <= budget, (r, budget)
+    assert max(armed) <= budget, (max(armed), budget)
     assert len({still["mean"], moving["mean"], joystick["mean"]}) == 3  # different paths
 
 

@@ -36,39 +36,203 @@ def _meas(acc, gyro, el: int = 0, er: int = 0) -> Measurements:
 
 
 # ----------------------------------------------------------------------------- 1. Newton
-def _newton_after_step(cfg, v0: float, v1: float, n: int = 24) -> list[float]:
+def _joystick(k: int) -> dict:
+    """Every set-point command at a new value at every sample, never an earlier one
+    (float32-exact values; the position command 62 mm: duties of tens of codes)."""
+    j = k * 2.0 ** -16
+    return {"x_ref": 2.0 ** -4 + j, "v_cmd": 2.0 ** -9 - j, "psi_cmd": 2.0 ** -7 + j,
+            "yaw_rate_cmd": -(2.0 ** -7) - j}
+
+
+def _newton_after_step(cfg, v0: float, v1: float, n: int = 24, cmds=None) -> list[float]:
     """Relative error of the Python controller's reciprocal (scale v / PWM_MAX - 1) per
-    sample after the bus steps from v0 (converged) to v1."""
+    sample after the bus steps from v0 (converged) to v1; ``cmds(k)``: the set-point
+    commands at sample k (default none)."""
     ctl = Controller(cfg)
     ctl.reset(0.0)
-    acc, gyro = upright(0)
+    cmds = cmds or (lambda k: {})
     for k in range(80):  # converge at v0 (and arm: the firmware's path is the same)
-        ctl.step(_meas(*upright(k)), v_bus=f32(v0))
+        ctl.step(_meas(*upright(k)), v_bus=f32(v0), **cmds(k))
+    assert ctl.mode == MODE_ARMED
     assert abs(ctl.scale * v0 / cfg.max_code - 1.0) < 1e-6
     errs = []
-    for k in range(n):
-        ctl.step(_meas(*upright(k)), v_bus=f32(v1))
+    for k in range(80, 80 + n):
+        ctl.step(_meas(*upright(k)), v_bus=f32(v1), **cmds(k))
         errs.append(ctl.scale * f32(v1) / cfg.max_code - 1.0)
     return errs
+
+
+def _bus_pairs(fwc) -> list[tuple[float, float]]:
+    lo, hi = fwc.v_bus_min, fwc.v_bus_max
+    rng = np.random.default_rng(3)
+    pairs = [(lo * 1.0001, hi * 0.9999), (hi * 0.9999, lo * 1.0001), (6.7, 14.0), (14.0, 6.7)]
+    return pairs + [tuple(rng.uniform(lo, hi, 2)) for _ in range(40)]
 
 
 def test_newton_converges_from_every_step_inside_the_window(lab_fw):
     """From any converged v0 to any v1 in [v_bus_min, v_bus_max] (ratios up to 2.33, where
     e (2 - e) alone diverges), the reciprocal stays positive and bounded and is within 1e-3
-    of the true PWM_MAX / v1 after 20 samples (5 Newton steps of 4 samples): the bound the
-    header states."""
+    of the true PWM_MAX / v1 after 20 samples when no command is converted (5 Newton steps
+    of 4 samples): the bound the header states for that case."""
     cfg, _ = lab_fw
     fwc = cfg.firmware
     lo, hi = fwc.v_bus_min, fwc.v_bus_max
-    rng = np.random.default_rng(3)
-    pairs = [(lo * 1.0001, hi * 0.9999), (hi * 0.9999, lo * 1.0001), (6.7, 14.0), (14.0, 6.7)]
-    pairs += [tuple(rng.uniform(lo, hi, 2)) for _ in range(40)]
-    for v0, v1 in pairs:
+    for v0, v1 in _bus_pairs(fwc):
         errs = np.array(_newton_after_step(cfg, v0, v1))
         scale = (errs + 1.0) * cfg.max_code / f32(v1)
         assert (scale >= cfg.max_code / hi * (1 - 1e-6)).all(), (v0, v1)
         assert (scale <= cfg.max_code / lo * (1 + 1e-6)).all(), (v0, v1)
         assert (np.abs(errs[19:]) < 1e-3).all(), (v0, v1, errs)
+
+
+def test_newton_converges_within_40_samples_with_every_command_changing(lab_fw):
+    """The schedule changed (a command conversion postpones the Newton quarter due, so a
+    step takes up to 8 samples): with every command at a new value at every sample the
+    reciprocal is within 1e-3 of the true PWM_MAX / v1 after 40 samples (5 steps of 8), the
+    header's worst case, bounded as before; and that case really is slower (some step is
+    still off by 1e-3 after the 20 samples that bound it without conversions)."""
+    cfg, _ = lab_fw
+    fwc = cfg.firmware
+    lo, hi = fwc.v_bus_min, fwc.v_bus_max
+    late = 0
+    for v0, v1 in _bus_pairs(fwc):
+        errs = np.array(_newton_after_step(cfg, v0, v1, n=48, cmds=_joystick))
+        scale = (errs + 1.0) * cfg.max_code / f32(v1)
+        assert (scale >= cfg.max_code / hi * (1 - 1e-6)).all(), (v0, v1)
+        assert (scale <= cfg.max_code / lo * (1 + 1e-6)).all(), (v0, v1)
+        assert (np.abs(errs[39:]) < 1e-3).all(), (v0, v1, errs)
+        late += abs(errs[19]) >= 1e-3
+    assert late > 0
+
+
+_STORED = (("fwd_q", "rate_cmd"), ("fwd_q", "off_cmd"), ("yaw_q", "rate_cmd"),
+           ("yaw_q", "off_cmd"))
+_INPUT = ("v_cmd", "x_ref", "yaw_rate_cmd", "psi_cmd")  # in slot order
+
+
+def _schedule(cfg, cmds, v_bus: float, n: int = 160):
+    """Per armed sample of the Python controller: the slots whose command was converted, whether
+    a Newton quarter ran (its stage advanced), and per slot whether a changed command was
+    still waiting after the sample (the input differs from the value last taken)."""
+    ctl = Controller(cfg)
+    ctl.reset(0.0)
+    for k in range(80):
+        ctl.step(_meas(*upright(k)), v_bus=f32(v_bus))
+    assert ctl.mode == MODE_ARMED
+    rows = []
+    for k in range(80, 80 + n):
+        before = [getattr(getattr(ctl, sp), a) for sp, a in _STORED]
+        stage = ctl.newton_stage
+        c = cmds(k)
+        ctl.step(_meas(*upright(k)), v_bus=f32(v_bus), **c)
+        after = [getattr(getattr(ctl, sp), a) for sp, a in _STORED]
+        conv = [i for i in range(4) if after[i] != before[i]]
+        pending = [c.get(_INPUT[i], 0.0) != after[i] for i in range(4)]
+        rows.append((conv, ctl.newton_stage != stage, pending))
+    assert ctl.mode == MODE_ARMED
+    return rows
+
+
+def _longest_wait(rows, i: int) -> int:
+    """The most samples in a row that a changed command ``i`` waited (pending after each)."""
+    best = run = 0
+    for _, _, pending in rows:
+        run = run + 1 if pending[i] else 0
+        best = max(best, run)
+    return best
+
+
+def _random_cmds(seed: int):
+    rng = np.random.default_rng(seed)
+    vals = dict.fromkeys(_INPUT, 0.0)
+
+    def cmds(k: int) -> dict:
+        for key in _INPUT:
+            if rng.random() < 0.5:
+                vals[key] = float(rng.integers(-64, 64)) * 2.0 ** -10
+        return dict(vals)
+    return cmds
+
+
+def test_a_command_conversion_and_a_newton_quarter_never_share_a_sample(lab_fw):
+    """The schedule rule, observed on the Python specification's state (oracle: the rule
+    itself).  With a measured bus: no sample converts a command and runs a Newton quarter,
+    none converts two commands, no two samples in a row go without a quarter (a step takes
+    at most 8 samples).  Every command changing at every sample: quarters and conversions
+    alternate (a step takes exactly 8 samples) and a change waits exactly 7 samples at most
+    (was 3); only v_cmd changing: the slot period stays 4 (a change waits 3), 3 quarters in
+    4 samples; random changes: the same bounds.  Without a measured bus there is no quarter
+    to postpone: every look at a changed command converts (waits at most 3)."""
+    cfg, _ = lab_fw
+    v = 11.1
+
+    def only_v(k: int) -> dict:
+        return {"v_cmd": _joystick(k)["v_cmd"]}
+
+    for name, cmds in (("all", _joystick), ("v", only_v), ("random", _random_cmds(5))):
+        rows = _schedule(cfg, cmds, v)
+        for k, (conv, quarter, _) in enumerate(rows):
+            assert len(conv) <= 1 and not (conv and quarter), (name, k, conv)
+            assert quarter or rows[k - 1][1] or k == 0, (name, k)  # never 2 samples without
+        quarters = sum(q for _, q, _ in rows)
+        waits = [_longest_wait(rows, i) for i in range(4)]
+        if name == "all":
+            assert quarters == len(rows) // 2
+            assert all(bool(c) != q for c, q, _ in rows)
+            assert waits == [7, 7, 7, 7]
+        elif name == "v":
+            assert quarters == len(rows) * 3 // 4
+            assert waits[0] == 3
+        else:
+            assert max(waits) <= 7 and quarters >= len(rows) // 2
+            assert any(not q for _, q, _ in rows)  # the rule was at work
+    rows = _schedule(cfg, _joystick, 0.0)  # not measured: nominal scale, no quarter
+    assert all(len(c) == 1 and not q for c, q, _ in rows)
+    assert [_longest_wait(rows, i) for i in range(4)] == [3, 3, 3, 3]
+
+
+def _c_against_python(exe, cfg, n: int = 260, k_step: int = 150):
+    """The host C and the Python specification on the same inputs: a still upright robot,
+    a measured bus at 1.38 x nominal stepping to 0.62 x at ``k_step`` (the window's worst
+    ratio), every command at a new value at every sample from sample 70 (armed before)."""
+    d = fw.Driver(exe, 0.0)
+    ctl = Controller(cfg)
+    ctl.reset(0.0)
+    rows = []
+    for k in range(n):
+        acc, gyro = upright(k)
+        vb = f32((1.38 if k < k_step else 0.62) * 11.1)
+        c = _joystick(k) if k >= 70 else dict.fromkeys(_INPUT, 0.0)
+        o = d.step(0, 0, acc, gyro, v_bus=vb, x_cmd=c["x_ref"], v_cmd=c["v_cmd"],
+                   psi_cmd=c["psi_cmd"], yaw_rate_cmd=c["yaw_rate_cmd"])
+        p = ctl.step(_meas(tuple(map(f32, acc)), tuple(map(f32, gyro))), v_bus=vb, **c)
+        rows.append((o, p))
+    d.close()
+    return rows
+
+
+def test_c_schedule_equals_python_with_every_command_changing_across_a_bus_step(host_exe,
+                                                                                  lab_fw):
+    """The C runs the same schedule as the specification (a conversion postpones the Newton
+    quarter, a postponed quarter makes the next changed command wait): sample by sample
+    the duties agree to 1 code (a float32 / float64 rounding boundary) and the position and
+    heading errors (which show when each command was taken) to float32 tolerances, through
+    the 2.2x bus step where a quarter run at the wrong sample moves the duty by several
+    codes for ~30 samples."""
+    cfg, _ = lab_fw
+    rows = _c_against_python(host_exe, cfg)
+    armed = [(o, p) for o, p in rows[60:]]
+    assert all(o["mode"] == MODE_ARMED and p.mode == MODE_ARMED for o, p in armed)
+    for k, (o, p) in enumerate(rows[60:], 60):
+        assert abs(o["duty_l"] - p.duty_l) <= 1 and abs(o["duty_r"] - p.duty_r) <= 1, (
+            k, o["duty_l"], p.duty_l, o["duty_r"], p.duty_r)
+        assert_close(o["e_gamma"], p.e_gamma, rtol=0, atol=1e-5, what=f"e_gamma {k}")
+        assert_close(o["e_psi"], p.e_psi, rtol=1e-4, atol=1e-2, what=f"e_psi {k}")
+        assert_close(o["u_l"], p.u_l, rtol=0, atol=1e-4 * cfg.v_max, what=f"u_l {k}")
+    # the check saw the scale at work: real duties after the step, commands moving
+    after = [abs(p.duty_l) for _, p in rows[150:190]]
+    assert min(after) > 20, after
+    assert len({p.e_psi for _, p in rows[80:120]}) > 30
 
 
 def test_newton_step_of_6_7_to_14_volts_and_back_in_the_c(host_exe, lab_fw):

@@ -103,12 +103,12 @@ def test_shipped_presets_are_ready(capsys, latency):
 
 
 def test_preset_latencies_are_the_sum_of_their_parts():
-    """Lab: 1/(2 x 1 kHz) + 3.0 ms + 0.4 ms + 7500 / 16 MHz; Balboa: 1/(2 x 208 Hz) +
-    1.53 ms + 0.4 ms + 8100 / 16 MHz."""
+    """Lab: 1/(2 x 1 kHz) + 3.0 ms + 0.4 ms + 11000 / 16 MHz; Balboa: 1/(2 x 208 Hz) +
+    1.53 ms + 0.4 ms + 10800 / 16 MHz (the files' parts, written out)."""
     lab = load_params().robot
-    assert lab.latency == pytest.approx(0.5e-3 + 3.0e-3 + 0.4e-3 + 7500 / 16e6, rel=1e-12)
+    assert lab.latency == pytest.approx(0.5e-3 + 3.0e-3 + 0.4e-3 + 11000 / 16e6, rel=1e-12)
     bal = load_params(BALBOA).robot
-    assert bal.latency == pytest.approx(1 / 416 + 1.53e-3 + 0.4e-3 + 8100 / 16e6, rel=1e-12)
+    assert bal.latency == pytest.approx(1 / 416 + 1.53e-3 + 0.4e-3 + 10800 / 16e6, rel=1e-12)
     assert sum(v for _, v in bal.latency_parts()) == pytest.approx(bal.latency, rel=1e-12)
 
 

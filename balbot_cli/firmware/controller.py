@@ -38,10 +38,14 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    counts before it is scaled (monotonic, within int32); a command is converted to ``q``
    (float32 product, truncated)
    only when it changes (float32 bits), and only one command is looked at per sample, in
-   turn ``v_cmd``, ``x_ref``, ``yaw_rate_cmd``, ``psi_cmd`` from the first armed sample (a
-   change waits at most 3 samples; no sample pays more than one conversion); forward
-   velocity command ``v_cmd`` [m/s] rate-limited by
-   ``ramp_accel`` and integrated into the origin; position command ``x_ref`` [m]
+   turn ``v_cmd``, ``x_ref``, ``yaw_rate_cmd``, ``psi_cmd`` from the first armed sample (no
+   sample pays more than one conversion, nor a conversion and a quarter of the bus
+   voltage's Newton step, step 9: a conversion postpones that quarter to the next sample,
+   where a changed command waits one sample, its slot not advanced; a change waits at
+   most 3 samples, one more for each changed command looked at right after a conversion
+   on the way: 3 when one command changes, 7 at worst, every command changing at every
+   sample); forward velocity command ``v_cmd`` [m/s] rate-limited by ``ramp_accel`` and
+   integrated into the origin; position command ``x_ref`` [m]
    (relative to the origin) rate-limited by ``ramp_speed``.  The same for yaw
    (``yaw_rate_cmd`` [rad/s] by ``yaw_ramp_accel``, ``psi_cmd`` [rad] by
    ``yaw_ramp_rate``).  ``r`` [rad] is the wheel-angle set-point.  Without finite ramps
@@ -72,9 +76,11 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    division; near the fixed point the relative error squares at each step: 12 % off ->
    1.4 % -> 2e-4; the clip makes it converge from any bus step inside the window, where
    ``e (2 - e)`` alone diverges for ``e >= 2``), and ``s`` is kept within
-   ``[P / v_bus_max, P / v_bus_min]``.  With the firmware's fixed-point set-points one step
-   takes four samples, one float operation each (``t = v_bus / P``; ``e = clip(t s)``;
-   ``f = 2 - e``; ``s <- clip(s f)``); else one step per sample.
+   ``[P / v_bus_max, P / v_bus_min]``.  With the firmware's fixed-point set-points a step
+   is four quarters, one float operation each (``t = v_bus / P``; ``e = clip(t s)``;
+   ``f = 2 - e``; ``s <- clip(s f)``), one quarter per sample except in a sample that
+   converts a command (step 4): that quarter runs the next sample, before any command, so
+   a step takes 4 samples, at most 8; else one step per sample.
 
 Defaults: :data:`LEGACY_FIRMWARE` (every check off, armed from the first sample, no
 ramps, set-points relative to encoder zero, exact ``atan2``) so that
@@ -187,6 +193,16 @@ def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", float(x)))[0]
 
 
+def _f32_bits(x: float) -> int:
+    """The float32 bit pattern of ``x`` (what the C compares to see a changed command)."""
+    return struct.unpack("<I", struct.pack("<f", float(x)))[0]
+
+
+#: what a look at a set-point command did (:meth:`_IntSetpoint.take`, the C's balbot_take):
+#: unchanged; changed and converted; changed and left for the next look
+_LOOK_SAME, _LOOK_TAKE, _LOOK_WAIT = 0, 1, 2
+
+
 def _trunc_q(x: float) -> int:
     """float -> int32 as the C cast does (toward zero)."""
     return int(x)
@@ -253,19 +269,27 @@ class _IntSetpoint:
         self.rate = self.rate_t = self.off = self.off_t = 0
         self.rate_cmd = self.off_cmd = 0.0
 
-    def take(self, which: str, cmd: float, k: float, max_cmd: float) -> None:
-        """Convert a changed command (``which``: "rate" or "off"): beyond ``max_cmd``
-        clamped to it; non-finite: a rate 0 (stop), an offset ignored."""
-        if cmd != getattr(self, which + "_cmd"):  # NaN: always converted again (as the C)
-            setattr(self, which + "_cmd", cmd)
-            c = _f32(cmd)
-            if not math.isfinite(c):
-                if which == "rate":
-                    setattr(self, which + "_t", 0)
-                return
-            if abs(c) > max_cmd:
-                c = math.copysign(max_cmd, c)
-            setattr(self, which + "_t", _trunc_q(_f32(c * k)))
+    def take(self, which: str, cmd: float, k: float, max_cmd: float, hold: bool = False) -> int:
+        """Look at a command (``which``: "rate" or "off"); a changed one (float32 bits, as
+        the C) is converted: beyond ``max_cmd`` clamped to it; non-finite: a rate 0 (stop),
+        an offset ignored.  ``hold`` (a postponed Newton quarter runs this sample): a changed
+        command is left for the next look.  Returns :data:`_LOOK_SAME`, :data:`_LOOK_TAKE`
+        or :data:`_LOOK_WAIT`."""
+        bits = _f32_bits(cmd)
+        if bits == _f32_bits(getattr(self, which + "_cmd")):
+            return _LOOK_SAME
+        if hold:
+            return _LOOK_WAIT
+        setattr(self, which + "_cmd", cmd)
+        c = _f32(cmd)
+        if not math.isfinite(c):
+            if which == "rate":
+                setattr(self, which + "_t", 0)
+            return _LOOK_TAKE
+        if abs(c) > max_cmd:
+            c = math.copysign(max_cmd, c)
+        setattr(self, which + "_t", _trunc_q(_f32(c * k)))
+        return _LOOK_TAKE
 
     def step(self, rate_step: int, off_step: int) -> None:
         if self.rate != self.rate_t:
@@ -630,6 +654,7 @@ class Controller:
         self.yaw_q = _IntSetpoint()
         self.slot = 0
         self.newton_stage = 0
+        self.newton_wait = False  # the quarter due was postponed by a command conversion
         self.newton_e = 0.0
         self.f_z = 0.0       # body f_z of the last good sample [m/s^2]
         self.low_fz = 0      # good samples in a row with f_z < fall_fz_min
@@ -731,41 +756,6 @@ class Controller:
         if est is None:  # no good sample yet: nothing to hold
             est = StateEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-        # bus voltage: a finite positive measurement clamped into the window (compared in
-        # float32, as the C), else (None, 0, negative, NaN, inf) the nominal
-        vb = _f32(v_bus) if v_bus is not None and 0.0 < v_bus < _INF else None
-        if vb is not None:
-            if vb < self._vbus_lo:
-                vb = self._vbus_lo
-                fault |= FAULT_VBUS
-            elif vb > self._vbus_hi:
-                vb = self._vbus_hi
-                fault |= FAULT_VBUS
-            v_bus = vb
-            v_lim = min(float(v_bus), self._vmax)  # the command limit still holds
-            # e = v_bus s / max_code, 1 at the fixed point, clamped to [0.5, 1.5] so that the
-            # step converges from any s (e (2 - e) alone diverges for e >= 2: a bus step of
-            # ratio >= 2, inside the accepted window); s kept within max_code / v_bus_{max,min}
-            if not self._fixed:  # the simulator: one Newton step per sample
-                e = _clamp((float(v_bus) / self._max_code) * self.scale, 0.5, 1.5)
-                self.scale = _clamp(self.scale * (2.0 - e), self._scale_lo, self._scale_hi)
-            elif self.newton_stage == 0:  # the firmware: one step every four samples,
-                self.newton_e = float(v_bus) / self._max_code  # one operation each
-            elif self.newton_stage == 1:
-                self.newton_e = _clamp(self.newton_e * self.scale, 0.5, 1.5)
-            elif self.newton_stage == 2:
-                self.newton_e = 2.0 - self.newton_e
-            else:
-                self.scale = _clamp(self.scale * self.newton_e, self._scale_lo, self._scale_hi)
-            self.newton_stage = (self.newton_stage + 1) & 3
-            scale = self.scale
-        else:
-            if v_bus is not None and v_bus != 0.0:  # 0: not measured (NaN != 0: a fault)
-                fault |= FAULT_VBUS
-            v_lim = self._vmax
-            self.scale = scale = self._duty_per_volt
-            self.newton_stage = 0
-
         # arming and the fall cut-off
         if not arm:
             self.latched = 0
@@ -795,6 +785,69 @@ class Controller:
                 self.latched |= FAULT_FALL
                 self.mode = MODE_DISARMED
         fault |= self.latched
+
+        # bus voltage: a finite positive measurement clamped into the window (compared in
+        # float32, as the C), else (None, 0, negative, NaN, inf) the nominal
+        vb = _f32(v_bus) if v_bus is not None and 0.0 < v_bus < _INF else None
+        if vb is not None:
+            if vb < self._vbus_lo:
+                vb = self._vbus_lo
+                fault |= FAULT_VBUS
+            elif vb > self._vbus_hi:
+                vb = self._vbus_hi
+                fault |= FAULT_VBUS
+            v_bus = vb
+            v_lim = min(float(v_bus), self._vmax)  # the command limit still holds
+        else:
+            if v_bus is not None and v_bus != 0.0:  # 0: not measured (NaN != 0: a fault)
+                fault |= FAULT_VBUS
+            v_lim = self._vmax
+
+        # the set-point command looked at this sample (armed, fixed point: one per sample, in
+        # turn v, x, yaw rate, heading), converted when it changed; never a conversion and a
+        # Newton quarter in one sample: a conversion postpones the quarter to the next
+        # sample, where the quarter has priority and a changed command waits (its slot is not
+        # advanced; an unchanged one is passed as usual)
+        look = _LOOK_SAME
+        if self._fixed and self.mode == MODE_ARMED:
+            sc = self.scales
+            sp, which, cmd, k, mx = ((self.fwd_q, "rate", v_cmd, sc.v_q, sc.v_max),
+                                     (self.fwd_q, "off", x_ref, sc.x_q, sc.x_max),
+                                     (self.yaw_q, "rate", yaw_rate_cmd, sc.w_q, sc.w_max),
+                                     (self.yaw_q, "off", psi_cmd, sc.psi_q, sc.psi_max)
+                                     )[self.slot]
+            look = sp.take(which, float(cmd), k, mx, hold=self.newton_wait and vb is not None)
+            if look != _LOOK_WAIT:
+                self.slot = (self.slot + 1) & 3
+
+        # the duty scale: max_code / v_bus by Newton steps with a measurement, else nominal
+        if vb is not None:
+            # e = v_bus s / max_code, 1 at the fixed point, clamped to [0.5, 1.5] so that the
+            # step converges from any s (e (2 - e) alone diverges for e >= 2: a bus step of
+            # ratio >= 2, inside the accepted window); s kept within max_code / v_bus_{max,min}
+            if not self._fixed:  # the simulator: one Newton step per sample
+                e = _clamp((float(vb) / self._max_code) * self.scale, 0.5, 1.5)
+                self.scale = _clamp(self.scale * (2.0 - e), self._scale_lo, self._scale_hi)
+            elif look == _LOOK_TAKE:  # the firmware: a converted command postpones the
+                self.newton_wait = True  # quarter due (its stage does not advance)
+            else:  # one quarter of a step, one float operation each
+                if self.newton_stage == 0:
+                    self.newton_e = float(vb) / self._max_code
+                elif self.newton_stage == 1:
+                    self.newton_e = _clamp(self.newton_e * self.scale, 0.5, 1.5)
+                elif self.newton_stage == 2:
+                    self.newton_e = 2.0 - self.newton_e
+                else:
+                    self.scale = _clamp(self.scale * self.newton_e, self._scale_lo,
+                                        self._scale_hi)
+                self.newton_stage = (self.newton_stage + 1) & 3
+                self.newton_wait = False
+            scale = self.scale
+        else:
+            self.scale = scale = self._duty_per_volt
+            self.newton_stage = 0
+            self.newton_wait = False
+
         # counts of the estimate (held with it); integers on a robot, the simulator's
         # test inputs may be fractional
         cdiff = self.last_cnt[1]
@@ -812,14 +865,6 @@ class Controller:
         if self._fixed:
             # the firmware's integer set-points (q = 1/256 count), exactly as the C
             sc = self.scales
-            # one command per sample is looked at, in turn v, x, yaw rate, heading
-            sp, which, cmd, k, mx = ((self.fwd_q, "rate", v_cmd, sc.v_q, sc.v_max),
-                                     (self.fwd_q, "off", x_ref, sc.x_q, sc.x_max),
-                                     (self.yaw_q, "rate", yaw_rate_cmd, sc.w_q, sc.w_max),
-                                     (self.yaw_q, "off", psi_cmd, sc.psi_q, sc.psi_max)
-                                     )[self.slot]
-            sp.take(which, float(cmd), k, mx)
-            self.slot = (self.slot + 1) & 3
             self.fwd_q.step(sc.v_step, sc.x_step)
             self.yaw_q.step(sc.w_step, sc.psi_step)
             e_gamma = self.fwd_q.error_q(self.last_cnt[0]) * (self._half_rpc / _Q) + theta

@@ -31,7 +31,12 @@
  *   v_lim = min(measured v_bus, BALBOT_V_MAX) if v_bus is within BALBOT_V_BUS_{MIN,MAX}_BITS,
  *   else BALBOT_V_MAX (the command limit).
  * Set-points, int32 in q of enc_l + enc_r (the origin is taken at arming); one command
- *   per sample is looked at (v, x, yaw rate, heading in turn) and converted if it changed:
+ *   per sample is looked at (v, x, yaw rate, heading in turn) and converted if it changed
+ *   (float32 bits), never in the sample of a Newton quarter (PWM duty below): a conversion
+ *   postpones the quarter due to the next sample, where a changed command waits (its turn
+ *   is not passed).  A change waits at most 3 samples, one more for each changed command
+ *   looked at right after a conversion on the way: 3 when one command changes, 7 at worst
+ *   (every command changing at every sample):
  *   v_t = (int32)(v_cmd BALBOT_V_CMD_Q) (float32 product,
  *   truncated), x_t = (int32)(x_cmd BALBOT_X_CMD_Q); then, integer only:
  *   v_q += clip(v_t - v_q, +-BALBOT_RAMP_ACCEL_Q); ref_q += v_q, ref_i += ref_q >> Q_BITS,
@@ -51,11 +56,14 @@
  *   (|u_l|, |u_r| <= v_lim by construction: the balance voltage is never given up for yaw).
  * PWM duty = sign(u) min(floor(|u| s + 0.5), BALBOT_PWM_MAX), s = BALBOT_DUTY_PER_VOLT
  *   (nominal), or with a measured bus voltage s -> PWM_MAX / v_bus by Newton steps
- *   s <- s (2 - e), e = clip(v_bus s / PWM_MAX, 0.5, 1.5), one every four samples with one
- *   float operation each (t = v_bus BALBOT_INV_2PWM_MAX; e = clip(t 2s); f = 2 - e;
- *   2s <- clip(2s f, BALBOT_SCALE_MIN, BALBOT_SCALE_MAX)).  The clip on e makes it converge
+ *   s <- s (2 - e), e = clip(v_bus s / PWM_MAX, 0.5, 1.5), each in four quarters of one
+ *   float operation (t = v_bus BALBOT_INV_2PWM_MAX; e = clip(t 2s); f = 2 - e;
+ *   2s <- clip(2s f, BALBOT_SCALE_MIN, BALBOT_SCALE_MAX)), one quarter per sample but in a
+ *   sample that converts a command (then the next sample, first): a step every 4 samples,
+ *   every 8 at worst (a conversion at every other sample).  The clip on e makes it converge
  *   from any bus step inside the window (e (2 - e) alone diverges for e >= 2): relative
- *   error below 1e-3 within 5 steps (20 samples) for any step up to v_bus_max / v_bus_min.
+ *   error below 1e-3 within 5 steps for any step up to v_bus_max / v_bus_min: 20 samples
+ *   while no command is converted, 40 at worst (every command changing at every sample).
  *   (Round half away from zero, computed as (floor(2 |u| s) + 1) >> 1 with 2 s kept, see
  *   BALBOT_DUTY2_PER_VOLT; |duty| <= PWM_MAX with the sign of u; the sign is the H-bridge
  *   direction.)

@@ -121,24 +121,28 @@ static BALBOT_NOINLINE int32_t balbot_error_q(int32_t counts, int32_t whole, int
 static void balbot_take(float cmd, float *last, int32_t *target, float k, uint32_t max_bits,
                         uint8_t rate)
 {
-    /* a changed command: its target in q (float32 product, truncated); beyond max_bits
-       clamped to it; non-finite: a rate command means 0 (stop), an offset is ignored */
+    /* a changed command (float32 bits): its target in q (float32 product, truncated); beyond
+       max_bits clamped to it; non-finite: a rate command means 0 (stop), an offset is
+       ignored */
     const uint32_t b = balbot_bits(cmd);
-    if (b != balbot_bits(*last)) {
-        const uint32_t a = b & 0x7FFFFFFFUL;
-        *last = cmd;
-        if (a > max_bits) { /* rare: beyond the limit or non-finite */
-            if (a >= 0x7F800000UL) {
-                if (rate) {
-                    *target = 0;
-                }
-                return;
+    const uint32_t a = b & 0x7FFFFFFFUL;
+    *last = cmd;
+    if (a > max_bits) { /* rare: beyond the limit or non-finite */
+        if (a >= 0x7F800000UL) {
+            if (rate) {
+                *target = 0;
             }
-            cmd = balbot_from_bits(max_bits | (b & 0x80000000UL));
+            return;
         }
-        *target = (int32_t)(cmd * k);
+        cmd = balbot_from_bits(max_bits | (b & 0x80000000UL));
     }
+    *target = (int32_t)(cmd * k);
 }
+
+/* what the look at this sample's set-point command found */
+#define BALBOT_LOOK_SAME 0u    /* unchanged (float32 bits) */
+#define BALBOT_LOOK_TAKE 1u    /* changed: converted in this sample */
+#define BALBOT_LOOK_WAIT 2u    /* changed: waits a sample (a postponed Newton quarter runs) */
 
 static float balbot_q_to_counts(float x)
 {
@@ -233,6 +237,7 @@ void balbot_init(balbot_state_t *s, float theta0)
     s->x_yaw = 0.0f;
     s->scale = BALBOT_DUTY2_PER_VOLT;
     s->newton_stage = 0;
+    s->newton_wait = 0;
     s->newton_e = 0.0f;
     s->low_fz = 0;
     balbot_setpoints_at(s, 0, 0);
@@ -250,6 +255,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 {
     uint8_t fault = 0;
     uint8_t i;
+    uint8_t look;
     int ok;
     float v_lim, scale, e_gamma, u, x_i, u_sum, e_y, x_y, u_raw, head, u_delta;
     int saturated, clipped;
@@ -394,67 +400,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         }
     }
 
-    /* 4. bus voltage: a finite positive measurement clamped into [V_BUS_MIN, V_BUS_MAX]
-       (outside: FAULT_VBUS; 1/v by Newton), else (0, negative, NaN, inf) the nominal */
-    float v_bus = in->v_bus;
-    uint8_t measured = 1u;
-    {
-        const uint32_t vb = balbot_bits(v_bus);
-        if (vb - BALBOT_V_BUS_MIN_BITS > BALBOT_V_BUS_MAX_BITS - BALBOT_V_BUS_MIN_BITS) {
-            /* outside the window (one unsigned compare when inside) */
-            if (vb - 1UL < 0x7F7FFFFFUL) { /* bits 1..0x7F7FFFFF: 0 < v < inf, clamped */
-                v_bus = balbot_from_bits(vb < BALBOT_V_BUS_MIN_BITS ? BALBOT_V_BUS_MIN_BITS
-                                                                    : BALBOT_V_BUS_MAX_BITS);
-                fault |= BALBOT_FAULT_VBUS;
-            } else {
-                measured = 0u;
-                if (vb & 0x7FFFFFFFUL) {
-                    fault |= BALBOT_FAULT_VBUS; /* negative, NaN, inf; 0: not measured */
-                }
-            }
-        }
-    }
-    if (measured) {
-        /* scale tracks 2 PWM_MAX / v_bus by one Newton step every four samples, one
-           float operation each: t = v_bus / (2 PWM_MAX); e = t scale; f = 2 - e;
-           scale <- scale f */
-        /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
-        v_lim = balbot_bits(v_bus) < balbot_bits(BALBOT_V_MAX) ? v_bus : BALBOT_V_MAX;
-        /* e is clamped to [0.5, 1.5] (e (2 - e) alone diverges for e >= 2, a bus step of
-           ratio >= 2 inside the window), scale to [SCALE_MIN, SCALE_MAX]: both positive,
-           compared as bits; from any e in the window the relative error is below 1e-3
-           after 5 steps (20 samples) */
-        if (s->newton_stage == 0u) {
-            s->newton_e = v_bus * BALBOT_INV_2PWM_MAX;
-        } else if (s->newton_stage == 1u) {
-            float e = s->newton_e * s->scale;
-            if (balbot_bits(e) > 0x3FC00000UL) {
-                e = 1.5f;
-            } else if (balbot_bits(e) < 0x3F000000UL) {
-                e = 0.5f;
-            }
-            s->newton_e = e;
-        } else if (s->newton_stage == 2u) {
-            s->newton_e = 2.0f - s->newton_e;
-        } else {
-            float sc = s->scale * s->newton_e;
-            if (balbot_bits(sc) > BALBOT_SCALE_MAX_BITS) {
-                sc = BALBOT_SCALE_MAX;
-            } else if (balbot_bits(sc) < BALBOT_SCALE_MIN_BITS) {
-                sc = BALBOT_SCALE_MIN;
-            }
-            s->scale = sc;
-        }
-        s->newton_stage = (uint8_t)((s->newton_stage + 1u) & 3u);
-        scale = s->scale;
-    } else {
-        v_lim = BALBOT_V_MAX;
-        s->scale = BALBOT_DUTY2_PER_VOLT;
-        s->newton_stage = 0;
-        scale = BALBOT_DUTY2_PER_VOLT;
-    }
-
-    /* 5. arming and the fall cut-off */
+    /* 4. arming and the fall cut-off */
     if (!in->arm) {
         s->latched = 0;
         s->mode = BALBOT_MODE_DISARMED;
@@ -477,6 +423,104 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         }
     }
     fault |= s->latched;
+
+    /* 5. bus voltage: a finite positive measurement clamped into [V_BUS_MIN, V_BUS_MAX]
+       (outside: FAULT_VBUS; 1/v by Newton, step 7), else (0, negative, NaN, inf) the
+       nominal */
+    float v_bus = in->v_bus;
+    uint8_t measured = 1u;
+    {
+        const uint32_t vb = balbot_bits(v_bus);
+        if (vb - BALBOT_V_BUS_MIN_BITS > BALBOT_V_BUS_MAX_BITS - BALBOT_V_BUS_MIN_BITS) {
+            /* outside the window (one unsigned compare when inside) */
+            if (vb - 1UL < 0x7F7FFFFFUL) { /* bits 1..0x7F7FFFFF: 0 < v < inf, clamped */
+                v_bus = balbot_from_bits(vb < BALBOT_V_BUS_MIN_BITS ? BALBOT_V_BUS_MIN_BITS
+                                                                    : BALBOT_V_BUS_MAX_BITS);
+                fault |= BALBOT_FAULT_VBUS;
+            } else {
+                measured = 0u;
+                if (vb & 0x7FFFFFFFUL) {
+                    fault |= BALBOT_FAULT_VBUS; /* negative, NaN, inf; 0: not measured */
+                }
+            }
+        }
+    }
+    /* the command limit BALBOT_V_MAX still holds (both positive: compare the bits) */
+    v_lim = measured && balbot_bits(v_bus) < balbot_bits(BALBOT_V_MAX) ? v_bus : BALBOT_V_MAX;
+
+    /* 6. the set-point command looked at this sample (armed only: one per sample, in turn
+       v_cmd, x_cmd, yaw_rate_cmd, psi_cmd): converted (step 8) when it changed.  Never a
+       conversion and a Newton quarter (step 7) in one sample: a conversion postpones the
+       quarter due to the next sample (newton_wait), where the quarter has priority and a
+       changed command waits (its slot is not advanced; an unchanged one is passed) */
+    look = BALBOT_LOOK_SAME;
+    if (s->mode == BALBOT_MODE_ARMED) {
+        switch (s->slot) {
+        case 0u:
+            look = balbot_bits(in->v_cmd) != balbot_bits(s->v_last);
+            break;
+        case 1u:
+            look = balbot_bits(in->x_cmd) != balbot_bits(s->x_last);
+            break;
+        case 2u:
+            look = balbot_bits(in->yaw_rate_cmd) != balbot_bits(s->w_last);
+            break;
+        default:
+            look = balbot_bits(in->psi_cmd) != balbot_bits(s->psi_last);
+            break;
+        }
+    }
+
+    /* 7. the bus-voltage scale: with a measurement, scale tracks 2 PWM_MAX / v_bus by a
+       Newton step in four quarters, one float operation each (t = v_bus / (2 PWM_MAX);
+       e = t scale; f = 2 - e; scale <- scale f), one quarter per sample unless this
+       sample converts a command and no quarter is postponed (then the quarter waits a
+       sample: its stage does not advance, and it runs the next sample whatever the
+       commands do, the changed command looked at waiting instead): a step in 4 samples,
+       8 at worst.  e is clamped to [0.5, 1.5] (e (2 - e) alone diverges for e >= 2, a bus
+       step of ratio >= 2 inside the window), scale to [SCALE_MIN, SCALE_MAX]: both
+       positive, compared as bits; from any e in the window the relative error is below
+       1e-3 after 5 steps (20 samples while no command is converted, 40 at worst: every
+       command changing at every sample) */
+    if (measured) {
+        if (look == BALBOT_LOOK_TAKE && !s->newton_wait) {
+            s->newton_wait = 1u;
+        } else {
+            if (look == BALBOT_LOOK_TAKE) {
+                look = BALBOT_LOOK_WAIT;
+            }
+            if (s->newton_stage == 0u) {
+                s->newton_e = v_bus * BALBOT_INV_2PWM_MAX;
+            } else if (s->newton_stage == 1u) {
+                float e = s->newton_e * s->scale;
+                if (balbot_bits(e) > 0x3FC00000UL) {
+                    e = 1.5f;
+                } else if (balbot_bits(e) < 0x3F000000UL) {
+                    e = 0.5f;
+                }
+                s->newton_e = e;
+            } else if (s->newton_stage == 2u) {
+                s->newton_e = 2.0f - s->newton_e;
+            } else {
+                float sc = s->scale * s->newton_e;
+                if (balbot_bits(sc) > BALBOT_SCALE_MAX_BITS) {
+                    sc = BALBOT_SCALE_MAX;
+                } else if (balbot_bits(sc) < BALBOT_SCALE_MIN_BITS) {
+                    sc = BALBOT_SCALE_MIN;
+                }
+                s->scale = sc;
+            }
+            s->newton_stage = (uint8_t)((s->newton_stage + 1u) & 3u);
+            s->newton_wait = 0u;
+        }
+        scale = s->scale;
+    } else {
+        s->scale = BALBOT_DUTY2_PER_VOLT;
+        s->newton_stage = 0;
+        s->newton_wait = 0;
+        scale = BALBOT_DUTY2_PER_VOLT;
+    }
+
     out->theta = s->theta;
     out->gamma_dot = s->gamma_dot;
     out->theta_dot = s->theta_dot;
@@ -501,28 +545,33 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         return;
     }
 
-    /* 6. set-points in q (int32).  One command per sample is looked at, in turn v_cmd,
-       x_cmd, yaw_rate_cmd, psi_cmd (a change waits at most 3 samples); it is converted to q
-       (one float32 product, truncated) when it changed, clamped to BALBOT_*_CMD_MAX (a
-       non-finite rate command: 0, a non-finite offset: ignored).  The ramps and the origins
+    /* 8. set-points in q (int32): the command looked at, converted to q (one float32
+       product, truncated) if it changed and does not wait, clamped to BALBOT_*_CMD_MAX (a
+       non-finite rate command: 0, a non-finite offset: ignored); the ramps and the origins
        are integer; an idle ramp costs a compare. */
-    switch (s->slot) {
-    case 0u:
-        balbot_take(in->v_cmd, &s->v_last, &s->v_t, BALBOT_V_CMD_Q, BALBOT_V_CMD_MAX_BITS, 1u);
-        break;
-    case 1u:
-        balbot_take(in->x_cmd, &s->x_last, &s->x_t, BALBOT_X_CMD_Q, BALBOT_X_CMD_MAX_BITS, 0u);
-        break;
-    case 2u:
-        balbot_take(in->yaw_rate_cmd, &s->w_last, &s->w_t, BALBOT_W_CMD_Q,
-                    BALBOT_W_CMD_MAX_BITS, 1u);
-        break;
-    default:
-        balbot_take(in->psi_cmd, &s->psi_last, &s->psi_t, BALBOT_PSI_CMD_Q,
-                    BALBOT_PSI_CMD_MAX_BITS, 0u);
-        break;
+    if (look != BALBOT_LOOK_WAIT) {
+        if (look == BALBOT_LOOK_TAKE) {
+            switch (s->slot) {
+            case 0u:
+                balbot_take(in->v_cmd, &s->v_last, &s->v_t, BALBOT_V_CMD_Q,
+                            BALBOT_V_CMD_MAX_BITS, 1u);
+                break;
+            case 1u:
+                balbot_take(in->x_cmd, &s->x_last, &s->x_t, BALBOT_X_CMD_Q,
+                            BALBOT_X_CMD_MAX_BITS, 0u);
+                break;
+            case 2u:
+                balbot_take(in->yaw_rate_cmd, &s->w_last, &s->w_t, BALBOT_W_CMD_Q,
+                            BALBOT_W_CMD_MAX_BITS, 1u);
+                break;
+            default:
+                balbot_take(in->psi_cmd, &s->psi_last, &s->psi_t, BALBOT_PSI_CMD_Q,
+                            BALBOT_PSI_CMD_MAX_BITS, 0u);
+                break;
+            }
+        }
+        s->slot = (uint8_t)((s->slot + 1u) & 3u);
     }
-    s->slot = (uint8_t)((s->slot + 1u) & 3u);
     if (s->v_q != s->v_t) {
         s->v_q = balbot_ramp_q(s->v_q, s->v_t, BALBOT_RAMP_ACCEL_Q);
     }
@@ -542,7 +591,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         s->yoff_q = balbot_ramp_q(s->yoff_q, s->psi_t, BALBOT_YAW_RAMP_RATE_Q);
     }
 
-    /* 7. u = -K (x_hat - Nx r) - Ki x_I (Nx = [1, 0, 0, 0], Nu = 0), saturated */
+    /* 9. u = -K (x_hat - Nx r) - Ki x_I (Nx = [1, 0, 0, 0], Nu = 0), saturated */
     e_gamma = (float)balbot_error_q(s->csum, s->ref_i, s->ref_q + s->off_q)
               * BALBOT_HALF_RAD_PER_Q + s->theta;
     u = -BALBOT_K[0] * e_gamma - BALBOT_K[1] * s->theta - BALBOT_K[2] * s->gamma_dot
@@ -554,7 +603,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     saturated = balbot_abs_bits(u) > balbot_bits(v_lim);
     u_sum = balbot_clip(u, v_lim);
 
-    /* 8. x_I[k+1] = x_I[k] + (y - r), skipped when saturated and pushing further */
+    /* 10. x_I[k+1] = x_I[k] + (y - r), skipped when saturated and pushing further */
 #if BALBOT_HAS_INTEGRAL
 #if BALBOT_KI_NEGATIVE
     if (!(BALBOT_ANTI_WINDUP && saturated && balbot_same_sign(e_gamma, u))) {
@@ -565,7 +614,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     }
 #endif
 
-    /* 9. yaw PI, clipped to the headroom the common mode leaves, with anti-windup */
+    /* 11. yaw PI, clipped to the headroom the common mode leaves, with anti-windup */
     /* in count units: e_c = (enc_r - enc_l) - psi_ref counts = -e / BALBOT_PSI_PER_COUNT,
        x_c = -x_yaw / (BALBOT_TS BALBOT_PSI_PER_COUNT) */
     e_y = balbot_q_to_counts((float)balbot_error_q(s->cdiff, s->yref_i, s->yref_q + s->yoff_q));
@@ -578,7 +627,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         s->x_yaw = balbot_clip(x_y + e_y, BALBOT_X_YAW_MAX_C);
     }
 
-    /* 10. wheel voltages (within +-v_lim by construction) and PWM duty codes */
+    /* 12. wheel voltages (within +-v_lim by construction) and PWM duty codes */
     out->u_l = u_sum - u_delta;
     out->u_r = u_sum + u_delta;
     out->duty_l = balbot_duty(out->u_l, scale);

@@ -83,6 +83,8 @@ typedef struct {
     float w_last, psi_last;
     uint8_t slot;                          /* the command looked at this sample (0..3) */
     uint8_t newton_stage;                  /* the quarter of the Newton step due (0..3) */
+    uint8_t newton_wait;                   /* 1: that quarter was postponed by a command
+                                              conversion; it runs at the next sample */
     float newton_e;                        /* its partial result: t, e (clamped), 2 - e */
     uint8_t low_fz;                        /* good samples in a row with f_z < FALL_FZ */
     uint16_t settle;                       /* settled samples while arming */

@@ -77,7 +77,8 @@ class RunReport:
     ``ticks``: TIMER3_COMPA interrupts raised since start, ``last_tick``: the cycle of the
     last; ``uart``: the bytes USART1 sent during the run; ``imu_writes``: ``(register,
     value, cycle)`` written to the IMU during the run; ``watched``: the watched RAM bytes;
-    ``twi_transfers``: completed transactions with the IMU since start."""
+    ``twi_transfers``: completed transactions with the IMU since start, ``twi_cycles`` the
+    cycles they kept the bus busy (START to STOP)."""
 
     cycle: int
     state: str
@@ -95,6 +96,7 @@ class RunReport:
     imu_writes: tuple[tuple[int, int, int], ...]
     watched: tuple[int, ...]
     twi_transfers: int
+    twi_cycles: int = 0
 
 
 class Board:
@@ -193,11 +195,12 @@ class Board:
         writes = tuple(struct.unpack_from("<BBQ", raw, 10 * i) for i in range(n_w))
         n_watch, = struct.unpack("<I", self._read(4))
         watched = tuple(self._read(n_watch))
-        twi, = struct.unpack("<I", self._read(4))
+        twi, busy = struct.unpack("<IQ", self._read(12))
         return RunReport(cycle=cyc, state=CPU_STATES.get(state, str(state)), resets=resets,
                          duty_right=d_r, duty_left=d_l, ocr1a=ocr1a, ocr1b=ocr1b, icr1=icr1,
                          portb=portb, ddrb=ddrb, ticks=ticks, last_tick=last_tick,
-                         uart=uart, imu_writes=writes, watched=watched, twi_transfers=twi)
+                         uart=uart, imu_writes=writes, watched=watched, twi_transfers=twi,
+                         twi_cycles=busy)
 
     def _read(self, n: int) -> bytes:
         b = self._rep.read(n) if n else b""

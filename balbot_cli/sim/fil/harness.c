@@ -35,7 +35,8 @@
  *       u64 cycle, u8 cpu state, u32 resets, f64 duty right (OC1A), f64 duty left (OC1B),
  *       u16 OCR1A, u16 OCR1B, u16 ICR1, u8 PORTB, u8 DDRB,
  *       u32 ticks, u64 last tick cycle, u32 n + n bytes (UART), u32 n + n x (u8 reg,
- *       u8 value, u64 cycle) (IMU writes), u32 n + n x u8 (watched RAM), u32 TWI transfers
+ *       u8 value, u64 cycle) (IMU writes), u32 n + n x u8 (watched RAM), u32 TWI transfers,
+ *       u64 cycles the bus was busy with the IMU (START to STOP) since start
  *   'Q'                             quit
  * Build: cc -O2 harness.c -lsimavr -o harness (Debian: libsimavr-dev).
  */
@@ -138,6 +139,8 @@ static int pending_any;
 static uint8_t selected, reading, first_byte, ptr;
 static uint8_t imu_present = 1; /* 0: the chip does not answer its address (unplugged) */
 static uint32_t twi_transfers;
+static uint64_t twi_busy, twi_since; /* cycles from a START for the IMU to its STOP */
+static uint8_t twi_open;
 #define MAX_WRITES 256
 static struct { uint8_t reg, value; uint64_t cycle; } writes[MAX_WRITES];
 static uint32_t n_writes;
@@ -167,6 +170,10 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
         if (selected) {
             twi_transfers++;
         }
+        if (twi_open) {
+            twi_busy += avr->cycle - twi_since;
+            twi_open = 0;
+        }
         selected = 0;
         reading = 0;
         apply_pending();
@@ -176,6 +183,10 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
         selected = (uint8_t)(imu_present && (m.u.twi.addr >> 1) == imu_addr);
         reading = (uint8_t)(m.u.twi.addr & 1u);
         first_byte = 1;
+        if (selected && !twi_open) { /* a repeated START continues the transaction */
+            twi_open = 1;
+            twi_since = avr->cycle;
+        }
         if (selected) {
             avr_raise_irq(twi_in, avr_twi_irq_msg(TWI_COND_ACK, m.u.twi.addr, 1));
         }
@@ -549,6 +560,7 @@ int main(int argc, char **argv)
                 put_u8(avr->data[watch[i]]);
             }
             put_u32(twi_transfers);
+            put_u64(twi_busy);
             flush_out();
             if (state == cpu_Done || state == cpu_Crashed) {
                 /* the Python side reads the state and stops */

@@ -104,7 +104,8 @@ class FilRun:
     ``fell``; ``released_at`` [s] of chip time (None: never released); ``life``: the
     sketch's state changes ``(chip time [s], state name)``; ``imu_writes``: ``(register,
     value, chip time [s])`` the firmware wrote to the IMU; ``uart``: every byte USART1 sent;
-    ``resets``; ``twi_transfers``; ``watched``: the last value of each watched RAM symbol."""
+    ``resets``; ``twi_transfers``, ``twi_cycles`` (the bus busy with the IMU, START to STOP);
+    ``watched``: the last value of each watched RAM symbol."""
 
     t: np.ndarray
     theta: np.ndarray
@@ -121,6 +122,7 @@ class FilRun:
     twi_transfers: int
     watched: dict[str, int] = field(default_factory=dict)
     chip_time: float = 0.0
+    twi_cycles: int = 0
 
 
 def _yaw_step(a: float, b: float, psi: float, psi_dot: float, u: float, h: float
@@ -362,4 +364,5 @@ def closed_loop(board: Board, *, robot, plant, yaw_model, sensors, chip: str, ts
                   u_l=arr[:, 6], u_r=arr[:, 7], fell=fell, released_at=released_at,
                   life=tuple(life), imu_writes=tuple(writes), uart=bytes(uart),
                   resets=rep.resets if rep else 0,
-                  twi_transfers=rep.twi_transfers if rep else 0, watched=w, chip_time=t)
+                  twi_transfers=rep.twi_transfers if rep else 0, watched=w, chip_time=t,
+                  twi_cycles=rep.twi_cycles if rep else 0)
