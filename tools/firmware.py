@@ -828,8 +828,9 @@ def main(argv: list[str]) -> int:
                      f" {rnd['mean']} over {rnd['samples']} armed samples (worst at segment"
                      f" {rnd['worst_at'][0]}, sample {rnd['worst_at'][1]})")
     print(f"cycles per armed step: {worst_all} (worst of every robot, scripted and random;"
-          f" budget {BUDGET_CYCLES} cycles at 16 MHz; put the worst into [timing]"
-          " controller_cycles)")
+          f" budget {BUDGET_CYCLES} cycles at 16 MHz; balbot_step alone: [timing]"
+          " controller_cycles states the sketch's whole step, `balbot verify --engine simavr`"
+          " measures it)")
     print("\n".join(lines))
     print("  (ATmega32U4, avr-gcc -Os, simavr at 16 MHz; Timer1 at F_CPU around balbot_step)")
     return 1 if over else 0
