@@ -77,10 +77,10 @@ def test_the_flashed_sketch_balances_and_agrees_with_simulate(path, tmp_path):
     """Tilt, step and turn through the whole firmware (power-up, gyro calibration, arming
     when upright, balancing), against balbot's simulator with the sensor timing as on the
     chip (the IMU's reading its data age and filter delay old, the encoders read at the tick).
-    The lab robot well within the issue's 0.2 deg and 2 mm (measured 0.04 deg, 0.15 mm).
+    The lab robot well within the issue's 0.2 deg and 2 mm (measured 0.023 deg, 0.13 mm).
     The Balboa's LSM6DS33 outputs at 208 Hz against the 200 Hz loop: the age of the sample
     each step reads sweeps 0..4.8 ms every 125 ms, which the simulator's mean age does not
-    model, so it agrees more loosely (measured 0.53 deg, 0.6 mm)."""
+    model, so it agrees more loosely (measured 0.55 deg, 0.8 mm)."""
     need_toolchain()
     params = load_params(path)
     res = api.verify_firmware(params, t_end=1.5, workdir=tmp_path)
