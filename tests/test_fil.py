@@ -177,3 +177,51 @@ def test_verify_engine_simavr_from_the_command_line(tmp_path, capsys):
     assert main(["verify", "--engine", "simavr", str(nochip)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("balbot: error: --engine: ") and "[imu] chip" in err[0]
+
+
+def test_the_firmwares_duties_are_the_control_laws_on_its_own_inputs(lab_built):
+    """Every step of a firmware-in-the-loop run, replayed from its telemetry (raw IMU codes,
+    encoder counts, the measured bus voltage) through the Python controller that the C is
+    specified by: the duties the sketch applied equal the specification's, exactly, from
+    power-up through arming and balancing.  The inputs are rebuilt as the sketch builds them
+    (float32 raw x LSB, the gyro less its calibrated offset in 1/16 LSB, the battery as
+    divider x 5 V x raw / 1024); the arm input is the life cycle's (0 while calibrating and
+    in the step that ends the calibration)."""
+    import numpy as np
+
+    from balbot_cli.estimate.filters import Measurements
+    from balbot_cli.firmware.config import controller_config
+    from balbot_cli.firmware.controller import Controller
+    from balbot_cli.firmware.imu_chips import chip_config
+    from balbot_cli.sim.fil.loop import FilScenario
+    from balbot_cli.sim.verify import as_exported
+
+    b = lab_built
+    run = b.run(FilScenario(theta0=math.radians(4), t_end=1.0), watch=("gyro_offset16",),
+                name="replay")
+    raw = run.watched["gyro_offset16"].to_bytes(12, "little")
+    off = [int.from_bytes(raw[4 * i:4 * i + 4], "little", signed=True) for i in range(3)]
+    samples = [f for f in decode_stream(run.uart)[0] if isinstance(f, SampleFrame)]
+    chip = chip_config(b.robot.imu)
+    f32 = np.float32
+    acc_lsb, gyro_lsb16 = f32(chip.acc_lsb), f32(f32(chip.gyro_lsb) / f32(16))
+    volt = f32(f32(5.0) / f32(1024.0) * f32(float(b.robot.battery.divider)))
+    ctl = Controller(as_exported(b.design, controller_config(b.design, b.filt)))
+    ctl.reset(0.0)
+    applied = compared = 0
+    prev = None
+    for f in samples:
+        arm = f.life in (2, 3) and prev != 1
+        prev = f.life
+        acc = tuple(float(f32(f32(r) * acc_lsb)) for r in f.acc_raw)
+        gyro = tuple(float(f32(f32(r * 16 - o) * gyro_lsb16)) for r, o in zip(f.gyro_raw, off,
+                                                                             strict=True))
+        adc = round(f.v_bus_mv / 1000.0 / float(volt))  # the conversion the sketch read
+        v_bus = float(f32(f32(adc) * volt)) if f.v_bus_mv else None
+        o = ctl.step(Measurements(f.enc_left, f.enc_right, acc, gyro), 0.0, v_bus=v_bus,
+                     arm=arm)
+        spec = (o.duty_l, o.duty_r) if f.life == 3 else (0, 0)
+        assert (f.duty_l, f.duty_r) == spec, (f.seq, f.life, (f.duty_l, f.duty_r), spec)
+        compared += 1
+        applied += f.life == 3 and f.duty_l != 0
+    assert compared == len(samples) > 100 and applied > 50
