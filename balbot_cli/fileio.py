@@ -7,7 +7,14 @@ nested deeper than :data:`MAX_NESTING` is refused before a recursive parser sees
 
 Outputs must be a regular file or not exist (a folder, for folder outputs); never a
 device, FIFO, socket or a symbolic link to one, never the same file as one of the
-command's inputs, and their parent folder must exist.  A file is written to a temporary
+command's inputs, and their parent folder must exist and be writable by this process
+(``os.access`` with the effective ids: what the user may do, which is all for root).  A
+name that ends in ``/`` names a folder: an output file or an input so spelled is refused
+(pathlib drops the slash; :func:`given_path` keeps it, see :func:`spelled`).  A dangling
+symbolic link is never written through or created, a path longer than the system's
+``PATH_MAX`` is refused before any work, and an existing output folder is swapped only
+where the user may write both the folder and its parent (the new folder keeps the old
+one's mode and, for root, its owner).  A file is written to a temporary
 file next to it and renamed over the target; a folder is built in full in a hidden
 sibling folder and swapped in with one atomic exchange (two renames where the system has
 no exchange), so a kill at any instant leaves the complete old or the complete new
@@ -36,7 +43,7 @@ from .errors import InputError, OptionError
 __all__ = [
     "MAX_INPUT_BYTES", "MAX_NESTING", "MAX_NAME_BYTES", "InputFile", "read_input",
     "check_nesting", "check_output_file", "check_output_dir", "write_file", "write_dir",
-    "Inputs",
+    "Inputs", "PATH_MAX", "given_path", "spelled", "check_spelling",
 ]
 
 #: Largest accepted input file [bytes] (the lab robot's parameter file is ~5 kB).
@@ -45,14 +52,16 @@ MAX_INPUT_BYTES = 1 << 20
 MAX_NESTING = 32
 #: Longest accepted path component [bytes] (Linux NAME_MAX).
 MAX_NAME_BYTES = 255
+#: Longest accepted path, absolute, with its terminating NUL [bytes] (Linux PATH_MAX).
+PATH_MAX = 4096
 
 #: The inputs of one command, ``{label: path}`` (``None`` entries are ignored), e.g.
 #: ``{"PARAMS": params, "--design": design}``.
 Inputs = Mapping[str, "str | os.PathLike[str] | None"]
 
-_KIND = {stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
-         stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFSOCK: "a socket",
-         stat.S_IFDIR: "a directory", stat.S_IFLNK: "a symbolic link"}
+_KIND = {stat.S_IFREG: "a file", stat.S_IFCHR: "a character device",
+         stat.S_IFBLK: "a block device", stat.S_IFIFO: "a FIFO (named pipe)",
+         stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a directory", stat.S_IFLNK: "a symbolic link"}
 
 
 def _kind(mode: int) -> str:
@@ -63,11 +72,100 @@ def _size(n: int) -> str:
     return f"{n / (1 << 20):g} MiB" if n >= 1 << 20 else f"{n} bytes"
 
 
-def _check_names(path: Path, fail: Callable[[str], InputError]) -> None:
-    for part in path.parts:
-        if len(os.fsencode(part)) > MAX_NAME_BYTES:
+class _GivenPath(type(Path())):  # type: ignore[misc]
+    """A :class:`~pathlib.Path` that remembers the text it was made from (``given``)."""
+
+    given: str | None = None
+
+
+def given_path(text: str | os.PathLike[str]) -> Path:
+    """``Path(text)`` that remembers ``text`` as typed: pathlib drops a trailing ``/``
+    (``Path("new/") == Path("new")``), which names a folder (see :func:`spelled`)."""
+    p = _GivenPath(text)
+    p.given = os.fspath(text)
+    return p
+
+
+def spelled(path: str | os.PathLike[str]) -> str:
+    """The path as the user typed it: a :func:`given_path`'s text, else ``os.fspath``."""
+    given = getattr(path, "given", None)
+    return given if isinstance(given, str) else os.fspath(path)
+
+
+def _names_folder(path: str | os.PathLike[str]) -> bool:
+    """Whether the path, as typed, can only name a folder (``new/``, ``x/.``, ``..``)."""
+    text = spelled(path)
+    return text.endswith(("/", os.sep)) or os.path.basename(text) in (".", "..")
+
+
+def check_spelling(path: str | os.PathLike[str], *, option: str) -> None:
+    """Refuse a path typed as a folder (ending in ``/``) that names an existing non-folder
+    (``robot.toml/``): the kernel would say "Not a directory"; pathlib would silently drop
+    the slash and use the file."""
+    text = spelled(path)
+    if not _names_folder(text):
+        return
+    base = text
+    while base.endswith(("/", os.sep, "/.", os.sep + ".")) and base.strip("/." + os.sep):
+        base = base.rstrip("/" + os.sep)
+        base = base[:-1] if base.endswith(".") and base[:-1].endswith(("/", os.sep)) \
+            else base
+    try:
+        st = os.stat(base)
+    except (OSError, ValueError):
+        return  # missing or unreadable: the command's own checks say why
+    if not stat.S_ISDIR(st.st_mode):
+        raise OptionError(option, f"{_show(text)} ends in '/', which names a folder, but"
+                          f" {_show(base)} is {_kind(st.st_mode)} (drop the '/')")
+
+
+def _show(text: str | os.PathLike[str]) -> str:
+    """A path for a message: quoted, and shortened when very long (one readable line)."""
+    s = os.fspath(text)
+    if len(s) <= 160:
+        return repr(s)
+    return f"{s[:60] + '...' + s[-60:]!r} ({len(s)} characters)"
+
+
+def _check_names(path: str | os.PathLike[str], fail: Callable[[str], InputError]) -> None:
+    text = spelled(path)
+    try:
+        sizes = [len(os.fsencode(part)) for part in Path(text).parts]
+        total = len(os.fsencode(os.path.abspath(text))) if "\0" not in text else 0
+    except (UnicodeError, ValueError):
+        raise fail("invalid path") from None
+    for size in sizes:
+        if size > MAX_NAME_BYTES:
             raise fail(f"a path component is longer than {MAX_NAME_BYTES} bytes"
-                       f" ({len(os.fsencode(part))} bytes)")
+                       f" ({size} bytes)")
+    if total >= PATH_MAX:
+        raise fail(f"the path is too long ({total} bytes, absolute; the system's limit is"
+                   f" {PATH_MAX - 1})")
+
+
+_EFFECTIVE = os.access in os.supports_effective_ids
+
+
+def _may_write(folder: str | os.PathLike[str]) -> bool:
+    """Whether this process may create and rename entries in ``folder`` (its effective
+    ids, like the kernel: a 555 folder is refused to a user, not to root; a read-only
+    mount to everyone)."""
+    try:
+        return os.access(folder, os.W_OK | os.X_OK, effective_ids=_EFFECTIVE)
+    except (OSError, ValueError):
+        return False
+
+
+def _dangling_link(text: str) -> str | None:
+    """The first prefix of ``text`` that is a dangling or looping symbolic link."""
+    parts = Path(text).parts
+    for i in range(1, len(parts) + 1):
+        prefix = os.path.join(*parts[:i])
+        if not os.path.lexists(prefix):
+            return None
+        if os.path.islink(prefix) and not os.path.exists(prefix):
+            return prefix
+    return None
 
 
 def _os_reason(exc: OSError) -> str:
@@ -113,11 +211,14 @@ def read_input(path: str | os.PathLike[str], *, fail: Callable[[str], InputError
         socket, folder), larger than ``limit``, or an overlong path component.
     """
     p = Path(path)
-    _check_names(p, fail)
+    _check_names(path, fail)
     try:
         st = os.stat(p)
     except (OSError, ValueError) as exc:  # ValueError: NUL byte in the path
         raise fail(_os_reason(exc) if isinstance(exc, OSError) else "invalid path") from None
+    if _names_folder(path) and not stat.S_ISDIR(st.st_mode):
+        raise fail(f"{_show(spelled(path))} ends in '/', which names a folder, but it is not"
+                   f" one; expected {expected} (drop the '/')")
     if not stat.S_ISREG(st.st_mode):
         raise fail(f"is {_kind(st.st_mode)}, expected {expected}")
     if st.st_size > limit:
@@ -203,24 +304,30 @@ def check_output_file(path: str | os.PathLike[str], *, option: str = "-o",
     Raises
     ------
     OptionError
-        Naming ``option``: an overlong name, a missing parent folder, a folder, device,
-        FIFO, socket or dangling link as target, or one of ``inputs`` as target.
+        Naming ``option``: an overlong name or path, a name ending in ``/`` (a folder), a
+        missing parent folder or one this process may not write in, a folder, device,
+        FIFO, socket or dangling link as target, a file this process may not write, or
+        one of ``inputs`` as target.
     """
-    p = Path(path)
+    text = spelled(path)
+    p = Path(text)
 
     def fail(why: str) -> OptionError:
-        return OptionError(option, f"{str(p)!r} {why}")
+        return OptionError(option, f"{_show(text)} {why}")
 
-    _check_names(p, fail)
+    _check_names(path, fail)
+    if _names_folder(text):
+        raise fail("ends in '/', which names a folder; give a file name")
     parent = p.parent if str(p.parent) else Path(".")
     try:
         if not stat.S_ISDIR(os.stat(parent).st_mode):
-            raise OptionError(option, f"{str(parent)!r} is not a folder")
+            raise OptionError(option, f"{_show(str(parent))} is not a folder")
     except (OSError, ValueError):
-        raise OptionError(option, f"folder {str(parent)!r} does not exist") from None
+        raise OptionError(option, f"folder {_show(str(parent))} does not exist") from None
     try:
         lst = os.lstat(p)
     except FileNotFoundError:
+        _check_writable_folder(parent, option, text)
         return False
     except (OSError, ValueError) as exc:
         raise fail(f"cannot be written ({getattr(exc, 'strerror', None) or exc})") from None
@@ -238,7 +345,17 @@ def check_output_file(path: str | os.PathLike[str], *, option: str = "-o",
     label = _same_as_input(str(p), st, inputs)
     if label is not None:
         raise fail(f"is the command's input {label}; write the output to another file")
+    if not os.access(p, os.W_OK, effective_ids=_EFFECTIVE):
+        raise fail("is read-only (no permission to write it); refusing to replace it")
+    folder = Path(os.path.realpath(p)).parent if stat.S_ISLNK(lst.st_mode) else parent
+    _check_writable_folder(folder, option, text)
     return True
+
+
+def _check_writable_folder(folder: Path, option: str, text: str) -> None:
+    if not _may_write(folder):
+        raise OptionError(option, f"{_show(text)} cannot be written: no permission to write"
+                          f" in the folder {_show(str(folder))}")
 
 
 def _umask() -> int:
@@ -299,16 +416,26 @@ def check_output_dir(folder: str | os.PathLike[str], *, option: str = "-o",
                      inputs: Inputs | None = None) -> bool:
     """Check that the folder ``folder`` may be (re)built; return whether it exists.
 
-    Its parents are created on write.  Refused: an overlong name, an existing non-folder
-    (a file, device, ...), a folder that holds one of ``inputs`` or the current working
-    folder, or one with sub-folders or special files (balbot would have to carry them over).
+    Its parents are created on write.  Refused: an overlong name or path, a dangling or
+    looping symbolic link on the path, an existing non-folder (a file, device, ...), a
+    folder that holds one of ``inputs`` or the current working folder, one with
+    sub-folders or special files (balbot would have to carry them over), a folder this
+    process may not write or whose parent it may not write (the swap needs both), or a
+    missing folder whose nearest existing ancestor it may not write.
     """
-    p = Path(folder)
+    text = spelled(folder)
+    p = Path(text)
 
     def fail(why: str) -> OptionError:
-        return OptionError(option, f"{str(p)!r} {why}")
+        return OptionError(option, f"{_show(text)} {why}")
 
-    _check_names(p, fail)
+    _check_names(folder, fail)
+    link = _dangling_link(text)
+    if link is not None:
+        where = "is" if os.path.normpath(link) == os.path.normpath(text) else \
+            f"cannot be created: {_show(link)} is"
+        raise fail(f"{where} a dangling or looping symbolic link; balbot does not create"
+                   " the folder it points to")
     if p.name in ("", ".", ".."):
         p = Path(os.path.realpath(p))
     real = os.path.realpath(p)
@@ -327,10 +454,26 @@ def check_output_dir(folder: str | os.PathLike[str], *, option: str = "-o",
         raise fail(f"cannot be created ({exc.strerror})") from None
     if not stat.S_ISDIR(st.st_mode):
         what = "exists and is not a folder" if str(ancestor) == real else \
-            f"cannot be created: {str(ancestor)!r} is not a folder"
+            f"cannot be created: {_show(str(ancestor))} is not a folder"
         raise fail(what)
     if str(ancestor) != real:
+        if not _may_write(ancestor):
+            raise fail(f"cannot be created: no permission to write in {_show(str(ancestor))}")
         return False
+    if not _may_write(real):
+        raise fail("is read-only (no permission to write in it); refusing to replace it")
+    parent = os.path.dirname(real)
+    if not _may_write(parent):
+        raise fail(f"cannot be replaced: no permission to write in its folder"
+                   f" {_show(parent)} (balbot swaps in a complete new folder)")
+    try:
+        pst = os.stat(parent)
+    except OSError as exc:
+        raise fail(f"cannot be replaced ({exc.strerror})") from None
+    euid = os.geteuid() if hasattr(os, "geteuid") else 0
+    if pst.st_mode & stat.S_ISVTX and euid != 0 and euid not in (st.st_uid, pst.st_uid):
+        raise fail(f"belongs to another user in the sticky folder {_show(parent)}; it"
+                   " cannot be replaced")
     try:
         entries = list(os.scandir(real))
     except OSError as exc:
@@ -338,8 +481,8 @@ def check_output_dir(folder: str | os.PathLike[str], *, option: str = "-o",
     for entry in entries:
         if not entry.is_file(follow_symlinks=False):
             kind = "a folder" if entry.is_dir(follow_symlinks=False) else "not a regular file"
-            raise OptionError(option, f"{entry.path!r} is {kind}; balbot replaces a folder"
-                              " of regular files only: give an empty or new folder")
+            raise OptionError(option, f"{_show(entry.path)} is {kind}; balbot replaces a"
+                              " folder of regular files only: give an empty or new folder")
     return True
 
 
@@ -384,6 +527,18 @@ def _remove_stale(parent: str, name: str) -> None:
             shutil.rmtree(entry.path, ignore_errors=True)
 
 
+def _keep_mode_and_owner(stage: str, real: str) -> None:
+    """Give the new folder the old one's permission bits and (root only) its owner."""
+    try:
+        st = os.stat(real)
+        if hasattr(os, "geteuid") and os.geteuid() == 0 and \
+                (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+            os.chown(stage, st.st_uid, st.st_gid)
+        os.chmod(stage, stat.S_IMODE(st.st_mode))
+    except OSError:
+        pass
+
+
 def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], *,
               option: str = "-o", inputs: Inputs | None = None) -> bool:
     """Replace the folder ``folder`` by one holding ``files``, all or nothing.
@@ -397,9 +552,12 @@ def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], 
     p = Path(folder)
     real = os.path.realpath(p)
     parent, name = os.path.dirname(real), os.path.basename(real)
-    if len(os.fsencode(name)) <= MAX_NAME_BYTES:
-        _remove_stale(parent, name)
-    existed = check_output_dir(p, option=option, inputs=inputs)
+    if len(os.fsencode(name)) <= MAX_NAME_BYTES and _may_write(parent):
+        try:
+            _remove_stale(parent, name)
+        except OSError:
+            pass
+    existed = check_output_dir(folder, option=option, inputs=inputs)
 
     def fail(why: str) -> OptionError:
         return OptionError(option, why)
@@ -434,7 +592,12 @@ def write_dir(folder: str | os.PathLike[str], files: Mapping[str, str | bytes], 
                 try:
                     os.link(entry.path, os.path.join(stage, entry.name))
                 except OSError:
-                    shutil.copy2(entry.path, os.path.join(stage, entry.name))
+                    try:
+                        shutil.copy2(entry.path, os.path.join(stage, entry.name))
+                    except OSError as exc:
+                        raise fail(f"cannot carry over {_show(entry.path)} into the new"
+                                   f" folder ({exc.strerror})") from None
+        _keep_mode_and_owner(stage, real)
         try:
             if _exchange(stage, real):
                 old, stage = stage, None

@@ -27,6 +27,7 @@ from .commands.design import design as _design_cmd
 from .commands.export import export_controller_cmd as _export_controller_cmd
 from .commands.export import export_gains_cmd as _export_gains_cmd
 from .commands.filter import filter_cmd as _filter_cmd
+from .commands.identify import identify_cmd as _identify_cmd
 from .commands.log import log_cmd as _log_cmd
 from .commands.model import model_cmd as _model_cmd
 from .commands.report import report_cmd as _report_cmd
@@ -34,7 +35,7 @@ from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .commands.sweep import sweep_cmd as _sweep_cmd
 from .commands.verify import verify_cmd as _verify_cmd
-from .common import dump_json, say_written, write_atomic
+from .common import dump_json, say_written, use_path_command, write_atomic
 
 __all__ = ["app", "main"]
 
@@ -118,7 +119,9 @@ app.command("verify")(_verify_cmd)
 app.command("robust")(_robust_cmd)
 app.command("compare")(_compare_cmd)
 app.command("sweep")(_sweep_cmd)
+app.command("identify")(_identify_cmd)
 app.command("log")(_log_cmd)
+use_path_command(app)  # path arguments keep a trailing '/' (it names a folder)
 
 
 # --------------------------------------------------------------------------- entry point
@@ -130,6 +133,27 @@ def main(argv: list[str] | None = None) -> int:
     # costs no import); a value the user set wins.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # outside typer's own handler (it exits 130 too)
+        return _interrupted()
+
+
+def _interrupted() -> int:
+    from .. import INTERRUPTED
+
+    typer.echo(INTERRUPTED, err=True)
+    return 130
+
+
+def _main(argv: list[str] | None) -> int:
+    import signal
+
+    from .. import _interrupted_at_start_up as startup_handler
+
+    # start-up is over: an interrupt is a KeyboardInterrupt again (`balbot log` stops on it)
+    if signal.getsignal(signal.SIGINT) is startup_handler:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     args = list(sys.argv[1:] if argv is None else argv)
     debug = _global_debug(args)
     with warnings.catch_warnings():
@@ -205,6 +229,8 @@ def _run(args: list[str], debug: bool) -> int:
     except BrokenPipeError:  # `balbot model | head`
         sys.stderr.close()
         return 0
+    if result == 130:  # typer turns a KeyboardInterrupt into 130 (no command returns it)
+        return _interrupted()
     return int(result) if isinstance(result, int) else 0
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+import typer.core
 
 from .. import fileio
 from ..errors import OptionError
@@ -25,7 +26,51 @@ __all__ = [
     "MethodOpt", "design_options",
     "filter_options", "write_atomic", "dump_json", "load_params_arg",
     "emit", "check_folder", "check_output", "write_files", "say_written", "Inputs",
+    "PathCommand", "use_path_command",
 ]
+
+
+class PathCommand(typer.core.TyperCommand):
+    """A command whose path arguments remember how they were typed.
+
+    pathlib drops a trailing ``/`` (``Path("new/") == Path("new")``), and a trailing
+    ``/`` names a folder: every path option and argument is handed to the command as
+    :func:`balbot_cli.fileio.given_path` (a ``Path`` that keeps the text), so the output
+    and input policy of :mod:`balbot_cli.fileio` sees ``-o new/`` and ``robot.toml/``.
+    """
+
+    def invoke(self, ctx):
+        for param in self.params:
+            name = param.name
+            if name in ctx.params and type(param.type).__name__ in ("TyperPath", "Path"):
+                ctx.params[name] = _given(ctx.params[name], _label(param))
+        return super().invoke(ctx)
+
+
+def _label(param) -> str:
+    """How messages name a parameter: its first flag (``-o``), or its metavar (``PARAMS``)."""
+    opts = [o for o in getattr(param, "opts", []) if o.startswith("-")]
+    if opts:
+        return opts[0]
+    return (param.metavar or param.name or "PATH").strip("[].") or "PATH"
+
+
+def _given(value, label: str):
+    """A path parameter's value as :func:`fileio.given_path`; a file typed as a folder
+    (``robot.toml/``) is refused here, before any work, for inputs and outputs alike."""
+    if isinstance(value, str):
+        fileio.check_spelling(value, option=label)
+        return fileio.given_path(value)
+    if isinstance(value, (list, tuple)):
+        return type(value)(_given(v, label) for v in value)
+    return value
+
+
+def use_path_command(app: typer.Typer) -> None:
+    """Make every command registered on ``app`` a :class:`PathCommand`."""
+    for info in app.registered_commands:
+        if info.cls in (None, typer.core.TyperCommand):
+            info.cls = PathCommand
 
 ParamsArg = Annotated[
     Path | None,
@@ -297,7 +342,7 @@ def say_written(path: Path, overwrote: bool) -> None:
 
 def write_files(folder: Path, files: dict[str, str | bytes], inputs: Inputs | None = None) -> None:
     """Replace ``folder`` by one holding ``files``, all or nothing; one line per file."""
-    existing = {name for name in files if (Path(folder) / name).is_file()}
+    existing = {name for name in files if os.path.isfile(os.path.join(folder, name))}
     fileio.write_dir(folder, files, inputs=inputs)
     for name in files:
         say_written(Path(folder) / name, name in existing)

@@ -54,9 +54,11 @@ def report_cmd(
     """
     from ...render.report import build_report, render_report
 
+    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
+    if output is not None:
+        check_folder(output, inputs)  # before even reading PARAMS
     params_file = load_params_arg(params)
     folder = output if output is not None else _default_folder(params, params_file.robot.name)
-    inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)  # before the work: a refused folder costs nothing
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral, q_file),
                           design_file=design, filter_opts=filter_options(order, fc, method),
