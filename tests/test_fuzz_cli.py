@@ -117,7 +117,7 @@ FLAG_VALUES = {
     "--ts": ["0", "-1", "5", "nan", "inf", "abc", ""],
     "--q": ["1,2,3", "a,b,c,d", "-1,1,1,1", "nan,1,1,1", "", "1,1,1,1,1", "inf,1,1,1"],
     "--qi": ["-1", "nan", "inf", "abc"],
-    "--r": ["0", "-1", "nan", "inf", "abc"],
+    "--r": ["0", "-1", "nan", "inf", "abc", "1e-320"],
 }
 SIMULATE_VALUES = {
     "--theta0": ["90", "-90", "1e6", "nan", "abc"],
@@ -132,15 +132,27 @@ SIMULATE_VALUES = {
 }
 # the commands that came later: sweep, robust, verify, compare
 NEW_COMMAND_VALUES = {
-    "sweep": {"--r": ["0:1:3", "10:1:0", "1:10:-2", "-1:10:3:log", "a,b", "", "1:2", "nan"],
+    "sweep": {"--r": ["0:1:3", "10:1:0", "1:10:-2", "-1:10:3:log", "a,b", "", "1:2", "nan",
+                      "1e-320", "1e-300,1e300"],
               "--fc": ["0", "-1,0.2", "100", "0.1:1:0"], "--order": ["0", "4", "1.5"],
               "--ts": ["0", "-0.01", "5"], "--q-theta": ["-1", "nan"],
-              "--qi": ["-1"], "--q-gamma-dot": ["1:1e30:1000000:log,2"]},
-    "robust": {"--runs": ["0", "-1", "abc", "1e12"], "--scenario": ["x", ""],
-               "--seed": ["-1"], "--first": ["-1"], "--t-end": ["0", "-1", "nan"],
-               "--theta0": ["90", "nan"], "--fc": ["0"], "--r": ["0"]},
+              "--qi": ["-1"], "--q-gamma-dot": ["1:1e30:1000000:log,2"],
+              # issue 31: COUNTs past any integer or the design limit, weights whose
+              # Riccati solution overflows
+              "--q-gamma": ["1:2:99999999999999999999999", "1:2:18446744073709551616",
+                            "1:2:1000000000", "1e308"],
+              "--q-theta-dot": ["1e-300,1e300", "1:2:1.5"]},
+    "robust": {"--runs": ["0", "-1", "abc", "1e12", "10000000"], "--scenario": ["x", ""],
+               "--seed": ["-1", "100000000000000000000000000000"],
+               "--first": ["-1", "1e30", "1000000000000000000000000000000"],
+               "--t-end": ["0", "-1", "nan"],
+               "--theta0": ["90", "nan"], "--fc": ["0"], "--r": ["0"],
+               # issue 31: options of scenarios not run are checked too
+               "--setpoint": ["nan", "inf", "1e300", "1001"],
+               "--disturbance": ["nan", "-inf", "1e300", "101"]},
     "verify": {"--engine": ["bullet", ""], "--scenario": ["x"], "--theta0": ["45", "nan"],
-               "--turn": ["720"], "--t-end": ["0", "1e4"], "--timestep": ["0", "-1", "0.003"],
+               "--turn": ["720"], "--t-end": ["0", "1e4"],
+               "--timestep": ["0", "-1", "0.003", "1e-300", "1e-7"],
                "--friction": ["0", "-1", "nan"], "--r": ["-1"]},
     "compare": {"--r": ["0", "a", "-1,2", ""], "--fc": ["0"], "--order": ["7"]},
 }

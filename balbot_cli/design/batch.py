@@ -199,7 +199,14 @@ def lqr_from_dare(A, B, Q, R, S) -> BatchLQR:
     res = at @ s @ a - s - at @ s @ b @ k + Q
     residual = (np.linalg.norm(res, axis=(-2, -1))
                 / np.maximum(1.0, np.linalg.norm(s, axis=(-2, -1))))
-    poles = np.linalg.eigvals(a - b @ k)
+    a_cl = a - b @ k
+    finite = np.all(np.isfinite(a_cl), axis=(-2, -1))
+    if finite.all():
+        poles = np.linalg.eigvals(a_cl)
+    else:  # a Riccati solution that overflowed: NaN poles (not stable), never a LinAlgError
+        poles = np.full(a_cl.shape[:-1], np.nan, dtype=complex)
+        if finite.any():
+            poles[finite] = np.linalg.eigvals(a_cl[finite])
     return BatchLQR(K=k, S=s, poles=poles, residual=residual)
 
 

@@ -420,7 +420,10 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     if np.linalg.norm(q - q.T) > 1e-10 * q_scale:
         raise DesignError("Q: must be symmetric")
     q = (q + q.T) / 2.0
-    q_min = float(np.min(np.linalg.eigvalsh(q)))
+    try:
+        q_min = float(np.min(np.linalg.eigvalsh(q)))
+    except np.linalg.LinAlgError:  # 1e308 entries: no finite eigenvalues
+        raise DesignError("Q: its eigenvalues are not finite (entries too large)") from None
     if q_min < -1e-10 * q_scale:
         raise DesignError(f"Q: must be positive semidefinite (smallest eigenvalue {q_min:.6g} < 0)")
     r_scale = max(1e-300, float(np.linalg.norm(r)))

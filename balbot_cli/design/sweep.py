@@ -26,6 +26,9 @@ responses per design (the tilt recovery, a unit set-point step and a unit distur
 step); the ramped step is the superposition of shifted unit-step responses (the ramp's
 increments), the disturbance the unit response shifted to 1 s.
 
+*Size.* Over 800 lines: the grid options, the batched sweep with its scenario metrics and
+verdicts, and reading a saved sweep back field by field (:func:`load_sweep_row`) share the
+column tables (:data:`GRID_KEYS`, :data:`COLUMNS`) and the range checks of the grid values.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import io
 import itertools
 import json
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -44,7 +48,8 @@ import numpy as np
 from ..errors import OptionError
 from . import scenarios as _scenarios
 
-__all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "FLOORS", "REQUIREMENT_KEYS", "parse_grid",
+__all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "MAX_DESIGNS_YES", "grid_count", "grid_size",
+           "check_size", "FLOORS", "REQUIREMENT_KEYS", "parse_grid",
            "Sweep", "SweepResult", "SweepBase", "sweep_base", "run_sweep", "pareto_front",
            "pareto_brute_force", "load_sweep_row", "STEP_M", "TILT_DEG", "HORIZON_S"]
 
@@ -62,6 +67,12 @@ GRID_KEYS: dict[str, tuple[str, str, bool]] = {
 }
 #: More designs than this need an explicit confirmation (``--yes``).
 MAX_DESIGNS = 1_000_000
+#: No grid has more designs than this, even with ``--yes`` (memory grows with the designs).
+MAX_DESIGNS_YES = 10_000_000
+#: The swept weights' range: R in [MIN_R, MAX_WEIGHT], each q in [0, MAX_WEIGHT] (beyond,
+#: the Riccati solution over- or underflows in double precision).
+MIN_R = 1e-12
+MAX_WEIGHT = 1e12
 STEP_M = _scenarios.STEP                     # position step [m]
 TILT_DEG = math.degrees(_scenarios.TILT)     # initial tilt of the recovery [deg]
 HORIZON_S = _scenarios.T_END                 # simulated horizon of the scenarios [s]
@@ -118,12 +129,7 @@ def parse_grid(option: str, text: str, *, integer: bool = False) -> tuple[float,
             start, stop = float(parts[0]), float(parts[1])
         except ValueError:
             raise OptionError(option, f"expected numbers for START:STOP, got {text!r}") from None
-        try:
-            count = int(parts[2])
-        except ValueError:
-            raise OptionError(option, f"COUNT must be an integer >= 1, got {parts[2]!r}") from None
-        if count <= 0:
-            raise OptionError(option, f"COUNT must be an integer >= 1, got {count}")
+        count = grid_count(option, text)
         if not (math.isfinite(start) and math.isfinite(stop)):
             raise OptionError(option, f"START and STOP must be finite, got {text!r}")
         if len(parts) == 4:
@@ -145,6 +151,60 @@ def parse_grid(option: str, text: str, *, integer: bool = False) -> tuple[float,
             raise OptionError(option, f"expected integers, got {text!r}")
         out = [int(v) for v in out]
     return tuple(out)
+
+
+def grid_count(option: str, text: str) -> int:
+    """The number of values of one grid option, read from its text before any is made:
+    the COUNT of ``START:STOP:COUNT[:log]`` (``1 <= COUNT <= MAX_DESIGNS``, checked here)
+    or the length of a comma list.
+
+    Raises
+    ------
+    OptionError
+        Naming ``option``: COUNT not an integer in range.
+    """
+    text = str(text).strip()
+    if ":" not in text:
+        return text.count(",") + 1
+    parts = [p.strip() for p in text.split(":")]
+    if len(parts) < 3:
+        raise OptionError(option, "expected a comma list of numbers or START:STOP:COUNT[:log],"
+                          f" got {text!r}")
+    word = parts[2]
+    accepted = f"expected 1 <= COUNT <= {MAX_DESIGNS}"
+    if not re.fullmatch(r"[+-]?[0-9]+", word):
+        raise OptionError(option, f"COUNT must be an integer >= 1, got {word[:40]!r}"
+                          f" ({accepted})")
+    if len(word.lstrip("+-").lstrip("0")) > 12:  # no int() of a 4,300-digit COUNT
+        raise OptionError(option, f"{accepted}, got {word[:40]}")
+    count = int(word)
+    if count < 1:
+        raise OptionError(option, f"COUNT must be an integer >= 1, got {count} ({accepted})")
+    if count > MAX_DESIGNS:
+        raise OptionError(option, f"{accepted}, got {count}")
+    return count
+
+
+def grid_size(grids_text: dict[str, str]) -> int:
+    """Designs of a grid given as text (key -> option text), from the COUNTs alone."""
+    return math.prod(grid_count(GRID_KEYS[k][0], v) for k, v in grids_text.items())
+
+
+def check_size(size: int, allow_large: bool) -> None:
+    """Refuse ``size`` designs: more than :data:`MAX_DESIGNS` without ``allow_large``, more
+    than :data:`MAX_DESIGNS_YES` in any case.
+
+    Raises
+    ------
+    OptionError
+        ``--yes``.
+    """
+    if size > MAX_DESIGNS_YES:
+        raise OptionError("--yes", f"the grid has {size:,} designs: expected at most"
+                          f" {MAX_DESIGNS_YES:,} (even with --yes)")
+    if size > MAX_DESIGNS and not allow_large:
+        raise OptionError("--yes", f"the grid has {size:,} designs (> {MAX_DESIGNS:,});"
+                          " give --yes to run it anyway")
 
 
 @dataclass(frozen=True)
@@ -360,8 +420,13 @@ def _check_values(grids: dict[str, tuple[float, ...]]) -> None:
         for v in values:
             if key == "r" and not v > 0:
                 raise OptionError(option, f"expected values > 0, got {v:g}")
-            if key in ("qi", "q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot") and v < 0:
+            if key == "r" and not MIN_R <= v <= MAX_WEIGHT:
+                raise OptionError(option, f"expected values 1e-12 <= R <= 1e12, got {v:g}")
+            weight = key in ("qi", "q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot")
+            if weight and v < 0:
                 raise OptionError(option, f"expected values >= 0, got {v:g}")
+            if weight and not v <= MAX_WEIGHT:
+                raise OptionError(option, f"expected values 0 <= q <= 1e12, got {v:g}")
             if key == "ts" and not 0 < v <= MAX_TS:
                 raise OptionError(option, f"expected sample times 0 < Ts <= {MAX_TS:g} s,"
                                   f" got {v:g}")
@@ -406,9 +471,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
     base = params if isinstance(params, SweepBase) else sweep_base(params)
     grids = {k: tuple(v) for k, v in sweep.grids.items()}
     _check_values(grids)
-    if sweep.size > MAX_DESIGNS and not allow_large:
-        raise OptionError("--yes", f"the grid has {sweep.size:,} designs (> {MAX_DESIGNS:,});"
-                          " give --yes to run it anyway")
+    check_size(sweep.size, allow_large)
     defaults = base.defaults
     keys = list(GRID_KEYS)
     axes = [grids.get(k, (defaults[k],)) for k in keys]
@@ -728,47 +791,127 @@ def _fmt(v: float, spec: str) -> str:
 
 # --------------------------------------------------------------------------- back to a design
 def load_sweep_row(path, row: int) -> dict[str, float]:
-    """The swept and fixed settings of design ``row`` of a sweep's CSV (``-o``) or JSON.
+    """The swept and fixed settings of the design whose ``index`` column is ``row``, from a
+    sweep's CSV (``-o``) or JSON.
 
-    Returns ``r, qi, q_gamma, q_theta, q_gamma_dot, q_theta_dot, fc, order, ts``.
+    Returns ``r, qi, q_gamma, q_theta, q_gamma_dot, q_theta_dot, fc, order, ts``: finite
+    numbers (``order`` and ``index`` integers, never coerced), in the ranges a sweep accepts.
 
     Raises
     ------
     OptionError
-        ``--from-sweep``/``--row``: unreadable file, not a sweep, no such row.
+        ``--from-sweep``/``--row``: unreadable file, not a sweep (nested deeper than
+        :data:`~balbot_cli.fileio.MAX_NESTING`, an over-long CSV cell, a field of the wrong
+        type), no design with that index.
     """
-    from ..fileio import read_input
+    from ..fileio import MAX_NESTING, check_nesting, read_input
 
     label = str(path)
-    raw = read_input(path, fail=lambda why: OptionError("--from-sweep", f"{label}: {why}"),
-                     expected="a `balbot sweep` CSV or JSON file").data
+
+    def bad(why: str) -> OptionError:
+        return OptionError("--from-sweep", f"{label}: {why}")
+
+    raw = read_input(path, fail=bad, expected="a `balbot sweep` CSV or JSON file").data
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise OptionError("--from-sweep", f"{label}: not a sweep file ({exc})") from None
-    rows: list[dict]
+        raise bad(f"not a sweep file ({exc})") from None
+    rows: list
     if text.lstrip().startswith("{"):
+        check_nesting(text, syntax="json", fail=bad, limit=MAX_NESTING)
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise OptionError("--from-sweep", f"{label}: not a sweep file ({exc})") from None
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise bad(f"not a sweep file ({exc})") from None
         if not isinstance(data, dict) or data.get("kind") != "balbot-sweep":
-            raise OptionError("--from-sweep", f"{label}: not a `balbot sweep --json` output")
-        rows = data.get("designs", [])
+            raise bad("not a `balbot sweep --json` output")
+        designs = data.get("designs")
+        if not isinstance(designs, list) or not all(isinstance(d, dict) for d in designs):
+            raise bad("`designs` must be a list of tables (not a `balbot sweep --json`"
+                      " output)")
+        rows = designs
+        read = _json_field
     else:
         reader = csv.reader(io.StringIO(text))
         try:
             header = [h.split(" [", 1)[0] for h in next(reader)]
+            rows = [dict(zip(header, r, strict=False)) for r in reader]
         except StopIteration:
-            raise OptionError("--from-sweep", f"{label}: empty file") from None
-        if any(k not in header for k in GRID_KEYS):
-            raise OptionError("--from-sweep", f"{label}: not a `balbot sweep -o FILE.csv` output"
-                              f" (columns {', '.join(GRID_KEYS)} expected)")
-        rows = [dict(zip(header, r, strict=False)) for r in reader]
-    if not 0 <= row < len(rows):
-        raise OptionError("--row", f"expected a design index 0..{len(rows) - 1}, got {row}")
+            raise bad("empty file") from None
+        except csv.Error as exc:  # a cell over the csv module's 128 kB, a NUL byte, ...
+            raise bad(f"not a `balbot sweep -o FILE.csv` output ({exc})") from None
+        if any(k not in header for k in (*GRID_KEYS, "index")):
+            raise bad(f"not a `balbot sweep -o FILE.csv` output (columns index,"
+                      f" {', '.join(GRID_KEYS)} expected)")
+        read = _csv_field
+    found = [d for d in rows if _index_of(d, read, bad) == row]
+    if not found:
+        indices = [_index_of(d, read, bad) for d in rows]
+        have = (f"{min(indices)}..{max(indices)}" if indices and len(indices) == 1 +
+                max(indices) - min(indices) else f"{len(indices)} indices")
+        raise OptionError("--row", f"expected a design index"
+                          f" {have if indices else '(none: the file has no designs)'}, got"
+                          f" {row} (the sweep's `index` column)")
+    if len(found) > 1:
+        raise bad(f"index {row} appears {len(found)} times (not a `balbot sweep` output)")
+    values = {k: read(found[0], k, GRID_KEYS[k][2], bad, row) for k in GRID_KEYS}
     try:
-        return {k: (int(float(rows[row][k])) if GRID_KEYS[k][2] else float(rows[row][k]))
-                for k in GRID_KEYS}
-    except (KeyError, TypeError, ValueError) as exc:
-        raise OptionError("--from-sweep", f"{label}: row {row} is incomplete ({exc!r})") from None
+        _check_values({k: (v,) for k, v in values.items()})
+    except OptionError as exc:
+        raise bad(f"design {row}: {exc}") from None
+    return values
+
+
+def _index_of(d: dict, read, bad) -> int:
+    return read(d, "index", True, bad, None)
+
+
+def _where(key: str, row: int | None) -> str:
+    return f"`{key}`" if row is None else f"design {row}: `{key}`"
+
+
+def _json_field(d: dict, key: str, integer: bool, bad, row: int | None):
+    """A JSON field: an int (``integer``; not a bool, not a float) or a finite number."""
+    v = d.get(key)
+    if integer:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise bad(f"{_where(key, row)} must be an integer, got {_short(v)}")
+        if abs(v) > 10**15:
+            raise bad(f"{_where(key, row)} must be an integer of at most 15 digits,"
+                      f" got {_short(v)}")
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise bad(f"{_where(key, row)} must be a number, got {_short(v)}")
+    try:
+        out = float(v)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise bad(f"{_where(key, row)} must be a finite number, got {_short(v)}")
+    return out
+
+
+def _csv_field(d: dict, key: str, integer: bool, bad, row: int | None):
+    """A CSV cell: an integer written as one (``integer``) or a finite number."""
+    import re
+
+    v = d.get(key)
+    if not isinstance(v, str):
+        raise bad(f"{_where(key, row)} is missing")
+    text = v.strip()
+    if integer:
+        if not re.fullmatch(r"[+-]?[0-9]{1,15}", text):
+            raise bad(f"{_where(key, row)} must be an integer, got {_short(text)}")
+        return int(text)
+    if len(text) > 40 or not re.fullmatch(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)"
+                                          r"(?:[eE][+-]?[0-9]+)?", text):
+        raise bad(f"{_where(key, row)} must be a finite number, got {_short(text)}")
+    out = float(text)
+    if not math.isfinite(out):
+        raise bad(f"{_where(key, row)} must be a finite number, got {_short(text)}")
+    return out
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."

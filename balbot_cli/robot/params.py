@@ -78,18 +78,62 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- quantities
-def _quantity(kind: str):
-    """A BeforeValidator that turns a unit string into an SI float."""
+#: Accepted magnitudes (SI) of the body quantities and gravity: (smallest positive, largest
+#: |value|).  A positive one (``gt`` >= 0) lies in (lo, hi); any other has ``|value| <= hi``.
+#: Bounds far beyond any balancing robot, near enough that no inertia or ratio overflows.
+#: (Other kinds are bounded where they are used: ``_derived`` names the key of a value whose
+#: derived constant overflows.)
+MAGNITUDES: dict[str, tuple[float, float]] = {
+    "length": (1e-6, 100.0),
+    "mass": (1e-6, 1e4),
+    "inertia": (1e-15, 1e4),
+    "acceleration": (1e-6, 1e6),  # gravity, accelerometer ranges, set-point acceleration
+}
+
+
+def _g(v: float) -> str:
+    """``1e-06`` as ``1e-6``."""
+    return f"{v:g}".replace("e-0", "e-").replace("e+0", "e").replace("e+", "e")
+
+
+def _in_range(kind: str, value: Any, positive: bool) -> Any:
+    """``value`` (an SI number) when its magnitude is accepted for ``kind``, else ValueError
+    naming the range (non-finite numbers and the sign are left to the field's checks)."""
+    if kind not in MAGNITUDES or isinstance(value, bool) or not isinstance(value, (int, float)):
+        return value
+    from .units import UNITS
+
+    unit = UNITS[kind]
+    lo, hi = MAGNITUDES[kind]
+    si = "" if unit.si == "dimensionless" else f" {unit.si}"
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    if isinstance(value, float) and not math.isfinite(value):
+        return value
+    if positive:
+        if v > 0 and not lo < v < hi:
+            raise ValueError(f"expected {unit.description} in ({_g(lo)}{si}, {_g(hi)}{si}),"
+                             f" got {_g(v)}{si}")
+    elif abs(v) > hi:
+        raise ValueError(f"expected {unit.description} of magnitude at most {_g(hi)}{si},"
+                         f" got {_g(v)}{si}")
+    return value
+
+
+def _quantity(kind: str, positive: bool = False):
+    """A BeforeValidator that turns a unit string into an SI float (of accepted magnitude)."""
 
     def convert(value: Any) -> Any:
         if isinstance(value, bool):
             raise ValueError("must be a number or a string with a unit, not a boolean")
         if isinstance(value, str):
             try:
-                return to_si(value, kind)
+                value = to_si(value, kind)
             except UnitConversionError as exc:
                 raise ValueError(str(exc)) from None
-        return value
+        return _in_range(kind, value, positive)
 
     convert.unit_kind = kind  # type: ignore[attr-defined]  # read by unit_of()
     return BeforeValidator(convert)
@@ -102,7 +146,8 @@ def Q(kind: str, **constraints: Any) -> Any:  # noqa: N802 - reads like a type
     """
     from .units import UNITS
 
-    return Annotated[float, _quantity(kind),
+    positive = "gt" in constraints and constraints["gt"] >= 0
+    return Annotated[float, _quantity(kind, positive),
                      Field(json_schema_extra={"unit": UNITS[kind].si}, **constraints)]
 
 

@@ -311,6 +311,13 @@ def _is_hertz_like(name: str) -> bool:
     return dict(root._units) == {"second": -1}
 
 
+def _angle_names(factors: list[tuple[str, Fraction]]) -> list[str]:
+    """The unit names in ``factors`` that carry an angle (rad, deg, rpm, rev, ...)."""
+    ureg = _registry()
+    return list(dict.fromkeys(n for n, _ in factors
+                              if "radian" in ureg.get_root_units(n)[1]._units))
+
+
 def _show_units(factors: list[tuple[str, Fraction]]) -> str:
     if not factors:
         return "no unit"
@@ -375,6 +382,12 @@ def to_si(text: str, kind: str) -> float:
                 f"{shown!r} has units of {_show_units(factors)} ({_dims_text(dims)}), expected"
                 f" {unit.description} in {unit.si} ({_dims_text(t_dims)}), e.g. {unit.example!r}")
     extra = 1.0
+    if angle == 0 and (named := _angle_names(factors)):
+        # "350 rpm/rad", "2 rad/s/rad": an angle written, then divided away
+        raise UnitConversionError(
+            f"{shown!r} has units of {_show_units(factors)}: its angle units"
+            f" ({', '.join(named)}) cancel, leaving no angle where {unit.description} in"
+            f" {unit.si} is expected; {expect}")
     if angle != t_angle:
         if kind == "frequency" and angle == 1:
             extra = 1.0 / (2.0 * math.pi)  # an angular rate as a frequency: cycles = rad / 2π

@@ -54,7 +54,12 @@ def _check_q(q: object) -> tuple[float, ...]:
             i, j = np.unravel_index(int(np.argmax(np.abs(m - m.T))), m.shape)
             raise OptionError("--q", f"the 4x4 Q must be symmetric: Q[{i}][{j}] = {m[i, j]:g}"
                               f" but Q[{j}][{i}] = {m[j, i]:g}")
-        low = float(np.min(np.linalg.eigvalsh(0.5 * (m + m.T))))
+        try:
+            with np.errstate(all="ignore"):
+                low = float(np.min(np.linalg.eigvalsh(0.5 * (m + m.T))))
+        except np.linalg.LinAlgError:  # entries near 1e308: no finite eigenvalues
+            raise OptionError("--q", f"expected {_Q_ACCEPTED} with finite eigenvalues; the"
+                              f" entries (up to {scale:g}) are too large") from None
         if low < -1e-12 * scale:
             raise OptionError("--q", "the 4x4 Q must be positive semidefinite: its smallest"
                               f" eigenvalue is {low:.6g}")

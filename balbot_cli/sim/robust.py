@@ -79,7 +79,8 @@ if TYPE_CHECKING:
 __all__ = ["SCENARIOS", "Scenario", "Setup", "Chunk", "ScenarioStats", "LinearStats",
            "RobustResult", "scenario_options", "prepare", "run_chunk", "combine", "run_robust",
            "plants_from_samples", "linear_check", "implemented_loops", "delayed_gammas",
-           "gain_intervals", "TILT", "STEP", "DISTURBANCE", "DISTURBANCE_AT", "T_END", "MAX_RUNS"]
+           "gain_intervals", "TILT", "STEP", "DISTURBANCE", "DISTURBANCE_AT", "T_END", "MAX_RUNS",
+           "MAX_RUNS_UNASKED", "check_options"]
 
 Scenario = Literal["tilt", "step", "disturbance"]
 SCENARIOS: tuple[str, ...] = ("tilt", "step", "disturbance")
@@ -87,6 +88,44 @@ SCENARIOS: tuple[str, ...] = ("tilt", "step", "disturbance")
 # from here): initial tilt TILT [rad], position step STEP [m], input disturbance
 # DISTURBANCE [V] from DISTURBANCE_AT [s], each run T_END [s].
 MAX_RUNS = 10_000_000
+#: More runs than this need an explicit confirmation (``--yes``), as large sweeps do.
+MAX_RUNS_UNASKED = 100_000
+#: Largest accepted ``--seed`` and run index (``--first`` + ``--runs`` - 1).
+MAX_SEED = 2**32 - 1
+MAX_RUN_INDEX = 10**15
+#: Largest accepted |--setpoint| [m] (as ``simulate``) and |--disturbance| [V].
+MAX_SETPOINT = 1000.0
+MAX_DISTURBANCE = 100.0
+
+
+def check_options(*, runs: int, first: int = 0, seed: int = 0, setpoint: float = STEP,
+                  disturbance: float = DISTURBANCE, allow_large: bool = True) -> None:
+    """The numeric options of a batch, every one whatever the scenario that uses it (so
+    ``--setpoint nan`` is refused with ``--scenario tilt`` too).
+
+    Raises
+    ------
+    OptionError
+        Naming the option and its accepted range.
+    """
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
+        raise OptionError("--runs", f"expected a whole number of runs from 1 to {MAX_RUNS},"
+                          f" got {runs!r}")
+    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+        raise OptionError("--first", f"expected a run index >= 0, got {first!r}")
+    if first + runs - 1 > MAX_RUN_INDEX:
+        raise OptionError("--first", f"expected a run index I >= 0 with I + N - 1 <= 1e15"
+                          f" (N = --runs), got {first}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise OptionError("--seed", f"expected an integer 0 <= seed <= {MAX_SEED}, got {seed!r}")
+    for option, v, limit, what in (("--setpoint", setpoint, MAX_SETPOINT, "|setpoint| <= 1000 m"),
+                                   ("--disturbance", disturbance, MAX_DISTURBANCE,
+                                    "|disturbance| <= 100 V")):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not abs(v) <= limit:
+            raise OptionError(option, f"expected a finite number with {what}, got {v!r}")
+    if runs > MAX_RUNS_UNASKED and not allow_large:
+        raise OptionError("--runs", f"expected at most {MAX_RUNS_UNASKED:,} runs without --yes,"
+                          f" got {runs:,}; give --yes to run them anyway")
 PERCENTILES = (5, 50, 95)
 METRICS = (("settling_time", "s"), ("overshoot", "%"), ("peak_voltage", "V"),
            ("max_tilt", "rad"))
@@ -473,8 +512,9 @@ def prepare(params: ParamsFile, design_opts: DesignOptions | None = None, *,
     from ..design.stages import build_verdict, loop_latency
     from ..firmware.config import controller_config
 
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise OptionError("--seed", f"expected an integer >= 0, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise OptionError("--seed", f"expected an integer 0 <= seed <= {MAX_SEED}, got {seed!r}")
+    check_options(runs=1, setpoint=setpoint, disturbance=disturbance)
     names = SCENARIOS if scenario == "all" else (scenario,)
     if any(nm not in SCENARIOS for nm in names):
         scenario_options(names[0])  # the one-line --scenario error
@@ -659,11 +699,7 @@ def run_robust(params: ParamsFile, design_opts: DesignOptions | None = None, *, 
     """:func:`prepare`, then :func:`run_chunk` over ``first .. first+runs-1`` in chunks of
     ``chunk`` runs (default :func:`balbot_cli.sim.batch.chunk_runs`; ``progress(done)``
     after each), then :func:`combine`."""
-    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
-        raise OptionError("--runs", f"expected a whole number of runs from 1 to {MAX_RUNS},"
-                          f" got {runs!r}")
-    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
-        raise OptionError("--first", f"expected a run index >= 0, got {first!r}")
+    check_options(runs=runs, first=first, seed=kwargs.get("seed", 0))
     setup = prepare(params, design_opts, **kwargs)
     if chunk is None:
         longest = max(o.t_end for _, o in setup.scenarios)

@@ -108,6 +108,15 @@ class VerifyOptions:
                               f" {math.degrees(self.turn):g} deg")
         if not (math.isfinite(self.t_end) and 0 < self.t_end <= 60):
             raise OptionError("--t-end", f"expected 0 < t_end <= 60 s, got {self.t_end:g}")
+        h = self.timestep
+        if isinstance(h, bool) or not isinstance(h, int | float) \
+                or not MIN_TIMESTEP <= h <= MAX_TIMESTEP:
+            raise OptionError("--timestep", f"expected 1e-6 s <= timestep <= 0.01 s, got {h!r}")
+        steps = self.t_end / h
+        if steps > MAX_STEPS:
+            raise OptionError("--timestep", f"expected at most {MAX_STEPS:,} MuJoCo steps per"
+                              f" scenario (t_end / timestep), got {steps:,.0f}: give a longer"
+                              " --timestep or a shorter --t-end")
         if self.latency is not None and (
                 isinstance(self.latency, bool) or not isinstance(self.latency, int | float)
                 or not (math.isfinite(self.latency) and self.latency >= 0)):
@@ -213,6 +222,13 @@ def _unwrap_add(prev: float, new: float) -> float:
     return new + 2 * math.pi * round((prev - new) / (2 * math.pi))
 
 
+#: Accepted MuJoCo time steps [s] and steps per scenario (``t_end / timestep``): nothing
+#: runs unbounded (``--timestep 1e-300`` would never end).
+MIN_TIMESTEP = 1e-6
+MAX_TIMESTEP = 0.01
+MAX_STEPS = 1_000_000
+
+
 def switch_steps(ts: float, timestep: float, latency: float
                  ) -> tuple[int, tuple[float, ...], int]:
     """How one sample interval is stepped with the latency: ``(d, steps, at)``.
@@ -231,6 +247,9 @@ def switch_steps(ts: float, timestep: float, latency: float
     from ..design.discretize import split_latency
     from ..errors import InputError
 
+    if not (math.isfinite(timestep) and MIN_TIMESTEP <= timestep <= MAX_TIMESTEP):
+        raise OptionError("--timestep", f"expected 1e-6 s <= timestep <= 0.01 s, got"
+                          f" {timestep!r}")
     sub = int(round(ts / timestep))
     if sub < 1 or abs(sub * timestep - ts) > 1e-9 * ts:
         raise OptionError("--timestep", f"expected a divisor of the sample time {ts:g} s,"

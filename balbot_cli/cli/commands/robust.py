@@ -67,6 +67,8 @@ def robust_cmd(
     disturbance: Annotated[float, typer.Option(
         "--disturbance", metavar="V",
         help="Input voltage disturbance of the disturbance scenario [V].")] = DISTURBANCE,
+    yes: Annotated[bool, typer.Option("--yes", help="Run more than 100,000 robots.")
+                   ] = False,
     latency: LatencyOpt = None,
     q: QOpt = None,
     q_file: QFileOpt = None,
@@ -100,9 +102,13 @@ def robust_cmd(
     if scenario not in _SCENARIOS:
         raise OptionError("--scenario", f"I don't know the scenario {scenario!r}; I know:"
                           f" {', '.join(_SCENARIOS)}")
-    if not 1 <= runs <= 10_000_000:
-        raise OptionError("--runs", f"expected a whole number of runs from 1 to 10000000,"
-                          f" got {runs}")
+    from ...sim.robust import check_options
+
+    # every numeric option, whether or not its scenario runs, before any work
+    check_options(runs=runs, first=first, seed=seed, setpoint=setpoint,
+                  disturbance=disturbance, allow_large=yes)
+    if not math.isfinite(t_end):
+        raise OptionError("--t-end", f"expected a finite time in s, got {t_end!r}")
     if not math.isfinite(theta0) or abs(theta0) >= 90.0:
         raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
     _check_plot_name(plot)

@@ -85,12 +85,14 @@ def sweep_cmd(
     only.  Keys not swept keep the parameter file's defaults.  Pick a row with `balbot
     design --from-sweep FILE --row N`.
     """
-    from ...design.sweep import GRID_KEYS, Sweep, parse_grid, run_sweep
+    from ...design.sweep import GRID_KEYS, Sweep, check_size, grid_size, parse_grid, run_sweep
     from ...render.sweep import plot_front, render_front, sweep_to_csv, sweep_to_dict
 
     given = {"r": r, "qi": qi, "q_gamma": q_gamma, "q_theta": q_theta,
              "q_gamma_dot": q_gamma_dot, "q_theta_dot": q_theta_dot, "fc": fc, "order": order,
              "ts": ts}
+    # the size from the COUNTs, before any grid vector is made
+    check_size(grid_size({k: v for k, v in given.items() if v is not None}), yes)
     grids = {k: parse_grid(GRID_KEYS[k][0], v, integer=GRID_KEYS[k][2])
              for k, v in given.items() if v is not None}
     latency_s = latency_option(latency)

@@ -101,11 +101,6 @@ def verify_cmd(
         _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
                        no_integral, design, order, fc, method, as_json, plot)
         return
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        raise OptionError("--engine", "mujoco is not installed: pip install"
-                          " 'balbot[mujoco]'") from None
     names = tuple(scenario) if scenario else SCENARIO_NAMES
     for name in names:
         if name not in SCENARIO_NAMES:
@@ -118,9 +113,15 @@ def verify_cmd(
             raise OptionError(opt, f"expected a finite number, got {v!r}")
     if not 0 < friction <= 10:
         raise OptionError("--friction", f"expected 0 < mu <= 10, got {friction:g}")
-    if not 0 < timestep <= 0.01:
-        raise OptionError("--timestep", f"expected 0 < timestep <= 0.01 s, got {timestep:g}")
+    if not 1e-6 <= timestep <= 0.01:
+        raise OptionError("--timestep", f"expected 1e-6 s <= timestep <= 0.01 s, got"
+                          f" {timestep:g}")
     lat = latency_option(latency)
+    try:  # after the options, which are checked whether or not mujoco is installed
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise OptionError("--engine", "mujoco is not installed: pip install"
+                          " 'balbot[mujoco]'") from None
 
     from ...render.verify import render_verify, verify_figure, verify_to_dict
     from ...sim.mjcf import ContactModel
