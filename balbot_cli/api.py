@@ -49,8 +49,8 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -68,6 +68,7 @@ from .warnings import BalbotWarning
 if TYPE_CHECKING:
     import control
 
+    from .analysis.identify import IdentifyResult
     from .analysis.interop import FilterSystems
     from .design.sweep import SweepResult
     from .sim.fil.run import FilVerifyResult
@@ -76,7 +77,7 @@ if TYPE_CHECKING:
 __all__ = [
     "load_robot", "model", "design", "load_design", "filter_design", "verdict", "simulate",
     "export_c", "export_json", "sweep", "robust", "verify_firmware",
-    "Plant", "Design", "Filter", "Loop", "SimOptions",
+    "identify", "Plant", "Design", "Filter", "Loop", "SimOptions",
 ]
 
 
@@ -841,6 +842,58 @@ def verify_firmware(robot: ParamsFile | str | os.PathLike, *, design_opts: Any =
     return run_fil_verify(_params(robot), design_opts, filter_opts, FilOptions(**options),
                           design_file=None if design_file is None else os.fspath(design_file),
                           workdir=workdir, progress=progress)
+
+
+def identify(robot: object, logs: Sequence[str | os.PathLike[str] | tuple[str, str]],
+             experiment: str | None = None) -> IdentifyResult:
+    """Fit the robot's physical parameters to its logs (``balbot identify``).
+
+    Parameters
+    ----------
+    robot : ParamsFile, Plant or path
+        The parameter file whose values are the priors (``load_robot()``, a model, a path).
+    logs : sequence of paths or (name, CSV text) pairs
+        The logs of one experiment: plain CSV with ``name [unit]`` headers (what
+        ``balbot log`` writes); see :mod:`balbot_cli.analysis.identify_log`.
+    experiment : {"wheels-off", "pendulum"}, optional
+        Default: told from the first log's columns (voltages moving: wheels-off; a
+        gyroscope and the motors off: pendulum).
+
+    Returns
+    -------
+    IdentifyResult
+        Per parameter the prior, the estimate and its 95 % interval (``estimates``; those
+        the data do not determine are held and flagged), the combinations the data
+        determine, NRMSE per channel, the fitted plant, and ``corrected`` (the parameter
+        file's text with the changed values, comments kept), ``changes``, ``unwritten``.
+
+    Raises
+    ------
+    OptionError
+        Keyed by the log (a missing column, wrong units, time not increasing, a gap, too
+        short, the wrong experiment) or ``--experiment``.
+    ParameterError
+        The corrected file does not validate.
+    """
+    from .analysis.identify import identify as _identify
+    from .analysis.identify_file import corrected_file
+    from .fileio import read_input
+
+    params = _params(robot)
+    texts = []
+    for item in logs:
+        if isinstance(item, tuple):
+            texts.append(item)
+            continue
+        name = os.fspath(item)
+        def fail(why: str, name: str = name) -> OptionError:
+            return OptionError(name, why)
+
+        data = read_input(item, fail=fail, expected="a CSV log").data
+        texts.append((os.path.basename(name), data.decode("utf-8", "replace")))
+    result = _identify(params, texts, experiment)
+    text, changes, unwritten = corrected_file(params, result)
+    return replace(result, corrected=text, changes=changes, unwritten=unwritten)
 
 
 # --- telemetry logs: `balbot log` (documented in balbot_cli.firmware.telemetry)

@@ -14,6 +14,7 @@ import inspect
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import warnings
@@ -124,7 +125,6 @@ def test_every_public_name_has_a_numpydoc_docstring(module):
 
 
 def test_every_public_name_is_used_by_a_test():
-    import re
 
     tests = Path(__file__).read_text("utf-8")
     for module in (bb, interop):
@@ -723,3 +723,16 @@ def test_api_verify_firmware_refuses_bad_options_before_any_build(tmp_path):
         bb.verify_firmware(bb.load_robot(), theta0=math.radians(10), workdir=tmp_path)
     assert str(exc.value).startswith("--theta0: ") and "5.7 deg" in str(exc.value)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_api_identify_fits_the_sample_log_and_returns_the_corrected_file():
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "params" / "samples" / "balboa_wheels_off.csv"
+    res = bb.identify(Path(__file__).resolve().parents[1] / "params" / "balboa_32u4.toml",
+                      [sample])
+    assert res.experiment == "wheels-off" and res.rank == 2
+    assert "# identified from balboa_wheels_off.csv" in res.corrected
+    with pytest.raises(OptionError) as exc:
+        bb.identify(bb.load_robot(), [sample], experiment="balance")
+    assert str(exc.value).startswith("--experiment: ")

@@ -176,7 +176,8 @@ def test_verify_engine_simavr_from_the_command_line(tmp_path, capsys):
                                 if not line.startswith(("chip =", "address ="))) + "\n")
     assert main(["verify", "--engine", "simavr", str(nochip)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("balbot: error: --engine: ") and "[imu] chip" in err[0]
+    assert len(err) == 1 and err[0].startswith("balbot: error: --engine: ")
+    assert "[imu] chip" in err[0]
 
 
 def test_the_firmwares_duties_are_the_control_laws_on_its_own_inputs(lab_built):

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from ..sim.fil.run import FilVerifyResult
+from .verify import agreement_to_dict, final_to_dict
 
 __all__ = ["fil_verify_to_dict", "render_fil_verify", "fil_verify_figure"]
 
@@ -38,17 +39,8 @@ def fil_verify_to_dict(result: FilVerifyResult) -> dict:
              "released_at": s.fil.released_at, "life": _life(s.fil),
              "step_cycles_max": s.cycles_max, "overruns": s.overruns,
              "telemetry_frames": s.frames, "resets": s.fil.resets,
-             "agreement": {"samples": s.agreement.samples,
-                           "theta": {"rms": s.agreement.theta_rms, "max": s.agreement.theta_max},
-                           "position": {"rms": s.agreement.position_rms,
-                                        "max": s.agreement.position_max},
-                           "psi": {"rms": s.agreement.psi_rms, "max": s.agreement.psi_max}},
-             "final": {"firmware": {"theta": float(s.fil.theta[-1]),
-                                    "position": float(s.fil.position[-1]),
-                                    "psi": float(s.fil.psi[-1])},
-                       "balbot": {"theta": float(s.balbot.theta[-1]),
-                                  "position": float(s.balbot.position[-1]),
-                                  "psi": float(s.balbot.psi[-1])}}}
+             "agreement": agreement_to_dict(s.agreement),
+             "final": {"firmware": final_to_dict(s.fil), "balbot": final_to_dict(s.balbot)}}
             for s in result.scenarios],
     }
 

@@ -11,6 +11,19 @@ import numpy as np
 from ..sim.verify import SLIP_HEADING, SLIP_POSITION, VerifyResult, _finite_or_none
 
 
+def agreement_to_dict(a) -> dict:
+    """rms and max differences per signal (rad, m), and the samples compared."""
+    return {"samples": a.samples, "theta": {"rms": a.theta_rms, "max": a.theta_max},
+            "position": {"rms": a.position_rms, "max": a.position_max},
+            "psi": {"rms": a.psi_rms, "max": a.psi_max}}
+
+
+def final_to_dict(tr) -> dict:
+    """The last sample of a trajectory: theta [rad], position [m], psi [rad]."""
+    return {"theta": float(tr.theta[-1]), "position": float(tr.position[-1]),
+            "psi": float(tr.psi[-1])}
+
+
 def verify_to_dict(result: VerifyResult) -> dict:
     """JSON-ready result (SI units: rad, m, V)."""
     from .. import __version__
@@ -36,17 +49,8 @@ def verify_to_dict(result: VerifyResult) -> dict:
              "mujoco_fell": s.mujoco.fell, "balbot_fell": s.balbot.fell,
              "mujoco_slip": {"position": s.mujoco.slip_position,
                              "heading": s.mujoco.slip_heading},
-             "agreement": {"samples": s.agreement.samples,
-                           "theta": {"rms": s.agreement.theta_rms, "max": s.agreement.theta_max},
-                           "position": {"rms": s.agreement.position_rms,
-                                        "max": s.agreement.position_max},
-                           "psi": {"rms": s.agreement.psi_rms, "max": s.agreement.psi_max}},
-             "final": {"mujoco": {"theta": float(s.mujoco.theta[-1]),
-                                  "position": float(s.mujoco.position[-1]),
-                                  "psi": float(s.mujoco.psi[-1])},
-                       "balbot": {"theta": float(s.balbot.theta[-1]),
-                                  "position": float(s.balbot.position[-1]),
-                                  "psi": float(s.balbot.psi[-1])}}}
+             "agreement": agreement_to_dict(s.agreement),
+             "final": {"mujoco": final_to_dict(s.mujoco), "balbot": final_to_dict(s.balbot)}}
             for s in result.scenarios
         ],
         "linearization": {

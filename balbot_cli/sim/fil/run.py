@@ -63,21 +63,16 @@ class FilOptions:
     v_battery: float | None = None
 
     def __post_init__(self) -> None:
-        bad = [s for s in self.scenarios if s not in SCENARIOS]
-        if bad or not self.scenarios:
-            raise OptionError("--scenario", f"expected one or more of {', '.join(SCENARIOS)},"
-                              f" got {', '.join(bad) or 'none'}")
+        from ..verify import VerifyOptions
+
+        # the checks the MuJoCo engine makes of the same options (scenario names, sizes,
+        # t_end, latency), then the firmware's own bound on the tilt it arms at
+        VerifyOptions(scenarios=self.scenarios, setpoint=self.setpoint, turn=self.turn,
+                      t_end=self.t_end, latency=self.latency)
         if not (math.isfinite(self.theta0) and abs(self.theta0) < math.radians(5.7)):
             raise OptionError("--theta0", "expected |theta0| < 5.7 deg with --engine simavr"
                               " (the firmware arms only within 0.1 rad of upright), got"
                               f" {math.degrees(self.theta0):g} deg")
-        if not (math.isfinite(self.setpoint) and abs(self.setpoint) <= 5.0):
-            raise OptionError("--setpoint", f"expected |setpoint| <= 5 m, got {self.setpoint:g}")
-        if not (math.isfinite(self.turn) and abs(self.turn) <= math.pi):
-            raise OptionError("--turn", f"expected |turn| <= 180 deg, got"
-                              f" {math.degrees(self.turn):g} deg")
-        if not (math.isfinite(self.t_end) and 0 < self.t_end <= 60):
-            raise OptionError("--t-end", f"expected 0 < t_end <= 60 s, got {self.t_end:g}")
 
 
 @dataclass(frozen=True, eq=False)
