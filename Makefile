@@ -54,9 +54,18 @@ test-fast: $(STAMP)
 FUZZ_N    ?= 3000
 FUZZ_SEED ?= $(shell od -An -N4 -tu4 /dev/urandom | tr -d ' ')
 fuzz: $(STAMP)
-	@echo "fuzz: seed $(FUZZ_SEED), $(FUZZ_N) random cases"
-	BALBOT_FUZZ_SEED=$(FUZZ_SEED) BALBOT_FUZZ_RANDOM=$(FUZZ_N) $(BIN)/python -m pytest -q \
-	  -p no:cacheprovider tests/test_fuzz_cli.py tests/test_fileio.py
+	@seed=$(FUZZ_SEED); echo "fuzz: seed $$seed, $(FUZZ_N) random cases"; \
+	set -x; BALBOT_FUZZ_SEED=$$seed BALBOT_FUZZ_RANDOM=$(FUZZ_N) $(BIN)/python -m pytest -q \
+	  -p no:cacheprovider tests/test_fuzz_cli.py tests/test_fileio.py && \
+	$(BIN)/python tools/fuzz.py --seconds $(FUZZ_SECONDS) --seed $$seed --jobs $(FUZZ_JOBS) \
+	  $(if $(FUZZ_REPORT),--report $(FUZZ_REPORT))
+
+# the campaign of tools/fuzz.py after the corpus: every command and option with hostile
+# values for FUZZ_SECONDS, one seed for both (its clean fraction and defect classes printed;
+# FUZZ_REPORT=FILE also writes them as JSON)
+FUZZ_SECONDS ?= 120
+FUZZ_JOBS    ?= 2
+FUZZ_REPORT  ?=
 
 # README "Ready to flash": the default floors against `balbot robust` on designs around both
 # presets (EVIDENCE_RUNS sampled robots each; a few minutes), rewritten into README.md
