@@ -40,7 +40,7 @@ __all__ = [
     "SYNC", "SAMPLE", "INFO", "SAMPLE_FIELDS", "INFO_FIELDS", "SAMPLE_PAYLOAD",
     "INFO_PAYLOAD", "MAX_FRAME", "LIFE_STATES", "CSV_COLUMNS", "SampleFrame", "InfoFrame",
     "Frame", "DecodeStats", "TelemetryDecoder", "TelemetryLog", "decode_stream", "decode_log",
-    "to_csv", "crc16",
+    "to_csv", "crc16", "COMMAND", "COMMAND_PAYLOAD", "command_frame",
 ]
 
 SYNC = b"\xa5\x5a"
@@ -69,14 +69,29 @@ _OVERHEAD = 6                         # sync 2, type, length, CRC 2
 MAX_FRAME = max(SAMPLE_PAYLOAD, INFO_PAYLOAD) + _OVERHEAD  # 41
 _PAYLOAD = {SAMPLE: SAMPLE_PAYLOAD, INFO: INFO_PAYLOAD}
 
-#: the sketch's life-cycle states (``BALBOT_LIFE_*``)
-LIFE_STATES = ("disarmed", "calibrating", "waiting", "balancing", "fallen", "low battery",
-               "IMU fault")
+#: the sketch's life-cycle states (``BALBOT_LIFE_*``, by value)
+LIFE_STATES = ("disarmed", "calibrating", "waiting", "balancing", "fallen", "low-battery",
+               "imu-fault")
+#: the command frame the sketch reads (Balance.ino ``poll_commands``): type and payload size
+COMMAND = 0x10
+COMMAND_PAYLOAD = 17
 
 
 def crc16(data: bytes) -> int:
     """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, not reflected, no final xor)."""
     return binascii.crc_hqx(data, 0xFFFF)
+
+
+def command_frame(x_cmd: float = 0.0, v_cmd: float = 0.0, psi_cmd: float = 0.0,
+                  yaw_rate_cmd: float = 0.0, arm: int = 2) -> bytes:
+    """A command frame for the sketch's serial port, in the telemetry framing (:data:`SYNC`,
+    type :data:`COMMAND`, length 17, payload, :func:`crc16` over type, length and payload,
+    low byte first); payload ``x_cmd`` [m], ``v_cmd`` [m/s], ``psi_cmd`` [rad],
+    ``yaw_rate_cmd`` [rad/s] as little-endian float32 (the controller limits and ramps
+    them), ``arm`` (0 disarm, 1 arm, 2 unchanged)."""
+    body = bytes([COMMAND, COMMAND_PAYLOAD]) + struct.pack(
+        "<ffffB", x_cmd, v_cmd, psi_cmd, yaw_rate_cmd, arm)
+    return SYNC + body + struct.pack("<H", crc16(body))
 
 
 # --------------------------------------------------------------------------- frames

@@ -102,8 +102,9 @@ state is not finite: it *fell*.
 
 Only numpy is imported at module level; scipy is not used.
 
-*Size.* Over 800 lines: the sensor model's use, the scalar engine with its latency queue,
-the firmware's arming and ramps, the summaries and verdicts; the rendering has left for
+*Size.* Over 800 lines: the sensor model's use, the scalar engine with its latency queue
+(and its variant with the IMU read before the sampling instant), the firmware's arming and
+ramps, the summaries and verdicts; the rendering has left for
 :mod:`balbot_cli.render.sim`, Monte Carlo for :mod:`balbot_cli.sim.montecarlo`.
 """
 

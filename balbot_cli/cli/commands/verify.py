@@ -97,6 +97,11 @@ def verify_cmd(
         raise OptionError("--plot", f"expected a file name ending in .svg, got {str(plot)!r}")
     # --plot never replaces an input (the parameter file, the design), checked before work
     check_output(plot, {"PARAMS": params, "--design": design}, option="--plot")
+    for opt, v in (("--theta0", theta0), ("--setpoint", setpoint), ("--turn", turn),
+                   ("--t-end", t_end), ("--timestep", timestep),
+                   ("--friction", friction)):
+        if not math.isfinite(v):
+            raise OptionError(opt, f"expected a finite number, got {v!r}")
     if engine == "simavr":
         _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
                        no_integral, design, order, fc, method, as_json, plot)
@@ -106,11 +111,6 @@ def verify_cmd(
         if name not in SCENARIO_NAMES:
             raise OptionError("--scenario", f"I don't know the scenario {name!r}; I know:"
                               f" {', '.join(SCENARIO_NAMES)}")
-    for opt, v in (("--theta0", theta0), ("--setpoint", setpoint), ("--turn", turn),
-                   ("--t-end", t_end), ("--timestep", timestep),
-                   ("--friction", friction)):
-        if not math.isfinite(v):
-            raise OptionError(opt, f"expected a finite number, got {v!r}")
     if not 0 < friction <= 10:
         raise OptionError("--friction", f"expected 0 < mu <= 10, got {friction:g}")
     if not 1e-6 <= timestep <= 0.01:
@@ -147,10 +147,6 @@ def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, 
     from ...render.fil import fil_verify_figure, fil_verify_to_dict, render_fil_verify
 
     names = tuple(dict.fromkeys(scenario)) if scenario else SCENARIO_NAMES
-    for opt, v in (("--theta0", theta0), ("--setpoint", setpoint), ("--turn", turn),
-                   ("--t-end", t_end)):
-        if not math.isfinite(v):
-            raise OptionError(opt, f"expected a finite number, got {v!r}")
     opts = {"scenarios": names, "theta0": math.radians(theta0), "setpoint": setpoint,
             "turn": math.radians(turn), "t_end": t_end, "latency": latency_option(latency)}
 

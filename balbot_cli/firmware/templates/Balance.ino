@@ -516,10 +516,7 @@ static uint8_t life_cycle(uint8_t imu_ok, uint8_t vbus_low)
         enter(BALBOT_LIFE_FALLEN); /* the controller cut off: a fall or a latched fault */
         return 0;
     }
-    if (life == BALBOT_LIFE_WAITING && ctl.mode == BALBOT_MODE_ARMED) {
-        enter(BALBOT_LIFE_BALANCING);
-    }
-    return 1;
+    return 1; /* waiting -> balancing happens in loop(), in the step that arms */
 }
 
 /* the reading in SI units, the gyro less its offset (float32 LSB products) */

@@ -561,10 +561,7 @@ int main(int argc, char **argv)
             }
             put_u32(twi_transfers);
             put_u64(twi_busy);
-            flush_out();
-            if (state == cpu_Done || state == cpu_Crashed) {
-                /* the Python side reads the state and stops */
-            }
+            flush_out(); /* a done or crashed chip: the Python side reads its state and stops */
         } else {
             die("unknown command");
         }

@@ -42,14 +42,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...errors import BalbotError
+from ...firmware.telemetry import LIFE_STATES
 from .board import F_CPU, Board
 from .chips import chip_model
 
 __all__ = ["LIFE", "FilScenario", "FilRun", "FilError", "closed_loop", "ADC_CHANNEL"]
 
 #: balbot_life values of the sketch (Balance.ino, BALBOT_LIFE_*)
-LIFE = ("disarmed", "calibrating", "waiting", "balancing", "fallen", "low-battery",
-        "imu-fault")
+LIFE = LIFE_STATES
 BALANCING = LIFE.index("balancing")
 #: ADC channel of each Arduino analog pin on the 32U4 (the Leonardo variant's
 #: analog_pin_to_channel_PGM table)

@@ -24,7 +24,6 @@ afterwards, or to ``workdir``.  Library code: returns a :class:`FilVerifyResult`
 from __future__ import annotations
 
 import math
-import struct
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,8 +35,8 @@ from ...errors import OptionError
 from ..verify import Agreement, Trajectory
 from .loop import FilRun, FilScenario
 
-__all__ = ["SCENARIOS", "FilOptions", "FilScenarioResult", "FilVerifyResult", "command_frame",
-           "sensor_delay", "toolchain_missing", "build_firmware_image", "run_fil_verify"]
+__all__ = ["SCENARIOS", "FilOptions", "FilScenarioResult", "FilVerifyResult", "sensor_delay",
+           "toolchain_missing", "build_firmware_image", "run_fil_verify"]
 
 SCENARIOS = ("tilt", "step", "turn")
 #: chip time before arming at which a scenario's command is sent [s] (the firmware is
@@ -104,20 +103,6 @@ class FilVerifyResult:
     latency: float
     ts: float
     extra: dict = field(default_factory=dict)
-
-
-def command_frame(x_cmd: float = 0.0, v_cmd: float = 0.0, psi_cmd: float = 0.0,
-                  yaw_rate_cmd: float = 0.0, arm: int = 2) -> bytes:
-    """A command frame for the sketch's serial port (Balance.ino ``poll_commands``): the
-    telemetry framing (sync A5 5A, type 10h, length 17, payload, CRC-16/CCITT-FALSE over type,
-    length and payload, low byte first); payload ``x_cmd`` [m], ``v_cmd`` [m/s], ``psi_cmd``
-    [rad], ``yaw_rate_cmd`` [rad/s] as little-endian float32, ``arm`` (0 disarm, 1 arm, 2
-    unchanged)."""
-    import binascii
-
-    body = bytes([0x10, 17]) + struct.pack("<ffffB", x_cmd, v_cmd, psi_cmd, yaw_rate_cmd, arm)
-    crc = binascii.crc_hqx(body, 0xFFFF)
-    return b"\xa5\x5a" + body + struct.pack("<H", crc)
 
 
 def sensor_delay(robot, latency: float, ts: float) -> float:
@@ -200,6 +185,7 @@ def run_fil_verify(params, design_opts=None, filter_opts=None, opts: FilOptions 
     from ...firmware.bundle import export_bundle
     from ...firmware.config import controller_config
     from ...firmware.layout import layout_files
+    from ...firmware.telemetry import command_frame
     from ...firmware.vectors import test_vectors, vectors_json
     from ...robot.yaw import yaw_model
     from ..simulate import SimOptions, sensor_model, simulate
