@@ -181,7 +181,7 @@ def test_load_design_reads_what_design_o_saved(capsys, tmp_path, robot):
     assert d.verdict.level == ref.verdict.level == "fragile"
     assert bb.export_json(d, force=True) == bb.export_json(ref, force=True)
     other = ROOT / "params" / "balboa_32u4.toml"  # other parameters: refused by the hash
-    with pytest.raises(OptionError, match=r"^--design: .* was designed for parameters"):
+    with pytest.raises(OptionError, match=r"^--design: .* was designed for other parameters"):
         bb.load_design(other, saved)
     with pytest.raises(OptionError, match=r"^--design: .*: no such file"):
         bb.load_design(robot, tmp_path / "missing.json")

@@ -645,8 +645,6 @@ def test_export_gains_bad_format_is_one_line_and_writes_nothing(run, tmp_path):
     code, out, err = run("export-gains", "--format", "x", "-o", str(target))
     assert (code, out, err) == (2, "", "balbot: error: --format: expected c or json, got 'x'\n")
     assert list(tmp_path.iterdir()) == []
-    code, _, err = run("export-gains")
-    assert code == 2 and "--format" in err and err.count("\n") == 1
 
 
 def _other_params(tmp_path: Path) -> Path:
@@ -666,13 +664,20 @@ def test_design_file_round_trip_and_refusals(run, tmp_path, lab_bundle):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     target = out_dir / "gains.h"
-    code, out, err = run("export-gains", "--design", str(foreign), "--format", "c", "-o",
-                         str(target))
+    lab = tmp_path / "lab.toml"
+    lab.write_text(default_params_text())
+    code, out, err = run("export-gains", str(lab), "--design", str(foreign), "--format", "c",
+                         "-o", str(target))
     assert code == 2 and out == "" and err.startswith("balbot: error: --design: ")
-    assert "SHA-256" in err and err.count("\n") == 1
-    code, _, err = run("export-controller", "--design", str(foreign), "-o", str(out_dir / "c"))
-    assert code == 2 and "SHA-256" in err
+    assert "designed for other parameters" in err and err.count("\n") == 1
+    code, _, err = run("export-controller", str(lab), "--design", str(foreign), "-o",
+                       str(out_dir / "c"))
+    assert code == 2 and "designed for other parameters" in err
     assert list(out_dir.iterdir()) == []
+    # --design alone reads the file the design names (other.toml): accepted
+    code, out, err = run("export-gains", "--design", str(foreign), "--format", "json")
+    assert code == 0, err
+    assert json.loads(out)["robot"] == "other"
 
     code, _, err = run("export-gains", "--design", str(saved), "--q", "1,1,1,1", "--no-integral",
                        "--format", "c")

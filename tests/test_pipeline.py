@@ -37,8 +37,8 @@ def test_design_for_other_parameters_is_refused(lab, saved):
     _, path = saved
     other = parse_params(lab.text.replace('name = "lab-robot"', 'name = "other"').encode(),
                          source="other.toml")
-    with pytest.raises(OptionError, match=r"^--design: .* was designed for parameters with"
-                                          r" SHA-256 .*other\.toml has"):
+    with pytest.raises(OptionError, match=r"^--design: .* was designed for other parameters"
+                                          r" \(digest .*\) than other\.toml"):
         load_design_file(path, other)
 
 
@@ -100,3 +100,43 @@ def test_edited_design_files_are_refused(lab, saved, tmp_path, edit, expected):
     path.write_text(json.dumps(data))
     with pytest.raises(OptionError, match="^--design: .*" + expected):
         load_design_file(path, lab)
+
+
+# ----------------------------------------------------------- the digest of the values (issue 30)
+def _edited(lab, old: str, new: str, source: str = "edited.toml"):
+    assert old in lab.text
+    return parse_params(lab.text.replace(old, new, 1).encode(), source=source)
+
+
+def test_comments_and_spellings_keep_a_saved_design_valid(lab, saved):
+    """The digest is of the validated values: a comment, a blank line or the same value in
+    another unit leaves the design valid, although the file's bytes (and SHA-256) differ."""
+    _, path = saved
+    reference = load_design_file(path, lab).design
+    for edited in (parse_params((lab.text + "\n# tuned on the bench, 20 Dec\n\n").encode(),
+                                source="commented.toml"),
+                   _edited(lab, 'ts = "10 ms"', 'ts = 0.01   # seconds')):
+        assert edited.sha256 != lab.sha256
+        loaded = load_design_file(path, edited).design
+        assert_close(loaded.K, reference.K, rtol=0, atol=0)
+
+
+def test_any_changed_value_refuses_the_saved_design(lab, saved):
+    _, path = saved
+    # one part's mass 1 g heavier: a different robot, however small the change
+    edited = _edited(lab, 'mass = "456 g"', 'mass = "457 g"')
+    with pytest.raises(OptionError, match=r"designed for other parameters"):
+        load_design_file(path, edited)
+
+
+def test_a_design_saved_before_the_digest_is_checked_by_the_bytes(lab, saved, tmp_path):
+    _, path = saved
+    data = json.loads(path.read_text())
+    for key in ("params_digest", "params_file"):
+        del data[key]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(data))
+    load_design_file(old, lab)  # the same bytes: accepted
+    commented = parse_params((lab.text + "# x\n").encode(), source="c.toml")
+    with pytest.raises(OptionError, match=r"designed for other parameters"):
+        load_design_file(old, commented)  # no digest: only the bytes can vouch

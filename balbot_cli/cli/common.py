@@ -120,8 +120,10 @@ ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Export a design that is not ready to flash (fragile or unstable as"
     " implemented); the files state its verdict and every failed floor.")]
 DesignFileOpt = Annotated[Optional[Path], typer.Option(
-    "--design", help="Use a design saved by `balbot design -o` (its parameter hash must"
-                     " match) instead of the design options.", show_default=False)]
+    "--design", help="Use a design saved by `balbot design -o` instead of the design"
+                     " options; without PARAMS, the parameter file the design names (its"
+                     " values must match; comments and layout may differ).",
+    show_default=False)]
 
 
 def design_options(q, qi, r, ts, no_integral, q_file=None):
@@ -183,8 +185,25 @@ def filter_options(order, fc, method, tc=None):
                          method=method)
 
 
-def load_params_arg(params: Path | None):
+def params_relative(params: Path | None, output: Path) -> str | None:
+    """PARAMS as a saved design records it: relative to the design file's folder (the two
+    move together), ``None`` for the embedded lab robot."""
+    import os
+
+    if params is None:
+        return None
+    try:
+        return Path(os.path.relpath(os.path.abspath(params),
+                                    os.path.abspath(output.parent or "."))).as_posix()
+    except ValueError:  # another drive (Windows)
+        return Path(os.path.abspath(params)).as_posix()
+
+
+def load_params_arg(params: Path | None, design: Path | None = None):
     """The parameter file PARAMS (or the embedded lab robot), read under the input policy.
+
+    With ``design`` (``--design FILE``) and no PARAMS, the parameter file the saved design
+    names (:func:`balbot_cli.design.designfile.design_params_file`).
 
     A validated robot is cached by the hash of the file's bytes and of the schema code
     (:func:`balbot_cli.robot.params.cache_key`) in ``$BALBOT_CACHE_DIR`` (default
@@ -195,6 +214,10 @@ def load_params_arg(params: Path | None):
     """
     from ..robot.paramfile import read_params
 
+    if params is None and design is not None:
+        from ..design.designfile import design_params_file
+
+        params = design_params_file(design)
     return _validated(*read_params(params))
 
 

@@ -130,17 +130,84 @@ def resolve_controller(params: ParamsFile, design_opts: DesignOptions | None = N
 
 DESIGN_FILE_KIND = "balbot-design"
 
+#: The design file's ``params_file`` for the embedded lab robot (no path on disk).
+EMBEDDED_PARAMS = "<embedded>"
 
-def design_file_dict(result: DesignResult) -> dict:
-    """What ``balbot design -o FILE`` saves: the design and the parameter file's SHA-256."""
 
+def params_digest(params: ParamsFile) -> str:
+    """SHA-256 of the *validated* parameters in canonical JSON (every key, defaults filled,
+    sorted, SI numbers): a comment, a blank line, a reordered table or ``"68 mm"`` written as
+    ``0.068`` leaves it unchanged; any change of a value changes it."""
+    import hashlib
+
+    canonical = json.dumps(params.robot.model_dump(mode="json", by_alias=True),
+                           sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def design_file_dict(result: DesignResult, params_file: str | None = None) -> dict:
+    """What ``balbot design -o FILE`` saves: the design, the parameter file it was made from
+    (``params_file``: its path relative to the design file's folder, or
+    :data:`EMBEDDED_PARAMS`; commands given ``--design`` alone read it), the digest of its
+    validated parameters (:func:`params_digest`) and, for reference, the SHA-256 of its bytes."""
+    params = result.model.params
     return {
         "kind": DESIGN_FILE_KIND,
         "tool": f"balbot {__version__}",
-        "robot": result.model.params.robot.name,
-        "params_sha256": result.model.params.sha256,
+        "robot": params.robot.name,
+        "params_file": EMBEDDED_PARAMS if params_file is None else params_file,
+        "params_digest": params_digest(params),
+        "params_sha256": params.sha256,
         "design": design_to_dict(result.design),
     }
+
+
+def design_params_file(path: Path) -> Path | None:
+    """The parameter file a saved design names (``None``: the embedded lab robot), resolved
+    against the design file's folder; for commands given ``--design`` and no PARAMS.
+
+    Raises
+    ------
+    OptionError
+        ``--design: ...`` when the file is unreadable or not a design file, or names no
+        parameter file (a design saved before balbot recorded it: give PARAMS).
+    """
+    data = _read_design_json(path)
+    name = data.get("params_file")
+    if name == EMBEDDED_PARAMS:
+        return None
+    if not isinstance(name, str) or not name or "\x00" in name:
+        raise OptionError("--design", f"{path}: names no parameter file (saved by an older"
+                          " balbot); give the parameter file as PARAMS")
+    target = Path(name) if Path(name).is_absolute() else Path(path).parent / name
+    if not target.exists():
+        raise OptionError("--design", f"{path} was made from {name!r}, which is not at"
+                          f" {str(target)!r}; give the parameter file as PARAMS")
+    return target
+
+
+def _read_design_json(path: Path) -> dict:
+    """The JSON object of a saved design file, read under the input policy."""
+    from ..fileio import check_nesting, read_input
+
+    label = str(path)
+
+    def fail(why: str) -> OptionError:
+        return OptionError("--design", f"{label}: {why}")
+
+    raw = read_input(path, fail=fail, expected="a balbot design file (JSON)").data
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not a balbot design file (not UTF-8 text, byte {exc.start})") from None
+    check_nesting(text, syntax="json", fail=fail)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit
+        raise fail(f"not a balbot design file ({exc})") from None
+    if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
+        raise fail("not a balbot design file (write one with `balbot design -o FILE`)")
+    return data
 
 
 #: Relative and absolute tolerance between a saved number and its recomputed value.
@@ -162,7 +229,6 @@ def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
         ``--design: ...`` for a missing, unreadable, oversized, too deeply nested or
         foreign file, a hash mismatch, or a field (named) that does not match.
     """
-    from ..fileio import check_nesting, read_input
     from .lqr import design_lqr, make_weights
 
     label = str(path)
@@ -173,24 +239,18 @@ def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
     def refuse(why: str) -> OptionError:
         return fail(f"{why}; the file was edited or is corrupt (redo `balbot design -o`)")
 
-    raw = read_input(path, fail=fail, expected="a balbot design file (JSON)").data
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise fail(f"not a balbot design file (not UTF-8 text, byte {exc.start})") from None
-    check_nesting(text, syntax="json", fail=fail)
-    try:
-        data = json.loads(text)
-    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit
-        raise fail(f"not a balbot design file ({exc})") from None
-    if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
-        raise fail("not a balbot design file (write one with `balbot design -o FILE`)")
-    if data.get("params_sha256") != params.sha256:
+    data = _read_design_json(path)
+    digest = data.get("params_digest")
+    same = (digest == params_digest(params)) if "params_digest" in data \
+        else data.get("params_sha256") == params.sha256   # saved before the digest
+    if not same:
+        saved = str(digest if "params_digest" in data else data.get("params_sha256"))
         raise OptionError(
-            "--design", f"{label} was designed for parameters with SHA-256"
-            f" {str(data.get('params_sha256'))[:12]}..., but {params.source} has"
-            f" {params.sha256[:12]}...; redo `balbot design -o` with these parameters")
-    extra = sorted(set(data) - {"kind", "tool", "robot", "params_sha256", "design"})
+            "--design", f"{label} was designed for other parameters (digest {saved[:12]}...)"
+            f" than {params.source} (digest {params_digest(params)[:12]}...; only the values"
+            " count, not comments or layout); redo `balbot design -o` with these parameters")
+    extra = sorted(set(data) - {"kind", "tool", "robot", "params_file", "params_digest",
+                                "params_sha256", "design"})
     if extra:
         raise refuse(f"unknown field {extra[0]!r}")
     if not isinstance(data.get("tool"), str):

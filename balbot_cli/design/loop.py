@@ -237,11 +237,15 @@ class Verdict:
         """One line: what to change when the loop as implemented is unstable."""
         e = self.estimator
         lat = f", latency {self.latency * 1e3:.4g} ms" if self.latency else ""
+        steps = ["lower the crossover (--fc)"]
+        if e.order > 1:  # advice that fits: an order-1 filter is already the least lag
+            steps.append("use a first-order filter (--order 1)")
+        if self.latency:
+            steps.append("cut the latency ([timing])")
+        steps += ["shorten the sample time (--ts)", "or change the weights (--q/--r)"]
         return (f"the loop as implemented (order-{e.order} {e.method} tilt filter at"
                 f" {e.fc:.4g} Hz, velocity window {e.velocity_window} samples{lat}) is UNSTABLE"
-                f" (largest |z| = {self.spectral_radius:.6g}): lower the crossover (--fc),"
-                " use a first-order filter (--order 1), shorten the sample time (--ts),"
-                " or change the weights (--q/--r)")
+                f" (largest |z| = {self.spectral_radius:.6g}): {', '.join(steps)}")
 
 
 def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: int) -> Verdict:

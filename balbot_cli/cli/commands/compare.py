@@ -24,11 +24,12 @@ from ._plots import check_plot_dir, write_plot_dir
 
 def compare_cmd(
     designs: Annotated[Optional[list[Path]], typer.Argument(
-        metavar="[DESIGN.json]...", help="Designs saved by `balbot design -o` (for --params).",
-        show_default=False)] = None,
+        metavar="[PARAMS] [DESIGN.json]...", help="Robot parameter file (TOML, first; default:"
+        " the one the first design names, else the embedded lab robot) and designs saved by"
+        " `balbot design -o`.", show_default=False)] = None,
     params: Annotated[Optional[Path], typer.Option(
-        "--params", metavar="FILE", help="Robot parameter file (TOML); default: the embedded"
-        " lab robot.", show_default=False)] = None,
+        "--params", metavar="FILE", help="The parameter file, as the first argument does"
+        " (kept for older scripts).", show_default=False, hidden=True)] = None,
     r: Annotated[Optional[str], typer.Option(
         "--r", metavar="R1,R2,...", help="Input weights R [1/V^2] to design on the fly (the"
         " file's other design defaults).", show_default=False)] = None,
@@ -53,13 +54,23 @@ def compare_cmd(
     r_values = parse_r_list(r) if r is not None else []
     lat = latency_option(latency)
     files = list(designs or [])
+    if files and _is_params_file(files[0]):
+        if params is not None:
+            raise OptionError("PARAMS", f"given twice ({str(files[0])!r} and --params"
+                              f" {str(params)!r}); give the parameter file once, first")
+        params = files.pop(0)
+    for f in files:
+        if _is_params_file(f):
+            raise OptionError("DESIGN.json", f"{str(f)!r} is a parameter file; give it first"
+                              " (balbot compare [PARAMS] [DESIGN.json]...)")
     if len(files) + len(r_values) < 2:
         raise OptionError("DESIGN.json/--r", "give at least two designs to compare (saved"
                           " design files, R values with --r, or both)")
-    inputs = {"--params": params, **{f"DESIGN {f}": f for f in files}}
+    inputs = {"PARAMS": params, **{f"DESIGN {f}": f for f in files}}
     if plot_dir is not None:
         check_plot_dir(plot_dir, "--plot-dir", inputs)
-    comparison = build_comparison(load_params_arg(params), design_files=files,
+    comparison = build_comparison(load_params_arg(params, files[0] if files else None),
+                                  design_files=files,
                                   r_values=r_values,
                                   filter_opts=filter_options(order, fc, method),
                                   latency=lat)
@@ -78,3 +89,20 @@ def compare_cmd(
         typer.echo(dump_json(comparison_to_dict(comparison)), nl=False)
     else:
         typer.echo(render_comparison(comparison))
+
+
+def _is_params_file(path: Path) -> bool:
+    """A TOML parameter file rather than a saved design: by its name, else by its first
+    character (a design file is a JSON object)."""
+    if path.suffix.lower() == ".toml":
+        return True
+    if path.suffix.lower() == ".json":
+        return False
+    try:
+        if not path.is_file():  # a FIFO or device is never opened here (input policy)
+            return False
+        with open(path, "rb") as fh:
+            head = fh.read(4096).lstrip()
+    except OSError:
+        return False  # the design reader says what is wrong with it
+    return not head.startswith(b"{")

@@ -26,6 +26,7 @@ from ..common import (
     filter_options,
     latency_option,
     load_params_arg,
+    params_relative,
     say_written,
     write_atomic,
 )
@@ -120,8 +121,9 @@ def design(
     elif verdict.level == "fragile":
         typer.echo(f"balbot: warning: {verdict.readiness.summary()}", err=True)
     if output is not None:
-        say_written(output, write_atomic(output, dump_json(design_file_dict(result)),
-                                         inputs=inputs))
+        say_written(output, write_atomic(
+            output, dump_json(design_file_dict(result, params_relative(params, output))),
+            inputs=inputs))
     if plot_dir is not None:
         write_plots(plot_dir, result, loops, inputs)
     if as_json:

@@ -36,9 +36,9 @@ from ..common import (
 FORMATS = ("c", "json")
 
 FormatOpt = Annotated[str, typer.Option(
-    "--format", metavar="c|json", help="c: C99 header balbot_gains.h; json: the same content"
-    " as JSON with the estimator equations and the test vectors (schema: balbot schema"
-    " --export).", show_default=False)]
+    "--format", metavar="c|json", help="c (default): C99 header balbot_gains.h; json: the"
+    " same content as JSON with the estimator equations and the test vectors (schema: balbot"
+    " schema --export).", show_default=False)]
 DirOpt = Annotated[Path, typer.Option(
     "-o", "--output", metavar="DIR", help="Folder for balbot_gains.h, balbot_controller.h and"
     " balbot_controller.c (created if missing; files written atomically).",
@@ -60,7 +60,7 @@ def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
     from ...firmware.bundle import build_export
 
     opts = design_options(q, qi, r, ts, no_integral, q_file)
-    return build_export(load_params_arg(params), opts, design,
+    return build_export(load_params_arg(params, design), opts, design,
                         filter_options(order, fc, method), force=force,
                         latency=latency_option(latency))
 
@@ -79,7 +79,7 @@ def export_gains_cmd(
     method: MethodOpt = None,
     latency: LatencyOpt = None,
     force: ForceOpt = False,
-    fmt: FormatOpt = ...,
+    fmt: FormatOpt = "c",
     output: OutOpt = None,
 ) -> None:
     """Export the gains for firmware: C99 header (static const float, BALBOT_*) or JSON.
@@ -100,7 +100,7 @@ def export_gains_cmd(
         from ...firmware.json_export import generate_json
         from ...firmware.vectors import build_firmware
 
-        bundle, vectors = build_firmware(load_params_arg(params),
+        bundle, vectors = build_firmware(load_params_arg(params, design),
                                          design_options(q, qi, r, ts, no_integral, q_file),
                                          design, filter_options(order, fc, method),
                                          force=force, latency=latency_option(latency))
@@ -143,7 +143,7 @@ def export_controller_cmd(
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)
     opts = design_options(q, qi, r, ts, no_integral, q_file)
-    bundle, vectors = build_firmware(load_params_arg(params), opts, design,
+    bundle, vectors = build_firmware(load_params_arg(params, design), opts, design,
                                      filter_options(order, fc, method), force=force,
                                      latency=latency_option(latency))
     files = layout_files(bundle, vectors_json(vectors), layout, prefix)

@@ -57,7 +57,7 @@ def report_cmd(
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     if output is not None:
         check_folder(output, inputs)  # before even reading PARAMS
-    params_file = load_params_arg(params)
+    params_file = load_params_arg(params, design)
     folder = output if output is not None else _default_folder(params, params_file.robot.name)
     check_folder(folder, inputs)  # before the work: a refused folder costs nothing
     report = build_report(params_file, design_options(q, qi, r, ts, no_integral, q_file),

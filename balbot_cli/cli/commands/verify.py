@@ -130,7 +130,8 @@ def verify_cmd(
     opts = VerifyOptions(scenarios=tuple(dict.fromkeys(names)), theta0=math.radians(theta0),
                          setpoint=setpoint, turn=math.radians(turn), t_end=t_end,
                          timestep=timestep, ideal_sensors=not quantized, latency=lat)
-    result = run_verify(load_params_arg(params), design_options(q, qi, r, ts, no_integral),
+    result = run_verify(load_params_arg(params, design),
+                        design_options(q, qi, r, ts, no_integral),
                         filter_options(order, fc, method), opts, design_file=design,
                         contact=ContactModel(friction=friction))
     if plot is not None:
@@ -154,7 +155,7 @@ def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, 
         typer.echo(f"[{i + 1}/{n}] {name}: building and running the firmware in simavr",
                    err=True)
 
-    result = api.verify_firmware(load_params_arg(params),
+    result = api.verify_firmware(load_params_arg(params, design),
                                  design_opts=design_options(q, qi, r, ts, no_integral),
                                  filter_opts=filter_options(order, fc, method),
                                  design_file=design, progress=progress, **opts)
