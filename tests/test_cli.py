@@ -85,7 +85,7 @@ BROKEN = {
         ("colour = 'red'\n", "colour: unknown key"),
         ("<-mass", "body[0].mass: missing (required key)"),
         ('<mass = "456 g"|mass = "456 mm"', "body[0].mass: '456 mm' has units of mm"),
-        ('<mass = "456 g"|mass = -1', "body[0].mass: must be greater than 0 (got -1)"),
+        ('<mass = "456 g"|mass = -1', "body[0].mass: must be greater than 0 kg (got -1)"),
         ('<mass = "456 g"|mass = nan', "body[0].mass: must be a finite number (got nan)"),
         ('<mass = "456 g"|mass = inf', "body[0].mass: must be a finite number (got inf)"),
         ('<mass = "456 g"|mass = [1]', "body[0].mass: must be a number or a string with a unit"),

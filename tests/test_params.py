@@ -91,17 +91,18 @@ def test_motor_constants_instead_of_datasheet(lab_model):
 @pytest.mark.parametrize(
     ("path", "value", "expected"),
     [
-        ("body.0.mass", -0.456, "body[0].mass: must be greater than 0 (got -0.456)"),
-        ("body.0.mass", 0, "body[0].mass: must be greater than 0 (got 0)"),
+        ("body.0.mass", -0.456, "body[0].mass: must be greater than 0 kg (got -0.456)"),
+        ("body.0.mass", 0, "body[0].mass: must be greater than 0 kg (got 0)"),
         ("body.0.mass", float("nan"), "body[0].mass: must be a finite number"),
         ("body.0.mass", float("inf"), "body[0].mass: must be a finite number"),
-        ("body.0.mass", "456 mm", "body[0].mass: '456 mm' has units of mm ([length]),"
-                                  " expected a mass in kg ([mass])"),
+        ("body.0.mass", "456 mm", "body[0].mass: '456 mm' has units of mm, which is a length;"
+                                  " expected a mass, e.g. 456 g or 1.2 kg, or a plain number"
+                                  " in kg"),
         ("body.0.mass", "heavy", "body[0].mass: cannot read 'heavy': it must start with a number"),
         ("body.0.mass", True, "body[0].mass: must be a number or a string with a unit, not a"),
-        ("body.0.shape.width", "-160 mm", "body[0].shape.width: must be greater than 0"
+        ("body.0.shape.width", "-160 mm", "body[0].shape.width: must be greater than 0 m"
                                           " (got '-160 mm')"),
-        ("wheel.shape.radius", -0.034, "wheel.shape.radius: must be greater than 0 (got -0.034)"),
+        ("wheel.shape.radius", -0.034, "wheel.shape.radius: must be greater than 0 m (got -0.034)"),
         ("wheel.shape.axis", "w", "wheel.shape.axis: must be one of 'x', 'y' or 'z'"),
         ("body.1.shape.type", "sphere", "body[1].shape: unknown shape type 'sphere'"),
         ("body.0.com", [0, 0], "body[0].com: must have at least 3 entries (got 2)"),
@@ -109,6 +110,11 @@ def test_motor_constants_instead_of_datasheet(lab_model):
         ("pwm.bits", 8.5, "pwm.bits: must be an integer (got 8.5)"),
         ("pwm.bits", 0, "pwm.bits: must be at least 1 (got 0)"),
         ("estimator.order", 4, "estimator.order: must be at most 3 (got 4)"),
+        # the file's own key, with its unit, before any check that depends on it (a Ts of
+        # 5 s used to be blamed on the crossover being above Nyquist)
+        ("design.ts", 2, "design.ts: must be at most 1 s (got 2 s)"),
+        ("design.ts", 5, "design.ts: must be at most 1 s (got 5 s)"),
+        ("design.ts", "2000 ms", "design.ts: must be at most 1 s (got 2 s)"),
         ("estimator.crossover", "60 Hz", "estimator.crossover: must be below the Nyquist"),
         ("motor.datasheet.no_load_current", "6 A", "motor.datasheet.no_load_current: must be"
                                                    " below stall_current (5 A), got 6 A"),
@@ -168,10 +174,11 @@ def test_file_level_problems(tmp_path):
     assert "not UTF-8" in _refused(b"name = '\xff'")
 
 
-def test_off_axis_body_centre_of_mass_is_refused():
+def test_off_axis_body_centre_of_mass_balances_at_a_trim_tilt():
     doc = _edit("body.0.com", [0.01, 0, 0.08])
-    with pytest.raises(ParameterError, match="must lie on the body z axis"):
-        build_model(_parse(doc))
+    assert build_model(_parse(doc)).theta_trim < 0  # CoM forward: leans back
+    with pytest.raises(ParameterError, match=r"body: .*trim tilt .*at most 30 deg"):
+        build_model(_parse(_edit("body.0.com", [0.5, 0, 0.08])))
 
 
 def test_mirror_needs_the_left_part():

@@ -31,6 +31,7 @@ TABLE: dict[str, tuple[str, float]] = {
     "rpm": ("angular_velocity", TWO_PI / 60), "rev/s": ("angular_velocity", TWO_PI),
     "rev/min": ("angular_velocity", TWO_PI / 60),
     "Hz": ("frequency", 1.0), "kHz": ("frequency", 1e3), "/s": ("frequency", 1.0),
+    "1/min": ("frequency", 1 / 60), "min^-1": ("frequency", 1 / 60),
     "V": ("voltage", 1.0), "mV": ("voltage", 1e-3),
     "A": ("current", 1.0), "mA": ("current", 1e-3),
     "ohm": ("resistance", 1.0), "kohm": ("resistance", 1e3),
@@ -55,8 +56,10 @@ def expected(unit: str, kind: str) -> float | None:
         return factor
     if kind == "frequency" and own == "angular_velocity":
         return factor / TWO_PI  # cycles per second
-    if kind == "angular_velocity" and unit == "/s":
-        return 1.0  # SI: rad/s with the radian implicit
+    if kind == "angular_velocity" and own == "frequency" and "min" in unit:
+        return TWO_PI / 60  # a datasheet's speed in 1/min: revolutions per minute
+    if kind == "acceleration" and unit == "g":
+        return 9.80665  # "16 g" where an acceleration is expected: standard gravity
     # V*s = N*m/A: k_t [N*m/A] and k_e [V*s/rad] are the same SI quantity, the radian implicit
     if {own, kind} == {"torque_constant", "back_emf_constant"} and "rad" not in unit \
             and "rpm" not in unit:
@@ -110,7 +113,8 @@ def test_accepted_values(text, kind, value):
         ("heavy", "mass", "must start with a number"),
         ("nan m", "length", "must start with a number"),
         ("inf m", "length", "must start with a number"),
-        ("456 mm", "mass", "expected a mass in kg ([mass])"),
+        ("456 mm", "mass", "'456 mm' has units of mm, which is a length; expected a mass,"
+                           " e.g. 456 g or 1.2 kg, or a plain number in kg"),
         ("1 m" + " " * 200, "length", "longer than"),
         ("1 (((m)))", "length", "nest too deep"),
         ("1 m/", "length", "ends with an operator"),
@@ -151,6 +155,8 @@ numbers = st.one_of(
 @given(number=numbers, unit=st.sampled_from(sorted(TABLE)), kind=st.sampled_from(KINDS),
        space=st.sampled_from([" ", "", "  "]))
 def test_unit_strings_are_right_or_refused_never_wrong(number, unit, kind, space):
+    if unit[:1].isdigit():
+        space = " "  # "350 1/min": without the space the 1 is a digit of the number
     text = f"{number!r}{space}{unit}"
     want = expected(unit, kind)
     try:

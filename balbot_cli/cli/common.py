@@ -203,7 +203,7 @@ def load_params_arg(params: Path | None, design: Path | None = None):
     """The parameter file PARAMS (or the embedded lab robot), read under the input policy.
 
     With ``design`` (``--design FILE``) and no PARAMS, the parameter file the saved design
-    names (:func:`balbot_cli.design.designfile.design_params_file`).
+    names (:func:`balbot_cli.robot.paramfile.design_params_file`).
 
     A validated robot is cached by the hash of the file's bytes and of the schema code
     (:func:`balbot_cli.robot.params.cache_key`) in ``$BALBOT_CACHE_DIR`` (default
@@ -215,7 +215,7 @@ def load_params_arg(params: Path | None, design: Path | None = None):
     from ..robot.paramfile import read_params
 
     if params is None and design is not None:
-        from ..design.designfile import design_params_file
+        from ..robot.paramfile import design_params_file
 
         params = design_params_file(design)
     return _validated(*read_params(params))

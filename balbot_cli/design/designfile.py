@@ -18,6 +18,15 @@ from .. import __version__
 from ..errors import DesignError, OptionError
 from ..estimate.stage import FilterOptions, FilterResult, build_filter
 from ..robot.model import build_model
+
+# the design file's kind, its embedded-robot marker and the reading of its JSON live with the
+# parameter files: a command finds the file a design names without importing numerics
+from ..robot.paramfile import (  # noqa: F401 - re-exported
+    DESIGN_FILE_KIND,
+    EMBEDDED_PARAMS,
+    design_params_file,
+    read_design_json,
+)
 from ..robot.params import ParamsFile
 from .discretize import MAX_TS
 from .lqr import (
@@ -128,10 +137,10 @@ def resolve_controller(params: ParamsFile, design_opts: DesignOptions | None = N
     return dr, build_filter(params, filter_opts or FilterOptions(), ts=dr.design.Ts)
 
 
-DESIGN_FILE_KIND = "balbot-design"
 
-#: The design file's ``params_file`` for the embedded lab robot (no path on disk).
-EMBEDDED_PARAMS = "<embedded>"
+
+#: Relative and absolute tolerance between a saved number and its recomputed value.
+DESIGN_FILE_RTOL, DESIGN_FILE_ATOL = 1e-6, 1e-9
 
 
 def params_digest(params: ParamsFile) -> str:
@@ -162,58 +171,6 @@ def design_file_dict(result: DesignResult, params_file: str | None = None) -> di
     }
 
 
-def design_params_file(path: Path) -> Path | None:
-    """The parameter file a saved design names (``None``: the embedded lab robot), resolved
-    against the design file's folder; for commands given ``--design`` and no PARAMS.
-
-    Raises
-    ------
-    OptionError
-        ``--design: ...`` when the file is unreadable or not a design file, or names no
-        parameter file (a design saved before balbot recorded it: give PARAMS).
-    """
-    data = _read_design_json(path)
-    name = data.get("params_file")
-    if name == EMBEDDED_PARAMS:
-        return None
-    if not isinstance(name, str) or not name or "\x00" in name:
-        raise OptionError("--design", f"{path}: names no parameter file (saved by an older"
-                          " balbot); give the parameter file as PARAMS")
-    target = Path(name) if Path(name).is_absolute() else Path(path).parent / name
-    if not target.exists():
-        raise OptionError("--design", f"{path} was made from {name!r}, which is not at"
-                          f" {str(target)!r}; give the parameter file as PARAMS")
-    return target
-
-
-def _read_design_json(path: Path) -> dict:
-    """The JSON object of a saved design file, read under the input policy."""
-    from ..fileio import check_nesting, read_input
-
-    label = str(path)
-
-    def fail(why: str) -> OptionError:
-        return OptionError("--design", f"{label}: {why}")
-
-    raw = read_input(path, fail=fail, expected="a balbot design file (JSON)").data
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise fail(f"not a balbot design file (not UTF-8 text, byte {exc.start})") from None
-    check_nesting(text, syntax="json", fail=fail)
-    try:
-        data = json.loads(text)
-    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit
-        raise fail(f"not a balbot design file ({exc})") from None
-    if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
-        raise fail("not a balbot design file (write one with `balbot design -o FILE`)")
-    return data
-
-
-#: Relative and absolute tolerance between a saved number and its recomputed value.
-DESIGN_FILE_RTOL, DESIGN_FILE_ATOL = 1e-6, 1e-9
-
-
 def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
     """Read a saved design; refuse it when it was made from other parameters or edited.
 
@@ -239,7 +196,7 @@ def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
     def refuse(why: str) -> OptionError:
         return fail(f"{why}; the file was edited or is corrupt (redo `balbot design -o`)")
 
-    data = _read_design_json(path)
+    data = read_design_json(path)
     digest = data.get("params_digest")
     same = (digest == params_digest(params)) if "params_digest" in data \
         else data.get("params_sha256") == params.sha256   # saved before the digest

@@ -47,8 +47,16 @@ class DesignOptions:
 
 @dataclass(frozen=True, eq=False)
 class DesignResult:
+    """The design of ``model``'s linearization (at the trim tilt ``theta_trim``: the
+    state's ``theta`` is the tilt from it, the controller's tilt set-point is the trim)."""
+
     model: ModelResult
     design: Design
+
+    @property
+    def theta_trim(self) -> float:
+        """The trim tilt [rad] (:attr:`balbot_cli.robot.model.ModelResult.theta_trim`)."""
+        return self.model.theta_trim
 
 
 def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> DesignResult:
@@ -102,8 +110,15 @@ def build_loop(design_result: DesignResult, filt: FilterResult, *,
 
     robot, plant = design_result.model.params.robot, design_result.model.plant
     lm = design_result.model.linear
+    imu_height = robot.imu.position[2]
+    if plant.theta_trim != 0.0:
+        # the accelerometer tilt's first-order term at the trim is (r gamma'' + h theta'')/g
+        # with h the IMU's offset along the trim vertical u = (-sin, cos) (robot.sensors)
+        t = plant.theta_trim
+        imu_height = (robot.imu.position[2] * math.cos(t)
+                      - robot.imu.position[0] * math.sin(t))
     return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
-                            imu_height=robot.imu.position[2], gravity=plant.g,
+                            imu_height=imu_height, gravity=plant.g,
                             wheel_radius=plant.r,
                             latency=loop_latency(design_result, latency))
 

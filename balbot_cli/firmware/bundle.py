@@ -115,6 +115,9 @@ class ExportBundle:
     design_sha256 : str
         SHA-256 of the whole design (every other field of the bundle: parameter-file
         hash, weights' result K/Ki/Nx/Nu, estimator, firmware limits, balbot version).
+    theta_trim : float
+        The tilt set-point [rad]: the trim tilt of a robot whose centre of mass is off the
+        body z axis (:mod:`balbot_cli.robot.plant`); 0 for a centred robot.
     """
 
     tool_version: str
@@ -160,9 +163,17 @@ class ExportBundle:
     filter_warnings: tuple[str, ...] = ()
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
     design_sha256: str = ""
+    theta_trim: float = 0.0
     #: the parameter file's robot (the IMU chip and the battery sense of the sketch's
     #: files); covered by ``params_sha256``, so not by the design hash
     robot: Robot | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def trim_specific_force(self) -> tuple[float, float]:
+        """``(f_x, f_z)`` [m/s²]: the body-axis accelerometer reading at rest at the trim."""
+        from ..robot.sensors import rest_specific_force
+
+        return rest_specific_force(self.theta_trim, self.gravity)
 
     @property
     def vel_gain(self) -> float:
@@ -192,6 +203,8 @@ def design_hash(bundle: ExportBundle) -> str:
     d = dataclasses.asdict(dataclasses.replace(bundle, robot=None))
     d.pop("design_sha256", None)
     d.pop("robot", None)
+    if d.get("theta_trim") == 0.0:  # a centred robot hashes as before the trim existed
+        d.pop("theta_trim")
     text = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -296,6 +309,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         latency=float(verdict.latency),
         filter_warnings=tuple(f.warnings),
         firmware=firmware_config(design_result, cfg),
+        theta_trim=float(cfg.theta_trim) + 0.0,
         robot=robot,
     )
     _check_finite(bundle)

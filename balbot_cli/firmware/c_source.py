@@ -529,6 +529,31 @@ def _bits_define(name: str, value: float, comment: str) -> str:
     return _define(name, f"0x{_f32_bits(abs(_f32(value))):08X}UL", comment)
 
 
+def _emit_trim(b: ExportBundle) -> list[str]:
+    """The tilt set-point of a robot that balances tilted (nothing for a centred one):
+    ``BALBOT_THETA_TRIM`` (the controller's law, arming and fall limit use
+    ``theta - BALBOT_THETA_TRIM``) and the accelerometer's body-axis reading at rest there."""
+    if b.theta_trim == 0.0:
+        return []
+    fx, fz = b.trim_specific_force
+    raw = []
+    for j, v in enumerate((fx, fz)):
+        index, sign = b.imu_body_axes[2 * j]
+        raw.append(f"sensor axis {index} reads {sign * v:.6g} m/s^2" if v != 0.0 else "")
+    return [
+        "/* trim: the centre of mass is off the body z axis, so the robot balances at the",
+        "   tilt BALBOT_THETA_TRIM (body z from the vertical, + forward); the estimate is the",
+        "   body's true tilt and the controller holds it at the trim */",
+        _define("BALBOT_HAS_TRIM", "1", "the tilt set-point below is not 0"),
+        _const("BALBOT_THETA_TRIM", b.theta_trim,
+               f"tilt set-point [rad] ({math.degrees(b.theta_trim):.4g} deg)"),
+        _const("BALBOT_TRIM_ACC_X", fx,
+               f"accelerometer body f_x at rest at the trim, -g sin(trim) [m/s^2]; {raw[0]}"),
+        _const("BALBOT_TRIM_ACC_Z", fz,
+               f"and body f_z, g cos(trim) [m/s^2]; {raw[1]}"),
+    ]
+
+
 def _emit_firmware(b: ExportBundle) -> str:
     fw = b.firmware
     ts = b.Ts
@@ -540,6 +565,7 @@ def _emit_firmware(b: ExportBundle) -> str:
     if not fw.fast_tilt:
         raise ExportError("firmware: the exported controller runs the fast tilt (fast_tilt)")
     return "\n".join([
+        *_emit_trim(b),
         _const("BALBOT_FALL_LIMIT", fw.fall_limit, "|theta| beyond: motors off, latched [rad]"),
         _bits_define("BALBOT_FALL_LIMIT_BITS", fw.fall_limit,
                      "its float bits (limits are compared as bit patterns of |x|)"),

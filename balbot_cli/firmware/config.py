@@ -52,7 +52,7 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
                             wheel_radius=plant.r, estimator=est,
                             yaw=YawPI(kp=yaw.kp, ki=yaw.ki, Ts=d.Ts),
                             anti_windup=anti_windup, pwm_max=robot.pwm.top,
-                            v_bus=robot.battery.voltage)
+                            v_bus=robot.battery.voltage, theta_trim=plant.theta_trim)
 
 
 def firmware_config(design_result: DesignResult, cfg: ControllerConfig):
@@ -67,7 +67,7 @@ def firmware_config(design_result: DesignResult, cfg: ControllerConfig):
         float(cfg.nominal_v_bus), float(plant.g), float(cfg.Ts),
         gyro_full_scale=float(robot.imu.gyroscope.full_scale),
         top_speed=speed_limit(plant, float(cfg.v_max)), wheel_distance=float(plant.w),
-        setpoints=robot.setpoints)
+        setpoints=robot.setpoints, theta_trim=float(plant.theta_trim))
 
 
 def speed_limit(plant, v_max: float) -> float:

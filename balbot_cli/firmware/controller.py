@@ -21,7 +21,8 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    ``s = -f_x / g``, ``c = f_z / g`` (``theta - theta^5/30 + ...`` for ``|f| = g``); see
    :func:`fast_tilt`);
 3. arming (modes ``DISARMED -> ARMING -> ARMED``): with ``arm`` on and no latched
-   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt``
+   fault, ``arm_samples`` consecutive good samples with ``|theta| < arm_tilt`` (``theta``
+   counted from the tilt set-point ``theta_trim``, here and in the fall limit and the law)
    (the tilt filter restarts at the accelerometer tilt at the first sample of each
    settle run, so that a filter still converging cannot arm a tilted robot),
    ``|theta_dot| < arm_rate`` and body ``f_z >= arm_fz_min`` (not lying on a side, where
@@ -348,7 +349,8 @@ class FirmwareConfig:
     @classmethod
     def for_robot(cls, v_max: float, gravity: float = 9.81, Ts: float = 0.01, *,
                   gyro_full_scale: float | None = None, top_speed: float | None = None,
-                  wheel_distance: float | None = None, setpoints=None) -> FirmwareConfig:
+                  wheel_distance: float | None = None, setpoints=None,
+                  theta_trim: float = 0.0) -> FirmwareConfig:
         """The firmware defaults for a robot with nominal battery voltage ``v_max``.
 
         ``gyro_full_scale`` [rad/s] (the IMU's configured range): the gyro plausibility
@@ -369,7 +371,9 @@ class FirmwareConfig:
         for 10 samples (0.1 s at 100 Hz) cuts the motors off like a fall.
         ``setpoints`` (the parameter file's ``[setpoints]``: ``speed``, ``acceleration``,
         ``yaw_rate``, ``yaw_acceleration``) are the set-point ramps; ``None``: 0.3 m/s,
-        0.5 m/s², 2 rad/s, 4 rad/s² (the table's defaults).
+        0.5 m/s², 2 rad/s, 4 rad/s² (the table's defaults).  ``theta_trim`` [rad]: the
+        trim tilt the robot balances at; the arming tilt and the fall limit count from it,
+        and the arming ``f_z`` bound is ``0.9 g cos(arm_tilt + |theta_trim|)``.
         """
         g = float(gravity)
         v_top = 5.0 if top_speed is None else float(top_speed)
@@ -388,7 +392,8 @@ class FirmwareConfig:
                    yaw_ramp_rate=ramps[2], yaw_ramp_accel=ramps[3], v_bus_min=0.6 * v_max,
                    v_bus_max=1.4 * v_max,
                    x_cmd_max=20.0, v_cmd_max=v_top, psi_cmd_max=4.0 * math.pi,
-                   w_cmd_max=w_top, arm_fz_min=0.9 * g * math.cos(arm_tilt),
+                   w_cmd_max=w_top,
+                   arm_fz_min=0.9 * g * math.cos(arm_tilt + abs(float(theta_trim))),
                    fall_fz_min=0.3 * g, fall_fz_samples=max(1, round(0.1 / Ts)),
                    fast_tilt=True, gravity=g)
 
@@ -443,6 +448,11 @@ class ControllerConfig:
         is then the command limit (``[battery] voltage_limit``), at most ``v_bus``.
     firmware : FirmwareConfig
         Arming, checks, ramps (default :data:`LEGACY_FIRMWARE`: all off).
+    theta_trim : float
+        The tilt set-point [rad]: the trim tilt of a robot whose centre of mass is off the
+        body z axis (:mod:`balbot_cli.robot.plant`).  The estimator estimates the body's
+        true tilt; the law, the arming tilt and the fall limit use the tilt from the trim,
+        ``theta_hat - theta_trim``; ``gamma_hat`` (counts plus the true tilt) is unchanged.
     """
 
     Ts: float
@@ -459,6 +469,7 @@ class ControllerConfig:
     pwm_max: int | None = None
     v_bus: float | None = None
     firmware: FirmwareConfig = field(default=LEGACY_FIRMWARE)
+    theta_trim: float = 0.0
 
     @property
     def max_code(self) -> int:
@@ -608,6 +619,7 @@ class Controller:
         self._psi_pc = float(est.wheel_radius) / float(est.wheel_distance) / cpr
         self._kdiff = 1.0 / self._psi_pc          # (enc_r - enc_l) counts per rad of yaw
         self._ts = float(config.Ts)
+        self._trim = float(config.theta_trim)
         self._kp = float(config.yaw.kp)
         self._kiy = float(config.yaw.ki)
         self._xyaw_max = self._vmax / self._kiy if self._kiy > 0.0 else 1e30
@@ -769,7 +781,8 @@ class Controller:
             if self.mode == MODE_ARMING:
                 if ok and self.settle == 0 and fw.arm_samples > 0:
                     est = self._restart_tilt(est)
-                if ok and abs(est.theta) < fw.arm_tilt and abs(est.theta_dot) < fw.arm_rate \
+                if ok and abs(est.theta - self._trim) < fw.arm_tilt \
+                        and abs(est.theta_dot) < fw.arm_rate \
                         and self.f_z >= fw.arm_fz_min:
                     self.settle = min(self.settle + 1, 65535)
                 else:
@@ -779,7 +792,8 @@ class Controller:
                     self._arm(meas)
             # lying on a side reads theta ~ 0: low_fz (good samples in a row with f_z below
             # fall_fz_min) tells
-            if self.mode == MODE_ARMED and (not abs(est.theta) <= fw.fall_limit  # NaN too
+            if self.mode == MODE_ARMED and (not abs(est.theta - self._trim)  # NaN too
+                                            <= fw.fall_limit
                                             or (fw.fall_fz_samples > 0
                                                 and self.low_fz >= fw.fall_fz_samples)):
                 self.latched |= FAULT_FALL
@@ -861,13 +875,15 @@ class Controller:
                 e_gamma=0.0, v_lim=v_lim, x_yaw=0.0)
 
         ts = self._ts
-        theta = est.theta
+        theta = est.theta - self._trim  # the tilt from the set-point (the trim)
         if self._fixed:
             # the firmware's integer set-points (q = 1/256 count), exactly as the C
             sc = self.scales
             self.fwd_q.step(sc.v_step, sc.x_step)
             self.yaw_q.step(sc.w_step, sc.psi_step)
-            e_gamma = self.fwd_q.error_q(self.last_cnt[0]) * (self._half_rpc / _Q) + theta
+            # gamma from the counts: the wheel relative to the body plus the TRUE tilt
+            e_gamma = (self.fwd_q.error_q(self.last_cnt[0]) * (self._half_rpc / _Q)
+                       + est.theta)
             r = est.gamma - e_gamma
             e_psi = self.yaw_q.error_q(cdiff) / _Q
         else:

@@ -210,6 +210,12 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
             },
         },
     }
+    if b.theta_trim != 0.0:  # a robot that balances tilted (a centred one: as before)
+        fx, fz = b.trim_specific_force
+        d["trim"] = {"theta": b.theta_trim, "specific_force": {"x": fx, "z": fz},
+                     "use": "the law, the arming tilt and the fall limit use theta -"
+                            " trim.theta (theta: the estimated true body tilt); e_gamma adds"
+                            " the true theta"}
     if vectors is not None:
         d["test_vectors"] = vectors
     return d
@@ -305,6 +311,8 @@ def json_schema() -> dict:
             "imu": {"type": "object", "required": ["axes", "body_from_sensor", "signs"]},
             "firmware": {"type": "object", "required": ["modes", "faults", "fall_limit",
                                                         "arm_samples", "hold_samples"]},
+            "trim": {"type": "object", "required": ["theta", "specific_force"],
+                     "properties": {"theta": fl}},
             "test_vectors": {"type": "object", "required": ["theta0", "samples"],
                              "properties": {"theta0": fl,
                                             "samples": {"type": "array", "items": sample}}},

@@ -146,10 +146,12 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
     (ix, sx), (iy, sy), (iz, sz) = est.body_axes()
     rng = np.random.default_rng(seed)
     theta0 = 0.02
+    # x is the linear model's state (tilt from the trim); the sensors see the true tilt
+    trim = float(cfg.theta_trim)
     x = np.array([0.0, theta0, 0.0, 0.0])
     psi = 0.0
     ctl = Controller(cfg)
-    ctl.reset(theta0=f32(theta0))
+    ctl.reset(theta0=f32(theta0 + trim))
     stuck_imu = None
     samples = []
     v_nom = cfg.nominal_v_bus
@@ -159,6 +161,7 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
             x = np.array([x[0], theta0, 0.0, 0.0])
         x[3] += ev["kick"]
         gamma, theta, _, theta_dot = x
+        theta = theta + trim
         enc_l = math.floor(k_enc * (gamma - half_track * psi - theta))
         enc_r = math.floor(k_enc * (gamma + half_track * psi - theta))
         f_b = (-_G * math.sin(theta) + 0.05 * rng.standard_normal(),
@@ -223,7 +226,7 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
     return {
         "description": "raw inputs -> expected outputs of one balbot_step per sample, from"
                        " the Python controller (the specification); theta0 for balbot_init",
-        "theta0": f32(theta0),
+        "theta0": f32(theta0 + trim),
         "input_fields": list(INPUT_FIELDS),
         "output_fields": list(OUTPUT_FIELDS),
         "tolerance": {"voltage_V": 1e-3 * bundle.v_max, "angle_rad": 1e-4,

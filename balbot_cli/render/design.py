@@ -19,12 +19,16 @@ from ..design.lqr import (
 from .text import heading, table
 
 
-def render_design(design: Design) -> str:
+def render_design(design: Design, *, theta_trim: float = 0.0,
+                  trim_specific_force: tuple[float, float] | None = None) -> str:
     """A deterministic, human-readable summary of a design (no trailing spaces).
 
     Sections: controller (sample period, law), weights, gains with units,
     feedforward, closed-loop poles (z, |z|, wn, zeta, tau), margins.  Numbers use
-    fixed formats; round-off below 1e-12 in ``Nx``/``Nu`` prints as 0.
+    fixed formats; round-off below 1e-12 in ``Nx``/``Nu`` prints as 0.  ``theta_trim``
+    [rad] (:attr:`balbot_cli.robot.model.ModelResult.theta_trim`): a robot that balances
+    tilted gets a line with its set-point tilt (and, with ``trim_specific_force``, the
+    accelerometer reading there); 0 adds nothing.
     """
     units = ("V/rad", "V/rad", "V/(rad/s)", "V/(rad/s)")
     wt = design.weights
@@ -34,6 +38,7 @@ def render_design(design: Design) -> str:
         f"integral action   = {'yes' if design.integral else 'no'}",
         f"state x           = [{', '.join(STATE_ORDER)}]; input u [V]; output y = gamma",
         f"control law       = {_LAW_INTEGRAL if design.integral else _LAW_NOMINAL}",
+        *_trim(theta_trim, trim_specific_force),
         "",
         heading("Weights"),
         (f"Q diag            = [{', '.join(_num(v) for v in wt.q)}]" if wt.diagonal else
@@ -75,6 +80,20 @@ def render_design(design: Design) -> str:
         f"DARE residual     = {_residual(design.dare_residual)}",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _trim(theta_trim: float, force: tuple[float, float] | None) -> list[str]:
+    """The set-point tilt lines of a robot that balances tilted (none at 0)."""
+    if theta_trim == 0.0:
+        return []
+    import math
+
+    out = [f"trim tilt         = {_num(math.degrees(theta_trim), '.4g')} deg"
+           f" ({_num(theta_trim, '.6g')} rad): the tilt set-point; theta in x is from it"]
+    if force is not None:
+        out.append(f"accel. at trim    = f_x {_num(force[0], '.5g')}, f_z {_num(force[1], '.5g')}"
+                   " m/s^2 (body axes, at rest)")
+    return out
 
 
 def render_margins(mg: Margins, title: str) -> str:

@@ -52,7 +52,33 @@ def model_to_dict(result: ModelResult) -> dict:
             "controllable": lm.controllable,
         },
         "yaw": _yaw_dict(result),
+        **_trim_dict(result),
     }
+
+
+def _trim_dict(result: ModelResult) -> dict:
+    """``{"trim": ...}`` for a robot that balances tilted (nothing for a centred one, whose
+    JSON stays as it was): the trim tilt [rad] and the body-axis accelerometer reading at
+    rest there [m/s^2]."""
+    t = result.theta_trim
+    if t == 0.0:
+        return {}
+    fx, fz = result.trim_specific_force
+    return {"trim": {"theta": t, "theta_deg": float(np.degrees(t)),
+                     "specific_force": {"x": fx, "z": fz}}}
+
+
+def trim_lines(theta_trim: float, specific_force: tuple[float, float]) -> list[str]:
+    """The trim tilt as text lines (none when it is 0): the tilt and the accelerometer
+    reading at rest there, in body axes."""
+    if theta_trim == 0.0:
+        return []
+    fx, fz = specific_force
+    return [f"trim tilt      {num(float(np.degrees(theta_trim)), '.4g')} deg"
+            f" ({num(theta_trim, '.6g')} rad; the equilibrium: body z axis from the vertical,"
+            " + forward)",
+            f"accelerometer at trim  f_x = {num(fx, '.5g')} m/s^2, f_z = {num(fz, '.5g')} m/s^2"
+            "  (body axes, at rest)"]
 
 
 def _yaw_dict(result: ModelResult) -> dict:
@@ -103,13 +129,16 @@ def render_model(result: ModelResult) -> str:
         f"mass           {num(b.mass, '.6g')} kg",
         "centre of mass " + ", ".join(num(v * 1e3, ".6g") for v in b.com) + " mm  (x, y, z)",
         matrix("inertia about the CoM", b.inertia * 1e3, unit="g*m^2"),
+        *trim_lines(result.theta_trim, result.trim_specific_force),
     ])
     motor = table(
         ["constant", "value", "unit"],
         [["R_a", num(p.motor.R_a), "ohm"], ["k_t", num(p.motor.k_t), "N*m/A"],
          ["k_e", num(p.motor.k_e), "V*s/rad"], ["B_m (motor side)", num(p.motor.B_m), "N*m*s/rad"],
          ["N (gear ratio)", num(p.N), "-"], ["B = B_gearbox + N^2 B_m", num(p.B), "N*m*s/rad"],
-         ["B_w (rolling)", num(p.B_w), "N*m*s/rad"], ["l (body CoM height)", num(p.l), "m"],
+         ["B_w (rolling)", num(p.B_w), "N*m*s/rad"], [("l (body CoM height)" if p.theta_trim == 0.0
+                                                   else "l (body CoM height at trim)"),
+                                                  num(p.l), "m"],
          ["r (wheel radius)", num(p.r), "m"], ["w (wheel distance)", num(p.w), "m"]],
         align="lrl",
     )
@@ -127,7 +156,9 @@ def render_model(result: ModelResult) -> str:
         heading("Parts (body frame {b}; inertia about each part's CoM)") + "\n" + parts,
         heading("Composite body (chassis + battery + stators)") + "\n" + body,
         heading("Actuator and model constants") + "\n" + motor,
-        heading("Linearized model  M q'' + Fv' q' + G q = tau'") + "\n"
+        heading("Linearized model  M q'' + Fv' q' + G q = tau'"
+                + ("" if p.theta_trim == 0.0 else "  (at the trim tilt; theta from the trim)"))
+        + "\n"
         + "\n".join([matrix("M", lm.M, unit="kg*m^2"),
                      matrix("Fv (without back-EMF)", lm.Fv, unit="N*m*s/rad"),
                      matrix("Fv' (with back-EMF)", lm.Fv_motor, unit="N*m*s/rad"),

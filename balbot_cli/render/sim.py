@@ -50,6 +50,7 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
         "fell": s.fell,
         "max_abs_theta": _json_num(s.max_abs_theta),
         "final_theta": _json_num(s.final_theta),
+        **({"theta_trim": result.theta_trim} if getattr(result, "theta_trim", 0.0) else {}),
         "final_position": _json_num(s.final_position),
         "peak_voltage": _json_num(s.peak_voltage),
         "saturated_fraction": _json_num(s.saturated_fraction),
@@ -130,6 +131,8 @@ def render_sim(result: SimResult) -> str:
          "no" if not s.fell else f"YES, at t = {_fmt(s.fell_at)} s", ""],
         ["max |theta|", _fmt(s.max_abs_theta, 180 / math.pi), "deg"],
         ["final theta", _fmt(s.final_theta, 180 / math.pi), "deg"],
+        *([["trim tilt (theta counts from it)", _fmt(result.theta_trim, 180 / math.pi), "deg"]]
+          if getattr(result, "theta_trim", 0.0) else []),
         ["final position r*gamma", _fmt(s.final_position, 1e3), "mm"],
         ["position error", _fmt(s.final_position - o.setpoint, 1e3), "mm"],
         ["peak voltage", f"{_fmt(s.peak_voltage)} of {_fmt(result.v_bus)}", "V"],

@@ -26,6 +26,7 @@ __all__ = [
     "part_bodies",
     "composite",
     "robot_bodies",
+    "rotated_y",
     "MIRROR_Y",
 ]
 
@@ -140,3 +141,14 @@ def robot_bodies(robot: Robot) -> RobotBodies:
                                  " check the magnitudes and units")
     return RobotBodies(body=body, wheel=wheel, rotor=rotor, parts=parts,
                        wheel_radius=robot.wheel.rolling_radius)
+
+
+def rotated_y(body: RigidBody, angle: float) -> RigidBody:
+    """``body`` turned by ``angle`` [rad] about the y axis through the origin (the axle),
+    positive tilting +z toward +x, as the body at a tilt ``angle``:
+    ``p -> R p``, ``I -> R I R^T`` with ``R = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``."""
+    c, s = float(np.cos(angle)), float(np.sin(angle))
+    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    with np.errstate(invalid="ignore"):  # NaN moments (lumped parts) stay NaN
+        inertia = rot @ body.inertia @ rot.T
+    return RigidBody(body.name, body.mass, rot @ body.com, 0.5 * (inertia + inertia.T))

@@ -21,10 +21,23 @@ if TYPE_CHECKING:  # heavy or unneeded at import time
 
 @dataclass(frozen=True, eq=False)
 class ModelResult:
+    """The model stage's result; ``linear`` is linearized at the trim (``theta_trim``)."""
+
     params: ParamsFile
     bodies: RobotBodies
     plant: PlantParams
     linear: LinearModel
+
+    @property
+    def theta_trim(self) -> float:
+        """The trim tilt [rad]: the body's true tilt at the equilibrium, 0 for a robot whose
+        centre of mass is on the body z axis (:mod:`balbot_cli.robot.plant`)."""
+        return self.plant.theta_trim
+
+    @property
+    def trim_specific_force(self) -> tuple[float, float]:
+        """``(f_x, f_z)`` [m/s²] a body-axis accelerometer reads at rest at the trim."""
+        return self.plant.trim_specific_force
 
 
 def build_model(params: ParamsFile) -> ModelResult:

@@ -7,14 +7,22 @@ without importing pydantic.
 
 from __future__ import annotations
 
+import json
 import math
 from importlib import resources
 from pathlib import Path
 
-from ..errors import ParameterError
+from ..errors import OptionError, ParameterError
 
 __all__ = ["DEFAULT_PARAMS_NAME", "PRESETS", "MAX_WINDOW", "preset_text",
-           "default_params_text", "read_params", "window_samples"]
+           "default_params_text", "read_params", "window_samples", "DESIGN_FILE_KIND",
+           "EMBEDDED_PARAMS", "design_params_file", "read_design_json"]
+
+#: The ``kind`` of a design file saved by ``balbot design -o``.
+DESIGN_FILE_KIND = "balbot-design"
+
+#: The design file's ``params_file`` for the embedded lab robot (no path on disk).
+EMBEDDED_PARAMS = "<embedded>"
 
 DEFAULT_PARAMS_NAME = "lab_robot.toml"
 PRESETS: dict[str, str] = {"lab": DEFAULT_PARAMS_NAME, "balboa-32u4": "balboa_32u4.toml"}
@@ -69,3 +77,52 @@ def read_params(path: str | Path | None = None) -> tuple[bytes, str]:
         data = read_input(path, fail=fail, expected="a TOML parameter file").data
         check_nesting(data.decode("utf-8", "replace"), syntax="toml", fail=fail)
     return data, source
+
+
+def design_params_file(path: Path) -> Path | None:
+    """The parameter file a saved design names (``None``: the embedded lab robot), resolved
+    against the design file's folder; for commands given ``--design`` and no PARAMS.
+
+    Raises
+    ------
+    OptionError
+        ``--design: ...`` when the file is unreadable or not a design file, or names no
+        parameter file (a design saved before balbot recorded it: give PARAMS).
+    """
+    data = read_design_json(path)
+    name = data.get("params_file")
+    if name == EMBEDDED_PARAMS:
+        return None
+    if not isinstance(name, str) or not name or "\x00" in name:
+        raise OptionError("--design", f"{path}: names no parameter file (saved by an older"
+                          " balbot); give the parameter file as PARAMS")
+    target = Path(name) if Path(name).is_absolute() else Path(path).parent / name
+    if not target.exists():
+        raise OptionError("--design", f"{path} was made from {name!r}, which is not at"
+                          f" {str(target)!r}; give the parameter file as PARAMS")
+    return target
+
+
+def read_design_json(path: Path) -> dict:
+    """The JSON object of a saved design file, read under the input policy."""
+    from ..fileio import check_nesting, read_input
+
+    label = str(path)
+
+    def fail(why: str) -> OptionError:
+        return OptionError("--design", f"{label}: {why}")
+
+    raw = read_input(path, fail=fail, expected="a balbot design file (JSON)").data
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not a balbot design file (not UTF-8 text, byte {exc.start})") from None
+    check_nesting(text, syntax="json", fail=fail)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit
+        raise fail(f"not a balbot design file ({exc})") from None
+    if not isinstance(data, dict) or data.get("kind") != DESIGN_FILE_KIND:
+        raise fail("not a balbot design file (write one with `balbot design -o FILE`)")
+    return data
+

@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import tomllib
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -49,7 +51,7 @@ from .paramfile import (
     window_samples,
 )
 from .tolerance import Tolerance
-from .units import UnitConversionError, to_si
+from .units import UnitConversionError, parse_ratio, to_si
 
 __all__ = [
     "Robot",
@@ -122,32 +124,49 @@ def _in_range(kind: str, value: Any, positive: bool) -> Any:
     return value
 
 
-def _quantity(kind: str, positive: bool = False):
-    """A BeforeValidator that turns a unit string into an SI float (of accepted magnitude)."""
+#: How a gear ratio may be written (``ratio=True`` quantities).
+_RATIO_SPELLINGS = "a gear ratio is a number (30) or a ratio (\"30:1\" or \"1:30\", both 30)"
+
+
+def _quantity(kind: str, positive: bool = False, ratio: bool = False):
+    """A BeforeValidator that turns a unit string into an SI float (of accepted magnitude);
+    with ``ratio``, ``"30:1"`` and ``"1:30"`` too (:func:`~balbot_cli.robot.units.parse_ratio`)."""
 
     def convert(value: Any) -> Any:
         if isinstance(value, bool):
             raise ValueError("must be a number or a string with a unit, not a boolean")
+        written = value
         if isinstance(value, str):
             try:
-                value = to_si(value, kind)
+                reduction = parse_ratio(value) if ratio else None
+                value = reduction if reduction is not None else to_si(value, kind)
             except UnitConversionError as exc:
-                raise ValueError(str(exc)) from None
-        return _in_range(kind, value, positive)
+                raise ValueError(f"{exc}; {_RATIO_SPELLINGS}" if ratio else str(exc)) from None
+        try:
+            return _in_range(kind, value, positive)
+        except ValueError as exc:
+            from .units import likely_intent
+
+            lo, hi = MAGNITUDES[kind]
+            intent = likely_intent(written, kind, lambda v: lo < abs(v) < hi)
+            if intent is None:
+                raise
+            raise ValueError(f'{exc}; did you mean "{intent[0]}"?') from None
 
     convert.unit_kind = kind  # type: ignore[attr-defined]  # read by unit_of()
     return BeforeValidator(convert)
 
 
-def Q(kind: str, **constraints: Any) -> Any:  # noqa: N802 - reads like a type
-    """``Annotated[float, ...]`` for a quantity of ``kind`` with Field constraints.
+def Q(kind: str, *, ratio: bool = False, **constraints: Any) -> Any:  # noqa: N802 - a type
+    """``Annotated[float, ...]`` for a quantity of ``kind`` with Field constraints
+    (``ratio``: a gear ratio, which may also be written ``"30:1"``).
 
     The SI unit also goes into the JSON Schema (``"unit"``) for editors and readers.
     """
     from .units import UNITS
 
     positive = "gt" in constraints and constraints["gt"] >= 0
-    return Annotated[float, _quantity(kind, positive),
+    return Annotated[float, _quantity(kind, positive, ratio),
                      Field(json_schema_extra={"unit": UNITS[kind].si}, **constraints)]
 
 
@@ -379,9 +398,9 @@ class MotorDatasheet(_Table):
     no_load_current: Q("current", ge=0)
     at: Literal["gearbox output", "motor shaft"] = Field(
         "gearbox output", description="where stall_torque and no_load_speed are given")
-    ratio: Q("dimensionless", gt=0) | None = Field(
+    ratio: Q("dimensionless", ratio=True, gt=0) | None = Field(
         None, description="ratio of the datasheet's own gearbox (at = \"gearbox output\");"
-        " default motor.gear_ratio")
+        " default motor.gear_ratio; 50 or \"50:1\"")
 
     @model_validator(mode="after")
     def _ratio_at_shaft(self) -> MotorDatasheet:
@@ -420,7 +439,8 @@ class MotorConstantsSpec(_Table):
 class Motor(_Table):
     """The DC gearmotor: datasheet values or model constants (exactly one), gear ratio."""
 
-    gear_ratio: Q("dimensionless", gt=0) = Field(description="N: rotor turns per wheel turn")
+    gear_ratio: Q("dimensionless", ratio=True, gt=0) = Field(
+        description="N: rotor turns per wheel turn; 30, \"30:1\" or \"1:30\" (30 either way)")
     datasheet: MotorDatasheet | None = None
     constants: MotorConstantsSpec | None = None
 
@@ -806,7 +826,13 @@ class Design(_Table):
                 raise KeyedError("q", str(exc).removeprefix("--q: ")) from None
         return self
 
-
+    @model_validator(mode="after")
+    def _sample_time(self) -> Design:
+        # the file's own key, checked before anything that depends on it (a crossover
+        # against Nyquist); the bound is design.discretize.MAX_TS, not imported here
+        if self.ts > 1.0:
+            raise KeyedError("ts", f"must be at most 1 s (got {self.ts:g} s)")
+        return self
 
 
 class Timing(_Table):
@@ -1062,8 +1088,119 @@ PLAUSIBLE: dict[str, tuple[float, float, str]] = {
 }
 
 
-def plausibility(robot: Robot) -> list[str]:
-    """Warnings for values outside :data:`PLAUSIBLE` or axes other than y (never errors)."""
+#: Magnitudes (SI, of a non-zero value) that some small robot may have, per kind: outside, a
+#: value is a unit slip (a megaampere for a milliampere, metres for millimetres) and warns,
+#: naming the likely intent (:func:`~balbot_cli.robot.units.likely_intent`).  Generous on
+#: purpose: a hobby robot's extremes lie well inside.  Dimensionless values are not checked.
+PLAUSIBLE_KINDS: dict[str, tuple[float, float]] = {
+    "length": (1e-5, 10.0),                  # 10 µm offsets to a 10 m part
+    "mass": (1e-5, 100.0),                   # 10 mg to 100 kg
+    "time": (1e-7, 1e3),
+    "angle": (1e-6, 100.0),
+    "angular_velocity": (1e-4, 1e5),         # gyro ranges, rotor speeds up to ~1e6 rpm
+    "frequency": (1e-4, 1e10),               # crossovers of 0.1 mHz to GHz clocks
+    "voltage": (1e-3, 1e3),
+    "current": (1e-5, 1e3),                  # a motor current above a kiloampere is a slip
+    "resistance": (1e-2, 1e5),
+    "torque": (1e-6, 1e3),
+    "torque_constant": (1e-5, 100.0),
+    "back_emf_constant": (1e-5, 100.0),
+    "rotational_damping": (1e-12, 10.0),
+    "acceleration": (1e-3, 1e4),
+    "accel_noise_density": (1e-7, 1.0),      # 10 ng/√Hz to 0.1 g/√Hz
+    "gyro_noise_density": (1e-8, 0.1),       # 6e-7 dps/√Hz to 6 dps/√Hz
+    "inertia": (1e-13, 100.0),
+    "angular_acceleration": (1e-4, 1e5),
+    "voltage_per_angle": (1e-6, 1e4),
+    "speed": (1e-4, 100.0),
+    "voltage_per_angle_time": (1e-6, 1e4),
+}
+#: Narrower ranges for single keys (dotted path, list indices dropped).
+PLAUSIBLE_KEYS: dict[str, tuple[float, float]] = {
+    "gravity": (0.1, 100.0),
+    "timing.clock": (1e4, 1e10),             # 10 kHz to 10 GHz: "16 mHz" meant MHz
+}
+
+
+def _quantities(model: BaseModel, raw: Any, prefix: str = ""
+                ) -> list[tuple[str, str, Any, float]]:
+    """``(dotted key, kind, value as written, SI value)`` of every quantity of a validated
+    table; the written value is taken from ``raw`` (the TOML table), ``None`` when absent."""
+    out: list[tuple[str, str, Any, float]] = []
+    for name, field in type(model).model_fields.items():
+        if name == "tolerance":
+            continue  # spreads, not values
+        value = getattr(model, name)
+        key = field.alias or name
+        path = f"{prefix}.{key}" if prefix else key
+        written = raw.get(key, raw.get(name)) if isinstance(raw, dict) else None
+        kind = unit_of(field)
+        if isinstance(value, BaseModel):
+            out += _quantities(value, written, path)
+        elif isinstance(value, (list, tuple)):
+            for i, item in enumerate(value):
+                w = written[i] if isinstance(written, list) and i < len(written) else None
+                if isinstance(item, BaseModel):
+                    out += _quantities(item, w, f"{path}[{i}]")
+                elif kind and isinstance(item, float):
+                    out.append((f"{path}[{i}]", kind, w, item))
+        elif kind and isinstance(value, float):
+            out.append((path, kind, written, value))
+    return out
+
+
+def _between(lo: float, hi: float) -> Callable[[float], bool]:
+    """Whether a magnitude lies in ``[lo, hi]``."""
+    return lambda v: lo <= abs(v) <= hi
+
+
+def _implausible(key: str, kind: str, written: Any, value: float) -> str | None:
+    """The warning for one quantity outside its plausible range, else ``None``."""
+    from .units import UNITS, likely_intent
+
+    lo, hi = PLAUSIBLE_KEYS.get(re.sub(r"\[\d+\]", "", key), PLAUSIBLE_KINDS.get(kind, (0, 0)))
+    if hi == 0 or value == 0 or not math.isfinite(value) or lo <= abs(value) <= hi:
+        return None
+    si = UNITS[kind].si
+    if written is None or isinstance(written, bool) or not isinstance(written, (str, int, float)):
+        written = None  # not in the file as given (a default, or no file): no intent to guess
+    shown = f'"{written}"' if isinstance(written, str) else _g(float(value if written is None
+                                                                   else written))
+    intent = None if written is None else likely_intent(written, kind, _between(lo, hi))
+    why = f" ({intent[1]})" if intent and intent[1] else ""
+    advice = f'did you mean "{intent[0]}"?' if intent else "check the value and its unit"
+    return (f"{key} = {shown} is {_g(value)} {si}{why}, outside {_g(lo)} to {_g(hi)} {si} for"
+            f" {UNITS[kind].description} of a small robot; {advice}")
+
+
+def plausibility(robot: Robot, raw: dict[str, Any] | str | None = None) -> list[str]:
+    """Warnings for values outside :data:`PLAUSIBLE`, :data:`PLAUSIBLE_KINDS` or
+    :data:`PLAUSIBLE_KEYS`, or axes other than y (never errors).
+
+    ``raw`` is the parameter file (its text or its TOML table): the warnings then quote each
+    value as written and its likely intent (``"2800 MA" ... did you mean "2800 mA"?``);
+    without it they quote the SI value and guess no intent.
+    """
+    if isinstance(raw, str):
+        try:
+            raw = tomllib.loads(raw)
+        except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+            raw = None
+    quantities = _quantities(robot, raw)
+    per_key = [m for m in (_implausible(*q) for q in quantities) if m is not None]
+    written = {key: (kind, text) for key, kind, text, _ in quantities}
+    return _ranges(robot, [m.split(" = ", 1)[0] for m in per_key], written) + per_key
+
+
+def _ranges(robot: Robot, flagged: list[str], written: dict[str, tuple[str, Any]]
+            ) -> list[str]:
+    """The robot-level ranges of :data:`PLAUSIBLE` and the wheel and rotor axes.
+
+    A range whose value already has a per-key warning (its key in ``flagged``) is not
+    repeated; one whose value is a single key of the file (``written``: key -> (kind, value
+    as written)) names its likely intent."""
+    from .units import likely_intent
+
     def count(p):
         return 2 if p.mirror else 1
 
@@ -1078,13 +1215,22 @@ def plausibility(robot: Robot) -> list[str]:
     }
     if robot.battery_ is not None:
         values["battery voltage"] = ("battery.voltage", robot.battery_.voltage)
+    source = {"wheel": "wheel.radius" if robot.wheel.radius is not None
+              else "wheel.shape.radius", "motor.gear_ratio": "motor.gear_ratio",
+              "battery.voltage": "battery.voltage"}
     out = []
     for what, (key, value) in values.items():
         lo, hi, unit = PLAUSIBLE[what]
-        if not lo <= value <= hi:
-            u = f" {unit}" if unit else ""
-            out.append(f"{key}: {what} {value:.4g}{u} is outside {lo:g} to {hi:g}{u}, the range"
-                       " of balancing robots: check the value and its unit")
+        if lo <= value <= hi or source.get(key, key) in flagged:
+            continue
+        intent = None
+        kind, text = written.get(source.get(key, ""), ("", None))
+        if isinstance(text, (str, int, float)) and not isinstance(text, bool):
+            intent = likely_intent(text, kind, _between(lo, hi))
+        advice = f'did you mean "{intent[0]}"?' if intent else "check the value and its unit"
+        u = f" {unit}" if unit else ""
+        out.append(f"{key}: {what} {value:.4g}{u} is outside {lo:g} to {hi:g}{u}, the range"
+                   f" of balancing robots: {advice}")
     for key, part in (("wheel", robot.wheel), ("rotor", robot.rotor)):
         if isinstance(part.shape, Cylinder) and part.shape.axis != "y":
             out.append(f"{key}.shape.axis: is {part.shape.axis!r}; a {key} spins about the"
@@ -1156,11 +1302,12 @@ def params_from_cache(blob: bytes, data: bytes, *, source: str) -> ParamsFile | 
         return None
     if type(robot) is not Robot:
         return None
-    for message in plausibility(robot):
+    text = data.decode("utf-8")
+    for message in plausibility(robot, text):
         warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
     return (ParamsFile(robot=robot, source=source,
                                 sha256=hashlib.sha256(data).hexdigest(),
-                                text=data.decode("utf-8")))
+                                text=text))
 
 
 def _model_unpickler():
@@ -1203,7 +1350,7 @@ def parse_params(data: bytes, *, source: str = "<string>") -> ParamsFile:
     except ValidationError as exc:
         key, message = _first_error(exc)
         raise ParameterError(f"{source}: {key}: {message}", key=key, source=source) from None
-    for message in plausibility(robot):
+    for message in plausibility(robot, raw):
         warnings.warn(f"{source}: {message}", BalbotWarning, stacklevel=2)
     return (ParamsFile(robot=robot, source=source,
                                 sha256=hashlib.sha256(data).hexdigest(), text=text))
@@ -1278,6 +1425,35 @@ def _accepted_keys(loc: tuple) -> list[str] | None:
     return sorted(fields) if fields else None
 
 
+def _unit_at(loc: tuple) -> str | None:
+    """The SI unit of the quantity key at ``loc`` (``None``: a plain number, or not found),
+    so that a bound reads ``at most 1 s`` rather than ``at most 1.0``."""
+    from .units import UNITS
+
+    if not loc or not isinstance(loc[-1], str):
+        return None
+    fields = _by_key(_model_at(loc[:-1]))
+    field = fields.get(loc[-1]) if fields else None
+    kind = unit_of(field) if field is not None else None
+    return None if kind in (None, "dimensionless") else UNITS[kind].si
+
+
+def _model_at(loc: tuple) -> Any:
+    """The table model at ``loc`` (``None`` when the path leaves the schema)."""
+    model: Any = Robot
+    for item in loc:
+        if isinstance(item, int):
+            continue
+        if item in _SHAPE_TAGS:
+            model = {"box": Box, "cylinder": Cylinder, "moments": Moments}[item]
+            continue
+        fields = _by_key(model)
+        if fields is None or item not in fields:
+            return None
+        model = _model_of(fields[item].annotation)
+    return model
+
+
 def _by_key(model: Any) -> dict | None:
     """The model's fields by their key in the file (the alias, where there is one)."""
     fields = getattr(model, "model_fields", None)
@@ -1347,7 +1523,9 @@ def _first_error(exc: ValidationError) -> tuple[str, str]:
         word = {"greater_than": "greater than", "greater_than_equal": "at least",
                 "less_than": "less than", "less_than_equal": "at most"}[kind]
         bound = next(iter(ctx.values())) if ctx else "?"
-        return key, f"must be {word} {bound} (got {_show(got)})"
+        unit = _unit_at(loc)
+        shown = f"{bound:g} {unit}" if unit and isinstance(bound, float | int) else bound
+        return key, f"must be {word} {shown} (got {_show(got)})"
     if kind in ("finite_number",):
         return key, f"must be a finite number (got {_show(got)})"
     if kind in ("float_parsing", "float_type", "int_type", "int_parsing", "int_from_float"):

@@ -27,10 +27,38 @@ Nonlinear equations of motion (handout):
 
 with B the gearbox friction (load-side gearbox friction plus N² times the motor-side
 friction B_m) and B_w the rolling friction.  Inductance is neglected (L_a/R_a << 1).
+
+**Trim tilt.**  A body whose centre of mass is off the body z axis balances tilted.  With
+the first moment of every pitching part (the composite body and both rotors, whose CoMs
+ride on the body) ``S = m_b r_b + 2 m_rot r_rot = (S_x, S_z)`` in {b}, gravity's moment
+about the axle, ``-g (S_x cos theta + S_z sin theta)``, vanishes at the trim tilt
+
+.. math::
+
+    \\theta_{trim} = -\\arctan(S_x / S_z)
+
+(a CoM forward of the axle, ``S_x > 0``, makes the robot lean back: ``theta_trim < 0``).
+Rotating every body-fixed part about the axle (y) by ``theta_trim`` gives a robot whose
+first moment lies on its z axis, and the pitch inertia about the axle does not change
+under that rotation; so the Lagrangian written in ``theta' = theta - theta_trim`` is
+exactly the handout's with, ``u = (-sin theta_trim, cos theta_trim)`` the body-frame
+direction that is vertical at trim and ``d_i = r_i . (cos theta_trim, sin theta_trim)``
+the distance of a CoM from that line,
+
+.. math::
+
+    l = r_b \\cdot u, \\quad z_{rot} = r_{rot} \\cdot u, \\quad
+    I_b = I_{b,yy} + m_b d_b^2 + 2 m_{rot} d_{rot}^2 .
+
+The state's ``theta`` is then ``theta'``, the tilt from the trim (the linear model is
+linearized at ``theta' = 0``); the body's true tilt is ``theta' + theta_trim``, what a body-
+fixed IMU sees (:attr:`PlantParams.theta_trim`).  A centred robot has ``theta_trim = 0``
+exactly and the constants of the handout.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -41,11 +69,13 @@ from .params import Motor, Robot
 
 __all__ = [
     "STATES",
+    "MAX_TRIM",
     "MotorModel",
     "PlantParams",
     "LinearModel",
     "motor_model",
     "plant_params",
+    "trim_tilt",
     "linear_model",
     "mass_matrix",
     "coriolis_matrix",
@@ -58,6 +88,10 @@ __all__ = [
 
 STATES = ("gamma", "theta", "gamma_dot", "theta_dot")
 STATE_UNITS = ("rad", "rad", "rad/s", "rad/s")
+
+#: The largest trim tilt balbot designs at [rad] (30 deg): beyond it the linearization's
+#: small-angle range would reach the floor.
+MAX_TRIM = math.radians(30.0)
 
 
 @dataclass(frozen=True)
@@ -102,7 +136,10 @@ class PlantParams:
     m_w, I_w, r: one wheel's mass, spin inertia, rolling radius; w: wheel distance;
     m_rot, I_rot, z_rot: one rotor's mass, spin inertia, CoM height;
     N: gear ratio; B: gearbox friction (load side, incl. N² B_m); B_w: rolling friction;
-    g: gravity; motor: the DC-motor constants.
+    g: gravity; motor: the DC-motor constants; theta_trim: the trim tilt [rad], the body's
+    true tilt at the equilibrium (module docstring: with ``theta_trim != 0``, ``l``,
+    ``z_rot`` and ``I_b`` are those of the robot rotated to its trim, and the state's
+    ``theta`` is the tilt from the trim).
     """
 
     m_b: float
@@ -120,6 +157,15 @@ class PlantParams:
     B_w: float
     g: float
     motor: MotorModel
+    theta_trim: float = 0.0
+
+    @property
+    def trim_specific_force(self) -> tuple[float, float]:
+        """``(f_x, f_z)`` [m/s²]: what a body-axis accelerometer reads at rest at the trim,
+        ``(-g sin theta_trim, g cos theta_trim)`` (:mod:`balbot_cli.robot.sensors`)."""
+        from .sensors import rest_specific_force
+
+        return rest_specific_force(self.theta_trim, self.g)
 
     @property
     def mlz(self) -> float:
@@ -142,42 +188,70 @@ class PlantParams:
                        motor=replace(self.motor, B_m=0.0, k_e=0.0))
 
 
+def trim_tilt(first_moment_x: float, first_moment_z: float) -> float:
+    """The trim tilt ``-atan(S_x / S_z)`` [rad] of a first moment ``S`` in {b} [kg m]
+    (module docstring); exactly 0 for ``S_x = 0``.  The equilibrium nearest upright: with
+    ``S_z < 0`` (CoM below the axle) the hanging one."""
+    if first_moment_x == 0.0:
+        return 0.0
+    if first_moment_z == 0.0:
+        return -math.copysign(0.5 * math.pi, first_moment_x)
+    return -math.atan(first_moment_x / first_moment_z)
+
+
 def plant_params(robot: Robot, bodies: RobotBodies | None = None) -> PlantParams:
-    """Collect the model constants of ``robot``.
+    """Collect the model constants of ``robot``, at its trim tilt (module docstring).
 
     Raises
     ------
     ParameterError
-        When the body's centre of mass is off the body z axis (the handout's frame
-        puts it on z) or below the wheel axis is fine, but x must be zero.
+        When the trim tilt exceeds :data:`MAX_TRIM` (30 deg): the body's centre of mass is
+        too far off the body z axis for the linear design.
     """
     bodies = bodies or robot_bodies(robot)
-    body = bodies.body
-    scale = max(abs(body.com[2]), 1e-3)
-    if abs(body.com[0]) > 1e-9 * max(1.0, scale) + 1e-9:
-        raise ParameterError(
-            f"body: the composite centre of mass must lie on the body z axis (x = 0), got"
-            f" x = {body.com[0]:.6g} m; the body frame's z axis passes through it (handout)",
-            key="body",
-        )
+    body, rotor = bodies.body, bodies.rotor
     motor = motor_model(robot.motor)
     n = robot.motor.gear_ratio
+    m_b, m_rot = body.mass, rotor.mass
+    l_b, z_rot = float(body.com[2]), float(rotor.com[2])
+    i_b = float(body.inertia[1, 1])
+    # first moment of everything that pitches with the body (body, both rotors) [kg m]
+    s_x = m_b * float(body.com[0]) + 2.0 * m_rot * float(rotor.com[0])
+    s_z = m_b * l_b + 2.0 * m_rot * z_rot
+    theta_trim = trim_tilt(s_x, s_z)
+    if theta_trim != 0.0:
+        if not abs(theta_trim) <= MAX_TRIM:
+            com = np.array([s_x, s_z]) / (m_b + 2.0 * m_rot)
+            raise ParameterError(
+                f"body: the centre of mass of the body and rotors at x = {1e3 * com[0]:.4g} mm,"
+                f" z = {1e3 * com[1]:.4g} mm (body frame) balances at a trim tilt of"
+                f" {math.degrees(theta_trim):.3g} deg; accepted: at most"
+                f" {math.degrees(MAX_TRIM):g} deg: move the parts' com x toward 0 (or z up)",
+                key="body")
+        c, s = math.cos(theta_trim), math.sin(theta_trim)
+        # u = (-s, c): the body direction that is vertical at trim; (c, s) across it
+        l_b = float(body.com[2]) * c - float(body.com[0]) * s
+        z_rot = float(rotor.com[2]) * c - float(rotor.com[0]) * s
+        d_b = float(body.com[0]) * c + float(body.com[2]) * s
+        d_rot = float(rotor.com[0]) * c + float(rotor.com[2]) * s
+        i_b = i_b + m_b * d_b ** 2 + 2.0 * m_rot * d_rot ** 2
     return PlantParams(
-        m_b=body.mass,
-        l=float(body.com[2]),
-        I_b=float(body.inertia[1, 1]),
+        m_b=m_b,
+        l=l_b,
+        I_b=i_b,
         m_w=bodies.wheel.mass,
         I_w=float(bodies.wheel.inertia[1, 1]),
         r=bodies.wheel_radius,
         w=2.0 * abs(float(bodies.wheel.com[1])),
-        m_rot=bodies.rotor.mass,
-        I_rot=float(bodies.rotor.inertia[1, 1]),
-        z_rot=float(bodies.rotor.com[2]),
+        m_rot=m_rot,
+        I_rot=float(rotor.inertia[1, 1]),
+        z_rot=z_rot,
         N=n,
         B=robot.friction.gearbox + n ** 2 * motor.B_m,
         B_w=robot.friction.wheel,
         g=robot.gravity,
         motor=motor,
+        theta_trim=theta_trim,
     )
 
 
@@ -270,7 +344,7 @@ def energy(p: PlantParams, x: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- linear
 @dataclass(frozen=True, eq=False)
 class LinearModel:
-    """The linearized model at the upright equilibrium (theta = 0, at rest).
+    """The linearized model at the equilibrium (theta = 0 from the trim, at rest).
 
     ``M``, ``Fv`` (without back-EMF), ``Fv_motor`` (F_v', with back-EMF), ``G``: 2x2;
     ``A`` (4x4), ``B`` (4x1) for ``x = [gamma, theta, gamma_dot, theta_dot]``, ``u = u_a`` [V];

@@ -27,6 +27,15 @@ x-z plane, positive ``theta`` tilting the body toward +x):
 and ``f_y = 0`` in the planar model.  The tilt a board computes from it is
 ``theta_a = atan2(-f_x, f_z)``, to first order ``theta - (r gamma'' + z theta'') / g``.
 
+**Trim.**  A robot whose centre of mass is off the body z axis balances at the trim tilt
+``theta_trim`` (:mod:`balbot_cli.robot.plant`), and the model's state ``theta`` is the tilt
+from it: the sensors, fixed to the body, see the true tilt ``theta + theta_trim``, so at
+rest at the trim the accelerometer reads ``(-g sin theta_trim, g cos theta_trim)``
+(:func:`rest_specific_force`) and the board's tilt is ``theta_trim``, which the controller
+subtracts (its tilt set-point).  To first order at the trim the board's tilt is
+``theta_true - (r gamma'' + h theta'') / g`` with ``h = z cos theta_trim - x sin theta_trim``
+the IMU's offset along the body direction that is vertical at the trim.
+
 **Gyroscope.**  The body's angular velocity in {b} is ``[0, theta', 0]`` (pitching
 forward is a positive rotation about ``y_b``).
 
@@ -52,6 +61,7 @@ __all__ = [
     "specific_force",
     "accel_tilt",
     "accel_tilt_linear",
+    "rest_specific_force",
     "to_sensor",
     "to_body",
     "ALIGNED",
@@ -98,6 +108,12 @@ def accel_tilt_linear(theta: _X, gamma_ddot: _X, theta_ddot: _X, *, r: float, im
                       g: float) -> _X:
     """First-order ``accel_tilt`` at the upright equilibrium: ``theta - (r γ'' + z θ'')/g``."""
     return theta - (r * gamma_ddot + imu_z * theta_ddot) / g
+
+
+def rest_specific_force(theta: float, g: float) -> tuple[float, float]:
+    """``(f_x, f_z)`` [m/s²] in body axes of a sensor at rest at the true tilt ``theta``:
+    ``(-g sin theta, g cos theta)`` (``-0`` normalized to ``0``)."""
+    return -g * math.sin(theta) + 0.0, g * math.cos(theta)
 
 
 def _dot(a: Sequence[float], b: Sequence[float]) -> float:

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DesignError, ParameterError
-from .bodies import RobotBodies, robot_bodies
+from .bodies import RobotBodies, robot_bodies, rotated_y
 from .plant import PlantParams, plant_params
 
 __all__ = ["YawInertia", "YawModel", "YawGains", "YawDesign", "YawStep", "Interaction",
@@ -107,7 +107,8 @@ def _about_vertical(mass: float, com: np.ndarray, inertia: np.ndarray) -> float:
 
 
 def yaw_inertia(bodies: RobotBodies, plant: PlantParams) -> YawInertia:
-    """:class:`YawInertia` of the robot (module docstring for the formula).
+    """:class:`YawInertia` of the robot (module docstring for the formula), at its trim
+    tilt (the body parts and rotors turned about the axle by ``plant.theta_trim``).
 
     A rotor of mass 0 is lumped into the body (its carried-round inertia is in the body's
     ``Izz``): only its spin counts.
@@ -126,8 +127,14 @@ def yaw_inertia(bodies: RobotBodies, plant: PlantParams) -> YawInertia:
                 " leaves out (give shape.Izz, or shape.moments = [Ixx, Iyy, Izz])", key=key)
         return v
 
-    body = sum(vertical(p, "body") for p in bodies.parts)
-    w, rt = bodies.wheel, bodies.rotor
+    parts, rt = bodies.parts, bodies.rotor
+    if plant.theta_trim != 0.0:
+        # balancing at the trim tilt: the body-fixed parts (and the rotors on them) turned
+        # about the axle by theta_trim; the wheels are symmetric about their spin axis y
+        parts = tuple(rotated_y(p, plant.theta_trim) for p in parts)
+        rt = rotated_y(rt, plant.theta_trim)
+    body = sum(vertical(p, "body") for p in parts)
+    w = bodies.wheel
     spin_ratio = plant.w / (2.0 * plant.r)
     rotors = 0.0 if rt.mass == 0 else 2.0 * vertical(rt, "rotor")
     return YawInertia(

@@ -6,7 +6,10 @@ controller, actuator, RK4 plant), with every per-run quantity an array over the 
 * **plant**: per-run constants (each run may be a different robot, :class:`BatchPlant`),
   classical RK4 with ``substeps`` steps per ``Ts``, the operations of
   :meth:`balbot_cli.sim.simulate.PlantDynamics.rk4` in the same order;
-* **sensors**: the physical specific-force accelerometer of :mod:`balbot_cli.robot.sensors`, in
+* **sensors**: at each run's true tilt ``theta + theta_trim`` (:class:`BatchPlant`; the
+  controller subtracts its set-point ``cfg.theta_trim``, as
+  :func:`~balbot_cli.sim.simulate.simulate` does); the physical specific-force
+  accelerometer of :mod:`balbot_cli.robot.sensors`, in
   the sensor axes given by each run's TRUE mounting ``R_sb`` (:class:`BatchSensors`: the
   nominal axes map times a pitch offset ``R_y(delta)``, a board glued ``delta`` off), the
   gyro with a per-run bias, white noise from a pre-drawn array, quantization, encoders;
@@ -80,7 +83,9 @@ def chunk_runs(samples: int) -> int:
 
 @dataclass(frozen=True, eq=False)
 class BatchPlant:
-    """Per-run constants of :meth:`PlantDynamics.accel` (arrays of shape ``(m,)``)."""
+    """Per-run constants of :meth:`PlantDynamics.accel` (arrays of shape ``(m,)``), and each
+    run's trim tilt ``theta_trim`` [rad] (``None``: 0): the state's tilt counts from it and
+    the sensors see ``theta + theta_trim`` (:mod:`balbot_cli.sim.simulate`, "Trim")."""
 
     m11: np.ndarray
     m12_0: np.ndarray
@@ -91,10 +96,18 @@ class BatchPlant:
     bw2: np.ndarray
     bb: np.ndarray
     r: np.ndarray
+    theta_trim: np.ndarray | None = None
 
     @property
     def runs(self) -> int:
         return int(self.m11.size)
+
+    @property
+    def trim(self) -> np.ndarray:
+        """``theta_trim`` as an array ``(m,)`` (zeros when not given)."""
+        if self.theta_trim is None:
+            return np.zeros(self.runs)
+        return np.broadcast_to(np.asarray(self.theta_trim, dtype=float), (self.runs,))
 
     @classmethod
     def from_params(cls, plants: PlantParams | Sequence[PlantParams], runs: int | None = None
@@ -109,7 +122,8 @@ class BatchPlant:
             return np.array([getattr(d, name) for d in dyn], dtype=float)
         return cls(m11=col("m11"), m12_0=col("m12_0"), m22=col("m22"), mlz_r=col("mlz_r"),
                    mlz_g=col("mlz_g"), k_u=col("k_u"), bw2=col("bw2"), bb=col("bb"),
-                   r=np.array([p.r for p in plants], dtype=float))
+                   r=np.array([p.r for p in plants], dtype=float),
+                   theta_trim=np.array([p.theta_trim for p in plants], dtype=float))
 
 
 def pitch_mounting(R_sb, delta) -> np.ndarray:
@@ -333,6 +347,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     a_s, a_l, a_b = sm.acc_sigma, sm.acc_lsb, sm.acc_bits
     g_s, g_l, g_b = sm.gyro_sigma, sm.gyro_lsb, sm.gyro_bits
     imu_x, imu_z, grav = sm.imu_x, sm.imu_z, sm.g
+    trim_true = plant.trim                  # each run's trim: the sensors see the true tilt
+    trim_set = float(cfg.theta_trim)        # the controller's tilt set-point
 
     with np.errstate(all="ignore"):
         for k in range(n):
@@ -348,7 +364,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
             finite = (np.isfinite(g) & np.isfinite(th) & np.isfinite(gd) & np.isfinite(td)
                       & np.isfinite(gdd) & np.isfinite(tdd))
             # --- sensors (specific force in body axes, then the true mounting)
-            sin_th, cos_th = np.sin(th), np.cos(th)
+            th_b = th + trim_true  # the body's true tilt
+            sin_th, cos_th = np.sin(th_b), np.cos(th_b)
             lin = r_s * gdd
             w2 = td * td
             fx = lin * cos_th + imu_z * tdd - imu_x * w2 - grav * sin_th
@@ -356,7 +373,7 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
             gy = td + bias + drift * t
             acc = [R[:, i, 0] * fx + R[:, i, 1] * 0.0 + R[:, i, 2] * fz for i in range(3)]
             gyr = [R[:, i, 0] * 0.0 + R[:, i, 1] * gy + R[:, i, 2] * 0.0 for i in range(3)]
-            c = cpr * (g - th)
+            c = cpr * (g - th_b)
             if ideal:
                 enc = c
             else:
@@ -389,7 +406,7 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
             hidx = (hidx + 1) % nw
             # --- control law, saturation, anti-windup
             uc = Nu * rr
-            for i, xv in enumerate((gamma_h, theta_h, gamma_dot_h, theta_dot_h)):
+            for i, xv in enumerate((gamma_h, theta_h - trim_set, gamma_dot_h, theta_dot_h)):
                 uc = uc - K[i] * (xv - Nx[i] * rr)
             if Ki is not None:
                 uc = uc - Ki * x_i

@@ -36,10 +36,12 @@ inside the functions that need a compiled model.
   each wheel hinge (load side; together balbot's ``B = gearbox + N^2 B_m`` on
   ``gamma' - theta'``), and ``2 B_w / r^2`` on the slide ``x`` (balbot's rolling friction
   ``B_w gamma'`` per wheel: the same dissipated power ``2 B_w gamma'^2``).
-* Every part sits where the parameter file puts it.  balbot's planar model uses only the
-  rotor's CoM height and assumes the wheel CoM on the axle; a file with a rotor CoM off
-  the body z axis (x != 0) or a wheel CoM off the axle gives a MuJoCo model that disagrees
-  with balbot's (a rotor at x = 15 mm changed the accelerations by 12 %), as it should.
+* Every part sits where the parameter file puts it.  A body or rotor CoM off the body z
+  axis (x != 0) makes the robot balance at its trim tilt (:mod:`balbot_cli.robot.plant`):
+  the ``pitch`` joint is the body's TRUE tilt, balbot's ``theta`` the tilt from the trim,
+  so compare MuJoCo at ``pitch = theta + theta_trim`` (tests/test_trim.py).  balbot's
+  planar model assumes the wheel CoM on the axle; a file with a wheel CoM off the axle
+  gives a MuJoCo model that disagrees with balbot's, as it should.
 * No contact (``<flag contact="disable"/>``); geoms are visual only (mass from
   ``<inertial>``, ``inertiafromgeom="false"``).
 

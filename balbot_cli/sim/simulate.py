@@ -100,6 +100,16 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
 A run stops early (series truncated after the sample) when ``|theta| > 45 deg`` or the
 state is not finite: it *fell*.
 
+**Trim.**  For a robot whose centre of mass is off the body z axis the plant's ``theta`` is
+the tilt from the trim tilt (:mod:`balbot_cli.robot.plant`: the dynamics in that
+coordinate are exactly the handout's with the trim constants); the body's true tilt is
+``theta + theta_trim`` (:attr:`SensorModel.theta_trim`, :attr:`SimResult.theta_trim`), and
+the sensors see it: the accelerometer's specific force at the true tilt, the encoders
+``k (gamma - theta - theta_trim)``.  The controller estimates the true tilt and subtracts
+its own set-point (:attr:`ControllerConfig.theta_trim`); ``x_hat``'s tilt is recorded from
+that set-point, in the coordinates of ``x``.  ``theta0`` and the 45 deg fall angle count
+from the trim.  For a centred robot (``theta_trim = 0``) nothing changes, bit for bit.
+
 Only numpy is imported at module level; scipy is not used.
 
 *Size.* Over 800 lines: the sensor model's use, the scalar engine with its latency queue
@@ -489,6 +499,9 @@ class SimResult:
         The controller's firmware configuration when it is not
         :data:`~balbot_cli.firmware.controller.LEGACY_FIRMWARE` (the exported firmware: arming,
         checks, limits, set-point ramps; the run starts armed), ``None`` for the plain law.
+    theta_trim : float
+        The robot's trim tilt [rad]: ``x``'s tilt counts from it (module docstring, "Trim");
+        the body's true tilt is :attr:`theta_true`.
     """
 
     t: np.ndarray
@@ -514,6 +527,12 @@ class SimResult:
     psi_ref: float = 0.0
     latency: float = 0.0
     firmware: FirmwareConfig | None = None
+    theta_trim: float = 0.0
+
+    @property
+    def theta_true(self) -> np.ndarray:
+        """The body's true tilt ``x[:, 1] + theta_trim`` [rad] (n,)."""
+        return self.x[:, 1] + self.theta_trim
 
     @property
     def ramps(self) -> bool:
@@ -559,7 +578,9 @@ class SensorModel:
     ``acc_lsb``, ``gyro_lsb``: quantization steps; ``acc_bits``, ``gyro_bits``;
     ``counts_per_rad``: encoder counts per rad of rotor angle relative to the body
     times the gear ratio, ``N cpr / (2 pi)`` [1/rad of gamma - theta]; ``track``: the
-    track width ``w`` [m] (the wheels turn ``-+ (w/2r) psi`` with the heading).
+    track width ``w`` [m] (the wheels turn ``-+ (w/2r) psi`` with the heading);
+    ``theta_trim``: the robot's trim tilt [rad], added to the state's tilt to give the
+    body's true tilt the sensors see (module docstring, "Trim").
     """
 
     imu_x: float
@@ -576,6 +597,7 @@ class SensorModel:
     mounting: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0),
                                                         (0.0, 0.0, 1.0))
     track: float = 0.0
+    theta_trim: float = 0.0
 
 
 def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
@@ -601,7 +623,7 @@ def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
         gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth),
         gyro_lsb=gyro_lsb, gyro_bits=gyr.bits,
         counts_per_rad=plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi),
-        mounting=robot.imu.mounting, track=plant.w,
+        mounting=robot.imu.mounting, track=plant.w, theta_trim=plant.theta_trim,
     )
 
 
@@ -651,6 +673,7 @@ def measure(sm: SensorModel, x: Sequence[float], gamma_ddot: float, theta_ddot: 
     (module docstring); at ``psi = 0`` both read ``k (gamma - theta)``.
     """
     gamma, theta, _, theta_dot = x
+    theta = theta + sm.theta_trim  # the body's true tilt (module docstring, "Trim")
     fx, fz = accelerometer(sm, theta, theta_dot, gamma_ddot, theta_ddot)
     gy = theta_dot + gyro_bias + gyro_drift * t
     acc = to_sensor(sm.mounting, (fx, 0.0, fz))
@@ -802,6 +825,7 @@ class _Run:
                  noise: np.ndarray | None = None, v_bus: float | None = None,
                  latency: tuple[float, int, float] = (0.0, 0, 0.0)):
         self.ctrl = Controller(cfg)
+        self.trim = float(cfg.theta_trim)  # the controller's tilt set-point
         self.sm = sm
         self.opts = opts
         self.ts = float(cfg.Ts)
@@ -909,7 +933,7 @@ class _Run:
         on = t >= self.d_from
         d = o.disturbance if on else 0.0
         e = out.estimate
-        self.x_hat[k] = (e.gamma, e.theta, e.gamma_dot, e.theta_dot)
+        self.x_hat[k] = (e.gamma, e.theta - self.trim, e.gamma_dot, e.theta_dot)
         self.psi_hat[k] = e.psi
         self.ud_app[k] = ud_app
         yd = o.yaw_disturbance if on else 0.0
@@ -944,7 +968,7 @@ class _Run:
             v_bus=float(cfg.v_max), psi=psi, psi_dot=self.psi_dot[:n].copy(),
             psi_hat=self.psi_hat[:n].copy(), u_delta_applied=self.ud_app[:n].copy(),
             position=top_view_path(x[:, 0], psi, r), psi_ref=self.psi_ref,
-            latency=self.latency, firmware=self.firmware)
+            latency=self.latency, firmware=self.firmware, theta_trim=self.sm.theta_trim)
 
 
 def top_view_path(gamma: np.ndarray, psi: np.ndarray, wheel_radius: float) -> np.ndarray:

@@ -289,7 +289,8 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
                                                      contact=contact))
     smap = mjcf.spatial_map(model, plant)
     z0 = mjcf.rest_height(model, data, smap)
-    mjcf.set_spatial_state(model, data, smap, theta=theta0, encoder_psi=heading_error,
+    mjcf.set_spatial_state(model, data, smap, theta=theta0 + plant.theta_trim,
+                           encoder_psi=heading_error,
                            height=z0)
     ctrl = Controller(cfg)
     acc_s, gyro_s = data.sensor("accelerometer"), data.sensor("gyro")
@@ -338,8 +339,8 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
         slip_psi = max(slip_psi, abs(odo_psi - psi))
         commands.append((u_l, u_r))
         landing = commands[k - whole] if k >= whole else None  # lands at t_k + delta
-        out[k] = (theta, pos, psi, *(landing or (0.0, 0.0)))
-        if not np.isfinite(theta) or abs(theta) > FALL_ANGLE:
+        out[k] = (theta - plant.theta_trim, pos, psi, *(landing or (0.0, 0.0)))
+        if not np.isfinite(theta) or abs(theta - plant.theta_trim) > FALL_ANGLE:
             fell = True
             out = out[:k + 1]
             break
@@ -408,6 +409,7 @@ def linearization_check(robot, bodies, plant, linear, yaw_model, *, h: float = 1
     smap = mjcf.spatial_map(model, plant)
 
     def acc(u=(0.0, 0.0), **state):
+        state["theta"] = state.get("theta", 0.0) + plant.theta_trim  # about the trim
         mjcf.set_spatial_state(model, data, smap, u=u, **state)
         mujoco.mj_forward(model, data)  # positions and velocities for the friction torque
         mjcf.rolling_friction(model, data, smap)

@@ -137,13 +137,17 @@ def design(
         data["sensitivity"] = {"ideal": peaks_to_dict(loops[0]),
                                "implemented": peaks_to_dict(loops[1]) if len(loops) > 1
                                else None}
+        if result.theta_trim != 0.0:  # an off-centre CoM: the tilt the controller holds
+            fx, fz = result.model.trim_specific_force
+            data["trim"] = {"theta": result.theta_trim, "specific_force": {"x": fx, "z": fz}}
         typer.echo(dump_json(data), nl=False)
     else:
         if not verdict.stable:
             typer.echo(unstable_banner(verdict))
         elif verdict.level == "fragile":
             typer.echo(fragile_banner(verdict))
-        typer.echo(render_design(result.design))
+        typer.echo(render_design(result.design, theta_trim=result.theta_trim,
+                                 trim_specific_force=result.model.trim_specific_force))
         title = "Margins as implemented (with the estimator in the loop)"
         if verdict.margins is None:
             typer.echo(f"{title}\n{'-' * len(title)}\nnone: the loop as implemented is"

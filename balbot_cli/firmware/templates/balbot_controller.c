@@ -98,6 +98,14 @@ static void balbot_advance(int32_t *whole, int32_t *frac, int32_t rate)
     *frac &= (int32_t)((1L << BALBOT_Q_BITS) - 1);
 }
 
+/* the tilt from the set-point: a robot whose centre of mass is off the body z axis
+   balances at BALBOT_THETA_TRIM (balbot_gains.h); s->theta is the body's true tilt */
+#if defined(BALBOT_HAS_TRIM) && BALBOT_HAS_TRIM
+#define BALBOT_TILT_ERR(theta) ((theta) - BALBOT_THETA_TRIM)
+#else
+#define BALBOT_TILT_ERR(theta) (theta)
+#endif
+
 /* kept out of line: inlined twice, -Os on the AVR spills the step's pointers (+100 cycles) */
 #if defined(__GNUC__)
 #define BALBOT_NOINLINE __attribute__((noinline))
@@ -193,7 +201,7 @@ static BALBOT_NOINLINE void balbot_arming(balbot_state_t *s, const balbot_input_
             s->s_tilt[i] = 0.0f;
         }
     }
-    if (ok && balbot_abs_bits(s->theta) < BALBOT_ARM_TILT_BITS
+    if (ok && balbot_abs_bits(BALBOT_TILT_ERR(s->theta)) < BALBOT_ARM_TILT_BITS
         && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
         && balbot_key(BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS])
            >= (int32_t)BALBOT_ARM_FZ_BITS) {
@@ -416,8 +424,9 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         }
         /* lying on a side reads theta ~ 0: low_fz (good samples in a row with f_z below
            BALBOT_FALL_FZ) tells */
-        if (s->mode == BALBOT_MODE_ARMED && (balbot_abs_bits(s->theta) > BALBOT_FALL_LIMIT_BITS
-                                             || s->low_fz >= BALBOT_FALL_FZ_SAMPLES)) {
+        if (s->mode == BALBOT_MODE_ARMED
+            && (balbot_abs_bits(BALBOT_TILT_ERR(s->theta)) > BALBOT_FALL_LIMIT_BITS
+                || s->low_fz >= BALBOT_FALL_FZ_SAMPLES)) {
             s->latched |= BALBOT_FAULT_FALL;
             s->mode = BALBOT_MODE_DISARMED;
         }
@@ -594,8 +603,8 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     /* 9. u = -K (x_hat - Nx r) - Ki x_I (Nx = [1, 0, 0, 0], Nu = 0), saturated */
     e_gamma = (float)balbot_error_q(s->csum, s->ref_i, s->ref_q + s->off_q)
               * BALBOT_HALF_RAD_PER_Q + s->theta;
-    u = -BALBOT_K[0] * e_gamma - BALBOT_K[1] * s->theta - BALBOT_K[2] * s->gamma_dot
-        - BALBOT_K[3] * s->theta_dot;
+    u = -BALBOT_K[0] * e_gamma - BALBOT_K[1] * BALBOT_TILT_ERR(s->theta)
+        - BALBOT_K[2] * s->gamma_dot - BALBOT_K[3] * s->theta_dot;
     x_i = s->x_I;
 #if BALBOT_HAS_INTEGRAL
     u -= BALBOT_KI * x_i;
