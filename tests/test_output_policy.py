@@ -17,7 +17,6 @@ import stat
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -29,26 +28,57 @@ from balbot_cli.robot.params import default_params_text
 
 REPO = Path(__file__).resolve().parent.parent
 NOBODY = 65534
-#: the command's own time to a refusal (start-up of the interpreter not counted)
-FAST = 2.0
+#: the work of a command: building the model, discretizing, solving the LQR, simulating.
+#: A refusal must come before any of it runs; checked by watching the calls, not by a
+#: clock (the suite runs on loaded machines)
+WORK = {"robot/plant.py": {"linear_model", "plant_params"},
+        "design/discretize.py": {"zoh", "zoh_delayed"},
+        "design/lqr.py": {"dlqr", "design_lqr", "loop_margins"},
+        "design/batch.py": {"dare", "dlqr", "zoh", "margins", "step_responses"},
+        "sim/simulate.py": {"simulate"},
+        "sim/batch.py": {"simulate_batch", "run_batch"}}
 
 
-def run(capsys, *args: str) -> tuple[int, str, str, float]:
-    t0 = time.perf_counter()
-    code = main(list(args))
-    elapsed = time.perf_counter() - t0
+def watch_work():
+    """A profile hook that records the first call of a :data:`WORK` function (``started``)."""
+    started: list[str] = []
+
+    def hook(frame, event, arg):
+        if event == "call" and not started:
+            code = frame.f_code
+            name = code.co_filename.replace(os.sep, "/").rsplit("/balbot_cli/", 1)[-1]
+            if code.co_name in WORK.get(name, ()):
+                started.append(f"{name}:{code.co_name}")
+
+    return started, hook
+
+
+def run(capsys, *args: str) -> tuple[int, str, str, str | None]:
+    """exit code, stdout, stderr and the first call into the work (``None``: none ran)."""
+    started, hook = watch_work()
+    sys.setprofile(hook)
+    try:
+        code = main(list(args))
+    finally:
+        sys.setprofile(None)
     out, err = capsys.readouterr()
-    return code, out, err, elapsed
+    return code, out, err, (started[0] if started else None)
 
 
-def refused(code: int, err: str, elapsed: float, option: str, *parts: str) -> None:
+def test_the_work_watch_sees_the_work(capsys, tmp_path):
+    """The watch of :func:`refused` is not vacuous: a command that runs sees its work."""
+    code, _, _, work = run(capsys, "design", "--r", "20", "-o", str(tmp_path / "d.json"))
+    assert code == 0 and work is not None and work.split(":")[0] in WORK
+
+
+def refused(code: int, err: str, work: str | None, option: str, *parts: str) -> None:
     assert code == 2, (code, err)
     assert err.startswith(f"balbot: error: {option}: ") and err.count("\n") == 1, err
     assert "Traceback" not in err
     assert len(err) < 600, err  # long paths are shortened
     for part in parts:
         assert part in err, (part, err)
-    assert elapsed < FAST, f"refused after {elapsed:.1f} s: {err}"
+    assert work is None, f"refused after the work began ({work}): {err}"
 
 
 def snapshot(folder: Path) -> dict[str, tuple[int, bytes | None]]:
@@ -278,14 +308,17 @@ def _unprivileged_prefix() -> list[str]:
     pytest.skip("running as root and neither setpriv nor runuser can drop to nobody")
 
 
-#: runs main(argv) and prints {"code", "elapsed"} as the last stdout line; imports first,
-#: so that the time is the command's own
-_DRIVER = """
-import json, sys, time
+#: runs main(argv) under the work watch and prints {"code", "work"} as the last stdout line
+_DRIVER = f"""
+import json, sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+from test_output_policy import watch_work
 from balbot_cli.cli.app import main
-t0 = time.perf_counter()
+started, hook = watch_work()
+sys.setprofile(hook)
 code = main(sys.argv[1:])
-print(json.dumps({"code": code, "elapsed": time.perf_counter() - t0}))
+sys.setprofile(None)
+print(json.dumps({{"code": code, "work": started[0] if started else None}}))
 sys.exit(code)
 """
 
@@ -302,7 +335,7 @@ def as_user():
         assert "Traceback" not in done.stderr, done.stderr
         last = json.loads(done.stdout.strip().splitlines()[-1])
         assert last["code"] == done.returncode
-        return last["code"], done.stderr, last["elapsed"]
+        return last["code"], done.stderr, last["work"]
 
     return call
 

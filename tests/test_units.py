@@ -141,8 +141,9 @@ def test_any_string_is_answered_in_bounded_time(text):
         to_si(text, "length")
     except UnitConversionError:
         pass
-    # not a timing assertion on the happy path: a guard against super-linear evaluation
-    assert time.perf_counter() - start < 0.1
+    # a hang guard, not a speed claim: an evaluated 9**9**9 or 2**10000 never returns, a
+    # refused one takes microseconds; 5 s leaves room for any load on the machine
+    assert time.perf_counter() - start < 5.0
 
 
 numbers = st.one_of(

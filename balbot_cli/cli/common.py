@@ -52,7 +52,9 @@ def _label(param) -> str:
     opts = [o for o in getattr(param, "opts", []) if o.startswith("-")]
     if opts:
         return opts[0]
-    return (param.metavar or param.name or "PATH").strip("[].") or "PATH"
+    # the last word of a metavar: "[PARAMS] [DESIGN.json]..." names its design files
+    words = (param.metavar or param.name or "PATH").split()
+    return words[-1].strip("[].") if words and words[-1].strip("[].") else "PATH"
 
 
 def _given(value, label: str):
