@@ -49,8 +49,10 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -711,7 +713,8 @@ def export_json(design: Design, *, force: bool = False) -> str:
 
 
 def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
-          allow_large: bool = False, latency: float | None = None) -> SweepResult:
+          allow_large: bool = False, latency: float | None = None, client: Any = None,
+          chunk: int | None = None, progress: Any = None) -> SweepResult:
     """Design, analyse and rank a grid of designs at once (``balbot sweep``).
 
     Parameters
@@ -727,6 +730,14 @@ def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
     latency : float, optional
         Time from the sampling instant to the duty taking effect [s]; default the
         ``[timing]`` table's.
+    client : None, "local", "tcp://HOST:PORT" or distributed.Client, optional
+        Spread the designs over a Dask cluster (:func:`cluster`; the CLI's ``--scheduler``):
+        the result is the single-process one bit for bit.
+    chunk : int, optional
+        Designs per chunk (``--chunk``); default all in one, or with a ``client`` one
+        chunk per worker thread (at most 4,096 designs).
+    progress : callable, optional
+        ``progress(done, total)`` as designs finish.
 
     Returns
     -------
@@ -739,9 +750,11 @@ def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
     Raises
     ------
     OptionError
-        ``--<key>: ...`` for a bad grid (the CLI's flag name).
+        ``--<key>: ...`` for a bad grid (the CLI's flag name); ``--scheduler``, ``--chunk``.
     """
     from .design.sweep import Sweep, parse_grid, run_sweep
+
+    check_cluster(client, chunk)
 
     if not isinstance(grid, Mapping) or not grid:
         raise OptionError("grid", f"expected a mapping of swept keys to values, got {grid!r}")
@@ -755,12 +768,14 @@ def sweep(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any], *,
                 grids[key] = tuple(float(v) for v in values)
             except (TypeError, ValueError):
                 raise OptionError(option, f"expected numbers, got {values!r}") from None
-    return run_sweep(_params(robot), Sweep(grids=grids), allow_large=allow_large,
-                     latency=latency)
+    with cluster(client) as mapper:
+        return run_sweep(_params(robot), Sweep(grids=grids), allow_large=allow_large,
+                         latency=latency, chunk=chunk, mapper=mapper, progress=progress)
 
 
 def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = "tilt",
-           seed: int = 0, first: int = 0, **options: Any) -> RobustResult:
+           seed: int = 0, first: int = 0, client: Any = None, chunk: int | None = None,
+           progress: Any = None, **options: Any) -> RobustResult:
     """The nominal design against ``runs`` robots sampled from ``[tolerance]`` (``balbot robust``).
 
     Parameters
@@ -773,6 +788,14 @@ def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = 
         Run ``i`` is the same robot with the same noise whatever ``runs`` or ``first``.
     first : int
         Index of the first run (re-run run ``i`` with ``first=i, runs=1``).
+    client : None, "local", "tcp://HOST:PORT" or distributed.Client, optional
+        Spread the runs over a Dask cluster (:func:`cluster`; the CLI's ``--scheduler``):
+        the result is the single-process one bit for bit, whatever ``chunk``.
+    chunk : int, optional
+        Runs per chunk (``--chunk``); default one engine batch, or with a ``client`` one
+        chunk per worker thread (at most an engine batch).
+    progress : callable, optional
+        ``progress(done)``: runs finished so far.
     **options
         Passed to :func:`balbot_cli.sim.robust.prepare` (``design_opts``, ``filter_opts``,
         ``t_end`` [s], ``theta0`` [rad], ``setpoint`` [m], ``disturbance`` [V],
@@ -788,14 +811,130 @@ def robust(robot: ParamsFile | str | os.PathLike, runs: int, *, scenario: str = 
     Raises
     ------
     OptionError
-        ``--runs``, ``--first``, ``--seed`` or ``--scenario`` out of range (the CLI's flags).
+        ``--runs``, ``--first``, ``--seed`` or ``--scenario`` out of range (the CLI's flags);
+        ``--scheduler`` (a bad address, Dask not installed), ``--chunk``.
     ParameterError
         A bad ``[tolerance]`` table.
     """
     from .sim.robust import run_robust
 
-    return run_robust(_params(robot), runs=runs, scenario=scenario, seed=seed, first=first,
-                      **options)
+    check_cluster(client, chunk)
+    params = _params(robot)
+    with cluster(client) as mapper:
+        return run_robust(params, runs=runs, scenario=scenario, seed=seed, first=first,
+                          chunk=chunk, progress=progress, mapper=mapper, **options)
+
+
+def monte_carlo(robot: ParamsFile | str | os.PathLike, runs: int,
+                scenario: SimOptions | None = None, *, design_opts: Any = None,
+                filter_opts: Any = None, design_file: str | os.PathLike | None = None,
+                firmware: bool = True, client: Any = None, chunk: int | None = None,
+                progress: Any = None):
+    """``runs`` noisy runs of one scenario, seeds ``seed .. seed+runs-1`` (``balbot
+    simulate --runs``).
+
+    Run ``k`` is :func:`simulate` with ``seed + k``: the sensor noise drawn from
+    ``PCG64(seed + k)``; the statistics (fell, max ``|theta|``, final position mean and
+    std, settling times) are over the runs.
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+    runs : int
+        1 to 100,000.
+    scenario : SimOptions, optional
+        Default ``SimOptions()`` (the 5 deg tilt recovery, seed 0).
+    design_opts, filter_opts : DesignOptions, FilterOptions, optional
+    design_file : path, optional
+        A design saved by ``balbot design -o``.
+    firmware : bool
+        The exported firmware's controller (default), or the plain law (``--raw-step``).
+    client : None, "local", "tcp://HOST:PORT" or distributed.Client, optional
+        Spread the runs over a Dask cluster (``--scheduler``); the same answer bit for bit.
+    chunk : int, optional
+        Runs per chunk (``--chunk``).
+    progress : callable, optional
+        ``progress(done)``: runs finished so far.
+
+    Returns
+    -------
+    MonteCarloSummary
+        :class:`balbot_cli.sim.montecarlo.MonteCarloSummary`: the statistics and each
+        run's summary (``per_run``).
+
+    Raises
+    ------
+    OptionError
+        ``--runs``, ``--scheduler``, ``--chunk``.
+    """
+    from .sim.montecarlo import run_monte_carlo
+
+    check_cluster(client, chunk)
+    params = _params(robot)
+    opts = SimOptions() if scenario is None else scenario
+    with cluster(client) as mapper:
+        return run_monte_carlo(params, design_opts, opts, runs, progress=progress,
+                               design_file=None if design_file is None
+                               else Path(os.fspath(design_file)),
+                               filter_opts=filter_opts, firmware=firmware, chunk=chunk,
+                               mapper=mapper)
+
+
+def check_cluster(client: Any = None, chunk: Any = None) -> None:
+    """The ``client`` and ``chunk`` of a batch, before any work
+    (:func:`balbot_cli.analysis.distributed.check_options`).
+
+    Parameters
+    ----------
+    client : None, "local", "tcp://HOST:PORT" or distributed.Client
+    chunk : None or int >= 1
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    OptionError
+        ``--scheduler``: a bad address, or Dask not installed (the message says how to
+        install it: ``pip install 'balbot[distributed]'``); ``--chunk``: not a whole
+        number >= 1.
+    """
+    from .analysis.distributed import check_options
+
+    check_options(client, chunk)
+
+
+@contextmanager
+def cluster(client: Any = None) -> Iterator[Any]:
+    """The ``mapper`` that runs a batch's chunks on ``client``, while the block runs.
+
+    ``None``: ``None`` (one process); ``"local"``: a ``LocalCluster`` of one worker
+    process per core, closed after the block; ``"tcp://HOST:PORT"``: the Dask scheduler
+    there; a ``distributed.Client``: that client
+    (:class:`balbot_cli.analysis.distributed.DaskMapper`).
+
+    Parameters
+    ----------
+    client : None, "local", "tcp://HOST:PORT" or distributed.Client
+
+    Returns
+    -------
+    context manager
+        Yields ``None`` or a ``DaskMapper`` (``mapper(fn, setup, ranges, done)``).
+
+    Raises
+    ------
+    OptionError
+        ``--scheduler``: as :func:`check_cluster`, or no scheduler at the address.
+    """
+    if client is None:
+        yield None
+        return
+    from .analysis.distributed import connect, dask_mapper
+
+    with connect(client) as c:
+        yield dask_mapper(c)
 
 
 def verify_firmware(robot: ParamsFile | str | os.PathLike, *, design_opts: Any = None,

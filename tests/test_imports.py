@@ -13,7 +13,8 @@ import contextlib, io, sys
 from balbot_cli.cli.app import main
 with contextlib.redirect_stdout(io.StringIO()):
     code = main({args!r})
-heavy = [m for m in ("scipy.optimize", "scipy.linalg", "matplotlib", "control", "mujoco")
+heavy = [m for m in ("scipy.optimize", "scipy.linalg", "matplotlib", "control", "mujoco",
+                    "distributed", "dask")
          if m in sys.modules]
 print(code, ",".join(heavy))
 """

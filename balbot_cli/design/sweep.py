@@ -36,7 +36,6 @@ from __future__ import annotations
 import csv
 import functools
 import io
-import itertools
 import json
 import math
 import re
@@ -51,6 +50,8 @@ from . import scenarios as _scenarios
 __all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "MAX_DESIGNS_YES", "grid_count", "grid_size",
            "check_size", "FLOORS", "REQUIREMENT_KEYS", "parse_grid",
            "Sweep", "SweepResult", "SweepBase", "sweep_base", "run_sweep", "pareto_front",
+           "SweepPlan", "SweepChunk", "plan_sweep", "sweep_chunk", "combine_sweep", "check_chunk",
+           "SWEEP_BATCH",
            "pareto_brute_force", "load_sweep_row", "STEP_M", "TILT_DEG", "HORIZON_S"]
 
 #: Sweepable keys, their CLI option, unit and whether they are integers.
@@ -445,52 +446,103 @@ def _check_latency(base: SweepBase, latency, all_ts) -> float:
     return checked_latency(latency, base.latency, float(min(all_ts)), source=base.source)
 
 
-def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
-              progress: Callable[[int, int], None] | None = None,
-              latency: float | None = None) -> SweepResult:
-    """Design, analyse and rank every point of ``sweep`` (see the module docstring).
+@dataclass(frozen=True, eq=False)
+class SweepPlan:
+    """What every chunk of a sweep needs (picklable, small: the grid axes, not the table):
+    the :class:`SweepBase`, the swept ``grids``, the ``keys`` in column order, each key's
+    ``axes`` (the swept values or the file's default alone) and the ``latency`` [s] the loops
+    are built with.  Row ``i < size`` of the table is the grid point
+    ``np.unravel_index(i, shape)`` (the order of ``itertools.product``, the last key
+    fastest); row ``size`` is the parameter file's own design (the baseline)."""
 
-    ``latency`` [s]: the command lands that long after the sampling instant (``None``: the
-    parameter file's ``[timing]``).  ``progress(done, total)`` is called as designs are
-    finished.  Designs whose Riccati equation has no stabilizing solution get NaN metrics
-    and are not stable (verdict ``unstable``).
+    base: SweepBase
+    grids: dict[str, tuple[float, ...]]
+    keys: tuple[str, ...]
+    axes: tuple[tuple[float, ...], ...]
+    latency: float
+
+    @property
+    def size(self) -> int:
+        """Grid points (the baseline row not counted)."""
+        return math.prod(len(a) for a in self.axes)
+
+    @property
+    def rows(self) -> int:
+        """Rows a sweep computes: the grid points and the baseline."""
+        return self.size + 1
+
+    def table(self, start: int, stop: int) -> np.ndarray:
+        """Rows ``start .. stop-1`` of the design table (m, len(keys))."""
+        idx = np.arange(int(start), int(stop))
+        out = np.empty((idx.size, len(self.keys)))
+        grid = idx < self.size
+        pos = np.unravel_index(idx[grid], tuple(len(a) for a in self.axes))
+        for j, axis in enumerate(self.axes):
+            out[grid, j] = np.asarray(axis, dtype=float)[pos[j]]
+            out[~grid, j] = float(self.base.defaults[self.keys[j]])
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class SweepChunk:
+    """Rows ``start .. start + len - 1`` of a sweep: the numeric ``columns`` (name -> array
+    (m,); the verdict, the failed floors and the front come in :func:`combine_sweep`) and
+    the filters' warnings keyed by ``(ts, order, fc)``."""
+
+    start: int
+    columns: dict[str, np.ndarray]
+    warnings: tuple[tuple[tuple[float, int, float], tuple[str, ...]], ...] = ()
+
+
+def plan_sweep(params, sweep: Sweep, *, allow_large: bool = False,
+               latency: float | None = None) -> SweepPlan:
+    """Check the grid and the latency and fix what every chunk needs (no design yet).
 
     Raises
     ------
-    OptionError
-        A grid value out of range, more than :data:`MAX_DESIGNS` designs without
-        ``allow_large``, or ``--latency`` negative or longer than 10 sample periods.
-    ParameterError
-        The file's latency is longer than 10 periods of a swept sample time.
+    OptionError, ParameterError
+        As :func:`run_sweep`.
     """
-    from . import batch as lb
-    from .discretize import Discrete, zoh_delayed
-    from .loop import implemented_basis, implemented_gains
-    from .lqr import augment, feedforward
-
     base = params if isinstance(params, SweepBase) else sweep_base(params)
     grids = {k: tuple(v) for k, v in sweep.grids.items()}
     _check_values(grids)
     check_size(sweep.size, allow_large)
-    defaults = base.defaults
-    keys = list(GRID_KEYS)
-    axes = [grids.get(k, (defaults[k],)) for k in keys]
-    table = np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(keys))
-    # the parameter file's own design goes last, through the same path
-    table = np.vstack([table, [defaults[k] for k in keys]])
+    keys = tuple(GRID_KEYS)
+    axes = tuple(tuple(grids.get(k, (base.defaults[k],))) for k in keys)
+    all_ts = sorted({float(v) for v in axes[keys.index("ts")]} | {float(base.defaults["ts"])})
+    lat = _check_latency(base, latency, all_ts)
+    return SweepPlan(base=base, grids=grids, keys=keys, axes=axes, latency=lat)
+
+
+def sweep_chunk(plan: SweepPlan, start: int, stop: int,
+                progress: Callable[[int], None] | None = None) -> SweepChunk:
+    """Design and analyse rows ``start .. stop-1`` of the plan's table (see the module
+    docstring); ``progress(done)`` as designs of the chunk are finished.  Each design's
+    numbers depend on that design alone, never on the other rows of its chunk (the batched
+    steps are per design, the Riccati doubling stops per design), so any chunking gives the
+    same columns bit for bit (a test compares)."""
+    from . import batch as lb
+    from .discretize import Discrete, zoh_delayed
+    from .loop import implemented_basis
+    from .lqr import augment, feedforward
+
+    base, keys, lat = plan.base, list(plan.keys), plan.latency
+    table = plan.table(start, stop)
     col = {k: table[:, i] for i, k in enumerate(keys)}
     n_all = table.shape[0]
     A, B = base.A, base.B
     h = np.array([[1.0, 0.0, 0.0, 0.0]])
     all_ts = np.array(sorted(set(col["ts"].tolist())))  # (np.unique imports numpy.ma)
-    lat = _check_latency(base, latency, all_ts)
 
-    out = {name: np.full(n_all, np.nan) for name, _ in COLUMNS if name not in _TEXT_COLUMNS}
-    out["index"] = np.arange(n_all, dtype=float)
+    out = {name: np.full(n_all, np.nan) for name, _ in COLUMNS
+           if name not in _TEXT_COLUMNS and name != "pareto"}
+    out["index"] = np.arange(int(start), int(stop), dtype=float)
     for k in keys:
         out[k] = col[k].copy()
-    caught: list[str] = []
+    caught: list[tuple[tuple[float, int, float], tuple[str, ...]]] = []
     done = 0
+    if n_all == 0:
+        return SweepChunk(start=int(start), columns=out)
     phis, gammas = lb.zoh(A, B, all_ts)  # one batched expm for every distinct Ts
     for j_ts, ts in enumerate(all_ts):
         sel = np.flatnonzero(col["ts"] == ts)
@@ -517,12 +569,12 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         if g_idx.size:
             ol = np.linalg.eigvals(phi_e)
             w = lb.frequency_grid()
-            m = lb.margins(lq.poles[good], ol, ts, w,
-                           lb.loop_grid(phi_e, gamma_e, lq.K[good][:, 0, :], w))
+            m = _margins(lq.poles[good], ol, ts, w,
+                         _loop_grid(phi_e, gamma_e, lq.K[good][:, 0, :], w))
             out["gain_min"][g_idx], out["gain_max"][g_idx] = m.gain_min, m.gain_max
             out["phase_margin"][g_idx], out["disk_alpha"][g_idx] = m.phase_deg, m.disk_alpha
         n_w = base.window_samples(float(ts))
-        ff = nu + ke[:, 1:] @ nx  # u = -K_L xi + (Nu + K Nx) r
+        ff = nu + _rows_at(ke[:, 1:], nx)  # u = -K_L xi + (Nu + K Nx) r
         delayed = zoh_delayed(A, B, float(ts), lat) if lat else None  # one per Ts
         for order in sorted(set(col["order"][sel].tolist())):
             for fc in sorted(set(col["fc"][sel].tolist())):
@@ -530,7 +582,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                 if not sub_mask.any():
                     continue
                 tilt = base.tilt_filter(int(order), float(fc), float(ts))
-                caught.extend(tilt.warnings)
+                caught.append(((float(ts), int(order), float(fc)), tuple(tilt.warnings)))
                 basis = implemented_basis(d.Phi, d.Gamma, float(ts), tilt, n_w,
                                              integral=True, A=A, B=B,
                                              imu_height=base.imu_height,
@@ -538,7 +590,7 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                                              wheel_radius=base.wheel_radius,
                                              latency=lat, delayed=delayed)
                 idx = sel[sub_mask]
-                kl = implemented_gains(basis, ke[sub_mask])
+                kl = _rows_at(ke[sub_mask], basis.M)[:, None, :]  # implemented_gains
                 a_cl = basis.Phi[None] - basis.Gamma[None] @ kl
                 cl = np.linalg.eigvals(a_cl)
                 radius = np.max(np.abs(cl), axis=1)
@@ -549,10 +601,10 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                 if s_idx.size:
                     ol = np.linalg.eigvals(basis.Phi)
                     w = lb.frequency_grid()
-                    m = lb.margins(cl[stable], ol, ts, w,
-                                   lb.loop_grid(basis.Phi, basis.Gamma,
-                                                ke[sub_mask][stable], w, basis.M),
-                                   sensitivity=True)
+                    m = _margins(cl[stable], ol, ts, w,
+                                 _loop_grid(basis.Phi, basis.Gamma,
+                                            ke[sub_mask][stable], w, basis.M),
+                                 sensitivity=True)
                     out["gain_min_implemented"][s_idx] = m.gain_min
                     out["gain_max_implemented"][s_idx] = m.gain_max
                     out["phase_margin_implemented"][s_idx] = m.phase_deg
@@ -562,27 +614,188 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
                                       d.Gamma, float(ts), base)
                 done += idx.size
                 if progress is not None:
-                    progress(min(done, n_all), n_all)
+                    progress(min(done, n_all))
         if not good.all():
             done += int((~good).sum())
             if progress is not None:
-                progress(min(done, n_all), n_all)
+                progress(min(done, n_all))
+    return SweepChunk(start=int(start), columns=out, warnings=tuple(caught))
+
+
+#: Rows of a padded product (:func:`_rows_at`): a multiple of every BLAS micro-kernel's
+#: block of rows or columns (4, 8 or 16 for double and complex double).
+_ROW_BLOCK = 16
+#: Rows of one product at most (a multiple of :data:`_ROW_BLOCK`).
+_ROW_SPAN = 512
+
+
+def _rows_at(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``rows @ m``, (N, k) x (k, p) -> (N, p) or (N, k) x (k,) -> (N,), each row the same
+    whatever N and its place.  BLAS computes full blocks of rows with one kernel and the
+    rows left over with another that rounds differently, so a plain product would give a
+    design other last bits in another chunk; with the rows padded (zeros) to a multiple of
+    :data:`_ROW_BLOCK` every row goes through the full-block kernel."""
+    rows, m = np.asarray(rows), np.asarray(m)
+    n = rows.shape[0]
+    pad = -n % _ROW_BLOCK
+    if pad:
+        rows = np.concatenate([rows, np.zeros((pad, *rows.shape[1:]), dtype=rows.dtype)])
+    if rows.shape[0] <= _ROW_SPAN:
+        return (rows @ m)[:n]
+    # spans of a fixed number of rows: BLAS shares out a large product among its threads
+    # by rows, and a thread's share could end within a block
+    return np.concatenate([rows[i:i + _ROW_SPAN] @ m
+                           for i in range(0, rows.shape[0], _ROW_SPAN)])[:n]
+
+
+def _loop_grid(phi: np.ndarray, gamma: np.ndarray, gains: np.ndarray, w: np.ndarray,
+               M: np.ndarray | None = None) -> np.ndarray:
+    """:func:`balbot_cli.design.batch.loop_grid`, its last product one design at a time
+    (:func:`_rows_at`)."""
+    n = phi.shape[0]
+    z = np.exp(1j * np.asarray(w, float))
+    res = np.linalg.solve(z[:, None, None] * np.eye(n) - phi,
+                          np.broadcast_to(np.asarray(gamma, float)[:, :1], (z.size, n, 1)))
+    h = res[..., 0] if M is None else res[..., 0] @ np.asarray(M, float).T  # (W, k)
+    return _rows_at(np.asarray(gains, float), h.T)
+
+
+def _margins(poles_cl: np.ndarray, poles_ol: np.ndarray, ts: float, w: np.ndarray,
+             grid: np.ndarray, *, sensitivity: bool = False):
+    """:func:`balbot_cli.design.batch.margins`, never of a single design: numpy computes a
+    column of one element (contiguous) by another loop than a column of several (strided),
+    and the two round differently, so a lone design would get other last bits than the
+    same design among others.  A lone design goes in twice and comes out once."""
+    from . import batch as lb
+
+    if poles_cl.shape[0] != 1:
+        return lb.margins(poles_cl, poles_ol, ts, w, grid, sensitivity=sensitivity)
+    m = lb.margins(np.concatenate([poles_cl, poles_cl]), poles_ol, ts, w,
+                   np.concatenate([grid, grid]), sensitivity=sensitivity)
+    return lb.BatchMargins(*(None if v is None else v[:1] for v in
+                             (m.gain_min, m.gain_max, m.phase_deg, m.phase_crossover_hz,
+                              m.disk_alpha, m.peak_sensitivity)))
+
+
+def combine_sweep(plan: SweepPlan, chunks: list[SweepChunk]) -> SweepResult:
+    """Merge chunks (in any order; together every row once) into the sweep's result: the
+    columns in row order, the verdicts, the Pareto front of the grid's ready designs and
+    the baseline row.
+
+    Raises
+    ------
+    ValueError
+        The chunks do not cover the rows exactly once (a bug, not bad input).
+    """
+    chunks = sorted(chunks, key=lambda c: c.start)
+    at = 0
+    for c in chunks:
+        if c.start != at:
+            raise ValueError(f"sweep chunks: expected one starting at row {at}, got {c.start}")
+        at += int(c.columns["index"].size)
+    if at != plan.rows:
+        raise ValueError(f"sweep chunks: {at} rows, expected {plan.rows}")
+    base = plan.base
+    out = {name: np.concatenate([c.columns[name] for c in chunks])
+           for name in chunks[0].columns} if len(chunks) > 1 else dict(chunks[0].columns)
+    n_all = plan.rows
     out["stable_implemented"] = np.where(np.isnan(out["stable_implemented"]), 0.0,
                                          out["stable_implemented"])
     out["verdict"], out["failed"] = _verdicts(out, base)
-    grid_cols = {k: v[:-1] for k, v in out.items()}
+    # every filter's warnings once, in the order of (ts, order, fc), as one pass makes them
+    caught = [w for _, ws in sorted((kw for c in chunks for kw in c.warnings),
+                                    key=lambda kw: kw[0]) for w in ws]
+    # the columns in the order of one pass: the numbers (the front among them), then text
+    names = [name for name, _ in COLUMNS if name not in _TEXT_COLUMNS] + list(_TEXT_COLUMNS)
+    out["pareto"] = np.full(n_all, np.nan)
+    grid_cols = {k: out[k][:-1] for k in names}
     pareto = pareto_front(_objectives(grid_cols))
     grid_cols["pareto"] = np.zeros(n_all - 1)
     grid_cols["pareto"][pareto] = 1.0
-    baseline = {k: (str(v[-1]) if k in _TEXT_COLUMNS else float(v[-1])) for k, v in out.items()}
+    baseline = {k: (str(out[k][-1]) if k in _TEXT_COLUMNS else float(out[k][-1]))
+                for k in names}
     baseline["pareto"] = math.nan
-    return SweepResult(grids=grids, defaults={k: defaults[k] for k in keys if k not in grids},
+    grids = plan.grids
+    return SweepResult(grids=grids, defaults={k: base.defaults[k] for k in plan.keys
+                                              if k not in grids},
                        columns=grid_cols, pareto=pareto, baseline=baseline,
                        robot=base.robot, params_sha256=base.params_sha256,
-                       warnings=tuple(dict.fromkeys(caught)), latency=lat,
+                       warnings=tuple(dict.fromkeys(caught)), latency=plan.latency,
                        requirements=dict(base.requirements), battery_low=base.battery_low,
                        setpoint_speed=base.setpoint_speed)
 
+
+#: Designs per chunk at most, by default, when a mapper spreads a sweep (a chunk's arrays
+#: grow with its designs: about 60 kB per design at the default frequency grid).
+SWEEP_BATCH = 4096
+
+
+def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
+              progress: Callable[[int, int], None] | None = None,
+              latency: float | None = None, chunk: int | None = None,
+              mapper=None) -> SweepResult:
+    """Design, analyse and rank every point of ``sweep`` (see the module docstring).
+
+    ``latency`` [s]: the command lands that long after the sampling instant (``None``: the
+    parameter file's ``[timing]``).  ``progress(done, total)`` is called as designs are
+    finished.  Designs whose Riccati equation has no stabilizing solution get NaN metrics
+    and are not stable (verdict ``unstable``).
+
+    ``chunk``: designs per chunk (:func:`plan_sweep`, :func:`sweep_chunk` over each,
+    :func:`combine_sweep`); default all in one, or with a ``mapper`` its
+    ``chunk_size(rows, SWEEP_BATCH)``.  ``mapper(fn, shared, ranges, done)`` runs
+    ``fn(shared, start, stop)`` for every range and returns the results in the order of the
+    ranges, calling ``done(start, stop)`` as each finishes
+    (:func:`balbot_cli.analysis.distributed.dask_mapper` spreads them over a Dask cluster).
+    The result is the same bit for bit whatever ``chunk`` and ``mapper``.
+
+    Raises
+    ------
+    OptionError
+        A grid value out of range, more than :data:`MAX_DESIGNS` designs without
+        ``allow_large``, ``--latency`` negative or longer than 10 sample periods, or
+        ``--chunk`` not a whole number >= 1.
+    ParameterError
+        The file's latency is longer than 10 periods of a swept sample time.
+    """
+    plan = plan_sweep(params, sweep, allow_large=allow_large, latency=latency)
+    n_all = plan.rows
+    if chunk is not None:
+        check_chunk(chunk)
+    if mapper is None and chunk is None:
+        inner = None if progress is None else (lambda d: progress(d, n_all))
+        return combine_sweep(plan, [sweep_chunk(plan, 0, n_all, inner)])
+    size = chunk if chunk is not None else mapper.chunk_size(n_all, SWEEP_BATCH)
+    ranges = [(a, min(a + size, n_all)) for a in range(0, n_all, size)]
+    finished = [0]
+
+    def done(a: int, b: int) -> None:
+        finished[0] += b - a
+        if progress is not None:
+            progress(finished[0], n_all)
+
+    if mapper is None:
+        chunks = []
+        for a, b in ranges:
+            chunks.append(sweep_chunk(plan, a, b))
+            done(a, b)
+    else:
+        chunks = mapper(sweep_chunk, plan, ranges, done)
+    return combine_sweep(plan, chunks)
+
+
+def check_chunk(chunk: object, option: str = "--chunk") -> int:
+    """``chunk`` (runs or designs per chunk) as a whole number >= 1.
+
+    Raises
+    ------
+    OptionError
+        Naming ``option``.
+    """
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or not 1 <= chunk <= 10**9:
+        raise OptionError(option, f"expected a whole number from 1 to 1000000000 (runs or"
+                          f" designs per chunk), got {chunk!r}")
+    return chunk
 
 def _floor_values(cols: dict[str, np.ndarray], req: dict[str, float], battery_low: float):
     """``(values, ok)`` (9, N) of the :data:`FLOORS` of every design, the numbers and

@@ -189,7 +189,18 @@ def _respell(rest: str) -> str:
 
 @cache
 def _registry() -> pint.UnitRegistry[float]:
-    import pint
+    import sys
+
+    # pint.compat looks for dask (find_spec, then an import: 0.7 s) whenever it is installed
+    # (balbot[distributed]); a None entry answers "not installed" and is removed at once
+    hidden = "pint" not in sys.modules and "dask" not in sys.modules
+    if hidden:
+        sys.modules["dask"] = None  # type: ignore[assignment]
+    try:
+        import pint
+    finally:
+        if hidden:
+            del sys.modules["dask"]
 
     # The cached registry loads in ~0.3 s instead of ~1 s.
     ureg: pint.UnitRegistry[float]

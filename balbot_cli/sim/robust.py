@@ -38,7 +38,8 @@ latency) heads the answer, with its failed floors.
 Chunks: :func:`prepare` builds a picklable :class:`Setup`; :func:`run_chunk` runs the
 runs ``start..stop-1`` of it (run ``i`` depends only on the seed and ``i``, never on the
 chunk); :func:`combine` merges chunks into a :class:`RobustResult`.  ``run_robust`` does
-the three in one process; README shows the same with ``dask.distributed``.
+the three, in one process or, with a ``mapper``, on a Dask cluster
+(:func:`balbot_cli.analysis.distributed.dask_mapper`; ``balbot robust --scheduler``).
 
 """
 
@@ -77,7 +78,8 @@ if TYPE_CHECKING:
     from ..robot.params import ParamsFile, Robot
 
 __all__ = ["SCENARIOS", "Scenario", "Setup", "Chunk", "ScenarioStats", "LinearStats",
-           "RobustResult", "scenario_options", "prepare", "run_chunk", "combine", "run_robust",
+           "RobustResult", "scenario_options", "prepare", "run_chunk", "run_chunks", "engine_batch",
+           "combine", "run_robust",
            "plants_from_samples", "linear_check", "implemented_loops", "delayed_gammas",
            "gain_intervals", "TILT", "STEP", "DISTURBANCE", "DISTURBANCE_AT", "T_END", "MAX_RUNS",
            "MAX_RUNS_UNASKED", "check_options"]
@@ -693,23 +695,64 @@ def _influence(pars: tuple[Parameter, ...], values: np.ndarray, failed: np.ndarr
     return tuple(sorted(out, key=lambda t: -t[1]))
 
 
+def engine_batch(setup: Setup) -> int:
+    """Runs per engine batch of ``setup``: :func:`balbot_cli.sim.batch.chunk_runs` of its
+    longest scenario (the memory a batch holds is bounded by
+    :data:`~balbot_cli.sim.batch.MEMORY_BUDGET`)."""
+    longest = max(o.t_end for _, o in setup.scenarios)
+    return chunk_runs(int(math.floor(longest / float(setup.cfg.Ts) + 1e-9)) + 1)
+
+
+def run_chunks(setup: Setup, start: int, stop: int) -> list[Chunk]:
+    """Runs ``start .. stop-1`` in engine batches (:func:`engine_batch`) of
+    :func:`run_chunk`: a chunk of any size holds one batch's state at a time (plus its
+    per-run results, a few hundred bytes per run)."""
+    size = engine_batch(setup)
+    return [run_chunk(setup, a, min(a + size, int(stop))) for a in range(int(start), int(stop),
+                                                                      size)]
+
+
 def run_robust(params: ParamsFile, design_opts: DesignOptions | None = None, *, runs: int,
-               first: int = 0, chunk: int | None = None, progress=None, **kwargs
-               ) -> RobustResult:
-    """:func:`prepare`, then :func:`run_chunk` over ``first .. first+runs-1`` in chunks of
-    ``chunk`` runs (default :func:`balbot_cli.sim.batch.chunk_runs`; ``progress(done)``
-    after each), then :func:`combine`."""
+               first: int = 0, chunk: int | None = None, progress=None, mapper=None,
+               **kwargs) -> RobustResult:
+    """:func:`prepare`, then :func:`run_chunks` over ``first .. first+runs-1`` in chunks of
+    ``chunk`` runs (default one engine batch, :func:`engine_batch`, or with a ``mapper``
+    its ``chunk_size(runs, batch)``; ``progress(done)`` as each finishes), then
+    :func:`combine`.
+
+    ``mapper(fn, shared, ranges, done)`` runs ``fn(shared, start, stop)`` for every range
+    elsewhere and returns the results in the order of the ranges, calling
+    ``done(start, stop)`` as each finishes
+    (:func:`balbot_cli.analysis.distributed.dask_mapper`: a Dask cluster).  Run ``i``
+    depends on the seed and ``i`` alone, so the result is the same bit for bit whatever
+    ``chunk`` and ``mapper``.
+    """
+    from ..design.sweep import check_chunk
+
     check_options(runs=runs, first=first, seed=kwargs.get("seed", 0))
+    if chunk is not None:
+        check_chunk(chunk)
     setup = prepare(params, design_opts, **kwargs)
-    if chunk is None:
-        longest = max(o.t_end for _, o in setup.scenarios)
-        chunk = chunk_runs(int(math.floor(longest / float(setup.cfg.Ts) + 1e-9)) + 1)
-    chunks = []
-    for start in range(first, first + runs, chunk):
-        chunks.append(run_chunk(setup, start, min(start + chunk, first + runs)))
+    batch = engine_batch(setup)
+    size = chunk if chunk is not None else (
+        batch if mapper is None else mapper.chunk_size(runs, batch))
+    stop = first + runs
+    ranges = [(a, min(a + size, stop)) for a in range(first, stop, size)]
+    finished = [0]
+
+    def done(a: int, b: int) -> None:
+        finished[0] += b - a
         if progress is not None:
-            progress(min(start + chunk, first + runs) - first)
-    return combine(setup, chunks)
+            progress(finished[0])
+
+    if mapper is None:
+        parts = []
+        for a, b in ranges:
+            parts.append(run_chunks(setup, a, b))
+            done(a, b)
+    else:
+        parts = mapper(run_chunks, setup, ranges, done)
+    return combine(setup, [c for part in parts for c in part])
 
 
 # --------------------------------------------------------------------------- rendering

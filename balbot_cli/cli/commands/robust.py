@@ -34,6 +34,7 @@ from ..common import (
     say_written,
     write_atomic,
 )
+from ..distributed_options import RunsChunkOpt, SchedulerOpt, cluster_context
 
 _SCENARIOS = ("tilt", "step", "disturbance", "all")
 
@@ -88,6 +89,8 @@ def robust_cmd(
     plot: Annotated[Optional[Path], typer.Option(
         "--plot", metavar="FILE.svg", help="Write histograms and the pass/fail scatter over"
         " the two most influential parameters to FILE.svg.", show_default=False)] = None,
+    scheduler: SchedulerOpt = None,
+    chunk: RunsChunkOpt = None,
 ) -> None:
     """Will the controller hold on the robot as built?  Monte Carlo over tolerances.
 
@@ -97,7 +100,8 @@ def robust_cmd(
     checks its implemented loop linearly, both with the latency ([timing] or --latency).
     Prints the latency and the nominal design's verdict (ready/fragile/unstable, failed
     floors), the fractions that fell / were unstable / settled, percentiles (5/50/95), the
-    linear check and the worst run's parameters.
+    linear check and the worst run's parameters.  --scheduler runs the robots on a Dask
+    cluster, in chunks of --chunk runs, with the same answer bit for bit.
     """
     if scenario not in _SCENARIOS:
         raise OptionError("--scenario", f"I don't know the scenario {scenario!r}; I know:"
@@ -112,6 +116,7 @@ def robust_cmd(
     if not math.isfinite(theta0) or abs(theta0) >= 90.0:
         raise OptionError("--theta0", f"expected a tilt with |theta0| < 90 deg, got {theta0:g}")
     _check_plot_name(plot)
+    cluster = cluster_context(scheduler, chunk)
     lat = latency_option(latency)
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output_file(output, option="-o", inputs=inputs) if output is not None else None
@@ -125,19 +130,21 @@ def robust_cmd(
     kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,
                   theta0=math.radians(theta0), setpoint=setpoint, disturbance=disturbance,
                   design_file=design, filter_opts=filter_options(order, fc, method),
-                  latency=lat)
+                  latency=lat, chunk=chunk)
     dopts = design_options(q, qi, r, ts, no_integral, q_file)
-    if sys.stderr.isatty():
-        with typer.progressbar(length=runs, label="robust", file=sys.stderr) as bar:
-            done = [0]
+    with cluster as mapper:
+        if sys.stderr.isatty():
+            with typer.progressbar(length=runs, label="robust", file=sys.stderr) as bar:
+                done = [0]
 
-            def advance(n: int) -> None:
-                bar.update(n - done[0])
-                done[0] = n
+                def advance(n: int) -> None:
+                    bar.update(n - done[0])
+                    done[0] = n
 
-            result = run_robust(params_file, dopts, progress=advance, **kwargs)
-    else:  # no bar in pipes and logs
-        result = run_robust(params_file, dopts, **kwargs)
+                result = run_robust(params_file, dopts, progress=advance, mapper=mapper,
+                                    **kwargs)
+        else:  # no bar in pipes and logs
+            result = run_robust(params_file, dopts, mapper=mapper, **kwargs)
     if output is not None:
         say_written(output, write_atomic(output, robust_to_csv(result), inputs=inputs))
     if plot is not None:

@@ -34,6 +34,7 @@ from ..common import (
     say_written,
     write_atomic,
 )
+from ..distributed_options import RunsChunkOpt, SchedulerOpt, cluster_context
 
 #: Largest accepted |--disturbance| [V] (the lab robot's battery gives about 7 V).
 MAX_DISTURBANCE = 100.0
@@ -125,6 +126,8 @@ def simulate_cmd(
         "--runs", metavar="N", help="Monte Carlo: N runs with seeds seed..seed+N-1 (with a"
         " progress bar), 1 <= N <= 100000; prints statistics, and -o writes one CSV line per"
         " run.")] = 1,
+    scheduler: SchedulerOpt = None,
+    chunk: RunsChunkOpt = None,
     as_json: JsonOpt = False,
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", metavar="FILE", help="Write the time series (t, states,"
@@ -143,7 +146,8 @@ def simulate_cmd(
     Prints a summary (fell, max |theta|, final position, peak voltage, saturation,
     settling time; with a turn the heading metrics and the top-view position; the latency
     and whether the set-points were ramped); --json prints it as JSON in SI units; -o
-    writes the time series.
+    writes the time series.  With --runs N, --scheduler runs them on a Dask cluster (in
+    chunks of --chunk runs), with the same answer bit for bit.
     """
     from ...render.sim import (
         monte_carlo_to_csv,
@@ -184,25 +188,34 @@ def simulate_cmd(
                           seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
                           ideal_sensors=ideal_sensors, latency=lat)
     firmware = not raw_step
+    cluster = cluster_context(scheduler, chunk)
+    if runs == 1 and (scheduler is not None or chunk is not None):
+        raise OptionError("--scheduler" if scheduler is not None else "--chunk",
+                          "spreads a Monte Carlo: give --runs N with N > 1")
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
     params_file = load_params_arg(params)
     design_opts = design_options(q, qi, r, ts, no_integral, q_file)
     fopts = filter_options(order, fc, method)
     if runs != 1:
-        if runs < 1 or not sys.stderr.isatty():  # no bar in pipes and logs
-            mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, design_file=design,
-                                 filter_opts=fopts, firmware=firmware)
-        else:
-            with typer.progressbar(length=runs, label="simulating", file=sys.stderr) as bar:
-                done = [0]
+        mc_args = dict(design_file=design, filter_opts=fopts, firmware=firmware, chunk=chunk)
+        if runs < 1:  # refused before any cluster starts
+            run_monte_carlo(params_file, design_opts, sim_opts, runs, **mc_args)
+        with cluster as mapper:
+            if not sys.stderr.isatty():  # no bar in pipes and logs
+                mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, mapper=mapper,
+                                     **mc_args)
+            else:
+                with typer.progressbar(length=runs, label="simulating",
+                                       file=sys.stderr) as bar:
+                    done = [0]
 
-                def advance(n: int) -> None:
-                    bar.update(n - done[0])
-                    done[0] = n
+                    def advance(n: int) -> None:
+                        bar.update(n - done[0])
+                        done[0] = n
 
-                mc = run_monte_carlo(params_file, design_opts, sim_opts, runs, progress=advance,
-                                     design_file=design, filter_opts=fopts, firmware=firmware)
+                    mc = run_monte_carlo(params_file, design_opts, sim_opts, runs,
+                                         progress=advance, mapper=mapper, **mc_args)
         if output is not None:
             say_written(output, write_atomic(output, monte_carlo_to_csv(mc), inputs=inputs))
         typer.echo(dump_json(monte_carlo_to_dict(mc)) if as_json else render_monte_carlo(mc),

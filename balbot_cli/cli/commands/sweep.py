@@ -21,6 +21,7 @@ from ..common import (
     say_written,
     write_atomic,
 )
+from ..distributed_options import DesignsChunkOpt, SchedulerOpt, cluster_context
 
 _GRID = "START:STOP:COUNT[:log] or a comma list"
 
@@ -73,6 +74,8 @@ def sweep_cmd(
     plot: Annotated[Optional[Path], typer.Option(
         "--plot", metavar="FILE.svg", help="Write the Pareto scatter as SVG.",
         show_default=False)] = None,
+    scheduler: SchedulerOpt = None,
+    chunk: DesignsChunkOpt = None,
 ) -> None:
     """Sweep LQR weights and estimator settings; rank the ready designs by a Pareto front.
 
@@ -83,7 +86,8 @@ def sweep_cmd(
     (ready, fragile, unstable; the failed [requirements] floors).  The front is over
     (settling time, peak voltage, implemented phase margin) among the ready designs
     only.  Keys not swept keep the parameter file's defaults.  Pick a row with `balbot
-    design --from-sweep FILE --row N`.
+    design --from-sweep FILE --row N`.  --scheduler designs the grid on a Dask cluster (in
+    chunks of --chunk designs), with the same answer bit for bit.
     """
     from ...design.sweep import GRID_KEYS, Sweep, check_size, grid_size, parse_grid, run_sweep
     from ...render.sweep import plot_front, render_front, sweep_to_csv, sweep_to_dict
@@ -93,6 +97,7 @@ def sweep_cmd(
              "ts": ts}
     # the size from the COUNTs, before any grid vector is made
     check_size(grid_size({k: v for k, v in given.items() if v is not None}), yes)
+    cluster = cluster_context(scheduler, chunk)
     grids = {k: parse_grid(GRID_KEYS[k][0], v, integer=GRID_KEYS[k][2])
              for k, v in given.items() if v is not None}
     latency_s = latency_option(latency)
@@ -103,8 +108,9 @@ def sweep_cmd(
     params_file = load_sweep_base_arg(params)  # plain data, cached: no schema import
     bar = _Progress()
     try:
-        result = run_sweep(params_file, Sweep(grids), allow_large=yes, progress=bar,
-                           latency=latency_s)
+        with cluster as mapper:
+            result = run_sweep(params_file, Sweep(grids), allow_large=yes, progress=bar,
+                               latency=latency_s, chunk=chunk, mapper=mapper)
     finally:
         bar.close()
     for message in result.warnings:
