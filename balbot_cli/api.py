@@ -253,6 +253,24 @@ def _design(design: object) -> Design:
 _FILTER_KEYS = ("order", "fc", "tc", "method")
 
 
+def _quantity(option: str, value: Any, kind: str) -> Any:
+    """A quantity argument: a number in SI as it is, or a string with a unit (``"50 ms"``,
+    ``"0.35 Hz"``) read as the same flag of the CLI reads it; anything else is left for the
+    stage's own check (which names ``option``)."""
+    if not isinstance(value, str):
+        return value
+    try:
+        return float(value)  # a plain number in a string, as the CLI reads "0.01"
+    except ValueError:
+        pass
+    from .robot.units import to_si
+
+    try:
+        return to_si(value, kind)
+    except ValueError as exc:
+        raise OptionError(option, str(exc)) from None
+
+
 def _filter_options(estimator: object) -> FilterOptions:
     """``estimator=``: None, a FilterOptions, a mapping of its keys, or a Filter."""
     if estimator is None:
@@ -267,7 +285,9 @@ def _filter_options(estimator: object) -> FilterOptions:
         if unknown:
             raise OptionError("estimator", f"unknown key {unknown[0]!r}; accepted:"
                               f" {', '.join(_FILTER_KEYS)}")
-        return FilterOptions(**estimator)
+        kinds = {"fc": "frequency", "tc": "time"}
+        return FilterOptions(**{k: _quantity(f"--{k}", v, kinds[k]) if k in kinds else v
+                                for k, v in estimator.items()})
     raise OptionError("estimator", "expected None, a Filter, a FilterOptions or a dict with"
                       f" keys {', '.join(_FILTER_KEYS)}, got {type(estimator).__name__}")
 
@@ -409,8 +429,9 @@ def filter_design(robot: ParamsFile | str | os.PathLike, *, order: int | None = 
         For each property of the continuous filter the discretization loses.
     """
     params = _params(robot)
-    return _filter(params, FilterOptions(order=order, fc=fc, tc=tc, method=method), ts=ts,
-                   for_controller=False)
+    fc, tc = _quantity("--fc", fc, "frequency"), _quantity("--tc", tc, "time")
+    return _filter(params, FilterOptions(order=order, fc=fc, tc=tc, method=method),
+                   ts=_quantity("--ts", ts, "time"), for_controller=False)
 
 
 def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | None = None,
@@ -445,8 +466,9 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     qi : float, optional
         Integrator weight ``q_I`` (>= 0); default ``[design] integrator_weight``.
         Refused with ``integral=False``.
-    ts : float, optional
-        Sample period [s], ``0 < ts <= 1``; default ``[design] ts``.
+    ts : float or str, optional
+        Sample period [s], ``0 < ts <= 1``, or with a unit (``"5 ms"``); default
+        ``[design] ts``.
     integral : bool
         Integral action on the wheel-angle error (default true).
     estimator : Filter, FilterOptions or dict, optional
@@ -482,9 +504,11 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     if not isinstance(integral, bool):
         raise OptionError("integral", f"expected True or False, got {integral!r}")
     fopts = _filter_options(estimator)
-    result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r, ts=ts,
+    result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r,
+                                                ts=_quantity("--ts", ts, "time"),
                                                 integral=integral))
-    return _assemble(result, _filter(params, fopts, ts=result.design.Ts), latency)
+    return _assemble(result, _filter(params, fopts, ts=result.design.Ts),
+                     _quantity("--latency", latency, "time"))
 
 
 def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, *,

@@ -197,8 +197,8 @@ DESIGN_KINDS: dict[str, Callable[[], str]] = {
     "deep": lambda: str(_write("deep.json", "[" * 100_000 + "]" * 100_000)),
     "deep-object": lambda: str(_write("do.json", '{"a": ' * 50 + "1" + "}" * 50)),
     "kind": lambda: str(_write("k.json", _edited_design(lambda d: d.update(kind="x")))),
-    "hash": lambda: str(_write("h.json", _edited_design(
-        lambda d: d.update(params_sha256="0" * 64)))),
+    "hash": lambda: str(_write("h.json", _edited_design(  # the digest of the values counts
+        lambda d: d.update(params_digest="0" * 64)))),
     "margin-89": lambda: str(_write("m.json", _edited_design(
         lambda d: d["design"]["margins"].update(phase_deg=89.0)))),
     "gain-1000": lambda: str(_write("g.json", _edited_design(
@@ -352,7 +352,7 @@ def corpus(seed: int = SEED, n_random: int = N_RANDOM) -> list[Case]:
         if ROOT else ["robust", "--runs", "0"])
     for v in ["x", "", "h", "C99"]:
         add(f"export-gains--format={v!r}", lambda d, v=v: ["export-gains", "--format", v])
-    add("export-gains-no-format", lambda d: ["export-gains"])
+    # export-gains without --format writes the C header (issue 30); no longer bad input
     add("export-controller-no-output", lambda d: ["export-controller"])
     add("init-no-path", lambda d: ["init"])
     add("init-existing", lambda d: (_write("exists.toml", "x"), ["init", "exists.toml"])[1])

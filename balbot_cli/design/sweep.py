@@ -111,8 +111,29 @@ _TEXT_COLUMNS = ("verdict", "failed")
 
 
 # --------------------------------------------------------------------------- grids
+#: Grid keys that are quantities: their values take a unit as the same flag of ``design``
+#: does (``--ts 5ms,10ms``, ``--fc "0.1 Hz:1 Hz:10:log"``); plain numbers are SI.
+GRID_KINDS = {"ts": "time", "fc": "frequency"}
+
+
+def _grid_number(option: str, token: str, kind: str | None) -> float:
+    """One value of a grid: a plain number, or with a unit for a quantity key."""
+    try:
+        return float(token)
+    except ValueError:
+        if kind is None or not token or token[0] not in "+-.0123456789":
+            raise
+    from ..robot.units import to_si
+
+    try:
+        return to_si(token, kind)
+    except ValueError as exc:
+        raise OptionError(option, str(exc)) from None
+
+
 def parse_grid(option: str, text: str, *, integer: bool = False) -> tuple[float, ...]:
-    """Values of one grid option: ``a,b,c`` or ``START:STOP:COUNT[:log]``.
+    """Values of one grid option: ``a,b,c`` or ``START:STOP:COUNT[:log]``; for the keys of
+    :data:`GRID_KINDS` each value may carry a unit (``"5 ms,10 ms"``).
 
     Raises
     ------
@@ -121,13 +142,19 @@ def parse_grid(option: str, text: str, *, integer: bool = False) -> tuple[float,
         bound <= 0, non-integers for an integer option.
     """
     accepted = "a comma list of numbers or START:STOP:COUNT[:log]"
+    kind = GRID_KINDS.get(option.lstrip("-").replace("-", "_"))
+    if kind is not None:
+        accepted += " (numbers in SI or with a unit)"
     text = str(text).strip()
     if ":" in text:
         parts = [p.strip() for p in text.split(":")]
         if len(parts) not in (3, 4) or (len(parts) == 4 and parts[3] != "log"):
             raise OptionError(option, f"expected {accepted}, got {text!r}")
         try:
-            start, stop = float(parts[0]), float(parts[1])
+            start, stop = (_grid_number(option, parts[0], kind),
+                           _grid_number(option, parts[1], kind))
+        except OptionError:
+            raise  # a unit that is not the key's kind, said as for the single flag
         except ValueError:
             raise OptionError(option, f"expected numbers for START:STOP, got {text!r}") from None
         count = grid_count(option, text)
@@ -142,7 +169,9 @@ def parse_grid(option: str, text: str, *, integer: bool = False) -> tuple[float,
         out = [float(v) for v in values]
     else:
         try:
-            out = [float(p) for p in text.split(",")]
+            out = [_grid_number(option, p.strip(), kind) for p in text.split(",")]
+        except OptionError:
+            raise
         except ValueError:
             raise OptionError(option, f"expected {accepted}, got {text!r}") from None
         if not all(math.isfinite(v) for v in out):

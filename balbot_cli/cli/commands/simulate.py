@@ -31,6 +31,7 @@ from ..common import (
     filter_options,
     latency_option,
     load_params_arg,
+    quantity_option,
     say_written,
     write_atomic,
 )
@@ -104,11 +105,13 @@ def simulate_cmd(
         f" {scenarios.T_END:g}.", show_default=False)] = None,
     seed: Annotated[int, typer.Option(
         "--seed", help="Seed of the sensor noise (>= 0); same seed, same run.")] = 0,
-    gyro_bias: Annotated[float, typer.Option(
-        "--gyro-bias", metavar="RAD/S", help="Gyro bias [rad/s].")] = 0.0,
-    gyro_drift: Annotated[float, typer.Option(
-        "--gyro-drift", metavar="RAD/S^2",
-        help="Gyro drift [rad/s^2]: gyro error = bias + drift * t.")] = 0.0,
+    gyro_bias: Annotated[Optional[str], typer.Option(
+        "--gyro-bias", metavar="RATE", help="Gyro bias: rad/s, or with a unit (\"0.3 deg/s\","
+        " \"0.3 dps\"); default 0.", show_default=False)] = None,
+    gyro_drift: Annotated[Optional[str], typer.Option(
+        "--gyro-drift", metavar="RATE/S", help="Gyro drift: rad/s^2, or with a unit"
+        " (\"0.01 deg/s^2\"); gyro error = bias + drift * t; default 0.",
+        show_default=False)] = None,
     latency: LatencyOpt = None,
     delay: Annotated[bool, typer.Option(
         "--delay", help="One-sample computation delay: the voltage computed at sample k"
@@ -185,7 +188,12 @@ def simulate_cmd(
                           yaw_setpoint=math.radians(yaw_setpoint),
                           yaw_disturbance=yaw_disturbance,
                           disturbance=disturbance, disturbance_at=disturbance_at, t_end=t_end,
-                          seed=seed, gyro_bias=gyro_bias, gyro_drift=gyro_drift, delay=delay,
+                          seed=seed,
+                          gyro_bias=quantity_option("--gyro-bias", gyro_bias,
+                                                    "angular_velocity") or 0.0,
+                          gyro_drift=quantity_option("--gyro-drift", gyro_drift,
+                                                     "angular_acceleration") or 0.0,
+                          delay=delay,
                           ideal_sensors=ideal_sensors, latency=lat)
     firmware = not raw_step
     cluster = cluster_context(scheduler, chunk)
@@ -194,7 +202,7 @@ def simulate_cmd(
                           "spreads a Monte Carlo: give --runs N with N > 1")
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
-    params_file = load_params_arg(params)
+    params_file = load_params_arg(params, design)
     design_opts = design_options(q, qi, r, ts, no_integral, q_file)
     fopts = filter_options(order, fc, method)
     if runs != 1:
