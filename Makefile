@@ -2,7 +2,10 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
+# two stamps: the runtime (`make report`, `make install`: balbot and its dependencies) and the
+# dev extra on top (`make test`, lint, bench, fuzz, mutate: pytest, MuJoCo, sympy, mutmut...)
 STAMP  := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 
 .PHONY: install test test-fast fuzz mutate report report-check bench lint clean toolchains firmware-bench \
         evidence
@@ -10,50 +13,74 @@ STAMP  := $(VENV)/.installed
 # cross-compilers and the AVR simulator for the firmware tests (Debian packages),
 # the Arduino AVR core (arduino-core-avr: the Arduino example is built against it) and
 # libsimavr's headers (libsimavr-dev: the firmware-in-the-loop harness, verify --engine simavr)
-FW_TOOLS := avr-gcc avr-g++ arm-none-eabi-gcc arm-none-eabi-g++ simavr gcc g++
+# and Chromium (chromium: the browser tests of balbot tune and make report-check)
+FW_TOOLS := avr-gcc avr-g++ arm-none-eabi-gcc arm-none-eabi-g++ simavr gcc g++ chromium
 FW_FILES := /usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h \
             /usr/include/simavr/sim_avr.h
 FW_PKGS  := gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr gcc g++ \
-            arduino-core-avr libsimavr-dev
+            arduino-core-avr libsimavr-dev chromium
 
 install: $(STAMP)
+
+# pip byte-compiles what it installs; compileall again (a no-op then; a package's deliberately
+# broken test files do not stop it) so that a venv whose
+# caches were removed does not compile scipy, matplotlib or sympy in every test process
+# (PYTHONDONTWRITEBYTECODE=1, as on this machine, means nothing rewrites them)
+SITE = $$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e .
 	$(BIN)/python -m compileall -q balbot_cli >/dev/null
+	-@$(BIN)/python -m compileall -q -j 0 $(SITE) >/dev/null 2>&1
 	touch $(STAMP)
 
-# installs what is missing (as root), else says what to install; the tests skip nothing
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	-@$(BIN)/python -m compileall -q -j 0 $(SITE) >/dev/null 2>&1
+	touch $(DEV_STAMP)
+
+# installs what is missing (as root), else says what to install and fails.  As a
+# prerequisite of `make test` (TOOLCHAINS_OPTIONAL) a non-root user, or a root one whose
+# apt-get fails, is told what is missing and the run goes on: the tests that need a missing
+# tool skip, each naming it (tests/conftest.py); in CI (CI set) it fails as before.
+TOOLCHAINS_OPTIONAL ?=
 toolchains:
 	@missing=""; for t in $(FW_TOOLS); do command -v $$t >/dev/null 2>&1 || missing="$$missing $$t"; done; \
 	for f in $(FW_FILES); do [ -f $$f ] || missing="$$missing $$f"; done; \
-	if [ -n "$$missing" ]; then \
+	[ -z "$$missing" ] && exit 0; \
+	soft="$(TOOLCHAINS_OPTIONAL)"; [ -n "$$CI" ] && soft=""; \
+	hint="install: make toolchains (as root), or sudo apt-get install --no-install-recommends $(FW_PKGS)"; \
+	if [ "$$(id -u)" = 0 ]; then \
 	  echo "installing firmware toolchains (missing:$$missing)"; \
-	  if [ "$$(id -u)" = 0 ]; then \
-	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-	      --no-install-recommends $(FW_PKGS) >/dev/null; } \
-	    || { echo "apt-get install $(FW_PKGS) failed"; exit 1; }; \
-	  else echo "run as root or: sudo apt-get install --no-install-recommends $(FW_PKGS)"; exit 1; fi; \
-	fi
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	    --no-install-recommends $(FW_PKGS) >/dev/null; } && exit 0; \
+	  echo "apt-get install $(FW_PKGS) failed"; \
+	fi; \
+	if [ -n "$$soft" ]; then \
+	  echo "toolchains: missing$$missing; the firmware, simavr and Arduino tests skip ($$hint)"; \
+	else echo "toolchains: missing$$missing ($$hint)"; exit 1; fi
 
 # two workers (CI has 2 cores); a test file stays on one worker (its module fixtures are
-# built once)
+# built once); the files in the order of tests/conftest.py's LONGEST_FIRST, not xdist's
+# (by test count), so that both workers finish together
 PYTEST_JOBS ?= 2
-test: $(STAMP) toolchains
-	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile
+XDIST := -n $(PYTEST_JOBS) --dist loadfile --no-loadscope-reorder
+test: TOOLCHAINS_OPTIONAL = 1
+test: $(DEV_STAMP) toolchains
+	$(BIN)/python -m pytest $(XDIST)
 
 # the inner loop: everything but the slow files (firmware in simavr, MuJoCo, the report; see
 # tests/conftest.py), no toolchain check
-test-fast: $(STAMP)
-	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile -m "not slow" -q
+test-fast: $(DEV_STAMP)
+	$(BIN)/python -m pytest $(XDIST) -m "not slow" -q
 
 # a longer randomized campaign of the bad-input corpus (tests/test_fuzz_cli.py), not in
 # `make test`: FUZZ_N mutated files from a random seed (printed; replay with FUZZ_SEED=S)
 FUZZ_N    ?= 3000
 FUZZ_SEED ?= $(shell od -An -N4 -tu4 /dev/urandom | tr -d ' ')
-fuzz: $(STAMP)
+fuzz: $(DEV_STAMP)
 	@seed=$(FUZZ_SEED); echo "fuzz: seed $$seed, $(FUZZ_N) random cases"; \
 	set -x; BALBOT_FUZZ_SEED=$$seed BALBOT_FUZZ_RANDOM=$(FUZZ_N) $(BIN)/python -m pytest -q \
 	  -p no:cacheprovider tests/test_fuzz_cli.py tests/test_fileio.py && \
@@ -81,11 +108,11 @@ firmware-bench: $(STAMP) toolchains
 	  2>/dev/null
 	@$(BIN)/python tools/firmware.py bench build/firmware-bench/lab build/firmware-bench/balboa
 
-# mutation testing (mutmut) of plant.py, design.py and estimators.py against the numeric
-# tests, stopped after MUTATE_SECONDS; not in `make test`.  Survivors: `mutmut results`,
-# one diff: `mutmut show NAME`.
+# mutation testing (mutmut) of the modules in pyproject's [tool.mutmut] only_mutate against
+# the numeric tests, stopped after MUTATE_SECONDS; not in `make test`.  Survivors:
+# `mutmut results`, one diff: `mutmut show NAME` (a run of 300 s checks a part of them).
 MUTATE_SECONDS ?= 300
-mutate: $(STAMP)
+mutate: $(DEV_STAMP)
 	rm -rf mutants
 	-timeout --signal=INT $(MUTATE_SECONDS) $(BIN)/mutmut run --max-children 2
 	$(BIN)/mutmut results
@@ -102,11 +129,11 @@ report-check: report
 
 # byte-compiled first: an editable install is not, and with PYTHONDONTWRITEBYTECODE set (as on
 # this machine) every command would compile balbot's ~40 modules again (~65 ms)
-bench: $(STAMP)
+bench: $(DEV_STAMP)
 	@$(BIN)/python -m compileall -q balbot_cli >/dev/null
 	$(BIN)/python bench/run.py
 
-lint: $(STAMP)
+lint: $(DEV_STAMP)
 	$(BIN)/ruff check balbot_cli tests bench tools
 	$(BIN)/mypy
 

@@ -4,10 +4,11 @@ builds it (for simavr's USART1), the harness, and a closed loop on them."""
 from __future__ import annotations
 
 import math
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
+from conftest import FIL_TOOLS, need
 
 from balbot_cli.robot.params import load_params
 
@@ -16,13 +17,9 @@ BALBOA = ROOT / "params" / "balboa_32u4.toml"
 
 
 def need_toolchain() -> None:
-    """Skip, naming what to install, when the firmware toolchain or libsimavr is missing."""
-    from balbot_cli.sim.fil.run import toolchain_missing
-
-    missing = toolchain_missing()
-    if missing:
-        pytest.skip("firmware in the loop needs " + ", ".join(missing)
-                    + " (as root: make toolchains)")
+    """Skip (in CI: fail), naming what to install, when the firmware toolchain, the Arduino
+    core or libsimavr is missing (conftest's ``need``)."""
+    need(*FIL_TOOLS)
 
 
 @dataclass
@@ -92,6 +89,18 @@ def build(work: Path, path: Path | None, edit=None, core: Path | None = None) ->
     fw = build_firmware_image(files, work, defines=("-DBALBOT_SERIAL=Serial1",))
     return Built(params=params, design=dr, filt=filt, files=files, firmware=fw,
                  symbols=symbols(fw.elf), harness=build_harness(work / "harness"), work=work)
+
+
+def seed(work: Path, built: Built) -> Path:
+    """``work`` given ``built``'s Arduino core (core.a: the IDE's flags, independent of the
+    robot and the export) and its harness (named by its source's hash), so that a build or
+    ``verify --engine simavr`` there compiles only the sketch, as it would on a second run in
+    the same folder; the bytes are those a build there would make."""
+    (work / "core").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(built.work / "core" / "core.a", work / "core" / "core.a")
+    (work / "harness").mkdir(parents=True, exist_ok=True)
+    shutil.copy2(built.harness, work / "harness" / built.harness.name)
+    return work
 
 
 def life_states(run) -> list[str]:

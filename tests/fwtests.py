@@ -1,6 +1,6 @@
-"""What the firmware test modules share: float32 rounding, the toolchain check, a still
-upright robot's readings.  Their fixtures (the lab's firmware configuration, host builds of
-the exported controller) are in conftest.py."""
+"""What the firmware test modules share: float32 rounding, the toolchain check (conftest's
+``need``, re-exported), a still upright robot's readings.  Their fixtures (the lab's firmware
+configuration, host builds of the exported controller) are in conftest.py."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
-import firmware as fw  # noqa: E402
+import firmware as fw  # noqa: E402,F401  (re-exported: the firmware tests use fwtests.fw)
+from conftest import need  # noqa: E402,F401  (the toolchain check: skip, or fail in CI)
 
 BALBOA = ROOT / "params" / "balboa_32u4.toml"
 
@@ -20,10 +21,6 @@ def f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", float(x)))[0]
 
 
-def need(*tools: str) -> None:
-    """Fail (never skip) naming the missing toolchains: `make test` installs them."""
-    missing = [t for t in tools if not fw.have(t)]
-    assert not missing, f"{', '.join(missing)} not installed: run `make test`"
 
 
 G = 9.81

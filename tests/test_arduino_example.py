@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_close
+from conftest import FIL_TOOLS, assert_close, need
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
@@ -55,14 +55,12 @@ TIMER3_COMPA = 32  # vector number (__vector_32); Timer1's COMPA is 17
 #: clock select bits CS2:0 -> prescaler (timers 1 and 3)
 PRESCALER = {1: 1, 2: 8, 3: 64, 4: 256, 5: 1024}
 G0 = 9.80665  # standard gravity [m/s^2]
-SIMAVR_H = Path("/usr/include/simavr/sim_avr.h")
 
 
 def _need() -> None:
-    missing = [*ide.missing(), *(t for t in ("avr-objdump", "cc") if not fw.have(t))]
-    if not SIMAVR_H.is_file():
-        missing.append("libsimavr's headers (libsimavr-dev)")
-    assert not missing, f"{', '.join(missing)} not installed: run `make test`"
+    """The AVR toolchain, the Arduino core, cc and libsimavr's headers, or a skip naming what
+    to install (in CI: a failure)."""
+    need(*ide.TOOLS, *FIL_TOOLS)
 
 
 def _export(folder: Path, params: Path | None) -> Path:
@@ -745,6 +743,7 @@ def test_encoder_isrs_count_quadrature(tmp_path):
     edges the other way, then 50 back on each.  Oracle: Pololu's documented rule applied in
     Python to the same pin levels (:func:`_pololu`), times the sketch's ENC_*_SIGN as
     exported (+1); and the set-up enables PCINT4 only, with the pull-up on PB4."""
+    need("cc")
     lib = _export(tmp_path / "lib", BALBOA)
     ino = (lib / "examples" / "Balance" / "Balance.ino").read_text()
     signs = {w: int(re.search(rf"^#define ENC_{w}_SIGN ([-+]?\d+)\b", ino, re.M).group(1))

@@ -49,8 +49,8 @@ import firmware as fw  # noqa: E402
 GOLDEN = Path(__file__).parent / "golden"
 GCC = shutil.which("gcc")
 GXX = shutil.which("g++")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not installed: C tests skipped")
-needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ is not installed: C++ test skipped")
+needs_gcc = pytest.mark.tools("gcc")  # conftest need(): a skip naming the install (CI: fail)
+needs_gxx = pytest.mark.tools("g++")
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 STRICT_CXX = ["-std=c++11", "-Wall", "-Wextra", "-Werror", "-pedantic", "-x", "c++"]
 # the controller itself must also be float-only and conversion-clean, at -O2 (array bounds)
@@ -747,6 +747,7 @@ def test_nasty_names_from_a_parameter_file_end_to_end(run, tmp_path):
     assert "chassis <U+002A>/ int y = 2; /<U+002A>" in header
 
 
+@needs_gcc
 def test_lost_filter_properties_are_stated_in_the_header(lab, tmp_path):
     import warnings as _w
 

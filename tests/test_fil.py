@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from filtests import BALBOA, build, need_toolchain
+from filtests import BALBOA, build, need_toolchain, seed
 
 from balbot_cli import api
 from balbot_cli.firmware.telemetry import InfoFrame, SampleFrame, decode_stream
@@ -73,7 +73,7 @@ def test_forward_edges_count_up_by_pololus_rule(lab_built):
 
 
 @PRESETS
-def test_the_flashed_sketch_balances_and_agrees_with_simulate(path, tmp_path):
+def test_the_flashed_sketch_balances_and_agrees_with_simulate(path, tmp_path, lab_built):
     """Tilt, step and turn through the whole firmware (power-up, gyro calibration, arming
     when upright, balancing), against balbot's simulator with the sensor timing as on the
     chip (the IMU's reading its data age and filter delay old, the encoders read at the tick).
@@ -83,7 +83,8 @@ def test_the_flashed_sketch_balances_and_agrees_with_simulate(path, tmp_path):
     model, so it agrees more loosely (measured 0.55 deg, 0.8 mm)."""
     need_toolchain()
     params = load_params(path)
-    res = api.verify_firmware(params, t_end=1.5, workdir=tmp_path)
+    # the work folder holds the module's Arduino core and harness: only the sketch is built
+    res = api.verify_firmware(params, t_end=1.5, workdir=seed(tmp_path, lab_built))
     ts = res.ts
     lab = path is None
     for s in res.scenarios:

@@ -20,7 +20,7 @@ import math
 import re
 
 import pytest
-from filtests import BALBOA, build, life_states, need_toolchain
+from filtests import BALBOA, build, life_states, need_toolchain, seed
 
 from balbot_cli.robot.params import load_params
 from balbot_cli.sim.fil.loop import ADC_CHANNEL, FilScenario
@@ -116,11 +116,11 @@ def test_motion_during_calibration_restarts_it(balboa):
     assert t_wait >= 0.8 + 0.5 - 2 * balboa.ts, run.life
 
 
-def test_a_wrong_imu_keeps_the_motors_off(tmp_path):
+def test_a_wrong_imu_keeps_the_motors_off(tmp_path, balboa):
     """An IMU answering WHO_AM_I with another chip's value: the sketch stays in imu-fault
     (retrying the set-up) and never drives a motor."""
     need_toolchain()
-    b = build(tmp_path, BALBOA, edit=lambda f: {
+    b = build(seed(tmp_path, balboa), BALBOA, edit=lambda f: {
         k: (v.replace("who != 0x69", "who != 0x6A") if k.endswith("balbot_imu.h") else v)
         for k, v in f.items()})
     run = b.run(FilScenario(release=False, boot_limit=1.5), name="whoami")
@@ -161,11 +161,14 @@ MUTATIONS = {
 
 
 @pytest.mark.parametrize("mutation", list(MUTATIONS))
-def test_firmware_in_the_loop_catches_a_wiring_mistake(mutation, tmp_path):
+def test_firmware_in_the_loop_catches_a_wiring_mistake(mutation, tmp_path, balboa):
     """The lab robot's tilt recovery with one mistake in the exported files: it must not
     pass as a balancing robot in agreement with balbot's simulator (it falls, never arms,
-    or leaves 0.2 deg / 2 mm); the same run without the mistake passes (test_fil.py)."""
+    or leaves 0.2 deg / 2 mm); the same run without the mistake passes (test_fil.py).  The
+    work folder starts with the module's Arduino core and harness (`seed`): only the
+    mutated sketch is compiled."""
     need_toolchain()
+    seed(tmp_path, balboa)
     from balbot_cli.sim.fil.run import FilOptions, run_fil_verify
 
     name, change, scenario = MUTATIONS[mutation]

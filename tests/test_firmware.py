@@ -2,8 +2,9 @@
 the ATmega32U4 and a Cortex-M4F, the fault cases the header promises, the Arduino example,
 a closed loop at 5 km from the origin, and the cycle count.
 
-The toolchains (gcc, avr-gcc, arm-none-eabi-gcc, simavr) are installed by `make test`;
-these tests do not skip when one is missing: they fail and say what to install.
+The toolchains (gcc, avr-gcc, arm-none-eabi-gcc, simavr) are installed by `make toolchains`
+(`make test` as root); without one a test skips naming it and its install line, and in CI
+(the CI variable set) it fails (tests/conftest.py ``need``).
 """
 
 from __future__ import annotations
@@ -16,20 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_close
+from conftest import assert_close, need
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
 
 from balbot_cli.cli.app import main  # noqa: E402
 
-TOOLS = ("gcc", "avr-gcc", "avr-g++", "arm-none-eabi-gcc", "arm-none-eabi-g++", "simavr")
-
-
-def _need(*tools: str) -> None:
-    missing = [t for t in tools if not fw.have(t)]
-    assert not missing, (f"{', '.join(missing)} not installed: run `make test` (it installs"
-                         " gcc-avr avr-libc gcc-arm-none-eabi libnewlib-arm-none-eabi simavr)")
+_need = need  # skip naming the tool and its install line (in CI: fail)
 
 
 def _export(folder: Path, *args: str) -> Path:

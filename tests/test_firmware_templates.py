@@ -51,8 +51,21 @@ def test_the_templates_folder_holds_exactly_the_known_templates():
 
 
 def test_pyproject_ships_the_templates():
+    """Every file balbot reads from its own folders at run time (the C templates, the preset
+    robots, the simavr harness) matches a package-data pattern of its folder's package, so a
+    wheel (not only an editable install) has it."""
+    import fnmatch
+
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    assert "firmware/templates/*" in data["tool"]["setuptools"]["package-data"]["balbot_cli"]
+    patterns = data["tool"]["setuptools"]["package-data"]
+    pkg = ROOT / "balbot_cli"
+    folders = {"balbot_cli.firmware.templates": pkg / "firmware" / "templates",
+               "balbot_cli.data": pkg / "data", "balbot_cli.sim.fil": pkg / "sim" / "fil"}
+    for name, folder in folders.items():
+        files = [f.name for f in folder.iterdir() if f.is_file() and f.suffix != ".py"]
+        assert files, folder
+        for f in files:
+            assert any(fnmatch.fnmatch(f, p) for p in patterns.get(name, ())), (name, f)
 
 
 @pytest.mark.parametrize("name", TEMPLATES)

@@ -24,6 +24,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
+from conftest import need  # noqa: E402
 
 from balbot_cli.cli.app import main  # noqa: E402
 from balbot_cli.errors import ParameterError  # noqa: E402
@@ -410,8 +411,7 @@ HOST_CASES = [("lsm6ds33", 8, 1000, 208), ("lsm6ds33", 2, 125, 104), ("lsm6dso",
 
 
 def _host(tmp_path: Path, cfg, bundle) -> Path:
-    if not shutil.which("g++"):
-        pytest.skip("g++ not installed: the host build of balbot_imu.h needs it")
+    need("g++")
     (tmp_path / "Wire.h").write_text(FAKE_WIRE)
     (tmp_path / "balbot_imu.h").write_text(generate_imu_header(cfg, bundle))
     (tmp_path / "main.cpp").write_text(HOST_MAIN)
