@@ -28,6 +28,7 @@ from balbot_cli.render.report import (
     build_report,
     render_html,
     render_report,
+    render_summary,
     report_dirname,
 )
 from balbot_cli.robot.params import default_params_text, parse_params
@@ -173,11 +174,15 @@ def _digests(files: dict[str, bytes]) -> dict[str, str]:
     return {name: hashlib.sha256(data).hexdigest() for name, data in files.items()}
 
 
-def test_rerender_is_byte_identical(lab_report, lab_files):
-    again = render_report(build_report(None))
+def test_rerender_is_byte_identical(cli_run, lab_files):
+    """A second build and rendering in the same process (the command's, `cli_run`) gives the
+    same bytes: no state carried between reports; and no date in the figures."""
+    cwd, result = cli_run
+    assert result.exit_code == 0, result.output
+    again = {p.name: p.read_bytes() for p in (cwd / "reports" / "lab-robot").iterdir()}
     assert _digests(again) == _digests(lab_files[1])
     for name in FIGURES:
-        assert b"<dc:date>" not in again[name]
+        assert b"<dc:date>" not in again[name] and b"<dc:date>" not in lab_files[1][name]
 
 
 def test_fresh_process_renders_the_same_bytes(lab_files):
@@ -228,7 +233,10 @@ def test_registered_command_refuses_cleanly(tmp_path, capsys):
 
 
 def test_design_file_and_design_options_are_exclusive(tmp_path):
-    result = CliRunner().invoke(_local_app(), ["--design", str(tmp_path / "d.json"),
+    # PARAMS given: without it the command would first read the parameter file d.json names
+    params = tmp_path / "robot.toml"
+    params.write_text(default_params_text(), "utf-8")
+    result = CliRunner().invoke(_local_app(), [str(params), "--design", str(tmp_path / "d.json"),
                                                "--r", "10", "-o", str(tmp_path / "rep")])
     assert "--design: cannot be combined with --r" in str(result.exception)
     assert not (tmp_path / "rep").exists()
@@ -246,7 +254,7 @@ def test_text_from_the_parameter_file_is_escaped():
     assert "&lt;script&gt;alert(1)&lt;/script&gt; &amp; co" in page
     assert "&lt;b&gt;chassis&lt;/b&gt;" in page
     assert _parse(page).scripts == 0
-    assert "<script" not in render_report(report)["summary.md"].decode("utf-8")
+    assert "<script" not in render_summary(report)  # render_report's summary.md
     assert report_dirname(params.robot.name) == "script-alert-1-script-co"
     for name in ("..", "/", "", "a/../b", "ü"):
         safe = report_dirname(name)
@@ -363,20 +371,146 @@ def test_report_numbers_are_the_views(lab_report, lab_files):
     assert to.fc[to.i_chosen] == lab_report.filter.tilt.fc
 
 
-def test_the_mujoco_section_is_verify_s_numbers(lab):
-    """With MuJoCo installed the report carries `balbot verify`'s agreement figures."""
+def test_the_mujoco_section_is_verify_s_numbers(lab, lab_report, lab_files):
+    """With MuJoCo installed the report carries `balbot verify`'s agreement figures (the
+    default report, `mujoco=None`, includes the section when the package is installed, as
+    it is with the dev extra); `mujoco=False` leaves the section out."""
     import math
 
-    from balbot_cli.render.report import build_report, render_html, render_summary
     from balbot_cli.sim.verify import run_verify
 
-    r = build_report(lab, robust_runs=0, mujoco=True)
+    r = lab_report
     assert r.mujoco is not None
     v = run_verify(lab)
     assert [s.agreement.theta_max for s in r.mujoco.scenarios] == \
         [s.agreement.theta_max for s in v.scenarios]
     assert r.mujoco.scenarios[0].agreement.theta_max < math.radians(0.1)
-    assert "<h2 id=\"mujoco\">Verification in MuJoCo</h2>" in render_html(r)
-    assert "## Verification in MuJoCo" in render_summary(r)
-    off = build_report(lab, robust_runs=0, mujoco=False)
+    assert "<h2 id=\"mujoco\">Verification in MuJoCo</h2>" in lab_files[1]["report.html"].decode()
+    assert "## Verification in MuJoCo" in lab_files[1]["summary.md"].decode()
+    # the section's absence does not depend on the simulated time: a short report suffices
+    off = build_report(lab, robust_runs=0, mujoco=False, t_end=0.5)
     assert off.mujoco is None and "Verification in MuJoCo" not in render_html(off)
+
+
+# --------------------------------------------------------------------------- the page, read
+def test_parameter_tables_are_titled_by_the_files_toml_tables(lab_files):
+    """Every table of the parameter file (tomllib, the oracle) is a heading [name] of the
+    Parameters section; no heading is a Python attribute name such as [battery_]."""
+    import tomllib
+
+    text = lab_files[1]["report.html"].decode("utf-8")
+    section = text[text.index('<h2 id="parameters">'):text.index('<h2 id="body">')]
+    titles = {m.group(1) for m in re.finditer(r"<h3>\[\[?([A-Za-z_]+)\]\]?", section)}
+    assert "<h3>[[body]] chassis</h3>" in section and "<h3>top-level keys</h3>" in section
+    doc = tomllib.loads(default_params_text())
+    tables = {k for k, v in doc.items()
+              if isinstance(v, dict) or (isinstance(v, list) and v and isinstance(v[0], dict))}
+    assert {"battery", "pwm", "encoder", "imu"} <= tables
+    assert tables <= titles, f"tables of the file without a heading: {tables - titles}"
+    assert not [t for t in titles if t.endswith("_")], titles
+
+
+def test_velocity_window_carries_its_unit():
+    """A time window is shown in s (the file's "30 ms" read by tomllib and scaled by hand),
+    a whole number of samples as samples."""
+    import tomllib
+
+    from balbot_cli.render.report import _param_rows
+
+    text = default_params_text()
+    given = tomllib.loads(text)["estimator"]["velocity_window"]
+    assert given == "30 ms"
+    rows = {k: (v, u) for k, v, u in _param_rows(parse_params(text.encode()).robot)}
+    value, unit = rows["estimator.velocity_window"]
+    assert unit == "s"
+    assert_close(float(value), 30e-3, rtol=1e-12, what="30 ms in s")
+    samples = parse_params(text.replace('velocity_window = "30 ms"', "velocity_window = 3")
+                           .encode()).robot
+    assert {k: (v, u) for k, v, u in _param_rows(samples)}["estimator.velocity_window"] \
+        == ("3", "samples")
+    # every key of the table as the file spells it, with no trailing underscore
+    assert not [k for k in rows if k.split(".")[0].endswith("_")]
+
+
+def _report_check():
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import report_check
+    finally:
+        sys.path.remove(str(ROOT / "tools"))
+    chromium = report_check.find_chromium()
+    if chromium is None:
+        pytest.skip("chromium not found (install: apt-get install chromium); the page check"
+                    " of tools/report_check.py needs it")
+    return report_check, chromium
+
+
+def test_page_in_chromium_every_section_drawn_nothing_overflows(lab_files, tmp_path):
+    """The lab report in headless Chromium (tools/report_check.py, DOM only): every <h2>, figure
+    and image drawn with a size, nothing wider than the text column (the LaTeX block wraps).
+    The same check on a copy with the LaTeX wrap removed and a figure file deleted names both
+    faults, so it can fail."""
+    import shutil
+
+    rc, chromium = _report_check()
+    folder, files = lab_files
+    page = folder / "report.html"
+    dom, _ = rc.inspect(chromium, page, screenshots=False)
+    source = rc.read_source(page)
+    assert len(source.sections) >= 13 and source.figures == len(FIGURES)
+    assert rc.problems(source, dom, None) == []
+    assert [s["id"] for s in dom["sections"]] == source.sections
+
+    bad = tmp_path / "bad"
+    shutil.copytree(folder, bad)
+    html_text = files["report.html"].decode("utf-8")
+    assert "pre.latex { white-space: pre-wrap;" in html_text
+    (bad / "report.html").write_text(html_text.replace("pre.latex { white-space: pre-wrap;",
+                                                       "pre.latex { white-space: pre;")
+                                     .replace("pre { max-width: 100%; overflow-x: auto;",
+                                              "pre { max-width: 100%;"), "utf-8")
+    (bad / "fig_nyquist.svg").unlink()
+    dom, _ = rc.inspect(chromium, bad / "report.html", screenshots=False)
+    found = rc.problems(rc.read_source(bad / "report.html"), dom, None)
+    assert any(p.startswith("pre#") or p.startswith("pre.mono") for p in found), found
+    assert "image fig_nyquist.svg did not load" in found, found
+
+
+def test_filter_figures_legends_cover_no_label_and_figure_4_legend_no_curve(lab_report):
+    """Laid out by matplotlib (Agg, no pixels): in Figures 3 and 4 (the filter's Bode plots,
+    each with an "fc" label inside the axes) no legend box meets a text label of its axes,
+    and Figure 4's legend covers no point of its curves."""
+    import matplotlib
+    import matplotlib.style
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from balbot_cli.render.figures import RC
+    from balbot_cli.render.report import figure_makers
+
+    makers = figure_makers(lab_report)
+    checked = 0
+    with matplotlib.style.context("default"), matplotlib.rc_context(RC):
+        for name in ("fig_bode.svg", "fig_bode_orders.svg"):
+            fig = makers[name]()
+            canvas = FigureCanvasAgg(fig)
+            fig.draw_without_rendering()
+            renderer = canvas.get_renderer()
+            for ax in fig.axes:
+                leg = ax.get_legend()
+                if leg is None:
+                    continue
+                box = leg.get_window_extent(renderer)
+                labels = [t for t in ax.texts if t.get_visible() and t.get_text().strip()]
+                assert any(t.get_text().startswith(("fc = ", "crossover fc")) for t in labels)
+                for t in labels:
+                    assert not box.overlaps(t.get_window_extent(renderer)), \
+                        f"{name}: the legend covers {t.get_text()!r}"
+                    checked += 1
+                if name == "fig_bode_orders.svg":
+                    for line in ax.get_lines():
+                        xy = line.get_transform().transform(line.get_xydata())
+                        xy = xy[np.all(np.isfinite(xy), axis=1)]
+                        inside = ((xy[:, 0] > box.x0) & (xy[:, 0] < box.x1)
+                                  & (xy[:, 1] > box.y0) & (xy[:, 1] < box.y1))
+                        assert not np.any(inside), f"Figure 4's legend covers {line.get_label()}"
+    assert checked >= 2

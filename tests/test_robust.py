@@ -348,3 +348,30 @@ def test_cli_robust_refuses_to_overwrite_the_parameter_file(tmp_path, capsys):
         assert code == 2
         assert err.startswith(f"balbot: error: {opt}: ") and "input PARAMS" in err
         assert params.read_text() == default_params_text()
+
+
+# --------------------------------------------------------------------------- influence wording
+def test_influence_line_says_when_no_run_failed(lab):
+    """With no failed run there is nothing to correlate with failure: the text says so and
+    names what it ranks by instead, the linear check's largest |z|; the numbers it lists are
+    |corrcoef| of each parameter with that radius (numpy, the oracle).  With some runs
+    failed the line is the correlation with failure; with all failed it says so."""
+    from balbot_cli.render.robust import render_robust
+    from balbot_cli.sim.robust import run_robust
+
+    res = run_robust(lab, runs=6, t_end=1.0, seed=1)
+    assert not res.failed.any()
+    text = render_robust(res)
+    assert "no run failed: no parameter to correlate with failure" in text
+    assert "most influential (|correlation| with failure)" not in text
+    line = next(ln for ln in text.splitlines() if ln.startswith("no run failed"))
+    assert "largest |z|" in line
+    names = [p.name for p in res.parameters]
+    for name, c in res.influence[:3]:
+        want = abs(np.corrcoef(res.values[:, names.index(name)], res.linear.spectral_radius)[0, 1])
+        assert_close(c, want, rtol=1e-9, what=name)
+        assert f"{name} ({want:.2f})" in line
+    some = replace(res, failed=np.arange(res.runs) % 2 == 0)
+    assert "most influential (|correlation| with failure)" in render_robust(some)
+    every = render_robust(replace(res, failed=np.ones(res.runs, dtype=bool)))
+    assert "every run failed: no parameter to correlate with failure" in every

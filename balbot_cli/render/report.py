@@ -35,10 +35,10 @@ from __future__ import annotations
 import html
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -70,6 +70,7 @@ __all__ = [
     "build_report",
     "render_report",
     "render_figures",
+    "figure_makers",
     "render_html",
     "render_summary",
     "report_dirname",
@@ -495,7 +496,9 @@ def _fig_bode_orders(bodes: Sequence[BodeData], chosen: int):
                     label=f"1 - H, order {b.order}{mark}")
     fc = bodes[0].fc
     ax.axvline(fc, color="0.4", lw=1.0, ls=":")
-    ax.annotate(f"fc = {fc:g} Hz", xy=(fc, -75.0), xytext=(5, 0), textcoords="offset points",
+    # the label in the empty band above 0 dB, the legend in the empty corner below the
+    # high-frequency roll-off: neither covers the other nor a curve
+    ax.annotate(f"fc = {fc:g} Hz", xy=(fc, 10.0), xytext=(5, -14), textcoords="offset points",
                 fontsize=9, color="0.25")
     ax.set_ylim(-80.0, 10.0)
     ax.set_xlim(bodes[0].f[0], bodes[0].f[-1])
@@ -503,7 +506,7 @@ def _fig_bode_orders(bodes: Sequence[BodeData], chosen: int):
     ax.set_ylabel("magnitude [dB]")
     ax.set_title("Complementary filters of order 1, 2, 3: low-pass H (solid),"
                  " high-pass 1 - H (dashed)")
-    ax.legend(loc="lower left", ncols=3)
+    ax.legend(loc="lower right", ncols=2)
     return fig
 
 
@@ -694,8 +697,17 @@ def render_figures(r: Report) -> dict[str, bytes]:
     """The report's SVG figures, ``{file name: bytes}`` (deterministic)."""
     from . import figures as fg
 
+    makers = figure_makers(r)
+    return fg.render({name: makers[name] for name in FIGURES})
+
+
+def figure_makers(r: Report) -> dict[str, Callable[[], Any]]:
+    """``{file name: function returning the matplotlib Figure}`` of the report's figures
+    (call them inside :func:`balbot_cli.render.figures.render`'s style to get its look)."""
+    from . import figures as fg
+
     v = r.views
-    makers = {
+    return {
         "fig_plant_bode.svg": lambda: fg.fig_plant_bode(v.tfs),
         "fig_bode.svg": lambda: _fig_bode(r.bode, r.filter.tilt.method),
         "fig_bode_orders.svg": lambda: _fig_bode_orders(r.bode_orders, r.filter.tilt.order),
@@ -711,7 +723,6 @@ def render_figures(r: Report) -> dict[str, bytes]:
         "fig_top_view.svg": lambda: fg.fig_top_view(
             [(run.scenario.title, run.nonlinear) for run in (*r.scenarios, *r.turns)]),
     }
-    return fg.render({name: makers[name] for name in FIGURES})
 
 
 # --------------------------------------------------------------------------- numbers
@@ -746,6 +757,16 @@ def _db(g: float) -> str:
 
 
 # --------------------------------------------------------------------------- parameters
+#: The unit column of fields whose schema carries no unit kind: counts, and the velocity
+#: window, a time [s] when given as one or a whole number of samples.
+_COUNT_UNITS = {
+    "velocity_window": lambda v: "samples" if isinstance(v, int) else "s",
+    "counts_per_rev": lambda v: "counts/rev",
+    "controller_cycles": lambda v: "cycles",
+    "bits": lambda v: "bits",
+}
+
+
 def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
     from pydantic import BaseModel
 
@@ -755,7 +776,8 @@ def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
     rows: list[tuple[str, str, str]] = []
     for name, info in type(model).model_fields.items():
         value = getattr(model, name)
-        key = f"{prefix}.{name}" if prefix else name
+        # the key as written in the file: the alias where the attribute differs (battery_)
+        key = f"{prefix}.{info.alias or name}" if prefix else (info.alias or name)
         if isinstance(value, BaseModel):
             rows += _param_rows(value, key)
             continue
@@ -768,6 +790,8 @@ def _param_rows(model, prefix: str = "") -> list[tuple[str, str, str]]:
         kind = unit_of(info)
         unit = UNITS[kind].si if kind in UNITS else ""
         unit = "" if unit == "dimensionless" else unit
+        if name in _COUNT_UNITS and not unit:
+            unit = _COUNT_UNITS[name](value)
         if isinstance(value, bool):
             text = "true" if value else "false"
         elif isinstance(value, (int, float)):
@@ -802,10 +826,13 @@ table.matrix td { text-align: right; font-family: "DejaVu Sans Mono", Menlo, Con
                   monospace; white-space: nowrap; }
 .meta td:first-child, .meta th { white-space: nowrap; }
 code, .mono { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px; }
+pre { max-width: 100%; overflow-x: auto; background: #f6f8fa; padding: 8px 10px;
+      border-radius: 4px; }
+pre.latex { white-space: pre-wrap; overflow-wrap: anywhere; }
 .mats { display: flex; flex-wrap: wrap; gap: 8px 36px; align-items: flex-start; }
 .mats > div { min-width: 0; }
 figure { margin: 18px 0 26px; }
-figure img { width: 100%; height: auto; border: 1px solid #e4e7eb; }
+figure img { width: 100%; height: auto; border: 1px solid #e4e7eb; box-sizing: border-box; }
 figcaption { font-size: 13.5px; color: #424a53; margin-top: 6px; }
 .note { color: #57606a; font-size: 13.5px; }
 .bad { color: #b42318; font-weight: 600; }
@@ -893,7 +920,11 @@ def _html_parameters(r: Report) -> str:
     tables = []
     for group, rows in groups.items():
         name = next((v for k, v, _ in rows if k == "name"), None)
-        title = f"[{group}]" + (f" {name}" if name and group != "robot" else "")
+        # titled as the file writes them: [table], [[array]] per element, bare top-level keys
+        array = re.fullmatch(r"(\w+)\[\d+\]", group)
+        title = ("top-level keys" if group == "robot"
+                 else f"[[{array.group(1)}]]" if array else f"[{group}]")
+        title += f" {name}" if name and group != "robot" else ""
         tables.append(f"<div><h3>{_e(title)}</h3>"
                       + _table(["key", "value", "unit"], rows, num_cols=(1,)) + "</div>")
     return ("<h2 id=\"parameters\">Parameters</h2><p class=\"note\">All values of the validated"
@@ -1181,7 +1212,7 @@ def _html_eom(r: Report) -> str:
             " numbers of this robot (SI; q = [γ, θ] in rad). The same text comes from"
             " <code>balbot model</code>.</p>"
             f"<pre class=\"mono\">{_e(render_eom(e))}</pre>"
-            "<h3>LaTeX</h3><pre class=\"mono\">" + _e(latex) + "</pre>")
+            "<h3>LaTeX</h3><pre class=\"mono latex\">" + _e(latex) + "</pre>")
 
 
 def _html_tfs(r: Report) -> str:
@@ -1378,9 +1409,10 @@ def _robust_rows(r: Report) -> list[tuple[str, str]]:
         if p is not None:
             rows.append((f"{label} p5 / p50 / p95",
                          " / ".join(_n(v * scale, ".3g") for v in p) + f" {unit}"))
-    if res.influence and res.failed.any():  # correlation with failure: only when some failed
-        rows.append(("most influential", ", ".join(f"{n} ({c:.2f})"
-                                                   for n, c in res.influence[:3])))
+    if res.influence:  # what the ranking is by, when no run (or every run) failed
+        from .robust import influence_line
+
+        rows.append(influence_line(res))
     return rows
 
 

@@ -96,12 +96,12 @@ def render_robust(res: RobustResult) -> str:
     wrows = [[p.name, _fmt_si(float(res.values[w, k]), p.unit), _fmt_si(p.nominal, p.unit),
               p.spread.describe(p.unit)] for k, p in enumerate(res.parameters)]
     t4 = table(["parameter", "worst run", "nominal", "spread"], wrows, align="lrrl")
-    infl = ", ".join(f"{n} ({c:.2f})" for n, c in res.influence[:3])
+    label, infl = influence_line(res)
     wi = int(res.run_index[w])
     return "\n".join([
         head, *_nominal_lines(res), "", t1, "", t2, "", t3, "",
         f"worst run: {wi} (re-run: balbot robust --seed {res.seed} --first {wi} --runs 1)",
-        t4, "", f"most influential (|correlation| with failure): {infl}",
+        t4, "", f"{label}: {infl}",
         "unstable: fell, limit cycle or sustained saturation (README, \"Simulation verdicts\");"
         " percentiles over the runs that stayed up (settling time: over the settled runs)",
     ]) + "\n"
@@ -171,9 +171,7 @@ def robust_svg(res: RobustResult) -> bytes:
         fig.suptitle(f"balbot robust: {res.runs} sampled robots, seed {res.seed}; fail ="
                      f" unstable in any of {', '.join(s.name for s in res.scenarios)}"
                      f" ({res.failed.mean() * 100:.3g} %)")
-        ranked = ("|correlation| with failure" if 0 < res.failed.sum() < res.runs
-                  else "|correlation| with the linear check's largest |z| (no run failed)"
-                  if not res.failed.any() else "|correlation| with the largest |z|")
+        ranked = _ranked_by(res)
         import textwrap
 
         fig.supxlabel(textwrap.fill(
@@ -185,6 +183,30 @@ def robust_svg(res: RobustResult) -> bytes:
         fig.savefig(buf, format="svg", metadata={"Date": None,
                                                  "Creator": f"balbot {__version__}"})
     return buf.getvalue()
+
+
+def _ranked_by(res: RobustResult) -> str:
+    """What :func:`balbot_cli.sim.robust.combine` ranked the parameters by: failure when some
+    runs failed and some passed, else (nothing to correlate with) the linear check's
+    largest |z|, a continuous outcome every run has."""
+    failed = int(np.count_nonzero(res.failed))
+    if 0 < failed < res.runs:
+        return "|correlation| with failure"
+    why = "no run failed" if failed == 0 else "every run failed"
+    return f"|correlation| with the linear check's largest |z| ({why})"
+
+
+def influence_line(res: RobustResult) -> tuple[str, str]:
+    """``(label, value)`` of the influence line: the top three parameters and what their
+    |correlation| is with; when no run (or every run) failed, it says so: there is no failure
+    to correlate with, and the ranking is by the linear check's largest |z|."""
+    top = ", ".join(f"{n} ({c:.2f})" for n, c in res.influence[:3])
+    failed = int(np.count_nonzero(res.failed))
+    if 0 < failed < res.runs:
+        return "most influential (|correlation| with failure)", top
+    why = "no run failed" if failed == 0 else "every run failed"
+    return (f"{why}: no parameter to correlate with failure; most influential"
+            " (|correlation| with the linear check's largest |z|)", top)
 
 
 def _pct_dict(p) -> dict | None:
