@@ -52,7 +52,7 @@ __version__ = "0.1.0"
 #: Names of :mod:`balbot_cli.api` also served at the top level (lazily).
 _API = ("load_robot", "model", "load_design", "filter_design", "verdict", "simulate",
         "export_c", "export_json", "sweep", "robust", "verify_firmware",
-        "identify", "Plant", "Design", "Filter", "Loop", "SimOptions")
+        "identify", "tune", "Plant", "Design", "Filter", "Loop", "SimOptions")
 
 __all__ = ["__version__", "api", *_API]
 

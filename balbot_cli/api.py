@@ -79,7 +79,7 @@ if TYPE_CHECKING:
 __all__ = [
     "load_robot", "model", "design", "load_design", "filter_design", "verdict", "simulate",
     "export_c", "export_json", "sweep", "robust", "verify_firmware",
-    "identify", "Plant", "Design", "Filter", "Loop", "SimOptions",
+    "identify", "tune", "Plant", "Design", "Filter", "Loop", "SimOptions",
 ]
 
 
@@ -1005,6 +1005,54 @@ def verify_firmware(robot: ParamsFile | str | os.PathLike, *, design_opts: Any =
     return run_fil_verify(_params(robot), design_opts, filter_opts, FilOptions(**options),
                           design_file=None if design_file is None else os.fspath(design_file),
                           workdir=workdir, progress=progress)
+
+
+def tune(robot: ParamsFile | str | os.PathLike, grid: Mapping[str, Any] | None = None, *,
+         latency: float | None = None, params_label: str | None = None,
+         sweep_file: str | None = None, result: SweepResult | None = None) -> str:
+    """The interactive tuning page of a design sweep, as HTML text (``balbot tune``).
+
+    One self-contained page (BokehJS inlined: it opens from a file with no server and no
+    network): sliders over the grid's R, Q diagonal, integral weight and filter crossover,
+    choices of filter order and sample time; each position is one design of the sweep,
+    shown with its step and tilt recovery as implemented, loop Bode and Nyquist (margins
+    marked), poles, the Pareto scatter, the verdict and the ``balbot design ... -o
+    design.json`` line.  The same input gives the same bytes.
+
+    Parameters
+    ----------
+    robot : ParamsFile or path
+    grid : mapping, optional
+        Swept key -> values, as :func:`sweep`'s ``grid``; keys not given take
+        :func:`balbot_cli.analysis.tune.default_grid` (R, q_I, q_gamma, q_theta and fc
+        around the file's values, filter orders 1 and 2). One value fixes a key.
+    latency : float, optional
+        Time from the sampling instant to the duty taking effect [s]; default ``[timing]``.
+    params_label : str, optional
+        The PARAMS of the copied command (default: none, the embedded robot).
+    sweep_file : str, optional
+        A sweep CSV of the same grid: the page adds ``--from-sweep FILE --row N``.
+    result : SweepResult, optional
+        The sweep already run on this grid (``grid`` is then ignored).
+
+    Returns
+    -------
+    str
+        The page (``<!DOCTYPE html>`` ...), UTF-8 text to write to a ``.html`` file.
+
+    Raises
+    ------
+    OptionError
+        ``--<key>: ...`` for a bad grid; more than
+        :data:`balbot_cli.analysis.tune.MAX_DESIGNS` designs; ``--latency`` out of range.
+    ParameterError
+        An unstable tilt filter at a grid point, a bad parameter file.
+    """
+    from .analysis.tune import tune_space
+    from .render.tune import tune_page
+
+    space = tune_space(_params(robot), grid, latency=latency, result=result)
+    return tune_page(space, params=params_label, latency=latency, sweep_file=sweep_file)
 
 
 def identify(robot: object, logs: Sequence[str | os.PathLike[str] | tuple[str, str]],

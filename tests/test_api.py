@@ -736,3 +736,13 @@ def test_api_identify_fits_the_sample_log_and_returns_the_corrected_file():
     with pytest.raises(OptionError) as exc:
         bb.identify(bb.load_robot(), [sample], experiment="balance")
     assert str(exc.value).startswith("--experiment: ")
+
+
+def test_api_tune_is_one_self_contained_page():
+    page = bb.tune(bb.load_robot(), {"r": "200,500", "order": [2], "fc": [0.2], "qi": [0.1],
+                                     "q_gamma": [32.8], "q_theta": [13131.0]})
+    assert page.startswith("<!DOCTYPE html>") and 'id="tune-info"' in page
+    assert not re.search(r"<script[^>]*\bsrc=", page)  # all JavaScript inlined
+    data = json.loads(re.search(r'<script type="application/json" id="tune-data">(.*?)</script>',
+                                page, re.S).group(1))
+    assert data["keys"] == ["r"] and data["size"] == 2  # one value fixes a key

@@ -170,6 +170,7 @@ CLI_DEBT = {
     ("cli.commands.simulate", "sim.montecarlo"),
     ("cli.commands.simulate", "sim.simulate"),
     ("cli.commands.sweep", "design.sweep"),
+    ("cli.commands.tune", "analysis.tune"),  # the page and the sweep it shows (--csv)
     ("cli.commands.verify", "design.scenarios"),
     ("cli.commands.verify", "sim.mjcf"),
     ("cli.commands.verify", "sim.verify"),

@@ -34,6 +34,7 @@ from .commands.report import report_cmd as _report_cmd
 from .commands.robust import robust_cmd as _robust_cmd
 from .commands.simulate import simulate_cmd as _simulate_cmd
 from .commands.sweep import sweep_cmd as _sweep_cmd
+from .commands.tune import tune_cmd as _tune_cmd
 from .commands.verify import verify_cmd as _verify_cmd
 from .common import dump_json, say_written, use_path_command, write_atomic
 
@@ -119,6 +120,7 @@ app.command("verify")(_verify_cmd)
 app.command("robust")(_robust_cmd)
 app.command("compare")(_compare_cmd)
 app.command("sweep")(_sweep_cmd)
+app.command("tune")(_tune_cmd)
 app.command("identify")(_identify_cmd)
 app.command("log")(_log_cmd)
 use_path_command(app)  # path arguments keep a trailing '/' (it names a folder)

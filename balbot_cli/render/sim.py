@@ -50,7 +50,7 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
         "fell": s.fell,
         "max_abs_theta": _json_num(s.max_abs_theta),
         "final_theta": _json_num(s.final_theta),
-        **({"theta_trim": result.theta_trim} if getattr(result, "theta_trim", 0.0) else {}),
+        **({"theta_trim": trim} if (trim := getattr(result, "theta_trim", 0.0)) else {}),
         "final_position": _json_num(s.final_position),
         "peak_voltage": _json_num(s.peak_voltage),
         "saturated_fraction": _json_num(s.saturated_fraction),
