@@ -46,6 +46,17 @@ class OptionError(InputError):
         super().__init__(f"{option}: {message}")
 
 
+class NotReadyError(OptionError):
+    """A design refused for export: unstable or not ready to flash as implemented.
+
+    An :class:`OptionError` of ``--force`` (which exports it anyway) whose message does not
+    start with the flag: the user gave no bad ``--force``; the design is what is refused."""
+
+    def __init__(self, message: str):
+        self.option = "--force"
+        InputError.__init__(self, message)
+
+
 class DesignError(InputError):
     """A design cannot be computed (not stabilizable, weights not PSD, ...).
 

@@ -598,7 +598,7 @@ def test_simulate_errors(capsys, lab_design, call):
 
 def test_exports_refuse_an_unstable_design_unless_forced(capsys, unstable_design):
     for export in (bb.export_c, bb.export_json):
-        with pytest.raises(OptionError, match=r"^--force: refusing to export"):
+        with pytest.raises(OptionError, match=r"^refusing to export"):  # not "--force: ..."
             export(unstable_design)
         with pytest.raises(OptionError, match=r"^--force: expected True or False"):
             export(unstable_design, force="yes")

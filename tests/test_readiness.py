@@ -60,7 +60,8 @@ def test_lab_at_50_ms_is_fragile_and_its_export_is_refused(capsys, tmp_path):
     header, folder = tmp_path / "g.h", tmp_path / "fw"
     code, out, err = run(capsys, "export-gains", "--format", "c", "--ts", "50 ms", "-o",
                          str(header))
-    assert code == 2 and err.startswith("balbot: error: --force:") and "Traceback" not in err
+    assert code == 2 and "Traceback" not in err
+    assert err.startswith("balbot: error: refusing to export a design")  # not "--force: ..."
     assert len(err.strip().splitlines()) == 1 and not header.exists()
     code, out, err = run(capsys, "export-controller", "--ts", "50 ms", "-o", str(folder))
     assert code == 2 and "--force" in err and not folder.exists()

@@ -115,7 +115,20 @@ def cli_run(tmp_path_factory):
 # --------------------------------------------------------------------------- the page
 def test_files_are_the_page_summary_and_figures(lab_files):
     _, files = lab_files
-    assert sorted(files) == sorted(["report.html", "summary.md", *FIGURES])
+    assert sorted(files) == sorted(["report.html", "summary.md", "tune.html", *FIGURES])
+
+
+def test_the_tuning_page_is_balbot_tunes_and_the_report_links_it(lab_files, tmp_path):
+    """tune.html is the page `balbot tune` writes for the same robot (the same bytes), and
+    the report's section links it (issue 27: "and a section of balbot report")."""
+    from balbot_cli.cli.app import main
+
+    _, files = lab_files
+    assert main(["tune", "-o", str(tmp_path / "t.html")]) == 0
+    assert files["tune.html"] == (tmp_path / "t.html").read_bytes()
+    page = files["report.html"].decode("utf-8")
+    assert '<h2 id="tune">Tune in the browser</h2>' in page
+    assert '<a href="tune.html">tune.html</a>' in page and "1,080 designs" in page
 
 
 def test_html_parses_and_every_image_exists_and_is_valid(lab_files):
@@ -192,7 +205,7 @@ def test_fresh_process_renders_the_same_bytes(lab_files):
             "print(json.dumps({k: hashlib.sha256(v).hexdigest() for k, v in f.items()}))")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONHASHSEED": "12345"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, cwd=ROOT, check=True, timeout=120)
+                         env=env, cwd=ROOT, check=True, timeout=900)  # a hang guard only
     assert json.loads(out.stdout) == _digests(lab_files[1])
 
 

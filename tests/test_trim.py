@@ -398,3 +398,23 @@ def test_mujoco_3d_robot_balances_at_the_trim(off):
                  what="MuJoCo tilt from the trim [rad]")
     u = 0.5 * (traj.u_l + traj.u_r)
     assert_close(u[last].mean(), 0.0, rtol=0, atol=0.02, what="MuJoCo mean voltage [V]")
+
+
+def test_the_report_states_the_trim(off_file):
+    """Issue 30: the equilibrium is reported in the report too (the model section), with the
+    closed-form tilt and the accelerometer reading at rest there."""
+    from balbot_cli.render.report import build_report, render_html
+
+    report = build_report(off_file, robust_runs=0, mujoco=False, tune=False, t_end=1.0)
+    page = render_html(report)
+    trim = closed_form_trim()
+    m = re.search(r"<strong>Trim tilt (-?[0-9.]+) deg</strong> \((-?[0-9.e-]+) rad\)", page)
+    assert m, "no trim line in the model section"
+    assert float(m.group(2)) == pytest.approx(trim, rel=1e-5)
+    assert float(m.group(1)) == pytest.approx(math.degrees(trim), rel=1e-3)
+    fx = re.search(r"f_x = (-?[0-9.]+), f_z = (-?[0-9.]+) m/s²", page)
+    assert fx and float(fx.group(1)) == pytest.approx(-G * math.sin(trim), rel=1e-4)
+    assert float(fx.group(2)) == pytest.approx(G * math.cos(trim), rel=1e-4)
+    centred = render_html(build_report(None, robust_runs=0, mujoco=False, tune=False,
+                                       t_end=1.0))
+    assert "Trim tilt" not in centred

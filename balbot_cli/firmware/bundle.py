@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .. import __version__
-from ..errors import ExportError, OptionError
+from ..errors import ExportError, NotReadyError
 from .controller import FirmwareConfig
 
 if TYPE_CHECKING:
@@ -228,9 +228,9 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     ------
     ExportError
         A number is not finite (the generated C would not compile or would lie).
-    OptionError
-        ``--force``: the design is not ready to flash (fragile or unstable as implemented,
-        with the latency) and ``force`` is off.
+    NotReadyError
+        The design is not ready to flash (fragile or unstable as implemented, with the
+        latency) and ``force`` is off (an :class:`OptionError` of ``--force``).
     """
     from ..design.stages import build_verdict
     from .config import controller_config, firmware_config
@@ -238,7 +238,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     if verdict is None:
         verdict = build_verdict(design_result, filter_result, latency=latency)
     if not verdict.stable and not force:
-        raise OptionError("--force", "refusing to export a controller that is unstable as"
+        raise NotReadyError("refusing to export a controller that is unstable as"
                           f" implemented: {verdict.advice()}; --force exports it anyway (the"
                           " verdict is then stated in the files)")
     level = verdict.level
@@ -246,7 +246,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         (f.name, float(f.value), float(f.limit), f.unit, f.kind)
         for f in verdict.readiness.failed)
     if level == "fragile" and not force:
-        raise OptionError("--force", "refusing to export a design that is not ready to flash:"
+        raise NotReadyError("refusing to export a design that is not ready to flash:"
                           f" {verdict.readiness.summary()}; --force exports it anyway (the"
                           " verdict and the failed floors are then stated in the files)")
 
