@@ -327,6 +327,9 @@ def check_output_file(path: str | os.PathLike[str], *, option: str = "-o",
     try:
         lst = os.lstat(p)
     except FileNotFoundError:
+        label = _same_as_input(str(p), None, inputs)  # another output of the command, not
+        if label is not None:                         # written yet ("-o a.csv --plot a.csv")
+            raise fail(f"is also {label}; give each output its own file") from None
         _check_writable_folder(parent, option, text)
         return False
     except (OSError, ValueError) as exc:

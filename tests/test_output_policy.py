@@ -428,3 +428,16 @@ def test_root_replacing_a_read_only_folder_keeps_its_mode_and_owner(work):
         assert sorted(p.name for p in folder.iterdir()) == ["a.svg", "old.txt"]
     finally:
         os.chmod(folder, 0o755)
+
+
+def test_two_outputs_of_one_command_are_never_one_file(capsys, tmp_path, monkeypatch):
+    """`sweep -o a.csv --plot a.csv` wrote the CSV, then replaced it with the SVG; now it is
+    refused before any work, naming both options, and nothing is written."""
+    monkeypatch.chdir(tmp_path)
+    code, out, err, work = run(capsys, "sweep", "--r", "50,500", "-o", "a.csv", "--plot",
+                               "a.csv")
+    refused(code, err, work, "--plot", "'a.csv' is also -o")
+    assert out == "" and list(tmp_path.iterdir()) == []
+    code, _, err, work = run(capsys, "sweep", "--r", "50,500", "-o", "a.csv", "--plot",
+                             "./a.csv")
+    refused(code, err, work, "--plot", "is also -o")
