@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import typer
-from conftest import assert_close
+from conftest import assert_close, need
 from typer.testing import CliRunner
 
 from balbot_cli import __version__
@@ -453,8 +453,8 @@ def _report_check():
         sys.path.remove(str(ROOT / "tools"))
     chromium = report_check.find_chromium()
     if chromium is None:
-        pytest.skip("chromium not found (install: apt-get install chromium); the page check"
-                    " of tools/report_check.py needs it")
+        need("chromium")  # skips naming the install (under CI: fails)
+        pytest.skip("chromium not found by tools/report_check.py")
     return report_check, chromium
 
 

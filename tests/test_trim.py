@@ -20,12 +20,11 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_close
+from conftest import assert_close, need
 
 from balbot_cli.design.stages import build_design
 from balbot_cli.errors import ParameterError
@@ -318,8 +317,7 @@ def test_c_header_states_the_trim_and_the_c_controller_holds_it(off_file, tmp_pa
     assert main(["export-controller", "-o", str(lab)]) == 0
     assert "TRIM" not in (lab / "balbot_gains.h").read_text()
 
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is not installed: the host build of the trim controller is skipped")
+    need("gcc")
     vectors = fwtests.fw.load_vectors(out)
     exp = vectors["samples"]
     assert {s["out"]["mode"] for s in exp} == {0, 1, 2}  # it arms at the trim, twice
@@ -418,3 +416,24 @@ def test_the_report_states_the_trim(off_file):
     centred = render_html(build_report(None, robust_runs=0, mujoco=False, tune=False,
                                        t_end=1.0))
     assert "Trim tilt" not in centred
+
+
+def test_sweep_and_robust_see_the_loop_design_sees(off_file):
+    """The accelerometer's lever at the trim (the IMU's offset along the trim vertical) is
+    the same in every path that closes the implemented loop: a sweep row of the file's own
+    weights equals `design`'s verdict numbers, and robust's nominal linear check its
+    spectral radius (each path once used the IMU's raw height)."""
+    from balbot_cli import api
+
+    d = api.design(off_file)
+    m = d.verdict.margins
+    row = api.sweep(off_file, {"r": [float(d.design.weights.r)]})
+    c = {k: float(v[0]) for k, v in row.columns.items() if np.asarray(v).dtype.kind == "f"}
+    assert_close(c["spectral_radius_implemented"], d.verdict.spectral_radius, rtol=1e-9,
+                 what="sweep vs design: max |z| as implemented")
+    assert_close(c["phase_margin_implemented"], m.phase_deg, rtol=1e-6,
+                 what="sweep vs design: phase margin as implemented")
+    assert_close(c["gain_max_implemented"], m.gain_max, rtol=1e-6, what="upper gain margin")
+    r = d.verdict.readiness
+    peak = next(f for f in r.floors if f.name.startswith("peak voltage"))
+    assert_close(c["peak_voltage"], peak.value, rtol=1e-6, what="sweep vs design: peak V")

@@ -243,7 +243,11 @@ class DaskMapper:
                         continue
                     except Exception as exc:
                         if type(exc).__name__ != "KilledWorker":
-                            raise
+                            # not balbot's (those come back as values): the cluster's, e.g.
+                            # workers without balbot, a lost connection; one line, no trace
+                            raise BalbotError(
+                                f"--scheduler: the chunk {a}..{b - 1} failed on the cluster:"
+                                f" {type(exc).__name__}: {exc}") from exc
                         raise BalbotError(
                             f"--scheduler: the chunk {a}..{b - 1} was running on a worker"
                             " that died, each time it was started (see the workers' logs):"

@@ -53,6 +53,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..robot.sensors import imu_lever
 from .scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT, ramp
 
 __all__ = ["Floor", "ScenarioFigures", "Readiness", "readiness", "loop_inputs", "tilt_start",
@@ -279,7 +280,7 @@ def readiness(verdict, loop, design, *, A: np.ndarray, B: np.ndarray, plant, rob
     ff = float(design.Nu + np.asarray(design.K) @ np.asarray(design.Nx))
     figs = scenario_figures(loop, ff, A=A, B=B, gamma_plant=np.asarray(design.Gamma),
                             plant=plant, setpoint_speed=robot.setpoints.speed,
-                            imu_height=robot.imu.position[2])
+                            imu_height=imu_lever(robot.imu.position, plant.theta_trim))
     v_peak = max(f.peak_voltage for f in figs)
     worst = max(figs, key=lambda f: f.peak_voltage)
     floors.append(Floor(f"peak voltage ({worst.name})", v_peak,

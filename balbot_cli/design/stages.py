@@ -110,13 +110,9 @@ def build_loop(design_result: DesignResult, filt: FilterResult, *,
 
     robot, plant = design_result.model.params.robot, design_result.model.plant
     lm = design_result.model.linear
-    imu_height = robot.imu.position[2]
-    if plant.theta_trim != 0.0:
-        # the accelerometer tilt's first-order term at the trim is (r gamma'' + h theta'')/g
-        # with h the IMU's offset along the trim vertical u = (-sin, cos) (robot.sensors)
-        t = plant.theta_trim
-        imu_height = (robot.imu.position[2] * math.cos(t)
-                      - robot.imu.position[0] * math.sin(t))
+    from ..robot.sensors import imu_lever
+
+    imu_height = imu_lever(robot.imu.position, plant.theta_trim)
     return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
                             imu_height=imu_height, gravity=plant.g,
                             wheel_radius=plant.r,

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import OptionError
+from ..robot.sensors import imu_lever
 from . import scenarios as _scenarios
 
 __all__ = ["GRID_KEYS", "COLUMNS", "MAX_DESIGNS", "MAX_DESIGNS_YES", "grid_count", "grid_size",
@@ -361,7 +362,8 @@ def sweep_base(params) -> SweepBase:
     return SweepBase(robot=robot.name, source=params.source, params_sha256=params.sha256,
                      defaults=_defaults(params), A=np.array(model.linear.A, dtype=float),
                      B=np.array(model.linear.B, dtype=float), gravity=float(plant.g),
-                     wheel_radius=float(plant.r), imu_height=float(robot.imu.position[2]),
+                     wheel_radius=float(plant.r),
+                     imu_height=imu_lever(robot.imu.position, plant.theta_trim),
                      method=str(robot.estimator.method),
                      velocity_window=robot.estimator.velocity_window,
                      latency=float(robot.latency),

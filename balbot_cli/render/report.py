@@ -413,11 +413,11 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     space = None
     if tune:  # the interactive page beside the report (balbot tune's default grid)
         from ..analysis.tune import tune_space
-        from ..errors import InputError
+        from ..errors import BalbotError
 
         try:
             space = tune_space(params, None, latency=latency)
-        except InputError:  # a grid point the page cannot show (an unstable filter)
+        except BalbotError:  # a grid point the page cannot show (an unstable filter)
             space = None
     from ..robot.params import plausibility
 
@@ -427,7 +427,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         estimator=estimator_errors(orders, g=params.robot.gravity), scenarios=tuple(runs),
         tool=f"balbot {__version__}", verdict=verdict,
         views=_views(params, dr, filt, verdict, runs),
-        warnings=tuple(plausibility(params.robot)) + tuple(filt.tilt.warnings), robust=robust,
+        warnings=tuple(plausibility(params.robot, params.text)) + tuple(filt.tilt.warnings),
+        robust=robust,
         turns=tuple(turn_runs), mujoco=verified, tune=space, latency_arg=latency)
 
 

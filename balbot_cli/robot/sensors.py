@@ -110,6 +110,16 @@ def accel_tilt_linear(theta: _X, gamma_ddot: _X, theta_ddot: _X, *, r: float, im
     return theta - (r * gamma_ddot + imu_z * theta_ddot) / g
 
 
+def imu_lever(imu_position: Sequence[float], theta_trim: float) -> float:
+    """``h`` [m]: the IMU's offset from the axle along the trim vertical ``(-sin, cos)`` of
+    the body's ``(x, z)``, the lever of the accelerometer tilt's first-order term
+    ``(r gamma'' + h theta'') / g``; the IMU's height ``z`` for a centred robot (trim 0)."""
+    z = float(imu_position[2])
+    if theta_trim == 0.0:
+        return z
+    return z * math.cos(theta_trim) - float(imu_position[0]) * math.sin(theta_trim)
+
+
 def rest_specific_force(theta: float, g: float) -> tuple[float, float]:
     """``(f_x, f_z)`` [m/s²] in body axes of a sensor at rest at the true tilt ``theta``:
     ``(-g sin theta, g cos theta)`` (``-0`` normalized to ``0``)."""

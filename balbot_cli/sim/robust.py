@@ -55,6 +55,7 @@ from ..design.scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT
 from ..errors import OptionError, ParameterError
 from ..robot.bodies import robot_bodies
 from ..robot.plant import PlantParams, motor_model, plant_params
+from ..robot.sensors import imu_lever
 from ..robot.tolerance import (
     Parameter,
     Samples,
@@ -484,6 +485,7 @@ class Setup:
     tolerance_given: bool
     latency: float = 0.0
     nominal: Verdict | None = None  # the nominal design's verdict (with the latency)
+    imu_lever: float | None = None  # the nominal IMU lever at the trim (None: its height)
 
 
 @dataclass(frozen=True, eq=False)
@@ -534,7 +536,8 @@ def prepare(params: ParamsFile, design_opts: DesignOptions | None = None, *,
     return Setup(cfg=cfg, design=dr.design, tilt=filt.tilt, velocity_window=filt.velocity.N,
                  robot=robot, parameters=pars, scenarios=scen, seed=seed, source=params.source,
                  tolerance_given=tolerance is not None or robot.tolerance is not None,
-                 latency=lat, nominal=nominal)
+                 latency=lat, nominal=nominal,
+                 imu_lever=imu_lever(robot.imu.position, dr.model.plant.theta_trim))
 
 
 def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
@@ -571,7 +574,8 @@ def run_chunk(setup: Setup, start: int, stop: int) -> Chunk:
         scen[name] = fields
     lin = linear_check(setup.design, setup.tilt, setup.velocity_window, plants,
                        bus_scale=v_bus / _nominal_bus(setup.cfg),
-                       imu_height=float(robot.imu.position[2]), latency=setup.latency)
+                       imu_height=float(robot.imu.position[2] if setup.imu_lever is None
+                                        else setup.imu_lever), latency=setup.latency)
     return Chunk(runs=runs, values=smp.values, scenarios=scen, linear=lin)
 
 
