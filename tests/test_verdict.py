@@ -133,7 +133,7 @@ def test_exports_refuse_an_unstable_design_unless_forced(capsys, tmp_path):
     code, out, err = run(capsys, "export-gains", "--format", "c", "--fc", "0.35", "--order",
                          "2", "-o", str(header))
     assert (code, out) == (2, "") and err.count("\n") == 1
-    assert err.startswith("balbot: error: --force: refusing to export") and "--fc" in err
+    assert err.startswith("balbot: error: refusing to export") and "--fc" in err
     assert not header.exists()
     folder = tmp_path / "fw"
     code, _, err = run(capsys, "export-controller", "--fc", "0.35", "--order", "2", "-o",
