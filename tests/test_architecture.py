@@ -20,7 +20,8 @@ PKG = pathlib.Path(__file__).resolve().parent.parent / "balbot_cli"
 #: Floors from the ground up; a module may import its own floor and the floors below.
 FLOORS = ["ground", "robot", "estimate", "design", "firmware", "sim", "analysis", "render",
           "api", "cli"]
-GROUND = {"balbot_cli", "balbot_cli.errors", "balbot_cli.warnings", "balbot_cli.fileio"}
+GROUND = {"balbot_cli", "balbot_cli.errors", "balbot_cli.warnings", "balbot_cli.fileio",
+          "balbot_cli.chunks"}
 NUMERICS = ("robot", "estimate", "design", "firmware", "sim", "analysis")
 
 

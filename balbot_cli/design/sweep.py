@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..chunks import chunk_ranges, map_chunks
 from ..errors import OptionError
 from ..robot.sensors import imu_lever
 from . import scenarios as _scenarios
@@ -797,21 +798,8 @@ def run_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         inner = None if progress is None else (lambda d: progress(d, n_all))
         return combine_sweep(plan, [sweep_chunk(plan, 0, n_all, inner)])
     size = chunk if chunk is not None else mapper.chunk_size(n_all, SWEEP_BATCH)
-    ranges = [(a, min(a + size, n_all)) for a in range(0, n_all, size)]
-    finished = [0]
-
-    def done(a: int, b: int) -> None:
-        finished[0] += b - a
-        if progress is not None:
-            progress(finished[0], n_all)
-
-    if mapper is None:
-        chunks = []
-        for a, b in ranges:
-            chunks.append(sweep_chunk(plan, a, b))
-            done(a, b)
-    else:
-        chunks = mapper(sweep_chunk, plan, ranges, done)
+    chunks = map_chunks(sweep_chunk, plan, chunk_ranges(0, n_all, size), mapper,
+                        None if progress is None else (lambda k: progress(k, n_all)))
     return combine_sweep(plan, chunks)
 
 

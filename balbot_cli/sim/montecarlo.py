@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..chunks import chunk_ranges, map_chunks
 from ..errors import OptionError
 from ..firmware.controller import (
     LEGACY_FIRMWARE,
@@ -179,21 +180,8 @@ def monte_carlo(cfg: ControllerConfig, plant: PlantParams, robot: Robot, opts: S
         check_chunk(chunk)
     size = chunk if chunk is not None else (
         setup.batch if mapper is None else mapper.chunk_size(total, setup.batch))
-    ranges = [(a, min(a + size, total)) for a in range(0, total, size)]
-    finished = [0]
-
-    def done(a: int, b: int) -> None:
-        finished[0] += b - a
-        if progress is not None:
-            progress(finished[0])
-
-    if mapper is None:
-        parts = []
-        for a, b in ranges:
-            parts.append(monte_carlo_chunk(setup, a, b))
-            done(a, b)
-    else:
-        parts = mapper(monte_carlo_chunk, setup, ranges, done)
+    parts = map_chunks(monte_carlo_chunk, setup, chunk_ranges(0, total, size), mapper,
+                       progress)
     return summarize(setup, [s for part in parts for s in part])
 
 

@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from ..chunks import chunk_ranges, map_chunks
 from ..design.scenarios import DISTURBANCE, DISTURBANCE_AT, STEP, T_END, TILT
 from ..errors import OptionError, ParameterError
 from ..robot.bodies import robot_bodies
@@ -740,22 +741,8 @@ def run_robust(params: ParamsFile, design_opts: DesignOptions | None = None, *, 
     batch = engine_batch(setup)
     size = chunk if chunk is not None else (
         batch if mapper is None else mapper.chunk_size(runs, batch))
-    stop = first + runs
-    ranges = [(a, min(a + size, stop)) for a in range(first, stop, size)]
-    finished = [0]
-
-    def done(a: int, b: int) -> None:
-        finished[0] += b - a
-        if progress is not None:
-            progress(finished[0])
-
-    if mapper is None:
-        parts = []
-        for a, b in ranges:
-            parts.append(run_chunks(setup, a, b))
-            done(a, b)
-    else:
-        parts = mapper(run_chunks, setup, ranges, done)
+    parts = map_chunks(run_chunks, setup, chunk_ranges(first, first + runs, size), mapper,
+                       progress)
     return combine(setup, [c for part in parts for c in part])
 
 
