@@ -1408,20 +1408,7 @@ def _dotted(loc: tuple) -> str:
 
 def _accepted_keys(loc: tuple) -> list[str] | None:
     """Keys accepted by the table at ``loc`` (best effort, for unknown-key errors)."""
-    model: Any = Robot
-    for item in loc:
-        if isinstance(item, int):
-            continue
-        if item in _SHAPE_TAGS:
-            model = {"box": Box, "cylinder": Cylinder, "moments": Moments}[item]
-            continue
-        fields = _by_key(model)
-        if fields is None or item not in fields:
-            return None
-        model = _model_of(fields[item].annotation)
-        if model is None:
-            return None
-    fields = _by_key(model)
+    fields = _by_key(_model_at(loc))
     return sorted(fields) if fields else None
 
 
