@@ -93,11 +93,25 @@ def second_robot_text() -> str:
     return text.replace(mark, SECOND_ROBOT_PARTS.lstrip() + "\n" + mark, 1)
 
 
-@pytest.fixture(scope="module", params=["lab", "second"])
+def reflected_robot_text() -> str:
+    """The lab robot with a reflected gearmotor inertia (``motor.reflected_inertia``, on the
+    wheel's angle relative to the body: MuJoCo's armature of the wheel joint) beside its
+    rotors, large enough to matter (2e-4 kg*m^2 against M11 ~ 2e-3)."""
+    text = default_params_text()
+    old = "gear_ratio = 30\n"
+    assert text.count(old) == 1
+    return text.replace(old, old + 'reflected_inertia = "2e-4 kg*m^2"\n')
+
+
+@pytest.fixture(scope="module", params=["lab", "second", "reflected"])
 def rig(request, tmp_path_factory):
     """(balbot model, MuJoCo model, MuJoCo data, PlanarMap) of one robot."""
     if request.param == "lab":
         params = load_params()
+    elif request.param == "reflected":
+        path = tmp_path_factory.mktemp("reflected") / "reflected_robot.toml"
+        path.write_text(reflected_robot_text(), encoding="utf-8")
+        params = load_params(path)
     else:
         path = tmp_path_factory.mktemp("second") / "second_robot.toml"
         path.write_text(second_robot_text(), encoding="utf-8")

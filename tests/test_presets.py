@@ -89,7 +89,8 @@ def test_init_writes_the_preset_named_after_the_file(preset, tmp_path, capsys):
 
 def test_init_refuses_an_unknown_preset_and_an_existing_file(tmp_path, capsys):
     assert main(["init", str(tmp_path / "a.toml"), "--preset", "segway"]) == 2
-    assert "--preset: expected one of lab, balboa-32u4, got 'segway'" in capsys.readouterr().err
+    assert ("--preset: expected one of lab, balboa-32u4, nxtway-gs, got 'segway'"
+            in capsys.readouterr().err)
     assert not (tmp_path / "a.toml").exists()
     (tmp_path / "b.toml").write_text("keep")
     assert main(["init", str(tmp_path / "b.toml")]) == 2

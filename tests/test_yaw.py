@@ -23,6 +23,7 @@ from balbot_cli.cli.app import main
 from balbot_cli.errors import DesignError
 from balbot_cli.robot import yaw
 from balbot_cli.robot.model import build_model
+from balbot_cli.robot.params import load_params
 from balbot_cli.sim import mjcf
 
 DEG = math.pi / 180
@@ -268,3 +269,22 @@ def test_model_shows_the_yaw_model(capsys, lab_model):
     for needle in ("Yaw model", "J_psi total", "track width w 200 mm", "Yaw PI",
                    "kp 3.3 V/rad, ki 0.7 V/(rad*s)  (given in [yaw])"):
         assert needle in out, needle
+
+
+def test_bandwidth_alone_designs_with_the_default_damping(tmp_path, capsys):
+    """[yaw] bandwidth without damping: the PI is designed for damping 0.7 and `model` says
+    so (it crashed formatting the missing damping)."""
+    from balbot_cli.cli.app import main
+    from balbot_cli.robot.params import default_params_text
+
+    text = default_params_text()
+    old = "kp = 3.3                              # V/rad\nki = 0.7"
+    assert old in text
+    text = text.replace(old, 'bandwidth = "0.2 Hz"\n# ki')
+    path = tmp_path / "bw.toml"
+    path.write_text(text, "utf-8")
+    assert main(["model", str(path)]) == 0
+    assert "designed for crossover 0.2 Hz, damping 0.7" in capsys.readouterr().out
+    d = yaw.yaw_design(load_params(path).robot)
+    given = yaw.design_pi(d.model, d.Ts, 0.2, 0.7)
+    assert (d.gains.kp, d.gains.ki, d.damping) == (given.kp, given.ki, 0.7)

@@ -7,7 +7,7 @@ and a chirp on each motor.  With the body still (theta = 0) balbot's plant
 (:mod:`balbot_cli.robot.plant`) leaves one wheel's equation
 
 .. math::  J \\ddot\\varphi = \\frac{N k_t}{R_a} u - \\Big(B + \\frac{N^2 k_t k_e}{R_a}\\Big)
-           \\dot\\varphi, \\qquad J = I_w + N^2 I_{rot}, \\quad B = B_{gearbox} + N^2 B_m
+           \\dot\\varphi, \\qquad J = I_w + N^2 I_{rot} + J_{ref}, \\quad B = B_{gearbox} + N^2 B_m
 
 (the rolling friction needs the ground: not seen here).  The voltage of row k is held to
 row k + 1 (zero-order hold, the motor's electrical time constant neglected as the plant
@@ -125,7 +125,7 @@ class IdentifyResult:
 def _side(p: PlantParams) -> tuple[float, float, float]:
     """(J, gain a = N k_t / (R_a J), rate b = (B + N^2 k_t k_e / R_a) / J) of one wheel."""
     m = p.motor
-    j = p.I_w + p.N ** 2 * p.I_rot
+    j = p.I_w + p.N ** 2 * p.I_rot + p.J_ref
     a = p.N * m.k_t / (m.R_a * j)
     b = (p.B + p.N ** 2 * m.k_t * m.k_e / m.R_a) / j
     return j, a, b
@@ -147,8 +147,7 @@ def simulate_wheels_off(p: PlantParams, dt: float, u: np.ndarray) -> np.ndarray:
 
 def _pendulum_terms(p: PlantParams) -> tuple[float, float, float]:
     """(M22, lever m_b l + 2 m_rot z_rot, damping 2 B) of the swing with the wheels held."""
-    m22 = p.I_b + p.m_b * p.l ** 2 + 2 * p.m_rot * p.z_rot ** 2 + 2 * (1 - p.N) ** 2 * p.I_rot
-    return m22, p.mlz, 2.0 * p.B
+    return p.m22, p.mlz, 2.0 * p.B
 
 
 def simulate_pendulum(p: PlantParams, t: np.ndarray, phi0: float, rate0: float,
@@ -249,8 +248,11 @@ def pendulum_log(params: ParamsFile, truth: PlantParams, *, duration: float = 8.
     imu = params.robot.imu
     t = np.arange(int(round(duration * rate)) + 1) / rate
     rate_true = simulate_pendulum(truth, t, phi0, 0.0, substeps=8)
-    lsb = imu.gyroscope.full_scale / 2 ** (imu.gyroscope.bits - 1)
-    sigma = imu.gyroscope.noise_density * math.sqrt(rate / 2)
+    gyr = imu.gyroscope
+    if gyr is None:  # an accelerometer-only robot: no gyro to log
+        raise ValueError("pendulum_log: the robot has no [imu.gyroscope]")
+    lsb = gyr.full_scale / 2 ** (gyr.bits - 1)
+    sigma = gyr.noise_density * math.sqrt(rate / 2)
     col, sign = _pitch_axis(params)
     cols: dict[str, np.ndarray] = {"time [s]": t}
     for axis in "xyz":
@@ -293,7 +295,7 @@ def _wheels_off_params(params: ParamsFile, p: PlantParams) -> list[_Param]:
         _Param("armature resistance R_a", "motor (R_a)", "ohm", m.R_a, m.R_a, 1e-3 * m.R_a,
                lambda q, v: _motor(q, R_a=v)),
         _Param("rotor + wheel inertia J", "rotor/wheel (J = I_w + N^2 I_rot)", "kg*m^2", j, j,
-               1e-3 * j, lambda q, v: replace(q, I_rot=(v - q.I_w) / q.N ** 2)),
+               1e-3 * j, lambda q, v: replace(q, I_rot=(v - q.I_w - q.J_ref) / q.N ** 2)),
     ]
 
 

@@ -62,6 +62,7 @@ class EomTerms:
     Fv: tuple[tuple[float, float], tuple[float, float]]
     k_u1: float
     b_emf1: float
+    J_ref: float = 0.0  # the reflected inertia (motor.reflected_inertia), per motor
 
 
 def eom_terms(p: PlantParams) -> EomTerms:
@@ -73,7 +74,8 @@ def eom_terms(p: PlantParams) -> EomTerms:
                     m12_cos=float(m1[0, 1] - m0[0, 1]), M22=float(m1[1, 1]),
                     coriolis=p.mlz * p.r, gravity=p.mlz * p.g, Fv=fv,
                     k_u1=p.N * p.motor.k_t / p.motor.R_a,
-                    b_emf1=p.N ** 2 * p.motor.k_t * p.motor.k_e / p.motor.R_a)
+                    b_emf1=p.N ** 2 * p.motor.k_t * p.motor.k_e / p.motor.R_a,
+                    J_ref=p.J_ref)
 
 
 # --------------------------------------------------------------------------- input models
@@ -347,7 +349,9 @@ def root_locus(design, *, decades: float = 1.0, points: int = 41) -> RootLocus:
 
     whose eigenvalues come in pairs :math:`(z, 1/z)`: one eigenvalue problem per R, no
     Riccati equation (the tests solve those, as the oracle).  Phi is the exact ZOH
-    :math:`e^{A T_s}`, always invertible.
+    :math:`e^{A T_s}`, always invertible.  For continuous-time weights R is the continuous
+    one: the locus is that of the sampled-data cost (``design.sampled``), its ``R_d`` moving
+    by ``Ts (R - R0)`` and its cross term folded into Phi and Q.
     """
     phi, gamma, _ = design_loop(design)
     w = design.weights
@@ -357,12 +361,20 @@ def root_locus(design, *, decades: float = 1.0, points: int = 41) -> RootLocus:
     n = phi.shape[0]
     r0 = float(w.r)
     rs = r0 * np.logspace(-decades, decades, points)
-    phi_it = np.linalg.inv(phi).T
-    gg = gamma @ gamma.T
+    sampled = getattr(design, "sampled", None)
     zs = np.empty((points, 2 * n, 2 * n))
     for i, r in enumerate(rs):
-        g = gg / r
-        zs[i] = np.block([[phi + g @ phi_it @ q, -g @ phi_it], [-phi_it @ q, phi_it]])
+        if sampled is None:  # discrete weights: R itself
+            p_, q_, rd = phi, q, r
+        else:  # continuous weights: the sampled-data cost, R_d = R_d0 + Ts (r - r0), with
+            # its cross term N folded in (Phi - Gamma R_d^-1 N', Q - N R_d^-1 N')
+            rd = float(sampled.R[0, 0]) + float(design.Ts) * (r - r0)
+            nn = np.asarray(sampled.N, dtype=float)
+            p_ = phi - gamma @ nn.T / rd
+            q_ = np.asarray(sampled.Q, dtype=float) - nn @ nn.T / rd
+        phi_it = np.linalg.inv(p_).T
+        g = gamma @ gamma.T / rd
+        zs[i] = np.block([[p_ + g @ phi_it @ q_, -g @ phi_it], [-phi_it @ q_, phi_it]])
     eig = np.linalg.eigvals(zs)
     order = np.argsort(np.abs(eig), axis=1)[:, :n]  # the n stable ones of each pair
     poles = np.sort_complex(np.take_along_axis(eig, order, axis=1))
@@ -558,11 +570,12 @@ def sensor_sigmas(robot) -> tuple[float, float]:
     """Per-sample noise rms of the accelerometer tilt [rad] and of the gyro [rad/s].
 
     As the simulator draws them: ``noise_density * sqrt(bandwidth)``; the tilt from an
-    accelerometer near upright is ``-f_x/g`` to first order, so ``sigma_acc / g``.
+    accelerometer near upright is ``-f_x/g`` to first order, so ``sigma_acc / g``.  A sensor
+    the robot does not have (``[imu]`` with one sensor) adds no noise: 0.
     """
     acc, gyr = robot.imu.accelerometer, robot.imu.gyroscope
-    return (acc.noise_density * math.sqrt(acc.bandwidth) / robot.gravity,
-            gyr.noise_density * math.sqrt(gyr.bandwidth))
+    return (0.0 if acc is None else acc.noise_density * math.sqrt(acc.bandwidth) / robot.gravity,
+            0.0 if gyr is None else gyr.noise_density * math.sqrt(gyr.bandwidth))
 
 
 # --------------------------------------------------------------------------- bundles

@@ -79,8 +79,9 @@ def _root(
 def init(
     path: Annotated[Path, typer.Argument(metavar="PATH", help="Where to write the file.")],
     preset: Annotated[str, typer.Option(
-        "--preset", metavar="NAME", help="Robot to start from: lab (the Padova lab robot) or"
-        " balboa-32u4 (Pololu Balboa 32U4, lumped public data).")] = "lab",
+        "--preset", metavar="NAME", help="Robot to start from: lab (the Padova lab robot),"
+        " balboa-32u4 (Pololu Balboa 32U4, lumped public data) or nxtway-gs (the LEGO NXT"
+        " robot of Yamamoto's published model and LQR, gyro only).")] = "lab",
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ) -> None:
     """Write a robot parameter file to edit for your robot; its name is the file's stem."""

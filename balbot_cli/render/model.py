@@ -34,7 +34,8 @@ def model_to_dict(result: ModelResult) -> dict:
             ],
         },
         "wheel": {"mass": p.m_w, "inertia_yy": p.I_w, "radius": p.r, "distance": p.w},
-        "rotor": {"mass": p.m_rot, "inertia_yy": p.I_rot, "z": p.z_rot},
+        "rotor": {"mass": p.m_rot, "inertia_yy": p.I_rot, "z": p.z_rot,
+                  **({"reflected_inertia": p.J_ref} if p.J_ref else {})},
         "motor": {"R_a": p.motor.R_a, "k_t": p.motor.k_t, "k_e": p.motor.k_e,
                   "B_m": p.motor.B_m, "gear_ratio": p.N, "B_gearbox": p.B, "B_wheel": p.B_w},
         "model": {

@@ -46,11 +46,15 @@ def render_eom(e: EomTerms) -> str:
     lines = [
         "M(q) q'' + C(q, q') q' + Fv q' + g(q) = tau,  q = [gamma, theta] [rad]",
         "",
-        "M11 = 2 I_w + 2 N^2 I_rot + (m_b + 2 m_w + 2 m_rot) r^2        [kg*m^2]",
+        ("M11 = 2 I_w + 2 N^2 I_rot + (m_b + 2 m_w + 2 m_rot) r^2        [kg*m^2]" if not e.J_ref
+         else "M11 = 2 I_w + 2 N^2 I_rot + 2 J_ref + (m_b + 2 m_w + 2 m_rot) r^2  [kg*m^2]"),
         f"    = {_g(e.M11)}",
-        "M12 = M21 = 2 N (1 - N) I_rot + (m_b l + 2 m_rot z_rot) r cos(theta)",
+        ("M12 = M21 = 2 N (1 - N) I_rot + (m_b l + 2 m_rot z_rot) r cos(theta)" if not e.J_ref
+         else "M12 = M21 = 2 N (1 - N) I_rot - 2 J_ref + (m_b l + 2 m_rot z_rot) r cos(theta)"),
         f"    = {_g(e.m12_const)} {_signed(e.m12_cos)}*cos(theta)",
-        "M22 = I_b + 2 (1 - N)^2 I_rot + m_b l^2 + 2 m_rot z_rot^2",
+        ("M22 = I_b + 2 (1 - N)^2 I_rot + m_b l^2 + 2 m_rot z_rot^2" if not e.J_ref
+         else "M22 = I_b + 2 (1 - N)^2 I_rot + 2 J_ref + m_b l^2 + 2 m_rot z_rot^2"
+         f"  (J_ref = {_g(e.J_ref)} kg*m^2)"),
         f"    = {_g(e.M22)}",
         "C12 = -(m_b l + 2 m_rot z_rot) r sin(theta) theta_dot  (C11 = C21 = C22 = 0)",
         "  so C(q, q') q' = [C12 theta_dot, 0]                          [N*m]",

@@ -25,7 +25,8 @@ DESIGN_FILE_KIND = "balbot-design"
 EMBEDDED_PARAMS = "<embedded>"
 
 DEFAULT_PARAMS_NAME = "lab_robot.toml"
-PRESETS: dict[str, str] = {"lab": DEFAULT_PARAMS_NAME, "balboa-32u4": "balboa_32u4.toml"}
+PRESETS: dict[str, str] = {"lab": DEFAULT_PARAMS_NAME, "balboa-32u4": "balboa_32u4.toml",
+                           "nxtway-gs": "nxtway_gs.toml"}
 MAX_WINDOW = 100  # samples: the longest velocity window
 
 

@@ -340,9 +340,9 @@ class Rotor(Part):
     mass: Q("mass", ge=0) = 0.0
     com: Vec3 | None = Field(None, description="rotor centre of mass [m]; needed when mass > 0")
     shape: Shape | None = None
-    inertia: Q("inertia", gt=0) | None = Field(
+    inertia: Q("inertia", ge=0) | None = Field(
         None, description="spin inertia about the rotor's own axis (y) [kg*m^2], instead of"
-        " a shape")
+        " a shape; 0 when the file gives the motor's inertia as motor.reflected_inertia")
     mirror: StrictBool = True
 
     @model_validator(mode="before")
@@ -443,6 +443,11 @@ class Motor(_Table):
         description="N: rotor turns per wheel turn; 30, \"30:1\" or \"1:30\" (30 either way)")
     datasheet: MotorDatasheet | None = None
     constants: MotorConstantsSpec | None = None
+    reflected_inertia: Q("inertia", ge=0) = Field(
+        0.0, description="the gearmotor's rotating parts as one inertia at the output shaft,"
+        " turning with the shaft's angle relative to the body [kg*m^2] (per motor; the"
+        " high-ratio limit of [rotor], as published models write it, e.g. NXTway-GS J_m);"
+        " added to [rotor]")
 
     @model_validator(mode="after")
     def _one_of(self) -> Motor:
@@ -683,15 +688,28 @@ class Imu(_Table):
     ``axes[i]`` names the body axis that sensor axis ``i`` (x, y, z of the chip) points
     along: ``["x", "y", "z"]`` is a sensor aligned with {b}; ``["-x", "y", "-z"]`` a
     board turned upside down about y.  The map must be a rotation (right-handed).
+
+    ``[imu.accelerometer]`` and ``[imu.gyroscope]`` are each optional, at least one is
+    required: a gyro-only robot (the LEGO NXTway-GS) or an accelerometer-only one runs the
+    complementary filter with the missing sensor's input at zero (:attr:`sensors`,
+    :mod:`balbot_cli.estimate.filters`).  A chip's checks apply to the sensors given.
     """
+
+    # the JSON Schema says it too: one of the two sensor tables at least
+    model_config = ConfigDict(**{**_Table.model_config, "json_schema_extra": {
+        "anyOf": [{"required": ["accelerometer"]}, {"required": ["gyroscope"]}]}})
 
     position: Vec3 = Field(description="IMU position in the body frame [m]")
     axes: Annotated[list[Literal["x", "-x", "y", "-y", "z", "-z"]],
                     Field(min_length=3, max_length=3)] = Field(
         default_factory=lambda: ["x", "y", "z"],
         description="body axis along which each sensor axis (x, y, z) points")
-    accelerometer: Accelerometer
-    gyroscope: Gyroscope
+    accelerometer: Accelerometer | None = Field(
+        None, description="the accelerometer; optional (a gyro-only robot), but [imu] needs"
+        " an accelerometer, a gyroscope or both")
+    gyroscope: Gyroscope | None = Field(
+        None, description="the gyroscope; optional (an accelerometer-only robot), but [imu]"
+        " needs an accelerometer, a gyroscope or both")
     output_rate: Q("frequency", gt=0) | None = Field(
         None, description="output data rate of the IMU [Hz]: a sample read at a random"
         " instant is on average 1/(2 rate) old (part of [timing]'s latency)")
@@ -708,12 +726,29 @@ class Imu(_Table):
         " high; 0x6A with SA0 low), MPU-6050 0x68 (AD0 low; 0x69 with AD0 high)")
 
     @model_validator(mode="after")
+    def _a_sensor(self) -> Imu:
+        if self.accelerometer is None and self.gyroscope is None:
+            raise ValueError("needs [imu.accelerometer], [imu.gyroscope] or both (a gyro-only"
+                             " or an accelerometer-only robot is accepted; none is not)")
+        return self
+
+    @property
+    def sensors(self) -> str:
+        """``"both"``, ``"gyro"`` (no accelerometer) or ``"accel"`` (no gyroscope):
+        :data:`balbot_cli.robot.sensors.SENSOR_SETS`."""
+        if self.accelerometer is None:
+            return "gyro"
+        return "accel" if self.gyroscope is None else "both"
+
+    @model_validator(mode="after")
     def _chip(self) -> Imu:
         if self.chip is None:
             if self.address is not None:
                 raise KeyedError("address", "needs imu.chip (one of "
                                  + ", ".join(repr(c) for c in IMU_CHIP_NAMES) + ")")
             return self
+        if self.accelerometer is None and self.gyroscope is None:
+            return self  # _a_sensor says what is missing
         spec = IMU_CHIPS[self.chip]
         if self.address is not None and self.address not in spec.addresses:
             raise KeyedError("address", f"the {spec.title} answers at "
@@ -721,18 +756,20 @@ class Imu(_Table):
                              + f", got {self.address:#04x} ({self.address})")
         acc, gyr = self.accelerometer, self.gyroscope
         for key, sensor in (("accelerometer", acc), ("gyroscope", gyr)):
-            if sensor.bits != 16:
+            if sensor is not None and sensor.bits != 16:
                 raise KeyedError(f"{key}.bits", f"the {spec.title} outputs 16-bit codes:"
                                  f" must be 16 (got {sensor.bits})")
-        g = acc.full_scale / G0
-        if matching(g, spec.accel_g, 1e-6) is None:
-            raise KeyedError("accelerometer.full_scale", f"the {spec.title} measures"
-                             f" +-{_choices(spec.accel_g)} g0 (\"8 g0\"), got {g:.6g} g0")
-        dps = math.degrees(gyr.full_scale)
-        if matching(dps, spec.gyro_dps, 1e-6) is None:
-            raise KeyedError("gyroscope.full_scale", f"the {spec.title} measures"
-                             f" +-{_choices(spec.gyro_dps)} deg/s (\"1000 deg/s\"), got"
-                             f" {dps:.6g} deg/s")
+        if acc is not None:
+            g = acc.full_scale / G0
+            if matching(g, spec.accel_g, 1e-6) is None:
+                raise KeyedError("accelerometer.full_scale", f"the {spec.title} measures"
+                                 f" +-{_choices(spec.accel_g)} g0 (\"8 g0\"), got {g:.6g} g0")
+        if gyr is not None:
+            dps = math.degrees(gyr.full_scale)
+            if matching(dps, spec.gyro_dps, 1e-6) is None:
+                raise KeyedError("gyroscope.full_scale", f"the {spec.title} measures"
+                                 f" +-{_choices(spec.gyro_dps)} deg/s (\"1000 deg/s\"), got"
+                                 f" {dps:.6g} deg/s")
         if self.output_rate is not None and matching(self.output_rate, spec.rates_hz) is None:
             raise KeyedError("output_rate", f"the {spec.title} outputs at {spec.rates_text},"
                              f" got {self.output_rate:.6g} Hz")
@@ -742,9 +779,20 @@ class Imu(_Table):
 
     @property
     def dlpf_cfg(self) -> int:
-        """The MPU-6050's DLPF_CFG (1..6) for ``accelerometer.bandwidth`` (:data:`MPU6050_DLPF`);
-        :class:`KeyedError` for a bandwidth not in the table, or a gyroscope bandwidth that
-        is not the one that DLPF_CFG gives."""
+        """The MPU-6050's DLPF_CFG (1..6) for ``accelerometer.bandwidth`` (:data:`MPU6050_DLPF`;
+        without an accelerometer, for ``gyroscope.bandwidth``); :class:`KeyedError` for a
+        bandwidth not in the table, or a gyroscope bandwidth that is not the one that
+        DLPF_CFG gives."""
+        if self.accelerometer is None:
+            assert self.gyroscope is not None
+            gyro_bw = tuple(row[2] for row in MPU6050_DLPF[1:])
+            cfg = matching(self.gyroscope.bandwidth, gyro_bw, 1e-6)
+            if cfg is None:
+                raise KeyedError("gyroscope.bandwidth", "the MPU-6050's low-pass (DLPF_CFG"
+                                 f" 1..6) gives the gyro {_choices(gyro_bw)} Hz, got"
+                                 f" {self.gyroscope.bandwidth:.6g} Hz (256 Hz, DLPF_CFG 0,"
+                                 " runs the gyro at 8 kHz: not supported)")
+            return cfg + 1
         accel = tuple(row[0] for row in MPU6050_DLPF[1:])
         cfg = matching(self.accelerometer.bandwidth, accel, 1e-6)
         if cfg is None:
@@ -753,6 +801,8 @@ class Imu(_Table):
                              f" {self.accelerometer.bandwidth:.6g} Hz (260 Hz, DLPF_CFG 0,"
                              " runs the gyro at 8 kHz: not supported)")
         cfg += 1
+        if self.gyroscope is None:
+            return cfg
         gyro = MPU6050_DLPF[cfg][2]
         if matching(self.gyroscope.bandwidth, (gyro,), 1e-6) is None:
             raise KeyedError("gyroscope.bandwidth", f"the MPU-6050's DLPF_CFG {cfg} (accelerometer"
@@ -807,6 +857,11 @@ class Design(_Table):
         default=None, description="Q instead of Bryson's rule: the diagonal (4 numbers) or"
         " the symmetric positive semidefinite 4x4 matrix (4 rows of 4) on [gamma, theta,"
         " gamma_dot, theta_dot]")
+    weights: Literal["discrete", "continuous"] = Field(
+        "discrete", description="what Q, R and integrator_weight weigh: \"discrete\" the"
+        " sum over samples of x'Qx + u'Ru (balbot's default), \"continuous\" the integral"
+        " over time of the same (a published continuous-time design), mapped exactly to the"
+        " sampled-data cost (Van Loan) before the discrete LQR")
 
     @model_validator(mode="after")
     def _bryson(self) -> Design:
@@ -930,6 +985,24 @@ def _window(value: Any) -> Any:
 class Estimator(_Table):
     """Defaults for the tilt estimator and the velocity filter."""
 
+    kind: Literal["complementary", "kalman"] = Field(
+        "complementary", description="the state estimator: \"complementary\" (tilt filter"
+        " and real derivative) or \"kalman\" (a steady-state Kalman filter on the model)")
+    # the Kalman filter's noise model (balbot_cli/estimate/kalman.py KalmanSettings; README,
+    # "The Kalman filter"): read for kind = "kalman" and for the side-by-side verdict
+    input_noise: Q("voltage_noise_density", ge=0) = Field(
+        0.018, description="Kalman: density of the voltage disturbance on the motor input"
+        " [V/sqrt(Hz)] (the loop-transfer-recovery lever)")
+    torque_noise: Q("torque_noise_density", ge=0) = Field(
+        2e-3, description="Kalman: density of a torque disturbance on the body [N*m/sqrt(Hz)]")
+    gyro_bias_walk: Q("rate_random_walk", ge=0) = Field(
+        1e-4, description="Kalman: random walk of the gyro bias [rad/s/sqrt(s)]")
+    accel_noise_scale: Q("dimensionless", gt=0) = Field(
+        1.0, description="Kalman: factor on the accelerometer's noise from [imu]")
+    gyro_noise_scale: Q("dimensionless", gt=0) = Field(
+        1.0, description="Kalman: factor on the gyro's noise from [imu]")
+    encoder_noise_scale: Q("dimensionless", gt=0) = Field(
+        1.0, description="Kalman: factor on the encoders' quantization noise")
     order: Annotated[Int, Field(ge=1, le=3)] = 1
     crossover: Q("frequency", gt=0) = 0.2
     method: Literal["backward-euler", "tustin", "zoh", "forward-euler"] = "backward-euler"

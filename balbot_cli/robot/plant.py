@@ -12,11 +12,11 @@ Nonlinear equations of motion (handout):
 
     M(q)\\ddot q + C(q, \\dot q)\\dot q + F_v' \\dot q + g(q) = \\tau' ,
 
-    M_{11} = 2 I_{w} + 2 N^2 I_{rot} + (m_b + 2 m_w + 2 m_{rot}) r^2
+    M_{11} = 2 I_{w} + 2 N^2 I_{rot} + 2 J_{ref} + (m_b + 2 m_w + 2 m_{rot}) r^2
 
-    M_{12} = M_{21} = 2 N (1 - N) I_{rot} + (m_b l + 2 m_{rot} z_{rot}) r \\cos\\theta
+    M_{12} = M_{21} = 2 N (1 - N) I_{rot} - 2 J_{ref} + (m_b l + 2 m_{rot} z_{rot}) r \\cos\\theta
 
-    M_{22} = I_{b} + 2 (1 - N)^2 I_{rot} + m_b l^2 + 2 m_{rot} z_{rot}^2
+    M_{22} = I_{b} + 2 (1 - N)^2 I_{rot} + 2 J_{ref} + m_b l^2 + 2 m_{rot} z_{rot}^2
 
     C_{12} = -(m_b l + 2 m_{rot} z_{rot}) r \\sin\\theta \\, \\dot\\theta, \\quad
     g(q) = [0, -(m_b l + 2 m_{rot} z_{rot}) g \\sin\\theta]^T
@@ -27,6 +27,15 @@ Nonlinear equations of motion (handout):
 
 with B the gearbox friction (load-side gearbox friction plus N² times the motor-side
 friction B_m) and B_w the rolling friction.  Inductance is neglected (L_a/R_a << 1).
+
+**Reflected inertia.**  A rotor turns at ``theta_dot + N (gamma_dot - theta_dot)`` (its
+absolute rate: the handout's ``I_rot`` terms).  Published models often write a gearmotor's
+inertia instead as ``J_ref`` at the output shaft turning with the *relative* angle,
+kinetic energy ``J_ref (gamma_dot - theta_dot)² / 2`` per motor (NXTway-GS's ``J_m``): the
+high-ratio limit, dropping the rotor's ``N I_rot`` coupling with the body's own rotation.
+``motor.reflected_inertia`` gives it (``J_ref``, 0 by default), beside or instead of
+``[rotor]``; MuJoCo's ``armature`` on the wheel joint is the same term
+(:mod:`balbot_cli.sim.mjcf`).
 
 **Trim tilt.**  A body whose centre of mass is off the body z axis balances tilted.  With
 the first moment of every pitching part (the composite body and both rotors, whose CoMs
@@ -136,6 +145,9 @@ class PlantParams:
     m_w, I_w, r: one wheel's mass, spin inertia, rolling radius; w: wheel distance;
     m_rot, I_rot, z_rot: one rotor's mass, spin inertia, CoM height;
     N: gear ratio; B: gearbox friction (load side, incl. N² B_m); B_w: rolling friction;
+    J_ref: one gearmotor's reflected inertia at the output shaft, turning with the wheel's
+    angle relative to the body (``motor.reflected_inertia``; kinetic energy
+    ``J_ref (gamma_dot - theta_dot)²`` for both motors, the high-ratio limit of a rotor);
     g: gravity; motor: the DC-motor constants; theta_trim: the trim tilt [rad], the body's
     true tilt at the equilibrium (module docstring: with ``theta_trim != 0``, ``l``,
     ``z_rot`` and ``I_b`` are those of the robot rotated to its trim, and the state's
@@ -158,6 +170,24 @@ class PlantParams:
     g: float
     motor: MotorModel
     theta_trim: float = 0.0
+    J_ref: float = 0.0
+
+    @property
+    def m11(self) -> float:
+        """M11 [kg m²]: ``2 I_w + 2 N² I_rot + 2 J_ref + (m_b + 2 m_w + 2 m_rot) r²``."""
+        return (2 * self.I_w + 2 * self.N ** 2 * self.I_rot + 2 * self.J_ref
+                + (self.m_b + 2 * self.m_w + 2 * self.m_rot) * self.r ** 2)
+
+    @property
+    def m12_0(self) -> float:
+        """The constant part of M12 [kg m²]: ``2 N (1 - N) I_rot - 2 J_ref``."""
+        return 2 * self.N * (1 - self.N) * self.I_rot - 2 * self.J_ref
+
+    @property
+    def m22(self) -> float:
+        """M22 [kg m²]: ``I_b + 2 (1 - N)² I_rot + 2 J_ref + m_b l² + 2 m_rot z_rot²``."""
+        return (self.I_b + 2 * (1 - self.N) ** 2 * self.I_rot + 2 * self.J_ref
+                + self.m_b * self.l ** 2 + 2 * self.m_rot * self.z_rot ** 2)
 
     @property
     def trim_specific_force(self) -> tuple[float, float]:
@@ -252,6 +282,7 @@ def plant_params(robot: Robot, bodies: RobotBodies | None = None) -> PlantParams
         g=robot.gravity,
         motor=motor,
         theta_trim=theta_trim,
+        J_ref=robot.motor.reflected_inertia,
     )
 
 
@@ -259,9 +290,9 @@ def plant_params(robot: Robot, bodies: RobotBodies | None = None) -> PlantParams
 def mass_matrix(p: PlantParams, theta: np.ndarray | float) -> np.ndarray:
     """M(q), shape ``theta.shape + (2, 2)``."""
     theta = np.asarray(theta, dtype=float)
-    m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
-    m12 = 2 * p.N * (1 - p.N) * p.I_rot + p.mlz * p.r * np.cos(theta)
-    m22 = p.I_b + 2 * (1 - p.N) ** 2 * p.I_rot + p.m_b * p.l ** 2 + 2 * p.m_rot * p.z_rot ** 2
+    m11 = p.m11
+    m12 = p.m12_0 + p.mlz * p.r * np.cos(theta)
+    m22 = p.m22
     out = np.empty(theta.shape + (2, 2))
     out[..., 0, 0] = m11
     out[..., 0, 1] = m12
@@ -317,9 +348,9 @@ def state_derivative(p: PlantParams, x: np.ndarray, u_a) -> np.ndarray:
     theta, gd, td = x[..., 1], x[..., 2], x[..., 3]
     u_a = np.asarray(u_a, dtype=float)
     mlz_r = p.mlz * p.r
-    m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
-    m12 = 2 * p.N * (1 - p.N) * p.I_rot + mlz_r * np.cos(theta)
-    m22 = p.I_b + 2 * (1 - p.N) ** 2 * p.I_rot + p.m_b * p.l ** 2 + 2 * p.m_rot * p.z_rot ** 2
+    m11 = p.m11
+    m12 = p.m12_0 + mlz_r * np.cos(theta)
+    m22 = p.m22
     b, bw, be = p.B, p.B_w, p.b_emf
     slip = gd - td  # wheel speed relative to the body
     # right-hand side: tau' - C q_dot - F_v' q_dot - g(q)

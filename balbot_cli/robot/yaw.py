@@ -13,13 +13,14 @@ toward +y) spins the wheels in opposite directions,
     J_\\psi = \\sum_{parts} \\left[I_{zz,i} + m_i (x_i^2 + y_i^2)\\right]
       + 2\\left[I_{zz,w} + m_w (x_w^2 + y_w^2)\\right]
       + 2\\left[I_{zz,rot} + m_{rot} (x_{rot}^2 + y_{rot}^2)\\right]
-      + 2\\left(\\frac{w}{2r}\\right)^2 \\left(I_{yy,w} + N^2 I_{yy,rot}\\right)
+      + 2\\left(\\frac{w}{2r}\\right)^2 \\left(I_{yy,w} + N^2 I_{yy,rot} + J_{ref}\\right)
 
 (the parts' own moments about their vertical axes, their parallel-axis terms about the
 robot's vertical axis through the axle midpoint, and the wheels' and rotors' spin: a
-rotor turns ``N`` times its wheel relative to the body).  The motors in differential
-mode, ``u_r = u_Sigma + u_Delta``, ``u_l = u_Sigma - u_Delta``, act through the virtual
-work of the two wheel torques:
+rotor turns ``N`` times its wheel relative to the body; ``J_ref``, a gearmotor's reflected
+inertia ``motor.reflected_inertia``, turns with the wheel relative to the body).  The
+motors in differential mode, ``u_r = u_Sigma + u_Delta``, ``u_l = u_Sigma - u_Delta``,
+act through the virtual work of the two wheel torques:
 
 .. math::
 
@@ -68,7 +69,8 @@ class YawInertia:
 
     ``body``: the body parts' ``Izz`` plus parallel-axis terms; ``wheels``, ``rotors``:
     both wheels' / rotors' ``Izz`` and parallel-axis terms (as bodies carried round);
-    ``spin``: the wheels' and rotors' spin, ``2 (w/2r)^2 (I_yy,w + N^2 I_yy,rot)``.
+    ``spin``: the wheels' and rotors' spin, ``2 (w/2r)^2 (I_yy,w + N^2 I_yy,rot + J_ref)``
+    (``J_ref``: the reflected inertia, ``motor.reflected_inertia``).
     """
 
     body: float
@@ -142,7 +144,7 @@ def yaw_inertia(bodies: RobotBodies, plant: PlantParams) -> YawInertia:
         wheels=2.0 * vertical(w, "wheel"),
         rotors=rotors,
         spin=2.0 * spin_ratio ** 2 * (float(w.inertia[1, 1])
-                                      + plant.N ** 2 * float(rt.inertia[1, 1])),
+                                      + plant.N ** 2 * float(rt.inertia[1, 1]) + plant.J_ref),
     )
 
 
@@ -326,6 +328,10 @@ def closed_loop(model: YawModel, gains: YawGains, ts: float) -> np.ndarray:
     return a
 
 
+#: ``[yaw] damping`` when the file gives a bandwidth alone.
+DEFAULT_DAMPING = 0.7
+
+
 def yaw_design(robot, model: YawModel | None = None, ts: float | None = None) -> YawDesign:
     """The yaw PI of ``robot``: designed from ``[yaw] bandwidth``/``damping`` when given,
     else the given ``kp``/``ki``; with its closed-loop poles and margins."""
@@ -339,7 +345,8 @@ def yaw_design(robot, model: YawModel | None = None, ts: float | None = None) ->
     return YawDesign(model=model, gains=gains, Ts=ts, poles=poles,
                      stable=bool(np.max(np.abs(poles)) < 1.0),
                      margins=loop_margins(model, gains, ts), bandwidth=bw,
-                     damping=zeta if bw is not None else None)
+                     damping=(DEFAULT_DAMPING if zeta is None else zeta) if bw is not None
+                     else None)
 
 
 def yaw_gains(robot, bodies: RobotBodies | None = None, plant: PlantParams | None = None,
@@ -355,7 +362,7 @@ def _gains(robot, model: YawModel | None, ts: float) -> YawGains:
     y = robot.yaw
     if getattr(y, "bandwidth", None) is None:
         return YawGains(kp=float(y.kp), ki=float(y.ki), source="given")
-    return design_pi(model, ts, y.bandwidth, 0.7 if y.damping is None else y.damping)
+    return design_pi(model, ts, y.bandwidth, DEFAULT_DAMPING if y.damping is None else y.damping)
 
 
 # --------------------------------------------------------------------------- response

@@ -3,7 +3,9 @@
 :func:`robot_mjcf` writes the robot as a MuJoCo multibody model: the composite body
 (mass, CoM, full inertia tensor of :func:`balbot_cli.robot.bodies.robot_bodies`), two wheels,
 two motor rotors geared to the wheels, the DC motors as actuators, the gearbox and rolling
-friction as joint damping, and the IMU as a site with an ``accelerometer`` and a ``gyro``.
+friction as joint damping, and the IMU as a site with an ``accelerometer`` and a ``gyro``
+(both, whatever ``[imu]`` has: the site is the physical sensor; ``balbot verify`` gives the
+controller only the readings of the sensors the robot has, 0 for a missing one).
 MuJoCo then computes, from these bodies alone, the mass matrix, the Coriolis/gravity
 forces and the sensor readings; the tests compare them with balbot's planar equations.
 This module returns strings and numbers; it writes nothing and imports ``mujoco`` only
@@ -252,7 +254,8 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
         lines += [
             f'      <body name="wheel_{side}" pos="{_v(a)}">',
             f'        <joint name="wheel_{side}" type="hinge" axis="0 1 0"'
-            f' damping="{_f(robot.friction.gearbox)}"/>',
+            f' damping="{_f(robot.friction.gearbox)}"'
+            + (f' armature="{_f(plant.J_ref)}"' if plant.J_ref else "") + "/>",
             f'        <inertial pos="{_v(mirror(wheel.com, side) - a)}" mass="{_f(wheel.mass)}"'
             f' fullinertia="{_full_inertia(mirror_i(wheel.inertia, side))}"/>',
             f'        <geom type="cylinder" size="{_f(r)} {_f(0.1 * r)}" zaxis="0 1 0"/>',
@@ -318,6 +321,11 @@ def robot_mjcf(robot: Robot, bodies: RobotBodies | None = None, plant: PlantPara
 #: Mass given to a rotor whose mass the file lumps into the body (``mass = 0``) [kg]:
 #: MuJoCo needs one on every moving body; 1e-9 kg changes its kinetic energy by ~1e-9.
 LUMPED_ROTOR_MASS = 1e-9
+#: Smallest spin inertia given to a rotor body [kg*m^2]: MuJoCo refuses a moving body of no
+#: inertia, and the rotor's gear equality diverges at a 1 ms step below ~1e-9 (the
+#: NXTway-GS, whose motor inertia is motor.reflected_inertia on the wheel joint's armature):
+#: 1e-8 adds 2 N^2 1e-8 to M11, 2e-5 of the NXTway-GS's (`balbot verify` only).
+LUMPED_ROTOR_INERTIA = 1e-8
 
 
 def _lumped_rotor(rotor):
@@ -330,7 +338,10 @@ def _lumped_rotor(rotor):
     inertia = np.array(rotor.inertia, dtype=float)
     if rotor.mass > 0 and np.all(np.isfinite(inertia)):
         return rotor
-    iyy = float(inertia[1, 1])
+    # a rotor of no spin inertia (the motor's inertia given as motor.reflected_inertia, the
+    # wheel joint's armature) still needs moments MuJoCo accepts: LUMPED_ROTOR_INERTIA
+    iyy = max(float(inertia[1, 1]), LUMPED_ROTOR_INERTIA)
+    inertia[1, 1] = iyy
     if not np.isfinite(inertia[0, 0]):
         inertia[0, 0] = 0.5 * iyy
     if not np.isfinite(inertia[2, 2]):
