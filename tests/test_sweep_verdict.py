@@ -314,3 +314,18 @@ def test_the_plot_draws_the_battery_limit():
     assert f"fragile, over the battery limit ({int(over.sum())})" in labels
     assert int(over.sum()) > 0
     assert any(lab.startswith("battery limit") for lab in labels)
+
+
+def test_a_gyro_only_robot_swept_equals_its_single_designs():
+    """The NXTway-GS preset (gyro only, continuous weights): every row of a small grid has
+    the level and floor values of the single-design path, whose tilt filter leaks with the
+    accelerometer input at zero (the sweep judged it as a two-sensor robot before)."""
+    params = load_params(ROOT / "params" / "nxtway_gs.toml")
+    assert params.robot.imu.sensors == "gyro"
+    res = run_sweep(params, Sweep({"r": (500.0, 2000.0, 8000.0), "fc": (0.04, 0.3)}))
+    c = res.columns
+    assert {"ready"} <= set(c["verdict"])
+    for i in range(len(c["verdict"])):
+        row = {**_row(c, i), "index": i}
+        if not _borderline(params, row):
+            _check_row(params, row)

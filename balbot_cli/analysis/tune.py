@@ -232,7 +232,8 @@ def tune_curves(base, result) -> TuneCurves:
                 big[:, size, size] = 1.0
                 x0 = np.zeros((s_idx.size, size + 1, 2))
                 x0[:, :size, 0] = tilt_start(basis.labels, TILT, A, wheel_radius=r_w,
-                                             imu_height=base.imu_height, gravity=base.gravity)
+                                             imu_height=base.imu_height, gravity=base.gravity,
+                                             sensors=base.sensors)
                 x0[:, size, 1] = 1.0  # unit wheel-angle set-point [rad]
                 c_out = np.zeros((s_idx.size, 3, size + 1))
                 c_out[:, 0, :size] = c_u[stable]

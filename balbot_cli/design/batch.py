@@ -4,6 +4,10 @@ Every function takes a leading batch axis ``N`` (one design is a batch of one) a
 Python loop over designs; the loops that remain run over iterations of an algorithm
 (doubling steps, bisection steps) or over the few distinct sample times / filters.
 
+* :func:`sampled_cost` -- Van Loan's exact sampled-data (ZOH) cost of continuous-time
+  weights, for a batch of weight matrices and sample times in one :func:`expm`.
+* :func:`remove_cross` -- a cross-weighted LQR problem turned into one without the cross
+  term (the DARE of :func:`dare` then applies unchanged).
 * :func:`dare` -- the stabilizing DARE solution by the structured doubling algorithm (SDA),
   checked in the tests against :func:`scipy.linalg.solve_discrete_are` and by its residual.
 * :func:`dlqr` -- gains, closed-loop poles and relative residuals.
@@ -31,9 +35,9 @@ import numpy as np
 
 from ..errors import DesignError
 
-__all__ = ["expm", "zoh", "dare", "BatchLQR", "dlqr", "lqr_from_dare", "loop_from_poles",
-           "BatchMargins", "margins", "loop_grid", "frequency_grid", "step_responses",
-           "output_responses", "case_outputs"]
+__all__ = ["expm", "zoh", "sampled_cost", "remove_cross", "dare", "BatchLQR", "dlqr",
+           "lqr_from_dare", "loop_from_poles", "BatchMargins", "margins", "loop_grid",
+           "frequency_grid", "step_responses", "output_responses", "case_outputs"]
 
 
 # --------------------------------------------------------------------------- ZOH
@@ -97,6 +101,92 @@ def zoh(A: np.ndarray, B: np.ndarray, Ts) -> tuple[np.ndarray, np.ndarray]:
     big[:, :n, n:] = B
     e = expm(big * ts[:, None, None])
     return e[:, :n, :n], e[:, :n, n:]
+
+
+def sampled_cost(A: np.ndarray, B: np.ndarray, W: np.ndarray, Ts) -> tuple[np.ndarray,
+                                                                            np.ndarray,
+                                                                            np.ndarray]:
+    """Exact ZOH model and sampled-data cost of continuous-time weights (Van Loan 1978).
+
+    For :math:`\\dot x = A x + B u` with :math:`u` held over a sample,
+    :math:`x(t_k + \\tau) = \\Phi(\\tau) x_k + \\Gamma(\\tau) u_k`, and the cost over one
+    sample of the continuous weight :math:`W = [[Q_c, N_c], [N_c^T, R_c]]` on
+    :math:`[x; u]` is
+
+    .. math::
+
+        \\int_0^{T_s} \\begin{bmatrix} x \\\\ u \\end{bmatrix}^T W
+        \\begin{bmatrix} x \\\\ u \\end{bmatrix} dt
+        = \\begin{bmatrix} x_k \\\\ u_k \\end{bmatrix}^T M
+        \\begin{bmatrix} x_k \\\\ u_k \\end{bmatrix}, \\qquad
+        M = \\int_0^{T_s} e^{F^T \\tau} W e^{F \\tau} d\\tau, \\quad
+        F = \\begin{bmatrix} A & B \\\\ 0 & 0 \\end{bmatrix} .
+
+    Van Loan: :math:`\\exp(\\begin{bmatrix} -F^T & W \\\\ 0 & F \\end{bmatrix} T_s)
+    = \\begin{bmatrix} E_{11} & E_{12} \\\\ 0 & E_{22} \\end{bmatrix}` with
+    :math:`E_{22} = e^{F T_s} = [[\\Phi, \\Gamma], [0, I]]` and :math:`M = E_{22}^T E_{12}`.
+    ``W`` enters linearly, so it is scaled to unit norm in the exponential (the block's norm
+    is then that of ``F``) and the result scaled back.
+
+    ``A`` (n, n), ``B`` (n, m) shared; ``W`` (N, n+m, n+m) symmetric and ``Ts`` (N,) (or
+    one of them shared: they broadcast).  Returns ``Phi`` (N, n, n), ``Gamma`` (N, n, m)
+    and ``M`` (N, n+m, n+m), symmetrized: ``M[:, :n, :n]`` is :math:`Q_d`,
+    ``M[:, :n, n:]`` :math:`N_d`, ``M[:, n:, n:]`` :math:`R_d`.  Checked in the tests
+    against numerical quadrature and the closed form of a scalar system.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float).reshape(A.shape[0], -1)
+    n, m = B.shape
+    k = n + m
+    W = np.asarray(W, float)
+    if W.ndim == 2:
+        W = W[None]
+    ts = np.atleast_1d(np.asarray(Ts, float))
+    N = max(W.shape[0], ts.size)
+    W = np.broadcast_to(W, (N, k, k))
+    ts = np.broadcast_to(ts, (N,))
+    scale = np.abs(W).sum(axis=-2).max(axis=-1)  # the 1-norm of each W
+    scale = np.where(scale > 0.0, scale, 1.0)
+    F = np.zeros((k, k))
+    F[:n, :n] = A
+    F[:n, n:] = B
+    big = np.zeros((N, 2 * k, 2 * k))
+    big[:, :k, :k] = -F.T
+    big[:, :k, k:] = W / scale[:, None, None]
+    big[:, k:, k:] = F
+    e = expm(big * ts[:, None, None])
+    e22, e12 = e[:, k:, k:], e[:, :k, k:]
+    M = np.swapaxes(e22, -1, -2) @ e12 * scale[:, None, None]
+    M = (M + np.swapaxes(M, -1, -2)) / 2.0
+    return e22[:, :n, :n], e22[:, :n, n:], M
+
+
+def remove_cross(A: np.ndarray, B: np.ndarray, Q: np.ndarray, N: np.ndarray,
+                 R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An LQR problem with the cross term :math:`2 x^T N u` as one without it.
+
+    With :math:`u = -R^{-1} N^T x + v`,
+    :math:`x^T Q x + 2 x^T N u + u^T R u = x^T \\tilde Q x + v^T R v` and
+    :math:`x[k+1] = \\tilde A x[k] + B v[k]`, where
+
+    .. math::
+
+        \\tilde A = A - B R^{-1} N^T, \\qquad \\tilde Q = Q - N R^{-1} N^T,
+
+    so the DARE of :math:`(\\tilde A, B, \\tilde Q, R)` (:func:`dare`) gives the optimal
+    gain :math:`K = \\tilde K + R^{-1} N^T`, :math:`\\tilde K` that problem's gain; the
+    closed loop :math:`\\tilde A - B \\tilde K = A - B K` is the same.  Batched: ``Q``
+    (N, n, n), ``N`` (N, n, m), ``R`` (N, m, m); ``A`` (n, n) and ``B`` (n, m) shared or
+    batched.  Returns ``(A_tilde, Q_tilde, K0)``, ``K0 = R^{-1} N^T`` (N, m, n).
+    """
+    Q = np.asarray(Q, float)
+    N = np.asarray(N, float)
+    R = np.asarray(R, float)
+    k0 = np.linalg.solve(R, np.swapaxes(N, -1, -2))
+    a_t = np.asarray(A, float) - np.asarray(B, float) @ k0
+    q_t = Q - N @ k0
+    q_t = (q_t + np.swapaxes(q_t, -1, -2)) / 2.0
+    return a_t, q_t, k0
 
 
 # --------------------------------------------------------------------------- DARE

@@ -67,7 +67,8 @@ def design_to_dict(design: Design) -> dict:
     ``z_im``, ``wn``, ``zeta``, ``tau``), ``margins`` (``gain_min``,
     ``gain_max``, ``phase_deg``, ``disk``: ``alpha``, ``gain_min``,
     ``gain_max``, ``phase_deg``), ``weights`` (``q``, ``qi``, ``r``),
-    ``dare_residual``, ``integral``, ``state_order``, ``control_law``.
+    ``dare_residual``, ``integral``, ``state_order``, ``control_law``; ``cost``
+    (``"continuous"``) only for a design of continuous-time weights.
 
     Infinite values (``inf`` is not valid JSON), e.g. an unbounded
     ``gain_max`` or no unit-gain crossing, are encoded as ``null``.
@@ -105,6 +106,9 @@ def design_to_dict(design: Design) -> dict:
         "integral": bool(design.integral),
         "state_order": list(STATE_ORDER),
         "control_law": _LAW_INTEGRAL if design.integral else _LAW_NOMINAL,
+        # what the weights weigh, only when not the default sum over samples (a discrete
+        # design's file is as before)
+        **({"cost": design.cost} if design.cost != "discrete" else {}),
     }
 
 
@@ -222,6 +226,9 @@ def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
         if key not in d:
             raise fail(f"incomplete design file (no design.{key})")
     ts, integral, w = d["Ts"], d["integral"], d["weights"]
+    cost = d.get("cost", "discrete")
+    if cost not in ("discrete", "continuous"):
+        raise refuse(f"design.cost = {_short(cost)} is not \"discrete\" or \"continuous\"")
     if isinstance(ts, bool) or not isinstance(ts, int | float) or not (
             math.isfinite(ts) and 0 < ts <= MAX_TS):
         raise refuse(f"design.Ts = {_short(ts)} is not a sample time 0 < Ts <= {MAX_TS:g} s")
@@ -246,7 +253,7 @@ def load_design_file(path: Path, params: ParamsFile) -> DesignResult:
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts),
-                                weights=weights, integral=integral)
+                                weights=weights, integral=integral, cost=cost)
     except DesignError as exc:
         raise refuse(f"its weights give no stabilizing design ({exc})") from None
     mismatch = _first_mismatch(d, design_to_dict(design), "design")

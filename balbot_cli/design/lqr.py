@@ -32,12 +32,68 @@ The feedforward gains solve
 \\begin{bmatrix} N_x \\\\ N_u \\end{bmatrix} = \\begin{bmatrix} 0 \\\\ 1 \\end{bmatrix}`
 (:func:`feedforward`).
 
+*Continuous-time weights* (``cost="continuous"``, ``[design] weights = "continuous"``)
+    The weights are read as those of the continuous cost
+
+    .. math::
+
+        J_c = \\int_0^\\infty x^T Q x + q_I \\hat z^2 + R u^2 \\, dt,
+        \\qquad \\hat z(t) = T_s x_I[k] \\ \\text{for}\\ t_k \\le t < t_{k+1},
+
+    where :math:`\\hat z` [rad s] is the firmware's integral of the position error
+    (:math:`T_s` times its sum :math:`x_I`, held between samples like :math:`u`), a
+    staircase approximation of :math:`z = \\int (\\gamma - r) dt`.  :math:`J_c` is
+    evaluated *exactly* on the sampled-data loop the firmware implements (continuous plant,
+    ZOH input, the summing integrator): over a sample, the plant's part is Van Loan's
+    sampled cost (:func:`sampled_cost`),
+    :math:`[x_k; u_k]^T [[Q_d, N_d], [N_d^T, R_d]] [x_k; u_k]`, and the integrator's
+    :math:`q_I T_s^2 x_I[k]^2 \\cdot T_s`.  The DLQR on the augmented model above with
+
+    .. math::
+
+        Q_e = \\begin{bmatrix} q_I T_s^3 & 0 \\\\ 0 & Q_d \\end{bmatrix}, \\qquad
+        N_e = \\begin{bmatrix} 0 \\\\ N_d \\end{bmatrix}, \\qquad R_e = R_d
+
+    (:func:`dlqr` with its cross term) is then the optimum of :math:`J_c` over the gains the
+    firmware can run, with no approximation; as :math:`T_s \\to 0`, :math:`\\hat z \\to z`
+    and :math:`[K_I / T_s, K]` tends to the continuous LQR gain of
+    :math:`\\dot z = \\gamma`, :math:`\\dot x = A x + B u` (the error is
+    :math:`O(T_s)`: the half-sample delay of the ZOH).  ``Ki`` stays the firmware's gain
+    per unit of the sum, [V/(rad sample)]; the continuous integral gain is
+    :math:`K_{I,c} = K_I / T_s` [V/(rad s)].  Without integral action it is exactly the
+    sampled-data optimum of :math:`\\int x^T Q x + R u^2 dt` (MATLAB's ``lqrd``).
+
+    Units: the discrete cost :math:`J = \\sum_k` is a pure number per sample, ``q`` in
+    1/rad^2 (1/(rad/s)^2 on the rates), ``qi`` in 1/(rad sample)^2, ``r`` in 1/V^2; the
+    continuous :math:`J_c` has the same integrand with :math:`\\hat z` in rad s, so ``qi``
+    is in 1/(rad s)^2 and :math:`J_c` in seconds (or every weight per second).  Only the
+    ratios matter: ``qi/r`` is V^2/(rad sample)^2 in the discrete convention and
+    V^2/(rad s)^2 in the continuous one.  For small :math:`T_s`, :math:`Q_d \\approx T_s Q`
+    and :math:`R_d \\approx T_s R`: the same numbers weigh the discrete cost
+    :math:`1/T_s` times more per second, and a discrete ``qi`` matches a continuous one
+    about :math:`q_{I,d} = q_{I,c} T_s^2`.
+
+    Why :math:`\\hat z` and not the exact :math:`z`: the firmware has no :math:`z`, only its
+    sum :math:`x_I`, and the DLQR must run on the dynamics the firmware implements
+    (:math:`\\Phi_e`, :math:`\\Gamma_e`).  Weighing the held :math:`T_s x_I` keeps every
+    term of :math:`J_c` the integral of a signal of that loop, so the mapping is exact; the
+    difference from :math:`z` is :math:`O(T_s)` and vanishes in the limit.
+
+    A published continuous design with both motor voltages as inputs,
+    :math:`\\dot x = A x + B_l u_l + B_r u_r` weighed with :math:`R = r I_2`, maps to
+    balbot's common-mode input :math:`u_a` (:math:`u_{l,r} = u_a \\mp u_\\delta`, the yaw PI
+    setting :math:`u_\\delta` apart): :math:`B = B_l + B_r` and
+    :math:`r (u_l^2 + u_r^2) = 2 r u_a^2 + 2 r u_\\delta^2`, so :math:`R = 2 r`; the
+    per-motor weight enters only through that factor 2.
+
 Stability margins (:func:`loop_margins`) are those of the discrete loop broken at
 the plant input, :math:`L(z) = K_e (zI - \\Phi_e)^{-1} \\Gamma_e` (nominal:
 :math:`K (zI - \\Phi)^{-1} \\Gamma`).
 
-Only numpy is used: the ZOH and the Riccati equation go through the batched solvers of
-:mod:`balbot_cli.design.batch` (a single design is a batch of one), the root finding through
+Only numpy is used: the ZOH, Van Loan's exponential and the Riccati equation go through the
+batched solvers of :mod:`balbot_cli.design.batch` (a single design is a batch of one; its
+:func:`~balbot_cli.design.batch.expm` is checked against :func:`scipy.linalg.expm`), the
+root finding through
 :func:`bracketed_root`; neither scipy nor python-control is imported.
 
 *Size.* Over 800 lines: the weights, the DLQR with integral action, the feedforward and
@@ -51,6 +107,7 @@ import cmath
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -63,19 +120,24 @@ from ..robot.weights import (
     _check_r,
     _finite_number,
 )
-from .batch import dare
+from .batch import dare, remove_cross
+from .batch import sampled_cost as sampled_cost_batch
 from .batch import zoh as zoh_batch
 from .discretize import Discrete, _as_real_matrix, _check_ts
 
-__all__ = ["STATE_ORDER", "Weights", "bryson_weights", "make_weights", "parse_q", "feedforward",
-           "LQRSolution", "dlqr", "augment", "PoleInfo", "pole_info", "Margins", "loop_margins",
-           "Design", "design_lqr"]
+__all__ = ["STATE_ORDER", "COSTS", "Weights", "bryson_weights", "make_weights", "parse_q",
+           "feedforward", "SampledCost", "sampled_cost", "LQRSolution", "dlqr", "augment",
+           "PoleInfo", "pole_info", "Margins", "loop_margins", "Design", "design_lqr"]
 
 #: Names of the state components, in order.
 STATE_ORDER: tuple[str, str, str, str] = ("gamma", "theta", "gamma_dot", "theta_dot")
 
 _LAW_INTEGRAL = "u = Nu*r - K*(x - Nx*r) - Ki*x_I; x_I[k+1] = x_I[k] + (y[k] - r[k]); y = gamma"
 _LAW_NOMINAL = "u = Nu*r - K*(x - Nx*r); y = gamma"
+
+#: What the weights weigh (``[design] weights``, ``--weights``): the sum over samples
+#: (balbot's default) or the integral over time, mapped exactly to the sampled-data cost.
+COSTS: tuple[str, str] = ("discrete", "continuous")
 
 
 # --------------------------------------------------------------------------- weights
@@ -96,6 +158,10 @@ class Weights:
         [1/(rad sample)^2]; ``None`` for a design without integral action.
     r : float
         Input weight :math:`R` [1/V^2], > 0.
+
+    With continuous-time weights (``design_lqr(..., cost="continuous")``) the same numbers
+    weigh the integral over time (module docstring): ``qi`` is then in 1/(rad s)^2, on the
+    integral :math:`T_s x_I` [rad s].
     """
 
     q: tuple[float, ...]
@@ -322,6 +388,102 @@ def augment(Phi: np.ndarray, Gamma: np.ndarray, H: np.ndarray) -> tuple[np.ndarr
     return phi_e, gamma_e
 
 
+class SampledCost(NamedTuple):
+    """Result of :func:`sampled_cost`: the exact ZOH model and the sampled-data weights.
+
+    Over one sample, :math:`\\int_{t_k}^{t_{k+1}} x^T Q_c x + 2 x^T N_c u + u^T R_c u \\, dt
+    = x_k^T Q x_k + 2 x_k^T N u_k + u_k^T R u_k`.
+
+    Attributes
+    ----------
+    Phi : ndarray, shape (n, n)
+    Gamma : ndarray, shape (n, m)
+        :math:`e^{A T_s}` and :math:`\\int_0^{T_s} e^{A \\tau} d\\tau\\, B`.
+    Q : ndarray, shape (n, n)
+    N : ndarray, shape (n, m)
+    R : ndarray, shape (m, m)
+        Weights of the sampled-data cost, in the units of the continuous weights times s.
+    """
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+    Q: np.ndarray
+    N: np.ndarray
+    R: np.ndarray
+
+
+def sampled_cost(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, Rc: np.ndarray | float,
+                 Ts: float, Nc: np.ndarray | None = None) -> SampledCost:
+    """The exact sampled-data cost of a continuous quadratic cost under ZOH (Van Loan 1978).
+
+    With :math:`u(t) = u_k` over :math:`[t_k, t_k + T_s)` and
+    :math:`\\dot x = A x + B u`,
+
+    .. math::
+
+        \\int_{t_k}^{t_k + T_s} x^T Q_c x + 2 x^T N_c u + u^T R_c u \\, dt
+        = \\begin{bmatrix} x_k \\\\ u_k \\end{bmatrix}^T
+        \\begin{bmatrix} Q & N \\\\ N^T & R \\end{bmatrix}
+        \\begin{bmatrix} x_k \\\\ u_k \\end{bmatrix},
+        \\qquad
+        \\begin{bmatrix} Q & N \\\\ N^T & R \\end{bmatrix}
+        = \\int_0^{T_s} e^{F^T \\tau} W e^{F \\tau} d\\tau,
+
+    :math:`F = [[A, B], [0, 0]]`, :math:`W = [[Q_c, N_c], [N_c^T, R_c]]`, from one matrix
+    exponential of :math:`[[-F^T, W], [0, F]] T_s` (C. Van Loan, "Computing integrals
+    involving the matrix exponential", IEEE Trans. Autom. Control 23(3), 1978; Franklin,
+    Powell & Workman, *Digital Control of Dynamic Systems*, 3rd ed., ch. 9), which also
+    gives :math:`e^{F T_s} = [[\\Phi, \\Gamma], [0, I]]`.  The exponential is
+    :func:`balbot_cli.design.batch.expm` (no scipy import; checked against
+    :func:`scipy.linalg.expm` in the tests).  The DLQR of ``(Phi, Gamma, Q, R, N)``
+    (:func:`dlqr` with ``N``) is MATLAB's ``lqrd``: the optimal sampled-data gain of the
+    continuous cost.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m) or (n,)
+    Qc : array_like, shape (n, n)
+        Symmetric; :math:`W` must be positive semidefinite.
+    Rc : array_like, shape (m, m), or float when m = 1
+    Ts : float
+        Sample period [s], > 0.
+    Nc : array_like, shape (n, m), optional
+        Continuous cross weight (default 0).
+
+    Returns
+    -------
+    SampledCost
+        ``Phi``, ``Gamma``, ``Q``, ``N``, ``R`` (``Q`` and ``R`` symmetric).
+
+    Raises
+    ------
+    InputError
+        Bad ``Ts`` or non-finite, mis-shaped matrices.
+    """
+    ts = _check_ts(Ts)
+    a = _as_real_matrix("A", A)
+    n = a.shape[0]
+    if a.shape != (n, n):
+        raise InputError(f"A: expected a square matrix (n, n), got shape {a.shape}")
+    b = _as_real_matrix("B", B, vector_as_column=True)
+    if b.shape[0] != n:
+        raise InputError(f"B: expected shape ({n}, m) to match A, got shape {b.shape}")
+    m = b.shape[1]
+    try:
+        qc = _matrix("Qc", Qc, (n, n))
+        rc = _matrix("Rc", Rc, (m, m))
+        nc = np.zeros((n, m)) if Nc is None else _matrix("Nc", Nc, (n, m))
+    except DesignError as exc:
+        raise InputError(str(exc)) from None
+    w = np.block([[qc, nc], [nc.T, rc]])
+    w = (w + w.T) / 2.0
+    phi, gamma, mm = sampled_cost_batch(a, b, w[None], [ts])
+    big = mm[0]
+    return SampledCost(Phi=phi[0], Gamma=gamma[0], Q=big[:n, :n].copy(), N=big[:n, n:].copy(),
+                       R=big[n:, n:].copy())
+
+
 # --------------------------------------------------------------------------- LQR
 
 
@@ -365,23 +527,30 @@ def _check_stabilizable(phi: np.ndarray, gamma: np.ndarray) -> None:
             )
 
 
-def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | float) -> LQRSolution:
-    """Discrete-time infinite-horizon LQR.
+def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | float,
+         N: np.ndarray | None = None) -> LQRSolution:
+    """Discrete-time infinite-horizon LQR, optionally with a cross term.
 
     Minimizes
 
     .. math::
 
-        J = \\sum_{k=0}^{\\infty} x^T[k] Q x[k] + u^T[k] R u[k]
+        J = \\sum_{k=0}^{\\infty} x^T[k] Q x[k] + 2 x^T[k] N u[k] + u^T[k] R u[k]
         \\quad \\text{s.t.} \\quad x[k+1] = \\Phi x[k] + \\Gamma u[k],
 
     through the stabilizing solution :math:`S` of the DARE
 
     .. math::
 
-        \\Phi^T S \\Phi - S - \\Phi^T S \\Gamma (R + \\Gamma^T S \\Gamma)^{-1}
-        \\Gamma^T S \\Phi + Q = 0, \\qquad
-        K = (R + \\Gamma^T S \\Gamma)^{-1} \\Gamma^T S \\Phi .
+        \\Phi^T S \\Phi - S - (\\Phi^T S \\Gamma + N) (R + \\Gamma^T S \\Gamma)^{-1}
+        (\\Gamma^T S \\Phi + N^T) + Q = 0, \\qquad
+        K = (R + \\Gamma^T S \\Gamma)^{-1} (\\Gamma^T S \\Phi + N^T) .
+
+    Without ``N`` (the default, ``N = 0``) the DARE is solved as it stands.  With ``N``, it
+    is solved as the equivalent problem without cross term
+    (:func:`balbot_cli.design.batch.remove_cross`): :math:`\\tilde\\Phi = \\Phi - \\Gamma
+    R^{-1} N^T`, :math:`\\tilde Q = Q - N R^{-1} N^T` (the same :math:`S`), and
+    :math:`K = \\tilde K + R^{-1} N^T`.
 
     Parameters
     ----------
@@ -391,6 +560,8 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
         Symmetric positive semidefinite.
     R : array_like, shape (m, m), or float when m = 1
         Symmetric positive definite.
+    N : array_like, shape (n, m) or (n,), optional
+        Cross weight; ``[[Q, N], [N^T, R]]`` must be positive semidefinite.
 
     Returns
     -------
@@ -402,7 +573,8 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     ------
     DesignError
         Non-finite or mis-shaped matrices; ``Q`` not symmetric PSD; ``R`` not
-        positive definite; ``(Phi, Gamma)`` not stabilizable (PBH test on the
+        positive definite; ``[[Q, N], [N^T, R]]`` not PSD;
+        ``(Phi, Gamma)`` not stabilizable (PBH test on the
         eigenvalues with :math:`|z| \\ge 1`); the Riccati solver fails or its
         solution is not stabilizing (e.g. an unobservable mode of
         :math:`(Q^{1/2}, \\Phi)` on the unit circle).
@@ -437,6 +609,8 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
         )
 
     _check_stabilizable(phi, gamma)
+    if N is not None:
+        return _dlqr_cross(phi, gamma, q, r, _matrix("N", N, (n, m)))
 
     # a batch of one through the sweep's structured-doubling solver (no scipy import)
     with np.errstate(all="ignore"):
@@ -461,6 +635,44 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
             "is a mode on the unit circle unweighted in Q?"
         )
     res = phi.T @ s @ phi - s - phi.T @ s @ gamma @ np.linalg.solve(gsg, gamma.T @ s @ phi) + q
+    residual = float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(s))))
+    return LQRSolution(K=k, S=s, poles=poles, residual=residual)
+
+
+def _dlqr_cross(phi: np.ndarray, gamma: np.ndarray, q: np.ndarray, r: np.ndarray,
+                nw: np.ndarray) -> LQRSolution:
+    """:func:`dlqr` with the cross weight ``nw`` (the inputs checked, but the joint weight)."""
+    joint = np.block([[q, nw], [nw.T, r]])
+    j_scale = max(1e-300, float(np.linalg.norm(joint)))
+    j_min = float(np.min(np.linalg.eigvalsh(joint)))
+    if j_min < -1e-10 * j_scale:
+        raise DesignError("[[Q, N], [N', R]]: must be positive semidefinite (smallest"
+                          f" eigenvalue {j_min:.6g} < 0)")
+    phi_t, q_t, k0 = (v[0] for v in remove_cross(phi, gamma, q[None], nw[None], r[None]))
+    with np.errstate(all="ignore"):
+        try:
+            s_b, converged = dare(phi_t, gamma, q_t[None], r[None], strict=False)
+        except np.linalg.LinAlgError as exc:
+            raise DesignError(
+                f"the discrete Riccati equation has no stabilizing solution ({exc})"
+            ) from None
+    s = s_b[0]
+    if not (converged[0] and np.all(np.isfinite(s))):
+        raise DesignError("the discrete Riccati equation has no stabilizing solution (the"
+                          " doubling iteration did not converge)")
+    s = (s + s.T) / 2.0
+    gsg = r + gamma.T @ s @ gamma
+    gain_t = np.linalg.solve(gsg, gamma.T @ s @ phi_t)
+    k = gain_t + k0
+    poles = np.linalg.eigvals(phi - gamma @ k)
+    rho = float(np.max(np.abs(poles)))
+    if not rho < 1.0:
+        raise DesignError(
+            f"the Riccati solution is not stabilizing (largest closed-loop |z| = {rho:.6g}); "
+            "is a mode on the unit circle unweighted in Q?"
+        )
+    cross = phi.T @ s @ gamma + nw
+    res = phi.T @ s @ phi - s - cross @ np.linalg.solve(gsg, cross.T) + q
     residual = float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(s))))
     return LQRSolution(K=k, S=s, poles=poles, residual=residual)
 
@@ -932,6 +1144,14 @@ class Design:
     Phi_e : ndarray, shape (5, 5) or None
     Gamma_e : ndarray, shape (5, 1) or None
         Augmented model (``None`` for the nominal design).
+    cost : str
+        What ``weights`` weigh (:data:`COSTS`): ``"discrete"``, the sum over samples, or
+        ``"continuous"``, the integral over time mapped exactly to the sampled-data cost
+        (module docstring).
+    sampled : SampledCost or None
+        The discrete problem solved for ``"continuous"``: ``Q`` on ``[x_I, x]`` (or ``x``),
+        ``N``, ``R`` and the model ``Phi_e``/``Gamma_e`` (or ``Phi``/``Gamma``) it
+        weighs; ``None`` for ``"discrete"`` (the weights themselves).
     """
 
     Ts: float
@@ -950,6 +1170,14 @@ class Design:
     dare_residual: float
     Phi_e: np.ndarray | None
     Gamma_e: np.ndarray | None
+    cost: str = "discrete"
+    sampled: SampledCost | None = None
+
+    @property
+    def Ki_continuous(self) -> float | None:  # noqa: N802 - the gain's name
+        """The integral gain per unit of the integral :math:`z = T_s x_I` [V/(rad s)]:
+        ``Ki / Ts`` (``None`` without integral action)."""
+        return None if self.Ki is None else self.Ki / self.Ts
 
 
 def _readonly(a: np.ndarray | None) -> np.ndarray | None:
@@ -961,7 +1189,8 @@ def _readonly(a: np.ndarray | None) -> np.ndarray | None:
 
 
 def design_lqr(
-    A: np.ndarray, B: np.ndarray, *, Ts: float, weights: Weights, integral: bool = True
+    A: np.ndarray, B: np.ndarray, *, Ts: float, weights: Weights, integral: bool = True,
+    cost: str = "discrete",
 ) -> Design:
     """Discretize the robot model and design the LQR balance and position controller.
 
@@ -977,6 +1206,12 @@ def design_lqr(
         ``weights.qi`` must be a number when ``integral`` is true.
     integral : bool
         Integral action on the position error (handout's robust tracking).
+    cost : {"discrete", "continuous"}
+        What the weights weigh: the sum over samples :math:`\\sum_k x^T Q x + q_I x_I^2 +
+        R u^2` (the default; unchanged to the last bit by the other choice's existence) or
+        the integral over time :math:`\\int x^T Q x + q_I \\hat z^2 + R u^2 dt`,
+        :math:`\\hat z = T_s x_I`, evaluated exactly on the sampled-data loop (module
+        docstring); ``Ki`` is per unit of the sum either way.
 
     Returns
     -------
@@ -985,10 +1220,13 @@ def design_lqr(
     Raises
     ------
     InputError
-        Mis-shaped or non-finite ``A``/``B``, bad ``Ts``.
+        Mis-shaped or non-finite ``A``/``B``, bad ``Ts``, ``cost`` not one of
+        :data:`COSTS`.
     DesignError
         Inconsistent weights, or the LQR problem has no stabilizing solution.
     """
+    if cost not in COSTS:
+        raise InputError(f"cost: expected one of {', '.join(COSTS)}, got {cost!r}")
     a = np.array(A, dtype=float) if not isinstance(A, np.ndarray) else A
     if np.shape(a) != (_N_STATES, _N_STATES):
         raise InputError(f"A: expected shape (4, 4), got shape {np.shape(a)}")
@@ -1016,19 +1254,28 @@ def design_lqr(
     q = weights.Q
     r = np.array([[float(weights.r)]])
 
+    sampled: SampledCost | None = None
+    if cost == "continuous":
+        sampled = _continuous_cost(a, b, phi, gamma, h, q, float(weights.r),
+                                   None if weights.qi is None else float(weights.qi), ts)
+
     if integral:
         phi_e, gamma_e = augment(phi, gamma, h)
-        q_e = np.zeros((_N_STATES + 1, _N_STATES + 1))
-        q_e[0, 0] = float(weights.qi)
-        q_e[1:, 1:] = q
-        sol = dlqr(phi_e, gamma_e, q_e, r)
+        if sampled is None:
+            q_e = np.zeros((_N_STATES + 1, _N_STATES + 1))
+            q_e[0, 0] = float(weights.qi)
+            q_e[1:, 1:] = q
+            sol = dlqr(phi_e, gamma_e, q_e, r)
+        else:
+            sol = dlqr(phi_e, gamma_e, sampled.Q, sampled.R, sampled.N)
         k_row = sol.K[0]
         ki: float | None = float(k_row[0])
         k = k_row[1:].copy()
         margins = loop_margins(phi_e, gamma_e, sol.K, d.Ts)
     else:
         phi_e = gamma_e = None
-        sol = dlqr(phi, gamma, q, r)
+        sol = (dlqr(phi, gamma, q, r) if sampled is None
+               else dlqr(phi, gamma, sampled.Q, sampled.R, sampled.N))
         ki = None
         k = sol.K[0].copy()
         margins = loop_margins(phi, gamma, sol.K, d.Ts)
@@ -1051,7 +1298,28 @@ def design_lqr(
         dare_residual=sol.residual,
         Phi_e=_readonly(phi_e),
         Gamma_e=_readonly(gamma_e),
+        cost=cost,
+        sampled=sampled,
     )
+
+
+def _continuous_cost(a: np.ndarray, b: np.ndarray, phi: np.ndarray, gamma: np.ndarray,
+                     h: np.ndarray, q: np.ndarray, r: float, qi: float | None,
+                     ts: float) -> SampledCost:
+    """The discrete problem equivalent to the continuous weights (module docstring): Van
+    Loan's ``Q_d``, ``N_d``, ``R_d`` of the plant and, with integral action (``qi`` a
+    number), ``q_I T_s^3`` on the firmware's held integral ``T_s x_I``, on the augmented
+    model (``Phi``/``Gamma`` from the design's own ZOH, so that the model the DLQR weighs
+    is the one every other stage uses, bit for bit)."""
+    vl = sampled_cost(a, b, q, r, ts)
+    if qi is None:
+        return SampledCost(Phi=phi, Gamma=gamma, Q=vl.Q, N=vl.N, R=vl.R)
+    phi_e, gamma_e = augment(phi, gamma, h)
+    q_e = np.zeros((_N_STATES + 1, _N_STATES + 1))
+    q_e[0, 0] = qi * ts ** 3  # int over the sample of qi (Ts x_I[k])^2 dt
+    q_e[1:, 1:] = vl.Q
+    n_e = np.vstack([np.zeros((1, 1)), vl.N])
+    return SampledCost(Phi=phi_e, Gamma=gamma_e, Q=q_e, N=n_e, R=vl.R)
 
 
 # --------------------------------------------------------------------------- output

@@ -16,6 +16,13 @@ load of the three.  From those, the ready-to-flash ``verdict`` of
 floors of ``[requirements]``, voltage against the lowest battery voltage) and the floors
 that failed (``failed``: :data:`FLOORS` names, ``;``-separated in the CSV).
 
+With ``[design] weights = "continuous"`` every grid point's weights are those of the
+continuous-time cost (:mod:`balbot_cli.design.lqr`: Van Loan's sampled-data cost, ``qi`` on
+the integral ``Ts x_I`` in rad s, so its unit is 1/(rad*s)^2 instead of the column's
+1/(rad*sample)^2); ``Ki`` stays the firmware's gain per unit of the sum.  The cost is
+linear in the weights: one Van Loan exponential per sample time and weight, none per
+design.
+
 The Pareto front is over (step settling time, peak voltage, -implemented phase margin),
 all minimized, among the **ready** designs only: a fragile or unstable design is never on
 it.
@@ -270,6 +277,7 @@ class SweepResult:
     requirements: dict[str, float] = field(default_factory=dict)
     battery_low: float = math.nan
     setpoint_speed: float = math.inf
+    weights: str = "discrete"
 
     @property
     def battery_limit(self) -> float:
@@ -290,7 +298,11 @@ class SweepBase:
     ``battery_low`` [V] (:func:`balbot_cli.design.readiness.lowest_battery`), ``total_mass`` [kg]
     and ``lever`` [kg m] (``m_b l + 2 m_rot z_rot``, for the ground force).  The CLI caches
     it (``cli_common.load_sweep_base_arg``), so a sweep of a cached file imports no schema.
-    ``warnings``: the file's plausibility messages, issued again on a cache hit."""
+    ``warnings``: the file's plausibility messages, issued again on a cache hit.
+    ``weights``: what the weights weigh (``[design] weights``: ``"discrete"`` or
+    ``"continuous"``, :mod:`balbot_cli.design.lqr`); ``sensors``: ``"both"``, ``"gyro"`` or
+    ``"accel"`` (the tilt filter of a one-sensor robot, :func:`~balbot_cli.estimate.filters.
+    with_sensors`); ``estimator_kind``: ``[estimator] kind``."""
 
     robot: str
     source: str
@@ -310,6 +322,9 @@ class SweepBase:
     total_mass: float
     lever: float
     warnings: tuple[str, ...] = ()
+    weights: str = "discrete"
+    sensors: str = "both"     # [imu]'s sensor set (robot.sensors.SENSOR_SETS)
+    estimator_kind: str = "complementary"
 
     def window_samples(self, ts: float) -> int:
         """The real derivative's ``N_w`` at ``ts`` (``paramfile.window_samples``)."""
@@ -324,6 +339,10 @@ class SweepBase:
         from ..estimate.filters import design_complementary, unstable_filter_message
 
         tilt = design_complementary(order=order, Ts=ts, fc=fc, Tc=None, method=self.method)
+        if self.sensors != "both":  # a one-sensor robot: the missing input reads 0
+            from ..estimate.filters import with_sensors
+
+            tilt = with_sensors(tilt, self.sensors)
         if not tilt.stable:
             raise ParameterError(
                 f"{self.source}: estimator.method: {unstable_filter_message(tilt, ts)}",
@@ -373,7 +392,9 @@ def sweep_base(params) -> SweepBase:
                      battery_low=float(lowest_battery(robot)),
                      total_mass=float(plant.m_b + 2.0 * plant.m_w + 2.0 * plant.m_rot),
                      lever=float(plant.mlz),
-                     warnings=tuple(plausibility(robot)))
+                     warnings=tuple(plausibility(robot)),
+                     weights=str(robot.design.weights), sensors=robot.imu.sensors,
+                     estimator_kind=str(robot.estimator.kind))
 
 
 # --------------------------------------------------------------------------- Pareto
@@ -576,18 +597,30 @@ def sweep_chunk(plan: SweepPlan, start: int, stop: int,
     if n_all == 0:
         return SweepChunk(start=int(start), columns=out)
     phis, gammas = lb.zoh(A, B, all_ts)  # one batched expm for every distinct Ts
+    continuous = base.weights == "continuous"
+    if continuous:  # Van Loan's cost of each weight alone, every Ts in one batched expm
+        unit_costs = _unit_costs(A, B, all_ts)
     for j_ts, ts in enumerate(all_ts):
         sel = np.flatnonzero(col["ts"] == ts)
         d = Discrete(Phi=phis[j_ts], Gamma=gammas[j_ts], Ts=float(ts))
         nx, nu = feedforward(d.Phi, d.Gamma, h)
         phi_e, gamma_e = augment(d.Phi, d.Gamma, h)
-        q_e = np.zeros((sel.size, 5, 5))
-        for i, k in enumerate(("qi", "q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot")):
-            q_e[:, i, i] = col[k][sel]
-        r = col["r"][sel][:, None, None]
-        with np.errstate(all="ignore"):
-            x, conv = lb.dare(phi_e, gamma_e, q_e, r, strict=False)
-            lq = lb.lqr_from_dare(phi_e, gamma_e, q_e, r, x)
+        if continuous:
+            q_e, n_e, r = _continuous_weights(col, sel, float(ts), unit_costs[j_ts])
+            with np.errstate(all="ignore"):
+                phi_t, q_t, k0 = lb.remove_cross(phi_e, gamma_e, q_e, n_e, r)
+                x, conv = lb.dare(phi_t, gamma_e, q_t, r, strict=False)
+                lq = lb.lqr_from_dare(phi_t, gamma_e, q_t, r, x)
+            lq = lb.BatchLQR(K=lq.K + k0, S=lq.S, poles=lq.poles, residual=lq.residual)
+        else:
+            q_e = np.zeros((sel.size, 5, 5))
+            for i, k in enumerate(("qi", "q_gamma", "q_theta", "q_gamma_dot",
+                                   "q_theta_dot")):
+                q_e[:, i, i] = col[k][sel]
+            r = col["r"][sel][:, None, None]
+            with np.errstate(all="ignore"):
+                x, conv = lb.dare(phi_e, gamma_e, q_e, r, strict=False)
+                lq = lb.lqr_from_dare(phi_e, gamma_e, q_e, r, x)
         rho = np.max(np.abs(lq.poles), axis=1)
         good = conv & (rho < 1.0) & np.all(np.isfinite(lq.K[:, 0, :]), axis=1)
         ke = lq.K[:, 0, :]
@@ -652,6 +685,45 @@ def sweep_chunk(plan: SweepPlan, start: int, stop: int,
             if progress is not None:
                 progress(min(done, n_all))
     return SweepChunk(start=int(start), columns=out, warnings=tuple(caught))
+
+
+#: The weights of a continuous-time cost in the order of :func:`_unit_costs`: the four of
+#: Q on x, then R on u.
+_CONTINUOUS_KEYS = ("q_gamma", "q_theta", "q_gamma_dot", "q_theta_dot", "r")
+
+
+def _unit_costs(A: np.ndarray, B: np.ndarray, all_ts: np.ndarray) -> np.ndarray:
+    """Van Loan's sampled-data cost matrix (5 x 5 on ``[x, u]``) of each weight of
+    :data:`_CONTINUOUS_KEYS` alone (a unit on that diagonal entry), at every Ts: (T, 5, 5, 5).
+    The cost is linear in the weights, so a design's is the weighted sum of these
+    (:func:`_continuous_weights`): one exponential per Ts and weight, none per design."""
+    from . import batch as lb
+
+    n_w = len(_CONTINUOUS_KEYS)
+    units = np.zeros((n_w, n_w, n_w))
+    units[np.arange(n_w), np.arange(n_w), np.arange(n_w)] = 1.0
+    ts = np.repeat(np.asarray(all_ts, float), n_w)
+    _, _, m = lb.sampled_cost(A, B, np.tile(units, (len(all_ts), 1, 1)), ts)
+    return m.reshape(len(all_ts), n_w, n_w, n_w)
+
+
+def _continuous_weights(col: dict[str, np.ndarray], sel: np.ndarray, ts: float,
+                        unit_costs: np.ndarray):
+    """``(Q_e, N_e, R_e)`` (m, 5, 5), (m, 5, 1), (m, 1, 1) of the designs ``sel`` at ``ts``
+    with continuous-time weights: the problem :func:`balbot_cli.design.lqr.design_lqr` solves
+    for ``cost="continuous"`` (Van Loan's ``Q_d``, ``N_d``, ``R_d`` on ``[x, u]``, and
+    ``qi Ts^3`` on the firmware's sum ``x_I``).  Elementwise sums over the unit costs, so a
+    design's numbers do not depend on the other rows of its chunk."""
+    m = np.zeros((sel.size, 5, 5))
+    for i, k in enumerate(_CONTINUOUS_KEYS):
+        m += col[k][sel][:, None, None] * unit_costs[i][None]
+    m = (m + np.swapaxes(m, -1, -2)) / 2.0
+    q_e = np.zeros((sel.size, 5, 5))
+    q_e[:, 0, 0] = col["qi"][sel] * ts ** 3
+    q_e[:, 1:, 1:] = m[:, :4, :4]
+    n_e = np.zeros((sel.size, 5, 1))
+    n_e[:, 1:, :] = m[:, :4, 4:]
+    return q_e, n_e, m[:, 4:, 4:].copy()
 
 
 #: Rows of a padded product (:func:`_rows_at`): a multiple of every BLAS micro-kernel's
@@ -754,7 +826,7 @@ def combine_sweep(plan: SweepPlan, chunks: list[SweepChunk]) -> SweepResult:
                        robot=base.robot, params_sha256=base.params_sha256,
                        warnings=tuple(dict.fromkeys(caught)), latency=plan.latency,
                        requirements=dict(base.requirements), battery_low=base.battery_low,
-                       setpoint_speed=base.setpoint_speed)
+                       setpoint_speed=base.setpoint_speed, weights=base.weights)
 
 
 #: Designs per chunk at most, by default, when a mapper spreads a sweep (a chunk's arrays
@@ -929,7 +1001,8 @@ def _scenario_metrics(out, idx, basis, kl, ff, gamma_plant, ts: float, base: Swe
     whole = sum(1 for s in labels if s.startswith("u[k-"))
     lag = 1 + whole  # u[k-1-d] is held before t_k
     xi_tilt = tilt_start(labels, TILT, base.A, wheel_radius=base.wheel_radius,
-                         imu_height=base.imu_height, gravity=base.gravity)
+                         imu_height=base.imu_height, gravity=base.gravity,
+                         sensors=base.sensors)
     r_w = base.wheel_radius
     samples, first, n_full, inc, rest, k_dist = _scenario_plan(
         float(ts), float(base.setpoint_speed), float(r_w))

@@ -45,6 +45,10 @@ def render_design(design: Design, *, theta_trim: float = 0.0,
          "Q (full)          = " + "; ".join(", ".join(_num(v) for v in row) for row in wt.Q)),
         f"qi                = {_num(wt.qi) if design.integral else 'n/a'}",
         f"R                 = {_num(wt.r)}",
+        *([f"weights           = continuous-time cost (Van Loan), Ki = "
+           f"{_num(design.Ki_continuous, '+.6e')} V/(rad*s)" if design.integral else
+           "weights           = continuous-time cost (Van Loan)"]
+          if design.cost == "continuous" else []),
         "",
         heading("Gains"),
     ]
