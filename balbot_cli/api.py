@@ -59,7 +59,7 @@ import numpy as np
 
 from .design.loop import ImplementedLoop, Verdict
 from .design.stages import DesignOptions, DesignResult, build_design, build_loop, build_verdict
-from .errors import OptionError
+from .errors import OptionError, ParameterError
 from .estimate.stage import FilterOptions, FilterResult, build_filter
 from .robot.model import ModelResult, build_model
 from .robot.params import ParamsFile, load_params
@@ -436,7 +436,8 @@ def filter_design(robot: ParamsFile | str | os.PathLike, *, order: int | None = 
 
 def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | None = None,
            qi: float | None = None, ts: float | None = None, integral: bool = True,
-           estimator: Any = None, latency: float | None = None) -> Design:
+           estimator: Any = None, latency: float | None = None, ideal: bool = False,
+           weights: str | None = None) -> Design:
     """Discrete LQR with integral action, its estimator and its verdict (``balbot design``).
 
     Exact ZOH of the plant at ``Ts``, then DLQR on the augmented model
@@ -480,6 +481,16 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
         Time from the sampling instant to the new duty taking effect [s] (``--latency``);
         default the ``[timing]`` table's (0 without it).  The loop, its verdict and the
         exports use it.
+    weights : {"discrete", "continuous"}, optional
+        What ``q``, ``qi``, ``r`` weigh (``--weights``): the sum over samples, or the
+        integral over time mapped exactly to the sampled-data cost (Van Loan; README,
+        "Continuous-time weights"); default ``[design] weights``.
+    ideal : bool
+        ``balbot design --ideal``: no estimator (no ``[imu]`` needed): ``loop`` is ideal
+        state feedback with the latency (:func:`balbot_cli.design.loop.ideal_loop`),
+        ``verdict`` its stability and margins (``verdict.estimator`` and
+        ``verdict.readiness`` ``None``; without a latency the LQR margins), ``filter``
+        ``None``.  Refused with ``estimator``.
 
     Returns
     -------
@@ -503,12 +514,39 @@ def design(robot: ParamsFile | str | os.PathLike, *, q: Any = None, r: float | N
     params = _params(robot)
     if not isinstance(integral, bool):
         raise OptionError("integral", f"expected True or False, got {integral!r}")
+    if not isinstance(ideal, bool):
+        raise OptionError("ideal", f"expected True or False, got {ideal!r}")
+    if ideal and estimator is not None:
+        raise OptionError("ideal", "has no estimator: estimator does not apply")
     fopts = _filter_options(estimator)
+    if not ideal and params.robot.imu_ is None:
+        raise ParameterError(f"{params.source}: imu: missing: the loop as implemented runs the"
+                             " tilt estimator on the [imu] table (an accelerometer, a gyroscope"
+                             " or both); design(..., ideal=True) gives the verdict of ideal"
+                             " state feedback without it", key="imu", source=params.source)
     result = build_design(params, DesignOptions(q=_q_text(q), qi=qi, r=r,
                                                 ts=_quantity("--ts", ts, "time"),
-                                                integral=integral))
+                                                integral=integral, weights=weights))
+    if ideal:
+        return ideal_design(result, _quantity("--latency", latency, "time"))
     return _assemble(result, _filter(params, fopts, ts=result.design.Ts),
                      _quantity("--latency", latency, "time"))
+
+
+def ideal_design(result: DesignResult, latency: float | None = None) -> Design:
+    """``design(..., ideal=True)`` (``balbot design --ideal``) of a design result: ideal
+    state feedback with the latency (``latency``, default the robot's ``[timing]``), no
+    estimator; ``filter`` ``None``, ``loop`` :func:`balbot_cli.design.loop.ideal_loop`,
+    ``verdict`` :func:`balbot_cli.design.loop.ideal_verdict`."""
+    from .design.loop import ideal_loop, ideal_verdict
+    from .design.stages import loop_latency
+
+    plant = result.model if isinstance(result.model, Plant) else _upgrade(Plant, result.model)
+    base = DesignResult(model=plant, design=result.design)
+    lat = loop_latency(base, latency)
+    loop = ideal_loop(result.design, A=plant.linear.A, B=plant.linear.B, latency=lat)
+    return Design(model=plant, design=result.design, filter=None,
+                  loop=_upgrade(Loop, loop), verdict=ideal_verdict(loop))
 
 
 def load_design(robot: ParamsFile | str | os.PathLike, path: str | os.PathLike, *,

@@ -35,7 +35,9 @@ The floors (defaults in :class:`balbot_cli.robot.params.Requirements`, README "R
     position within max(5 mm, 2 %) together, a different question).
 
 The tilt recovery starts as the simulator starts it: released at rest at 5 deg, the
-estimator reset to the first accelerometer reading (:func:`tilt_start`).
+estimator reset to the first accelerometer reading (:func:`tilt_start`); without an
+accelerometer (a gyro-only robot) reset to the tilt set-point, the only tilt it knows (it
+learns the 5 deg only from what the gyro sees afterwards).
 
 The scenarios are linear: within the headroom the voltage does not saturate and at the
 scenarios' small angles the nonlinear robot follows the linear one (``simulate`` runs the
@@ -163,18 +165,23 @@ def loop_inputs(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, labels, ff,
 
 
 def tilt_start(labels, theta0: float, A: np.ndarray, *, wheel_radius: float,
-               imu_height: float, gravity: float) -> np.ndarray:
+               imu_height: float, gravity: float, sensors: str = "both") -> np.ndarray:
     """The loop state of the tilt recovery at its first sample, as the simulator starts it:
     at rest at ``theta0``, just released (no voltage yet), the estimator reset to the first
     accelerometer tilt ``theta_a = theta0 - (r gamma'' + z theta'')/g`` (the falling
     robot's specific force, :func:`balbot_cli.robot.sensors.accel_tilt_linear`), its history on
-    it, ``gamma_hat = gamma - theta + theta_hat``; integrator and filter states 0."""
+    it, ``gamma_hat = gamma - theta + theta_hat``; integrator and filter states 0.  Without
+    an accelerometer (``sensors == "gyro"``) the estimator starts at the tilt set-point,
+    ``theta_a = 0`` here (the firmware assumes the robot upright at rest at start-up)."""
     from ..robot.sensors import accel_tilt_linear
 
     x0 = np.array([0.0, float(theta0), 0.0, 0.0])
     acc = np.asarray(A, float)[2:] @ x0
-    theta_a = accel_tilt_linear(theta0, acc[0], acc[1], r=wheel_radius, imu_z=imu_height,
-                                g=gravity)
+    if sensors == "gyro":
+        theta_a = 0.0
+    else:
+        theta_a = accel_tilt_linear(theta0, acc[0], acc[1], r=wheel_radius, imu_z=imu_height,
+                                    g=gravity)
     xi = np.zeros(len(labels))
     xi[:4] = x0
     for j, name in enumerate(labels):
@@ -207,7 +214,7 @@ def scenario_figures(loop, ff: float, *, A: np.ndarray, B: np.ndarray, gamma_pla
     prev[:, 1:] = dist[:, :-1]
     xi = np.zeros((3, size))
     xi[0] = tilt_start(labels, TILT, A, wheel_radius=r_w, imu_height=imu_height,
-                       gravity=plant.g)
+                       gravity=plant.g, sensors=getattr(loop, "sensors", "both"))
     states = np.empty((n, 3, size))
     u = np.empty((n, 3))
     for k in range(n):

@@ -47,6 +47,30 @@ All polynomials are in descending powers of :math:`z`, numerator and denominator
 of equal length ``n + 1``, ``den[0] == 1``; read as coefficients of
 :math:`z^0, z^{-1}, \\dots, z^{-n}` they are the direct-form coefficients.
 
+One sensor missing
+------------------
+A robot may have the gyroscope only or the accelerometer only
+(:attr:`ComplementaryFilter.sensors`, from ``[imu]``).  The filter is then the complementary
+pair with the missing input set to zero, nothing else changes:
+
+- **gyro only** (no accelerometer, e.g. the LEGO NXTway-GS): the accelerometer tilt is the
+  constant :attr:`EstimatorConfig.tilt_rest` (the controller's tilt set-point, the trim; 0 in
+  the linear model), so :math:`\\hat\\vartheta = [1 - H(z)]\\hat\\vartheta_g` (plus that
+  constant), the high-passed gyro integral.  For order 1 this is the leaky integrator
+  :math:`T_c s/(T_c s + 1) \\cdot \\dot\\vartheta / s = \\dot\\vartheta/(s + \\omega_c)`,
+  :math:`\\omega_c = 1/T_c`: the crossover becomes the leak frequency.  A constant gyro bias
+  ``b`` leaves the bounded error ``bias_error.value * b`` (``b / omega_c`` for order 1),
+  it does not drift; the price is that a constant tilt is not seen (it leaks away with the
+  time constant :math:`T_c`) and the estimate of the true tilt is only right relative to
+  the upright start (the firmware calibrates the gyro's offset at rest before arming).
+- **accelerometer only**: the gyro rate is 0, so :math:`\\hat\\vartheta = H(z)
+  \\hat\\vartheta_a`, the low-passed accelerometer tilt (every acceleration of the IMU
+  in it, lagged by the low-pass).
+
+In both cases :math:`\\dot{\\hat\\vartheta}` is the real derivative of :math:`\\hat\\vartheta`
+(the velocity filter, as :math:`\\dot{\\hat\\gamma}` and as with both sensors), and the
+readings of the missing sensor are never read.
+
 ``scipy`` is not used; the module imports only ``numpy`` and the standard library.
 
 *Size.* Over 800 lines: the complementary filters (three orders, four discretizations), the
@@ -69,7 +93,7 @@ from ..errors import InputError, OptionError
 __all__ = ["Method", "METHODS", "DEFAULT_METHOD", "ContinuousPair", "continuous_pair",
            "SteadyStateError", "ComplementaryFilter", "design_complementary", "VelocityFilter",
            "velocity_filter", "EstimatorConfig", "Measurements", "StateEstimate", "Estimator",
-           "YawPI", "YawController", "WheelVoltages", "split_voltages"]
+           "YawPI", "YawController", "WheelVoltages", "split_voltages", "with_sensors"]
 
 Method = Literal["backward-euler", "tustin", "zoh", "forward-euler"]
 #: Accepted discretization methods, in the order they are listed to the user.
@@ -238,6 +262,11 @@ class ComplementaryFilter:
         The factor :math:`1 - z^{-1}` is cancelled analytically, not by deflation.
     pole : float
         The ``n``-fold real pole ``p`` of both filters.
+    sensors : str
+        The inputs the filter fuses (:data:`balbot_cli.robot.sensors.SENSOR_SETS`):
+        ``"both"``, ``"gyro"`` (no accelerometer: the accelerometer input is 0) or
+        ``"accel"`` (no gyroscope: the gyro input is 0); see the module docstring, "One
+        sensor missing", and :func:`with_sensors`.
     """
 
     order: int
@@ -256,6 +285,21 @@ class ComplementaryFilter:
     warnings: tuple[str, ...]
     hp_incr_num: tuple[float, ...]
     pole: float
+    sensors: str = "both"
+
+
+def with_sensors(tilt: ComplementaryFilter, sensors: str) -> ComplementaryFilter:
+    """``tilt`` fusing the inputs of ``sensors`` (``"both"``, ``"gyro"``, ``"accel"``): the
+    same coefficients, the missing sensor's input set to zero where it runs
+    (:class:`Estimator`, :func:`balbot_cli.design.loop.implemented_loop`)."""
+    from ..robot.sensors import check_sensors
+
+    check_sensors(sensors)
+    if tilt.sensors == sensors:
+        return tilt
+    import dataclasses
+
+    return dataclasses.replace(tilt, sensors=sensors)
 
 
 @dataclass(frozen=True)
@@ -590,6 +634,10 @@ class EstimatorConfig:
     mounting : 3x3 tuple
         ``R_sb``, rows the sensor axes in body coordinates (a signed permutation that is a
         rotation); default: the sensor is aligned with {b}.
+    tilt_rest : float
+        The tilt [rad] a missing accelerometer is taken to read (``filter.sensors ==
+        "gyro"``): the controller's tilt set-point, the trim (0 for a centred robot); the
+        gyro-only estimate leaks toward it.  Not used with an accelerometer.
     """
 
     Ts: float
@@ -601,6 +649,20 @@ class EstimatorConfig:
     wheel_distance: float
     mounting: tuple[tuple[float, float, float], ...] = (
         (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    tilt_rest: float = 0.0
+
+    @property
+    def sensors(self) -> str:
+        """The sensors the estimator reads: ``filter.sensors``."""
+        return self.filter.sensors
+
+    @property
+    def has_accel(self) -> bool:
+        return self.filter.sensors != "gyro"
+
+    @property
+    def has_gyro(self) -> bool:
+        return self.filter.sensors != "accel"
 
     def __post_init__(self) -> None:
         ts = _finite_positive(self.Ts, "Ts")
@@ -621,6 +683,8 @@ class EstimatorConfig:
                 or round(float(np.linalg.det(m))) != 1:
             raise InputError(f"mounting: expected a signed axis permutation that is a rotation,"
                              f" got {self.mounting!r}")
+        if not math.isfinite(float(self.tilt_rest)):
+            raise InputError(f"tilt_rest: expected a finite tilt in rad, got {self.tilt_rest!r}")
 
     def body_axes(self) -> tuple[tuple[int, float], tuple[int, float], tuple[int, float]]:
         """For body x, y, z: ``(sensor axis index, sign)`` with ``v_b[j] = sign v_s[index]``."""
@@ -654,7 +718,8 @@ class Measurements:
         pitching forward: ``gyro[1] > 0``).
 
     The estimator maps both to body axes with the mounting ``R_sb`` of
-    :class:`EstimatorConfig` (``v_b = R_sb^T v_s``).
+    :class:`EstimatorConfig` (``v_b = R_sb^T v_s``).  The readings of a sensor the robot
+    does not have (``EstimatorConfig.sensors``) are not read (they may be anything, NaN).
     """
 
     enc_left: int
@@ -683,7 +748,8 @@ class StateEstimate:
     theta_l, theta_r : float
         Wheel angles :math:`\\Delta\\vartheta_{rot}/N + \\hat\\vartheta`.
     theta_acc : float
-        Raw accelerometer tilt :math:`\\text{atan2}(-f_x, f_z)` (body axes).
+        Raw accelerometer tilt :math:`\\text{atan2}(-f_x, f_z)` (body axes); without an
+        accelerometer the constant ``EstimatorConfig.tilt_rest`` that stands for it.
     theta_gyro : float
         Diagnostic: the high-passed gyro estimate :math:`[1 - H(z)]\\hat\\vartheta_g`
         (bounded under a gyro bias).  The raw gyro integral is deliberately not
@@ -764,6 +830,14 @@ class Estimator:
     filled with the first sample, so both rates start at 0 and are exact
     differences from sample ``N_w`` on.
 
+    One sensor missing (``config.sensors``, module docstring): without an accelerometer
+    :math:`\\hat\\vartheta_a` is the constant ``config.tilt_rest`` (:meth:`accel_tilt`), so
+    :math:`v = T_s\\omega_y` after the first sample and :math:`\\hat\\vartheta =
+    \\text{tilt\\_rest} + D(z) T_s \\omega_y`, the gyro integral high-passed (leaking
+    toward ``tilt_rest``); without a gyroscope :math:`\\omega_y = 0`, so
+    :math:`\\hat\\vartheta = H(z)\\hat\\vartheta_a`.  The missing sensor's readings are not
+    read.
+
     State (public, the C struct): ``theta_acc_prev``, ``s_tilt`` and ``s_diag``
     (``n`` floats each), ``gamma_hist``, ``theta_hist`` (``N_w`` floats each),
     ``hist_index``, ``started``.
@@ -785,6 +859,9 @@ class Estimator:
         self._r_over_w = float(config.wheel_radius) / float(config.wheel_distance)
         (self._ix, self._sx), _, (self._iz, self._sz) = config.body_axes()
         self._igy, self._sgy = config.body_axes()[1]
+        self._accel = config.has_accel
+        self._gyro = config.has_gyro
+        self._rest = float(config.tilt_rest)
         self.theta_acc_prev = 0.0
         self.s_tilt: list[float] = [0.0] * self._n
         self.s_diag: list[float] = [0.0] * self._n
@@ -807,7 +884,10 @@ class Estimator:
         self.started = False
 
     def accel_tilt(self, meas: Measurements) -> float:
-        """The accelerometer tilt ``atan2(-f_x, f_z)`` of body-axis specific force [rad]."""
+        """The accelerometer tilt ``atan2(-f_x, f_z)`` of body-axis specific force [rad];
+        without an accelerometer ``config.tilt_rest`` (the readings are not read)."""
+        if not self._accel:
+            return self._rest
         fx = self._sx * float(meas.acc[self._ix])
         fz = self._sz * float(meas.acc[self._iz])
         return math.atan2(-fx, fz)
@@ -815,7 +895,8 @@ class Estimator:
     def step(self, meas: Measurements) -> StateEstimate:
         """Process one sample and return the state estimate."""
         theta_a = self.accel_tilt(meas)
-        gyro_incr = self._Ts * (self._sgy * float(meas.gyro[self._igy]))  # rad per sample
+        # rad per sample; 0 without a gyroscope (its readings are not read)
+        gyro_incr = self._Ts * (self._sgy * float(meas.gyro[self._igy])) if self._gyro else 0.0
         v = gyro_incr - (theta_a - self.theta_acc_prev)
         self.theta_acc_prev = theta_a
         theta = theta_a + _df2t_step(self._d, self._a, self.s_tilt, v)

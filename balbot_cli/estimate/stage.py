@@ -1,6 +1,13 @@
 """The estimator stage: the tilt filter options (order, crossover, discretization) in, the
 complementary tilt filter and the velocity filter at the design's sample time out
 (:class:`FilterResult`), with the properties a discretization loses issued as warnings.
+
+The filter fuses the sensors ``[imu]`` has (:attr:`balbot_cli.robot.params.Imu.sensors`):
+a gyro-only or accelerometer-only robot gets the complementary filter with the missing
+sensor's input set to zero (``tilt.sensors``; :mod:`balbot_cli.estimate.filters`, "One
+sensor missing"), which every user of the filter (the loop as implemented, the controller,
+the simulator, the C export) then runs.  Without ``[imu]`` the filter is the pair of both
+(a command that runs it names the missing table).
 """
 
 from __future__ import annotations
@@ -43,7 +50,12 @@ def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
     :class:`~balbot_cli.warnings.BalbotWarning`.  With ``for_controller`` (every use
     except the analysis of `balbot filter`) an unstable filter is refused.
     """
-    from .filters import design_complementary, unstable_filter_message, velocity_filter
+    from .filters import (
+        design_complementary,
+        unstable_filter_message,
+        velocity_filter,
+        with_sensors,
+    )
 
     e = params.robot.estimator
     ts_from_option = ts is not None and ts != params.robot.design.ts
@@ -71,4 +83,7 @@ def build_filter(params: ParamsFile, opts: FilterOptions = FilterOptions(), *,
         raise ParameterError(f"{where}: {msg}", key="estimator.method", source=params.source)
     for message in tilt.warnings:
         warnings.warn(message, BalbotWarning, stacklevel=2)
+    imu = params.robot.imu_
+    if imu is not None:
+        tilt = with_sensors(tilt, imu.sensors)
     return FilterResult(tilt=tilt, velocity=velocity_filter(e.window_samples(ts), ts))

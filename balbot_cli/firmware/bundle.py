@@ -118,6 +118,10 @@ class ExportBundle:
     theta_trim : float
         The tilt set-point [rad]: the trim tilt of a robot whose centre of mass is off the
         body z axis (:mod:`balbot_cli.robot.plant`); 0 for a centred robot.
+    sensors : str
+        ``"both"``, ``"gyro"`` (no accelerometer) or ``"accel"`` (no gyroscope): the sensors
+        the controller reads (:mod:`balbot_cli.estimate.filters`, "One sensor missing"); the
+        C never reads a missing one (``BALBOT_NO_ACCEL``, ``BALBOT_NO_GYRO``).
     """
 
     tool_version: str
@@ -164,6 +168,7 @@ class ExportBundle:
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
     design_sha256: str = ""
     theta_trim: float = 0.0
+    sensors: str = "both"
     #: the parameter file's robot (the IMU chip and the battery sense of the sketch's
     #: files); covered by ``params_sha256``, so not by the design hash
     robot: Robot | None = field(default=None, compare=False, repr=False)
@@ -205,6 +210,8 @@ def design_hash(bundle: ExportBundle) -> str:
     d.pop("robot", None)
     if d.get("theta_trim") == 0.0:  # a centred robot hashes as before the trim existed
         d.pop("theta_trim")
+    if d.get("sensors") == "both":  # so does a robot with both sensors
+        d.pop("sensors")
     text = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -310,6 +317,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         filter_warnings=tuple(f.warnings),
         firmware=firmware_config(design_result, cfg),
         theta_trim=float(cfg.theta_trim) + 0.0,
+        sensors=str(est.sensors),
         robot=robot,
     )
     _check_finite(bundle)

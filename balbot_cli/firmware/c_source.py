@@ -27,8 +27,11 @@ right above the line that follows it in the output.  Templates hold the ``balbot
 ``BALBOT_`` names and ``--prefix`` renames them in the rendered text (:func:`apply_prefix`);
 only ``library.properties``, which carries the robot name unrenamed, takes ``${prefix}``.
 
-*Size.* About 660 lines, all Python: the number formatting, the banner's variable
-parts, the ``#define`` tables, the template loader and the prefix renaming.  The fixed C
+*Size.* Over 800 lines: all Python, the number formatting, the banner's variable
+parts, the ``#define`` tables (less the macros of a sensor the robot does not have: a
+gyro-only or accelerometer-only robot's header leaves them out, so no C that reads that
+sensor compiles), the template loader and the prefix renaming; they are the one place the
+robot's numbers become C text.  The fixed C
 (about 870 lines) is in ``templates/``: ``balbot_gains.h``, ``controller_banner.inc``,
 ``balbot_controller.h`` and ``balbot_controller.c``.
 """
@@ -290,7 +293,8 @@ def _banner_values(b: ExportBundle) -> dict[str, str]:
         integral=integral, anti_windup=anti, ts=format(b.Ts, ".9g"),
         order=str(b.filter_order), method=c_comment_text(b.filter_method),
         fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"),
-        filter_warnings=_filter_warnings(b.filter_warnings), verdict=_verdict_lines(b),
+        filter_warnings=_sensor_lines(b) + _filter_warnings(b.filter_warnings),
+        verdict=_verdict_lines(b),
         axes=c_comment_text(" ".join(b.imu_axes)), checklist=_checklist(b),
         design=b.design_sha256, tilt_err=format(b.firmware.tilt_error_bound(), ".2g"))
 
@@ -327,15 +331,48 @@ def _checklist(b: ExportBundle) -> str:
     az, az_s = _raw(b, 2, "acc", +1)
     ax, ax_s = _raw(b, 0, "acc", -1)
     gy, gy_s = _raw(b, 1, "gyro", +1)
-    rows = [
-        f"upright at rest:         {az} = {az_s}{g} m/s^2 (specific force: +g up), others ~ 0",
-        f"tilted forward (+theta): {ax} {'<' if ax_s == '-' else '>'} 0"
-        " (body x reads -g sin(theta))",
-        f"pitching forward:        {gy} {'>' if gy_s == '+' else '<'} 0 [rad/s]",
+    rows = []
+    if b.sensors != "gyro":
+        rows += [
+            f"upright at rest:         {az} = {az_s}{g} m/s^2 (specific force: +g up), others"
+            " ~ 0",
+            f"tilted forward (+theta): {ax} {'<' if ax_s == '-' else '>'} 0"
+            " (body x reads -g sin(theta))"]
+    if b.sensors != "accel":
+        rows.append(f"pitching forward:        {gy} {'>' if gy_s == '+' else '<'} 0 [rad/s]")
+    rows += [
         "wheels rolling forward (body held upright): enc_left and enc_right increase",
         "turning left (right wheel forward, left back): enc_right - enc_left increases",
     ]
     return "".join(f" *   {r}\n" for r in rows)
+
+
+#: the banner's lines for a robot with one sensor (a robot with both: none)
+_SENSOR_LINES = {
+    "gyro": ("SENSORS: gyroscope only (no [imu.accelerometer]; BALBOT_NO_ACCEL): the filter runs"
+             " with the accelerometer input at zero, theta_acc = BALBOT_THETA_TRIM (0 without"
+             " a trim), so theta_hat is the gyro integral high-passed by 1 - H(z), a leaky"
+             " integration leaking toward the trim at fc; a gyro bias b leaves the tilt error"
+             " b Tc (order 1), a constant tilt is not seen.  Start the robot upright and still"
+             " (the sketch calibrates the gyro offset before arming).  in.acc is never read;"
+             " there is no f_z attitude check (arming, lying on a side)."),
+    "accel": ("SENSORS: accelerometer only (no [imu.gyroscope]; BALBOT_NO_GYRO): the filter runs"
+              " with the gyro input at zero, theta_hat = H(z) theta_acc (the low-passed"
+              " accelerometer tilt, the robot's acceleration in it), theta_dot its real"
+              " derivative.  in.gyro is never read."),
+}
+
+
+def _sensor_lines(b: ExportBundle) -> str:
+    """Banner lines that say which sensor is missing (both: empty)."""
+    import textwrap
+
+    text = _SENSOR_LINES.get(b.sensors)
+    if text is None:
+        return ""
+    wrapped = textwrap.wrap(c_comment_text(text), 84)
+    lines = [f" *   {wrapped[0]}", *(f" *     {w}" for w in wrapped[1:])]
+    return "".join(f"{line}\n" for line in lines)
 
 
 def _filter_warnings(messages: Sequence[str]) -> str:
@@ -450,6 +487,12 @@ def _emit_imu(b: ExportBundle) -> str:
                              f"raw sensor axis read as body {axis.lower()}"))
         lines.append(_define(f"BALBOT_IMU_BODY_{axis}_SIGN", "1.0f" if sign > 0 else "-1.0f",
                              f"its sign: v_b{axis.lower()} = sign v_s[axis]"))
+    if b.sensors == "gyro":
+        lines.append(_define("BALBOT_NO_ACCEL", "1", "no accelerometer: in.acc is never read,"
+                             " the tilt filter's accelerometer input is the trim"))
+    elif b.sensors == "accel":
+        lines.append(_define("BALBOT_NO_GYRO", "1", "no gyroscope: in.gyro is never read, the"
+                             " tilt filter's gyro input is 0"))
     return "\n".join(lines)
 
 
@@ -536,6 +579,8 @@ def _emit_trim(b: ExportBundle) -> list[str]:
     if b.theta_trim == 0.0:
         return []
     fx, fz = b.trim_specific_force
+    acc: list[str] | None = [] if b.sensors == "gyro" else None  # no accelerometer: no
+    # reading at the trim
     raw = []
     for j, v in enumerate((fx, fz)):
         index, sign = b.imu_body_axes[2 * j]
@@ -547,10 +592,11 @@ def _emit_trim(b: ExportBundle) -> list[str]:
         _define("BALBOT_HAS_TRIM", "1", "the tilt set-point below is not 0"),
         _const("BALBOT_THETA_TRIM", b.theta_trim,
                f"tilt set-point [rad] ({math.degrees(b.theta_trim):.4g} deg)"),
-        _const("BALBOT_TRIM_ACC_X", fx,
-               f"accelerometer body f_x at rest at the trim, -g sin(trim) [m/s^2]; {raw[0]}"),
-        _const("BALBOT_TRIM_ACC_Z", fz,
-               f"and body f_z, g cos(trim) [m/s^2]; {raw[1]}"),
+        *(acc if acc is not None else [
+            _const("BALBOT_TRIM_ACC_X", fx,
+                   f"accelerometer body f_x at rest at the trim, -g sin(trim) [m/s^2]; {raw[0]}"),
+            _const("BALBOT_TRIM_ACC_Z", fz,
+                   f"and body f_z, g cos(trim) [m/s^2]; {raw[1]}")]),
     ]
 
 
@@ -564,7 +610,34 @@ def _emit_firmware(b: ExportBundle) -> str:
     ta, tb, tc = tilt_constants(fw.gravity)
     if not fw.fast_tilt:
         raise ExportError("firmware: the exported controller runs the fast tilt (fast_tilt)")
-    return "\n".join([
+    lines = _firmware_lines(b, fw, sc, q, ts, ta, tb, tc)
+    # a missing sensor's limits and the accelerometer tilt's constants are left out: the
+    # controller does not read that sensor (a controller that did would not compile)
+    drop = (_ACC_MACROS if b.sensors == "gyro" else _GYRO_MACROS if b.sensors == "accel"
+            else ())
+    return "\n".join(line for line in lines if _macro_name(line) not in drop)
+
+
+#: the gains header's accelerometer macros (left out without an accelerometer) ...
+_ACC_MACROS = frozenset({
+    "BALBOT_ACC_MAX_BITS", "BALBOT_ACC_MIN_BITS", "BALBOT_TILT_A", "BALBOT_TILT_B",
+    "BALBOT_TILT_C", "BALBOT_TILT_D", "BALBOT_G", "BALBOT_G_BITS", "BALBOT_ARM_FZ_BITS",
+    "BALBOT_FALL_FZ_BITS", "BALBOT_FALL_FZ_SAMPLES"})
+#: ... and its gyroscope macro (left out without a gyroscope)
+_GYRO_MACROS = frozenset({"BALBOT_GYRO_MAX_BITS"})
+
+
+def _macro_name(line: str) -> str | None:
+    """The name a ``#define`` or ``static const float`` line of the header defines."""
+    for head in ("#define ", "static const float "):
+        if line.startswith(head):
+            return line[len(head):].split(" ", 1)[0]
+    return None
+
+
+def _firmware_lines(b: ExportBundle, fw, sc, q: int, ts: float, ta: float, tb: float,
+                    tc: float) -> list[str]:
+    return [
         *_emit_trim(b),
         _const("BALBOT_FALL_LIMIT", fw.fall_limit, "|theta| beyond: motors off, latched [rad]"),
         _bits_define("BALBOT_FALL_LIMIT_BITS", fw.fall_limit,
@@ -638,7 +711,7 @@ def _emit_firmware(b: ExportBundle) -> str:
         _const("BALBOT_SCALE_MAX", 2.0 * b.pwm_max / fw.v_bus_min, "to 2 PWM_MAX / V_BUS_MIN"),
         _bits_define("BALBOT_SCALE_MIN_BITS", 2.0 * b.pwm_max / fw.v_bus_max, "its float bits"),
         _bits_define("BALBOT_SCALE_MAX_BITS", 2.0 * b.pwm_max / fw.v_bus_min, "its float bits"),
-    ])
+    ]
 
 
 def generate_header(bundle: ExportBundle, prefix: str = "balbot", *,

@@ -46,7 +46,7 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
     est = EstimatorConfig(Ts=d.Ts, filter=filt.tilt, velocity_window=filt.velocity.N,
                           gear_ratio=plant.N, counts_per_rev=robot.encoder.counts_per_rev,
                           wheel_radius=plant.r, wheel_distance=plant.w,
-                          mounting=robot.imu.mounting)
+                          mounting=robot.imu.mounting, tilt_rest=float(plant.theta_trim))
     return ControllerConfig(Ts=d.Ts, K=np.asarray(d.K), Ki=d.Ki, Nx=np.asarray(d.Nx), Nu=d.Nu,
                             v_max=robot.battery.limit, pwm_bits=_pwm_bits(robot),
                             wheel_radius=plant.r, estimator=est,
@@ -65,7 +65,8 @@ def firmware_config(design_result: DesignResult, cfg: ControllerConfig):
     robot, plant = design_result.model.params.robot, design_result.model.plant
     return FirmwareConfig.for_robot(
         float(cfg.nominal_v_bus), float(plant.g), float(cfg.Ts),
-        gyro_full_scale=float(robot.imu.gyroscope.full_scale),
+        gyro_full_scale=(None if robot.imu.gyroscope is None
+                         else float(robot.imu.gyroscope.full_scale)),
         top_speed=speed_limit(plant, float(cfg.v_max)), wheel_distance=float(plant.w),
         setpoints=robot.setpoints, theta_trim=float(plant.theta_trim))
 

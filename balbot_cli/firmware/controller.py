@@ -83,6 +83,15 @@ tested sample by sample against it.  Per sample ``k`` (period ``Ts``):
    converts a command (step 4): that quarter runs the next sample, before any command, so
    a step takes 4 samples, at most 8; else one step per sample.
 
+**One sensor missing** (``[imu]`` without an accelerometer or without a gyroscope,
+``config.estimator.sensors``): the estimator runs the complementary filter with that input at
+zero (:mod:`balbot_cli.estimate.filters`, "One sensor missing") and nothing reads the missing
+sensor: its range, all-zero and stuck checks are left out (step 1 checks the other sensor);
+without an accelerometer there is no ``f_z`` attitude check (arming and the fall cut-off use
+the tilt estimate alone), and the restart of the tilt filter at each settle run starts it at
+``tilt_rest`` (the trim: the robot is held upright while it arms).  The C does the same
+(``BALBOT_NO_ACCEL``, ``BALBOT_NO_GYRO``).
+
 Defaults: :data:`LEGACY_FIRMWARE` (every check off, armed from the first sample, no
 ramps, set-points relative to encoder zero, exact ``atan2``) so that
 :func:`balbot_cli.sim.simulate.simulate` runs the plain law; the only change a simulation
@@ -590,6 +599,8 @@ class _TiltEstimator(Estimator):
         self._g = float(gravity)
 
     def accel_tilt(self, meas: Measurements) -> float:
+        if not self._accel:
+            return self._rest  # no accelerometer: its readings are not read
         fx = self._sx * float(meas.acc[self._ix])
         fz = self._sz * float(meas.acc[self._iz])
         return fast_tilt(fx, fz, self._g)
@@ -635,6 +646,7 @@ class Controller:
         self._vbus_lo = _f32(fw.v_bus_min)
         self._vbus_hi = _f32(fw.v_bus_max) if fw.v_bus_max < 3.4e38 else _INF
         (_, _), (_, _), (self._iz, self._sz) = est.body_axes()
+        self._has_acc, self._has_gyro = est.has_accel, est.has_gyro
         self.scales = (SetpointScales.for_robot(cpr, est.wheel_radius, est.wheel_distance,
                                                 config.Ts, fw) if self._fixed else None)
         self.reset()
@@ -675,19 +687,23 @@ class Controller:
     def _sample_ok(self, meas: Measurements) -> bool:
         fw = self.fw
         enc = (int(meas.enc_left), int(meas.enc_right))
-        imu = tuple(float(v) for v in (*meas.acc, *meas.gyro))
+        # the readings of the sensors the robot has (a missing one's are never read)
+        acc = tuple(float(v) for v in meas.acc) if self._has_acc else ()
+        gyr = tuple(float(v) for v in meas.gyro) if self._has_gyro else ()
+        imu = (*acc, *gyr)
         if not fw.sensor_checks:
             return True
-        ok = all(abs(a) <= fw.acc_max for a in imu[:3]) \
-            and all(abs(g) <= fw.gyro_max for g in imu[3:])  # NaN compares false
-        ok = ok and max(abs(imu[0]), abs(imu[1]), abs(imu[2])) >= fw.acc_min
+        ok = all(abs(a) <= fw.acc_max for a in acc) \
+            and all(abs(g) <= fw.gyro_max for g in gyr)  # NaN compares false
+        if acc:
+            ok = ok and max(abs(acc[0]), abs(acc[1]), abs(acc[2])) >= fw.acc_min
         if self.prev_enc is not None and (abs(enc[0] - self.prev_enc[0]) > fw.enc_step_max
                                           or abs(enc[1] - self.prev_enc[1]) > fw.enc_step_max):
             ok = False
             self.latched |= FAULT_ENCODER  # the jump would land in the position error
         self.prev_enc = enc
         if fw.stuck_samples > 0:
-            bits = struct.pack("<6f", *imu) if all(
+            bits = struct.pack(f"<{len(imu)}f", *imu) if all(
                 abs(v) <= 3e38 for v in imu) else None  # bit patterns, as the C
             same = bits is not None and bits == self.prev_imu
             imu = bits  # type: ignore[assignment]
@@ -752,8 +768,12 @@ class Controller:
         if ok:
             est = self.estimator.step(meas)
             self.last = est
-            self.f_z = f_z = self._sz * float(meas.acc[self._iz])
-            self.low_fz = 0 if f_z >= fw.fall_fz_min else min(self.low_fz + 1, 255)
+            if self._has_acc:
+                self.f_z = f_z = self._sz * float(meas.acc[self._iz])
+                self.low_fz = 0 if f_z >= fw.fall_fz_min else min(self.low_fz + 1, 255)
+            else:  # no accelerometer: no attitude check (arming, lying on a side)
+                self.f_z = _INF
+                self.low_fz = 0
             self.last_cnt = (meas.enc_left + meas.enc_right, meas.enc_right - meas.enc_left)
             self.bad = 0
         else:

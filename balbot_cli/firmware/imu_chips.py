@@ -42,7 +42,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..errors import ParameterError
-from ..robot.params import G0, IMU_CHIP_NAMES, IMU_CHIPS, Imu, matching
+from ..robot.params import G0, IMU_CHIP_NAMES, IMU_CHIPS, MPU6050_DLPF, Imu, matching
 
 __all__ = ["ImuChipConfig", "chip_config", "encode", "decode", "TEMP_25C_CODE", "SENSITIVITY"]
 
@@ -141,8 +141,12 @@ def chip_config(imu: Imu) -> ImuChipConfig:
                              " balbot_imu.h, written for the chip: give [imu] chip = one of "
                              + ", ".join(f'"{c}"' for c in IMU_CHIP_NAMES), key="imu.chip")
     spec = IMU_CHIPS[imu.chip]
-    acc_g = spec.accel_g[_index(imu.accelerometer.full_scale / G0, spec.accel_g)]
-    gyro_dps = spec.gyro_dps[_index(math.degrees(imu.gyroscope.full_scale), spec.gyro_dps)]
+    # a sensor the file does not have is still set up (the chip has both), at its widest
+    # range; the controller never reads it
+    acc_g = (spec.accel_g[_index(imu.accelerometer.full_scale / G0, spec.accel_g)]
+             if imu.accelerometer is not None else max(spec.accel_g))
+    gyro_dps = (spec.gyro_dps[_index(math.degrees(imu.gyroscope.full_scale), spec.gyro_dps)]
+                if imu.gyroscope is not None else max(spec.gyro_dps))
     rate = spec.default_rate_hz if imu.output_rate is None else \
         spec.rates_hz[_index(imu.output_rate, spec.rates_hz, 1e-4)]
     acc_table, gyro_table, units = SENSITIVITY[imu.chip]
@@ -153,15 +157,21 @@ def chip_config(imu: Imu) -> ImuChipConfig:
         div = _index(rate, spec.rates_hz, 1e-4)
         cfg = imu.dlpf_cfg
         afs, fs = _MPU_AFS[acc_g], _MPU_FS[gyro_dps]
+        acc_bw, _, gyro_bw, _ = MPU6050_DLPF[cfg]  # the file's own values where it has them
+        acc_bw = imu.accelerometer.bandwidth if imu.accelerometer is not None else acc_bw
+        gyro_bw = imu.gyroscope.bandwidth if imu.gyroscope is not None else gyro_bw
         writes: tuple[tuple[int, int], ...] = (
             (0x6B, 0x01), (0x19, div), (0x1A, cfg), (0x1B, fs << 3), (0x1C, afs << 3))
         notes: tuple[str, ...] = (
             "PWR_MGMT_1: awake, clock PLL with X gyro (CLKSEL 1)",
             f"SMPLRT_DIV: {div}, sample rate 1 kHz / (1 + {div}) = {rate:.6g} Hz",
-            f"CONFIG: DLPF_CFG {cfg}, accelerometer {imu.accelerometer.bandwidth:g} Hz,"
-            f" gyro {imu.gyroscope.bandwidth:g} Hz",
-            f"GYRO_CONFIG: FS_SEL {fs}, +-{gyro_dps:g} deg/s",
-            f"ACCEL_CONFIG: AFS_SEL {afs}, +-{acc_g:g} g")
+            f"CONFIG: DLPF_CFG {cfg}, accelerometer {acc_bw:g} Hz,"
+            f" gyro {gyro_bw:g} Hz",
+            f"GYRO_CONFIG: FS_SEL {fs}, +-{gyro_dps:g} deg/s"
+            + ("" if imu.gyroscope is not None else " (not used: no [imu.gyroscope])"),
+            f"ACCEL_CONFIG: AFS_SEL {afs}, +-{acc_g:g} g"
+            + ("" if imu.accelerometer is not None else
+               " (not used: no [imu.accelerometer])"))
         return ImuChipConfig(
             name=imu.chip, title=spec.title, datasheet=spec.datasheet, address=address,
             whoami_reg=0x75, whoami=0x68, writes=writes, write_notes=notes,
@@ -177,10 +187,13 @@ def chip_config(imu: Imu) -> ImuChipConfig:
     writes = ((0x12, 0x44), (0x10, odr << 4 | fs_xl << 2), (0x11, odr << 4 | fs_g << 2
                                                                | fs_125 << 1))
     notes = ("CTRL3_C: BDU | IF_INC (block data update, register auto-increment)",
-             f"CTRL1_XL: ODR_XL {odr:04b} ({rate:g} Hz), FS_XL {fs_xl:02b} (+-{acc_g:g} g)",
+             f"CTRL1_XL: ODR_XL {odr:04b} ({rate:g} Hz), FS_XL {fs_xl:02b} (+-{acc_g:g} g)"
+             + ("" if imu.accelerometer is not None else
+                " (not used: no [imu.accelerometer])"),
              f"CTRL2_G: ODR_G {odr:04b} ({rate:g} Hz), "
              + ("FS_125 (+-125 deg/s)" if fs_125 else f"FS_G {fs_g:02b} (+-{gyro_dps:g}"
-                " deg/s)"))
+                " deg/s)")
+             + ("" if imu.gyroscope is not None else " (not used: no [imu.gyroscope])"))
     return ImuChipConfig(
         name=imu.chip, title=spec.title, datasheet=spec.datasheet, address=address,
         whoami_reg=0x0F, whoami=0x69 if imu.chip == "lsm6ds33" else 0x6C, writes=writes,

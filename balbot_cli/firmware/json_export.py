@@ -216,6 +216,16 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                      "use": "the law, the arming tilt and the fall limit use theta -"
                             " trim.theta (theta: the estimated true body tilt); e_gamma adds"
                             " the true theta"}
+    if b.sensors != "both":  # one sensor missing (a robot with both: as before)
+        d["sensors"] = {
+            "accelerometer": b.sensors != "gyro", "gyroscope": b.sensors != "accel",
+            "estimator": ("no accelerometer: theta_acc = trim.theta (0 without a trim) on every"
+                          " sample, so theta = (1 - H(z)) of the gyro integral (a leaky"
+                          " integration); acc is never read, no f_z attitude check, no"
+                          " accelerometer limits" if b.sensors == "gyro" else
+                          "no gyroscope: w_y = 0, so theta = H(z) theta_acc; gyro is never"
+                          " read, no gyro limit"),
+            "test_vectors": "the missing sensor's inputs are NaN (never read)"}
     if vectors is not None:
         d["test_vectors"] = vectors
     return d
@@ -313,6 +323,11 @@ def json_schema() -> dict:
                                                         "arm_samples", "hold_samples"]},
             "trim": {"type": "object", "required": ["theta", "specific_force"],
                      "properties": {"theta": fl}},
+            "sensors": {"type": "object", "required": ["accelerometer", "gyroscope",
+                                                       "estimator"],
+                        "properties": {"accelerometer": {"type": "boolean"},
+                                       "gyroscope": {"type": "boolean"},
+                                       "estimator": str_}},
             "test_vectors": {"type": "object", "required": ["theta0", "samples"],
                              "properties": {"theta0": fl,
                                             "samples": {"type": "array", "items": sample}}},

@@ -8,6 +8,12 @@ covers arming, set-point and yaw commands, a measured bus voltage, saturation, e
 sensor fault, a sensor timeout, re-arming and a fall.  Every input is rounded to float32
 before the controller sees it, so a C port gets exactly the same numbers.  Nothing here
 writes a file.
+
+A robot with one sensor (``[imu]`` without an accelerometer or without a gyroscope) gets the
+missing sensor's readings as NaN on every sample: a port that read them would reject every
+sample (the vectors then fail), so they check that it does not; the script's faults of the
+missing sensor are injected on the other one (an all-zero or out-of-range accelerometer
+read of a gyro-only robot becomes a NaN or out-of-range gyro read, and so on).
 """
 
 from __future__ import annotations
@@ -145,6 +151,7 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
     half_track = est.wheel_distance / (2.0 * est.wheel_radius)
     (ix, sx), (iy, sy), (iz, sz) = est.body_axes()
     rng = np.random.default_rng(seed)
+    use_acc, use_gyro = est.has_accel, est.has_gyro
     theta0 = 0.02
     # x is the linear model's state (tilt from the trim); the sensors see the true tilt
     trim = float(cfg.theta_trim)
@@ -179,16 +186,28 @@ def test_vectors(design_result: DesignResult, filter_result: FilterResult,
                    (-ev["shock"] * _G, f_b[1], f_b[2]))
             for j, (i, s) in enumerate(((ix, sx), (iy, sy), (iz, sz))):
                 acc[i] = f32(s * f_b[j])
+        if not use_acc:  # a gyro-only robot: the accelerometer's faults hit the gyro
+            ev["gyro_nan"] = ev.get("gyro_nan") or ev.pop("acc_zero", False)
+            ev["gyro_big"] = ev.pop("acc_big", False)
+        if not use_gyro:  # an accelerometer-only robot: the gyro's fault hits the acc
+            ev["acc_zero"] = ev.get("acc_zero") or ev.pop("gyro_nan", False)
         if ev.get("acc_zero"):
             acc = [0.0, 0.0, 0.0]
         if ev.get("gyro_nan"):
             gyro[iy] = math.nan
         if ev.get("acc_big"):
             acc[iz] = f32(1000.0)
+        if ev.get("gyro_big"):
+            gyro[iy] = f32(1000.0)
         if ev.get("stuck"):
             if stuck_imu is None:
                 stuck_imu = (list(acc), list(gyro))
             acc, gyro = list(stuck_imu[0]), list(stuck_imu[1])
+        # a sensor the robot does not have: NaN, never read by the controller
+        if not use_acc:
+            acc = [math.nan] * 3
+        if not use_gyro:
+            gyro = [math.nan] * 3
         enc_l += ev.get("enc_jump", 0)
         inp = {"enc_left": int(enc_l), "enc_right": int(enc_r), "acc": acc, "gyro": gyro,
                "v_bus": f32(ev["v_bus"]), "x_cmd": f32(ev["x_cmd"]), "v_cmd": f32(ev["v_cmd"]),

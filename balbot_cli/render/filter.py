@@ -41,6 +41,7 @@ def filter_to_dict(f: ComplementaryFilter, vel: VelocityFilter) -> dict:
         "zeros_at_one": f.zeros_at_one,
         "stable": f.stable,
         "warnings": list(f.warnings),
+        **({} if f.sensors == "both" else {"sensors": f.sensors}),  # both: as before
     }
 
 
@@ -90,7 +91,31 @@ def render_filter(f: ComplementaryFilter, vel: VelocityFilter) -> str:
         lines.extend(f"    - {w}" for w in f.warnings)
     else:
         lines.append("  warnings: none")
+    if f.sensors != "both":
+        lines += ["", *sensors_lines(f)]
     return "\n".join(lines)
+
+
+def sensors_lines(f: ComplementaryFilter) -> list[str]:
+    """What the filter is on a robot with one sensor (the missing input at zero)."""
+    if f.sensors == "gyro":
+        return [
+            "  sensors: gyroscope only (no [imu.accelerometer]): the filter runs with the"
+            " accelerometer input at zero",
+            "    theta_hat = (1 - H(z)) theta_gyro: the gyro integral high-passed, a leaky"
+            f" integration leaking at fc = {_num(f.fc, '.6g')} Hz (time constant"
+            f" {_num(f.Tc, '.6g')} s);",
+            "    a constant gyro bias b leaves the tilt error"
+            f" {_err_text(f.bias_error)} rad per rad/s of b (1/omega_c = Tc for the"
+            " continuous first-order leak), and a constant tilt is not seen",
+            "    (the estimate leaks back to the tilt set-point): the robot starts upright"
+            " at rest"]
+    return [
+        "  sensors: accelerometer only (no [imu.gyroscope]): the filter runs with the gyro"
+        " input at zero",
+        "    theta_hat = H(z) theta_acc: the accelerometer tilt low-passed (the robot's"
+        " acceleration in it, lagged by H); no gyro bias or drift: the table above does"
+        " not apply"]
 
 
 def _poly(c: Sequence[float]) -> str:
@@ -104,3 +129,15 @@ def _err_text(e: SteadyStateError) -> str:
         return "unbounded (unstable)"
     sign = "-" if e.offset < 0 else "+"
     return f"unbounded: {_num(e.slope, '.6g')} t {sign} {_num(abs(e.offset), '.6g')}"
+
+
+def sensors_note(tilt: ComplementaryFilter) -> str:
+    """One line: which sensors the estimator fuses (one of them missing), for `design`."""
+    from ..robot.sensors import sensor_set_text
+
+    what = {"gyro": f"the accelerometer input at zero: a leaky integration of the gyro,"
+                    f" leaking at the crossover {tilt.fc:.4g} Hz (time constant"
+                    f" {tilt.Tc:.4g} s)",
+            "accel": "the gyro input at zero: the low-passed accelerometer tilt"}
+    return (f"estimator: {sensor_set_text(tilt.sensors)}; the complementary filter with"
+            f" {what[tilt.sensors]}")

@@ -333,7 +333,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     from ..design.designfile import resolve_controller
     from ..design.scenarios import T_END
     from ..design.stages import build_verdict
-    from ..estimate.filters import design_complementary
+    from ..estimate.filters import design_complementary, with_sensors
     from ..firmware.config import controller_config
     from ..sim.simulate import SimOptions, simulate, simulate_linear
 
@@ -348,8 +348,10 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         source = "design options"
     d = dr.design
     tilt = filt.tilt
+    # every order with the robot's sensors (one missing: that input at zero)
     orders = tuple(tilt if n == tilt.order else
-                   design_complementary(order=n, Ts=tilt.Ts, fc=tilt.fc, method=tilt.method)
+                   with_sensors(design_complementary(order=n, Ts=tilt.Ts, fc=tilt.fc,
+                                                     method=tilt.method), tilt.sensors)
                    for n in ORDERS)
     from dataclasses import replace
 
@@ -671,6 +673,8 @@ def _fig_estimator(e: EstimatorErrors):
         c = f"C{i}"
         ax_b.plot(t, e.bias_error[i] * _DEG, color=c, label=f"order {filt.order}")
         ax_d.plot(t, e.drift_error[i] * _DEG, color=c, label=f"order {filt.order}")
+        if filt.sensors == "accel":  # no gyroscope: no gyro error, no closed form to draw
+            continue
         bias_ss = filt.bias_error
         ax_b.axhline(bias_ss.value * e.bias * _DEG, color=c, ls=":", lw=1.2)
         de = filt.drift_error
@@ -690,6 +694,8 @@ def _fig_estimator(e: EstimatorErrors):
     ax_b.legend(loc="center right")
     ax_d.legend(loc="center right")
     d_max = max(float(np.max(np.abs(x))) for x in e.drift_error[1:]) * _DEG
+    if d_max == 0.0:  # accelerometer only: no gyro error at all
+        d_max = 1.0 / 3.0
     top = 3.0 * d_max
     ax_d.set_ylim(-0.1 * d_max, top)  # order 1 grows without bound: keep 2, 3 visible
     for i, filt in enumerate(e.filters):
@@ -1096,7 +1102,11 @@ def _html_design(r: Report) -> str:
     weights = _table(["weight", "value"], [
         ("Q diagonal (γ, θ, γ̇, θ̇)", ", ".join(_n(v, ".6g") for v in w.q)),
         ("q_I (integrator)", _n(w.qi, ".6g") if w.qi is not None else "–"),
-        ("R [1/V²]", _n(w.r, ".6g"))], num_cols=(1,))
+        ("R [1/V²]", _n(w.r, ".6g")),
+        *((("weights", "continuous-time cost (Van Loan), Ki/Ts = "
+            + _n(d.Ki_continuous, ".6g") + " V/(rad·s)"),)
+          if getattr(d, "cost", "discrete") == "continuous" and d.Ki is not None else ())],
+        num_cols=(1,))
     return (f"<h2 id=\"gains\">Controller gains</h2><p>Control law: <code>{_e(law)}</code>;"
             f" r is the wheel-angle set-point [rad] = position set-point / wheel radius.</p>"
             + weights + _table(["gain", "value", "unit"], _gain_rows(d), num_cols=(1,))
@@ -1114,6 +1124,8 @@ def _html_design(r: Report) -> str:
 
 
 def _err(filt: ComplementaryFilter, which: str, scale: float) -> str:
+    if filt.sensors == "accel":
+        return "0 (no gyroscope)"
     e = getattr(filt, which)
     if e.bounded:
         return _n(e.value * scale * _DEG, ".4g")
@@ -1139,10 +1151,31 @@ def _html_filter(r: Report) -> str:
     return (f"<h2 id=\"filter\">Tilt estimator</h2><p>Complementary filter order {f.order},"
             f" {_e(f.method)}, fc = {_e(_n(f.fc, 'g'))} Hz (Tc = {_e(_n(f.Tc, '.4g'))} s),"
             f" Ts = {_e(_n(f.Ts, 'g'))} s; velocity filter (1 - z^-{r.filter.velocity.N})"
-            f" / ({r.filter.velocity.N} Ts).</p>" + naive
+            f" / ({r.filter.velocity.N} Ts).</p>" + _html_sensors(f) + naive
             + "<h3>Complementary filter coefficients</h3>" + coeff + response
             + "<h3>Steady-state tilt error (closed form)</h3>" + errs + _fig("fig_estimator.svg")
             + tradeoff)
+
+
+def _html_sensors(f) -> str:
+    """The paragraph on a robot with one sensor (both: nothing)."""
+    if f.sensors == "gyro":
+        return ("<p class=\"note\"><strong>Gyroscope only</strong> (no [imu.accelerometer]):"
+                " the filter runs with the accelerometer input at zero, so the tilt estimate is"
+                " the gyro integral high-passed by 1 - H(z), a leaky integration leaking at"
+                f" fc = {_e(_n(f.fc, 'g'))} Hz. A constant gyro bias leaves the bounded error"
+                " of the table below (1/ω<sub>c</sub> per rad/s for the first-order leak), and a"
+                " constant tilt is not seen: it leaks away with the time constant Tc. The loop as"
+                " implemented, the simulations and the firmware all run this filter; the naive"
+                " accelerometer views below describe a sensor this robot does not have.</p>")
+    if f.sensors == "accel":
+        return ("<p class=\"note\"><strong>Accelerometer only</strong> (no [imu.gyroscope]):"
+                " the filter runs with the gyro input at zero, so the tilt estimate is the"
+                " accelerometer tilt low-passed by H(z), the robot's own acceleration in it;"
+                " the tilt rate is the real derivative of that estimate. No gyro bias or drift"
+                " enters (the error table below is 0). The loop as implemented, the"
+                " simulations and the firmware all run this filter.</p>")
+    return ""
 
 
 _CAPTIONS = {

@@ -39,6 +39,16 @@ the IMU's offset along the body direction that is vertical at the trim.
 **Gyroscope.**  The body's angular velocity in {b} is ``[0, theta', 0]`` (pitching
 forward is a positive rotation about ``y_b``).
 
+**Sensor sets.**  ``[imu]`` may have both sensors (``"both"``), the gyroscope only
+(``"gyro"``, the LEGO NXTway-GS) or the accelerometer only (``"accel"``)
+(:data:`SENSOR_SETS`, :attr:`balbot_cli.robot.params.Imu.sensors`).  The estimator is then the
+complementary filter with the missing sensor's input set to zero
+(:mod:`balbot_cli.estimate.filters`): with the gyro only, the accelerometer tilt is the
+constant tilt set-point (the trim; 0 in the linear model), so the estimate is the high-passed
+gyro integral ``[1 - H(z)] theta_g``, a leaky integration of the rate; with the
+accelerometer only, the gyro rate is 0, so the estimate is the low-passed accelerometer tilt
+``H(z) theta_a``.  The readings of a missing sensor are never used.
+
 **Mounting.**  ``R_sb`` (rows: the sensor's axes in body coordinates) maps body vectors to
 the sensor's own axes, ``v_s = R_sb v_b``; the firmware maps back with ``R_sb^T``.  balbot
 accepts signed axis permutations that are rotations (``[imu] axes``).
@@ -51,7 +61,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING, Literal, TypeVar
 
 if TYPE_CHECKING:
     import numpy as np
@@ -65,7 +75,41 @@ __all__ = [
     "to_sensor",
     "to_body",
     "ALIGNED",
+    "SENSOR_SETS",
+    "SensorSet",
+    "check_sensors",
+    "has_accel",
+    "has_gyro",
+    "sensor_set_text",
 ]
+
+#: Which sensors of the IMU a robot has: both, the gyroscope only, the accelerometer only.
+SensorSet = Literal["both", "gyro", "accel"]
+SENSOR_SETS: tuple[str, ...] = ("both", "gyro", "accel")
+
+
+def check_sensors(sensors: object) -> str:
+    """``sensors`` if it is one of :data:`SENSOR_SETS`, else ValueError."""
+    if sensors not in SENSOR_SETS:
+        raise ValueError(f"sensors: expected one of {', '.join(SENSOR_SETS)}, got {sensors!r}")
+    return str(sensors)
+
+
+def has_accel(sensors: str) -> bool:
+    """The sensor set has an accelerometer (``"both"`` or ``"accel"``)."""
+    return check_sensors(sensors) != "gyro"
+
+
+def has_gyro(sensors: str) -> bool:
+    """The sensor set has a gyroscope (``"both"`` or ``"gyro"``)."""
+    return check_sensors(sensors) != "accel"
+
+
+def sensor_set_text(sensors: str) -> str:
+    """``"gyroscope only (no accelerometer)"`` and the like, for messages and reports."""
+    return {"both": "accelerometer and gyroscope", "gyro": "gyroscope only (no accelerometer)",
+            "accel": "accelerometer only (no gyroscope)"}[check_sensors(sensors)]
+
 
 #: ``R_sb`` of a sensor aligned with {b}.
 ALIGNED = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))

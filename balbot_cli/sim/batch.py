@@ -14,7 +14,10 @@ controller, actuator, RK4 plant), with every per-run quantity an array over the 
   nominal axes map times a pitch offset ``R_y(delta)``, a board glued ``delta`` off), the
   gyro with a per-run bias, white noise from a pre-drawn array, quantization, encoders;
 * **controller**: the nominal controller as flashed (one :class:`ControllerConfig` for all
-  runs): estimator (complementary filter in increment form, real derivative), LQR law,
+  runs): estimator (complementary filter in increment form, real derivative; with one
+  sensor missing, ``cfg.estimator.sensors``, that input at zero: without an accelerometer
+  the tilt input is the constant ``tilt_rest``, without a gyroscope the rate input is 0,
+  and the missing sensor's readings are 0 and never read), LQR law,
   saturation at the nominal ``V_max``, conditional-integration anti-windup, PWM duty codes.
   The plain law only (``cfg.firmware`` :data:`~balbot_cli.firmware.controller.LEGACY_FIRMWARE`: no
   arming, sensor checks, fast tilt or set-point ramps); a controller with the exported
@@ -279,6 +282,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     rad_per_count = 2.0 * math.pi / float(est.counts_per_rev)
     gear = float(est.gear_ratio)
     (ix, sx), (igy, sgy), (iz, sz) = est.body_axes()
+    use_acc, use_gyro = est.has_accel, est.has_gyro
+    tilt_rest = float(est.tilt_rest)
     x_ref = float(opts.setpoint)
     inv_r = 1.0 / float(cfg.wheel_radius)
     rr = x_ref * inv_r
@@ -381,11 +386,14 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
                 nz = noise[k]
                 acc = [_quantize(acc[i] + a_s * nz[:, i], a_l, a_b) for i in range(3)]
                 gyr = [_quantize(gyr[i] + g_s * nz[:, 3 + i], g_l, g_b) for i in range(3)]
-            # --- estimator (nominal axes map)
-            theta_a = np.arctan2(-(sx * acc[ix]), sz * acc[iz])
+            # --- estimator (nominal axes map; a missing sensor's input at zero)
+            if use_acc:
+                theta_a = np.arctan2(-(sx * acc[ix]), sz * acc[iz])
+            else:  # no accelerometer: the constant tilt_rest stands for its tilt
+                theta_a = np.full(m, tilt_rest)
             if k == 0:
                 prev = theta_a.copy()
-            gyro_incr = ts * (sgy * gyr[igy])
+            gyro_incr = ts * (sgy * gyr[igy]) if use_gyro else np.zeros(m)
             v = gyro_incr - (theta_a - prev)
             prev = theta_a
             y = d_num[0] * v + s_tilt[0]

@@ -214,15 +214,17 @@ def _linear_ab(plants: list[PlantParams], scale: np.ndarray) -> tuple[np.ndarray
     input scaled by ``scale`` (the battery's V_bus / V_nominal)."""
     m = len(plants)
     f = {k: np.array([getattr(p, k) for p in plants]) for k in
-         ("m_b", "l", "I_b", "m_w", "I_w", "r", "m_rot", "I_rot", "z_rot", "N", "B", "B_w", "g")}
+         ("m_b", "l", "I_b", "m_w", "I_w", "r", "m_rot", "I_rot", "z_rot", "N", "B", "B_w", "g",
+          "J_ref")}
     mlz = np.array([p.mlz for p in plants])
     k_u = np.array([p.k_u for p in plants]) * scale
     b_emf = np.array([p.b_emf for p in plants])
     N, r = f["N"], f["r"]
-    m11 = 2 * f["I_w"] + 2 * N ** 2 * f["I_rot"] \
+    jr = f["J_ref"]  # reflected inertia: on the wheel's angle relative to the body
+    m11 = 2 * f["I_w"] + 2 * N ** 2 * f["I_rot"] + 2 * jr \
         + (f["m_b"] + 2 * f["m_w"] + 2 * f["m_rot"]) * r ** 2
-    m12 = 2 * N * (1 - N) * f["I_rot"] + mlz * r
-    m22 = f["I_b"] + 2 * (1 - N) ** 2 * f["I_rot"] + f["m_b"] * f["l"] ** 2 \
+    m12 = 2 * N * (1 - N) * f["I_rot"] - 2 * jr + mlz * r
+    m22 = f["I_b"] + 2 * (1 - N) ** 2 * f["I_rot"] + 2 * jr + f["m_b"] * f["l"] ** 2 \
         + 2 * f["m_rot"] * f["z_rot"] ** 2
     det = m11 * m22 - m12 * m12
     mi = np.empty((m, 2, 2))
@@ -300,8 +302,10 @@ def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window
     true plants' continuous models, ``Phi``, ``Gamma`` their exact ZOH.  ``latency`` [s]:
     the duty lands that long after the sampling instant; each plant's split ZOH
     (:func:`delayed_gammas`) goes into :func:`balbot_cli.design.loop.delay_loop`, which adds the
-    ``d`` whole samples as a delay line (``s + d`` states).
+    ``d`` whole samples as a delay line (``s + d`` states).  One sensor missing
+    (``tilt.sensors``): its contribution is zero, as in ``implemented_loop``.
     """
+    sensors = getattr(tilt, "sensors", "both")
     ts = float(design.Ts)
     d = np.asarray(tilt.hp_incr_num, dtype=float)
     a = np.asarray(tilt.lp_den, dtype=float)
@@ -320,9 +324,14 @@ def implemented_loops(design: Design, tilt: ComplementaryFilter, velocity_window
     u = np.zeros((m, size + 1))
     u[:, -1] = 1.0
     x = xi[..., :4]
-    acc = np.einsum("mij,mJj->mJi", acc_rows, x) + acc_u[:, None, :] * xi[..., i_u:i_u + 1]
-    theta_acc = x[..., 1] - (r * acc[..., 0] + imu_height * acc[..., 1]) / gravity
-    v = ts * x[..., 3] - (theta_acc - xi[..., i_ta])
+    if sensors != "gyro":
+        acc = (np.einsum("mij,mJj->mJi", acc_rows, x)
+               + acc_u[:, None, :] * xi[..., i_u:i_u + 1])
+        theta_acc = x[..., 1] - (r * acc[..., 0] + imu_height * acc[..., 1]) / gravity
+    else:  # no accelerometer: its tilt is the set-point, 0 here
+        theta_acc = np.zeros(x.shape[:-1])
+    gyro_incr = ts * x[..., 3] if sensors != "accel" else 0.0  # no gyroscope: no rate
+    v = gyro_incr - (theta_acc - xi[..., i_ta])
     s = xi[..., i_s:i_s + n]
     c = d[0] * v + s[..., 0]
     theta_hat = theta_acc + c

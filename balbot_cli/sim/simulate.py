@@ -40,11 +40,17 @@ fed with simulated raw measurements.  Per sample ``k`` (``t_k = k Ts``):
    of the difference.
    ``ideal_sensors``: no noise and no quantization (IMU and encoders; the encoders then
    report real-valued counts, which the estimator accepts); a gyro bias/drift, when
-   given, is still applied.
+   given, is still applied.  A robot without an accelerometer or without a gyroscope
+   (``[imu]``, :attr:`SensorModel.sensors`) reads 0 on the missing sensor's axes; the
+   controller does not read them (it runs the complementary filter with that input at zero,
+   :mod:`balbot_cli.estimate.filters`), and a gyro bias or drift acts on the gyro-only
+   robot's leaky integration, leaving the bounded tilt error ``bias_error * b``.
 2. **controller**: :meth:`Controller.step` (estimator, LQR law, anti-windup, yaw PI,
    PWM duty codes).  At ``k = 0`` the estimator is reset to the first accelerometer
    tilt ``atan2(-f_x, f_z)`` (the firmware's ``fast_tilt`` when the configuration has
-   it), as the firmware does at start-up, and the controller starts **armed**
+   it), as the firmware does at start-up (without an accelerometer: to the tilt
+   set-point, the trim, which is all a gyro-only robot knows), and the controller starts
+   **armed**
    (``Controller.mode = MODE_ARMED`` right after :meth:`Controller.reset`, which leaves
    the integrators and the set-point origins at 0, exactly what arming at encoder zero
    does): with the exported firmware's configuration
@@ -580,7 +586,9 @@ class SensorModel:
     times the gear ratio, ``N cpr / (2 pi)`` [1/rad of gamma - theta]; ``track``: the
     track width ``w`` [m] (the wheels turn ``-+ (w/2r) psi`` with the heading);
     ``theta_trim``: the robot's trim tilt [rad], added to the state's tilt to give the
-    body's true tilt the sensors see (module docstring, "Trim").
+    body's true tilt the sensors see (module docstring, "Trim"); ``sensors``: ``"both"``,
+    ``"gyro"`` or ``"accel"`` (``[imu]``): a missing sensor reads 0 on every axis (its
+    constants above are then placeholders).
     """
 
     imu_x: float
@@ -598,6 +606,7 @@ class SensorModel:
                                                         (0.0, 0.0, 1.0))
     track: float = 0.0
     theta_trim: float = 0.0
+    sensors: str = "both"
 
 
 def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
@@ -608,22 +617,25 @@ def sensor_model(robot: Robot, plant: PlantParams) -> SensorModel:
     multiplies by: 35 mdps on the LSM6DS33 at +-1000 dps), else ``2 full_scale / 2^bits``.
     """
     acc, gyr = robot.imu.accelerometer, robot.imu.gyroscope
-    acc_lsb = 2.0 * acc.full_scale / 2 ** acc.bits
-    gyro_lsb = 2.0 * gyr.full_scale / 2 ** gyr.bits
+    # a missing sensor reads 0 (placeholders: no noise, any LSB)
+    acc_lsb = 2.0 * acc.full_scale / 2 ** acc.bits if acc is not None else 1.0
+    gyro_lsb = 2.0 * gyr.full_scale / 2 ** gyr.bits if gyr is not None else 1.0
     if robot.imu.chip is not None:
         from ..firmware.imu_chips import chip_config
 
         chip = chip_config(robot.imu)
-        acc_lsb, gyro_lsb = chip.acc_lsb, chip.gyro_lsb
+        acc_lsb = chip.acc_lsb if acc is not None else acc_lsb
+        gyro_lsb = chip.gyro_lsb if gyr is not None else gyro_lsb
     return SensorModel(
         imu_x=float(robot.imu.position[0]), imu_z=float(robot.imu.position[2]),
         g=plant.g, r=plant.r,
-        acc_sigma=acc.noise_density * math.sqrt(acc.bandwidth),
-        acc_lsb=acc_lsb, acc_bits=acc.bits,
-        gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth),
-        gyro_lsb=gyro_lsb, gyro_bits=gyr.bits,
+        acc_sigma=acc.noise_density * math.sqrt(acc.bandwidth) if acc is not None else 0.0,
+        acc_lsb=acc_lsb, acc_bits=acc.bits if acc is not None else 16,
+        gyro_sigma=gyr.noise_density * math.sqrt(gyr.bandwidth) if gyr is not None else 0.0,
+        gyro_lsb=gyro_lsb, gyro_bits=gyr.bits if gyr is not None else 16,
         counts_per_rad=plant.N * robot.encoder.counts_per_rev / (2.0 * math.pi),
         mounting=robot.imu.mounting, track=plant.w, theta_trim=plant.theta_trim,
+        sensors=robot.imu.sensors,
     )
 
 
@@ -670,8 +682,15 @@ def measure(sm: SensorModel, x: Sequence[float], gamma_ddot: float, theta_ddot: 
     the sensor's axes), scaled here by the sensor rms; ``None`` for ideal sensors (no
     noise, no quantization, real-valued encoder counts).  The gyro bias and drift act on
     the pitch axis.  ``psi`` [rad]: the heading, which makes the wheels' counts differ
-    (module docstring); at ``psi = 0`` both read ``k (gamma - theta)``.
+    (module docstring); at ``psi = 0`` both read ``k (gamma - theta)``.  A sensor the
+    robot does not have (``sm.sensors``) reads 0 on every axis.
     """
+    if sm.sensors != "both":
+        m = measure(replace(sm, sensors="both"), x, gamma_ddot, theta_ddot, t, noise,
+                    gyro_bias=gyro_bias, gyro_drift=gyro_drift, psi=psi)
+        zero = (0.0, 0.0, 0.0)
+        return Measurements(m.enc_left, m.enc_right, zero if sm.sensors == "gyro" else m.acc,
+                            zero if sm.sensors == "accel" else m.gyro)
     gamma, theta, _, theta_dot = x
     theta = theta + sm.theta_trim  # the body's true tilt (module docstring, "Trim")
     fx, fz = accelerometer(sm, theta, theta_dot, gamma_ddot, theta_ddot)
@@ -713,10 +732,7 @@ class PlantDynamics:
         self.plant = p
         self.mlz_r = p.mlz * p.r
         self.mlz_g = p.mlz * p.g
-        self.m11 = 2 * p.I_w + 2 * p.N ** 2 * p.I_rot + (p.m_b + 2 * p.m_w + 2 * p.m_rot) * p.r ** 2
-        self.m12_0 = 2 * p.N * (1 - p.N) * p.I_rot
-        self.m22 = (p.I_b + 2 * (1 - p.N) ** 2 * p.I_rot + p.m_b * p.l ** 2
-                    + 2 * p.m_rot * p.z_rot ** 2)
+        self.m11, self.m12_0, self.m22 = p.m11, p.m12_0, p.m22
         self.k_u = p.k_u
         self.bw2 = 2 * p.B_w
         self.bb = 2 * p.B + p.b_emf

@@ -9,11 +9,14 @@ site).  Per sample ``k`` (``t_k = k Ts``), as :func:`balbot_cli.sim.simulate.sim
    ``accelerometer`` and ``gyro`` at the IMU site (the sensor's own axes, from
    ``[imu] axes``) and the wheel joints' angles relative to the body (encoders,
    ``N cpr / 2 pi`` counts per rad; ``floor`` and the IMU quantized to its bits unless
-   ``ideal_sensors``; no noise either way).
+   ``ideal_sensors``; no noise either way); a sensor the robot does not have (``[imu]``
+   without ``[imu.accelerometer]`` or ``[imu.gyroscope]``) reads 0, as in balbot's
+   simulator, and the controller does not read it.
 2. :meth:`balbot_cli.firmware.controller.Controller.step`, the specification the C controller is
    tested against, with the exported firmware's configuration (:func:`as_exported`:
    arming, checks, limits, set-point ramps), started armed at ``k = 0`` with the
-   estimator reset to the first accelerometer tilt, as balbot's simulator starts it.
+   estimator reset to the first accelerometer tilt (without an accelerometer: to the tilt
+   set-point), as balbot's simulator starts it.
 3. Left and right voltages (PWM-quantized ``duty V_bus / (2^bits - 1)``) computed at
    ``t_k`` take effect at ``t_k + latency`` (the robot's ``[timing]`` latency or
    ``--latency``, ``latency = d Ts + delta``, ``0 <= delta < Ts``) and are held until the
@@ -317,9 +320,17 @@ def mujoco_closed_loop(cfg, robot, bodies, plant, *, theta0: float = 0.0, setpoi
         gyro = np.array(gyro_s.data)
         counts = [e.data[0] * cpr for e in enc]
         if not ideal_sensors:
-            acc = [quantize(v, a_lsb, imu.accelerometer.bits) for v in acc]
-            gyro = [quantize(v, g_lsb, imu.gyroscope.bits) for v in gyro]
+            if imu.accelerometer is not None:
+                acc = [quantize(v, a_lsb, imu.accelerometer.bits) for v in acc]
+            if imu.gyroscope is not None:
+                gyro = [quantize(v, g_lsb, imu.gyroscope.bits) for v in gyro]
             counts = [math.floor(c) for c in counts]
+        # a sensor the robot does not have reads 0, as in balbot's simulator (the
+        # controller does not read it; MuJoCo's site still carries both)
+        if imu.accelerometer is None:
+            acc = [0.0, 0.0, 0.0]
+        if imu.gyroscope is None:
+            gyro = [0.0, 0.0, 0.0]
         meas = Measurements(counts[0], counts[1], tuple(float(v) for v in acc),
                             tuple(float(v) for v in gyro))
         if k == 0:

@@ -7,6 +7,34 @@ ${banner}
 #error "balbot_gains.h does not fit this controller (ABI version ${abi}): regenerate both"
 #endif
 
+/* the sensors the robot has: balbot_gains.h defines BALBOT_NO_ACCEL (a gyro-only robot) or
+   BALBOT_NO_GYRO (an accelerometer-only one), neither for a robot with both.  The step never
+   reads a missing sensor: the tilt filter runs with that input at zero (no accelerometer:
+   theta_acc is the tilt set-point, so theta is the gyro integral high-passed, a leaky
+   integration; no gyroscope: the rate input is 0, so theta is the low-passed
+   accelerometer tilt), and that sensor's checks are left out */
+#if defined(BALBOT_NO_ACCEL) && BALBOT_NO_ACCEL
+#define BALBOT_USE_ACCEL 0
+#else
+#define BALBOT_USE_ACCEL 1
+#endif
+#if defined(BALBOT_NO_GYRO) && BALBOT_NO_GYRO
+#define BALBOT_USE_GYRO 0
+#else
+#define BALBOT_USE_GYRO 1
+#endif
+#if !BALBOT_USE_ACCEL && !BALBOT_USE_GYRO
+#error "balbot_gains.h: the controller needs an accelerometer, a gyroscope or both"
+#endif
+#if !BALBOT_USE_ACCEL
+/* what stands for the accelerometer tilt: the tilt set-point */
+#if defined(BALBOT_HAS_TRIM) && BALBOT_HAS_TRIM
+#define BALBOT_TILT_REST BALBOT_THETA_TRIM
+#else
+#define BALBOT_TILT_REST 0.0f
+#endif
+#endif
+
 static uint32_t balbot_abs_bits(float x)
 {
     /* |x| as its IEEE-754 bit pattern: for x >= 0 the bits order like the values, and a
@@ -35,12 +63,14 @@ static float balbot_abs(float x)
     return balbot_from_bits(balbot_abs_bits(x));
 }
 
+#if BALBOT_USE_ACCEL /* only the accelerometer's readings are compared this way */
 static int32_t balbot_key(float x)
 {
     /* an int32 that orders like x (non-NaN x): a float compare without a library call */
     const uint32_t b = balbot_bits(x);
     return (b & 0x80000000UL) ? -(int32_t)(b & 0x7FFFFFFFUL) : (int32_t)b;
 }
+#endif
 
 static float balbot_clip(float u, float limit)
 {
@@ -193,6 +223,9 @@ static void balbot_setpoints_at(balbot_state_t *s, int32_t csum, int32_t cdiff)
 static BALBOT_NOINLINE void balbot_arming(balbot_state_t *s, const balbot_input_t *in, int ok)
 {
     uint8_t i;
+#if !BALBOT_USE_ACCEL
+    (void)in; /* no accelerometer: no attitude check */
+#endif
     if (ok && s->settle == 0u) {
         s->theta = s->theta_acc_prev;
         s->v_prev = 0.0f;
@@ -203,8 +236,11 @@ static BALBOT_NOINLINE void balbot_arming(balbot_state_t *s, const balbot_input_
     }
     if (ok && balbot_abs_bits(BALBOT_TILT_ERR(s->theta)) < BALBOT_ARM_TILT_BITS
         && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
+#if BALBOT_USE_ACCEL
         && balbot_key(BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS])
-           >= (int32_t)BALBOT_ARM_FZ_BITS) {
+           >= (int32_t)BALBOT_ARM_FZ_BITS
+#endif
+        ) {
         if (s->settle < 65535u) {
             s->settle = (uint16_t)(s->settle + 1u);
         }
@@ -268,17 +304,29 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     float v_lim, scale, e_gamma, u, x_i, u_sum, e_y, x_y, u_raw, head, u_delta;
     int saturated, clipped;
 
-    /* 1. sensor checks (a NaN fails every comparison) */
+    /* 1. sensor checks (a NaN fails every comparison), on the sensors the robot has */
     {
+#if BALBOT_USE_ACCEL
         const uint32_t a0 = balbot_abs_bits(in->acc[0]);
         const uint32_t a1 = balbot_abs_bits(in->acc[1]);
         const uint32_t a2 = balbot_abs_bits(in->acc[2]);
+#endif
+#if BALBOT_USE_ACCEL && BALBOT_USE_GYRO
         ok = a0 <= BALBOT_ACC_MAX_BITS && a1 <= BALBOT_ACC_MAX_BITS && a2 <= BALBOT_ACC_MAX_BITS
              && balbot_abs_bits(in->gyro[0]) <= BALBOT_GYRO_MAX_BITS
              && balbot_abs_bits(in->gyro[1]) <= BALBOT_GYRO_MAX_BITS
              && balbot_abs_bits(in->gyro[2]) <= BALBOT_GYRO_MAX_BITS
              && (a0 >= BALBOT_ACC_MIN_BITS || a1 >= BALBOT_ACC_MIN_BITS
                  || a2 >= BALBOT_ACC_MIN_BITS);
+#elif BALBOT_USE_ACCEL
+        ok = a0 <= BALBOT_ACC_MAX_BITS && a1 <= BALBOT_ACC_MAX_BITS && a2 <= BALBOT_ACC_MAX_BITS
+             && (a0 >= BALBOT_ACC_MIN_BITS || a1 >= BALBOT_ACC_MIN_BITS
+                 || a2 >= BALBOT_ACC_MIN_BITS);
+#else
+        ok = balbot_abs_bits(in->gyro[0]) <= BALBOT_GYRO_MAX_BITS
+             && balbot_abs_bits(in->gyro[1]) <= BALBOT_GYRO_MAX_BITS
+             && balbot_abs_bits(in->gyro[2]) <= BALBOT_GYRO_MAX_BITS;
+#endif
     }
     if (s->have_prev) {
         const int32_t dl = in->enc_left - s->prev_enc_l;
@@ -294,11 +342,21 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     {
         int same = s->have_prev;
         for (i = 0; i < 3; ++i) {
+#if BALBOT_USE_ACCEL && BALBOT_USE_GYRO
             const uint32_t a = balbot_bits(in->acc[i]);
             const uint32_t g = balbot_bits(in->gyro[i]);
             same = same && a == s->prev_imu[i] && g == s->prev_imu[3 + i];
             s->prev_imu[i] = a;
             s->prev_imu[3 + i] = g;
+#elif BALBOT_USE_ACCEL
+            const uint32_t a = balbot_bits(in->acc[i]);
+            same = same && a == s->prev_imu[i];
+            s->prev_imu[i] = a;
+#else
+            const uint32_t g = balbot_bits(in->gyro[i]);
+            same = same && g == s->prev_imu[3 + i];
+            s->prev_imu[3 + i] = g;
+#endif
         }
         s->stuck = same ? (uint8_t)(s->stuck < 255u ? s->stuck + 1u : 255u) : (uint8_t)0;
         if (s->stuck >= BALBOT_STUCK_SAMPLES) {
@@ -309,13 +367,18 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 
     if (ok) {
         /* 2. tilt: theta = theta_acc + D(z) v, D(z) = CF_INCR_NUM / CF_DEN in DF2T */
+#if BALBOT_USE_ACCEL
         float f_x = BALBOT_IMU_BODY_X_SIGN * in->acc[BALBOT_IMU_BODY_X_AXIS];
         float f_z = BALBOT_IMU_BODY_Z_SIGN * in->acc[BALBOT_IMU_BODY_Z_AXIS];
         const int32_t kz = balbot_key(f_z);
+#endif
+#if BALBOT_USE_GYRO
         const float w_y = BALBOT_IMU_BODY_Y_SIGN * in->gyro[BALBOT_IMU_BODY_Y_AXIS];
+#endif
         const int32_t csum = in->enc_left + in->enc_right;
         float theta_acc, gyro_incr, v, c, theta, theta_dot;
         uint8_t j;
+#if BALBOT_USE_ACCEL
         /* accelerometer tilt, no division: s = -f_x / g, c = f_z / g, theta_acc =
            s (4 - c) / 3 (theta - theta^5 / 30 for |f| = g); beyond 90 deg sign(s) (4 - c) / 3;
            |f_x| clamped to g first, and f_z to >= -g (a shock reads at most 1 rad upright,
@@ -342,7 +405,14 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
                                              | (~balbot_bits(f_x) & 0x80000000UL));
             }
         }
+#else
+        theta_acc = BALBOT_TILT_REST; /* no accelerometer: the input at zero (the set-point) */
+#endif
+#if BALBOT_USE_GYRO
         gyro_incr = BALBOT_TS * w_y;
+#else
+        gyro_incr = 0.0f; /* no gyroscope: the rate input at zero */
+#endif
         v = gyro_incr - (theta_acc - s->theta_acc_prev);
         s->theta_acc_prev = theta_acc;
 #if BALBOT_CF_ORDER == 1 && BALBOT_CF_POLE_FORM
@@ -426,7 +496,10 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
            BALBOT_FALL_FZ) tells */
         if (s->mode == BALBOT_MODE_ARMED
             && (balbot_abs_bits(BALBOT_TILT_ERR(s->theta)) > BALBOT_FALL_LIMIT_BITS
-                || s->low_fz >= BALBOT_FALL_FZ_SAMPLES)) {
+#if BALBOT_USE_ACCEL
+                || s->low_fz >= BALBOT_FALL_FZ_SAMPLES
+#endif
+                )) {
             s->latched |= BALBOT_FAULT_FALL;
             s->mode = BALBOT_MODE_DISARMED;
         }
