@@ -22,6 +22,7 @@ from ..fileio import Inputs
 
 __all__ = [
     "ParamsArg", "JsonOpt", "OutOpt", "QOpt", "QFileOpt", "QiOpt", "ROpt", "TsOpt", "NoIntegralOpt",
+    "WeightsOpt",
     "DesignFileOpt", "LatencyOpt", "ForceOpt", "latency_option", "OrderOpt", "FcOpt",
     "MethodOpt", "design_options",
     "filter_options", "write_atomic", "dump_json", "load_params_arg",
@@ -103,6 +104,11 @@ TsOpt = Annotated[Optional[str], typer.Option(
     " 0 < Ts <= 1 s; default: design.ts.", show_default=False)]
 NoIntegralOpt = Annotated[bool, typer.Option(
     "--no-integral", help="Nominal design without integral action.")]
+WeightsOpt = Annotated[Optional[str], typer.Option(
+    "--weights", metavar="discrete|continuous", help="What --q/--qi/--r weigh: the sum over"
+    " samples (discrete) or the integral over time (continuous, mapped exactly to the"
+    " sampled-data cost; qi then on the integral in rad*s); default: [design] weights.",
+    show_default=False)]
 OrderOpt = Annotated[Optional[int], typer.Option(
     "--order", help="Complementary filter order 1, 2 or 3; default: estimator.order.",
     show_default=False)]
@@ -128,7 +134,7 @@ DesignFileOpt = Annotated[Optional[Path], typer.Option(
     show_default=False)]
 
 
-def design_options(q, qi, r, ts, no_integral, q_file=None):
+def design_options(q, qi, r, ts, no_integral, q_file=None, weights=None):
     """The library's DesignOptions from the CLI flags (validated by the library)."""
     from ..design.stages import DesignOptions
 
@@ -137,7 +143,7 @@ def design_options(q, qi, r, ts, no_integral, q_file=None):
             raise OptionError("--q-file", "give either --q or --q-file, not both")
         q = read_q_file(q_file)
     return DesignOptions(q=q, qi=qi, r=r, ts=quantity_option("--ts", ts, "time"),
-                         integral=not no_integral)
+                         integral=not no_integral, weights=weights)
 
 
 def latency_option(text: str | None) -> float | None:
@@ -201,7 +207,23 @@ def params_relative(params: Path | None, output: Path) -> str | None:
         return Path(os.path.abspath(params)).as_posix()
 
 
-def load_params_arg(params: Path | None, design: Path | None = None):
+def refuse_kalman(kind: str, source: str, command: str) -> None:
+    """``[estimator] kind = "kalman"`` in a command whose loop runs the estimator in time
+    (simulation, firmware, sweeps): one keyed line, exit 2.  ``balbot design`` judges the
+    Kalman filter's loop as implemented; its runtime (simulator, C) is not built yet, and
+    these commands must not run the complementary filter under a Kalman verdict."""
+    if kind == "kalman":
+        from ..errors import ParameterError
+
+        raise ParameterError(
+            f"{source}: estimator.kind: \"kalman\" is judged by `balbot design` only (its"
+            f" verdict and margins); `balbot {command}` runs the estimator in time and has only"
+            " the complementary filter: use kind = \"complementary\" here",
+            key="estimator.kind", source=source)
+
+
+def load_params_arg(params: Path | None, design: Path | None = None, *,
+                    command: str | None = None):
     """The parameter file PARAMS (or the embedded lab robot), read under the input policy.
 
     With ``design`` (``--design FILE``) and no PARAMS, the parameter file the saved design
@@ -212,7 +234,8 @@ def load_params_arg(params: Path | None, design: Path | None = None):
     ``$XDG_CACHE_HOME/balbot`` or ``~/.cache/balbot``, created private): the next command
     on the same file skips the unit parsing (pint) and the validation, about 0.13 s.
     ``BALBOT_NO_CACHE=1`` turns it off; a missing, unwritable or corrupt cache is ignored,
-    and so is an entry that another user owns or can write.
+    and so is an entry that another user owns or can write.  ``command``: the name of a
+    command that runs the estimator in time (:func:`refuse_kalman`).
     """
     from ..robot.paramfile import read_params
 
@@ -220,7 +243,10 @@ def load_params_arg(params: Path | None, design: Path | None = None):
         from ..robot.paramfile import design_params_file
 
         params = design_params_file(design)
-    return _validated(*read_params(params))
+    result = _validated(*read_params(params))
+    if command is not None:  # a command that runs the estimator in time
+        refuse_kalman(result.robot.estimator.kind, result.source, command)
+    return result
 
 
 def _validated(data: bytes, source: str):

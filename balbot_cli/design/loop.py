@@ -23,6 +23,18 @@ quantization or noise; the yaw loop is decoupled in the planar model.
 
 The matrices are obtained by evaluating the (linear) controller and update equations on
 the unit vectors, so they are those equations, not a separate derivation.
+
+**One sensor missing** (``tilt.sensors``, :mod:`balbot_cli.estimate.filters`, "One sensor
+missing"): the same equations with the missing sensor's contribution set to zero.  Without
+an accelerometer the accelerometer tilt is the constant tilt set-point, 0 in these
+coordinates, so ``theta_acc_prev`` holds 0 and :math:`v = T_s\\dot\\vartheta`: the estimate
+is :math:`[1 - H(z)]` of the gyro integral, a leaky integrator (for order 1 the transfer
+from the true tilt to the estimate is the discretized :math:`T_c s / (T_c s + 1)`: a
+constant tilt leaks away with the time constant :math:`T_c`, and the loop's slowest
+eigenvalue sits near the filter pole :math:`p < 1`, never at 1).  Without a gyroscope the
+gyro term :math:`T_s\\dot\\vartheta` of :math:`v` is 0 and the estimate is :math:`H(z)`
+of the accelerometer tilt.  :math:`\\dot{\\hat\\vartheta}` is the real derivative of
+:math:`\\hat\\vartheta` in every case, as the firmware computes it.
 """
 
 from __future__ import annotations
@@ -36,7 +48,7 @@ from ..robot.sensors import accel_tilt_linear
 from .lqr import Design, Margins, loop_margins
 
 __all__ = ["ImplementedLoop", "implemented_loop", "implemented_margins", "EstimatorSettings",
-           "Verdict", "verdict", "delay_loop", "I_U"]
+           "Verdict", "verdict", "delay_loop", "I_U", "ideal_loop", "ideal_verdict"]
 
 #: Index of ``u_held`` (the previous command, ``u[k-1]``) in the implemented loop's state.
 I_U = 4
@@ -52,6 +64,7 @@ class ImplementedLoop:
     labels: tuple[str, ...]
     Ts: float
     latency: float = 0.0
+    sensors: str = "both"  # the sensors the estimator reads (module docstring)
 
 
 def delay_loop(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Gamma0: np.ndarray,
@@ -102,7 +115,8 @@ def delay_loop(Phi: np.ndarray, Gamma: np.ndarray, K: np.ndarray, Gamma0: np.nda
 
 def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window: int, *,
                      A: np.ndarray, B: np.ndarray, imu_height: float, gravity: float,
-                     wheel_radius: float, latency: float = 0.0) -> ImplementedLoop:
+                     wheel_radius: float, latency: float = 0.0,
+                     sensors: str | None = None) -> ImplementedLoop:
     """The discrete loop the controller of ``design`` closes with its estimator.
 
     Parameters
@@ -120,7 +134,14 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
     latency : float
         Time from the sampling instant to the new duty taking effect [s] (IMU data age,
         bus transfer, the controller step); see :func:`delay_loop`.
+    sensors : str, optional
+        ``"both"``, ``"gyro"`` or ``"accel"`` (module docstring, "One sensor missing");
+        default ``tilt.sensors`` (``"both"`` for a filter without it).
     """
+    from ..robot.sensors import check_sensors
+
+    sensors = check_sensors(getattr(tilt, "sensors", "both") if sensors is None else sensors)
+    use_acc, use_gyro = sensors != "gyro", sensors != "accel"
     ts = float(design.Ts)
     d = np.asarray(tilt.hp_incr_num, dtype=float)
     a = np.asarray(tilt.lp_den, dtype=float)
@@ -139,10 +160,14 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
 
     def estimate(xi: np.ndarray):
         x = xi[:4]
-        acc = acc_rows @ x + acc_u * xi[i_u]
-        theta_acc = accel_tilt_linear(x[1], acc[0], acc[1], r=wheel_radius, imu_z=imu_height,
-                                      g=gravity)
-        v = ts * x[3] - (theta_acc - xi[i_ta])
+        if use_acc:
+            acc = acc_rows @ x + acc_u * xi[i_u]
+            theta_acc = accel_tilt_linear(x[1], acc[0], acc[1], r=wheel_radius,
+                                          imu_z=imu_height, g=gravity)
+        else:  # no accelerometer: its tilt is the set-point, 0 here
+            theta_acc = 0.0
+        gyro_incr = ts * x[3] if use_gyro else 0.0  # no gyroscope: no rate input
+        v = gyro_incr - (theta_acc - xi[i_ta])
         s = xi[i_s:i_s + n]
         c = d[0] * v + s[0]
         theta_hat = theta_acc + c
@@ -184,7 +209,48 @@ def implemented_loop(design: Design, tilt: ComplementaryFilter, velocity_window:
         phi, gamma, k = delay_loop(phi, gamma, k, dd.Gamma0, dd.Gamma1, dd.whole)
         labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, dd.whole + 1)))
     return ImplementedLoop(Phi=phi, Gamma=gamma, K=k, labels=labels, Ts=ts,
-                           latency=float(latency))
+                           latency=float(latency), sensors=sensors)
+
+
+def ideal_loop(design: Design, *, A: np.ndarray | None = None, B: np.ndarray | None = None,
+               latency: float = 0.0) -> ImplementedLoop:
+    """Ideal state feedback (``u = -K x - Ki x_I`` on the true state, no estimator) with the
+    duty landing ``latency`` after the sampling instant: ``balbot design --ideal``.
+
+    State ``[x, u_held, x_I]`` (``x_I`` with integral action), the conventions of
+    :func:`delay_loop`: plant rows ``Phi x + Gamma u``, ``u_held = u[k-1]`` (read by nothing
+    without a latency), ``x_I[k+1] = x_I + gamma``.  Without a latency its loop transfer
+    ``K (zI - Phi)^{-1} Gamma`` is the LQR loop's (the held voltage is neither fed back nor
+    seen by the plant), so its margins are the LQR margins; with one, the plant sees the
+    split ZOH of :func:`balbot_cli.design.discretize.zoh_delayed` (``A``, ``B`` needed) and
+    the controller still reads the true state.  ``sensors`` of the result: ``"none"``.
+    """
+    ts = float(design.Ts)
+    integral = design.Ki is not None
+    labels = ("gamma", "theta", "gamma_dot", "theta_dot", "u_held", *(("x_I",) if integral
+                                                                     else ()))
+    size = len(labels)
+    phi = np.zeros((size, size))
+    gamma = np.zeros((size, 1))
+    k = np.zeros((1, size))
+    phi[:4, :4] = np.asarray(design.Phi, float)
+    gamma[:4, 0] = np.asarray(design.Gamma, float)[:, 0]
+    gamma[I_U, 0] = 1.0
+    k[0, :4] = np.asarray(design.K, float).ravel()
+    if integral:
+        phi[5, 5] = 1.0
+        phi[5, 0] = 1.0  # x_I += gamma - r, r = 0
+        k[0, 5] = float(design.Ki)
+    if latency:
+        from .discretize import zoh_delayed
+
+        if A is None or B is None:
+            raise ValueError("ideal_loop: a latency needs the continuous model A, B")
+        dd = zoh_delayed(A, B, ts, latency)
+        phi, gamma, k = delay_loop(phi, gamma, k, dd.Gamma0, dd.Gamma1, dd.whole)
+        labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, dd.whole + 1)))
+    return ImplementedLoop(Phi=phi, Gamma=gamma, K=k, labels=labels, Ts=ts,
+                           latency=float(latency), sensors="none")
 
 
 def implemented_margins(loop: ImplementedLoop) -> Margins:
@@ -200,6 +266,7 @@ class EstimatorSettings:
     fc: float           # crossover [Hz]
     method: str
     velocity_window: int  # N_w [samples]
+    sensors: str = "both"  # "gyro", "accel": the filter with the missing input at zero
 
 
 @dataclass(frozen=True)
@@ -215,13 +282,14 @@ class Verdict:
         Largest ``|z|`` of the implemented closed loop.
     margins : Margins or None
         Margins of the implemented loop broken at the plant input; ``None`` when unstable.
-    estimator : EstimatorSettings
+    estimator : EstimatorSettings or None
+        ``None`` for the ideal state feedback of ``design --ideal`` (:func:`ideal_verdict`).
     """
 
     stable: bool
     spectral_radius: float
     margins: Margins | None
-    estimator: EstimatorSettings
+    estimator: EstimatorSettings | None
     latency: float = 0.0
     readiness: object = None  # balbot_cli.design.readiness.Readiness (pipeline.build_verdict)
 
@@ -237,14 +305,34 @@ class Verdict:
         """One line: what to change when the loop as implemented is unstable."""
         e = self.estimator
         lat = f", latency {self.latency * 1e3:.4g} ms" if self.latency else ""
-        steps = ["lower the crossover (--fc)"]
+        if e is None:  # ideal state feedback (design --ideal): only the latency is in it
+            steps = (["cut the latency ([timing])"] if self.latency else []) + [
+                "shorten the sample time (--ts)", "or change the weights (--q/--r)"]
+            return (f"ideal state feedback (no estimator{lat}) is UNSTABLE (largest |z| ="
+                    f" {self.spectral_radius:.6g}): {', '.join(steps)}")
+        if e.method == "kalman":  # the steady-state Kalman filter (design/kalman_loop.py)
+            steps = ["raise [estimator] input_noise (the filter trusts its sensors more: loop"
+                     " transfer recovery)"]
+            if self.latency:
+                steps.append("cut the latency ([timing])")
+            steps += ["shorten the sample time (--ts)", "or change the weights (--q/--r)"]
+            return (f"the loop as implemented (steady-state Kalman filter{lat}) is UNSTABLE"
+                    f" (largest |z| = {self.spectral_radius:.6g}): {', '.join(steps)}")
+        if e.sensors == "accel":
+            steps = ["add a gyroscope ([imu.gyroscope]: the accelerometer alone sees the"
+                     " robot's acceleration, and low-passing it lags)", "change the crossover"
+                     " (--fc)"]
+        else:
+            steps = ["lower the crossover (--fc)"]
         if e.order > 1:  # advice that fits: an order-1 filter is already the least lag
             steps.append("use a first-order filter (--order 1)")
         if self.latency:
             steps.append("cut the latency ([timing])")
         steps += ["shorten the sample time (--ts)", "or change the weights (--q/--r)"]
+        what = {"both": "", "gyro": ", gyroscope only", "accel": ", accelerometer only"}
         return (f"the loop as implemented (order-{e.order} {e.method} tilt filter at"
-                f" {e.fc:.4g} Hz, velocity window {e.velocity_window} samples{lat}) is UNSTABLE"
+                f" {e.fc:.4g} Hz{what.get(e.sensors, '')}, velocity window"
+                f" {e.velocity_window} samples{lat}) is UNSTABLE"
                 f" (largest |z| = {self.spectral_radius:.6g}): {', '.join(steps)}")
 
 
@@ -254,10 +342,21 @@ def verdict(loop: ImplementedLoop, tilt: ComplementaryFilter, velocity_window: i
     radius = float(np.max(np.abs(np.linalg.eigvals(closed))))
     stable = bool(radius < 1.0)
     settings = EstimatorSettings(order=int(tilt.order), fc=float(tilt.fc), method=str(tilt.method),
-                                 velocity_window=int(velocity_window))
+                                 velocity_window=int(velocity_window),
+                                 sensors=str(getattr(loop, "sensors", "both")))
     return Verdict(stable=stable, spectral_radius=radius,
                    margins=implemented_margins(loop) if stable else None, estimator=settings,
                    latency=float(getattr(loop, "latency", 0.0)))
+
+
+def ideal_verdict(loop: ImplementedLoop) -> Verdict:
+    """Stability and margins of :func:`ideal_loop` (``estimator`` ``None``, no readiness)."""
+    closed = loop.Phi - loop.Gamma @ loop.K
+    radius = float(np.max(np.abs(np.linalg.eigvals(closed))))
+    stable = bool(radius < 1.0)
+    return Verdict(stable=stable, spectral_radius=radius,
+                   margins=implemented_margins(loop) if stable else None, estimator=None,
+                   latency=float(loop.latency))
 
 
 # --------------------------------------------------------------------------- implemented loop
@@ -286,12 +385,13 @@ class ImplementedBasis:
     labels: tuple[str, ...]
     Ts: float
     latency: float = 0.0
+    sensors: str = "both"
 
 
 def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, velocity_window: int,
                       *, integral: bool, A: np.ndarray, B: np.ndarray, imu_height: float,
                       gravity: float, wheel_radius: float, latency: float = 0.0,
-                      delayed=None) -> ImplementedBasis:
+                      delayed=None, sensors: str | None = None) -> ImplementedBasis:
     """The implemented loop's matrices for any gains (from ``loop.implemented_loop``).
 
     The loop's ``Phi_L``, ``Gamma_L`` are the plant and estimator equations, independent of
@@ -303,7 +403,8 @@ def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, veloc
     ``M`` as a gain row: the latency does not depend on the gains, and ``delay_loop`` only
     moves the gain row's entries, so ``K_L`` stays linear in ``[Ki, K]``).  ``delayed``:
     :func:`balbot_cli.design.discretize.zoh_delayed` of ``A``, ``B`` at ``Ts`` and ``latency`` when
-    already known (one per sample time, shared by the filters).
+    already known (one per sample time, shared by the filters).  ``sensors``: as
+    :func:`implemented_loop` (default ``tilt.sensors``).
     """
     from .loop import delay_loop, implemented_loop
 
@@ -316,7 +417,7 @@ def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, veloc
         ki, k = (float(e[0]), e[1:]) if integral else (None, e)
         stub = _GainsOnly(Ts=float(Ts), Phi=np.asarray(Phi), Gamma=np.asarray(Gamma), K=k, Ki=ki)
         loop = implemented_loop(stub, tilt, velocity_window, A=A, B=B, imu_height=imu_height,
-                                gravity=gravity, wheel_radius=wheel_radius)
+                                gravity=gravity, wheel_radius=wheel_radius, sensors=sensors)
         rows.append(loop.K[0])
     phi, gamma, m, labels = loop.Phi, loop.Gamma, np.array(rows), loop.labels
     if latency:
@@ -331,7 +432,7 @@ def implemented_basis(Phi: np.ndarray, Gamma: np.ndarray, Ts: float, tilt, veloc
         phi, gamma, m = p[0], g[0], k[:, 0, :]
         labels = (*labels, *(f"u[k-{j + 1}]" for j in range(1, delayed.whole + 1)))
     return ImplementedBasis(Phi=phi, Gamma=gamma, M=m, labels=labels, Ts=float(Ts),
-                            latency=float(latency))
+                            latency=float(latency), sensors=loop.sensors)
 
 
 def implemented_gains(basis: ImplementedBasis, gains: np.ndarray) -> np.ndarray:

@@ -30,6 +30,9 @@ class DesignOptions:
     """The design options shared by `design`, `export-*`, `simulate` and `report`.
 
     ``None`` takes the parameter file's ``[design]`` default (Bryson's rule for weights).
+    ``weights`` (``--weights``): what the weights weigh, ``"discrete"`` (the sum over
+    samples) or ``"continuous"`` (the integral over time, mapped exactly to the
+    sampled-data cost: :mod:`balbot_cli.design.lqr`); ``None`` takes ``[design] weights``.
     """
 
     q: str | None = None
@@ -37,12 +40,32 @@ class DesignOptions:
     r: float | None = None
     ts: float | None = None
     integral: bool = True
+    weights: str | None = None
 
     def given(self) -> list[str]:
         """The command-line flags these options stand for (empty: all defaults)."""
         flags = [flag for flag, value in (("--q", self.q), ("--qi", self.qi), ("--r", self.r),
-                                          ("--ts", self.ts)) if value is not None]
+                                          ("--ts", self.ts), ("--weights", self.weights))
+                 if value is not None]
         return flags if self.integral else [*flags, "--no-integral"]
+
+
+def design_cost(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> str:
+    """What the design's weights weigh: ``opts.weights`` (``--weights``) or the file's
+    ``[design] weights``; one of :data:`balbot_cli.design.lqr.COSTS`.
+
+    Raises
+    ------
+    OptionError
+        ``--weights`` not ``discrete`` or ``continuous``.
+    """
+    if opts.weights is None:
+        return str(params.robot.design.weights)
+    choices = ("discrete", "continuous")  # lqr.COSTS (not imported: numpy)
+    if opts.weights not in choices:
+        raise OptionError("--weights", f"expected {' or '.join(choices)}, got"
+                          f" {opts.weights!r}")
+    return opts.weights
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,11 +83,13 @@ class DesignResult:
 
 
 def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> DesignResult:
-    """Model, exact ZOH at Ts, DLQR (with integral action unless ``opts.integral`` is off)."""
+    """Model, exact ZOH at Ts, DLQR (with integral action unless ``opts.integral`` is off),
+    the weights read as :func:`design_cost` says (``[design] weights``, ``--weights``)."""
     from ..robot.weights import _check_q
     from .lqr import Weights, bryson_weights, design_lqr, make_weights, parse_q
 
     d = params.robot.design
+    cost = design_cost(params, opts)
     ts = d.ts if opts.ts is None else opts.ts
     if not (isinstance(ts, float | int) and math.isfinite(ts) and 0 < ts <= MAX_TS):
         raise OptionError("--ts", f"expected a sample time 0 < Ts <= {MAX_TS:g} s, got {ts!r}")
@@ -80,7 +105,7 @@ def build_design(params: ParamsFile, opts: DesignOptions = DesignOptions()) -> D
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # the DesignError says what failed
             design = design_lqr(model.linear.A, model.linear.B, Ts=float(ts), weights=weights,
-                                integral=opts.integral)
+                                integral=opts.integral, cost=cost)
     except DesignError as exc:
         given = [flag for flag in opts.given() if flag != "--no-integral"]
         if given:
@@ -105,17 +130,26 @@ def loop_latency(design_result: DesignResult, latency: float | None = None) -> f
 def build_loop(design_result: DesignResult, filt: FilterResult, *,
                latency: float | None = None) -> ImplementedLoop:
     """The loop the controller closes with its estimator (see :mod:`balbot_cli.design.loop`), with
-    the duty landing :func:`loop_latency` after the sampling instant."""
+    the duty landing :func:`loop_latency` after the sampling instant.  With ``[estimator]
+    kind = "kalman"`` the estimator is the steady-state Kalman filter
+    (:func:`balbot_cli.design.kalman_loop.build_kalman_loop`; ``filt`` is not read)."""
+    if design_result.model.params.robot.estimator.kind == "kalman":
+        from .kalman_loop import build_kalman_loop
+
+        return build_kalman_loop(design_result, latency=latency)
+    return _complementary_loop(design_result, filt, latency=latency)
+
+
+def _complementary_loop(design_result: DesignResult, filt: FilterResult, *,
+                        latency: float | None = None) -> ImplementedLoop:
+    from ..robot.sensors import imu_lever
     from .loop import implemented_loop
 
     robot, plant = design_result.model.params.robot, design_result.model.plant
     lm = design_result.model.linear
-    from ..robot.sensors import imu_lever
-
-    imu_height = imu_lever(robot.imu.position, plant.theta_trim)
     return implemented_loop(design_result.design, filt.tilt, filt.velocity.N, A=lm.A, B=lm.B,
-                            imu_height=imu_height, gravity=plant.g,
-                            wheel_radius=plant.r,
+                            imu_height=imu_lever(robot.imu.position, plant.theta_trim),
+                            gravity=plant.g, wheel_radius=plant.r,
                             latency=loop_latency(design_result, latency))
 
 
@@ -123,13 +157,39 @@ def build_verdict(design_result: DesignResult, filt: FilterResult, *,
                   latency: float | None = None) -> Verdict:
     """The verdict of the loop as implemented, with the latency: stable or not
     (:func:`balbot_cli.design.loop.verdict`) and ready, fragile or unstable
-    (:func:`balbot_cli.design.readiness.readiness`, in ``verdict.readiness``)."""
+    (:func:`balbot_cli.design.readiness.readiness`, in ``verdict.readiness``); with ``kind =
+    "kalman"`` the Kalman filter's (:func:`balbot_cli.design.kalman_loop.kalman_verdict`)."""
+    if design_result.model.params.robot.estimator.kind == "kalman":
+        from .kalman_loop import kalman_verdict
+
+        return kalman_verdict(design_result, latency=latency)
+    return _complementary_verdict(design_result, filt, latency=latency)
+
+
+#: The estimators `balbot design` judges side by side (``[estimator] kind``).
+ESTIMATOR_KINDS = ("complementary", "kalman")
+
+
+def estimator_verdicts(design_result: DesignResult, filt: FilterResult, *,
+                       latency: float | None = None) -> dict[str, Verdict]:
+    """The verdict of the loop as implemented with each estimator of
+    :data:`ESTIMATOR_KINDS`, the same gains and latency: the complementary filter ``filt``
+    and the Kalman filter of the file's ``[estimator]`` noise keys (what `balbot design`
+    prints side by side; the file's ``kind`` is the one :func:`build_verdict` gives)."""
+    from .kalman_loop import kalman_verdict
+
+    return {"complementary": _complementary_verdict(design_result, filt, latency=latency),
+            "kalman": kalman_verdict(design_result, latency=latency)}
+
+
+def _complementary_verdict(design_result: DesignResult, filt: FilterResult, *,
+                           latency: float | None = None) -> Verdict:
     import dataclasses
 
     from .loop import verdict
     from .readiness import readiness
 
-    loop = build_loop(design_result, filt, latency=latency)
+    loop = _complementary_loop(design_result, filt, latency=latency)
     v = verdict(loop, filt.tilt, filt.velocity.N)
     model = design_result.model
     ready = readiness(v, loop, design_result.design, A=model.linear.A, B=model.linear.B,

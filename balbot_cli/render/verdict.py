@@ -41,7 +41,66 @@ def readiness_to_dict(r: Readiness) -> dict:
 def verdict_to_dict(v: Verdict) -> dict:
     """JSON-ready verdict: ``stable``, ``spectral_radius``, ``estimator``, ``latency_s``."""
     e = v.estimator
+    if e is None:  # ideal state feedback (design --ideal)
+        est = None
+    else:
+        est = {"order": e.order, "fc": e.fc, "method": e.method,
+               "velocity_window": e.velocity_window}
+        if e.sensors != "both":  # one sensor missing (a robot with both: as before)
+            est["sensors"] = e.sensors
     return {"stable": v.stable, "spectral_radius": v.spectral_radius,
-            "estimator": {"order": e.order, "fc": e.fc, "method": e.method,
-                          "velocity_window": e.velocity_window},
-            "latency_s": v.latency}
+            "estimator": est, "latency_s": v.latency}
+
+
+def _estimator_label(kind: str, v: Verdict) -> str:
+    e = v.estimator
+    if kind == "kalman" or e is None:
+        return "Kalman (steady state, the file's noise keys)" if kind == "kalman" else kind
+    return f"complementary (order {e.order}, {e.method}, {e.fc:.4g} Hz)"
+
+
+def _peak_s(v: Verdict) -> float | None:
+    floors = getattr(v.readiness, "floors", ())
+    return next((f.value for f in floors if f.name == "peak |S|"), None)
+
+
+def render_estimators(verdicts: dict[str, Verdict], in_use: str) -> str:
+    """`balbot design`'s side-by-side table: the loop as implemented with each estimator
+    (the same gains and latency): level, gain margins, phase margin, disk margin, peak |S|;
+    ``*`` marks the file's ``[estimator] kind``."""
+    import math
+
+    from .text import heading, table
+
+    rows = []
+    for kind, v in verdicts.items():
+        mark = "*" if kind == in_use else ""
+        label = _estimator_label(kind, v)
+        if not v.stable or v.margins is None:
+            rows.append([mark, label, "unstable", f"largest |z| = {v.spectral_radius:.6g}",
+                         "", "", ""])
+            continue
+        m = v.margins
+        down = "inf" if m.gain_min <= 0 else f"{-20 * math.log10(m.gain_min):.3g}"
+        up = "inf" if not math.isfinite(m.gain_max) else f"{20 * math.log10(m.gain_max):.3g}"
+        peak = _peak_s(v)
+        rows.append([mark, label, v.level, f"-{down}/+{up}",
+                     "none" if m.phase_deg is None else f"{m.phase_deg:.3g}",
+                     f"{m.disk_alpha:.3g}", "" if peak is None else f"{peak:.3g}"])
+    latency = next(iter(verdicts.values())).latency
+    return (heading(f"Estimators as implemented (the same gains, latency {latency * 1e3:.4g} ms;"
+                    " * the file's [estimator] kind)") + "\n"
+            + table(["", "estimator", "verdict", "gain margins [dB]", "phase [deg]", "disk",
+                     "peak |S|"], rows, align="lllrrrr") + "\n")
+
+
+def estimators_to_dict(verdicts: dict[str, Verdict], in_use: str) -> dict:
+    """``design --json``'s ``estimators``: per kind, ``level``, ``in_use``, ``stable``,
+    ``spectral_radius`` and the margins as ``margins_implemented`` has them."""
+    from ..design.designfile import margins_to_dict
+
+    return {kind: {"in_use": kind == in_use, "level": v.level, "stable": v.stable,
+                   "spectral_radius": v.spectral_radius,
+                   "margins": None if v.margins is None else margins_to_dict(v.margins),
+                   "peak_sensitivity": _peak_s(v)}
+            for kind, v in verdicts.items()}

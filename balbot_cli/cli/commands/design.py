@@ -20,6 +20,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    WeightsOpt,
     check_output,
     design_options,
     dump_json,
@@ -41,6 +42,7 @@ def design(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
     method: MethodOpt = None,
@@ -61,6 +63,10 @@ def design(
     row: Annotated[Optional[int], typer.Option(
         "--row", help="Design index (the sweep's 'index' column) for --from-sweep.",
         show_default=False)] = None,
+    ideal: Annotated[bool, typer.Option(
+        "--ideal", help="The verdict of ideal state feedback: the LQR gains on the true"
+        " state, no estimator (no [imu] needed), with the latency (--latency or [timing]):"
+        " its stability and margins (without a latency: the LQR margins).")] = False,
 ) -> None:
     """Discrete LQR design: gains K, Ki, Nx, Nu, closed-loop poles and stability margins.
 
@@ -70,11 +76,13 @@ def design(
     (--latency or [timing]) in it.  The verdict every command uses: ready (stable as
     implemented and every [requirements] floor met), fragile (stable, a floor fails: each
     is listed) or unstable.  Peak |S| and |T| (loop broken at the plant input) are given
-    for both loops.
+    for both loops.  The estimator fuses the sensors [imu] has: both, the gyroscope only
+    or the accelerometer only (the complementary filter with the missing input at zero).
+    Without [imu], --ideal gives the ideal state feedback's verdict (with the latency).
     """
     from ...analysis.views import design_loop, loop_response
     from ...design.designfile import design_file_dict, design_to_dict, margins_to_dict
-    from ...design.stages import build_design, build_loop, build_verdict
+    from ...design.stages import build_design, build_loop, estimator_verdicts
     from ...estimate.stage import build_filter
     from ...render.design import render_design, render_margins
     from ...render.verdict import verdict_to_dict
@@ -84,6 +92,13 @@ def design(
     check_output(output, inputs)
     if plot_dir is not None:
         check_plot_dir(plot_dir, "--plot-dir", inputs)
+    if ideal:
+        from ...errors import OptionError
+
+        clash = [f for f, v in (("--order", order), ("--fc", fc), ("--method", method))
+                 if v is not None]
+        if clash:
+            raise OptionError("--ideal", f"has no estimator: {', '.join(clash)} do not apply")
     if (from_sweep is None) != (row is None):
         from ...errors import OptionError
 
@@ -94,7 +109,8 @@ def design(
         from ...errors import OptionError
 
         clash = [f for f, v in (("--q", q), ("--q-file", q_file), ("--qi", qi), ("--r", r),
-                                ("--ts", ts), ("--order", order), ("--fc", fc))
+                                ("--ts", ts), ("--order", order), ("--fc", fc),
+                                ("--weights", weights))
                  if v is not None]
         if clash or no_integral:
             raise OptionError("--from-sweep", f"cannot be combined with"
@@ -105,11 +121,25 @@ def design(
         qi, r, order = s["qi"], s["r"], s["order"]
         ts, fc = repr(s["ts"]), repr(s["fc"])  # these flags take quantity strings
     params_file = load_params_arg(params)
-    result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file))
+    if not ideal and params_file.robot.imu_ is None:
+        from ...errors import ParameterError
+
+        raise ParameterError(f"{params_file.source}: imu: missing: the loop as implemented"
+                             " runs the tilt estimator on the [imu] table (an accelerometer, a"
+                             " gyroscope or both); `balbot design --ideal` gives the verdict of"
+                             " ideal state feedback without it", key="imu",
+                             source=params_file.source)
+    result = build_design(params_file, design_options(q, qi, r, ts, no_integral, q_file, weights))
+    if ideal:
+        _design_ideal(result, latency_option(latency), as_json=as_json, output=output,
+                      plot_dir=plot_dir, params=params, inputs=inputs)
+        return
     # the loop as the firmware closes it, with the estimator in it
     filt = build_filter(params_file, filter_options(order, fc, method), ts=result.design.Ts)
     lat = latency_option(latency)
-    verdict = build_verdict(result, filt, latency=lat)
+    in_use = params_file.robot.estimator.kind
+    verdicts = estimator_verdicts(result, filt, latency=lat)  # side by side, same gains
+    verdict = verdicts[in_use]
     d = result.design
     loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins, label="ideal state feedback")]
     if verdict.stable:
@@ -127,13 +157,14 @@ def design(
     if plot_dir is not None:
         write_plots(plot_dir, result, loops, inputs)
     if as_json:
-        from ...render.verdict import readiness_to_dict
+        from ...render.verdict import estimators_to_dict, readiness_to_dict
 
         data = design_to_dict(result.design)
         data["verdict"] = readiness_to_dict(verdict.readiness)
         data["implemented"] = verdict_to_dict(verdict)
         data["margins_implemented"] = (None if verdict.margins is None
                                        else margins_to_dict(verdict.margins))
+        data["estimators"] = estimators_to_dict(verdicts, in_use)
         data["sensitivity"] = {"ideal": peaks_to_dict(loops[0]),
                                "implemented": peaks_to_dict(loops[1]) if len(loops) > 1
                                else None}
@@ -154,10 +185,68 @@ def design(
                        f" unstable (largest |z| = {verdict.spectral_radius:.6g})")
         else:
             typer.echo(render_margins(verdict.margins, title))
-        typer.echo("\n" + render_loop_peaks(loops))
-        from ...render.verdict import render_readiness
+        if filt.tilt.sensors != "both":
+            from ...render.filter import sensors_note
 
+            typer.echo(sensors_note(filt.tilt))
+        typer.echo("\n" + render_loop_peaks(loops))
+        from ...render.verdict import render_estimators, render_readiness
+
+        typer.echo("\n" + render_estimators(verdicts, in_use))
         typer.echo("\n" + render_readiness(verdict.readiness))
+
+
+def _design_ideal(result, latency, *, as_json: bool, output, plot_dir, params,
+                  inputs) -> None:
+    """`balbot design --ideal`: the gains, and the verdict of ideal state feedback (no
+    estimator) with the latency."""
+    from ...analysis.views import loop_response
+    from ...api import ideal_design
+    from ...design.designfile import design_file_dict, design_to_dict, margins_to_dict
+    from ...render.design import render_design, render_margins
+    from ...render.views import peaks_to_dict, render_loop_peaks
+
+    ideal = ideal_design(result, latency)
+    loop, v = ideal.loop, ideal.verdict
+    lat = v.latency
+    d = result.design
+    label = "ideal state feedback" + (f", latency {lat * 1e3:.4g} ms" if lat else "")
+    loops = ([loop_response(loop.Phi, loop.Gamma, loop.K, loop.Ts, margins=v.margins,
+                            label=label)] if v.stable else [])
+    if not v.stable:
+        typer.echo(f"balbot: warning: {v.advice()}", err=True)
+    if output is not None:
+        say_written(output, write_atomic(
+            output, dump_json(design_file_dict(result, params_relative(params, output))),
+            inputs=inputs))
+    if plot_dir is not None and loops:
+        write_plots(plot_dir, result, loops, inputs)
+    if as_json:
+        data = design_to_dict(d)
+        data["ideal"] = {"estimator": None, "latency_s": lat, "stable": v.stable,
+                         "spectral_radius": v.spectral_radius,
+                         "margins": None if v.margins is None else margins_to_dict(v.margins),
+                         "sensitivity": peaks_to_dict(loops[0]) if loops else None}
+        if result.theta_trim != 0.0:
+            fx, fz = result.model.trim_specific_force
+            data["trim"] = {"theta": result.theta_trim, "specific_force": {"x": fx, "z": fz}}
+        typer.echo(dump_json(data), nl=False)
+        return
+    typer.echo(render_design(d, theta_trim=result.theta_trim,
+                             trim_specific_force=result.model.trim_specific_force))
+    title = (f"Verdict of ideal state feedback (no estimator, latency {lat * 1e3:.4g} ms)"
+             if lat else "Verdict of ideal state feedback (no estimator, no latency)")
+    if v.margins is None:
+        typer.echo(f"{title}\n{'-' * len(title)}\nUNSTABLE (largest |z| ="
+                   f" {v.spectral_radius:.6g})")
+    else:
+        typer.echo(f"{render_margins(v.margins, title)}\nstable, largest |z| ="
+                   f" {v.spectral_radius:.6g}"
+                   + ("" if lat else " (without a latency these are the LQR margins above)"))
+        typer.echo("\n" + render_loop_peaks(loops))
+    typer.echo("\nNo estimator in this loop: `balbot design` without --ideal closes it with"
+               " the tilt estimator on the [imu] sensors (the verdict every other command"
+               " uses).")
 
 
 def write_plots(folder: Path, result, loops, inputs=None) -> None:

@@ -23,6 +23,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    WeightsOpt,
     check_folder,
     check_output,
     design_options,
@@ -56,11 +57,11 @@ PrefixOpt = Annotated[str, typer.Option(
 
 
 def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force, q_file=None,
-            latency=None):
+            latency=None, weights=None):
     from ...firmware.bundle import build_export
 
-    opts = design_options(q, qi, r, ts, no_integral, q_file)
-    return build_export(load_params_arg(params, design), opts, design,
+    opts = design_options(q, qi, r, ts, no_integral, q_file, weights)
+    return build_export(load_params_arg(params, design, command="export-gains"), opts, design,
                         filter_options(order, fc, method), force=force,
                         latency=latency_option(latency))
 
@@ -73,6 +74,7 @@ def export_gains_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     design: DesignFileOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
@@ -94,14 +96,15 @@ def export_gains_cmd(
         from ...firmware.c_source import generate_header
 
         bundle = _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
-                         q_file, latency)
+                         q_file, latency, weights)
         text = generate_header(bundle)
     else:
         from ...firmware.json_export import generate_json
         from ...firmware.vectors import build_firmware
 
-        bundle, vectors = build_firmware(load_params_arg(params, design),
-                                         design_options(q, qi, r, ts, no_integral, q_file),
+        bundle, vectors = build_firmware(load_params_arg(params, design,
+                                                         command="export-gains"),
+                                         design_options(q, qi, r, ts, no_integral, q_file, weights),
                                          design, filter_options(order, fc, method),
                                          force=force, latency=latency_option(latency))
         text = generate_json(bundle, vectors)
@@ -116,6 +119,7 @@ def export_controller_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     design: DesignFileOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
@@ -142,8 +146,9 @@ def export_controller_cmd(
     folder = Path(output)
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)
-    opts = design_options(q, qi, r, ts, no_integral, q_file)
-    bundle, vectors = build_firmware(load_params_arg(params, design), opts, design,
+    opts = design_options(q, qi, r, ts, no_integral, q_file, weights)
+    params_file = load_params_arg(params, design, command="export-controller")
+    bundle, vectors = build_firmware(params_file, opts, design,
                                      filter_options(order, fc, method), force=force,
                                      latency=latency_option(latency))
     files = layout_files(bundle, vectors_json(vectors), layout, prefix)

@@ -20,6 +20,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    WeightsOpt,
     check_folder,
     design_options,
     filter_options,
@@ -37,6 +38,7 @@ def report_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     design: DesignFileOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
@@ -57,10 +59,10 @@ def report_cmd(
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     if output is not None:
         check_folder(output, inputs)  # before even reading PARAMS
-    params_file = load_params_arg(params, design)
+    params_file = load_params_arg(params, design, command="report")
     folder = output if output is not None else _default_folder(params, params_file.robot.name)
     check_folder(folder, inputs)  # before the work: a refused folder costs nothing
-    report = build_report(params_file, design_options(q, qi, r, ts, no_integral, q_file),
+    report = build_report(params_file, design_options(q, qi, r, ts, no_integral, q_file, weights),
                           design_file=design, filter_opts=filter_options(order, fc, method),
                           latency=latency_option(latency))
     files = render_report(report)

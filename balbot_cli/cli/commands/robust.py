@@ -26,6 +26,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    WeightsOpt,
     design_options,
     dump_json,
     filter_options,
@@ -77,6 +78,7 @@ def robust_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     design: DesignFileOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
@@ -126,12 +128,12 @@ def robust_cmd(
     from ...render.robust import render_robust, robust_svg, robust_to_csv, robust_to_dict
     from ...sim.robust import run_robust
 
-    params_file = load_params_arg(params, design)
+    params_file = load_params_arg(params, design, command="robust")
     kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,
                   theta0=math.radians(theta0), setpoint=setpoint, disturbance=disturbance,
                   design_file=design, filter_opts=filter_options(order, fc, method),
                   latency=lat, chunk=chunk)
-    dopts = design_options(q, qi, r, ts, no_integral, q_file)
+    dopts = design_options(q, qi, r, ts, no_integral, q_file, weights)
     with cluster as mapper:
         if sys.stderr.isatty():
             with typer.progressbar(length=runs, label="robust", file=sys.stderr) as bar:

@@ -25,6 +25,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    WeightsOpt,
     check_output,
     design_options,
     dump_json,
@@ -65,6 +66,7 @@ def simulate_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     design: DesignFileOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
@@ -202,8 +204,8 @@ def simulate_cmd(
                           "spreads a Monte Carlo: give --runs N with N > 1")
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
-    params_file = load_params_arg(params, design)
-    design_opts = design_options(q, qi, r, ts, no_integral, q_file)
+    params_file = load_params_arg(params, design, command="simulate")
+    design_opts = design_options(q, qi, r, ts, no_integral, q_file, weights)
     fopts = filter_options(order, fc, method)
     if runs != 1:
         mc_args = dict(design_file=design, filter_opts=fopts, firmware=firmware, chunk=chunk)

@@ -18,6 +18,7 @@ from ..common import (
     dump_json,
     latency_option,
     load_sweep_base_arg,
+    refuse_kalman,
     say_written,
     write_atomic,
 )
@@ -106,6 +107,7 @@ def sweep_cmd(
     if plot is not None:
         check_output_file(plot, option="--plot", inputs={**inputs, "-o": output})
     params_file = load_sweep_base_arg(params)  # plain data, cached: no schema import
+    refuse_kalman(params_file.estimator_kind, params_file.source, "sweep")
     bar = _Progress()
     try:
         with cluster as mapper:

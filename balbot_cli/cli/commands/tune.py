@@ -14,6 +14,7 @@ from ..common import (
     check_output,
     latency_option,
     load_sweep_base_arg,
+    refuse_kalman,
     say_written,
     write_atomic,
 )
@@ -86,6 +87,7 @@ def tune_cmd(
         if csv.resolve() == output.resolve():
             raise OptionError("--csv", f"{str(csv)!r} is the -o file: give another path")
     base = load_sweep_base_arg(params)  # plain data, cached: no schema import
+    refuse_kalman(base.estimator_kind, base.source, "tune")
     space = tune_space(base, grid, latency=latency_s)
     for message in space.result.warnings:
         typer.echo(f"balbot: warning: {message}", err=True)

@@ -24,6 +24,7 @@ from ..common import (
     QOpt,
     ROpt,
     TsOpt,
+    WeightsOpt,
     check_output,
     design_options,
     dump_json,
@@ -74,6 +75,7 @@ def verify_cmd(
     r: ROpt = None,
     ts: TsOpt = None,
     no_integral: NoIntegralOpt = False,
+    weights: WeightsOpt = None,
     design: DesignFileOpt = None,
     order: OrderOpt = None,
     fc: FcOpt = None,
@@ -104,7 +106,7 @@ def verify_cmd(
             raise OptionError(opt, f"expected a finite number, got {v!r}")
     if engine == "simavr":
         _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
-                       no_integral, design, order, fc, method, as_json, plot)
+                       no_integral, design, order, fc, method, as_json, plot, weights)
         return
     names = tuple(scenario) if scenario else SCENARIO_NAMES
     for name in names:
@@ -130,8 +132,8 @@ def verify_cmd(
     opts = VerifyOptions(scenarios=tuple(dict.fromkeys(names)), theta0=math.radians(theta0),
                          setpoint=setpoint, turn=math.radians(turn), t_end=t_end,
                          timestep=timestep, ideal_sensors=not quantized, latency=lat)
-    result = run_verify(load_params_arg(params, design),
-                        design_options(q, qi, r, ts, no_integral),
+    result = run_verify(load_params_arg(params, design, command="verify"),
+                        design_options(q, qi, r, ts, no_integral, weights=weights),
                         filter_options(order, fc, method), opts, design_file=design,
                         contact=ContactModel(friction=friction))
     if plot is not None:
@@ -142,7 +144,7 @@ def verify_cmd(
 
 
 def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, qi, r, ts,
-                   no_integral, design, order, fc, method, as_json, plot) -> None:
+                   no_integral, design, order, fc, method, as_json, plot, weights=None) -> None:
     """``--engine simavr``: the firmware in the loop (one api call, then render)."""
     from ... import api
     from ...render.fil import fil_verify_figure, fil_verify_to_dict, render_fil_verify
@@ -155,8 +157,9 @@ def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, 
         typer.echo(f"[{i + 1}/{n}] {name}: building and running the firmware in simavr",
                    err=True)
 
-    result = api.verify_firmware(load_params_arg(params, design),
-                                 design_opts=design_options(q, qi, r, ts, no_integral),
+    result = api.verify_firmware(load_params_arg(params, design, command="verify"),
+                                 design_opts=design_options(q, qi, r, ts, no_integral,
+                                                            weights=weights),
                                  filter_opts=filter_options(order, fc, method),
                                  design_file=design, progress=progress, **opts)
     if plot is not None:
