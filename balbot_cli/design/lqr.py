@@ -612,19 +612,7 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     if N is not None:
         return _dlqr_cross(phi, gamma, q, r, _matrix("N", N, (n, m)))
 
-    # a batch of one through the sweep's structured-doubling solver (no scipy import)
-    with np.errstate(all="ignore"):
-        try:
-            s_b, converged = dare(phi, gamma, q[None], r[None], strict=False)
-        except np.linalg.LinAlgError as exc:
-            raise DesignError(
-                f"the discrete Riccati equation has no stabilizing solution ({exc})"
-            ) from None
-    s = s_b[0]
-    if not (converged[0] and np.all(np.isfinite(s))):
-        raise DesignError("the discrete Riccati equation has no stabilizing solution (the"
-                          " doubling iteration did not converge)")
-    s = (s + s.T) / 2.0
+    s = _stabilizing_dare(phi, gamma, q, r)
     gsg = r + gamma.T @ s @ gamma
     k = np.linalg.solve(gsg, gamma.T @ s @ phi)
     poles = np.linalg.eigvals(phi - gamma @ k)
@@ -639,6 +627,24 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     return LQRSolution(K=k, S=s, poles=poles, residual=residual)
 
 
+def _stabilizing_dare(phi: np.ndarray, gamma: np.ndarray, q: np.ndarray,
+                      r: np.ndarray) -> np.ndarray:
+    """The DARE's solution (symmetrized), a batch of one through the sweep's structured-
+    doubling solver (no scipy import); :class:`DesignError` when it has none."""
+    with np.errstate(all="ignore"):
+        try:
+            s_b, converged = dare(phi, gamma, q[None], r[None], strict=False)
+        except np.linalg.LinAlgError as exc:
+            raise DesignError(
+                f"the discrete Riccati equation has no stabilizing solution ({exc})"
+            ) from None
+    s = s_b[0]
+    if not (converged[0] and np.all(np.isfinite(s))):
+        raise DesignError("the discrete Riccati equation has no stabilizing solution (the"
+                          " doubling iteration did not converge)")
+    return (s + s.T) / 2.0
+
+
 def _dlqr_cross(phi: np.ndarray, gamma: np.ndarray, q: np.ndarray, r: np.ndarray,
                 nw: np.ndarray) -> LQRSolution:
     """:func:`dlqr` with the cross weight ``nw`` (the inputs checked, but the joint weight)."""
@@ -649,18 +655,7 @@ def _dlqr_cross(phi: np.ndarray, gamma: np.ndarray, q: np.ndarray, r: np.ndarray
         raise DesignError("[[Q, N], [N', R]]: must be positive semidefinite (smallest"
                           f" eigenvalue {j_min:.6g} < 0)")
     phi_t, q_t, k0 = (v[0] for v in remove_cross(phi, gamma, q[None], nw[None], r[None]))
-    with np.errstate(all="ignore"):
-        try:
-            s_b, converged = dare(phi_t, gamma, q_t[None], r[None], strict=False)
-        except np.linalg.LinAlgError as exc:
-            raise DesignError(
-                f"the discrete Riccati equation has no stabilizing solution ({exc})"
-            ) from None
-    s = s_b[0]
-    if not (converged[0] and np.all(np.isfinite(s))):
-        raise DesignError("the discrete Riccati equation has no stabilizing solution (the"
-                          " doubling iteration did not converge)")
-    s = (s + s.T) / 2.0
+    s = _stabilizing_dare(phi_t, gamma, q_t, r)
     gsg = r + gamma.T @ s @ gamma
     gain_t = np.linalg.solve(gsg, gamma.T @ s @ phi_t)
     k = gain_t + k0
