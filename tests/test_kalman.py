@@ -513,3 +513,21 @@ def test_design_prints_both_estimators_side_by_side(tmp_path, capsys):
     bad = dataclasses.replace(kal, stable=False, spectral_radius=1.01)
     assert isinstance(bad, Verdict) and "Kalman filter" in bad.advice()
     assert "crossover" not in bad.advice()
+
+
+def test_a_filter_the_noise_keys_cannot_make(tmp_path, capsys):
+    """input_noise = 0 leaves the filter nothing to trust over its model (no stabilizing
+    Riccati solution): a complementary robot's `design` still runs and says so in the
+    Kalman row; with kind = "kalman" it is one keyed line naming [estimator], exit 2."""
+    from balbot_cli.cli.app import main
+    from balbot_cli.robot.params import default_params_text
+
+    text = default_params_text().replace("[estimator]\n", "[estimator]\ninput_noise = 0\n")
+    path = tmp_path / "zero.toml"
+    path.write_text(text, "utf-8")
+    assert main(["design", str(path)]) == 0
+    assert "kalman: no filter: " in capsys.readouterr().out
+    path.write_text(text.replace("[estimator]\n", '[estimator]\nkind = "kalman"\n'), "utf-8")
+    assert main(["design", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ": estimator: " in err[0] and "input_noise" in err[0]

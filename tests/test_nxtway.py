@@ -183,3 +183,18 @@ def test_mujoco_verify_keeps_the_preset_up_close_to_balbots_simulator(capsys):
         if line.startswith(("tilt ", "step ")):
             rows.setdefault(line.split()[0], line.split())
     assert float(rows["tilt"][1]) < 0.5 and float(rows["step"][1]) < 0.5
+
+
+def test_a_rotor_of_mass_needs_a_spin_inertia(tmp_path, capsys):
+    """[rotor] inertia = 0 is for a rotor of no mass (the NXTway's motor is reflected); a
+    rotor with a mass and no inertia is refused naming the key."""
+    from balbot_cli.robot.params import default_params_text
+
+    text = default_params_text()
+    old = 'shape = { type = "cylinder", axis = "y", radius = "15.3 mm", height = "30.7 mm" }'
+    assert old in text
+    path = tmp_path / "r.toml"
+    path.write_text(text.replace(old, "inertia = 0"), "utf-8")
+    assert main(["model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "rotor.inertia" in err and "reflected_inertia" in err

@@ -160,9 +160,7 @@ def build_verdict(design_result: DesignResult, filt: FilterResult, *,
     (:func:`balbot_cli.design.readiness.readiness`, in ``verdict.readiness``); with ``kind =
     "kalman"`` the Kalman filter's (:func:`balbot_cli.design.kalman_loop.kalman_verdict`)."""
     if design_result.model.params.robot.estimator.kind == "kalman":
-        from .kalman_loop import kalman_verdict
-
-        return kalman_verdict(design_result, latency=latency)
+        return _kalman_verdict(design_result, latency=latency)
     return _complementary_verdict(design_result, filt, latency=latency)
 
 
@@ -171,15 +169,42 @@ ESTIMATOR_KINDS = ("complementary", "kalman")
 
 
 def estimator_verdicts(design_result: DesignResult, filt: FilterResult, *,
-                       latency: float | None = None) -> dict[str, Verdict]:
+                       latency: float | None = None) -> dict[str, Verdict | str]:
     """The verdict of the loop as implemented with each estimator of
     :data:`ESTIMATOR_KINDS`, the same gains and latency: the complementary filter ``filt``
     and the Kalman filter of the file's ``[estimator]`` noise keys (what `balbot design`
-    prints side by side; the file's ``kind`` is the one :func:`build_verdict` gives)."""
+    prints side by side; the file's ``kind`` is the one :func:`build_verdict` gives).  A
+    Kalman filter the noise keys cannot make is, for a file of ``kind = "complementary"``,
+    the reason (a string) instead of a verdict."""
+    out: dict[str, Verdict | str] = {
+        "complementary": _complementary_verdict(design_result, filt, latency=latency)}
+    if design_result.model.params.robot.estimator.kind == "kalman":
+        out["kalman"] = _kalman_verdict(design_result, latency=latency)
+    else:  # the comparison row: a filter the file's noise keys cannot make is reported
+        from ..errors import ParameterError
+
+        try:
+            out["kalman"] = _kalman_verdict(design_result, latency=latency)
+        except ParameterError as exc:
+            out["kalman"] = str(exc).split(": estimator: ", 1)[-1]
+    return out
+
+
+def _kalman_verdict(design_result: DesignResult, *, latency: float | None = None) -> Verdict:
+    """:func:`balbot_cli.design.kalman_loop.kalman_verdict`, its refusal keyed to the file's
+    ``[estimator]`` noise keys (a filter they cannot make)."""
+    from ..errors import InputError, ParameterError
     from .kalman_loop import kalman_verdict
 
-    return {"complementary": _complementary_verdict(design_result, filt, latency=latency),
-            "kalman": kalman_verdict(design_result, latency=latency)}
+    try:
+        return kalman_verdict(design_result, latency=latency)
+    except InputError as exc:
+        source = design_result.model.params.source
+        reason = str(exc).removeprefix("kalman: ")
+        raise ParameterError(
+            f"{source}: estimator: {reason}: the noise keys input_noise, torque_noise,"
+            " gyro_bias_walk must leave the filter something to trust (input_noise > 0,"
+            " e.g. the default 0.018 V/sqrt(Hz))", key="estimator", source=source) from None
 
 
 def _complementary_verdict(design_result: DesignResult, filt: FilterResult, *,

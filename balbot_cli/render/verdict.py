@@ -64,7 +64,7 @@ def _peak_s(v: Verdict) -> float | None:
     return next((f.value for f in floors if f.name == "peak |S|"), None)
 
 
-def render_estimators(verdicts: dict[str, Verdict], in_use: str) -> str:
+def render_estimators(verdicts: dict[str, Verdict | str], in_use: str) -> str:
     """`balbot design`'s side-by-side table: the loop as implemented with each estimator
     (the same gains and latency): level, gain margins, phase margin, disk margin, peak |S|;
     ``*`` marks the file's ``[estimator] kind``."""
@@ -72,9 +72,13 @@ def render_estimators(verdicts: dict[str, Verdict], in_use: str) -> str:
 
     from .text import heading, table
 
-    rows = []
+    rows, notes = [], []
     for kind, v in verdicts.items():
         mark = "*" if kind == in_use else ""
+        if isinstance(v, str):  # no filter of this kind (stages.estimator_verdicts)
+            rows.append([mark, kind, "none", "(below)", "", "", ""])
+            notes.append(f"{kind}: no filter: {v}")
+            continue
         label = _estimator_label(kind, v)
         if not v.stable or v.margins is None:
             rows.append([mark, label, "unstable", f"largest |z| = {v.spectral_radius:.6g}",
@@ -87,20 +91,22 @@ def render_estimators(verdicts: dict[str, Verdict], in_use: str) -> str:
         rows.append([mark, label, v.level, f"-{down}/+{up}",
                      "none" if m.phase_deg is None else f"{m.phase_deg:.3g}",
                      f"{m.disk_alpha:.3g}", "" if peak is None else f"{peak:.3g}"])
-    latency = next(iter(verdicts.values())).latency
+    latency = getattr(verdicts["complementary"], "latency", 0.0)
     return (heading(f"Estimators as implemented (the same gains, latency {latency * 1e3:.4g} ms;"
                     " * the file's [estimator] kind)") + "\n"
             + table(["", "estimator", "verdict", "gain margins [dB]", "phase [deg]", "disk",
-                     "peak |S|"], rows, align="lllrrrr") + "\n")
+                     "peak |S|"], rows, align="lllrrrr") + "\n"
+            + "".join(note + "\n" for note in notes))
 
 
-def estimators_to_dict(verdicts: dict[str, Verdict], in_use: str) -> dict:
+def estimators_to_dict(verdicts: dict[str, Verdict | str], in_use: str) -> dict:
     """``design --json``'s ``estimators``: per kind, ``level``, ``in_use``, ``stable``,
     ``spectral_radius`` and the margins as ``margins_implemented`` has them."""
     from ..design.designfile import margins_to_dict
 
-    return {kind: {"in_use": kind == in_use, "level": v.level, "stable": v.stable,
-                   "spectral_radius": v.spectral_radius,
-                   "margins": None if v.margins is None else margins_to_dict(v.margins),
-                   "peak_sensitivity": _peak_s(v)}
+    return {kind: ({"in_use": kind == in_use, "level": None, "none": v} if isinstance(v, str)
+                   else {"in_use": kind == in_use, "level": v.level, "stable": v.stable,
+                         "spectral_radius": v.spectral_radius,
+                         "margins": None if v.margins is None else margins_to_dict(v.margins),
+                         "peak_sensitivity": _peak_s(v)})
             for kind, v in verdicts.items()}

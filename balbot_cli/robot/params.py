@@ -361,6 +361,10 @@ class Rotor(Part):
                              " (inertia = \"1.6e-8 kg*m^2\")")
         if self.com is None and self.mass > 0:
             raise KeyedError("com", "missing (required when the rotor has a mass)")
+        if self.inertia == 0 and self.mass > 0:
+            raise KeyedError("inertia", "0 is only for a rotor of no mass (the motor's inertia"
+                             " given as motor.reflected_inertia); a rotor of mass"
+                             f" {self.mass:g} kg has a spin inertia > 0")
         return self
 
     def _mirror_off_axis(self) -> Rotor:  # type: ignore[override]

@@ -140,6 +140,7 @@ def design(
     in_use = params_file.robot.estimator.kind
     verdicts = estimator_verdicts(result, filt, latency=lat)  # side by side, same gains
     verdict = verdicts[in_use]
+    assert not isinstance(verdict, str)  # the file's own kind is a verdict or refused
     d = result.design
     loops = [loop_response(*design_loop(d), d.Ts, margins=d.margins, label="ideal state feedback")]
     if verdict.stable:
@@ -185,7 +186,7 @@ def design(
                        f" unstable (largest |z| = {verdict.spectral_radius:.6g})")
         else:
             typer.echo(render_margins(verdict.margins, title))
-        if filt.tilt.sensors != "both":
+        if filt.tilt.sensors != "both" and in_use == "complementary":
             from ...render.filter import sensors_note
 
             typer.echo(sensors_note(filt.tilt))
