@@ -527,3 +527,19 @@ def test_filter_figures_legends_cover_no_label_and_figure_4_legend_no_curve(lab_
                                   & (xy[:, 1] > box.y0) & (xy[:, 1] < box.y1))
                         assert not np.any(inside), f"Figure 4's legend covers {line.get_label()}"
     assert checked >= 2
+
+
+def test_the_page_has_both_estimators_side_by_side(lab_report, lab_files):
+    """The margins section lists the same gains judged with the complementary filter (the
+    report's verdict) and the Kalman filter: its row carries kalman_verdict's numbers,
+    computed here from the report's design."""
+    from balbot_cli.design.kalman_loop import kalman_verdict
+
+    _, files = lab_files
+    page = files["report.html"].decode()
+    kal = kalman_verdict(lab_report.design_result)
+    assert lab_report.estimators["complementary"] is lab_report.verdict
+    i = page.index("Kalman filter (steady state)")
+    row = page[i:page.index("</tr>", i)]
+    assert kal.level in row and f"{kal.margins.phase_deg:.3g}" in row
+    assert f"{kal.margins.disk_alpha:.3g}" in row

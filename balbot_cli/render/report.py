@@ -266,6 +266,8 @@ class Report:
     turns: tuple[TurnRun, ...] = ()
     tune: object | None = None  # balbot_cli.analysis.tune.TuneSpace: the page tune.html
     latency_arg: float | None = None  # the --latency given (the tuning page's, as typed)
+    #: the loop as implemented with each estimator (design.stages.estimator_verdicts)
+    estimators: dict | None = None
 
     @property
     def margins_implemented(self) -> Margins | None:
@@ -332,7 +334,7 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     """
     from ..design.designfile import resolve_controller
     from ..design.scenarios import T_END
-    from ..design.stages import build_verdict
+    from ..design.stages import estimator_verdicts
     from ..estimate.filters import design_complementary, with_sensors
     from ..firmware.config import controller_config
     from ..sim.simulate import SimOptions, simulate, simulate_linear
@@ -384,7 +386,9 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
                               t_end=t_end, yaw_setpoint=sc.yaw_setpoint, latency=lat)
             turn_runs.append(TurnRun(scenario=sc, nonlinear=simulate(
                 cfg, dr.model.plant, params.robot, opts, yaw=ym)))
-    verdict = build_verdict(dr, filt, latency=lat)
+    estimators = estimator_verdicts(dr, filt, latency=lat)  # the Kalman row beside it
+    verdict = estimators["complementary"]  # `report` refuses kind = "kalman"
+    assert not isinstance(verdict, str)
     robust = None
     if robust_runs and params.robot.battery is not None and params.robot.pwm is not None \
             and params.robot.encoder is not None:
@@ -431,7 +435,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
         views=_views(params, dr, filt, verdict, runs),
         warnings=tuple(plausibility(params.robot, params.text)) + tuple(filt.tilt.warnings),
         robust=robust,
-        turns=tuple(turn_runs), mujoco=verified, tune=space, latency_arg=latency)
+        turns=tuple(turn_runs), mujoco=verified, tune=space, latency_arg=latency,
+        estimators=estimators)
 
 
 def _views(params, dr, filt, verdict, runs) -> ReportViews:
@@ -1076,7 +1081,38 @@ def verdict_text(r: Report) -> str:
 def _html_verdict(r: Report) -> str:
     cls = "verdict ok" if r.verdict.level == "ready" else "verdict bad"
     return (f"<p class=\"{cls}\" id=\"verdict\">{_e(verdict_text(r))}</p>"
-            + _html_readiness(r))
+            + _html_readiness(r) + _html_estimators(r))
+
+
+def _html_estimators(r: Report) -> str:
+    """The same gains judged with each estimator (`balbot design`'s side-by-side table)."""
+    if not r.estimators:
+        return ""
+    rows = []
+    for kind, v in r.estimators.items():
+        if isinstance(v, str):
+            rows.append((kind, "no filter: " + v, "", "", "", ""))
+            continue
+        name = ("Kalman filter (steady state)" if kind == "kalman" else
+                f"complementary (order {v.estimator.order}, {v.estimator.method},"
+                f" {v.estimator.fc:.4g} Hz)")
+        if v.margins is None:
+            rows.append((name, f"unstable (largest |z| = {v.spectral_radius:.6g})", "", "", "",
+                         ""))
+            continue
+        m = v.margins
+        down = "∞" if m.gain_min <= 0 else f"{-20 * math.log10(m.gain_min):.3g}"
+        up = "∞" if not math.isfinite(m.gain_max) else f"{20 * math.log10(m.gain_max):.3g}"
+        peak = next((f.value for f in getattr(v.readiness, "floors", ())
+                     if f.name == "peak |S|"), None)
+        rows.append((name, v.level, f"−{down} / +{up}",
+                     "–" if m.phase_deg is None else f"{m.phase_deg:.3g}",
+                     f"{m.disk_alpha:.3g}", "–" if peak is None else f"{peak:.3g}"))
+    return ("<p>The same gains with each estimator in the loop as implemented (README, \"The"
+            " Kalman filter\"): the firmware runs the complementary filter; the Kalman filter"
+            " is judged, not yet exported.</p>"
+            + _table(["estimator", "verdict", "gain margins [dB]", "phase [°]", "disk α",
+                      "peak |S|"], rows, num_cols=(2, 3, 4, 5)))
 
 
 def _html_readiness(r: Report) -> str:
