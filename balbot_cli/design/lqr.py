@@ -96,9 +96,11 @@ batched solvers of :mod:`balbot_cli.design.batch` (a single design is a batch of
 root finding through
 :func:`bracketed_root`; neither scipy nor python-control is imported.
 
-*Size.* Over 800 lines: the weights, the DLQR with integral action, the feedforward and
-the margins with their root finders are one design and are read together; the rendering
-has left for :mod:`balbot_cli.render.design`.
+*Size.* Over 800 lines: the weights (discrete, or continuous through the sampled-data
+cost), the DLQR with integral action and its cross-term form, the feedforward and the
+margins with their root finders are one design and are read together; the batched
+numerics they share live in :mod:`balbot_cli.design.batch`, the rendering in
+:mod:`balbot_cli.render.design`.
 """
 
 from __future__ import annotations
@@ -615,6 +617,15 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     s = _stabilizing_dare(phi, gamma, q, r)
     gsg = r + gamma.T @ s @ gamma
     k = np.linalg.solve(gsg, gamma.T @ s @ phi)
+    poles = _stabilized_poles(phi, gamma, k)
+    res = phi.T @ s @ phi - s - phi.T @ s @ gamma @ np.linalg.solve(gsg, gamma.T @ s @ phi) + q
+    residual = float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(s))))
+    return LQRSolution(K=k, S=s, poles=poles, residual=residual)
+
+
+def _stabilized_poles(phi: np.ndarray, gamma: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """The closed-loop poles of ``phi - gamma k``; :class:`DesignError` when one is not
+    inside the unit circle."""
     poles = np.linalg.eigvals(phi - gamma @ k)
     rho = float(np.max(np.abs(poles)))
     if not rho < 1.0:
@@ -622,9 +633,7 @@ def dlqr(Phi: np.ndarray, Gamma: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
             f"the Riccati solution is not stabilizing (largest closed-loop |z| = {rho:.6g}); "
             "is a mode on the unit circle unweighted in Q?"
         )
-    res = phi.T @ s @ phi - s - phi.T @ s @ gamma @ np.linalg.solve(gsg, gamma.T @ s @ phi) + q
-    residual = float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(s))))
-    return LQRSolution(K=k, S=s, poles=poles, residual=residual)
+    return poles
 
 
 def _stabilizing_dare(phi: np.ndarray, gamma: np.ndarray, q: np.ndarray,
@@ -659,13 +668,7 @@ def _dlqr_cross(phi: np.ndarray, gamma: np.ndarray, q: np.ndarray, r: np.ndarray
     gsg = r + gamma.T @ s @ gamma
     gain_t = np.linalg.solve(gsg, gamma.T @ s @ phi_t)
     k = gain_t + k0
-    poles = np.linalg.eigvals(phi - gamma @ k)
-    rho = float(np.max(np.abs(poles)))
-    if not rho < 1.0:
-        raise DesignError(
-            f"the Riccati solution is not stabilizing (largest closed-loop |z| = {rho:.6g}); "
-            "is a mode on the unit circle unweighted in Q?"
-        )
+    poles = _stabilized_poles(phi, gamma, k)
     cross = phi.T @ s @ gamma + nw
     res = phi.T @ s @ phi - s - cross @ np.linalg.solve(gsg, cross.T) + q
     residual = float(np.linalg.norm(res) / max(1.0, float(np.linalg.norm(s))))
