@@ -207,19 +207,33 @@ def params_relative(params: Path | None, output: Path) -> str | None:
         return Path(os.path.abspath(params)).as_posix()
 
 
+#: what a command without the Kalman filter runs instead (:func:`refuse_kalman`)
+_NO_KALMAN = {
+    "export-gains": "it exports the firmware's C, which has the complementary filter only",
+    "export-controller": "it exports the firmware's C, which has the complementary filter"
+                         " only",
+    "verify --engine simavr": "it runs the firmware's C, which has the complementary filter"
+                              " only",
+    "report": "its estimator sections and firmware are the complementary filter's",
+    "compare": "its columns are the complementary filter's",
+    "sweep": "it sweeps the complementary filter's crossover",
+    "tune": "it tunes the complementary filter's crossover",
+}
+
+
 def refuse_kalman(kind: str, source: str, command: str) -> None:
-    """``[estimator] kind = "kalman"`` in a command whose loop runs the estimator in time
-    (simulation, firmware, sweeps): one keyed line, exit 2.  ``balbot design`` judges the
-    Kalman filter's loop as implemented; its runtime (simulator, C) is not built yet, and
-    these commands must not run the complementary filter under a Kalman verdict."""
+    """``[estimator] kind = "kalman"`` in a command that has only the complementary filter
+    (the C firmware, the report, the sweeps): one keyed line, exit 2, so that none runs the
+    complementary filter under a Kalman verdict.  ``design``, ``simulate``, ``robust`` and
+    ``verify`` (MuJoCo) run the Kalman filter."""
     if kind == "kalman":
         from ..errors import ParameterError
 
+        why = _NO_KALMAN.get(command, "it has the complementary filter only")
         raise ParameterError(
-            f"{source}: estimator.kind: \"kalman\" is judged by `balbot design` only (its"
-            f" verdict and margins); `balbot {command}` runs the estimator in time and has only"
-            " the complementary filter: use kind = \"complementary\" here",
-            key="estimator.kind", source=source)
+            f"{source}: estimator.kind: \"kalman\" runs in `balbot design`, `simulate`,"
+            f" `robust` and `verify` (MuJoCo); not in `balbot {command}` ({why}): use"
+            " kind = \"complementary\" there", key="estimator.kind", source=source)
 
 
 def load_params_arg(params: Path | None, design: Path | None = None, *,
@@ -235,7 +249,7 @@ def load_params_arg(params: Path | None, design: Path | None = None, *,
     on the same file skips the unit parsing (pint) and the validation, about 0.13 s.
     ``BALBOT_NO_CACHE=1`` turns it off; a missing, unwritable or corrupt cache is ignored,
     and so is an entry that another user owns or can write.  ``command``: the name of a
-    command that runs the estimator in time (:func:`refuse_kalman`).
+    command without the Kalman filter (:func:`refuse_kalman`).
     """
     from ..robot.paramfile import read_params
 
@@ -244,7 +258,7 @@ def load_params_arg(params: Path | None, design: Path | None = None, *,
 
         params = design_params_file(design)
     result = _validated(*read_params(params))
-    if command is not None:  # a command that runs the estimator in time
+    if command is not None:  # a command without the Kalman filter
         refuse_kalman(result.robot.estimator.kind, result.source, command)
     return result
 

@@ -76,6 +76,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..robot.sensors import specific_force
+from .filters import Measurements, StateEstimate
 
 if TYPE_CHECKING:
     from ..robot.params import Robot
@@ -83,7 +84,7 @@ if TYPE_CHECKING:
 __all__ = ["KalmanSettings", "SensorNoise", "sensor_noise", "KalmanModel", "kalman_model",
            "KalmanGain", "kalman_gain", "measurement_update", "time_update",
            "disturbance_columns", "measurement_rows", "FILTER_STATES", "OUTPUTS",
-           "DEFAULT_SETTINGS", "file_settings"]
+           "DEFAULT_SETTINGS", "file_settings", "KalmanEstimator"]
 
 #: The filter's state: the plant's state, the gyro bias [rad/s] and the disturbances over the
 #: last period, voltage [V] and body torque [N m] (module docstring).
@@ -476,3 +477,145 @@ def time_update(model: KalmanModel, s_post: np.ndarray, u_land: float,
                 u_before: float) -> np.ndarray:
     """``s_hat[k+1|k] = F s_hat[k|k] + G0 u[k-d] + G1 u[k-d-1]``."""
     return model.F @ s_post + model.G0[:, 0] * u_land + model.G1[:, 0] * u_before
+
+
+class KalmanEstimator:
+    """The filter at run time, one sample at a time: what the controller runs in place of
+    the complementary :class:`~balbot_cli.estimate.filters.Estimator` when the file says
+    ``[estimator] kind = "kalman"`` (the equations of the module docstring, "Gain").
+
+    The sample ``k`` (:meth:`step`) reads the raw sensors as the complementary estimator
+    does (:class:`~balbot_cli.estimate.filters.Measurements`, mapped to body axes by the
+    mounting of ``config``) and forms the measurements of :attr:`KalmanModel.outputs`:
+
+    * ``enc``: ``(counts_l + counts_r) / 2`` as a wheel angle relative to the body,
+      ``2 pi / (cpr N)`` per count, plus ``theta_trim`` (the model's state is the tilt from
+      the trim, ``gamma - (theta - theta_trim)`` is what its row reads);
+    * ``gyro``: the body pitch rate; ``f_x``, ``f_z``: the body specific force less
+      ``model.f_trim``.
+
+    It corrects the a priori estimate with them (expecting ``D u[k-1-d]``, the command
+    that was held just before the sample) and returns the a posteriori one as a
+    :class:`~balbot_cli.estimate.filters.StateEstimate`: ``gamma`` (the wheel angle),
+    ``theta`` (the body's TRUE tilt: the state plus ``theta_trim``, as the complementary
+    estimator's), the two rates straight from the filter (no velocity window), ``psi``,
+    ``theta_l``, ``theta_r`` from the counts as there, ``theta_acc`` the raw
+    accelerometer tilt (:meth:`accel_tilt`; the arming logic reads it) and
+    ``theta_gyro`` NaN (the complementary filter's diagnostic has no counterpart).
+
+    The controller then tells the filter the common-mode command it sent
+    (:meth:`command`: the saturated ``u_sum``, 0 V while the motors are off), which
+    predicts the next sample.  A sample the controller rejects is not read (:meth:`skip`:
+    the prediction stands in for the correction).
+
+    Start-up (:meth:`reset`): at rest at tilt ``theta0``, bias and disturbances 0; the
+    first sample puts ``gamma`` where the encoders say (so that the first innovation of
+    the encoder is 0 and no rate is inferred from the counts' offset).  :meth:`restart`
+    (arming) puts the tilt at the accelerometer's, the rates and disturbances at 0 and
+    keeps the bias estimate.
+    """
+
+    #: the complementary filter's states the controller clears when it restarts the tilt
+    #: (none here: :meth:`restart` does it)
+    s_tilt: list[float] = []
+
+    def __init__(self, gain: KalmanGain, config, *, theta_trim: float = 0.0,
+                 tilt: Callable[[float, float], float] | None = None):
+        m = gain.model
+        self.gain = gain
+        self.config = config
+        self._F = np.asarray(m.F, float)
+        self._G0 = np.asarray(m.G0, float)[:, 0]
+        self._G1 = np.asarray(m.G1, float)[:, 0]
+        self._C = np.asarray(m.C, float)
+        self._D = np.asarray(m.D, float)[:, 0]
+        self._L = np.asarray(gain.L, float)
+        self._d = int(m.whole)
+        self._f_trim = np.asarray(m.f_trim, float)
+        self._trim = float(theta_trim)
+        self._n = m.n
+        self._outputs = m.outputs
+        self._gyro = "gyro" in m.outputs
+        self._accel = "f_x" in m.outputs
+        self._bias = m.states.index("gyro_bias") if "gyro_bias" in m.states else None
+        self._rpc = 2.0 * math.pi / (float(config.counts_per_rev) * float(config.gear_ratio))
+        self._r_over_w = float(config.wheel_radius) / float(config.wheel_distance)
+        (self._ix, self._sx), (self._igy, self._sgy), (self._iz, self._sz) = \
+            config.body_axes()
+        self._rest = float(config.tilt_rest)
+        self._tilt = tilt if tilt is not None else (lambda fx, fz: math.atan2(-fx, fz))
+        self.prior = np.zeros(self._n)
+        self.post = np.zeros(self._n)
+        self.u_hist = [0.0] * (self._d + 2)  # u[k-1], u[k-2], ..., u[k-2-d]
+        self.started = False
+        self.reset()
+
+    def reset(self, theta0: float = 0.0) -> None:
+        """At rest at the true tilt ``theta0`` [rad]; bias, disturbances, past commands 0."""
+        self.prior = np.zeros(self._n)
+        self.prior[1] = float(theta0) - self._trim
+        self.post = self.prior.copy()
+        self.u_hist = [0.0] * (self._d + 2)
+        self.started = False
+
+    def accel_tilt(self, meas: Measurements) -> float:
+        """The raw accelerometer tilt of body-axis specific force [rad] (the firmware's
+        :func:`~balbot_cli.firmware.controller.fast_tilt` when the controller says so);
+        without an accelerometer ``config.tilt_rest``."""
+        if not self._accel:
+            return self._rest
+        return self._tilt(self._sx * float(meas.acc[self._ix]),
+                          self._sz * float(meas.acc[self._iz]))
+
+    def _enc(self, meas: Measurements) -> float:
+        return 0.5 * (float(meas.enc_left) + float(meas.enc_right)) * self._rpc
+
+    def _estimate(self, meas: Measurements, theta_acc: float) -> StateEstimate:
+        s = self.post
+        theta = float(s[1]) + self._trim
+        theta_l = float(meas.enc_left) * self._rpc + theta
+        theta_r = float(meas.enc_right) * self._rpc + theta
+        return StateEstimate(gamma=float(s[0]), theta=theta, gamma_dot=float(s[2]),
+                             theta_dot=float(s[3]),
+                             psi=self._r_over_w * (theta_r - theta_l), theta_l=theta_l,
+                             theta_r=theta_r, theta_acc=theta_acc, theta_gyro=math.nan)
+
+    def step(self, meas: Measurements) -> StateEstimate:
+        """Correct the a priori estimate with sample ``meas``; the a posteriori estimate."""
+        enc = self._enc(meas) + self._trim
+        y = [enc]
+        if self._gyro:
+            y.append(self._sgy * float(meas.gyro[self._igy]))
+        if self._accel:
+            y.append(self._sx * float(meas.acc[self._ix]) - float(self._f_trim[0]))
+            y.append(self._sz * float(meas.acc[self._iz]) - float(self._f_trim[1]))
+        if not self.started:  # gamma where the encoders say (module docstring)
+            self.prior[0] = enc + self.prior[1]
+            self.started = True
+        innovation = np.asarray(y) - self._C @ self.prior - self._D * self.u_hist[self._d]
+        self.post = self.prior + self._L @ innovation
+        return self._estimate(meas, self.accel_tilt(meas))
+
+    def skip(self) -> None:
+        """A sample not read: the prediction is the estimate."""
+        self.post = self.prior.copy()
+
+    def restart(self, meas: Measurements, theta: float) -> StateEstimate:
+        """Restart at the true tilt ``theta`` (the accelerometer's), at rest: ``gamma`` at
+        the encoders plus the tilt, rates and disturbances 0, the bias estimate kept."""
+        s = np.zeros(self._n)
+        s[1] = float(theta) - self._trim
+        s[0] = self._enc(meas) + float(theta)
+        if self._bias is not None:
+            s[self._bias] = self.post[self._bias]
+        self.post = s
+        return self._estimate(meas, float(theta))
+
+    def command(self, u: float) -> None:
+        """The common-mode voltage the controller sent at this sample [V]: the prediction
+        of the next (``s[k+1|k] = F s[k|k] + G0 u[k-d] + G1 u[k-d-1]``)."""
+        h = self.u_hist
+        h.insert(0, float(u))
+        h.pop()
+        self.prior = (self._F @ self.post + self._G0 * h[self._d]
+                      + self._G1 * h[self._d + 1])

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .. import __version__
-from ..errors import ExportError, NotReadyError
+from ..errors import ExportError, NotReadyError, ParameterError
 from .controller import FirmwareConfig
 
 if TYPE_CHECKING:
@@ -238,8 +238,19 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
     NotReadyError
         The design is not ready to flash (fragile or unstable as implemented, with the
         latency) and ``force`` is off (an :class:`OptionError` of ``--force``).
+    ParameterError
+        The file's estimator is the Kalman filter (``[estimator] kind = "kalman"``, key
+        ``estimator.kind``): the C has the complementary filter only, and exporting it under
+        the Kalman filter's verdict would flash another loop than the one judged.
     """
     from ..design.stages import build_verdict
+
+    params = design_result.model.params
+    if params.robot.estimator.kind == "kalman":
+        raise ParameterError(
+            f"{params.source}: estimator.kind: \"kalman\" has no C export yet (the firmware"
+            " runs the complementary filter): use kind = \"complementary\" to export",
+            key="estimator.kind", source=params.source)
     from .config import controller_config, firmware_config
 
     if verdict is None:
@@ -268,7 +279,6 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
                           f" {cfg.estimator.velocity_window}")
     est = cfg.estimator
     f = est.filter
-    params = design_result.model.params
     robot = params.robot
     n = f.order
     cpr = int(robot.encoder.counts_per_rev)

@@ -8,16 +8,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from ..design.stages import DesignResult
-    from ..estimate.stage import FilterResult
-
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from ..design.stages import DesignResult
-    from ..estimate.stage import FilterResult
-
 if TYPE_CHECKING:  # heavy or unneeded at import time
     from ..design.stages import DesignResult
     from ..estimate.stage import FilterResult
@@ -34,7 +24,12 @@ def _pwm_bits(robot) -> int:
 
 def controller_config(design_result: DesignResult, filt: FilterResult, *,
                       anti_windup: bool = True) -> ControllerConfig:
-    """The discrete controller of a design and its estimator, with the robot's limits."""
+    """The discrete controller of a design and its estimator, with the robot's limits.
+
+    The estimator is the file's (``[estimator] kind``): the complementary filter of
+    ``filt``, or the steady-state Kalman filter
+    (:func:`balbot_cli.design.kalman_loop.build_kalman`, at the file's latency and noise
+    keys) with ``filt``'s sensor geometry (``ControllerConfig.kalman``)."""
     from ..estimate.filters import EstimatorConfig, YawPI
     from ..robot.yaw import yaw_gains
     from .controller import ControllerConfig
@@ -52,7 +47,17 @@ def controller_config(design_result: DesignResult, filt: FilterResult, *,
                             wheel_radius=plant.r, estimator=est,
                             yaw=YawPI(kp=yaw.kp, ki=yaw.ki, Ts=d.Ts),
                             anti_windup=anti_windup, pwm_max=robot.pwm.top,
-                            v_bus=robot.battery.voltage, theta_trim=plant.theta_trim)
+                            v_bus=robot.battery.voltage, theta_trim=plant.theta_trim,
+                            kalman=_kalman(design_result))
+
+
+def _kalman(design_result: DesignResult):
+    """The Kalman filter of a ``kind = "kalman"`` file, else ``None``."""
+    if design_result.model.params.robot.estimator.kind != "kalman":
+        return None
+    from ..design.kalman_loop import build_kalman
+
+    return build_kalman(design_result)
 
 
 def firmware_config(design_result: DesignResult, cfg: ControllerConfig):

@@ -113,6 +113,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..estimate.filters import Estimator, EstimatorConfig, Measurements, StateEstimate, YawPI
+from ..estimate.kalman import KalmanEstimator, KalmanGain
 
 __all__ = ["ControllerConfig", "ControlOutput", "Controller", "FirmwareConfig",
            "LEGACY_FIRMWARE", "SetpointScales", "Q_BITS", "duty_code", "fast_tilt",
@@ -462,6 +463,12 @@ class ControllerConfig:
         body z axis (:mod:`balbot_cli.robot.plant`).  The estimator estimates the body's
         true tilt; the law, the arming tilt and the fall limit use the tilt from the trim,
         ``theta_hat - theta_trim``; ``gamma_hat`` (counts plus the true tilt) is unchanged.
+    kalman : KalmanGain or None
+        The steady-state Kalman filter (``[estimator] kind = "kalman"``,
+        :func:`balbot_cli.design.kalman_loop.build_kalman`) that estimates the state in place
+        of the complementary filter of ``estimator`` (whose mounting, counts, gear and wheel
+        geometry it reads): :class:`balbot_cli.estimate.kalman.KalmanEstimator`.  ``None``:
+        the complementary filter.  Python only: the C export refuses it.
     """
 
     Ts: float
@@ -479,6 +486,7 @@ class ControllerConfig:
     v_bus: float | None = None
     firmware: FirmwareConfig = field(default=LEGACY_FIRMWARE)
     theta_trim: float = 0.0
+    kalman: KalmanGain | None = None
 
     @property
     def max_code(self) -> int:
@@ -634,7 +642,16 @@ class Controller:
         self._kp = float(config.yaw.kp)
         self._kiy = float(config.yaw.ki)
         self._xyaw_max = self._vmax / self._kiy if self._kiy > 0.0 else 1e30
-        self.estimator = (_TiltEstimator(est, fw.gravity) if fw.fast_tilt else Estimator(est))
+        self._kalman = config.kalman is not None
+        self.estimator: Estimator | KalmanEstimator
+        if config.kalman is not None:
+            g = float(fw.gravity)
+            self.estimator = KalmanEstimator(
+                config.kalman, est, theta_trim=float(config.theta_trim),
+                tilt=(lambda fx, fz: fast_tilt(fx, fz, g)) if fw.fast_tilt else None)
+        else:
+            self.estimator = (_TiltEstimator(est, fw.gravity) if fw.fast_tilt
+                              else Estimator(est))
         self._fixed = fw.fixed_point
         # the Newton estimate stays within max_code / v for every accepted v (float32, as
         # the C's constants: 2 s there, so the same bits halved)
@@ -712,16 +729,19 @@ class Controller:
             ok = ok and self.stuck < fw.stuck_samples
         return ok
 
-    def _restart_tilt(self, est: StateEstimate) -> StateEstimate:
+    def _restart_tilt(self, est: StateEstimate, meas: Measurements) -> StateEstimate:
         """Restart the tilt filter at this sample's accelerometer tilt (its states at 0:
         ``theta_hat = theta_acc``), as at the first sample of every settle run while arming:
         a filter still converging (order 1 at 0.2 Hz: time constant 0.8 s) must not arm a
         robot held at 12 deg that it reads as 5.6 deg."""
         e = self.estimator
+        th = est.theta_acc
+        if isinstance(e, KalmanEstimator):
+            self.last = est = e.restart(meas, th)
+            return est
         for i in range(len(e.s_tilt)):
             e.s_tilt[i] = 0.0
         e.started = False  # and the velocity window (the jump is no motion)
-        th = est.theta_acc
         d = th - est.theta
         est = dataclasses.replace(est, theta=th, gamma=est.gamma + d,
                                   theta_l=est.theta_l + d, theta_r=est.theta_r + d)
@@ -762,6 +782,14 @@ class Controller:
         move the origin; ``v_bus`` [V] the measured bus voltage (``None``: nominal);
         ``arm``: request the motors (off clears latched faults).
         """
+        out = self._step(meas, x_ref, v_cmd=v_cmd, psi_cmd=psi_cmd,
+                         yaw_rate_cmd=yaw_rate_cmd, v_bus=v_bus, arm=arm)
+        if self._kalman:  # the filter predicts with the command sent (0 V: motors off)
+            self.estimator.command(out.u_sum)  # type: ignore[union-attr]
+        return out
+
+    def _step(self, meas: Measurements, x_ref: float, *, v_cmd: float, psi_cmd: float,
+              yaw_rate_cmd: float, v_bus: float | None, arm: bool) -> ControlOutput:
         fw = self.fw
         fault = 0
         ok = self._sample_ok(meas)
@@ -780,8 +808,12 @@ class Controller:
             fault |= FAULT_SENSOR
             self.bad = min(self.bad + 1, 255)
             # the velocity window restarts from the next good sample (refilled from its
-            # counts and tilt): the held samples would otherwise stretch the difference
-            self.estimator.started = False
+            # counts and tilt): the held samples would otherwise stretch the difference;
+            # the Kalman filter predicts across the sample instead
+            if isinstance(self.estimator, KalmanEstimator):
+                self.estimator.skip()
+            else:
+                self.estimator.started = False
             est = self.last
             if self.bad > fw.hold_samples:
                 self.latched |= FAULT_SENSOR_TIMEOUT
@@ -800,7 +832,7 @@ class Controller:
                 self.settle = 0
             if self.mode == MODE_ARMING:
                 if ok and self.settle == 0 and fw.arm_samples > 0:
-                    est = self._restart_tilt(est)
+                    est = self._restart_tilt(est, meas)
                 if ok and abs(est.theta - self._trim) < fw.arm_tilt \
                         and abs(est.theta_dot) < fw.arm_rate \
                         and self.f_z >= fw.arm_fz_min:

@@ -30,7 +30,8 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
     """JSON-ready summary (SI units; non-finite numbers become ``null``).
 
     Keys: ``stable``, ``verdict`` (:func:`run_verdict`), ``fell``, ``max_abs_theta`` [rad],
-    ``final_theta`` [rad], ``final_position`` [m],
+    ``final_theta`` [rad] (then ``theta_trim`` [rad] of a robot with a trim, and
+    ``estimator``: ``"kalman"`` when the Kalman filter ran), ``final_position`` [m],
     ``peak_voltage`` [V], ``saturated_fraction``, ``settling_time`` [s or null], ``step``
     (position-step metrics, :class:`StepMetrics`, or null without a set-point step),
     ``yaw`` (nonlinear runs: :class:`YawMetrics`, ``final_heading``, ``heading_error``,
@@ -51,6 +52,7 @@ def sim_to_dict(result: SimResult | LinearSimResult) -> dict:
         "max_abs_theta": _json_num(s.max_abs_theta),
         "final_theta": _json_num(s.final_theta),
         **({"theta_trim": trim} if (trim := getattr(result, "theta_trim", 0.0)) else {}),
+        **({"estimator": "kalman"} if getattr(result, "estimator", "") == "kalman" else {}),
         "final_position": _json_num(s.final_position),
         "peak_voltage": _json_num(s.peak_voltage),
         "saturated_fraction": _json_num(s.saturated_fraction),
@@ -122,6 +124,9 @@ def render_sim(result: SimResult) -> str:
         f" {_fmt(o.gyro_drift)} rad/s^2; PWM {'quantized' if o.quantize_pwm else 'ideal'};"
         f" {o.plant_model} plant, RK4 {o.substeps} steps/Ts",
         f"latency {_fmt(result.latency, 1e3)} ms ({_latency_source(o)}); {_ramps_text(result)}",
+        *(["estimator: the steady-state Kalman filter ([estimator] kind = \"kalman\", its"
+           " noise keys; README, \"The Kalman filter\")"]
+          if getattr(result, "estimator", "complementary") == "kalman" else []),
     ]
     settle = ("not settled within " + _fmt(s.t_end) + " s" if s.settling_time is None
               else _fmt(s.settling_time))

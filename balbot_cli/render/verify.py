@@ -37,6 +37,7 @@ def verify_to_dict(result: VerifyResult) -> dict:
         "params_sha256": result.params_sha256,
         "tool": f"balbot {__version__}",
         "engine": "mujoco",
+        **({"estimator": "kalman"} if result.estimator == "kalman" else {}),
         "options": {"theta0": o.theta0, "setpoint": o.setpoint, "turn": o.turn,
                     "t_end": o.t_end, "timestep": o.timestep, "integrator": o.integrator,
                     "ideal_sensors": o.ideal_sensors, "latency": result.latency,
@@ -111,7 +112,8 @@ def render_verify(result: VerifyResult) -> str:
         f"robot: {result.robot}   (sha256 {result.params_sha256[:12]})   engine: MuJoCo 3D,"
         f" {o.integrator} at {o.timestep * 1e3:g} ms, wheel contact friction {c.friction:g},"
         f" solref {c.timeconst * 1e3:g} ms, {'ideal' if o.ideal_sensors else 'quantized'}"
-        " sensors",
+        " sensors" + ("; estimator: the steady-state Kalman filter ([estimator] kind ="
+                      " \"kalman\"), in both engines" if result.estimator == "kalman" else ""),
         f"latency {result.latency * 1e3:.4g} ms: the duty computed at t_k lands at t_k +"
         f" {result.latency * 1e3:.4g} ms in MuJoCo (exactly: the step at the switch is cut in"
         " two) and in balbot's simulator (not in its linear yaw loop)",

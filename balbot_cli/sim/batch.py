@@ -215,6 +215,52 @@ def _quantize(v: np.ndarray, lsb: float, bits: int) -> np.ndarray:
     return np.minimum(np.maximum(code, -half), half - 1.0) * lsb
 
 
+class _KalmanBatch:
+    """:class:`balbot_cli.estimate.kalman.KalmanEstimator` over ``m`` runs: the same
+    operations on arrays of shape (m, n) (a posteriori and a priori estimates), the
+    commands' history a list of (m,) arrays."""
+
+    def __init__(self, cfg: ControllerConfig, m: int):
+        gain = cfg.kalman
+        assert gain is not None
+        km = gain.model
+        self.F, self.C, self.L = km.F, km.C, gain.L
+        self.G0, self.G1, self.D = km.G0[:, 0], km.G1[:, 0], km.D[:, 0]
+        self.f_trim = km.f_trim
+        self.d = int(km.whole)
+        self.trim = float(cfg.theta_trim)
+        self.prior = np.zeros((m, km.n))
+        self.post = np.zeros((m, km.n))
+        self.hist = [np.zeros(m) for _ in range(self.d + 2)]  # u[k-1] .. u[k-2-d]
+
+    def step(self, k: int, enc: np.ndarray, theta_a: np.ndarray, gyro, f_x, f_z):
+        """Sample ``k``: ``enc`` the common-mode wheel angle from the counts [rad],
+        ``theta_a`` the accelerometer tilt, body-axis ``gyro``, ``f_x``, ``f_z`` (``None``:
+        no such sensor); the estimate ``(gamma, true theta, gamma_dot, theta_dot)``."""
+        y_enc = enc + self.trim
+        if k == 0:  # reset at the first sample's accelerometer tilt; gamma at the counts
+            self.prior[:, 1] = theta_a - self.trim
+            self.prior[:, 0] = y_enc + self.prior[:, 1]
+        rows = [y_enc]
+        if gyro is not None:
+            rows.append(gyro)
+        if f_x is not None:
+            rows += [f_x - self.f_trim[0], f_z - self.f_trim[1]]
+        y = np.stack(rows, axis=1)
+        innovation = y - self.prior @ self.C.T - np.outer(self.hist[self.d], self.D)
+        self.post = self.prior + innovation @ self.L.T
+        p = self.post
+        return p[:, 0], p[:, 1] + self.trim, p[:, 2], p[:, 3]
+
+    def command(self, u: np.ndarray) -> None:
+        """The common-mode command sent (m,): the prediction of the next sample."""
+        h = self.hist
+        h.insert(0, np.asarray(u, dtype=float))
+        h.pop()
+        self.prior = (self.post @ self.F.T + np.outer(h[self.d], self.G0)
+                      + np.outer(h[self.d + 1], self.G1))
+
+
 def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
               opts: SimOptions, *, v_bus: np.ndarray | float | None = None,
               noise: np.ndarray | None = None, latency: float | None = None) -> BatchResult:
@@ -284,6 +330,7 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
     (ix, sx), (igy, sgy), (iz, sz) = est.body_axes()
     use_acc, use_gyro = est.has_accel, est.has_gyro
     tilt_rest = float(est.tilt_rest)
+    kal = _KalmanBatch(cfg, m) if cfg.kalman is not None else None
     x_ref = float(opts.setpoint)
     inv_r = 1.0 / float(cfg.wheel_radius)
     rr = x_ref * inv_r
@@ -391,27 +438,33 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
                 theta_a = np.arctan2(-(sx * acc[ix]), sz * acc[iz])
             else:  # no accelerometer: the constant tilt_rest stands for its tilt
                 theta_a = np.full(m, tilt_rest)
-            if k == 0:
-                prev = theta_a.copy()
-            gyro_incr = ts * (sgy * gyr[igy]) if use_gyro else np.zeros(m)
-            v = gyro_incr - (theta_a - prev)
-            prev = theta_a
-            y = d_num[0] * v + s_tilt[0]
-            for i in range(nf - 1):
-                s_tilt[i] = d_num[i + 1] * v - a_den[i + 1] * y + s_tilt[i + 1]
-            s_tilt[nf - 1] = d_num[nf] * v - a_den[nf] * y
-            theta_h = theta_a + y
-            wheel = enc * rad_per_count / gear + theta_h
-            gamma_h = 0.5 * (wheel + wheel)
-            if k == 0:
-                for i in range(nw):
-                    hist_g[i] = gamma_h
-                    hist_t[i] = theta_h
-            gamma_dot_h = (gamma_h - hist_g[hidx]) * inv_nwts
-            theta_dot_h = (theta_h - hist_t[hidx]) * inv_nwts
-            hist_g[hidx] = gamma_h
-            hist_t[hidx] = theta_h
-            hidx = (hidx + 1) % nw
+            if kal is not None:  # the Kalman filter (KalmanEstimator, column by column)
+                gyro_b = sgy * gyr[igy] if use_gyro else None
+                gamma_h, theta_h, gamma_dot_h, theta_dot_h = kal.step(
+                    k, enc * (rad_per_count / gear), theta_a, gyro_b,
+                    sx * acc[ix] if use_acc else None, sz * acc[iz] if use_acc else None)
+            else:
+                if k == 0:
+                    prev = theta_a.copy()
+                gyro_incr = ts * (sgy * gyr[igy]) if use_gyro else np.zeros(m)
+                v = gyro_incr - (theta_a - prev)
+                prev = theta_a
+                y = d_num[0] * v + s_tilt[0]
+                for i in range(nf - 1):
+                    s_tilt[i] = d_num[i + 1] * v - a_den[i + 1] * y + s_tilt[i + 1]
+                s_tilt[nf - 1] = d_num[nf] * v - a_den[nf] * y
+                theta_h = theta_a + y
+                wheel = enc * rad_per_count / gear + theta_h
+                gamma_h = 0.5 * (wheel + wheel)
+                if k == 0:
+                    for i in range(nw):
+                        hist_g[i] = gamma_h
+                        hist_t[i] = theta_h
+                gamma_dot_h = (gamma_h - hist_g[hidx]) * inv_nwts
+                theta_dot_h = (theta_h - hist_t[hidx]) * inv_nwts
+                hist_g[hidx] = gamma_h
+                hist_t[hidx] = theta_h
+                hidx = (hidx + 1) % nw
             # --- control law, saturation, anti-windup
             uc = Nu * rr
             for i, xv in enumerate((gamma_h, theta_h - trim_set, gamma_dot_h, theta_dot_h)):
@@ -424,6 +477,8 @@ def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
                 err = gamma_h - rr
                 hold = saturated & ((-Ki * err) * uc > 0.0) if aw else np.zeros(m, dtype=bool)
                 x_i = np.where(hold, x_i, x_i + err)
+            if kal is not None:
+                kal.command(u_sum)
             # --- PWM and the H-bridge on the true battery
             if opts.quantize_pwm:
                 code = np.minimum(np.floor(np.abs(u_sum) * dpv + 0.5), max_code)

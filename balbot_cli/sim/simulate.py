@@ -508,6 +508,9 @@ class SimResult:
     theta_trim : float
         The robot's trim tilt [rad]: ``x``'s tilt counts from it (module docstring, "Trim");
         the body's true tilt is :attr:`theta_true`.
+    estimator : str
+        ``"complementary"`` or ``"kalman"``: the estimator the controller ran
+        (``ControllerConfig.kalman``).
     """
 
     t: np.ndarray
@@ -534,6 +537,7 @@ class SimResult:
     latency: float = 0.0
     firmware: FirmwareConfig | None = None
     theta_trim: float = 0.0
+    estimator: str = "complementary"
 
     @property
     def theta_true(self) -> np.ndarray:
@@ -984,7 +988,8 @@ class _Run:
             v_bus=float(cfg.v_max), psi=psi, psi_dot=self.psi_dot[:n].copy(),
             psi_hat=self.psi_hat[:n].copy(), u_delta_applied=self.ud_app[:n].copy(),
             position=top_view_path(x[:, 0], psi, r), psi_ref=self.psi_ref,
-            latency=self.latency, firmware=self.firmware, theta_trim=self.sm.theta_trim)
+            latency=self.latency, firmware=self.firmware, theta_trim=self.sm.theta_trim,
+            estimator="complementary" if cfg.kalman is None else "kalman")
 
 
 def top_view_path(gamma: np.ndarray, psi: np.ndarray, wheel_radius: float) -> np.ndarray:

@@ -217,6 +217,7 @@ class VerifyResult:
     contact: object = field(default=None)  # balbot_cli.sim.mjcf.ContactModel
     latency: float = 0.0  # [s], both engines
     ramp_speed: float = math.inf  # the step's set-point ramp [m/s]
+    estimator: str = "complementary"  # or "kalman" (ControllerConfig.kalman), both engines
 
 
 # --------------------------------------------------------------------------- MuJoCo
@@ -510,7 +511,8 @@ def run_verify(params, design_opts=None, filter_opts=None, opts: VerifyOptions =
                         gravity=plant.g, friction=contact.friction)
     return VerifyResult(robot=robot.name, params_sha256=params.sha256, options=opts,
                         scenarios=tuple(results), linearization=lin, yaw=yd, interaction=inter,
-                        contact=contact, latency=latency, ramp_speed=speed)
+                        contact=contact, latency=latency, ramp_speed=speed,
+                        estimator="complementary" if cfg.kalman is None else "kalman")
 
 
 # --------------------------------------------------------------------------- rendering

@@ -128,7 +128,7 @@ def robust_cmd(
     from ...render.robust import render_robust, robust_svg, robust_to_csv, robust_to_dict
     from ...sim.robust import run_robust
 
-    params_file = load_params_arg(params, design, command="robust")
+    params_file = load_params_arg(params, design)
     kwargs = dict(runs=runs, first=first, seed=seed, scenario=scenario, t_end=t_end,
                   theta0=math.radians(theta0), setpoint=setpoint, disturbance=disturbance,
                   design_file=design, filter_opts=filter_options(order, fc, method),

@@ -204,7 +204,7 @@ def simulate_cmd(
                           "spreads a Monte Carlo: give --runs N with N > 1")
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_output(output, inputs)
-    params_file = load_params_arg(params, design, command="simulate")
+    params_file = load_params_arg(params, design)
     design_opts = design_options(q, qi, r, ts, no_integral, q_file, weights)
     fopts = filter_options(order, fc, method)
     if runs != 1:

@@ -132,7 +132,7 @@ def verify_cmd(
     opts = VerifyOptions(scenarios=tuple(dict.fromkeys(names)), theta0=math.radians(theta0),
                          setpoint=setpoint, turn=math.radians(turn), t_end=t_end,
                          timestep=timestep, ideal_sensors=not quantized, latency=lat)
-    result = run_verify(load_params_arg(params, design, command="verify"),
+    result = run_verify(load_params_arg(params, design),
                         design_options(q, qi, r, ts, no_integral, weights=weights),
                         filter_options(order, fc, method), opts, design_file=design,
                         contact=ContactModel(friction=friction))
@@ -157,7 +157,8 @@ def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, 
         typer.echo(f"[{i + 1}/{n}] {name}: building and running the firmware in simavr",
                    err=True)
 
-    result = api.verify_firmware(load_params_arg(params, design, command="verify"),
+    result = api.verify_firmware(load_params_arg(params, design,
+                                                 command="verify --engine simavr"),
                                  design_opts=design_options(q, qi, r, ts, no_integral,
                                                             weights=weights),
                                  filter_opts=filter_options(order, fc, method),
