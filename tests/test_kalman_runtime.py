@@ -233,3 +233,27 @@ def test_mujoco_keeps_the_kalman_robot_up_close_to_balbots_simulator(files, robo
     for s in res.scenarios:
         assert not s.mujoco.fell and not s.balbot.fell, s.name
         assert math.degrees(s.agreement.theta_rms) < tol_deg, (s.name, s.agreement)
+
+
+def test_compare_judges_and_steps_each_design_with_the_kalman_filter(files, capsys):
+    """`balbot compare` of a Kalman robot: each entry's verdict is the Kalman loop's
+    (kalman_verdict of the same design, computed here) and its step ran the Kalman filter."""
+    import json
+
+    from balbot_cli.analysis.compare import build_comparison
+    from balbot_cli.cli.app import main
+    from balbot_cli.design.kalman_loop import kalman_verdict
+    from balbot_cli.design.stages import DesignOptions
+
+    params = load_params(files["lab"])
+    comp = build_comparison(params, r_values=(300.0, 3000.0), t_end=4.0)
+    for e, r in zip(comp.entries, (300.0, 3000.0), strict=True):
+        want = kalman_verdict(build_design(params, DesignOptions(r=r)))
+        assert e.verdict.estimator.method == "kalman"
+        assert e.verdict.margins.phase_deg == pytest.approx(want.margins.phase_deg, rel=1e-9)
+        assert e.verdict.margins.disk_alpha == pytest.approx(want.margins.disk_alpha, rel=1e-9)
+        assert e.step.estimator == "kalman" and not e.step.summary.fell
+    assert main(["compare", str(files["lab"]), "--r", "300,3000", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert all(d["implemented"]["estimator"]["method"] == "kalman"
+               for d in got["entries"]), got.keys()

@@ -215,7 +215,6 @@ _NO_KALMAN = {
     "verify --engine simavr": "it runs the firmware's C, which has the complementary filter"
                               " only",
     "report": "its estimator sections and firmware are the complementary filter's",
-    "compare": "its columns are the complementary filter's",
     "sweep": "it sweeps the complementary filter's crossover",
     "tune": "it tunes the complementary filter's crossover",
 }
@@ -224,15 +223,15 @@ _NO_KALMAN = {
 def refuse_kalman(kind: str, source: str, command: str) -> None:
     """``[estimator] kind = "kalman"`` in a command that has only the complementary filter
     (the C firmware, the report, the sweeps): one keyed line, exit 2, so that none runs the
-    complementary filter under a Kalman verdict.  ``design``, ``simulate``, ``robust`` and
-    ``verify`` (MuJoCo) run the Kalman filter."""
+    complementary filter under a Kalman verdict.  ``design``, ``simulate``, ``robust``,
+    ``compare`` and ``verify`` (MuJoCo) run the Kalman filter."""
     if kind == "kalman":
         from ..errors import ParameterError
 
         why = _NO_KALMAN.get(command, "it has the complementary filter only")
         raise ParameterError(
             f"{source}: estimator.kind: \"kalman\" runs in `balbot design`, `simulate`,"
-            f" `robust` and `verify` (MuJoCo); not in `balbot {command}` ({why}): use"
+            f" `robust`, `compare` and `verify` (MuJoCo); not in `balbot {command}` ({why}): use"
             " kind = \"complementary\" there", key="estimator.kind", source=source)
 
 

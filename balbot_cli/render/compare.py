@@ -87,8 +87,10 @@ def render_comparison(c: Comparison) -> str:
              if e.verdict.readiness is not None and e.verdict.level != "ready"]
     return (f"{len(c.entries)} designs; verdicts and step with the latency; step: {STEP:g} m"
             f" position step,{ramp} nonlinear simulation with sensors and limits,"
-            f" {c.t_end:g} s\n"
-            + table(head, body, align="l" + "r" * len(c.entries))
+            f" {c.t_end:g} s"
+            + ("; estimator: the steady-state Kalman filter ([estimator] kind = \"kalman\")"
+               if any(e.verdict.estimator.method == "kalman" for e in c.entries) else "")
+            + "\n" + table(head, body, align="l" + "r" * len(c.entries))
             + "".join(f"\n{line}" for line in notes))
 
 

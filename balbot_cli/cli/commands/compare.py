@@ -69,8 +69,7 @@ def compare_cmd(
     inputs = {"PARAMS": params, **{f"DESIGN {f}": f for f in files}}
     if plot_dir is not None:
         check_plot_dir(plot_dir, "--plot-dir", inputs)
-    comparison = build_comparison(load_params_arg(params, files[0] if files else None,
-                                                 command="compare"),
+    comparison = build_comparison(load_params_arg(params, files[0] if files else None),
                                   design_files=files,
                                   r_values=r_values,
                                   filter_opts=filter_options(order, fc, method),
