@@ -127,6 +127,16 @@ def _show(text: str | os.PathLike[str]) -> str:
     return f"{s[:60] + '...' + s[-60:]!r} ({len(s)} characters)"
 
 
+def short_path(text: str | os.PathLike[str]) -> str:
+    """A path as a message names it (unquoted): itself up to 160 characters, else its first
+    and last 60 with the length, so that an error about a 5,000-character path stays one
+    readable line."""
+    s = os.fspath(text)
+    if len(s) <= 160:
+        return s
+    return f"{s[:60]}...{s[-60:]} ({len(s)} characters)"
+
+
 def _check_names(path: str | os.PathLike[str], fail: Callable[[str], InputError]) -> None:
     text = spelled(path)
     try:

@@ -434,3 +434,34 @@ def test_verify_plot_never_replaces_its_parameter_file(capsys, tmp_path, engine,
     assert code == 2 and out == ""
     assert err.startswith("balbot: error: --plot: ") and "input PARAMS" in err, err
     assert robot.read_bytes() == before
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["robust", "--first", "1e30"], "--first: expected an integer, got '1e30'"),
+    (["robust", "--runs", "2.5"], "--runs: expected an integer, got '2.5'"),
+    (["simulate", "--t-end", "ten"], "--t-end: expected a number, got 'ten'"),
+    (["design", "--r", "1,2"], "--r: expected a number, got '1,2'"),
+])
+def test_a_value_the_option_type_refuses_is_said_like_every_refusal(capsys, args, expected):
+    """An integer or number option given what is not one: one line ``--option: expected
+    ..., got '...'`` (the form of balbot's own refusals), exit 2, not the option parser's
+    ``Invalid value for '--first': '1e30' is not a valid int.``"""
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"balbot: error: {expected}"]
+
+
+@pytest.mark.parametrize("make", [
+    lambda tmp: ["design", "a" * 5000],
+    lambda tmp: ["simulate", str(tmp / ("d/" * 2000)) + "robot.toml"],
+    lambda tmp: ["simulate", "--design", str(tmp / ("e" * 300 + ".json"))],
+])
+def test_a_very_long_path_is_named_shortened(capsys, tmp_path, make):
+    """A path of thousands of characters is refused in one readable line: its first and
+    last 60 characters and its length, not the whole path."""
+    args = make(tmp_path)
+    path = next(a for a in args[1:] if len(a) > 250)
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and len(err[0]) < 400, err
+    assert f"({len(path)} characters)" in err[0] and path[:60] in err[0]

@@ -217,7 +217,7 @@ def _run(args: list[str], debug: bool) -> int:
     except _ClickException as exc:  # usage errors: unknown option, bad type, ...
         if debug:
             raise
-        typer.echo(f"balbot: error: {exc.format_message()}", err=True)
+        typer.echo(f"balbot: error: {_usage_message(exc)}", err=True)
         return exc.exit_code
     except InputError as exc:
         if debug:
@@ -235,6 +235,26 @@ def _run(args: list[str], debug: bool) -> int:
     if result == 130:  # typer turns a KeyboardInterrupt into 130 (no command returns it)
         return _interrupted()
     return int(result) if isinstance(result, int) else 0
+
+
+#: click's wording of a value its type refuses, and what balbot says instead
+_NOT_A = {"int": "an integer", "integer": "an integer", "float": "a number"}
+
+
+def _usage_message(exc) -> str:
+    """A usage error in balbot's words where the option parser's differ: a value an integer
+    or number option refuses is ``--first: expected an integer, got '1e30'`` (the form of
+    every other refusal), not click's ``Invalid value for '--first': '1e30' is not a valid
+    int.``; anything else as click says it."""
+    import re
+
+    param = getattr(exc, "param", None)
+    found = re.fullmatch(r"'(.*)' is not a valid (int|integer|float)\.", str(exc.message),
+                         re.S)
+    if param is not None and found and getattr(param, "opts", None):
+        name = max(param.opts, key=len)
+        return f"{name}: expected {_NOT_A[found.group(2)]}, got {found.group(1)!r}"
+    return exc.format_message()
 
 
 if __name__ == "__main__":  # pragma: no cover

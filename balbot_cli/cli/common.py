@@ -156,7 +156,8 @@ def latency_option(text: str | None) -> float | None:
 
 def read_q_file(path: Path) -> str:
     """The numbers of a ``--q-file`` as the comma list ``--q`` takes."""
-    raw = fileio.read_input(path, fail=lambda why: OptionError("--q-file", f"{path}: {why}"),
+    raw = fileio.read_input(path, fail=lambda why: OptionError(
+        "--q-file", f"{fileio.short_path(path)}: {why}"),
                             expected="a text file of 4 or 16 numbers", limit=4096).data
     try:
         text = raw.decode("utf-8")

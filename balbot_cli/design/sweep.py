@@ -1109,9 +1109,9 @@ def load_sweep_row(path, row: int) -> dict[str, float]:
         :data:`~balbot_cli.fileio.MAX_NESTING`, an over-long CSV cell, a field of the wrong
         type), no design with that index.
     """
-    from ..fileio import MAX_NESTING, check_nesting, read_input
+    from ..fileio import MAX_NESTING, check_nesting, read_input, short_path
 
-    label = str(path)
+    label = short_path(str(path))
 
     def bad(why: str) -> OptionError:
         return OptionError("--from-sweep", f"{label}: {why}")

@@ -68,9 +68,9 @@ def read_params(path: str | Path | None = None) -> tuple[bytes, str]:
         data = default_params_text().encode("utf-8")
         source = f"<embedded {DEFAULT_PARAMS_NAME}>"
     else:
-        from ..fileio import check_nesting, read_input
+        from ..fileio import check_nesting, read_input, short_path
 
-        source = str(Path(path))
+        source = short_path(str(Path(path)))
 
         def fail(why: str) -> ParameterError:
             return ParameterError(f"{source}: {why}")
@@ -106,9 +106,9 @@ def design_params_file(path: Path) -> Path | None:
 
 def read_design_json(path: Path) -> dict:
     """The JSON object of a saved design file, read under the input policy."""
-    from ..fileio import check_nesting, read_input
+    from ..fileio import check_nesting, read_input, short_path
 
-    label = str(path)
+    label = short_path(str(path))
 
     def fail(why: str) -> OptionError:
         return OptionError("--design", f"{label}: {why}")
