@@ -183,3 +183,16 @@ def test_juxtaposed_and_trailing_text_is_refused(number, unit, kind, tail):
             return
     with pytest.raises(UnitConversionError):
         to_si(f"{number!r} {unit}{tail}", kind)
+
+
+@pytest.mark.parametrize("number", ["350", "68", "0.1", "2.2", "0.001", "12.34", "-7.5", "999"])
+@pytest.mark.parametrize("text_unit, kind, exponent", [
+    ("mHz", "frequency", -3), ("mm", "length", -3), ("km", "length", 3), ("um", "length", -6),
+    ("mA", "current", -3), ("kV", "voltage", 3), ("ms", "time", -3), ("cm", "length", -2)])
+def test_a_decimal_prefix_shifts_the_written_number_exactly(number, text_unit, kind, exponent):
+    """A decimal SI prefix moves the decimal point of what was written: the value is the
+    nearest double to that decimal (Python's own parse of ``<number>e<exponent>``), not the
+    product with an inexact 0.001 ('350 mHz' is 0.35, not 0.35000000000000003)."""
+    from balbot_cli.robot.units import to_si
+
+    assert to_si(f"{number} {text_unit}", kind) == float(f"{number}e{exponent}")

@@ -566,6 +566,7 @@ def to_si(text: str, kind: str) -> float:
     unit = UNITS[kind]
     expect = f"expected {_expected(kind)}"
     value, factors = parse_value(text)
+    literal = _NUMBER.match(text.strip())
     if kind in _GRAVITY_KINDS:  # "16 g", "90 µg/√Hz": standard gravity, not grams
         factors = [(_AS_GRAVITY.get(n, n), e) for n, e in factors]
     shown = text.strip()
@@ -620,7 +621,15 @@ def to_si(text: str, kind: str) -> float:
             raise UnitConversionError(
                 f"{shown!r} has {what} ({_show_units(factors)}), which is"
                 f" {_in_words(dims, angle)}; {expect}")
-    out = value * (scale / t_scale) * extra * (9.80665 if gravitational else 1.0)
+    ratio = scale / t_scale
+    decade = round(math.log10(ratio)) if ratio > 0.0 and extra == 1.0 \
+        and not gravitational and literal is not None else None
+    if decade is not None and math.isclose(ratio, 10.0 ** decade, rel_tol=1e-12):
+        # a decimal prefix (mm, mHz, kV, uA): the written decimal shifted exactly, rounded
+        # once ("350 mHz" is 0.35, not 350 * 0.001 = 0.35000000000000003)
+        out = float(Decimal(literal.group(0)).scaleb(decade))
+    else:
+        out = value * ratio * extra * (9.80665 if gravitational else 1.0)
     if not math.isfinite(out):
         raise UnitConversionError(f"{shown!r} is too large: not a finite number in {unit.si}")
     return float(out)
