@@ -15,6 +15,7 @@ __all__ = [
     "OptionError",
     "DesignError",
     "ExportError",
+    "no_kalman",
 ]
 
 
@@ -66,3 +67,17 @@ class DesignError(InputError):
 
 class ExportError(BalbotError, ValueError):
     """An export cannot be produced (mismatching design file, ...)."""
+
+
+#: where the Kalman filter runs (``[estimator] kind = "kalman"``)
+KALMAN_RUNS_IN = "`balbot design`, `simulate`, `robust`, `compare` and `verify` (MuJoCo)"
+
+
+def no_kalman(source: str, where: str, why: str) -> ParameterError:
+    """The refusal of ``[estimator] kind = "kalman"`` by what has only the complementary
+    filter (``where``, e.g. ``"`balbot sweep`"``; ``why``, what it would run instead): one
+    line keyed ``estimator.kind``, so that nothing runs the complementary filter under a
+    Kalman verdict."""
+    return ParameterError(
+        f"{source}: estimator.kind: \"kalman\" runs in {KALMAN_RUNS_IN}; not in {where}"
+        f" ({why}): use kind = \"complementary\" there", key="estimator.kind", source=source)

@@ -517,13 +517,16 @@ def test_design_prints_both_estimators_side_by_side(tmp_path, capsys):
 
 
 def test_a_filter_the_noise_keys_cannot_make(tmp_path, capsys):
-    """input_noise = 0 leaves the filter nothing to trust over its model (no stabilizing
-    Riccati solution): a complementary robot's `design` still runs and says so in the
-    Kalman row; with kind = "kalman" it is one keyed line naming [estimator], exit 2."""
+    """No process noise on the plant (input_noise = torque_noise = 0): nothing excites its
+    unstable mode, so the Riccati equation has no stabilizing solution (input_noise = 0
+    alone is on the edge: a filter with an error pole 4e-8 inside the unit circle, made or
+    not by round-off): a complementary robot's `design` still runs and says so in the Kalman
+    row; with kind = "kalman" it is one keyed line naming [estimator], exit 2."""
     from balbot_cli.cli.app import main
     from balbot_cli.robot.params import default_params_text
 
-    text = default_params_text().replace("[estimator]\n", "[estimator]\ninput_noise = 0\n")
+    text = default_params_text().replace("[estimator]\n", "[estimator]\ninput_noise = 0\n"
+                                         "torque_noise = 0\n")
     path = tmp_path / "zero.toml"
     path.write_text(text, "utf-8")
     assert main(["design", str(path)]) == 0

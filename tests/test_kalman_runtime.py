@@ -257,3 +257,21 @@ def test_compare_judges_and_steps_each_design_with_the_kalman_filter(files, caps
     got = json.loads(capsys.readouterr().out)
     assert all(d["implemented"]["estimator"]["method"] == "kalman"
                for d in got["entries"]), got.keys()
+
+
+def test_what_has_only_the_complementary_filter_refuses_it_in_the_library(files):
+    """Not only the command line: the library's report, sweep and tuning page refuse a Kalman
+    robot with the same keyed error (an API user cannot get the complementary filter's
+    report or sweep under a Kalman verdict)."""
+    from balbot_cli.analysis.tune import tune_space
+    from balbot_cli.design.sweep import Sweep, plan_sweep
+    from balbot_cli.errors import ParameterError
+    from balbot_cli.render.report import build_report
+
+    params = load_params(files["lab"])
+    for call in (lambda: build_report(params),
+                 lambda: plan_sweep(params, Sweep(grids={"r": (100.0, 1000.0)})),
+                 lambda: tune_space(params, {"r": "100,1000"})):
+        with pytest.raises(ParameterError, match='estimator.kind: "kalman" runs in') as info:
+            call()
+        assert info.value.key == "estimator.kind"

@@ -116,6 +116,11 @@ def tune_space(robot, grid: Mapping[str, Any] | None = None, *, latency: float |
     from ..design.sweep import GRID_KEYS, Sweep, SweepBase, run_sweep, sweep_base
 
     base = robot if isinstance(robot, SweepBase) else sweep_base(robot)
+    if base.estimator_kind == "kalman":
+        from ..errors import no_kalman
+
+        raise no_kalman(base.source, "the tuning page", "it tunes the complementary filter's"
+                        " crossover")
     if result is None:
         full: dict[str, Any] = dict(default_grid(base.defaults))
         full.update(grid or {})

@@ -227,13 +227,10 @@ def refuse_kalman(kind: str, source: str, command: str) -> None:
     complementary filter under a Kalman verdict.  ``design``, ``simulate``, ``robust``,
     ``compare`` and ``verify`` (MuJoCo) run the Kalman filter."""
     if kind == "kalman":
-        from ..errors import ParameterError
+        from ..errors import no_kalman
 
-        why = _NO_KALMAN.get(command, "it has the complementary filter only")
-        raise ParameterError(
-            f"{source}: estimator.kind: \"kalman\" runs in `balbot design`, `simulate`,"
-            f" `robust`, `compare` and `verify` (MuJoCo); not in `balbot {command}` ({why}): use"
-            " kind = \"complementary\" there", key="estimator.kind", source=source)
+        raise no_kalman(source, f"`balbot {command}`",
+                        _NO_KALMAN.get(command, "it has the complementary filter only"))
 
 
 def load_params_arg(params: Path | None, design: Path | None = None, *,

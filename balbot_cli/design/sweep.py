@@ -557,6 +557,11 @@ def plan_sweep(params, sweep: Sweep, *, allow_large: bool = False,
         As :func:`run_sweep`.
     """
     base = params if isinstance(params, SweepBase) else sweep_base(params)
+    if base.estimator_kind == "kalman":
+        from ..errors import no_kalman
+
+        raise no_kalman(base.source, "the sweep", "it sweeps the complementary filter's"
+                        " crossover and judges its loop")
     grids = {k: tuple(v) for k, v in sweep.grids.items()}
     _check_values(grids)
     check_size(sweep.size, allow_large)

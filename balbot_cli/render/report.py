@@ -330,7 +330,8 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
     Raises
     ------
     ParameterError, OptionError, DesignError
-        From the pipeline, before anything is rendered.
+        From the pipeline, before anything is rendered; a ParameterError keyed
+        ``estimator.kind`` for a Kalman robot (the report is the complementary filter's).
     """
     from ..design.designfile import resolve_controller
     from ..design.scenarios import T_END
@@ -341,6 +342,11 @@ def build_report(params_file: ParamsFile | str | Path | None = None,
 
     t_end = T_END if t_end is None else t_end
     params = params_file if isinstance(params_file, ParamsFile) else load_params(params_file)
+    if params.robot.estimator.kind == "kalman":
+        from ..errors import no_kalman
+
+        raise no_kalman(params.source, "the report", "its estimator sections, scenarios and"
+                        " firmware are the complementary filter's")
     dr, filt = resolve_controller(params, design_opts, design_file, filter_opts)
     if design_file is not None:
         source = f"design file {Path(design_file).name}"

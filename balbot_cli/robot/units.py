@@ -623,8 +623,9 @@ def to_si(text: str, kind: str) -> float:
                 f" {_in_words(dims, angle)}; {expect}")
     ratio = scale / t_scale
     decade = round(math.log10(ratio)) if ratio > 0.0 and extra == 1.0 \
-        and not gravitational and literal is not None else None
-    if decade is not None and math.isclose(ratio, 10.0 ** decade, rel_tol=1e-12):
+        and not gravitational else None
+    if literal is not None and decade is not None \
+            and math.isclose(ratio, 10.0 ** decade, rel_tol=1e-12):
         # a decimal prefix (mm, mHz, kV, uA): the written decimal shifted exactly, rounded
         # once ("350 mHz" is 0.35, not 350 * 0.001 = 0.35000000000000003)
         out = float(Decimal(literal.group(0)).scaleb(decade))
