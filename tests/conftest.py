@@ -44,7 +44,7 @@ def example_plant() -> tuple[np.ndarray, np.ndarray]:
 
 #: test files marked slow as a whole (`make test-fast` leaves them out): the firmware built
 #: and run in simavr, MuJoCo, the report, the hostile-input corpus
-SLOW_FILES = {"test_firmware.py", "test_firmware_hardening.py", "test_firmware_review2.py",
+SLOW_FILES = {"test_firmware.py", "test_firmware_hardening.py", "test_firmware_guards.py",
               "test_arduino_example.py", "test_mujoco.py", "test_verify.py",
               "test_verify_latency.py", "test_report.py", "test_fuzz_cli.py", "test_fil.py",
               "test_fil_lifecycle.py", "test_trim.py", "test_distributed.py",
@@ -76,7 +76,7 @@ LONGEST_FIRST = (
     "test_verify.py",            # [23]
     "test_views.py",             # [22]
     "test_cli.py",               # [21]
-    "test_firmware_review2.py",  # [19]
+    "test_firmware_guards.py",   # [19]
 )
 
 

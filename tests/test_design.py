@@ -359,6 +359,53 @@ def test_phase_margin_agrees_with_python_control(design_i):
 
 
 @pytest.mark.parametrize("which", ["integral", "nominal"])
+def test_golden_section_maxima_match_scipy_bounded(which, design_i, design_n):
+    """Oracle: scipy.optimize.minimize_scalar(method="bounded") of -|(S - T)/2| and -|S| on
+    the response by a direct solve, L = K (zI - Phi)^-1 Gamma (not the poles), bracketed by a
+    dense grid; against the one golden section through each of its callers: loop_margins
+    (scalar, xtol 1e-13), batch.margins (32 steps) and readiness.peak_sensitivity (scalar)."""
+    from scipy.optimize import minimize_scalar
+
+    from balbot_cli.design import batch
+    from balbot_cli.design.readiness import peak_sensitivity
+
+    d = design_i if which == "integral" else design_n
+    phi, gam, k = _loop(d)
+    n = phi.shape[0]
+
+    def loop(x) -> np.ndarray:
+        z = np.exp(1j * np.atleast_1d(np.asarray(x, float)))
+        res = np.linalg.solve(z[:, None, None] * np.eye(n) - phi,
+                              np.broadcast_to(gam, (z.size, n, 1)))
+        return (k @ res)[:, 0, 0]
+
+    def half(x):
+        lx = loop(x)
+        return np.abs((1.0 - lx) / (2.0 * (1.0 + lx)))
+
+    def sens(x):
+        return np.abs(1.0 / (1.0 + loop(x)))
+
+    w = np.geomspace(1e-5, math.pi, 4000)
+
+    def scipy_max(f) -> float:
+        i = int(np.argmax(f(w)))
+        ref = minimize_scalar(lambda x: -float(f(x)[0]), method="bounded",
+                              bounds=(w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]),
+                              options={"xatol": 1e-12})
+        return -float(ref.fun)
+
+    disk, peak_s = scipy_max(half), scipy_max(sens)
+    bm = batch.margins(np.linalg.eigvals(phi - gam @ k)[None], np.linalg.eigvals(phi)[None],
+                       d.Ts, sensitivity=True)
+    # the two responses (poles vs solve) agree to ~1e-14; the maxima to that, not to 1e-7
+    assert_close(1.0 / d.margins.disk_alpha, disk, rtol=1e-12, atol=0.0)
+    assert_close(1.0 / bm.disk_alpha[0], disk, rtol=1e-12, atol=0.0)
+    assert_close(peak_sensitivity(phi, gam, k), peak_s, rtol=1e-12, atol=0.0)
+    assert_close(bm.peak_sensitivity[0], peak_s, rtol=1e-12, atol=0.0)
+
+
+@pytest.mark.parametrize("which", ["integral", "nominal"])
 def test_disk_margin_brute_force_and_perturbation(which, design_i, design_n):
     d = design_i if which == "integral" else design_n
     m = d.margins

@@ -505,7 +505,7 @@ def test_error_saturates_monotonically_far_from_the_target_c(tmp_path, host_exe)
 
 def test_position_and_heading_limits(lab_fw):
     """|x_cmd| <= 20 m, |psi_cmd| <= 4 pi (the speed and yaw-rate limits: see
-    tests/test_firmware_review2.py)."""
+    tests/test_firmware_guards.py)."""
     fwc = lab_fw[1].firmware
     assert fwc.x_cmd_max == 20.0 and fwc.psi_cmd_max == pytest.approx(4 * math.pi)
 

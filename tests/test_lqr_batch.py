@@ -3,6 +3,8 @@ direct frequency responses, loop.implemented_loop and a plain time-stepping loop
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -213,16 +215,105 @@ def test_bracketed_root_against_closed_forms_and_scipy():
         bracketed_root(math.cos, 0.0, 1.0)
 
 
-def test_golden_max_finds_a_closed_form_maximum():
-    import math
+#: closed-form maxima on [a, b]: (f, a, b, argmax, max)
+_PEAKS = [(lambda t: -(t - 0.7) ** 2 + 3.0, 0.0, 2.0, 0.7, 3.0),
+          (math.sin, 0.0, 3.0, math.pi / 2, 1.0),
+          (lambda t: t * math.exp(-t), 0.0, 4.0, 1.0, math.exp(-1.0)),
+          (lambda t: 1.0 / (1.0 + 1e4 * (t - 0.3) ** 2), 0.29, 0.32, 0.3, 1.0),
+          (lambda t: math.log(t) - t / 5.0, 1.0, 9.0, 5.0, math.log(5.0) - 1.0)]
+
+
+@pytest.mark.parametrize(("f", "a", "b", "x_star", "f_star"), _PEAKS)
+def test_scalar_golden_max_matches_closed_forms_and_scipy_bounded(f, a, b, x_star, f_star):
+    """Oracles: the closed-form maximum and scipy.optimize.minimize_scalar(method="bounded")
+    of -f, at the tolerance loop_margins and readiness.peak_sensitivity use (1e-13)."""
+    from scipy.optimize import minimize_scalar
 
     from balbot_cli.design.lqr import golden_max
 
-    x, fx = golden_max(lambda t: -(t - 0.7) ** 2 + 3.0, 0.0, 2.0, xtol=1e-13)
-    assert_close(x, 0.7, rtol=0, atol=1e-6)  # the flat top: f is exact to (dx)^2
-    assert_close(fx, 3.0, rtol=1e-15, atol=0.0)
-    x, _ = golden_max(lambda t: math.sin(t), 0.0, 3.0, xtol=1e-13)
-    assert_close(x, math.pi / 2, rtol=0, atol=1e-6)
+    x, fx = golden_max(f, a, b, xtol=1e-13)
+    ref = minimize_scalar(lambda t: -f(t), bounds=(a, b), method="bounded",
+                          options={"xatol": 1e-12})
+    assert fx == f(x)  # the value is the function's at the point returned
+    assert_close(fx, f_star, rtol=1e-15, atol=0.0)
+    assert fx >= -ref.fun * (1.0 - 1e-15)  # at least scipy's maximum, to round-off
+    # the flat top: f is exact to (dx)^2, so x is only good to ~sqrt(eps) of the scale
+    assert_close(x, x_star, rtol=0.0, atol=2e-7)
+    assert_close(x, ref.x, rtol=0.0, atol=2e-6)
+
+
+def test_batched_golden_max_matches_closed_forms_and_scipy_bounded():
+    """Oracles: max of 1/(1 + (w - m)**2) is 1 at w = m; of sin(w) on [1, 2], 1 at pi/2;
+    scipy's bounded minimizer on a few rows.  32 steps (batch.margins): the bracket shrinks
+    to 0.618**32 of its width, the value is exact to round-off."""
+    from scipy.optimize import minimize_scalar
+
+    rng = np.random.default_rng(8)
+    m = rng.uniform(0.1, 3.0, 300)
+    lo, hi = m - rng.uniform(0.01, 0.2, 300), m + rng.uniform(0.01, 0.2, 300)
+    x, top = lb.golden_max(lambda w: 1.0 / (1.0 + (w - m) ** 2), lo, hi)
+    assert_close(top, np.ones(300), rtol=1e-13, atol=0.0)
+    shrink = ((math.sqrt(5.0) - 1.0) / 2.0) ** 32
+    assert np.all(np.abs(x - m) <= shrink * (hi - lo) + 3e-8)
+    for i in range(0, 300, 60):
+        ref = minimize_scalar(lambda w, i=i: -1.0 / (1.0 + (w - m[i]) ** 2),
+                              bounds=(lo[i], hi[i]), method="bounded", options={"xatol": 1e-12})
+        assert_close(top[i], -ref.fun, rtol=1e-15, atol=0.0)
+        assert_close(x[i], ref.x, rtol=0.0, atol=1e-6)
+    x, top = lb.golden_max(np.sin, np.array([1.0]), np.array([2.0]))
+    assert_close(top, np.array([1.0]), rtol=1e-13, atol=0.0)
+    assert_close(x, np.array([math.pi / 2]), rtol=0.0, atol=1e-6)
+
+
+def test_golden_max_to_a_tolerance_is_the_scalar_row_by_row():
+    """The scalar is the batch of one: rows of very different widths stop at different steps
+    (the stopped ones frozen) and each row is the scalar search's result bit for bit."""
+    from balbot_cli.design.lqr import golden_max
+
+    rng = np.random.default_rng(11)
+    n = 40
+    m, s = rng.uniform(-2.0, 2.0, n), rng.uniform(0.1, 10.0, n)
+    lo = m - 10 ** rng.uniform(-12, 0, n)
+    hi = m + 10 ** rng.uniform(-12, 0, n)
+    x, fx = lb.golden_max(lambda t: -s * ((t - m) * (t - m)), lo, hi, iters=None, xtol=1e-13)
+    for i in range(n):
+        xi, fi = golden_max(lambda t, i=i: -s[i] * ((t - m[i]) * (t - m[i])), lo[i], hi[i],
+                            xtol=1e-13)
+        assert (x[i], fx[i]) == (xi, fi), i
+
+
+def test_golden_max_stops_at_each_callers_accuracy():
+    """Fixed steps make exactly ``iters`` evaluations after the first two; a tolerance makes
+    as many as shrink the bracket (by 0.618 each) to ``xtol``, give or take one for the
+    round-off of the width."""
+    from balbot_cli.design.lqr import golden_max
+
+    calls = []
+
+    def counted(t):
+        calls.append(t)
+        return -(t - 0.3) ** 2
+
+    lb.golden_max(lambda t: counted(t), np.array([0.0, 0.1]), np.array([1.0, 0.5]))
+    assert len(calls) == 2 + 32
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    for xtol, width in ((1e-13, 1.0), (1e-12, 0.02), (1e-6, 3.0)):
+        calls.clear()
+        golden_max(counted, 0.3 - width / 3.0, 0.3 + 2.0 * width / 3.0, xtol=xtol)
+        steps = math.ceil(math.log(xtol / width) / math.log(invphi))
+        assert abs(len(calls) - 2 - steps) <= 1, (xtol, width, len(calls))
+
+
+def test_golden_max_passes_over_nan_and_needs_a_stopping_rule():
+    """A NaN at one interior point is not the maximum (the value is fmax of the two), and a
+    search with neither ``iters`` nor ``xtol`` is refused, not run forever."""
+    x, fx = lb.golden_max(lambda t: np.where(t > 0.5, np.nan, t), np.array([0.0]),
+                          np.array([1.0]), iters=0)
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    assert_close(x, [1.0 - invphi], rtol=1e-15, atol=0.0)
+    assert_close(fx, [1.0 - invphi], rtol=1e-15, atol=0.0)
+    with pytest.raises(ValueError, match="iters or xtol"):
+        lb.golden_max(np.sin, np.array([0.0]), np.array([1.0]), iters=None)
 
 
 def test_single_design_loop_response_by_eigenvalues_equals_the_direct_solve(lab, lab_model):
@@ -304,17 +395,6 @@ def test_illinois_finds_closed_form_roots_to_round_off():
     cube = np.cbrt(b)
     x = lb._illinois(lambda rows, w: w ** 3 - b[rows], np.arange(50), 0.9 * cube, 1.1 * cube)
     assert_close(x, cube, rtol=1e-13, atol=0.0)
-
-
-def test_golden_max_finds_the_closed_form_maximum():
-    """Oracle: max of 1/(1 + (w - m)**2) is 1 at w = m; of sin(w) on [1, 2], 1 at pi/2."""
-    rng = np.random.default_rng(8)
-    m = rng.uniform(0.1, 3.0, 300)
-    top = lb._golden_max(lambda w: 1.0 / (1.0 + (w - m) ** 2), m - rng.uniform(0.01, 0.2, 300),
-                         m + rng.uniform(0.01, 0.2, 300))
-    assert_close(top, np.ones(300), rtol=1e-13, atol=0.0)
-    top = lb._golden_max(np.sin, np.array([1.0]), np.array([2.0]))
-    assert_close(top, np.array([1.0]), rtol=1e-13, atol=0.0)
 
 
 @pytest.mark.parametrize("latency", [0.0034, 0.01, 0.0234])

@@ -16,6 +16,9 @@ Python loop over designs; the loops that remain run over iterations of an algori
 * :func:`margins` -- gain interval, phase margin (with its crossover) and symmetric disk
   margin, the same definitions as :func:`balbot_cli.design.lqr.loop_margins`; on request the
   peak sensitivity ``max |S|`` (:func:`balbot_cli.design.readiness.peak_sensitivity`).
+* :func:`golden_max` -- golden-section maxima of many brackets at once, for a fixed number of
+  steps or to a tolerance; the package's only golden section (the scalar
+  :func:`balbot_cli.design.lqr.golden_max` is its batch of one).
 * :func:`implemented_basis` / :func:`implemented_gains` -- the implemented loop
   (:func:`balbot_cli.design.loop.implemented_loop`, with its latency) for a batch of gains: its
   ``Phi`` and ``Gamma`` do not depend on the gains and its gain row is linear in
@@ -37,7 +40,7 @@ from ..errors import DesignError
 
 __all__ = ["expm", "zoh", "sampled_cost", "remove_cross", "dare", "BatchLQR", "dlqr",
            "lqr_from_dare", "loop_from_poles", "BatchMargins", "margins", "loop_grid",
-           "frequency_grid", "step_responses", "output_responses", "case_outputs"]
+           "frequency_grid", "golden_max", "step_responses", "output_responses", "case_outputs"]
 
 
 # --------------------------------------------------------------------------- ZOH
@@ -388,25 +391,50 @@ def _illinois(fun, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, iters: int 
     return best_x
 
 
-def _golden_max(fun, lo: np.ndarray, hi: np.ndarray, iters: int = 32):
-    """Vectorized golden-section maximum of ``fun(x)`` on ``[lo, hi]``: the best value seen.
+def golden_max(fun, lo, hi, *, iters: int | None = 32, xtol: float | None = None):
+    """Golden-section maxima of ``fun`` on the brackets ``[lo, hi]`` (N,): ``(x, fun(x))``.
 
-    One new evaluation per step; 0.618**32 ~ 2e-7 of the bracket in the argument, which is
-    ~1e-14 in the value of a smooth maximum (the error there is quadratic).
+    The one golden section of balbot, batched; :func:`balbot_cli.design.lqr.golden_max` is
+    its batch of one.  ``fun`` maps the arguments (N,) to the values (N,), one per bracket.
+    Each step keeps ``[a, d]`` if ``f(c) > f(d)`` else ``[c, b]`` and makes one new
+    evaluation; the endpoints are never evaluated.  Returned per row: the better of the two
+    interior points (NaN values are passed over: the value is ``fmax(f(c), f(d))``; a tie
+    gives ``d``).  It converges to a local maximum (the global one for a unimodal ``fun``).
+
+    When to stop, per caller's accuracy:
+
+    * ``iters`` steps (``xtol=None``; the default 32 steps shrink the bracket by
+      0.618**32 ~ 2e-7 in the argument, ~1e-14 in the value of a smooth maximum, whose
+      error is quadratic), every row alike;
+    * with ``xtol``, each row once its bracket is no wider than ``xtol`` or round-off has
+      merged its interior points (a stopped row is frozen; the loop ends when every row has
+      stopped, or after ``iters`` steps unless ``iters`` is ``None``).
     """
+    if iters is None and xtol is None:
+        raise ValueError("golden_max: give iters or xtol (else it never stops)")
     invphi = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo.astype(float), hi.astype(float)
+    a, b = np.array(lo, dtype=float), np.array(hi, dtype=float)
     c, d = b - invphi * (b - a), a + invphi * (b - a)
     fc, fd = fun(c), fun(d)
-    for _ in range(iters):
+    active = None if xtol is None else b - a > xtol
+    step = 0
+    while (iters is None or step < iters) and (active is None or active.any()):
         left = fc > fd  # the maximum is in [a, d]: d <- c, new c
-        b = np.where(left, d, b)
-        a = np.where(left, a, c)
-        new = np.where(left, b - invphi * (b - a), a + invphi * (b - a))
+        nb = np.where(left, d, b)
+        na = np.where(left, a, c)
+        new = np.where(left, nb - invphi * (nb - na), na + invphi * (nb - na))
         fn = fun(new)
-        c, d = np.where(left, new, d), np.where(left, c, new)
-        fc, fd = np.where(left, fn, fd), np.where(left, fc, fn)
-    return np.fmax(fc, fd)
+        nc, nd = np.where(left, new, d), np.where(left, c, new)
+        nfc, nfd = np.where(left, fn, fd), np.where(left, fc, fn)
+        if active is None:
+            a, b, c, d, fc, fd = na, nb, nc, nd, nfc, nfd
+        else:  # stopped rows keep their points
+            a, b, c, d, fc, fd = (np.where(active, n, o) for n, o in
+                                  ((na, a), (nb, b), (nc, c), (nd, d), (nfc, fc), (nfd, fd)))
+            active &= (b - a > xtol) & (c < d)
+        step += 1
+    pick_c = (fc > fd) | np.isnan(fd)
+    return np.where(pick_c, c, d), np.fmax(fc, fd)
 
 
 #: A local maximum of the grid is refined when it is at least this fraction of the grid's
@@ -601,7 +629,7 @@ def margins(poles_cl: np.ndarray, poles_ol: np.ndarray, Ts: np.ndarray | float,
         v = s_at(x)
         return np.where(is_s, np.abs(v), np.abs(v - 0.5)) if sensitivity else np.abs(v - 0.5)
 
-    best = _golden_max(both, np.concatenate([d_lo, s_lo]), np.concatenate([d_hi, s_hi])) \
+    best = golden_max(both, np.concatenate([d_lo, s_lo]), np.concatenate([d_hi, s_hi]))[1] \
         if rows.size else np.zeros(0)
     peak = d_top.copy()
     np.fmax.at(peak, d_rows, best[~is_s])

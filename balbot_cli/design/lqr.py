@@ -94,7 +94,8 @@ Only numpy is used: the ZOH, Van Loan's exponential and the Riccati equation go 
 batched solvers of :mod:`balbot_cli.design.batch` (a single design is a batch of one; its
 :func:`~balbot_cli.design.batch.expm` is checked against :func:`scipy.linalg.expm`), the
 root finding through
-:func:`bracketed_root`; neither scipy nor python-control is imported.
+:func:`bracketed_root` and the maximum through :func:`golden_max` (the batch of one of
+:func:`balbot_cli.design.batch.golden_max`); neither scipy nor python-control is imported.
 
 *Size.* Over 800 lines: the weights (discrete, or continuous through the sampled-data
 cost), the DLQR with integral action and its cross-term form, the feedforward and the
@@ -123,6 +124,7 @@ from ..robot.weights import (
     _finite_number,
 )
 from .batch import dare, remove_cross
+from .batch import golden_max as golden_max_batch
 from .batch import sampled_cost as sampled_cost_batch
 from .batch import zoh as zoh_batch
 from .discretize import Discrete, _as_real_matrix, _check_ts
@@ -901,25 +903,14 @@ def bracketed_root(fun, a: float, b: float, *, xtol: float = 1e-15,
 def golden_max(fun, a: float, b: float, *, xtol: float = 1e-13) -> tuple[float, float]:
     """``(x, fun(x))`` at a maximum of ``fun`` on ``[a, b]`` by golden-section search.
 
-    Converges to a local maximum (the global one for a unimodal ``fun``), shrinking the
-    interval by 0.618 per evaluation until it is narrower than ``xtol``; the endpoints
-    are not evaluated.
+    The batch of one of :func:`balbot_cli.design.batch.golden_max` (``fun`` takes and returns
+    a float): it converges to a local maximum (the global one for a unimodal ``fun``),
+    shrinking the interval by 0.618 per evaluation until it is no wider than ``xtol`` (or
+    round-off merges the interior points); the endpoints are not evaluated.
     """
-    invphi = (math.sqrt(5.0) - 1.0) / 2.0
-    c, d = b - invphi * (b - a), a + invphi * (b - a)
-    fc, fd = fun(c), fun(d)
-    while b - a > xtol:
-        if fc > fd:
-            b, d, fd = d, c, fc
-            c = b - invphi * (b - a)
-            fc = fun(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + invphi * (b - a)
-            fd = fun(d)
-        if b - a <= xtol or c >= d:
-            break
-    return (c, fc) if fc > fd else (d, fd)
+    x, fx = golden_max_batch(lambda v: np.array([float(fun(float(v[0])))]),
+                             np.array([float(a)]), np.array([float(b)]), iters=None, xtol=xtol)
+    return float(x[0]), float(fx[0])
 
 
 def _root_near(fun, a: float, b: float) -> float:

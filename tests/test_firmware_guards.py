@@ -1,6 +1,8 @@
-"""The second firmware review's controller findings, each in the Python specification and the
-exported C (host build): an encoder jump latches a fault, the velocity window restarts after
-held samples, ...
+"""The controller's guards on its inputs and commands, each in the Python specification and the
+exported C (host build): an encoder jump latches a fault (motors off until re-armed), the
+velocity window restarts after held samples, the bus-voltage window's edges (compared in
+float32), the speed and yaw-rate limits (clamped; non-finite rates stop), and arming only on a
+settled upright estimate: the second firmware review's findings H1, M1-M3, L2 and H4.
 
 Oracles: the true wheel rate of a robot driven at a constant encoder rate, the rules the
 controller banner states.
