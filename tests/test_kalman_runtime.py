@@ -127,6 +127,7 @@ def test_vectorized_engine_equals_the_scalar_one_run_by_run(files, robot, seed):
         assert np.max(np.abs(x - ref.x)) <= 1e-10 * max(1.0, float(np.max(np.abs(ref.x))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", sorted(PRESETS))
 def test_the_filter_finds_a_gyro_bias_the_complementary_filter_leaves(tmp_path, files, robot):
     """A gyro bias of 1 deg/s in the simulated sensor: the complementary filter (order 1,
@@ -219,6 +220,7 @@ def test_commands_run_the_kalman_filter_and_the_firmware_refuses_it(files, tmp_p
         api.export_c(api.design(api.load_robot(path)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot, tol_deg", [("lab", 0.05), ("balboa", 0.1)])
 def test_mujoco_keeps_the_kalman_robot_up_close_to_balbots_simulator(files, robot, tol_deg):
     """MuJoCo (an independent engine) runs the controller with the Kalman filter: the tilt

@@ -58,7 +58,14 @@ def test_balboa_runs_through_model_and_design(command, capsys):
 
 
 def test_balboa_runs_through_simulate_export_and_report(capsys, tmp_path):
-    """The 400-code PWM and 5.85 V command limit of the Balboa reach the controller."""
+    """The 400-code PWM and 5.85 V command limit of the Balboa reach the controller.
+
+    The report is the library's (`balbot report` is build_report, render_report and the
+    writing, tests/test_report.py) with every section and figure and the tuning page, but 2 s
+    of simulated time (the 1 V disturbance starts at 1 s) and 8 sampled robots instead of
+    10 s and 200: the same code on the Balboa's numbers, a quarter of the time."""
+    from balbot_cli.render.report import build_report, render_report
+
     params = str(ROOT / "params" / "balboa_32u4.toml")
     assert main(["simulate", params, "--t-end", "3", "--json"]) == 0
     sim = json.loads(capsys.readouterr().out)
@@ -70,9 +77,13 @@ def test_balboa_runs_through_simulate_export_and_report(capsys, tmp_path):
     # duty per volt = 400 codes over the 7.2 V pack; the command is clipped at 5.85 V
     assert "BALBOT_DUTY_PER_VOLT = 55.5555556f;" in header  # %.9g of 400/7.2
     assert "BALBOT_V_MAX = 5.85f;" in header
-    assert main(["report", params, "-o", str(tmp_path / "rep")]) == 0
-    assert (tmp_path / "rep" / "report.html").is_file()
-    capsys.readouterr()
+    report = build_report(load_params(params), t_end=2.0, robust_runs=8)
+    files = render_report(report)
+    assert {"report.html", "summary.md", "tune.html"} <= set(files)
+    assert report.robust is not None and report.turns
+    # the limit reaches the report's scenarios (the exported controller, started armed)
+    peak = max(float(np.max(np.abs(run.nonlinear.u_applied))) for run in report.scenarios)
+    assert 0.0 < peak <= 5.85 + 1e-12
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

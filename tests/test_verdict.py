@@ -8,6 +8,7 @@ seed's estimator settings against a 60 s nonlinear run (the issue's observation)
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 
@@ -151,15 +152,33 @@ def test_exports_refuse_an_unstable_design_unless_forced(capsys, tmp_path):
     assert code == 0 and imp["stable"] is True and imp["forced"] is False
 
 
-def test_report_renders_an_unstable_design_with_a_banner(capsys, tmp_path):
-    folder = tmp_path / "rep"
-    code, _, _ = run(capsys, "report", "--fc", "0.35", "--order", "2", "-o", str(folder))
-    assert code == 0
-    html = (folder / "report.html").read_text()
+def test_report_renders_an_unstable_design_with_a_banner():
+    """The report of `balbot report --fc 0.35 --order 2` (build_report, then the page and the
+    summary as render_report makes them), every section built for the unstable design but
+    with 2 s of simulated time (the 1 V disturbance starts at 1 s) and 8 sampled robots: the
+    banner and the margins row are the verdict's, which neither changes.  Every figure is
+    made from the design's numbers, not written as SVG (tests/test_report.py writes them);
+    no tuning page: it is the parameter file's, not the design's."""
+    from balbot_cli.render.report import (
+        FIGURES,
+        build_report,
+        figure_makers,
+        render_html,
+        render_summary,
+    )
+
+    report = build_report(None, filter_opts=FilterOptions(order=2, fc=0.35), t_end=2.0,
+                          robust_runs=8, tune=False)
+    html = render_html(report)
     assert '<div class="banner" role="alert"><strong>UNSTABLE AS IMPLEMENTED' in html
-    summary = (folder / "summary.md").read_text()
+    summary = render_summary(report)
     assert summary.splitlines()[2].startswith("> **UNSTABLE AS IMPLEMENTED")
     assert "none: unstable as implemented" in summary
+    # the unstable design went through every section and figure, not only the banner
+    assert "## Robustness" in summary
+    assert report.mujoco is not None or importlib.util.find_spec("mujoco") is None
+    makers = figure_makers(report)
+    assert all(makers[name]() is not None for name in FIGURES)
 
 
 def test_simulate_reports_the_verdict(capsys):
