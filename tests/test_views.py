@@ -5,6 +5,9 @@
 * peak |S| and |T|: a dense direct evaluation of S = 1/(1 + L) with python-control's
   frequency response of the open loop;
 * the noise-versus-bias curve: a Monte Carlo of the runtime estimator on synthetic noise;
+* h2_norm_sq (the noise rms): closed forms (first order, real poles by partial
+  fractions in exact rationals), the impulse-response sum (scipy.signal.lfilter, in
+  double and in long double) and the discrete Lyapunov equation solved exactly (sympy);
 * root-locus endpoints: independent DARE solves (scipy) and the symmetric-root-locus limit;
 * the EoM text of ``balbot model``: parsed with sympy against the Lagrangian derivation of
   tests/test_plant.py.
@@ -13,6 +16,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from fractions import Fraction
 
 import control
 import numpy as np
@@ -27,6 +33,7 @@ from balbot_cli.analysis.views import (
     design_loop,
     filter_noise_rms,
     filter_response,
+    h2_norm_sq,
     loop_response,
     plant_transfer_functions,
     root_locus,
@@ -35,6 +42,7 @@ from balbot_cli.analysis.views import (
 from balbot_cli.cli.app import main
 from balbot_cli.design.stages import build_design, build_loop, build_verdict
 from balbot_cli.estimate.filters import (
+    METHODS,
     Estimator,
     EstimatorConfig,
     Measurements,
@@ -217,6 +225,155 @@ def test_noise_rms_matches_a_monte_carlo_of_the_estimator(lab, order, fc):
     # 120000 samples, correlation ~ Tc/Ts ~ 16-32 samples: the std is known to ~1.5 %
     assert_close(_monte_carlo_rms(filt, s_acc, s_gyro), math.hypot(acc, gyro), rtol=0.06)
     assert_close(_monte_carlo_rms(filt, s_acc, 0.0), acc, rtol=0.06)
+
+
+# h2_norm_sq: oracles that share nothing with its exact integer recursion
+
+
+def _impulse_sum(num, den, *, dtype=float):
+    """The definition: sum of h[k]^2 over an impulse response long enough that the tail is
+    below 1e-20 of the sum (60 n/(1 - |p|) samples; the route h2_norm_sq replaced)."""
+    from scipy.signal import lfilter
+
+    radius = float(np.max(np.abs(np.roots(den))))
+    n = int(max(64, math.ceil(60.0 * len(den) / (1.0 - radius))))
+    x = np.zeros(n, dtype=dtype)
+    x[0] = 1
+    h = lfilter(np.asarray(num, dtype=dtype), np.asarray(den, dtype=dtype), x)
+    return float(np.sum(h * h))
+
+
+def _exact(x: float) -> sp.Rational:
+    return sp.Rational(*float(x).as_integer_ratio())
+
+
+def _lyapunov_exact(num, den) -> float:
+    """sum h^2 of the coefficients as given, in exact rationals: D^2 + C P C^T with
+    P = A P A^T + B B^T of the controllable companion realization (sympy's solve)."""
+    size = max(len(num), len(den))
+    q = [_exact(c) for c in den] + [sp.Integer(0)] * (size - len(den))
+    p = [_exact(c) for c in num] + [sp.Integer(0)] * (size - len(num))
+    a, b = [c / q[0] for c in q], [c / q[0] for c in p]
+    n = size - 1
+    A = sp.zeros(n, n)
+    for j in range(n):
+        A[0, j] = -a[j + 1]
+    for i in range(1, n):
+        A[i, i - 1] = 1
+    B = sp.zeros(n, 1)
+    B[0] = 1
+    C = sp.Matrix([[b[j + 1] - b[0] * a[j + 1] for j in range(n)]])
+    P = sp.Matrix(n, n, lambda i, j: sp.Symbol(f"p{min(i, j)}_{max(i, j)}"))
+    sol = sp.solve(list(P - A * P * A.T - B * B.T), sorted(P.free_symbols, key=str), dict=True)
+    return float(b[0] ** 2 + (C * P.subs(sol[0]) * C.T)[0, 0])
+
+
+def _real_poles_exact(gain: Fraction, poles: list[Fraction]) -> float:
+    """gain / prod(1 - p_i z^-1), distinct real p_i: h[k] = sum_i r_i p_i^k with
+    r_i = gain prod_{j != i} p_i/(p_i - p_j), so sum h^2 = sum_ij r_i r_j/(1 - p_i p_j)."""
+    r = []
+    for i, pi in enumerate(poles):
+        ri = gain
+        for j, pj in enumerate(poles):
+            if j != i:
+                ri *= pi / (pi - pj)
+        r.append(ri)
+    return float(sum(ri * rj / (1 - pi * pj) for ri, pi in zip(r, poles, strict=True)
+                     for rj, pj in zip(r, poles, strict=True)))
+
+
+@pytest.mark.parametrize("p", [0.0, 0.5, -0.9, 0.999, 1.0 - 2.0 ** -30, 1.0 - 2.0 ** -52,
+                               -(1.0 - 2.0 ** -20)])
+def test_h2_norm_sq_first_order_closed_form(p):
+    """b/(1 - p z^-1): h[k] = b p^k, sum b^2/(1 - p^2) (1 - p^2 = (1 - p)(1 + p), exact
+    rationals; up to one ulp below 1); the same filter written with a padded, scaled or
+    negated denominator."""
+    b = 0.3
+    want = float(Fraction(b) ** 2 / ((1 - Fraction(p)) * (1 + Fraction(p))))
+    for num, den in (([b], [1.0, -p]), ([b, 0.0], [1.0, -p]), ([2 * b], [2.0, -2 * p]),
+                     ([-b], [-1.0, p]), ([b, 0.0, 0.0], [1.0, -p, 0.0])):
+        assert_close(h2_norm_sq(num, den), want, rtol=1e-15, what=f"{num} / {den}")
+    assert_close(h2_norm_sq([b], [4.0]), (b / 4.0) ** 2, rtol=1e-15)  # a constant gain
+    assert h2_norm_sq([0.0, 0.0], [1.0, -p]) == 0.0
+
+
+def test_h2_norm_sq_clustered_real_poles_closed_form():
+    """Three real poles 2^-10 .. 2^-12 from z = 1: dyadic poles, so the denominator's
+    coefficients are exact doubles and the partial-fraction sum is the exact answer."""
+    poles = [Fraction(1) - Fraction(1, 2 ** e) for e in (10, 11, 12)]
+    den = [1.0, -float(sum(poles)), float(poles[0] * poles[1] + poles[0] * poles[2]
+                                           + poles[1] * poles[2]), -float(math.prod(poles))]
+    assert np.poly([float(p) for p in poles]).tolist() == den  # the coefficients are exact
+    gain = Fraction(1, 2 ** 30)
+    assert_close(h2_norm_sq([float(gain)], den), _real_poles_exact(gain, poles), rtol=1e-15)
+    two = poles[:2]
+    assert_close(h2_norm_sq([1.0], [1.0, -float(sum(two)), float(two[0] * two[1])]),
+                 _real_poles_exact(Fraction(1), two), rtol=1e-15)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+@pytest.mark.parametrize("method", METHODS)
+def test_h2_norm_sq_is_the_impulse_response_sum(order, method):
+    """Well-conditioned filters (fc 0.5 .. 5 Hz at Ts = 10 ms, <= 8000 samples): the long
+    sum in double agrees to 1e-10 (observed <= 1e-13); both paths of filter_noise_rms."""
+    for fc in (0.5, 1.0, 5.0):
+        f = design_complementary(order=order, Ts=0.01, fc=fc, method=method)
+        for num in (f.lp_num, np.asarray(f.hp_incr_num) * f.Ts):
+            assert_close(h2_norm_sq(num, f.lp_den), _impulse_sum(num, f.lp_den), rtol=1e-10,
+                         what=f"fc = {fc}, num = {num}")
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_h2_norm_sq_with_poles_clustered_near_one(method):
+    """Order 3 at 0.01 Hz, Ts = 10 ms (three poles 6e-4 from z = 1, the case the discrete
+    Lyapunov route in floating point failed): the Lyapunov equation solved in exact
+    rationals agrees to the last digit (rtol 1e-15); the long impulse-response sum
+    (~4e5 samples) to 1e-10 in long double (observed <= 4e-12) and to 2e-8 in double (its
+    own rounding: observed <= 6e-9)."""
+    f = design_complementary(order=3, Ts=0.01, fc=0.01, method=method)
+    assert max(abs(np.roots(f.lp_den))) > 1.0 - 7e-4
+    for num in (f.lp_num, np.asarray(f.hp_incr_num) * f.Ts):
+        got = h2_norm_sq(num, f.lp_den)
+        assert_close(got, _lyapunov_exact(num, f.lp_den), rtol=1e-15, what="exact Lyapunov")
+        assert_close(got, _impulse_sum(num, f.lp_den), rtol=2e-8, what="impulse sum, double")
+        if np.finfo(np.longdouble).eps < 1e-18:  # x87 extended or quad; else double again
+            assert_close(got, _impulse_sum(num, f.lp_den, dtype=np.longdouble), rtol=1e-10,
+                         what="impulse sum, long double")
+
+
+@pytest.mark.parametrize("den", [[1.0, -1.0], [1.0, 0.0, 1.0], [1.0, -1.0001],
+                                 [1.0, -2.0, 1.0], [1.0, 0.5, -1.5], [1.0, -2.75, 2.5, -0.75],
+                                 [1.0, -1.0 - 2.0 ** -52]])
+def test_h2_norm_sq_is_inf_unless_every_pole_is_inside_the_circle(den):
+    """Poles on the circle (1; +-j; a double pole at 1; (z - 1)(z + 1.5)) or outside it
+    (1.0001; one ulp above 1): inf, the sum diverges.  (z - 0.75)(z - 1)^2 has a stable
+    factor and still diverges (dyadic coefficients: exactly that polynomial)."""
+    assert np.max(np.abs(np.roots(den))) >= 1.0 - 1e-7
+    assert h2_norm_sq([1.0] + [0.0] * (len(den) - 1), den) == math.inf
+    assert h2_norm_sq([0.5], den) == math.inf
+
+
+def test_h2_norm_sq_rejects_what_is_not_a_filter():
+    for num, den in (([1.0], [0.0, 1.0]), ([math.nan], [1.0, -0.5]), ([1.0], [1.0, math.inf])):
+        with pytest.raises(ValueError):
+            h2_norm_sq(num, den)
+
+
+def test_estimator_views_import_no_scipy_signal():
+    """scipy.signal costs ~3 s of imports (it pulls in scipy.stats): the estimator views
+    (balbot filter, the report's estimator section) must not need it.  A fresh process, so
+    that what other tests imported does not count."""
+    code = ("import sys\n"
+            "from balbot_cli.analysis.views import estimator_views\n"
+            "from balbot_cli.estimate.stage import build_filter\n"
+            "from balbot_cli.robot.params import load_params\n"
+            "p = load_params()\n"
+            "ev = estimator_views(p, build_filter(p), t_end=1.0)\n"
+            "assert ev.accel_only and ev.tradeoff.noise.size > 0\n"
+            "print(','.join(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == "", done.stdout + done.stderr
 
 
 def test_tradeoff_curve_points_are_the_filters_noise_and_bias(lab):

@@ -467,26 +467,63 @@ def gyro_only_errors(*, bias: float, sigma: float, Ts: float,
 
 
 def h2_norm_sq(num: Sequence[float], den: Sequence[float]) -> float:
-    """:math:`\\sum_k h[k]^2` of the discrete ``num/den`` (same-length coefficient lists,
-    powers of :math:`z^{-1}`); ``inf`` if unstable.
+    """:math:`\\sum_{k \\ge 0} h[k]^2` of the discrete ``num/den`` (coefficient lists in powers
+    of :math:`z^{-1}`, ``den[0] != 0``; the shorter one is padded with zeros); ``inf`` unless
+    every pole is strictly inside the unit circle.
 
-    Summed over the impulse response (``scipy.signal.lfilter``) up to ``60/(1 - |p|)``
-    samples, ``|p|`` the largest pole radius, where the tail is below 1e-20 of the sum:
-    the discrete Lyapunov route loses digits for the clustered poles near z = 1 of a
-    low crossover (order 3 at 0.01 Hz: the Kronecker system has rcond ~ 1e-17).
+    Method: Astrom's recursion for the integral
+    :math:`I_n = \\frac{1}{2\\pi i}\\oint \\frac{B(z)B(z^{-1})}{A(z)A(z^{-1})}\\frac{dz}{z}`
+    (K. J. Astrom, *Introduction to Stochastic Control Theory*, 1970, ch. 5; the
+    Schur-Cohn-Jury reduction): with :math:`A^{(n)} = A`, :math:`B^{(n)} = B`,
+    :math:`\\alpha_k = a^{(k)}_k/a^{(k)}_0`, :math:`\\beta_k = b^{(k)}_k/a^{(k)}_0` and, for
+    :math:`i < k`, :math:`a^{(k-1)}_i = a^{(k)}_i - \\alpha_k a^{(k)}_{k-i}`,
+    :math:`b^{(k-1)}_i = b^{(k)}_i - \\beta_k a^{(k)}_{k-i}`, the sum is
+    :math:`\\frac{1}{a_0}\\sum_{k=0}^{n} a^{(k)}_0 \\beta_k^2`, and ``A`` is stable exactly
+    when every :math:`a^{(k)}_0`, :math:`k < n`, has the sign of :math:`a_0` (Jury's test).
+
+    The recursion runs in exact integer arithmetic (a double is an integer times a power
+    of two, and the division-free form of the step, :math:`a_0 a_i - a_k a_{k-i}`, keeps
+    every stage an integer multiple of the exact one): the stability decision is exact and
+    the result is the exact sum for the coefficients as given, rounded once to the nearest
+    double.  In floating point the same recursion loses digits in :math:`1 - \\alpha_k^2`
+    when the poles cluster near z = 1 (order 3 at fc = 0.01 Hz, Ts = 10 ms: three poles
+    with 1 - |p| ~ 6e-4), as the discrete Lyapunov (Kronecker) route does (rcond ~ 1e-17),
+    and the impulse-response sum it replaces needed ~ 60 n/(1 - |p|) samples (~ 4e5 there,
+    with a relative error up to ~ 6e-9 from the recursion's rounding).  Here the cost does
+    not depend on the pole radius: ~ n^2 operations on integers whose length doubles per
+    stage (orders 1 to 3: a few hundred bits, tens of microseconds).  How well the stored
+    coefficients represent the filter that was meant is the design's business, not this
+    sum's: the roots of a clustered ``den`` are sensitive to its rounding (in the case above
+    one ulp in one coefficient moves the sum by ~ 2e-7 relative).  Only the
+    standard library's integers: no scipy, no numpy.
     """
-    from scipy.signal import lfilter
-
-    num = np.asarray(num, dtype=float)
-    den = np.asarray(den, dtype=float)
-    radius = float(np.max(np.abs(np.roots(den)))) if den.size > 1 else 0.0
-    if radius >= 1.0:
-        return math.inf
-    n = int(min(6e6, max(64, math.ceil(60.0 * den.size / max(1.0 - radius, 1e-12)))))
-    x = np.zeros(n)
-    x[0] = 1.0
-    h = lfilter(num, den, x)
-    return float(np.sum(h * h))  # not np.dot: BLAS threads cost more than the sum
+    size = max(len(num), len(den))
+    vals = [float(c) for c in den] + [0.0] * (size - len(den))
+    vals += [float(c) for c in num] + [0.0] * (size - len(num))
+    if not all(math.isfinite(c) for c in vals):
+        raise ValueError(f"h2_norm_sq: coefficients must be finite, got {num!r} / {den!r}")
+    if vals[0] == 0.0:
+        raise ValueError(f"h2_norm_sq: den[0] must be non-zero, got {den!r}")
+    # exact integers: a double is p/q with q a power of two, so the largest q is a common
+    # denominator; the sign makes a_0 > 0 (-B/-A is B/A)
+    ratios = [(c if vals[0] > 0.0 else -c).as_integer_ratio() for c in vals]
+    scale = max(q for _, q in ratios)
+    ints = [p * (scale // q) for p, q in ratios]
+    a, b = ints[:size], ints[size:]
+    lead = a[0]  # scale * a_0
+    # stage k holds c * (a^(k), b^(k)); the division-free step (a_0 a_i - a_k a_(k-i)) gives
+    # c a_0 * (a^(k-1), b^(k-1)).  The sum so far is acc / c: its terms a_0^(k) beta_k^2 =
+    # (b_k^(k))^2 / a_0^(k) = b_k^2 / (c a_0) share the denominator of the last one.
+    c, acc = scale, 0
+    for k in range(size - 1, -1, -1):
+        a0, ak, bk = a[0], a[k], b[k]
+        if a0 <= 0:  # a_0^(k) <= 0: |alpha_(k+1)| >= 1, a pole on or outside the circle
+            return math.inf
+        acc = acc * a0 + bk * bk
+        a, b = ([a0 * a[i] - ak * a[k - i] for i in range(k)],
+                [a0 * b[i] - bk * a[k - i] for i in range(k)])
+        c *= a0
+    return (acc * scale) / (c * lead)  # int / int: the exact ratio, rounded once
 
 
 def filter_noise_rms(filt, *, sigma_theta_acc: float, sigma_gyro: float) -> tuple[float, float]:
