@@ -415,11 +415,19 @@ def test_every_command_runs_on_a_one_sensor_robot(files, tmp_path, variant, comm
 
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
-def test_report_runs_on_a_one_sensor_robot_and_says_so(files, tmp_path, variant):
-    assert _run("report", ["-o", "{tmp}/report"], files[variant], tmp_path) == 0
-    html = (tmp_path / "report" / "report.html").read_text("utf-8")
+def test_report_runs_on_a_one_sensor_robot_and_says_so(files, variant):
+    """The report of a one-sensor robot: every section and figure built and the page says
+    which sensor is missing.  The library's report (`balbot report` is build_report,
+    render_report and the writing: tests/test_report.py runs the command) with 2 s of
+    simulation and 8 sampled robots, the same code on this robot's numbers; the figures
+    are made, not written as SVG."""
+    from balbot_cli.render.report import FIGURES, build_report, figure_makers, render_html
+
+    report = build_report(load_params(files[variant]), t_end=2.0, robust_runs=8, tune=False)
     word = {"gyro": "Gyroscope only", "accel": "Accelerometer only"}[variant]
-    assert word in html
+    assert word in render_html(report)
+    makers = figure_makers(report)  # every figure made (tests/test_report.py writes them)
+    assert all(makers[name]() is not None for name in FIGURES)
 
 
 def test_design_and_filter_say_which_sensor_is_missing(files, capsys):
