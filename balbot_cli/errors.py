@@ -70,7 +70,8 @@ class ExportError(BalbotError, ValueError):
 
 
 #: where the Kalman filter runs (``[estimator] kind = "kalman"``)
-KALMAN_RUNS_IN = "`balbot design`, `simulate`, `robust`, `compare` and `verify` (MuJoCo)"
+KALMAN_RUNS_IN = ("`balbot design`, `simulate`, `robust`, `compare`, `verify` and the C"
+                  " (`export-gains`, `export-controller`)")
 
 
 def no_kalman(source: str, where: str, why: str) -> ParameterError:

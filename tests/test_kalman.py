@@ -463,14 +463,13 @@ def test_kind_kalman_makes_the_verdict_the_filters(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", [
-    ["export-gains", "-o", "{out}/g.h"], ["export-controller", "-o", "{out}/c"],
-    ["report", "-o", "{out}/r"], ["verify", "--engine", "simavr"], ["sweep", "--r", "100,1000"],
-    ["tune", "-o", "{out}/t.html"]])
+    ["report", "-o", "{out}/r"], ["sweep", "--r", "100,1000"], ["tune", "-o", "{out}/t.html"]])
 def test_commands_without_the_filters_runtime_refuse_it(command, tmp_path, capsys):
-    """The Kalman filter runs in the simulator, robust, compare and MuJoCo
-    (tests/test_kalman_runtime.py), not in the C, the report or the sweeps yet: each of
-    these refuses kind = "kalman" in one line naming the key (exit 2), writing nothing,
-    instead of running the complementary filter under a Kalman verdict."""
+    """The Kalman filter runs in the simulator, robust, compare, MuJoCo
+    (tests/test_kalman_runtime.py) and the C (tests/test_kalman_firmware.py), not in the
+    report or the sweeps yet: each of these refuses kind = "kalman" in one line naming the
+    key (exit 2), writing nothing, instead of running the complementary filter under a
+    Kalman verdict."""
     from balbot_cli.cli.app import main
 
     path = _kalman_file(tmp_path)

@@ -184,16 +184,14 @@ def test_a_rejected_sample_is_the_prediction(files):
     assert np.allclose(twin.estimator.post, prior, rtol=1e-9, atol=1e-12)
 
 
-def test_commands_run_the_kalman_filter_and_the_firmware_refuses_it(files, tmp_path, capsys):
-    """`simulate` (one run and Monte Carlo) and `robust` run the Kalman filter and say so;
-    the C exports refuse it in one line naming the key, writing nothing (the firmware has
-    only the complementary filter: exporting it under the Kalman verdict would flash another
-    loop than the one judged), and so does the library (api.export_c)."""
+def test_commands_run_the_kalman_filter_and_say_so(files, tmp_path, capsys):
+    """`simulate` (text and JSON) and `robust` run the Kalman filter and say so (a
+    complementary robot's JSON has no "estimator" key, as before); the C exports write the
+    Kalman filter's firmware (BALBOT_KALMAN: tests/test_kalman_firmware.py checks it against
+    the Python controller)."""
     import json
 
-    from balbot_cli import api
     from balbot_cli.cli.app import main
-    from balbot_cli.errors import ParameterError
 
     path = str(files["lab"])
     assert main(["simulate", path, "--t-end", "3"]) == 0
@@ -209,15 +207,11 @@ def test_commands_run_the_kalman_filter_and_the_firmware_refuses_it(files, tmp_p
     assert rob["runs"] == 6
 
     out_dir = tmp_path / "out"
-    out_dir.mkdir()
-    for args in (["export-gains", path, "-o", str(out_dir / "g.h")],
-                 ["export-controller", path, "-o", str(out_dir / "c")]):
-        assert main(args) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "estimator.kind" in err[0] and "simulate" in err[0], err
-    assert list(out_dir.iterdir()) == []
-    with pytest.raises(ParameterError, match="estimator.kind"):
-        api.export_c(api.design(api.load_robot(path)))
+    assert main(["export-controller", path, "-o", str(out_dir)]) == 0
+    header = (out_dir / "balbot_gains.h").read_text("utf-8")
+    assert "#define BALBOT_KALMAN 1" in header and "BALBOT_CF_DEN" not in header
+    err = capsys.readouterr().err  # the lab file states the complementary filter's cycles
+    assert "balbot: warning: " in err and "timing.controller_cycles: 11000 cycles" in err
 
 
 @pytest.mark.slow
@@ -277,3 +271,33 @@ def test_what_has_only_the_complementary_filter_refuses_it_in_the_library(files)
         with pytest.raises(ParameterError, match='estimator.kind: "kalman" runs in') as info:
             call()
         assert info.value.key == "estimator.kind"
+
+
+def test_exporting_a_kalman_file_with_the_complementary_filters_cycles_is_warned(files,
+                                                                               tmp_path):
+    """The Kalman filter's sketch step takes ~21,700 cycles on an ATmega32U4 (measured in
+    tests/test_kalman_firmware.py), the complementary filter's 11,000: exporting a Kalman
+    file on a 16 MHz clock that still states 11,000 warns that the verdict's latency was
+    0.67 ms short; one that states the Kalman step, or a complementary file, does not."""
+    import warnings
+
+    from balbot_cli import api
+    from balbot_cli.robot.params import KALMAN_AVR_CYCLES, kalman_timing_warning
+    from balbot_cli.warnings import BalbotWarning
+
+    kal = load_params(files["lab"]).robot
+    assert kal.timing.controller_cycles == 11_000 and kal.timing.clock == 16e6
+    message = kalman_timing_warning(kal)
+    assert message is not None and "0.67 ms" in message
+    with pytest.warns(BalbotWarning, match="0.67 ms longer"):
+        api.export_c(api.design(api.load_robot(files["lab"])))
+    text = files["lab"].read_text("utf-8").replace("controller_cycles = 11000",
+                                                   f"controller_cycles = {KALMAN_AVR_CYCLES}")
+    assert text != files["lab"].read_text("utf-8")
+    stated = tmp_path / "stated.toml"
+    stated.write_text(text, "utf-8")
+    assert kalman_timing_warning(load_params(stated).robot) is None
+    assert kalman_timing_warning(load_params(PRESETS["lab"]).robot) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BalbotWarning)
+        api.export_c(api.design(api.load_robot(stated)))

@@ -210,11 +210,6 @@ def params_relative(params: Path | None, output: Path) -> str | None:
 
 #: what a command without the Kalman filter runs instead (:func:`refuse_kalman`)
 _NO_KALMAN = {
-    "export-gains": "it exports the firmware's C, which has the complementary filter only",
-    "export-controller": "it exports the firmware's C, which has the complementary filter"
-                         " only",
-    "verify --engine simavr": "it runs the firmware's C, which has the complementary filter"
-                              " only",
     "report": "its estimator sections and firmware are the complementary filter's",
     "sweep": "it sweeps the complementary filter's crossover",
     "tune": "it tunes the complementary filter's crossover",
@@ -223,9 +218,9 @@ _NO_KALMAN = {
 
 def refuse_kalman(kind: str, source: str, command: str) -> None:
     """``[estimator] kind = "kalman"`` in a command that has only the complementary filter
-    (the C firmware, the report, the sweeps): one keyed line, exit 2, so that none runs the
-    complementary filter under a Kalman verdict.  ``design``, ``simulate``, ``robust``,
-    ``compare`` and ``verify`` (MuJoCo) run the Kalman filter."""
+    (the report, the sweeps): one keyed line, exit 2, so that none runs the complementary
+    filter under a Kalman verdict.  The others, the C exports and ``verify --engine simavr``
+    included, run the Kalman filter (:data:`balbot_cli.errors.KALMAN_RUNS_IN`)."""
     if kind == "kalman":
         from ..errors import no_kalman
 

@@ -512,7 +512,10 @@ class KalmanEstimator:
     first sample puts ``gamma`` where the encoders say (so that the first innovation of
     the encoder is 0 and no rate is inferred from the counts' offset).  :meth:`restart`
     (arming) puts the tilt at the accelerometer's, the rates and disturbances at 0 and
-    keeps the bias estimate.
+    zeroes the bias estimate too: what the filter learned while the robot lay on its side or
+    was handled (its linear model does not hold there) is not trusted.  Found in the
+    firmware's test vectors: a Balboa that had lain fallen carried a bias estimate of
+    -0.21 rad/s (the true one 0.01) into its next arming, swung +-0.3 rad and fell.
     """
 
     #: the complementary filter's states the controller clears when it restarts the tilt
@@ -537,7 +540,6 @@ class KalmanEstimator:
         self._outputs = m.outputs
         self._gyro = "gyro" in m.outputs
         self._accel = "f_x" in m.outputs
-        self._bias = m.states.index("gyro_bias") if "gyro_bias" in m.states else None
         self._rpc = 2.0 * math.pi / (float(config.counts_per_rev) * float(config.gear_ratio))
         self._r_over_w = float(config.wheel_radius) / float(config.wheel_distance)
         (self._ix, self._sx), (self._igy, self._sgy), (self._iz, self._sz) = \
@@ -602,12 +604,11 @@ class KalmanEstimator:
 
     def restart(self, meas: Measurements, theta: float) -> StateEstimate:
         """Restart at the true tilt ``theta`` (the accelerometer's), at rest: ``gamma`` at
-        the encoders plus the tilt, rates and disturbances 0, the bias estimate kept."""
+        the encoders plus the tilt, rates, disturbances and the bias estimate 0 (class
+        docstring)."""
         s = np.zeros(self._n)
         s[1] = float(theta) - self._trim
         s[0] = self._enc(meas) + float(theta)
-        if self._bias is not None:
-            s[self._bias] = self.post[self._bias]
         self.post = s
         return self._estimate(meas, float(theta))
 

@@ -14,12 +14,13 @@ import dataclasses
 import hashlib
 import json
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .. import __version__
-from ..errors import ExportError, NotReadyError, ParameterError
+from ..errors import ExportError, NotReadyError
 from .controller import FirmwareConfig
 
 if TYPE_CHECKING:
@@ -28,7 +29,155 @@ if TYPE_CHECKING:
     from ..estimate.stage import FilterOptions, FilterResult
     from ..robot.params import ParamsFile, Robot
 
-__all__ = ["ExportBundle", "export_bundle", "build_export"]
+__all__ = ["ExportBundle", "KalmanExport", "kalman_export", "export_bundle", "build_export"]
+
+
+@dataclass(frozen=True)
+class KalmanExport:
+    """The steady-state Kalman filter the firmware runs (``[estimator] kind = "kalman"``,
+    :class:`balbot_cli.estimate.kalman.KalmanGain`), as plain numbers (SI units).
+
+    The filter's state ``s`` (:attr:`states`, ``n`` of them) is the plant's ``[gamma [rad],
+    theta [rad, from the trim], gamma_dot [rad/s], theta_dot [rad/s]]``, then the gyro bias
+    [rad/s] (with a gyroscope) and the last period's disturbances, voltage [V] and body
+    torque [N m] (with an accelerometer); the measurements (:attr:`outputs`, ``p``) are
+    ``enc`` [rad], ``gyro`` [rad/s], ``f_x``, ``f_z`` [m/s^2] of the sensors there are.
+    Per sample (:mod:`balbot_cli.estimate.kalman`, "Gain")::
+
+        s[k|k]   = s[k|k-1] + L (y - C s[k|k-1] - D u[k-1-d])
+        s[k+1|k] = F s[k|k] + G0 u[k-d] + G1 u[k-d-1],   F = diag(Phi, 1, 0, 0)
+
+    Attributes
+    ----------
+    states, outputs : tuple of str
+    whole : int
+        ``d``, whole samples of the latency.
+    phi : 16 floats
+        ``Phi`` (4, 4) row-major, the plant block of ``F``: the rest of ``F`` is 1 on the
+        bias (a random walk) and 0 elsewhere (the disturbances are white), checked when
+        the bundle is made.
+    g0, g1 : 4 floats
+        The plant rows of ``G0``, ``G1`` [per V] (the others are 0, checked).
+    C : p * n floats
+        ``C`` row-major.
+    D : p floats
+        ``D`` [per V] (the accelerometer sees the voltage held just before the sample).
+    L : n * p floats
+        The filter (measurement-update) gain, row-major.
+    f_trim : 2 floats
+        The accelerometer's body ``(f_x, f_z)`` at rest at the trim [m/s^2], subtracted
+        from the raw reading.
+    """
+
+    states: tuple[str, ...]
+    outputs: tuple[str, ...]
+    whole: int
+    phi: tuple[float, ...]
+    g0: tuple[float, ...]
+    g1: tuple[float, ...]
+    C: tuple[float, ...]
+    D: tuple[float, ...]
+    L: tuple[float, ...]
+    f_trim: tuple[float, float]
+
+    @property
+    def n(self) -> int:
+        """The number of filter states."""
+        return len(self.states)
+
+    @property
+    def p(self) -> int:
+        """The number of measurements."""
+        return len(self.outputs)
+
+    @property
+    def carried(self) -> int:
+        """The states carried from one sample to the next (the plant's 4 and the bias): the
+        disturbances are 0 in every prediction and their a posteriori values are never used
+        (``F`` has zero columns for them), so the C keeps only these."""
+        return 4 + (self.bias is not None)
+
+    @property
+    def uses_fz(self) -> bool:
+        """``f_z`` moves the estimate: its column of ``L`` (on the carried states) has a
+        nonzero float32 entry (upright without a trim the linearized ``f_z`` row and its
+        gain are 0: the C then does not read it)."""
+        if "f_z" not in self.outputs:
+            return False
+        j = self.outputs.index("f_z")
+        return any(struct.unpack("<f", struct.pack("<f", self.L[i * self.p + j]))[0] != 0.0
+                   for i in range(self.carried))
+
+    @property
+    def bias(self) -> int | None:
+        """The index of the gyro bias state (``None`` without a gyroscope)."""
+        return self.states.index("gyro_bias") if "gyro_bias" in self.states else None
+
+
+def kalman_export(gain) -> KalmanExport:
+    """The :class:`KalmanExport` of a :class:`balbot_cli.estimate.kalman.KalmanGain`.
+
+    Raises
+    ------
+    ExportError
+        ``F``, ``G0`` or ``G1`` do not have the structure the firmware relies on
+        (``F = diag(Phi, 1, 0, 0)``, ``G_i = [Gamma_i; 0]``), a matrix has the wrong shape,
+        or the latency is beyond 250 samples.
+    """
+    import numpy as np
+
+    m = gain.model
+    n, p = int(m.n), len(m.outputs)
+    F = np.asarray(m.F, dtype=float)
+    G0 = np.asarray(m.G0, dtype=float).reshape(-1)
+    G1 = np.asarray(m.G1, dtype=float).reshape(-1)
+    C = np.asarray(m.C, dtype=float)
+    D = np.asarray(m.D, dtype=float).reshape(-1)
+    L = np.asarray(gain.L, dtype=float)
+    states = tuple(m.states)
+    if (F.shape != (n, n) or G0.shape != (n,) or G1.shape != (n,) or C.shape != (p, n)
+            or D.shape != (p,) or L.shape != (n, p) or len(states) != n or n < 4
+            or tuple(states[:4]) != ("gamma", "theta", "gamma_dot", "theta_dot")):
+        raise ExportError(f"kalman: unexpected filter shapes (n = {n}, p = {p})")
+    rest = F.copy()
+    rest[:4, :4] = 0.0
+    expected = np.zeros((n, n))
+    if "gyro_bias" in states:
+        i_b = states.index("gyro_bias")
+        expected[i_b, i_b] = 1.0
+    if not (np.array_equal(rest, expected) and not G0[4:].any() and not G1[4:].any()):
+        raise ExportError("kalman: the firmware runs F = diag(Phi, 1, 0, 0) and G = [Gamma; 0];"
+                          " this filter's F or G differs")
+    # what the C relies on to skip the products it need not form (exact: the entries are 0
+    # or 1): gamma enters nothing but itself (Phi's first column, the accelerometer rows:
+    # the robot is translation invariant), enc = gamma - theta, gyro = theta_dot + bias
+    outputs = tuple(m.outputs)
+    e = np.eye(n)
+    structure = F[0, 0] == 1.0 and not F[1:4, 0].any() and not C[:, 0][1:].any() \
+        and outputs[0] == "enc" and np.array_equal(C[0], e[0] - e[1]) and D[0] == 0.0
+    if "gyro" in outputs:
+        j = outputs.index("gyro")
+        structure = structure and np.array_equal(C[j], e[3] + e[states.index("gyro_bias")]) \
+            and D[j] == 0.0
+    for name in ("f_x", "f_z"):
+        if name in outputs and "gyro_bias" in states:
+            structure = structure and C[outputs.index(name), states.index("gyro_bias")] == 0.0
+    if not structure or outputs not in (("enc", "gyro", "f_x", "f_z"), ("enc", "gyro"),
+                                        ("enc", "f_x", "f_z")):
+        raise ExportError("kalman: the firmware relies on enc = gamma - theta, gyro ="
+                          " theta_dot + bias and on gamma entering only itself; this filter's"
+                          " C, D or Phi differ")
+    whole = int(m.whole)
+    if not 0 <= whole <= 250:
+        raise ExportError(f"kalman: the firmware keeps at most 252 past commands (latency of"
+                          f" {whole} whole samples)")
+    ft = np.asarray(m.f_trim, dtype=float).reshape(-1)
+    return KalmanExport(
+        states=states, outputs=tuple(m.outputs), whole=whole,
+        phi=_floats(F[:4, :4].ravel(), 16, "kalman Phi"), g0=_floats(G0[:4], 4, "kalman G0"),
+        g1=_floats(G1[:4], 4, "kalman G1"), C=_floats(C.ravel(), p * n, "kalman C"),
+        D=_floats(D, p, "kalman D"), L=_floats(L.ravel(), n * p, "kalman L"),
+        f_trim=_floats(ft, 2, "kalman f_trim"))
 
 
 @dataclass(frozen=True)
@@ -122,6 +271,11 @@ class ExportBundle:
         ``"both"``, ``"gyro"`` (no accelerometer) or ``"accel"`` (no gyroscope): the sensors
         the controller reads (:mod:`balbot_cli.estimate.filters`, "One sensor missing"); the
         C never reads a missing one (``BALBOT_NO_ACCEL``, ``BALBOT_NO_GYRO``).
+    kalman : KalmanExport or None
+        The steady-state Kalman filter that replaces the complementary filter and the
+        velocity window (``[estimator] kind = "kalman"``; the C's ``BALBOT_KALMAN``);
+        ``None``: the complementary filter (the ``filter_*``, ``cf_*`` and
+        ``velocity_window`` fields are then what runs).
     """
 
     tool_version: str
@@ -169,6 +323,7 @@ class ExportBundle:
     design_sha256: str = ""
     theta_trim: float = 0.0
     sensors: str = "both"
+    kalman: KalmanExport | None = None
     #: the parameter file's robot (the IMU chip and the battery sense of the sketch's
     #: files); covered by ``params_sha256``, so not by the design hash
     robot: Robot | None = field(default=None, compare=False, repr=False)
@@ -212,6 +367,8 @@ def design_hash(bundle: ExportBundle) -> str:
         d.pop("theta_trim")
     if d.get("sensors") == "both":  # so does a robot with both sensors
         d.pop("sensors")
+    if d.get("kalman") is None:  # and a robot with the complementary filter
+        d.pop("kalman", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -230,28 +387,31 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
 
     The numbers come from :func:`balbot_cli.firmware.config.controller_config`, the
     configuration the Python :class:`~balbot_cli.firmware.controller.Controller` runs.
+    The file's estimator (``[estimator] kind``) is what the bundle carries: the
+    complementary filter, or the steady-state Kalman filter (:attr:`ExportBundle.kalman`,
+    the very gain the Python controller and the verdict run).
 
     Raises
     ------
     ExportError
-        A number is not finite (the generated C would not compile or would lie).
+        A number is not finite (the generated C would not compile or would lie), or the
+        Kalman filter's matrices lack the structure the C relies on (:func:`kalman_export`).
     NotReadyError
         The design is not ready to flash (fragile or unstable as implemented, with the
         latency) and ``force`` is off (an :class:`OptionError` of ``--force``).
-    ParameterError
-        The file's estimator is the Kalman filter (``[estimator] kind = "kalman"``, key
-        ``estimator.kind``): the C has the complementary filter only, and exporting it under
-        the Kalman filter's verdict would flash another loop than the one judged.
     """
     from ..design.stages import build_verdict
+    from ..robot.params import kalman_timing_warning
+    from .config import controller_config, firmware_config
 
     params = design_result.model.params
-    if params.robot.estimator.kind == "kalman":
-        raise ParameterError(
-            f"{params.source}: estimator.kind: \"kalman\" has no C export yet (the firmware"
-            " runs the complementary filter): use kind = \"complementary\" to export",
-            key="estimator.kind", source=params.source)
-    from .config import controller_config, firmware_config
+    slow = kalman_timing_warning(params.robot)
+    if slow is not None:  # the flashed step is longer than the verdict's latency assumed
+        import warnings
+
+        from ..warnings import BalbotWarning
+
+        warnings.warn(f"{params.source}: {slow}", BalbotWarning, stacklevel=2)
 
     if verdict is None:
         verdict = build_verdict(design_result, filter_result, latency=latency)
@@ -328,6 +488,7 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
         firmware=firmware_config(design_result, cfg),
         theta_trim=float(cfg.theta_trim) + 0.0,
         sensors=str(est.sensors),
+        kalman=None if cfg.kalman is None else kalman_export(cfg.kalman),
         robot=robot,
     )
     _check_finite(bundle)
@@ -335,6 +496,11 @@ def export_bundle(design_result: DesignResult, filter_result: FilterResult, *,
 
 
 def _check_finite(b: ExportBundle) -> None:
+    if b.kalman is not None:
+        for name, value in vars(b.kalman).items():
+            if isinstance(value, tuple) and not all(
+                    math.isfinite(v) for v in value if isinstance(v, float)):
+                raise ExportError(f"kalman.{name}: not a finite number; nothing exported")
     for name, value in vars(b).items():
         values = value if isinstance(value, tuple) else (value,)
         for v in values:

@@ -291,12 +291,85 @@ def _banner_values(b: ExportBundle) -> dict[str, str]:
         sha=c_comment_text(b.params_sha256),
         parts=", ".join(c_comment_text(p) for p in b.part_names) or "none",
         integral=integral, anti_windup=anti, ts=format(b.Ts, ".9g"),
-        order=str(b.filter_order), method=c_comment_text(b.filter_method),
-        fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"),
-        filter_warnings=_sensor_lines(b) + _filter_warnings(b.filter_warnings),
+        estimator=_estimator_lines(b),
+        filter_warnings=_sensor_lines(b) + ("" if b.kalman is not None
+                                            else _filter_warnings(b.filter_warnings)),
+        tilt_use=_KALMAN_TILT_USE if b.kalman is not None else _CF_TILT_USE,
         verdict=_verdict_lines(b),
         axes=c_comment_text(" ".join(b.imu_axes)), checklist=_checklist(b),
         design=b.design_sha256, tilt_err=format(b.firmware.tilt_error_bound(), ".2g"))
+
+
+#: the banner's estimator paragraph for the complementary filter (``${estimator}``) ...
+_CF_BANNER = """\
+ * Complementary tilt filter: order {order}, {method},
+ *   fc = {fc} Hz, Tc = 1/(2 pi fc) = {tc} s.
+ *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc ~ atan2(-f_x, f_z) (below)
+ *   with (f_x, f_z) the accelerometer's specific force in BODY axes and w_y the body
+ *   pitch rate (raw sensor axes mapped by BALBOT_IMU_BODY_{{X,Y,Z}}_{{AXIS,SIGN}}),
+ *   H(z) = BALBOT_CF_ACC_NUM / BALBOT_CF_DEN, 1 - H(z) = BALBOT_CF_GYRO_NUM / BALBOT_CF_DEN,
+ *   theta_gyro[k] = theta_gyro[k-1] + BALBOT_TS w_y (descending powers of z).
+ *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
+ *   v = BALBOT_TS w_y - (theta_acc[k] - theta_acc[k-1]),
+ *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
+"""
+#: ... and for the Kalman filter (``[estimator] kind = "kalman"``)
+_KALMAN_BANNER = """\
+ * Estimator: steady-state Kalman filter ([estimator] kind = "kalman"; BALBOT_KALMAN 1,
+ *   the BALBOT_KF_* numbers below) in place of a complementary tilt filter and a velocity
+ *   window, on the plant's model at Ts with the latency ({latency} ms: d = BALBOT_KF_D = {d}
+ *   whole samples).
+{state_lines} *   Per good sample, then the law on s[k|k]:
+ *     s[k|k] = s[k|k-1] + L (y - C s[k|k-1] - D u[k-1-d]);  theta = s[1] + trim,
+ *     gamma_dot = s[2], theta_dot = s[3] (straight from the filter, no velocity window);
+ *   a rejected sample is not read (s[k|k] = s[k|k-1]; the law holds the last estimate).
+ *   At the end of every step, with u[k] the common-mode command sent (u_sum; 0 V while
+ *   not armed): s[k+1|k] = F s[k|k] + G0 u[k-d] + G1 u[k-d-1], F = diag(Phi, 1, 0, 0)
+ *   (the bias a random walk, the disturbances white).  The first sample after balbot_init
+ *   puts gamma at enc + theta; the arming restart (first sample of each settle run) puts
+ *   theta at the accelerometer tilt, gamma at the encoders plus it, the rates and the
+ *   disturbances and the bias estimate at 0 (not trusted after a fall or handling).
+"""
+#: the end of the banner's accelerometer paragraph (``${tilt_use}``)
+_CF_TILT_USE = ("the complementary filter uses theta_acc only below fc\n"
+                " *   and the integral action removes the effect of a constant tilt bias on the"
+                " position.\n"
+                " * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w ="
+                " BALBOT_VEL_WINDOW, on\n"
+                " *   the int32 count sum: gamma_dot = d(enc_l + enc_r) BALBOT_GDOT_PER_COUNT +"
+                " theta_dot.")
+_KALMAN_TILT_USE = ("the Kalman filter reads f_x, f_z themselves (linearized\n"
+                    " *   at the trim), theta_acc only the arming restart and its check; the"
+                    " integral action\n"
+                    " *   removes the effect of a constant tilt bias on the position.\n"
+                    " * Velocities: gamma_dot and theta_dot are the Kalman filter's (no velocity"
+                    " window).")
+
+#: units of the Kalman filter's states and measurements
+_KF_UNITS = {"gamma": "rad", "theta": "rad, from the trim", "gamma_dot": "rad/s",
+             "theta_dot": "rad/s", "gyro_bias": "rad/s", "voltage_dist": "V",
+             "torque_dist": "N m", "enc": "rad", "gyro": "rad/s", "f_x": "m/s^2",
+             "f_z": "m/s^2"}
+
+
+def _estimator_lines(b: ExportBundle) -> str:
+    """The banner's estimator paragraph: the complementary filter's or the Kalman filter's."""
+    k = b.kalman
+    if k is None:
+        return _CF_BANNER.format(order=b.filter_order, method=c_comment_text(b.filter_method),
+                                 fc=format(b.filter_fc, ".9g"), tc=format(b.filter_Tc, ".9g"))
+    import textwrap
+
+    text = (f"State s = [{', '.join(f'{n} [{_KF_UNITS[n]}]' for n in k.states)}];"
+            f" measurements y = [{', '.join(k.outputs)}]: enc = (enc_l + enc_r)"
+            " BALBOT_HALF_RAD_PER_COUNT (+ the trim), the wheel angle relative to the body"
+            + ("; gyro = w_y, the body pitch rate" if "gyro" in k.outputs else "")
+            + ("; f_x, f_z the body specific force less its reading at rest at the trim"
+               " (BALBOT_KF_F_TRIM_X, _Z), before the tilt clamp below"
+               if "f_x" in k.outputs else "") + ".")
+    state_lines = "".join(f" *   {w}\n" for w in textwrap.wrap(text, 84))
+    return _KALMAN_BANNER.format(latency=format(b.latency * 1e3, ".4g"), d=k.whole,
+                                 state_lines=state_lines)
 
 
 def _verdict_lines(b: ExportBundle) -> str:
@@ -363,11 +436,23 @@ _SENSOR_LINES = {
 }
 
 
+#: the same for a robot with the Kalman filter
+_KALMAN_SENSOR_LINES = {
+    "gyro": ("SENSORS: gyroscope only (no [imu.accelerometer]; BALBOT_NO_ACCEL): the Kalman"
+             " filter has no f_x, f_z rows and no disturbance states; the arming restart"
+             " puts the tilt at BALBOT_THETA_TRIM (0 without a trim): start the robot upright"
+             " and still.  in.acc is never read; there is no f_z attitude check (arming, lying on"
+             " a side)."),
+    "accel": ("SENSORS: accelerometer only (no [imu.gyroscope]; BALBOT_NO_GYRO): the Kalman"
+              " filter has no gyro row and no gyro bias state.  in.gyro is never read."),
+}
+
+
 def _sensor_lines(b: ExportBundle) -> str:
     """Banner lines that say which sensor is missing (both: empty)."""
     import textwrap
 
-    text = _SENSOR_LINES.get(b.sensors)
+    text = (_KALMAN_SENSOR_LINES if b.kalman is not None else _SENSOR_LINES).get(b.sensors)
     if text is None:
         return ""
     wrapped = textwrap.wrap(c_comment_text(text), 84)
@@ -420,7 +505,84 @@ def _emit_lqr(b: ExportBundle) -> str:
     ])
 
 
+def _matrix(name: str, values: Sequence[float], cols: int, size: str, comment: str,
+            row_notes: Sequence[str]) -> str:
+    """A row-major ``static const float`` array, one row per line with its note."""
+    rows = [values[i:i + cols] for i in range(0, len(values), cols)]
+    body = [f"    {', '.join(c_float(v) for v in row)}, /* {note} */"
+            for row, note in zip(rows, row_notes, strict=True)]
+    return "\n".join([f"/* {comment} */", f"static const float {name}[{size}] = {{", *body,
+                      "};"])
+
+
+def _emit_kalman(b: ExportBundle) -> str:
+    """The Kalman filter's numbers (``[estimator] kind = "kalman"``; in place of the
+    complementary filter's): sizes, ``Phi`` (F's plant block), ``G0``, ``G1``, ``C``, ``D``,
+    ``L``, the accelerometer's reading at the trim."""
+    k = b.kalman
+    assert k is not None
+    su = [f"{n} [{_KF_UNITS[n]}]" for n in k.states]
+    yu = [f"{n} [{_KF_UNITS[n]}]" for n in k.outputs]
+    plant = su[:4]
+    lines = [
+        "/* estimator: the steady-state Kalman filter ([estimator] kind = \"kalman\"), in"
+        " place of",
+        "   the complementary filter and the velocity window (banner above).  Filter state s,",
+        *(f"   {i}: {n}" for i, n in enumerate(su)),
+        "   measurements y (the sensors there are),",
+        *(f"   {j}: {n}" for j, n in enumerate(yu)),
+        "   Matrices row-major, entry [i][j] at [i * columns + j], in the units of the row's",
+        "   quantity per unit of the column's (F, G per sample).  The step forms only the",
+        "   products that are not 0 or 1 by construction (balbot checks it at export): Phi's",
+        "   first column is [1, 0, 0, 0] and the accelerometer rows of C have 0 on gamma and",
+        "   the bias (translation invariance), enc = gamma - theta, gyro = theta_dot + bias;",
+        "   the disturbances are 0 in every prediction, so their columns of C and rows of L",
+        "   are not read either */",
+        _define("BALBOT_KALMAN", "1", "the Kalman filter estimates the state"),
+        _define("BALBOT_KF_N", str(k.n), "filter states"),
+        _define("BALBOT_KF_P", str(k.p), "measurements"),
+        _define("BALBOT_KF_D", str(k.whole),
+                "d: whole samples of the latency (u[k-d] and u[k-d-1] act over the period)"),
+        _define("BALBOT_KF_HAS_BIAS", "1" if k.bias is not None else "0",
+                "1: a gyro bias state (a random walk)"),
+        *([_define("BALBOT_KF_BIAS", str(k.bias), "its index in s")] if k.bias is not None
+          else []),
+        _define("BALBOT_KF_NC", str(k.carried),
+                "states carried from sample to sample (the plant's, the bias): the"
+                " disturbances are 0 in every prediction and their update is never used"),
+        *([_define("BALBOT_KF_USE_FZ", "1" if k.uses_fz else "0",
+                   "1: f_z moves the estimate (0: its column of L is 0, f_z is not read)")]
+          if "f_z" in k.outputs else []),
+        _matrix("BALBOT_KF_PHI", k.phi, 4, "16",
+                "Phi (4 x 4), the plant block of F = diag(Phi, 1, 0, 0): F is 1 on the bias"
+                " and 0 on the disturbances (white, not carried), so only Phi is stored",
+                plant),
+        _array("BALBOT_KF_G0", k.g0, "4",
+               "G0 = [Gamma0; 0]: the plant rows, per V of u[k-d] (held from the latency on)"),
+        _array("BALBOT_KF_G1", k.g1, "4",
+               "G1 = [Gamma1; 0]: the plant rows, per V of u[k-d-1] (held until the latency)"),
+        _matrix("BALBOT_KF_C", k.C, k.n, "BALBOT_KF_P * BALBOT_KF_N",
+                "C (p x n): y = C s + D u[k-1-d]; each row per unit of s's entries", yu),
+        _array("BALBOT_KF_DU", k.D, "BALBOT_KF_P",
+               "D: each measurement per V of u[k-1-d] (the voltage held just before the"
+               " sample)"),
+        _matrix("BALBOT_KF_L", k.L, k.p, "BALBOT_KF_N * BALBOT_KF_P",
+                "L (n x p), the measurement-update gain: s[k|k] = s[k|k-1] + L (y - C s[k|k-1]"
+                " - D u[k-1-d]); each row per unit of y's entries", su),
+    ]
+    if "f_x" in k.outputs:
+        lines += [
+            _const("BALBOT_KF_F_TRIM_X", k.f_trim[0],
+                   "body f_x at rest at the trim, subtracted from the reading [m/s^2]"),
+            _const("BALBOT_KF_F_TRIM_Z", k.f_trim[1],
+                   "body f_z at rest at the trim, subtracted from the reading [m/s^2]"),
+        ]
+    return "\n".join(lines)
+
+
 def _emit_filter(b: ExportBundle) -> str:
+    if b.kalman is not None:
+        return _emit_kalman(b)
     size = "BALBOT_CF_ORDER + 1"
     return "\n".join([
         _define("BALBOT_CF_ORDER", str(b.filter_order), "complementary filter order n"),

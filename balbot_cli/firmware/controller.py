@@ -468,7 +468,8 @@ class ControllerConfig:
         :func:`balbot_cli.design.kalman_loop.build_kalman`) that estimates the state in place
         of the complementary filter of ``estimator`` (whose mounting, counts, gear and wheel
         geometry it reads): :class:`balbot_cli.estimate.kalman.KalmanEstimator`.  ``None``:
-        the complementary filter.  Python only: the C export refuses it.
+        the complementary filter.  The C runs the same filter in float32
+        (``BALBOT_KALMAN``, :mod:`balbot_cli.firmware.c_source`).
     """
 
     Ts: float

@@ -226,9 +226,61 @@ def export_dict(bundle: ExportBundle, vectors: dict | None = None) -> dict:
                           "no gyroscope: w_y = 0, so theta = H(z) theta_acc; gyro is never"
                           " read, no gyro limit"),
             "test_vectors": "the missing sensor's inputs are NaN (never read)"}
+    if b.kalman is not None:  # the Kalman filter (the complementary filter: as before)
+        _kalman_sections(d, b)
     if vectors is not None:
         d["test_vectors"] = vectors
     return d
+
+
+#: the units of the Kalman filter's states
+_KALMAN_UNITS = {"gamma": "rad", "theta": "rad (from the trim)", "gamma_dot": "rad/s",
+                 "theta_dot": "rad/s", "gyro_bias": "rad/s", "voltage_dist": "V",
+                 "torque_dist": "N m"}
+
+
+def _kalman_sections(d: dict, b: ExportBundle) -> None:
+    """A Kalman robot's export: ``kalman`` (the matrices, row-major) and the estimator's
+    equations in place of the complementary filter's (``filter`` then is the complementary
+    filter the file would run with ``kind = "complementary"``, not what runs)."""
+    k = b.kalman
+    assert k is not None
+    d["kalman"] = {
+        "states": list(k.states), "outputs": list(k.outputs), "n": k.n, "p": k.p,
+        "whole": k.whole, "carried": k.carried, "bias_index": k.bias,
+        "uses_f_z": k.uses_fz,
+        "state_units": [_KALMAN_UNITS[s] for s in k.states],
+        "Phi": [list(k.phi[4 * i:4 * i + 4]) for i in range(4)],
+        "G0": list(k.g0), "G1": list(k.g1),
+        "C": [list(k.C[j * k.n:(j + 1) * k.n]) for j in range(k.p)],
+        "D": list(k.D),
+        "L": [list(k.L[i * k.p:(i + 1) * k.p]) for i in range(k.n)],
+        "f_trim": list(k.f_trim),
+    }
+    d["estimator"] = {
+        "kind": "kalman",
+        "coefficient_order": "kalman.Phi, C, L: rows of row-major matrices; F = diag(Phi, 1,"
+                             " 0, 0) (1 on the gyro bias, 0 on the disturbances); G0, G1 ="
+                             " [g0; 0], [g1; 0]",
+        "equations": [
+            "f_b = body(acc), w_y = body(gyro)[y]  (imu.body_from_sensor)",
+            "y = [enc, gyro, f_x, f_z] of the sensors there are (kalman.outputs): enc = (enc_l +"
+            " enc_r) * half_rad_per_count + trim.theta, gyro = w_y, f = f_b - kalman.f_trim"
+            " (before any clamp)",
+            "first sample after reset: s_prior[0] = enc + s_prior[1]",
+            "s_post = s_prior + L (y - C s_prior - D u_hist[whole])  (a rejected sample:"
+            " s_post = s_prior, the law holds the last estimate)",
+            "theta = s_post[1] + trim.theta, gamma_dot = s_post[2], theta_dot = s_post[3]",
+            "theta_acc = f_x (f_z tilt_a + tilt_b) if f_z > 0; else copysign(tilt_d + f_z"
+            " tilt_c, -f_x) (f_x, f_z clamped to +-g first): the arming restart only",
+            "arming restart (first sample of each settle run): s_post = 0 but the bias,"
+            " s_post[1] = theta_acc - trim.theta, s_post[0] = (enc_l + enc_r) *"
+            " half_rad_per_count + theta_acc",
+            "end of every step: u_hist = [u_sum (0 when not armed), u_hist[:-1]] (whole + 2"
+            " entries); s_prior = F s_post + G0 u_hist[whole] + G1 u_hist[whole + 1]",
+        ],
+        "tilt_error_bound_rad": b.firmware.tilt_error_bound(),
+    }
 
 
 def generate_json(bundle: ExportBundle, vectors: dict | None = None) -> str:
@@ -328,6 +380,11 @@ def json_schema() -> dict:
                         "properties": {"accelerometer": {"type": "boolean"},
                                        "gyroscope": {"type": "boolean"},
                                        "estimator": str_}},
+            "kalman": {"type": "object",
+                       "required": ["states", "outputs", "whole", "Phi", "G0", "G1", "C", "D",
+                                    "L", "f_trim"],
+                       "properties": {"G0": _nums(4), "G1": _nums(4), "D": _nums(),
+                                      "f_trim": _nums(2), "whole": {"type": "integer"}}},
             "test_vectors": {"type": "object", "required": ["theta0", "samples"],
                              "properties": {"theta0": fl,
                                             "samples": {"type": "array", "items": sample}}},

@@ -14,6 +14,11 @@ missing sensor's readings as NaN on every sample: a port that read them would re
 sample (the vectors then fail), so they check that it does not; the script's faults of the
 missing sensor are injected on the other one (an all-zero or out-of-range accelerometer
 read of a gyro-only robot becomes a NaN or out-of-range gyro read, and so on).
+
+A robot with ``[estimator] kind = "kalman"`` gets the same script: the controller runs its
+steady-state Kalman filter (``ControllerConfig.kalman``, as the export's ``BALBOT_KALMAN``
+C does), so the vectors check the filter's corrections, the skipped ones of the rejected
+samples, its restart at arming and its predictions with the commands sent.
 """
 
 from __future__ import annotations

@@ -1156,6 +1156,29 @@ class Robot(_Table):
 
 # --------------------------------------------------------------------------- plausibility
 #: Documented ranges of balancing robots (README, "Plausibility"): outside, a warning.
+#: The sketch step with the Kalman filter on an ATmega32U4 (avr-gcc 5.4 -Os, simavr;
+#: `verify --engine simavr` less the I2C read): about this many cycles, against 11,000 with
+#: the complementary filter.  Exporting a Kalman file on a clock of an 8-bit class (at most
+#: 20 MHz) that states fewer is warned about (:func:`kalman_timing_warning`).
+KALMAN_AVR_CYCLES = 21_700
+KALMAN_AVR_CLOCK = 20e6
+
+
+def kalman_timing_warning(robot: Robot) -> str | None:
+    """The warning for a Kalman robot whose ``[timing]`` states fewer controller cycles than
+    the Kalman sketch step takes on an 8-bit board (:data:`KALMAN_AVR_CYCLES`), or ``None``:
+    its verdict's latency would be short by the difference over the clock."""
+    t = robot.timing
+    if robot.estimator.kind != "kalman" or t.controller_cycles is None or t.clock is None \
+            or t.clock > KALMAN_AVR_CLOCK or t.controller_cycles >= KALMAN_AVR_CYCLES:
+        return None
+    short = (KALMAN_AVR_CYCLES - t.controller_cycles) / t.clock
+    return (f"timing.controller_cycles: {t.controller_cycles} cycles at {t.clock / 1e6:g} MHz"
+            f" is below the ~{KALMAN_AVR_CYCLES:,} an ATmega32U4's sketch step takes with the"
+            " Kalman filter (README, \"The Kalman filter in C\"): on such a board the latency"
+            f" is {short * 1e3:.2g} ms longer than the verdict assumed; state the measured"
+            " step and design again")
+
 PLAUSIBLE: dict[str, tuple[float, float, str]] = {
     "robot mass": (0.05, 100.0, "kg"),
     "wheel radius": (0.005, 0.5, "m"),

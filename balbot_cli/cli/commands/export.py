@@ -61,7 +61,7 @@ def _bundle(params, q, qi, r, ts, no_integral, design, order, fc, method, force,
     from ...firmware.bundle import build_export
 
     opts = design_options(q, qi, r, ts, no_integral, q_file, weights)
-    return build_export(load_params_arg(params, design, command="export-gains"), opts, design,
+    return build_export(load_params_arg(params, design), opts, design,
                         filter_options(order, fc, method), force=force,
                         latency=latency_option(latency))
 
@@ -102,8 +102,7 @@ def export_gains_cmd(
         from ...firmware.json_export import generate_json
         from ...firmware.vectors import build_firmware
 
-        bundle, vectors = build_firmware(load_params_arg(params, design,
-                                                         command="export-gains"),
+        bundle, vectors = build_firmware(load_params_arg(params, design),
                                          design_options(q, qi, r, ts, no_integral, q_file, weights),
                                          design, filter_options(order, fc, method),
                                          force=force, latency=latency_option(latency))
@@ -147,7 +146,7 @@ def export_controller_cmd(
     inputs = {"PARAMS": params, "--design": design, "--q-file": q_file}
     check_folder(folder, inputs)
     opts = design_options(q, qi, r, ts, no_integral, q_file, weights)
-    params_file = load_params_arg(params, design, command="export-controller")
+    params_file = load_params_arg(params, design)
     bundle, vectors = build_firmware(params_file, opts, design,
                                      filter_options(order, fc, method), force=force,
                                      latency=latency_option(latency))

@@ -157,8 +157,7 @@ def _verify_simavr(params, scenario, theta0, setpoint, turn, t_end, latency, q, 
         typer.echo(f"[{i + 1}/{n}] {name}: building and running the firmware in simavr",
                    err=True)
 
-    result = api.verify_firmware(load_params_arg(params, design,
-                                                 command="verify --engine simavr"),
+    result = api.verify_firmware(load_params_arg(params, design),
                                  design_opts=design_options(q, qi, r, ts, no_integral,
                                                             weights=weights),
                                  filter_opts=filter_options(order, fc, method),

@@ -26,6 +26,14 @@ ${banner}
 #if !BALBOT_USE_ACCEL && !BALBOT_USE_GYRO
 #error "balbot_gains.h: the controller needs an accelerometer, a gyroscope or both"
 #endif
+/* the estimator: balbot_gains.h defines BALBOT_KALMAN 1 for a robot whose file says
+   [estimator] kind = "kalman" (the steady-state Kalman filter, BALBOT_KF_*, replaces the
+   complementary tilt filter and the velocity window), nothing for the complementary filter */
+#if defined(BALBOT_KALMAN) && BALBOT_KALMAN
+#define BALBOT_USE_KALMAN 1
+#else
+#define BALBOT_USE_KALMAN 0
+#endif
 #if !BALBOT_USE_ACCEL
 /* what stands for the accelerometer tilt: the tilt set-point */
 #if defined(BALBOT_HAS_TRIM) && BALBOT_HAS_TRIM
@@ -216,23 +224,132 @@ static void balbot_setpoints_at(balbot_state_t *s, int32_t csum, int32_t cdiff)
     s->slot = 0;
 }
 
+#if BALBOT_USE_KALMAN
+/* the Kalman filter's tilt state is the tilt from the trim; its estimate of the true tilt */
+#if defined(BALBOT_HAS_TRIM) && BALBOT_HAS_TRIM
+#define BALBOT_KF_TRUE_TILT(x) ((x) + BALBOT_THETA_TRIM)
+#else
+#define BALBOT_KF_TRUE_TILT(x) (x)
+#endif
+
+/* the measurements the correction reads: f_z only when its column of L is not 0 (upright
+   without a trim f_z is flat in the tilt: the linearized row and its gain are 0) */
+#if BALBOT_USE_ACCEL && !BALBOT_KF_USE_FZ
+#define BALBOT_KF_P_USED (BALBOT_KF_P - 1)
+#else
+#define BALBOT_KF_P_USED BALBOT_KF_P
+#endif
+
+static float balbot_kf_dot3(const float *c, const float *x)
+{
+    /* c[1] x[1] + c[2] x[2] + c[3] x[3]: a row of Phi or of C on theta, gamma_dot,
+       theta_dot (gamma enters neither: the robot is translation invariant, the export
+       checks it) */
+    return c[1] * x[1] + c[2] * x[2] + c[3] * x[3];
+}
+
+static void balbot_kf_correct(balbot_state_t *s, const float *y)
+{
+    /* s[k|k] = s[k|k-1] + L (y - C s[k|k-1] - D u[k-1-d]) on the carried states (the
+       plant's and the bias; the disturbances are 0 in s[k|k-1] and their s[k|k] is never
+       used: F has zero columns for them); C's structure (the export checks it): enc =
+       gamma - theta, gyro = theta_dot + bias, the accelerometer rows on theta, gamma_dot,
+       theta_dot and the disturbances.  The first sample after balbot_init puts gamma where
+       the encoders say (its encoder innovation is 0) */
+    float r[BALBOT_KF_P];
+    uint8_t i, j;
+    if (!s->started) {
+        s->kf_prior[0] = y[0] + s->kf_prior[1];
+        s->started = 1;
+    }
+    r[0] = y[0] - (s->kf_prior[0] - s->kf_prior[1]);
+#if BALBOT_USE_GYRO
+    r[1] = y[1] - (s->kf_prior[3] + s->kf_prior[BALBOT_KF_BIAS]);
+#endif
+#if BALBOT_USE_ACCEL
+    for (j = BALBOT_KF_P - 2; j < BALBOT_KF_P_USED; ++j) {
+        r[j] = y[j] - balbot_kf_dot3(&BALBOT_KF_C[j * BALBOT_KF_N], s->kf_prior)
+               - BALBOT_KF_DU[j] * s->kf_u[BALBOT_KF_D];
+    }
+#endif
+    for (i = 0; i < BALBOT_KF_NC; ++i) {
+        const float *l = &BALBOT_KF_L[i * BALBOT_KF_P];
+        float ls = l[0] * r[0];
+        for (j = 1; j < BALBOT_KF_P_USED; ++j) {
+            ls += l[j] * r[j];
+        }
+        s->kf_post[i] = s->kf_prior[i] + ls;
+    }
+}
+
+/* out of line: called from both ends of the step (armed or not) */
+static BALBOT_NOINLINE void balbot_kf_predict(balbot_state_t *s, float u)
+{
+    /* the common-mode command u sent at this sample [V] (0 while not armed) joins the
+       history, then s[k+1|k] = F s[k|k] + G0 u[k-d] + G1 u[k-d-1] with F = diag(Phi, 1, 0,
+       0): the plant block (Phi's first column is [1, 0, 0, 0]), the bias carried, the
+       disturbances (white) 0 */
+    uint8_t i;
+    float u0, u1;
+    for (i = BALBOT_KF_D + 1; i > 0; --i) {
+        s->kf_u[i] = s->kf_u[i - 1];
+    }
+    s->kf_u[0] = u;
+    u0 = s->kf_u[BALBOT_KF_D];
+    u1 = s->kf_u[BALBOT_KF_D + 1];
+    s->kf_prior[0] = s->kf_post[0] + balbot_kf_dot3(&BALBOT_KF_PHI[0], s->kf_post)
+                     + BALBOT_KF_G0[0] * u0 + BALBOT_KF_G1[0] * u1;
+    for (i = 1; i < 4; ++i) {
+        s->kf_prior[i] = balbot_kf_dot3(&BALBOT_KF_PHI[i * 4], s->kf_post)
+                         + BALBOT_KF_G0[i] * u0 + BALBOT_KF_G1[i] * u1;
+    }
+#if BALBOT_KF_HAS_BIAS
+    s->kf_prior[BALBOT_KF_BIAS] = s->kf_post[BALBOT_KF_BIAS];
+#endif
+}
+
+static void balbot_kf_restart(balbot_state_t *s)
+{
+    /* the arming restart: at the accelerometer tilt, at rest (gamma at the encoders plus
+       the tilt, rates, disturbances and the bias estimate 0: what the filter learned while
+       the robot lay or was handled is not trusted, its linear model does not hold there) */
+    const float th = s->theta_acc_prev;
+    s->kf_post[0] = (float)s->csum * BALBOT_HALF_RAD_PER_COUNT + th;
+    s->kf_post[1] = BALBOT_TILT_ERR(th);
+    s->kf_post[2] = 0.0f;
+    s->kf_post[3] = 0.0f;
+#if BALBOT_KF_HAS_BIAS
+    s->kf_post[BALBOT_KF_BIAS] = 0.0f;
+#endif
+    s->theta = th;
+    s->gamma_dot = 0.0f;
+    s->theta_dot = 0.0f;
+}
+#endif
+
 /* out of line (it runs only while arming: inlined it costs the armed step cycles): count
    settled samples, arm after BALBOT_ARM_SAMPLES of them.  The first sample of each settle
    run starts the tilt filter at the accelerometer tilt (states at 0), so that a filter
    still converging (order 1 at 0.2 Hz: 0.8 s) cannot arm a tilted robot it reads as upright */
 static BALBOT_NOINLINE void balbot_arming(balbot_state_t *s, const balbot_input_t *in, int ok)
 {
+#if !BALBOT_USE_KALMAN
     uint8_t i;
+#endif
 #if !BALBOT_USE_ACCEL
     (void)in; /* no accelerometer: no attitude check */
 #endif
     if (ok && s->settle == 0u) {
+#if BALBOT_USE_KALMAN
+        balbot_kf_restart(s);
+#else
         s->theta = s->theta_acc_prev;
         s->v_prev = 0.0f;
         s->started = 0; /* and the velocity window (the jump is no motion) */
         for (i = 0; i < BALBOT_CF_ORDER; ++i) {
             s->s_tilt[i] = 0.0f;
         }
+#endif
     }
     if (ok && balbot_abs_bits(BALBOT_TILT_ERR(s->theta)) < BALBOT_ARM_TILT_BITS
         && balbot_abs_bits(s->theta_dot) < BALBOT_ARM_RATE_BITS
@@ -259,6 +376,17 @@ void balbot_init(balbot_state_t *s, float theta0)
 {
     uint8_t i;
     s->theta_acc_prev = theta0;
+#if BALBOT_USE_KALMAN
+    /* at rest at the true tilt theta0; bias, disturbances and past commands 0 */
+    for (i = 0; i < BALBOT_KF_NC; ++i) {
+        s->kf_prior[i] = 0.0f;
+    }
+    s->kf_prior[1] = BALBOT_TILT_ERR(theta0);
+    memcpy(s->kf_post, s->kf_prior, sizeof s->kf_post);
+    for (i = 0; i < BALBOT_KF_D + 2; ++i) {
+        s->kf_u[i] = 0.0f;
+    }
+#else
     s->v_prev = 0.0f;
     for (i = 0; i < BALBOT_CF_ORDER; ++i) {
         s->s_tilt[i] = 0.0f;
@@ -267,6 +395,7 @@ void balbot_init(balbot_state_t *s, float theta0)
         s->csum_hist[i] = 0;
         s->theta_hist[i] = 0.0f;
     }
+#endif
     for (i = 0; i < 6; ++i) {
         s->prev_imu[i] = 0;
     }
@@ -286,7 +415,9 @@ void balbot_init(balbot_state_t *s, float theta0)
     s->low_fz = 0;
     balbot_setpoints_at(s, 0, 0);
     s->settle = 0;
+#if !BALBOT_USE_KALMAN
     s->hist_index = 0;
+#endif
     s->started = 0;
     s->have_prev = 0;
     s->stuck = 0;
@@ -376,8 +507,25 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         const float w_y = BALBOT_IMU_BODY_Y_SIGN * in->gyro[BALBOT_IMU_BODY_Y_AXIS];
 #endif
         const int32_t csum = in->enc_left + in->enc_right;
+#if BALBOT_USE_KALMAN
+        /* the Kalman filter's measurements [enc, gyro, f_x, f_z] of the sensors there are:
+           the wheel angle relative to the body plus the trim [rad], the body pitch rate
+           [rad/s], the raw body specific force (before the tilt's clamp) less its reading at
+           rest at the trim [m/s^2] */
+        float theta_acc;
+        float y[BALBOT_KF_P];
+        y[0] = BALBOT_KF_TRUE_TILT((float)csum * BALBOT_HALF_RAD_PER_COUNT);
+#if BALBOT_USE_GYRO
+        y[1] = w_y;
+#endif
+#if BALBOT_USE_ACCEL
+        y[BALBOT_KF_P - 2] = f_x - BALBOT_KF_F_TRIM_X;
+        y[BALBOT_KF_P - 1] = f_z - BALBOT_KF_F_TRIM_Z;
+#endif
+#else
         float theta_acc, gyro_incr, v, c, theta, theta_dot;
         uint8_t j;
+#endif
 #if BALBOT_USE_ACCEL
         /* accelerometer tilt, no division: s = -f_x / g, c = f_z / g, theta_acc =
            s (4 - c) / 3 (theta - theta^5 / 30 for |f| = g); beyond 90 deg sign(s) (4 - c) / 3;
@@ -408,6 +556,16 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
 #else
         theta_acc = BALBOT_TILT_REST; /* no accelerometer: the input at zero (the set-point) */
 #endif
+#if BALBOT_USE_KALMAN
+        /* 2b. the Kalman filter's correction; the estimate is its a posteriori state (the
+           rates straight from it: no velocity window); theta_acc is kept for the arming
+           restart */
+        s->theta_acc_prev = theta_acc;
+        balbot_kf_correct(s, y);
+        s->theta = BALBOT_KF_TRUE_TILT(s->kf_post[1]);
+        s->gamma_dot = s->kf_post[2];
+        s->theta_dot = s->kf_post[3];
+#else
 #if BALBOT_USE_GYRO
         gyro_incr = BALBOT_TS * w_y;
 #else
@@ -464,12 +622,19 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         s->hist_index = (uint8_t)(j + 1u == BALBOT_VEL_WINDOW ? 0u : j + 1u);
         s->theta = theta;
         s->theta_dot = theta_dot;
+#endif
         s->csum = csum;
         s->cdiff = in->enc_right - in->enc_left;
         s->bad = 0;
     } else {
         fault |= BALBOT_FAULT_SENSOR;
+#if BALBOT_USE_KALMAN
+        /* a sample not read: the prediction is the estimate (the held estimate drives the
+           law) */
+        memcpy(s->kf_post, s->kf_prior, sizeof s->kf_post);
+#else
         s->started = 0; /* the velocity window restarts from the next good sample */
+#endif
         if (s->bad < 255u) {
             s->bad = (uint8_t)(s->bad + 1u);
         }
@@ -624,6 +789,9 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
         out->x_yaw = 0.0f;
         out->e_psi = 0.0f;
         out->saturated = 0;
+#if BALBOT_USE_KALMAN
+        balbot_kf_predict(s, 0.0f); /* the motors are off: 0 V sent */
+#endif
         return;
     }
 
@@ -722,4 +890,7 @@ void balbot_step(balbot_state_t *s, const balbot_input_t *in, balbot_output_t *o
     out->x_yaw = x_y;
     out->e_psi = e_y;
     out->saturated = (uint8_t)saturated;
+#if BALBOT_USE_KALMAN
+    balbot_kf_predict(s, u_sum); /* 13. the filter's prediction with the command sent */
+#endif
 }

@@ -60,11 +60,22 @@ typedef struct {
 
 /* Controller state; set it with balbot_init() before the first balbot_step(). */
 typedef struct {
+#if defined(BALBOT_KALMAN) && BALBOT_KALMAN
+    float theta_acc_prev;                  /* this sample's accelerometer tilt [rad] (the
+                                              arming restart reads it) */
+    float kf_prior[BALBOT_KF_NC];          /* Kalman filter: a priori estimate s[k|k-1] of
+                                              the carried states (the plant's, the bias;
+                                              the disturbances are 0 there) */
+    float kf_post[BALBOT_KF_NC];           /* a posteriori estimate s[k|k] of the same */
+    float kf_u[BALBOT_KF_D + 2];           /* common-mode commands sent [V]: u[k-1] ..
+                                              u[k-2-d] (0 V while not armed) */
+#else
     float theta_acc_prev;                  /* previous accelerometer tilt [rad] */
     float s_tilt[BALBOT_CF_ORDER];         /* states of D(z) (DF2T; BALBOT_CF_BE2: c[k-1..k-2]) */
     float v_prev;                          /* D(z)'s previous input (BALBOT_CF_BE2) */
     int32_t csum_hist[BALBOT_VEL_WINDOW];  /* last N_w (enc_left + enc_right) */
     float theta_hist[BALBOT_VEL_WINDOW];   /* last N_w tilts [rad] */
+#endif
     float theta, gamma_dot, theta_dot;     /* last good estimate */
     int32_t csum, cdiff;                   /* its counts: enc_l + enc_r, enc_r - enc_l */
     uint32_t prev_imu[6];                  /* previous raw acc, gyro bits (stuck check) */
@@ -88,8 +99,12 @@ typedef struct {
     float newton_e;                        /* its partial result: t, e (clamped), 2 - e */
     uint8_t low_fz;                        /* good samples in a row with f_z < FALL_FZ */
     uint16_t settle;                       /* settled samples while arming */
+#if defined(BALBOT_KALMAN) && BALBOT_KALMAN
+    uint8_t started;                       /* 1 once a good sample set the filter's gamma */
+#else
     uint8_t hist_index;                    /* oldest entry of the histories */
     uint8_t started;                       /* 1 once a good sample filled the histories */
+#endif
     uint8_t have_prev;
     uint8_t stuck;                         /* identical IMU samples in a row */
     uint8_t bad;                           /* rejected samples in a row */

@@ -66,17 +66,7 @@ ${verdict} *
  *
  * Discretization: plant linearized upright and discretized by exact zero-order hold
  *   at Ts = ${ts} s; discrete LQR on that model.
- * Complementary tilt filter: order ${order}, ${method},
- *   fc = ${fc} Hz, Tc = 1/(2 pi fc) = ${tc} s.
- *   theta_hat = H(z) theta_acc + (1 - H(z)) theta_gyro, theta_acc ~ atan2(-f_x, f_z) (below)
- *   with (f_x, f_z) the accelerometer's specific force in BODY axes and w_y the body
- *   pitch rate (raw sensor axes mapped by BALBOT_IMU_BODY_{X,Y,Z}_{AXIS,SIGN}),
- *   H(z) = BALBOT_CF_ACC_NUM / BALBOT_CF_DEN, 1 - H(z) = BALBOT_CF_GYRO_NUM / BALBOT_CF_DEN,
- *   theta_gyro[k] = theta_gyro[k-1] + BALBOT_TS w_y (descending powers of z).
- *   Realized without the gyro integral as theta_hat = theta_acc + D(z) v,
- *   v = BALBOT_TS w_y - (theta_acc[k] - theta_acc[k-1]),
- *   D(z) = (1 - H(z)) / (1 - z^-1) = BALBOT_CF_INCR_NUM / BALBOT_CF_DEN (DF2T).
-${filter_warnings} *   Accelerometer tilt without a division or atan2f: f_x clamped to +-g (BALBOT_G) and
+${estimator}${filter_warnings} *   Accelerometer tilt without a division or atan2f: f_x clamped to +-g (BALBOT_G) and
  *   f_z to >= -g (f_z <= BALBOT_ACC_MAX < 4 g already), s = -f_x / g, c = f_z / g,
  *   theta_acc = s (4 - c) / 3 = f_x (f_z BALBOT_TILT_A + BALBOT_TILT_B) for f_z > 0, and
  *   sign(s) (4 - c) / 3 = sign(-f_x) (BALBOT_TILT_D + f_z BALBOT_TILT_C) for f_z <= 0.
@@ -89,10 +79,7 @@ ${filter_warnings} *   Accelerometer tilt without a division or atan2f: f_x clam
  *   f_z < BALBOT_FALL_FZ_BITS for BALBOT_FALL_FZ_SAMPLES samples cuts the motors off.
  *   Scale: with accelerometer gains 1 + e_x, 1 + e_z it reads about (e_x - e_z / 3) theta
  *   more (a common |f| = (1 + e) g: (2/3) e theta; 3 % on x alone: 0.15 deg at 5 deg).  That
- *   is a gain error, zero upright: the complementary filter uses theta_acc only below fc
- *   and the integral action removes the effect of a constant tilt bias on the position.
- * Velocities: real derivative (x[k] - x[k - N_w]) / (N_w Ts), N_w = BALBOT_VEL_WINDOW, on
- *   the int32 count sum: gamma_dot = d(enc_l + enc_r) BALBOT_GDOT_PER_COUNT + theta_dot.
+ *   is a gain error, zero upright: ${tilt_use}
  * Wheel angles: counts BALBOT_RAD_PER_COUNT_WHEEL + theta_hat; gamma = mean of both wheels,
  *   psi = (enc_r - enc_l) BALBOT_PSI_PER_COUNT.
  * Float constants are exact float32 values (at most 9 significant digits).
