@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: install test test-fast fuzz mutate report report-check bench lint clean toolchains firmware-bench \
+.PHONY: install test test-fast test-durations fuzz mutate report report-check bench lint clean toolchains firmware-bench \
         evidence
 
 # cross-compilers and the AVR simulator for the firmware tests (Debian packages),
@@ -67,14 +67,29 @@ toolchains:
 # (by test count), so that both workers finish together
 PYTEST_JOBS ?= 2
 XDIST := -n $(PYTEST_JOBS) --dist loadfile --no-loadscope-reorder
+# pytest keeps its assertion-rewritten test modules as bytecode (tests/__pycache__, ignored
+# by git) unless PYTHONDONTWRITEBYTECODE is set, as on this machine: without the cache every
+# worker rewrites every test file at collection (~15 s of each run)
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 test: TOOLCHAINS_OPTIONAL = 1
 test: $(DEV_STAMP) toolchains
-	$(BIN)/python -m pytest $(XDIST)
+	$(PYTEST) $(XDIST)
 
 # the inner loop: everything but the slow files (firmware in simavr, MuJoCo, the report; see
-# tests/conftest.py), no toolchain check
+# tests/conftest.py) and the tests measured at 0.1 s or more (tests/slow_tests.txt), no
+# toolchain check
 test-fast: $(DEV_STAMP)
-	$(BIN)/python -m pytest $(XDIST) -m "not slow" -q
+	$(PYTEST) $(XDIST) -m "not slow" -q
+
+# measure the suite again and rewrite tests/slow_tests.txt (tools/slow_tests.py): the whole
+# suite, then test-fast merged in (a module fixture whose first user left the fast set is
+# paid by the next)
+test-durations: $(DEV_STAMP)
+	@rm -f build/durations.txt build/durations-fast.txt && mkdir -p build
+	-$(PYTEST) $(XDIST) -q --durations=0 > build/durations.txt
+	$(BIN)/python tools/slow_tests.py build/durations.txt
+	-$(PYTEST) $(XDIST) -q -m "not slow" --durations=0 > build/durations-fast.txt
+	$(BIN)/python tools/slow_tests.py build/durations-fast.txt --merge
 
 # a longer randomized campaign of the bad-input corpus (tests/test_fuzz_cli.py), not in
 # `make test`: FUZZ_N mutated files from a random seed (printed; replay with FUZZ_SEED=S)

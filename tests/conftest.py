@@ -42,6 +42,26 @@ def example_plant() -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+class lazy_import:
+    """A module imported on first use of a public attribute, not when the test file is
+    collected (python-control takes 2 s to import, sympy 1 s, and every xdist worker
+    collects every file).  Private and dunder names (what pytest's collection probes) are
+    not forwarded.  ``skip``: a test that uses a missing module skips (importorskip)."""
+
+    def __init__(self, name: str, *, skip: bool = False):
+        self._name = name
+        self._skip = skip
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("_"):
+            raise AttributeError(attr)
+        import importlib
+
+        module = (pytest.importorskip(self._name) if self._skip
+                  else importlib.import_module(self._name))
+        return getattr(module, attr)
+
+
 #: test files marked slow as a whole (`make test-fast` leaves them out): the firmware built
 #: and run in simavr, MuJoCo, the report, the hostile-input corpus
 SLOW_FILES = {"test_firmware.py", "test_firmware_hardening.py", "test_firmware_guards.py",
@@ -80,14 +100,39 @@ LONGEST_FIRST = (
 )
 
 
-@pytest.hookimpl(trylast=True)  # after pytest's own reordering by fixture parameters
-def pytest_collection_modifyitems(config, items):
+#: the tests of 0.1 s or more outside SLOW_FILES, measured (tools/slow_tests.py writes the
+#: list, `make test-durations` measures it again): `make test-fast` leaves them out too
+SLOW_TESTS_FILE = Path(__file__).with_name("slow_tests.txt")
+
+
+def _slow_tests() -> frozenset[str]:
+    if not SLOW_TESTS_FILE.is_file():
+        return frozenset()
+    return frozenset(s for line in SLOW_TESTS_FILE.read_text("utf-8").splitlines()
+                     if (s := line.strip()) and not s.startswith("#"))
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: the marks must be there by then
+def pytest_collection_modifyitems(items):
+    slow_tests = _slow_tests()
     for item in items:
-        if item.path.name in SLOW_FILES:
+        if item.path.name in SLOW_FILES or item.nodeid in slow_tests:
             item.add_marker(pytest.mark.slow)
-    if hasattr(config, "workerinput"):  # an xdist worker (its option.dist is "no")
-        rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-        items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable: order kept
+
+
+class _LongestFirst:
+    """The worker's order of :data:`LONGEST_FIRST` (a plugin: one conftest holds one hook
+    of a name, and this one must run last, the marks first)."""
+
+    @pytest.hookimpl(trylast=True)  # after pytest's own reordering by fixture parameters
+    def pytest_collection_modifyitems(self, config, items):
+        if hasattr(config, "workerinput"):  # an xdist worker (its option.dist is "no")
+            rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+            items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable
+
+
+def pytest_configure(config):
+    config.pluginmanager.register(_LongestFirst(), "balbot-longest-first")
 
 
 # --------------------------------------------------------------------------- toolchains

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 
 import balbot_cli
 import balbot_cli.api as bb
@@ -33,7 +33,7 @@ from balbot_cli.errors import ExportError, InputError, OptionError, ParameterErr
 from balbot_cli.estimate.stage import FilterOptions, FilterResult, build_filter
 from balbot_cli.robot.model import ModelResult
 
-ct = pytest.importorskip("control")
+ct = lazy_import("control", skip=True)  # a test that uses it skips without it
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,6 +11,7 @@ the numerics, and nothing below the command line prints or exits.
 from __future__ import annotations
 
 import ast
+import functools
 import pathlib
 
 import pytest
@@ -78,12 +79,16 @@ def imports(module: str) -> set[str]:
     return found
 
 
-GRAPH = {m: imports(m) for m in MODULES}
+@functools.cache
+def graph() -> dict[str, set[str]]:
+    """``{module: the modules it imports}``, parsed on first use (not at collection: every
+    xdist worker collects every file)."""
+    return {m: imports(m) for m in MODULES}
 
 
 def test_the_graph_sees_every_module():
     assert len(MODULES) > 40
-    assert "balbot_cli.design.lqr" in GRAPH["balbot_cli.design.loop"]  # loop.py imports it
+    assert "balbot_cli.design.lqr" in graph()["balbot_cli.design.loop"]  # loop.py imports it
     assert all(floor(m) in FLOORS for m in MODULES), sorted(m for m in MODULES
                                                             if floor(m) not in FLOORS)
 
@@ -131,15 +136,15 @@ def upward(graph: dict[str, set[str]]) -> list[str]:
 
 
 def test_no_import_circles():
-    assert circles(GRAPH) == []
+    assert circles(graph()) == []
 
 
 def test_no_import_from_a_floor_to_a_higher_one():
-    assert upward(GRAPH) == []
+    assert upward(graph()) == []
 
 
 def test_numerics_import_neither_render_nor_cli():
-    bad = sorted(f"{m} -> {t}" for m, ts in GRAPH.items() if floor(m) in NUMERICS
+    bad = sorted(f"{m} -> {t}" for m, ts in graph().items() if floor(m) in NUMERICS
                  for t in ts if floor(t) in ("render", "api", "cli"))
     assert bad == []
 
@@ -187,7 +192,7 @@ CLI_DEBT = {
 def test_commands_import_no_numerics_beyond_the_listed_debt():
     """A command parses options, makes one library call, renders and writes."""
     edges = {(m.removeprefix("balbot_cli."), t.removeprefix("balbot_cli."))
-             for m, ts in GRAPH.items() if floor(m) == "cli" for t in ts
+             for m, ts in graph().items() if floor(m) == "cli" for t in ts
              if floor(t) in NUMERICS}
     assert sorted(edges - CLI_DEBT) == [], "new imports of numerics in the command line"
     assert sorted(CLI_DEBT - edges) == [], "gone from the command line: strike from CLI_DEBT"
@@ -214,9 +219,9 @@ def test_the_rules_catch_a_violation():
     """The checks above are not vacuous: a planted upward import and a planted circle are
     seen by the same functions the tests run on the real graph."""
     plant, text = "balbot_cli.robot.plant", "balbot_cli.render.text"
-    planted = {**GRAPH, plant: GRAPH[plant] | {text}}
+    planted = {**graph(), plant: graph()[plant] | {text}}
     assert upward(planted) == [f"{plant} (robot) -> {text} (render)"]
     loop, lqr = "balbot_cli.design.loop", "balbot_cli.design.lqr"
-    assert lqr in GRAPH[loop]
-    planted = {**GRAPH, lqr: GRAPH[lqr] | {loop}}
+    assert lqr in graph()[loop]
+    planted = {**graph(), lqr: graph()[lqr] | {loop}}
     assert circles(planted) == [[loop, lqr]]

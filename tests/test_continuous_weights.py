@@ -19,11 +19,10 @@ import functools
 import json
 from pathlib import Path
 
-import control
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 from scipy.integrate import quad_vec, solve_ivp
 
 from balbot_cli.cli.app import main
@@ -39,6 +38,8 @@ from balbot_cli.design.stages import DesignOptions, build_design
 from balbot_cli.errors import DesignError, InputError, OptionError
 from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import load_params
+
+control = lazy_import("control")
 
 DATA = Path(__file__).resolve().parents[1] / "balbot_cli" / "data"
 H = np.array([[1.0, 0.0, 0.0, 0.0]])

@@ -12,10 +12,9 @@ import dataclasses
 import json
 import math
 
-import control
 import numpy as np
 import pytest
-from conftest import assert_close, example_plant
+from conftest import assert_close, example_plant, lazy_import
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -36,6 +35,8 @@ from balbot_cli.design.lqr import (
 )
 from balbot_cli.errors import DesignError, InputError, OptionError
 from balbot_cli.render.design import render_design
+
+control = lazy_import("control")
 
 TS = 0.01
 Q_DIAG = (1.0 / (math.pi / 18.0) ** 2, 1.0 / (math.pi / 360.0) ** 2, 0.0, 0.0)

@@ -15,8 +15,7 @@ import sys
 
 import numpy as np
 import pytest
-import sympy as sp
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -35,6 +34,8 @@ from balbot_cli.estimate.filters import (
     velocity_filter,
 )
 from balbot_cli.render.filter import filter_to_dict, render_filter
+
+sp = lazy_import("sympy")
 
 ORDERS = (1, 2, 3)
 G = 9.81

@@ -12,8 +12,7 @@ import math
 
 import numpy as np
 import pytest
-import sympy as sp
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 
 from balbot_cli.robot.plant import (
     coriolis_matrix,
@@ -24,6 +23,8 @@ from balbot_cli.robot.plant import (
     mass_matrix,
     state_derivative,
 )
+
+sp = lazy_import("sympy")
 
 
 @pytest.fixture(scope="module")

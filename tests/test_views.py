@@ -20,11 +20,9 @@ import subprocess
 import sys
 from fractions import Fraction
 
-import control
 import numpy as np
 import pytest
-import sympy as sp
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 from scipy.linalg import solve_discrete_are
 from test_plant import _syms, lagrange  # noqa: F401 - the fixture, derived symbolically
 
@@ -49,6 +47,9 @@ from balbot_cli.estimate.filters import (
     design_complementary,
 )
 from balbot_cli.estimate.stage import build_filter
+
+control = lazy_import("control")
+sp = lazy_import("sympy")
 
 # ---------------------------------------------------------------- transfer functions
 

@@ -8,16 +8,17 @@ from __future__ import annotations
 
 import json
 
-import control
 import numpy as np
 import pytest
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 
 from balbot_cli.cli.app import main
 from balbot_cli.design.lqr import augment
 from balbot_cli.design.stages import DesignOptions, build_design
 from balbot_cli.errors import OptionError
 from balbot_cli.robot.params import parse_params
+
+control = lazy_import("control")
 
 FULL = [[30.0, 0.0, 2.0, 0.0], [0.0, 13000.0, 0.0, 40.0], [2.0, 0.0, 1.0, 0.0],
         [0.0, 40.0, 0.0, 2.0]]

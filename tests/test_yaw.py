@@ -11,12 +11,11 @@ from __future__ import annotations
 import json
 import math
 
-import control
 import mujoco
 import numpy as np
 import pytest
 import robots
-from conftest import assert_close
+from conftest import assert_close, lazy_import
 from scipy.linalg import expm
 
 from balbot_cli.cli.app import main
@@ -25,6 +24,8 @@ from balbot_cli.robot import yaw
 from balbot_cli.robot.model import build_model
 from balbot_cli.robot.params import load_params
 from balbot_cli.sim import mjcf
+
+control = lazy_import("control")
 
 DEG = math.pi / 180
 # python-control falls back from its polynomial to its frequency-response margins for these
