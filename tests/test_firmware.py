@@ -154,18 +154,7 @@ def test_balboa_replays_equal_python_on_host_and_simavr(exported_balboa, exporte
 @pytest.mark.parametrize("target", ["avr", "arm", "host-c++"])
 def test_cross_compiles_clean(exported, tmp_path, target):
     _need("avr-gcc", "arm-none-eabi-gcc", "gcc")
-    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
-        (tmp_path / f).write_text((exported / f).read_text())
-    if target == "avr":
-        fw.run([*fw.AVR, *fw.WARN, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
-        size = fw.run(["avr-size", "c.o"], tmp_path).stdout
-        assert int(size.splitlines()[1].split()[2]) == 0  # no mutable globals (bss)
-    elif target == "arm":
-        fw.run([*fw.ARM, *fw.WARN, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
-    else:
-        (tmp_path / "inc.cpp").write_text('#include "balbot_controller.h"\nint main() {'
-                                          ' balbot_state_t s; balbot_init(&s, 0.0f); }\n')
-        fw.run(["g++", "-std=c++11", "-Wall", "-Wextra", "-Werror", "-c", "inc.cpp"], tmp_path)
+    fw.cross_compile(exported, tmp_path, target)
 
 
 def test_abi_mismatch_does_not_compile(exported, tmp_path):

@@ -316,19 +316,7 @@ def test_the_kalman_vectors_cover_every_case(exports, name):
 def test_the_kalman_controller_cross_compiles_clean(exports, tmp_path, target):
     need("avr-gcc", "arm-none-eabi-gcc", "g++")
     src = exports["balboa"].folder
-    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
-        (tmp_path / f).write_text((src / f).read_text())
-    if target == "avr":
-        fw.run([*fw.AVR, *fw.WARN, "-Wundef", "-c", "balbot_controller.c", "-o", "c.o"],
-               tmp_path)
-        size = fw.run(["avr-size", "c.o"], tmp_path).stdout
-        assert int(size.splitlines()[1].split()[2]) == 0  # no mutable globals (bss)
-    elif target == "arm":
-        fw.run([*fw.ARM, *fw.WARN, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
-    else:
-        (tmp_path / "inc.cpp").write_text('#include "balbot_controller.h"\nint main() {'
-                                          ' balbot_state_t s; balbot_init(&s, 0.0f); }\n')
-        fw.run(["g++", "-std=c++11", "-Wall", "-Wextra", "-Werror", "-c", "inc.cpp"], tmp_path)
+    fw.cross_compile(src, tmp_path, target, avr_flags=("-Wundef",))
 
 
 def test_no_division_in_the_kalman_step(exports):

@@ -187,6 +187,25 @@ def run(cmd: list[str], cwd: Path, **kw) -> subprocess.CompletedProcess:
     return done
 
 
+def cross_compile(src: Path, tmp_path: Path, target: str, *, avr_flags: tuple = ()) -> None:
+    """Compile an export's controller (the three files of ``src``, copied to ``tmp_path``)
+    for ``target``: ``"avr"`` (warnings as errors, ``avr_flags`` added; and no mutable
+    global: an empty bss), ``"arm"`` (Cortex-M4F), or ``"c++"`` (the header included from
+    C++ by g++)."""
+    for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
+        (tmp_path / f).write_text((src / f).read_text())
+    if target == "avr":
+        run([*AVR, *WARN, *avr_flags, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
+        size = run(["avr-size", "c.o"], tmp_path).stdout
+        assert int(size.splitlines()[1].split()[2]) == 0  # no mutable globals (bss)
+    elif target == "arm":
+        run([*ARM, *WARN, "-c", "balbot_controller.c", "-o", "c.o"], tmp_path)
+    else:
+        (tmp_path / "inc.cpp").write_text('#include "balbot_controller.h"\nint main() {'
+                                          ' balbot_state_t s; balbot_init(&s, 0.0f); }\n')
+        run(["g++", "-std=c++11", "-Wall", "-Wextra", "-Werror", "-c", "inc.cpp"], tmp_path)
+
+
 def load_vectors(folder: Path) -> dict:
     return json.loads((folder / "test_vectors.json").read_text())
 
