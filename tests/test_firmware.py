@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import assert_close, need
+from fwtests import compare_outputs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 import firmware as fw  # noqa: E402
@@ -79,31 +80,6 @@ def _header_bits_float(folder: Path, name: str) -> float:
     return float(np.frombuffer(bytes.fromhex(m.group(1))[::-1], dtype="<f4")[0])
 
 
-def _compare(rows: list[dict], vectors: dict, v_max: float) -> None:
-    """C outputs against the Python specification, field by field, every sample."""
-    exp = vectors["samples"]
-    assert len(rows) == len(exp)
-    for f in fw.OUT_FIELDS:
-        c = np.array([float(r[f]) for r in rows])
-        p = np.array([float(s["out"][f]) for s in exp])
-        if f in ("mode", "fault", "saturated"):
-            assert (c == p).all(), (f, np.nonzero(c != p)[0][:10])
-        elif f in ("duty_l", "duty_r"):
-            assert np.abs(c - p).max() <= 1, f  # a rounding boundary between float32 and 64
-        elif f in ("u_l", "u_r", "u_sum", "u_unsat", "u_delta"):
-            assert_close(c, p, rtol=0, atol=1e-4 * v_max, what=f)
-        elif f in ("e_psi", "x_yaw", "x_I"):
-            assert_close(c, p, rtol=1e-4, atol=1e-2, what=f)  # count units, sums
-        elif f in ("gamma_dot", "theta_dot"):
-            assert_close(c, p, rtol=0, atol=1e-3, what=f)
-        elif f in ("theta", "e_gamma"):
-            # the vectors' stated angle tolerance: float32 rounding accumulates in the
-            # tilt filter after the upside-down samples (readings jumping by 10/3 rad)
-            assert_close(c, p, rtol=0, atol=vectors["tolerance"]["angle_rad"], what=f)
-        else:
-            assert_close(c, p, rtol=1e-5, atol=1e-5, what=f)
-
-
 def test_vectors_cover_every_case(vectors):
     out = [s["out"] for s in vectors["samples"]]
     modes = {o["mode"] for o in out}
@@ -120,7 +96,7 @@ def test_vectors_cover_every_case(vectors):
 def test_host_replay_equals_python(exported, vectors, lab):
     _need("gcc")
     rows = fw.replay_host(exported, vectors)
-    _compare(rows, vectors, lab.robot.battery.voltage)
+    compare_outputs(rows, vectors, lab.robot.battery.voltage)
 
 
 def test_simavr_replay_equals_python(exported, vectors, lab, tmp_path):
@@ -128,7 +104,7 @@ def test_simavr_replay_equals_python(exported, vectors, lab, tmp_path):
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
         (tmp_path / f).write_text((exported / f).read_text())
     rows, cycles = fw.replay_simavr(tmp_path, vectors)
-    _compare(rows, vectors, lab.robot.battery.voltage)
+    compare_outputs(rows, vectors, lab.robot.battery.voltage)
     assert cycles["armed_samples"] > 100
 
 
@@ -143,11 +119,11 @@ def test_balboa_replays_equal_python_on_host_and_simavr(exported_balboa, exporte
     assert be2 == (which == "be2")
     vec = fw.load_vectors(src)
     v_max = _header_float(src, "V_MAX")
-    _compare(fw.replay_host(src, vec), vec, v_max)
+    compare_outputs(fw.replay_host(src, vec), vec, v_max)
     for f in ("balbot_gains.h", "balbot_controller.h", "balbot_controller.c"):
         (tmp_path / f).write_text((src / f).read_text())
     rows, cycles = fw.replay_simavr(tmp_path, vec)
-    _compare(rows, vec, v_max)
+    compare_outputs(rows, vec, v_max)
     assert cycles["armed_samples"] > 100
 
 
@@ -482,7 +458,7 @@ def test_cycles_per_step_on_the_32u4(exported, exported_balboa, tmp_path, robot)
     design, filt = resolve_controller(params)
     bundle = export_bundle(design, filt)
     cfg = firmware_controller_config(design, filt, bundle)
-    _compare(rows, {"samples": _campaign_expected(cfg, segment),
+    compare_outputs(rows, {"samples": _campaign_expected(cfg, segment),
                     "tolerance": {"angle_rad": 1e-4}}, bundle.v_max)
 
     stated = params.robot.timing.controller_cycles

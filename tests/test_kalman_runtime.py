@@ -11,6 +11,7 @@ bias state must find) against the complementary filter's closed-form steady erro
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -172,11 +173,7 @@ def test_a_rejected_sample_is_the_prediction(files):
                                                          * cfg.estimator.gear_ratio))
     agree = Measurements.aligned(counts, counts, y[2] + model.f_trim[0],
                                  y[3] + model.f_trim[1], y[1])
-    twin = Controller(cfg)
-    twin.__dict__.update({k: v for k, v in ctrl.__dict__.items() if k != "estimator"})
-    twin.estimator.__dict__.update({k: (v.copy() if isinstance(v, np.ndarray) else
-                                        list(v) if isinstance(v, list) else v)
-                                    for k, v in est.__dict__.items()})
+    twin = copy.deepcopy(ctrl)
     bad = Measurements.aligned(0, 0, math.nan, float(dr.model.plant.g), 0.0)
     ctrl.step(bad)
     twin.step(agree)

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import assert_close, need
+from fwtests import compare_outputs
 
 from balbot_cli.cli.app import main
 from balbot_cli.errors import ParameterError
@@ -487,29 +488,6 @@ def test_gyro_only_c_step_reads_no_accelerometer(exported, tmp_path):
     assert "->acc" in step and "->gyro" in step
 
 
-def _compare(rows: list[dict], vectors: dict, v_max: float, fields) -> None:
-    """C outputs against the Python specification (tests/test_firmware.py's tolerances)."""
-    exp = vectors["samples"]
-    assert len(rows) == len(exp)
-    for f in fields:
-        c = np.array([float(r[f]) for r in rows])
-        p = np.array([float(s["out"][f]) for s in exp])
-        if f in ("mode", "fault", "saturated"):
-            assert (c == p).all(), (f, np.nonzero(c != p)[0][:10])
-        elif f in ("duty_l", "duty_r"):
-            assert np.abs(c - p).max() <= 1, f
-        elif f in ("u_l", "u_r", "u_sum", "u_unsat", "u_delta"):
-            assert_close(c, p, rtol=0, atol=1e-4 * v_max, what=f)
-        elif f in ("e_psi", "x_yaw", "x_I"):
-            assert_close(c, p, rtol=1e-4, atol=1e-2, what=f)
-        elif f in ("gamma_dot", "theta_dot"):
-            assert_close(c, p, rtol=0, atol=1e-3, what=f)
-        elif f in ("theta", "e_gamma"):
-            assert_close(c, p, rtol=0, atol=vectors["tolerance"]["angle_rad"], what=f)
-        else:
-            assert_close(c, p, rtol=1e-5, atol=1e-5, what=f)
-
-
 @pytest.mark.parametrize("variant", [*sorted(VARIANTS), "gyro-trim"])
 def test_c_equals_python_on_the_vectors_of_a_one_sensor_robot(exported, robots, variant):
     need("gcc")
@@ -530,7 +508,7 @@ def test_c_equals_python_on_the_vectors_of_a_one_sensor_robot(exported, robots, 
         faults |= o["fault"]
     assert faults == 1 | 2 | 4 | 8 | 16 and {o["mode"] for o in out} == {0, 1, 2}
     rows = fw.replay_host(exported[variant], vectors)
-    _compare(rows, vectors, robots[variant].robot.battery.voltage, fw.OUT_FIELDS)
+    compare_outputs(rows, vectors, robots[variant].robot.battery.voltage)
 
 
 def test_json_export_states_the_sensor_set(files, capsys):

@@ -84,7 +84,7 @@ if TYPE_CHECKING:
 __all__ = ["KalmanSettings", "SensorNoise", "sensor_noise", "KalmanModel", "kalman_model",
            "KalmanGain", "kalman_gain", "measurement_update", "time_update",
            "disturbance_columns", "measurement_rows", "FILTER_STATES", "OUTPUTS",
-           "DEFAULT_SETTINGS", "file_settings", "KalmanEstimator"]
+           "DEFAULT_SETTINGS", "file_settings", "FilterArrays", "KalmanEstimator"]
 
 #: The filter's state: the plant's state, the gyro bias [rad/s] and the disturbances over the
 #: last period, voltage [V] and body torque [N m] (module docstring).
@@ -479,6 +479,36 @@ def time_update(model: KalmanModel, s_post: np.ndarray, u_land: float,
     return model.F @ s_post + model.G0[:, 0] * u_land + model.G1[:, 0] * u_before
 
 
+class FilterArrays:
+    """The filter's arithmetic for ``m`` estimates at once, one row each (the runtime
+    :class:`KalmanEstimator` is the batch of one; the vectorized simulator runs one row a
+    run): the a priori and a posteriori estimates ``prior``, ``post`` (m, n) and the
+    commands sent, ``hist[j]`` = ``u[k-1-j]`` (m,) for ``j = 0 .. d + 1``."""
+
+    def __init__(self, gain: KalmanGain, m: int):
+        km = gain.model
+        self.F, self.C, self.L = km.F, km.C, gain.L
+        self.G0, self.G1, self.D = km.G0[:, 0], km.G1[:, 0], km.D[:, 0]
+        self.d = int(km.whole)
+        self.prior = np.zeros((m, km.n))
+        self.post = np.zeros((m, km.n))
+        self.hist = [np.zeros(m) for _ in range(self.d + 2)]
+
+    def correct(self, y: np.ndarray) -> None:
+        """``post = prior + L (y - C prior - D u[k-1-d])``, ``y`` (m, p)."""
+        innovation = y - self.prior @ self.C.T - np.outer(self.hist[self.d], self.D)
+        self.post = self.prior + innovation @ self.L.T
+
+    def predict(self, u) -> None:
+        """The commands sent at this sample, ``u`` (m,): ``prior = F post + G0 u[k-d] +
+        G1 u[k-d-1]`` for the next."""
+        h = self.hist
+        h.insert(0, np.asarray(u, dtype=float).reshape(-1))
+        h.pop()
+        self.prior = (self.post @ self.F.T + np.outer(h[self.d], self.G0)
+                      + np.outer(h[self.d + 1], self.G1))
+
+
 class KalmanEstimator:
     """The filter at run time, one sample at a time: what the controller runs in place of
     the complementary :class:`~balbot_cli.estimate.filters.Estimator` when the file says
@@ -527,13 +557,6 @@ class KalmanEstimator:
         m = gain.model
         self.gain = gain
         self.config = config
-        self._F = np.asarray(m.F, float)
-        self._G0 = np.asarray(m.G0, float)[:, 0]
-        self._G1 = np.asarray(m.G1, float)[:, 0]
-        self._C = np.asarray(m.C, float)
-        self._D = np.asarray(m.D, float)[:, 0]
-        self._L = np.asarray(gain.L, float)
-        self._d = int(m.whole)
         self._f_trim = np.asarray(m.f_trim, float)
         self._trim = float(theta_trim)
         self._n = m.n
@@ -546,18 +569,30 @@ class KalmanEstimator:
             config.body_axes()
         self._rest = float(config.tilt_rest)
         self._tilt = tilt if tilt is not None else (lambda fx, fz: math.atan2(-fx, fz))
-        self.prior = np.zeros(self._n)
-        self.post = np.zeros(self._n)
-        self.u_hist = [0.0] * (self._d + 2)  # u[k-1], u[k-2], ..., u[k-2-d]
+        self.arrays = FilterArrays(gain, 1)
         self.started = False
         self.reset()
 
+    @property
+    def prior(self) -> np.ndarray:
+        """The a priori estimate (n,) (a view of :attr:`arrays`)."""
+        return self.arrays.prior[0]
+
+    @property
+    def post(self) -> np.ndarray:
+        """The a posteriori estimate (n,)."""
+        return self.arrays.post[0]
+
+    @property
+    def u_hist(self) -> list[float]:
+        """The commands sent, ``u[k-1], u[k-2], ..., u[k-2-d]`` [V]."""
+        return [float(h[0]) for h in self.arrays.hist]
+
     def reset(self, theta0: float = 0.0) -> None:
         """At rest at the true tilt ``theta0`` [rad]; bias, disturbances, past commands 0."""
-        self.prior = np.zeros(self._n)
-        self.prior[1] = float(theta0) - self._trim
-        self.post = self.prior.copy()
-        self.u_hist = [0.0] * (self._d + 2)
+        self.arrays = FilterArrays(self.gain, 1)
+        self.arrays.prior[0, 1] = float(theta0) - self._trim
+        self.arrays.post[:] = self.arrays.prior
         self.started = False
 
     def accel_tilt(self, meas: Measurements) -> float:
@@ -594,13 +629,12 @@ class KalmanEstimator:
         if not self.started:  # gamma where the encoders say (module docstring)
             self.prior[0] = enc + self.prior[1]
             self.started = True
-        innovation = np.asarray(y) - self._C @ self.prior - self._D * self.u_hist[self._d]
-        self.post = self.prior + self._L @ innovation
+        self.arrays.correct(np.asarray(y)[None])
         return self._estimate(meas, self.accel_tilt(meas))
 
     def skip(self) -> None:
         """A sample not read: the prediction is the estimate."""
-        self.post = self.prior.copy()
+        self.arrays.post = self.arrays.prior.copy()
 
     def restart(self, meas: Measurements, theta: float) -> StateEstimate:
         """Restart at the true tilt ``theta`` (the accelerometer's), at rest: ``gamma`` at
@@ -609,14 +643,10 @@ class KalmanEstimator:
         s = np.zeros(self._n)
         s[1] = float(theta) - self._trim
         s[0] = self._enc(meas) + float(theta)
-        self.post = s
+        self.arrays.post = s[None]
         return self._estimate(meas, float(theta))
 
     def command(self, u: float) -> None:
         """The common-mode voltage the controller sent at this sample [V]: the prediction
         of the next (``s[k+1|k] = F s[k|k] + G0 u[k-d] + G1 u[k-d-1]``)."""
-        h = self.u_hist
-        h.insert(0, float(u))
-        h.pop()
-        self.prior = (self._F @ self.post + self._G0 * h[self._d]
-                      + self._G1 * h[self._d + 1])
+        self.arrays.predict([float(u)])

@@ -30,7 +30,8 @@ only ``library.properties``, which carries the robot name unrenamed, takes ``${p
 *Size.* Over 800 lines: all Python, the number formatting, the banner's variable
 parts, the ``#define`` tables (less the macros of a sensor the robot does not have: a
 gyro-only or accelerometer-only robot's header leaves them out, so no C that reads that
-sensor compiles), the template loader and the prefix renaming; they are the one place the
+sensor compiles; a Kalman robot's has the filter's matrices instead of the complementary
+filter's), the template loader and the prefix renaming; they are the one place the
 robot's numbers become C text.  The fixed C
 (about 870 lines) is in ``templates/``: ``balbot_gains.h``, ``controller_banner.inc``,
 ``balbot_controller.h`` and ``balbot_controller.c``.

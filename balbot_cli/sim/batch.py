@@ -216,49 +216,38 @@ def _quantize(v: np.ndarray, lsb: float, bits: int) -> np.ndarray:
 
 
 class _KalmanBatch:
-    """:class:`balbot_cli.estimate.kalman.KalmanEstimator` over ``m`` runs: the same
-    operations on arrays of shape (m, n) (a posteriori and a priori estimates), the
-    commands' history a list of (m,) arrays."""
+    """:class:`balbot_cli.estimate.kalman.KalmanEstimator` over ``m`` runs: its measurements
+    and start, on :class:`~balbot_cli.estimate.kalman.FilterArrays` of one row a run."""
 
     def __init__(self, cfg: ControllerConfig, m: int):
-        gain = cfg.kalman
-        assert gain is not None
-        km = gain.model
-        self.F, self.C, self.L = km.F, km.C, gain.L
-        self.G0, self.G1, self.D = km.G0[:, 0], km.G1[:, 0], km.D[:, 0]
-        self.f_trim = km.f_trim
-        self.d = int(km.whole)
+        from ..estimate.kalman import FilterArrays
+
+        assert cfg.kalman is not None
+        self.arrays = FilterArrays(cfg.kalman, m)
+        self.f_trim = cfg.kalman.model.f_trim
         self.trim = float(cfg.theta_trim)
-        self.prior = np.zeros((m, km.n))
-        self.post = np.zeros((m, km.n))
-        self.hist = [np.zeros(m) for _ in range(self.d + 2)]  # u[k-1] .. u[k-2-d]
 
     def step(self, k: int, enc: np.ndarray, theta_a: np.ndarray, gyro, f_x, f_z):
         """Sample ``k``: ``enc`` the common-mode wheel angle from the counts [rad],
         ``theta_a`` the accelerometer tilt, body-axis ``gyro``, ``f_x``, ``f_z`` (``None``:
         no such sensor); the estimate ``(gamma, true theta, gamma_dot, theta_dot)``."""
+        a = self.arrays
         y_enc = enc + self.trim
         if k == 0:  # reset at the first sample's accelerometer tilt; gamma at the counts
-            self.prior[:, 1] = theta_a - self.trim
-            self.prior[:, 0] = y_enc + self.prior[:, 1]
+            a.prior[:, 1] = theta_a - self.trim
+            a.prior[:, 0] = y_enc + a.prior[:, 1]
         rows = [y_enc]
         if gyro is not None:
             rows.append(gyro)
         if f_x is not None:
             rows += [f_x - self.f_trim[0], f_z - self.f_trim[1]]
-        y = np.stack(rows, axis=1)
-        innovation = y - self.prior @ self.C.T - np.outer(self.hist[self.d], self.D)
-        self.post = self.prior + innovation @ self.L.T
-        p = self.post
+        a.correct(np.stack(rows, axis=1))
+        p = a.post
         return p[:, 0], p[:, 1] + self.trim, p[:, 2], p[:, 3]
 
     def command(self, u: np.ndarray) -> None:
         """The common-mode command sent (m,): the prediction of the next sample."""
-        h = self.hist
-        h.insert(0, np.asarray(u, dtype=float))
-        h.pop()
-        self.prior = (self.post @ self.F.T + np.outer(h[self.d], self.G0)
-                      + np.outer(h[self.d + 1], self.G1))
+        self.arrays.predict(u)
 
 
 def run_batch(cfg: ControllerConfig, plant: BatchPlant, sensors: BatchSensors,
