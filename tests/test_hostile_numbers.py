@@ -330,3 +330,32 @@ def test_frequency_whose_angle_cancels():
     assert to_si("10.3 mV*s", "back_emf_constant") == pytest.approx(0.0103)  # SI's implicit rad
     assert to_si("2.2 rad/s", "frequency") == pytest.approx(2.2 / (2 * 3.141592653589793))
 
+
+
+@pytest.mark.parametrize("make", [
+    lambda: __import__("pydantic_core").SchemaError(
+        'Error building "default" validator:\n  SchemaError: Error building "literal"'
+        ' validator:\n  KeyboardInterrupt: '),
+    lambda: RuntimeError("wrapped"),
+])
+def test_an_interrupt_that_a_library_wrapped_is_still_an_interrupt(monkeypatch, capsys, make):
+    """pydantic-core turns a SIGINT that lands while it builds a validator into a
+    SchemaError naming the KeyboardInterrupt (a fresh clone's first run, machine loaded: the
+    SIGINT test above failed so once); a KeyboardInterrupt in an exception's chain is the
+    same. Both are one line and 130, as an interrupt anywhere else."""
+    import balbot_cli.cli.app as app
+
+    exc = make()
+    if isinstance(exc, RuntimeError):
+        exc.__context__ = KeyboardInterrupt()
+
+    def boom(args, debug):
+        raise exc
+
+    monkeypatch.setattr(app, "_run", boom)
+    assert app.main(["model"]) == 130
+    assert capsys.readouterr().err.splitlines() == ["balbot: interrupted"]
+    other = ValueError("not an interrupt")
+    monkeypatch.setattr(app, "_run", lambda args, debug: (_ for _ in ()).throw(other))
+    with pytest.raises(ValueError):
+        app.main(["model"])

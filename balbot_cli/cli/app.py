@@ -140,6 +140,27 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv)
     except KeyboardInterrupt:  # outside typer's own handler (it exits 130 too)
         return _interrupted()
+    except Exception as exc:
+        if _an_interrupt(exc):
+            return _interrupted()
+        raise
+
+
+def _an_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` is an interrupt in disguise: a KeyboardInterrupt in its chain, or
+    pydantic-core's SchemaError for a validator whose building a SIGINT interrupted (it
+    reports the interrupt in its text, "Error building ... validator: KeyboardInterrupt",
+    with no chain; seen when the interrupt lands while a schema is first built)."""
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        if type(e).__name__ == "SchemaError" and "KeyboardInterrupt" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
 
 
 def _interrupted() -> int:
